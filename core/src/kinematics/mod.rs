@@ -1,0 +1,1 @@
+//! Forward/inverse kinematics and Jacobians: 1-DOF (3.1–3.3), 2-DOF master and effective 2-DOF slave (4.5–4.12), joint mapping Q (4.18), Motoman SIA5F DH table and inverse kinematics (Appendix A). Pure functions of joint angles and link lengths; no dynamics, no I/O.

@@ -1,0 +1,1 @@
+//! Stability analysis of teleoperators with passive, active and strictly passive terminations (chapter 5): networks, termination classes, series-shunt augmentation, Llewellyn and three-port criteria.
