@@ -10,16 +10,22 @@
 //! - [`stability`]: Llewellyn and series-shunt absolute-stability criteria.
 //! - [`sim`]: simulated therapists, patients and TIL sessions.
 //! - [`poly`]: polynomials and rational transfer functions.
+//! - [`control`]: DFR teleoperation and TDE impedance control laws.
+//! - [`safety`]: limits, validation, watchdogs, e-stop (applied by the agent).
+//! - [`protocol`]: wire formats between agents and the server.
 //!
 //! This crate does no network or database I/O and has no async code. SI units throughout; the
 //! unit is in the name (`_m`, `_n`, `_rad_s`, `_hz`) where it is not obvious.
 
+pub mod control;
 pub mod dynamics;
 pub mod error;
 pub mod identify;
 pub mod kinematics;
 pub mod poly;
+pub mod protocol;
 pub mod reduce;
+pub mod safety;
 pub mod signal;
 pub mod sim;
 pub mod stability;

@@ -1,0 +1,1 @@
+//! Control laws as plain synchronous structs with `reset()` and an explicit `dt`: DFR teleoperation (3.4–3.5, 4.25–4.26) and TDE impedance control (3.11–3.22, 4.39–4.43), with smooth handover. No I/O, no allocation in `step`.

@@ -1,0 +1,1 @@
+//! Wire formats shared by the agent and the server: the 1 kHz UDP datagrams (robot bridge and master↔home teleoperation), and (later) the agent↔server websocket messages and telemetry frames. Encoding/decoding and authentication only; no sockets.

@@ -1,0 +1,1 @@
+//! The safety layer the agent applies below every controller: limits (hand force, joint velocity and acceleration, workspace), parameter validation, watchdogs and e-stop latching, each trip with a reason code. No I/O.
