@@ -27,7 +27,11 @@ impl LinearImpedance {
         damping: Matrix2<f64>,
         stiffness: Matrix2<f64>,
     ) -> Result<Self> {
-        for (name, m) in [("mass", &mass), ("damping", &damping), ("stiffness", &stiffness)] {
+        for (name, m) in [
+            ("mass", &mass),
+            ("damping", &damping),
+            ("stiffness", &stiffness),
+        ] {
             for i in 0..2 {
                 for j in 0..2 {
                     finite(&format!("{field}.{name}[{i}][{j}]"), m[(i, j)])?;
@@ -72,7 +76,11 @@ impl LinearImpedance {
     /// Entry (i, j) as a rational function of s: `m s + b` (or `(m s² + b s + k)/s` when the
     /// stiffness entry is non-zero), for symbolic use in the hybrid matrices. `i, j < 2`.
     pub fn entry_rational(&self, i: usize, j: usize) -> Rational {
-        let (m, b, k) = (self.mass[(i, j)], self.damping[(i, j)], self.stiffness[(i, j)]);
+        let (m, b, k) = (
+            self.mass[(i, j)],
+            self.damping[(i, j)],
+            self.stiffness[(i, j)],
+        );
         if k == 0.0 {
             Rational::from_poly(Poly::new(vec![b, m]))
         } else {
@@ -108,7 +116,10 @@ mod tests {
                 assert_relative_eq!(r.im, v[(i, j)].im, epsilon = 1e-12);
             }
         }
-        assert_eq!(z.at_omega(0.0).expect_err("k/0").field(), Some("omega_rad_s"));
+        assert_eq!(
+            z.at_omega(0.0).expect_err("k/0").field(),
+            Some("omega_rad_s")
+        );
     }
 
     #[test]

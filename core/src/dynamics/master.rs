@@ -208,7 +208,9 @@ mod tests {
             let k2 = f(std::array::from_fn(|i| x[i] + 0.5 * dt * k1[i]));
             let k3 = f(std::array::from_fn(|i| x[i] + 0.5 * dt * k2[i]));
             let k4 = f(std::array::from_fn(|i| x[i] + dt * k3[i]));
-            x = std::array::from_fn(|i| x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
+            x = std::array::from_fn(|i| {
+                x[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            });
         }
         let e1 = d.kinetic_energy_j([x[0], x[1]], [x[2], x[3]]);
         assert_relative_eq!(e1, e0, max_relative = 1e-8);
@@ -221,9 +223,13 @@ mod tests {
         let back = D.acceleration(t, w, tau).expect("PD");
         assert_relative_eq!(back, Vector2::from(a), epsilon = 1e-12);
         // Power balance: τ·θ̇ = dE/dt + friction losses.
-        let de = (D.kinetic_energy_j([t[0] + w[0] * 1e-6, t[1] + w[1] * 1e-6], [w[0] + a[0] * 1e-6, w[1] + a[1] * 1e-6])
-            - D.kinetic_energy_j([t[0] - w[0] * 1e-6, t[1] - w[1] * 1e-6], [w[0] - a[0] * 1e-6, w[1] - a[1] * 1e-6]))
-            / 2e-6;
+        let de = (D.kinetic_energy_j(
+            [t[0] + w[0] * 1e-6, t[1] + w[1] * 1e-6],
+            [w[0] + a[0] * 1e-6, w[1] + a[1] * 1e-6],
+        ) - D.kinetic_energy_j(
+            [t[0] - w[0] * 1e-6, t[1] - w[1] * 1e-6],
+            [w[0] - a[0] * 1e-6, w[1] - a[1] * 1e-6],
+        )) / 2e-6;
         let wv = Vector2::from(w);
         assert_relative_eq!(tau.dot(&wv), de + D.friction(w).dot(&wv), epsilon = 1e-9);
     }
@@ -238,9 +244,17 @@ mod tests {
         assert_eq!(z.mass[(1, 1)], printed.mass[(1, 1)]);
         assert_relative_eq!(z.mass[(0, 1)], z.mass[(1, 0)]);
         // Exact coupling 0.0782·α2 = 0.00758 vs printed 0.0077 (= 0.079·α2 rounded): 1.6 %.
-        assert_relative_eq!(z.mass[(0, 1)], 0.5 * 0.0969 * (9.0 * DEG).sin(), epsilon = 1e-15);
+        assert_relative_eq!(
+            z.mass[(0, 1)],
+            0.5 * 0.0969 * (9.0 * DEG).sin(),
+            epsilon = 1e-15
+        );
         assert_relative_eq!(z.mass[(0, 1)], printed.mass[(0, 1)], max_relative = 0.02);
-        assert_relative_eq!(0.079 * THESIS_ALPHA[1], printed.mass[(0, 1)], epsilon = 5e-5);
+        assert_relative_eq!(
+            0.079 * THESIS_ALPHA[1],
+            printed.mass[(0, 1)],
+            epsilon = 5e-5
+        );
         assert_eq!(
             D.linearise([f64::NAN, 0.0]).expect_err("nan").field(),
             Some("master.theta_op_rad[0]")

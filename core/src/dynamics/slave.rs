@@ -75,14 +75,22 @@ impl SlaveDynamics {
         let p2 = finite("slave.coupling_inertia_kg_m2", coupling_inertia_kg_m2)?;
         let p3 = positive("slave.distal_inertia_kg_m2", distal_inertia_kg_m2)?;
         for i in 0..2 {
-            non_negative(&format!("slave.damping_n_m_s_rad[{i}]"), damping_n_m_s_rad[i])?;
-            non_negative(&format!("slave.stiffness_n_m_rad[{i}]"), stiffness_n_m_rad[i])?;
+            non_negative(
+                &format!("slave.damping_n_m_s_rad[{i}]"),
+                damping_n_m_s_rad[i],
+            )?;
+            non_negative(
+                &format!("slave.stiffness_n_m_rad[{i}]"),
+                stiffness_n_m_rad[i],
+            )?;
         }
         let det_min = p1 * p3 - p3 * p3 - p2 * p2;
         if det_min <= 0.0 {
             return Err(LarError::invalid(
                 "slave.coupling_inertia_kg_m2",
-                format!("mass matrix not positive definite for all θ2: p1·p3 − p3² − p2² = {det_min}"),
+                format!(
+                    "mass matrix not positive definite for all θ2: p1·p3 − p3² − p2² = {det_min}"
+                ),
             ));
         }
         Ok(Self {
@@ -117,7 +125,8 @@ impl SlaveDynamics {
     /// (4.65), as damping in the (4.66) reading). Pure math.
     pub fn friction(&self, theta_rad: [f64; 2], theta_dot_rad_s: [f64; 2]) -> Vector2<f64> {
         Vector2::from_fn(|i, _| {
-            self.damping_n_m_s_rad[i] * theta_dot_rad_s[i] + self.stiffness_n_m_rad[i] * theta_rad[i]
+            self.damping_n_m_s_rad[i] * theta_dot_rad_s[i]
+                + self.stiffness_n_m_rad[i] * theta_rad[i]
         })
     }
 
@@ -195,11 +204,21 @@ mod tests {
         assert_eq!(z, thesis_z_s_4_66());
         // At the task zero θ2s = +9° the inertia differs from (4.66).
         let z9 = D.linearise([-9.0 * DEG, 9.0 * DEG]).expect("finite");
-        assert_relative_eq!(z9.mass[(0, 0)], 1.35 + 0.22 * (9.0 * DEG).sin(), epsilon = 1e-15);
-        assert_relative_eq!(z9.mass[(0, 1)], 0.086 + 0.11 * (9.0 * DEG).sin(), epsilon = 1e-15);
+        assert_relative_eq!(
+            z9.mass[(0, 0)],
+            1.35 + 0.22 * (9.0 * DEG).sin(),
+            epsilon = 1e-15
+        );
+        assert_relative_eq!(
+            z9.mass[(0, 1)],
+            0.086 + 0.11 * (9.0 * DEG).sin(),
+            epsilon = 1e-15
+        );
         assert!((z9.mass[(0, 0)] - 1.3844).abs() < 1e-4);
         // The literal (4.65) reading gives a spring, not a damper.
-        let zl = SlaveDynamics::thesis_4_65_literal().linearise([0.0, 0.0]).expect("finite");
+        let zl = SlaveDynamics::thesis_4_65_literal()
+            .linearise([0.0, 0.0])
+            .expect("finite");
         assert_eq!(zl.damping, Matrix2::zeros());
         assert_eq!(zl.stiffness, Matrix2::new(15.3, 0.0, 0.0, 9.5));
     }
@@ -207,7 +226,10 @@ mod tests {
     #[test]
     fn coriolis_is_consistent_with_the_mass_matrix() {
         let h = 1e-6;
-        for (t, w) in [([0.1, 0.3], [1.0, -0.4]), ([-9.0 * DEG, 9.0 * DEG], [-0.3, 0.8])] {
+        for (t, w) in [
+            ([0.1, 0.3], [1.0, -0.4]),
+            ([-9.0 * DEG, 9.0 * DEG], [-0.3, 0.8]),
+        ] {
             let at = |s: f64| [t[0] + w[0] * s, t[1] + w[1] * s];
             let m_dot = (D.mass_matrix(at(h)) - D.mass_matrix(at(-h))) / (2.0 * h);
             let s = m_dot - 2.0 * D.coriolis(t, w);
@@ -226,7 +248,10 @@ mod tests {
         let h = 1e-6;
         let tau = D.torque(t, w, a);
         let e = |s: f64| {
-            D.kinetic_energy_j([t[0] + w[0] * s, t[1] + w[1] * s], [w[0] + a[0] * s, w[1] + a[1] * s])
+            D.kinetic_energy_j(
+                [t[0] + w[0] * s, t[1] + w[1] * s],
+                [w[0] + a[0] * s, w[1] + a[1] * s],
+            )
         };
         let de = (e(h) - e(-h)) / (2.0 * h);
         let wv = Vector2::from(w);

@@ -12,10 +12,9 @@ pub mod sia5f;
 
 pub use planar::{
     MIN_JACOBIAN_DET_M2, TASK_ZERO_MASTER_CART_M, TASK_ZERO_MASTER_NOMINAL_RAD, THESIS_LINKS_M,
-    cart_force_from_joint_torque, cart_velocity_from_joint_velocity,
-    joint_torque_from_cart_force, joint_velocity_from_cart_velocity,
-    master_angles_from_slave_angles, master_jacobian, master_jacobian_dot, master_joint_from_cart,
-    master_position_m, slave_angles_from_master_angles, slave_jacobian, slave_jacobian_dot,
-    slave_joint_from_cart, slave_joint_from_master_joint, slave_position_m, validate_angles,
-    validate_links,
+    cart_force_from_joint_torque, cart_velocity_from_joint_velocity, joint_torque_from_cart_force,
+    joint_velocity_from_cart_velocity, master_angles_from_slave_angles, master_jacobian,
+    master_jacobian_dot, master_joint_from_cart, master_position_m,
+    slave_angles_from_master_angles, slave_jacobian, slave_jacobian_dot, slave_joint_from_cart,
+    slave_joint_from_master_joint, slave_position_m, validate_angles, validate_links,
 };

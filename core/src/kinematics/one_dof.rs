@@ -47,7 +47,10 @@ pub fn cart_force_from_joint_torque(link_m: f64, theta_rad: f64, torque_n_m: f64
     if j.abs() < 1e-9 * link_m {
         return Err(LarError::infeasible(
             "theta_rad",
-            format!("singular pose: cos θ = {:e} (θ = {theta_rad} rad)", theta_rad.cos()),
+            format!(
+                "singular pose: cos θ = {:e} (θ = {theta_rad} rad)",
+                theta_rad.cos()
+            ),
         ));
     }
     Ok(torque_n_m / j)
@@ -75,9 +78,14 @@ mod tests {
     fn jacobian_is_the_derivative_of_position() {
         let h = 1e-6;
         for t in [-0.5, -0.17, 0.0, 0.1, 1.2] {
-            let num = (position_m(THESIS_LINK_M, t + h) - position_m(THESIS_LINK_M, t - h)) / (2.0 * h);
+            let num =
+                (position_m(THESIS_LINK_M, t + h) - position_m(THESIS_LINK_M, t - h)) / (2.0 * h);
             assert_relative_eq!(jacobian(THESIS_LINK_M, t), num, epsilon = 1e-9);
-            assert_relative_eq!(velocity_m_s(THESIS_LINK_M, t, 2.0), 2.0 * num, epsilon = 1e-8);
+            assert_relative_eq!(
+                velocity_m_s(THESIS_LINK_M, t, 2.0),
+                2.0 * num,
+                epsilon = 1e-8
+            );
         }
     }
 
@@ -93,7 +101,11 @@ mod tests {
     fn torque_and_force_maps_invert_and_conserve_power() {
         let (t, f, w) = (0.12, 4.0, 0.3);
         let tau = joint_torque_from_cart_force(THESIS_LINK_M, t, f);
-        assert_relative_eq!(tau * w, f * velocity_m_s(THESIS_LINK_M, t, w), epsilon = 1e-15);
+        assert_relative_eq!(
+            tau * w,
+            f * velocity_m_s(THESIS_LINK_M, t, w),
+            epsilon = 1e-15
+        );
         let back = cart_force_from_joint_torque(THESIS_LINK_M, t, tau).expect("regular");
         assert_relative_eq!(back, f, epsilon = 1e-12);
         let e = cart_force_from_joint_torque(THESIS_LINK_M, std::f64::consts::FRAC_PI_2, 1.0)
@@ -105,7 +117,13 @@ mod tests {
     fn inverse_position_round_trips_and_validates() {
         let t = joint_from_position(THESIS_LINK_M, position_m(THESIS_LINK_M, -0.15)).expect("ok");
         assert_relative_eq!(t, -0.15, epsilon = 1e-14);
-        assert_eq!(joint_from_position(0.0, 0.0).expect_err("bad").field(), Some("link_m"));
-        assert_eq!(joint_from_position(0.267, 0.3).expect_err("far").field(), Some("y_m"));
+        assert_eq!(
+            joint_from_position(0.0, 0.0).expect_err("bad").field(),
+            Some("link_m")
+        );
+        assert_eq!(
+            joint_from_position(0.267, 0.3).expect_err("far").field(),
+            Some("y_m")
+        );
     }
 }

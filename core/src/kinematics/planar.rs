@@ -154,7 +154,10 @@ pub fn master_angles_from_slave_angles(theta_s_rad: [f64; 2]) -> [f64; 2] {
 
 /// Joint torques from a Cartesian end-point force, `τ = Jᵀ f` (4.9)–(4.12); `jacobian` is
 /// [`master_jacobian`] or [`slave_jacobian`]. Pure math.
-pub fn joint_torque_from_cart_force(jacobian: &Matrix2<f64>, force_n: Vector2<f64>) -> Vector2<f64> {
+pub fn joint_torque_from_cart_force(
+    jacobian: &Matrix2<f64>,
+    force_n: Vector2<f64>,
+) -> Vector2<f64> {
     jacobian.transpose() * force_n
 }
 
@@ -289,7 +292,11 @@ mod tests {
 
     #[test]
     fn home_is_origin_for_both_robots() {
-        assert_relative_eq!(master_position_m(L, [0.0, 0.0]).norm(), 0.0, epsilon = 1e-15);
+        assert_relative_eq!(
+            master_position_m(L, [0.0, 0.0]).norm(),
+            0.0,
+            epsilon = 1e-15
+        );
         assert_relative_eq!(slave_position_m(L, [0.0, 0.0]).norm(), 0.0, epsilon = 1e-15);
     }
 
@@ -329,7 +336,11 @@ mod tests {
                 epsilon = 1e-15
             );
             // J_s Q = J_m: equal Cartesian velocity for Q-mapped joint velocities.
-            assert_relative_eq!(slave_jacobian(L, ts_fn) * q, master_jacobian(L, t), epsilon = 1e-15);
+            assert_relative_eq!(
+                slave_jacobian(L, ts_fn) * q,
+                master_jacobian(L, t),
+                epsilon = 1e-15
+            );
             assert_relative_eq!(
                 Vector2::from(master_angles_from_slave_angles(ts_fn)),
                 Vector2::from(t),

@@ -79,7 +79,15 @@ pub struct PutDownJoints {
 impl PutDownJoints {
     /// The full joint vector q1..q7 (Table A.3's layout).
     pub fn joint_vector(&self) -> [f64; 7] {
-        [self.q1_rad, FRAC_PI_2, FRAC_PI_2, self.q4_rad, 0.0, self.q6_rad, 0.0]
+        [
+            self.q1_rad,
+            FRAC_PI_2,
+            FRAC_PI_2,
+            self.q4_rad,
+            0.0,
+            self.q6_rad,
+            0.0,
+        ]
     }
 }
 
@@ -302,16 +310,24 @@ mod tests {
 
     #[test]
     fn bad_inputs_are_refused() {
-        assert_eq!(D.put_down_ik([1.0, 0.0]).expect_err("far").field(), Some("sia5f.xy_m"));
+        assert_eq!(
+            D.put_down_ik([1.0, 0.0]).expect_err("far").field(),
+            Some("sia5f.xy_m")
+        );
         assert_eq!(
             D.put_down_ik([f64::NAN, 0.0]).expect_err("nan").field(),
             Some("sia5f.xy_m[0]")
         );
         assert_eq!(
-            Sia5fDimensions::new(0.27, 0.085, 0.06, -0.27, 0.145).expect_err("neg").field(),
+            Sia5fDimensions::new(0.27, 0.085, 0.06, -0.27, 0.145)
+                .expect_err("neg")
+                .field(),
             Some("sia5f.d5_m")
         );
-        assert_eq!(D.effective_home(0.0).expect_err("zero").field(), Some("sia5f.l1s_m"));
+        assert_eq!(
+            D.effective_home(0.0).expect_err("zero").field(),
+            Some("sia5f.l1s_m")
+        );
     }
 
     #[test]
