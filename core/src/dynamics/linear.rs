@@ -3,13 +3,14 @@
 
 use nalgebra::Matrix2;
 use num_complex::Complex64;
+use serde::{Deserialize, Serialize};
 
 use crate::error::{LarError, Result, finite};
 use crate::poly::{Poly, Rational};
 
 /// `Z(s) = mass · s + damping + stiffness / s`, 2×2, mapping joint velocities (rad/s) to joint
 /// torques (N·m). `stiffness` is zero for both thesis models (see [`super::slave`] on (4.65)).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LinearImpedance {
     /// kg·m² (N·m·s²/rad).
     pub mass: Matrix2<f64>,
@@ -120,6 +121,14 @@ mod tests {
             z.at_omega(0.0).expect_err("k/0").field(),
             Some("omega_rad_s")
         );
+    }
+
+    #[test]
+    fn serde_round_trip() {
+        let z = crate::dynamics::thesis_z_s_4_66();
+        let text = serde_json::to_string(&z).expect("serialise");
+        let back: LinearImpedance = serde_json::from_str(&text).expect("deserialise");
+        assert_eq!(back, z);
     }
 
     #[test]

@@ -18,6 +18,7 @@
 //! [`MasterDynamics::linearise`], which validates the operating point.
 
 use nalgebra::{Matrix2, Vector2};
+use serde::{Deserialize, Serialize};
 
 use super::linear::LinearImpedance;
 use crate::error::{LarError, Result, finite, non_negative, positive};
@@ -29,7 +30,7 @@ pub const THESIS_ALPHA: [f64; 5] = [0.0556, 0.0969, 0.0687, 0.0942, 0.0731];
 
 /// Master dynamics (4.13)–(4.16). α1, α3: link inertias (kg·m²); α2: coupling inertia (kg·m²);
 /// α4, α5: viscous friction of joints 1 and 2 (N·m·s/rad).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MasterDynamics {
     pub alpha: [f64; 5],
 }
@@ -43,7 +44,14 @@ impl MasterDynamics {
     /// Validated parameters: α1, α3 > 0, α2 finite, α4, α5 ≥ 0, and `M_m(θ)` positive definite
     /// for every θ, i.e. `α1 α3 > α2²/4`. Errors name `master.alpha[i]`.
     pub fn new(alpha: [f64; 5]) -> Result<Self> {
-        let [a1, a2, a3, a4, a5] = alpha;
+        let d = Self { alpha };
+        d.validate()?;
+        Ok(d)
+    }
+
+    /// The checks of [`Self::new`], for values built directly or deserialised.
+    pub fn validate(&self) -> Result<()> {
+        let [a1, a2, a3, a4, a5] = self.alpha;
         positive("master.alpha[0]", a1)?;
         finite("master.alpha[1]", a2)?;
         positive("master.alpha[2]", a3)?;
@@ -59,7 +67,7 @@ impl MasterDynamics {
                 ),
             ));
         }
-        Ok(Self { alpha })
+        Ok(())
     }
 
     /// Mass matrix (4.14): `[[α1, −½α2 sin(θ1−θ2)], [−½α2 sin(θ1−θ2), α3]]`. Pure math.

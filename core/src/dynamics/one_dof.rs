@@ -4,6 +4,7 @@
 
 use crate::error::{Result, non_negative, positive};
 use crate::poly::{Poly, Rational};
+use serde::{Deserialize, Serialize};
 
 /// Table 3.2: master inertia M_m = 0.052 kg·m².
 pub const MASTER_INERTIA_KG_M2: f64 = 0.052;
@@ -15,7 +16,7 @@ pub const SLAVE_DAMPING_N_M_S_RAD: f64 = 7.92;
 pub const LINK_M: f64 = crate::kinematics::one_dof::THESIS_LINK_M;
 
 /// A single rotational joint `M θ̈ + B θ̇ = τ` (B = 0 for the master).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OneDofJoint {
     pub inertia_kg_m2: f64,
     pub damping_n_m_s_rad: f64,
@@ -35,13 +36,22 @@ impl OneDofJoint {
 
     /// Validated: inertia > 0, damping ≥ 0. `field` prefixes the error (`master.inertia_kg_m2`).
     pub fn new(field: &str, inertia_kg_m2: f64, damping_n_m_s_rad: f64) -> Result<Self> {
-        Ok(Self {
-            inertia_kg_m2: positive(&format!("{field}.inertia_kg_m2"), inertia_kg_m2)?,
-            damping_n_m_s_rad: non_negative(
-                &format!("{field}.damping_n_m_s_rad"),
-                damping_n_m_s_rad,
-            )?,
-        })
+        let j = Self {
+            inertia_kg_m2,
+            damping_n_m_s_rad,
+        };
+        j.validate(field)?;
+        Ok(j)
+    }
+
+    /// The checks of [`Self::new`], for values built directly or deserialised.
+    pub fn validate(&self, field: &str) -> Result<()> {
+        positive(&format!("{field}.inertia_kg_m2"), self.inertia_kg_m2)?;
+        non_negative(
+            &format!("{field}.damping_n_m_s_rad"),
+            self.damping_n_m_s_rad,
+        )?;
+        Ok(())
     }
 
     /// `Z(s) = M s + B` as a rational function (for (3.6)'s hybrid matrix).

@@ -22,13 +22,14 @@
 //! math on already-validated numbers.
 
 use nalgebra::{Matrix2, Vector2};
+use serde::{Deserialize, Serialize};
 
 use super::linear::LinearImpedance;
 use crate::error::{LarError, Result, finite, non_negative, positive};
 use crate::kinematics::validate_angles;
 
 /// Slave dynamics of (4.65)/(4.66).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SlaveDynamics {
     /// p1: constant part of M11 (kg·m²); 1.35 in (4.65).
     pub base_inertia_kg_m2: f64,
@@ -71,18 +72,27 @@ impl SlaveDynamics {
         damping_n_m_s_rad: [f64; 2],
         stiffness_n_m_rad: [f64; 2],
     ) -> Result<Self> {
-        let p1 = positive("slave.base_inertia_kg_m2", base_inertia_kg_m2)?;
-        let p2 = finite("slave.coupling_inertia_kg_m2", coupling_inertia_kg_m2)?;
-        let p3 = positive("slave.distal_inertia_kg_m2", distal_inertia_kg_m2)?;
+        let d = Self {
+            base_inertia_kg_m2,
+            coupling_inertia_kg_m2,
+            distal_inertia_kg_m2,
+            damping_n_m_s_rad,
+            stiffness_n_m_rad,
+        };
+        d.validate()?;
+        Ok(d)
+    }
+
+    /// The checks of [`Self::new`], for values built directly or deserialised.
+    pub fn validate(&self) -> Result<()> {
+        let p1 = positive("slave.base_inertia_kg_m2", self.base_inertia_kg_m2)?;
+        let p2 = finite("slave.coupling_inertia_kg_m2", self.coupling_inertia_kg_m2)?;
+        let p3 = positive("slave.distal_inertia_kg_m2", self.distal_inertia_kg_m2)?;
         for i in 0..2 {
-            non_negative(
-                &format!("slave.damping_n_m_s_rad[{i}]"),
-                damping_n_m_s_rad[i],
-            )?;
-            non_negative(
-                &format!("slave.stiffness_n_m_rad[{i}]"),
-                stiffness_n_m_rad[i],
-            )?;
+            let b = self.damping_n_m_s_rad[i];
+            non_negative(&format!("slave.damping_n_m_s_rad[{i}]"), b)?;
+            let k = self.stiffness_n_m_rad[i];
+            non_negative(&format!("slave.stiffness_n_m_rad[{i}]"), k)?;
         }
         let det_min = p1 * p3 - p3 * p3 - p2 * p2;
         if det_min <= 0.0 {
@@ -93,13 +103,7 @@ impl SlaveDynamics {
                 ),
             ));
         }
-        Ok(Self {
-            base_inertia_kg_m2: p1,
-            coupling_inertia_kg_m2: p2,
-            distal_inertia_kg_m2: p3,
-            damping_n_m_s_rad,
-            stiffness_n_m_rad,
-        })
+        Ok(())
     }
 
     /// Mass matrix of (4.65). Pure math.

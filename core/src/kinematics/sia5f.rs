@@ -13,9 +13,10 @@
 //! axis). [`Sia5fDimensions::THESIS`] therefore uses d5 = 0.270 m; the field is public so the
 //! 275 mm reading can be evaluated too (it moves q1 by about 0.02 rad).
 
+use serde::{Deserialize, Serialize};
 use std::f64::consts::{FRAC_PI_2, PI};
 
-use nalgebra::{Isometry3, Point3, Vector3};
+use nalgebra::{Isometry3, Point3, Vector2, Vector3};
 
 use crate::error::{LarError, Result, finite, positive};
 
@@ -34,7 +35,7 @@ pub const JOINT2_ACCEL_LIMIT_RAD_S2: f64 = 255.0 * DEG;
 
 /// One row of a modified (Craig) DH table: frame i from frame i−1 is
 /// `RotX(α_{i−1}) · TransX(a_{i−1}) · RotZ(θ_i) · TransZ(d_i)` with `θ_i = q_i + theta_offset_rad`.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DhRow {
     pub alpha_prev_rad: f64,
     pub a_prev_m: f64,
@@ -53,7 +54,7 @@ impl DhRow {
 }
 
 /// The non-zero lengths of Table A.1 (metres).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Sia5fDimensions {
     /// d3: joint 2 (L) to joint 4 (U) along the upper arm (270 mm).
     pub d3_m: f64,
@@ -69,7 +70,7 @@ pub struct Sia5fDimensions {
 
 /// The three joint angles the inverse kinematics of Appendix A.2 solves for (rad); the others
 /// are q2 = q3 = π/2 (put down) and q5 = q7 = 0.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PutDownJoints {
     pub q1_rad: f64,
     pub q4_rad: f64,
@@ -89,10 +90,25 @@ impl PutDownJoints {
             0.0,
         ]
     }
+
+    /// The full joint vector for the effective slave angles of section 4.2, taking `self` as
+    /// the effective home: q1 = q1_home + θ1s, q6 = q6_home + θ2s, the others at home. Pure math.
+    pub fn joint_vector_at(&self, theta_s_rad: [f64; 2]) -> [f64; 7] {
+        let mut q = self.joint_vector();
+        q[0] += theta_s_rad[0];
+        q[5] += theta_s_rad[1];
+        q
+    }
+
+    /// The effective slave angles `[θ1s, θ2s] = [q1 − q1_home, q6 − q6_home]` (section 4.2) of a
+    /// joint vector, taking `self` as the effective home. Pure math.
+    pub fn effective_angles(&self, q_rad: &[f64; 7]) -> [f64; 2] {
+        [q_rad[0] - self.q1_rad, q_rad[5] - self.q6_rad]
+    }
 }
 
 /// The planar geometry of the put-down robot, (A.1)–(A.7).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PutDownGeometry {
     /// l1: O0 to O4 in the x0-y0 plane (A.1).
     pub l1_m: f64,
@@ -118,13 +134,25 @@ impl Sia5fDimensions {
 
     /// Validated dimensions (all finite and strictly positive).
     pub fn new(d3_m: f64, a3_m: f64, a4_m: f64, d5_m: f64, d7_m: f64) -> Result<Self> {
-        Ok(Self {
-            d3_m: positive("sia5f.d3_m", d3_m)?,
-            a3_m: positive("sia5f.a3_m", a3_m)?,
-            a4_m: positive("sia5f.a4_m", a4_m)?,
-            d5_m: positive("sia5f.d5_m", d5_m)?,
-            d7_m: positive("sia5f.d7_m", d7_m)?,
-        })
+        let d = Self {
+            d3_m,
+            a3_m,
+            a4_m,
+            d5_m,
+            d7_m,
+        };
+        d.validate()?;
+        Ok(d)
+    }
+
+    /// The checks of [`Self::new`], for values built directly or deserialised.
+    pub fn validate(&self) -> Result<()> {
+        positive("sia5f.d3_m", self.d3_m)?;
+        positive("sia5f.a3_m", self.a3_m)?;
+        positive("sia5f.a4_m", self.a4_m)?;
+        positive("sia5f.d5_m", self.d5_m)?;
+        positive("sia5f.d7_m", self.d7_m)?;
+        Ok(())
     }
 
     /// The DH table of Table A.2 (Table A.1 is its value at q = 0).
@@ -181,6 +209,7 @@ impl Sia5fDimensions {
     /// Uses the elbow branch s4 < 0 of (A.12). Fails with `Infeasible("sia5f.xy_m")` if the
     /// point is out of reach of the l1-l4 pair.
     pub fn put_down_ik(&self, xy_m: [f64; 2]) -> Result<PutDownJoints> {
+        self.validate()?;
         let [x, y] = xy_m;
         finite("sia5f.xy_m[0]", x)?;
         finite("sia5f.xy_m[1]", y)?;
@@ -213,6 +242,29 @@ impl Sia5fDimensions {
     pub fn effective_home(&self, l1s_m: f64) -> Result<PutDownJoints> {
         positive("sia5f.l1s_m", l1s_m)?;
         self.put_down_ik([l1s_m, 0.0])
+    }
+
+    /// The slave end point of the effective 2-DOF model computed through the DH forward
+    /// kinematics: the point `l2s_m` beyond O6 along link 6, at effective angles `theta_s_rad`
+    /// about `home`, in the frame of (4.7) (X along link 6 at home, Y along O0→O6 at home, so
+    /// X = −y and Y = x of the A.2 frame) relative to its home value. For `home` from
+    /// [`Self::effective_home`] this equals
+    /// [`crate::kinematics::slave_position_m`]`([L1s, l2s_m], theta_s_rad)`. Pure math.
+    pub fn effective_slave_position_m(
+        &self,
+        home: &PutDownJoints,
+        l2s_m: f64,
+        theta_s_rad: [f64; 2],
+    ) -> Vector2<f64> {
+        let end = |q: [f64; 7]| {
+            let frames = self.forward(q);
+            let o6 = frames[5].transform_point(&Point3::origin());
+            let o7 = frames[6].transform_point(&Point3::origin());
+            let p = o6 + (o7 - o6).normalize() * l2s_m;
+            // Base frame 0 → A.2 frame (x = y0, y = −x0) → (4.7) frame (X = −y = x0, Y = x = y0).
+            Vector2::new(p.x, p.y)
+        };
+        end(home.joint_vector_at(theta_s_rad)) - end(home.joint_vector())
     }
 
     /// Where forward kinematics puts O6 (the joint-6 origin) and the unit direction of link 6
@@ -306,6 +358,23 @@ mod tests {
         let (o6, _) = d275.put_down_o6_xy(&j);
         assert_relative_eq!(o6[0], 0.254, epsilon = 1e-12);
         assert!((j.q1_rad - (-0.1887)).abs() > 0.01);
+    }
+
+    #[test]
+    fn joints_1_and_6_realise_the_effective_slave_model_4_7() {
+        let home = D.effective_home(0.254).expect("reachable");
+        let (o6, _) = D.put_down_o6_xy(&home);
+        let links = [o6[0].hypot(o6[1]), 0.2667];
+        assert_relative_eq!(links[0], 0.254, epsilon = 1e-12);
+        for theta in [[0.0, 0.0], [-0.157, 0.157], [0.3, -0.2], [-0.5, 0.8]] {
+            let via_dh = D.effective_slave_position_m(&home, links[1], theta);
+            let model = crate::kinematics::slave_position_m(links, theta);
+            assert_relative_eq!(via_dh, model, epsilon = 1e-12);
+            let q = home.joint_vector_at(theta);
+            let back = home.effective_angles(&q);
+            assert_relative_eq!(back[0], theta[0], epsilon = 1e-15);
+            assert_relative_eq!(back[1], theta[1], epsilon = 1e-15);
+        }
     }
 
     #[test]
