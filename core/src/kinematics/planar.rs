@@ -28,7 +28,8 @@ pub const TASK_ZERO_MASTER_CART_M: [f64; 2] = [0.04, 0.0];
 /// The task zero position as section 4.3 states it in master joint angles: θ1m = −9°, θ2m = 0°.
 /// With [`THESIS_LINKS_M`] these angles give p_m = (0.0397, −0.0031) m, not exactly
 /// (0.04, 0): the thesis's statement is a rounded equivalence. Use
-/// [`master_joint_from_cart`] on [`TASK_ZERO_MASTER_CART_M`] for the exact angles.
+/// [`master_joint_from_cart`] on [`TASK_ZERO_MASTER_CART_M`] for the exact angles
+/// (θ1m = −9.065°, θ2m = +0.682°).
 pub const TASK_ZERO_MASTER_NOMINAL_RAD: [f64; 2] = [-9.0 * std::f64::consts::PI / 180.0, 0.0];
 
 /// Check that both link lengths are finite and strictly positive; `field` names the pair
