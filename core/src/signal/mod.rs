@@ -1,1 +1,45 @@
-//! Signal processing for identification: Savitzky-Golay smoothing, zero-phase Butterworth low-pass, central-difference derivatives. Matches scipy; no I/O.
+//! Signal processing for identification: Savitzky-Golay smoothing, zero-phase Butterworth
+//! low-pass, central-difference derivatives. Matches scipy; no I/O.
+//!
+//! Thesis 3.3 preprocesses the recorded handle position and force with "a Savitzky-Golay filter
+//! of order 6 and window size of 101 ... then Butterworth low-pass of order 5 and cut-off 5 Hz
+//! ... velocity and acceleration by central differencing". The numbers are those of the scipy
+//! peer (`identify_scipy.py`), and every function here reproduces its scipy/numpy counterpart:
+//!
+//! | here | scipy / numpy |
+//! |---|---|
+//! | [`savgol_filter`]`(x, w, p)` | `scipy.signal.savgol_filter(x, w, p)` (`mode='interp'`) |
+//! | [`Butterworth::lowpass`]`(n, fc, fs)` | `scipy.signal.butter(n, fc / (fs / 2))` |
+//! | [`Butterworth::filtfilt`] | `scipy.signal.filtfilt(b, a, x)` (`padtype='odd'`, `padlen=3*(n+1)`) |
+//! | [`Butterworth::lfilter`], [`ButterworthState::step`] | `scipy.signal.lfilter(b, a, x)` |
+//! | [`gradient`]`(x, dt)` | `numpy.gradient(x, dt)` (`edge_order=1`) |
+//!
+//! Agreement is checked against a committed scipy fixture (`core/tests/signal_scipy.rs`).
+//!
+//! Hand-written, not `sci-rs`: its `savgol_filter_dyn` pads with the nearest edge value instead
+//! of scipy's default `mode='interp'`, it has no ba-form `filtfilt` padding, and it panics on bad
+//! input instead of returning a [`crate::LarError`].
+//!
+//! This module owns only these numerical kernels. It must not know about sessions, CSV columns,
+//! onsets or impedance fitting (that is [`crate::identify`]), and it does no I/O.
+
+mod butterworth;
+mod gradient;
+mod savgol;
+
+pub use butterworth::{Butterworth, ButterworthState, MAX_ORDER};
+pub use gradient::{gradient, gradient_checked, gradient_into};
+pub use savgol::{SavitzkyGolay, savgol_filter};
+
+use crate::{LarError, Result};
+
+/// Reject the first non-finite sample of `x`, naming `field[index]`.
+pub(crate) fn check_finite_samples(field: &str, x: &[f64]) -> Result<()> {
+    match x.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(i) => Err(LarError::invalid(
+            field,
+            format!("sample {i} must be finite, got {}", x[i]),
+        )),
+    }
+}

@@ -1,0 +1,233 @@
+//! Savitzky-Golay smoothing with scipy's default `mode='interp'` edges (thesis 3.3: order 6,
+//! window 101).
+
+use nalgebra::DMatrix;
+
+use super::check_finite_samples;
+use crate::{LarError, Result};
+
+/// A Savitzky-Golay smoother with precomputed weights, reusable across signals.
+///
+/// Output sample `k` is the value at `k` of the degree-`polyorder` least-squares polynomial fit
+/// to the `window` samples centred on `k` — a fixed FIR convolution. Within `window / 2`
+/// samples of either end (where the centred window does not fit) it is, as in scipy's
+/// `mode='interp'`, the fit to the first (last) `window` samples evaluated at `k`.
+///
+/// All these weights are rows of the hat matrix `P = V (VᵀV)⁻¹ Vᵀ` of the window's Vandermonde
+/// matrix `V`, computed as `Q Qᵀ` from a thin QR of `V` on abscissae scaled to [-1, 1], which
+/// stays well conditioned for window 101 / order 6 (raw powers reach 50⁶).
+#[derive(Debug, Clone)]
+pub struct SavitzkyGolay {
+    window: usize,
+    polyorder: usize,
+    /// `window × window` hat matrix, row-major: row `j` weighs the window's samples to give
+    /// the fit at its `j`-th sample. Row `window / 2` is the interior convolution kernel.
+    hat: Vec<f64>,
+}
+
+impl SavitzkyGolay {
+    /// Precompute the weights. Errors for an even `window` (name `window`) and for
+    /// `polyorder >= window` (name `polyorder`).
+    pub fn new(window: usize, polyorder: usize) -> Result<Self> {
+        if window % 2 == 0 {
+            return Err(LarError::invalid(
+                "window",
+                format!("must be odd (a centred window), got {window}"),
+            ));
+        }
+        if polyorder >= window {
+            return Err(LarError::invalid(
+                "polyorder",
+                format!("must be < window = {window}, got {polyorder}"),
+            ));
+        }
+        let half = window / 2;
+        let scale = half.max(1) as f64;
+        let vandermonde = DMatrix::from_fn(window, polyorder + 1, |i, k| {
+            ((i as f64 - half as f64) / scale).powi(k as i32)
+        });
+        let q = vandermonde.qr().q();
+        let hat_matrix = &q * q.transpose();
+        let hat = (0..window)
+            .flat_map(|r| (0..window).map(move |c| (r, c)))
+            .map(|(r, c)| hat_matrix[(r, c)])
+            .collect();
+        Ok(Self {
+            window,
+            polyorder,
+            hat,
+        })
+    }
+
+    pub fn window(&self) -> usize {
+        self.window
+    }
+
+    pub fn polyorder(&self) -> usize {
+        self.polyorder
+    }
+
+    /// The interior convolution weights (scipy `savgol_coeffs(window, polyorder, use='dot')`):
+    /// `y[k] = Σ_i coeffs[i] · x[k - window/2 + i]`.
+    pub fn coeffs(&self) -> &[f64] {
+        self.row(self.window / 2)
+    }
+
+    fn row(&self, j: usize) -> &[f64] {
+        &self.hat[j * self.window..(j + 1) * self.window]
+    }
+
+    /// Smooth `x` (scipy `savgol_filter(x, window, polyorder)`). Errors (name `x`) when `x`
+    /// has fewer than `window` samples or a non-finite sample.
+    pub fn apply(&self, x: &[f64]) -> Result<Vec<f64>> {
+        let mut out = vec![0.0; x.len()];
+        self.apply_into(x, &mut out)?;
+        Ok(out)
+    }
+
+    /// [`Self::apply`] into a caller-provided buffer of `x.len()` samples (no allocation).
+    pub fn apply_into(&self, x: &[f64], out: &mut [f64]) -> Result<()> {
+        let (w, half, n) = (self.window, self.window / 2, x.len());
+        if n < w {
+            return Err(LarError::invalid(
+                "x",
+                format!("needs at least window = {w} samples, got {n}"),
+            ));
+        }
+        if out.len() != n {
+            return Err(LarError::invalid(
+                "out",
+                format!("must have x.len() = {n} samples, got {}", out.len()),
+            ));
+        }
+        check_finite_samples("x", x)?;
+
+        let kernel = self.coeffs();
+        for (k, y) in out.iter_mut().enumerate().take(n - half).skip(half) {
+            *y = dot(kernel, &x[k - half..k + half + 1]);
+        }
+        let (head, tail) = (&x[..w], &x[n - w..]);
+        for j in 0..half {
+            out[j] = dot(self.row(j), head);
+            out[n - half + j] = dot(self.row(w - half + j), tail);
+        }
+        Ok(())
+    }
+}
+
+/// Dot product with four independent accumulators (lets the compiler pipeline/vectorise the
+/// O(n·window) convolution, which a single serial floating-point sum forbids).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let (a4, a_rest) = a.split_at(a.len() - a.len() % 4);
+    let (b4, b_rest) = b.split_at(a4.len());
+    for (ca, cb) in a4.chunks_exact(4).zip(b4.chunks_exact(4)) {
+        for l in 0..4 {
+            acc[l] += ca[l] * cb[l];
+        }
+    }
+    let rest: f64 = a_rest.iter().zip(b_rest).map(|(p, q)| p * q).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + rest
+}
+
+/// Savitzky-Golay smoothing, identical to scipy's `savgol_filter(x, window, polyorder)`
+/// (default `mode='interp'`, `deriv=0`). Thesis 3.3 uses `window = 101`, `polyorder = 6`.
+///
+/// Errors name `window` (even), `polyorder` (`>= window`) or `x` (shorter than `window`, or a
+/// non-finite sample). To filter many signals with the same settings, build one
+/// [`SavitzkyGolay`] and reuse it.
+pub fn savgol_filter(x: &[f64], window: usize, polyorder: usize) -> Result<Vec<f64>> {
+    SavitzkyGolay::new(window, polyorder)?.apply(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn poly(c: &[f64], t: f64) -> f64 {
+        c.iter().rev().fold(0.0, |acc, &ci| acc * t + ci)
+    }
+
+    #[test]
+    fn preserves_polynomials_up_to_polyorder_everywhere_including_edges() {
+        for &(w, p) in &[(101usize, 6usize), (31, 3), (5, 2), (7, 0)] {
+            let sg = SavitzkyGolay::new(w, p).expect("valid settings");
+            for deg in 0..=p {
+                let c: Vec<f64> = (0..=deg).map(|i| 0.5 - 0.3 * i as f64).collect();
+                let x: Vec<f64> = (0..250).map(|i| poly(&c, i as f64 / 250.0 - 0.4)).collect();
+                let y = sg.apply(&x).expect("long enough");
+                for (i, (a, b)) in x.iter().zip(&y).enumerate() {
+                    assert!((a - b).abs() < 1e-9, "w={w} p={p} deg={deg} i={i}: {a} vs {b}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn does_not_preserve_degree_above_polyorder() {
+        let sg = SavitzkyGolay::new(31, 3).expect("valid settings");
+        let x: Vec<f64> = (0..100).map(|i| (i as f64 / 10.0).powi(5)).collect();
+        let y = sg.apply(&x).expect("long enough");
+        let worst = x.iter().zip(&y).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(worst > 1e-3, "a quintic must be smoothed by an order-3 filter");
+    }
+
+    #[test]
+    fn kernel_is_symmetric_sums_to_one_and_matches_the_closed_form() {
+        // Window 5, order 2: the classic (-3, 12, 17, 12, -3) / 35.
+        let sg = SavitzkyGolay::new(5, 2).expect("valid settings");
+        let expected = [-3.0, 12.0, 17.0, 12.0, -3.0].map(|v| v / 35.0);
+        for (a, b) in sg.coeffs().iter().zip(expected) {
+            assert!((a - b).abs() < 1e-14);
+        }
+        let sg = SavitzkyGolay::new(101, 6).expect("valid settings");
+        let c = sg.coeffs();
+        assert!((c.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        for i in 0..101 {
+            assert!((c[i] - c[100 - i]).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn reduces_white_noise_variance() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let x: Vec<f64> = (0..5000).map(|_| StandardNormal.sample(&mut rng)).collect();
+        let sg = SavitzkyGolay::new(101, 6).expect("valid settings");
+        let y = sg.apply(&x).expect("long enough");
+        let var = |v: &[f64]| v.iter().map(|a| a * a).sum::<f64>() / v.len() as f64;
+        // Interior noise gain is Σc² (< 1 for any smoother).
+        let gain: f64 = sg.coeffs().iter().map(|c| c * c).sum();
+        let measured = var(&y[50..4950]) / var(&x[50..4950]);
+        assert!(gain < 0.1);
+        assert!((measured / gain - 1.0).abs() < 0.2, "{measured} vs {gain}");
+    }
+
+    #[test]
+    fn window_equal_to_length_and_window_one() {
+        let x: Vec<f64> = (0..7).map(|i| (i as f64).sin()).collect();
+        assert_eq!(savgol_filter(&x, 1, 0).expect("identity"), x);
+        // polyorder = window - 1 interpolates exactly.
+        let y = savgol_filter(&x, 7, 6).expect("exact fit");
+        for (a, b) in x.iter().zip(&y) {
+            assert!((a - b).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn rejects_bad_input_naming_the_field() {
+        let x = vec![0.0; 200];
+        let field = |r: Result<Vec<f64>>| r.expect_err("must fail").field().map(str::to_owned);
+        assert_eq!(field(savgol_filter(&x, 100, 6)).as_deref(), Some("window"));
+        assert_eq!(field(savgol_filter(&x, 7, 7)).as_deref(), Some("polyorder"));
+        assert_eq!(field(savgol_filter(&x[..50], 101, 6)).as_deref(), Some("x"));
+        let mut bad = x.clone();
+        bad[120] = f64::INFINITY;
+        assert_eq!(field(savgol_filter(&bad, 101, 6)).as_deref(), Some("x"));
+        let sg = SavitzkyGolay::new(5, 2).expect("valid settings");
+        let mut out = vec![0.0; 3];
+        let e = sg.apply_into(&x, &mut out).expect_err("wrong out length");
+        assert_eq!(e.field(), Some("out"));
+    }
+}
