@@ -67,7 +67,9 @@ impl Butterworth {
         let analog_pole = |m: i64| {
             -Complex64::from_polar(1.0, std::f64::consts::PI * m as f64 / (2.0 * n)) * warped
         };
-        let ms: Vec<i64> = (0..order).map(|i| 2 * i as i64 - order as i64 + 1).collect();
+        let ms: Vec<i64> = (0..order)
+            .map(|i| 2 * i as i64 - order as i64 + 1)
+            .collect();
         let analog: Vec<Complex64> = ms.iter().map(|&m| analog_pole(m)).collect();
         let digital: Vec<Complex64> = analog.iter().map(|&p| (fs2 + p) / (fs2 - p)).collect();
         let denom: Complex64 = analog.iter().map(|&p| fs2 - p).product();
@@ -302,7 +304,10 @@ mod tests {
             for &(fc, fs) in &[(5.0, 1000.0), (100.0, 1000.0), (0.3, 50.0)] {
                 let f = Butterworth::lowpass(order, fc, fs).expect("valid design");
                 let dc = f.frequency_response(0.0);
-                assert!((dc.re - 1.0).abs() < 1e-9 && dc.im.abs() < 1e-9, "{order} {dc}");
+                assert!(
+                    (dc.re - 1.0).abs() < 1e-9 && dc.im.abs() < 1e-9,
+                    "{order} {dc}"
+                );
                 let at_cutoff = f.frequency_response(fc).norm();
                 assert!(
                     (at_cutoff - std::f64::consts::FRAC_1_SQRT_2).abs() < 1e-9,
@@ -330,7 +335,10 @@ mod tests {
             };
             let h_ba = eval(b) / eval(a);
             let h_sos = f.frequency_response(freq);
-            assert!((h_ba - h_sos).norm() < 1e-7 * h_sos.norm().max(1e-3), "{freq}");
+            assert!(
+                (h_ba - h_sos).norm() < 1e-7 * h_sos.norm().max(1e-3),
+                "{freq}"
+            );
         }
         let mut last = 1.0 + 1e-12;
         for i in 0..500 {
@@ -351,11 +359,18 @@ mod tests {
         // Once the end transients have decayed (slowest pole |p| ≈ 0.990 per sample, so
         // 0.99^2500 ≈ 1e-11): y = |H|² x with no shift.
         for i in 2500..7500 {
-            assert!((y[i] - gain * x[i]).abs() < 1e-9, "i={i}: {} vs {}", y[i], gain * x[i]);
+            assert!(
+                (y[i] - gain * x[i]).abs() < 1e-9,
+                "i={i}: {} vs {}",
+                y[i],
+                gain * x[i]
+            );
         }
         // The causal filter, in contrast, lags.
         let causal = f.lfilter(&x).expect("finite");
-        let lag_err = (2500..7500).map(|i| (causal[i] - x[i]).abs()).fold(0.0, f64::max);
+        let lag_err = (2500..7500)
+            .map(|i| (causal[i] - x[i]).abs())
+            .fold(0.0, f64::max);
         assert!(lag_err > 1e-2);
     }
 
@@ -393,19 +408,40 @@ mod tests {
     #[test]
     fn rejects_bad_designs_and_inputs_naming_the_field() {
         let field = |r: Result<Butterworth>| r.expect_err("must fail").field().map(str::to_owned);
-        assert_eq!(field(Butterworth::lowpass(0, 5.0, 1e3)).as_deref(), Some("order"));
-        assert_eq!(field(Butterworth::lowpass(13, 5.0, 1e3)).as_deref(), Some("order"));
-        assert_eq!(field(Butterworth::lowpass(5, 500.0, 1e3)).as_deref(), Some("cutoff_hz"));
-        assert_eq!(field(Butterworth::lowpass(5, 0.0, 1e3)).as_deref(), Some("cutoff_hz"));
-        assert_eq!(field(Butterworth::lowpass(5, f64::NAN, 1e3)).as_deref(), Some("cutoff_hz"));
+        assert_eq!(
+            field(Butterworth::lowpass(0, 5.0, 1e3)).as_deref(),
+            Some("order")
+        );
+        assert_eq!(
+            field(Butterworth::lowpass(13, 5.0, 1e3)).as_deref(),
+            Some("order")
+        );
+        assert_eq!(
+            field(Butterworth::lowpass(5, 500.0, 1e3)).as_deref(),
+            Some("cutoff_hz")
+        );
+        assert_eq!(
+            field(Butterworth::lowpass(5, 0.0, 1e3)).as_deref(),
+            Some("cutoff_hz")
+        );
+        assert_eq!(
+            field(Butterworth::lowpass(5, f64::NAN, 1e3)).as_deref(),
+            Some("cutoff_hz")
+        );
         assert_eq!(
             field(Butterworth::lowpass(5, 5.0, f64::INFINITY)).as_deref(),
             Some("sample_rate_hz")
         );
-        assert_eq!(field(Butterworth::lowpass(5, 5.0, -1.0)).as_deref(), Some("sample_rate_hz"));
+        assert_eq!(
+            field(Butterworth::lowpass(5, 5.0, -1.0)).as_deref(),
+            Some("sample_rate_hz")
+        );
         let f = thesis_filter();
         assert_eq!(f.padlen(), 18);
-        assert_eq!(f.filtfilt(&[0.0; 18]).expect_err("too short").field(), Some("x"));
+        assert_eq!(
+            f.filtfilt(&[0.0; 18]).expect_err("too short").field(),
+            Some("x")
+        );
         assert!(f.filtfilt(&[0.0; 19]).is_ok());
         let mut x = vec![0.0; 50];
         x[3] = f64::NAN;

@@ -29,7 +29,7 @@ impl SavitzkyGolay {
     /// Precompute the weights. Errors for an even `window` (name `window`) and for
     /// `polyorder >= window` (name `polyorder`).
     pub fn new(window: usize, polyorder: usize) -> Result<Self> {
-        if window % 2 == 0 {
+        if window.is_multiple_of(2) {
             return Err(LarError::invalid(
                 "window",
                 format!("must be odd (a centred window), got {window}"),
@@ -157,7 +157,10 @@ mod tests {
                 let x: Vec<f64> = (0..250).map(|i| poly(&c, i as f64 / 250.0 - 0.4)).collect();
                 let y = sg.apply(&x).expect("long enough");
                 for (i, (a, b)) in x.iter().zip(&y).enumerate() {
-                    assert!((a - b).abs() < 1e-9, "w={w} p={p} deg={deg} i={i}: {a} vs {b}");
+                    assert!(
+                        (a - b).abs() < 1e-9,
+                        "w={w} p={p} deg={deg} i={i}: {a} vs {b}"
+                    );
                 }
             }
         }
@@ -168,8 +171,15 @@ mod tests {
         let sg = SavitzkyGolay::new(31, 3).expect("valid settings");
         let x: Vec<f64> = (0..100).map(|i| (i as f64 / 10.0).powi(5)).collect();
         let y = sg.apply(&x).expect("long enough");
-        let worst = x.iter().zip(&y).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-        assert!(worst > 1e-3, "a quintic must be smoothed by an order-3 filter");
+        let worst = x
+            .iter()
+            .zip(&y)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            worst > 1e-3,
+            "a quintic must be smoothed by an order-3 filter"
+        );
     }
 
     #[test]
