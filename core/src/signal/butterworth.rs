@@ -179,6 +179,14 @@ impl Butterworth {
     /// The magnitude response is `|H|²` (−6 dB at the cut-off), the phase is zero.
     /// Errors (name `x`) when `x.len() <= padlen` (as scipy) or a sample is non-finite.
     pub fn filtfilt(&self, x: &[f64]) -> Result<Vec<f64>> {
+        let mut out = Vec::new();
+        self.filtfilt_into(x, &mut out)?;
+        Ok(out)
+    }
+
+    /// [`Self::filtfilt`] into `out` (cleared first, then `x.len()` samples), reusing its
+    /// capacity: no allocation once `out` has held `x.len() + 2 · padlen` samples.
+    pub fn filtfilt_into(&self, x: &[f64], out: &mut Vec<f64>) -> Result<()> {
         let (n, pad) = (x.len(), self.padlen());
         if n <= pad {
             return Err(LarError::invalid(
@@ -189,7 +197,9 @@ impl Butterworth {
         check_finite_samples("x", x)?;
 
         // Odd extension: 2·x[0] - x[pad..0], x, 2·x[n-1] - x[n-2..n-2-pad].
-        let mut ext = Vec::with_capacity(n + 2 * pad);
+        let ext = out;
+        ext.clear();
+        ext.reserve(n + 2 * pad);
         ext.extend((1..=pad).rev().map(|i| 2.0 * x[0] - x[i]));
         ext.extend_from_slice(x);
         ext.extend((1..=pad).map(|i| 2.0 * x[n - 1] - x[n - 1 - i]));
@@ -205,7 +215,7 @@ impl Butterworth {
         }
         ext.drain(..pad);
         ext.truncate(n);
-        Ok(ext)
+        Ok(())
     }
 }
 
@@ -443,6 +453,11 @@ mod tests {
             Some("x")
         );
         assert!(f.filtfilt(&[0.0; 19]).is_ok());
+        let mut reused = vec![7.0; 3];
+        f.filtfilt_into(&[1.0; 40], &mut reused)
+            .expect("long enough");
+        assert_eq!(reused.len(), 40);
+        assert!(reused.iter().all(|v| (v - 1.0).abs() < 1e-12));
         let mut x = vec![0.0; 50];
         x[3] = f64::NAN;
         assert_eq!(f.filtfilt(&x).expect_err("nan").field(), Some("x"));

@@ -48,10 +48,18 @@ impl SavitzkyGolay {
         });
         let q = vandermonde.qr().q();
         let hat_matrix = &q * q.transpose();
-        let hat = (0..window)
+        let mut hat: Vec<f64> = (0..window)
             .flat_map(|r| (0..window).map(move |c| (r, c)))
             .map(|(r, c)| hat_matrix[(r, c)])
             .collect();
+        // The interior kernel is even in exact arithmetic; make it exactly so (the fast
+        // convolution folds x[k-j] + x[k+j]).
+        let center = &mut hat[half * window..(half + 1) * window];
+        for j in 1..=half {
+            let even = 0.5 * (center[half - j] + center[half + j]);
+            center[half - j] = even;
+            center[half + j] = even;
+        }
         Ok(Self {
             window,
             polyorder,
@@ -102,10 +110,7 @@ impl SavitzkyGolay {
         }
         check_finite_samples("x", x)?;
 
-        let kernel = self.coeffs();
-        for (k, y) in out.iter_mut().enumerate().take(n - half).skip(half) {
-            *y = dot(kernel, &x[k - half..k + half + 1]);
-        }
+        convolve_even(&self.coeffs()[half..], x, out);
         let (head, tail) = (&x[..w], &x[n - w..]);
         for j in 0..half {
             out[j] = dot(self.row(j), head);
@@ -115,19 +120,42 @@ impl SavitzkyGolay {
     }
 }
 
-/// Dot product with four independent accumulators (lets the compiler pipeline/vectorise the
-/// O(n·window) convolution, which a single serial floating-point sum forbids).
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0f64; 4];
-    let (a4, a_rest) = a.split_at(a.len() - a.len() % 4);
-    let (b4, b_rest) = b.split_at(a4.len());
-    for (ca, cb) in a4.chunks_exact(4).zip(b4.chunks_exact(4)) {
-        for l in 0..4 {
-            acc[l] += ca[l] * cb[l];
+/// Outputs computed together by [`convolve_even`]: independent accumulators the compiler keeps
+/// in vector registers (a single serial floating-point sum can be neither vectorised nor
+/// pipelined). 16 measured fastest of 8/16/32 on x86-64 baseline (SSE2).
+const BLOCK: usize = 16;
+
+/// `out[k] = c[0]·x[k] + Σ_{j=1..h} c[j]·(x[k-j] + x[k+j])` for `k` in `h..n-h`, where
+/// `h = c.len() - 1` (an even kernel given by its right half). Other `out` entries untouched.
+fn convolve_even(c: &[f64], x: &[f64], out: &mut [f64]) {
+    let (half, n) = (c.len() - 1, x.len());
+    let mut k0 = half;
+    while k0 + BLOCK <= n - half {
+        let mut acc = [0.0f64; BLOCK];
+        for (a, &v) in acc.iter_mut().zip(&x[k0..k0 + BLOCK]) {
+            *a = c[0] * v;
         }
+        for (j, &cj) in c.iter().enumerate().skip(1) {
+            let lo = &x[k0 - j..k0 - j + BLOCK];
+            let hi = &x[k0 + j..k0 + j + BLOCK];
+            for ((a, &p), &q) in acc.iter_mut().zip(lo).zip(hi) {
+                *a += cj * (p + q);
+            }
+        }
+        out[k0..k0 + BLOCK].copy_from_slice(&acc);
+        k0 += BLOCK;
     }
-    let rest: f64 = a_rest.iter().zip(b_rest).map(|(p, q)| p * q).sum();
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + rest
+    for k in k0..n - half {
+        out[k] = c
+            .iter()
+            .enumerate()
+            .skip(1)
+            .fold(c[0] * x[k], |s, (j, &cj)| s + cj * (x[k - j] + x[k + j]));
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(p, q)| p * q).sum()
 }
 
 /// Savitzky-Golay smoothing, identical to scipy's `savgol_filter(x, window, polyorder)`
