@@ -224,9 +224,9 @@ impl Butterworth {
 /// [`Self::step`] neither allocates nor branches on the data. Obtain it with
 /// [`Butterworth::state`].
 ///
-/// The filter is causal, so it lags (group delay ≈ 0.2 s for order 5 at 5 Hz); use
-/// [`Butterworth::filtfilt`] offline. A non-finite input poisons the state; [`Self::reset`]
-/// or [`Self::reset_steady`] recovers.
+/// The filter is causal, so it lags (order 5 at 5 Hz: group delay ≈ 0.10 s at low frequency,
+/// 0.16 s at the cut-off); use [`Butterworth::filtfilt`] offline. A non-finite input poisons
+/// the state; [`Self::reset`] or [`Self::reset_steady`] recovers.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ButterworthState {
     /// Per section `[b0, b1, b2, a1, a2]`.

@@ -1,10 +1,12 @@
 //! Signal processing for identification: Savitzky-Golay smoothing, zero-phase Butterworth
 //! low-pass, central-difference derivatives. Matches scipy; no I/O.
 //!
-//! Thesis 3.3 preprocesses the recorded handle position and force with "a Savitzky-Golay filter
-//! of order 6 and window size of 101 ... then Butterworth low-pass of order 5 and cut-off 5 Hz
-//! ... velocity and acceleration by central differencing". The numbers are those of the scipy
-//! peer (`identify_scipy.py`), and every function here reproduces its scipy/numpy counterpart:
+//! Thesis 3.3 (for the regression (3.8)) and 4.3 preprocess the recorded handle position and
+//! force with "a Savitzky-Golay filter of order 6 and window size of 101 ... then Butterworth
+//! low-pass of order 5 and cut-off 5 Hz ... velocity and acceleration by central differencing"
+//! — at 1 kHz, `savgol_filter(x, 101, 6)`, `Butterworth::lowpass(5, 5.0, 1000.0)?.filtfilt`,
+//! `gradient(x, 1e-3)`. These are also the settings of the scipy peer (`identify_scipy.py`),
+//! and every function here reproduces its scipy/numpy counterpart:
 //!
 //! | here | scipy / numpy |
 //! |---|---|
@@ -14,7 +16,14 @@
 //! | [`Butterworth::lfilter`], [`ButterworthState::step`] | `scipy.signal.lfilter(b, a, x)` |
 //! | [`gradient`]`(x, dt)` | `numpy.gradient(x, dt)` (`edge_order=1`) |
 //!
-//! Agreement is checked against a committed scipy fixture (`core/tests/signal_scipy.rs`).
+//! Agreement is checked against a committed scipy fixture (`core/tests/signal_scipy.rs`): to
+//! ~6e-7 relative for SG 101/6 and ~1.5e-8 for `filtfilt`, both differences being scipy's own
+//! rounding (its 101/6 weights come from a float lstsq on raw powers up to 50⁶; its ba-form
+//! recursion is ill-conditioned at Wn = 0.01); against exact references (rational SG weights,
+//! 40-digit filtfilt) this module is within ~1e-13.
+//!
+//! Cost on 60 000 samples (release, x86-64 baseline): SG 101/6 ≈ 0.65 ms (blocked even-kernel
+//! convolution, O(n·w)), `filtfilt` ≈ 0.55 ms, [`ButterworthState::step`] ≈ 5 ns.
 //!
 //! Hand-written, not `sci-rs`: its `savgol_filter_dyn` pads with the nearest edge value instead
 //! of scipy's default `mode='interp'`, it has no ba-form `filtfilt` padding, and it panics on bad
