@@ -49,7 +49,10 @@ pub fn finite(field: &str, value: f64) -> Result<f64, LarError> {
     if value.is_finite() {
         Ok(value)
     } else {
-        Err(LarError::invalid(field, format!("must be finite, got {value}")))
+        Err(LarError::invalid(
+            field,
+            format!("must be finite, got {value}"),
+        ))
     }
 }
 
@@ -59,7 +62,10 @@ pub fn positive(field: &str, value: f64) -> Result<f64, LarError> {
     if value > 0.0 {
         Ok(value)
     } else {
-        Err(LarError::invalid(field, format!("must be > 0, got {value}")))
+        Err(LarError::invalid(
+            field,
+            format!("must be > 0, got {value}"),
+        ))
     }
 }
 
@@ -69,7 +75,10 @@ pub fn non_negative(field: &str, value: f64) -> Result<f64, LarError> {
     if value >= 0.0 {
         Ok(value)
     } else {
-        Err(LarError::invalid(field, format!("must be >= 0, got {value}")))
+        Err(LarError::invalid(
+            field,
+            format!("must be >= 0, got {value}"),
+        ))
     }
 }
 
