@@ -94,7 +94,8 @@ pub fn coefficients_l1(zd: &Rational, bounds: &MsdBounds) -> Result<Desired> {
     let eq = Equations::new(zd)?;
     let ranges = bounds.ranges();
     // Scale each variable by its upper bound so that the LP is well conditioned.
-    let scale: [f64; 3] = std::array::from_fn(|j| if ranges[j].1 > 0.0 { ranges[j].1 } else { 1.0 });
+    let scale: [f64; 3] =
+        std::array::from_fn(|j| if ranges[j].1 > 0.0 { ranges[j].1 } else { 1.0 });
 
     // x = [u_m, u_b, u_k, t_1..t_5], p_j = scale_j·u_j.
     let mut rows: Vec<[f64; 8]> = Vec::with_capacity(16);
@@ -136,11 +137,12 @@ pub fn coefficients_l1(zd: &Rational, bounds: &MsdBounds) -> Result<Desired> {
     solver.solve();
     let status = solver.solution.status;
     if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
-        return Err(LarError::Solver(format!("L1 fit (3.29): clarabel {status:?}")));
+        return Err(LarError::Solver(format!(
+            "L1 fit (3.29): clarabel {status:?}"
+        )));
     }
     let x = &solver.solution.x;
-    let p: [f64; 3] =
-        std::array::from_fn(|j| (x[j] * scale[j]).clamp(ranges[j].0, ranges[j].1));
+    let p: [f64; 3] = std::array::from_fn(|j| (x[j] * scale[j]).clamp(ranges[j].0, ranges[j].1));
     Ok(Desired::new(p[0], p[1], p[2], eq.cost(p)))
 }
 
@@ -174,7 +176,11 @@ mod tests {
                 state ^= state << 17;
                 (state >> 11) as f64 / (1u64 << 53) as f64
             };
-            let p = [d.m + (r() - 0.5), d.b + 20.0 * (r() - 0.5), d.k + 200.0 * (r() - 0.5)];
+            let p = [
+                d.m + (r() - 0.5),
+                d.b + 20.0 * (r() - 0.5),
+                d.k + 200.0 * (r() - 0.5),
+            ];
             assert!(eq.cost(p) >= d.cost - 1e-9);
         }
     }

@@ -56,7 +56,7 @@ impl FrequencyGrid {
             ));
         }
         let steps = ((self.f_stop_hz - self.f_start_hz) / self.f_step_hz + 1e-9).floor();
-        if !(steps < MAX_GRID_POINTS as f64) {
+        if steps.is_nan() || steps >= MAX_GRID_POINTS as f64 {
             return Err(LarError::invalid(
                 "grid.f_step_hz",
                 format!("gives more than {MAX_GRID_POINTS} points"),
@@ -178,7 +178,10 @@ pub fn magnitude_fit_samples(
     bounds.validate()?;
     check_zeta(bounds, zeta_min)?;
     if omegas_rad_s.is_empty() {
-        return Err(LarError::invalid("omega_rad_s", "needs at least one frequency"));
+        return Err(LarError::invalid(
+            "omega_rad_s",
+            "needs at least one frequency",
+        ));
     }
     if magnitude.len() != omegas_rad_s.len() {
         return Err(LarError::invalid(
@@ -215,21 +218,23 @@ pub fn magnitude_fit_samples(
     };
     let cons: [&dyn Func<()>; 1] = [&zeta_constraint];
     let unit = [(0.0, 1.0); 3];
-    let tols = || StopTols {
-        ftol_rel: 1e-12,
-        xtol_abs: vec![1e-10; 3],
-        ..StopTols::default()
-    };
-    let run = |start: [f64; 3], rho: f64| -> Option<[f64; 3]> {
+    // Starts stop at a coarse tolerance (they only need to find the right basin); the polish
+    // from the best one converges tightly.
+    let run = |start: [f64; 3], rho: f64, xtol: f64, maxeval: usize| -> Option<[f64; 3]> {
+        let tols = StopTols {
+            ftol_rel: 1e-3 * xtol,
+            xtol_abs: vec![xtol; 3],
+            ..StopTols::default()
+        };
         let x = match cobyla::minimize(
             objective,
             &start,
             &unit,
             &cons,
             (),
-            4000,
+            maxeval,
             RhoBeg::All(rho),
-            Some(tols()),
+            Some(tols),
         ) {
             Ok((_, x, _)) => x,
             // A start that stalls (round-off) still yields a usable point; others are skipped.
@@ -250,7 +255,7 @@ pub fn magnitude_fit_samples(
     for &um in &levels {
         for &ub in &levels {
             for &uk in &levels {
-                if let Some(p) = run([um, ub, uk], 0.1) {
+                if let Some(p) = run([um, ub, uk], 0.1, 1e-6, 1000) {
                     consider(p, &mut best);
                 }
             }
@@ -263,23 +268,26 @@ pub fn magnitude_fit_samples(
     };
     let u0: [f64; 3] = std::array::from_fn(|j| {
         let (lo, hi) = ranges[j];
-        if hi > lo { (p0[j] - lo) / (hi - lo) } else { 0.0 }
+        if hi > lo {
+            (p0[j] - lo) / (hi - lo)
+        } else {
+            0.0
+        }
     });
-    if let Some(p) = run(u0, 0.01) {
+    if let Some(p) = run(u0, 0.01, 1e-11, 5000) {
         consider(p, &mut best);
     }
     let Some((p, c)) = best else {
-        return Err(LarError::Solver("magnitude fit (4.58): no feasible point".into()));
+        return Err(LarError::Solver(
+            "magnitude fit (4.58): no feasible point".into(),
+        ));
     };
     Ok(Desired::new(p[0], p[1], p[2], c))
 }
 
 /// The magnitude fit (4.58)–(4.59) of a 1-DOF `Z_d(jω)` given as a closure of ω (rad/s),
 /// sampled on `opts.grid`.
-pub fn magnitude_fit(
-    zd: impl Fn(f64) -> Complex64,
-    opts: &MagnitudeFitOptions,
-) -> Result<Desired> {
+pub fn magnitude_fit(zd: impl Fn(f64) -> Complex64, opts: &MagnitudeFitOptions) -> Result<Desired> {
     let omegas = opts.grid.omegas_rad_s()?;
     let magnitude: Vec<f64> = omegas.iter().map(|&w| zd(w).norm()).collect();
     magnitude_fit_samples(&omegas, &magnitude, &opts.bounds, opts.zeta_min)
@@ -340,7 +348,10 @@ mod tests {
             f_start_hz: 0.0,
             ..g
         };
-        assert_eq!(bad.freqs_hz().expect_err("0 Hz").field(), Some("grid.f_start_hz"));
+        assert_eq!(
+            bad.freqs_hz().expect_err("0 Hz").field(),
+            Some("grid.f_start_hz")
+        );
     }
 
     #[test]
@@ -376,7 +387,7 @@ mod tests {
         assert!((free.b - 20.0).abs() < 0.1 && free.cost < 1e-2, "{free:?}");
         let d = magnitude_fit_rational(&zd, &opts(0.6)).expect("feasible");
         let zeta = d.zeta.expect("k·m > 0");
-        assert!(zeta >= 0.6 && zeta < 0.6 + 1e-6, "{d:?}");
+        assert!((0.6..0.6 + 1e-6).contains(&zeta), "{d:?}");
         assert!(d.cost > free.cost);
         // No feasible point on a dense scan of the constraint surface and around it does better.
         let g = coarse_grid().omegas_rad_s().expect("valid");

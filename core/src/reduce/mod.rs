@@ -165,7 +165,10 @@ mod tests {
             k_max: 4.0,
             ..MsdBounds::thesis_3_29()
         };
-        assert_eq!(b.validate().expect_err("empty").field(), Some("bounds.k_max"));
+        assert_eq!(
+            b.validate().expect_err("empty").field(),
+            Some("bounds.k_max")
+        );
         let b = MsdBounds {
             b_min: -1.0,
             ..MsdBounds::thesis_3_29()

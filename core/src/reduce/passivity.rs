@@ -47,7 +47,11 @@ pub fn passivity_2x2(m: &Matrix2<f64>, b: &Matrix2<f64>, k: &Matrix2<f64>) -> Pa
     let (mxx, mxy, myx, myy) = (m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]);
     let (bxx, bxy, byx, byy) = (b[(0, 0)], b[(0, 1)], b[(1, 0)], b[(1, 1)]);
     let (kxx, kxy, kyx, kyy) = (k[(0, 0)], k[(0, 1)], k[(1, 0)], k[(1, 1)]);
-    let finite = m.iter().chain(b.iter()).chain(k.iter()).all(|v| v.is_finite());
+    let finite = m
+        .iter()
+        .chain(b.iter())
+        .chain(k.iter())
+        .all(|v| v.is_finite());
     let conditions = vec![
         ("4.50", finite && symmetric(m)),
         ("4.51", mxx >= 0.0),
@@ -193,6 +197,9 @@ mod tests {
                 n_active += 1;
             }
         }
-        assert!(n_passive > 50 && n_active > 50, "{n_passive} passive, {n_active} active");
+        assert!(
+            n_passive > 50 && n_active > 50,
+            "{n_passive} passive, {n_active} active"
+        );
     }
 }

@@ -217,7 +217,9 @@ mod tests {
         assert_eq!(zd.num.degree(), Some(4));
         assert_eq!(zd.den.degree(), Some(3));
         assert_eq!(zd.den.coeff(0), 0.0);
-        let n = zd.normalised_den(1, -143.766).expect("non-zero s¹ coefficient");
+        let n = zd
+            .normalised_den(1, -143.766)
+            .expect("non-zero s¹ coefficient");
         let got_num = n.num.descending();
         let got_den = n.den.descending();
         // NOTES.md: exact evaluation of (3.23) with Table 3.1/3.2.
@@ -227,12 +229,28 @@ mod tests {
         let printed_num = [-0.0229, -15.220, -1096.453, -36346.370, -4.985e5];
         let printed_den = [0.0226, -3.843, -143.766];
         for i in 0..5 {
-            assert!(rel(got_num[i], notes_num[i]) < 5e-3, "num[{i}] {}", got_num[i]);
-            assert!(rel(got_num[i], printed_num[i]) < 3e-3, "num[{i}] {}", got_num[i]);
+            assert!(
+                rel(got_num[i], notes_num[i]) < 5e-3,
+                "num[{i}] {}",
+                got_num[i]
+            );
+            assert!(
+                rel(got_num[i], printed_num[i]) < 3e-3,
+                "num[{i}] {}",
+                got_num[i]
+            );
         }
         for i in 0..3 {
-            assert!(rel(got_den[i], notes_den[i]) < 5e-3, "den[{i}] {}", got_den[i]);
-            assert!(rel(got_den[i], printed_den[i]) < 3e-3, "den[{i}] {}", got_den[i]);
+            assert!(
+                rel(got_den[i], notes_den[i]) < 5e-3,
+                "den[{i}] {}",
+                got_den[i]
+            );
+            assert!(
+                rel(got_den[i], printed_den[i]) < 3e-3,
+                "den[{i}] {}",
+                got_den[i]
+            );
         }
         assert!(got_den[3].abs() < 1e-12);
     }

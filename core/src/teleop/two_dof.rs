@@ -116,7 +116,10 @@ fn cplx(m: &Matrix2<f64>) -> Matrix2<Complex64> {
 fn inverse(m: &Matrix2<Complex64>, field: &str, omega_rad_s: f64) -> Result<Matrix2<Complex64>> {
     let scale = m.iter().fold(0.0_f64, |a, z| a.max(z.norm()));
     let det = m.determinant().norm();
-    let Some(inv) = (det > 1e-13 * scale * scale).then(|| m.try_inverse()).flatten() else {
+    let Some(inv) = (det > 1e-13 * scale * scale)
+        .then(|| m.try_inverse())
+        .flatten()
+    else {
         return Err(LarError::infeasible(
             field,
             format!("singular at ω = {omega_rad_s} rad/s"),
@@ -186,7 +189,11 @@ impl TwoDofTeleoperator {
         let jm_inv = inverse(&jm, "teleoperator.master_jacobian", omega_rad_s)?;
         let js_inv = inverse(&js, "teleoperator.slave_jacobian", omega_rad_s)?;
         let zm = self.master.at(omega_rad_s);
-        let zs_inv = inverse(&self.slave.at(omega_rad_s), "teleoperator.slave", omega_rad_s)?;
+        let zs_inv = inverse(
+            &self.slave.at(omega_rad_s),
+            "teleoperator.slave",
+            omega_rad_s,
+        )?;
         let ks = Matrix2::new(
             self.kv[0] + self.kp[0] / jw,
             Complex64::new(0.0, 0.0),
@@ -231,11 +238,7 @@ impl TwoDofTeleoperator {
             "therapist",
             omega_rad_s,
         )?;
-        inverse(
-            &(h.h21 * x_inv * h.h12 + h.h22),
-            "therapist",
-            omega_rad_s,
-        )
+        inverse(&(h.h21 * x_inv * h.h12 + h.h22), "therapist", omega_rad_s)
     }
 
     /// Z_d (4.46) at every `ω` of `omegas_rad_s` (e.g. from
@@ -363,8 +366,10 @@ mod tests {
         let jm_inv = jm.try_inverse().expect("invertible");
         let lhs27 = jm * zm_inv * jm.transpose() * (fth + kf * fp);
         assert!((lhs27 - pm).norm() < 1e-9);
-        let lhs28 =
-            js * zs_inv * (js.transpose() * fp + ks * (cplx(&t.q) * jm_inv * pm - js.try_inverse().expect("inv") * ps));
+        let lhs28 = js
+            * zs_inv
+            * (js.transpose() * fp
+                + ks * (cplx(&t.q) * jm_inv * pm - js.try_inverse().expect("inv") * ps));
         assert!((lhs28 - ps).norm() < 1e-9);
     }
 
@@ -379,7 +384,8 @@ mod tests {
         let zd = t
             .desired_impedance_on(&CartesianImpedance2::therapist_4_60(), &omegas)
             .expect("regular");
-        let fit = magnitude_fit_diagonal(&omegas, &zd, &opts.bounds, opts.zeta_min).expect("feasible");
+        let fit =
+            magnitude_fit_diagonal(&omegas, &zd, &opts.bounds, opts.zeta_min).expect("feasible");
         let close = |got: f64, want: f64| (got - want).abs() <= 0.05 * want;
         for (got, want) in [
             (fit.xx.m, 10.3),
