@@ -301,6 +301,19 @@ mod tests {
     }
 
     #[test]
+    fn magnitude_fit_of_3_25_keeps_the_static_stiffness() {
+        // (4.58) is dominated by the low-frequency samples, where |Z_d| ≈ |E/c|/ω: the fitted
+        // k must match the static stiffness lim s→0 s·Z_d = E/c.
+        use crate::reduce::{MagnitudeFitOptions, magnitude_fit_rational};
+        let zd = desired_impedance_1dof(Msd::table_3_1_average(), &OneDofTeleoperator::table_3_2())
+            .expect("valid inputs");
+        let static_k = zd.num.coeff(0) / zd.den.coeff(1);
+        let d = magnitude_fit_rational(&zd, &MagnitudeFitOptions::thesis_4_59()).expect("feasible");
+        assert!(rel(d.k, static_k) < 1e-3, "{d:?} vs E/c = {static_k}");
+        assert!(d.zeta.expect("k·m > 0") >= 0.6);
+    }
+
+    #[test]
     fn bad_parameters_are_rejected_by_name() {
         let t = OneDofTeleoperator {
             slave_link_m: -0.2,
