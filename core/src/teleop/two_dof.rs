@@ -5,7 +5,7 @@
 //! frequency grid the magnitude fit (4.58) needs is exact up to rounding and far better
 //! conditioned than the expanded polynomials.
 
-use crate::error::finite;
+use crate::error::{finite, non_negative, positive};
 use crate::{LarError, Result};
 use nalgebra::{Matrix2, Vector2};
 use num_complex::Complex64;
@@ -159,9 +159,9 @@ impl TwoDofTeleoperator {
             }
         }
         for i in 0..2 {
-            crate::error::positive(&format!("teleoperator.kf[{i}]"), self.kf[i])?;
-            crate::error::non_negative(&format!("teleoperator.kv[{i}]"), self.kv[i])?;
-            crate::error::positive(&format!("teleoperator.kp[{i}]"), self.kp[i])?;
+            positive(&format!("teleoperator.kf[{i}]"), self.kf[i])?;
+            non_negative(&format!("teleoperator.kv[{i}]"), self.kv[i])?;
+            positive(&format!("teleoperator.kp[{i}]"), self.kp[i])?;
         }
         Ok(())
     }
