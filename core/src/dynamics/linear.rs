@@ -46,6 +46,20 @@ impl LinearImpedance {
         })
     }
 
+    /// A diagonal impedance from per-axis `[m, b, k]` (the decoupled form (4.38)). Pure math.
+    pub fn diagonal(xx: [f64; 3], yy: [f64; 3]) -> Self {
+        Self {
+            mass: Matrix2::new(xx[0], 0.0, 0.0, yy[0]),
+            damping: Matrix2::new(xx[1], 0.0, 0.0, yy[1]),
+            stiffness: Matrix2::new(xx[2], 0.0, 0.0, yy[2]),
+        }
+    }
+
+    /// Check every entry is finite, naming `field.mass[i][j]` etc. otherwise.
+    pub fn validate(&self, field: &str) -> Result<()> {
+        Self::new(field, self.mass, self.damping, self.stiffness).map(|_| ())
+    }
+
     /// `Z(s)` at a complex frequency `s`. Pure math; at `s = 0` a non-zero stiffness gives
     /// non-finite entries (use [`Self::at_omega`] for checked evaluation on the jω axis).
     pub fn eval(&self, s: Complex64) -> Matrix2<Complex64> {

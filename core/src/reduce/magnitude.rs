@@ -11,9 +11,9 @@
 //! Unlike (3.29), this cost has no normalisation ambiguity.
 
 use super::{Desired, MsdBounds};
+use crate::dynamics::LinearImpedance;
 use crate::error::{finite, non_negative, positive};
 use crate::poly::Rational;
-use crate::teleop::CartesianImpedance2;
 use crate::{LarError, Result};
 use cobyla::{Func, RhoBeg, StopTols};
 use nalgebra::Matrix2;
@@ -105,8 +105,8 @@ pub struct DiagonalFit {
 
 impl DiagonalFit {
     /// `M_d, B_d, K_d` as diagonal matrices (4.67)–(4.69).
-    pub fn to_impedance(&self) -> CartesianImpedance2 {
-        CartesianImpedance2::diagonal(
+    pub fn to_impedance(&self) -> LinearImpedance {
+        LinearImpedance::diagonal(
             [self.xx.m, self.xx.b, self.xx.k],
             [self.yy.m, self.yy.b, self.yy.k],
         )

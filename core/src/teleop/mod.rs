@@ -18,6 +18,4 @@ pub mod one_dof;
 pub mod two_dof;
 
 pub use one_dof::{Msd, OneDofTeleoperator, desired_impedance_1dof, frequency_response_hz};
-pub use two_dof::{
-    CartesianImpedance2, Hybrid2, JointImpedance, TwoDofTeleoperator, slave_from_master_joints,
-};
+pub use two_dof::{Hybrid2, TwoDofTeleoperator, therapist_4_60};

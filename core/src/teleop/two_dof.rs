@@ -5,74 +5,16 @@
 //! frequency grid the magnitude fit (4.58) needs is exact up to rounding and far better
 //! conditioned than the expanded polynomials.
 
+use crate::dynamics::LinearImpedance;
 use crate::error::{finite, non_negative, positive};
 use crate::{LarError, Result};
 use nalgebra::{Matrix2, Vector2};
 use num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 
-/// The joint map Q of (4.18): θ_1s ← θ_1m, θ_2s ← θ_2m − θ_1m.
-pub fn slave_from_master_joints() -> Matrix2<f64> {
-    Matrix2::new(1.0, 0.0, -1.0, 1.0)
-}
-
-/// A linearised joint-space robot impedance `Z(jω) = M·jω + B` ((4.64), (4.66)); mass in kg·m²,
-/// damping in N·m·s/rad.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct JointImpedance {
-    pub mass: Matrix2<f64>,
-    pub damping: Matrix2<f64>,
-}
-
-impl JointImpedance {
-    /// `M·jω + B`.
-    pub fn at(&self, omega_rad_s: f64) -> Matrix2<Complex64> {
-        let jw = Complex64::new(0.0, omega_rad_s);
-        self.mass.map(|m| m * jw) + self.damping.map(Complex64::from)
-    }
-}
-
-/// A Cartesian 2×2 mass-spring-damper impedance `Z(s) = M·s + B + K/s` (4.47), (4.48);
-/// kg, N·s/m, N/m.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CartesianImpedance2 {
-    pub m: Matrix2<f64>,
-    pub b: Matrix2<f64>,
-    pub k: Matrix2<f64>,
-}
-
-impl CartesianImpedance2 {
-    /// A diagonal impedance from per-axis `(m, b, k)`.
-    pub fn diagonal(xx: [f64; 3], yy: [f64; 3]) -> Self {
-        Self {
-            m: Matrix2::new(xx[0], 0.0, 0.0, yy[0]),
-            b: Matrix2::new(xx[1], 0.0, 0.0, yy[1]),
-            k: Matrix2::new(xx[2], 0.0, 0.0, yy[2]),
-        }
-    }
-
-    /// The therapist arm of (4.60).
-    pub fn therapist_4_60() -> Self {
-        Self::diagonal([3.379, 25.15, 980.552], [0.518, 12.96, 112.617])
-    }
-
-    /// `M·jω + B + K/(jω)`; `omega_rad_s` must be non-zero.
-    pub fn at(&self, omega_rad_s: f64) -> Matrix2<Complex64> {
-        let jw = Complex64::new(0.0, omega_rad_s);
-        self.m.map(|m| m * jw) + self.b.map(Complex64::from) + self.k.map(|k| k / jw)
-    }
-
-    fn validate(&self, prefix: &str) -> Result<()> {
-        for (name, mat) in [("m", &self.m), ("b", &self.b), ("k", &self.k)] {
-            if let Some(v) = mat.iter().find(|v| !v.is_finite()) {
-                return Err(LarError::invalid(
-                    format!("{prefix}.{name}"),
-                    format!("must be finite, got {v}"),
-                ));
-            }
-        }
-        Ok(())
-    }
+/// The therapist arm of (4.60), a Cartesian 2×2 impedance `M·s + B + K/s` (4.47) in kg, N·s/m, N/m.
+pub fn therapist_4_60() -> LinearImpedance {
+    LinearImpedance::diagonal([3.379, 25.15, 980.552], [0.518, 12.96, 112.617])
 }
 
 /// The four 2×2 blocks of the hybrid matrix (4.29) at one frequency.
@@ -96,9 +38,9 @@ pub struct TwoDofTeleoperator {
     /// J_s (4.8), slave joint velocity → Cartesian velocity (m/rad).
     pub slave_jacobian: Matrix2<f64>,
     /// Z_m, the linearised master (4.64).
-    pub master: JointImpedance,
+    pub master: LinearImpedance,
     /// Z_s, the linearised slave (4.66).
-    pub slave: JointImpedance,
+    pub slave: LinearImpedance,
     /// K_f1, K_f2 force reflection gains.
     pub kf: Vector2<f64>,
     /// K_v1, K_v2 (N·m·s/rad).
@@ -188,12 +130,8 @@ impl TwoDofTeleoperator {
         let js = cplx(&self.slave_jacobian);
         let jm_inv = inverse(&jm, "teleoperator.master_jacobian", omega_rad_s)?;
         let js_inv = inverse(&js, "teleoperator.slave_jacobian", omega_rad_s)?;
-        let zm = self.master.at(omega_rad_s);
-        let zs_inv = inverse(
-            &self.slave.at(omega_rad_s),
-            "teleoperator.slave",
-            omega_rad_s,
-        )?;
+        let zm = self.master.eval(jw);
+        let zs_inv = inverse(&self.slave.eval(jw), "teleoperator.slave", omega_rad_s)?;
         let ks = Matrix2::new(
             self.kv[0] + self.kp[0] / jw,
             Complex64::new(0.0, 0.0),
@@ -219,7 +157,7 @@ impl TwoDofTeleoperator {
     /// published (see the module note on the sign convention).
     pub fn desired_impedance_at(
         &self,
-        therapist: &CartesianImpedance2,
+        therapist: &LinearImpedance,
         omega_rad_s: f64,
     ) -> Result<Matrix2<Complex64>> {
         self.validate()?;
@@ -229,12 +167,12 @@ impl TwoDofTeleoperator {
 
     fn desired_unchecked(
         &self,
-        therapist: &CartesianImpedance2,
+        therapist: &LinearImpedance,
         omega_rad_s: f64,
     ) -> Result<Matrix2<Complex64>> {
         let h = self.hybrid_unchecked(omega_rad_s)?;
         let x_inv = inverse(
-            &(therapist.at(omega_rad_s) - h.h11),
+            &(therapist.eval(Complex64::new(0.0, omega_rad_s)) - h.h11),
             "therapist",
             omega_rad_s,
         )?;
@@ -245,7 +183,7 @@ impl TwoDofTeleoperator {
     /// [`crate::reduce::FrequencyGrid::omegas_rad_s`]).
     pub fn desired_impedance_on(
         &self,
-        therapist: &CartesianImpedance2,
+        therapist: &LinearImpedance,
         omegas_rad_s: &[f64],
     ) -> Result<Vec<Matrix2<Complex64>>> {
         self.validate()?;
@@ -260,30 +198,10 @@ impl TwoDofTeleoperator {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::kinematics::{master_jacobian, slave_jacobian, slave_joint_from_master_joint};
     use crate::poly::Rational;
     use crate::reduce::{FrequencyGrid, MagnitudeFitOptions, magnitude_fit_diagonal};
     use crate::teleop::{Msd, OneDofTeleoperator, desired_impedance_1dof};
-
-    /// (4.6), written here so this module does not depend on `kinematics`.
-    fn master_jacobian(l: [f64; 2], th: [f64; 2]) -> Matrix2<f64> {
-        Matrix2::new(
-            -l[0] * th[0].cos(),
-            -l[1] * th[1].sin(),
-            -l[0] * th[0].sin(),
-            l[1] * th[1].cos(),
-        )
-    }
-
-    /// (4.8).
-    fn slave_jacobian(l: [f64; 2], th: [f64; 2]) -> Matrix2<f64> {
-        let q = th[0] + th[1];
-        Matrix2::new(
-            -l[0] * th[0].cos() - l[1] * q.sin(),
-            -l[1] * q.sin(),
-            -l[0] * th[0].sin() + l[1] * q.cos(),
-            l[1] * q.cos(),
-        )
-    }
 
     /// Section 4.5.1 at the task zero position, Z_s following (4.66) (NOTES.md).
     fn thesis_2dof() -> TwoDofTeleoperator {
@@ -292,18 +210,20 @@ mod tests {
         TwoDofTeleoperator {
             master_jacobian: master_jacobian(links, [d(-9.0), d(0.0)]),
             slave_jacobian: slave_jacobian(links, [d(-9.0), d(9.0)]),
-            master: JointImpedance {
+            master: LinearImpedance {
                 mass: Matrix2::new(0.0556, 0.0077, 0.0077, 0.0687),
                 damping: Matrix2::new(0.0942, 0.0, 0.0, 0.0731),
+                stiffness: Matrix2::zeros(),
             },
-            slave: JointImpedance {
+            slave: LinearImpedance {
                 mass: Matrix2::new(1.35, 0.086, 0.086, 0.086),
                 damping: Matrix2::new(15.3, 0.0, 0.0, 9.5),
+                stiffness: Matrix2::zeros(),
             },
             kf: Vector2::new(0.3, 0.3),
             kv: Vector2::new(57.87, 18.36),
             kp: Vector2::new(4629.50, 1468.61),
-            q: slave_from_master_joints(),
+            q: slave_joint_from_master_joint(),
         }
     }
 
@@ -315,13 +235,15 @@ mod tests {
         let two = TwoDofTeleoperator {
             master_jacobian: Matrix2::identity() * l,
             slave_jacobian: Matrix2::identity() * l,
-            master: JointImpedance {
+            master: LinearImpedance {
                 mass: Matrix2::identity() * one.master_inertia_kg_m2,
                 damping: Matrix2::zeros(),
+                stiffness: Matrix2::zeros(),
             },
-            slave: JointImpedance {
+            slave: LinearImpedance {
                 mass: Matrix2::identity() * one.slave_inertia_kg_m2,
                 damping: Matrix2::identity() * one.slave_damping_nms_rad,
+                stiffness: Matrix2::zeros(),
             },
             kf: Vector2::repeat(one.kf),
             kv: Vector2::repeat(one.kv),
@@ -330,7 +252,7 @@ mod tests {
         };
         let th = Msd::table_3_1_average();
         let zd1: Rational = desired_impedance_1dof(th, &one).expect("valid");
-        let th2 = CartesianImpedance2::diagonal([th.m, th.b, th.k], [th.m, th.b, th.k]);
+        let th2 = LinearImpedance::diagonal([th.m, th.b, th.k], [th.m, th.b, th.k]);
         for w in [0.05, 1.0, 30.0, 300.0] {
             let z2 = two.desired_impedance_at(&th2, w).expect("valid");
             let z1 = zd1.eval_jw(w);
@@ -361,8 +283,8 @@ mod tests {
         let js = cplx(&t.slave_jacobian);
         let kf = Matrix2::from_diagonal(&t.kf.map(Complex64::from));
         let ks = Matrix2::from_diagonal(&(t.kv.map(Complex64::from) + t.kp.map(|p| p / jw)));
-        let zm_inv = t.master.at(w).try_inverse().expect("invertible");
-        let zs_inv = t.slave.at(w).try_inverse().expect("invertible");
+        let zm_inv = t.master.eval(jw).try_inverse().expect("invertible");
+        let zs_inv = t.slave.eval(jw).try_inverse().expect("invertible");
         let jm_inv = jm.try_inverse().expect("invertible");
         let lhs27 = jm * zm_inv * jm.transpose() * (fth + kf * fp);
         assert!((lhs27 - pm).norm() < 1e-9);
@@ -382,7 +304,7 @@ mod tests {
         assert_eq!(opts.grid, FrequencyGrid::thesis_4_5_1_4());
         let omegas = opts.grid.omegas_rad_s().expect("valid grid");
         let zd = t
-            .desired_impedance_on(&CartesianImpedance2::therapist_4_60(), &omegas)
+            .desired_impedance_on(&therapist_4_60(), &omegas)
             .expect("regular");
         let fit =
             magnitude_fit_diagonal(&omegas, &zd, &opts.bounds, opts.zeta_min).expect("feasible");
