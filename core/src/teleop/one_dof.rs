@@ -13,6 +13,7 @@ use std::f64::consts::PI;
 /// Cartesian units: `m` in kg, `b` in N·s/m, `k` in N/m (the names match the JSON vocabulary
 /// `{"m","b","k"}` shared with [`crate::reduce::Desired`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Msd {
     pub m: f64,
     pub b: f64,

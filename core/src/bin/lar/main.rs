@@ -2,6 +2,8 @@
 //! failure. Each subcommand lives in its own module and only parses input, calls `lar_core`, and
 //! returns a JSON value; printing and exit codes are handled once, here.
 
+mod desired_impedance;
+
 use clap::{Parser, Subcommand};
 use lar_core::LarError;
 use std::process::ExitCode;
@@ -15,7 +17,10 @@ struct Cli {
 }
 
 #[derive(Debug, Subcommand)]
-enum Command {}
+enum Command {
+    /// Desired impedance Z_d from an identified therapist arm, reduced to a passive MSD.
+    DesiredImpedance(desired_impedance::Args),
+}
 
 /// Everything a subcommand can fail with; printed once, on stderr, by `main`.
 #[derive(Debug, thiserror::Error)]
@@ -44,9 +49,39 @@ pub fn read_input(path: &str) -> Result<String, CliError> {
     })
 }
 
+/// Parse JSON into `T`, naming the path of the offending field (e.g. `therapist.m`) on failure.
+pub fn parse_json<T: serde::de::DeserializeOwned>(path: &str, text: &str) -> Result<T, CliError> {
+    let de = &mut serde_json::Deserializer::from_str(text);
+    serde_path_to_error::deserialize(de).map_err(|err| {
+        let mut field = err.path().to_string();
+        let inner = err.into_inner();
+        // serde names a missing field only in its message; make it part of the path.
+        let message = inner.to_string();
+        if let Some(rest) = message.strip_prefix("missing field `") {
+            if let Some((name, _)) = rest.split_once('`') {
+                field = if field == "." {
+                    name.to_owned()
+                } else {
+                    format!("{field}.{name}")
+                };
+            }
+        }
+        if inner.is_syntax() || inner.is_eof() || field == "." || field.is_empty() {
+            CliError::Json {
+                path: path.to_owned(),
+                source: inner,
+            }
+        } else {
+            CliError::Lar(LarError::invalid(field, inner.to_string()))
+        }
+    })
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result: Result<serde_json::Value, CliError> = match cli.command {};
+    let result: Result<serde_json::Value, CliError> = match cli.command {
+        Command::DesiredImpedance(args) => desired_impedance::run(&args),
+    };
     match result {
         Ok(value) => {
             let Ok(text) = serde_json::to_string_pretty(&value) else {
