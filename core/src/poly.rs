@@ -325,3 +325,60 @@ mod tests {
         assert_eq!(c.den.ascending(), &[2.0]);
     }
 }
+
+impl Poly {
+    /// All complex roots, with multiplicity, as the eigenvalues of the companion matrix
+    /// (nalgebra's real Schur decomposition). Exact zero roots (trailing ascending zeros) are
+    /// returned exactly. Empty for constants and for the zero polynomial.
+    pub fn roots(&self) -> Vec<Complex64> {
+        let Some(deg) = self.degree() else {
+            return Vec::new();
+        };
+        let zeros = self.coeffs.iter().take_while(|c| **c == 0.0).count();
+        let mut out = vec![Complex64::new(0.0, 0.0); zeros];
+        let rest = &self.coeffs[zeros..];
+        let n = deg - zeros;
+        if n == 0 {
+            return out;
+        }
+        let lead = rest[n];
+        // Companion matrix of the monic polynomial sⁿ + Σ (rest[i]/lead) sⁱ.
+        let companion = nalgebra::DMatrix::from_fn(n, n, |i, j| {
+            if i == 0 {
+                -rest[n - 1 - j] / lead
+            } else if i == j + 1 {
+                1.0
+            } else {
+                0.0
+            }
+        });
+        out.extend(companion.complex_eigenvalues().iter().copied());
+        out
+    }
+}
+
+#[cfg(test)]
+mod roots_tests {
+    use super::*;
+
+    #[test]
+    fn roots_of_known_polynomials() {
+        // (s + 1)(s − 2)(s² + 4) s
+        let p = &(&Poly::new(vec![1.0, 1.0]) * &Poly::new(vec![-2.0, 1.0]))
+            * &(&Poly::new(vec![4.0, 0.0, 1.0]) * &Poly::s());
+        let mut r = p.roots();
+        r.sort_by(|a, b| a.re.total_cmp(&b.re).then(a.im.total_cmp(&b.im)));
+        let want = [
+            Complex64::new(-1.0, 0.0),
+            Complex64::new(0.0, -2.0),
+            Complex64::new(0.0, 0.0),
+            Complex64::new(0.0, 2.0),
+            Complex64::new(2.0, 0.0),
+        ];
+        assert_eq!(r.len(), want.len());
+        for (got, w) in r.iter().zip(want.iter()) {
+            assert!((got - w).norm() < 1e-9, "{got} vs {w}");
+        }
+        assert!(Poly::constant(3.0).roots().is_empty());
+    }
+}
