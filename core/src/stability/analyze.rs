@@ -2,8 +2,10 @@
 //! with merely passive terminations, the series-shunt criterion with the given termination
 //! classes, the closed form where one applies, and the symmetrisation condition (5.6).
 
-use super::closed_form::{bilateral_peb_5_16, trilateral_peb_5_20, ClosedFormVerdict};
-use super::criteria::{evaluate, symmetrization, Branch, Criterion, FrequencyGrid, Symmetrization, Verdict};
+use super::closed_form::{ClosedFormVerdict, bilateral_peb_5_16, trilateral_peb_5_20};
+use super::criteria::{
+    Branch, Criterion, FrequencyGrid, Symmetrization, Verdict, evaluate, symmetrization,
+};
 use super::network::{BilateralPebGains, DfrParams, MassDamper, Network, TrilateralPebGains};
 use super::termination::Termination;
 use crate::error::Result;
@@ -167,7 +169,11 @@ pub fn analyze(
                  frequency may lie outside the grid)",
                 cf.equation,
                 if cf.stable { "stable" } else { "unstable" },
-                if series_shunt.stable { "stable" } else { "unstable" }
+                if series_shunt.stable {
+                    "stable"
+                } else {
+                    "unstable"
+                }
             ));
         }
     }

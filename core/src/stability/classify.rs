@@ -3,10 +3,10 @@
 //! inequalities of Definition 1 ((5.1)–(5.2)), so an identified or recorded therapist arm can be
 //! fed straight into the series-shunt check.
 
-use super::criteria::{sweep_minima, FrequencyGrid};
+use super::criteria::{FrequencyGrid, sweep_minima};
 use super::poles::reduced_poles;
 use super::termination::Termination;
-use crate::error::{non_negative, positive, LarError, Result};
+use crate::error::{LarError, Result, non_negative, positive};
 use crate::poly::Rational;
 use serde::Serialize;
 
@@ -154,7 +154,10 @@ pub fn energy_indices(
         return Err(LarError::invalid(format!("force_n[{i}]"), "must be finite"));
     }
     if let Some(i) = velocity_m_s.iter().position(|x| !x.is_finite()) {
-        return Err(LarError::invalid(format!("velocity_m_s[{i}]"), "must be finite"));
+        return Err(LarError::invalid(
+            format!("velocity_m_s[{i}]"),
+            "must be finite",
+        ));
     }
     let (mut e, mut uu, mut yy) = (0.0, 0.0, 0.0);
     let mut min_energy = initial_energy_j;
@@ -186,7 +189,11 @@ pub fn energy_indices(
         input_index: d_min,
         output_index: e_min,
         gain_lower_bound: g_max,
-        dnp_sop: if g_max > 0.0 { 0.5 / g_max } else { f64::INFINITY },
+        dnp_sop: if g_max > 0.0 {
+            0.5 / g_max
+        } else {
+            f64::INFINITY
+        },
         min_energy_j: min_energy,
         final_energy_j: e,
     })

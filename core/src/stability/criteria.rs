@@ -8,8 +8,8 @@
 //! `sign(x)·∛(|x|/2)`; the overall margin is the smallest of them.
 
 use super::network::Network;
-use super::poles::{pole_condition, PoleCheck};
-use crate::error::{positive, LarError, Result};
+use super::poles::{PoleCheck, pole_condition};
+use crate::error::{LarError, Result, positive};
 use nalgebra::DMatrix;
 use num_complex::Complex64;
 use serde::{Deserialize, Serialize};
@@ -187,17 +187,18 @@ pub fn symmetrization(net: &Network, grid: &FrequencyGrid) -> Option<Symmetrizat
 
 fn signed_root(x: f64, k: i32) -> f64 {
     let m = (x.abs() / 2.0).powf(1.0 / k as f64);
-    if x < 0.0 {
-        -m
-    } else {
-        m
-    }
+    if x < 0.0 { -m } else { m }
 }
 
-/// `(|P| + Re P)/2 = (Re √P)²` for `P = Z_ij Z_ji`.
+/// `(|P| + Re P)/2 = (Re √P)²` for `P = Z_ij Z_ji`, written as `(Im P)²/(2(|P| − Re P))` when
+/// `Re P < 0` to avoid cancellation (at low frequency `|P|` and `−Re P` both grow like 1/ω²).
 fn pair(z: &DMatrix<Complex64>, i: usize, j: usize) -> f64 {
     let p = z[(i, j)] * z[(j, i)];
-    (p.norm() + p.re) / 2.0
+    if p.re < 0.0 {
+        p.im * p.im / (2.0 * (p.norm() - p.re))
+    } else {
+        (p.norm() + p.re) / 2.0
+    }
 }
 
 /// The frequency conditions of the chosen lemma at one `Z(jω)`, normalised to impedance units.
@@ -225,10 +226,7 @@ fn three_port_values(z: &DMatrix<Complex64>, branch: Branch) -> [f64; 7] {
             }
         }
     };
-    let det2 = r11 * r22 * r33
-        - r11 * pair(z, 1, 2)
-        - r22 * pair(z, 0, 2)
-        - r33 * pair(z, 0, 1)
+    let det2 = r11 * r22 * r33 - r11 * pair(z, 1, 2) - r22 * pair(z, 0, 2) - r33 * pair(z, 0, 1)
         + 2.0 * s12.re * s13.re * s23.re;
     [
         r11,
@@ -274,7 +272,7 @@ pub fn evaluate(net: &Network, criterion: Criterion, grid: &FrequencyGrid) -> Re
             return Err(LarError::invalid(
                 "network",
                 format!("criterion {criterion:?} does not apply to a {n}-port"),
-            ))
+            ));
         }
     };
     let poles: Vec<(String, PoleCheck)> = (0..n)
@@ -298,9 +296,8 @@ pub fn evaluate(net: &Network, criterion: Criterion, grid: &FrequencyGrid) -> Re
     let worst = conditions
         .iter()
         .min_by(|a, b| a.min_value.total_cmp(&b.min_value));
-    let (margin, worst_omega_rad_s) = worst.map_or((f64::NAN, f64::NAN), |c| {
-        (c.min_value, c.worst_omega_rad_s)
-    });
+    let (margin, worst_omega_rad_s) =
+        worst.map_or((f64::NAN, f64::NAN), |c| (c.min_value, c.worst_omega_rad_s));
     if !margin.is_finite() {
         return Err(LarError::infeasible(
             "network",

@@ -22,10 +22,15 @@ pub mod network;
 pub mod poles;
 pub mod termination;
 
-pub use analyze::{analyze, Analysis, NetworkSpec};
-pub use closed_form::{bilateral_peb_5_16, trilateral_peb_5_20, ClosedFormVerdict};
-pub use classify::{energy_indices, nyquist_indices, EnergyIndices, NyquistIndices};
-pub use criteria::{evaluate, symmetrization, Branch, Criterion, FrequencyGrid, Symmetrization, Verdict};
-pub use closed_loop::{closed_loop_poles, ClosedLoop};
+pub use analyze::{Analysis, NetworkSpec, analyze};
+pub use classify::{EnergyIndices, NyquistIndices, energy_indices, nyquist_indices};
+pub use closed_form::{ClosedFormVerdict, bilateral_peb_5_16, trilateral_peb_5_20};
+pub use closed_loop::{ClosedLoop, closed_loop_poles};
+pub use criteria::{
+    Branch, Criterion, FrequencyGrid, Symmetrization, Verdict, evaluate, symmetrization,
+};
 pub use network::{BilateralPebGains, DfrParams, MassDamper, Network, TrilateralPebGains};
 pub use termination::{SeriesShunt, Termination};
+
+#[cfg(test)]
+mod tests;

@@ -7,7 +7,7 @@
 //! `i`; a termination `Z_t` at port `i` imposes `V_i = −Z_t·I_i`.
 
 use super::termination::Termination;
-use crate::error::{finite, non_negative, positive, LarError, Result};
+use crate::error::{LarError, Result, finite, non_negative, positive};
 use crate::poly::{Poly, Rational};
 use nalgebra::{DMatrix, Matrix2};
 use num_complex::Complex64;
@@ -365,7 +365,9 @@ impl Network {
         let mut net = self.clone();
         for (port, t) in terminations.iter().enumerate() {
             let d = t.series_shunt();
-            net = net.with_series(port, d.series).with_shunt(port, d.shunt_conductance);
+            net = net
+                .with_series(port, d.series)
+                .with_shunt(port, d.shunt_conductance);
         }
         Ok(net)
     }

@@ -90,13 +90,18 @@ pub fn pole_condition(r: &Rational) -> PoleCheck {
                 .filter(|q| (*q - p).norm() <= 1e-5 * scale)
                 .count();
             if cluster > 1 {
-                return fail(format!("repeated pole on the imaginary axis at {p:.6}"), poles);
+                return fail(
+                    format!("repeated pole on the imaginary axis at {p:.6}"),
+                    poles,
+                );
             }
             let radius = (1e-4 * scale).min(0.3 * nearest);
             let res = residue(r, Complex64::new(0.0, p.im), radius);
             if res.re <= 0.0 || res.im.abs() > 1e-6 * res.norm() + 1e-12 {
                 return fail(
-                    format!("imaginary-axis pole at {p:.6} has residue {res:.6}, not real positive"),
+                    format!(
+                        "imaginary-axis pole at {p:.6} has residue {res:.6}, not real positive"
+                    ),
                     poles,
                 );
             }

@@ -80,8 +80,10 @@ impl Termination {
             other => {
                 return Err(LarError::invalid(
                     format!("{field}.kind"),
-                    format!("unknown termination class `{other}` (passive, ISP, OSP, INP, ONP, DNP)"),
-                ))
+                    format!(
+                        "unknown termination class `{other}` (passive, ISP, OSP, INP, ONP, DNP)"
+                    ),
+                ));
             }
         };
         t.validated(&format!("{field}.value"))
@@ -164,7 +166,11 @@ mod tests {
         for t in classes {
             for re in [0.0, 0.01, 0.5, 3.0, 100.0] {
                 for im in [-50.0, -1.0, -0.1, 0.0, 0.2, 2.0, 40.0] {
-                    let z = t.from_passive(Complex64::new(re, im));
+                    let zp = Complex64::new(re, im);
+                    if (1.0 + t.series_shunt().shunt_conductance * zp).norm() < 1e-9 {
+                        continue; // Z_a = ∞ (ONP's negative shunt resonates with Z_p).
+                    }
+                    let z = t.from_passive(zp);
                     assert!(t.contains(z, 1e-9), "{t:?}: image {z} of {re}+{im}j");
                 }
             }

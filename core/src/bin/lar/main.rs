@@ -6,6 +6,8 @@ use clap::{Parser, Subcommand};
 use lar_core::LarError;
 use std::process::ExitCode;
 
+mod stability;
+
 /// Learn-and-replay telerehabilitation analysis: identification, desired impedance, stability.
 #[derive(Debug, Parser)]
 #[command(name = "lar", version, about)]
@@ -15,7 +17,10 @@ struct Cli {
 }
 
 #[derive(Debug, Subcommand)]
-enum Command {}
+enum Command {
+    /// Absolute stability with passive, active or strictly passive terminations (chapter 5).
+    Stability(stability::Args),
+}
 
 /// Everything a subcommand can fail with; printed once, on stderr, by `main`.
 #[derive(Debug, thiserror::Error)]
@@ -46,7 +51,9 @@ pub fn read_input(path: &str) -> Result<String, CliError> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result: Result<serde_json::Value, CliError> = match cli.command {};
+    let result: Result<serde_json::Value, CliError> = match cli.command {
+        Command::Stability(args) => stability::run(&args),
+    };
     match result {
         Ok(value) => {
             let Ok(text) = serde_json::to_string_pretty(&value) else {

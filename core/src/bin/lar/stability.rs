@@ -1,0 +1,260 @@
+//! `lar stability --input CASE.json`: absolute stability of a teleoperator with passive, active
+//! or strictly passive terminations (thesis chapter 5). Parses the case, calls
+//! `lar_core::stability::analyze`, returns the JSON report.
+//!
+//! Input:
+//! `{"network": {"kind": "bilateral-peb", "master": {"m","b"}, "slave": {"m","b"},
+//!               "gains": {"kvm","kpm","kvs","kps"}}
+//!            | {"kind": "trilateral-peb", "masses": [m1,m2,ms], "dampings"?: [b1,b2,bs],
+//!               "alpha": α, "gains": {"kvm1","kpm1","kvm2","kpm2","kvs","kps"}}
+//!            | {"kind": "impedance-matrix", "z": [[{"num": [...], "den": [...]}, ...], ...]}
+//!              (descending coefficients)
+//!            | {"kind": "dfr-1dof", "mm"?, "ms"?, "bs"?, "lm_m"?, "ls_m"?, "kf"?, "kv"?, "kp"?}
+//!              (missing fields take Table 3.2's values),
+//!  "terminations": [{"kind": "passive"|"ISP"|"OSP"|"INP"|"ONP"|"DNP", "value": x}, ...],
+//!  "omega_rad_s"?: {"min", "max", "points"}}` (default 1e-3 … 1e4 rad/s, 2000 points).
+
+use crate::{CliError, read_input};
+use lar_core::LarError;
+use lar_core::stability::{
+    BilateralPebGains, DfrParams, FrequencyGrid, MassDamper, Network, NetworkSpec, Termination,
+    TrilateralPebGains, Verdict, analyze,
+};
+use serde_json::{Map, Value, json};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The case file (JSON).
+    #[arg(long)]
+    pub input: String,
+}
+
+fn obj<'a>(v: &'a Value, path: &str) -> Result<&'a Map<String, Value>, LarError> {
+    v.as_object()
+        .ok_or_else(|| LarError::invalid(path, "must be a JSON object"))
+}
+
+fn field<'a>(m: &'a Map<String, Value>, key: &str, path: &str) -> Result<&'a Value, LarError> {
+    m.get(key)
+        .ok_or_else(|| LarError::invalid(format!("{path}.{key}"), "is required"))
+}
+
+fn num(v: &Value, path: &str) -> Result<f64, LarError> {
+    v.as_f64()
+        .ok_or_else(|| LarError::invalid(path, "must be a number"))
+}
+
+fn num_field(m: &Map<String, Value>, key: &str, path: &str) -> Result<f64, LarError> {
+    num(field(m, key, path)?, &format!("{path}.{key}"))
+}
+
+fn num_array(v: &Value, path: &str) -> Result<Vec<f64>, LarError> {
+    let a = v
+        .as_array()
+        .ok_or_else(|| LarError::invalid(path, "must be an array of numbers"))?;
+    a.iter()
+        .enumerate()
+        .map(|(i, x)| num(x, &format!("{path}[{i}]")))
+        .collect()
+}
+
+fn array3(m: &Map<String, Value>, key: &str, path: &str) -> Result<[f64; 3], LarError> {
+    let p = format!("{path}.{key}");
+    let v = num_array(field(m, key, path)?, &p)?;
+    <[f64; 3]>::try_from(v.as_slice())
+        .map_err(|_| LarError::invalid(p, format!("must have 3 entries, got {}", v.len())))
+}
+
+fn mass_damper(m: &Map<String, Value>, key: &str) -> Result<MassDamper, LarError> {
+    let p = format!("network.{key}");
+    let o = obj(field(m, key, "network")?, &p)?;
+    Ok(MassDamper {
+        m: num_field(o, "m", &p)?,
+        b: num_field(o, "b", &p)?,
+    })
+}
+
+fn network(v: &Value) -> Result<NetworkSpec, LarError> {
+    let m = obj(v, "network")?;
+    let kind = field(m, "kind", "network")?
+        .as_str()
+        .ok_or_else(|| LarError::invalid("network.kind", "must be a string"))?;
+    match kind {
+        "bilateral-peb" => {
+            let g = obj(field(m, "gains", "network")?, "network.gains")?;
+            let p = "network.gains";
+            Ok(NetworkSpec::BilateralPeb {
+                master: mass_damper(m, "master")?,
+                slave: mass_damper(m, "slave")?,
+                gains: BilateralPebGains {
+                    kvm: num_field(g, "kvm", p)?,
+                    kpm: num_field(g, "kpm", p)?,
+                    kvs: num_field(g, "kvs", p)?,
+                    kps: num_field(g, "kps", p)?,
+                },
+            })
+        }
+        "trilateral-peb" => {
+            let g = obj(field(m, "gains", "network")?, "network.gains")?;
+            let p = "network.gains";
+            Ok(NetworkSpec::TrilateralPeb {
+                masses: array3(m, "masses", "network")?,
+                dampings: if m.contains_key("dampings") {
+                    array3(m, "dampings", "network")?
+                } else {
+                    [0.0; 3]
+                },
+                alpha: num_field(m, "alpha", "network")?,
+                gains: TrilateralPebGains {
+                    kvm1: num_field(g, "kvm1", p)?,
+                    kpm1: num_field(g, "kpm1", p)?,
+                    kvm2: num_field(g, "kvm2", p)?,
+                    kpm2: num_field(g, "kpm2", p)?,
+                    kvs: num_field(g, "kvs", p)?,
+                    kps: num_field(g, "kps", p)?,
+                },
+            })
+        }
+        "impedance-matrix" => {
+            let rows = field(m, "z", "network")?
+                .as_array()
+                .ok_or_else(|| LarError::invalid("network.z", "must be an array of rows"))?;
+            let mut entries = Vec::with_capacity(rows.len());
+            for (i, row) in rows.iter().enumerate() {
+                let rp = format!("network.z[{i}]");
+                let row = row
+                    .as_array()
+                    .ok_or_else(|| LarError::invalid(&rp, "must be an array of entries"))?;
+                let mut out = Vec::with_capacity(row.len());
+                for (j, e) in row.iter().enumerate() {
+                    let ep = format!("{rp}[{j}]");
+                    let e = obj(e, &ep)?;
+                    let n = num_array(field(e, "num", &ep)?, &format!("{ep}.num"))?;
+                    let d = num_array(field(e, "den", &ep)?, &format!("{ep}.den"))?;
+                    out.push((n, d));
+                }
+                entries.push(out);
+            }
+            // Re-prefix field names from `z…` to `network.z…`.
+            Network::from_coefficients(&entries)
+                .map(NetworkSpec::Matrix)
+                .map_err(|e| match e {
+                    LarError::Invalid { field, reason } => {
+                        LarError::invalid(format!("network.{field}"), reason)
+                    }
+                    other => other,
+                })
+        }
+        "dfr-1dof" => {
+            let d = DfrParams::table_3_2();
+            let get = |k: &str, default: f64| -> Result<f64, LarError> {
+                m.get(k)
+                    .map_or(Ok(default), |v| num(v, &format!("network.{k}")))
+            };
+            Ok(NetworkSpec::Dfr1Dof(DfrParams {
+                mm: get("mm", d.mm)?,
+                ms: get("ms", d.ms)?,
+                bs: get("bs", d.bs)?,
+                lm_m: get("lm_m", d.lm_m)?,
+                ls_m: get("ls_m", d.ls_m)?,
+                kf: get("kf", d.kf)?,
+                kv: get("kv", d.kv)?,
+                kp: get("kp", d.kp)?,
+            }))
+        }
+        other => Err(LarError::invalid(
+            "network.kind",
+            format!(
+                "unknown network `{other}` (bilateral-peb, trilateral-peb, impedance-matrix, dfr-1dof)"
+            ),
+        )),
+    }
+}
+
+/// Prefix a builder's field name (e.g. `gains.kvm`, `masses[0]`) with `network.`.
+fn in_network(e: LarError) -> LarError {
+    match e {
+        LarError::Invalid { field, reason } if !field.starts_with("network") => {
+            LarError::invalid(format!("network.{field}"), reason)
+        }
+        other => other,
+    }
+}
+
+fn terminations(v: &Value) -> Result<Vec<Termination>, LarError> {
+    let a = v
+        .as_array()
+        .ok_or_else(|| LarError::invalid("terminations", "must be an array"))?;
+    a.iter()
+        .enumerate()
+        .map(|(i, t)| {
+            let p = format!("terminations[{i}]");
+            let o = obj(t, &p)?;
+            let kind = field(o, "kind", &p)?
+                .as_str()
+                .ok_or_else(|| LarError::invalid(format!("{p}.kind"), "must be a string"))?;
+            let value = o
+                .get("value")
+                .map(|x| num(x, &format!("{p}.value")))
+                .transpose()?;
+            Termination::from_kind(kind, value, &p)
+        })
+        .collect()
+}
+
+fn grid(v: Option<&Value>) -> Result<FrequencyGrid, LarError> {
+    let Some(v) = v else {
+        return Ok(FrequencyGrid::wide());
+    };
+    let o = obj(v, "omega_rad_s")?;
+    let points = num_field(o, "points", "omega_rad_s")?;
+    if points.fract() != 0.0 || points < 0.0 {
+        return Err(LarError::invalid(
+            "omega_rad_s.points",
+            format!("must be a whole number, got {points}"),
+        ));
+    }
+    FrequencyGrid::new(
+        num_field(o, "min", "omega_rad_s")?,
+        num_field(o, "max", "omega_rad_s")?,
+        points as usize,
+    )
+}
+
+fn verdict_json(v: &Verdict) -> Value {
+    json!({
+        "stable": v.stable,
+        "margin": v.margin,
+        "worst_omega": v.worst_omega_rad_s,
+        "failed_condition": v.failed_condition,
+        "conditions": v.conditions,
+    })
+}
+
+pub fn run(args: &Args) -> Result<Value, CliError> {
+    let text = read_input(&args.input)?;
+    let case: Value = serde_json::from_str(&text).map_err(|source| CliError::Json {
+        path: args.input.clone(),
+        source,
+    })?;
+    let root = obj(&case, "case")?;
+    let spec = network(
+        field(root, "network", "case").map_err(|_| LarError::invalid("network", "is required"))?,
+    )?;
+    let terms = terminations(
+        root.get("terminations")
+            .ok_or_else(|| LarError::invalid("terminations", "is required (one per port)"))?,
+    )?;
+    let grid = grid(root.get("omega_rad_s"))?;
+    // Build once here so that builder errors are reported under `network.…`.
+    spec.build().map_err(in_network)?;
+    let a = analyze(&spec, &terms, &grid)?;
+    Ok(json!({
+        "llewellyn": verdict_json(&a.llewellyn),
+        "series_shunt": verdict_json(&a.series_shunt),
+        "series_shunt_consistent_branch": a.series_shunt_consistent_branch.as_ref().map(verdict_json),
+        "closed_form": a.closed_form,
+        "symmetrization": a.symmetrization,
+        "warnings": a.warnings,
+    }))
+}
