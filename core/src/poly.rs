@@ -366,8 +366,7 @@ mod roots_tests {
         // (s + 1)(s − 2)(s² + 4) s
         let p = &(&Poly::new(vec![1.0, 1.0]) * &Poly::new(vec![-2.0, 1.0]))
             * &(&Poly::new(vec![4.0, 0.0, 1.0]) * &Poly::s());
-        let mut r = p.roots();
-        r.sort_by(|a, b| a.re.total_cmp(&b.re).then(a.im.total_cmp(&b.im)));
+        let r = p.roots();
         let want = [
             Complex64::new(-1.0, 0.0),
             Complex64::new(0.0, -2.0),
@@ -376,8 +375,8 @@ mod roots_tests {
             Complex64::new(2.0, 0.0),
         ];
         assert_eq!(r.len(), want.len());
-        for (got, w) in r.iter().zip(want.iter()) {
-            assert!((got - w).norm() < 1e-9, "{got} vs {w}");
+        for w in want {
+            assert!(r.iter().any(|g| (g - w).norm() < 1e-9), "{w} not in {r:?}");
         }
         assert!(Poly::constant(3.0).roots().is_empty());
     }

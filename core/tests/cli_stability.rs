@@ -148,3 +148,30 @@ fn impedance_matrix_input_matches_the_builder() {
     assert!(stable(&v, "llewellyn") && !stable(&v, "series_shunt"));
     assert!(v["closed_form"].is_null());
 }
+
+#[test]
+fn terminations_classified_from_a_transfer_function() {
+    // Set 2 with both operators given as the thesis's virtual operator 1/(s+√12.5)²: its
+    // Nyquist locus gives INP with SOP 0.01, so the verdict is set 2's.
+    let k: f64 = 12.5;
+    let op = format!(
+        r#"{{"kind":"transfer-function","num":[1],"den":[1,{},{}],"side":"input"}}"#,
+        2.0 * k.sqrt(),
+        k
+    );
+    let text = format!(
+        r#"{{"network":{{"kind":"bilateral-peb","master":{{"m":0.015,"b":0.01822}},
+           "slave":{{"m":0.015,"b":0.01822}},"gains":{{"kvm":0.1,"kpm":32,"kvs":0.1,"kps":10}}}},
+           "terminations":[{op},{op}]}}"#
+    );
+    let dir = std::env::temp_dir().join(format!("lar-cli-stability-tf-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let path = dir.join("tf.json");
+    std::fs::write(&path, text).expect("write case");
+    let (ok, v, err) = run(&path);
+    assert!(ok, "{err}");
+    let t = &v["terminations"][0];
+    assert_eq!(t["kind"], "INP");
+    assert!((t["value"].as_f64().expect("SOP") - 0.01).abs() < 1e-9);
+    assert!(stable(&v, "llewellyn") && !stable(&v, "series_shunt"));
+}

@@ -162,20 +162,21 @@ pub fn analyze(
         (l, s, Some(c), sym)
     };
     let closed_form = spec.closed_form(terminations);
-    if let Some(cf) = &closed_form {
-        if cf.exact && cf.stable != series_shunt.stable {
-            warnings.push(format!(
-                "closed form ({}) says {} but the sweep says {}: widen omega_rad_s (the binding \
-                 frequency may lie outside the grid)",
-                cf.equation,
-                if cf.stable { "stable" } else { "unstable" },
-                if series_shunt.stable {
-                    "stable"
-                } else {
-                    "unstable"
-                }
-            ));
-        }
+    if let Some(cf) = closed_form
+        .as_ref()
+        .filter(|cf| cf.exact && cf.stable != series_shunt.stable)
+    {
+        warnings.push(format!(
+            "closed form ({}) says {} but the sweep says {}: widen omega_rad_s (the binding \
+             frequency may lie outside the grid)",
+            cf.equation,
+            if cf.stable { "stable" } else { "unstable" },
+            if series_shunt.stable {
+                "stable"
+            } else {
+                "unstable"
+            }
+        ));
     }
     Ok(Analysis {
         llewellyn,

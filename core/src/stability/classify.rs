@@ -198,3 +198,58 @@ pub fn energy_indices(
         final_energy_j: e,
     })
 }
+
+/// Which side of Definition 1 a classification reads: the input index (ISP/INP, a series
+/// element), the output index (OSP/ONP, a shunt element) or the disc (DNP).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub enum Side {
+    Input,
+    Output,
+    Disc,
+}
+
+impl Side {
+    /// From `"input"`, `"output"`, `"disc"`; `field` names it in errors.
+    pub fn parse(s: &str, field: &str) -> Result<Self> {
+        match s {
+            "input" => Ok(Self::Input),
+            "output" => Ok(Self::Output),
+            "disc" => Ok(Self::Disc),
+            other => Err(LarError::invalid(
+                field,
+                format!("must be input, output or disc, got `{other}`"),
+            )),
+        }
+    }
+}
+
+/// The termination class of a transfer function, read from its Nyquist locus on `grid`.
+/// Refuses (naming `field`) a locus whose poles are not all in the open left half-plane for
+/// the output and disc readings, where Lemmas 5.1–5.3 require it; the input reading tolerates
+/// simple poles on the axis (a spring's `k/s`), whose real part is zero there.
+pub fn classify_transfer_function(
+    g: &Rational,
+    grid: &FrequencyGrid,
+    side: Side,
+    field: &str,
+) -> Result<Termination> {
+    let idx = nyquist_indices(g, grid).map_err(|e| match e {
+        LarError::Invalid { reason, .. } => LarError::invalid(field, reason),
+        LarError::Infeasible { reason, .. } => LarError::infeasible(field, reason),
+        other => other,
+    })?;
+    let rhp = reduced_poles(g).iter().any(|p| p.re > 0.0);
+    if rhp || (side != Side::Input && !idx.poles_in_open_lhp) {
+        return Err(LarError::infeasible(
+            field,
+            "the transfer function has poles outside the open left half-plane; Lemmas 5.1-5.3 do not apply",
+        ));
+    }
+    match side {
+        Side::Input => Ok(idx.input_class()),
+        Side::Output => Ok(idx.output_class()),
+        Side::Disc => idx.disc_class().ok_or_else(|| {
+            LarError::infeasible(field, "|G(jω)| is unbounded on the grid: not DNP")
+        }),
+    }
+}

@@ -23,7 +23,10 @@ pub mod poles;
 pub mod termination;
 
 pub use analyze::{Analysis, NetworkSpec, analyze};
-pub use classify::{EnergyIndices, NyquistIndices, energy_indices, nyquist_indices};
+pub use classify::{
+    EnergyIndices, NyquistIndices, Side, classify_transfer_function, energy_indices,
+    nyquist_indices,
+};
 pub use closed_form::{ClosedFormVerdict, bilateral_peb_5_16, trilateral_peb_5_20};
 pub use closed_loop::{ClosedLoop, closed_loop_poles};
 pub use criteria::{

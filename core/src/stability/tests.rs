@@ -418,7 +418,32 @@ fn dfr_impedance_matches_the_equations_of_motion() {
         &FrequencyGrid::wide(),
     )
     .expect("runs");
-    assert!(r.llewellyn.margin.is_finite());
+    // |Z12 Z21| = K_f|C_s||C_s + Z_s|/L⁴ grows like ω while Re Z11·Re Z22 is constant: the
+    // ideal DFR teleoperator is not absolutely stable, and the sweep finds it at the grid's top.
+    assert!(!r.llewellyn.stable);
+    assert!(r.llewellyn.worst_omega_rad_s >= 0.999 * FrequencyGrid::wide().max_rad_s);
+}
+
+#[test]
+fn closed_form_5_20_requires_equal_ratios() {
+    let mut g = tri_gains();
+    assert!(closed_form::trilateral_peb_5_20(g, 0.1).stable);
+    g.kpm2 = 5.0;
+    assert!(!closed_form::trilateral_peb_5_20(g, 0.1).stable);
+}
+
+#[test]
+fn classify_transfer_function_feeds_the_check() {
+    let grid = FrequencyGrid::wide();
+    let k: f64 = 1.25;
+    let g = Rational::new(Poly::constant(1.0), Poly::new(vec![k, 2.0 * k.sqrt(), 1.0]));
+    let t = classify::classify_transfer_function(&g, &grid, classify::Side::Input, "env")
+        .expect("stable locus");
+    assert!(matches!(t, Termination::Inp(c) if (c - 0.1).abs() < 1e-9));
+    let unstable = Rational::from_descending(&[1.0], &[1.0, -1.0]);
+    let e = classify::classify_transfer_function(&unstable, &grid, classify::Side::Input, "env")
+        .expect_err("RHP pole");
+    assert_eq!(e.field(), Some("env"));
 }
 
 #[test]
@@ -484,4 +509,86 @@ proptest! {
         let res = analyze(&spec, &terms, &sweep_grid()).expect("valid case");
         prop_assert_eq!(cf.stable, res.series_shunt.stable, "{:?} {:?}", cf, res.series_shunt);
     }
+}
+
+/// The random gain sets of the property tests are not all on one side: with a fixed seed, 60
+/// sets of each family agree with the sweep and at least 10 fall on each side.
+#[test]
+fn random_gain_sets_cover_both_verdicts() {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(20141214);
+    let grid = sweep_grid();
+    let (mut counts, mut n) = ([0usize; 2], 0);
+    while n < 60 {
+        let master = MassDamper {
+            m: 0.015,
+            b: rng.random_range(0.0..0.1),
+        };
+        let slave = MassDamper {
+            m: 0.02,
+            b: rng.random_range(0.0..0.1),
+        };
+        let gains = BilateralPebGains {
+            kvm: rng.random_range(0.0..0.5),
+            kpm: rng.random_range(0.5..50.0),
+            kvs: rng.random_range(0.0..0.5),
+            kps: rng.random_range(0.5..50.0),
+        };
+        let (a, b) = (rng.random_range(0.0..0.1), rng.random_range(0.0..0.1));
+        let cf = closed_form::bilateral_peb_5_16(master, slave, gains, a, b);
+        if cf.inequalities.iter().any(|i| i.value.abs() < 1e-4) {
+            continue;
+        }
+        let spec = NetworkSpec::BilateralPeb {
+            master,
+            slave,
+            gains,
+        };
+        let r = analyze(&spec, &[Termination::Inp(a), Termination::Inp(b)], &grid).expect("ok");
+        assert_eq!(cf.stable, r.series_shunt.stable, "{cf:?}");
+        counts[usize::from(cf.stable)] += 1;
+        n += 1;
+    }
+    assert!(counts.iter().all(|c| *c >= 10), "(5.16) {counts:?}");
+    let (mut counts, mut n) = ([0usize; 2], 0);
+    while n < 60 {
+        let r = rng.random_range(0.005..0.2);
+        let kvm1 = rng.random_range(0.02..1.0);
+        let kvm2 = rng.random_range(0.02..1.0);
+        let gains = TrilateralPebGains {
+            kvm1,
+            kpm1: kvm1 / r,
+            kvm2,
+            kpm2: kvm2 / r,
+            kvs: rng.random_range(0.02..1.0),
+            kps: rng.random_range(0.5..40.0),
+        };
+        let c = rng.random_range(0.0..0.3);
+        let cf = closed_form::trilateral_peb_5_20(gains, c);
+        if cf
+            .inequalities
+            .iter()
+            .skip(2)
+            .chain(cf.inequalities.first())
+            .any(|i| i.value.abs() < 1e-3)
+        {
+            continue;
+        }
+        let spec = NetworkSpec::TrilateralPeb {
+            masses: [0.015, 0.02, 0.01],
+            dampings: [0.0; 3],
+            alpha: 0.5,
+            gains,
+        };
+        let terms = [
+            Termination::Passive,
+            Termination::Passive,
+            Termination::Inp(c),
+        ];
+        let res = analyze(&spec, &terms, &grid).expect("ok");
+        assert_eq!(cf.stable, res.series_shunt.stable, "{cf:?}");
+        counts[usize::from(cf.stable)] += 1;
+        n += 1;
+    }
+    assert!(counts.iter().all(|c| *c >= 10), "(5.20) {counts:?}");
 }

@@ -11,14 +11,20 @@
 //!              (descending coefficients)
 //!            | {"kind": "dfr-1dof", "mm"?, "ms"?, "bs"?, "lm_m"?, "ls_m"?, "kf"?, "kv"?, "kp"?}
 //!              (missing fields take Table 3.2's values),
-//!  "terminations": [{"kind": "passive"|"ISP"|"OSP"|"INP"|"ONP"|"DNP", "value": x}, ...],
+//!  "terminations": [{"kind": "passive"|"ISP"|"OSP"|"INP"|"ONP"|"DNP", "value": x}
+//!                  | {"kind": "transfer-function", "num": [...], "den": [...], "side"?: "input"}
+//!                  | {"kind": "record", "force_n": [...], "velocity_m_s": [...], "dt_s": x,
+//!                     "initial_energy_j"?: 0, "settle_s"?: 0, "side"?: "input"}, ...]
+//!  (one per port; "side" is input (ISP/INP), output (OSP/ONP) or disc (DNP); a transfer
+//!  function is classified from its Nyquist locus on the grid, a record by Definition 1),
 //!  "omega_rad_s"?: {"min", "max", "points"}}` (default 1e-3 … 1e4 rad/s, 2000 points).
 
 use crate::{CliError, read_input};
 use lar_core::LarError;
+use lar_core::poly::Rational;
 use lar_core::stability::{
-    BilateralPebGains, DfrParams, FrequencyGrid, MassDamper, Network, NetworkSpec, Termination,
-    TrilateralPebGains, Verdict, analyze,
+    BilateralPebGains, DfrParams, FrequencyGrid, MassDamper, Network, NetworkSpec, Side,
+    Termination, TrilateralPebGains, Verdict, analyze, classify_transfer_function, energy_indices,
 };
 use serde_json::{Map, Value, json};
 
@@ -181,7 +187,7 @@ fn in_network(e: LarError) -> LarError {
     }
 }
 
-fn terminations(v: &Value) -> Result<Vec<Termination>, LarError> {
+fn terminations(v: &Value, grid: &FrequencyGrid) -> Result<Vec<Termination>, LarError> {
     let a = v
         .as_array()
         .ok_or_else(|| LarError::invalid("terminations", "must be an array"))?;
@@ -193,11 +199,56 @@ fn terminations(v: &Value) -> Result<Vec<Termination>, LarError> {
             let kind = field(o, "kind", &p)?
                 .as_str()
                 .ok_or_else(|| LarError::invalid(format!("{p}.kind"), "must be a string"))?;
-            let value = o
-                .get("value")
-                .map(|x| num(x, &format!("{p}.value")))
-                .transpose()?;
-            Termination::from_kind(kind, value, &p)
+            let side = |default: &str| -> Result<Side, LarError> {
+                let s = match o.get("side") {
+                    None => default,
+                    Some(v) => v.as_str().ok_or_else(|| {
+                        LarError::invalid(format!("{p}.side"), "must be a string")
+                    })?,
+                };
+                Side::parse(s, &format!("{p}.side"))
+            };
+            match kind {
+                "transfer-function" => {
+                    let n = num_array(field(o, "num", &p)?, &format!("{p}.num"))?;
+                    let d = num_array(field(o, "den", &p)?, &format!("{p}.den"))?;
+                    let g = Rational::from_descending(&n, &d);
+                    classify_transfer_function(&g, grid, side("input")?, &p)
+                }
+                "record" => {
+                    let f = num_array(field(o, "force_n", &p)?, &format!("{p}.force_n"))?;
+                    let v = num_array(field(o, "velocity_m_s", &p)?, &format!("{p}.velocity_m_s"))?;
+                    let opt = |k: &str| o.get(k).map_or(Ok(0.0), |x| num(x, &format!("{p}.{k}")));
+                    let e = energy_indices(
+                        &f,
+                        &v,
+                        num_field(o, "dt_s", &p)?,
+                        opt("initial_energy_j")?,
+                        opt("settle_s")?,
+                    )
+                    .map_err(|e| match e {
+                        LarError::Invalid { field, reason } => {
+                            LarError::invalid(format!("{p}.{field}"), reason)
+                        }
+                        LarError::Infeasible { field, reason } => {
+                            LarError::infeasible(format!("{p}.{field}"), reason)
+                        }
+                        other => other,
+                    })?;
+                    match side("input")? {
+                        Side::Input => Ok(e.input_class()),
+                        Side::Output => Ok(e.output_class()),
+                        Side::Disc => Ok(Termination::Dnp(e.dnp_sop)),
+                    }
+                }
+                _ => {
+                    let value = o
+                        .get("value")
+                        .map(|x| num(x, &format!("{p}.value")))
+                        .transpose()?;
+                    Termination::from_kind(kind, value, &p)
+                }
+            }
         })
         .collect()
 }
@@ -241,11 +292,12 @@ pub fn run(args: &Args) -> Result<Value, CliError> {
     let spec = network(
         field(root, "network", "case").map_err(|_| LarError::invalid("network", "is required"))?,
     )?;
+    let grid = grid(root.get("omega_rad_s"))?;
     let terms = terminations(
         root.get("terminations")
             .ok_or_else(|| LarError::invalid("terminations", "is required (one per port)"))?,
+        &grid,
     )?;
-    let grid = grid(root.get("omega_rad_s"))?;
     // Build once here so that builder errors are reported under `network.…`.
     spec.build().map_err(in_network)?;
     let a = analyze(&spec, &terms, &grid)?;
@@ -253,6 +305,7 @@ pub fn run(args: &Args) -> Result<Value, CliError> {
         "llewellyn": verdict_json(&a.llewellyn),
         "series_shunt": verdict_json(&a.series_shunt),
         "series_shunt_consistent_branch": a.series_shunt_consistent_branch.as_ref().map(verdict_json),
+        "terminations": terms,
         "closed_form": a.closed_form,
         "symmetrization": a.symmetrization,
         "warnings": a.warnings,
