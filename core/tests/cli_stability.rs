@@ -175,3 +175,28 @@ fn terminations_classified_from_a_transfer_function() {
     assert!((t["value"].as_f64().expect("SOP") - 0.01).abs() < 1e-9);
     assert!(stable(&v, "llewellyn") && !stable(&v, "series_shunt"));
 }
+
+#[test]
+fn closed_loop_poles_of_specific_terminations() {
+    // The trilateral example with free users and the thesis's virtual environment
+    // 1/(s+√1.25)²: Lemma 5.5 as printed passes, yet this coupled system has RHP poles.
+    let k: f64 = 1.25;
+    let mut case: Value = serde_json::from_str(
+        &std::fs::read_to_string(example("trilateral.json")).expect("example"),
+    )
+    .expect("JSON");
+    case["closed_loop_terminations"] = serde_json::json!([
+        {"num": [0], "den": [1]},
+        {"num": [0], "den": [1]},
+        {"num": [1], "den": [1, 2.0 * k.sqrt(), k]}
+    ]);
+    let dir = std::env::temp_dir().join(format!("lar-cli-stability-cl-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let path = dir.join("cl.json");
+    std::fs::write(&path, case.to_string()).expect("write case");
+    let (ok, v, err) = run(&path);
+    assert!(ok, "{err}");
+    assert!(stable(&v, "series_shunt"));
+    assert!(!v["closed_loop"]["stable"].as_bool().expect("closed loop"));
+    assert!(v["closed_loop"]["max_real_part"].as_f64().expect("re") > 0.4);
+}

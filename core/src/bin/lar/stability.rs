@@ -2,29 +2,35 @@
 //! or strictly passive terminations (thesis chapter 5). Parses the case, calls
 //! `lar_core::stability::analyze`, returns the JSON report.
 //!
-//! Input:
-//! `{"network": {"kind": "bilateral-peb", "master": {"m","b"}, "slave": {"m","b"},
-//!               "gains": {"kvm","kpm","kvs","kps"}}
-//!            | {"kind": "trilateral-peb", "masses": [m1,m2,ms], "dampings"?: [b1,b2,bs],
-//!               "alpha": α, "gains": {"kvm1","kpm1","kvm2","kpm2","kvs","kps"}}
-//!            | {"kind": "impedance-matrix", "z": [[{"num": [...], "den": [...]}, ...], ...]}
-//!              (descending coefficients)
-//!            | {"kind": "dfr-1dof", "mm"?, "ms"?, "bs"?, "lm_m"?, "ls_m"?, "kf"?, "kv"?, "kp"?}
-//!              (missing fields take Table 3.2's values),
+//! Input (`?` marks optional fields):
+//! ```text
+//! {"network": {"kind": "bilateral-peb", "master": {"m","b"}, "slave": {"m","b"},
+//!              "gains": {"kvm","kpm","kvs","kps"}}
+//!           | {"kind": "trilateral-peb", "masses": [m1,m2,ms], "dampings"?: [b1,b2,bs],
+//!              "alpha": α, "gains": {"kvm1","kpm1","kvm2","kpm2","kvs","kps"}}
+//!           | {"kind": "impedance-matrix", "z": [[{"num": [...], "den": [...]}, ...], ...]}
+//!           | {"kind": "dfr-1dof", "mm"?, "ms"?, "bs"?, "lm_m"?, "ls_m"?, "kf"?, "kv"?, "kp"?},
 //!  "terminations": [{"kind": "passive"|"ISP"|"OSP"|"INP"|"ONP"|"DNP", "value": x}
-//!                  | {"kind": "transfer-function", "num": [...], "den": [...], "side"?: "input"}
-//!                  | {"kind": "record", "force_n": [...], "velocity_m_s": [...], "dt_s": x,
-//!                     "initial_energy_j"?: 0, "settle_s"?: 0, "side"?: "input"}, ...]
-//!  (one per port; "side" is input (ISP/INP), output (OSP/ONP) or disc (DNP); a transfer
-//!  function is classified from its Nyquist locus on the grid, a record by Definition 1),
-//!  "omega_rad_s"?: {"min", "max", "points"}}` (default 1e-3 … 1e4 rad/s, 2000 points).
+//!                 | {"kind": "transfer-function", "num": [...], "den": [...], "side"?: "input"}
+//!                 | {"kind": "record", "force_n": [...], "velocity_m_s": [...], "dt_s": x,
+//!                    "initial_energy_j"?: 0, "settle_s"?: 0, "side"?: "input"}, ...],
+//!  "omega_rad_s"?: {"min", "max", "points"},
+//!  "closed_loop_terminations"?: [{"num": [...], "den": [...]}, ...]}
+//! ```
+//! Coefficients are descending. `dfr-1dof` fields default to Table 3.2. One termination per
+//! port; `value` is the EOP/SOP (ρ for DNP); `side` is `input` (ISP/INP), `output` (OSP/ONP) or
+//! `disc` (DNP); a transfer function is classified from its Nyquist locus on the grid, a record
+//! by Definition 1. The grid defaults to 10⁻³ … 10⁴ rad/s, 2000 points.
+//! `closed_loop_terminations` (specific impedances, one per port) adds `"closed_loop":
+//! {poles, max_real_part, stable}`, the coupled system's poles.
 
 use crate::{CliError, read_input};
 use lar_core::LarError;
 use lar_core::poly::Rational;
 use lar_core::stability::{
     BilateralPebGains, DfrParams, FrequencyGrid, MassDamper, Network, NetworkSpec, Side,
-    Termination, TrilateralPebGains, Verdict, analyze, classify_transfer_function, energy_indices,
+    Termination, TrilateralPebGains, Verdict, analyze, classify_transfer_function,
+    closed_loop_poles, energy_indices,
 };
 use serde_json::{Map, Value, json};
 
@@ -301,6 +307,30 @@ pub fn run(args: &Args) -> Result<Value, CliError> {
     // Build once here so that builder errors are reported under `network.…`.
     spec.build().map_err(in_network)?;
     let a = analyze(&spec, &terms, &grid)?;
+    let closed_loop = match root.get("closed_loop_terminations") {
+        None => None,
+        Some(v) => {
+            let p = "closed_loop_terminations";
+            let arr = v
+                .as_array()
+                .ok_or_else(|| LarError::invalid(p, "must be an array of {num, den}"))?;
+            let mut zt = Vec::with_capacity(arr.len());
+            for (i, e) in arr.iter().enumerate() {
+                let ep = format!("{p}[{i}]");
+                let o = obj(e, &ep)?;
+                let n = num_array(field(o, "num", &ep)?, &format!("{ep}.num"))?;
+                let d = num_array(field(o, "den", &ep)?, &format!("{ep}.den"))?;
+                zt.push(Rational::from_descending(&n, &d));
+            }
+            let net = spec.build()?;
+            Some(closed_loop_poles(&net, &zt).map_err(|e| match e {
+                LarError::Invalid { field, reason } => {
+                    LarError::invalid(field.replacen("terminations", p, 1), reason)
+                }
+                other => other,
+            })?)
+        }
+    };
     Ok(json!({
         "llewellyn": verdict_json(&a.llewellyn),
         "series_shunt": verdict_json(&a.series_shunt),
@@ -308,6 +338,7 @@ pub fn run(args: &Args) -> Result<Value, CliError> {
         "terminations": terms,
         "closed_form": a.closed_form,
         "symmetrization": a.symmetrization,
+        "closed_loop": closed_loop,
         "warnings": a.warnings,
     }))
 }
