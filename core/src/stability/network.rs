@@ -14,7 +14,8 @@ use num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 
 /// An n-port impedance matrix `Z(s)` (5.3)/(5.4) whose entries are rational functions of `s`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// Only constructed through validating builders (hence `Serialize` but no `Deserialize`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Network {
     z: Vec<Vec<Rational>>,
 }

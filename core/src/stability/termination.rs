@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 /// The class of a one-port termination impedance, with its excess (EOP) or shortage (SOP) of
 /// passivity. All values are in impedance units (N·s/m, or N·m·s/rad in joint space), except
 /// the OSP/ONP values, which are in admittance units (their reciprocal is an impedance).
+/// Deserialised values are unchecked: call [`Termination::validated`].
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", content = "value")]
 pub enum Termination {
