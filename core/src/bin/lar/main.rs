@@ -3,6 +3,7 @@
 //! returns a JSON value; printing and exit codes are handled once, here.
 
 mod desired_impedance;
+mod stability;
 
 use clap::{Parser, Subcommand};
 use lar_core::LarError;
@@ -20,6 +21,8 @@ struct Cli {
 enum Command {
     /// Desired impedance Z_d from an identified therapist arm, reduced to a passive MSD.
     DesiredImpedance(desired_impedance::Args),
+    /// Absolute stability with passive, active or strictly passive terminations (chapter 5).
+    Stability(stability::Args),
 }
 
 /// Everything a subcommand can fail with; printed once, on stderr, by `main`.
@@ -81,6 +84,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result: Result<serde_json::Value, CliError> = match cli.command {
         Command::DesiredImpedance(args) => desired_impedance::run(&args),
+        Command::Stability(args) => stability::run(&args),
     };
     match result {
         Ok(value) => {
