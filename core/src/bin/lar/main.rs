@@ -60,14 +60,15 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(path: &str, text: &str) -> Res
         let inner = err.into_inner();
         // serde names a missing field only in its message; make it part of the path.
         let message = inner.to_string();
-        if let Some(rest) = message.strip_prefix("missing field `") {
-            if let Some((name, _)) = rest.split_once('`') {
-                field = if field == "." {
-                    name.to_owned()
-                } else {
-                    format!("{field}.{name}")
-                };
-            }
+        if let Some((name, _)) = message
+            .strip_prefix("missing field `")
+            .and_then(|rest| rest.split_once('`'))
+        {
+            field = if field == "." {
+                name.to_owned()
+            } else {
+                format!("{field}.{name}")
+            };
         }
         if inner.is_syntax() || inner.is_eof() || field == "." || field.is_empty() {
             CliError::Json {
