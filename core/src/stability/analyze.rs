@@ -6,7 +6,7 @@ use super::closed_form::{ClosedFormVerdict, bilateral_peb_5_16, trilateral_peb_5
 use super::criteria::{
     Branch, Criterion, FrequencyGrid, Symmetrization, Verdict, evaluate, symmetrization,
 };
-use super::network::{BilateralPebGains, DfrParams, MassDamper, Network, TrilateralPebGains};
+use super::network::{BilateralPebGains, MassDamper, Network, TrilateralPebGains};
 use super::termination::Termination;
 use crate::error::Result;
 use serde::Serialize;
@@ -28,7 +28,7 @@ pub enum NetworkSpec {
         gains: TrilateralPebGains,
     },
     /// Chapter 3's DFR teleoperator (3.6).
-    Dfr1Dof(DfrParams),
+    Dfr1Dof(crate::teleop::OneDofTeleoperator),
     /// Any 2- or 3-port impedance matrix.
     Matrix(Network),
 }
@@ -47,7 +47,7 @@ impl NetworkSpec {
                 alpha,
                 gains,
             } => Network::trilateral_peb(*masses, *dampings, *alpha, *gains),
-            Self::Dfr1Dof(p) => Network::dfr_1dof(*p),
+            Self::Dfr1Dof(p) => Network::dfr_1dof(p),
             Self::Matrix(n) => Ok(n.clone()),
         }
     }

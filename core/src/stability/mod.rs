@@ -32,7 +32,7 @@ pub use closed_loop::{ClosedLoop, closed_loop_poles};
 pub use criteria::{
     Branch, Criterion, FrequencyGrid, Symmetrization, Verdict, evaluate, symmetrization,
 };
-pub use network::{BilateralPebGains, DfrParams, MassDamper, Network, TrilateralPebGains};
+pub use network::{BilateralPebGains, MassDamper, Network, TrilateralPebGains};
 pub use termination::{SeriesShunt, Termination};
 
 #[cfg(test)]

@@ -9,6 +9,7 @@
 use super::termination::Termination;
 use crate::error::{LarError, Result, finite, non_negative, positive};
 use crate::poly::{Poly, Rational};
+use crate::teleop::OneDofTeleoperator;
 use nalgebra::{DMatrix, Matrix2};
 use num_complex::Complex64;
 use serde::{Deserialize, Serialize};
@@ -45,40 +46,6 @@ pub struct TrilateralPebGains {
     pub kpm2: f64,
     pub kvs: f64,
     pub kps: f64,
-}
-
-/// Parameters of chapter 3's 1-DOF DFR teleoperator (Fig. 3.3, (3.4)–(3.6)).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct DfrParams {
-    /// Master inertia `M_m` (`Z_m = M_m·s`).
-    pub mm: f64,
-    /// Slave inertia `M_s` and damping `B_s` (`Z_s = M_s·s + B_s`).
-    pub ms: f64,
-    pub bs: f64,
-    /// Link lengths `L_m`, `L_s` (m).
-    pub lm_m: f64,
-    pub ls_m: f64,
-    /// Force-reflection gain `K_f`.
-    pub kf: f64,
-    /// Slave PD controller `C_s = K_v + K_p/s` (NOTES.md: K_v = 36.72, K_p = 1285.03).
-    pub kv: f64,
-    pub kp: f64,
-}
-
-impl DfrParams {
-    /// Table 3.2, read as NOTES.md says it must be.
-    pub fn table_3_2() -> Self {
-        Self {
-            mm: 0.052,
-            ms: 0.072,
-            bs: 7.92,
-            lm_m: 0.267,
-            ls_m: 0.267,
-            kf: 0.5,
-            kv: 36.72,
-            kp: 1285.03,
-        }
-    }
 }
 
 /// `K_v + K_p/s = (K_v·s + K_p)/s`.
@@ -253,23 +220,9 @@ impl Network {
     /// (3.6) writes `−Ẏ_s` on its left-hand side; for the power `F_p·Ẏ_s` to flow *into* port 2
     /// (the convention of (5.3)) we take the slave velocity `Ẏ_s` as the port-2 flow, i.e. we
     /// negate the second row of (3.6) before converting. Then `Z22 = (C_s+Z_s)/L_s²`.
-    pub fn dfr_1dof(p: DfrParams) -> Result<Self> {
-        positive("mm", p.mm)?;
-        positive("ms", p.ms)?;
-        non_negative("bs", p.bs)?;
-        positive("lm_m", p.lm_m)?;
-        positive("ls_m", p.ls_m)?;
-        non_negative("kf", p.kf)?;
-        non_negative("kv", p.kv)?;
-        non_negative("kp", p.kp)?;
-        let zm = Rational::from_poly(Poly::new(vec![0.0, p.mm]));
-        let zs = mass_damper(p.ms, p.bs);
-        let cs = pd(p.kv, p.kp);
-        let cs_zs = &cs + &zs;
-        let h11 = Rational::new(zm.num.scale(1.0 / (p.lm_m * p.lm_m)), zm.den.clone());
-        let h12 = Rational::constant(-p.kf);
-        let h21 = (&(-&cs) / &cs_zs).cancel_s();
-        let h22 = (&Rational::constant(-p.ls_m * p.ls_m) / &cs_zs).cancel_s();
+    pub fn dfr_1dof(tele: &OneDofTeleoperator) -> Result<Self> {
+        tele.validate()?;
+        let [[h11, h12], [h21, h22]] = tele.hybrid();
         Self::from_hybrid(&[[h11, h12], [-&h21, -&h22]])
     }
 

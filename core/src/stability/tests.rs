@@ -397,23 +397,28 @@ fn msd_classes_from_force_and_velocity() {
 
 #[test]
 fn dfr_impedance_matches_the_equations_of_motion() {
-    let p = DfrParams::table_3_2();
-    let net = Network::dfr_1dof(p).expect("valid");
+    let t = crate::teleop::OneDofTeleoperator::table_3_2();
+    let net = Network::dfr_1dof(&t).expect("valid");
+    let (mm, ms, bs) = (
+        t.master_inertia_kg_m2,
+        t.slave_inertia_kg_m2,
+        t.slave_damping_nms_rad,
+    );
     for w in OMEGAS {
         let s = Complex64::new(0.0, w);
-        let l2 = p.lm_m * p.lm_m;
-        let cs = p.kv + p.kp / s;
-        let zs = p.ms * s + p.bs;
-        let zm = p.mm * s;
+        let l2 = t.master_link_m * t.master_link_m;
+        let cs = t.kv + t.kp / s;
+        let zs = ms * s + bs;
+        let zm = mm * s;
         // From (3.4)–(3.5) with F_p = Z21 Ẏ_m + Z22 Ẏ_s and F_th = Z11 Ẏ_m + Z12 Ẏ_s.
         let z = net.eval_jw(w);
-        assert!(close(z[(0, 0)], (zm + p.kf * cs) / l2));
-        assert!(close(z[(0, 1)], -p.kf * (cs + zs) / l2));
+        assert!(close(z[(0, 0)], (zm + t.kf * cs) / l2));
+        assert!(close(z[(0, 1)], -t.kf * (cs + zs) / l2));
         assert!(close(z[(1, 0)], -cs / l2));
         assert!(close(z[(1, 1)], (cs + zs) / l2));
     }
     let r = analyze(
-        &NetworkSpec::Dfr1Dof(p),
+        &NetworkSpec::Dfr1Dof(t),
         &[Termination::Passive, Termination::Passive],
         &FrequencyGrid::wide(),
     )

@@ -93,8 +93,16 @@ fn main() -> ExitCode {
                 eprintln!("lar: cannot serialise the result");
                 return ExitCode::FAILURE;
             };
-            println!("{text}");
-            ExitCode::SUCCESS
+            // A closed pipe (`lar … | head`) is not an error worth a panic.
+            use std::io::Write as _;
+            match writeln!(std::io::stdout().lock(), "{text}") {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("lar: cannot write the result: {e}");
+                    ExitCode::FAILURE
+                }
+            }
         }
         Err(err) => {
             eprintln!("lar: {err}");

@@ -28,9 +28,9 @@ use crate::{CliError, read_input};
 use lar_core::LarError;
 use lar_core::poly::Rational;
 use lar_core::stability::{
-    BilateralPebGains, DfrParams, FrequencyGrid, MassDamper, Network, NetworkSpec, Side,
-    Termination, TrilateralPebGains, Verdict, analyze, classify_transfer_function,
-    closed_loop_poles, energy_indices,
+    BilateralPebGains, FrequencyGrid, MassDamper, Network, NetworkSpec, Side, Termination,
+    TrilateralPebGains, Verdict, analyze, classify_transfer_function, closed_loop_poles,
+    energy_indices,
 };
 use serde_json::{Map, Value, json};
 
@@ -158,17 +158,17 @@ fn network(v: &Value) -> Result<NetworkSpec, LarError> {
                 })
         }
         "dfr-1dof" => {
-            let d = DfrParams::table_3_2();
+            let d = lar_core::teleop::OneDofTeleoperator::table_3_2();
             let get = |k: &str, default: f64| -> Result<f64, LarError> {
                 m.get(k)
                     .map_or(Ok(default), |v| num(v, &format!("network.{k}")))
             };
-            Ok(NetworkSpec::Dfr1Dof(DfrParams {
-                mm: get("mm", d.mm)?,
-                ms: get("ms", d.ms)?,
-                bs: get("bs", d.bs)?,
-                lm_m: get("lm_m", d.lm_m)?,
-                ls_m: get("ls_m", d.ls_m)?,
+            Ok(NetworkSpec::Dfr1Dof(lar_core::teleop::OneDofTeleoperator {
+                master_inertia_kg_m2: get("mm", d.master_inertia_kg_m2)?,
+                slave_inertia_kg_m2: get("ms", d.slave_inertia_kg_m2)?,
+                slave_damping_nms_rad: get("bs", d.slave_damping_nms_rad)?,
+                master_link_m: get("lm_m", d.master_link_m)?,
+                slave_link_m: get("ls_m", d.slave_link_m)?,
                 kf: get("kf", d.kf)?,
                 kv: get("kv", d.kv)?,
                 kp: get("kp", d.kp)?,
