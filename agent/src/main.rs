@@ -1,10 +1,17 @@
-//! Tandem home agent. Only the package exists so far: the 1 kHz loop, drivers and safety layer
-//! are built by their own issue. It links `lar-core` so the workspace stays whole.
+//! `agent`: the Tandem home agent binary. Parses the command line and boots; everything else is
+//! in the `agent` library (`cli`, `rt`, `drivers`, `teleop_link`).
 
-fn main() {
-    eprintln!(
-        "tandem agent {}: not built yet; use `lar` (package lar-core) for the analysis tools",
-        env!("CARGO_PKG_VERSION")
-    );
-    std::process::exit(2);
+use std::process::ExitCode;
+
+use clap::Parser;
+use tracing_subscriber::EnvFilter;
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    agent::cli::run(agent::cli::Cli::parse())
 }

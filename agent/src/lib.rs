@@ -1,0 +1,10 @@
+//! Tandem home agent: the 1 kHz real-time loop ([`rt`]), robot drivers ([`drivers`]) and the
+//! peer-to-peer TIL teleoperation link ([`teleop_link`]). The mathematics (controllers, safety
+//! limits, wire formats, simulated plants) lives in `lar_core`; this crate owns threads,
+//! sockets and timing. The agent never imports the server crate; they share only
+//! `lar_core::protocol`.
+
+pub mod cli;
+pub mod drivers;
+pub mod rt;
+pub mod teleop_link;
