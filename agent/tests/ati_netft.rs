@@ -74,7 +74,11 @@ fn streams_converts_counts_gaps_and_latches_status_faults() {
         buffered,
         record(10, 0x0002_0000, [0; 6]).encode().to_vec(),
     ];
-    let burst_reset = vec![record(11, 0, [1_000_000, 0, 0, 0, 0, 500_000]).encode().to_vec()];
+    let burst_reset = vec![
+        record(11, 0, [1_000_000, 0, 0, 0, 0, 500_000])
+            .encode()
+            .to_vec(),
+    ];
     let (addr, server) = rdt_server(vec![burst_start, burst_bias, burst_reset]);
 
     let clock = SimClock::new();
@@ -98,14 +102,22 @@ fn streams_converts_counts_gaps_and_latches_status_faults() {
     assert_eq!(s.ft_sequence, 1035);
     assert_eq!(s.wrench, [2.5, -1.0, 9.81, 0.1, -0.05, 0.0]);
     let st = sensor.stats();
-    assert_eq!((st.records, st.gaps, st.gap_records, st.malformed), (4, 1, 1, 1));
+    assert_eq!(
+        (st.records, st.gaps, st.gap_records, st.malformed),
+        (4, 1, 1, 1)
+    );
 
     sensor.set_software_bias().expect("request sent");
     let fault = eventually("the fault record", || {
         let r = sensor.poll(clock.now());
         (sensor.stats().datagrams == 8).then_some(r)
     });
-    assert_eq!(fault, Err(DriverFault::SensorStatus { status: 0x0002_0000 }));
+    assert_eq!(
+        fault,
+        Err(DriverFault::SensorStatus {
+            status: 0x0002_0000
+        })
+    );
     let st = sensor.stats();
     assert_eq!(st.records, 8);
     assert_eq!(st.stale_records, 1); // record 4 arrived after 5
@@ -114,7 +126,9 @@ fn streams_converts_counts_gaps_and_latches_status_faults() {
     // Latched: still faulted with nothing new arriving.
     assert_eq!(
         sensor.poll(clock.now()),
-        Err(DriverFault::SensorStatus { status: 0x0002_0000 })
+        Err(DriverFault::SensorStatus {
+            status: 0x0002_0000
+        })
     );
     assert_eq!(sensor.latched_status(), Some(0x0002_0000));
 
@@ -136,10 +150,7 @@ fn streams_converts_counts_gaps_and_latches_status_faults() {
 
     assert_eq!(sensor.name(), "ati-netft");
     assert_eq!(sensor.n_joints(), 0);
-    assert_eq!(
-        sensor.write(clock.now(), &TorqueCommand::default()),
-        Ok(())
-    );
+    assert_eq!(sensor.write(clock.now(), &TorqueCommand::default()), Ok(()));
     assert_eq!(
         sensor.write(
             clock.now(),

@@ -232,7 +232,13 @@ fn spawned_loop_runs_on_its_named_thread_and_talks_only_through_buffers() {
     assert_eq!(rx.dropped(), 900);
     let got: Vec<Sample> = std::iter::from_fn(|| rx.pop()).collect();
     assert_eq!(got.len(), 100);
-    assert_eq!(got[0], Sample { index: 0, gain: 2.5 });
+    assert_eq!(
+        got[0],
+        Sample {
+            index: 0,
+            gain: 2.5
+        }
+    );
     assert_eq!(got[99].index, 99);
     assert_eq!(clock.now(), Duration::from_secs(1));
 }

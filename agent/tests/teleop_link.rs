@@ -71,9 +71,15 @@ fn master_and_home_exchange_state_and_measure_round_trip() {
         assert_eq!(home.state(), LinkState::Live);
     }
     let (m, h) = (master.stats(), home.stats());
-    assert_eq!((m.sent, m.accepted, h.sent, h.accepted), (200, 200, 200, 200));
+    assert_eq!(
+        (m.sent, m.accepted, h.sent, h.accepted),
+        (200, 200, 200, 200)
+    );
     assert_eq!(m.sequence.lost() + h.sequence.lost(), 0);
-    assert_eq!(m.bad_mac + m.malformed + m.replayed + h.bad_mac + h.replayed, 0);
+    assert_eq!(
+        m.bad_mac + m.malformed + m.replayed + h.bad_mac + h.replayed,
+        0
+    );
     // RTT excludes the 200 µs the home agent held the packet: 300 + 100 µs.
     let rtt = master.rtt();
     assert_eq!(rtt.count(), 200);
@@ -107,12 +113,16 @@ fn foreign_tampered_and_replayed_packets_are_dropped_and_counted() {
         buf
     };
     let attacker = UdpSocket::bind(loopback()).expect("bind");
-    let wrong_key = TilCodec::new(Role::Home, SESSION, &SessionKey::from_bytes([7; 32]))
-        .expect("codec");
+    let wrong_key =
+        TilCodec::new(Role::Home, SESSION, &SessionKey::from_bytes([7; 32])).expect("codec");
     let wrong_session = TilCodec::new(Role::Home, SESSION + 1, &key()).expect("codec");
 
     // From the real peer address: 1..=5 in order, then replays of 3 and 5, then 8 and a late 7.
-    let valid = |s: u64| home_sock.send_to(&seal(&home_codec, s), master_addr).map(|_| ());
+    let valid = |s: u64| {
+        home_sock
+            .send_to(&seal(&home_codec, s), master_addr)
+            .map(|_| ())
+    };
     for s in 1..=5 {
         valid(s).expect("send");
     }
@@ -184,7 +194,10 @@ fn loss_holds_the_last_value_then_signals_safe_state_until_rearmed() {
     assert!(!held.fresh);
     assert_eq!(held.peer.map(|p| p.q_rad[0]), Some(10.0));
     clock.sleep_until(last + Duration::from_millis(50));
-    assert!(matches!(home.poll(clock.now()).state, LinkState::Holding { .. }));
+    assert!(matches!(
+        home.poll(clock.now()).state,
+        LinkState::Holding { .. }
+    ));
     clock.advance(Duration::from_micros(1));
     let safe = home.poll(clock.now());
     assert_eq!(

@@ -87,7 +87,10 @@ impl Rig {
 fn newest_state_is_read_then_held_then_stale() {
     let mut r = rig();
     let mut st = RobotState::default();
-    assert_eq!(r.driver.read(r.clock.now(), &mut st), Err(DriverFault::NoData));
+    assert_eq!(
+        r.driver.read(r.clock.now(), &mut st),
+        Err(DriverFault::NoData)
+    );
     for seq in 0..3 {
         r.send_state(&state(seq));
     }

@@ -73,7 +73,10 @@ impl UdpBridgeDriver {
         if config.n_joints == 0 || config.n_joints > MAX_JOINTS {
             return Err(io::Error::new(
                 io::ErrorKind::InvalidInput,
-                format!("n_joints must be in 1..={MAX_JOINTS}, got {}", config.n_joints),
+                format!(
+                    "n_joints must be in 1..={MAX_JOINTS}, got {}",
+                    config.n_joints
+                ),
             ));
         }
         let socket = UdpSocket::bind(config.local)?;

@@ -130,7 +130,9 @@ fn phase(h: &Histogram, skipped: u64) -> PhaseReport {
 /// request and clock settings.
 pub fn run_bench(config: BenchConfig) -> Result<BenchReport, LarError> {
     lar_core::error::positive("seconds", config.seconds)?;
-    let cycles = (config.seconds / config.period.as_secs_f64()).round().max(1.0) as u64;
+    let cycles = (config.seconds / config.period.as_secs_f64())
+        .round()
+        .max(1.0) as u64;
     let loop_config = LoopConfig {
         period: config.period,
         watchdog_action: WatchdogAction::CountAndRearm,
@@ -226,11 +228,22 @@ pub fn format_table(r: &BenchReport) -> String {
         r.seconds_per_phase,
         r.period_us,
         r.spin_us,
-        if r.realtime.memory_locked { "yes" } else { "no" }
+        if r.realtime.memory_locked {
+            "yes"
+        } else {
+            "no"
+        }
     );
     out.push_str(&format!(
         "{:<14} {:>8} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8} {:>9}\n",
-        "period error", "periods", "p50 µs", "p99 µs", "p99.9 µs", "max µs", "≥1ms late", "skipped",
+        "period error",
+        "periods",
+        "p50 µs",
+        "p99 µs",
+        "p99.9 µs",
+        "max µs",
+        "≥1ms late",
+        "skipped",
         "overruns"
     ));
     for (name, p) in [("bare", &r.bare), ("loop", &r.rt_loop)] {

@@ -222,7 +222,9 @@ where
             deadline,
             wake,
             period,
-            dt_s: prev_wake.map_or(period, |p| wake.saturating_sub(p)).as_secs_f64(),
+            dt_s: prev_wake
+                .map_or(period, |p| wake.saturating_sub(p))
+                .as_secs_f64(),
             skipped,
         };
         prev_wake = Some(wake);
@@ -298,6 +300,9 @@ pub fn apply_realtime(request: RealtimeRequest) -> RealtimeStatus {
     status
 }
 
+/// The loop thread: joins to the cycle (final state) and the report.
+pub type LoopHandle<Y> = JoinHandle<Result<(Y, LoopReport), LarError>>;
+
 /// Start the loop on its own named thread with the configured real-time request. The thread
 /// returns the cycle (to read its final state) and the report.
 pub fn spawn<C, Y>(
@@ -305,7 +310,7 @@ pub fn spawn<C, Y>(
     mut cycle: Y,
     config: LoopConfig,
     stop: Arc<AtomicBool>,
-) -> Result<JoinHandle<Result<(Y, LoopReport), LarError>>, LarError>
+) -> Result<LoopHandle<Y>, LarError>
 where
     C: Clock + 'static,
     Y: Cycle + 'static,

@@ -31,7 +31,10 @@ impl Default for WatchdogConfig {
 impl WatchdogConfig {
     pub fn validate(&self) -> Result<(), LarError> {
         if self.max_consecutive == 0 {
-            return Err(LarError::invalid("watchdog.max_consecutive", "must be >= 1"));
+            return Err(LarError::invalid(
+                "watchdog.max_consecutive",
+                "must be >= 1",
+            ));
         }
         if self.max_in_window == 0 || self.max_in_window > 100_000 {
             return Err(LarError::invalid(

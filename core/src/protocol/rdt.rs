@@ -137,7 +137,7 @@ impl RdtRecord {
 /// Split a datagram into records (buffered mode packs several per datagram). The length must be
 /// a non-zero multiple of [`RECORD_LEN`].
 pub fn records(buf: &[u8]) -> Result<impl Iterator<Item = RdtRecord> + '_, WireError> {
-    if buf.is_empty() || buf.len() % RECORD_LEN != 0 {
+    if buf.is_empty() || !buf.len().is_multiple_of(RECORD_LEN) {
         return Err(WireError::new(
             "datagram",
             Problem::WrongLength {
