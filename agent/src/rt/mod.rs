@@ -267,6 +267,9 @@ where
 /// granted and, when refused, why and how to grant it.
 pub fn apply_realtime(request: RealtimeRequest) -> RealtimeStatus {
     let mut status = RealtimeStatus::default();
+    if let Err(e) = os::set_timer_slack_ns(1) {
+        tracing::warn!(error = %e, "rt loop: cannot reduce timer slack; wake-ups may be ~50 µs late");
+    }
     if let Some(p) = request.fifo_priority {
         match os::set_fifo_priority(p) {
             Ok(()) => {

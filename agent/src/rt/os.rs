@@ -1,7 +1,8 @@
-//! The only `unsafe` in the agent: four libc calls the standard library does not offer —
+//! The only `unsafe` in the agent: the libc calls the standard library does not offer —
 //! `clock_gettime`/`clock_nanosleep` on `CLOCK_MONOTONIC` (absolute-deadline sleep, immune to
-//! the drift of relative sleeps), `sched_setscheduler(SCHED_FIFO)` and `mlockall`. Each wrapper
-//! is safe to call from any thread; Linux only.
+//! the drift of relative sleeps), `sched_setscheduler(SCHED_FIFO)`, `mlockall`, and
+//! `prctl(PR_SET_TIMERSLACK)` (the default 50 µs timer slack of normal threads would otherwise
+//! be added to every wake-up). Each wrapper is safe to call from any thread; Linux only.
 #![allow(unsafe_code)]
 
 use std::io;
@@ -67,6 +68,17 @@ pub fn set_fifo_priority(priority: i32) -> io::Result<()> {
 pub fn lock_memory() -> io::Result<()> {
     // SAFETY: mlockall takes only flags and touches no memory of ours.
     let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(io::Error::last_os_error())
+    }
+}
+
+/// Set the calling thread's timer slack (how late the kernel may fire its timers), ns ≥ 1.
+pub fn set_timer_slack_ns(ns: u64) -> io::Result<()> {
+    // SAFETY: PR_SET_TIMERSLACK takes one integer argument and touches no memory of ours.
+    let rc = unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, ns.max(1) as libc::c_ulong, 0, 0, 0) };
     if rc == 0 {
         Ok(())
     } else {
