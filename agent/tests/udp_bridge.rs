@@ -212,3 +212,49 @@ fn torques_and_safe_state_reach_the_controller() {
     );
     assert_eq!(r.driver.stats().commands_sent, 2);
 }
+
+#[test]
+fn bad_configuration_is_rejected_by_field() {
+    let taken = UdpSocket::bind(loopback()).expect("bind");
+    let base = UdpBridgeConfig {
+        local: loopback(),
+        controller: loopback(),
+        n_joints: 2,
+        stale_after: Duration::from_millis(5),
+    };
+    for (config, field) in [
+        (
+            UdpBridgeConfig {
+                n_joints: 0,
+                ..base
+            },
+            "n_joints",
+        ),
+        (
+            UdpBridgeConfig {
+                n_joints: MAX_JOINTS + 1,
+                ..base
+            },
+            "n_joints",
+        ),
+        (
+            UdpBridgeConfig {
+                stale_after: Duration::ZERO,
+                ..base
+            },
+            "stale_after",
+        ),
+        (
+            UdpBridgeConfig {
+                local: taken.local_addr().expect("addr"), // in use: bind fails
+                ..base
+            },
+            "local",
+        ),
+    ] {
+        let Err(e) = UdpBridgeDriver::connect(config) else {
+            panic!("{field} must be rejected")
+        };
+        assert_eq!(e.field(), Some(field));
+    }
+}

@@ -13,6 +13,7 @@ use std::io;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 
+use lar_core::LarError;
 use lar_core::protocol::rdt::{
     self, RECORD_LEN, RdtCommand, RdtRecord, RdtRequest, RdtScale, rdt_gap,
 };
@@ -36,8 +37,8 @@ pub struct NetFtConfig {
 }
 
 impl NetFtConfig {
-    /// Defaults for a sensor at `sensor_ip`: port [`rdt::PORT`], 1 000 000 counts per N and per
-    /// N·m (the usual Net F/T setting; read yours from the sensor's calibration page), 5 ms.
+    /// A sensor at `sensor` (normally `<ip>:`[`rdt::PORT`]) with its calibration's counts per
+    /// force and per torque (read them from the sensor's web page), stale after 5 ms.
     pub fn new(sensor: SocketAddr, local: SocketAddr, scale: RdtScale) -> Self {
         Self {
             sensor,
@@ -86,10 +87,16 @@ pub struct NetFtSensor {
 }
 
 impl NetFtSensor {
-    pub fn connect(config: NetFtConfig) -> io::Result<Self> {
-        let socket = UdpSocket::bind(config.local)?;
-        socket.connect(config.sensor)?;
-        socket.set_nonblocking(true)?;
+    /// Bind `local`, connect to the sensor, go non-blocking (does not start streaming).
+    pub fn connect(config: NetFtConfig) -> Result<Self, LarError> {
+        if config.stale_after.is_zero() {
+            return Err(LarError::invalid("stale_after", "must be > 0"));
+        }
+        let local = |e: io::Error| LarError::invalid("local", format!("{}: {e}", config.local));
+        let remote = |e: io::Error| LarError::invalid("sensor", format!("{}: {e}", config.sensor));
+        let socket = UdpSocket::bind(config.local).map_err(local)?;
+        socket.connect(config.sensor).map_err(remote)?;
+        socket.set_nonblocking(true).map_err(local)?;
         Ok(Self {
             socket,
             config,

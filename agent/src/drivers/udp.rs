@@ -12,6 +12,7 @@ use std::io;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 
+use lar_core::LarError;
 use lar_core::protocol::WireError;
 use lar_core::protocol::bridge::{
     self, BridgeCommand, BridgeMessage, BridgeState, COMMAND_LEN, CommandMode, MAX_DATAGRAM_LEN,
@@ -69,19 +70,23 @@ pub struct UdpBridgeDriver {
 }
 
 impl UdpBridgeDriver {
-    pub fn connect(config: UdpBridgeConfig) -> io::Result<Self> {
+    /// Bind `local`, connect to the controller, go non-blocking. Errors name the field.
+    pub fn connect(config: UdpBridgeConfig) -> Result<Self, LarError> {
         if config.n_joints == 0 || config.n_joints > MAX_JOINTS {
-            return Err(io::Error::new(
-                io::ErrorKind::InvalidInput,
-                format!(
-                    "n_joints must be in 1..={MAX_JOINTS}, got {}",
-                    config.n_joints
-                ),
+            return Err(LarError::invalid(
+                "n_joints",
+                format!("must be in 1..={MAX_JOINTS}, got {}", config.n_joints),
             ));
         }
-        let socket = UdpSocket::bind(config.local)?;
-        socket.connect(config.controller)?;
-        socket.set_nonblocking(true)?;
+        if config.stale_after.is_zero() {
+            return Err(LarError::invalid("stale_after", "must be > 0"));
+        }
+        let local = |e: io::Error| LarError::invalid("local", format!("{}: {e}", config.local));
+        let remote =
+            |e: io::Error| LarError::invalid("controller", format!("{}: {e}", config.controller));
+        let socket = UdpSocket::bind(config.local).map_err(local)?;
+        socket.connect(config.controller).map_err(remote)?;
+        socket.set_nonblocking(true).map_err(local)?;
         Ok(Self {
             socket,
             config,
