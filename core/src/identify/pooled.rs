@@ -1,0 +1,335 @@
+//! Our estimator: all perturbation windows pooled into one least-squares problem, with an extra
+//! regressor for a delayed voluntary correction, and cluster-bootstrap confidence intervals.
+//!
+//! Model, on changes from each onset `t_p` (as 3.8) over `[t_p, t_p + T]`:
+//! `M Δÿ + B Δẏ + K Δy + K_c Δy_τ = −Δf`, with `Δy_τ(t) = y(t − τ) − y(t_p − τ)`: after a reflex
+//! delay `τ` the therapist adds a corrective force proportional to the delayed position error
+//! (3.3: voluntary reactions "kick in" after 100–150 ms and bias the passive fit). `τ` is chosen
+//! on a grid by minimum pooled residual; the fit without the correction term is used instead
+//! when the correction does not reduce the pooled residual by at least
+//! [`PooledConfig::min_correction_gain`] or comes out negative (not a correction).
+//!
+//! Confidence intervals: the residuals are strongly autocorrelated within a window (5 Hz
+//! filtering), so the LS covariance `σ²(XᵀX)⁻¹` would be far too narrow. We resample whole
+//! perturbation windows with replacement (a cluster/block bootstrap: windows are separated by
+//! at least the refractory time and are treated as independent; the autocorrelation inside a
+//! window is kept), re-select `τ` in each replicate, and report the 2.5/97.5 % percentiles.
+//! Each window's sums are precomputed, so a replicate is a weighted sum of them (one matrix
+//! product for all replicates) plus a few 4×4 solves.
+
+use super::stats::quantile_sorted;
+use super::window::{WindowGrid, solve_scaled3};
+use super::{AxisIdentification, Ci95, Kinematics, MIN_RELIABLE_PERTURBATIONS, ci_narrow};
+use crate::error::{LarError, Result, positive};
+use nalgebra::{DMatrix, Matrix3, Matrix4, SymmetricEigen, Vector3, Vector4};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+/// Settings of the pooled estimator.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PooledConfig {
+    /// Pooled window after each onset, ms.
+    pub window_ms: u32,
+    /// Delay grid for the correction regressor, ms (`τ < window_ms`).
+    pub delay_min_ms: u32,
+    pub delay_max_ms: u32,
+    pub delay_step_ms: u32,
+    /// Model the delayed correction at all.
+    pub delayed_correction: bool,
+    /// Minimum relative reduction of the pooled residual sum of squares for the correction term
+    /// to be kept.
+    pub min_correction_gain: f64,
+    pub bootstrap_replicates: usize,
+    /// Seed of the bootstrap (results are deterministic).
+    pub bootstrap_seed: u64,
+    /// `reliable` needs at least this pooled VAF, percent.
+    pub min_vaf: f64,
+    /// `reliable` needs the Jacobi-scaled normal matrix's condition number at most this.
+    pub max_condition: f64,
+}
+
+impl Default for PooledConfig {
+    fn default() -> Self {
+        Self {
+            window_ms: 600,
+            delay_min_ms: 60,
+            delay_max_ms: 400,
+            delay_step_ms: 10,
+            delayed_correction: true,
+            min_correction_gain: 0.01,
+            bootstrap_replicates: 1000,
+            bootstrap_seed: 0x7a4d_0001,
+            min_vaf: 90.0,
+            max_condition: 1e7,
+        }
+    }
+}
+
+/// The pooled fit's details; `result` is what the CLI reports.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PooledEstimate {
+    pub result: AxisIdentification,
+    /// The selected correction delay and stiffness (`None` when the correction term was dropped).
+    pub correction_delay_s: Option<f64>,
+    pub correction_stiffness_n_m: Option<f64>,
+    /// Condition number of the Jacobi-scaled normal matrix of the selected model.
+    pub condition: f64,
+}
+
+const BASE: usize = 15; // A00 A01 A02 A11 A12 A22 | b0 b1 b2 | zz | sx0 sx1 sx2 | sz | n
+const PER_DELAY: usize = 6; // A03 A13 A23 A33 | b3 | sx3
+
+/// A pooled model's solution and fit statistics.
+#[derive(Debug, Clone, Copy)]
+struct Solved {
+    theta: Vector4<f64>,
+    rss: f64,
+    vaf: f64,
+    condition: f64,
+}
+
+/// Solve the pooled model from summed statistics `s` (a row of length BASE + PER_DELAY·n_delay)
+/// for delay index `d` (`None`: the 3-regressor model).
+fn solve(s: &[f64], d: Option<usize>) -> Option<Solved> {
+    let a3 = Matrix3::new(s[0], s[1], s[2], s[1], s[3], s[4], s[2], s[4], s[5]);
+    let b3 = Vector3::new(s[6], s[7], s[8]);
+    let (zz, sz, n) = (s[9], s[13], s[14]);
+    let sx3 = Vector3::new(s[10], s[11], s[12]);
+    let (theta, a, b, sx) = match d {
+        None => {
+            let t = solve_scaled3(&a3, &b3)?;
+            let mut a = Matrix4::zeros();
+            a.fixed_view_mut::<3, 3>(0, 0).copy_from(&a3);
+            (
+                Vector4::new(t[0], t[1], t[2], 0.0),
+                a,
+                Vector4::new(b3[0], b3[1], b3[2], 0.0),
+                Vector4::new(sx3[0], sx3[1], sx3[2], 0.0),
+            )
+        }
+        Some(d) => {
+            let e = &s[BASE + PER_DELAY * d..BASE + PER_DELAY * (d + 1)];
+            let mut a = Matrix4::zeros();
+            a.fixed_view_mut::<3, 3>(0, 0).copy_from(&a3);
+            for i in 0..3 {
+                a[(i, 3)] = e[i];
+                a[(3, i)] = e[i];
+            }
+            a[(3, 3)] = e[3];
+            let b = Vector4::new(b3[0], b3[1], b3[2], e[4]);
+            let sx = Vector4::new(sx3[0], sx3[1], sx3[2], e[5]);
+            (solve_scaled4(&a, &b)?, a, b, sx)
+        }
+    };
+    let rss = (zz - 2.0 * theta.dot(&b) + theta.dot(&(a * theta))).max(0.0);
+    let sum_r = -sz + theta.dot(&sx);
+    let var_r = (rss / n - (sum_r / n).powi(2)).max(0.0);
+    let var_f = zz / n - (sz / n).powi(2);
+    let dim = if d.is_some() { 4 } else { 3 };
+    Some(Solved {
+        theta,
+        rss,
+        vaf: 100.0 * (1.0 - var_r / var_f),
+        condition: scaled_condition(&a, dim),
+    })
+}
+
+fn solve_scaled4(a: &Matrix4<f64>, b: &Vector4<f64>) -> Option<Vector4<f64>> {
+    let d = Vector4::new(a[(0, 0)], a[(1, 1)], a[(2, 2)], a[(3, 3)]);
+    if d.iter().any(|&v| !(v > 0.0 && v.is_finite())) {
+        return None;
+    }
+    let s = d.map(|v| 1.0 / v.sqrt());
+    let scaled = Matrix4::from_fn(|i, j| a[(i, j)] * s[i] * s[j]);
+    let y = scaled.cholesky()?.solve(&b.component_mul(&s));
+    let theta = y.component_mul(&s);
+    theta.iter().all(|v| v.is_finite()).then_some(theta)
+}
+
+/// Condition number of the leading `dim`×`dim` block after Jacobi scaling.
+fn scaled_condition(a: &Matrix4<f64>, dim: usize) -> f64 {
+    let block = DMatrix::from_fn(dim, dim, |i, j| {
+        a[(i, j)] / (a[(i, i)] * a[(j, j)]).sqrt()
+    });
+    let eig = SymmetricEigen::new(block).eigenvalues;
+    let max = eig.iter().cloned().fold(f64::MIN, f64::max);
+    let min = eig.iter().cloned().fold(f64::MAX, f64::min);
+    if min > 0.0 { max / min } else { f64::INFINITY }
+}
+
+/// The best model for summed statistics `s`: `(delay index or None, solution)`.
+fn best_model(s: &[f64], n_delay: usize, cfg: &PooledConfig) -> Option<(Option<usize>, Solved)> {
+    let base = solve(s, None)?;
+    if !cfg.delayed_correction {
+        return Some((None, base));
+    }
+    let best = (0..n_delay)
+        .filter_map(|d| solve(s, Some(d)).map(|sol| (d, sol)))
+        .min_by(|x, y| x.1.rss.total_cmp(&y.1.rss));
+    match best {
+        Some((d, sol))
+            if sol.theta[3] > 0.0 && sol.rss <= (1.0 - cfg.min_correction_gain) * base.rss =>
+        {
+            Some((Some(d), sol))
+        }
+        _ => Some((None, base)),
+    }
+}
+
+/// Per-window sums for every window of `T` samples after an onset, one row per usable onset.
+fn window_stats(
+    kin: &Kinematics,
+    onsets: &[usize],
+    len: usize,
+    delays: &[usize],
+) -> (Vec<usize>, DMatrix<f64>) {
+    let usable: Vec<usize> = onsets
+        .iter()
+        .copied()
+        .filter(|&i0| i0 + len <= kin.len())
+        .collect();
+    let cols = BASE + PER_DELAY * delays.len();
+    let mut stats = DMatrix::zeros(usable.len(), cols);
+    let p = &kin.p_m;
+    for (r, &i0) in usable.iter().enumerate() {
+        let mut row = vec![0.0; cols];
+        let (a0, v0, p0, f0) = (kin.a_m_s2[i0], kin.v_m_s[i0], p[i0], kin.f_n[i0]);
+        for j in i0..i0 + len {
+            let x = [kin.a_m_s2[j] - a0, kin.v_m_s[j] - v0, p[j] - p0];
+            let z = -(kin.f_n[j] - f0);
+            row[0] += x[0] * x[0];
+            row[1] += x[0] * x[1];
+            row[2] += x[0] * x[2];
+            row[3] += x[1] * x[1];
+            row[4] += x[1] * x[2];
+            row[5] += x[2] * x[2];
+            row[6] += x[0] * z;
+            row[7] += x[1] * z;
+            row[8] += x[2] * z;
+            row[9] += z * z;
+            row[10] += x[0];
+            row[11] += x[1];
+            row[12] += x[2];
+            row[13] += z;
+            row[14] += 1.0;
+            for (k, &d) in delays.iter().enumerate() {
+                // Before the record starts the position is taken as its first sample.
+                let x4 = p[j.saturating_sub(d)] - p[i0.saturating_sub(d)];
+                let e = &mut row[BASE + PER_DELAY * k..BASE + PER_DELAY * (k + 1)];
+                e[0] += x[0] * x4;
+                e[1] += x[1] * x4;
+                e[2] += x[2] * x4;
+                e[3] += x4 * x4;
+                e[4] += x4 * z;
+                e[5] += x4;
+            }
+        }
+        stats.row_mut(r).copy_from_slice(&row);
+    }
+    (usable, stats)
+}
+
+/// The pooled estimator on prepared data (see the module docs).
+///
+/// `reliable` is true only when all of these hold: at least [`MIN_RELIABLE_PERTURBATIONS`]
+/// windows pooled; M, B, K all positive; pooled VAF ≥ `min_vaf`; the Jacobi-scaled normal
+/// matrix's condition number ≤ `max_condition`; every CI's relative half-width ≤
+/// [`super::MAX_RELATIVE_HALF_WIDTH`]. Errors (`Infeasible`, naming `axis`) when fewer than two
+/// windows fit in the data or the pooled problem is singular.
+pub fn pooled_estimate(
+    axis: &str,
+    kin: &Kinematics,
+    onsets: &[usize],
+    cfg: &PooledConfig,
+) -> Result<PooledEstimate> {
+    positive("pooled.window_ms", f64::from(cfg.window_ms))?;
+    let fs = kin.sample_rate_hz;
+    let len = WindowGrid::samples(cfg.window_ms, fs);
+    let delays_ms: Vec<u32> = if cfg.delayed_correction {
+        (cfg.delay_min_ms..=cfg.delay_max_ms.min(cfg.window_ms.saturating_sub(1)))
+            .step_by(cfg.delay_step_ms.max(1) as usize)
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let delays: Vec<usize> = delays_ms
+        .iter()
+        .map(|&d| WindowGrid::samples(d, fs).max(1))
+        .collect();
+    let (usable, stats) = window_stats(kin, onsets, len, &delays);
+    let n_w = usable.len();
+    if n_w < 2 {
+        return Err(LarError::infeasible(
+            axis,
+            format!(
+                "fewer than two perturbations with a full {} ms window (found {n_w})",
+                cfg.window_ms
+            ),
+        ));
+    }
+    let total: Vec<f64> = stats.row_sum().iter().copied().collect();
+    let Some((delay, sol)) = best_model(&total, delays.len(), cfg) else {
+        return Err(LarError::infeasible(
+            axis,
+            "the pooled normal matrix is singular (no excitation)",
+        ));
+    };
+
+    // Cluster bootstrap: replicate weights (multiplicities) times per-window sums.
+    let reps = cfg.bootstrap_replicates;
+    let mut rng = crate::sim::component_rng(cfg.bootstrap_seed, 0);
+    let mut weights = DMatrix::<f64>::zeros(reps, n_w);
+    for r in 0..reps {
+        for _ in 0..n_w {
+            weights[(r, rng.random_range(0..n_w))] += 1.0;
+        }
+    }
+    let sums = &weights * &stats;
+    let mut draws: [Vec<f64>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+    for r in 0..reps {
+        let row: Vec<f64> = sums.row(r).iter().copied().collect();
+        if let Some((_, s)) = best_model(&row, delays.len(), cfg) {
+            for (k, d) in draws.iter_mut().enumerate() {
+                d.push(s.theta[k]);
+            }
+        }
+    }
+    let ci = |d: &mut Vec<f64>| -> [f64; 2] {
+        if d.len() < reps / 2 || d.is_empty() {
+            return [f64::NEG_INFINITY, f64::INFINITY];
+        }
+        d.sort_by(f64::total_cmp);
+        [quantile_sorted(d, 0.025), quantile_sorted(d, 0.975)]
+    };
+    let [dm, db, dk] = &mut draws;
+    let ci95 = Ci95 {
+        m: ci(dm),
+        b: ci(db),
+        k: ci(dk),
+    };
+    let (m, b, k) = (sol.theta[0], sol.theta[1], sol.theta[2]);
+    let reliable = n_w >= MIN_RELIABLE_PERTURBATIONS
+        && m > 0.0
+        && b > 0.0
+        && k > 0.0
+        && sol.vaf >= cfg.min_vaf
+        && sol.condition <= cfg.max_condition
+        && ci_narrow(&ci95, m, b, k);
+    Ok(PooledEstimate {
+        result: AxisIdentification {
+            m,
+            b,
+            k,
+            window_ms: cfg.window_ms,
+            n_positive: n_w,
+            n_total: onsets.len(),
+            vaf: sol.vaf,
+            onsets_s: super::onsets_s(onsets, fs),
+            ci95,
+            reliable,
+        },
+        correction_delay_s: delay.map(|d| f64::from(delays_ms[d]) / 1000.0),
+        correction_stiffness_n_m: delay.map(|_| sol.theta[3]),
+        condition: sol.condition,
+    })
+}
