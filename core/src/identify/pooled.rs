@@ -34,6 +34,9 @@ pub struct PooledConfig {
     pub delay_min_ms: u32,
     pub delay_max_ms: u32,
     pub delay_step_ms: u32,
+    /// Give every window its own intercept (fit the changes about the window's mean instead of
+    /// about the single onset sample, whose noise would otherwise offset the whole window).
+    pub per_window_intercept: bool,
     /// Model the delayed correction at all.
     pub delayed_correction: bool,
     /// Minimum relative reduction of the pooled residual sum of squares for the correction term
@@ -52,11 +55,12 @@ impl Default for PooledConfig {
     fn default() -> Self {
         Self {
             window_ms: 600,
-            delay_min_ms: 60,
+            delay_min_ms: 100,
             delay_max_ms: 400,
             delay_step_ms: 10,
+            per_window_intercept: true,
             delayed_correction: true,
-            min_correction_gain: 0.01,
+            min_correction_gain: 0.25,
             bootstrap_replicates: 1000,
             bootstrap_seed: 0x7a4d_0001,
             min_vaf: 90.0,
@@ -72,6 +76,9 @@ pub struct PooledEstimate {
     /// The selected correction delay and stiffness (`None` when the correction term was dropped).
     pub correction_delay_s: Option<f64>,
     pub correction_stiffness_n_m: Option<f64>,
+    /// Relative reduction of the pooled residual sum of squares by the best correction term
+    /// (whether or not it was kept); 0 when the correction is not modelled.
+    pub correction_rss_gain: f64,
     /// Condition number of the Jacobi-scaled normal matrix of the selected model.
     pub condition: f64,
 }
@@ -148,9 +155,7 @@ fn solve_scaled4(a: &Matrix4<f64>, b: &Vector4<f64>) -> Option<Vector4<f64>> {
 
 /// Condition number of the leading `dim`×`dim` block after Jacobi scaling.
 fn scaled_condition(a: &Matrix4<f64>, dim: usize) -> f64 {
-    let block = DMatrix::from_fn(dim, dim, |i, j| {
-        a[(i, j)] / (a[(i, i)] * a[(j, j)]).sqrt()
-    });
+    let block = DMatrix::from_fn(dim, dim, |i, j| a[(i, j)] / (a[(i, i)] * a[(j, j)]).sqrt());
     let eig = SymmetricEigen::new(block).eigenvalues;
     let max = eig.iter().cloned().fold(f64::MIN, f64::max);
     let min = eig.iter().cloned().fold(f64::MAX, f64::min);
@@ -158,22 +163,64 @@ fn scaled_condition(a: &Matrix4<f64>, dim: usize) -> f64 {
 }
 
 /// The best model for summed statistics `s`: `(delay index or None, solution)`.
-fn best_model(s: &[f64], n_delay: usize, cfg: &PooledConfig) -> Option<(Option<usize>, Solved)> {
+/// The best model for summed statistics `s`: `(delay index or None, solution, RSS gain of the
+/// best correction)`.
+fn best_model(
+    s: &[f64],
+    n_delay: usize,
+    cfg: &PooledConfig,
+) -> Option<(Option<usize>, Solved, f64)> {
     let base = solve(s, None)?;
     if !cfg.delayed_correction {
-        return Some((None, base));
+        return Some((None, base, 0.0));
     }
     let best = (0..n_delay)
         .filter_map(|d| solve(s, Some(d)).map(|sol| (d, sol)))
         .min_by(|x, y| x.1.rss.total_cmp(&y.1.rss));
     match best {
-        Some((d, sol))
-            if sol.theta[3] > 0.0 && sol.rss <= (1.0 - cfg.min_correction_gain) * base.rss =>
-        {
-            Some((Some(d), sol))
+        Some((d, sol)) => {
+            let gain = if base.rss > 0.0 {
+                1.0 - sol.rss / base.rss
+            } else {
+                0.0
+            };
+            if sol.theta[3] > 0.0 && gain >= cfg.min_correction_gain {
+                Some((Some(d), sol, gain))
+            } else {
+                Some((None, base, gain))
+            }
         }
-        _ => Some((None, base)),
+        None => Some((None, base, 0.0)),
     }
+}
+
+/// Replace one window's raw sums by the sums of its mean-removed rows (a per-window intercept):
+/// `XᵀX − Σx Σxᵀ/n`, `Xᵀz − Σx Σz/n`, `zᵀz − (Σz)²/n`, and `Σx = Σz = 0`.
+fn center(row: &mut [f64], n_delay: usize) {
+    let n = row[14];
+    let (sx, sz) = ([row[10], row[11], row[12]], row[13]);
+    let mut k = 0;
+    for i in 0..3 {
+        for j in i..3 {
+            row[k] -= sx[i] * sx[j] / n;
+            k += 1;
+        }
+    }
+    for i in 0..3 {
+        row[6 + i] -= sx[i] * sz / n;
+    }
+    row[9] -= sz * sz / n;
+    for d in 0..n_delay {
+        let e = &mut row[BASE + PER_DELAY * d..BASE + PER_DELAY * (d + 1)];
+        let s4 = e[5];
+        for i in 0..3 {
+            e[i] -= sx[i] * s4 / n;
+        }
+        e[3] -= s4 * s4 / n;
+        e[4] -= s4 * sz / n;
+        e[5] = 0.0;
+    }
+    row[10..14].iter_mut().for_each(|v| *v = 0.0);
 }
 
 /// Per-window sums for every window of `T` samples after an onset, one row per usable onset.
@@ -182,6 +229,7 @@ fn window_stats(
     onsets: &[usize],
     len: usize,
     delays: &[usize],
+    intercept: bool,
 ) -> (Vec<usize>, DMatrix<f64>) {
     let usable: Vec<usize> = onsets
         .iter()
@@ -224,6 +272,9 @@ fn window_stats(
                 e[5] += x4;
             }
         }
+        if intercept {
+            center(&mut row, delays.len());
+        }
         stats.row_mut(r).copy_from_slice(&row);
     }
     (usable, stats)
@@ -256,7 +307,7 @@ pub fn pooled_estimate(
         .iter()
         .map(|&d| WindowGrid::samples(d, fs).max(1))
         .collect();
-    let (usable, stats) = window_stats(kin, onsets, len, &delays);
+    let (usable, stats) = window_stats(kin, onsets, len, &delays, cfg.per_window_intercept);
     let n_w = usable.len();
     if n_w < 2 {
         return Err(LarError::infeasible(
@@ -268,7 +319,7 @@ pub fn pooled_estimate(
         ));
     }
     let total: Vec<f64> = stats.row_sum().iter().copied().collect();
-    let Some((delay, sol)) = best_model(&total, delays.len(), cfg) else {
+    let Some((delay, sol, gain)) = best_model(&total, delays.len(), cfg) else {
         return Err(LarError::infeasible(
             axis,
             "the pooled normal matrix is singular (no excitation)",
@@ -288,7 +339,7 @@ pub fn pooled_estimate(
     let mut draws: [Vec<f64>; 3] = [Vec::new(), Vec::new(), Vec::new()];
     for r in 0..reps {
         let row: Vec<f64> = sums.row(r).iter().copied().collect();
-        if let Some((_, s)) = best_model(&row, delays.len(), cfg) {
+        if let Some((_, s, _)) = best_model(&row, delays.len(), cfg) {
             for (k, d) in draws.iter_mut().enumerate() {
                 d.push(s.theta[k]);
             }
@@ -330,6 +381,7 @@ pub fn pooled_estimate(
         },
         correction_delay_s: delay.map(|d| f64::from(delays_ms[d]) / 1000.0),
         correction_stiffness_n_m: delay.map(|_| sol.theta[3]),
+        correction_rss_gain: gain,
         condition: sol.condition,
     })
 }

@@ -65,8 +65,12 @@ impl Preprocess {
                 other => other,
             }
         };
-        let p = bw.filtfilt(&sg.apply(p_m).map_err(named("position"))?).map_err(named("position"))?;
-        let f = bw.filtfilt(&sg.apply(f_n).map_err(named("force"))?).map_err(named("force"))?;
+        let p = bw
+            .filtfilt(&sg.apply(p_m).map_err(named("position"))?)
+            .map_err(named("position"))?;
+        let f = bw
+            .filtfilt(&sg.apply(f_n).map_err(named("force"))?)
+            .map_err(named("force"))?;
         let dt_s = 1.0 / sample_rate_hz;
         let v = gradient(&p, dt_s);
         let a = gradient(&v, dt_s);

@@ -1,52 +1,234 @@
 //! Identification on simulated sessions (crate::sim) with known arm impedance.
 
 use super::*;
-use crate::sim::{ArmImpedance, AxisConfig, SessionConfig, VoluntaryCorrection, simulate_screwdriving};
+use crate::sim::{
+    ArmImpedance, AxisConfig, SessionConfig, VoluntaryCorrection, simulate_peg_in_hole,
+    simulate_screwdriving,
+};
 
-fn session(arm: ArmImpedance, voluntary_ratio: f64, seed: u64, seconds: f64) -> (Vec<f64>, Vec<f64>) {
+/// A simulated 1-DOF session: (position, force) at 1 kHz. `voluntary_ratio` is the corrective
+/// stiffness as a fraction of K, acting after a 180 ms reflex delay.
+fn session(
+    arm: ArmImpedance,
+    voluntary_ratio: f64,
+    seed: u64,
+    seconds: f64,
+    amplitude_n: (f64, f64),
+) -> (Vec<f64>, Vec<f64>) {
     let voluntary = (voluntary_ratio > 0.0).then_some(VoluntaryCorrection {
         stiffness_n_m: voluntary_ratio * arm.k_n_m,
         delay_s: 0.18,
     });
     let axis = AxisConfig::screwdriving(arm, voluntary);
-    let s = simulate_screwdriving(&SessionConfig::new(seconds, seed), &axis, (3.0, 15.0))
+    let s = simulate_screwdriving(&SessionConfig::new(seconds, seed), &axis, amplitude_n)
         .expect("simulates");
     let a = &s.axes[0];
     (a.position_m.clone(), a.force_n.clone())
 }
 
-fn rel(est: f64, truth: f64) -> f64 {
-    (est - truth).abs() / truth
+fn assert_within(est: &AxisIdentification, arm: ArmImpedance, tol: f64, what: &str) {
+    for (name, e, t) in [
+        ("M", est.m, arm.m_kg),
+        ("B", est.b, arm.b_n_s_m),
+        ("K", est.k, arm.k_n_m),
+    ] {
+        let rel = (e - t).abs() / t;
+        assert!(
+            rel <= tol,
+            "{what}: {name} = {e:.4} vs true {t} ({:.1} %)",
+            100.0 * rel
+        );
+    }
+}
+
+const SESSION_3: (f64, f64, f64) = (2.61, 53.23, 1543.95);
+
+fn arm(p: (f64, f64, f64)) -> ArmImpedance {
+    ArmImpedance::new(p.0, p.1, p.2).expect("valid arm")
 }
 
 #[test]
-#[ignore = "exploration; run with --ignored --nocapture"]
+fn thesis_method_recovers_the_table_3_1_arm_within_15_percent() {
+    let truth = ArmImpedance::table_3_1_average();
+    let cfg = IdentifyConfig::default();
+    for seed in 1..=3 {
+        let (p, f) = session(truth, 0.0, seed, 60.0, (3.0, 15.0));
+        let est = identify_axis("y", &p, &f, 1000.0, Method::Thesis, &cfg).expect("identifies");
+        assert!(
+            est.n_total >= 15,
+            "seed {seed}: only {} onsets",
+            est.n_total
+        );
+        assert!(est.vaf >= 95.0 && (100..=1000).contains(&est.window_ms));
+        assert_within(&est, truth, 0.15, &format!("thesis, seed {seed}"));
+    }
+}
+
+#[test]
+fn pooled_recovers_arms_within_5_percent_with_voluntary_correction() {
+    let cfg = IdentifyConfig::default();
+    for (truth, seed) in [
+        (ArmImpedance::table_3_1_average(), 1),
+        (ArmImpedance::table_3_1_average(), 2),
+        (ArmImpedance::table_3_1_average(), 3),
+        (arm(SESSION_3), 1),
+        (arm(SESSION_3), 2),
+    ] {
+        let (p, f) = session(truth, 0.25, seed, 60.0, (3.0, 15.0));
+        let (kin, onsets) = prepare_axis("y", &p, &f, 1000.0, &cfg).expect("prepares");
+        let est = pooled_estimate("y", &kin, &onsets, &cfg.pooled).expect("identifies");
+        let what = format!("pooled, {truth:?}, seed {seed}");
+        assert_within(&est.result, truth, 0.05, &what);
+        assert!(est.result.reliable, "{what}: not reliable");
+        // The correction is found where it is: ~180 ms, ~K/4.
+        let delay = est.correction_delay_s.expect("correction detected");
+        assert!((delay - 0.18).abs() <= 0.02, "{what}: delay {delay}");
+        let kc = est.correction_stiffness_n_m.expect("correction detected");
+        assert!(
+            (kc / (0.25 * truth.k_n_m) - 1.0).abs() < 0.15,
+            "{what}: K_c {kc}"
+        );
+    }
+}
+
+#[test]
+fn pooled_is_accurate_without_voluntary_correction_and_drops_the_term() {
+    let cfg = IdentifyConfig::default();
+    let truth = ArmImpedance::table_3_1_average();
+    for seed in 1..=2 {
+        let (p, f) = session(truth, 0.0, seed, 60.0, (3.0, 15.0));
+        let (kin, onsets) = prepare_axis("y", &p, &f, 1000.0, &cfg).expect("prepares");
+        let est = pooled_estimate("y", &kin, &onsets, &cfg.pooled).expect("identifies");
+        assert_within(&est.result, truth, 0.05, &format!("pooled, seed {seed}"));
+        assert_eq!(est.correction_delay_s, None);
+        let ci = est.result.ci95;
+        assert!(
+            ci.k[0] < truth.k_n_m && truth.k_n_m < ci.k[1],
+            "K CI {:?}",
+            ci.k
+        );
+    }
+}
+
+#[test]
+fn no_usable_perturbations_is_not_reliable() {
+    let cfg = IdentifyConfig::default();
+    let truth = ArmImpedance::table_3_1_average();
+    // No pushes at all: nothing but sensor noise and sway — no onset, an Infeasible error.
+    let (p, f) = session(truth, 0.0, 5, 20.0, (0.0, 1e-9));
+    let err = identify_axis("y", &p, &f, 1000.0, Method::Pooled, &cfg).expect_err("no onsets");
+    assert!(
+        matches!(err, LarError::Infeasible { ref field, .. } if field == "y"),
+        "{err}"
+    );
+    // Two pushes in 7 s: an estimate, but not a reliable one.
+    let (p, f) = session(truth, 0.0, 5, 7.0, (10.0, 15.0));
+    let est = identify_axis("y", &p, &f, 1000.0, Method::Pooled, &cfg).expect("estimates");
+    assert!(
+        est.n_total >= 2 && est.n_positive < MIN_RELIABLE_PERTURBATIONS,
+        "{est:?}"
+    );
+    assert!(!est.reliable);
+    // Feeble pushes: barely above noise.
+    let (p, f) = session(truth, 0.0, 6, 30.0, (0.8, 1.2));
+    match identify_axis("y", &p, &f, 1000.0, Method::Pooled, &cfg) {
+        Ok(est) => assert!(!est.reliable, "{est:?}"),
+        Err(e) => assert!(matches!(e, LarError::Infeasible { .. }), "{e}"),
+    }
+}
+
+#[test]
+fn two_dof_axes_are_identified_independently() {
+    let x_arm = arm((3.379, 25.15, 980.552));
+    let y_arm = arm((0.518, 12.96, 112.617));
+    let s = simulate_peg_in_hole(
+        &SessionConfig::new(60.0, 4),
+        &AxisConfig::peg_in_hole_x(x_arm, None),
+        &AxisConfig::peg_in_hole_y(y_arm, None),
+        (5.0, 15.0),
+    )
+    .expect("simulates");
+    let cfg = IdentifyConfig::default();
+    for (name, truth) in [("x", x_arm), ("y", y_arm)] {
+        let a = s.axis(name).expect("axis");
+        let est = identify_axis(
+            name,
+            &a.position_m,
+            &a.force_n,
+            1000.0,
+            Method::Pooled,
+            &cfg,
+        )
+        .expect("identifies");
+        assert!(est.n_total >= 7, "{name}: {} onsets", est.n_total);
+        assert_within(&est, truth, 0.15, &format!("2-DOF {name}"));
+    }
+}
+
+#[test]
+fn onsets_follow_the_pushes() {
+    let truth = ArmImpedance::table_3_1_average();
+    let axis = AxisConfig::screwdriving(truth, None);
+    let s =
+        simulate_screwdriving(&SessionConfig::new(30.0, 2), &axis, (3.0, 15.0)).expect("simulates");
+    let a = &s.axes[0];
+    let cfg = IdentifyConfig::default();
+    let (_, onsets) = prepare_axis("y", &a.position_m, &a.force_n, 1000.0, &cfg).expect("ok");
+    // Every detected onset lies within 250 ms (a slow rise) of a true push onset, and pushes are not
+    // double-counted.
+    for &i in &onsets {
+        let t = i as f64 / 1000.0;
+        let nearest = a
+            .push_onsets_s
+            .iter()
+            .map(|p| (p - t).abs())
+            .fold(f64::INFINITY, f64::min);
+        assert!(nearest < 0.25, "onset at {t} s is {nearest} s from a push");
+    }
+    assert!(onsets.len() <= a.push_onsets_s.len());
+}
+
+#[test]
+#[ignore = "exploration table; run with --release --ignored --nocapture"]
 fn explore() {
     let arms = [
         ArmImpedance::table_3_1_average(),
-        ArmImpedance::new(1.48, 60.87, 1085.8).expect("ok"),
-        ArmImpedance::new(2.61, 53.23, 1543.95).expect("ok"),
+        arm((1.48, 60.87, 1085.8)),
+        arm(SESSION_3),
     ];
-    for arm in arms {
+    let cfg = IdentifyConfig::default();
+    for truth in arms {
         for vol in [0.0, 0.25] {
-            for seed in 1..4 {
-                let (p, f) = session(arm, vol, seed, 60.0);
-                let cfg = IdentifyConfig::default();
+            for seed in 1..=3 {
+                let (p, f) = session(truth, vol, seed, 60.0, (3.0, 15.0));
                 let (kin, on) = prepare_axis("y", &p, &f, 1000.0, &cfg).expect("prep");
-                let th = thesis_method("y", &kin, &on, &cfg).map(|t| t.result);
-                let po = pooled_estimate("y", &kin, &on, &cfg.pooled);
-                match (th, po) {
-                    (Ok(t), Ok(q)) => println!(
-                        "arm {:?} vol {vol} seed {seed}: n {} thesis Tw {} M {:+.1}% B {:+.1}% K {:+.1}% | pooled M {:+.1}% B {:+.1}% K {:+.1}% tau {:?} kc {:?} vaf {:.1} rel {} ci {:?}",
-                        (arm.m_kg, arm.b_n_s_m, arm.k_n_m), on.len(), t.window_ms,
-                        100.0 * (t.m / arm.m_kg - 1.0), 100.0 * (t.b / arm.b_n_s_m - 1.0), 100.0 * (t.k / arm.k_n_m - 1.0),
-                        100.0 * (q.result.m / arm.m_kg - 1.0), 100.0 * (q.result.b / arm.b_n_s_m - 1.0), 100.0 * (q.result.k / arm.k_n_m - 1.0),
-                        q.correction_delay_s, q.correction_stiffness_n_m, q.result.vaf, q.result.reliable, q.result.ci95
-                    ),
-                    (t, q) => println!("arm {arm:?} vol {vol} seed {seed}: {:?} {:?}", t.err(), q.err()),
-                }
+                let t = thesis_method("y", &kin, &on, &cfg).map(|t| t.result);
+                let q = pooled_estimate("y", &kin, &on, &cfg.pooled);
+                let pct = |e: f64, t: f64| 100.0 * (e / t - 1.0);
+                let line = |r: &AxisIdentification| {
+                    format!(
+                        "M {:+.1}% B {:+.1}% K {:+.1}%",
+                        pct(r.m, truth.m_kg),
+                        pct(r.b, truth.b_n_s_m),
+                        pct(r.k, truth.k_n_m)
+                    )
+                };
+                println!(
+                    "{truth:?} vol {vol} seed {seed} n {} | thesis {} | pooled {}",
+                    on.len(),
+                    t.as_ref()
+                        .map(|r| format!("Tw {} {}", r.window_ms, line(r)))
+                        .unwrap_or_else(|e| e.to_string()),
+                    q.as_ref()
+                        .map(|r| format!(
+                            "{} tau {:?} rel {}",
+                            line(&r.result),
+                            r.correction_delay_s,
+                            r.result.reliable
+                        ))
+                        .unwrap_or_else(|e| e.to_string()),
+                );
             }
         }
     }
-    let _ = rel(1.0, 1.0);
 }

@@ -269,7 +269,11 @@ mod tests {
     fn direct(kin: &Kinematics, i0: usize, n: usize) -> WindowFit {
         let x = nalgebra::DMatrix::from_fn(n, 3, |r, c| row(kin, i0, i0 + r).0[c]);
         let z = nalgebra::DVector::from_fn(n, |r, _| row(kin, i0, i0 + r).1);
-        let theta = x.clone().svd(true, true).solve(&z, 1e-14).expect("svd solve");
+        let theta = x
+            .clone()
+            .svd(true, true)
+            .solve(&z, 1e-14)
+            .expect("svd solve");
         let f = -&z;
         let pred = -(&x * &theta);
         let r = &f - &pred;
@@ -293,11 +297,13 @@ mod tests {
         for i in 0..n {
             let t = i as f64 / fs;
             let y = 0.004 * (1.0 - (-3.0 * t).exp() * (20.0 * t).cos()) + 1e-4 * (7.0 * t).sin();
-            let yd = 0.004 * (3.0 * (-3.0 * t).exp() * (20.0 * t).cos()
-                + 20.0 * (-3.0 * t).exp() * (20.0 * t).sin())
+            let yd = 0.004
+                * (3.0 * (-3.0 * t).exp() * (20.0 * t).cos()
+                    + 20.0 * (-3.0 * t).exp() * (20.0 * t).sin())
                 + 7e-4 * (7.0 * t).cos();
             let ydd = 0.004
-                * (-9.0 * (-3.0 * t).exp() * (20.0 * t).cos() - 60.0 * (-3.0 * t).exp() * (20.0 * t).sin()
+                * (-9.0 * (-3.0 * t).exp() * (20.0 * t).cos()
+                    - 60.0 * (-3.0 * t).exp() * (20.0 * t).sin()
                     - 60.0 * (-3.0 * t).exp() * (20.0 * t).sin()
                     + 400.0 * (-3.0 * t).exp() * (20.0 * t).cos())
                 - 4.9e-3 * (7.0 * t).sin();
@@ -324,9 +330,17 @@ mod tests {
                 let fit = s.fits[o][w].expect("fit");
                 let d = direct(&kin, i0, WindowGrid::samples(tw, 1000.0));
                 for (a, b) in [(fit.m, d.m), (fit.b, d.b), (fit.k, d.k)] {
-                    assert!((a - b).abs() <= 1e-6 * b.abs().max(1.0), "{a} vs {b} at {tw} ms");
+                    assert!(
+                        (a - b).abs() <= 1e-6 * b.abs().max(1.0),
+                        "{a} vs {b} at {tw} ms"
+                    );
                 }
-                assert!((fit.vaf - d.vaf).abs() < 1e-6, "vaf {} vs {}", fit.vaf, d.vaf);
+                assert!(
+                    (fit.vaf - d.vaf).abs() < 1e-6,
+                    "vaf {} vs {}",
+                    fit.vaf,
+                    d.vaf
+                );
             }
         }
     }
@@ -355,7 +369,13 @@ mod tests {
             mean_b: 1.0,
             mean_k: 1.0,
         };
-        let table = [mk(100, 2, 99.0), mk(110, 4, 97.0), mk(120, 5, 94.0), mk(130, 4, 96.0), mk(140, 4, 99.0)];
+        let table = [
+            mk(100, 2, 99.0),
+            mk(110, 4, 97.0),
+            mk(120, 5, 94.0),
+            mk(130, 4, 96.0),
+            mk(140, 4, 99.0),
+        ];
         assert_eq!(select_window(&table, 95.0), Some(1));
         assert_eq!(select_window(&table, 99.5), None);
         assert_eq!(select_window(&table, 90.0), Some(2));

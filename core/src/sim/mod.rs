@@ -29,8 +29,8 @@ pub use people::{
 pub use plant::{HandOnHandle, SlaveJoint, SlaveParams};
 pub use sensors::{Encoder, ForceSensor};
 pub use session::{
-    AxisConfig, AxisRecord, SensorConfig, SessionConfig, SimulatedSession, simulate_axes, simulate_peg_in_hole,
-    simulate_screwdriving,
+    AxisConfig, AxisRecord, SensorConfig, SessionConfig, SimulatedSession, simulate_axes,
+    simulate_peg_in_hole, simulate_screwdriving,
 };
 
 use rand::SeedableRng;

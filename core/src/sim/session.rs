@@ -5,8 +5,9 @@
 //! What is modelled, per axis (the 2-DOF axes are decoupled copies, as (4.38) assumes):
 //! - the therapist's hand rigidly on the master handle ([`HandOnHandle`]), arm impedance M, B, K
 //!   about the zero position, optional delayed voluntary correction and postural sway;
-//! - DFR force reflection (3.4): the motor applies `K_f ·` (the slave F/T reading), sampled at
-//!   the control rate and held (zero-order hold) between samples;
+//! - DFR force reflection (3.4): the motor is commanded `K_f ·` (the slave F/T reading), sampled
+//!   at the control rate and held (zero-order hold) between samples, through a first-order
+//!   amplifier lag (`actuator_bandwidth_hz`, default 200 Hz);
 //! - the slave joint tracking the master joint angle under `C_s = K_v + K_p/s` with inertia and
 //!   damping (3.5), pushed by the patient (force source plus the patient's arm damping);
 //! - sensors: master encoder quantisation, F/T noise and quantisation on both sides.
@@ -14,11 +15,11 @@
 //! Not modelled: joint friction and stiction, the communication delay, the 1 kHz sampling of
 //! the slave's PD controller (it is continuous here), gravity, cross-coupling between axes.
 
-use super::people::{ArmImpedance, PatientAxis, PosturalSway, Push, PushSchedule, Therapist};
+use super::component_rng;
 use super::people::VoluntaryCorrection;
+use super::people::{ArmImpedance, PatientAxis, PosturalSway, Push, PushSchedule, Therapist};
 use super::plant::{HandOnHandle, SlaveJoint, SlaveParams};
 use super::sensors::{Encoder, ForceSensor};
-use super::component_rng;
 use crate::error::{LarError, Result, non_negative, positive};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -31,7 +32,9 @@ pub struct SensorConfig {
     pub force_noise_rms_n: f64,
     /// F/T quantum, N (ATI Gamma-like: 1/40).
     pub force_resolution_n: f64,
-    /// Master joint encoder counts per revolution.
+    /// Master joint encoder counts per revolution (default: a 4096-line optical encoder decoded
+    /// in quadrature, 16384 counts, ≈ 0.1 mm at L_m = 0.267 m; at 4096 counts the 0.4 mm
+    /// quantum is a large fraction of the 1–5 mm displacements and dominates the error).
     pub encoder_counts_per_rev: f64,
 }
 
@@ -40,7 +43,7 @@ impl Default for SensorConfig {
         Self {
             force_noise_rms_n: 0.05,
             force_resolution_n: 1.0 / 40.0,
-            encoder_counts_per_rev: 4096.0,
+            encoder_counts_per_rev: 16384.0,
         }
     }
 }
@@ -85,7 +88,10 @@ impl SessionConfig {
             ));
         }
         non_negative("sensors.force_noise_rms_n", self.sensors.force_noise_rms_n)?;
-        non_negative("sensors.force_resolution_n", self.sensors.force_resolution_n)?;
+        non_negative(
+            "sensors.force_resolution_n",
+            self.sensors.force_resolution_n,
+        )?;
         positive(
             "sensors.encoder_counts_per_rev",
             self.sensors.encoder_counts_per_rev,
@@ -110,6 +116,9 @@ pub struct AxisConfig {
     /// DFR force-reflection gain `K_f` (3.4).
     pub force_reflection_gain: f64,
     pub patient_damping_n_s_m: f64,
+    /// Bandwidth of the master's motor amplifier (first-order lag on the reflected force), Hz.
+    /// Makes the commanded force continuous, as a real current loop does.
+    pub actuator_bandwidth_hz: f64,
     /// The zero position in the recorded coordinate, m (4.3: x_m = 0.04 m).
     pub zero_m: f64,
 }
@@ -130,6 +139,7 @@ impl AxisConfig {
             slave: SlaveParams::table_3_2(),
             force_reflection_gain: 0.5,
             patient_damping_n_s_m: 10.0,
+            actuator_bandwidth_hz: 200.0,
             zero_m: 0.0,
         }
     }
@@ -234,7 +244,11 @@ impl SimulatedSession {
 /// `x` with `digits` significant digits in plain decimal notation, trailing zeros trimmed.
 fn fmt_significant(x: f64, digits: usize) -> String {
     if x == 0.0 || !x.is_finite() {
-        return if x.is_finite() { "0".into() } else { x.to_string() };
+        return if x.is_finite() {
+            "0".into()
+        } else {
+            x.to_string()
+        };
     }
     let magnitude = x.abs().log10().floor() as i64;
     let decimals = (digits as i64 - 1 - magnitude).clamp(0, 15) as usize;
@@ -297,6 +311,10 @@ pub fn simulate_axes(
             push_onsets_s: schedule.onsets_s(),
         };
         let link = axis.master_link_m;
+        positive("actuator_bandwidth_hz", axis.actuator_bandwidth_hz)?;
+        let lag = (-dt * std::f64::consts::TAU * axis.actuator_bandwidth_hz).exp();
+        // Commanded (held each cycle) and applied (after the amplifier lag) reflected force.
+        let mut command_n: f64;
         let mut reflected_n = 0.0;
         for &t in &t_s {
             let active = therapist.active_force_n();
@@ -309,7 +327,7 @@ pub fn simulate_axes(
             rec.voluntary_force_n.push(therapist.voluntary_force_n());
             rec.patient_force_n.push(fp);
             // The control cycle: read the slave F/T, command the reflected force (held 1 cycle).
-            reflected_n = axis.force_reflection_gain * slave_ft.measure(fp);
+            command_n = axis.force_reflection_gain * slave_ft.measure(fp);
             for sub in 0..cfg.substeps {
                 let ts = t + sub as f64 * dt;
                 let theta_m = (hand.y_m / link).clamp(-1.0, 1.0).asin();
@@ -319,6 +337,7 @@ pub fn simulate_axes(
                 slave.step(dt, theta_m, omega_m, fp);
                 hand.step(dt, reflected_n, active);
                 therapist.step(hand.y_m);
+                reflected_n = command_n + (reflected_n - command_n) * lag;
             }
             if !(hand.y_m.is_finite() && slave.theta_rad.is_finite()) {
                 return Err(LarError::Solver(format!(
@@ -465,8 +484,10 @@ mod tests {
     #[test]
     fn csv_has_the_documented_header_and_rows() {
         let cfg = SessionConfig::new(8.0, 1);
-        let x = AxisConfig::peg_in_hole_x(ArmImpedance::new(3.379, 25.15, 980.552).expect("ok"), None);
-        let y = AxisConfig::peg_in_hole_y(ArmImpedance::new(0.518, 12.96, 112.617).expect("ok"), None);
+        let x =
+            AxisConfig::peg_in_hole_x(ArmImpedance::new(3.379, 25.15, 980.552).expect("ok"), None);
+        let y =
+            AxisConfig::peg_in_hole_y(ArmImpedance::new(0.518, 12.96, 112.617).expect("ok"), None);
         let s = simulate_peg_in_hole(&cfg, &x, &y, (5.0, 15.0)).expect("simulates");
         let csv = s.to_csv();
         let mut lines = csv.lines();
