@@ -6,6 +6,10 @@ use clap::{Parser, Subcommand};
 use lar_core::LarError;
 use std::process::ExitCode;
 
+mod bench;
+mod identify;
+mod simulate;
+
 /// Learn-and-replay telerehabilitation analysis: identification, desired impedance, stability.
 #[derive(Debug, Parser)]
 #[command(name = "lar", version, about)]
@@ -15,7 +19,14 @@ struct Cli {
 }
 
 #[derive(Debug, Subcommand)]
-enum Command {}
+enum Command {
+    /// Identify the therapist's arm impedance from a session CSV (thesis 3.3, 4.3).
+    Identify(identify::IdentifyArgs),
+    /// Write a simulated TIL session CSV with a known arm impedance.
+    Simulate(simulate::SimulateArgs),
+    /// Time our identification against the scipy peer on the same CSV.
+    Bench(bench::BenchArgs),
+}
 
 /// Everything a subcommand can fail with; printed once, on stderr, by `main`.
 #[derive(Debug, thiserror::Error)]
@@ -46,7 +57,11 @@ pub fn read_input(path: &str) -> Result<String, CliError> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result: Result<serde_json::Value, CliError> = match cli.command {};
+    let result: Result<serde_json::Value, CliError> = match cli.command {
+        Command::Identify(args) => identify::run(&args),
+        Command::Simulate(args) => simulate::run(&args),
+        Command::Bench(args) => bench::run(&args),
+    };
     match result {
         Ok(value) => {
             let Ok(text) = serde_json::to_string_pretty(&value) else {

@@ -1,0 +1,234 @@
+//! `lar identify`: the therapist's arm impedance from a recorded session CSV (thesis 3.3, 4.3).
+//! Parses and validates the CSV here; the identification itself is `lar_core::identify`.
+
+use crate::CliError;
+use clap::{Args, ValueEnum};
+use lar_core::LarError;
+use lar_core::identify::{AxisIdentification, IdentifyConfig, Method, identify_axis};
+use serde_json::{Value, json};
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum MethodArg {
+    /// Thesis 3.3 / Fig. 3.5: per-perturbation fits at the selected window.
+    Thesis,
+    /// Pooled least squares with a delayed-correction regressor and bootstrap CIs (default).
+    Pooled,
+}
+
+impl From<MethodArg> for Method {
+    fn from(m: MethodArg) -> Self {
+        match m {
+            MethodArg::Thesis => Method::Thesis,
+            MethodArg::Pooled => Method::Pooled,
+        }
+    }
+}
+
+/// Identify the arm impedance (M, B, K per axis) from a session CSV.
+#[derive(Debug, Args)]
+pub struct IdentifyArgs {
+    /// Session CSV: header `t,y,fy` (1-DOF) or `t,x,y,fx,fy` (2-DOF); SI units (s, m, N); f = force
+    /// applied by the therapist on the handle; uniform sampling.
+    #[arg(long)]
+    pub input: String,
+    #[arg(long, value_enum, default_value = "pooled")]
+    pub method: MethodArg,
+}
+
+/// One axis's columns.
+#[derive(Debug, Clone)]
+pub struct AxisColumns {
+    pub name: String,
+    pub position_m: Vec<f64>,
+    pub force_n: Vec<f64>,
+}
+
+/// A parsed, validated session.
+#[derive(Debug, Clone)]
+pub struct Session {
+    pub sample_rate_hz: f64,
+    pub axes: Vec<AxisColumns>,
+}
+
+fn invalid(field: impl Into<String>, reason: impl Into<String>) -> CliError {
+    CliError::Lar(LarError::invalid(field, reason))
+}
+
+/// Parse a session CSV (`t,y,fy` or `t,x,y,fx,fy`, columns in any order). Rejects missing or
+/// unknown columns, non-numeric or non-finite values, non-increasing or non-uniform `t`
+/// (relative deviation of a step from the mean step above 1 %), naming the row (1-based data
+/// row; the header is line 1, so data row r is line r + 1) and the column.
+pub fn parse_session_csv(text: &str) -> Result<Session, CliError> {
+    let mut reader = csv::ReaderBuilder::new()
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes());
+    let headers: Vec<String> = reader
+        .headers()
+        .map_err(|e| invalid("header", e.to_string()))?
+        .iter()
+        .map(str::to_owned)
+        .collect();
+    let find = |name: &str| headers.iter().position(|h| h == name);
+    let axis_names: &[&str] = if find("x").is_some() || find("fx").is_some() {
+        &["x", "y"]
+    } else {
+        &["y"]
+    };
+    let mut required = vec!["t".to_owned()];
+    required.extend(axis_names.iter().map(|a| (*a).to_owned()));
+    required.extend(axis_names.iter().map(|a| format!("f{a}")));
+    for r in &required {
+        if find(r).is_none() {
+            return Err(invalid(
+                r.as_str(),
+                format!(
+                    "missing column (header must be `t,y,fy` or `t,x,y,fx,fy`, got `{}`)",
+                    headers.join(",")
+                ),
+            ));
+        }
+    }
+    if let Some(extra) = headers.iter().find(|h| !required.contains(h)) {
+        return Err(invalid(
+            extra.as_str(),
+            "unknown column (header must be `t,y,fy` or `t,x,y,fx,fy`)",
+        ));
+    }
+    let idx: Vec<usize> = required.iter().filter_map(|r| find(r)).collect();
+    let mut cols: Vec<Vec<f64>> = vec![Vec::new(); required.len()];
+    for (r, record) in reader.records().enumerate() {
+        let row = r + 1;
+        let record = record.map_err(|e| invalid(format!("row {row}"), e.to_string()))?;
+        if record.len() != headers.len() {
+            return Err(invalid(
+                format!("row {row}"),
+                format!("has {} fields, the header has {}", record.len(), headers.len()),
+            ));
+        }
+        for (c, &i) in idx.iter().enumerate() {
+            let raw = &record[i];
+            let value: f64 = raw.parse().map_err(|_| {
+                invalid(
+                    format!("row {row}, column {}", required[c]),
+                    format!("not a number: `{raw}`"),
+                )
+            })?;
+            if !value.is_finite() {
+                return Err(invalid(
+                    format!("row {row}, column {}", required[c]),
+                    format!("must be finite, got `{raw}`"),
+                ));
+            }
+            cols[c].push(value);
+        }
+    }
+    let t = &cols[0];
+    if t.len() < 2 {
+        return Err(invalid("t", format!("needs at least 2 rows, got {}", t.len())));
+    }
+    for i in 1..t.len() {
+        if t[i] <= t[i - 1] {
+            return Err(invalid(
+                format!("row {}, column t", i + 1),
+                format!("not increasing: {} after {}", t[i], t[i - 1]),
+            ));
+        }
+    }
+    let dt = (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64;
+    for i in 1..t.len() {
+        let step = t[i] - t[i - 1];
+        if (step - dt).abs() > 0.01 * dt {
+            return Err(invalid(
+                format!("row {}, column t", i + 1),
+                format!("non-uniform sampling: step {step} s, mean step {dt} s (tolerance 1 %)"),
+            ));
+        }
+    }
+    let n_axes = axis_names.len();
+    let axes = axis_names
+        .iter()
+        .enumerate()
+        .map(|(k, name)| AxisColumns {
+            name: (*name).to_owned(),
+            position_m: std::mem::take(&mut cols[1 + k]),
+            force_n: std::mem::take(&mut cols[1 + n_axes + k]),
+        })
+        .collect();
+    Ok(Session {
+        sample_rate_hz: 1.0 / dt,
+        axes,
+    })
+}
+
+/// Identify every axis of `session` with `method`.
+pub fn identify_session(
+    session: &Session,
+    method: Method,
+    cfg: &IdentifyConfig,
+) -> Result<BTreeMap<String, AxisIdentification>, CliError> {
+    let mut out = BTreeMap::new();
+    for a in &session.axes {
+        let r = identify_axis(
+            &a.name,
+            &a.position_m,
+            &a.force_n,
+            session.sample_rate_hz,
+            method,
+            cfg,
+        )?;
+        out.insert(a.name.clone(), r);
+    }
+    Ok(out)
+}
+
+pub fn run(args: &IdentifyArgs) -> Result<Value, CliError> {
+    let text = crate::read_input(&args.input)?;
+    let session = parse_session_csv(&text)?;
+    let method: Method = args.method.into();
+    let start = Instant::now();
+    let axes = identify_session(&session, method, &IdentifyConfig::default())?;
+    let elapsed_s = start.elapsed().as_secs_f64();
+    Ok(json!({ "axes": axes, "method": method.name(), "elapsed_s": elapsed_s }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn field_of(e: CliError) -> String {
+        match e {
+            CliError::Lar(l) => l.field().unwrap_or_default().to_owned(),
+            other => panic!("unexpected {other}"),
+        }
+    }
+
+    #[test]
+    fn parses_one_and_two_dof() {
+        let s = parse_session_csv("t,y,fy\n0,0,1\n0.001,0.1,2\n0.002,0.2,3\n").expect("ok");
+        assert!((s.sample_rate_hz - 1000.0).abs() < 1e-6);
+        assert_eq!(s.axes[0].force_n, vec![1.0, 2.0, 3.0]);
+        let s = parse_session_csv("t,x,y,fx,fy\n0,1,2,3,4\n0.5,5,6,7,8\n").expect("ok");
+        assert_eq!(s.axes[0].name, "x");
+        assert_eq!(s.axes[1].position_m, vec![2.0, 6.0]);
+        assert_eq!(s.axes[1].force_n, vec![4.0, 8.0]);
+    }
+
+    #[test]
+    fn rejections_name_the_field_and_row() {
+        let bad = [
+            ("t,y\n0,1\n0.001,2\n", "fy"),
+            ("t,y,fy,z\n0,1,2,3\n", "z"),
+            ("t,y,fy\n0,0,1\n0.001,NaN,2\n", "row 2, column y"),
+            ("t,y,fy\n0,0,1\n0.001,abc,2\n", "row 2, column y"),
+            ("t,y,fy\n0,0,1\n0.001,0,2\n0.001,0,2\n", "row 3, column t"),
+            ("t,y,fy\n0,0,1\n0.001,0,2\n0.0025,0,2\n0.003,0,1\n", "row 3, column t"),
+            ("t,y,fy\n0,0,1\n", "t"),
+        ];
+        for (csv, field) in bad {
+            let e = parse_session_csv(csv).expect_err(csv);
+            assert_eq!(field_of(e), field, "{csv}");
+        }
+    }
+}
