@@ -92,7 +92,9 @@ struct Solved {
     theta: Vector4<f64>,
     rss: f64,
     vaf: f64,
-    condition: f64,
+    /// The normal matrix (zero-padded to 4×4 for the 3-regressor model) and its dimension.
+    normal: Matrix4<f64>,
+    dim: usize,
 }
 
 /// Solve the pooled model from summed statistics `s` (a row of length BASE + PER_DELAY·n_delay)
@@ -132,12 +134,12 @@ fn solve(s: &[f64], d: Option<usize>) -> Option<Solved> {
     let sum_r = -sz + theta.dot(&sx);
     let var_r = (rss / n - (sum_r / n).powi(2)).max(0.0);
     let var_f = zz / n - (sz / n).powi(2);
-    let dim = if d.is_some() { 4 } else { 3 };
     Some(Solved {
         theta,
         rss,
         vaf: 100.0 * (1.0 - var_r / var_f),
-        condition: scaled_condition(&a, dim),
+        normal: a,
+        dim: if d.is_some() { 4 } else { 3 },
     })
 }
 
@@ -359,12 +361,13 @@ pub fn pooled_estimate(
         k: ci(dk),
     };
     let (m, b, k) = (sol.theta[0], sol.theta[1], sol.theta[2]);
+    let condition = scaled_condition(&sol.normal, sol.dim);
     let reliable = n_w >= MIN_RELIABLE_PERTURBATIONS
         && m > 0.0
         && b > 0.0
         && k > 0.0
         && sol.vaf >= cfg.min_vaf
-        && sol.condition <= cfg.max_condition
+        && condition <= cfg.max_condition
         && ci_narrow(&ci95, m, b, k);
     Ok(PooledEstimate {
         result: AxisIdentification {
@@ -382,6 +385,6 @@ pub fn pooled_estimate(
         correction_delay_s: delay.map(|d| f64::from(delays_ms[d]) / 1000.0),
         correction_stiffness_n_m: delay.map(|_| sol.theta[3]),
         correction_rss_gain: gain,
-        condition: sol.condition,
+        condition,
     })
 }

@@ -59,18 +59,24 @@ impl Preprocess {
         }
         let sg = SavitzkyGolay::new(self.savgol_window, self.savgol_order)?;
         let bw = Butterworth::lowpass(self.butter_order, self.cutoff_hz, sample_rate_hz)?;
-        let named = |field: &'static str| {
-            move |e: LarError| match e {
+        let smooth = |x: &[f64], field: &'static str| -> Result<Vec<f64>> {
+            let rename = |e: LarError| match e {
                 LarError::Invalid { reason, .. } => LarError::invalid(field, reason),
                 other => other,
-            }
+            };
+            bw.filtfilt(&sg.apply(x).map_err(rename)?).map_err(rename)
         };
-        let p = bw
-            .filtfilt(&sg.apply(p_m).map_err(named("position"))?)
-            .map_err(named("position"))?;
-        let f = bw
-            .filtfilt(&sg.apply(f_n).map_err(named("force"))?)
-            .map_err(named("force"))?;
+        // The two channels are independent: filter them on two threads (the filters dominate
+        // the identification's run time).
+        let (p, f) = std::thread::scope(|scope| {
+            let position = scope.spawn(|| smooth(p_m, "position"));
+            let force = smooth(f_n, "force");
+            let position = position.join().unwrap_or_else(|_| {
+                Err(LarError::Solver("position filter thread panicked".into()))
+            });
+            (position, force)
+        });
+        let (p, f) = (p?, f?);
         let dt_s = 1.0 / sample_rate_hz;
         let v = gradient(&p, dt_s);
         let a = gradient(&v, dt_s);

@@ -100,7 +100,7 @@ impl NormalSums {
         let sum_r = -self.sum_z + theta.dot(&self.sum_x);
         let var_r = (sum_r2 / n - (sum_r / n).powi(2)).max(0.0);
         let var_f = self.ztz / n - (self.sum_z / n).powi(2);
-        if !(var_f > 0.0) {
+        if var_f.is_nan() || var_f <= 0.0 {
             return None;
         }
         Some(WindowFit {
@@ -251,7 +251,7 @@ pub fn sweep(kin: &Kinematics, onsets: &[usize], grid: &WindowGrid) -> Sweep {
 pub fn select_window(table: &[SweepRow], vaf_min: f64) -> Option<usize> {
     let mut best: Option<usize> = None;
     for (i, row) in table.iter().enumerate() {
-        if row.n_positive == 0 || !(row.mean_vaf >= vaf_min) {
+        if row.n_positive == 0 || row.mean_vaf.is_nan() || row.mean_vaf < vaf_min {
             continue;
         }
         if best.is_none_or(|b| row.n_positive > table[b].n_positive) {

@@ -53,7 +53,9 @@ fn find_peer(explicit: Option<&str>) -> Result<PathBuf, CliError> {
             Err(CliError::Other(format!("peer script `{p}` not found")))
         };
     }
-    let workspace = Path::new(env!("CARGO_MANIFEST_DIR")).parent().map(Path::to_path_buf);
+    let workspace = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map(Path::to_path_buf);
     let cwd = std::env::current_dir().ok();
     let rel = Path::new("shared/peer/identify_scipy.py");
     for start in workspace.iter().chain(cwd.iter()) {
@@ -132,14 +134,15 @@ pub fn run(args: &BenchArgs) -> Result<Value, CliError> {
             String::from_utf8_lossy(&output.stderr).trim()
         )));
     }
-    let peer_json: Value = serde_json::from_slice(&output.stdout).map_err(|source| {
-        CliError::Json {
+    let peer_json: Value =
+        serde_json::from_slice(&output.stdout).map_err(|source| CliError::Json {
             path: format!("{} (stdout)", peer.display()),
             source,
-        }
-    })?;
+        })?;
     let Some(peer_s) = peer_json.get("identify_seconds").and_then(Value::as_f64) else {
-        return Err(CliError::Other("peer output has no `identify_seconds`".into()));
+        return Err(CliError::Other(
+            "peer output has no `identify_seconds`".into(),
+        ));
     };
     Ok(json!({
         "input": if generated { "simulated 60 s 1-DOF session (seed 1)".to_owned() } else { input_str },

@@ -104,7 +104,11 @@ pub fn parse_session_csv(text: &str) -> Result<Session, CliError> {
         if record.len() != headers.len() {
             return Err(invalid(
                 format!("row {row}"),
-                format!("has {} fields, the header has {}", record.len(), headers.len()),
+                format!(
+                    "has {} fields, the header has {}",
+                    record.len(),
+                    headers.len()
+                ),
             ));
         }
         for (c, &i) in idx.iter().enumerate() {
@@ -126,7 +130,10 @@ pub fn parse_session_csv(text: &str) -> Result<Session, CliError> {
     }
     let t = &cols[0];
     if t.len() < 2 {
-        return Err(invalid("t", format!("needs at least 2 rows, got {}", t.len())));
+        return Err(invalid(
+            "t",
+            format!("needs at least 2 rows, got {}", t.len()),
+        ));
     }
     for i in 1..t.len() {
         if t[i] <= t[i - 1] {
@@ -223,7 +230,10 @@ mod tests {
             ("t,y,fy\n0,0,1\n0.001,NaN,2\n", "row 2, column y"),
             ("t,y,fy\n0,0,1\n0.001,abc,2\n", "row 2, column y"),
             ("t,y,fy\n0,0,1\n0.001,0,2\n0.001,0,2\n", "row 3, column t"),
-            ("t,y,fy\n0,0,1\n0.001,0,2\n0.0025,0,2\n0.003,0,1\n", "row 3, column t"),
+            (
+                "t,y,fy\n0,0,1\n0.001,0,2\n0.0025,0,2\n0.003,0,1\n",
+                "row 3, column t",
+            ),
             ("t,y,fy\n0,0,1\n", "t"),
         ];
         for (csv, field) in bad {
