@@ -98,17 +98,19 @@ pub fn parse_session_csv(text: &str) -> Result<Session, CliError> {
     }
     let idx: Vec<usize> = required.iter().filter_map(|r| find(r)).collect();
     let mut cols: Vec<Vec<f64>> = vec![Vec::new(); required.len()];
-    for (r, record) in reader.records().enumerate() {
-        let row = r + 1;
-        let record = record.map_err(|e| invalid(format!("row {row}"), e.to_string()))?;
+    let mut record = csv::StringRecord::new();
+    let mut row = 0;
+    loop {
+        row += 1;
+        match reader.read_record(&mut record) {
+            Ok(true) => {}
+            Ok(false) => break,
+            Err(e) => return Err(invalid(format!("row {row}"), e.to_string())),
+        }
         if record.len() != headers.len() {
             return Err(invalid(
                 format!("row {row}"),
-                format!(
-                    "has {} fields, the header has {}",
-                    record.len(),
-                    headers.len()
-                ),
+                format!("has {} fields, the header has {}", record.len(), headers.len()),
             ));
         }
         for (c, &i) in idx.iter().enumerate() {
