@@ -22,7 +22,8 @@ use super::window::{WindowGrid, solve_scaled3};
 use super::{AxisIdentification, Ci95, Kinematics, MIN_RELIABLE_PERTURBATIONS, ci_narrow};
 use crate::error::{LarError, Result, positive};
 use nalgebra::{DMatrix, Matrix3, Matrix4, SymmetricEigen, Vector3, Vector4};
-use rand::Rng;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 /// Settings of the pooled estimator.
@@ -330,7 +331,7 @@ pub fn pooled_estimate(
 
     // Cluster bootstrap: replicate weights (multiplicities) times per-window sums.
     let reps = cfg.bootstrap_replicates;
-    let mut rng = crate::sim::component_rng(cfg.bootstrap_seed, 0);
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.bootstrap_seed);
     let mut weights = DMatrix::<f64>::zeros(reps, n_w);
     for r in 0..reps {
         for _ in 0..n_w {

@@ -220,12 +220,19 @@ fn explore() {
                         .map(|r| format!("Tw {} {}", r.window_ms, line(r)))
                         .unwrap_or_else(|e| e.to_string()),
                     q.as_ref()
-                        .map(|r| format!(
-                            "{} tau {:?} rel {}",
-                            line(&r.result),
-                            r.correction_delay_s,
-                            r.result.reliable
-                        ))
+                        .map(|r| {
+                            let c = r.result.ci95;
+                            let covers = |ci: [f64; 2], t: f64| ci[0] <= t && t <= ci[1];
+                            format!(
+                                "{} tau {:?} rel {} CI covers M/B/K {}/{}/{}",
+                                line(&r.result),
+                                r.correction_delay_s,
+                                r.result.reliable,
+                                covers(c.m, truth.m_kg),
+                                covers(c.b, truth.b_n_s_m),
+                                covers(c.k, truth.k_n_m)
+                            )
+                        })
                         .unwrap_or_else(|e| e.to_string()),
                 );
             }

@@ -110,7 +110,11 @@ pub fn parse_session_csv(text: &str) -> Result<Session, CliError> {
         if record.len() != headers.len() {
             return Err(invalid(
                 format!("row {row}"),
-                format!("has {} fields, the header has {}", record.len(), headers.len()),
+                format!(
+                    "has {} fields, the header has {}",
+                    record.len(),
+                    headers.len()
+                ),
             ));
         }
         for (c, &i) in idx.iter().enumerate() {
