@@ -144,7 +144,14 @@ pub fn run(args: &BenchArgs) -> Result<Value, CliError> {
             "peer output has no `identify_seconds`".into(),
         ));
     };
+    let load_average = std::fs::read_to_string("/proc/loadavg").ok().and_then(|l| {
+        l.split_whitespace()
+            .next()
+            .and_then(|v| v.parse::<f64>().ok())
+    });
     Ok(json!({
+        "cpus": std::thread::available_parallelism().map_or(1, |n| n.get()),
+        "load_average_1min": load_average,
         "input": if generated { "simulated 60 s 1-DOF session (seed 1)".to_owned() } else { input_str },
         "samples": session.axes.first().map_or(0, |a| a.position_m.len()),
         "repeat": args.repeat,

@@ -217,6 +217,46 @@ mod tests {
         }
     }
 
+    /// The committed example (`lar simulate --seconds 60 --seed 1`: Table 3.1 average arm, no
+    /// voluntary correction) through parsing and both methods, as `lar identify` runs them.
+    #[test]
+    fn committed_example_is_identified() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../examples/session_1dof.csv");
+        let session = parse_session_csv(&crate::read_input(path).expect("example")).expect("ok");
+        assert!((session.sample_rate_hz - 1000.0).abs() < 1e-6);
+        let cfg = IdentifyConfig::default();
+        for (method, tol) in [(Method::Pooled, 0.05), (Method::Thesis, 0.15)] {
+            let axes = identify_session(&session, method, &cfg).expect("identifies");
+            let y = &axes["y"];
+            for (e, t) in [(y.m, 1.92), (y.b, 55.54), (y.k, 1454.52)] {
+                assert!((e / t - 1.0).abs() < tol, "{method:?}: {e} vs {t}");
+            }
+            let v = serde_json::to_value(y).expect("serialises");
+            let mut keys: Vec<&str> = v
+                .as_object()
+                .expect("object")
+                .keys()
+                .map(|k| k.as_str())
+                .collect();
+            keys.sort_unstable();
+            assert_eq!(
+                keys,
+                [
+                    "b",
+                    "ci95",
+                    "k",
+                    "m",
+                    "n_positive",
+                    "n_total",
+                    "onsets_s",
+                    "reliable",
+                    "vaf",
+                    "window_ms"
+                ]
+            );
+        }
+    }
+
     #[test]
     fn parses_one_and_two_dof() {
         let s = parse_session_csv("t,y,fy\n0,0,1\n0.001,0.1,2\n0.002,0.2,3\n").expect("ok");
