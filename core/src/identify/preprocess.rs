@@ -66,16 +66,7 @@ impl Preprocess {
             };
             bw.filtfilt(&sg.apply(x).map_err(rename)?).map_err(rename)
         };
-        // The two channels are independent: filter them on two threads (the filters dominate
-        // the identification's run time).
-        let (p, f) = std::thread::scope(|scope| {
-            let position = scope.spawn(|| smooth(p_m, "position"));
-            let force = smooth(f_n, "force");
-            let position = position.join().unwrap_or_else(|_| {
-                Err(LarError::Solver("position filter thread panicked".into()))
-            });
-            (position, force)
-        });
+        let (p, f) = (smooth(p_m, "position"), smooth(f_n, "force"));
         let (p, f) = (p?, f?);
         let dt_s = 1.0 / sample_rate_hz;
         let v = gradient(&p, dt_s);
