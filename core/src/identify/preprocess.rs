@@ -66,8 +66,8 @@ impl Preprocess {
             };
             bw.filtfilt(&sg.apply(x).map_err(rename)?).map_err(rename)
         };
-        let (p, f) = (smooth(p_m, "position"), smooth(f_n, "force"));
-        let (p, f) = (p?, f?);
+        let p = smooth(p_m, "position")?;
+        let f = smooth(f_n, "force")?;
         let dt_s = 1.0 / sample_rate_hz;
         let v = gradient(&p, dt_s);
         let a = gradient(&v, dt_s);
