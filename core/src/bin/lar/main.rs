@@ -2,7 +2,10 @@
 //! failure. Each subcommand lives in its own module and only parses input, calls `lar_core`, and
 //! returns a JSON value; printing and exit codes are handled once, here.
 
+mod bench;
 mod desired_impedance;
+mod identify;
+mod simulate;
 mod stability;
 
 use clap::{Parser, Subcommand};
@@ -19,6 +22,12 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Identify the therapist's arm impedance from a session CSV (thesis 3.3, 4.3).
+    Identify(identify::IdentifyArgs),
+    /// Write a simulated TIL session CSV with a known arm impedance.
+    Simulate(simulate::SimulateArgs),
+    /// Time our identification against the scipy peer on the same CSV.
+    Bench(bench::BenchArgs),
     /// Desired impedance Z_d from an identified therapist arm, reduced to a passive MSD.
     DesiredImpedance(desired_impedance::Args),
     /// Absolute stability with passive, active or strictly passive terminations (chapter 5).
@@ -84,6 +93,9 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(path: &str, text: &str) -> Res
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result: Result<serde_json::Value, CliError> = match cli.command {
+        Command::Identify(args) => identify::run(&args),
+        Command::Simulate(args) => simulate::run(&args),
+        Command::Bench(args) => bench::run(&args),
         Command::DesiredImpedance(args) => desired_impedance::run(&args),
         Command::Stability(args) => stability::run(&args),
     };
