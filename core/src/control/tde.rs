@@ -1,0 +1,424 @@
+//! Time-delay-estimation (TDE) impedance control of the slave in TOOL.
+//!
+//! 1-DOF, (3.11)–(3.22): the slave `M_s θ̈ + f − J f_p = τ_s` is written with a nominal inertia
+//! `M̄_s` and the lumped unknown `N = (M_s − M̄_s) θ̈ + f` (3.13), estimated from the previous
+//! sample (L = 1), `N̂ = τ̃_s + L_s cos(θ̃_s) f̃_p − M̄_s θ̈̃_s` (NOTES.md's corrected (3.22)). With
+//! the target `M_d ÿ + B_d ẏ + K_d (y − y_sd) = f_p` (3.16) the torque is
+//! `τ_s = M̄_s/(L cos θ) {ÿ_sd − M_d⁻¹[B_d(L cos θ θ̇ − ẏ_sd) + K_d(L sin θ − y_sd) − f_p]
+//!        + L sin θ θ̇²} + N̂ − L cos θ f_p` (3.21)/(3.22).
+//!
+//! 2-DOF, (4.39)–(4.43): `τ_s = M̄_s J_s⁻¹ {p̈_sd − M_d⁻¹[B_d(ṗ_s − ṗ_sd) + K_d(p_s − p_sd) − f_p]
+//!        − J̇_s θ̇_s} + N̂ − J_sᵀ f_p`, `N̂ = τ̃_s + J̃_sᵀ f̃_p − M̄_s θ̈̃_s` (4.41).
+//!
+//! Implementation choices (thesis-consistent):
+//! - `f_p` is low-passed (Butterworth, order 2 by default, 5 Hz, section 4.4.1) and the *filtered*
+//!   force is used everywhere in the law, current and delayed.
+//! - `θ̈̃_s` is the backward difference of the supplied velocities, `(θ̇_k − θ̇_{k−1})/dt`: the
+//!   acceleration produced by the previous torque, which is what `N(t − L)` needs.
+//! - `τ̃_s` is the torque **actually applied** last cycle: call [`TdeImpedance1::set_applied_torque`]
+//!   when a blend or the safety layer changed it (otherwise the controller's own output is used).
+//! - The set-point is constant (`ẏ_sd = ÿ_sd = 0`), as in both thesis tasks.
+//! - [`Estimation::ModelOnly`] drops `N̂` (plain model-based impedance control with only `M̄_s`),
+//!   the baseline the thesis's TDE is compared against.
+//!
+//! **Stability note.** For a plant of inertia `M` the delayed-estimate loop is stable only for
+//! `0 < M̄ < 2M` (the error recursion has the pole `1 − M̄/M`). The thesis's `M̄_s = 0.3 kg·m²`
+//! exceeds `2 × 0.072` of Table 3.2: on the simulated joint-6 plant it is held in check by the
+//! stiction (the motion becomes micro stick–slip, the "noisy response" section 3.4.1 tunes
+//! up to), and without dry friction it diverges. Smaller `M̄_s` is smooth but slower to break
+//! stiction. See `core/tests/tool_replay.rs` for the measured trade-off.
+
+use nalgebra::{Matrix2, Vector2};
+use serde::{Deserialize, Serialize};
+
+use super::impedance::{Impedance1, Impedance2};
+use crate::error::{LarError, Result, finite, positive};
+use crate::kinematics::{one_dof, planar};
+use crate::signal::{Butterworth, ButterworthState};
+
+/// Whether the controller adds the time-delay estimate `N̂`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Estimation {
+    /// (3.21)/(4.43) with `N̂` from the previous sample.
+    Tde,
+    /// `N̂ = 0`: model-based impedance control with only the nominal inertia.
+    ModelOnly,
+}
+
+/// 1-DOF TDE configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TdeConfig1 {
+    /// `M̄_s` (kg·m²); 0.3 in section 3.5.2.
+    pub nominal_inertia_kg_m2: f64,
+    /// `L_s` (m).
+    pub link_m: f64,
+    /// Constant set-point `y_sd` (m); 0 in the thesis.
+    pub setpoint_m: f64,
+    pub force_filter_order: usize,
+    pub force_cutoff_hz: f64,
+    /// Loop rate the force filter is designed for; `step`'s `dt_s` must be `1/sample_rate_hz`.
+    pub sample_rate_hz: f64,
+    pub estimation: Estimation,
+}
+
+impl TdeConfig1 {
+    /// Section 3.5.2: M̄_s = 0.3, L_s = 0.267 m, y_sd = 0, 5 Hz order-2 force filter at 1 kHz.
+    pub const THESIS: Self = Self {
+        nominal_inertia_kg_m2: 0.3,
+        link_m: one_dof::THESIS_LINK_M,
+        setpoint_m: 0.0,
+        force_filter_order: 2,
+        force_cutoff_hz: 5.0,
+        sample_rate_hz: 1000.0,
+        estimation: Estimation::Tde,
+    };
+}
+
+/// One loop sample for the 1-DOF controller.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TdeInput1 {
+    pub theta_rad: f64,
+    pub theta_dot_rad_s: f64,
+    /// Measured end-point force `f_p` (N, raw; filtered inside).
+    pub force_n: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct History1 {
+    torque_n_m: f64,
+    theta_rad: f64,
+    theta_dot_rad_s: f64,
+    force_n: f64,
+}
+
+/// 1-DOF TDE impedance controller (3.22).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TdeImpedance1 {
+    config: TdeConfig1,
+    impedance: Impedance1,
+    filter: ButterworthState,
+    history: Option<History1>,
+    filtered_force_n: f64,
+    estimate_n_m: f64,
+}
+
+impl TdeImpedance1 {
+    /// Errors name `tde.<field>` or `impedance.mass_kg` (must be > 0; the full prescription
+    /// check is [`crate::safety::validate::validate_impedance1`]).
+    pub fn new(config: TdeConfig1, impedance: Impedance1) -> Result<Self> {
+        positive("tde.nominal_inertia_kg_m2", config.nominal_inertia_kg_m2)?;
+        positive("tde.link_m", config.link_m)?;
+        finite("tde.setpoint_m", config.setpoint_m)?;
+        positive("impedance.mass_kg", impedance.mass_kg)?;
+        let filter = Butterworth::lowpass(
+            config.force_filter_order,
+            config.force_cutoff_hz,
+            config.sample_rate_hz,
+        )
+        .map_err(|e| LarError::invalid("tde.force_filter", e.to_string()))?
+        .state();
+        Ok(Self {
+            config,
+            impedance,
+            filter,
+            history: None,
+            filtered_force_n: 0.0,
+            estimate_n_m: 0.0,
+        })
+    }
+
+    pub fn config(&self) -> &TdeConfig1 {
+        &self.config
+    }
+    pub fn impedance(&self) -> &Impedance1 {
+        &self.impedance
+    }
+    /// Replace the impedance immediately (use [`super::TdeSwitch1`] for a smooth change).
+    pub fn set_impedance(&mut self, impedance: Impedance1) {
+        self.impedance = impedance;
+    }
+    /// The low-passed force of the last step (N): the input to feed a
+    /// [`super::TargetModel1`] when validating the implemented impedance.
+    pub fn filtered_force_n(&self) -> f64 {
+        self.filtered_force_n
+    }
+    /// The last `N̂` (N·m).
+    pub fn estimate_n_m(&self) -> f64 {
+        self.estimate_n_m
+    }
+
+    /// Forget history and filter state (next step starts with `N̂ = 0`).
+    pub fn reset(&mut self) {
+        self.filter.reset();
+        self.history = None;
+        self.filtered_force_n = 0.0;
+        self.estimate_n_m = 0.0;
+    }
+
+    /// Overwrite the remembered `τ̃_s` with the torque actually applied this cycle.
+    pub fn set_applied_torque(&mut self, torque_n_m: f64) {
+        if let Some(h) = self.history.as_mut() {
+            h.torque_n_m = torque_n_m;
+        }
+    }
+
+    /// One control cycle: the joint torque (N·m) per (3.22). At a singular pose
+    /// (|cos θ| < 1e-6) the previous torque is held. No allocation.
+    pub fn step(&mut self, dt_s: f64, input: TdeInput1) -> f64 {
+        let cfg = &self.config;
+        let z = &self.impedance;
+        let l = cfg.link_m;
+        let mbar = cfg.nominal_inertia_kg_m2;
+        let f = self.filter.step(input.force_n);
+        self.filtered_force_n = f;
+        let (s, c) = input.theta_rad.sin_cos();
+        let j = l * c;
+        let w = input.theta_dot_rad_s;
+
+        let estimate = match (cfg.estimation, self.history) {
+            (Estimation::Tde, Some(h)) if dt_s > 0.0 => {
+                let acc_prev = (w - h.theta_dot_rad_s) / dt_s;
+                h.torque_n_m + l * h.theta_rad.cos() * h.force_n - mbar * acc_prev
+            }
+            _ => 0.0,
+        };
+        let torque = if j.abs() < 1e-6 * l {
+            self.history.map_or(0.0, |h| h.torque_n_m)
+        } else {
+            let a_y = -(z.damping_n_s_m * j * w + z.stiffness_n_m * (l * s - cfg.setpoint_m) - f)
+                / z.mass_kg;
+            mbar / j * (a_y + l * s * w * w) + estimate - j * f
+        };
+        self.estimate_n_m = estimate;
+        self.history = Some(History1 {
+            torque_n_m: torque,
+            theta_rad: input.theta_rad,
+            theta_dot_rad_s: w,
+            force_n: f,
+        });
+        torque
+    }
+}
+
+/// 2-DOF TDE configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TdeConfig2 {
+    /// Diagonal of `M̄_s` (kg·m²); (2.5, 0.3) in (4.70).
+    pub nominal_inertia_kg_m2: [f64; 2],
+    pub links_m: [f64; 2],
+    /// Constant set-point `p_sd` (m, relative to the effective home).
+    pub setpoint_m: [f64; 2],
+    pub force_filter_order: usize,
+    pub force_cutoff_hz: f64,
+    pub sample_rate_hz: f64,
+    pub estimation: Estimation,
+}
+
+impl TdeConfig2 {
+    /// (4.70) M̄_s = diag(2.5, 0.3), thesis links, p_sd = 0, 5 Hz order-2 filter at 1 kHz.
+    pub const THESIS: Self = Self {
+        nominal_inertia_kg_m2: [2.5, 0.3],
+        links_m: planar::THESIS_LINKS_M,
+        setpoint_m: [0.0, 0.0],
+        force_filter_order: 2,
+        force_cutoff_hz: 5.0,
+        sample_rate_hz: 1000.0,
+        estimation: Estimation::Tde,
+    };
+}
+
+/// One loop sample for the 2-DOF controller.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TdeInput2 {
+    pub theta_rad: [f64; 2],
+    pub theta_dot_rad_s: [f64; 2],
+    /// Measured Cartesian end-point force `f_p` (N, raw).
+    pub force_n: [f64; 2],
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct History2 {
+    torque_n_m: Vector2<f64>,
+    theta_rad: [f64; 2],
+    theta_dot_rad_s: Vector2<f64>,
+    force_n: Vector2<f64>,
+}
+
+/// 2-DOF TDE impedance controller (4.43).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TdeImpedance2 {
+    config: TdeConfig2,
+    impedance: Impedance2,
+    mass_inv: Matrix2<f64>,
+    filters: [ButterworthState; 2],
+    history: Option<History2>,
+    filtered_force_n: [f64; 2],
+    estimate_n_m: [f64; 2],
+}
+
+impl TdeImpedance2 {
+    /// Errors name `tde.<field>` or `impedance.mass_kg` (must be invertible).
+    pub fn new(config: TdeConfig2, impedance: Impedance2) -> Result<Self> {
+        for i in 0..2 {
+            positive(
+                &format!("tde.nominal_inertia_kg_m2[{i}]"),
+                config.nominal_inertia_kg_m2[i],
+            )?;
+            finite(&format!("tde.setpoint_m[{i}]"), config.setpoint_m[i])?;
+        }
+        planar::validate_links("tde.links_m", config.links_m)?;
+        let Some(mass_inv) = impedance.mass().try_inverse() else {
+            return Err(LarError::invalid("impedance.mass_kg", "must be invertible"));
+        };
+        let filter = Butterworth::lowpass(
+            config.force_filter_order,
+            config.force_cutoff_hz,
+            config.sample_rate_hz,
+        )
+        .map_err(|e| LarError::invalid("tde.force_filter", e.to_string()))?
+        .state();
+        Ok(Self {
+            config,
+            impedance,
+            mass_inv,
+            filters: [filter.clone(), filter],
+            history: None,
+            filtered_force_n: [0.0; 2],
+            estimate_n_m: [0.0; 2],
+        })
+    }
+
+    pub fn config(&self) -> &TdeConfig2 {
+        &self.config
+    }
+    pub fn impedance(&self) -> &Impedance2 {
+        &self.impedance
+    }
+    /// Replace the impedance immediately. Fails (and keeps the old one) if `M_d` is singular.
+    pub fn set_impedance(&mut self, impedance: Impedance2) -> Result<()> {
+        let Some(inv) = impedance.mass().try_inverse() else {
+            return Err(LarError::invalid("impedance.mass_kg", "must be invertible"));
+        };
+        self.impedance = impedance;
+        self.mass_inv = inv;
+        Ok(())
+    }
+    pub fn filtered_force_n(&self) -> [f64; 2] {
+        self.filtered_force_n
+    }
+    pub fn estimate_n_m(&self) -> [f64; 2] {
+        self.estimate_n_m
+    }
+
+    pub fn reset(&mut self) {
+        self.filters.iter_mut().for_each(ButterworthState::reset);
+        self.history = None;
+        self.filtered_force_n = [0.0; 2];
+        self.estimate_n_m = [0.0; 2];
+    }
+
+    /// Overwrite the remembered `τ̃_s` with the torque actually applied this cycle.
+    pub fn set_applied_torque(&mut self, torque_n_m: [f64; 2]) {
+        if let Some(h) = self.history.as_mut() {
+            h.torque_n_m = Vector2::from(torque_n_m);
+        }
+    }
+
+    /// One control cycle (4.43). At a singular pose (|det J_s| < [`planar::MIN_JACOBIAN_DET_M2`])
+    /// the previous torque is held. No allocation.
+    pub fn step(&mut self, dt_s: f64, input: TdeInput2) -> [f64; 2] {
+        let cfg = &self.config;
+        let z = &self.impedance;
+        let f = Vector2::new(
+            self.filters[0].step(input.force_n[0]),
+            self.filters[1].step(input.force_n[1]),
+        );
+        self.filtered_force_n = f.into();
+        let mbar = Matrix2::from_diagonal(&Vector2::from(cfg.nominal_inertia_kg_m2));
+        let w = Vector2::from(input.theta_dot_rad_s);
+        let j = planar::slave_jacobian(cfg.links_m, input.theta_rad);
+
+        let estimate = match (cfg.estimation, self.history) {
+            (Estimation::Tde, Some(h)) if dt_s > 0.0 => {
+                let acc_prev = (w - h.theta_dot_rad_s) / dt_s;
+                let j_prev = planar::slave_jacobian(cfg.links_m, h.theta_rad);
+                h.torque_n_m + j_prev.transpose() * h.force_n - mbar * acc_prev
+            }
+            _ => Vector2::zeros(),
+        };
+        let torque = match (j.determinant().abs() >= planar::MIN_JACOBIAN_DET_M2)
+            .then(|| j.try_inverse())
+            .flatten()
+        {
+            Some(j_inv) => {
+                let p = planar::slave_position_m(cfg.links_m, input.theta_rad)
+                    - Vector2::from(cfg.setpoint_m);
+                let pdot = j * w;
+                let a_p = -self.mass_inv * (z.damping() * pdot + z.stiffness() * p - f);
+                let jdot = planar::slave_jacobian_dot(cfg.links_m, input.theta_rad, input.theta_dot_rad_s);
+                mbar * j_inv * (a_p - jdot * w) + estimate - j.transpose() * f
+            }
+            None => self.history.map_or(Vector2::zeros(), |h| h.torque_n_m),
+        };
+        self.estimate_n_m = estimate.into();
+        self.history = Some(History2 {
+            torque_n_m: torque,
+            theta_rad: input.theta_rad,
+            theta_dot_rad_s: w,
+            force_n: f,
+        });
+        torque.into()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn model_only_at_rest_is_minus_jf_plus_spring_term() {
+        // θ = 0, θ̇ = 0: τ = M̄/L · f/M_d − L f (after the filter has settled on f).
+        let cfg = TdeConfig1 {
+            estimation: Estimation::ModelOnly,
+            ..TdeConfig1::THESIS
+        };
+        let mut c = TdeImpedance1::new(cfg, Impedance1::THESIS).expect("valid");
+        let mut t = 0.0;
+        for _ in 0..3000 {
+            t = c.step(1e-3, TdeInput1 { theta_rad: 0.0, theta_dot_rad_s: 0.0, force_n: 10.0 });
+        }
+        let expect = 0.3 / 0.267 * (10.0 / 3.89) - 0.267 * 10.0;
+        assert!((t - expect).abs() < 1e-6, "{t} vs {expect}");
+    }
+
+    #[test]
+    fn tde_estimate_recovers_a_constant_disturbance() {
+        // A stuck joint (θ̈ = 0): N̂ = τ̃ + L f̃ is exactly the torque that was holding it.
+        let mut c = TdeImpedance1::new(TdeConfig1::THESIS, Impedance1::THESIS).expect("valid");
+        let i = TdeInput1 { theta_rad: 0.0, theta_dot_rad_s: 0.0, force_n: 0.0 };
+        c.step(1e-3, i);
+        c.set_applied_torque(4.0);
+        c.step(1e-3, i);
+        assert!((c.estimate_n_m() - 4.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn two_dof_reduces_to_jacobian_terms_at_rest() {
+        let cfg = TdeConfig2 { estimation: Estimation::ModelOnly, ..TdeConfig2::THESIS };
+        let z = Impedance2::notes_reduced();
+        let mut c = TdeImpedance2::new(cfg, z).expect("valid");
+        let th = [-0.15, 0.15];
+        let mut t = [0.0; 2];
+        for _ in 0..3000 {
+            t = c.step(1e-3, TdeInput2 { theta_rad: th, theta_dot_rad_s: [0.0; 2], force_n: [2.0, -1.0] });
+        }
+        let j = planar::slave_jacobian(planar::THESIS_LINKS_M, th);
+        let p = planar::slave_position_m(planar::THESIS_LINKS_M, th);
+        let f = Vector2::new(2.0, -1.0);
+        let a = -z.mass().try_inverse().expect("inv") * (z.stiffness() * p - f);
+        let mbar = Matrix2::new(2.5, 0.0, 0.0, 0.3);
+        let e = mbar * j.try_inverse().expect("inv") * a - j.transpose() * f;
+        assert!((t[0] - e[0]).abs() < 1e-6 && (t[1] - e[1]).abs() < 1e-6);
+    }
+}
