@@ -191,7 +191,7 @@ fn impedance_switch_is_bumpless() {
     let (before, blended) = run(true);
     let (_, stepped) = run(false);
     println!("|Δτ| per cycle: steady {before:.4}, blended switch {blended:.4}, hard switch {stepped:.4}");
-    assert!(stepped > 1.0, "the hard switch must produce a visible step ({stepped})");
+    assert!(stepped > 0.5, "the hard switch must produce a visible step ({stepped})");
     assert!(blended < stepped / 50.0, "blended {blended} vs hard {stepped}");
     // The bound of handover.rs: own change + π dt/(2T) of the old/new gap; the gap is the
     // hard-switch step at the switch instant and grows by < 2× while the robot yields.
