@@ -1,0 +1,122 @@
+//! Trip reasons and events. The serde names are the stable wire/log codes (snake_case); do
+//! not rename variants.
+
+use serde::{Deserialize, Serialize};
+
+/// Why the supervisor entered the safe state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TripReason {
+    /// Hand (end-point) force magnitude above the limit.
+    ForceLimit,
+    /// Joint speed above the limit (Appendix E).
+    VelocityLimit,
+    /// Joint acceleration above the limit (Appendix E).
+    AccelLimit,
+    /// End point outside the workspace box.
+    Workspace,
+    /// Joint angle outside its range.
+    JointRange,
+    /// No packet from the teleoperation peer within the timeout.
+    PeerSilent,
+    /// A sensor sample older than the timeout.
+    SensorStale,
+    /// NaN or ±∞ in a sensor value, the commanded torque or the time.
+    NonFinite,
+    /// Too many consecutive missed loop deadlines.
+    DeadlineMissed,
+    /// Too many missed deadlines within one second.
+    DeadlineMissRate,
+    /// Loop time went backwards.
+    ClockFault,
+    /// Local emergency stop pressed.
+    EStopLocal,
+    /// Remote (peer or server) emergency stop.
+    EStopRemote,
+    /// A prescription or controller configuration failed validation.
+    InvalidParameters,
+}
+
+impl TripReason {
+    /// Every reason, in the supervisor's check order.
+    pub const ALL: [Self; 14] = [
+        Self::EStopLocal,
+        Self::EStopRemote,
+        Self::NonFinite,
+        Self::ClockFault,
+        Self::SensorStale,
+        Self::PeerSilent,
+        Self::DeadlineMissed,
+        Self::DeadlineMissRate,
+        Self::ForceLimit,
+        Self::JointRange,
+        Self::Workspace,
+        Self::VelocityLimit,
+        Self::AccelLimit,
+        Self::InvalidParameters,
+    ];
+
+    /// The stable code (same as the serde name).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::ForceLimit => "force_limit",
+            Self::VelocityLimit => "velocity_limit",
+            Self::AccelLimit => "accel_limit",
+            Self::Workspace => "workspace",
+            Self::JointRange => "joint_range",
+            Self::PeerSilent => "peer_silent",
+            Self::SensorStale => "sensor_stale",
+            Self::NonFinite => "non_finite",
+            Self::DeadlineMissed => "deadline_missed",
+            Self::DeadlineMissRate => "deadline_miss_rate",
+            Self::ClockFault => "clock_fault",
+            Self::EStopLocal => "e_stop_local",
+            Self::EStopRemote => "e_stop_remote",
+            Self::InvalidParameters => "invalid_parameters",
+        }
+    }
+}
+
+impl std::fmt::Display for TripReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// One trip: what, when, and the offending value against its limit (NaN where not
+/// applicable). `Copy`, no heap: created inside the 1 kHz loop.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TripEvent {
+    pub reason: TripReason,
+    /// Loop time of detection (s).
+    pub time_s: f64,
+    /// Joint or axis index, where the reason is per joint/axis.
+    pub index: Option<usize>,
+    pub value: f64,
+    pub limit: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn codes_are_stable_snake_case_and_match_serde() {
+        for r in TripReason::ALL {
+            let json = serde_json::to_string(&r).expect("serialise");
+            assert_eq!(json, format!("\"{}\"", r.as_str()));
+            let back: TripReason = serde_json::from_str(&json).expect("parse");
+            assert_eq!(back, r);
+        }
+        assert_eq!(TripReason::EStopLocal.as_str(), "e_stop_local");
+        let e = TripEvent {
+            reason: TripReason::ForceLimit,
+            time_s: 1.5,
+            index: None,
+            value: 25.0,
+            limit: 20.0,
+        };
+        let j = serde_json::to_value(e).expect("serialise");
+        assert_eq!(j["reason"], "force_limit");
+    }
+}
