@@ -175,7 +175,16 @@ mod tests {
         let t = d.slave_torque(0.01, 0.1, 0.0, 0.0);
         assert!((t - (12.8503 + 3.672)).abs() < 1e-9);
         assert!((d.master_torque(0.0, 10.0) - 0.5 * 10.0 * 0.267).abs() < 1e-12);
-        assert!(Dfr1::new(DfrGains1 { kp_n_m_rad: -1.0, ..DfrGains1::THESIS }, 0.267).is_err());
+        assert!(
+            Dfr1::new(
+                DfrGains1 {
+                    kp_n_m_rad: -1.0,
+                    ..DfrGains1::THESIS
+                },
+                0.267
+            )
+            .is_err()
+        );
     }
 
     #[test]

@@ -86,7 +86,10 @@ impl CosineBlend {
     /// Two-joint [`Self::step`].
     pub fn step2(&mut self, dt_s: f64, old: [f64; 2], new: [f64; 2]) -> [f64; 2] {
         let w = self.advance(dt_s);
-        [old[0] + w * (new[0] - old[0]), old[1] + w * (new[1] - old[1])]
+        [
+            old[0] + w * (new[0] - old[0]),
+            old[1] + w * (new[1] - old[1]),
+        ]
     }
 }
 
@@ -234,7 +237,10 @@ impl TdeSwitch2 {
         };
         let new = inc.step(dt_s, input);
         let w = self.blend.advance(dt_s);
-        let out = [old[0] + w * (new[0] - old[0]), old[1] + w * (new[1] - old[1])];
+        let out = [
+            old[0] + w * (new[0] - old[0]),
+            old[1] + w * (new[1] - old[1]),
+        ];
         self.active.set_applied_torque(out);
         inc.set_applied_torque(out);
         if !self.blend.is_active() {

@@ -124,7 +124,10 @@ impl TargetModel1 {
     /// Starts at rest at the set-point. `impedance.mass_kg` must be > 0.
     pub fn new(impedance: Impedance1, setpoint_m: f64) -> Result<Self> {
         if !(impedance.mass_kg.is_finite() && impedance.mass_kg > 0.0) {
-            return Err(LarError::invalid("impedance.mass_kg", "must be finite and > 0"));
+            return Err(LarError::invalid(
+                "impedance.mass_kg",
+                "must be finite and > 0",
+            ));
         }
         Ok(Self {
             impedance,
@@ -239,9 +242,12 @@ mod tests {
         let tt = 0.05;
         let y = 1.0 / z.stiffness_n_m
             * (1.0
-                - (-zeta * wn * tt).exp()
-                    * ((wd * tt).cos() + zeta * wn / wd * (wd * tt).sin()));
-        assert!((t.position_m() - y).abs() < 1e-9, "{} vs {y}", t.position_m());
+                - (-zeta * wn * tt).exp() * ((wd * tt).cos() + zeta * wn / wd * (wd * tt).sin()));
+        assert!(
+            (t.position_m() - y).abs() < 1e-9,
+            "{} vs {y}",
+            t.position_m()
+        );
     }
 
     #[test]

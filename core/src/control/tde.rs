@@ -356,7 +356,8 @@ impl TdeImpedance2 {
                     - Vector2::from(cfg.setpoint_m);
                 let pdot = j * w;
                 let a_p = -self.mass_inv * (z.damping() * pdot + z.stiffness() * p - f);
-                let jdot = planar::slave_jacobian_dot(cfg.links_m, input.theta_rad, input.theta_dot_rad_s);
+                let jdot =
+                    planar::slave_jacobian_dot(cfg.links_m, input.theta_rad, input.theta_dot_rad_s);
                 mbar * j_inv * (a_p - jdot * w) + estimate - j.transpose() * f
             }
             None => self.history.map_or(Vector2::zeros(), |h| h.torque_n_m),
@@ -386,7 +387,14 @@ mod tests {
         let mut c = TdeImpedance1::new(cfg, Impedance1::THESIS).expect("valid");
         let mut t = 0.0;
         for _ in 0..3000 {
-            t = c.step(1e-3, TdeInput1 { theta_rad: 0.0, theta_dot_rad_s: 0.0, force_n: 10.0 });
+            t = c.step(
+                1e-3,
+                TdeInput1 {
+                    theta_rad: 0.0,
+                    theta_dot_rad_s: 0.0,
+                    force_n: 10.0,
+                },
+            );
         }
         let expect = 0.3 / 0.267 * (10.0 / 3.89) - 0.267 * 10.0;
         assert!((t - expect).abs() < 1e-6, "{t} vs {expect}");
@@ -396,7 +404,11 @@ mod tests {
     fn tde_estimate_recovers_a_constant_disturbance() {
         // A stuck joint (θ̈ = 0): N̂ = τ̃ + L f̃ is exactly the torque that was holding it.
         let mut c = TdeImpedance1::new(TdeConfig1::THESIS, Impedance1::THESIS).expect("valid");
-        let i = TdeInput1 { theta_rad: 0.0, theta_dot_rad_s: 0.0, force_n: 0.0 };
+        let i = TdeInput1 {
+            theta_rad: 0.0,
+            theta_dot_rad_s: 0.0,
+            force_n: 0.0,
+        };
         c.step(1e-3, i);
         c.set_applied_torque(4.0);
         c.step(1e-3, i);
@@ -405,13 +417,23 @@ mod tests {
 
     #[test]
     fn two_dof_reduces_to_jacobian_terms_at_rest() {
-        let cfg = TdeConfig2 { estimation: Estimation::ModelOnly, ..TdeConfig2::THESIS };
+        let cfg = TdeConfig2 {
+            estimation: Estimation::ModelOnly,
+            ..TdeConfig2::THESIS
+        };
         let z = Impedance2::notes_reduced();
         let mut c = TdeImpedance2::new(cfg, z).expect("valid");
         let th = [-0.15, 0.15];
         let mut t = [0.0; 2];
         for _ in 0..3000 {
-            t = c.step(1e-3, TdeInput2 { theta_rad: th, theta_dot_rad_s: [0.0; 2], force_n: [2.0, -1.0] });
+            t = c.step(
+                1e-3,
+                TdeInput2 {
+                    theta_rad: th,
+                    theta_dot_rad_s: [0.0; 2],
+                    force_n: [2.0, -1.0],
+                },
+            );
         }
         let j = planar::slave_jacobian(planar::THESIS_LINKS_M, th);
         let p = planar::slave_position_m(planar::THESIS_LINKS_M, th);

@@ -82,7 +82,10 @@ impl<const N: usize> SafetyLimits<N> {
     pub fn validate(&self) -> Result<()> {
         positive("limits.hand_force_n", self.hand_force_n)?;
         for (i, j) in self.joints.iter().enumerate() {
-            positive(&format!("limits.joints[{i}].velocity_rad_s"), j.velocity_rad_s)?;
+            positive(
+                &format!("limits.joints[{i}].velocity_rad_s"),
+                j.velocity_rad_s,
+            )?;
             positive(&format!("limits.joints[{i}].accel_rad_s2"), j.accel_rad_s2)?;
             positive(&format!("limits.joints[{i}].torque_n_m"), j.torque_n_m)?;
             finite(&format!("limits.joints[{i}].min_rad"), j.min_rad)?;
@@ -95,8 +98,14 @@ impl<const N: usize> SafetyLimits<N> {
             }
         }
         for a in 0..N {
-            finite(&format!("limits.workspace_min_m[{a}]"), self.workspace_min_m[a])?;
-            finite(&format!("limits.workspace_max_m[{a}]"), self.workspace_max_m[a])?;
+            finite(
+                &format!("limits.workspace_min_m[{a}]"),
+                self.workspace_min_m[a],
+            )?;
+            finite(
+                &format!("limits.workspace_max_m[{a}]"),
+                self.workspace_max_m[a],
+            )?;
             if self.workspace_min_m[a] >= self.workspace_max_m[a] {
                 return Err(LarError::invalid(
                     format!("limits.workspace_max_m[{a}]"),

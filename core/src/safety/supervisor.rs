@@ -19,8 +19,8 @@
 //! | silent peer (> 50 ms) | 50 (+1) |
 //! | consecutive missed deadlines (3) | 2 after the first miss |
 //! | > 20 misses in a rolling second | at the 21st miss |
-//! | joint speed > limit (20 °/s) | ≤ 12 for a jump to 2× the limit (estimator lag) |
-//! | joint acceleration > limit (375 °/s²) | ≤ 20 for a step to 2× the limit |
+//! | joint speed > limit (20 °/s), accelerating at 0.8× the accel limit | ≤ 12 after the true speed crosses it (measured 11.3) |
+//! | joint acceleration > limit (375 °/s²), step to 2× the limit | ≤ 13 (measured 12) |
 //!
 //! Speed and acceleration are estimated from the encoder angles: backward difference,
 //! Butterworth low-pass (order 2, `estimator_cutoff_hz`, default 20 Hz), and the difference of
@@ -236,12 +236,22 @@ impl<const N: usize> SafetySupervisor<N> {
         if s.estop_remote {
             return Some((TripReason::EStopRemote, None, 1.0, 0.0));
         }
-        let scalars = [s.now_s, s.encoder_time_s, s.force_time_s, s.peer_last_heard_s.unwrap_or(0.0)];
+        let scalars = [
+            s.now_s,
+            s.encoder_time_s,
+            s.force_time_s,
+            s.peer_last_heard_s.unwrap_or(0.0),
+        ];
         if let Some(v) = scalars.iter().find(|v| !v.is_finite()) {
             return Some((TripReason::NonFinite, None, *v, f64::NAN));
         }
         for i in 0..N {
-            for v in [s.theta_rad[i], s.force_n[i], s.cart_position_m[i], torque[i]] {
+            for v in [
+                s.theta_rad[i],
+                s.force_n[i],
+                s.cart_position_m[i],
+                torque[i],
+            ] {
                 if !v.is_finite() {
                     return Some((TripReason::NonFinite, Some(i), v, f64::NAN));
                 }
@@ -293,13 +303,23 @@ impl<const N: usize> SafetySupervisor<N> {
         for i in 0..N {
             let v = self.velocity_rad_s[i];
             if v.abs() > lim.joints[i].velocity_rad_s {
-                return Some((TripReason::VelocityLimit, Some(i), v, lim.joints[i].velocity_rad_s));
+                return Some((
+                    TripReason::VelocityLimit,
+                    Some(i),
+                    v,
+                    lim.joints[i].velocity_rad_s,
+                ));
             }
         }
         for i in 0..N {
             let a = self.accel_rad_s2[i];
             if a.abs() > lim.joints[i].accel_rad_s2 {
-                return Some((TripReason::AccelLimit, Some(i), a, lim.joints[i].accel_rad_s2));
+                return Some((
+                    TripReason::AccelLimit,
+                    Some(i),
+                    a,
+                    lim.joints[i].accel_rad_s2,
+                ));
             }
         }
         None
@@ -314,7 +334,10 @@ impl<const N: usize> SafetySupervisor<N> {
         }
         let fault = self.detect(snapshot, &torque_cmd_n_m);
         if snapshot.now_s.is_finite() {
-            self.last_now_s = Some(self.last_now_s.map_or(snapshot.now_s, |l| l.max(snapshot.now_s)));
+            self.last_now_s = Some(
+                self.last_now_s
+                    .map_or(snapshot.now_s, |l| l.max(snapshot.now_s)),
+            );
         }
         let new_trip = fault.and_then(|(r, i, v, l)| self.latch(r, snapshot.now_s, i, v, l));
         if self.latched.is_some() {
@@ -334,5 +357,206 @@ impl<const N: usize> SafetySupervisor<N> {
             clamped,
             new_trip: None,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DT: f64 = 1e-3;
+
+    fn sup() -> SafetySupervisor<1> {
+        SafetySupervisor::new(SupervisorConfig::with_limits(SafetyLimits::motoman_1dof()))
+            .expect("valid")
+    }
+
+    fn at_rest(k: usize) -> SensorSnapshot<1> {
+        let t = k as f64 * DT;
+        SensorSnapshot {
+            now_s: t,
+            encoder_time_s: t,
+            theta_rad: [0.0],
+            force_time_s: t,
+            force_n: [2.0],
+            cart_position_m: [0.0],
+            peer_last_heard_s: Some(t),
+            deadline_missed: false,
+            estop_local: false,
+            estop_remote: false,
+        }
+    }
+
+    /// Run 100 nominal cycles, then `fault(k, snapshot)` from cycle 100 on; return the number
+    /// of cycles from the first faulty one to the first safe-state output, and the event.
+    fn cycles_to_safe(
+        mut s: SafetySupervisor<1>,
+        fault: impl Fn(usize, &mut SensorSnapshot<1>, &mut [f64; 1]),
+    ) -> (usize, TripEvent) {
+        for k in 0..100 {
+            let c = s.step(&at_rest(k), [1.0]);
+            assert!(
+                !c.tripped,
+                "nominal cycle {k} tripped: {:?}",
+                s.trip_event()
+            );
+            assert_eq!(c.torque_n_m, [1.0]);
+        }
+        for k in 100..2000 {
+            let mut snap = at_rest(k);
+            let mut tau = [1.0];
+            fault(k, &mut snap, &mut tau);
+            let c = s.step(&snap, tau);
+            if c.tripped {
+                assert_eq!(c.torque_n_m, [0.0]);
+                assert!(c.brake);
+                let e = c.new_trip.expect("the trip is reported on its cycle");
+                // Latched: nominal snapshots keep the safe state.
+                for j in 1..10 {
+                    let c2 = s.step(&at_rest(k + j), [1.0]);
+                    assert!(
+                        c2.tripped && c2.brake && c2.torque_n_m == [0.0] && c2.new_trip.is_none()
+                    );
+                }
+                return (k - 100, e);
+            }
+        }
+        panic!("no trip");
+    }
+
+    #[test]
+    fn e_stops_trip_in_the_same_cycle_and_latch_until_reset() {
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.estop_local = true);
+        assert_eq!((n, e.reason), (0, TripReason::EStopLocal));
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.estop_remote = true);
+        assert_eq!((n, e.reason), (0, TripReason::EStopRemote));
+
+        let mut s = sup();
+        s.step(&at_rest(0), [1.0]);
+        let mut p = at_rest(1);
+        p.estop_local = true;
+        assert!(s.step(&p, [1.0]).tripped);
+        // Still pressed: reset refused, still safe.
+        p.now_s = 2.0 * DT;
+        p.encoder_time_s = p.now_s;
+        p.force_time_s = p.now_s;
+        p.peer_last_heard_s = Some(p.now_s);
+        s.step(&p, [1.0]);
+        assert_eq!(s.reset(), Err(TripReason::EStopLocal));
+        // Released but not reset: still latched.
+        for k in 3..50 {
+            assert!(s.step(&at_rest(k), [1.0]).tripped);
+        }
+        s.reset().expect("released");
+        let c = s.step(&at_rest(50), [1.0]);
+        assert!(!c.tripped && !c.brake && c.torque_n_m == [1.0]);
+    }
+
+    #[test]
+    fn non_finite_and_clock_faults_trip_in_the_same_cycle() {
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.theta_rad[0] = f64::NAN);
+        assert_eq!((n, e.reason), (0, TripReason::NonFinite));
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.force_n[0] = f64::INFINITY);
+        assert_eq!((n, e.reason), (0, TripReason::NonFinite));
+        let (n, e) = cycles_to_safe(sup(), |_, _, t| t[0] = f64::NAN);
+        assert_eq!((n, e.reason), (0, TripReason::NonFinite));
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.now_s = f64::NAN);
+        assert_eq!((n, e.reason), (0, TripReason::NonFinite));
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| {
+            s.now_s -= 0.05;
+            s.encoder_time_s = s.now_s;
+            s.force_time_s = s.now_s;
+            s.peer_last_heard_s = Some(s.now_s);
+        });
+        assert_eq!((n, e.reason), (0, TripReason::ClockFault));
+    }
+
+    #[test]
+    fn watchdogs_trip_within_their_bounds() {
+        // Encoder frozen from cycle 100 (last good sample at cycle 99): > 5 ms.
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.encoder_time_s = 99.0 * DT);
+        assert_eq!(e.reason, TripReason::SensorStale);
+        assert!(n <= 5, "{n}");
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.force_time_s = 99.0 * DT);
+        assert_eq!(e.reason, TripReason::SensorStale);
+        assert!(n <= 5, "{n}");
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.peer_last_heard_s = Some(99.0 * DT));
+        assert_eq!(e.reason, TripReason::PeerSilent);
+        assert!((49..=50).contains(&n), "{n}");
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.deadline_missed = true);
+        assert_eq!((n, e.reason), (2, TripReason::DeadlineMissed));
+        let (n, e) = cycles_to_safe(sup(), |k, s, _| s.deadline_missed = k % 40 == 0);
+        assert_eq!(e.reason, TripReason::DeadlineMissRate);
+        assert!(n <= 1000);
+    }
+
+    #[test]
+    fn force_limit_trips_after_persistence_and_ignores_a_spike() {
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.force_n[0] = 25.0);
+        assert_eq!((n, e.reason), (2, TripReason::ForceLimit));
+        assert_eq!((e.value, e.limit), (25.0, 20.0));
+        let mut s = sup();
+        for k in 0..100 {
+            let mut p = at_rest(k);
+            if k == 50 {
+                p.force_n[0] = 60.0;
+            }
+            assert!(!s.step(&p, [0.0]).tripped);
+        }
+    }
+
+    #[test]
+    fn range_and_workspace_trip_in_the_same_cycle() {
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.cart_position_m[0] = 0.05);
+        assert_eq!((n, e.reason, e.index), (0, TripReason::Workspace, Some(0)));
+        // Jumping the angle would also trip the rate checks; range is checked first.
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.theta_rad[0] = -0.4);
+        assert_eq!((n, e.reason), (0, TripReason::JointRange));
+    }
+
+    #[test]
+    fn acceleration_and_speed_trip_within_their_bounds() {
+        let lim = SafetyLimits::motoman_1dof().joints[0];
+        // Acceleration step to 2× the limit from rest.
+        let a = 2.0 * lim.accel_rad_s2;
+        let (n, e) = cycles_to_safe(sup(), move |k, s, _| {
+            let t = (k - 99) as f64 * DT;
+            s.theta_rad[0] = 0.5 * a * t * t;
+        });
+        assert_eq!(e.reason, TripReason::AccelLimit);
+        println!("accel 2x: {n} cycles");
+        assert!(n <= 13, "{n}");
+        // Speed: accelerate at 0.8× the acceleration limit until past the speed limit; count
+        // from the cycle the true speed exceeds it.
+        let a = 0.8 * lim.accel_rad_s2;
+        let t_cross = lim.velocity_rad_s / a;
+        let (n, e) = cycles_to_safe(sup(), move |k, s, _| {
+            let t = (k - 99) as f64 * DT;
+            s.theta_rad[0] = 0.5 * a * t * t;
+        });
+        assert_eq!(e.reason, TripReason::VelocityLimit);
+        let after_cross = n as f64 - t_cross / DT;
+        println!("speed: {after_cross} cycles after crossing");
+        assert!(after_cross <= 12.0, "{after_cross}");
+    }
+
+    #[test]
+    fn torque_is_clamped_and_external_trips_latch() {
+        let mut s = sup();
+        let c = s.step(&at_rest(0), [100.0]);
+        assert!(c.clamped && !c.tripped && c.torque_n_m == [30.0]);
+        let e = s.trip(TripReason::InvalidParameters, 0.001).expect("first");
+        assert_eq!(e.reason, TripReason::InvalidParameters);
+        assert!(
+            s.trip(TripReason::ForceLimit, 0.002).is_none(),
+            "first trip stays"
+        );
+        assert!(s.step(&at_rest(1), [1.0]).tripped);
+        assert_eq!(
+            s.trip_event().map(|e| e.reason),
+            Some(TripReason::InvalidParameters)
+        );
+        s.reset().expect("no e-stop");
+        assert!(!s.step(&at_rest(2), [1.0]).tripped);
     }
 }

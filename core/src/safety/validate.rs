@@ -46,7 +46,10 @@ fn check_entry(field: &str, v: f64, max: f64, strictly_positive: bool) -> Result
         }
     }
     if v > max {
-        return Err(LarError::invalid(field, format!("must be <= {max}, got {v}")));
+        return Err(LarError::invalid(
+            field,
+            format!("must be <= {max}, got {v}"),
+        ));
     }
     Ok(())
 }
@@ -116,14 +119,23 @@ pub fn passivity_theorem1(z: &Impedance2) -> Result<()> {
     if !equal(m[0][1], m[1][0]) {
         return fail(
             "impedance.mass_kg[0][1]",
-            format!("(4.50) m_xy = m_yx required, got {} vs {}", m[0][1], m[1][0]),
+            format!(
+                "(4.50) m_xy = m_yx required, got {} vs {}",
+                m[0][1], m[1][0]
+            ),
         );
     }
     if m[0][0] < 0.0 {
-        return fail("impedance.mass_kg[0][0]", format!("(4.51) m_xx >= 0, got {}", m[0][0]));
+        return fail(
+            "impedance.mass_kg[0][0]",
+            format!("(4.51) m_xx >= 0, got {}", m[0][0]),
+        );
     }
     if m[1][1] < 0.0 {
-        return fail("impedance.mass_kg[1][1]", format!("m_yy >= 0, got {}", m[1][1]));
+        return fail(
+            "impedance.mass_kg[1][1]",
+            format!("m_yy >= 0, got {}", m[1][1]),
+        );
     }
     if m[0][0] * m[1][1] < m[0][1] * m[1][0] {
         return fail(
@@ -132,10 +144,16 @@ pub fn passivity_theorem1(z: &Impedance2) -> Result<()> {
         );
     }
     if b[0][0] < 0.0 {
-        return fail("impedance.damping_n_s_m[0][0]", format!("(4.53) b_xx >= 0, got {}", b[0][0]));
+        return fail(
+            "impedance.damping_n_s_m[0][0]",
+            format!("(4.53) b_xx >= 0, got {}", b[0][0]),
+        );
     }
     if b[1][1] < 0.0 {
-        return fail("impedance.damping_n_s_m[1][1]", format!("b_yy >= 0, got {}", b[1][1]));
+        return fail(
+            "impedance.damping_n_s_m[1][1]",
+            format!("b_yy >= 0, got {}", b[1][1]),
+        );
     }
     let s = b[0][1] + b[1][0];
     if 4.0 * b[0][0] * b[1][1] < s * s {
@@ -151,14 +169,23 @@ pub fn passivity_theorem1(z: &Impedance2) -> Result<()> {
     if !equal(k[0][1], k[1][0]) {
         return fail(
             "impedance.stiffness_n_m[0][1]",
-            format!("(4.55) k_xy = k_yx required, got {} vs {}", k[0][1], k[1][0]),
+            format!(
+                "(4.55) k_xy = k_yx required, got {} vs {}",
+                k[0][1], k[1][0]
+            ),
         );
     }
     if k[0][0] < 0.0 {
-        return fail("impedance.stiffness_n_m[0][0]", format!("(4.56) k_xx >= 0, got {}", k[0][0]));
+        return fail(
+            "impedance.stiffness_n_m[0][0]",
+            format!("(4.56) k_xx >= 0, got {}", k[0][0]),
+        );
     }
     if k[1][1] < 0.0 {
-        return fail("impedance.stiffness_n_m[1][1]", format!("k_yy >= 0, got {}", k[1][1]));
+        return fail(
+            "impedance.stiffness_n_m[1][1]",
+            format!("k_yy >= 0, got {}", k[1][1]),
+        );
     }
     if k[0][0] * k[1][1] < k[0][1] * k[1][0] {
         return fail(
@@ -175,8 +202,16 @@ pub fn validate_impedance2(z: &Impedance2, bounds: &ImpedanceBounds) -> Result<(
     passivity_theorem1(z)?;
     let maxes = [
         ("impedance.mass_kg", &z.mass_kg, bounds.mass_max_kg),
-        ("impedance.damping_n_s_m", &z.damping_n_s_m, bounds.damping_max_n_s_m),
-        ("impedance.stiffness_n_m", &z.stiffness_n_m, bounds.stiffness_max_n_m),
+        (
+            "impedance.damping_n_s_m",
+            &z.damping_n_s_m,
+            bounds.damping_max_n_s_m,
+        ),
+        (
+            "impedance.stiffness_n_m",
+            &z.stiffness_n_m,
+            bounds.stiffness_max_n_m,
+        ),
     ];
     for (n, a, max) in maxes {
         for i in 0..2 {
@@ -185,7 +220,10 @@ pub fn validate_impedance2(z: &Impedance2, bounds: &ImpedanceBounds) -> Result<(
                 if i == j {
                     check_entry(&f, a[i][i], max, n == "impedance.mass_kg")?;
                 } else if a[i][j].abs() > max {
-                    return Err(LarError::invalid(f, format!("|·| must be <= {max}, got {}", a[i][j])));
+                    return Err(LarError::invalid(
+                        f,
+                        format!("|·| must be <= {max}, got {}", a[i][j]),
+                    ));
                 }
             }
         }
@@ -237,7 +275,10 @@ mod tests {
 
     #[test]
     fn low_damping_ratio_is_rejected_naming_the_field() {
-        let z = Impedance1 { damping_n_s_m: 50.0, ..Impedance1::THESIS }; // ζ ≈ 0.21
+        let z = Impedance1 {
+            damping_n_s_m: 50.0,
+            ..Impedance1::THESIS
+        }; // ζ ≈ 0.21
         let e = validate_impedance1(&z, &B).expect_err("ζ < 0.6");
         assert_eq!(e.field(), Some("impedance.damping_n_s_m"));
         assert!(e.to_string().contains("ζ_min = 0.6"), "{e}");
@@ -249,7 +290,10 @@ mod tests {
 
     #[test]
     fn non_passive_prescriptions_are_rejected_naming_the_field() {
-        let neg = Impedance1 { stiffness_n_m: -10.0, ..Impedance1::THESIS };
+        let neg = Impedance1 {
+            stiffness_n_m: -10.0,
+            ..Impedance1::THESIS
+        };
         assert_eq!(
             validate_impedance1(&neg, &B).expect_err("active").field(),
             Some("impedance.stiffness_n_m")
@@ -286,11 +330,18 @@ mod tests {
 
     #[test]
     fn out_of_bounds_and_non_finite_are_rejected() {
-        let z = Impedance1 { mass_kg: 60.0, damping_n_s_m: 5000.0, ..Impedance1::THESIS };
+        let z = Impedance1 {
+            mass_kg: 60.0,
+            damping_n_s_m: 5000.0,
+            ..Impedance1::THESIS
+        };
         let e = validate_impedance1(&z, &B).expect_err("bounds");
         assert_eq!(e.field(), Some("impedance.mass_kg"));
         assert!(e.to_string().contains("<= 50"));
-        let z = Impedance1 { stiffness_n_m: f64::NAN, ..Impedance1::THESIS };
+        let z = Impedance1 {
+            stiffness_n_m: f64::NAN,
+            ..Impedance1::THESIS
+        };
         assert_eq!(
             validate_impedance1(&z, &B).expect_err("nan").field(),
             Some("impedance.stiffness_n_m")
@@ -301,7 +352,10 @@ mod tests {
             validate_impedance2(&z2, &B).expect_err("inf").field(),
             Some("impedance.stiffness_n_m[0][0]")
         );
-        let cfg = TdeConfig1 { nominal_inertia_kg_m2: 0.0, ..TdeConfig1::THESIS };
+        let cfg = TdeConfig1 {
+            nominal_inertia_kg_m2: 0.0,
+            ..TdeConfig1::THESIS
+        };
         assert_eq!(
             validate_tde_config1(&cfg).expect_err("M̄").field(),
             Some("tde.nominal_inertia_kg_m2")

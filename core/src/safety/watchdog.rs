@@ -34,7 +34,10 @@ impl WatchdogConfig {
         positive("watchdog.peer_timeout_s", self.peer_timeout_s)?;
         positive("watchdog.sensor_timeout_s", self.sensor_timeout_s)?;
         if self.max_consecutive_missed == 0 {
-            return Err(LarError::invalid("watchdog.max_consecutive_missed", "must be >= 1"));
+            return Err(LarError::invalid(
+                "watchdog.max_consecutive_missed",
+                "must be >= 1",
+            ));
         }
         if self.max_missed_per_s as usize >= MISS_RING || self.max_missed_per_s == 0 {
             return Err(LarError::invalid(
@@ -156,6 +159,12 @@ mod tests {
         }
         // The 21st miss within a second is at k = 800.
         assert_eq!(tripped_at, Some(800));
-        assert!(Watchdog::new(WatchdogConfig { max_missed_per_s: 64, ..WatchdogConfig::DEFAULT }).is_err());
+        assert!(
+            Watchdog::new(WatchdogConfig {
+                max_missed_per_s: 64,
+                ..WatchdogConfig::DEFAULT
+            })
+            .is_err()
+        );
     }
 }

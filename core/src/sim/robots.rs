@@ -350,9 +350,9 @@ fn karnopp_substep2(
     for j in 0..2 {
         let w_old = w[j];
         let mut w_new = w_old + a[j] * h;
-        if stuck[j] {
-            w_new = 0.0;
-        } else if w_old.abs() >= friction[j].stick_velocity_rad_s && w_new * w_old < 0.0 {
+        // Stuck joints stop exactly; sliding friction cannot reverse a motion within a step.
+        let reverses = w_old.abs() >= friction[j].stick_velocity_rad_s && w_new * w_old < 0.0;
+        if stuck[j] || reverses {
             w_new = 0.0;
         }
         w[j] = w_new;
@@ -432,7 +432,12 @@ impl PlanarMaster {
     }
 
     /// Advance by `dt_s` under motor torques and external joint torques (N·m, held).
-    pub fn step(&mut self, dt_s: f64, torque_cmd_n_m: [f64; 2], external_joint_torque_n_m: [f64; 2]) {
+    pub fn step(
+        &mut self,
+        dt_s: f64,
+        torque_cmd_n_m: [f64; 2],
+        external_joint_torque_n_m: [f64; 2],
+    ) {
         if !(dt_s.is_finite() && dt_s > 0.0) {
             return;
         }
@@ -540,7 +545,12 @@ impl PlanarSlave {
     }
 
     /// Advance by `dt_s` under motor torques and external joint torques (N·m, held).
-    pub fn step(&mut self, dt_s: f64, torque_cmd_n_m: [f64; 2], external_joint_torque_n_m: [f64; 2]) {
+    pub fn step(
+        &mut self,
+        dt_s: f64,
+        torque_cmd_n_m: [f64; 2],
+        external_joint_torque_n_m: [f64; 2],
+    ) {
         if !(dt_s.is_finite() && dt_s > 0.0) {
             return;
         }
@@ -580,10 +590,11 @@ impl Encoder {
     pub const MOTOMAN: Self = Self {
         resolution_rad: std::f64::consts::TAU / 1_048_576.0,
     };
-    /// Quanser rehabilitation robot motor encoders (quadrature, 20 000 counts/rev after ×4
-    /// decoding, direct drive cable transmission), about 3.1e-4 rad.
+    /// Quanser rehabilitation robot: motor encoders of 20 000 counts/rev (×4 quadrature) behind
+    /// a capstan reduction taken as 8:1 (an assumption; the thesis gives no figure), about
+    /// 3.9e-5 rad at the link (10 µm at 0.267 m).
     pub const QUANSER: Self = Self {
-        resolution_rad: std::f64::consts::TAU / 20_000.0,
+        resolution_rad: std::f64::consts::TAU / 160_000.0,
     };
 
     /// Quantised reading of `theta_rad`. Pure math.
@@ -674,7 +685,11 @@ mod tests {
         for _ in 0..500 {
             s.step(DT, 8.9, 0.0);
         }
-        assert_eq!(s.state().theta_rad, 0.0, "8.9 N·m < 9 N·m stiction must not move");
+        assert_eq!(
+            s.state().theta_rad,
+            0.0,
+            "8.9 N·m < 9 N·m stiction must not move"
+        );
         assert!(s.is_stuck());
         for _ in 0..200 {
             s.step(DT, 9.2, 0.0);
@@ -758,7 +773,10 @@ mod tests {
         assert_eq!(xs, ys);
         let mean = xs.iter().sum::<f64>() / 100.0;
         assert!((mean - 5.0).abs() < 0.03);
-        assert!(xs.iter().all(|x| ((x * 40.0).round() - x * 40.0).abs() < 1e-9));
+        assert!(
+            xs.iter()
+                .all(|x| ((x * 40.0).round() - x * 40.0).abs() < 1e-9)
+        );
         assert_eq!(a.read(1e4), 130.0);
         assert!(ForceSensor::new(-1.0, 0.0, 1.0, 0).is_err());
         assert_eq!(TorqueSaturation { max_abs_n_m: 2.0 }.apply(-5.0), -2.0);
