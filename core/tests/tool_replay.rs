@@ -256,19 +256,38 @@ fn tool_2dof(z: Impedance2, estimation: Estimation, mbar: [f64; 2], seed: u64) -
     let enc = Encoder::MOTOMAN;
     let mut fts = ForceSensor::ati_gamma(seed);
     let mut diff = JointDifferentiator2::new();
+    let mut safety = SafetySupervisor::new(SupervisorConfig::with_limits(
+        SafetyLimits::motoman_2dof(p0),
+    ))
+    .expect("valid");
     let (mut max_err, mut max_disp) = (0.0f64, 0.0f64);
     for k in 0..5000 {
         let t = k as f64 * DT;
         let f = [push_n(&PUSHES_X, t), push_n(&PUSHES_Y, t)];
         let th = enc.read2(slave.state().theta_rad);
-        let tau = ctrl.step(
+        let f_meas = fts.read2(f);
+        let cmd = ctrl.step(
             DT,
             TdeInput2 {
                 theta_rad: th,
                 theta_dot_rad_s: diff.step(DT, th),
-                force_n: fts.read2(f),
+                force_n: f_meas,
             },
         );
+        let snapshot = SensorSnapshot {
+            now_s: t,
+            encoder_time_s: t,
+            theta_rad: th,
+            force_time_s: t,
+            force_n: f_meas,
+            cart_position_m: planar::slave_position_m(planar::THESIS_LINKS_M, th).into(),
+            peer_last_heard_s: None,
+            deadline_missed: false,
+            estop_local: false,
+            estop_remote: false,
+        };
+        let tau = safety.step(&snapshot, cmd).torque_n_m;
+        ctrl.set_applied_torque(tau);
         let pt = target.step(DT, ctrl.filtered_force_n());
         let ext: [f64; 2] = (slave.jacobian().transpose() * Vector2::from(f)).into();
         slave.step(DT, tau, ext);
@@ -276,6 +295,11 @@ fn tool_2dof(z: Impedance2, estimation: Estimation, mbar: [f64; 2], seed: u64) -
         max_err = max_err.max(((p[0] - pt[0]).powi(2) + (p[1] - pt[1]).powi(2)).sqrt());
         max_disp = max_disp.max(((pt[0] - p0[0]).powi(2) + (pt[1] - p0[1]).powi(2)).sqrt());
     }
+    assert!(
+        !safety.is_tripped(),
+        "safety tripped: {:?}",
+        safety.trip_event()
+    );
     (max_err, max_disp)
 }
 

@@ -9,6 +9,18 @@
 //!   validate TOOL (Figs. 3.8, 4.12).
 //! - [`differentiator`]: backward-difference joint velocity/acceleration from encoder angles.
 //!
+//! One TOOL cycle in the agent (1 kHz; see `core/tests/tool_replay.rs` for complete loops):
+//! 1. read encoder angle(s) and the F/T force; `θ̇ = JointDifferentiator::step(dt, θ)`;
+//! 2. `cmd = TdeImpedance::step(dt, TdeInput { θ, θ̇, f })` (or [`TdeSwitch1::step`], or a
+//!    [`CosineBlend`] from the previous phase's output at a phase start);
+//! 3. `out = SafetySupervisor::step(&snapshot, cmd)` ([`crate::safety`]);
+//! 4. `controller.set_applied_torque(out.torque_n_m)` — `τ̃_s` of (3.14) must be what the
+//!    motor got; apply `out` (zero torque and brake when `out.tripped`).
+//!
+//! For TIL, the slave runs [`Dfr1::slave_torque`] / [`Dfr2::slave_torque`] on the peer's
+//! master angles and velocities, and the master runs `master_torque` on the slave's measured
+//! force; the supervisor on each side gets `peer_last_heard_s`.
+//!
 //! Owns: the torque a controller asks for. Must not touch: limits, watchdogs and parameter
 //! validation (see [`crate::safety`], which has the last word on what is applied), plants
 //! (see [`crate::sim`]), I/O.
