@@ -8,7 +8,9 @@ use lar_core::control::{
     TdeImpedance2, TdeInput1, TdeInput2, TdeSwitch1,
 };
 use lar_core::kinematics::planar;
-use lar_core::safety::{SafetyLimits, SafetySupervisor, SensorSnapshot, SupervisorConfig};
+use lar_core::safety::{
+    SafetyLimits, SafetySupervisor, SensorSnapshot, SupervisorConfig, TripEvent, TripReason,
+};
 use lar_core::sim::robots::{Encoder, ForceSensor, OneDofRobot, PlanarMaster, PlanarSlave};
 use nalgebra::Vector2;
 
@@ -241,7 +243,12 @@ const PUSHES_X: [(f64, f64, f64); 3] = [(0.4, 1.0, 12.0), (2.0, 0.8, -8.0), (3.4
 const PUSHES_Y: [(f64, f64, f64); 3] = [(0.9, 0.8, 3.0), (2.4, 1.0, -2.5), (3.6, 0.7, 2.0)];
 
 /// TOOL replay, 2-DOF: (4.43) with the NOTES.md-reduced impedance about the task zero.
-fn tool_2dof(z: Impedance2, estimation: Estimation, mbar: [f64; 2], seed: u64) -> (f64, f64) {
+fn tool_2dof(
+    z: Impedance2,
+    estimation: Estimation,
+    mbar: [f64; 2],
+    seed: u64,
+) -> (f64, f64, Option<TripEvent>) {
     let th0 = [-9f64.to_radians(), 9f64.to_radians()];
     let p0: [f64; 2] = planar::slave_position_m(planar::THESIS_LINKS_M, th0).into();
     let cfg = TdeConfig2 {
@@ -295,12 +302,7 @@ fn tool_2dof(z: Impedance2, estimation: Estimation, mbar: [f64; 2], seed: u64) -
         max_err = max_err.max(((p[0] - pt[0]).powi(2) + (p[1] - pt[1]).powi(2)).sqrt());
         max_disp = max_disp.max(((pt[0] - p0[0]).powi(2) + (pt[1] - p0[1]).powi(2)).sqrt());
     }
-    assert!(
-        !safety.is_tripped(),
-        "safety tripped: {:?}",
-        safety.trip_event()
-    );
-    (max_err, max_disp)
+    (max_err, max_disp, safety.trip_event())
 }
 
 /// M̄_s of the 2-DOF replays: (4.70)'s 2.5 on joint 1, 0.2 on joint 2. The thesis's 0.3 on
@@ -315,8 +317,9 @@ fn printed_2dof() -> Impedance2 {
 
 #[test]
 fn tool_2dof_tde_tracks_printed_impedance_within_0_5_mm() {
-    let (err, disp) = tool_2dof(printed_2dof(), Estimation::Tde, MBAR_2DOF, 5);
-    let (err_mo, _) = tool_2dof(printed_2dof(), Estimation::ModelOnly, MBAR_2DOF, 5);
+    let (err, disp, trip) = tool_2dof(printed_2dof(), Estimation::Tde, MBAR_2DOF, 5);
+    let (err_mo, _, trip_mo) = tool_2dof(printed_2dof(), Estimation::ModelOnly, MBAR_2DOF, 5);
+    assert!(trip.is_none() && trip_mo.is_none(), "{trip:?} {trip_mo:?}");
     println!(
         "2-DOF printed Z_d: TDE max error {:.4} mm (target displacement {:.3} mm); model-only {:.4} mm",
         err * 1e3,
@@ -333,8 +336,9 @@ fn tool_2dof_tde_tracks_notes_reduced_impedance_within_1_mm() {
     // The soft Y axis (K/M = 130 s⁻²) builds the joint-6 breakaway torque slowly, so slow
     // returns creep behind the target: ~0.73 mm, not the 0.5 mm of the stiffer printed Z_d.
     let z = Impedance2::notes_reduced();
-    let (err, disp) = tool_2dof(z, Estimation::Tde, MBAR_2DOF, 5);
-    let (err_mo, _) = tool_2dof(z, Estimation::ModelOnly, MBAR_2DOF, 5);
+    let (err, disp, trip) = tool_2dof(z, Estimation::Tde, MBAR_2DOF, 5);
+    let (err_mo, _, trip_mo) = tool_2dof(z, Estimation::ModelOnly, MBAR_2DOF, 5);
+    assert!(trip.is_none() && trip_mo.is_none(), "{trip:?} {trip_mo:?}");
     println!(
         "2-DOF NOTES Z_d: TDE max error {:.4} mm (target displacement {:.3} mm); model-only {:.4} mm",
         err * 1e3,
@@ -524,4 +528,19 @@ fn phase_start_dfr_to_tde_is_bumpless() {
     // TDE is incremental (τ = τ̃ + M̄(a_q − θ̈̃) + …), so even a hard start only steps by ≈ M̄ a_q.
     assert!(hard > 0.1, "{hard}");
     assert!(blended < hard / 20.0, "blended {blended} vs hard {hard}");
+}
+
+#[test]
+fn safety_stops_the_2dof_slave_when_thesis_nominal_inertia_diverges() {
+    // (4.70)'s M̄_s22 = 0.3 diverges on the simulated plant; the supervisor must catch it on a
+    // rate limit (measured: acceleration of joint 2 at t = 1.694 s, the first push's onset).
+    let (_, _, trip) = tool_2dof(printed_2dof(), Estimation::Tde, [2.5, 0.3], 5);
+    let Some(e) = trip else {
+        panic!("expected a trip")
+    };
+    println!("M̄ = (2.5, 0.3): {e:?}");
+    assert!(matches!(
+        e.reason,
+        TripReason::AccelLimit | TripReason::VelocityLimit | TripReason::Workspace
+    ));
 }
