@@ -533,7 +533,7 @@ fn phase_start_dfr_to_tde_is_bumpless() {
 #[test]
 fn safety_stops_the_2dof_slave_when_thesis_nominal_inertia_diverges() {
     // (4.70)'s M̄_s22 = 0.3 diverges on the simulated plant; the supervisor must catch it on a
-    // rate limit (measured: acceleration of joint 2 at t = 1.694 s, the first push's onset).
+    // rate limit (measured: acceleration of joint 2 at t = 1.694 s).
     let (_, _, trip) = tool_2dof(printed_2dof(), Estimation::Tde, [2.5, 0.3], 5);
     let Some(e) = trip else {
         panic!("expected a trip")

@@ -217,6 +217,8 @@ pub struct TdeConfig2 {
 
 impl TdeConfig2 {
     /// (4.70) M̄_s = diag(2.5, 0.3), thesis links, p_sd = 0, 5 Hz order-2 filter at 1 kHz.
+    /// On the simulated slave ([`crate::sim::robots::PlanarSlave::thesis`], M_s22 = 0.086) the
+    /// 0.3 on joint 2 diverges (the safety layer trips on acceleration); (2.5, 0.2) is stable.
     pub const THESIS: Self = Self {
         nominal_inertia_kg_m2: [2.5, 0.3],
         links_m: planar::THESIS_LINKS_M,
