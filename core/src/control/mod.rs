@@ -1,1 +1,40 @@
-//! Control laws as plain synchronous structs with `reset()` and an explicit `dt`: DFR teleoperation (3.4–3.5, 4.25–4.26) and TDE impedance control (3.11–3.22, 4.39–4.43), with smooth handover. No I/O, no allocation in `step`.
+//! Control laws as plain synchronous structs (copper-rs `cu_pid` style: `reset()`, explicit
+//! `dt`, no I/O, no allocation in `step`):
+//! - [`dfr`]: direct force reflection teleoperation, 1-DOF (3.4)–(3.5) and 2-DOF (4.25)–(4.26).
+//! - [`tde`]: time-delay-estimation impedance control, 1-DOF (3.11)–(3.22) with the corrected
+//!   delayed-estimate term of (3.22), and 2-DOF (4.39)–(4.43).
+//! - [`handover`]: cosine blends between controller outputs when a phase starts or the
+//!   prescription changes (no step in commanded torque).
+//! - [`impedance`]: the desired impedance (M_d, B_d, K_d) and the target-model simulator used to
+//!   validate TOOL (Figs. 3.8, 4.12).
+//! - [`differentiator`]: backward-difference joint velocity/acceleration from encoder angles.
+//!
+//! One TOOL cycle in the agent (1 kHz; see `core/tests/tool_replay.rs` for complete loops):
+//! 1. read encoder angle(s) and the F/T force; `θ̇ = JointDifferentiator::step(dt, θ)`;
+//! 2. `cmd = TdeImpedance::step(dt, TdeInput { θ, θ̇, f })` (or [`TdeSwitch1::step`], or a
+//!    [`CosineBlend`] from the previous phase's output at a phase start);
+//! 3. `out = SafetySupervisor::step(&snapshot, cmd)` ([`crate::safety`]);
+//! 4. `controller.set_applied_torque(out.torque_n_m)` — `τ̃_s` of (3.14) must be what the
+//!    motor got; apply `out` (zero torque and brake when `out.tripped`).
+//!
+//! For TIL, the slave runs [`Dfr1::slave_torque`] / [`Dfr2::slave_torque`] on the peer's
+//! master angles and velocities, and the master runs `master_torque` on the slave's measured
+//! force; the supervisor on each side gets `peer_last_heard_s`.
+//!
+//! Owns: the torque a controller asks for. Must not touch: limits, watchdogs and parameter
+//! validation (see [`crate::safety`], which has the last word on what is applied), plants
+//! (see [`crate::sim`]), I/O.
+
+pub mod dfr;
+pub mod differentiator;
+pub mod handover;
+pub mod impedance;
+pub mod tde;
+
+pub use dfr::{Dfr1, Dfr2, DfrGains1, DfrGains2};
+pub use differentiator::{JointDifferentiator1, JointDifferentiator2};
+pub use handover::{CosineBlend, TdeSwitch1, TdeSwitch2};
+pub use impedance::{Impedance1, Impedance2, TargetModel1, TargetModel2};
+pub use tde::{
+    Estimation, TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeInput1, TdeInput2,
+};

@@ -7,6 +7,8 @@
 //! under PD control), the simulated people ([`people`]: therapist arm, screwdriving and
 //! peg-in-hole patients), the sensors ([`sensors`]: F/T transducer, encoder) and the session
 //! generators ([`session`]) that wire them into the DFR loop of Fig. 3.3 / eq. (3.4)–(3.5).
+//! [`robots`] holds the full robot plants the agent's simulated drivers run (1-DOF and 2-DOF
+//! master and slave with Stribeck/Karnopp joint friction, encoders, F/T sensor).
 //! Every piece is a plain struct with an explicit `dt` and a `step`, so the agent can reuse them in
 //! its own loop. Must not touch: identification (it only produces data), I/O other than
 //! formatting a CSV string, wall-clock time or any global RNG (each stochastic piece owns a
@@ -20,6 +22,7 @@
 
 pub mod people;
 pub mod plant;
+pub mod robots;
 pub mod sensors;
 pub mod session;
 

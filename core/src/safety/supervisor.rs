@@ -1,0 +1,562 @@
+//! The [`SafetySupervisor`]: every cycle it takes a sensor snapshot and the controller's
+//! commanded torque and returns the [`Command`] to apply.
+//!
+//! **Safe state:** zero motor torque on every joint and the brake/hold output asserted
+//! (`brake = true`; a driver without brakes applies zero torque only). It is entered in the
+//! **same cycle** a fault is detected and **latches** until [`SafetySupervisor::reset`], which
+//! is refused while an e-stop input is still pressed. Torque beyond a joint's clamp is
+//! saturated (not a trip).
+//!
+//! Detection bounds, in 1 kHz cycles from the first faulty sample to the safe-state output
+//! (defaults; each is tested in this module):
+//! | fault | bound |
+//! |---|---|
+//! | local / remote e-stop | 0 (same cycle) |
+//! | NaN/±∞ in a sensor value, the torque or the time; time going backwards | 0 |
+//! | joint range, workspace | 0 |
+//! | hand force > 20 N | `force_persistence_cycles − 1` = 2 |
+//! | stale encoder/force sample (> 5 ms) | 5 (+1 for the strict `>`) |
+//! | silent peer (> 50 ms) | 50 (+1) |
+//! | consecutive missed deadlines (3) | 2 after the first miss |
+//! | > 20 misses in a rolling second | at the 21st miss |
+//! | joint speed > limit (20 °/s), accelerating at 0.8× the accel limit | ≤ 12 after the true speed crosses it (measured 11.3) |
+//! | joint acceleration > limit (375 °/s²), step to 2× the limit | ≤ 13 (measured 12) |
+//!
+//! Speed and acceleration are estimated from the encoder angles: backward difference,
+//! Butterworth low-pass (order 2, `estimator_cutoff_hz`, default 20 Hz), and the difference of
+//! the filtered speed. Unfiltered double differences of a 2²⁰-count encoder at 1 kHz carry
+//! ~6 rad/s² of quantisation noise — the whole 6.5 rad/s² joint-6 limit — and TDE stick–slip
+//! produces short acceleration spikes that are not motion hazards.
+
+use super::limits::SafetyLimits;
+use super::trip::{TripEvent, TripReason};
+use super::watchdog::{Watchdog, WatchdogConfig};
+use crate::error::{LarError, Result, positive};
+use crate::signal::{Butterworth, ButterworthState};
+
+/// Supervisor configuration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SupervisorConfig<const N: usize> {
+    pub limits: SafetyLimits<N>,
+    pub watchdog: WatchdogConfig,
+    pub sample_rate_hz: f64,
+    pub estimator_cutoff_hz: f64,
+    /// Consecutive over-limit force samples before a trip (rejects single-sample spikes).
+    pub force_persistence_cycles: u32,
+}
+
+impl<const N: usize> SupervisorConfig<N> {
+    /// Defaults around `limits`: [`WatchdogConfig::DEFAULT`], 1 kHz, 20 Hz estimator, 3 cycles.
+    pub fn with_limits(limits: SafetyLimits<N>) -> Self {
+        Self {
+            limits,
+            watchdog: WatchdogConfig::DEFAULT,
+            sample_rate_hz: 1000.0,
+            estimator_cutoff_hz: 20.0,
+            force_persistence_cycles: 3,
+        }
+    }
+}
+
+/// What the loop knows this cycle. Times are the loop's monotonic clock (s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorSnapshot<const N: usize> {
+    pub now_s: f64,
+    /// Time stamp of the newest encoder sample.
+    pub encoder_time_s: f64,
+    pub theta_rad: [f64; N],
+    /// Time stamp of the newest force sample.
+    pub force_time_s: f64,
+    /// Measured hand force in task space (N).
+    pub force_n: [f64; N],
+    /// End-point position in the workspace frame (m).
+    pub cart_position_m: [f64; N],
+    /// Last packet from the teleoperation peer; `None` when not teleoperating.
+    pub peer_last_heard_s: Option<f64>,
+    /// Whether the previous cycle missed its deadline.
+    pub deadline_missed: bool,
+    pub estop_local: bool,
+    pub estop_remote: bool,
+}
+
+/// The supervisor's output for one cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Command<const N: usize> {
+    /// Torque to apply (zero in the safe state).
+    pub torque_n_m: [f64; N],
+    /// Engage brakes / hold.
+    pub brake: bool,
+    /// In the safe state (latched).
+    pub tripped: bool,
+    /// Some torque was saturated this cycle.
+    pub clamped: bool,
+    /// The trip that happened **this** cycle (for the agent to log/report once).
+    pub new_trip: Option<TripEvent>,
+}
+
+/// The supervisor. No heap after construction; `step` does not allocate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SafetySupervisor<const N: usize> {
+    config: SupervisorConfig<N>,
+    watchdog: Watchdog,
+    filters: [ButterworthState; N],
+    prev_theta: Option<[f64; N]>,
+    samples: u32,
+    velocity_rad_s: [f64; N],
+    accel_rad_s2: [f64; N],
+    last_now_s: Option<f64>,
+    force_over: u32,
+    latched: Option<TripEvent>,
+    estop_pressed: (bool, bool),
+}
+
+impl<const N: usize> SafetySupervisor<N> {
+    /// Validates limits and watchdog; errors name `limits.*`, `watchdog.*`, `supervisor.*`.
+    pub fn new(config: SupervisorConfig<N>) -> Result<Self> {
+        config.limits.validate()?;
+        let watchdog = Watchdog::new(config.watchdog)?;
+        positive("supervisor.sample_rate_hz", config.sample_rate_hz)?;
+        if config.force_persistence_cycles == 0 {
+            return Err(LarError::invalid(
+                "supervisor.force_persistence_cycles",
+                "must be >= 1",
+            ));
+        }
+        let f = Butterworth::lowpass(2, config.estimator_cutoff_hz, config.sample_rate_hz)
+            .map_err(|e| LarError::invalid("supervisor.estimator_cutoff_hz", e.to_string()))?
+            .state();
+        Ok(Self {
+            config,
+            watchdog,
+            filters: std::array::from_fn(|_| f.clone()),
+            prev_theta: None,
+            samples: 0,
+            velocity_rad_s: [0.0; N],
+            accel_rad_s2: [0.0; N],
+            last_now_s: None,
+            force_over: 0,
+            latched: None,
+            estop_pressed: (false, false),
+        })
+    }
+
+    pub fn config(&self) -> &SupervisorConfig<N> {
+        &self.config
+    }
+    pub fn is_tripped(&self) -> bool {
+        self.latched.is_some()
+    }
+    /// The latched trip (the first one since the last reset).
+    pub fn trip_event(&self) -> Option<TripEvent> {
+        self.latched
+    }
+    /// Filtered joint speed estimate (rad/s).
+    pub fn velocity_rad_s(&self) -> [f64; N] {
+        self.velocity_rad_s
+    }
+    /// Filtered joint acceleration estimate (rad/s²).
+    pub fn accel_rad_s2(&self) -> [f64; N] {
+        self.accel_rad_s2
+    }
+
+    /// Latch a trip raised outside the loop checks (e.g. [`TripReason::InvalidParameters`]
+    /// when a prescription fails [`super::validate`]). Returns the event if it is the first.
+    pub fn trip(&mut self, reason: TripReason, now_s: f64) -> Option<TripEvent> {
+        self.latch(reason, now_s, None, f64::NAN, f64::NAN)
+    }
+
+    fn latch(
+        &mut self,
+        reason: TripReason,
+        now_s: f64,
+        index: Option<usize>,
+        value: f64,
+        limit: f64,
+    ) -> Option<TripEvent> {
+        if self.latched.is_some() {
+            return None;
+        }
+        let e = TripEvent {
+            reason,
+            time_s: now_s,
+            index,
+            value,
+            limit,
+        };
+        self.latched = Some(e);
+        Some(e)
+    }
+
+    /// Clear the latch. Refused (returns the pressed e-stop's reason) while the last snapshot
+    /// had an e-stop pressed. Counters restart; a fault that persists trips again next cycle.
+    pub fn reset(&mut self) -> std::result::Result<(), TripReason> {
+        if self.estop_pressed.0 {
+            return Err(TripReason::EStopLocal);
+        }
+        if self.estop_pressed.1 {
+            return Err(TripReason::EStopRemote);
+        }
+        self.latched = None;
+        self.force_over = 0;
+        self.watchdog.reset();
+        Ok(())
+    }
+
+    fn update_estimators(&mut self, theta: &[f64; N], dt: f64) {
+        if let Some(prev) = self.prev_theta {
+            for i in 0..N {
+                let raw = (theta[i] - prev[i]) / dt;
+                let v = if self.samples == 1 {
+                    self.filters[i].reset_steady(raw);
+                    raw
+                } else {
+                    self.filters[i].step(raw)
+                };
+                self.accel_rad_s2[i] = if self.samples >= 2 {
+                    (v - self.velocity_rad_s[i]) / dt
+                } else {
+                    0.0
+                };
+                self.velocity_rad_s[i] = v;
+            }
+        }
+        self.prev_theta = Some(*theta);
+        self.samples = self.samples.saturating_add(1);
+    }
+
+    /// First fault of this cycle, in the order of [`TripReason::ALL`].
+    fn detect(
+        &mut self,
+        s: &SensorSnapshot<N>,
+        torque: &[f64; N],
+    ) -> Option<(TripReason, Option<usize>, f64, f64)> {
+        if s.estop_local {
+            return Some((TripReason::EStopLocal, None, 1.0, 0.0));
+        }
+        if s.estop_remote {
+            return Some((TripReason::EStopRemote, None, 1.0, 0.0));
+        }
+        let scalars = [
+            s.now_s,
+            s.encoder_time_s,
+            s.force_time_s,
+            s.peer_last_heard_s.unwrap_or(0.0),
+        ];
+        if let Some(v) = scalars.iter().find(|v| !v.is_finite()) {
+            return Some((TripReason::NonFinite, None, *v, f64::NAN));
+        }
+        for i in 0..N {
+            for v in [
+                s.theta_rad[i],
+                s.force_n[i],
+                s.cart_position_m[i],
+                torque[i],
+            ] {
+                if !v.is_finite() {
+                    return Some((TripReason::NonFinite, Some(i), v, f64::NAN));
+                }
+            }
+        }
+        if let Some(last) = self.last_now_s
+            && s.now_s < last
+        {
+            return Some((TripReason::ClockFault, None, s.now_s, last));
+        }
+        if let Some((r, v, l)) = self.watchdog.check(
+            s.now_s,
+            s.encoder_time_s,
+            s.force_time_s,
+            s.peer_last_heard_s,
+            s.deadline_missed,
+        ) {
+            return Some((r, None, v, l));
+        }
+        let lim = &self.config.limits;
+        let f = s.force_n.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if f > lim.hand_force_n {
+            self.force_over += 1;
+            if self.force_over >= self.config.force_persistence_cycles {
+                return Some((TripReason::ForceLimit, None, f, lim.hand_force_n));
+            }
+        } else {
+            self.force_over = 0;
+        }
+        for i in 0..N {
+            let j = &lim.joints[i];
+            let th = s.theta_rad[i];
+            if th < j.min_rad || th > j.max_rad {
+                let l = if th < j.min_rad { j.min_rad } else { j.max_rad };
+                return Some((TripReason::JointRange, Some(i), th, l));
+            }
+        }
+        for a in 0..N {
+            let p = s.cart_position_m[a];
+            if p < lim.workspace_min_m[a] || p > lim.workspace_max_m[a] {
+                let l = if p < lim.workspace_min_m[a] {
+                    lim.workspace_min_m[a]
+                } else {
+                    lim.workspace_max_m[a]
+                };
+                return Some((TripReason::Workspace, Some(a), p, l));
+            }
+        }
+        for i in 0..N {
+            let v = self.velocity_rad_s[i];
+            if v.abs() > lim.joints[i].velocity_rad_s {
+                return Some((
+                    TripReason::VelocityLimit,
+                    Some(i),
+                    v,
+                    lim.joints[i].velocity_rad_s,
+                ));
+            }
+        }
+        for i in 0..N {
+            let a = self.accel_rad_s2[i];
+            if a.abs() > lim.joints[i].accel_rad_s2 {
+                return Some((
+                    TripReason::AccelLimit,
+                    Some(i),
+                    a,
+                    lim.joints[i].accel_rad_s2,
+                ));
+            }
+        }
+        None
+    }
+
+    /// One cycle: the command to apply. No allocation.
+    pub fn step(&mut self, snapshot: &SensorSnapshot<N>, torque_cmd_n_m: [f64; N]) -> Command<N> {
+        self.estop_pressed = (snapshot.estop_local, snapshot.estop_remote);
+        let dt = 1.0 / self.config.sample_rate_hz;
+        if snapshot.theta_rad.iter().all(|t| t.is_finite()) {
+            self.update_estimators(&snapshot.theta_rad, dt);
+        }
+        let fault = self.detect(snapshot, &torque_cmd_n_m);
+        if snapshot.now_s.is_finite() {
+            self.last_now_s = Some(
+                self.last_now_s
+                    .map_or(snapshot.now_s, |l| l.max(snapshot.now_s)),
+            );
+        }
+        let new_trip = fault.and_then(|(r, i, v, l)| self.latch(r, snapshot.now_s, i, v, l));
+        if self.latched.is_some() {
+            return Command {
+                torque_n_m: [0.0; N],
+                brake: true,
+                tripped: true,
+                clamped: false,
+                new_trip,
+            };
+        }
+        let (torque_n_m, clamped) = self.config.limits.clamp_torque(torque_cmd_n_m);
+        Command {
+            torque_n_m,
+            brake: false,
+            tripped: false,
+            clamped,
+            new_trip: None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DT: f64 = 1e-3;
+
+    fn sup() -> SafetySupervisor<1> {
+        SafetySupervisor::new(SupervisorConfig::with_limits(SafetyLimits::motoman_1dof()))
+            .expect("valid")
+    }
+
+    fn at_rest(k: usize) -> SensorSnapshot<1> {
+        let t = k as f64 * DT;
+        SensorSnapshot {
+            now_s: t,
+            encoder_time_s: t,
+            theta_rad: [0.0],
+            force_time_s: t,
+            force_n: [2.0],
+            cart_position_m: [0.0],
+            peer_last_heard_s: Some(t),
+            deadline_missed: false,
+            estop_local: false,
+            estop_remote: false,
+        }
+    }
+
+    /// Run 100 nominal cycles, then `fault(k, snapshot)` from cycle 100 on; return the number
+    /// of cycles from the first faulty one to the first safe-state output, and the event.
+    fn cycles_to_safe(
+        mut s: SafetySupervisor<1>,
+        fault: impl Fn(usize, &mut SensorSnapshot<1>, &mut [f64; 1]),
+    ) -> (usize, TripEvent) {
+        for k in 0..100 {
+            let c = s.step(&at_rest(k), [1.0]);
+            assert!(
+                !c.tripped,
+                "nominal cycle {k} tripped: {:?}",
+                s.trip_event()
+            );
+            assert_eq!(c.torque_n_m, [1.0]);
+        }
+        for k in 100..2000 {
+            let mut snap = at_rest(k);
+            let mut tau = [1.0];
+            fault(k, &mut snap, &mut tau);
+            let c = s.step(&snap, tau);
+            if c.tripped {
+                assert_eq!(c.torque_n_m, [0.0]);
+                assert!(c.brake);
+                let e = c.new_trip.expect("the trip is reported on its cycle");
+                // Latched: nominal snapshots keep the safe state.
+                for j in 1..10 {
+                    let c2 = s.step(&at_rest(k + j), [1.0]);
+                    assert!(
+                        c2.tripped && c2.brake && c2.torque_n_m == [0.0] && c2.new_trip.is_none()
+                    );
+                }
+                return (k - 100, e);
+            }
+        }
+        panic!("no trip");
+    }
+
+    #[test]
+    fn e_stops_trip_in_the_same_cycle_and_latch_until_reset() {
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.estop_local = true);
+        assert_eq!((n, e.reason), (0, TripReason::EStopLocal));
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.estop_remote = true);
+        assert_eq!((n, e.reason), (0, TripReason::EStopRemote));
+
+        let mut s = sup();
+        s.step(&at_rest(0), [1.0]);
+        let mut p = at_rest(1);
+        p.estop_local = true;
+        assert!(s.step(&p, [1.0]).tripped);
+        // Still pressed: reset refused, still safe.
+        p.now_s = 2.0 * DT;
+        p.encoder_time_s = p.now_s;
+        p.force_time_s = p.now_s;
+        p.peer_last_heard_s = Some(p.now_s);
+        s.step(&p, [1.0]);
+        assert_eq!(s.reset(), Err(TripReason::EStopLocal));
+        // Released but not reset: still latched.
+        for k in 3..50 {
+            assert!(s.step(&at_rest(k), [1.0]).tripped);
+        }
+        s.reset().expect("released");
+        let c = s.step(&at_rest(50), [1.0]);
+        assert!(!c.tripped && !c.brake && c.torque_n_m == [1.0]);
+    }
+
+    #[test]
+    fn non_finite_and_clock_faults_trip_in_the_same_cycle() {
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.theta_rad[0] = f64::NAN);
+        assert_eq!((n, e.reason), (0, TripReason::NonFinite));
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.force_n[0] = f64::INFINITY);
+        assert_eq!((n, e.reason), (0, TripReason::NonFinite));
+        let (n, e) = cycles_to_safe(sup(), |_, _, t| t[0] = f64::NAN);
+        assert_eq!((n, e.reason), (0, TripReason::NonFinite));
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.now_s = f64::NAN);
+        assert_eq!((n, e.reason), (0, TripReason::NonFinite));
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| {
+            s.now_s -= 0.05;
+            s.encoder_time_s = s.now_s;
+            s.force_time_s = s.now_s;
+            s.peer_last_heard_s = Some(s.now_s);
+        });
+        assert_eq!((n, e.reason), (0, TripReason::ClockFault));
+    }
+
+    #[test]
+    fn watchdogs_trip_within_their_bounds() {
+        // Encoder frozen from cycle 100 (last good sample at cycle 99): > 5 ms.
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.encoder_time_s = 99.0 * DT);
+        assert_eq!(e.reason, TripReason::SensorStale);
+        assert!(n <= 5, "{n}");
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.force_time_s = 99.0 * DT);
+        assert_eq!(e.reason, TripReason::SensorStale);
+        assert!(n <= 5, "{n}");
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.peer_last_heard_s = Some(99.0 * DT));
+        assert_eq!(e.reason, TripReason::PeerSilent);
+        assert!((49..=50).contains(&n), "{n}");
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.deadline_missed = true);
+        assert_eq!((n, e.reason), (2, TripReason::DeadlineMissed));
+        let (n, e) = cycles_to_safe(sup(), |k, s, _| s.deadline_missed = k % 40 == 0);
+        assert_eq!(e.reason, TripReason::DeadlineMissRate);
+        assert!(n <= 1000);
+    }
+
+    #[test]
+    fn force_limit_trips_after_persistence_and_ignores_a_spike() {
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.force_n[0] = 25.0);
+        assert_eq!((n, e.reason), (2, TripReason::ForceLimit));
+        assert_eq!((e.value, e.limit), (25.0, 20.0));
+        let mut s = sup();
+        for k in 0..100 {
+            let mut p = at_rest(k);
+            if k == 50 {
+                p.force_n[0] = 60.0;
+            }
+            assert!(!s.step(&p, [0.0]).tripped);
+        }
+    }
+
+    #[test]
+    fn range_and_workspace_trip_in_the_same_cycle() {
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.cart_position_m[0] = 0.05);
+        assert_eq!((n, e.reason, e.index), (0, TripReason::Workspace, Some(0)));
+        // Jumping the angle would also trip the rate checks; range is checked first.
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.theta_rad[0] = -0.4);
+        assert_eq!((n, e.reason), (0, TripReason::JointRange));
+    }
+
+    #[test]
+    fn acceleration_and_speed_trip_within_their_bounds() {
+        let lim = SafetyLimits::motoman_1dof().joints[0];
+        // Acceleration step to 2× the limit from rest.
+        let a = 2.0 * lim.accel_rad_s2;
+        let (n, e) = cycles_to_safe(sup(), move |k, s, _| {
+            let t = (k - 99) as f64 * DT;
+            s.theta_rad[0] = 0.5 * a * t * t;
+        });
+        assert_eq!(e.reason, TripReason::AccelLimit);
+        println!("accel 2x: {n} cycles");
+        assert!(n <= 13, "{n}");
+        // Speed: accelerate at 0.8× the acceleration limit until past the speed limit; count
+        // from the cycle the true speed exceeds it.
+        let a = 0.8 * lim.accel_rad_s2;
+        let t_cross = lim.velocity_rad_s / a;
+        let (n, e) = cycles_to_safe(sup(), move |k, s, _| {
+            let t = (k - 99) as f64 * DT;
+            s.theta_rad[0] = 0.5 * a * t * t;
+        });
+        assert_eq!(e.reason, TripReason::VelocityLimit);
+        let after_cross = n as f64 - t_cross / DT;
+        println!("speed: {after_cross} cycles after crossing");
+        assert!(after_cross <= 12.0, "{after_cross}");
+    }
+
+    #[test]
+    fn torque_is_clamped_and_external_trips_latch() {
+        let mut s = sup();
+        let c = s.step(&at_rest(0), [100.0]);
+        assert!(c.clamped && !c.tripped && c.torque_n_m == [30.0]);
+        let e = s.trip(TripReason::InvalidParameters, 0.001).expect("first");
+        assert_eq!(e.reason, TripReason::InvalidParameters);
+        assert!(
+            s.trip(TripReason::ForceLimit, 0.002).is_none(),
+            "first trip stays"
+        );
+        assert!(s.step(&at_rest(1), [1.0]).tripped);
+        assert_eq!(
+            s.trip_event().map(|e| e.reason),
+            Some(TripReason::InvalidParameters)
+        );
+        s.reset().expect("no e-stop");
+        assert!(!s.step(&at_rest(2), [1.0]).tripped);
+    }
+}
