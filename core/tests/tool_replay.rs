@@ -11,7 +11,7 @@ use lar_core::kinematics::planar;
 use lar_core::safety::{
     SafetyLimits, SafetySupervisor, SensorSnapshot, SupervisorConfig, TripEvent, TripReason,
 };
-use lar_core::sim::robots::{Encoder, ForceSensor, OneDofRobot, PlanarMaster, PlanarSlave};
+use lar_core::sim::robots::{ForceSensor, JointEncoder, OneDofRobot, PlanarMaster, PlanarSlave};
 use nalgebra::Vector2;
 
 const DT: f64 = 1e-3;
@@ -53,7 +53,7 @@ fn tool_1dof(estimation: Estimation, mbar: f64, seed: u64) -> Run1 {
     let mut ctrl = TdeImpedance1::new(cfg, Impedance1::THESIS).expect("valid");
     let mut target = TargetModel1::new(Impedance1::THESIS, 0.0).expect("valid");
     let mut slave = OneDofRobot::thesis_slave();
-    let enc = Encoder::MOTOMAN;
+    let enc = JointEncoder::MOTOMAN;
     let mut fts = ForceSensor::ati_gamma(seed);
     let mut diff = JointDifferentiator1::new();
     let mut safety =
@@ -260,7 +260,7 @@ fn tool_2dof(
     let mut ctrl = TdeImpedance2::new(cfg, z).expect("valid");
     let mut target = TargetModel2::new(z, p0).expect("valid");
     let mut slave = PlanarSlave::thesis(th0);
-    let enc = Encoder::MOTOMAN;
+    let enc = JointEncoder::MOTOMAN;
     let mut fts = ForceSensor::ati_gamma(seed);
     let mut diff = JointDifferentiator2::new();
     let mut safety = SafetySupervisor::new(SupervisorConfig::with_limits(
@@ -357,7 +357,7 @@ fn dfr_1dof_slave_tracks_master_and_master_reflects_k_f_times_slave_force() {
     let dfr = Dfr1::thesis();
     let mut master = OneDofRobot::thesis_master();
     let mut slave = OneDofRobot::thesis_slave();
-    let (enc_m, enc_s) = (Encoder::QUANSER, Encoder::MOTOMAN);
+    let (enc_m, enc_s) = (JointEncoder::QUANSER, JointEncoder::MOTOMAN);
     let mut fts = ForceSensor::ati_gamma(21);
     let (mut dm, mut ds) = (JointDifferentiator1::new(), JointDifferentiator1::new());
     let pushes = [(1.0, 1.2, 10.0), (3.0, 1.2, -8.0)];
@@ -423,7 +423,7 @@ fn dfr_2dof_slave_tracks_q_theta_m_and_reflects_jt_kf_f() {
     let th_s0 = planar::slave_angles_from_master_angles(th_m0);
     let mut slave = PlanarSlave::thesis(th_s0);
     let p_m0 = master.position_m();
-    let (enc_m, enc_s) = (Encoder::QUANSER, Encoder::MOTOMAN);
+    let (enc_m, enc_s) = (JointEncoder::QUANSER, JointEncoder::MOTOMAN);
     let mut fts = ForceSensor::ati_gamma(8);
     let (mut dm, mut ds) = (JointDifferentiator2::new(), JointDifferentiator2::new());
     let mut max_e = [0.0f64; 2];

@@ -5,7 +5,7 @@
 //!
 //! Owns: the plant models ([`plant`]: master handle with the therapist's hand on it, slave joint
 //! under PD control), the simulated people ([`people`]: therapist arm, screwdriving and
-//! peg-in-hole patients), the sensors ([`sensors`]: F/T transducer, encoder) and the session
+//! peg-in-hole patients), the sensors ([`sensors`]: F/T transducer, joint and axis encoders, torque saturation) and the session
 //! generators ([`session`]) that wire them into the DFR loop of Fig. 3.3 / eq. (3.4)–(3.5).
 //! [`robots`] holds the full robot plants the agent's simulated drivers run (1-DOF and 2-DOF
 //! master and slave with Stribeck/Karnopp joint friction, encoders, F/T sensor).
@@ -30,7 +30,7 @@ pub use people::{
     ArmImpedance, PatientAxis, PosturalSway, Push, PushSchedule, Therapist, VoluntaryCorrection,
 };
 pub use plant::{HandOnHandle, SlaveJoint, SlaveParams};
-pub use sensors::{Encoder, ForceSensor};
+pub use sensors::{AxisEncoder, ForceSensor, JointEncoder, TorqueSaturation};
 pub use session::{
     AxisConfig, AxisRecord, SensorConfig, SessionConfig, SimulatedSession, simulate_axes,
     simulate_peg_in_hole, simulate_screwdriving,

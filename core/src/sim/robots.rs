@@ -7,7 +7,7 @@
 //!   Table 3.2) with the **strong stiction of order 9 N·m** that section 3.4.1 reports.
 //! - [`PlanarMaster`] ([`MasterDynamics::THESIS`], (4.13)–(4.16)) and [`PlanarSlave`]
 //!   ([`SlaveDynamics::THESIS`], (4.65)/(4.66), plus stiction on both joints).
-//! - Sensors: [`Encoder`] (quantisation), [`ForceSensor`] (ATI Gamma-like noise, quantisation and
+//! - Sensors (re-exported from [`crate::sim::sensors`]): [`JointEncoder`] (quantisation), [`ForceSensor`] (ATI Gamma-like noise, quantisation and
 //!   range, seeded [`ChaCha8Rng`]), [`TorqueSaturation`].
 //!
 //! **Friction model: Karnopp with a velocity dead-band and a Stribeck curve**
@@ -28,14 +28,12 @@
 //! generators, simplified plants (`sim::plant`), simulated people, control laws, I/O.
 
 use nalgebra::{Matrix2, Vector2};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use crate::dynamics::{MasterDynamics, OneDofJoint, SlaveDynamics};
 use crate::error::{LarError, Result, non_negative, positive};
 use crate::kinematics::{one_dof, planar};
+pub use crate::sim::sensors::{ForceSensor, JointEncoder, TorqueSaturation};
 
 /// Default number of integration sub-steps per `step` call (10 kHz under a 1 kHz loop).
 pub const DEFAULT_SUBSTEPS: usize = 10;
@@ -578,101 +576,6 @@ impl PlanarSlave {
     }
 }
 
-/// Incremental encoder: the reading is the true angle rounded to a multiple of the resolution.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Encoder {
-    pub resolution_rad: f64,
-}
-
-impl Encoder {
-    /// Motoman SIA5F joint (absolute 17-bit motor encoder behind a ~1:8 gear): about
-    /// 2π/2²⁰ rad at the joint, i.e. 1.6 µm at 0.267 m.
-    pub const MOTOMAN: Self = Self {
-        resolution_rad: std::f64::consts::TAU / 1_048_576.0,
-    };
-    /// Quanser rehabilitation robot: motor encoders of 20 000 counts/rev (×4 quadrature) behind
-    /// a capstan reduction taken as 8:1 (an assumption; the thesis gives no figure), about
-    /// 3.9e-5 rad at the link (10 µm at 0.267 m).
-    pub const QUANSER: Self = Self {
-        resolution_rad: std::f64::consts::TAU / 160_000.0,
-    };
-
-    /// Quantised reading of `theta_rad`. Pure math.
-    pub fn read(&self, theta_rad: f64) -> f64 {
-        (theta_rad / self.resolution_rad).round() * self.resolution_rad
-    }
-
-    /// Quantised reading of both joints.
-    pub fn read2(&self, theta_rad: [f64; 2]) -> [f64; 2] {
-        [self.read(theta_rad[0]), self.read(theta_rad[1])]
-    }
-}
-
-/// Force/torque sensor model: additive white Gaussian noise, quantisation, saturation at the
-/// range. Deterministic under its seed.
-#[derive(Debug, Clone)]
-pub struct ForceSensor {
-    pub noise_std_n: f64,
-    pub resolution_n: f64,
-    pub range_n: f64,
-    rng: ChaCha8Rng,
-}
-
-impl ForceSensor {
-    /// ATI Gamma SI-130-10-like: resolution 1/40 N, range ±130 N (Fx, Fy), noise 0.05 N rms.
-    pub fn ati_gamma(seed: u64) -> Self {
-        Self {
-            noise_std_n: 0.05,
-            resolution_n: 1.0 / 40.0,
-            range_n: 130.0,
-            rng: ChaCha8Rng::seed_from_u64(seed),
-        }
-    }
-
-    /// Validated sensor. Errors name `force_sensor.*`.
-    pub fn new(noise_std_n: f64, resolution_n: f64, range_n: f64, seed: u64) -> Result<Self> {
-        non_negative("force_sensor.noise_std_n", noise_std_n)?;
-        non_negative("force_sensor.resolution_n", resolution_n)?;
-        positive("force_sensor.range_n", range_n)?;
-        Ok(Self {
-            noise_std_n,
-            resolution_n,
-            range_n,
-            rng: ChaCha8Rng::seed_from_u64(seed),
-        })
-    }
-
-    /// One reading of a true force component (N).
-    pub fn read(&mut self, force_n: f64) -> f64 {
-        let n: f64 = StandardNormal.sample(&mut self.rng);
-        let noisy = force_n + self.noise_std_n * n;
-        let q = if self.resolution_n > 0.0 {
-            (noisy / self.resolution_n).round() * self.resolution_n
-        } else {
-            noisy
-        };
-        q.clamp(-self.range_n, self.range_n)
-    }
-
-    /// One reading of a planar force (each axis independently noisy).
-    pub fn read2(&mut self, force_n: [f64; 2]) -> [f64; 2] {
-        let x = self.read(force_n[0]);
-        [x, self.read(force_n[1])]
-    }
-}
-
-/// Amplifier torque saturation `|τ| ≤ max_abs_n_m` (optional in a driver).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct TorqueSaturation {
-    pub max_abs_n_m: f64,
-}
-
-impl TorqueSaturation {
-    pub fn apply(&self, torque_n_m: f64) -> f64 {
-        torque_n_m.clamp(-self.max_abs_n_m, self.max_abs_n_m)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -758,27 +661,5 @@ mod tests {
         let st = s.state();
         assert!(st.theta_rad[1] > 0.0);
         assert_eq!(st.theta_rad[0], 0.0);
-    }
-
-    #[test]
-    fn sensors_quantise_and_are_seeded() {
-        let e = Encoder::MOTOMAN;
-        let r = e.read(0.123456);
-        assert!((r - 0.123456).abs() <= 0.5 * e.resolution_rad + 1e-15);
-        assert_eq!((r / e.resolution_rad).round() * e.resolution_rad, r);
-        let mut a = ForceSensor::ati_gamma(3);
-        let mut b = ForceSensor::ati_gamma(3);
-        let xs: Vec<f64> = (0..100).map(|_| a.read(5.0)).collect();
-        let ys: Vec<f64> = (0..100).map(|_| b.read(5.0)).collect();
-        assert_eq!(xs, ys);
-        let mean = xs.iter().sum::<f64>() / 100.0;
-        assert!((mean - 5.0).abs() < 0.03);
-        assert!(
-            xs.iter()
-                .all(|x| ((x * 40.0).round() - x * 40.0).abs() < 1e-9)
-        );
-        assert_eq!(a.read(1e4), 130.0);
-        assert!(ForceSensor::new(-1.0, 0.0, 1.0, 0).is_err());
-        assert_eq!(TorqueSaturation { max_abs_n_m: 2.0 }.apply(-5.0), -2.0);
     }
 }

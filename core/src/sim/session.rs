@@ -19,7 +19,7 @@ use super::component_rng;
 use super::people::VoluntaryCorrection;
 use super::people::{ArmImpedance, PatientAxis, PosturalSway, Push, PushSchedule, Therapist};
 use super::plant::{HandOnHandle, SlaveJoint, SlaveParams};
-use super::sensors::{Encoder, ForceSensor};
+use super::sensors::{AxisEncoder, ForceSensor};
 use crate::error::{LarError, Result, non_negative, positive};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -283,17 +283,19 @@ pub fn simulate_axes(
         let mut hand = HandOnHandle::new(axis.handle_mass_kg, axis.arm)?;
         let mut slave = SlaveJoint::new(axis.slave)?;
         let s = cfg.sensors;
-        let mut master_ft = ForceSensor::new(
+        let mut master_ft = ForceSensor::with_rng(
             s.force_noise_rms_n,
             s.force_resolution_n,
+            f64::INFINITY,
             component_rng(cfg.seed, stream + 1),
         )?;
-        let mut slave_ft = ForceSensor::new(
+        let mut slave_ft = ForceSensor::with_rng(
             s.force_noise_rms_n,
             s.force_resolution_n,
+            f64::INFINITY,
             component_rng(cfg.seed, stream + 2),
         )?;
-        let encoder = Encoder::new(s.encoder_counts_per_rev, axis.master_link_m)?;
+        let encoder = AxisEncoder::new(s.encoder_counts_per_rev, axis.master_link_m)?;
         let patient = PatientAxis {
             schedule: schedule.clone(),
             damping_n_s_m: axis.patient_damping_n_s_m,
@@ -321,13 +323,13 @@ pub fn simulate_axes(
             let f_true = hand.hand_force_n(reflected_n, active);
             let fp = patient.force_on_slave_n(t, slave.v_m_s());
             rec.position_m.push(axis.zero_m + encoder.measure(hand.y_m));
-            rec.force_n.push(master_ft.measure(f_true));
+            rec.force_n.push(master_ft.read(f_true));
             rec.true_position_m.push(axis.zero_m + hand.y_m);
             rec.true_force_n.push(f_true);
             rec.voluntary_force_n.push(therapist.voluntary_force_n());
             rec.patient_force_n.push(fp);
             // The control cycle: read the slave F/T, command the reflected force (held 1 cycle).
-            command_n = axis.force_reflection_gain * slave_ft.measure(fp);
+            command_n = axis.force_reflection_gain * slave_ft.read(fp);
             for sub in 0..cfg.substeps {
                 let ts = t + sub as f64 * dt;
                 let theta_m = (hand.y_m / link).clamp(-1.0, 1.0).asin();
