@@ -59,15 +59,21 @@ impl Preprocess {
         }
         let sg = SavitzkyGolay::new(self.savgol_window, self.savgol_order)?;
         let bw = Butterworth::lowpass(self.butter_order, self.cutoff_hz, sample_rate_hz)?;
-        let smooth = |x: &[f64], field: &'static str| -> Result<Vec<f64>> {
-            let rename = |e: LarError| match e {
+        let rename = |field: &'static str| {
+            move |e: LarError| match e {
                 LarError::Invalid { reason, .. } => LarError::invalid(field, reason),
                 other => other,
-            };
-            bw.filtfilt(&sg.apply(x).map_err(rename)?).map_err(rename)
+            }
         };
-        let p = smooth(p_m, "position")?;
-        let f = smooth(f_n, "force")?;
+        let p_sg = sg.apply(p_m).map_err(rename("position"))?;
+        let f_sg = sg.apply(f_n).map_err(rename("force"))?;
+        // Both channels in lockstep: bit-identical to two filtfilt calls, about twice as fast.
+        let [p, f] = bw
+            .filtfilt_many([&p_sg, &f_sg])
+            .map_err(|e| match e.field() {
+                Some("x[1]") => rename("force")(e),
+                _ => rename("position")(e),
+            })?;
         let dt_s = 1.0 / sample_rate_hz;
         let v = gradient(&p, dt_s);
         let a = gradient(&v, dt_s);

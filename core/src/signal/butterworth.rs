@@ -219,6 +219,65 @@ impl Butterworth {
     }
 }
 
+impl Butterworth {
+    /// [`Self::filtfilt`] of several equally long channels at once, bit-identical to filtering
+    /// each alone. The channels' recursions are independent, so stepping them in lockstep lets
+    /// the CPU overlap their dependency chains (about 2× faster for two channels, the
+    /// identification's position and force). Errors name `x[i]` for the offending channel.
+    pub fn filtfilt_many<const N: usize>(&self, xs: [&[f64]; N]) -> Result<[Vec<f64>; N]> {
+        let pad = self.padlen();
+        let n = xs.first().map_or(0, |x| x.len());
+        for (c, x) in xs.iter().enumerate() {
+            let field = format!("x[{c}]");
+            if x.len() != n {
+                return Err(LarError::invalid(
+                    field,
+                    format!("has {} samples, x[0] has {n}", x.len()),
+                ));
+            }
+            if n <= pad {
+                return Err(LarError::invalid(
+                    field,
+                    format!("needs more than padlen = {pad} samples for filtfilt, got {n}"),
+                ));
+            }
+            check_finite_samples(&field, x)?;
+        }
+        let mut ext: [Vec<f64>; N] = std::array::from_fn(|c| {
+            let x = xs[c];
+            let mut e = Vec::with_capacity(n + 2 * pad);
+            e.extend((1..=pad).rev().map(|i| 2.0 * x[0] - x[i]));
+            e.extend_from_slice(x);
+            e.extend((1..=pad).map(|i| 2.0 * x[n - 1] - x[n - 1 - i]));
+            e
+        });
+        let len = n + 2 * pad;
+        let mut states: [ButterworthState; N] = std::array::from_fn(|c| {
+            let mut st = self.state();
+            st.reset_steady(ext[c][0]);
+            st
+        });
+        for i in 0..len {
+            for c in 0..N {
+                ext[c][i] = states[c].step(ext[c][i]);
+            }
+        }
+        for c in 0..N {
+            states[c].reset_steady(ext[c][len - 1]);
+        }
+        for i in (0..len).rev() {
+            for c in 0..N {
+                ext[c][i] = states[c].step(ext[c][i]);
+            }
+        }
+        for e in &mut ext {
+            e.drain(..pad);
+            e.truncate(n);
+        }
+        Ok(ext)
+    }
+}
+
 /// The streaming (causal, one sample at a time) form of a [`Butterworth`] filter, for the
 /// agent's 1 kHz loop: a cascade of transposed direct-form II sections in fixed-size arrays, so
 /// [`Self::step`] neither allocates nor branches on the data. Obtain it with
@@ -413,6 +472,22 @@ mod tests {
             assert!((s.step(-3.0) + 3.0).abs() < 1e-12);
         }
         assert_eq!(f.lfilter(&ys[..5]).expect("finite").len(), 5);
+    }
+
+    #[test]
+    fn filtfilt_many_is_bit_identical_to_one_channel_at_a_time() {
+        let bw = thesis_filter();
+        let a: Vec<f64> = (0..3000)
+            .map(|i| (i as f64 * 0.013).sin() + (i % 7) as f64)
+            .collect();
+        let b: Vec<f64> = (0..3000).map(|i| (i as f64 * 0.002).cos() * 3.0).collect();
+        let [fa, fb] = bw.filtfilt_many([&a, &b]).expect("valid");
+        assert_eq!(fa, bw.filtfilt(&a).expect("valid"));
+        assert_eq!(fb, bw.filtfilt(&b).expect("valid"));
+        let err = bw
+            .filtfilt_many([&a, &b[..10]])
+            .expect_err("length mismatch");
+        assert_eq!(err.field(), Some("x[1]"));
     }
 
     #[test]
