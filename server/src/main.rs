@@ -1,10 +1,96 @@
-//! Tandem hospital server. Only the package exists so far: the clinic (REST API, agent link,
-//! recordings, jobs) is built by its own issue. It links `lar-core` so the workspace stays whole.
+//! `server`: boots the Tandem hospital server. Parsing, logging set-up and signal handling
+//! only; everything else is in the library.
 
-fn main() {
-    eprintln!(
-        "tandem server {}: not built yet; use `lar` (package lar-core) for the analysis tools",
-        env!("CARGO_PKG_VERSION")
-    );
-    std::process::exit(2);
+use std::io::BufRead;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Parser;
+use server::config::{AdminCommand, Cli, Command, ServeArgs, Settings};
+use server::{AppState, db};
+use tracing_subscriber::EnvFilter;
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")))
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let runtime = match tokio::runtime::Runtime::new() {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("error: cannot start the async runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let result = runtime.block_on(async {
+        match cli.command {
+            Command::Serve(args) => serve(args).await,
+            Command::Admin(AdminCommand::CreateTherapist { email, name, db }) => {
+                create_therapist(&email, &name, &db.database_url).await
+            }
+        }
+    });
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+async fn serve(args: ServeArgs) -> anyhow::Result<()> {
+    let pool = db::connect(&args.db.database_url).await?;
+    let listener = tokio::net::TcpListener::bind(args.bind)
+        .await
+        .with_context(|| format!("cannot listen on {}", args.bind))?;
+    tracing::info!(addr = %listener.local_addr()?, database = %args.db.database_url, "serving");
+    let state = AppState::new(pool, Settings::from_serve_args(&args));
+    server::run(listener, state, shutdown_signal()).await?;
+    tracing::info!("stopped");
+    Ok(())
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        if tokio::signal::ctrl_c().await.is_err() {
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => {}
+        () = terminate => {}
+    }
+}
+
+async fn create_therapist(email: &str, name: &str, database_url: &str) -> anyhow::Result<()> {
+    eprintln!("password for {email} (one line on standard input):");
+    let mut password = String::new();
+    std::io::stdin()
+        .lock()
+        .read_line(&mut password)
+        .context("cannot read the password from standard input")?;
+    let password = password.trim_end_matches(['\r', '\n']).to_owned();
+    let id = server::auth::create_therapist(
+        &db::connect(database_url).await?,
+        email,
+        name,
+        password,
+        Settings::production().password_hashing,
+    )
+    .await?;
+    println!("created therapist {id} <{}>", email.trim());
+    Ok(())
 }

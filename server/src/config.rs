@@ -1,0 +1,111 @@
+//! Command line and environment configuration (`clap`, every option also an environment
+//! variable). Owns the defaults and their limits; knows nothing about HTTP or SQL.
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use clap::{ArgAction, Args, Parser, Subcommand};
+
+use crate::auth::password::HashParams;
+
+#[derive(Debug, Parser)]
+#[command(name = "server", version, about = "Tandem hospital server")]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Serve the REST API.
+    Serve(ServeArgs),
+    /// Administrative tasks on the database.
+    #[command(subcommand)]
+    Admin(AdminCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum AdminCommand {
+    /// Create a therapist account; the password is read from standard input (one line).
+    CreateTherapist {
+        #[arg(long)]
+        email: String,
+        #[arg(long)]
+        name: String,
+        #[command(flatten)]
+        db: DatabaseArgs,
+    },
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct DatabaseArgs {
+    /// SQLite database URL; the file is created and migrated at start.
+    #[arg(long = "database", env = "TANDEM_DATABASE_URL", default_value = "sqlite://data/tandem.db")]
+    pub database_url: String,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct ServeArgs {
+    /// Address to listen on.
+    #[arg(long, env = "TANDEM_BIND", default_value = "127.0.0.1:8080")]
+    pub bind: SocketAddr,
+    #[command(flatten)]
+    pub db: DatabaseArgs,
+    /// A browser session ends after this many seconds without a request.
+    #[arg(long, env = "TANDEM_SESSION_IDLE_S", default_value_t = 30 * 60)]
+    pub session_idle_s: u64,
+    /// A browser session ends this many seconds after sign-in, whatever its use.
+    #[arg(long, env = "TANDEM_SESSION_ABSOLUTE_S", default_value_t = 12 * 3600)]
+    pub session_absolute_s: u64,
+    /// Requests taking longer are answered 408.
+    #[arg(long, env = "TANDEM_REQUEST_TIMEOUT_S", default_value_t = 30)]
+    pub request_timeout_s: u64,
+    /// Largest accepted request body.
+    #[arg(long, env = "TANDEM_BODY_LIMIT_BYTES", default_value_t = 1 << 20)]
+    pub body_limit_bytes: usize,
+    /// Mark the session cookie `Secure` (leave on unless serving plain HTTP on loopback).
+    #[arg(long, env = "TANDEM_COOKIE_SECURE", default_value_t = true, action = ArgAction::Set)]
+    pub cookie_secure: bool,
+}
+
+/// Runtime settings derived from the command line (tests build them directly).
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub session_idle: Duration,
+    pub session_absolute: Duration,
+    pub request_timeout: Duration,
+    pub body_limit_bytes: usize,
+    pub cookie_secure: bool,
+    /// Failed sign-ins allowed per account in any [`Settings::login_failure_window`].
+    pub max_login_failures: i64,
+    pub login_failure_window: Duration,
+    /// Parameters for new password hashes.
+    pub password_hashing: HashParams,
+}
+
+impl Settings {
+    /// Production defaults: argon2id at [`HashParams::production`].
+    pub fn production() -> Self {
+        Self {
+            session_idle: Duration::from_secs(30 * 60),
+            session_absolute: Duration::from_secs(12 * 3600),
+            request_timeout: Duration::from_secs(30),
+            body_limit_bytes: 1 << 20,
+            cookie_secure: true,
+            max_login_failures: 100,
+            login_failure_window: Duration::from_secs(3600),
+            password_hashing: HashParams::production(),
+        }
+    }
+
+    pub fn from_serve_args(args: &ServeArgs) -> Self {
+        Self {
+            session_idle: Duration::from_secs(args.session_idle_s),
+            session_absolute: Duration::from_secs(args.session_absolute_s),
+            request_timeout: Duration::from_secs(args.request_timeout_s),
+            body_limit_bytes: args.body_limit_bytes,
+            cookie_secure: args.cookie_secure,
+            ..Self::production()
+        }
+    }
+}

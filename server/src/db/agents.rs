@@ -1,0 +1,76 @@
+//! Registered devices (home and master agents). Tokens are stored as SHA-256 only.
+
+use sqlx::SqlitePool;
+
+#[derive(Debug, Clone)]
+pub struct Agent {
+    pub id: i64,
+    pub therapist_id: i64,
+    pub patient_id: Option<i64>,
+    pub name: String,
+    pub role: String,
+    pub created_ms: i64,
+    pub last_seen_ms: Option<i64>,
+}
+
+pub async fn create(
+    db: &SqlitePool,
+    therapist_id: i64,
+    patient_id: Option<i64>,
+    name: &str,
+    role: &str,
+    token_hash: &[u8],
+    now_ms: i64,
+) -> sqlx::Result<Agent> {
+    let done = sqlx::query!(
+        "INSERT INTO agents (therapist_id, patient_id, name, role, token_hash, created_ms) VALUES (?, ?, ?, ?, ?, ?)",
+        therapist_id,
+        patient_id,
+        name,
+        role,
+        token_hash,
+        now_ms
+    )
+    .execute(db)
+    .await?;
+    Ok(Agent {
+        id: done.last_insert_rowid(),
+        therapist_id,
+        patient_id,
+        name: name.to_owned(),
+        role: role.to_owned(),
+        created_ms: now_ms,
+        last_seen_ms: None,
+    })
+}
+
+pub async fn get(db: &SqlitePool, id: i64) -> sqlx::Result<Option<Agent>> {
+    sqlx::query_as!(
+        Agent,
+        r#"SELECT id AS "id!", therapist_id, patient_id, name, role, created_ms, last_seen_ms FROM agents WHERE id = ?"#,
+        id
+    )
+    .fetch_optional(db)
+    .await
+}
+
+pub async fn list_for_therapist(db: &SqlitePool, therapist_id: i64) -> sqlx::Result<Vec<Agent>> {
+    sqlx::query_as!(
+        Agent,
+        r#"SELECT id AS "id!", therapist_id, patient_id, name, role, created_ms, last_seen_ms FROM agents WHERE therapist_id = ? ORDER BY id"#,
+        therapist_id
+    )
+    .fetch_all(db)
+    .await
+}
+
+/// The agent holding the token with this hash (for the agent link).
+pub async fn by_token_hash(db: &SqlitePool, token_hash: &[u8]) -> sqlx::Result<Option<Agent>> {
+    sqlx::query_as!(
+        Agent,
+        r#"SELECT id AS "id!", therapist_id, patient_id, name, role, created_ms, last_seen_ms FROM agents WHERE token_hash = ?"#,
+        token_hash
+    )
+    .fetch_optional(db)
+    .await
+}

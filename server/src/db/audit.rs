@@ -1,0 +1,64 @@
+//! The append-only audit log of access to patient data (UPDATE and DELETE are refused by
+//! triggers in the schema).
+
+use sqlx::SqlitePool;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    Granted,
+    Denied,
+}
+
+impl Outcome {
+    fn as_str(self) -> &'static str {
+        match self {
+            Self::Granted => "granted",
+            Self::Denied => "denied",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct AuditRow {
+    pub id: i64,
+    pub at_ms: i64,
+    pub therapist_id: i64,
+    pub patient_id: Option<i64>,
+    pub action: String,
+    pub outcome: String,
+    pub route: String,
+}
+
+pub async fn record(
+    db: &SqlitePool,
+    therapist_id: i64,
+    patient_id: Option<i64>,
+    action: &str,
+    outcome: Outcome,
+    route: &str,
+    now_ms: i64,
+) -> sqlx::Result<()> {
+    let outcome = outcome.as_str();
+    sqlx::query!(
+        "INSERT INTO audit_log (at_ms, therapist_id, patient_id, action, outcome, route) VALUES (?, ?, ?, ?, ?, ?)",
+        now_ms,
+        therapist_id,
+        patient_id,
+        action,
+        outcome,
+        route
+    )
+    .execute(db)
+    .await?;
+    Ok(())
+}
+
+/// Every audit row, oldest first (for administrators and tests).
+pub async fn all(db: &SqlitePool) -> sqlx::Result<Vec<AuditRow>> {
+    sqlx::query_as!(
+        AuditRow,
+        "SELECT id, at_ms, therapist_id, patient_id, action, outcome, route FROM audit_log ORDER BY id"
+    )
+    .fetch_all(db)
+    .await
+}

@@ -1,0 +1,148 @@
+//! Therapy sessions and their state machine (scheduled → running → completed | aborted).
+//! The schema enforces the transitions (trigger) and one running TIL per therapist (partial
+//! unique index); the conditional updates here make a lost race an ordinary "not changed".
+
+use sqlx::SqlitePool;
+
+#[derive(Debug, Clone)]
+pub struct Session {
+    pub id: i64,
+    pub therapist_id: i64,
+    pub patient_id: i64,
+    pub task_id: i64,
+    pub kind: String,
+    pub state: String,
+    pub scheduled_start_ms: i64,
+    pub scheduled_end_ms: i64,
+    pub home_agent_id: Option<i64>,
+    pub master_agent_id: Option<i64>,
+    pub prescription_id: Option<i64>,
+    pub started_ms: Option<i64>,
+    pub ended_ms: Option<i64>,
+    pub abort_reason: Option<String>,
+    pub created_ms: i64,
+}
+
+#[derive(Debug, Clone)]
+pub struct NewSession<'a> {
+    pub therapist_id: i64,
+    pub patient_id: i64,
+    pub task_id: i64,
+    pub kind: &'a str,
+    pub scheduled_start_ms: i64,
+    pub scheduled_end_ms: i64,
+    pub home_agent_id: Option<i64>,
+    pub master_agent_id: Option<i64>,
+}
+
+pub async fn create(db: &SqlitePool, s: &NewSession<'_>, now_ms: i64) -> sqlx::Result<i64> {
+    let done = sqlx::query!(
+        "INSERT INTO sessions (therapist_id, patient_id, task_id, kind, scheduled_start_ms, scheduled_end_ms, home_agent_id, master_agent_id, created_ms) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        s.therapist_id,
+        s.patient_id,
+        s.task_id,
+        s.kind,
+        s.scheduled_start_ms,
+        s.scheduled_end_ms,
+        s.home_agent_id,
+        s.master_agent_id,
+        now_ms
+    )
+    .execute(db)
+    .await?;
+    Ok(done.last_insert_rowid())
+}
+
+pub async fn get(db: &SqlitePool, id: i64) -> sqlx::Result<Option<Session>> {
+    sqlx::query_as!(
+        Session,
+        r#"SELECT id AS "id!", therapist_id, patient_id, task_id, kind, state, scheduled_start_ms, scheduled_end_ms, home_agent_id, master_agent_id, prescription_id, started_ms, ended_ms, abort_reason, created_ms FROM sessions WHERE id = ?"#,
+        id
+    )
+    .fetch_optional(db)
+    .await
+}
+
+pub async fn list_for_therapist(db: &SqlitePool, therapist_id: i64) -> sqlx::Result<Vec<Session>> {
+    sqlx::query_as!(
+        Session,
+        r#"SELECT id AS "id!", therapist_id, patient_id, task_id, kind, state, scheduled_start_ms, scheduled_end_ms, home_agent_id, master_agent_id, prescription_id, started_ms, ended_ms, abort_reason, created_ms FROM sessions WHERE therapist_id = ? ORDER BY scheduled_start_ms, id"#,
+        therapist_id
+    )
+    .fetch_all(db)
+    .await
+}
+
+/// scheduled → running, fixing the prescription a TOOL session replays. `Ok(false)` if the
+/// session was not scheduled; a unique violation if the therapist already runs a TIL.
+pub async fn start(
+    db: &SqlitePool,
+    id: i64,
+    prescription_id: Option<i64>,
+    now_ms: i64,
+) -> sqlx::Result<bool> {
+    let done = sqlx::query!(
+        "UPDATE sessions SET state = 'running', started_ms = ?, prescription_id = ? WHERE id = ? AND state = 'scheduled'",
+        now_ms,
+        prescription_id,
+        id
+    )
+    .execute(db)
+    .await?;
+    Ok(done.rows_affected() == 1)
+}
+
+/// running → completed (no reason) or aborted (with reason). `Ok(false)` if not running.
+pub async fn stop(db: &SqlitePool, id: i64, abort_reason: Option<&str>, now_ms: i64) -> sqlx::Result<bool> {
+    let done = sqlx::query!(
+        "UPDATE sessions SET state = CASE WHEN ?1 IS NULL THEN 'completed' ELSE 'aborted' END, abort_reason = ?1, ended_ms = ?2 WHERE id = ?3 AND state = 'running'",
+        abort_reason,
+        now_ms,
+        id
+    )
+    .execute(db)
+    .await?;
+    Ok(done.rows_affected() == 1)
+}
+
+#[derive(Debug, Clone)]
+pub struct ScheduleEntry {
+    pub session_id: i64,
+    pub patient_id: i64,
+    pub patient_name: String,
+    pub task_code: String,
+    pub kind: String,
+    pub state: String,
+    pub scheduled_start_ms: i64,
+    pub scheduled_end_ms: i64,
+    pub home_agent_id: Option<i64>,
+    pub master_agent_id: Option<i64>,
+}
+
+/// The therapist's sessions whose scheduled interval overlaps `[from_ms, to_ms)`, plus any
+/// running ones.
+pub async fn schedule(
+    db: &SqlitePool,
+    therapist_id: i64,
+    from_ms: i64,
+    to_ms: i64,
+) -> sqlx::Result<Vec<ScheduleEntry>> {
+    sqlx::query_as!(
+        ScheduleEntry,
+        r#"SELECT s.id AS "session_id!", s.patient_id AS "patient_id!", p.name AS "patient_name!",
+                  t.code AS "task_code!", s.kind AS "kind!", s.state AS "state!",
+                  s.scheduled_start_ms AS "scheduled_start_ms!", s.scheduled_end_ms AS "scheduled_end_ms!",
+                  s.home_agent_id, s.master_agent_id
+           FROM sessions s
+           JOIN patients p ON p.id = s.patient_id
+           JOIN tasks t ON t.id = s.task_id
+           WHERE s.therapist_id = ?1
+             AND ((s.scheduled_start_ms < ?3 AND s.scheduled_end_ms > ?2) OR s.state = 'running')
+           ORDER BY s.scheduled_start_ms, s.id"#,
+        therapist_id,
+        from_ms,
+        to_ms
+    )
+    .fetch_all(db)
+    .await
+}

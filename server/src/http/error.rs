@@ -1,0 +1,142 @@
+//! The one error type of the HTTP layer. Every failure leaves as
+//! `{"error":{"code","message","field"}}` with its status; internal errors are logged with
+//! their cause and answered with a fixed message, so no internal text reaches a client.
+
+use axum::Json;
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use serde::Serialize;
+use utoipa::ToSchema;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ApiError {
+    /// 400: the request cannot be parsed (bad JSON syntax, bad path or query).
+    #[error("malformed request: {message}")]
+    Malformed { message: String, field: Option<String> },
+    /// 401: no credentials, or wrong, expired or revoked ones.
+    #[error("authentication required")]
+    Unauthenticated,
+    /// 401 at sign-in.
+    #[error("wrong email or password")]
+    BadCredentials,
+    /// 404: does not exist, or belongs to another therapist (the two are not distinguished).
+    #[error("{0} not found")]
+    NotFound(&'static str),
+    /// 409: the resource is not in a state that allows this.
+    #[error("{0}")]
+    Conflict(String),
+    /// 413.
+    #[error("request body too large")]
+    PayloadTooLarge,
+    /// 415.
+    #[error("expected Content-Type: application/json")]
+    UnsupportedMediaType,
+    /// 422: well-formed but a value is out of range or inconsistent.
+    #[error("invalid `{field}`: {message}")]
+    Invalid { field: String, message: String },
+    /// 429: too many failed sign-ins for this account.
+    #[error("too many failed sign-ins; try again later")]
+    TooManyAttempts,
+    /// 500: logged, never shown.
+    #[error(transparent)]
+    Internal(#[from] anyhow::Error),
+}
+
+impl ApiError {
+    pub fn invalid(field: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::Invalid {
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+
+    pub fn malformed(message: impl Into<String>) -> Self {
+        Self::Malformed {
+            message: message.into(),
+            field: None,
+        }
+    }
+
+    pub fn status(&self) -> StatusCode {
+        match self {
+            Self::Malformed { .. } => StatusCode::BAD_REQUEST,
+            Self::Unauthenticated | Self::BadCredentials => StatusCode::UNAUTHORIZED,
+            Self::NotFound(_) => StatusCode::NOT_FOUND,
+            Self::Conflict(_) => StatusCode::CONFLICT,
+            Self::PayloadTooLarge => StatusCode::PAYLOAD_TOO_LARGE,
+            Self::UnsupportedMediaType => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            Self::Invalid { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            Self::TooManyAttempts => StatusCode::TOO_MANY_REQUESTS,
+            Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
+        }
+    }
+
+    pub fn code(&self) -> &'static str {
+        match self {
+            Self::Malformed { .. } => "malformed",
+            Self::Unauthenticated => "unauthenticated",
+            Self::BadCredentials => "bad_credentials",
+            Self::NotFound(_) => "not_found",
+            Self::Conflict(_) => "conflict",
+            Self::PayloadTooLarge => "payload_too_large",
+            Self::UnsupportedMediaType => "unsupported_media_type",
+            Self::Invalid { .. } => "invalid",
+            Self::TooManyAttempts => "too_many_attempts",
+            Self::Internal(_) => "internal",
+        }
+    }
+}
+
+impl From<sqlx::Error> for ApiError {
+    fn from(e: sqlx::Error) -> Self {
+        Self::Internal(anyhow::Error::new(e).context("database"))
+    }
+}
+
+impl From<lar_core::LarError> for ApiError {
+    fn from(e: lar_core::LarError) -> Self {
+        match e.field() {
+            Some(field) => Self::invalid(field, e.to_string()),
+            None => Self::Internal(anyhow::Error::new(e)),
+        }
+    }
+}
+
+/// The error document.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ErrorBody {
+    pub error: ErrorDetail,
+}
+
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ErrorDetail {
+    /// Stable machine-readable code: malformed, unauthenticated, bad_credentials, not_found,
+    /// conflict, payload_too_large, unsupported_media_type, invalid, too_many_attempts, internal.
+    pub code: String,
+    pub message: String,
+    /// The offending field (JSON path or parameter name), when there is one.
+    pub field: Option<String>,
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let status = self.status();
+        let (message, field) = match &self {
+            Self::Internal(cause) => {
+                tracing::error!(error = ?cause, "internal error");
+                ("internal server error".to_owned(), None)
+            }
+            Self::Malformed { message, field } => (format!("malformed request: {message}"), field.clone()),
+            Self::Invalid { field, message } => (message.clone(), Some(field.clone())),
+            other => (other.to_string(), None),
+        };
+        let body = ErrorBody {
+            error: ErrorDetail {
+                code: self.code().to_owned(),
+                message,
+                field,
+            },
+        };
+        (status, Json(body)).into_response()
+    }
+}

@@ -1,0 +1,234 @@
+//! Versioned prescriptions: the reduced desired impedance a patient's robot renders in TOOL
+//! sessions. A new one is filed as `proposed` with the next version number; approving it
+//! supersedes the previously approved one for the same task.
+//!
+//! Validation: every coefficient finite and > 0 (`lar_core::error::positive`), which makes
+//! Z(s) = m s + b + k/s positive real (Re Z(jω) = b > 0), i.e. passive; and the damping ratio
+//! ζ = b / (2√(mk)) ≥ [`ZETA_MIN`]. `lar_core::reduce` (passivity test of Theorem 1, (4.50)–
+//! (4.57)) is not on main yet; once it is, a submitted `z_d` should be checked with it too.
+
+use axum::Json;
+use axum::extract::State;
+use axum::http::StatusCode;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use super::error::{ApiError, ErrorBody};
+use super::extract::{ApiJson, ApiPath};
+use super::patients::own_patient;
+use super::rfc3339;
+use crate::AppState;
+use crate::auth::Caller;
+use crate::db;
+
+/// Smallest damping ratio a prescription may have (DESIGN: ζ ≥ ζ_min).
+pub const ZETA_MIN: f64 = 0.6;
+
+/// Desired impedance of one Cartesian axis: M ẍ + B ẋ + K x = F.
+#[derive(Debug, Clone, Deserialize, Serialize, ToSchema)]
+pub struct AxisImpedance {
+    /// Axis name from the task ("y" for screwdriving, "x" and "y" for peg-in-hole).
+    pub axis: String,
+    /// Mass, kg.
+    pub m: f64,
+    /// Damping, N·s/m.
+    pub b: f64,
+    /// Stiffness, N/m.
+    pub k: f64,
+}
+
+#[derive(Debug, Deserialize, ToSchema)]
+pub struct NewPrescription {
+    /// Task code.
+    pub task: String,
+    /// One entry per task axis, in the task's order.
+    pub axes: Vec<AxisImpedance>,
+    /// The desired impedance Z_d this was reduced from (as produced by `lar`), kept verbatim.
+    #[schema(value_type = Option<Object>)]
+    pub z_d: Option<serde_json::Value>,
+    /// The caller's TIL session of this patient it was learned from.
+    pub source_session_id: Option<i64>,
+}
+
+#[derive(Debug, Serialize, ToSchema)]
+pub struct PrescriptionOut {
+    pub id: i64,
+    pub patient_id: i64,
+    pub task: String,
+    pub version: i64,
+    /// "proposed", "approved" or "superseded".
+    pub status: String,
+    pub axes: Vec<AxisImpedance>,
+    #[schema(value_type = Option<Object>)]
+    pub z_d: Option<serde_json::Value>,
+    pub source_session_id: Option<i64>,
+    pub passive: bool,
+    pub zeta_min: f64,
+    pub created_by: i64,
+    pub created_at: String,
+    pub approved_by: Option<i64>,
+    pub approved_at: Option<String>,
+    pub dispatched_to: Option<i64>,
+    pub dispatched_at: Option<String>,
+    pub superseded_by: Option<i64>,
+}
+
+async fn prescription_out(state: &AppState, p: db::prescriptions::Prescription) -> Result<PrescriptionOut, ApiError> {
+    let task = db::tasks::by_id(&state.db, p.task_id)
+        .await?
+        .map(|t| t.code)
+        .unwrap_or_default();
+    let axes = serde_json::from_str(&p.impedance)
+        .map_err(|e| ApiError::Internal(anyhow::anyhow!("stored impedance of prescription {}: {e}", p.id)))?;
+    let z_d = p.z_d.as_deref().and_then(|z| serde_json::from_str(z).ok());
+    Ok(PrescriptionOut {
+        id: p.id,
+        patient_id: p.patient_id,
+        task,
+        version: p.version,
+        status: p.status,
+        axes,
+        z_d,
+        source_session_id: p.source_session_id,
+        passive: p.passive != 0,
+        zeta_min: p.zeta_min,
+        created_by: p.created_by,
+        created_at: rfc3339(p.created_ms),
+        approved_by: p.approved_by,
+        approved_at: p.approved_ms.map(rfc3339),
+        dispatched_to: p.dispatched_to,
+        dispatched_at: p.dispatched_ms.map(rfc3339),
+        superseded_by: p.superseded_by,
+    })
+}
+
+/// Check the axes against the task and the limits; returns the smallest damping ratio.
+pub fn validate_axes(task_axes: &[String], axes: &[AxisImpedance]) -> Result<f64, ApiError> {
+    if axes.len() != task_axes.len() {
+        return Err(ApiError::invalid(
+            "axes",
+            format!("the task has {} axes ({}), got {}", task_axes.len(), task_axes.join(", "), axes.len()),
+        ));
+    }
+    let mut zeta_min = f64::INFINITY;
+    for (i, (ax, want)) in axes.iter().zip(task_axes).enumerate() {
+        if &ax.axis != want {
+            return Err(ApiError::invalid(format!("axes[{i}].axis"), format!("expected {want:?}")));
+        }
+        let m = lar_core::error::positive(&format!("axes[{i}].m"), ax.m)?;
+        let b = lar_core::error::positive(&format!("axes[{i}].b"), ax.b)?;
+        let k = lar_core::error::positive(&format!("axes[{i}].k"), ax.k)?;
+        let zeta = b / (2.0 * (m * k).sqrt());
+        if !zeta.is_finite() || zeta < ZETA_MIN {
+            return Err(ApiError::invalid(
+                format!("axes[{i}].b"),
+                format!("damping ratio b/(2*sqrt(m*k)) = {zeta:.4} is below the minimum {ZETA_MIN}"),
+            ));
+        }
+        zeta_min = zeta_min.min(zeta);
+    }
+    Ok(zeta_min)
+}
+
+/// The patient's prescriptions, every version.
+#[utoipa::path(get, path = "/patients/{id}/prescriptions", tag = "prescriptions",
+    params(("id" = i64, Path, description = "Patient id")),
+    security(("cookie" = []), ("bearer" = [])),
+    responses((status = 200, body = Vec<PrescriptionOut>), (status = 400, body = ErrorBody),
+        (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn list(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<Vec<PrescriptionOut>>, ApiError> {
+    own_patient(&state, caller, id, "prescription.list", "GET /api/v1/patients/{id}/prescriptions").await?;
+    let rows = db::prescriptions::list_for_patient(&state.db, id).await?;
+    let mut out = Vec::with_capacity(rows.len());
+    for p in rows {
+        out.push(prescription_out(&state, p).await?);
+    }
+    Ok(Json(out))
+}
+
+/// File a proposed prescription (the patient's next version).
+#[utoipa::path(post, path = "/patients/{id}/prescriptions", tag = "prescriptions",
+    request_body = NewPrescription,
+    params(("id" = i64, Path, description = "Patient id")),
+    security(("cookie" = []), ("bearer" = [])),
+    responses((status = 201, body = PrescriptionOut), (status = 400, body = ErrorBody),
+        (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
+        (status = 422, body = ErrorBody, description = "Not finite, not passive, or ζ below 0.6")))]
+pub async fn create(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(id): ApiPath<i64>,
+    ApiJson(req): ApiJson<NewPrescription>,
+) -> Result<(StatusCode, Json<PrescriptionOut>), ApiError> {
+    let patient = own_patient(&state, caller, id, "prescription.create", "POST /api/v1/patients/{id}/prescriptions").await?;
+    let Some(task) = db::tasks::by_code(&state.db, req.task.trim()).await? else {
+        return Err(ApiError::invalid("task", "unknown task; see GET /api/v1/tasks"));
+    };
+    let zeta_min = validate_axes(&task.axis_names(), &req.axes)?;
+    if let Some(sid) = req.source_session_id {
+        let ok = db::sessions::get(&state.db, sid).await?.is_some_and(|s| {
+            s.therapist_id == caller.therapist_id && s.patient_id == patient.id && s.kind == "TIL"
+        });
+        if !ok {
+            return Err(ApiError::invalid("source_session_id", "not a TIL session of this patient"));
+        }
+    }
+    let impedance = serde_json::to_string(&req.axes).map_err(anyhow::Error::new)?;
+    let z_d = req
+        .z_d
+        .as_ref()
+        .map(serde_json::to_string)
+        .transpose()
+        .map_err(anyhow::Error::new)?;
+    let new = db::prescriptions::NewPrescription {
+        patient_id: patient.id,
+        task_id: task.id,
+        impedance: &impedance,
+        z_d: z_d.as_deref(),
+        source_session_id: req.source_session_id,
+        passive: true,
+        zeta_min,
+        created_by: caller.therapist_id,
+    };
+    let pid = db::prescriptions::create(&state.db, &new, db::now_ms()).await?;
+    let p = db::prescriptions::get(&state.db, pid).await?.ok_or(ApiError::NotFound("prescription"))?;
+    Ok((StatusCode::CREATED, Json(prescription_out(&state, p).await?)))
+}
+
+/// proposed → approved by the caller (the patient's therapist), superseding the previously
+/// approved prescription for the same task.
+#[utoipa::path(post, path = "/prescriptions/{id}/approve", tag = "prescriptions",
+    params(("id" = i64, Path, description = "Prescription id")),
+    security(("cookie" = []), ("bearer" = [])),
+    responses((status = 200, body = PrescriptionOut), (status = 400, body = ErrorBody),
+        (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
+        (status = 409, body = ErrorBody, description = "Not proposed")))]
+pub async fn approve(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<PrescriptionOut>, ApiError> {
+    let Some(p) = db::prescriptions::get(&state.db, id).await? else {
+        return Err(ApiError::NotFound("prescription"));
+    };
+    own_patient(&state, caller, p.patient_id, "prescription.approve", "POST /api/v1/prescriptions/{id}/approve")
+        .await
+        .map_err(|_| ApiError::NotFound("prescription"))?;
+    if p.status != "proposed" {
+        return Err(ApiError::Conflict(format!("prescription is {}, not proposed", p.status)));
+    }
+    match db::prescriptions::approve(&state.db, id, caller.therapist_id, db::now_ms()).await {
+        Ok(true) => {}
+        Ok(false) => return Err(ApiError::Conflict("prescription is no longer proposed".to_owned())),
+        Err(e) if db::is_unique_violation(&e) => {
+            return Err(ApiError::Conflict("concurrent approval".to_owned()));
+        }
+        Err(e) => return Err(e.into()),
+    }
+    let p = db::prescriptions::get(&state.db, id).await?.ok_or(ApiError::NotFound("prescription"))?;
+    Ok(Json(prescription_out(&state, p).await?))
+}

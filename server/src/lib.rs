@@ -1,0 +1,54 @@
+//! Tandem hospital server: clinic records (therapists, patients, agents, therapy tasks), the
+//! session schedule and its state machine, recordings, identifications and versioned
+//! prescriptions, behind a REST API under `/api/v1` with an OpenAPI document.
+//!
+//! Layout: [`config`] (command line and environment), [`db`] (the only module that talks SQL;
+//! every query is compile-checked by `sqlx::query!`), [`auth`] (passwords, sessions, tokens),
+//! [`http`] (one module per resource, one error type), [`recording`] (the telemetry block
+//! encoding), [`metrics`]. `main.rs` only parses the command line and calls into here.
+//! This crate never imports `agent`; it shares only `lar-core` with it.
+
+pub mod auth;
+pub mod config;
+pub mod db;
+pub mod http;
+pub mod metrics;
+pub mod recording;
+
+use std::future::Future;
+use std::sync::Arc;
+
+use tokio::net::TcpListener;
+
+pub use config::Settings;
+pub use http::app;
+
+/// Everything a request handler may reach.
+#[derive(Clone, Debug)]
+pub struct AppState {
+    pub db: sqlx::SqlitePool,
+    pub settings: Arc<Settings>,
+    pub metrics: Arc<metrics::Metrics>,
+}
+
+impl AppState {
+    pub fn new(db: sqlx::SqlitePool, settings: Settings) -> Self {
+        Self {
+            db,
+            settings: Arc::new(settings),
+            metrics: Arc::new(metrics::Metrics::new()),
+        }
+    }
+}
+
+/// Serve the API on `listener` until `shutdown` resolves, then drain in-flight requests.
+pub async fn run(
+    listener: TcpListener,
+    state: AppState,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let router = app(state);
+    axum::serve(listener, router)
+        .with_graceful_shutdown(shutdown)
+        .await
+}
