@@ -1,0 +1,207 @@
+//! Table-driven over every authenticated route: missing or wrong credentials give 401, and
+//! another therapist's patient (or anything of theirs) gives 404 without changing it.
+
+use std::collections::BTreeSet;
+
+use reqwest::header::{AUTHORIZATION, COOKIE};
+use reqwest::{Client, Method, StatusCode};
+use serde_json::{Value, json};
+
+use crate::harness::*;
+
+/// What therapist B sees on therapist A's resources.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Foreign {
+    /// The route names one of A's resources: 404.
+    NotFound,
+    /// The route is about B's own data (lists, new resources of B): success, nothing of A's.
+    OwnData,
+}
+
+struct Route {
+    method: Method,
+    template: &'static str,
+    path: String,
+    body: Option<Value>,
+    foreign: Foreign,
+}
+
+struct World {
+    a_patient: i64,
+    a_session: i64,
+    a_prescription: i64,
+}
+
+fn routes(w: &World) -> Vec<Route> {
+    let p = w.a_patient;
+    let sid = w.a_session;
+    let rx = w.a_prescription;
+    let r = |method: Method, template: &'static str, path: String, body: Option<Value>, foreign: Foreign| Route {
+        method,
+        template,
+        path,
+        body,
+        foreign,
+    };
+    use Foreign::*;
+    vec![
+        r(Method::POST, "/api/v1/auth/logout", "/api/v1/auth/logout".into(), None, OwnData),
+        r(Method::POST, "/api/v1/auth/tokens", "/api/v1/auth/tokens".into(), Some(json!({"name": "t"})), OwnData),
+        r(Method::GET, "/api/v1/patients", "/api/v1/patients".into(), None, OwnData),
+        r(Method::POST, "/api/v1/patients", "/api/v1/patients".into(), Some(json!({"name": "P", "date_of_birth": "1960-01-01", "notes": ""})), OwnData),
+        r(Method::GET, "/api/v1/patients/{id}", format!("/api/v1/patients/{p}"), None, NotFound),
+        r(Method::GET, "/api/v1/agents", "/api/v1/agents".into(), None, OwnData),
+        r(Method::POST, "/api/v1/agents", "/api/v1/agents".into(), Some(json!({"name": "home", "role": "home", "patient_id": p})), NotFound),
+        r(Method::GET, "/api/v1/tasks", "/api/v1/tasks".into(), None, OwnData),
+        r(Method::GET, "/api/v1/sessions", "/api/v1/sessions".into(), None, OwnData),
+        r(Method::POST, "/api/v1/sessions", "/api/v1/sessions".into(), Some(session_body(p, "TIL")), NotFound),
+        r(Method::GET, "/api/v1/sessions/{id}", format!("/api/v1/sessions/{sid}"), None, NotFound),
+        r(Method::POST, "/api/v1/sessions/{id}/start", format!("/api/v1/sessions/{sid}/start"), None, NotFound),
+        r(Method::POST, "/api/v1/sessions/{id}/stop", format!("/api/v1/sessions/{sid}/stop"), Some(json!({"outcome": "completed"})), NotFound),
+        r(Method::GET, "/api/v1/patients/{id}/prescriptions", format!("/api/v1/patients/{p}/prescriptions"), None, NotFound),
+        r(Method::POST, "/api/v1/patients/{id}/prescriptions", format!("/api/v1/patients/{p}/prescriptions"), Some(prescription_body()), NotFound),
+        r(Method::POST, "/api/v1/prescriptions/{id}/approve", format!("/api/v1/prescriptions/{rx}/approve"), None, NotFound),
+        r(Method::GET, "/api/v1/schedule", "/api/v1/schedule?from=2026-12-15T00:00:00Z&to=2026-12-16T00:00:00Z".into(), None, OwnData),
+    ]
+}
+
+/// Routes that need no credentials.
+const PUBLIC: &[(&str, &str)] = &[("POST", "/api/v1/auth/login"), ("GET", "/healthz"), ("GET", "/metrics")];
+
+async fn send(client: &Client, s: &TestServer, route: &Route, header: Option<(reqwest::header::HeaderName, String)>) -> (StatusCode, Value) {
+    let mut req = client.request(route.method.clone(), s.url(&route.path));
+    if let Some((name, value)) = header {
+        req = req.header(name, value);
+    }
+    if let Some(b) = &route.body {
+        req = req.json(b);
+    }
+    let resp = req.send().await.expect("sent");
+    let status = resp.status();
+    let body = resp.json().await.unwrap_or(Value::Null);
+    (status, body)
+}
+
+async fn world(s: &TestServer) -> (World, String) {
+    let a = s.signed_in("a@clinic.test").await;
+    let a_patient = patient(s, &a, "Alice's patient").await;
+    let a_session = session(s, &a, a_patient, "TIL").await;
+    let a_prescription = prescription(s, &a, a_patient).await;
+    s.therapist("b@clinic.test").await;
+    let b = cookie_client();
+    let (status, _) = call(&b, Method::POST, &s.url("/api/v1/auth/login"), Some(json!({"email": "b@clinic.test", "password": PASSWORD}))).await;
+    assert_eq!(status, StatusCode::OK);
+    let (status, body) = call(&b, Method::POST, &s.url("/api/v1/auth/tokens"), Some(json!({"name": "b script"}))).await;
+    assert_eq!(status, StatusCode::CREATED);
+    let b_token = body["token"].as_str().expect("token").to_owned();
+    (
+        World {
+            a_patient,
+            a_session,
+            a_prescription,
+        },
+        b_token,
+    )
+}
+
+#[tokio::test]
+async fn the_table_covers_every_authenticated_route_in_the_openapi_document() {
+    let s = TestServer::spawn().await;
+    let (status, doc) = call(&plain_client(), Method::GET, &s.url("/api/v1/openapi.json"), None).await;
+    assert_eq!(status, StatusCode::OK);
+    let mut documented = BTreeSet::new();
+    for (path, item) in doc["paths"].as_object().expect("paths") {
+        for method in ["get", "post", "put", "patch", "delete"] {
+            if item.get(method).is_some() {
+                documented.insert((method.to_uppercase(), path.clone()));
+            }
+        }
+    }
+    let w = World {
+        a_patient: 1,
+        a_session: 1,
+        a_prescription: 1,
+    };
+    let mut tabled: BTreeSet<(String, String)> =
+        routes(&w).iter().map(|r| (r.method.to_string(), r.template.to_owned())).collect();
+    tabled.extend(PUBLIC.iter().map(|(m, p)| ((*m).to_owned(), (*p).to_owned())));
+    assert_eq!(documented, tabled);
+}
+
+#[tokio::test]
+async fn every_route_rejects_missing_or_wrong_credentials_with_401() {
+    let s = TestServer::spawn().await;
+    let (w, _) = world(&s).await;
+    let wrong: Vec<Option<(reqwest::header::HeaderName, String)>> = vec![
+        None,
+        Some((AUTHORIZATION, "Bearer tdm_pat_not-a-real-token".into())),
+        Some((AUTHORIZATION, "Basic YTpi".into())),
+        Some((AUTHORIZATION, "Bearer ".into())),
+        Some((COOKIE, "tandem_session=forged-session-id".into())),
+    ];
+    let client = plain_client();
+    for route in routes(&w) {
+        for header in &wrong {
+            let (status, body) = send(&client, &s, &route, header.clone()).await;
+            assert_eq!(status, StatusCode::UNAUTHORIZED, "{} {} with {header:?}: {body}", route.method, route.path);
+            assert_eq!(body["error"]["code"], "unauthenticated", "{} {}", route.method, route.path);
+        }
+    }
+}
+
+#[tokio::test]
+async fn another_therapists_data_is_404_and_left_untouched() {
+    let s = TestServer::spawn().await;
+    let (w, b_token) = world(&s).await;
+    let client = plain_client();
+    let bearer = Some((AUTHORIZATION, format!("Bearer {b_token}")));
+    for route in routes(&w) {
+        let (status, body) = send(&client, &s, &route, bearer.clone()).await;
+        match route.foreign {
+            Foreign::NotFound => {
+                assert_eq!(status, StatusCode::NOT_FOUND, "{} {}: {body}", route.method, route.path);
+                assert_eq!(body["error"]["code"], "not_found");
+            }
+            Foreign::OwnData => {
+                assert!(status.is_success(), "{} {}: {status} {body}", route.method, route.path);
+                if let Some(items) = body.as_array() {
+                    for item in items {
+                        assert_ne!(item["patient_id"].as_i64(), Some(w.a_patient), "{} leaks {item}", route.path);
+                        assert_ne!(item["id"].as_i64().filter(|_| route.template == "/api/v1/patients"), Some(w.a_patient));
+                    }
+                }
+            }
+        }
+    }
+    // A's resources are as they were.
+    let state: String = sqlx::query_scalar("SELECT state FROM sessions WHERE id = ?")
+        .bind(w.a_session)
+        .fetch_one(&s.pool)
+        .await
+        .expect("session");
+    assert_eq!(state, "scheduled");
+    let status: String = sqlx::query_scalar("SELECT status FROM prescriptions WHERE id = ?")
+        .bind(w.a_prescription)
+        .fetch_one(&s.pool)
+        .await
+        .expect("prescription");
+    assert_eq!(status, "proposed");
+    let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM prescriptions WHERE patient_id = ?")
+        .bind(w.a_patient)
+        .fetch_one(&s.pool)
+        .await
+        .expect("count");
+    assert_eq!(n, 1);
+    let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM agents WHERE patient_id = ?")
+        .bind(w.a_patient)
+        .fetch_one(&s.pool)
+        .await
+        .expect("count");
+    assert_eq!(n, 0);
+    let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM sessions WHERE patient_id = ?")
+        .bind(w.a_patient)
+        .fetch_one(&s.pool)
+        .await
+        .expect("count");
+    assert_eq!(n, 1);
+}

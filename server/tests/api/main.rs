@@ -1,0 +1,11 @@
+//! Integration tests: each test starts the real server (`server::run` on 127.0.0.1:0) with a
+//! fresh SQLite database in a temporary directory and talks to it over HTTP with `reqwest`.
+
+mod harness;
+
+mod access;
+mod auth;
+mod audit;
+mod openapi;
+mod sessions;
+mod validation;
