@@ -40,7 +40,11 @@ pub enum AdminCommand {
 #[derive(Debug, Clone, Args)]
 pub struct DatabaseArgs {
     /// SQLite database URL; the file is created and migrated at start.
-    #[arg(long = "database", env = "TANDEM_DATABASE_URL", default_value = "sqlite://data/tandem.db")]
+    #[arg(
+        long = "database",
+        env = "TANDEM_DATABASE_URL",
+        default_value = "sqlite://data/tandem.db"
+    )]
     pub database_url: String,
 }
 

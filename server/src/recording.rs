@@ -52,7 +52,11 @@ pub enum BlockError {
     #[error("block has no channels or no samples")]
     Empty,
     #[error("channel {channel} has {got} samples, expected {expected}")]
-    Ragged { channel: usize, got: usize, expected: usize },
+    Ragged {
+        channel: usize,
+        got: usize,
+        expected: usize,
+    },
     #[error("too many channels ({0}) or samples ({1})")]
     TooLarge(usize, usize),
     #[error("block is truncated or has trailing bytes (expected {expected} bytes, got {got})")]
@@ -170,7 +174,10 @@ mod tests {
     fn one_second(sample_type: SampleType) -> Block {
         let n = 1000;
         let t: Vec<f64> = (0..n).map(|i| i as f64 * 1e-3).collect();
-        let x: Vec<f64> = t.iter().map(|t| 0.01 * (2.0 * std::f64::consts::PI * t).sin()).collect();
+        let x: Vec<f64> = t
+            .iter()
+            .map(|t| 0.01 * (2.0 * std::f64::consts::PI * t).sin())
+            .collect();
         Block {
             sample_type,
             first_sample: 5000,
@@ -193,7 +200,12 @@ mod tests {
         assert_eq!(bytes.len(), HEADER_LEN + 2 * 1000 * 4);
         let back = Block::decode(&bytes).expect("decodes");
         assert_eq!(back.first_sample, 5000);
-        for (a, b) in block.columns.iter().flatten().zip(back.columns.iter().flatten()) {
+        for (a, b) in block
+            .columns
+            .iter()
+            .flatten()
+            .zip(back.columns.iter().flatten())
+        {
             assert!((a - b).abs() <= a.abs() * f64::from(f32::EPSILON));
         }
     }
@@ -201,7 +213,10 @@ mod tests {
     #[test]
     fn malformed_blocks_are_refused() {
         let bytes = one_second(SampleType::F64).encode().expect("encodes");
-        assert!(matches!(Block::decode(&bytes[..bytes.len() - 1]), Err(BlockError::Length { .. })));
+        assert!(matches!(
+            Block::decode(&bytes[..bytes.len() - 1]),
+            Err(BlockError::Length { .. })
+        ));
         let mut bad = bytes.clone();
         bad[0] = b'X';
         assert_eq!(Block::decode(&bad), Err(BlockError::Magic));
@@ -213,6 +228,9 @@ mod tests {
             first_sample: 0,
             columns: vec![vec![1.0, 2.0], vec![1.0]],
         };
-        assert!(matches!(ragged.encode(), Err(BlockError::Ragged { channel: 1, .. })));
+        assert!(matches!(
+            ragged.encode(),
+            Err(BlockError::Ragged { channel: 1, .. })
+        ));
     }
 }

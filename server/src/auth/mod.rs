@@ -101,7 +101,9 @@ pub async fn create_therapist(
     let phc = password::hash(password, params).await?;
     match db::auth::create_therapist(pool, email, name, &phc, db::now_ms()).await {
         Ok(id) => Ok(id),
-        Err(e) if db::is_unique_violation(&e) => anyhow::bail!("a therapist with email {email} exists"),
+        Err(e) if db::is_unique_violation(&e) => {
+            anyhow::bail!("a therapist with email {email} exists")
+        }
         Err(e) => Err(e.into()),
     }
 }

@@ -74,7 +74,8 @@ pub fn hash_blocking(password: &str, params: HashParams) -> anyhow::Result<Strin
 /// Whether `password` matches the PHC string `phc` (using the parameters stored in it).
 pub async fn verify(password: String, phc: String) -> anyhow::Result<bool> {
     tokio::task::spawn_blocking(move || {
-        let parsed = PasswordHash::new(&phc).map_err(|e| anyhow::anyhow!("stored hash unreadable: {e}"))?;
+        let parsed =
+            PasswordHash::new(&phc).map_err(|e| anyhow::anyhow!("stored hash unreadable: {e}"))?;
         Ok(Argon2::default()
             .verify_password(password.as_bytes(), &parsed)
             .is_ok())
@@ -99,7 +100,11 @@ mod tests {
         let phc = hash("s3cret pass".into(), HashParams::insecure_fast_for_tests())
             .await
             .expect("hashes");
-        assert!(verify("s3cret pass".into(), phc.clone()).await.expect("verifies"));
+        assert!(
+            verify("s3cret pass".into(), phc.clone())
+                .await
+                .expect("verifies")
+        );
         assert!(!verify("s3cret pasS".into(), phc).await.expect("verifies"));
     }
 }

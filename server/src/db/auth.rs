@@ -50,7 +50,11 @@ pub async fn therapist_by_id(db: &SqlitePool, id: i64) -> sqlx::Result<Option<Th
 }
 
 /// Failed sign-ins of `therapist_id` at or after `since_ms`.
-pub async fn count_login_failures(db: &SqlitePool, therapist_id: i64, since_ms: i64) -> sqlx::Result<i64> {
+pub async fn count_login_failures(
+    db: &SqlitePool,
+    therapist_id: i64,
+    since_ms: i64,
+) -> sqlx::Result<i64> {
     sqlx::query_scalar!(
         r#"SELECT COUNT(*) AS "n!: i64" FROM login_failures WHERE therapist_id = ? AND at_ms >= ?"#,
         therapist_id,
@@ -120,7 +124,11 @@ pub async fn auth_session(db: &SqlitePool, token_hash: &[u8]) -> sqlx::Result<Op
     .await
 }
 
-pub async fn touch_auth_session(db: &SqlitePool, token_hash: &[u8], now_ms: i64) -> sqlx::Result<()> {
+pub async fn touch_auth_session(
+    db: &SqlitePool,
+    token_hash: &[u8],
+    now_ms: i64,
+) -> sqlx::Result<()> {
     sqlx::query!(
         "UPDATE auth_sessions SET last_seen_ms = ? WHERE token_hash = ?",
         now_ms,
@@ -174,7 +182,11 @@ pub async fn create_api_token(
 }
 
 /// The therapist owning the API token with this hash, marking it used.
-pub async fn use_api_token(db: &SqlitePool, token_hash: &[u8], now_ms: i64) -> sqlx::Result<Option<i64>> {
+pub async fn use_api_token(
+    db: &SqlitePool,
+    token_hash: &[u8],
+    now_ms: i64,
+) -> sqlx::Result<Option<i64>> {
     sqlx::query_scalar!(
         "UPDATE api_tokens SET last_used_ms = ? WHERE token_hash = ? RETURNING therapist_id",
         now_ms,

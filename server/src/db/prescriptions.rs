@@ -85,7 +85,11 @@ pub async fn list_for_patient(db: &SqlitePool, patient_id: i64) -> sqlx::Result<
 }
 
 /// The approved prescription for this patient and task, if any.
-pub async fn approved_for(db: &SqlitePool, patient_id: i64, task_id: i64) -> sqlx::Result<Option<i64>> {
+pub async fn approved_for(
+    db: &SqlitePool,
+    patient_id: i64,
+    task_id: i64,
+) -> sqlx::Result<Option<i64>> {
     sqlx::query_scalar!(
         r#"SELECT id AS "id!" FROM prescriptions WHERE patient_id = ? AND task_id = ? AND status = 'approved'"#,
         patient_id,
@@ -97,7 +101,12 @@ pub async fn approved_for(db: &SqlitePool, patient_id: i64, task_id: i64) -> sql
 
 /// proposed → approved, superseding the previously approved one of the same patient and task,
 /// in one transaction. `Ok(false)` if it was not proposed.
-pub async fn approve(db: &SqlitePool, id: i64, approved_by: i64, now_ms: i64) -> sqlx::Result<bool> {
+pub async fn approve(
+    db: &SqlitePool,
+    id: i64,
+    approved_by: i64,
+    now_ms: i64,
+) -> sqlx::Result<bool> {
     let mut tx = db.begin().await?;
     let Some(row) = sqlx::query!(
         "SELECT patient_id, task_id FROM prescriptions WHERE id = ? AND status = 'proposed'",

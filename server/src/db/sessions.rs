@@ -93,7 +93,12 @@ pub async fn start(
 }
 
 /// running → completed (no reason) or aborted (with reason). `Ok(false)` if not running.
-pub async fn stop(db: &SqlitePool, id: i64, abort_reason: Option<&str>, now_ms: i64) -> sqlx::Result<bool> {
+pub async fn stop(
+    db: &SqlitePool,
+    id: i64,
+    abort_reason: Option<&str>,
+    now_ms: i64,
+) -> sqlx::Result<bool> {
     let done = sqlx::query!(
         "UPDATE sessions SET state = CASE WHEN ?1 IS NULL THEN 'completed' ELSE 'aborted' END, abort_reason = ?1, ended_ms = ?2 WHERE id = ?3 AND state = 'running'",
         abort_reason,

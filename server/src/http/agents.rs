@@ -76,7 +76,10 @@ pub struct RegisteredAgent {
 #[utoipa::path(get, path = "/agents", tag = "agents",
     security(("cookie" = []), ("bearer" = [])),
     responses((status = 200, body = Vec<AgentOut>), (status = 401, body = ErrorBody)))]
-pub async fn list(State(state): State<AppState>, caller: Caller) -> Result<Json<Vec<AgentOut>>, ApiError> {
+pub async fn list(
+    State(state): State<AppState>,
+    caller: Caller,
+) -> Result<Json<Vec<AgentOut>>, ApiError> {
     let agents = db::agents::list_for_therapist(&state.db, caller.therapist_id).await?;
     Ok(Json(agents.into_iter().map(AgentOut::from).collect()))
 }
@@ -94,9 +97,14 @@ pub async fn create(
 ) -> Result<(StatusCode, Json<RegisteredAgent>), ApiError> {
     let name = text_field("name", &req.name, 200)?;
     let patient_id = match (req.role, req.patient_id) {
-        (AgentRole::Home, None) => return Err(ApiError::invalid("patient_id", "required for a home agent")),
+        (AgentRole::Home, None) => {
+            return Err(ApiError::invalid("patient_id", "required for a home agent"));
+        }
         (AgentRole::Master, Some(_)) => {
-            return Err(ApiError::invalid("patient_id", "a master agent belongs to no patient"));
+            return Err(ApiError::invalid(
+                "patient_id",
+                "a master agent belongs to no patient",
+            ));
         }
         (AgentRole::Home, Some(id)) => {
             own_patient(&state, caller, id, "agent.register", "POST /api/v1/agents").await?;

@@ -52,7 +52,10 @@ pub async fn login(
     let window_ms = duration_ms(settings.login_failure_window);
     let failures = db::auth::count_login_failures(&state.db, therapist.id, now - window_ms).await?;
     if failures >= settings.max_login_failures {
-        tracing::warn!(therapist_id = therapist.id, "sign-in refused: too many failures");
+        tracing::warn!(
+            therapist_id = therapist.id,
+            "sign-in refused: too many failures"
+        );
         return Err(ApiError::TooManyAttempts);
     }
     if !password::verify(req.password, therapist.password_hash.clone()).await? {
@@ -64,7 +67,8 @@ pub async fn login(
     }
     let token = secret::generate("")?;
     db::auth::create_auth_session(&state.db, &secret::hash(&token), therapist.id, now).await?;
-    let max_age = time::Duration::try_from(settings.session_absolute).unwrap_or(time::Duration::DAY);
+    let max_age =
+        time::Duration::try_from(settings.session_absolute).unwrap_or(time::Duration::DAY);
     let cookie = Cookie::build((SESSION_COOKIE, token))
         .http_only(true)
         .same_site(SameSite::Strict)
@@ -126,7 +130,14 @@ pub async fn create_token(
     let name = text_field("name", &req.name, 200)?;
     let token = secret::generate(API_TOKEN_PREFIX)?;
     let now = db::now_ms();
-    let id = db::auth::create_api_token(&state.db, caller.therapist_id, &name, &secret::hash(&token), now).await?;
+    let id = db::auth::create_api_token(
+        &state.db,
+        caller.therapist_id,
+        &name,
+        &secret::hash(&token),
+        now,
+    )
+    .await?;
     Ok((
         StatusCode::CREATED,
         Json(CreatedToken {

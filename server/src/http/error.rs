@@ -12,7 +12,10 @@ use utoipa::ToSchema;
 pub enum ApiError {
     /// 400: the request cannot be parsed (bad JSON syntax, bad path or query).
     #[error("malformed request: {message}")]
-    Malformed { message: String, field: Option<String> },
+    Malformed {
+        message: String,
+        field: Option<String>,
+    },
     /// 401: no credentials, or wrong, expired or revoked ones.
     #[error("authentication required")]
     Unauthenticated,
@@ -126,7 +129,9 @@ impl IntoResponse for ApiError {
                 tracing::error!(error = ?cause, "internal error");
                 ("internal server error".to_owned(), None)
             }
-            Self::Malformed { message, field } => (format!("malformed request: {message}"), field.clone()),
+            Self::Malformed { message, field } => {
+                (format!("malformed request: {message}"), field.clone())
+            }
             Self::Invalid { field, message } => (message.clone(), Some(field.clone())),
             other => (other.to_string(), None),
         };

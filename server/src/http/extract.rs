@@ -65,7 +65,8 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
             },
         }
     })?;
-    de.end().map_err(|_| ApiError::malformed("trailing characters after the JSON value"))?;
+    de.end()
+        .map_err(|_| ApiError::malformed("trailing characters after the JSON value"))?;
     Ok(value)
 }
 
@@ -157,12 +158,27 @@ mod tests {
 
     #[test]
     fn json_failures_are_classified_and_name_the_field() {
-        assert_eq!(field_of(r#"{"name":"a","axes":[{"m":1}]}"#).0, StatusCode::OK);
+        assert_eq!(
+            field_of(r#"{"name":"a","axes":[{"m":1}]}"#).0,
+            StatusCode::OK
+        );
         assert_eq!(field_of(r#"{"name":"a","#).0, StatusCode::BAD_REQUEST);
-        assert_eq!(field_of(r#"{"name":"a","axes":[]} x"#).0, StatusCode::BAD_REQUEST);
+        assert_eq!(
+            field_of(r#"{"name":"a","axes":[]} x"#).0,
+            StatusCode::BAD_REQUEST
+        );
         assert_eq!(field_of(r#"{"axes":[]}"#).1.as_deref(), Some("name"));
-        assert_eq!(field_of(r#"{"name":1,"axes":[]}"#).1.as_deref(), Some("name"));
-        assert_eq!(field_of(r#"{"name":"a","axes":[{"m":"x"}]}"#).1.as_deref(), Some("axes[0].m"));
-        assert_eq!(field_of(r#"{"name":"a","axes":[{}]}"#).1.as_deref(), Some("axes[0].m"));
+        assert_eq!(
+            field_of(r#"{"name":1,"axes":[]}"#).1.as_deref(),
+            Some("name")
+        );
+        assert_eq!(
+            field_of(r#"{"name":"a","axes":[{"m":"x"}]}"#).1.as_deref(),
+            Some("axes[0].m")
+        );
+        assert_eq!(
+            field_of(r#"{"name":"a","axes":[{}]}"#).1.as_deref(),
+            Some("axes[0].m")
+        );
     }
 }

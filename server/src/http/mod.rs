@@ -138,14 +138,22 @@ pub fn rfc3339(ms: i64) -> String {
     let nanos = i128::from(ms) * 1_000_000;
     time::OffsetDateTime::from_unix_timestamp_nanos(nanos)
         .ok()
-        .and_then(|t| t.format(&time::format_description::well_known::Rfc3339).ok())
+        .and_then(|t| {
+            t.format(&time::format_description::well_known::Rfc3339)
+                .ok()
+        })
         .unwrap_or_default()
 }
 
 /// Parse an RFC 3339 timestamp into milliseconds, naming `field` when it is not one.
 pub fn parse_rfc3339(field: &str, text: &str) -> Result<i64, ApiError> {
     let t = time::OffsetDateTime::parse(text, &time::format_description::well_known::Rfc3339)
-        .map_err(|_| ApiError::invalid(field, format!("expected an RFC 3339 timestamp, got {text:?}")))?;
+        .map_err(|_| {
+            ApiError::invalid(
+                field,
+                format!("expected an RFC 3339 timestamp, got {text:?}"),
+            )
+        })?;
     i64::try_from(t.unix_timestamp_nanos() / 1_000_000)
         .map_err(|_| ApiError::invalid(field, "timestamp out of range"))
 }
@@ -157,7 +165,10 @@ pub fn text_field(field: &str, text: &str, max_chars: usize) -> Result<String, A
         return Err(ApiError::invalid(field, "must not be empty"));
     }
     if t.chars().count() > max_chars {
-        return Err(ApiError::invalid(field, format!("must be at most {max_chars} characters")));
+        return Err(ApiError::invalid(
+            field,
+            format!("must be at most {max_chars} characters"),
+        ));
     }
     Ok(t.to_owned())
 }

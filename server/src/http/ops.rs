@@ -25,7 +25,11 @@ pub async fn healthz(State(state): State<AppState>) -> impl IntoResponse {
         .fetch_one(&state.db)
         .await
         .is_ok();
-    let status = if database { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
+    let status = if database {
+        StatusCode::OK
+    } else {
+        StatusCode::SERVICE_UNAVAILABLE
+    };
     let text = if database { "ok" } else { "degraded" };
     (
         status,

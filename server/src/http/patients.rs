@@ -49,14 +49,24 @@ impl From<db::patients::Patient> for PatientOut {
 
 fn parse_date_of_birth(text: &str) -> Result<String, ApiError> {
     let format = time::macros::format_description!("[year]-[month]-[day]");
-    let date = time::Date::parse(text.trim(), &format)
-        .map_err(|_| ApiError::invalid("date_of_birth", format!("expected YYYY-MM-DD, got {text:?}")))?;
+    let date = time::Date::parse(text.trim(), &format).map_err(|_| {
+        ApiError::invalid(
+            "date_of_birth",
+            format!("expected YYYY-MM-DD, got {text:?}"),
+        )
+    })?;
     let today = time::OffsetDateTime::now_utc().date();
     if date > today {
-        return Err(ApiError::invalid("date_of_birth", "must not be in the future"));
+        return Err(ApiError::invalid(
+            "date_of_birth",
+            "must not be in the future",
+        ));
     }
     if date.year() < 1900 {
-        return Err(ApiError::invalid("date_of_birth", "must not be before 1900-01-01"));
+        return Err(ApiError::invalid(
+            "date_of_birth",
+            "must not be before 1900-01-01",
+        ));
     }
     date.format(&format)
         .map_err(|e| ApiError::Internal(anyhow::anyhow!("date format: {e}")))
@@ -75,11 +85,29 @@ pub async fn own_patient(
     let patient = db::patients::get(&state.db, id).await?;
     match patient {
         Some(p) if p.therapist_id == caller.therapist_id => {
-            db::audit::record(&state.db, caller.therapist_id, Some(id), action, Outcome::Granted, route, now).await?;
+            db::audit::record(
+                &state.db,
+                caller.therapist_id,
+                Some(id),
+                action,
+                Outcome::Granted,
+                route,
+                now,
+            )
+            .await?;
             Ok(p)
         }
         _ => {
-            db::audit::record(&state.db, caller.therapist_id, Some(id), action, Outcome::Denied, route, now).await?;
+            db::audit::record(
+                &state.db,
+                caller.therapist_id,
+                Some(id),
+                action,
+                Outcome::Denied,
+                route,
+                now,
+            )
+            .await?;
             Err(ApiError::NotFound("patient"))
         }
     }
@@ -89,7 +117,10 @@ pub async fn own_patient(
 #[utoipa::path(get, path = "/patients", tag = "patients",
     security(("cookie" = []), ("bearer" = [])),
     responses((status = 200, body = Vec<PatientOut>), (status = 401, body = ErrorBody)))]
-pub async fn list(State(state): State<AppState>, caller: Caller) -> Result<Json<Vec<PatientOut>>, ApiError> {
+pub async fn list(
+    State(state): State<AppState>,
+    caller: Caller,
+) -> Result<Json<Vec<PatientOut>>, ApiError> {
     let patients = db::patients::list_for_therapist(&state.db, caller.therapist_id).await?;
     db::audit::record(
         &state.db,
@@ -117,11 +148,21 @@ pub async fn create(
     let name = text_field("name", &req.name, 200)?;
     let date_of_birth = parse_date_of_birth(&req.date_of_birth)?;
     if req.notes.chars().count() > 10_000 {
-        return Err(ApiError::invalid("notes", "must be at most 10000 characters"));
+        return Err(ApiError::invalid(
+            "notes",
+            "must be at most 10000 characters",
+        ));
     }
     let now = db::now_ms();
-    let patient =
-        db::patients::create(&state.db, caller.therapist_id, &name, &date_of_birth, req.notes.trim(), now).await?;
+    let patient = db::patients::create(
+        &state.db,
+        caller.therapist_id,
+        &name,
+        &date_of_birth,
+        req.notes.trim(),
+        now,
+    )
+    .await?;
     db::audit::record(
         &state.db,
         caller.therapist_id,
@@ -146,6 +187,13 @@ pub async fn get_one(
     caller: Caller,
     ApiPath(id): ApiPath<i64>,
 ) -> Result<Json<PatientOut>, ApiError> {
-    let patient = own_patient(&state, caller, id, "patient.read", "GET /api/v1/patients/{id}").await?;
+    let patient = own_patient(
+        &state,
+        caller,
+        id,
+        "patient.read",
+        "GET /api/v1/patients/{id}",
+    )
+    .await?;
     Ok(Json(patient.into()))
 }

@@ -73,13 +73,20 @@ pub struct PrescriptionOut {
     pub superseded_by: Option<i64>,
 }
 
-async fn prescription_out(state: &AppState, p: db::prescriptions::Prescription) -> Result<PrescriptionOut, ApiError> {
+async fn prescription_out(
+    state: &AppState,
+    p: db::prescriptions::Prescription,
+) -> Result<PrescriptionOut, ApiError> {
     let task = db::tasks::by_id(&state.db, p.task_id)
         .await?
         .map(|t| t.code)
         .unwrap_or_default();
-    let axes = serde_json::from_str(&p.impedance)
-        .map_err(|e| ApiError::Internal(anyhow::anyhow!("stored impedance of prescription {}: {e}", p.id)))?;
+    let axes = serde_json::from_str(&p.impedance).map_err(|e| {
+        ApiError::Internal(anyhow::anyhow!(
+            "stored impedance of prescription {}: {e}",
+            p.id
+        ))
+    })?;
     let z_d = p.z_d.as_deref().and_then(|z| serde_json::from_str(z).ok());
     Ok(PrescriptionOut {
         id: p.id,
@@ -107,13 +114,21 @@ pub fn validate_axes(task_axes: &[String], axes: &[AxisImpedance]) -> Result<f64
     if axes.len() != task_axes.len() {
         return Err(ApiError::invalid(
             "axes",
-            format!("the task has {} axes ({}), got {}", task_axes.len(), task_axes.join(", "), axes.len()),
+            format!(
+                "the task has {} axes ({}), got {}",
+                task_axes.len(),
+                task_axes.join(", "),
+                axes.len()
+            ),
         ));
     }
     let mut zeta_min = f64::INFINITY;
     for (i, (ax, want)) in axes.iter().zip(task_axes).enumerate() {
         if &ax.axis != want {
-            return Err(ApiError::invalid(format!("axes[{i}].axis"), format!("expected {want:?}")));
+            return Err(ApiError::invalid(
+                format!("axes[{i}].axis"),
+                format!("expected {want:?}"),
+            ));
         }
         let m = lar_core::error::positive(&format!("axes[{i}].m"), ax.m)?;
         let b = lar_core::error::positive(&format!("axes[{i}].b"), ax.b)?;
@@ -122,7 +137,9 @@ pub fn validate_axes(task_axes: &[String], axes: &[AxisImpedance]) -> Result<f64
         if !zeta.is_finite() || zeta < ZETA_MIN {
             return Err(ApiError::invalid(
                 format!("axes[{i}].b"),
-                format!("damping ratio b/(2*sqrt(m*k)) = {zeta:.4} is below the minimum {ZETA_MIN}"),
+                format!(
+                    "damping ratio b/(2*sqrt(m*k)) = {zeta:.4} is below the minimum {ZETA_MIN}"
+                ),
             ));
         }
         zeta_min = zeta_min.min(zeta);
@@ -141,7 +158,14 @@ pub async fn list(
     caller: Caller,
     ApiPath(id): ApiPath<i64>,
 ) -> Result<Json<Vec<PrescriptionOut>>, ApiError> {
-    own_patient(&state, caller, id, "prescription.list", "GET /api/v1/patients/{id}/prescriptions").await?;
+    own_patient(
+        &state,
+        caller,
+        id,
+        "prescription.list",
+        "GET /api/v1/patients/{id}/prescriptions",
+    )
+    .await?;
     let rows = db::prescriptions::list_for_patient(&state.db, id).await?;
     let mut out = Vec::with_capacity(rows.len());
     for p in rows {
@@ -164,9 +188,19 @@ pub async fn create(
     ApiPath(id): ApiPath<i64>,
     ApiJson(req): ApiJson<NewPrescription>,
 ) -> Result<(StatusCode, Json<PrescriptionOut>), ApiError> {
-    let patient = own_patient(&state, caller, id, "prescription.create", "POST /api/v1/patients/{id}/prescriptions").await?;
+    let patient = own_patient(
+        &state,
+        caller,
+        id,
+        "prescription.create",
+        "POST /api/v1/patients/{id}/prescriptions",
+    )
+    .await?;
     let Some(task) = db::tasks::by_code(&state.db, req.task.trim()).await? else {
-        return Err(ApiError::invalid("task", "unknown task; see GET /api/v1/tasks"));
+        return Err(ApiError::invalid(
+            "task",
+            "unknown task; see GET /api/v1/tasks",
+        ));
     };
     let zeta_min = validate_axes(&task.axis_names(), &req.axes)?;
     if let Some(sid) = req.source_session_id {
@@ -174,7 +208,10 @@ pub async fn create(
             s.therapist_id == caller.therapist_id && s.patient_id == patient.id && s.kind == "TIL"
         });
         if !ok {
-            return Err(ApiError::invalid("source_session_id", "not a TIL session of this patient"));
+            return Err(ApiError::invalid(
+                "source_session_id",
+                "not a TIL session of this patient",
+            ));
         }
     }
     let impedance = serde_json::to_string(&req.axes).map_err(anyhow::Error::new)?;
@@ -195,8 +232,13 @@ pub async fn create(
         created_by: caller.therapist_id,
     };
     let pid = db::prescriptions::create(&state.db, &new, db::now_ms()).await?;
-    let p = db::prescriptions::get(&state.db, pid).await?.ok_or(ApiError::NotFound("prescription"))?;
-    Ok((StatusCode::CREATED, Json(prescription_out(&state, p).await?)))
+    let p = db::prescriptions::get(&state.db, pid)
+        .await?
+        .ok_or(ApiError::NotFound("prescription"))?;
+    Ok((
+        StatusCode::CREATED,
+        Json(prescription_out(&state, p).await?),
+    ))
 }
 
 /// proposed → approved by the caller (the patient's therapist), superseding the previously
@@ -215,20 +257,35 @@ pub async fn approve(
     let Some(p) = db::prescriptions::get(&state.db, id).await? else {
         return Err(ApiError::NotFound("prescription"));
     };
-    own_patient(&state, caller, p.patient_id, "prescription.approve", "POST /api/v1/prescriptions/{id}/approve")
-        .await
-        .map_err(|_| ApiError::NotFound("prescription"))?;
+    own_patient(
+        &state,
+        caller,
+        p.patient_id,
+        "prescription.approve",
+        "POST /api/v1/prescriptions/{id}/approve",
+    )
+    .await
+    .map_err(|_| ApiError::NotFound("prescription"))?;
     if p.status != "proposed" {
-        return Err(ApiError::Conflict(format!("prescription is {}, not proposed", p.status)));
+        return Err(ApiError::Conflict(format!(
+            "prescription is {}, not proposed",
+            p.status
+        )));
     }
     match db::prescriptions::approve(&state.db, id, caller.therapist_id, db::now_ms()).await {
         Ok(true) => {}
-        Ok(false) => return Err(ApiError::Conflict("prescription is no longer proposed".to_owned())),
+        Ok(false) => {
+            return Err(ApiError::Conflict(
+                "prescription is no longer proposed".to_owned(),
+            ));
+        }
         Err(e) if db::is_unique_violation(&e) => {
             return Err(ApiError::Conflict("concurrent approval".to_owned()));
         }
         Err(e) => return Err(e.into()),
     }
-    let p = db::prescriptions::get(&state.db, id).await?.ok_or(ApiError::NotFound("prescription"))?;
+    let p = db::prescriptions::get(&state.db, id)
+        .await?
+        .ok_or(ApiError::NotFound("prescription"))?;
     Ok(Json(prescription_out(&state, p).await?))
 }

@@ -49,7 +49,9 @@ pub async fn get_schedule(
     caller: Caller,
     ApiQuery(q): ApiQuery<ScheduleQuery>,
 ) -> Result<Json<Vec<ScheduleEntry>>, ApiError> {
-    let from = q.from.ok_or_else(|| ApiError::invalid("from", "required"))?;
+    let from = q
+        .from
+        .ok_or_else(|| ApiError::invalid("from", "required"))?;
     let to = q.to.ok_or_else(|| ApiError::invalid("to", "required"))?;
     let from_ms = parse_rfc3339("from", &from)?;
     let to_ms = parse_rfc3339("to", &to)?;

@@ -133,7 +133,10 @@ async fn own_session(
 #[utoipa::path(get, path = "/sessions", tag = "sessions",
     security(("cookie" = []), ("bearer" = [])),
     responses((status = 200, body = Vec<SessionOut>), (status = 401, body = ErrorBody)))]
-pub async fn list(State(state): State<AppState>, caller: Caller) -> Result<Json<Vec<SessionOut>>, ApiError> {
+pub async fn list(
+    State(state): State<AppState>,
+    caller: Caller,
+) -> Result<Json<Vec<SessionOut>>, ApiError> {
     let sessions = db::sessions::list_for_therapist(&state.db, caller.therapist_id).await?;
     db::audit::record(
         &state.db,
@@ -166,32 +169,59 @@ pub async fn create(
     let start_ms = parse_rfc3339("scheduled_start", &req.scheduled_start)?;
     let end_ms = parse_rfc3339("scheduled_end", &req.scheduled_end)?;
     if end_ms <= start_ms {
-        return Err(ApiError::invalid("scheduled_end", "must be after scheduled_start"));
+        return Err(ApiError::invalid(
+            "scheduled_end",
+            "must be after scheduled_start",
+        ));
     }
     if end_ms - start_ms > MAX_SESSION_MS {
-        return Err(ApiError::invalid("scheduled_end", "a session lasts at most 12 h"));
+        return Err(ApiError::invalid(
+            "scheduled_end",
+            "a session lasts at most 12 h",
+        ));
     }
     let Some(task) = db::tasks::by_code(&state.db, req.task.trim()).await? else {
-        return Err(ApiError::invalid("task", "unknown task; see GET /api/v1/tasks"));
+        return Err(ApiError::invalid(
+            "task",
+            "unknown task; see GET /api/v1/tasks",
+        ));
     };
-    let patient = own_patient(&state, caller, req.patient_id, "session.create", "POST /api/v1/sessions").await?;
+    let patient = own_patient(
+        &state,
+        caller,
+        req.patient_id,
+        "session.create",
+        "POST /api/v1/sessions",
+    )
+    .await?;
     if let Some(id) = req.home_agent_id {
         let ok = db::agents::get(&state.db, id).await?.is_some_and(|a| {
-            a.therapist_id == caller.therapist_id && a.role == "home" && a.patient_id == Some(patient.id)
+            a.therapist_id == caller.therapist_id
+                && a.role == "home"
+                && a.patient_id == Some(patient.id)
         });
         if !ok {
-            return Err(ApiError::invalid("home_agent_id", "not a home agent of this patient"));
+            return Err(ApiError::invalid(
+                "home_agent_id",
+                "not a home agent of this patient",
+            ));
         }
     }
     if let Some(id) = req.master_agent_id {
         if req.kind != SessionKind::Til {
-            return Err(ApiError::invalid("master_agent_id", "only TIL sessions use a master agent"));
+            return Err(ApiError::invalid(
+                "master_agent_id",
+                "only TIL sessions use a master agent",
+            ));
         }
         let ok = db::agents::get(&state.db, id)
             .await?
             .is_some_and(|a| a.therapist_id == caller.therapist_id && a.role == "master");
         if !ok {
-            return Err(ApiError::invalid("master_agent_id", "not one of your master agents"));
+            return Err(ApiError::invalid(
+                "master_agent_id",
+                "not one of your master agents",
+            ));
         }
     }
     let new = db::sessions::NewSession {
@@ -206,9 +236,14 @@ pub async fn create(
     };
     let id = db::sessions::create(&state.db, &new, db::now_ms()).await?;
     let Some(session) = db::sessions::get(&state.db, id).await? else {
-        return Err(ApiError::Internal(anyhow::anyhow!("session {id} vanished after insert")));
+        return Err(ApiError::Internal(anyhow::anyhow!(
+            "session {id} vanished after insert"
+        )));
     };
-    Ok((StatusCode::CREATED, Json(session_out(&state, session).await?)))
+    Ok((
+        StatusCode::CREATED,
+        Json(session_out(&state, session).await?),
+    ))
 }
 
 /// One of the caller's sessions.
@@ -222,7 +257,14 @@ pub async fn get_one(
     caller: Caller,
     ApiPath(id): ApiPath<i64>,
 ) -> Result<Json<SessionOut>, ApiError> {
-    let s = own_session(&state, caller, id, "session.read", "GET /api/v1/sessions/{id}").await?;
+    let s = own_session(
+        &state,
+        caller,
+        id,
+        "session.read",
+        "GET /api/v1/sessions/{id}",
+    )
+    .await?;
     Ok(Json(session_out(&state, s).await?))
 }
 
@@ -239,12 +281,23 @@ pub async fn start(
     caller: Caller,
     ApiPath(id): ApiPath<i64>,
 ) -> Result<Json<SessionOut>, ApiError> {
-    let s = own_session(&state, caller, id, "session.start", "POST /api/v1/sessions/{id}/start").await?;
+    let s = own_session(
+        &state,
+        caller,
+        id,
+        "session.start",
+        "POST /api/v1/sessions/{id}/start",
+    )
+    .await?;
     if s.state != "scheduled" {
-        return Err(ApiError::Conflict(format!("session is {}, not scheduled", s.state)));
+        return Err(ApiError::Conflict(format!(
+            "session is {}, not scheduled",
+            s.state
+        )));
     }
     let prescription_id = if s.kind == SessionKind::Tool.as_str() {
-        let Some(p) = db::prescriptions::approved_for(&state.db, s.patient_id, s.task_id).await? else {
+        let Some(p) = db::prescriptions::approved_for(&state.db, s.patient_id, s.task_id).await?
+        else {
             return Err(ApiError::Conflict(
                 "no approved prescription for this patient and task".to_owned(),
             ));
@@ -255,18 +308,26 @@ pub async fn start(
     };
     match db::sessions::start(&state.db, id, prescription_id, db::now_ms()).await {
         Ok(true) => {}
-        Ok(false) => return Err(ApiError::Conflict("session is no longer scheduled".to_owned())),
+        Ok(false) => {
+            return Err(ApiError::Conflict(
+                "session is no longer scheduled".to_owned(),
+            ));
+        }
         Err(e) if db::is_unique_violation(&e) => {
             return Err(ApiError::Conflict(
                 "you already have a running TIL session".to_owned(),
             ));
         }
         Err(e) if db::is_trigger_abort(&e, "illegal session state transition") => {
-            return Err(ApiError::Conflict("illegal session state transition".to_owned()));
+            return Err(ApiError::Conflict(
+                "illegal session state transition".to_owned(),
+            ));
         }
         Err(e) => return Err(e.into()),
     }
-    let s = db::sessions::get(&state.db, id).await?.ok_or(ApiError::NotFound("session"))?;
+    let s = db::sessions::get(&state.db, id)
+        .await?
+        .ok_or(ApiError::NotFound("session"))?;
     Ok(Json(session_out(&state, s).await?))
 }
 
@@ -286,23 +347,46 @@ pub async fn stop(
     let reason = match (req.outcome, req.reason.as_deref()) {
         (Outcome::Completed, None) => None,
         (Outcome::Completed, Some(_)) => {
-            return Err(ApiError::invalid("reason", "only an aborted session has a reason"));
+            return Err(ApiError::invalid(
+                "reason",
+                "only an aborted session has a reason",
+            ));
         }
         (Outcome::Aborted, Some(r)) => Some(text_field("reason", r, 2000)?),
-        (Outcome::Aborted, None) => return Err(ApiError::invalid("reason", "required when aborting")),
+        (Outcome::Aborted, None) => {
+            return Err(ApiError::invalid("reason", "required when aborting"));
+        }
     };
-    let s = own_session(&state, caller, id, "session.stop", "POST /api/v1/sessions/{id}/stop").await?;
+    let s = own_session(
+        &state,
+        caller,
+        id,
+        "session.stop",
+        "POST /api/v1/sessions/{id}/stop",
+    )
+    .await?;
     if s.state != "running" {
-        return Err(ApiError::Conflict(format!("session is {}, not running", s.state)));
+        return Err(ApiError::Conflict(format!(
+            "session is {}, not running",
+            s.state
+        )));
     }
     match db::sessions::stop(&state.db, id, reason.as_deref(), db::now_ms()).await {
         Ok(true) => {}
-        Ok(false) => return Err(ApiError::Conflict("session is no longer running".to_owned())),
+        Ok(false) => {
+            return Err(ApiError::Conflict(
+                "session is no longer running".to_owned(),
+            ));
+        }
         Err(e) if db::is_trigger_abort(&e, "illegal session state transition") => {
-            return Err(ApiError::Conflict("illegal session state transition".to_owned()));
+            return Err(ApiError::Conflict(
+                "illegal session state transition".to_owned(),
+            ));
         }
         Err(e) => return Err(e.into()),
     }
-    let s = db::sessions::get(&state.db, id).await?.ok_or(ApiError::NotFound("session"))?;
+    let s = db::sessions::get(&state.db, id)
+        .await?
+        .ok_or(ApiError::NotFound("session"))?;
     Ok(Json(session_out(&state, s).await?))
 }

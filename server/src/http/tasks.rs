@@ -30,7 +30,8 @@ impl From<db::tasks::Task> for TaskOut {
     fn from(t: db::tasks::Task) -> Self {
         Self {
             axes: t.axis_names(),
-            zero_master_joint_rad: serde_json::from_str(&t.zero_master_joint_rad).unwrap_or_default(),
+            zero_master_joint_rad: serde_json::from_str(&t.zero_master_joint_rad)
+                .unwrap_or_default(),
             zero_slave_joint_rad: serde_json::from_str(&t.zero_slave_joint_rad).unwrap_or_default(),
             id: t.id,
             code: t.code,
@@ -48,7 +49,10 @@ impl From<db::tasks::Task> for TaskOut {
 #[utoipa::path(get, path = "/tasks", tag = "tasks",
     security(("cookie" = []), ("bearer" = [])),
     responses((status = 200, body = Vec<TaskOut>), (status = 401, body = ErrorBody)))]
-pub async fn list(State(state): State<AppState>, _caller: Caller) -> Result<Json<Vec<TaskOut>>, ApiError> {
+pub async fn list(
+    State(state): State<AppState>,
+    _caller: Caller,
+) -> Result<Json<Vec<TaskOut>>, ApiError> {
     let tasks = db::tasks::all(&state.db).await?;
     Ok(Json(tasks.into_iter().map(TaskOut::from).collect()))
 }

@@ -36,7 +36,11 @@ fn routes(w: &World) -> Vec<Route> {
     let p = w.a_patient;
     let sid = w.a_session;
     let rx = w.a_prescription;
-    let r = |method: Method, template: &'static str, path: String, body: Option<Value>, foreign: Foreign| Route {
+    let r = |method: Method,
+             template: &'static str,
+             path: String,
+             body: Option<Value>,
+             foreign: Foreign| Route {
         method,
         template,
         path,
@@ -45,30 +49,141 @@ fn routes(w: &World) -> Vec<Route> {
     };
     use Foreign::*;
     vec![
-        r(Method::POST, "/api/v1/auth/logout", "/api/v1/auth/logout".into(), None, OwnData),
-        r(Method::POST, "/api/v1/auth/tokens", "/api/v1/auth/tokens".into(), Some(json!({"name": "t"})), OwnData),
-        r(Method::GET, "/api/v1/patients", "/api/v1/patients".into(), None, OwnData),
-        r(Method::POST, "/api/v1/patients", "/api/v1/patients".into(), Some(json!({"name": "P", "date_of_birth": "1960-01-01", "notes": ""})), OwnData),
-        r(Method::GET, "/api/v1/patients/{id}", format!("/api/v1/patients/{p}"), None, NotFound),
-        r(Method::GET, "/api/v1/agents", "/api/v1/agents".into(), None, OwnData),
-        r(Method::POST, "/api/v1/agents", "/api/v1/agents".into(), Some(json!({"name": "home", "role": "home", "patient_id": p})), NotFound),
-        r(Method::GET, "/api/v1/tasks", "/api/v1/tasks".into(), None, OwnData),
-        r(Method::GET, "/api/v1/sessions", "/api/v1/sessions".into(), None, OwnData),
-        r(Method::POST, "/api/v1/sessions", "/api/v1/sessions".into(), Some(session_body(p, "TIL")), NotFound),
-        r(Method::GET, "/api/v1/sessions/{id}", format!("/api/v1/sessions/{sid}"), None, NotFound),
-        r(Method::POST, "/api/v1/sessions/{id}/start", format!("/api/v1/sessions/{sid}/start"), None, NotFound),
-        r(Method::POST, "/api/v1/sessions/{id}/stop", format!("/api/v1/sessions/{sid}/stop"), Some(json!({"outcome": "completed"})), NotFound),
-        r(Method::GET, "/api/v1/patients/{id}/prescriptions", format!("/api/v1/patients/{p}/prescriptions"), None, NotFound),
-        r(Method::POST, "/api/v1/patients/{id}/prescriptions", format!("/api/v1/patients/{p}/prescriptions"), Some(prescription_body()), NotFound),
-        r(Method::POST, "/api/v1/prescriptions/{id}/approve", format!("/api/v1/prescriptions/{rx}/approve"), None, NotFound),
-        r(Method::GET, "/api/v1/schedule", "/api/v1/schedule?from=2026-12-15T00:00:00Z&to=2026-12-16T00:00:00Z".into(), None, OwnData),
+        r(
+            Method::POST,
+            "/api/v1/auth/logout",
+            "/api/v1/auth/logout".into(),
+            None,
+            OwnData,
+        ),
+        r(
+            Method::POST,
+            "/api/v1/auth/tokens",
+            "/api/v1/auth/tokens".into(),
+            Some(json!({"name": "t"})),
+            OwnData,
+        ),
+        r(
+            Method::GET,
+            "/api/v1/patients",
+            "/api/v1/patients".into(),
+            None,
+            OwnData,
+        ),
+        r(
+            Method::POST,
+            "/api/v1/patients",
+            "/api/v1/patients".into(),
+            Some(json!({"name": "P", "date_of_birth": "1960-01-01", "notes": ""})),
+            OwnData,
+        ),
+        r(
+            Method::GET,
+            "/api/v1/patients/{id}",
+            format!("/api/v1/patients/{p}"),
+            None,
+            NotFound,
+        ),
+        r(
+            Method::GET,
+            "/api/v1/agents",
+            "/api/v1/agents".into(),
+            None,
+            OwnData,
+        ),
+        r(
+            Method::POST,
+            "/api/v1/agents",
+            "/api/v1/agents".into(),
+            Some(json!({"name": "home", "role": "home", "patient_id": p})),
+            NotFound,
+        ),
+        r(
+            Method::GET,
+            "/api/v1/tasks",
+            "/api/v1/tasks".into(),
+            None,
+            OwnData,
+        ),
+        r(
+            Method::GET,
+            "/api/v1/sessions",
+            "/api/v1/sessions".into(),
+            None,
+            OwnData,
+        ),
+        r(
+            Method::POST,
+            "/api/v1/sessions",
+            "/api/v1/sessions".into(),
+            Some(session_body(p, "TIL")),
+            NotFound,
+        ),
+        r(
+            Method::GET,
+            "/api/v1/sessions/{id}",
+            format!("/api/v1/sessions/{sid}"),
+            None,
+            NotFound,
+        ),
+        r(
+            Method::POST,
+            "/api/v1/sessions/{id}/start",
+            format!("/api/v1/sessions/{sid}/start"),
+            None,
+            NotFound,
+        ),
+        r(
+            Method::POST,
+            "/api/v1/sessions/{id}/stop",
+            format!("/api/v1/sessions/{sid}/stop"),
+            Some(json!({"outcome": "completed"})),
+            NotFound,
+        ),
+        r(
+            Method::GET,
+            "/api/v1/patients/{id}/prescriptions",
+            format!("/api/v1/patients/{p}/prescriptions"),
+            None,
+            NotFound,
+        ),
+        r(
+            Method::POST,
+            "/api/v1/patients/{id}/prescriptions",
+            format!("/api/v1/patients/{p}/prescriptions"),
+            Some(prescription_body()),
+            NotFound,
+        ),
+        r(
+            Method::POST,
+            "/api/v1/prescriptions/{id}/approve",
+            format!("/api/v1/prescriptions/{rx}/approve"),
+            None,
+            NotFound,
+        ),
+        r(
+            Method::GET,
+            "/api/v1/schedule",
+            "/api/v1/schedule?from=2026-12-15T00:00:00Z&to=2026-12-16T00:00:00Z".into(),
+            None,
+            OwnData,
+        ),
     ]
 }
 
 /// Routes that need no credentials.
-const PUBLIC: &[(&str, &str)] = &[("POST", "/api/v1/auth/login"), ("GET", "/healthz"), ("GET", "/metrics")];
+const PUBLIC: &[(&str, &str)] = &[
+    ("POST", "/api/v1/auth/login"),
+    ("GET", "/healthz"),
+    ("GET", "/metrics"),
+];
 
-async fn send(client: &Client, s: &TestServer, route: &Route, header: Option<(reqwest::header::HeaderName, String)>) -> (StatusCode, Value) {
+async fn send(
+    client: &Client,
+    s: &TestServer,
+    route: &Route,
+    header: Option<(reqwest::header::HeaderName, String)>,
+) -> (StatusCode, Value) {
     let mut req = client.request(route.method.clone(), s.url(&route.path));
     if let Some((name, value)) = header {
         req = req.header(name, value);
@@ -89,9 +204,21 @@ async fn world(s: &TestServer) -> (World, String) {
     let a_prescription = prescription(s, &a, a_patient).await;
     s.therapist("b@clinic.test").await;
     let b = cookie_client();
-    let (status, _) = call(&b, Method::POST, &s.url("/api/v1/auth/login"), Some(json!({"email": "b@clinic.test", "password": PASSWORD}))).await;
+    let (status, _) = call(
+        &b,
+        Method::POST,
+        &s.url("/api/v1/auth/login"),
+        Some(json!({"email": "b@clinic.test", "password": PASSWORD})),
+    )
+    .await;
     assert_eq!(status, StatusCode::OK);
-    let (status, body) = call(&b, Method::POST, &s.url("/api/v1/auth/tokens"), Some(json!({"name": "b script"}))).await;
+    let (status, body) = call(
+        &b,
+        Method::POST,
+        &s.url("/api/v1/auth/tokens"),
+        Some(json!({"name": "b script"})),
+    )
+    .await;
     assert_eq!(status, StatusCode::CREATED);
     let b_token = body["token"].as_str().expect("token").to_owned();
     (
@@ -107,7 +234,13 @@ async fn world(s: &TestServer) -> (World, String) {
 #[tokio::test]
 async fn the_table_covers_every_authenticated_route_in_the_openapi_document() {
     let s = TestServer::spawn().await;
-    let (status, doc) = call(&plain_client(), Method::GET, &s.url("/api/v1/openapi.json"), None).await;
+    let (status, doc) = call(
+        &plain_client(),
+        Method::GET,
+        &s.url("/api/v1/openapi.json"),
+        None,
+    )
+    .await;
     assert_eq!(status, StatusCode::OK);
     let mut documented = BTreeSet::new();
     for (path, item) in doc["paths"].as_object().expect("paths") {
@@ -122,9 +255,15 @@ async fn the_table_covers_every_authenticated_route_in_the_openapi_document() {
         a_session: 1,
         a_prescription: 1,
     };
-    let mut tabled: BTreeSet<(String, String)> =
-        routes(&w).iter().map(|r| (r.method.to_string(), r.template.to_owned())).collect();
-    tabled.extend(PUBLIC.iter().map(|(m, p)| ((*m).to_owned(), (*p).to_owned())));
+    let mut tabled: BTreeSet<(String, String)> = routes(&w)
+        .iter()
+        .map(|r| (r.method.to_string(), r.template.to_owned()))
+        .collect();
+    tabled.extend(
+        PUBLIC
+            .iter()
+            .map(|(m, p)| ((*m).to_owned(), (*p).to_owned())),
+    );
     assert_eq!(documented, tabled);
 }
 
@@ -143,8 +282,18 @@ async fn every_route_rejects_missing_or_wrong_credentials_with_401() {
     for route in routes(&w) {
         for header in &wrong {
             let (status, body) = send(&client, &s, &route, header.clone()).await;
-            assert_eq!(status, StatusCode::UNAUTHORIZED, "{} {} with {header:?}: {body}", route.method, route.path);
-            assert_eq!(body["error"]["code"], "unauthenticated", "{} {}", route.method, route.path);
+            assert_eq!(
+                status,
+                StatusCode::UNAUTHORIZED,
+                "{} {} with {header:?}: {body}",
+                route.method,
+                route.path
+            );
+            assert_eq!(
+                body["error"]["code"], "unauthenticated",
+                "{} {}",
+                route.method, route.path
+            );
         }
     }
 }
@@ -159,15 +308,36 @@ async fn another_therapists_data_is_404_and_left_untouched() {
         let (status, body) = send(&client, &s, &route, bearer.clone()).await;
         match route.foreign {
             Foreign::NotFound => {
-                assert_eq!(status, StatusCode::NOT_FOUND, "{} {}: {body}", route.method, route.path);
+                assert_eq!(
+                    status,
+                    StatusCode::NOT_FOUND,
+                    "{} {}: {body}",
+                    route.method,
+                    route.path
+                );
                 assert_eq!(body["error"]["code"], "not_found");
             }
             Foreign::OwnData => {
-                assert!(status.is_success(), "{} {}: {status} {body}", route.method, route.path);
+                assert!(
+                    status.is_success(),
+                    "{} {}: {status} {body}",
+                    route.method,
+                    route.path
+                );
                 if let Some(items) = body.as_array() {
                     for item in items {
-                        assert_ne!(item["patient_id"].as_i64(), Some(w.a_patient), "{} leaks {item}", route.path);
-                        assert_ne!(item["id"].as_i64().filter(|_| route.template == "/api/v1/patients"), Some(w.a_patient));
+                        assert_ne!(
+                            item["patient_id"].as_i64(),
+                            Some(w.a_patient),
+                            "{} leaks {item}",
+                            route.path
+                        );
+                        assert_ne!(
+                            item["id"]
+                                .as_i64()
+                                .filter(|_| route.template == "/api/v1/patients"),
+                            Some(w.a_patient)
+                        );
                     }
                 }
             }

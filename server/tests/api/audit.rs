@@ -23,14 +23,32 @@ async fn patient_data_access_is_audited_granted_or_denied() {
         .await
         .expect("b");
     let p = patient(&s, &a, "P").await;
-    let (status, body) = call(&a, Method::GET, &s.url(&format!("/api/v1/patients/{p}")), None).await;
+    let (status, body) = call(
+        &a,
+        Method::GET,
+        &s.url(&format!("/api/v1/patients/{p}")),
+        None,
+    )
+    .await;
     assert_eq!(status, StatusCode::OK);
     assert_eq!(body["id"], p);
     assert_eq!(body["name"], "P");
     assert_eq!(body["therapist_id"], a_id);
-    let (status, _) = call(&b, Method::GET, &s.url(&format!("/api/v1/patients/{p}")), None).await;
+    let (status, _) = call(
+        &b,
+        Method::GET,
+        &s.url(&format!("/api/v1/patients/{p}")),
+        None,
+    )
+    .await;
     assert_eq!(status, StatusCode::NOT_FOUND);
-    let (status, _) = call(&a, Method::GET, &s.url(&format!("/api/v1/patients/{p}/prescriptions")), None).await;
+    let (status, _) = call(
+        &a,
+        Method::GET,
+        &s.url(&format!("/api/v1/patients/{p}/prescriptions")),
+        None,
+    )
+    .await;
     assert_eq!(status, StatusCode::OK);
 
     let rows = server::db::audit::all(&s.pool).await.expect("audit rows");
@@ -44,7 +62,11 @@ async fn patient_data_access_is_audited_granted_or_denied() {
     assert!(find(a_id, "patient.read", "granted"), "{rows:?}");
     assert!(find(b_id, "patient.read", "denied"), "{rows:?}");
     assert!(find(a_id, "prescription.list", "granted"), "{rows:?}");
-    assert!(about_p.iter().any(|r| r.route == "GET /api/v1/patients/{id}"));
+    assert!(
+        about_p
+            .iter()
+            .any(|r| r.route == "GET /api/v1/patients/{id}")
+    );
     assert!(rows.windows(2).all(|w| w[0].at_ms <= w[1].at_ms));
 }
 
@@ -115,7 +137,13 @@ async fn health_and_metrics_report_requests_by_route_and_status() {
     assert_eq!(body["status"], "ok");
     let a = s.signed_in("a@clinic.test").await;
     let p = patient(&s, &a, "P").await;
-    call(&a, Method::GET, &s.url(&format!("/api/v1/patients/{p}")), None).await;
+    call(
+        &a,
+        Method::GET,
+        &s.url(&format!("/api/v1/patients/{p}")),
+        None,
+    )
+    .await;
     let resp = c
         .get(s.url("/api/v1/patients"))
         .header(AUTHORIZATION, "Bearer nope")
@@ -123,10 +151,30 @@ async fn health_and_metrics_report_requests_by_route_and_status() {
         .await
         .expect("sent");
     assert_eq!(resp.status(), StatusCode::UNAUTHORIZED);
-    let text = c.get(s.url("/metrics")).send().await.expect("sent").text().await.expect("text");
+    let text = c
+        .get(s.url("/metrics"))
+        .send()
+        .await
+        .expect("sent")
+        .text()
+        .await
+        .expect("text");
     assert!(text.contains(r#"tandem_http_requests_total{method="GET",route="/api/v1/patients/{id}",status="200"} 1"#), "{text}");
-    assert!(text.contains(r#"tandem_http_requests_total{method="GET",route="/api/v1/patients",status="401"} 1"#), "{text}");
-    assert!(text.contains(r#"tandem_http_requests_total{method="POST",route="/api/v1/patients",status="201"} 1"#), "{text}");
-    assert!(text.contains("tandem_http_request_duration_seconds_bucket"), "{text}");
+    assert!(
+        text.contains(
+            r#"tandem_http_requests_total{method="GET",route="/api/v1/patients",status="401"} 1"#
+        ),
+        "{text}"
+    );
+    assert!(
+        text.contains(
+            r#"tandem_http_requests_total{method="POST",route="/api/v1/patients",status="201"} 1"#
+        ),
+        "{text}"
+    );
+    assert!(
+        text.contains("tandem_http_request_duration_seconds_bucket"),
+        "{text}"
+    );
     let _ = json!(null);
 }

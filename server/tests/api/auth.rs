@@ -7,15 +7,13 @@ use serde_json::json;
 use crate::harness::*;
 
 fn session_cookie(resp: &reqwest::Response) -> String {
-    let set = resp
-        .headers()
+    resp.headers()
         .get_all(SET_COOKIE)
         .iter()
         .filter_map(|v| v.to_str().ok())
         .find(|v| v.starts_with("tandem_session="))
         .expect("session cookie set")
-        .to_owned();
-    set
+        .to_owned()
 }
 
 async fn raw_login(s: &TestServer, email: &str, password: &str) -> reqwest::Response {
@@ -80,12 +78,14 @@ async fn login_sets_a_strict_http_only_cookie_and_logout_ends_the_session() {
 
     // Only hashes are stored.
     let value = cookie2.trim_start_matches("tandem_session=");
-    let stored: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM auth_sessions WHERE token_hash = ? OR CAST(token_hash AS TEXT) = ?")
-        .bind(value.as_bytes())
-        .bind(value)
-        .fetch_one(&s.pool)
-        .await
-        .expect("query");
+    let stored: i64 = sqlx::query_scalar(
+        "SELECT COUNT(*) FROM auth_sessions WHERE token_hash = ? OR CAST(token_hash AS TEXT) = ?",
+    )
+    .bind(value.as_bytes())
+    .bind(value)
+    .fetch_one(&s.pool)
+    .await
+    .expect("query");
     assert_eq!(stored, 0);
 
     let out = plain_client()
@@ -119,7 +119,9 @@ async fn sessions_expire_when_idle_and_absolutely() {
     let absolute_ms = i64::try_from(s.settings.session_absolute.as_millis()).expect("fits");
 
     // Idle: last use longer ago than the idle limit.
-    let cookie = cookie_pair(&session_cookie(&raw_login(&s, "a@clinic.test", PASSWORD).await));
+    let cookie = cookie_pair(&session_cookie(
+        &raw_login(&s, "a@clinic.test", PASSWORD).await,
+    ));
     assert_eq!(with_cookie(&s, &cookie).await, StatusCode::OK);
     sqlx::query("UPDATE auth_sessions SET last_seen_ms = last_seen_ms - ? - 1000")
         .bind(idle_ms)
@@ -129,7 +131,9 @@ async fn sessions_expire_when_idle_and_absolutely() {
     assert_eq!(with_cookie(&s, &cookie).await, StatusCode::UNAUTHORIZED);
 
     // Absolute: in use a moment ago, but signed in longer ago than the absolute limit.
-    let cookie = cookie_pair(&session_cookie(&raw_login(&s, "a@clinic.test", PASSWORD).await));
+    let cookie = cookie_pair(&session_cookie(
+        &raw_login(&s, "a@clinic.test", PASSWORD).await,
+    ));
     sqlx::query("UPDATE auth_sessions SET created_ms = created_ms - ? - 1000")
         .bind(absolute_ms)
         .execute(&s.pool)
@@ -147,7 +151,13 @@ async fn sessions_expire_when_idle_and_absolutely() {
 async fn api_tokens_authenticate_scripts_and_are_stored_hashed() {
     let s = TestServer::spawn().await;
     let c = s.signed_in("a@clinic.test").await;
-    let (status, body) = call(&c, Method::POST, &s.url("/api/v1/auth/tokens"), Some(json!({"name": "nightly export"}))).await;
+    let (status, body) = call(
+        &c,
+        Method::POST,
+        &s.url("/api/v1/auth/tokens"),
+        Some(json!({"name": "nightly export"})),
+    )
+    .await;
     assert_eq!(status, StatusCode::CREATED, "{body}");
     let token = body["token"].as_str().expect("token").to_owned();
     assert!(token.starts_with("tdm_pat_"));
@@ -168,12 +178,14 @@ async fn api_tokens_authenticate_scripts_and_are_stored_hashed() {
         .expect("sent");
     assert_eq!(resp.status(), StatusCode::UNAUTHORIZED);
 
-    let plain: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM api_tokens WHERE CAST(token_hash AS TEXT) = ? OR name = ?")
-        .bind(&token)
-        .bind(&token)
-        .fetch_one(&s.pool)
-        .await
-        .expect("query");
+    let plain: i64 = sqlx::query_scalar(
+        "SELECT COUNT(*) FROM api_tokens WHERE CAST(token_hash AS TEXT) = ? OR name = ?",
+    )
+    .bind(&token)
+    .bind(&token)
+    .fetch_one(&s.pool)
+    .await
+    .expect("query");
     assert_eq!(plain, 0);
     let hashed: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM api_tokens WHERE token_hash = ?")
         .bind(server::auth::secret::hash(&token))
@@ -189,7 +201,12 @@ async fn a_hundred_failed_sign_ins_lock_the_account_for_the_hour() {
     s.therapist("a@clinic.test").await;
     s.therapist("b@clinic.test").await;
     for _ in 0..100 {
-        assert_eq!(raw_login(&s, "a@clinic.test", "not the password").await.status(), StatusCode::UNAUTHORIZED);
+        assert_eq!(
+            raw_login(&s, "a@clinic.test", "not the password")
+                .await
+                .status(),
+            StatusCode::UNAUTHORIZED
+        );
     }
     let locked = raw_login(&s, "a@clinic.test", PASSWORD).await;
     assert_eq!(locked.status(), StatusCode::TOO_MANY_REQUESTS);
@@ -201,13 +218,19 @@ async fn a_hundred_failed_sign_ins_lock_the_account_for_the_hour() {
         .await
         .expect("count");
     assert_eq!(n, 100);
-    assert_eq!(raw_login(&s, "b@clinic.test", PASSWORD).await.status(), StatusCode::OK);
+    assert_eq!(
+        raw_login(&s, "b@clinic.test", PASSWORD).await.status(),
+        StatusCode::OK
+    );
     // Failures older than the window no longer count.
     sqlx::query("UPDATE login_failures SET at_ms = at_ms - 3600 * 1000 - 1000")
         .execute(&s.pool)
         .await
         .expect("age");
-    assert_eq!(raw_login(&s, "a@clinic.test", PASSWORD).await.status(), StatusCode::OK);
+    assert_eq!(
+        raw_login(&s, "a@clinic.test", PASSWORD).await.status(),
+        StatusCode::OK
+    );
 }
 
 #[tokio::test]
@@ -223,7 +246,10 @@ async fn production_settings_hash_at_required_strength() {
         .await
         .expect("hash");
     assert!(phc.starts_with("$argon2id$v=19$m=19456,t=2,p=1$"), "{phc}");
-    assert_eq!(raw_login(&s, "strong@clinic.test", PASSWORD).await.status(), StatusCode::OK);
+    assert_eq!(
+        raw_login(&s, "strong@clinic.test", PASSWORD).await.status(),
+        StatusCode::OK
+    );
 }
 
 use server::Settings;

@@ -36,8 +36,12 @@ impl TestServer {
     pub async fn spawn_with(settings: Settings) -> Self {
         let dir = tempfile::tempdir().expect("temp dir");
         let url = format!("sqlite://{}/data/tandem.db", dir.path().display());
-        let pool = server::db::connect(&url).await.expect("database opens and migrates");
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.expect("bind");
+        let pool = server::db::connect(&url)
+            .await
+            .expect("database opens and migrates");
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind");
         let addr = listener.local_addr().expect("local addr");
         let (stop, stopped) = oneshot::channel::<()>();
         let state = AppState::new(pool.clone(), settings.clone());
@@ -62,23 +66,38 @@ impl TestServer {
     }
 
     pub async fn therapist(&self, email: &str) -> i64 {
-        server::auth::create_therapist(&self.pool, email, "Test Therapist", PASSWORD.to_owned(), self.settings.password_hashing)
-            .await
-            .expect("therapist created")
+        server::auth::create_therapist(
+            &self.pool,
+            email,
+            "Test Therapist",
+            PASSWORD.to_owned(),
+            self.settings.password_hashing,
+        )
+        .await
+        .expect("therapist created")
     }
 
     /// A therapist signed in through a cookie-keeping client.
     pub async fn signed_in(&self, email: &str) -> Client {
         self.therapist(email).await;
         let client = cookie_client();
-        let (status, body) = call(&client, Method::POST, &self.url("/api/v1/auth/login"), Some(json!({"email": email, "password": PASSWORD}))).await;
+        let (status, body) = call(
+            &client,
+            Method::POST,
+            &self.url("/api/v1/auth/login"),
+            Some(json!({"email": email, "password": PASSWORD})),
+        )
+        .await;
         assert_eq!(status, StatusCode::OK, "login: {body}");
         client
     }
 }
 
 pub fn cookie_client() -> Client {
-    Client::builder().cookie_store(true).build().expect("client")
+    Client::builder()
+        .cookie_store(true)
+        .build()
+        .expect("client")
 }
 
 pub fn plain_client() -> Client {
@@ -86,7 +105,12 @@ pub fn plain_client() -> Client {
 }
 
 /// Send `body` as JSON (if any) and return the status and the JSON answer (Null if none).
-pub async fn call(client: &Client, method: Method, url: &str, body: Option<Value>) -> (StatusCode, Value) {
+pub async fn call(
+    client: &Client,
+    method: Method,
+    url: &str,
+    body: Option<Value>,
+) -> (StatusCode, Value) {
     let mut req = client.request(method, url);
     if let Some(b) = body {
         req = req.json(&b);
@@ -94,7 +118,11 @@ pub async fn call(client: &Client, method: Method, url: &str, body: Option<Value
     let resp = req.send().await.expect("request sent");
     let status = resp.status();
     let text = resp.text().await.expect("body read");
-    let value = if text.is_empty() { Value::Null } else { serde_json::from_str(&text).unwrap_or(Value::String(text)) };
+    let value = if text.is_empty() {
+        Value::Null
+    } else {
+        serde_json::from_str(&text).unwrap_or(Value::String(text))
+    };
     (status, value)
 }
 
@@ -105,7 +133,13 @@ pub fn field(body: &Value) -> Option<&str> {
 
 /// A patient of the client's therapist; returns its id.
 pub async fn patient(s: &TestServer, c: &Client, name: &str) -> i64 {
-    let (status, body) = call(c, Method::POST, &s.url("/api/v1/patients"), Some(json!({"name": name, "date_of_birth": "1950-03-04", "notes": "left arm"}))).await;
+    let (status, body) = call(
+        c,
+        Method::POST,
+        &s.url("/api/v1/patients"),
+        Some(json!({"name": name, "date_of_birth": "1950-03-04", "notes": "left arm"})),
+    )
+    .await;
     assert_eq!(status, StatusCode::CREATED, "{body}");
     body["id"].as_i64().expect("id")
 }
@@ -121,7 +155,13 @@ pub fn session_body(patient_id: i64, kind: &str) -> Value {
 }
 
 pub async fn session(s: &TestServer, c: &Client, patient_id: i64, kind: &str) -> i64 {
-    let (status, body) = call(c, Method::POST, &s.url("/api/v1/sessions"), Some(session_body(patient_id, kind))).await;
+    let (status, body) = call(
+        c,
+        Method::POST,
+        &s.url("/api/v1/sessions"),
+        Some(session_body(patient_id, kind)),
+    )
+    .await;
     assert_eq!(status, StatusCode::CREATED, "{body}");
     assert_eq!(body["state"], "scheduled");
     body["id"].as_i64().expect("id")
@@ -133,7 +173,13 @@ pub fn prescription_body() -> Value {
 }
 
 pub async fn prescription(s: &TestServer, c: &Client, patient_id: i64) -> i64 {
-    let (status, body) = call(c, Method::POST, &s.url(&format!("/api/v1/patients/{patient_id}/prescriptions")), Some(prescription_body())).await;
+    let (status, body) = call(
+        c,
+        Method::POST,
+        &s.url(&format!("/api/v1/patients/{patient_id}/prescriptions")),
+        Some(prescription_body()),
+    )
+    .await;
     assert_eq!(status, StatusCode::CREATED, "{body}");
     body["id"].as_i64().expect("id")
 }

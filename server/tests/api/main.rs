@@ -4,8 +4,8 @@
 mod harness;
 
 mod access;
-mod auth;
 mod audit;
+mod auth;
 mod openapi;
 mod sessions;
 mod validation;

@@ -7,7 +7,13 @@ use crate::harness::*;
 #[tokio::test]
 async fn openapi_lists_every_route_with_its_methods() {
     let s = TestServer::spawn().await;
-    let (status, doc) = call(&plain_client(), Method::GET, &s.url("/api/v1/openapi.json"), None).await;
+    let (status, doc) = call(
+        &plain_client(),
+        Method::GET,
+        &s.url("/api/v1/openapi.json"),
+        None,
+    )
+    .await;
     assert_eq!(status, StatusCode::OK);
     assert!(doc["openapi"].as_str().expect("version").starts_with("3."));
     let expected = [
@@ -35,13 +41,22 @@ async fn openapi_lists_every_route_with_its_methods() {
     for (method, path) in expected {
         let op = &doc["paths"][path][method];
         assert!(op.is_object(), "{method} {path} missing");
-        assert!(op["responses"].is_object(), "{method} {path} has no responses");
+        assert!(
+            op["responses"].is_object(),
+            "{method} {path} has no responses"
+        );
     }
     let n_ops: usize = doc["paths"]
         .as_object()
         .expect("paths")
         .values()
-        .map(|item| item.as_object().map_or(0, |o| o.keys().filter(|k| ["get", "post", "put", "patch", "delete"].contains(&k.as_str())).count()))
+        .map(|item| {
+            item.as_object().map_or(0, |o| {
+                o.keys()
+                    .filter(|k| ["get", "post", "put", "patch", "delete"].contains(&k.as_str()))
+                    .count()
+            })
+        })
         .sum();
     assert_eq!(n_ops, expected.len(), "no undocumented extras");
     // Every documented path is actually served (none answers the JSON 404 of unknown routes).

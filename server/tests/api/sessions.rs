@@ -15,7 +15,13 @@ async fn state_machine_allows_only_scheduled_running_completed_or_aborted() {
     let start = s.url(&format!("/api/v1/sessions/{sid}/start"));
     let stop = s.url(&format!("/api/v1/sessions/{sid}/stop"));
 
-    let (status, body) = call(&c, Method::POST, &stop, Some(json!({"outcome": "completed"}))).await;
+    let (status, body) = call(
+        &c,
+        Method::POST,
+        &stop,
+        Some(json!({"outcome": "completed"})),
+    )
+    .await;
     assert_eq!(status, StatusCode::CONFLICT, "stop while scheduled: {body}");
     assert_eq!(body["error"]["code"], "conflict");
 
@@ -29,19 +35,37 @@ async fn state_machine_allows_only_scheduled_running_completed_or_aborted() {
     let (status, body) = call(&c, Method::POST, &stop, Some(json!({"outcome": "aborted"}))).await;
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
     assert_eq!(field(&body), Some("reason"));
-    let (status, body) = call(&c, Method::POST, &stop, Some(json!({"outcome": "completed"}))).await;
+    let (status, body) = call(
+        &c,
+        Method::POST,
+        &stop,
+        Some(json!({"outcome": "completed"})),
+    )
+    .await;
     assert_eq!(status, StatusCode::OK, "{body}");
     assert_eq!(body["state"], "completed");
     assert!(body["ended_at"].is_string());
 
-    let (status, _) = call(&c, Method::POST, &stop, Some(json!({"outcome": "completed"}))).await;
+    let (status, _) = call(
+        &c,
+        Method::POST,
+        &stop,
+        Some(json!({"outcome": "completed"})),
+    )
+    .await;
     assert_eq!(status, StatusCode::CONFLICT, "stop when completed");
     let (status, _) = call(&c, Method::POST, &start, None).await;
     assert_eq!(status, StatusCode::CONFLICT, "restart when completed");
 
     // Aborting records the reason.
     let sid2 = session(&s, &c, p, "TIL").await;
-    call(&c, Method::POST, &s.url(&format!("/api/v1/sessions/{sid2}/start")), None).await;
+    call(
+        &c,
+        Method::POST,
+        &s.url(&format!("/api/v1/sessions/{sid2}/start")),
+        None,
+    )
+    .await;
     let (status, body) = call(
         &c,
         Method::POST,
@@ -59,7 +83,10 @@ async fn state_machine_allows_only_scheduled_running_completed_or_aborted() {
         .execute(&s.pool)
         .await
         .expect_err("completed -> running refused");
-    assert!(err.to_string().contains("illegal session state transition"), "{err}");
+    assert!(
+        err.to_string().contains("illegal session state transition"),
+        "{err}"
+    );
 }
 
 #[tokio::test]
@@ -85,7 +112,13 @@ async fn a_second_running_til_is_409_while_tool_sessions_keep_running() {
     assert_eq!(status, StatusCode::CONFLICT, "{body}");
     for p in [p2, p3] {
         let rx = prescription(&s, &c, p).await;
-        let (status, body) = call(&c, Method::POST, &s.url(&format!("/api/v1/prescriptions/{rx}/approve")), None).await;
+        let (status, body) = call(
+            &c,
+            Method::POST,
+            &s.url(&format!("/api/v1/prescriptions/{rx}/approve")),
+            None,
+        )
+        .await;
         assert_eq!(status, StatusCode::OK, "{body}");
     }
     let (status, body) = call(&c, Method::POST, &start(tool2), None).await;
@@ -97,22 +130,49 @@ async fn a_second_running_til_is_409_while_tool_sessions_keep_running() {
     // Still one TIL at a time, with both TOOL sessions running.
     let (status, _) = call(&c, Method::POST, &start(til2), None).await;
     assert_eq!(status, StatusCode::CONFLICT);
-    let (status, _) = call(&c, Method::POST, &s.url(&format!("/api/v1/sessions/{til1}/stop")), Some(json!({"outcome": "completed"}))).await;
+    let (status, _) = call(
+        &c,
+        Method::POST,
+        &s.url(&format!("/api/v1/sessions/{til1}/stop")),
+        Some(json!({"outcome": "completed"})),
+    )
+    .await;
     assert_eq!(status, StatusCode::OK);
     let (status, _) = call(&c, Method::POST, &start(til2), None).await;
     assert_eq!(status, StatusCode::OK);
 
     // The schedule shows who is where.
-    let (status, body) = call(&c, Method::GET, &s.url("/api/v1/schedule?from=2026-12-15T00:00:00Z&to=2026-12-16T00:00:00Z"), None).await;
+    let (status, body) = call(
+        &c,
+        Method::GET,
+        &s.url("/api/v1/schedule?from=2026-12-15T00:00:00Z&to=2026-12-16T00:00:00Z"),
+        None,
+    )
+    .await;
     assert_eq!(status, StatusCode::OK, "{body}");
     let entries = body.as_array().expect("array");
     assert_eq!(entries.len(), 4);
     let running: Vec<_> = entries.iter().filter(|e| e["state"] == "running").collect();
     assert_eq!(running.len(), 3);
-    assert!(entries.iter().any(|e| e["session_id"] == til2 && e["patient_name"] == "P2" && e["kind"] == "TIL"));
+    assert!(
+        entries
+            .iter()
+            .any(|e| e["session_id"] == til2 && e["patient_name"] == "P2" && e["kind"] == "TIL")
+    );
     // A window that holds none of them (running ones are always listed).
-    let (_, body) = call(&c, Method::GET, &s.url("/api/v1/schedule?from=2027-01-01T00:00:00Z&to=2027-01-02T00:00:00Z"), None).await;
-    assert!(body.as_array().expect("array").iter().all(|e| e["state"] == "running"));
+    let (_, body) = call(
+        &c,
+        Method::GET,
+        &s.url("/api/v1/schedule?from=2027-01-01T00:00:00Z&to=2027-01-02T00:00:00Z"),
+        None,
+    )
+    .await;
+    assert!(
+        body.as_array()
+            .expect("array")
+            .iter()
+            .all(|e| e["state"] == "running")
+    );
 }
 
 #[tokio::test]
@@ -132,7 +192,13 @@ async fn approving_a_new_version_supersedes_the_old_one() {
     let (status, body) = call(&c, Method::POST, &approve(v2), None).await;
     assert_eq!(status, StatusCode::OK);
     assert_eq!(body["version"], 2);
-    let (status, body) = call(&c, Method::GET, &s.url(&format!("/api/v1/patients/{p}/prescriptions")), None).await;
+    let (status, body) = call(
+        &c,
+        Method::GET,
+        &s.url(&format!("/api/v1/patients/{p}/prescriptions")),
+        None,
+    )
+    .await;
     assert_eq!(status, StatusCode::OK);
     let list = body.as_array().expect("array");
     assert_eq!(list.len(), 2);
@@ -143,7 +209,11 @@ async fn approving_a_new_version_supersedes_the_old_one() {
     let zeta = list[1]["zeta_min"].as_f64().expect("zeta");
     assert!((zeta - 60.0 / (2.0 * (1.2f64 * 900.0).sqrt())).abs() < 1e-12);
     let (status, _) = call(&c, Method::POST, &approve(v1), None).await;
-    assert_eq!(status, StatusCode::CONFLICT, "a superseded prescription cannot be approved");
+    assert_eq!(
+        status,
+        StatusCode::CONFLICT,
+        "a superseded prescription cannot be approved"
+    );
 }
 
 #[tokio::test]
@@ -152,20 +222,41 @@ async fn agents_get_a_token_once_and_home_agents_need_a_patient() {
     let c = s.signed_in("a@clinic.test").await;
     let p = patient(&s, &c, "P").await;
     let url = s.url("/api/v1/agents");
-    let (status, body) = call(&c, Method::POST, &url, Some(json!({"name": "home 1", "role": "home"}))).await;
+    let (status, body) = call(
+        &c,
+        Method::POST,
+        &url,
+        Some(json!({"name": "home 1", "role": "home"})),
+    )
+    .await;
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
     assert_eq!(field(&body), Some("patient_id"));
-    let (status, body) = call(&c, Method::POST, &url, Some(json!({"name": "master", "role": "master", "patient_id": p}))).await;
+    let (status, body) = call(
+        &c,
+        Method::POST,
+        &url,
+        Some(json!({"name": "master", "role": "master", "patient_id": p})),
+    )
+    .await;
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
     assert_eq!(field(&body), Some("patient_id"));
-    let (status, body) = call(&c, Method::POST, &url, Some(json!({"name": "home 1", "role": "home", "patient_id": p}))).await;
+    let (status, body) = call(
+        &c,
+        Method::POST,
+        &url,
+        Some(json!({"name": "home 1", "role": "home", "patient_id": p})),
+    )
+    .await;
     assert_eq!(status, StatusCode::CREATED, "{body}");
     let token = body["token"].as_str().expect("token").to_owned();
     assert!(token.starts_with("tdm_agt_"));
     let home = body["agent"]["id"].as_i64().expect("id");
     let (status, body) = call(&c, Method::GET, &url, None).await;
     assert_eq!(status, StatusCode::OK);
-    assert!(!body.to_string().contains(&token), "the token is never shown again");
+    assert!(
+        !body.to_string().contains(&token),
+        "the token is never shown again"
+    );
     let stored = server::db::agents::by_token_hash(&s.pool, &server::auth::secret::hash(&token))
         .await
         .expect("query")
@@ -173,13 +264,25 @@ async fn agents_get_a_token_once_and_home_agents_need_a_patient() {
     assert_eq!(stored.id, home);
 
     // Sessions check the agents they name.
-    let (status, body) = call(&c, Method::POST, &url, Some(json!({"name": "master", "role": "master"}))).await;
+    let (status, body) = call(
+        &c,
+        Method::POST,
+        &url,
+        Some(json!({"name": "master", "role": "master"})),
+    )
+    .await;
     assert_eq!(status, StatusCode::CREATED);
     let master = body["agent"]["id"].as_i64().expect("id");
     let mut til = session_body(p, "TIL");
     til["home_agent_id"] = json!(home);
     til["master_agent_id"] = json!(master);
-    let (status, body) = call(&c, Method::POST, &s.url("/api/v1/sessions"), Some(til.clone())).await;
+    let (status, body) = call(
+        &c,
+        Method::POST,
+        &s.url("/api/v1/sessions"),
+        Some(til.clone()),
+    )
+    .await;
     assert_eq!(status, StatusCode::CREATED, "{body}");
     assert_eq!(body["master_agent_id"], master);
     til["home_agent_id"] = json!(master);

@@ -6,7 +6,13 @@ use serde_json::{Value, json};
 
 use crate::harness::*;
 
-async fn raw(s: &TestServer, c: &reqwest::Client, path: &str, content_type: &str, body: &str) -> (StatusCode, Value) {
+async fn raw(
+    s: &TestServer,
+    c: &reqwest::Client,
+    path: &str,
+    content_type: &str,
+    body: &str,
+) -> (StatusCode, Value) {
     let resp = c
         .post(s.url(path))
         .header(CONTENT_TYPE, content_type)
@@ -24,27 +30,70 @@ async fn malformed_json_is_400_and_bad_values_are_422_with_the_field() {
     let c = s.signed_in("a@clinic.test").await;
     let json_ct = "application/json";
 
-    for body in [r#"{"name": "P", "date_of_birth": "#, "not json", r#"{"name":"P","date_of_birth":"1950-01-01"} []"#] {
+    for body in [
+        r#"{"name": "P", "date_of_birth": "#,
+        "not json",
+        r#"{"name":"P","date_of_birth":"1950-01-01"} []"#,
+    ] {
         let (status, err) = raw(&s, &c, "/api/v1/patients", json_ct, body).await;
         assert_eq!(status, StatusCode::BAD_REQUEST, "{body}: {err}");
         assert_eq!(err["error"]["code"], "malformed");
     }
-    let (status, _) = raw(&s, &c, "/api/v1/patients", "text/plain", r#"{"name":"P","date_of_birth":"1950-01-01"}"#).await;
+    let (status, _) = raw(
+        &s,
+        &c,
+        "/api/v1/patients",
+        "text/plain",
+        r#"{"name":"P","date_of_birth":"1950-01-01"}"#,
+    )
+    .await;
     assert_eq!(status, StatusCode::UNSUPPORTED_MEDIA_TYPE);
 
     let cases: Vec<(&str, Value, &str)> = vec![
-        ("/api/v1/patients", json!({"date_of_birth": "1950-01-01"}), "name"),
-        ("/api/v1/patients", json!({"name": "  ", "date_of_birth": "1950-01-01"}), "name"),
-        ("/api/v1/patients", json!({"name": "P", "date_of_birth": 1950}), "date_of_birth"),
-        ("/api/v1/patients", json!({"name": "P", "date_of_birth": "1950-13-01"}), "date_of_birth"),
-        ("/api/v1/patients", json!({"name": "P", "date_of_birth": "2999-01-01"}), "date_of_birth"),
-        ("/api/v1/patients", json!({"name": "P", "date_of_birth": "1850-01-01"}), "date_of_birth"),
+        (
+            "/api/v1/patients",
+            json!({"date_of_birth": "1950-01-01"}),
+            "name",
+        ),
+        (
+            "/api/v1/patients",
+            json!({"name": "  ", "date_of_birth": "1950-01-01"}),
+            "name",
+        ),
+        (
+            "/api/v1/patients",
+            json!({"name": "P", "date_of_birth": 1950}),
+            "date_of_birth",
+        ),
+        (
+            "/api/v1/patients",
+            json!({"name": "P", "date_of_birth": "1950-13-01"}),
+            "date_of_birth",
+        ),
+        (
+            "/api/v1/patients",
+            json!({"name": "P", "date_of_birth": "2999-01-01"}),
+            "date_of_birth",
+        ),
+        (
+            "/api/v1/patients",
+            json!({"name": "P", "date_of_birth": "1850-01-01"}),
+            "date_of_birth",
+        ),
         ("/api/v1/auth/tokens", json!({"name": ""}), "name"),
-        ("/api/v1/agents", json!({"name": "x", "role": "robot"}), "role"),
+        (
+            "/api/v1/agents",
+            json!({"name": "x", "role": "robot"}),
+            "role",
+        ),
     ];
     for (path, body, want) in &cases {
         let (status, err) = call(&c, Method::POST, &s.url(path), Some(body.clone())).await;
-        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{path} {body}: {err}");
+        assert_eq!(
+            status,
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "{path} {body}: {err}"
+        );
         assert_eq!(field(&err), Some(*want), "{path} {body}: {err}");
         assert_eq!(err["error"]["code"], "invalid");
     }
@@ -67,7 +116,13 @@ async fn malformed_json_is_400_and_bad_values_are_422_with_the_field() {
     b["scheduled_end"] = json!("2026-12-16T10:00:00Z");
     sessions.push((b, "scheduled_end"));
     for (body, want) in sessions {
-        let (status, err) = call(&c, Method::POST, &s.url("/api/v1/sessions"), Some(body.clone())).await;
+        let (status, err) = call(
+            &c,
+            Method::POST,
+            &s.url("/api/v1/sessions"),
+            Some(body.clone()),
+        )
+        .await;
         assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {err}");
         assert_eq!(field(&err), Some(want), "{body}: {err}");
     }
@@ -80,21 +135,47 @@ async fn malformed_json_is_400_and_bad_values_are_422_with_the_field() {
         (axis(1.2, 60.0, -5.0), "axes[0].k"),
         // ζ = 20 / (2 √(1.2 · 900)) ≈ 0.30 < 0.6
         (axis(1.2, 20.0, 900.0), "axes[0].b"),
-        (json!({"task": "screwdriving", "axes": [{"axis": "y", "m": "heavy", "b": 1.0, "k": 1.0}]}), "axes[0].m"),
-        (json!({"task": "screwdriving", "axes": [{"axis": "x", "m": 1.2, "b": 60.0, "k": 900.0}]}), "axes[0].axis"),
-        (json!({"task": "peg_in_hole", "axes": [{"axis": "x", "m": 1.2, "b": 60.0, "k": 900.0}]}), "axes"),
-        (json!({"task": "screwdriving", "axes": [{"axis": "y", "b": 60.0, "k": 900.0}]}), "axes[0].m"),
+        (
+            json!({"task": "screwdriving", "axes": [{"axis": "y", "m": "heavy", "b": 1.0, "k": 1.0}]}),
+            "axes[0].m",
+        ),
+        (
+            json!({"task": "screwdriving", "axes": [{"axis": "x", "m": 1.2, "b": 60.0, "k": 900.0}]}),
+            "axes[0].axis",
+        ),
+        (
+            json!({"task": "peg_in_hole", "axes": [{"axis": "x", "m": 1.2, "b": 60.0, "k": 900.0}]}),
+            "axes",
+        ),
+        (
+            json!({"task": "screwdriving", "axes": [{"axis": "y", "b": 60.0, "k": 900.0}]}),
+            "axes[0].m",
+        ),
     ];
     for (body, want) in prescriptions {
         let (status, err) = call(&c, Method::POST, &rx_url, Some(body.clone())).await;
         assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {err}");
         assert_eq!(field(&err), Some(want), "{body}: {err}");
     }
-    let zeta_err = call(&c, Method::POST, &rx_url, Some(axis(1.2, 20.0, 900.0))).await.1;
-    assert!(zeta_err["error"]["message"].as_str().expect("message").contains("0.6"), "{zeta_err}");
+    let zeta_err = call(&c, Method::POST, &rx_url, Some(axis(1.2, 20.0, 900.0)))
+        .await
+        .1;
+    assert!(
+        zeta_err["error"]["message"]
+            .as_str()
+            .expect("message")
+            .contains("0.6"),
+        "{zeta_err}"
+    );
 
     // Stop body and schedule query.
-    let (status, err) = call(&c, Method::POST, &s.url("/api/v1/sessions/1/stop"), Some(json!({"outcome": "paused"}))).await;
+    let (status, err) = call(
+        &c,
+        Method::POST,
+        &s.url("/api/v1/sessions/1/stop"),
+        Some(json!({"outcome": "paused"})),
+    )
+    .await;
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
     assert_eq!(field(&err), Some("outcome"));
     for (query, want) in [
@@ -104,7 +185,13 @@ async fn malformed_json_is_400_and_bad_values_are_422_with_the_field() {
         ("from=2026-12-16T00:00:00Z&to=2026-12-15T00:00:00Z", "to"),
         ("from=2026-01-01T00:00:00Z&to=2026-12-15T00:00:00Z", "to"),
     ] {
-        let (status, err) = call(&c, Method::GET, &s.url(&format!("/api/v1/schedule?{query}")), None).await;
+        let (status, err) = call(
+            &c,
+            Method::GET,
+            &s.url(&format!("/api/v1/schedule?{query}")),
+            None,
+        )
+        .await;
         assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{query}: {err}");
         assert_eq!(field(&err), Some(want), "{query}");
     }
@@ -120,20 +207,41 @@ async fn oversized_bodies_are_refused() {
     let s = TestServer::spawn().await;
     let c = s.signed_in("a@clinic.test").await;
     let notes = "x".repeat(s.settings.body_limit_bytes + 1);
-    let (status, _) = call(&c, Method::POST, &s.url("/api/v1/patients"), Some(json!({"name": "P", "date_of_birth": "1950-01-01", "notes": notes}))).await;
+    let (status, _) = call(
+        &c,
+        Method::POST,
+        &s.url("/api/v1/patients"),
+        Some(json!({"name": "P", "date_of_birth": "1950-01-01", "notes": notes})),
+    )
+    .await;
     assert_eq!(status, StatusCode::PAYLOAD_TOO_LARGE);
 }
 
 #[tokio::test]
 async fn unknown_routes_and_internal_details_stay_json_and_generic() {
     let s = TestServer::spawn().await;
-    let (status, body) = call(&plain_client(), Method::GET, &s.url("/api/v1/nothing-here"), None).await;
+    let (status, body) = call(
+        &plain_client(),
+        Method::GET,
+        &s.url("/api/v1/nothing-here"),
+        None,
+    )
+    .await;
     assert_eq!(status, StatusCode::NOT_FOUND);
     assert_eq!(body["error"]["code"], "not_found");
     // Break the database under the server: errors become a fixed message.
     let c = s.signed_in("a@clinic.test").await;
-    sqlx::query("DROP TABLE api_tokens").execute(&s.pool).await.expect("drop");
-    let (status, body) = call(&c, Method::POST, &s.url("/api/v1/auth/tokens"), Some(json!({"name": "t"}))).await;
+    sqlx::query("DROP TABLE api_tokens")
+        .execute(&s.pool)
+        .await
+        .expect("drop");
+    let (status, body) = call(
+        &c,
+        Method::POST,
+        &s.url("/api/v1/auth/tokens"),
+        Some(json!({"name": "t"})),
+    )
+    .await;
     assert_eq!(status, StatusCode::INTERNAL_SERVER_ERROR);
     assert_eq!(body["error"]["code"], "internal");
     assert_eq!(body["error"]["message"], "internal server error");
