@@ -47,8 +47,27 @@ pub async fn run(
     state: AppState,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    let housekeeping = tokio::spawn(housekeeping(state.clone()));
     let router = app(state);
-    axum::serve(listener, router)
+    let served = axum::serve(listener, router)
         .with_graceful_shutdown(shutdown)
-        .await
+        .await;
+    housekeeping.abort();
+    served
+}
+
+/// Every few minutes, delete expired browser sessions (they are also refused on use).
+async fn housekeeping(state: AppState) {
+    let mut tick = tokio::time::interval(std::time::Duration::from_secs(300));
+    loop {
+        tick.tick().await;
+        let now = db::now_ms();
+        let idle = auth::duration_ms(state.settings.session_idle);
+        let absolute = auth::duration_ms(state.settings.session_absolute);
+        match db::auth::purge_expired_sessions(&state.db, now - idle, now - absolute).await {
+            Ok(n) if n > 0 => tracing::info!(expired = n, "purged browser sessions"),
+            Ok(_) => {}
+            Err(e) => tracing::warn!(error = %e, "session purge failed"),
+        }
+    }
 }

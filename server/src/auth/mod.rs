@@ -71,7 +71,7 @@ impl FromRequestParts<AppState> for Caller {
     }
 }
 
-pub(crate) fn duration_ms(d: std::time::Duration) -> i64 {
+pub fn duration_ms(d: std::time::Duration) -> i64 {
     i64::try_from(d.as_millis()).unwrap_or(i64::MAX)
 }
 

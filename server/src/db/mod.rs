@@ -8,6 +8,7 @@ pub mod audit;
 pub mod auth;
 pub mod patients;
 pub mod prescriptions;
+pub mod recordings;
 pub mod sessions;
 pub mod tasks;
 

@@ -7,5 +7,6 @@ mod access;
 mod audit;
 mod auth;
 mod openapi;
+mod recordings;
 mod sessions;
 mod validation;
