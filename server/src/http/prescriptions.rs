@@ -2,10 +2,11 @@
 //! sessions. A new one is filed as `proposed` with the next version number; approving it
 //! supersedes the previously approved one for the same task.
 //!
-//! Validation: every coefficient finite and > 0 (`lar_core::error::positive`), which makes
-//! Z(s) = m s + b + k/s positive real (Re Z(jω) = b > 0), i.e. passive; and the damping ratio
-//! ζ = b / (2√(mk)) ≥ [`ZETA_MIN`]. `lar_core::reduce` (passivity test of Theorem 1, (4.50)–
-//! (4.57)) is not on main yet; once it is, a submitted `z_d` should be checked with it too.
+//! Validation uses `lar_core`: every coefficient finite and > 0 (`lar_core::error::positive`),
+//! positive realness per axis (`reduce::is_passive_msd`) and, for the 2-DOF task, Theorem 1
+//! (4.50)–(4.57) on the diagonal M, B, K (`reduce::passivity_2x2`); the damping ratio (4.49)
+//! ζ = b / (2√(mk)) (`reduce::damping_ratio`) must be ≥ [`ZETA_MIN`] on every axis. A submitted
+//! `z_d` is stored verbatim as provenance, not re-derived.
 
 use axum::Json;
 use axum::extract::State;
@@ -109,8 +110,12 @@ async fn prescription_out(
     })
 }
 
-/// Check the axes against the task and the limits; returns the smallest damping ratio.
-pub fn validate_axes(task_axes: &[String], axes: &[AxisImpedance]) -> Result<f64, ApiError> {
+/// Check the axes against the task and the limits; returns (passive, smallest ζ).
+pub fn validate_axes(
+    task_axes: &[String],
+    axes: &[AxisImpedance],
+) -> Result<(bool, f64), ApiError> {
+    use lar_core::reduce::{damping_ratio, is_passive_msd, passivity_2x2};
     if axes.len() != task_axes.len() {
         return Err(ApiError::invalid(
             "axes",
@@ -133,8 +138,11 @@ pub fn validate_axes(task_axes: &[String], axes: &[AxisImpedance]) -> Result<f64
         let m = lar_core::error::positive(&format!("axes[{i}].m"), ax.m)?;
         let b = lar_core::error::positive(&format!("axes[{i}].b"), ax.b)?;
         let k = lar_core::error::positive(&format!("axes[{i}].k"), ax.k)?;
-        let zeta = b / (2.0 * (m * k).sqrt());
-        if !zeta.is_finite() || zeta < ZETA_MIN {
+        if !is_passive_msd(m, b, k) {
+            return Err(ApiError::invalid(format!("axes[{i}]"), "not passive"));
+        }
+        let zeta = damping_ratio(m, b, k).unwrap_or(0.0);
+        if zeta < ZETA_MIN {
             return Err(ApiError::invalid(
                 format!("axes[{i}].b"),
                 format!(
@@ -144,7 +152,20 @@ pub fn validate_axes(task_axes: &[String], axes: &[AxisImpedance]) -> Result<f64
         }
         zeta_min = zeta_min.min(zeta);
     }
-    Ok(zeta_min)
+    let passive = match axes {
+        [x, y] => {
+            let diag = |a: f64, b: f64| nalgebra::Matrix2::new(a, 0.0, 0.0, b);
+            passivity_2x2(&diag(x.m, y.m), &diag(x.b, y.b), &diag(x.k, y.k)).passive
+        }
+        _ => true,
+    };
+    if !passive {
+        return Err(ApiError::invalid(
+            "axes",
+            "not passive (Theorem 1, (4.50)-(4.57))",
+        ));
+    }
+    Ok((passive, zeta_min))
 }
 
 /// The patient's prescriptions, every version.
@@ -202,7 +223,7 @@ pub async fn create(
             "unknown task; see GET /api/v1/tasks",
         ));
     };
-    let zeta_min = validate_axes(&task.axis_names(), &req.axes)?;
+    let (passive, zeta_min) = validate_axes(&task.axis_names(), &req.axes)?;
     if let Some(sid) = req.source_session_id {
         let ok = db::sessions::get(&state.db, sid).await?.is_some_and(|s| {
             s.therapist_id == caller.therapist_id && s.patient_id == patient.id && s.kind == "TIL"
@@ -227,7 +248,7 @@ pub async fn create(
         impedance: &impedance,
         z_d: z_d.as_deref(),
         source_session_id: req.source_session_id,
-        passive: true,
+        passive,
         zeta_min,
         created_by: caller.therapist_id,
     };

@@ -247,3 +247,30 @@ async fn unknown_routes_and_internal_details_stay_json_and_generic() {
     assert_eq!(body["error"]["message"], "internal server error");
     assert!(!body.to_string().contains("api_tokens"));
 }
+
+#[tokio::test]
+async fn two_dof_prescriptions_are_checked_per_axis() {
+    let s = TestServer::spawn().await;
+    let c = s.signed_in("a@clinic.test").await;
+    let p = patient(&s, &c, "P").await;
+    let url = s.url(&format!("/api/v1/patients/{p}/prescriptions"));
+    // Near the 2-DOF values the thesis derives (NOTES: M≈10.3, B≈226, K≈3.4e3; M≈3.0, B≈49, K≈390).
+    let ok = json!({"task": "peg_in_hole", "axes": [
+        {"axis": "x", "m": 10.3, "b": 226.0, "k": 3400.0},
+        {"axis": "y", "m": 3.0, "b": 49.0, "k": 390.0}]});
+    let (status, body) = call(&c, Method::POST, &url, Some(ok)).await;
+    assert_eq!(status, StatusCode::CREATED, "{body}");
+    assert_eq!(body["passive"], true);
+    let zeta_x = 226.0 / (2.0 * (10.3f64 * 3400.0).sqrt());
+    let zeta_y = 49.0 / (2.0 * (3.0f64 * 390.0).sqrt());
+    assert!(zeta_x < zeta_y);
+    assert!((body["zeta_min"].as_f64().expect("zeta") - zeta_x).abs() < 1e-12);
+    assert_eq!(body["version"], 1);
+    // ζ_y = 20 / (2 √(3 · 390)) ≈ 0.29
+    let low = json!({"task": "peg_in_hole", "axes": [
+        {"axis": "x", "m": 10.3, "b": 226.0, "k": 3400.0},
+        {"axis": "y", "m": 3.0, "b": 20.0, "k": 390.0}]});
+    let (status, body) = call(&c, Method::POST, &url, Some(low)).await;
+    assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
+    assert_eq!(field(&body), Some("axes[1].b"));
+}
