@@ -6,6 +6,7 @@
 pub mod agents;
 pub mod audit;
 pub mod auth;
+pub mod identifications;
 pub mod patients;
 pub mod prescriptions;
 pub mod recordings;

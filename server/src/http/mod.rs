@@ -80,6 +80,7 @@ pub fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(sessions::get_one))
         .routes(routes!(sessions::start))
         .routes(routes!(sessions::stop))
+        .routes(routes!(sessions::identification))
         .routes(routes!(prescriptions::list, prescriptions::create))
         .routes(routes!(prescriptions::approve))
         .routes(routes!(schedule::get_schedule));

@@ -142,6 +142,13 @@ fn routes(w: &World) -> Vec<Route> {
         ),
         r(
             Method::GET,
+            "/api/v1/sessions/{id}/identification",
+            format!("/api/v1/sessions/{sid}/identification"),
+            None,
+            NotFound,
+        ),
+        r(
+            Method::GET,
             "/api/v1/patients/{id}/prescriptions",
             format!("/api/v1/patients/{p}/prescriptions"),
             None,

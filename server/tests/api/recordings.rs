@@ -82,3 +82,59 @@ async fn blocks_are_keyed_by_session_and_sequence_and_decode_back() {
         .expect_err("no recording");
     assert!(err.to_string().contains("FOREIGN KEY"), "{err}");
 }
+
+#[tokio::test]
+async fn identification_is_served_once_filed_and_only_to_the_sessions_therapist() {
+    let s = TestServer::spawn().await;
+    let c = s.signed_in("a@clinic.test").await;
+    let p = patient(&s, &c, "P").await;
+    let sid = session(&s, &c, p, "TIL").await;
+    let url = s.url(&format!("/api/v1/sessions/{sid}/identification"));
+    let (status, body) = call(&c, Method::GET, &url, None).await;
+    assert_eq!(status, reqwest::StatusCode::NOT_FOUND, "{body}");
+
+    assert!(
+        recordings::ensure(&s.pool, sid, 1000.0, r#"["t_s","y_m","f_n"]"#, 0)
+            .await
+            .expect("recording")
+    );
+    let row = server::db::identifications::Identification {
+        id: 0,
+        session_id: sid,
+        axis: "y".into(),
+        method: "window-ls".into(),
+        m: 1.1,
+        b: 12.0,
+        k: 310.0,
+        m_ci_lo: Some(1.0),
+        m_ci_hi: Some(1.2),
+        b_ci_lo: Some(11.0),
+        b_ci_hi: Some(13.0),
+        k_ci_lo: None,
+        k_ci_hi: None,
+        ci_level: Some(0.95),
+        window_start_s: 2.0,
+        window_end_s: 2.4,
+        vaf_percent: 97.5,
+        created_ms: 0,
+    };
+    server::db::identifications::upsert(&s.pool, &row, 1)
+        .await
+        .expect("filed");
+    // Filing again replaces, not duplicates.
+    server::db::identifications::upsert(
+        &s.pool,
+        &server::db::identifications::Identification { k: 320.0, ..row },
+        2,
+    )
+    .await
+    .expect("refiled");
+    let (status, body) = call(&c, Method::GET, &url, None).await;
+    assert_eq!(status, reqwest::StatusCode::OK, "{body}");
+    let axes = body["axes"].as_array().expect("axes");
+    assert_eq!(axes.len(), 1);
+    assert_eq!(axes[0]["k"], 320.0);
+    assert_eq!(axes[0]["m_ci"]["lo"], 1.0);
+    assert!(axes[0]["k_ci"].is_null());
+    assert_eq!(axes[0]["vaf_percent"], 97.5);
+}
