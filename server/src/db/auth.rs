@@ -71,7 +71,7 @@ pub async fn record_login_failure(
     now_ms: i64,
     forget_before_ms: i64,
 ) -> sqlx::Result<()> {
-    let mut tx = db.begin().await?;
+    let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
     sqlx::query!(
         "INSERT INTO login_failures (therapist_id, at_ms) VALUES (?, ?)",
         therapist_id,

@@ -118,3 +118,7 @@ pub fn is_unique_violation(err: &sqlx::Error) -> bool {
 pub fn is_trigger_abort(err: &sqlx::Error, message: &str) -> bool {
     matches!(err, sqlx::Error::Database(e) if e.message().contains(message))
 }
+
+/// Start read-then-write transactions with the write lock taken up front, so concurrent
+/// writers wait (busy timeout) instead of failing to upgrade a read lock.
+pub const BEGIN_WRITE: &str = "BEGIN IMMEDIATE";

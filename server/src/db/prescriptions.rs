@@ -37,7 +37,7 @@ pub struct NewPrescription<'a> {
 
 /// File a proposed prescription as the patient's next version.
 pub async fn create(db: &SqlitePool, p: &NewPrescription<'_>, now_ms: i64) -> sqlx::Result<i64> {
-    let mut tx = db.begin().await?;
+    let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
     let version = sqlx::query_scalar!(
         r#"SELECT COALESCE(MAX(version), 0) + 1 AS "v!: i64" FROM prescriptions WHERE patient_id = ?"#,
         p.patient_id
@@ -107,7 +107,7 @@ pub async fn approve(
     approved_by: i64,
     now_ms: i64,
 ) -> sqlx::Result<bool> {
-    let mut tx = db.begin().await?;
+    let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
     let Some(row) = sqlx::query!(
         "SELECT patient_id, task_id FROM prescriptions WHERE id = ? AND status = 'proposed'",
         id

@@ -295,3 +295,68 @@ async fn agents_get_a_token_once_and_home_agents_need_a_patient() {
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
     assert_eq!(field(&body), Some("master_agent_id"));
 }
+
+#[tokio::test]
+async fn concurrent_til_starts_admit_exactly_one() {
+    let s = TestServer::spawn().await;
+    let c = s.signed_in("a@clinic.test").await;
+    let mut ids = Vec::new();
+    for i in 0..6 {
+        let p = patient(&s, &c, &format!("P{i}")).await;
+        ids.push(session(&s, &c, p, "TIL").await);
+    }
+    let starts = ids.iter().map(|id| {
+        let c = c.clone();
+        let url = s.url(&format!("/api/v1/sessions/{id}/start"));
+        async move { call(&c, Method::POST, &url, None).await.0 }
+    });
+    let statuses = futures_join_all(starts).await;
+    let ok = statuses.iter().filter(|s| **s == StatusCode::OK).count();
+    let conflict = statuses
+        .iter()
+        .filter(|s| **s == StatusCode::CONFLICT)
+        .count();
+    assert_eq!((ok, conflict), (1, ids.len() - 1), "{statuses:?}");
+    let running: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM sessions WHERE state = 'running'")
+        .fetch_one(&s.pool)
+        .await
+        .expect("count");
+    assert_eq!(running, 1);
+}
+
+/// Run the futures concurrently on the runtime and collect their outputs in order.
+async fn futures_join_all<F>(futures: impl Iterator<Item = F>) -> Vec<F::Output>
+where
+    F: std::future::Future + Send + 'static,
+    F::Output: Send + 'static,
+{
+    let handles: Vec<_> = futures.map(tokio::spawn).collect();
+    let mut out = Vec::with_capacity(handles.len());
+    for h in handles {
+        out.push(h.await.expect("task"));
+    }
+    out
+}
+
+#[tokio::test]
+async fn concurrent_prescriptions_get_distinct_versions() {
+    let s = TestServer::spawn().await;
+    let c = s.signed_in("a@clinic.test").await;
+    let p = patient(&s, &c, "P").await;
+    let url = s.url(&format!("/api/v1/patients/{p}/prescriptions"));
+    let posts = (0..8).map(|_| {
+        let c = c.clone();
+        let url = url.clone();
+        async move { call(&c, Method::POST, &url, Some(prescription_body())).await }
+    });
+    let results = futures_join_all(posts).await;
+    let mut versions: Vec<i64> = results
+        .iter()
+        .map(|(status, body)| {
+            assert_eq!(*status, StatusCode::CREATED, "{body}");
+            body["version"].as_i64().expect("version")
+        })
+        .collect();
+    versions.sort_unstable();
+    assert_eq!(versions, (1..=8).collect::<Vec<_>>());
+}
