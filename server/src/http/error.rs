@@ -28,6 +28,9 @@ pub enum ApiError {
     /// 409: the resource is not in a state that allows this.
     #[error("{0}")]
     Conflict(String),
+    /// 408: the request took longer than the configured timeout.
+    #[error("request timed out")]
+    Timeout,
     /// 413.
     #[error("request body too large")]
     PayloadTooLarge,
@@ -66,6 +69,7 @@ impl ApiError {
             Self::Unauthenticated | Self::BadCredentials => StatusCode::UNAUTHORIZED,
             Self::NotFound(_) => StatusCode::NOT_FOUND,
             Self::Conflict(_) => StatusCode::CONFLICT,
+            Self::Timeout => StatusCode::REQUEST_TIMEOUT,
             Self::PayloadTooLarge => StatusCode::PAYLOAD_TOO_LARGE,
             Self::UnsupportedMediaType => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             Self::Invalid { .. } => StatusCode::UNPROCESSABLE_ENTITY,
@@ -81,6 +85,7 @@ impl ApiError {
             Self::BadCredentials => "bad_credentials",
             Self::NotFound(_) => "not_found",
             Self::Conflict(_) => "conflict",
+            Self::Timeout => "timeout",
             Self::PayloadTooLarge => "payload_too_large",
             Self::UnsupportedMediaType => "unsupported_media_type",
             Self::Invalid { .. } => "invalid",
@@ -114,7 +119,7 @@ pub struct ErrorBody {
 #[derive(Debug, Serialize, ToSchema)]
 pub struct ErrorDetail {
     /// Stable machine-readable code: malformed, unauthenticated, bad_credentials, not_found,
-    /// conflict, payload_too_large, unsupported_media_type, invalid, too_many_attempts, internal.
+    /// conflict, timeout, payload_too_large, unsupported_media_type, invalid, too_many_attempts, internal.
     pub code: String,
     pub message: String,
     /// The offending field (JSON path or parameter name), when there is one.

@@ -215,6 +215,16 @@ async fn oversized_bodies_are_refused() {
     )
     .await;
     assert_eq!(status, StatusCode::PAYLOAD_TOO_LARGE);
+    let (status, body) = raw(
+        &s,
+        &c,
+        "/api/v1/patients",
+        "application/json",
+        &"x".repeat(s.settings.body_limit_bytes + 1),
+    )
+    .await;
+    assert_eq!(status, StatusCode::PAYLOAD_TOO_LARGE);
+    assert_eq!(body["error"]["code"], "payload_too_large");
 }
 
 #[tokio::test]
@@ -273,4 +283,24 @@ async fn two_dof_prescriptions_are_checked_per_axis() {
     let (status, body) = call(&c, Method::POST, &url, Some(low)).await;
     assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY);
     assert_eq!(field(&body), Some("axes[1].b"));
+}
+
+#[tokio::test]
+async fn slow_requests_time_out_with_a_json_408() {
+    let s = TestServer::spawn_with(server::Settings {
+        request_timeout: std::time::Duration::from_nanos(1),
+        ..test_settings()
+    })
+    .await;
+    s.therapist("a@clinic.test").await;
+    // Sign-in waits on the database and the blocking pool, so it cannot finish within 1 ns.
+    let (status, body) = call(
+        &plain_client(),
+        Method::POST,
+        &s.url("/api/v1/auth/login"),
+        Some(json!({"email": "a@clinic.test", "password": PASSWORD})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::REQUEST_TIMEOUT);
+    assert_eq!(body["error"]["code"], "timeout");
 }
