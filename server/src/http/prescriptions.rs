@@ -286,7 +286,10 @@ pub async fn approve(
         "POST /api/v1/prescriptions/{id}/approve",
     )
     .await
-    .map_err(|_| ApiError::NotFound("prescription"))?;
+    .map_err(|e| match e {
+        ApiError::NotFound(_) => ApiError::NotFound("prescription"),
+        other => other,
+    })?;
     if p.status != "proposed" {
         return Err(ApiError::Conflict(format!(
             "prescription is {}, not proposed",
