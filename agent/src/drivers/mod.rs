@@ -8,6 +8,7 @@
 //! [`DriverFault`]; the caller (safety layer) decides what to do with them.
 
 pub mod ati_netft;
+pub mod sim;
 pub mod udp;
 
 use std::fmt;
