@@ -7,4 +7,5 @@
 pub mod cli;
 pub mod drivers;
 pub mod rt;
+pub mod session;
 pub mod teleop_link;

@@ -95,6 +95,8 @@ pub struct SimConfig {
     pub patient_damping_n_s_m: f64,
     pub plant_rate_hz: f64,
     pub faults: Vec<SimFault>,
+    /// Explicit patient pushes per axis (home role), replacing the drawn task schedule.
+    pub pushes: Option<[PushSchedule; 2]>,
 }
 
 impl SimConfig {
@@ -117,6 +119,7 @@ impl SimConfig {
             patient_damping_n_s_m: 10.0,
             plant_rate_hz: 10_000.0,
             faults: Vec::new(),
+            pushes: None,
         }
     }
 
@@ -145,9 +148,8 @@ impl SimConfig {
             ));
         }
         for (i, a) in self.therapist.iter().enumerate() {
-            ArmImpedance::new(a.m_kg, a.b_n_s_m, a.k_n_m).map_err(|e| {
-                LarError::invalid(format!("sim.therapist[{i}]"), e.to_string())
-            })?;
+            ArmImpedance::new(a.m_kg, a.b_n_s_m, a.k_n_m)
+                .map_err(|e| LarError::invalid(format!("sim.therapist[{i}]"), e.to_string()))?;
         }
         Ok(())
     }
@@ -320,15 +322,17 @@ impl SimDriver {
             }
             (SimRole::Home, 1) => {
                 let s = OneDofRobot::thesis_slave();
-                let robot =
-                    OneDofRobot::new("sim.slave", s.joint, s.friction, s.link_m, 1)?;
+                let robot = OneDofRobot::new("sim.slave", s.joint, s.friction, s.link_m, 1)?;
                 let mut rng = component_rng(seed, 1);
-                let schedule = PushSchedule::screwdriving(
-                    config.session_s,
-                    config.lead_in_s,
-                    config.push_amplitude_n,
-                    &mut rng,
-                );
+                let schedule = match &config.pushes {
+                    Some(p) => p[0].clone(),
+                    None => PushSchedule::screwdriving(
+                        config.session_s,
+                        config.lead_in_s,
+                        config.push_amplitude_n,
+                        &mut rng,
+                    ),
+                };
                 (
                     Plant::Home1 {
                         robot,
@@ -348,12 +352,15 @@ impl SimDriver {
                 )?;
                 prev_q = slave_zero_rad();
                 let mut rng = component_rng(seed, 2);
-                let (xs, ys) = peg_in_hole_schedules(
-                    config.session_s,
-                    config.lead_in_s,
-                    config.push_amplitude_n,
-                    &mut rng,
-                );
+                let (xs, ys) = match &config.pushes {
+                    Some([x, y]) => (x.clone(), y.clone()),
+                    None => peg_in_hole_schedules(
+                        config.session_s,
+                        config.lead_in_s,
+                        config.push_amplitude_n,
+                        &mut rng,
+                    ),
+                };
                 (
                     Plant::Home2 {
                         robot,
@@ -421,7 +428,11 @@ impl SimDriver {
         }
     }
 
-    fn fault_active(&self, now: Duration, pred: impl Fn(SimFaultKind) -> bool) -> Option<SimFaultKind> {
+    fn fault_active(
+        &self,
+        now: Duration,
+        pred: impl Fn(SimFaultKind) -> bool,
+    ) -> Option<SimFaultKind> {
         self.config
             .faults
             .iter()
@@ -433,7 +444,11 @@ impl SimDriver {
     /// person applies (therapist on the handle / patient on the tool).
     fn substep(&mut self, t: f64) -> [f64; 2] {
         let h = self.h_s;
-        let tau = if self.braked { [0.0; 2] } else { self.torque_n_m };
+        let tau = if self.braked {
+            [0.0; 2]
+        } else {
+            self.torque_n_m
+        };
         match &mut self.plant {
             Plant::Master1 {
                 robot,
@@ -457,7 +472,10 @@ impl SimDriver {
                 let (j, y) = (l * th.cos(), l * th.sin());
                 let (v, acc) = (j * w, j * a - l * th.sin() * w * w);
                 therapist.step(y);
-                [-(arm.m_kg * acc + arm.b_n_s_m * v + arm.k_n_m * y) + fa, 0.0]
+                [
+                    -(arm.m_kg * acc + arm.b_n_s_m * v + arm.k_n_m * y) + fa,
+                    0.0,
+                ]
             }
             Plant::Master2 {
                 robot,
@@ -483,10 +501,9 @@ impl SimDriver {
                 for i in 0..2 {
                     let arm = therapists[i].arm;
                     fa[i] = therapists[i].active_force_n();
-                    f_hand_ext[i] = -arm.m_kg * jdw[i]
-                        - arm.b_n_s_m * v[i]
-                        - arm.k_n_m * (p[i] - zero_m[i])
-                        + fa[i];
+                    f_hand_ext[i] =
+                        -arm.m_kg * jdw[i] - arm.b_n_s_m * v[i] - arm.k_n_m * (p[i] - zero_m[i])
+                            + fa[i];
                 }
                 let tau_total = Vector2::from(tau) + jm.transpose() * f_hand_ext;
                 let m = robot.dynamics.mass_matrix(th);
@@ -576,9 +593,10 @@ impl SimDriver {
     /// `Jᵀ f`), for the `tau_nm` field of the state.
     fn joint_torque(&self, q: [f64; 2], f: [f64; 2]) -> [f64; 2] {
         match &self.plant {
-            Plant::Master1 { robot, .. } | Plant::Home1 { robot, .. } => {
-                [one_dof::joint_torque_from_cart_force(robot.link_m, q[0], f[0]), 0.0]
-            }
+            Plant::Master1 { robot, .. } | Plant::Home1 { robot, .. } => [
+                one_dof::joint_torque_from_cart_force(robot.link_m, q[0], f[0]),
+                0.0,
+            ],
             Plant::Master2 { robot, .. } => {
                 (planar::master_jacobian(robot.links_m, q).transpose() * Vector2::from(f)).into()
             }
@@ -627,7 +645,11 @@ impl RobotDriver for SimDriver {
                 _ => self.last_f_true,
             };
         }
-        if self.fault_active(now, |k| k == SimFaultKind::Stale).is_some() && self.sequence > 0 {
+        if self
+            .fault_active(now, |k| k == SimFaultKind::Stale)
+            .is_some()
+            && self.sequence > 0
+        {
             *state = self.last;
             return Ok(ReadStatus::Held);
         }
@@ -635,7 +657,11 @@ impl RobotDriver for SimDriver {
         let th = self.true_angles();
         let mut q = [
             self.encoder.read(th[0]),
-            if n == 2 { self.encoder.read(th[1]) } else { 0.0 },
+            if n == 2 {
+                self.encoder.read(th[1])
+            } else {
+                0.0
+            },
         ];
         let mut f = if n == 2 {
             self.force_sensor.read2(f_true)
@@ -649,16 +675,24 @@ impl RobotDriver for SimDriver {
                 *fi += force_n;
             }
         }
-        if self.fault_active(now, |k| k == SimFaultKind::NanForce).is_some() {
+        if self
+            .fault_active(now, |k| k == SimFaultKind::NanForce)
+            .is_some()
+        {
             f = [f64::NAN; 2];
         }
-        if self.fault_active(now, |k| k == SimFaultKind::NanAngle).is_some() {
+        if self
+            .fault_active(now, |k| k == SimFaultKind::NanAngle)
+            .is_some()
+        {
             q[0] = f64::NAN;
         }
         let dt = if self.sequence == 0 {
             1e-3
         } else {
-            (now.saturating_sub(self.last.received_at)).as_secs_f64().max(1e-6)
+            (now.saturating_sub(self.last.received_at))
+                .as_secs_f64()
+                .max(1e-6)
         };
         let tau = self.joint_torque(q, f);
         let mut s = RobotState {
@@ -704,7 +738,10 @@ impl RobotDriver for SimDriver {
         self.stats.writes += 1;
         self.braked = false;
         self.in_safe = false;
-        self.torque_n_m = [command.tau_nm[0], if n == 2 { command.tau_nm[1] } else { 0.0 }];
+        self.torque_n_m = [
+            command.tau_nm[0],
+            if n == 2 { command.tau_nm[1] } else { 0.0 },
+        ];
         Ok(())
     }
 

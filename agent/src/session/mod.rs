@@ -1,0 +1,965 @@
+//! `agent run`: the [`Cycle`] that drives one robot at 1 kHz, and everything that surrounds it
+//! off the hot path (construction, validation, event printing, recording).
+//!
+//! Per tick, [`AgentCycle::step`]:
+//! 1. read the driver (angles, task-space force) and the local e-stop input;
+//! 2. poll the TIL link (TIL mode): the peer's newest packet, its link state;
+//! 3. the controller: **master** — DFR force reflection `τ_m = J_mᵀ K_f f_s` (3.4/4.25) of the
+//!    slave force reconstructed from the peer's joint torques (`f_s = J_s⁻ᵀ τ_s`); **home, TIL**
+//!    — DFR PD tracking of the peer's master angles (3.5/4.26); **home, TOOL** — TDE impedance
+//!    control (3.22/4.43) through a [`TdeSwitch1`]/[`TdeSwitch2`] (blended on parameter change);
+//!    at a phase start (first drive, or after a reset) the output is cosine-blended from zero
+//!    ([`CosineBlend`], 0.5 s);
+//! 4. the [`SafetySupervisor`] (last word: zero torque + brake, latched until reset);
+//! 5. write the torque (or command the driver's safe state);
+//! 6. send our state to the peer (flags: `SAFE_STATE` when *this* side tripped for a local
+//!    reason, `HOLDING` otherwise when not driving);
+//! 7. push a [`Sample`] into the telemetry ring and any [`AgentEvent`] into the event ring.
+//!
+//! Nothing in `step` allocates, locks, logs or blocks. Deadline misses are the loop's
+//! [`crate::rt::DeadlineWatchdog`]'s business (5 consecutive or 25 a second; `on_trip` commands
+//! the safe state and reports [`TripReason::DeadlineMissed`]/[`TripReason::DeadlineMissRate`]).
+//!
+//! E-stops: the local e-stop is a level input ([`AgentHandle::press_estop`]); a remote e-stop is
+//! a peer packet flagged `SAFE_STATE`. Both trip in the same cycle and latch until
+//! [`AgentHandle::reset`], which the supervisor refuses while either is still pressed. A side
+//! tripped by its peer does not echo `SAFE_STATE` back (else neither could ever reset).
+//!
+//! Owns: the wiring of driver, link, controllers and supervisor. Must not own: control laws,
+//! limits (`lar_core`), the loop timing (`crate::rt`), sockets beyond the TIL endpoint.
+
+pub mod prescription;
+pub mod recorder;
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use nalgebra::Vector2;
+
+use lar_core::LarError;
+use lar_core::control::{
+    CosineBlend, Dfr1, Dfr2, Estimation, JointDifferentiator2, TargetModel1, TargetModel2,
+    TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeInput1, TdeInput2, TdeSwitch1,
+    TdeSwitch2,
+};
+use lar_core::kinematics::{one_dof, planar};
+use lar_core::protocol::til::{self, Role};
+use lar_core::safety::{
+    ImpedanceBounds, JointLimit, SafetyLimits, SafetySupervisor, SensorSnapshot, SupervisorConfig,
+    TripEvent, TripReason,
+};
+
+use crate::drivers::sim::{MASTER_ZERO_RAD, slave_zero_rad};
+use crate::drivers::{RobotDriver, RobotState, TorqueCommand};
+use crate::rt::buffers::{CommandRx, CommandTx, TelemetryRx, TelemetryTx, command_slot, telemetry};
+use crate::rt::{Cycle, CycleOutcome, Tick};
+use crate::teleop_link::{LinkState, SafeReason, TilEndpoint, TilStats};
+
+pub use prescription::Prescription;
+
+/// TIL teleoperation or TOOL replay.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    Til,
+    Tool,
+}
+
+/// Phase-start / parameter-change handover duration (s).
+pub const HANDOVER_S: f64 = 0.5;
+
+/// What the agent does this run (everything but the driver and the link).
+#[derive(Debug, Clone, Copy)]
+pub struct AgentConfig {
+    pub role: Role,
+    pub mode: Mode,
+    pub n_dof: usize,
+    /// TOOL: the prescription (validated again in [`AgentCycle::new`]).
+    pub prescription: Option<Prescription>,
+    /// TOOL: `Tde` (3.22/4.43) or `ModelOnly` (no TDE term, for comparison).
+    pub estimation: Estimation,
+    /// TOOL: nominal inertia M̄_s; `None` → 1-DOF 0.3 (3.5.2), 2-DOF (2.5, 0.2) (see
+    /// [`MBAR_2DOF`]).
+    pub nominal_inertia: Option<[f64; 2]>,
+    pub bounds: ImpedanceBounds,
+}
+
+/// M̄_s of the 2-DOF TOOL replay: (4.70)'s 2.5 on joint 1 and 0.2 on joint 2 (the thesis's 0.3
+/// diverges on the simulated slave, M_s22 = 0.086; see `core/tests/tool_replay.rs`).
+pub const MBAR_2DOF: [f64; 2] = [2.5, 0.2];
+
+impl AgentConfig {
+    pub fn new(role: Role, mode: Mode, n_dof: usize) -> Self {
+        Self {
+            role,
+            mode,
+            n_dof,
+            prescription: None,
+            estimation: Estimation::Tde,
+            nominal_inertia: None,
+            bounds: ImpedanceBounds::THESIS,
+        }
+    }
+}
+
+/// Quanser master joint limits (not in the thesis: a haptic handle moved by a therapist, so
+/// generous rates; they catch a runaway, not normal motion).
+pub const QUANSER_JOINT: JointLimit = JointLimit {
+    velocity_rad_s: 3.0,
+    accel_rad_s2: 300.0,
+    torque_n_m: 5.0,
+    min_rad: -0.8,
+    max_rad: 0.8,
+};
+
+/// Limits of this agent's robot: Motoman (Appendix E) at home, Quanser at the master; 20 N;
+/// workspace ±40 mm (1-DOF) / ±60 mm (2-DOF) about the task zero.
+pub fn limits_for(role: Role, n_dof: usize) -> (Option<SafetyLimits<1>>, Option<SafetyLimits<2>>) {
+    match (role, n_dof) {
+        (Role::Home, 1) => (Some(SafetyLimits::motoman_1dof()), None),
+        (Role::Home, _) => {
+            let p0: [f64; 2] =
+                planar::slave_position_m(planar::THESIS_LINKS_M, slave_zero_rad()).into();
+            (None, Some(SafetyLimits::motoman_2dof(p0)))
+        }
+        (Role::Master, 1) => (
+            Some(SafetyLimits {
+                joints: [QUANSER_JOINT],
+                ..SafetyLimits::motoman_1dof()
+            }),
+            None,
+        ),
+        (Role::Master, _) => {
+            let p0: [f64; 2] =
+                planar::master_position_m(planar::THESIS_LINKS_M, MASTER_ZERO_RAD).into();
+            let mut l = SafetyLimits::motoman_2dof(p0);
+            let mut j = QUANSER_JOINT;
+            l.joints = [j, j];
+            j.min_rad = MASTER_ZERO_RAD[0] - 0.8;
+            j.max_rad = MASTER_ZERO_RAD[0] + 0.8;
+            l.joints[0] = j;
+            (None, Some(l))
+        }
+    }
+}
+
+/// One telemetry sample per cycle (`Copy`, fixed size).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct Sample {
+    pub cycle: u64,
+    /// The period's deadline (its nominal sample time), s.
+    pub t_s: f64,
+    pub q_rad: [f64; 2],
+    /// End-point position relative to the task zero (measured), m.
+    pub position_m: [f64; 2],
+    /// Task-space force from the F/T sensor, N (master: by the therapist on the handle; home:
+    /// by the patient on the tool).
+    pub force_n: [f64; 2],
+    /// Torque applied (after the supervisor), N·m.
+    pub torque_n_m: [f64; 2],
+    /// TOOL: the target model's position relative to the task zero, m.
+    pub target_m: [f64; 2],
+    pub tripped: bool,
+    pub driving: bool,
+}
+
+/// Off-loop events (`Copy`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum AgentEvent {
+    /// The safety layer entered the safe state.
+    Trip { cycle: u64, trip: TripEvent },
+    /// A reset was accepted; the robot will drive again (with a handover ramp).
+    Reset { cycle: u64, t_s: f64 },
+    /// A reset was refused (an e-stop is still pressed).
+    ResetRefused {
+        cycle: u64,
+        t_s: f64,
+        reason: TripReason,
+    },
+    /// The controller started driving (phase start, with a handover ramp).
+    Driving { cycle: u64, t_s: f64 },
+    /// A new prescription started blending in.
+    PrescriptionApplied { cycle: u64, t_s: f64 },
+}
+
+/// Commands into the loop (last value wins; e-stop is a separate level input).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ControlCommand {
+    Reset,
+    /// Already validated by [`AgentHandle::set_prescription`].
+    Prescription(Prescription),
+}
+
+/// The non-RT side's handle on a running cycle.
+#[derive(Debug, Clone)]
+pub struct AgentHandle {
+    estop: Arc<AtomicBool>,
+    commands: CommandTx<ControlCommand>,
+    n_dof: usize,
+    bounds: ImpedanceBounds,
+}
+
+impl AgentHandle {
+    /// Press the local e-stop (level; stays pressed until [`AgentHandle::reset`]).
+    pub fn press_estop(&self) {
+        self.estop.store(true, Ordering::SeqCst);
+    }
+
+    pub fn estop_pressed(&self) -> bool {
+        self.estop.load(Ordering::SeqCst)
+    }
+
+    /// Release the local e-stop and ask the loop to leave the safe state.
+    pub fn reset(&self) {
+        self.estop.store(false, Ordering::SeqCst);
+        self.commands.publish(ControlCommand::Reset);
+    }
+
+    /// Validate `p` again (bounds, Theorem 1, ζ) and hand it to the loop; a rejected one never
+    /// reaches the loop and the error names the field.
+    pub fn set_prescription(&self, p: Prescription) -> Result<(), LarError> {
+        check_prescription(&p, self.n_dof, &self.bounds)?;
+        self.commands.publish(ControlCommand::Prescription(p));
+        Ok(())
+    }
+}
+
+fn check_prescription(
+    p: &Prescription,
+    n_dof: usize,
+    bounds: &ImpedanceBounds,
+) -> Result<(), LarError> {
+    if p.n_dof() != n_dof {
+        return Err(LarError::invalid(
+            "prescription",
+            format!("is {}-DOF but the robot runs {n_dof}-DOF", p.n_dof()),
+        ));
+    }
+    p.validate(bounds)
+}
+
+/// The consumer side of a cycle's rings.
+#[derive(Debug, Clone)]
+pub struct AgentRings {
+    pub samples: TelemetryRx<Sample>,
+    pub events: TelemetryRx<AgentEvent>,
+}
+
+#[derive(Debug)]
+enum Law {
+    Master1(Dfr1),
+    Master2(Dfr2),
+    Home1(Dfr1),
+    Home2(Dfr2),
+    Tool1 {
+        sw: Box<TdeSwitch1>,
+        target: TargetModel1,
+    },
+    Tool2 {
+        sw: Box<TdeSwitch2>,
+        target: TargetModel2,
+    },
+}
+
+#[derive(Debug)]
+enum Supervisor {
+    One(SafetySupervisor<1>),
+    Two(SafetySupervisor<2>),
+}
+
+/// The supervisor's verdict, as 2-arrays.
+#[derive(Debug, Clone, Copy)]
+struct Verdict {
+    torque: [f64; 2],
+    brake: bool,
+    tripped: bool,
+    new_trip: Option<TripEvent>,
+}
+
+/// Snapshot fields as 2-arrays (1-DOF uses index 0).
+#[derive(Debug, Clone, Copy)]
+struct Snap {
+    now_s: f64,
+    encoder_time_s: f64,
+    force_time_s: f64,
+    theta: [f64; 2],
+    force: [f64; 2],
+    cart: [f64; 2],
+    peer_last_heard_s: Option<f64>,
+    estop_local: bool,
+    estop_remote: bool,
+}
+
+impl Supervisor {
+    fn step(&mut self, s: &Snap, torque: [f64; 2]) -> Verdict {
+        match self {
+            Self::One(sup) => {
+                let snap = SensorSnapshot {
+                    now_s: s.now_s,
+                    encoder_time_s: s.encoder_time_s,
+                    theta_rad: [s.theta[0]],
+                    force_time_s: s.force_time_s,
+                    force_n: [s.force[0]],
+                    cart_position_m: [s.cart[0]],
+                    peer_last_heard_s: s.peer_last_heard_s,
+                    deadline_missed: false,
+                    estop_local: s.estop_local,
+                    estop_remote: s.estop_remote,
+                };
+                let c = sup.step(&snap, [torque[0]]);
+                Verdict {
+                    torque: [c.torque_n_m[0], 0.0],
+                    brake: c.brake,
+                    tripped: c.tripped,
+                    new_trip: c.new_trip,
+                }
+            }
+            Self::Two(sup) => {
+                let snap = SensorSnapshot {
+                    now_s: s.now_s,
+                    encoder_time_s: s.encoder_time_s,
+                    theta_rad: s.theta,
+                    force_time_s: s.force_time_s,
+                    force_n: s.force,
+                    cart_position_m: s.cart,
+                    peer_last_heard_s: s.peer_last_heard_s,
+                    deadline_missed: false,
+                    estop_local: s.estop_local,
+                    estop_remote: s.estop_remote,
+                };
+                let c = sup.step(&snap, torque);
+                Verdict {
+                    torque: c.torque_n_m,
+                    brake: c.brake,
+                    tripped: c.tripped,
+                    new_trip: c.new_trip,
+                }
+            }
+        }
+    }
+
+    fn trip(&mut self, reason: TripReason, now_s: f64) -> Option<TripEvent> {
+        match self {
+            Self::One(s) => s.trip(reason, now_s),
+            Self::Two(s) => s.trip(reason, now_s),
+        }
+    }
+
+    fn reset(&mut self) -> Result<(), TripReason> {
+        match self {
+            Self::One(s) => s.reset(),
+            Self::Two(s) => s.reset(),
+        }
+    }
+
+    fn is_tripped(&self) -> bool {
+        match self {
+            Self::One(s) => s.is_tripped(),
+            Self::Two(s) => s.is_tripped(),
+        }
+    }
+
+    fn trip_event(&self) -> Option<TripEvent> {
+        match self {
+            Self::One(s) => s.trip_event(),
+            Self::Two(s) => s.trip_event(),
+        }
+    }
+}
+
+/// Running figures of a cycle (read after the loop ends).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct CycleStats {
+    pub cycles: u64,
+    pub driving_cycles: u64,
+    /// TOOL: max and rms of |measured position − target model| over driving cycles, m.
+    pub tracking_max_m: f64,
+    pub tracking_sum_sq_m2: f64,
+    pub tracking_samples: u64,
+    /// Largest |target displacement| from the task zero, m.
+    pub target_max_m: f64,
+    pub max_force_n: f64,
+    pub trips: u64,
+    pub driver_faults: u64,
+    /// Cycle index of the first trip.
+    pub first_trip_cycle: Option<u64>,
+    pub peer_packets: u64,
+}
+
+impl CycleStats {
+    pub fn tracking_rms_m(&self) -> f64 {
+        if self.tracking_samples == 0 {
+            0.0
+        } else {
+            (self.tracking_sum_sq_m2 / self.tracking_samples as f64).sqrt()
+        }
+    }
+}
+
+/// The 1 kHz cycle of one agent.
+#[derive(Debug)]
+pub struct AgentCycle<D: RobotDriver> {
+    config: AgentConfig,
+    driver: D,
+    link: Option<TilEndpoint>,
+    law: Law,
+    supervisor: Supervisor,
+    diff: JointDifferentiator2,
+    blend: CosineBlend,
+    driving: bool,
+    estop: Arc<AtomicBool>,
+    commands: CommandRx<ControlCommand>,
+    reset_pending: bool,
+    samples: TelemetryTx<Sample>,
+    events: TelemetryTx<AgentEvent>,
+    state: RobotState,
+    last_heard_s: Option<f64>,
+    /// Whether this side's trip came from its peer (then it does not flag SAFE_STATE back).
+    tripped_by_peer: bool,
+    applied: [f64; 2],
+    stats: CycleStats,
+}
+
+/// Capacity of the event ring.
+pub const EVENT_CAPACITY: usize = 256;
+
+impl<D: RobotDriver> AgentCycle<D> {
+    /// Build the cycle. TOOL needs a prescription, validated again here (bounds, Theorem 1,
+    /// ζ ≥ 0.6): on rejection the driver is commanded to its safe state and the error names the
+    /// field. TIL needs `link`. `sample_capacity` sizes the telemetry ring (drop-newest when
+    /// full; size it to the run when recording under a simulated clock).
+    pub fn new(
+        config: AgentConfig,
+        mut driver: D,
+        link: Option<TilEndpoint>,
+        sample_capacity: usize,
+    ) -> Result<(Self, AgentHandle, AgentRings), LarError> {
+        let n = config.n_dof;
+        let fail = |driver: &mut D, e: LarError| -> LarError {
+            let _ = driver.safe_state(Duration::ZERO);
+            e
+        };
+        if !(1..=2).contains(&n) {
+            return Err(fail(
+                &mut driver,
+                LarError::invalid("dof", format!("must be 1 or 2, got {n}")),
+            ));
+        }
+        let joints = driver.n_joints();
+        if joints != n {
+            return Err(fail(
+                &mut driver,
+                LarError::invalid("dof", format!("driver has {joints} joints, config {n}")),
+            ));
+        }
+        let law = match Self::build_law(&config) {
+            Ok(l) => l,
+            Err(e) => return Err(fail(&mut driver, e)),
+        };
+        if config.mode == Mode::Til && link.is_none() {
+            return Err(fail(
+                &mut driver,
+                LarError::invalid("peer", "TIL needs a peer link (--peer, --bind)"),
+            ));
+        }
+        let supervisor = match limits_for(config.role, n) {
+            (Some(l), _) => {
+                SafetySupervisor::new(SupervisorConfig::with_limits(l)).map(Supervisor::One)
+            }
+            (_, Some(l)) => {
+                SafetySupervisor::new(SupervisorConfig::with_limits(l)).map(Supervisor::Two)
+            }
+            _ => Err(LarError::invalid("dof", "no limits")),
+        };
+        let supervisor = match supervisor {
+            Ok(s) => s,
+            Err(e) => return Err(fail(&mut driver, e)),
+        };
+        let estop = Arc::new(AtomicBool::new(false));
+        let (ctx, crx) = command_slot();
+        let (stx, srx) = telemetry(sample_capacity);
+        let (etx, erx) = telemetry(EVENT_CAPACITY);
+        let handle = AgentHandle {
+            estop: estop.clone(),
+            commands: ctx,
+            n_dof: n,
+            bounds: config.bounds,
+        };
+        let cycle = Self {
+            config,
+            driver,
+            link,
+            law,
+            supervisor,
+            diff: JointDifferentiator2::new(),
+            blend: CosineBlend::new(HANDOVER_S)?,
+            driving: false,
+            estop,
+            commands: crx,
+            reset_pending: false,
+            samples: stx,
+            events: etx,
+            state: RobotState::default(),
+            last_heard_s: None,
+            tripped_by_peer: false,
+            applied: [0.0; 2],
+            stats: CycleStats::default(),
+        };
+        Ok((
+            cycle,
+            handle,
+            AgentRings {
+                samples: srx,
+                events: erx,
+            },
+        ))
+    }
+
+    fn build_law(c: &AgentConfig) -> Result<Law, LarError> {
+        Ok(match (c.role, c.mode, c.n_dof) {
+            (Role::Master, Mode::Til, 1) => Law::Master1(Dfr1::thesis()),
+            (Role::Master, Mode::Til, _) => Law::Master2(Dfr2::thesis()),
+            (Role::Master, Mode::Tool, _) => {
+                return Err(LarError::invalid(
+                    "mode",
+                    "TOOL replay runs on the home agent (role home)",
+                ));
+            }
+            (Role::Home, Mode::Til, 1) => Law::Home1(Dfr1::thesis()),
+            (Role::Home, Mode::Til, _) => Law::Home2(Dfr2::thesis()),
+            (Role::Home, Mode::Tool, n) => {
+                let Some(p) = c.prescription else {
+                    return Err(LarError::invalid(
+                        "impedance",
+                        "TOOL needs a prescription (--impedance or --prescription)",
+                    ));
+                };
+                check_prescription(&p, n, &c.bounds)?;
+                match p {
+                    Prescription::One(z) => {
+                        let cfg = TdeConfig1 {
+                            nominal_inertia_kg_m2: c.nominal_inertia.map_or(0.3, |m| m[0]),
+                            estimation: c.estimation,
+                            ..TdeConfig1::THESIS
+                        };
+                        lar_core::safety::validate::validate_tde_config1(&cfg)?;
+                        let ctrl = TdeImpedance1::new(cfg, z)?;
+                        Law::Tool1 {
+                            sw: Box::new(TdeSwitch1::new(ctrl, HANDOVER_S)?),
+                            target: TargetModel1::new(z, 0.0)?,
+                        }
+                    }
+                    Prescription::Two(z) => {
+                        let p0: [f64; 2] =
+                            planar::slave_position_m(planar::THESIS_LINKS_M, slave_zero_rad())
+                                .into();
+                        let cfg = TdeConfig2 {
+                            setpoint_m: p0,
+                            nominal_inertia_kg_m2: c.nominal_inertia.unwrap_or(MBAR_2DOF),
+                            estimation: c.estimation,
+                            ..TdeConfig2::THESIS
+                        };
+                        lar_core::safety::validate::validate_tde_config2(&cfg)?;
+                        let ctrl = TdeImpedance2::new(cfg, z)?;
+                        Law::Tool2 {
+                            sw: Box::new(TdeSwitch2::new(ctrl, HANDOVER_S)?),
+                            target: TargetModel2::new(z, p0)?,
+                        }
+                    }
+                }
+            }
+        })
+    }
+
+    pub fn driver(&self) -> &D {
+        &self.driver
+    }
+
+    pub fn link(&self) -> Option<&TilEndpoint> {
+        self.link.as_ref()
+    }
+
+    pub fn link_mut(&mut self) -> Option<&mut TilEndpoint> {
+        self.link.as_mut()
+    }
+
+    pub fn link_stats(&self) -> Option<TilStats> {
+        self.link.as_ref().map(TilEndpoint::stats)
+    }
+
+    pub fn stats(&self) -> CycleStats {
+        self.stats
+    }
+
+    pub fn is_tripped(&self) -> bool {
+        self.supervisor.is_tripped()
+    }
+
+    pub fn trip_event(&self) -> Option<TripEvent> {
+        self.supervisor.trip_event()
+    }
+
+    pub fn config(&self) -> &AgentConfig {
+        &self.config
+    }
+
+    fn emit(&mut self, e: AgentEvent) {
+        self.events.push(e);
+    }
+
+    fn record_trip(&mut self, cycle: u64, trip: Option<TripEvent>) {
+        if let Some(trip) = trip {
+            self.stats.trips += 1;
+            self.stats.first_trip_cycle.get_or_insert(cycle);
+            self.emit(AgentEvent::Trip { cycle, trip });
+        }
+    }
+
+    /// Position relative to the task zero (and the absolute one, for the workspace check).
+    fn positions(&self, q: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+        if self.config.n_dof == 1 {
+            let y = one_dof::position_m(one_dof::THESIS_LINK_M, q[0]);
+            return ([y, 0.0], [y, 0.0]);
+        }
+        let (p, p0): (Vector2<f64>, Vector2<f64>) = match self.config.role {
+            Role::Master => (
+                planar::master_position_m(planar::THESIS_LINKS_M, q),
+                planar::master_position_m(planar::THESIS_LINKS_M, MASTER_ZERO_RAD),
+            ),
+            Role::Home => (
+                planar::slave_position_m(planar::THESIS_LINKS_M, q),
+                planar::slave_position_m(planar::THESIS_LINKS_M, slave_zero_rad()),
+            ),
+        };
+        ([p[0] - p0[0], p[1] - p0[1]], [p[0], p[1]])
+    }
+
+    /// The slave's task-space force from the home packet's joint torques `τ_s = J_sᵀ f_s`.
+    fn slave_force_from_packet(n: usize, q_s: &[f64], tau_s: &[f64]) -> [f64; 2] {
+        if n == 1 {
+            let j = one_dof::jacobian(one_dof::THESIS_LINK_M, q_s[0]);
+            return if j.abs() > 1e-6 {
+                [tau_s[0] / j, 0.0]
+            } else {
+                [0.0; 2]
+            };
+        }
+        let js = planar::slave_jacobian(planar::THESIS_LINKS_M, [q_s[0], q_s[1]]);
+        planar::cart_force_from_joint_torque(&js, Vector2::new(tau_s[0], tau_s[1]))
+            .map_or([0.0; 2], Into::into)
+    }
+}
+
+impl<D: RobotDriver> Cycle for AgentCycle<D> {
+    fn step(&mut self, tick: &Tick) -> CycleOutcome {
+        let now = tick.wake;
+        let now_s = now.as_secs_f64();
+        let dt = tick.period.as_secs_f64();
+        let n = self.config.n_dof;
+        let cycle = tick.index;
+        self.stats.cycles += 1;
+
+        // 1. Commands and the local e-stop.
+        match self.commands.take() {
+            Some(ControlCommand::Reset) => self.reset_pending = true,
+            Some(ControlCommand::Prescription(p)) => match (&mut self.law, p) {
+                (Law::Tool1 { sw, target }, Prescription::One(z)) => {
+                    sw.request(z);
+                    target.impedance = z;
+                    self.emit(AgentEvent::PrescriptionApplied { cycle, t_s: now_s });
+                }
+                (Law::Tool2 { sw, target }, Prescription::Two(z)) => {
+                    if sw.request(z).is_ok() {
+                        target.impedance = z;
+                        self.emit(AgentEvent::PrescriptionApplied { cycle, t_s: now_s });
+                    }
+                }
+                _ => {}
+            },
+            None => {}
+        }
+        let estop_local = self.estop.load(Ordering::Relaxed);
+
+        // 2. Driver.
+        let mut driver_fault = false;
+        if self.driver.read(now, &mut self.state).is_err() {
+            driver_fault = true;
+            self.stats.driver_faults += 1;
+        }
+        let s = self.state;
+        let q = [s.q_rad[0], if n == 2 { s.q_rad[1] } else { 0.0 }];
+        let force = if n == 1 {
+            [s.wrench[1], 0.0]
+        } else {
+            [s.wrench[0], s.wrench[1]]
+        };
+        let w = self.diff.step(dt, q);
+        let (rel, cart) = self.positions(q);
+
+        // 3. TIL link.
+        let mut peer = None;
+        let mut link_may_drive = self.config.mode == Mode::Tool;
+        let mut estop_remote = false;
+        if let Some(link) = self.link.as_mut() {
+            let view = link.poll(now);
+            if view.fresh {
+                self.last_heard_s = Some(now_s);
+                self.stats.peer_packets += 1;
+            }
+            link_may_drive = view.state.may_drive();
+            if let Some(p) = view.peer {
+                estop_remote = p.flags & til::flags::SAFE_STATE != 0;
+                peer = Some(p);
+            }
+            if let LinkState::SafeState {
+                reason: SafeReason::PeerSilent { .. },
+                ..
+            } = view.state
+            {
+                let e = self.supervisor.trip(TripReason::PeerSilent, now_s);
+                self.record_trip(cycle, e);
+            }
+        }
+        if driver_fault {
+            let e = self.supervisor.trip(TripReason::SensorStale, now_s);
+            self.record_trip(cycle, e);
+        }
+
+        // 4. Controller.
+        let wants_drive = link_may_drive && !self.supervisor.is_tripped();
+        if wants_drive && !self.driving {
+            self.driving = true;
+            self.blend.start();
+            self.emit(AgentEvent::Driving { cycle, t_s: now_s });
+        }
+        let mut target = [0.0; 2];
+        let mut cmd = [0.0; 2];
+        if self.driving {
+            match &mut self.law {
+                Law::Master1(dfr) => {
+                    if let Some(p) = &peer {
+                        let f = Self::slave_force_from_packet(1, &p.q_rad, &p.tau_nm);
+                        cmd[0] = dfr.master_torque(q[0], f[0]);
+                    }
+                }
+                Law::Master2(dfr) => {
+                    if let Some(p) = &peer {
+                        let f = Self::slave_force_from_packet(2, &p.q_rad, &p.tau_nm);
+                        cmd = dfr.master_torque(q, f);
+                    }
+                }
+                Law::Home1(dfr) => {
+                    if let Some(p) = &peer {
+                        cmd[0] = dfr.slave_torque(p.q_rad[0], p.dq_rad_s[0], q[0], w[0]);
+                    }
+                }
+                Law::Home2(dfr) => {
+                    if let Some(p) = &peer {
+                        cmd = dfr.slave_torque(
+                            [p.q_rad[0], p.q_rad[1]],
+                            [p.dq_rad_s[0], p.dq_rad_s[1]],
+                            q,
+                            w,
+                        );
+                    }
+                }
+                Law::Tool1 { sw, target: tm } => {
+                    cmd[0] = sw.step(
+                        dt,
+                        TdeInput1 {
+                            theta_rad: q[0],
+                            theta_dot_rad_s: w[0],
+                            force_n: force[0],
+                        },
+                    );
+                    target[0] = tm.step(dt, sw.active().filtered_force_n());
+                }
+                Law::Tool2 { sw, target: tm } => {
+                    cmd = sw.step(
+                        dt,
+                        TdeInput2 {
+                            theta_rad: q,
+                            theta_dot_rad_s: w,
+                            force_n: force,
+                        },
+                    );
+                    let pt = tm.step(dt, sw.active().filtered_force_n());
+                    let p0 = tm.setpoint_m;
+                    target = [pt[0] - p0[0], pt[1] - p0[1]];
+                }
+            }
+            if self.blend.is_active() {
+                cmd = self.blend.step2(dt, [0.0; 2], cmd);
+            }
+        }
+
+        // 5. Supervisor.
+        let snap = Snap {
+            now_s,
+            encoder_time_s: s.received_at.as_secs_f64(),
+            force_time_s: s.received_at.as_secs_f64(),
+            theta: q,
+            force,
+            cart,
+            peer_last_heard_s: if self.link.is_some() {
+                self.last_heard_s
+            } else {
+                None
+            },
+            estop_local,
+            estop_remote,
+        };
+        let v = self.supervisor.step(&snap, cmd);
+        if let Some(t) = v.new_trip {
+            self.tripped_by_peer = t.reason == TripReason::EStopRemote;
+        }
+        self.record_trip(cycle, v.new_trip);
+        if self.reset_pending {
+            self.reset_pending = false;
+            match self.supervisor.reset() {
+                Ok(()) => {
+                    if let Some(link) = self.link.as_mut() {
+                        link.rearm();
+                    }
+                    self.tripped_by_peer = false;
+                    self.driving = false;
+                    self.emit(AgentEvent::Reset { cycle, t_s: now_s });
+                }
+                Err(reason) => self.emit(AgentEvent::ResetRefused {
+                    cycle,
+                    t_s: now_s,
+                    reason,
+                }),
+            }
+        }
+
+        // 6. Actuate.
+        let hold = v.tripped || v.brake || !self.driving;
+        if v.tripped {
+            self.driving = false;
+        }
+        if hold {
+            self.applied = [0.0; 2];
+            let _ = self.driver.safe_state(now);
+        } else {
+            self.applied = v.torque;
+            let mut tc = TorqueCommand {
+                n_joints: n,
+                ..TorqueCommand::default()
+            };
+            tc.tau_nm[..n].copy_from_slice(&v.torque[..n]);
+            if self.driver.write(now, &tc).is_err() {
+                self.stats.driver_faults += 1;
+                let _ = self.driver.safe_state(now);
+            }
+        }
+        match &mut self.law {
+            Law::Tool1 { sw, .. } => sw.set_applied_torque(self.applied[0]),
+            Law::Tool2 { sw, .. } => sw.set_applied_torque(self.applied),
+            _ => {}
+        }
+
+        // 7. Tell the peer.
+        if let Some(link) = self.link.as_mut() {
+            let flags = if v.tripped && !self.tripped_by_peer {
+                til::flags::SAFE_STATE
+            } else if hold {
+                til::flags::HOLDING
+            } else {
+                0
+            };
+            // Master: its applied torque; home: the measured patient joint torque J_sᵀ f_p.
+            let tau = match self.config.role {
+                Role::Master => self.applied,
+                Role::Home => [s.tau_nm[0], s.tau_nm[1]],
+            };
+            let finite = |a: [f64; 2]| a.map(|x| if x.is_finite() { x } else { 0.0 });
+            let _ = link.send(
+                now,
+                &finite(q)[..n],
+                &finite(w)[..n],
+                &finite(tau)[..n],
+                flags,
+            );
+        }
+
+        // 8. Telemetry and figures.
+        if self.driving && !v.tripped {
+            self.stats.driving_cycles += 1;
+            if self.config.mode == Mode::Tool && !self.blend.is_active() {
+                let e = ((rel[0] - target[0]).powi(2) + (rel[1] - target[1]).powi(2)).sqrt();
+                self.stats.tracking_max_m = self.stats.tracking_max_m.max(e);
+                self.stats.tracking_sum_sq_m2 += e * e;
+                self.stats.tracking_samples += 1;
+                let d = (target[0].powi(2) + target[1].powi(2)).sqrt();
+                self.stats.target_max_m = self.stats.target_max_m.max(d);
+            }
+        }
+        let fmag = (force[0].powi(2) + force[1].powi(2)).sqrt();
+        if fmag.is_finite() {
+            self.stats.max_force_n = self.stats.max_force_n.max(fmag);
+        }
+        self.samples.push(Sample {
+            cycle,
+            t_s: tick.deadline.as_secs_f64(),
+            q_rad: q,
+            position_m: rel,
+            force_n: force,
+            torque_n_m: self.applied,
+            target_m: target,
+            tripped: v.tripped,
+            driving: self.driving,
+        });
+        CycleOutcome::Continue
+    }
+
+    fn on_trip(&mut self, tick: &Tick, reason: crate::rt::TripReason) {
+        let _ = self.driver.safe_state(tick.wake);
+        let r = match reason {
+            crate::rt::TripReason::ConsecutiveMisses { .. } => TripReason::DeadlineMissed,
+            crate::rt::TripReason::MissRate { .. } => TripReason::DeadlineMissRate,
+        };
+        let e = self.supervisor.trip(r, tick.wake.as_secs_f64());
+        self.record_trip(tick.index, e);
+    }
+}
+
+/// Both ends of a TIL session in one loop (master first, then home, each period), linked over
+/// loopback UDP: for fast deterministic tests on the simulated clock.
+#[derive(Debug)]
+pub struct PairCycle<M: RobotDriver, H: RobotDriver> {
+    pub master: AgentCycle<M>,
+    pub home: AgentCycle<H>,
+    /// From this time on the master neither runs nor sends (a silent peer, for tests).
+    pub master_silent_from: Option<Duration>,
+}
+
+impl<M: RobotDriver, H: RobotDriver> Cycle for PairCycle<M, H> {
+    fn step(&mut self, tick: &Tick) -> CycleOutcome {
+        if self.master_silent_from.is_none_or(|t| tick.wake < t) {
+            self.master.step(tick);
+        }
+        self.home.step(tick)
+    }
+
+    fn on_trip(&mut self, tick: &Tick, reason: crate::rt::TripReason) {
+        self.master.on_trip(tick, reason);
+        self.home.on_trip(tick, reason);
+    }
+}
+
+/// Drain an event ring into JSON lines (off the loop).
+pub fn drain_events(events: &TelemetryRx<AgentEvent>, mut out: impl FnMut(&AgentEvent)) {
+    while let Some(e) = events.pop() {
+        out(&e);
+    }
+}
+
+/// Convenience for tests and the CLI: the events currently in a ring.
+pub fn collect_events(events: &TelemetryRx<AgentEvent>) -> Vec<AgentEvent> {
+    let mut v = Vec::new();
+    drain_events(events, |e| v.push(*e));
+    v
+}

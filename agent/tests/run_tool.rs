@@ -1,0 +1,120 @@
+//! TOOL replay through the agent: sim driver (stiction-heavy Motoman + simulated patient),
+//! the 1 kHz loop on the simulated clock, TDE via `TdeSwitch`, the safety supervisor — the
+//! same patient pushes as `core/tests/tool_replay.rs` (raised cosines), so the figures compare.
+
+use std::sync::atomic::AtomicBool;
+
+use agent::drivers::sim::{SimConfig, SimDriver, SimRole};
+use agent::rt::{LoopConfig, SimClock, run_loop};
+use agent::session::{AgentConfig, AgentCycle, CycleStats, Mode, Prescription};
+use lar_core::control::{Estimation, Impedance1, Impedance2};
+use lar_core::protocol::til::Role;
+use lar_core::sim::{Push, PushSchedule};
+
+/// Raised-cosine pushes `(start_s, duration_s, peak_n)` (rise = fall = duration/2), shifted by
+/// 1 s so they start after the 0.5 s phase-start handover.
+fn schedule(pushes: &[(f64, f64, f64)]) -> PushSchedule {
+    PushSchedule {
+        pushes: pushes
+            .iter()
+            .map(|&(s, d, a)| Push {
+                onset_s: s + 1.0,
+                amplitude_n: a,
+                rise_s: d / 2.0,
+                hold_s: 0.0,
+                fall_s: d / 2.0,
+            })
+            .collect(),
+    }
+}
+
+const PUSHES_1DOF: [(f64, f64, f64); 6] = [
+    (0.5, 0.8, 6.0),
+    (2.0, 1.0, 15.0),
+    (3.6, 0.6, -8.0),
+    (4.8, 1.2, 12.0),
+    (6.5, 0.5, 3.0),
+    (7.5, 1.0, -15.0),
+];
+const PUSHES_X: [(f64, f64, f64); 3] = [(0.4, 1.0, 12.0), (2.0, 0.8, -8.0), (3.4, 1.0, 5.0)];
+const PUSHES_Y: [(f64, f64, f64); 3] = [(0.9, 0.8, 3.0), (2.4, 1.0, -2.5), (3.6, 0.7, 2.0)];
+
+fn tool(
+    n_dof: usize,
+    p: Prescription,
+    estimation: Estimation,
+    pushes: [PushSchedule; 2],
+    seconds: f64,
+    seed: u64,
+) -> (CycleStats, bool) {
+    let mut sim = SimConfig::new(SimRole::Home, n_dof, seed, seconds);
+    sim.pushes = Some(pushes);
+    // The patient as a pure force source, as in core/tests/tool_replay.rs.
+    sim.patient_damping_n_s_m = 0.0;
+    let driver = SimDriver::new(sim).expect("sim driver");
+    let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, n_dof);
+    cfg.prescription = Some(p);
+    cfg.estimation = estimation;
+    let (mut cycle, _handle, _rings) = AgentCycle::new(cfg, driver, None, 16).expect("cycle");
+    let cycles = (seconds * 1000.0) as u64;
+    let loop_cfg = LoopConfig {
+        max_cycles: Some(cycles),
+        ..LoopConfig::default()
+    };
+    let report = run_loop(
+        &SimClock::new(),
+        &mut cycle,
+        &loop_cfg,
+        &AtomicBool::new(false),
+    )
+    .expect("loop");
+    assert_eq!(report.cycles, cycles);
+    (cycle.stats(), cycle.is_tripped())
+}
+
+#[test]
+fn tool_1dof_thesis_impedance_tracks_within_0_2_mm_and_beats_model_only() {
+    let p = Prescription::One(Impedance1::THESIS);
+    let pushes = || [schedule(&PUSHES_1DOF), PushSchedule::default()];
+    let (tde, trip) = tool(1, p, Estimation::Tde, pushes(), 10.0, 11);
+    let (mo, trip_mo) = tool(1, p, Estimation::ModelOnly, pushes(), 10.0, 11);
+    println!(
+        "1-DOF (3.89, 160.14, 3467.36), M̄ = 0.3: TDE max {:.4} mm rms {:.4} mm (target up to {:.3} mm); model-only max {:.4} mm",
+        tde.tracking_max_m * 1e3,
+        tde.tracking_rms_m() * 1e3,
+        tde.target_max_m * 1e3,
+        mo.tracking_max_m * 1e3
+    );
+    assert!(!trip && !trip_mo, "no safety trip in TOOL");
+    assert!(tde.target_max_m > 3e-3, "pushes displace the target by mm");
+    assert!(
+        tde.tracking_max_m <= 0.2e-3,
+        "TDE max error {} m",
+        tde.tracking_max_m
+    );
+    assert!(mo.tracking_max_m >= 3.0 * tde.tracking_max_m);
+}
+
+#[test]
+fn tool_2dof_printed_impedance_tracks_within_0_5_mm_and_beats_model_only() {
+    let z = Impedance2::diagonal([9.77, 1.23], [180.56, 60.82], [2316.2, 360.2]);
+    let p = Prescription::Two(z);
+    let pushes = || [schedule(&PUSHES_X), schedule(&PUSHES_Y)];
+    let (tde, trip) = tool(2, p, Estimation::Tde, pushes(), 6.0, 5);
+    let (mo, trip_mo) = tool(2, p, Estimation::ModelOnly, pushes(), 6.0, 5);
+    println!(
+        "2-DOF printed (4.67)-(4.69), M̄ = (2.5, 0.2): TDE max {:.4} mm rms {:.4} mm (target up to {:.3} mm); model-only max {:.4} mm",
+        tde.tracking_max_m * 1e3,
+        tde.tracking_rms_m() * 1e3,
+        tde.target_max_m * 1e3,
+        mo.tracking_max_m * 1e3
+    );
+    assert!(!trip && !trip_mo, "no safety trip in TOOL");
+    assert!(tde.target_max_m > 2e-3);
+    assert!(
+        tde.tracking_max_m <= 0.5e-3,
+        "TDE max error {} m",
+        tde.tracking_max_m
+    );
+    assert!(mo.tracking_max_m >= 3.0 * tde.tracking_max_m);
+}
