@@ -963,3 +963,45 @@ pub fn collect_events(events: &TelemetryRx<AgentEvent>) -> Vec<AgentEvent> {
     drain_events(events, |e| v.push(*e));
     v
 }
+
+/// A fresh random session key (for tests and local pairs; production keys come from the
+/// server). Seeded from `seed` so a test run is reproducible.
+pub fn session_key_from_seed(seed: u64) -> til::SessionKey {
+    use rand::RngCore;
+    let mut rng = lar_core::sim::component_rng(seed, 0x7e1);
+    let mut k = [0u8; til::KEY_LEN];
+    rng.fill_bytes(&mut k);
+    til::SessionKey::from_bytes(k)
+}
+
+/// Bind both ends of a TIL link on 127.0.0.1 (ephemeral ports) and point each at the other.
+pub fn loopback_til_pair(
+    n_dof: usize,
+    session_id: u64,
+    key: &til::SessionKey,
+    loss: crate::teleop_link::LossPolicy,
+) -> Result<(TilEndpoint, TilEndpoint), LarError> {
+    use crate::teleop_link::TilConfig;
+    let any: std::net::SocketAddr = "127.0.0.1:0"
+        .parse()
+        .map_err(|_| LarError::invalid("bind", "bad loopback address"))?;
+    let cfg = |role| TilConfig {
+        role,
+        local: any,
+        peer: any,
+        session_id,
+        key: key.clone(),
+        n_dof,
+        loss,
+    };
+    let mut m = TilEndpoint::bind(cfg(Role::Master))?;
+    let mut h = TilEndpoint::bind(cfg(Role::Home))?;
+    let addr = |e: &TilEndpoint| {
+        e.local_addr()
+            .map_err(|e| LarError::invalid("bind", e.to_string()))
+    };
+    let (ma, ha) = (addr(&m)?, addr(&h)?);
+    m.set_peer(ha);
+    h.set_peer(ma);
+    Ok((m, h))
+}

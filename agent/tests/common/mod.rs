@@ -18,3 +18,5 @@ pub fn eventually<T>(what: &str, mut f: impl FnMut() -> Option<T>) -> T {
 pub fn loopback() -> std::net::SocketAddr {
     "127.0.0.1:0".parse().expect("loopback address")
 }
+
+pub mod pair;
