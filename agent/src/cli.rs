@@ -1,11 +1,20 @@
 //! The `agent` command line: clap definitions and the subcommand bodies. `main.rs` only parses
-//! and boots. Subcommands: `bench` (real-time timing of the loop next to a bare loop). `run
-//! --driver sim|udp|ati-netft` is added by the agent-run work on top of these modules.
+//! and boots. Subcommands: `bench` (real-time timing of the loop next to a bare loop) and `run`
+//! (drive one robot: TIL master/home or TOOL replay; see [`crate::session::run`]).
 
 use std::process::ExitCode;
 use std::time::Duration;
 
-use clap::{Args, Parser, Subcommand};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use lar_core::LarError;
+use lar_core::control::Estimation;
+use lar_core::protocol::til::Role;
+
+use crate::session::run::{ClockKind, DriverKind, RunOptions};
+use crate::session::{self, Mode, Prescription};
 
 use crate::rt::RealtimeRequest;
 use crate::rt::bench::{BenchConfig, format_table, run_bench};
@@ -21,6 +30,95 @@ pub struct Cli {
 pub enum Command {
     /// Measure the 1 kHz loop's timing in real time next to a bare timing loop.
     Bench(BenchArgs),
+    /// Drive one robot at 1 kHz: TIL teleoperation (master or home) or TOOL replay (home).
+    /// Prints events (trips, resets) as JSON lines and a final summary line. Stdin commands:
+    /// `estop`, `reset`, `stop`.
+    Run(RunArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum DriverArg {
+    Sim,
+    Udp,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum RoleArg {
+    Master,
+    Home,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum ModeArg {
+    Til,
+    Tool,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum ClockArg {
+    Real,
+    Sim,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum EstimationArg {
+    /// TDE (3.22 / 4.43).
+    Tde,
+    /// Model-based impedance control without the TDE term (for comparison only).
+    ModelOnly,
+}
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    #[arg(long, value_enum, default_value = "sim")]
+    pub driver: DriverArg,
+    #[arg(long, value_enum)]
+    pub role: RoleArg,
+    #[arg(long, value_enum, default_value = "til")]
+    pub mode: ModeArg,
+    #[arg(long, default_value_t = 1)]
+    pub dof: usize,
+    /// TIL: the peer agent's address.
+    #[arg(long)]
+    pub peer: Option<SocketAddr>,
+    /// TIL: our UDP address.
+    #[arg(long)]
+    pub bind: Option<SocketAddr>,
+    #[arg(long, default_value_t = 1)]
+    pub session_id: u64,
+    /// TIL: the per-session key, 64 hex digits.
+    #[arg(long, env = "TANDEM_TIL_KEY")]
+    pub key_hex: Option<String>,
+    /// TOOL: M,B,K (1-DOF) or Mx,Bx,Kx,My,By,Ky (diagonal 2-DOF).
+    #[arg(long, conflicts_with = "prescription")]
+    pub impedance: Option<String>,
+    /// TOOL: a prescription JSON (the output of `lar desired-impedance`).
+    #[arg(long)]
+    pub prescription: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "tde")]
+    pub estimation: EstimationArg,
+    /// Run for this long (default: until `stop` on stdin).
+    #[arg(long)]
+    pub seconds: Option<f64>,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Write the `lar identify` CSV (t,y,fy / t,x,y,fx,fy) here.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "real")]
+    pub clock: ClockArg,
+    /// udp driver: the robot controller PC.
+    #[arg(long)]
+    pub controller: Option<SocketAddr>,
+    /// udp driver: our address towards the controller.
+    #[arg(long)]
+    pub controller_bind: Option<SocketAddr>,
+    /// Do not request SCHED_FIFO or mlockall.
+    #[arg(long)]
+    pub no_realtime: bool,
+    /// Busy-wait this long before each deadline, µs.
+    #[arg(long, default_value_t = 0)]
+    pub spin_us: u64,
 }
 
 #[derive(Debug, Args)]
@@ -49,6 +147,72 @@ pub struct BenchArgs {
 pub fn run(cli: Cli) -> ExitCode {
     match cli.command {
         Command::Bench(args) => bench(&args),
+        Command::Run(args) => run_cmd(&args),
+    }
+}
+
+fn run_options(a: &RunArgs) -> Result<RunOptions, LarError> {
+    let prescription = match (&a.impedance, &a.prescription) {
+        (Some(s), _) => Some(Prescription::parse_triplets(s)?),
+        (None, Some(p)) => {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| LarError::invalid("prescription", format!("{}: {e}", p.display())))?;
+            Some(Prescription::parse_json(&text)?)
+        }
+        (None, None) => None,
+    };
+    Ok(RunOptions {
+        driver: match a.driver {
+            DriverArg::Sim => DriverKind::Sim,
+            DriverArg::Udp => DriverKind::Udp,
+        },
+        role: match a.role {
+            RoleArg::Master => Role::Master,
+            RoleArg::Home => Role::Home,
+        },
+        mode: match a.mode {
+            ModeArg::Til => Mode::Til,
+            ModeArg::Tool => Mode::Tool,
+        },
+        n_dof: a.dof,
+        peer: a.peer,
+        bind: a.bind,
+        session_id: a.session_id,
+        key_hex: a.key_hex.clone(),
+        prescription,
+        estimation: match a.estimation {
+            EstimationArg::Tde => Estimation::Tde,
+            EstimationArg::ModelOnly => Estimation::ModelOnly,
+        },
+        seconds: a.seconds,
+        seed: a.seed,
+        record: a.record.clone(),
+        clock: match a.clock {
+            ClockArg::Real => ClockKind::Real,
+            ClockArg::Sim => ClockKind::Sim,
+        },
+        controller: a.controller,
+        controller_bind: a.controller_bind,
+        realtime: if a.no_realtime {
+            RealtimeRequest {
+                fifo_priority: None,
+                lock_memory: false,
+            }
+        } else {
+            RealtimeRequest::default()
+        },
+        spin: Duration::from_micros(a.spin_us),
+    })
+}
+
+fn run_cmd(args: &RunArgs) -> ExitCode {
+    let result = run_options(args).and_then(|o| session::run::run(&o, &mut std::io::stdout()));
+    match result {
+        Ok(_) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("agent run: {e}");
+            ExitCode::from(2)
+        }
     }
 }
 

@@ -30,6 +30,7 @@
 
 pub mod prescription;
 pub mod recorder;
+pub mod run;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
