@@ -864,7 +864,7 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
 
         // 7. Tell the peer.
         if let Some(link) = self.link.as_mut() {
-            let flags = if v.tripped && !self.tripped_by_peer {
+            let flags = if self.supervisor.is_tripped() && !self.tripped_by_peer {
                 til::flags::SAFE_STATE
             } else if hold {
                 til::flags::HOLDING
