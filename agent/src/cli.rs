@@ -119,6 +119,15 @@ pub struct RunArgs {
     /// Busy-wait this long before each deadline, µs.
     #[arg(long, default_value_t = 0)]
     pub spin_us: u64,
+    /// TIL: peer silence before the safe state, ms.
+    #[arg(long, default_value_t = 50)]
+    pub peer_timeout_ms: u64,
+    /// Loop watchdog: missed deadlines in a row before the safe state.
+    #[arg(long, default_value_t = 5)]
+    pub max_consecutive_misses: u32,
+    /// Loop watchdog: missed deadlines within a second before the safe state.
+    #[arg(long, default_value_t = 25)]
+    pub max_misses_per_s: u32,
 }
 
 #[derive(Debug, Args)]
@@ -202,6 +211,12 @@ fn run_options(a: &RunArgs) -> Result<RunOptions, LarError> {
             RealtimeRequest::default()
         },
         spin: Duration::from_micros(a.spin_us),
+        peer_timeout: Duration::from_millis(a.peer_timeout_ms),
+        watchdog: crate::rt::WatchdogConfig {
+            max_consecutive: a.max_consecutive_misses,
+            max_in_window: a.max_misses_per_s,
+            window: Duration::from_secs(1),
+        },
     })
 }
 

@@ -84,6 +84,9 @@ pub struct AgentConfig {
     /// [`MBAR_2DOF`]).
     pub nominal_inertia: Option<[f64; 2]>,
     pub bounds: ImpedanceBounds,
+    /// TIL: the supervisor's silent-peer limit, s (default 0.05; keep the link's
+    /// `LossPolicy::safe_after` equal).
+    pub peer_timeout_s: f64,
 }
 
 /// M̄_s of the 2-DOF TOOL replay: (4.70)'s 2.5 on joint 1 and 0.2 on joint 2 (the thesis's 0.3
@@ -100,6 +103,7 @@ impl AgentConfig {
             estimation: Estimation::Tde,
             nominal_inertia: None,
             bounds: ImpedanceBounds::THESIS,
+            peer_timeout_s: lar_core::safety::WatchdogConfig::DEFAULT.peer_timeout_s,
         }
     }
 }

@@ -61,10 +61,17 @@ pub struct RunOptions {
     pub controller_bind: Option<SocketAddr>,
     pub realtime: RealtimeRequest,
     pub spin: Duration,
+    /// TIL: silence after which the link and the supervisor enter the safe state.
+    pub peer_timeout: Duration,
+    /// The loop's deadline watchdog (5 consecutive / 25 a second by default).
+    pub watchdog: crate::rt::WatchdogConfig,
 }
 
-fn loss_policy() -> LossPolicy {
-    LossPolicy::default()
+fn loss_policy(o: &RunOptions) -> LossPolicy {
+    LossPolicy {
+        safe_after: o.peer_timeout,
+        ..LossPolicy::default()
+    }
 }
 
 fn build_link(o: &RunOptions) -> Result<Option<TilEndpoint>, LarError> {
@@ -89,7 +96,7 @@ fn build_link(o: &RunOptions) -> Result<Option<TilEndpoint>, LarError> {
         session_id: o.session_id,
         key,
         n_dof: o.n_dof,
-        loss: loss_policy(),
+        loss: loss_policy(o),
     })
     .map(Some)
 }
@@ -154,6 +161,7 @@ fn with_driver<D: RobotDriver + 'static>(
     let mut cfg = AgentConfig::new(o.role, o.mode, o.n_dof);
     cfg.prescription = o.prescription;
     cfg.estimation = o.estimation;
+    cfg.peer_timeout_s = o.peer_timeout.as_secs_f64();
     // Under the simulated clock the loop outruns any writer: size the ring to the whole run.
     let capacity = match (o.clock, o.seconds) {
         (ClockKind::Sim, Some(s)) => (s * 1000.0) as usize + 16,
@@ -186,6 +194,7 @@ fn with_driver<D: RobotDriver + 'static>(
     let loop_cfg = LoopConfig {
         max_cycles: o.seconds.map(|s| (s * 1000.0).round() as u64),
         realtime: o.realtime,
+        watchdog: o.watchdog,
         thread_name: format!("tandem-rt-{}", o.role_name()),
         ..LoopConfig::default()
     };
