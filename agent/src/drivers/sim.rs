@@ -208,6 +208,8 @@ fn peg_in_hole_schedules(
     (PushSchedule { pushes: xs }, PushSchedule { pushes: ys })
 }
 
+// One plant per driver, built once; boxing would only add an indirection per sub-step.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 enum Plant {
     Master1 {
@@ -507,7 +509,7 @@ impl SimDriver {
                 }
                 let tau_total = Vector2::from(tau) + jm.transpose() * f_hand_ext;
                 let m = robot.dynamics.mass_matrix(th);
-                let Ok(a0) = robot.dynamics.acceleration(th, w, tau_total.into()) else {
+                let Ok(a0) = robot.dynamics.acceleration(th, w, tau_total) else {
                     return [f64::NAN; 2];
                 };
                 let m_total = m + jm.transpose() * ma * jm;

@@ -268,6 +268,8 @@ enum Law {
     },
 }
 
+// Built once and never moved on the hot path; boxing would only add an indirection.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 enum Supervisor {
     One(SafetySupervisor<1>),
@@ -676,7 +678,8 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
                     self.emit(AgentEvent::PrescriptionApplied { cycle, t_s: now_s });
                 }
                 (Law::Tool2 { sw, target }, Prescription::Two(z)) => {
-                    if sw.request(z).is_ok() {
+                    let accepted = sw.request(z).is_ok();
+                    if accepted {
                         target.impedance = z;
                         self.emit(AgentEvent::PrescriptionApplied { cycle, t_s: now_s });
                     }
