@@ -12,7 +12,13 @@ fn run(p: &mut common::pair::Pair, cycles: u64) {
         max_cycles: Some(cycles),
         ..LoopConfig::default()
     };
-    run_loop(&SimClock::new(), &mut p.cycle, &cfg, &AtomicBool::new(false)).expect("loop");
+    run_loop(
+        &SimClock::new(),
+        &mut p.cycle,
+        &cfg,
+        &AtomicBool::new(false),
+    )
+    .expect("loop");
 }
 
 #[test]
@@ -32,8 +38,14 @@ fn til_2dof_peg_in_hole_runs_without_trips_and_reflects_force() {
             peak[i] = peak[i].max(s.force_n[i].abs());
         }
     }
-    println!("2-DOF TIL: peak therapist force {peak:?} N; home {:?}", p.cycle.home.stats());
-    assert!(peak[0] > 1.0, "X insertion pushes reach the master: {peak:?}");
+    println!(
+        "2-DOF TIL: peak therapist force {peak:?} N; home {:?}",
+        p.cycle.home.stats()
+    );
+    assert!(
+        peak[0] > 1.0,
+        "X insertion pushes reach the master: {peak:?}"
+    );
     // Slave follows Q θ_m: the true positions agree within stiction/K_p bounds (a few mm).
     let (m, h) = (
         p.cycle.master.driver().true_position_m(),

@@ -101,7 +101,9 @@ pub struct SimConfig {
 
 impl SimConfig {
     /// Thesis defaults: Table 3.1 average therapist (both axes), no voluntary correction, 0.1 N
-    /// sway at 0.5 Hz; pushes of 3–15 N after 2 s; patient damping 10 N·s/m; 10 kHz plant.
+    /// sway at 0.5 Hz; pushes of 3–10 N after 2 s; patient damping 10 N·s/m; 10 kHz plant.
+    /// (Pushes of 15 N with 0.1 s rises make the stiction-heavy slave break away faster than the
+    /// Appendix E joint-6 acceleration limit of 375 °/s² in TIL, and the supervisor trips.)
     pub fn new(role: SimRole, n_dof: usize, seed: u64, session_s: f64) -> Self {
         Self {
             role,
@@ -114,7 +116,7 @@ impl SimConfig {
                 corner_hz: 0.5,
             },
             session_s,
-            push_amplitude_n: (3.0, 15.0),
+            push_amplitude_n: (3.0, 10.0),
             lead_in_s: 2.0,
             patient_damping_n_s_m: 10.0,
             plant_rate_hz: 10_000.0,
@@ -419,6 +421,11 @@ impl SimDriver {
                 [p[0] - p0[0], p[1] - p0[1]]
             }
         }
+    }
+
+    /// True task-space force of the person at the last sample (before sensor noise), N.
+    pub fn true_force_n(&self) -> [f64; 2] {
+        self.last_f_true
     }
 
     /// The patient's push schedule per axis (home role), for tests and reports.
@@ -756,5 +763,113 @@ impl RobotDriver for SimDriver {
         // The Quanser master has no brakes: zero torque only. The Motoman holds its joints.
         self.braked = self.config.role == SimRole::Home;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn quiet(role: SimRole, n: usize) -> SimConfig {
+        let mut c = SimConfig::new(role, n, 3, 10.0);
+        c.sway.rms_n = 0.0;
+        c
+    }
+
+    /// Hold `torque` for `seconds` of loop time from the driver's current plant time.
+    fn settle(d: &mut SimDriver, torque: [f64; 2], seconds: f64) -> RobotState {
+        let start_ms = if d.started {
+            (d.plant_time_s() * 1000.0).round() as u64
+        } else {
+            0
+        };
+        let mut s = RobotState::default();
+        let mut cmd = TorqueCommand {
+            n_joints: d.n_joints(),
+            ..TorqueCommand::default()
+        };
+        cmd.tau_nm[..2].copy_from_slice(&torque[..2]);
+        cmd.tau_nm[1] = if d.n_joints() == 2 { torque[1] } else { 0.0 };
+        for k in 1..=(seconds * 1000.0) as u64 {
+            let now = Duration::from_millis(start_ms + k);
+            d.read(now, &mut s).expect("read");
+            d.write(now, &cmd).expect("write");
+        }
+        s
+    }
+
+    #[test]
+    fn master_hand_is_a_spring_about_the_zero_position() {
+        // Static balance: τ + J f = 0 and f = −K y, so y = τ / (J K) and f = −τ / J.
+        let mut d = SimDriver::new(quiet(SimRole::Master, 1)).expect("sim");
+        let s = settle(&mut d, [0.5, 0.0], 3.0);
+        let k = ArmImpedance::table_3_1_average().k_n_m;
+        let j = one_dof::THESIS_LINK_M;
+        let y = d.true_position_m()[0];
+        assert!((y - 0.5 / (j * k)).abs() < 0.02 * y, "y = {y}");
+        assert!((d.true_force_n()[0] + 0.5 / j).abs() < 1e-3);
+        assert!((s.wrench[1] + 0.5 / j).abs() < 0.25, "f = {}", s.wrench[1]);
+        // Released, the hand returns the handle to zero.
+        settle(&mut d, [0.0, 0.0], 2.0);
+        assert!(
+            d.true_position_m()[0].abs() < 1e-5,
+            "{:?}",
+            d.true_position_m()
+        );
+        assert!(
+            (d.plant_time_s() - 5.0).abs() < 1e-6,
+            "{}",
+            d.plant_time_s()
+        );
+    }
+
+    #[test]
+    fn master_2dof_hand_holds_the_task_zero_on_both_axes() {
+        let mut d = SimDriver::new(quiet(SimRole::Master, 2)).expect("sim");
+        let s = settle(&mut d, [0.3, -0.2], 3.0);
+        // τ = −J_mᵀ f at rest: the force sensor reads the hand's reaction.
+        let jm = planar::master_jacobian(planar::THESIS_LINKS_M, [s.q_rad[0], s.q_rad[1]]);
+        let f = d.true_force_n();
+        let tau = -(jm.transpose() * Vector2::new(f[0], f[1]));
+        assert!(
+            (tau[0] - 0.3).abs() < 1e-3 && (tau[1] + 0.2).abs() < 1e-3,
+            "{tau:?}"
+        );
+        // The sensor reading is that force plus 0.05 N rms noise.
+        assert!((s.wrench[0] - f[0]).abs() < 0.25 && (s.wrench[1] - f[1]).abs() < 0.25);
+        settle(&mut d, [0.0, 0.0], 2.0);
+        let p = d.true_position_m();
+        assert!(p[0].hypot(p[1]) < 2e-5, "{p:?}");
+    }
+
+    #[test]
+    fn home_reads_the_patient_push_and_the_brake_holds() {
+        let mut d = SimDriver::new(quiet(SimRole::Home, 1)).expect("sim");
+        let push = d.push_schedules()[0].pushes[0];
+        let mut s = RobotState::default();
+        let t_peak = push.onset_s + push.rise_s + 0.5 * push.hold_s;
+        let k = (t_peak * 1000.0) as u64;
+        for i in 1..=k {
+            d.read(Duration::from_millis(i), &mut s).expect("read");
+            d.safe_state(Duration::from_millis(i)).expect("safe");
+        }
+        assert!(
+            (s.wrench[1] - push.amplitude_n).abs() < 0.3,
+            "{} vs {}",
+            s.wrench[1],
+            push.amplitude_n
+        );
+        // Braked: the push does not move the joint.
+        assert_eq!(d.true_position_m()[0], 0.0);
+    }
+
+    #[test]
+    fn same_seed_same_run() {
+        let run = || {
+            let mut d = SimDriver::new(SimConfig::new(SimRole::Master, 1, 5, 3.0)).expect("sim");
+            let s = settle(&mut d, [0.1, 0.0], 1.0);
+            (s.q_rad[0], s.wrench[1])
+        };
+        assert_eq!(run(), run());
     }
 }
