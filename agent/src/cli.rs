@@ -48,6 +48,8 @@ pub enum DriverArg {
 pub enum RoleArg {
     Master,
     Home,
+    /// Both ends in one process (sim driver, loopback TIL link).
+    Pair,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -178,9 +180,10 @@ fn run_options(a: &RunArgs) -> Result<RunOptions, LarError> {
             DriverArg::Udp => DriverKind::Udp,
         },
         role: match a.role {
-            RoleArg::Master => Role::Master,
+            RoleArg::Master | RoleArg::Pair => Role::Master,
             RoleArg::Home => Role::Home,
         },
+        pair: matches!(a.role, RoleArg::Pair),
         mode: match a.mode {
             ModeArg::Til => Mode::Til,
             ModeArg::Tool => Mode::Tool,

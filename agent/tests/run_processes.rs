@@ -158,3 +158,46 @@ fn cli_rejects_a_low_damping_prescription_naming_the_field() {
     );
     assert!(out.stdout.is_empty(), "nothing ran");
 }
+
+#[test]
+fn cli_pair_on_the_sim_clock_records_the_identify_csv() {
+    let dir = std::env::temp_dir().join(format!("tandem-agent-pair-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    let csv = dir.join("til.csv");
+    let out = Command::new(AGENT)
+        .args([
+            "run",
+            "--role",
+            "pair",
+            "--mode",
+            "til",
+            "--dof",
+            "2",
+            "--seconds",
+            "4",
+        ])
+        .args(["--clock", "sim", "--no-realtime", "--seed", "3", "--record"])
+        .arg(&csv)
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null())
+        .output()
+        .expect("run");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<String> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(str::to_owned)
+        .collect();
+    let s = summary(&lines);
+    assert_eq!(s["master"]["tripped"], false, "{s}");
+    assert_eq!(s["home"]["tripped"], false, "{s}");
+    assert_eq!(s["record"]["rows"], 4000);
+    let text = std::fs::read_to_string(&csv).expect("renamed into place");
+    assert!(text.starts_with("t,x,y,fx,fy\n"));
+    assert_eq!(text.lines().count(), 4001);
+    assert!(!dir.join("til.csv.partial").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -2,6 +2,9 @@
 //! loop thread, the recorder and a stdin command reader, print every [`AgentEvent`] as a JSON
 //! line on stdout while the loop runs, then a final `{"event":"summary",…}` line.
 //!
+//! `--role pair` runs master and home in one process over a loopback link (sim drivers), so a
+//! whole TIL session can run on the simulated clock.
+//!
 //! Stdin commands (one per line): `estop` (press the local e-stop; latched), `reset` (release
 //! it and leave the safe state; refused while any e-stop is pressed), `stop` (end the run).
 
@@ -43,6 +46,8 @@ pub enum ClockKind {
 pub struct RunOptions {
     pub driver: DriverKind,
     pub role: Role,
+    /// Run both ends (master and home) in this process (`--role pair`); `role` is ignored.
+    pub pair: bool,
     pub mode: Mode,
     pub n_dof: usize,
     pub peer: Option<SocketAddr>,
@@ -104,6 +109,9 @@ fn build_link(o: &RunOptions) -> Result<Option<TilEndpoint>, LarError> {
 /// Run `agent run` to completion; `out` receives the JSON lines. Returns whether the run
 /// ended without a trip.
 pub fn run(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
+    if o.pair {
+        return run_pair(o, out);
+    }
     if !(1..=2).contains(&o.n_dof) {
         return Err(LarError::invalid(
             "dof",
@@ -173,24 +181,7 @@ fn with_driver<D: RobotDriver + 'static>(
         None => None,
     };
     let stop = Arc::new(AtomicBool::new(false));
-    {
-        let (stop, handle) = (stop.clone(), handle.clone());
-        // Detached: a blocking read of stdin; it ends with the process.
-        let _ = std::thread::Builder::new()
-            .name("tandem-stdin".into())
-            .spawn(move || {
-                for line in std::io::stdin().lock().lines() {
-                    let Ok(line) = line else { break };
-                    match line.trim() {
-                        "estop" => handle.press_estop(),
-                        "reset" => handle.reset(),
-                        "stop" => stop.store(true, Ordering::SeqCst),
-                        "" => {}
-                        other => tracing::warn!(command = other, "unknown stdin command"),
-                    }
-                }
-            });
-    }
+    spawn_stdin(stop.clone(), vec![handle]);
     let loop_cfg = LoopConfig {
         max_cycles: o.seconds.map(|s| (s * 1000.0).round() as u64),
         realtime: o.realtime,
@@ -204,12 +195,17 @@ fn with_driver<D: RobotDriver + 'static>(
             cycle,
             loop_cfg,
             stop,
-            &rings.events,
+            &[("", &rings.events)],
             out,
         )?,
-        ClockKind::Sim => {
-            spawn_and_print(SimClock::new(), cycle, loop_cfg, stop, &rings.events, out)?
-        }
+        ClockKind::Sim => spawn_and_print(
+            SimClock::new(),
+            cycle,
+            loop_cfg,
+            stop,
+            &[("", &rings.events)],
+            out,
+        )?,
     };
     let (cycle, report) = joined;
     let record = match recorder {
@@ -218,17 +214,6 @@ fn with_driver<D: RobotDriver + 'static>(
     };
     let stats = cycle.stats();
     let trip = cycle.trip_event();
-    let ms = |d: Duration| d.as_secs_f64() * 1e6;
-    let teleop: Value = match cycle.link() {
-        Some(l) => {
-            let s = l.stats();
-            json!({
-                "stats": s,
-                "rtt_us": {"p50": ms(l.rtt().quantile(0.5)), "p99": ms(l.rtt().quantile(0.99))},
-            })
-        }
-        None => Value::Null,
-    };
     let summary = json!({
         "event": "summary",
         "role": o.role_name(),
@@ -245,13 +230,8 @@ fn with_driver<D: RobotDriver + 'static>(
         "max_force_n": stats.max_force_n,
         "peer_packets": stats.peer_packets,
         "trips": stats.trips,
-        "teleop": teleop,
-        "loop": {
-            "period_error_us": report.period_error.summary(),
-            "compute_us": report.compute.summary(),
-            "overruns": report.overruns,
-            "realtime": report.realtime,
-        },
+        "teleop": teleop_json(cycle.link()),
+        "loop": loop_json(&report),
         "record": record,
         "telemetry_dropped": if o.record.is_some() { rings.samples.dropped() } else { 0 },
     });
@@ -260,21 +240,29 @@ fn with_driver<D: RobotDriver + 'static>(
     Ok(trip.is_none())
 }
 
-type Joined<D> = (AgentCycle<D>, rt::LoopReport);
-
-fn spawn_and_print<C: Clock + 'static, D: RobotDriver + 'static>(
+/// Spawn the loop thread and print the rings' events as JSON lines until it ends. With more
+/// than one ring each line gets a `"side"` field.
+fn spawn_and_print<C: Clock + 'static, Y: rt::Cycle + 'static>(
     clock: C,
-    cycle: AgentCycle<D>,
+    cycle: Y,
     cfg: LoopConfig,
     stop: Arc<AtomicBool>,
-    events: &crate::rt::buffers::TelemetryRx<AgentEvent>,
+    events: &[(&str, &crate::rt::buffers::TelemetryRx<AgentEvent>)],
     out: &mut dyn Write,
-) -> Result<Joined<D>, LarError> {
+) -> Result<(Y, rt::LoopReport), LarError> {
     let handle = rt::spawn(clock, cycle, cfg, stop)?;
     let print = |out: &mut dyn Write| {
-        while let Some(e) = events.pop() {
-            if let Ok(s) = serde_json::to_string(&e) {
-                let _ = writeln!(out, "{s}");
+        for (side, ring) in events {
+            while let Some(e) = ring.pop() {
+                let Ok(mut v) = serde_json::to_value(e) else {
+                    continue;
+                };
+                if events.len() > 1
+                    && let Some(o) = v.as_object_mut()
+                {
+                    o.insert("side".into(), Value::from(*side));
+                }
+                let _ = writeln!(out, "{v}");
             }
         }
         let _ = out.flush();
@@ -288,6 +276,152 @@ fn spawn_and_print<C: Clock + 'static, D: RobotDriver + 'static>(
         .map_err(|_| LarError::invalid("loop", "the loop thread panicked"))??;
     print(out);
     Ok(joined)
+}
+
+fn loop_json(report: &rt::LoopReport) -> Value {
+    json!({
+        "period_error_us": report.period_error.summary(),
+        "compute_us": report.compute.summary(),
+        "overruns": report.overruns,
+        "realtime": report.realtime,
+    })
+}
+
+fn teleop_json(link: Option<&TilEndpoint>) -> Value {
+    let ms = |d: Duration| d.as_secs_f64() * 1e6;
+    match link {
+        Some(l) => json!({
+            "stats": l.stats(),
+            "rtt_us": {"p50": ms(l.rtt().quantile(0.5)), "p99": ms(l.rtt().quantile(0.99))},
+        }),
+        None => Value::Null,
+    }
+}
+
+/// `--role pair`: master and home in one process (sim drivers, loopback TIL link), for a
+/// whole simulated session faster than real time with `--clock sim`.
+fn run_pair(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
+    if o.mode != Mode::Til {
+        return Err(LarError::invalid("role", "pair runs TIL (--mode til)"));
+    }
+    if o.driver != DriverKind::Sim {
+        return Err(LarError::invalid("driver", "pair runs the sim driver only"));
+    }
+    let Some(seconds) = o.seconds else {
+        return Err(LarError::invalid("seconds", "pair needs --seconds"));
+    };
+    let key = match o.key_hex.as_deref() {
+        Some(k) => SessionKey::from_hex(k)?,
+        None => super::session_key_from_seed(o.seed),
+    };
+    let (ml, hl) = super::loopback_til_pair(o.n_dof, o.session_id, &key, loss_policy(o))?;
+    let capacity = match o.clock {
+        ClockKind::Sim => (seconds * 1000.0) as usize + 16,
+        ClockKind::Real => 1 << 16,
+    };
+    let side = |role: Role, sim: SimRole, link: TilEndpoint, cap: usize| {
+        let mut cfg = AgentConfig::new(role, Mode::Til, o.n_dof);
+        cfg.peer_timeout_s = o.peer_timeout.as_secs_f64();
+        let driver = SimDriver::new(SimConfig::new(sim, o.n_dof, o.seed, seconds))?;
+        AgentCycle::new(cfg, driver, Some(link), cap)
+    };
+    let (m, mh, mr) = side(Role::Master, SimRole::Master, ml, capacity)?;
+    let (h, hh, hr) = side(Role::Home, SimRole::Home, hl, 16)?;
+    let recorder = match &o.record {
+        Some(p) => Some(Recorder::start(p, o.n_dof, mr.samples.clone())?),
+        None => None,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    spawn_stdin(stop.clone(), vec![mh, hh]);
+    let loop_cfg = LoopConfig {
+        max_cycles: Some((seconds * 1000.0).round() as u64),
+        realtime: o.realtime,
+        watchdog: o.watchdog,
+        thread_name: "tandem-rt-pair".into(),
+        ..LoopConfig::default()
+    };
+    let pair = super::PairCycle {
+        master: m,
+        home: h,
+        master_silent_from: None,
+    };
+    let rings = [("master", &mr.events), ("home", &hr.events)];
+    let (pair, report) = match o.clock {
+        ClockKind::Real => spawn_and_print(
+            MonotonicClock::new(o.spin),
+            pair,
+            loop_cfg,
+            stop,
+            &rings,
+            out,
+        )?,
+        ClockKind::Sim => spawn_and_print(SimClock::new(), pair, loop_cfg, stop, &rings, out)?,
+    };
+    let record = match recorder {
+        Some(r) => Some(r.finish()?),
+        None => None,
+    };
+    let side_json = |c: &dyn SideView| {
+        json!({
+            "tripped": c.trip().is_some(),
+            "trip": c.trip(),
+            "max_force_n": c.stats().max_force_n,
+            "peer_packets": c.stats().peer_packets,
+            "teleop": teleop_json(c.link()),
+        })
+    };
+    let summary = json!({
+        "event": "summary",
+        "role": "pair",
+        "mode": o.mode,
+        "dof": o.n_dof,
+        "cycles": report.cycles,
+        "exit": report.exit,
+        "master": side_json(&pair.master),
+        "home": side_json(&pair.home),
+        "loop": loop_json(&report),
+        "record": record,
+    });
+    writeln!(out, "{summary}").map_err(|e| LarError::invalid("stdout", e.to_string()))?;
+    let _ = out.flush();
+    Ok(pair.master.trip_event().is_none() && pair.home.trip_event().is_none())
+}
+
+trait SideView {
+    fn trip(&self) -> Option<lar_core::safety::TripEvent>;
+    fn stats(&self) -> super::CycleStats;
+    fn link(&self) -> Option<&TilEndpoint>;
+}
+
+impl<D: RobotDriver> SideView for AgentCycle<D> {
+    fn trip(&self) -> Option<lar_core::safety::TripEvent> {
+        self.trip_event()
+    }
+    fn stats(&self) -> super::CycleStats {
+        AgentCycle::stats(self)
+    }
+    fn link(&self) -> Option<&TilEndpoint> {
+        AgentCycle::link(self)
+    }
+}
+
+/// Read `estop` / `reset` / `stop` lines from stdin on a detached thread (it ends with the
+/// process); e-stop and reset go to every handle.
+fn spawn_stdin(stop: Arc<AtomicBool>, handles: Vec<super::AgentHandle>) {
+    let _ = std::thread::Builder::new()
+        .name("tandem-stdin".into())
+        .spawn(move || {
+            for line in std::io::stdin().lock().lines() {
+                let Ok(line) = line else { break };
+                match line.trim() {
+                    "estop" => handles.iter().for_each(super::AgentHandle::press_estop),
+                    "reset" => handles.iter().for_each(super::AgentHandle::reset),
+                    "stop" => stop.store(true, Ordering::SeqCst),
+                    "" => {}
+                    other => tracing::warn!(command = other, "unknown stdin command"),
+                }
+            }
+        });
 }
 
 impl RunOptions {
