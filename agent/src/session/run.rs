@@ -1,0 +1,434 @@
+//! `agent run` orchestration (non-RT): build the driver, link and [`AgentCycle`], start the
+//! loop thread, the recorder and a stdin command reader, print every [`AgentEvent`] as a JSON
+//! line on stdout while the loop runs, then a final `{"event":"summary",…}` line.
+//!
+//! `--role pair` runs master and home in one process over a loopback link (sim drivers), so a
+//! whole TIL session can run on the simulated clock.
+//!
+//! Stdin commands (one per line): `estop` (press the local e-stop; latched), `reset` (release
+//! it and leave the safe state; refused while any e-stop is pressed), `stop` (end the run).
+
+use std::io::{BufRead, Write};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use serde_json::{Value, json};
+
+use lar_core::LarError;
+use lar_core::control::Estimation;
+use lar_core::protocol::til::{Role, SessionKey};
+
+use super::recorder::Recorder;
+use super::{AgentConfig, AgentCycle, AgentEvent, Mode, Prescription};
+use crate::drivers::RobotDriver;
+use crate::drivers::sim::{SimConfig, SimDriver, SimRole};
+use crate::drivers::udp::{UdpBridgeConfig, UdpBridgeDriver};
+use crate::rt::{self, Clock, LoopConfig, MonotonicClock, RealtimeRequest, SimClock};
+use crate::teleop_link::{LossPolicy, TilConfig, TilEndpoint};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DriverKind {
+    Sim,
+    Udp,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ClockKind {
+    Real,
+    Sim,
+}
+
+/// Everything `agent run` was asked to do.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub driver: DriverKind,
+    pub role: Role,
+    /// Run both ends (master and home) in this process (`--role pair`); `role` is ignored.
+    pub pair: bool,
+    pub mode: Mode,
+    pub n_dof: usize,
+    pub peer: Option<SocketAddr>,
+    pub bind: Option<SocketAddr>,
+    pub session_id: u64,
+    pub key_hex: Option<String>,
+    pub prescription: Option<Prescription>,
+    pub estimation: Estimation,
+    /// `None`: run until `stop`.
+    pub seconds: Option<f64>,
+    pub seed: u64,
+    pub record: Option<PathBuf>,
+    pub clock: ClockKind,
+    /// udp driver: the robot controller PC and our local address for it.
+    pub controller: Option<SocketAddr>,
+    pub controller_bind: Option<SocketAddr>,
+    pub realtime: RealtimeRequest,
+    pub spin: Duration,
+    /// TIL: silence after which the link and the supervisor enter the safe state.
+    pub peer_timeout: Duration,
+    /// The loop's deadline watchdog (5 consecutive / 25 a second by default).
+    pub watchdog: crate::rt::WatchdogConfig,
+}
+
+fn loss_policy(o: &RunOptions) -> LossPolicy {
+    LossPolicy {
+        safe_after: o.peer_timeout,
+        ..LossPolicy::default()
+    }
+}
+
+fn build_link(o: &RunOptions) -> Result<Option<TilEndpoint>, LarError> {
+    if o.mode != Mode::Til {
+        return Ok(None);
+    }
+    let peer = o
+        .peer
+        .ok_or_else(|| LarError::invalid("peer", "TIL needs --peer ADDR"))?;
+    let local = o
+        .bind
+        .ok_or_else(|| LarError::invalid("bind", "TIL needs --bind ADDR"))?;
+    let key_hex = o
+        .key_hex
+        .as_deref()
+        .ok_or_else(|| LarError::invalid("key_hex", "TIL needs --key-hex (64 hex digits)"))?;
+    let key = SessionKey::from_hex(key_hex)?;
+    TilEndpoint::bind(TilConfig {
+        role: o.role,
+        local,
+        peer,
+        session_id: o.session_id,
+        key,
+        n_dof: o.n_dof,
+        loss: loss_policy(o),
+    })
+    .map(Some)
+}
+
+/// Run `agent run` to completion; `out` receives the JSON lines. Returns whether the run
+/// ended without a trip.
+pub fn run(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
+    if o.pair {
+        return run_pair(o, out);
+    }
+    if !(1..=2).contains(&o.n_dof) {
+        return Err(LarError::invalid(
+            "dof",
+            format!("must be 1 or 2, got {}", o.n_dof),
+        ));
+    }
+    if let Some(s) = o.seconds
+        && !(s.is_finite() && s > 0.0 && s <= 24.0 * 3600.0)
+    {
+        return Err(LarError::invalid(
+            "seconds",
+            format!("must be in (0, 86400], got {s}"),
+        ));
+    }
+    match o.driver {
+        DriverKind::Sim => {
+            let role = match o.role {
+                Role::Master => SimRole::Master,
+                Role::Home => SimRole::Home,
+            };
+            let session_s = o.seconds.unwrap_or(3600.0);
+            let driver = SimDriver::new(SimConfig::new(role, o.n_dof, o.seed, session_s))?;
+            with_driver(o, driver, out)
+        }
+        DriverKind::Udp => {
+            let controller = o.controller.ok_or_else(|| {
+                LarError::invalid("controller", "the udp driver needs --controller ADDR")
+            })?;
+            let local = o
+                .controller_bind
+                .unwrap_or_else(|| SocketAddr::from(([0, 0, 0, 0], 0)));
+            let driver = UdpBridgeDriver::connect(UdpBridgeConfig {
+                local,
+                controller,
+                n_joints: o.n_dof,
+                stale_after: Duration::from_millis(5),
+            })?;
+            with_driver(o, driver, out)
+        }
+    }
+}
+
+fn with_driver<D: RobotDriver + 'static>(
+    o: &RunOptions,
+    mut driver: D,
+    out: &mut dyn Write,
+) -> Result<bool, LarError> {
+    let link = match build_link(o) {
+        Ok(l) => l,
+        Err(e) => {
+            let _ = driver.safe_state(Duration::ZERO);
+            return Err(e);
+        }
+    };
+    let mut cfg = AgentConfig::new(o.role, o.mode, o.n_dof);
+    cfg.prescription = o.prescription;
+    cfg.estimation = o.estimation;
+    cfg.peer_timeout_s = o.peer_timeout.as_secs_f64();
+    // Under the simulated clock the loop outruns any writer: size the ring to the whole run.
+    let capacity = match (o.clock, o.seconds) {
+        (ClockKind::Sim, Some(s)) => (s * 1000.0) as usize + 16,
+        _ => 1 << 16,
+    };
+    let (cycle, handle, rings) = AgentCycle::new(cfg, driver, link, capacity)?;
+    let recorder = match &o.record {
+        Some(p) => Some(Recorder::start(p, o.n_dof, rings.samples.clone())?),
+        None => None,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    spawn_stdin(stop.clone(), vec![handle]);
+    let loop_cfg = LoopConfig {
+        max_cycles: o.seconds.map(|s| (s * 1000.0).round() as u64),
+        realtime: o.realtime,
+        watchdog: o.watchdog,
+        thread_name: format!("tandem-rt-{}", o.role_name()),
+        ..LoopConfig::default()
+    };
+    let joined = match o.clock {
+        ClockKind::Real => spawn_and_print(
+            MonotonicClock::new(o.spin),
+            cycle,
+            loop_cfg,
+            stop,
+            &[("", &rings.events)],
+            out,
+        )?,
+        ClockKind::Sim => spawn_and_print(
+            SimClock::new(),
+            cycle,
+            loop_cfg,
+            stop,
+            &[("", &rings.events)],
+            out,
+        )?,
+    };
+    let (cycle, report) = joined;
+    let record = match recorder {
+        Some(r) => Some(r.finish()?),
+        None => None,
+    };
+    let stats = cycle.stats();
+    let trip = cycle.trip_event();
+    let summary = json!({
+        "event": "summary",
+        "role": o.role_name(),
+        "mode": o.mode,
+        "dof": o.n_dof,
+        "driver": cycle.driver().name(),
+        "cycles": report.cycles,
+        "exit": report.exit,
+        "tripped": cycle.is_tripped(),
+        "trip": trip,
+        "tracking_error_mm": if o.mode == Mode::Tool {
+            json!({"rms": stats.tracking_rms_m() * 1e3, "max": stats.tracking_max_m * 1e3})
+        } else { Value::Null },
+        "max_force_n": stats.max_force_n,
+        "peer_packets": stats.peer_packets,
+        "trips": stats.trips,
+        "teleop": teleop_json(cycle.link()),
+        "loop": loop_json(&report),
+        "record": record,
+        "telemetry_dropped": if o.record.is_some() { rings.samples.dropped() } else { 0 },
+    });
+    writeln!(out, "{summary}").map_err(|e| LarError::invalid("stdout", e.to_string()))?;
+    let _ = out.flush();
+    Ok(trip.is_none())
+}
+
+/// Spawn the loop thread and print the rings' events as JSON lines until it ends. With more
+/// than one ring each line gets a `"side"` field.
+fn spawn_and_print<C: Clock + 'static, Y: rt::Cycle + 'static>(
+    clock: C,
+    cycle: Y,
+    cfg: LoopConfig,
+    stop: Arc<AtomicBool>,
+    events: &[(&str, &crate::rt::buffers::TelemetryRx<AgentEvent>)],
+    out: &mut dyn Write,
+) -> Result<(Y, rt::LoopReport), LarError> {
+    let handle = rt::spawn(clock, cycle, cfg, stop)?;
+    let print = |out: &mut dyn Write| {
+        for (side, ring) in events {
+            while let Some(e) = ring.pop() {
+                let Ok(mut v) = serde_json::to_value(e) else {
+                    continue;
+                };
+                if events.len() > 1
+                    && let Some(o) = v.as_object_mut()
+                {
+                    o.insert("side".into(), Value::from(*side));
+                }
+                let _ = writeln!(out, "{v}");
+            }
+        }
+        let _ = out.flush();
+    };
+    while !handle.is_finished() {
+        print(out);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let joined = handle
+        .join()
+        .map_err(|_| LarError::invalid("loop", "the loop thread panicked"))??;
+    print(out);
+    Ok(joined)
+}
+
+fn loop_json(report: &rt::LoopReport) -> Value {
+    json!({
+        "period_error_us": report.period_error.summary(),
+        "compute_us": report.compute.summary(),
+        "overruns": report.overruns,
+        "realtime": report.realtime,
+    })
+}
+
+fn teleop_json(link: Option<&TilEndpoint>) -> Value {
+    let ms = |d: Duration| d.as_secs_f64() * 1e6;
+    match link {
+        Some(l) => json!({
+            "stats": l.stats(),
+            "rtt_us": {"p50": ms(l.rtt().quantile(0.5)), "p99": ms(l.rtt().quantile(0.99))},
+        }),
+        None => Value::Null,
+    }
+}
+
+/// `--role pair`: master and home in one process (sim drivers, loopback TIL link), for a
+/// whole simulated session faster than real time with `--clock sim`.
+fn run_pair(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
+    if o.mode != Mode::Til {
+        return Err(LarError::invalid("role", "pair runs TIL (--mode til)"));
+    }
+    if o.driver != DriverKind::Sim {
+        return Err(LarError::invalid("driver", "pair runs the sim driver only"));
+    }
+    let Some(seconds) = o.seconds else {
+        return Err(LarError::invalid("seconds", "pair needs --seconds"));
+    };
+    let key = match o.key_hex.as_deref() {
+        Some(k) => SessionKey::from_hex(k)?,
+        None => super::session_key_from_seed(o.seed),
+    };
+    let (ml, hl) = super::loopback_til_pair(o.n_dof, o.session_id, &key, loss_policy(o))?;
+    let capacity = match o.clock {
+        ClockKind::Sim => (seconds * 1000.0) as usize + 16,
+        ClockKind::Real => 1 << 16,
+    };
+    let side = |role: Role, sim: SimRole, link: TilEndpoint, cap: usize| {
+        let mut cfg = AgentConfig::new(role, Mode::Til, o.n_dof);
+        cfg.peer_timeout_s = o.peer_timeout.as_secs_f64();
+        let driver = SimDriver::new(SimConfig::new(sim, o.n_dof, o.seed, seconds))?;
+        AgentCycle::new(cfg, driver, Some(link), cap)
+    };
+    let (m, mh, mr) = side(Role::Master, SimRole::Master, ml, capacity)?;
+    let (h, hh, hr) = side(Role::Home, SimRole::Home, hl, 16)?;
+    let recorder = match &o.record {
+        Some(p) => Some(Recorder::start(p, o.n_dof, mr.samples.clone())?),
+        None => None,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    spawn_stdin(stop.clone(), vec![mh, hh]);
+    let loop_cfg = LoopConfig {
+        max_cycles: Some((seconds * 1000.0).round() as u64),
+        realtime: o.realtime,
+        watchdog: o.watchdog,
+        thread_name: "tandem-rt-pair".into(),
+        ..LoopConfig::default()
+    };
+    let pair = super::PairCycle {
+        master: m,
+        home: h,
+        master_silent_from: None,
+    };
+    let rings = [("master", &mr.events), ("home", &hr.events)];
+    let (pair, report) = match o.clock {
+        ClockKind::Real => spawn_and_print(
+            MonotonicClock::new(o.spin),
+            pair,
+            loop_cfg,
+            stop,
+            &rings,
+            out,
+        )?,
+        ClockKind::Sim => spawn_and_print(SimClock::new(), pair, loop_cfg, stop, &rings, out)?,
+    };
+    let record = match recorder {
+        Some(r) => Some(r.finish()?),
+        None => None,
+    };
+    let side_json = |c: &dyn SideView| {
+        json!({
+            "tripped": c.trip().is_some(),
+            "trip": c.trip(),
+            "max_force_n": c.stats().max_force_n,
+            "peer_packets": c.stats().peer_packets,
+            "teleop": teleop_json(c.link()),
+        })
+    };
+    let summary = json!({
+        "event": "summary",
+        "role": "pair",
+        "mode": o.mode,
+        "dof": o.n_dof,
+        "cycles": report.cycles,
+        "exit": report.exit,
+        "master": side_json(&pair.master),
+        "home": side_json(&pair.home),
+        "loop": loop_json(&report),
+        "record": record,
+    });
+    writeln!(out, "{summary}").map_err(|e| LarError::invalid("stdout", e.to_string()))?;
+    let _ = out.flush();
+    Ok(pair.master.trip_event().is_none() && pair.home.trip_event().is_none())
+}
+
+trait SideView {
+    fn trip(&self) -> Option<lar_core::safety::TripEvent>;
+    fn stats(&self) -> super::CycleStats;
+    fn link(&self) -> Option<&TilEndpoint>;
+}
+
+impl<D: RobotDriver> SideView for AgentCycle<D> {
+    fn trip(&self) -> Option<lar_core::safety::TripEvent> {
+        self.trip_event()
+    }
+    fn stats(&self) -> super::CycleStats {
+        AgentCycle::stats(self)
+    }
+    fn link(&self) -> Option<&TilEndpoint> {
+        AgentCycle::link(self)
+    }
+}
+
+/// Read `estop` / `reset` / `stop` lines from stdin on a detached thread (it ends with the
+/// process); e-stop and reset go to every handle.
+fn spawn_stdin(stop: Arc<AtomicBool>, handles: Vec<super::AgentHandle>) {
+    let _ = std::thread::Builder::new()
+        .name("tandem-stdin".into())
+        .spawn(move || {
+            for line in std::io::stdin().lock().lines() {
+                let Ok(line) = line else { break };
+                match line.trim() {
+                    "estop" => handles.iter().for_each(super::AgentHandle::press_estop),
+                    "reset" => handles.iter().for_each(super::AgentHandle::reset),
+                    "stop" => stop.store(true, Ordering::SeqCst),
+                    "" => {}
+                    other => tracing::warn!(command = other, "unknown stdin command"),
+                }
+            }
+        });
+}
+
+impl RunOptions {
+    fn role_name(&self) -> &'static str {
+        match self.role {
+            Role::Master => "master",
+            Role::Home => "home",
+        }
+    }
+}
