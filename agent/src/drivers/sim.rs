@@ -31,8 +31,6 @@
 use std::time::Duration;
 
 use nalgebra::{Matrix2, Vector2};
-use rand::Rng;
-use rand_chacha::ChaCha8Rng;
 
 use lar_core::LarError;
 use lar_core::dynamics::{MasterDynamics, OneDofJoint, SlaveDynamics};
@@ -41,7 +39,7 @@ use lar_core::sim::robots::{
     ForceSensor, JointEncoder, OneDofRobot, PlanarMaster, PlanarSlave, StribeckFriction,
 };
 use lar_core::sim::{
-    ArmImpedance, PatientAxis, PosturalSway, Push, PushSchedule, Therapist, VoluntaryCorrection,
+    ArmImpedance, PatientAxis, PosturalSway, PushSchedule, Therapist, VoluntaryCorrection,
     component_rng,
 };
 
@@ -163,51 +161,6 @@ pub const MASTER_ZERO_RAD: [f64; 2] = planar::TASK_ZERO_MASTER_NOMINAL_RAD;
 /// The 2-DOF slave's task zero, `Q θ_m0`.
 pub fn slave_zero_rad() -> [f64; 2] {
     planar::slave_angles_from_master_angles(MASTER_ZERO_RAD)
-}
-
-/// The peg-in-hole patient of 4.3 (same construction as
-/// `lar_core::sim::simulate_peg_in_hole`, which does not expose its schedules): one repetition
-/// every 5–7 s, a Y wiggle of 2–4 alternating pulses of 1.5–4 N, then an X insertion push.
-fn peg_in_hole_schedules(
-    duration_s: f64,
-    lead_in_s: f64,
-    x_amplitude_n: (f64, f64),
-    rng: &mut ChaCha8Rng,
-) -> (PushSchedule, PushSchedule) {
-    let (mut xs, mut ys) = (Vec::new(), Vec::new());
-    let mut t = lead_in_s + rng.random_range(0.0..0.5);
-    loop {
-        let mut rep_y = Vec::new();
-        let mut ty = t;
-        let mut sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-        for _ in 0..rng.random_range(2..=4) {
-            let p = Push {
-                onset_s: ty,
-                amplitude_n: sign * rng.random_range(1.5..=4.0),
-                rise_s: rng.random_range(0.08..=0.15),
-                hold_s: rng.random_range(0.0..=0.1),
-                fall_s: rng.random_range(0.08..=0.15),
-            };
-            ty = p.end_s() + rng.random_range(0.05..=0.15);
-            sign = -sign;
-            rep_y.push(p);
-        }
-        let x = Push {
-            onset_s: ty + rng.random_range(0.2..=0.5),
-            amplitude_n: rng.random_range(x_amplitude_n.0..=x_amplitude_n.1),
-            rise_s: rng.random_range(0.15..=0.4),
-            hold_s: rng.random_range(0.6..=1.2),
-            fall_s: rng.random_range(0.2..=0.4),
-        };
-        if x.end_s() > duration_s {
-            break;
-        }
-        ys.extend(rep_y);
-        xs.push(x);
-        t += rng.random_range(5.0..=7.0);
-        t = t.max(x.end_s() + 0.5);
-    }
-    (PushSchedule { pushes: xs }, PushSchedule { pushes: ys })
 }
 
 // One plant per driver, built once; boxing would only add an indirection per sub-step.
@@ -358,7 +311,7 @@ impl SimDriver {
                 let mut rng = component_rng(seed, 2);
                 let (xs, ys) = match &config.pushes {
                     Some([x, y]) => (x.clone(), y.clone()),
-                    None => peg_in_hole_schedules(
+                    None => PushSchedule::peg_in_hole(
                         config.session_s,
                         config.lead_in_s,
                         config.push_amplitude_n,

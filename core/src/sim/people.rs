@@ -199,6 +199,52 @@ impl PushSchedule {
         Self { pushes }
     }
 
+    /// The peg-in-hole task of 4.3, returned as `(x, y)`: one repetition every 5–7 s, each a Y
+    /// wiggle for alignment (2–4 alternating lateral pulses of 1.5–4 N, 80–150 ms rises)
+    /// followed, once aligned, by an X insertion push of `x_amplitude_n` (150–400 ms rise,
+    /// 0.6–1.2 s hold); the first repetition starts after `lead_in_s`.
+    pub fn peg_in_hole(
+        duration_s: f64,
+        lead_in_s: f64,
+        x_amplitude_n: (f64, f64),
+        rng: &mut ChaCha8Rng,
+    ) -> (Self, Self) {
+        let (mut xs, mut ys) = (Vec::new(), Vec::new());
+        let mut t = lead_in_s + rng.random_range(0.0..0.5);
+        loop {
+            let mut rep_y = Vec::new();
+            let mut ty = t;
+            let mut sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            for _ in 0..rng.random_range(2..=4) {
+                let p = Push {
+                    onset_s: ty,
+                    amplitude_n: sign * rng.random_range(1.5..=4.0),
+                    rise_s: rng.random_range(0.08..=0.15),
+                    hold_s: rng.random_range(0.0..=0.1),
+                    fall_s: rng.random_range(0.08..=0.15),
+                };
+                ty = p.end_s() + rng.random_range(0.05..=0.15);
+                sign = -sign;
+                rep_y.push(p);
+            }
+            let x = Push {
+                onset_s: ty + rng.random_range(0.2..=0.5),
+                amplitude_n: rng.random_range(x_amplitude_n.0..=x_amplitude_n.1),
+                rise_s: rng.random_range(0.15..=0.4),
+                hold_s: rng.random_range(0.6..=1.2),
+                fall_s: rng.random_range(0.2..=0.4),
+            };
+            if x.end_s() > duration_s {
+                break;
+            }
+            ys.extend(rep_y);
+            xs.push(x);
+            t += rng.random_range(5.0..=7.0);
+            t = t.max(x.end_s() + 0.5);
+        }
+        (Self { pushes: xs }, Self { pushes: ys })
+    }
+
     /// Push force at `t_s` (the sum of the pushes active then), N.
     pub fn force_n(&self, t_s: f64) -> f64 {
         // Pushes are sorted and few (tens); a linear scan from the first that may be active is

@@ -17,11 +17,10 @@
 
 use super::component_rng;
 use super::people::VoluntaryCorrection;
-use super::people::{ArmImpedance, PatientAxis, PosturalSway, Push, PushSchedule, Therapist};
+use super::people::{ArmImpedance, PatientAxis, PosturalSway, PushSchedule, Therapist};
 use super::plant::{HandOnHandle, SlaveJoint, SlaveParams};
 use super::sensors::{AxisEncoder, ForceSensor};
 use crate::error::{LarError, Result, non_negative, positive};
-use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 
@@ -393,47 +392,8 @@ pub fn simulate_peg_in_hole(
 ) -> Result<SimulatedSession> {
     check_amplitude(x_amplitude_n)?;
     let mut rng = component_rng(cfg.seed, 2);
-    let mut xs = Vec::new();
-    let mut ys = Vec::new();
-    let mut t = 1.5 + rng.random_range(0.0..0.5);
-    loop {
-        let mut rep_y = Vec::new();
-        let mut ty = t;
-        let mut sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-        for _ in 0..rng.random_range(2..=4) {
-            let p = Push {
-                onset_s: ty,
-                amplitude_n: sign * rng.random_range(1.5..=4.0),
-                rise_s: rng.random_range(0.08..=0.15),
-                hold_s: rng.random_range(0.0..=0.1),
-                fall_s: rng.random_range(0.08..=0.15),
-            };
-            ty = p.end_s() + rng.random_range(0.05..=0.15);
-            sign = -sign;
-            rep_y.push(p);
-        }
-        let x = Push {
-            onset_s: ty + rng.random_range(0.2..=0.5),
-            amplitude_n: rng.random_range(x_amplitude_n.0..=x_amplitude_n.1),
-            rise_s: rng.random_range(0.15..=0.4),
-            hold_s: rng.random_range(0.6..=1.2),
-            fall_s: rng.random_range(0.2..=0.4),
-        };
-        if x.end_s() > cfg.duration_s {
-            break;
-        }
-        ys.extend(rep_y);
-        xs.push(x);
-        t += rng.random_range(5.0..=7.0);
-        t = t.max(x.end_s() + 0.5);
-    }
-    simulate_axes(
-        cfg,
-        &[
-            (x_axis.clone(), PushSchedule { pushes: xs }),
-            (y_axis.clone(), PushSchedule { pushes: ys }),
-        ],
-    )
+    let (xs, ys) = PushSchedule::peg_in_hole(cfg.duration_s, 1.5, x_amplitude_n, &mut rng);
+    simulate_axes(cfg, &[(x_axis.clone(), xs), (y_axis.clone(), ys)])
 }
 
 #[cfg(test)]
