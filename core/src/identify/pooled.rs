@@ -21,6 +21,7 @@ use super::stats::quantile_sorted;
 use super::window::{WindowGrid, solve_scaled3};
 use super::{AxisIdentification, Ci95, Kinematics, MIN_RELIABLE_PERTURBATIONS, ci_narrow};
 use crate::error::{LarError, Result, positive};
+use crate::signal::gradient;
 use nalgebra::{DMatrix, Matrix3, Matrix4, SymmetricEigen, Vector3, Vector4};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -35,14 +36,24 @@ pub struct PooledConfig {
     pub delay_min_ms: u32,
     pub delay_max_ms: u32,
     pub delay_step_ms: u32,
+    /// Step of the refinement grid searched within one coarse step of the coarse grid's best
+    /// delay, ms (0, or not below `delay_step_ms`: no refinement).
+    pub delay_refine_step_ms: u32,
     /// Give every window its own intercept (fit the changes about the window's mean instead of
     /// about the single onset sample, whose noise would otherwise offset the whole window).
     pub per_window_intercept: bool,
+    /// Also give every window its own linear trend (a slow drift of the postural force).
+    pub per_window_trend: bool,
     /// Model the delayed correction at all.
     pub delayed_correction: bool,
     /// Minimum relative reduction of the pooled residual sum of squares for the correction term
     /// to be kept.
     pub min_correction_gain: f64,
+    /// Pre-whitening of the residual, modelled as postural drift: first-order low-pass noise
+    /// with this corner, Hz. Every signal `q` of the regression is replaced by
+    /// `2π f_c · q + q̇` before the sums are taken; `Some(0.0)` is a random-walk drift (pure
+    /// differencing), `None` no whitening.
+    pub drift_corner_hz: Option<f64>,
     pub bootstrap_replicates: usize,
     /// Seed of the bootstrap (results are deterministic).
     pub bootstrap_seed: u64,
@@ -55,13 +66,16 @@ pub struct PooledConfig {
 impl Default for PooledConfig {
     fn default() -> Self {
         Self {
-            window_ms: 600,
+            window_ms: 800,
             delay_min_ms: 100,
             delay_max_ms: 400,
             delay_step_ms: 10,
+            delay_refine_step_ms: 1,
             per_window_intercept: true,
+            per_window_trend: false,
             delayed_correction: true,
             min_correction_gain: 0.25,
+            drift_corner_hz: Some(0.0),
             bootstrap_replicates: 1000,
             bootstrap_seed: 0x7a4d_0001,
             min_vaf: 90.0,
@@ -84,8 +98,8 @@ pub struct PooledEstimate {
     pub condition: f64,
 }
 
-const BASE: usize = 15; // A00 A01 A02 A11 A12 A22 | b0 b1 b2 | zz | sx0 sx1 sx2 | sz | n
-const PER_DELAY: usize = 6; // A03 A13 A23 A33 | b3 | sx3
+const BASE: usize = 20; // A00 A01 A02 A11 A12 A22 | b0 b1 b2 | zz | sx0 sx1 sx2 | sz | n | tx0 tx1 tx2 | tz | tt
+const PER_DELAY: usize = 7; // A03 A13 A23 A33 | b3 | sx3 | tx3
 
 /// A pooled model's solution and fit statistics.
 #[derive(Debug, Clone, Copy)]
@@ -226,13 +240,86 @@ fn center(row: &mut [f64], n_delay: usize) {
     row[10..14].iter_mut().for_each(|v| *v = 0.0);
 }
 
+/// Also project out each window's linear trend (after [`center`]; the trend regressor is
+/// orthogonal to the intercept because time is centred on the window).
+fn detrend(row: &mut [f64], n_delay: usize) {
+    let tt = row[19];
+    if tt <= 0.0 {
+        return;
+    }
+    let (tx, tz) = ([row[15], row[16], row[17]], row[18]);
+    let mut k = 0;
+    for i in 0..3 {
+        for j in i..3 {
+            row[k] -= tx[i] * tx[j] / tt;
+            k += 1;
+        }
+    }
+    for i in 0..3 {
+        row[6 + i] -= tx[i] * tz / tt;
+    }
+    row[9] -= tz * tz / tt;
+    for d in 0..n_delay {
+        let e = &mut row[BASE + PER_DELAY * d..BASE + PER_DELAY * (d + 1)];
+        let t4 = e[6];
+        for i in 0..3 {
+            e[i] -= tx[i] * t4 / tt;
+        }
+        e[3] -= t4 * t4 / tt;
+        e[4] -= t4 * tz / tt;
+        e[6] = 0.0;
+    }
+    row[15..20].iter_mut().for_each(|v| *v = 0.0);
+}
+
 /// Per-window sums for every window of `T` samples after an onset, one row per usable onset.
+/// The signals the pooled regression is built from (acceleration, velocity, position, force),
+/// after any pre-whitening.
+struct Series {
+    a: Vec<f64>,
+    v: Vec<f64>,
+    p: Vec<f64>,
+    f: Vec<f64>,
+}
+
+impl Series {
+    fn len(&self) -> usize {
+        self.p.len()
+    }
+
+    /// `w0 · q + q̇` for every signal (`None`: the signals as they are).
+    fn whitened(kin: &Kinematics, corner_hz: Option<f64>) -> Self {
+        let Some(fc) = corner_hz else {
+            return Self {
+                a: kin.a_m_s2.clone(),
+                v: kin.v_m_s.clone(),
+                p: kin.p_m.clone(),
+                f: kin.f_n.clone(),
+            };
+        };
+        let w0 = std::f64::consts::TAU * fc;
+        let dt_s = 1.0 / kin.sample_rate_hz;
+        let jerk = gradient(&kin.a_m_s2, dt_s);
+        let df = gradient(&kin.f_n, dt_s);
+        let mix = |q: &[f64], dq: &[f64]| -> Vec<f64> {
+            q.iter().zip(dq).map(|(q, dq)| w0 * q + dq).collect()
+        };
+        Self {
+            a: mix(&kin.a_m_s2, &jerk),
+            v: mix(&kin.v_m_s, &kin.a_m_s2),
+            p: mix(&kin.p_m, &kin.v_m_s),
+            f: mix(&kin.f_n, &df),
+        }
+    }
+}
+
 fn window_stats(
-    kin: &Kinematics,
+    kin: &Series,
     onsets: &[usize],
     len: usize,
     delays: &[usize],
     intercept: bool,
+    trend: bool,
 ) -> (Vec<usize>, DMatrix<f64>) {
     let usable: Vec<usize> = onsets
         .iter()
@@ -241,13 +328,13 @@ fn window_stats(
         .collect();
     let cols = BASE + PER_DELAY * delays.len();
     let mut stats = DMatrix::zeros(usable.len(), cols);
-    let p = &kin.p_m;
+    let p = &kin.p;
     for (r, &i0) in usable.iter().enumerate() {
         let mut row = vec![0.0; cols];
-        let (a0, v0, p0, f0) = (kin.a_m_s2[i0], kin.v_m_s[i0], p[i0], kin.f_n[i0]);
+        let (a0, v0, p0, f0) = (kin.a[i0], kin.v[i0], p[i0], kin.f[i0]);
         for j in i0..i0 + len {
-            let x = [kin.a_m_s2[j] - a0, kin.v_m_s[j] - v0, p[j] - p0];
-            let z = -(kin.f_n[j] - f0);
+            let x = [kin.a[j] - a0, kin.v[j] - v0, p[j] - p0];
+            let z = -(kin.f[j] - f0);
             row[0] += x[0] * x[0];
             row[1] += x[0] * x[1];
             row[2] += x[0] * x[2];
@@ -263,6 +350,12 @@ fn window_stats(
             row[12] += x[2];
             row[13] += z;
             row[14] += 1.0;
+            let tc = j as f64 - (i0 as f64 + 0.5 * (len as f64 - 1.0));
+            row[15] += x[0] * tc;
+            row[16] += x[1] * tc;
+            row[17] += x[2] * tc;
+            row[18] += z * tc;
+            row[19] += tc * tc;
             for (k, &d) in delays.iter().enumerate() {
                 // Before the record starts the position is taken as its first sample.
                 let x4 = p[j.saturating_sub(d)] - p[i0.saturating_sub(d)];
@@ -273,10 +366,14 @@ fn window_stats(
                 e[3] += x4 * x4;
                 e[4] += x4 * z;
                 e[5] += x4;
+                e[6] += x4 * tc;
             }
         }
         if intercept {
             center(&mut row, delays.len());
+            if trend {
+                detrend(&mut row, delays.len());
+            }
         }
         stats.row_mut(r).copy_from_slice(&row);
     }
@@ -299,18 +396,31 @@ pub fn pooled_estimate(
     positive("pooled.window_ms", f64::from(cfg.window_ms))?;
     let fs = kin.sample_rate_hz;
     let len = WindowGrid::samples(cfg.window_ms, fs);
-    let delays_ms: Vec<u32> = if cfg.delayed_correction {
-        (cfg.delay_min_ms..=cfg.delay_max_ms.min(cfg.window_ms.saturating_sub(1)))
+    let max_delay_ms = cfg.delay_max_ms.min(cfg.window_ms.saturating_sub(1));
+    let mut delays_ms: Vec<u32> = if cfg.delayed_correction {
+        (cfg.delay_min_ms..=max_delay_ms)
             .step_by(cfg.delay_step_ms.max(1) as usize)
             .collect()
     } else {
         Vec::new()
     };
-    let delays: Vec<usize> = delays_ms
-        .iter()
-        .map(|&d| WindowGrid::samples(d, fs).max(1))
-        .collect();
-    let (usable, stats) = window_stats(kin, onsets, len, &delays, cfg.per_window_intercept);
+    let to_samples = |ms: &[u32]| -> Vec<usize> {
+        ms.iter()
+            .map(|&d| WindowGrid::samples(d, fs).max(1))
+            .collect()
+    };
+    let series = Series::whitened(kin, cfg.drift_corner_hz);
+    let stats_for = |ms: &[u32]| {
+        window_stats(
+            &series,
+            onsets,
+            len,
+            &to_samples(ms),
+            cfg.per_window_intercept,
+            cfg.per_window_trend,
+        )
+    };
+    let (usable, mut stats) = stats_for(&delays_ms);
     let n_w = usable.len();
     if n_w < 2 {
         return Err(LarError::infeasible(
@@ -321,6 +431,39 @@ pub fn pooled_estimate(
             ),
         ));
     }
+    // Refine the delay around the coarse grid's best (the fit is sensitive to τ: a 10 ms error
+    // moves M by several percent). The refined delays join the candidate set, so the bootstrap
+    // re-selects among coarse and fine delays alike.
+    let refine = cfg.delay_refine_step_ms;
+    if cfg.delayed_correction && refine > 0 && refine < cfg.delay_step_ms {
+        let total: Vec<f64> = stats.row_sum().iter().copied().collect();
+        let coarse_best = (0..delays_ms.len())
+            .filter_map(|d| solve(&total, Some(d)).map(|sol| (d, sol.rss)))
+            .min_by(|x, y| x.1.total_cmp(&y.1))
+            .map(|(d, _)| delays_ms[d]);
+        if let Some(centre) = coarse_best {
+            let lo = centre
+                .saturating_sub(cfg.delay_step_ms)
+                .max(cfg.delay_min_ms);
+            let hi = (centre + cfg.delay_step_ms).min(max_delay_ms);
+            let fine: Vec<u32> = (lo..=hi)
+                .step_by(refine as usize)
+                .filter(|d| !delays_ms.contains(d))
+                .collect();
+            if !fine.is_empty() {
+                let (_, extra) = stats_for(&fine);
+                let cols = stats.ncols();
+                let added = extra.ncols() - BASE;
+                let mut joined = stats.resize_horizontally(cols + added, 0.0);
+                joined
+                    .columns_mut(cols, added)
+                    .copy_from(&extra.columns(BASE, added));
+                stats = joined;
+                delays_ms.extend(fine);
+            }
+        }
+    }
+    let delays = to_samples(&delays_ms);
     let total: Vec<f64> = stats.row_sum().iter().copied().collect();
     let Some((delay, sol, gain)) = best_model(&total, delays.len(), cfg) else {
         return Err(LarError::infeasible(

@@ -239,3 +239,83 @@ fn explore() {
         }
     }
 }
+
+#[test]
+#[ignore = "diagnostics; run with --release --ignored --nocapture"]
+fn diag() {
+    let truth = ArmImpedance::table_3_1_average();
+    let mut cfg = IdentifyConfig::default();
+    let env = |k: &str| std::env::var(k).ok();
+    if let Some(v) = env("POOL_DRIFT") {
+        cfg.pooled.drift_corner_hz = v.parse().ok();
+    }
+    if let Some(v) = env("POOL_STEP") {
+        cfg.pooled.delay_step_ms = v.parse().expect("step");
+    }
+    if let Some(v) = env("POOL_REFINE") {
+        cfg.pooled.delay_refine_step_ms = v.parse().expect("refine");
+    }
+    if env("POOL_TREND").is_some() {
+        cfg.pooled.per_window_trend = true;
+    }
+    if let Some(v) = env("POOL_WIN") {
+        cfg.pooled.window_ms = v.parse().expect("win");
+    }
+    let variant = std::env::var("DIAG").unwrap_or_default();
+    let seeds: u64 = std::env::var("SEEDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(16);
+    let vol: f64 = std::env::var("VOL")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0.25);
+    for seed in 1..=seeds {
+        let voluntary = (vol > 0.0).then_some(VoluntaryCorrection {
+            stiffness_n_m: vol * truth.k_n_m,
+            delay_s: 0.18,
+        });
+        let mut axis = AxisConfig::screwdriving(truth, voluntary);
+        let mut sc = SessionConfig::new(60.0, seed);
+        if variant.contains("nosway") {
+            axis.sway.rms_n = 0.0;
+        }
+        if variant.contains("nonoise") {
+            sc.sensors.force_noise_rms_n = 0.0;
+            sc.sensors.force_resolution_n = 0.0;
+            sc.sensors.encoder_counts_per_rev = 1e12;
+        }
+        let s = simulate_screwdriving(&sc, &axis, (3.0, 15.0)).expect("sim");
+        let a = &s.axes[0];
+        let (kin, on) = prepare_axis("y", &a.position_m, &a.force_n, 1000.0, &cfg).expect("prep");
+        let t = thesis_method("y", &kin, &on, &cfg).map(|t| t.result);
+        let t0 = std::time::Instant::now();
+        let q = pooled_estimate("y", &kin, &on, &cfg.pooled).expect("pooled");
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        let pct = |e: f64, t: f64| 100.0 * (e / t - 1.0);
+        let line = |r: &AxisIdentification| {
+            format!(
+                "M {:+6.1} B {:+6.1} K {:+6.1}",
+                pct(r.m, truth.m_kg),
+                pct(r.b, truth.b_n_s_m),
+                pct(r.k, truth.k_n_m)
+            )
+        };
+        let c = q.result.ci95;
+        let cov = |ci: [f64; 2], t: f64| u8::from(ci[0] <= t && t <= ci[1]);
+        println!(
+            "seed {seed:2} n {:2} | thesis {} | pooled {} tau {:?} kc {:?} gain {:.3} rel {} cov {}{}{} {ms:.1}ms",
+            on.len(),
+            t.as_ref().map(line).unwrap_or_else(|e| e.to_string()),
+            line(&q.result),
+            q.correction_delay_s,
+            q.correction_stiffness_n_m
+                .map(|k| (k / truth.k_n_m * 1000.0).round() / 1000.0),
+            q.correction_rss_gain,
+            q.result.reliable,
+            cov(c.m, truth.m_kg),
+            cov(c.b, truth.b_n_s_m),
+            cov(c.k, truth.k_n_m),
+        );
+    }
+}
