@@ -7,7 +7,19 @@
 //! (3.3: voluntary reactions "kick in" after 100–150 ms and bias the passive fit). `τ` is chosen
 //! on a grid by minimum pooled residual; the fit without the correction term is used instead
 //! when the correction does not reduce the pooled residual by at least
-//! [`PooledConfig::min_correction_gain`] or comes out negative (not a correction).
+//! [`PooledConfig::min_correction_gain`] or comes out negative (not a correction). The delay is
+//! searched on a 10 ms grid, then on a 1 ms grid within one coarse step of the best: the fit is
+//! sensitive to `τ` (a 10 ms error moves M by ~10 %, the acceleration regressor being nearly
+//! collinear with the delayed position), and a real reflex delay is not a multiple of 10 ms.
+//!
+//! Postural drift: while holding the zero position the therapist adds a slow, unmeasured
+//! postural force (sway, 3.3.2). It is the equation error of the model, it is correlated with the
+//! regressors (it moves the handle), and over a window it wanders far more than the sensor noise
+//! — without it the estimator is exact to < 1 %. Its spectrum falls steeply above a fraction of
+//! a hertz while the pushes excite 1–5 Hz, so the regression is pre-whitened
+//! ([`PooledConfig::drift_corner_hz`]; default a random-walk drift, i.e. the time derivative of
+//! every signal), which is the generalised least squares for that error model. The per-window
+//! intercept of the differenced equation is then a per-window drift rate.
 //!
 //! Confidence intervals: the residuals are strongly autocorrelated within a window (5 Hz
 //! filtering), so the LS covariance `σ²(XᵀX)⁻¹` would be far too narrow. We resample whole

@@ -319,3 +319,77 @@ fn diag() {
         );
     }
 }
+
+/// Relative errors (M, B, K) of an estimate against the truth.
+fn rel_errors(est: &AxisIdentification, truth: ArmImpedance) -> [f64; 3] {
+    [
+        est.m / truth.m_kg - 1.0,
+        est.b / truth.b_n_s_m - 1.0,
+        est.k / truth.k_n_m - 1.0,
+    ]
+}
+
+#[test]
+fn pooled_is_within_5_percent_over_six_seeds_with_voluntary_correction() {
+    // Postural sway (0.1 N rms) is on in every session; it is what made the 600 ms, 10 ms-grid
+    // estimator miss M by up to 11 % on some seeds.
+    let truth = ArmImpedance::table_3_1_average();
+    let cfg = IdentifyConfig::default();
+    for seed in 1..=6 {
+        let (p, f) = session(truth, 0.25, seed, 60.0, (3.0, 15.0));
+        let (kin, onsets) = prepare_axis("y", &p, &f, 1000.0, &cfg).expect("prepares");
+        let est = pooled_estimate("y", &kin, &onsets, &cfg.pooled).expect("identifies");
+        let what = format!("pooled, voluntary 0.25, seed {seed}");
+        assert_within(&est.result, truth, 0.05, &what);
+        assert!(est.result.reliable, "{what}: not reliable");
+        let delay = est.correction_delay_s.expect("correction detected");
+        assert!((delay - 0.18).abs() <= 0.01, "{what}: delay {delay}");
+    }
+}
+
+#[test]
+#[ignore = "many-seed sweep (18 sessions); run with --release --ignored --nocapture"]
+fn many_seed_sweep() {
+    let truth = ArmImpedance::table_3_1_average();
+    let cfg = IdentifyConfig::default();
+    let pct = |e: [f64; 3]| {
+        format!(
+            "{:+6.1} {:+6.1} {:+6.1}",
+            100.0 * e[0],
+            100.0 * e[1],
+            100.0 * e[2]
+        )
+    };
+    let mut failures = Vec::new();
+    println!("vol  seed | thesis M/B/K %        | pooled M/B/K %        | tau ms");
+    for (vol, seeds) in [(0.25, 1..=12u64), (0.0, 1..=6u64)] {
+        for seed in seeds {
+            let (p, f) = session(truth, vol, seed, 60.0, (3.0, 15.0));
+            let (kin, onsets) = prepare_axis("y", &p, &f, 1000.0, &cfg).expect("prepares");
+            let thesis = thesis_method("y", &kin, &onsets, &cfg)
+                .expect("thesis")
+                .result;
+            let pooled = pooled_estimate("y", &kin, &onsets, &cfg.pooled).expect("pooled");
+            let (et, ep) = (
+                rel_errors(&thesis, truth),
+                rel_errors(&pooled.result, truth),
+            );
+            println!(
+                "{vol:4} {seed:4} | {} | {} | {:?}",
+                pct(et),
+                pct(ep),
+                pooled.correction_delay_s.map(|d| 1000.0 * d)
+            );
+            // B and K within 5 % everywhere; M, the least excited parameter (its regressor is
+            // the acceleration, nearly collinear with the delayed correction), within 10 %.
+            let pooled_ok = ep[0].abs() <= 0.10 && ep[1].abs() <= 0.05 && ep[2].abs() <= 0.05;
+            if !pooled_ok {
+                failures.push(format!("pooled vol {vol} seed {seed}: {}", pct(ep)));
+            }
+            if vol == 0.0 && et.iter().any(|e| e.abs() > 0.15) {
+                failures.push(format!("thesis seed {seed}: {}", pct(et)));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
