@@ -191,7 +191,35 @@ fn scaled_condition(a: &Matrix4<f64>, dim: usize) -> f64 {
     if min > 0.0 { max / min } else { f64::INFINITY }
 }
 
-/// The best model for summed statistics `s`: `(delay index or None, solution)`.
+/// The delay index whose 4-regressor model has the least residual sum of squares, from one
+/// factorisation of the shared 3×3 block: adding the regressor `x₄` lowers the RSS of the
+/// 3-regressor model by `(b₄ − a₄ᵀθ₃)² / (a₄₄ − a₄ᵀ A₃⁻¹ a₄)` (a Schur complement), so each
+/// candidate costs two 3-vector triangular solves instead of a 4×4 factorisation.
+fn best_delay(s: &[f64], n_delay: usize, theta3: &Vector3<f64>) -> Option<usize> {
+    let a3 = Matrix3::new(s[0], s[1], s[2], s[1], s[3], s[4], s[2], s[4], s[5]);
+    let diag = Vector3::new(a3[(0, 0)], a3[(1, 1)], a3[(2, 2)]);
+    if diag.iter().any(|&v| !(v > 0.0 && v.is_finite())) {
+        return None;
+    }
+    let sc = diag.map(|v| 1.0 / v.sqrt());
+    let chol = Matrix3::from_fn(|i, j| a3[(i, j)] * sc[i] * sc[j]).cholesky()?;
+    (0..n_delay)
+        .filter_map(|d| {
+            let e = &s[BASE + PER_DELAY * d..BASE + PER_DELAY * (d + 1)];
+            let a4 = Vector3::new(e[0], e[1], e[2]);
+            let u = chol.solve(&a4.component_mul(&sc)).component_mul(&sc);
+            let schur = e[3] - a4.dot(&u);
+            // A candidate (numerically) collinear with the passive regressors explains nothing.
+            if !(schur > 1e-10 * e[3]) {
+                return None;
+            }
+            let r = e[4] - a4.dot(theta3);
+            Some((d, r * r / schur))
+        })
+        .max_by(|x, y| x.1.total_cmp(&y.1))
+        .map(|(d, _)| d)
+}
+
 /// The best model for summed statistics `s`: `(delay index or None, solution, RSS gain of the
 /// best correction)`.
 fn best_model(
@@ -203,9 +231,8 @@ fn best_model(
     if !cfg.delayed_correction {
         return Some((None, base, 0.0));
     }
-    let best = (0..n_delay)
-        .filter_map(|d| solve(s, Some(d)).map(|sol| (d, sol)))
-        .min_by(|x, y| x.1.rss.total_cmp(&y.1.rss));
+    let theta3 = Vector3::new(base.theta[0], base.theta[1], base.theta[2]);
+    let best = best_delay(s, n_delay, &theta3).and_then(|d| solve(s, Some(d)).map(|sol| (d, sol)));
     match best {
         Some((d, sol)) => {
             let gain = if base.rss > 0.0 {
@@ -449,10 +476,12 @@ pub fn pooled_estimate(
     let refine = cfg.delay_refine_step_ms;
     if cfg.delayed_correction && refine > 0 && refine < cfg.delay_step_ms {
         let total: Vec<f64> = stats.row_sum().iter().copied().collect();
-        let coarse_best = (0..delays_ms.len())
-            .filter_map(|d| solve(&total, Some(d)).map(|sol| (d, sol.rss)))
-            .min_by(|x, y| x.1.total_cmp(&y.1))
-            .map(|(d, _)| delays_ms[d]);
+        let coarse_best = solve(&total, None)
+            .and_then(|base| {
+                let theta3 = Vector3::new(base.theta[0], base.theta[1], base.theta[2]);
+                best_delay(&total, delays_ms.len(), &theta3)
+            })
+            .map(|d| delays_ms[d]);
         if let Some(centre) = coarse_best {
             let lo = centre
                 .saturating_sub(cfg.delay_step_ms)
