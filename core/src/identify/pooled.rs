@@ -25,11 +25,12 @@
 //! filtering), so the LS covariance `σ²(XᵀX)⁻¹` would be far too narrow. We resample whole
 //! perturbation windows with replacement (a cluster/block bootstrap: windows are separated by
 //! at least the refractory time and are treated as independent; the autocorrelation inside a
-//! window is kept), re-select `τ` in each replicate, and report the 2.5/97.5 % percentiles.
+//! window is kept), re-select `τ` in each replicate, and report the 2.5/97.5 % percentiles,
+//! widened about the estimate by the small-sample factor `√(n/(n−1))·t₀.₉₇₅(n−1)/z₀.₉₇₅`.
 //! Each window's sums are precomputed, so a replicate is a weighted sum of them (one matrix
 //! product for all replicates) plus a few 4×4 solves.
 
-use super::stats::quantile_sorted;
+use super::stats::{quantile_sorted, t_975};
 use super::window::{WindowGrid, solve_scaled3};
 use super::{AxisIdentification, Ci95, Kinematics, MIN_RELIABLE_PERTURBATIONS, ci_narrow};
 use crate::error::{LarError, Result, positive};
@@ -532,18 +533,27 @@ pub fn pooled_estimate(
             }
         }
     }
-    let ci = |d: &mut Vec<f64>| -> [f64; 2] {
+    // With n clusters the bootstrap spread underestimates the sampling spread by √((n−1)/n)
+    // and the normal quantile understates the t quantile; widen the percentile interval about
+    // the estimate by both factors (the usual small-sample correction; it matters at the 15–25
+    // perturbations of a session).
+    let widen = (n_w as f64 / (n_w as f64 - 1.0)).sqrt() * t_975(n_w - 1) / 1.959_964;
+    let ci = |d: &mut Vec<f64>, est: f64| -> [f64; 2] {
         if d.len() < reps / 2 || d.is_empty() {
             return [f64::NEG_INFINITY, f64::INFINITY];
         }
         d.sort_by(f64::total_cmp);
-        [quantile_sorted(d, 0.025), quantile_sorted(d, 0.975)]
+        let (lo, hi) = (quantile_sorted(d, 0.025), quantile_sorted(d, 0.975));
+        [
+            est - widen * (est - lo).max(0.0),
+            est + widen * (hi - est).max(0.0),
+        ]
     };
     let [dm, db, dk] = &mut draws;
     let ci95 = Ci95 {
-        m: ci(dm),
-        b: ci(db),
-        k: ci(dk),
+        m: ci(dm, sol.theta[0]),
+        b: ci(db, sol.theta[1]),
+        k: ci(dk, sol.theta[2]),
     };
     let (m, b, k) = (sol.theta[0], sol.theta[1], sol.theta[2]);
     let condition = scaled_condition(&sol.normal, sol.dim);

@@ -273,7 +273,7 @@ fn diag() {
     for seed in 1..=seeds {
         let voluntary = (vol > 0.0).then_some(VoluntaryCorrection {
             stiffness_n_m: vol * truth.k_n_m,
-            delay_s: 0.18,
+            delay_s: env("DELAY").and_then(|d| d.parse().ok()).unwrap_or(0.18),
         });
         let mut axis = AxisConfig::screwdriving(truth, voluntary);
         let mut sc = SessionConfig::new(60.0, seed);
