@@ -211,7 +211,7 @@ fn best_delay(s: &[f64], n_delay: usize, theta3: &Vector3<f64>) -> Option<usize>
             let u = chol.solve(&a4.component_mul(&sc)).component_mul(&sc);
             let schur = e[3] - a4.dot(&u);
             // A candidate (numerically) collinear with the passive regressors explains nothing.
-            if !(schur > 1e-10 * e[3]) {
+            if schur.is_nan() || schur <= 1e-10 * e[3] {
                 return None;
             }
             let r = e[4] - a4.dot(theta3);
