@@ -239,3 +239,157 @@ fn explore() {
         }
     }
 }
+
+#[test]
+#[ignore = "diagnostics; run with --release --ignored --nocapture"]
+fn diag() {
+    let truth = ArmImpedance::table_3_1_average();
+    let mut cfg = IdentifyConfig::default();
+    let env = |k: &str| std::env::var(k).ok();
+    if let Some(v) = env("POOL_DRIFT") {
+        cfg.pooled.drift_corner_hz = v.parse().ok();
+    }
+    if let Some(v) = env("POOL_STEP") {
+        cfg.pooled.delay_step_ms = v.parse().expect("step");
+    }
+    if let Some(v) = env("POOL_REFINE") {
+        cfg.pooled.delay_refine_step_ms = v.parse().expect("refine");
+    }
+    if env("POOL_TREND").is_some() {
+        cfg.pooled.per_window_trend = true;
+    }
+    if let Some(v) = env("POOL_WIN") {
+        cfg.pooled.window_ms = v.parse().expect("win");
+    }
+    let variant = std::env::var("DIAG").unwrap_or_default();
+    let seeds: u64 = std::env::var("SEEDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(16);
+    let vol: f64 = std::env::var("VOL")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0.25);
+    for seed in 1..=seeds {
+        let voluntary = (vol > 0.0).then_some(VoluntaryCorrection {
+            stiffness_n_m: vol * truth.k_n_m,
+            delay_s: env("DELAY").and_then(|d| d.parse().ok()).unwrap_or(0.18),
+        });
+        let mut axis = AxisConfig::screwdriving(truth, voluntary);
+        let mut sc = SessionConfig::new(60.0, seed);
+        if variant.contains("nosway") {
+            axis.sway.rms_n = 0.0;
+        }
+        if variant.contains("nonoise") {
+            sc.sensors.force_noise_rms_n = 0.0;
+            sc.sensors.force_resolution_n = 0.0;
+            sc.sensors.encoder_counts_per_rev = 1e12;
+        }
+        let s = simulate_screwdriving(&sc, &axis, (3.0, 15.0)).expect("sim");
+        let a = &s.axes[0];
+        let (kin, on) = prepare_axis("y", &a.position_m, &a.force_n, 1000.0, &cfg).expect("prep");
+        let t = thesis_method("y", &kin, &on, &cfg).map(|t| t.result);
+        let t0 = std::time::Instant::now();
+        let q = pooled_estimate("y", &kin, &on, &cfg.pooled).expect("pooled");
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        let pct = |e: f64, t: f64| 100.0 * (e / t - 1.0);
+        let line = |r: &AxisIdentification| {
+            format!(
+                "M {:+6.1} B {:+6.1} K {:+6.1}",
+                pct(r.m, truth.m_kg),
+                pct(r.b, truth.b_n_s_m),
+                pct(r.k, truth.k_n_m)
+            )
+        };
+        let c = q.result.ci95;
+        let cov = |ci: [f64; 2], t: f64| u8::from(ci[0] <= t && t <= ci[1]);
+        println!(
+            "seed {seed:2} n {:2} | thesis {} | pooled {} tau {:?} kc {:?} gain {:.3} rel {} cov {}{}{} {ms:.1}ms",
+            on.len(),
+            t.as_ref().map(line).unwrap_or_else(|e| e.to_string()),
+            line(&q.result),
+            q.correction_delay_s,
+            q.correction_stiffness_n_m
+                .map(|k| (k / truth.k_n_m * 1000.0).round() / 1000.0),
+            q.correction_rss_gain,
+            q.result.reliable,
+            cov(c.m, truth.m_kg),
+            cov(c.b, truth.b_n_s_m),
+            cov(c.k, truth.k_n_m),
+        );
+    }
+}
+
+/// Relative errors (M, B, K) of an estimate against the truth.
+fn rel_errors(est: &AxisIdentification, truth: ArmImpedance) -> [f64; 3] {
+    [
+        est.m / truth.m_kg - 1.0,
+        est.b / truth.b_n_s_m - 1.0,
+        est.k / truth.k_n_m - 1.0,
+    ]
+}
+
+#[test]
+fn pooled_is_within_5_percent_over_six_seeds_with_voluntary_correction() {
+    // Postural sway (0.1 N rms) is on in every session; it is what made the 600 ms, 10 ms-grid
+    // estimator miss M by up to 11 % on some seeds.
+    let truth = ArmImpedance::table_3_1_average();
+    let cfg = IdentifyConfig::default();
+    for seed in 1..=6 {
+        let (p, f) = session(truth, 0.25, seed, 60.0, (3.0, 15.0));
+        let (kin, onsets) = prepare_axis("y", &p, &f, 1000.0, &cfg).expect("prepares");
+        let est = pooled_estimate("y", &kin, &onsets, &cfg.pooled).expect("identifies");
+        let what = format!("pooled, voluntary 0.25, seed {seed}");
+        assert_within(&est.result, truth, 0.05, &what);
+        assert!(est.result.reliable, "{what}: not reliable");
+        let delay = est.correction_delay_s.expect("correction detected");
+        assert!((delay - 0.18).abs() <= 0.01, "{what}: delay {delay}");
+    }
+}
+
+#[test]
+#[ignore = "many-seed sweep (18 sessions); run with --release --ignored --nocapture"]
+fn many_seed_sweep() {
+    let truth = ArmImpedance::table_3_1_average();
+    let cfg = IdentifyConfig::default();
+    let pct = |e: [f64; 3]| {
+        format!(
+            "{:+6.1} {:+6.1} {:+6.1}",
+            100.0 * e[0],
+            100.0 * e[1],
+            100.0 * e[2]
+        )
+    };
+    let mut failures = Vec::new();
+    println!("vol  seed | thesis M/B/K %        | pooled M/B/K %        | tau ms");
+    for (vol, seeds) in [(0.25, 1..=12u64), (0.0, 1..=6u64)] {
+        for seed in seeds {
+            let (p, f) = session(truth, vol, seed, 60.0, (3.0, 15.0));
+            let (kin, onsets) = prepare_axis("y", &p, &f, 1000.0, &cfg).expect("prepares");
+            let thesis = thesis_method("y", &kin, &onsets, &cfg)
+                .expect("thesis")
+                .result;
+            let pooled = pooled_estimate("y", &kin, &onsets, &cfg.pooled).expect("pooled");
+            let (et, ep) = (
+                rel_errors(&thesis, truth),
+                rel_errors(&pooled.result, truth),
+            );
+            println!(
+                "{vol:4} {seed:4} | {} | {} | {:?}",
+                pct(et),
+                pct(ep),
+                pooled.correction_delay_s.map(|d| 1000.0 * d)
+            );
+            // B and K within 5 % everywhere; M, the least excited parameter (its regressor is
+            // the acceleration, nearly collinear with the delayed correction), within 10 %.
+            let pooled_ok = ep[0].abs() <= 0.10 && ep[1].abs() <= 0.05 && ep[2].abs() <= 0.05;
+            if !pooled_ok {
+                failures.push(format!("pooled vol {vol} seed {seed}: {}", pct(ep)));
+            }
+            if vol == 0.0 && et.iter().any(|e| e.abs() > 0.15) {
+                failures.push(format!("thesis seed {seed}: {}", pct(et)));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
