@@ -13,10 +13,13 @@
 //! - [`control`]: DFR teleoperation and TDE impedance control laws.
 //! - [`safety`]: limits, validation, watchdogs, e-stop (applied by the agent).
 //! - [`protocol`]: wire formats between agents and the server.
+//! - [`cases`]: the analysis cases (session CSV, desired-impedance and stability JSON) shared
+//!   by the `lar` CLI and the server.
 //!
 //! This crate does no network or database I/O and has no async code. SI units throughout; the
 //! unit is in the name (`_m`, `_n`, `_rad_s`, `_hz`) where it is not obvious.
 
+pub mod cases;
 pub mod control;
 pub mod dynamics;
 pub mod error;

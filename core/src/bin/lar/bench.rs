@@ -3,9 +3,10 @@
 //! after resetting it through `/proc/self/clear_refs` (Linux); `null` where unavailable.
 
 use crate::CliError;
-use crate::identify::{MethodArg, identify_session, parse_session_csv};
+use crate::identify::MethodArg;
 use crate::simulate::{SimulateArgs, simulate};
 use clap::Args;
+use lar_core::cases::identify::{identify_session, parse_session_csv};
 use lar_core::identify::{IdentifyConfig, Method};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};

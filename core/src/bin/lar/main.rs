@@ -10,6 +10,7 @@ mod stability;
 
 use clap::{Parser, Subcommand};
 use lar_core::LarError;
+use lar_core::cases::CaseError;
 use std::process::ExitCode;
 
 /// Learn-and-replay telerehabilitation analysis: identification, desired impedance, stability.
@@ -49,6 +50,12 @@ pub enum CliError {
         path: String,
         source: serde_json::Error,
     },
+    #[error("malformed {format} in `{path}`: {message}")]
+    Malformed {
+        path: String,
+        format: &'static str,
+        message: String,
+    },
     #[error("{0}")]
     Other(String),
 }
@@ -61,33 +68,35 @@ pub fn read_input(path: &str) -> Result<String, CliError> {
     })
 }
 
-/// Parse JSON into `T`, naming the path of the offending field (e.g. `therapist.m`) on failure.
+/// Parse a JSON case into `T` (`lar_core::cases::parse_json`), naming the file on syntax errors
+/// and the JSON path (e.g. `therapist.m`) on data errors.
 pub fn parse_json<T: serde::de::DeserializeOwned>(path: &str, text: &str) -> Result<T, CliError> {
-    let de = &mut serde_json::Deserializer::from_str(text);
-    serde_path_to_error::deserialize(de).map_err(|err| {
-        let mut field = err.path().to_string();
-        let inner = err.into_inner();
-        // serde names a missing field only in its message; make it part of the path.
-        let message = inner.to_string();
-        if let Some((name, _)) = message
-            .strip_prefix("missing field `")
-            .and_then(|rest| rest.split_once('`'))
-        {
-            field = if field == "." {
-                name.to_owned()
-            } else {
-                format!("{field}.{name}")
-            };
-        }
-        if inner.is_syntax() || inner.is_eof() || field == "." || field.is_empty() {
-            CliError::Json {
-                path: path.to_owned(),
-                source: inner,
-            }
-        } else {
-            CliError::Lar(LarError::invalid(field, inner.to_string()))
-        }
-    })
+    lar_core::cases::parse_json(text).map_err(|e| case(path, e))
+}
+
+/// A case error of the input file `path`.
+pub fn case(path: &str, e: CaseError) -> CliError {
+    match e {
+        CaseError::Malformed {
+            format,
+            message,
+            field,
+        } => CliError::Malformed {
+            path: path.to_owned(),
+            format,
+            message: match field {
+                Some(f) => format!("{f}: {message}"),
+                None => message,
+            },
+        },
+        CaseError::Lar(e) => CliError::Lar(e),
+    }
+}
+
+impl From<CaseError> for CliError {
+    fn from(e: CaseError) -> Self {
+        case("input", e)
+    }
 }
 
 fn main() -> ExitCode {

@@ -1,0 +1,339 @@
+//! The case of `lar stability --input CASE.json` and `POST /api/v1/analysis/stability`: absolute stability of a teleoperator with passive, active
+//! or strictly passive terminations (thesis chapter 5). Parses the case, calls
+//! [`crate::stability::analyze`], returns the JSON report.
+//!
+//! Input (`?` marks optional fields):
+//! ```text
+//! {"network": {"kind": "bilateral-peb", "master": {"m","b"}, "slave": {"m","b"},
+//!              "gains": {"kvm","kpm","kvs","kps"}}
+//!           | {"kind": "trilateral-peb", "masses": [m1,m2,ms], "dampings"?: [b1,b2,bs],
+//!              "alpha": α, "gains": {"kvm1","kpm1","kvm2","kpm2","kvs","kps"}}
+//!           | {"kind": "impedance-matrix", "z": [[{"num": [...], "den": [...]}, ...], ...]}
+//!           | {"kind": "dfr-1dof", "mm"?, "ms"?, "bs"?, "lm_m"?, "ls_m"?, "kf"?, "kv"?, "kp"?},
+//!  "terminations": [{"kind": "passive"|"ISP"|"OSP"|"INP"|"ONP"|"DNP", "value": x}
+//!                 | {"kind": "transfer-function", "num": [...], "den": [...], "side"?: "input"}
+//!                 | {"kind": "record", "force_n": [...], "velocity_m_s": [...], "dt_s": x,
+//!                    "initial_energy_j"?: 0, "settle_s"?: 0, "side"?: "input"}, ...],
+//!  "omega_rad_s"?: {"min", "max", "points"},
+//!  "closed_loop_terminations"?: [{"num": [...], "den": [...]}, ...]}
+//! ```
+//! Coefficients are descending. `dfr-1dof` fields default to Table 3.2. One termination per
+//! port; `value` is the EOP/SOP (ρ for DNP); `side` is `input` (ISP/INP), `output` (OSP/ONP) or
+//! `disc` (DNP); a transfer function is classified from its Nyquist locus on the grid, a record
+//! by Definition 1. The grid defaults to 10⁻³ … 10⁴ rad/s, 2000 points.
+//! `closed_loop_terminations` (specific impedances, one per port) adds `"closed_loop":
+//! {poles, max_real_part, stable}`, the coupled system's poles.
+
+use super::CaseError;
+use crate::LarError;
+use crate::poly::Rational;
+use crate::stability::{
+    BilateralPebGains, FrequencyGrid, MassDamper, Network, NetworkSpec, Side, Termination,
+    TrilateralPebGains, Verdict, analyze, classify_transfer_function, closed_loop_poles,
+    energy_indices,
+};
+use serde_json::{Map, Value, json};
+
+fn obj<'a>(v: &'a Value, path: &str) -> Result<&'a Map<String, Value>, LarError> {
+    v.as_object()
+        .ok_or_else(|| LarError::invalid(path, "must be a JSON object"))
+}
+
+fn field<'a>(m: &'a Map<String, Value>, key: &str, path: &str) -> Result<&'a Value, LarError> {
+    m.get(key)
+        .ok_or_else(|| LarError::invalid(format!("{path}.{key}"), "is required"))
+}
+
+fn num(v: &Value, path: &str) -> Result<f64, LarError> {
+    v.as_f64()
+        .ok_or_else(|| LarError::invalid(path, "must be a number"))
+}
+
+fn num_field(m: &Map<String, Value>, key: &str, path: &str) -> Result<f64, LarError> {
+    num(field(m, key, path)?, &format!("{path}.{key}"))
+}
+
+fn num_array(v: &Value, path: &str) -> Result<Vec<f64>, LarError> {
+    let a = v
+        .as_array()
+        .ok_or_else(|| LarError::invalid(path, "must be an array of numbers"))?;
+    a.iter()
+        .enumerate()
+        .map(|(i, x)| num(x, &format!("{path}[{i}]")))
+        .collect()
+}
+
+fn array3(m: &Map<String, Value>, key: &str, path: &str) -> Result<[f64; 3], LarError> {
+    let p = format!("{path}.{key}");
+    let v = num_array(field(m, key, path)?, &p)?;
+    <[f64; 3]>::try_from(v.as_slice())
+        .map_err(|_| LarError::invalid(p, format!("must have 3 entries, got {}", v.len())))
+}
+
+fn mass_damper(m: &Map<String, Value>, key: &str) -> Result<MassDamper, LarError> {
+    let p = format!("network.{key}");
+    let o = obj(field(m, key, "network")?, &p)?;
+    Ok(MassDamper {
+        m: num_field(o, "m", &p)?,
+        b: num_field(o, "b", &p)?,
+    })
+}
+
+fn network(v: &Value) -> Result<NetworkSpec, LarError> {
+    let m = obj(v, "network")?;
+    let kind = field(m, "kind", "network")?
+        .as_str()
+        .ok_or_else(|| LarError::invalid("network.kind", "must be a string"))?;
+    match kind {
+        "bilateral-peb" => {
+            let g = obj(field(m, "gains", "network")?, "network.gains")?;
+            let p = "network.gains";
+            Ok(NetworkSpec::BilateralPeb {
+                master: mass_damper(m, "master")?,
+                slave: mass_damper(m, "slave")?,
+                gains: BilateralPebGains {
+                    kvm: num_field(g, "kvm", p)?,
+                    kpm: num_field(g, "kpm", p)?,
+                    kvs: num_field(g, "kvs", p)?,
+                    kps: num_field(g, "kps", p)?,
+                },
+            })
+        }
+        "trilateral-peb" => {
+            let g = obj(field(m, "gains", "network")?, "network.gains")?;
+            let p = "network.gains";
+            Ok(NetworkSpec::TrilateralPeb {
+                masses: array3(m, "masses", "network")?,
+                dampings: if m.contains_key("dampings") {
+                    array3(m, "dampings", "network")?
+                } else {
+                    [0.0; 3]
+                },
+                alpha: num_field(m, "alpha", "network")?,
+                gains: TrilateralPebGains {
+                    kvm1: num_field(g, "kvm1", p)?,
+                    kpm1: num_field(g, "kpm1", p)?,
+                    kvm2: num_field(g, "kvm2", p)?,
+                    kpm2: num_field(g, "kpm2", p)?,
+                    kvs: num_field(g, "kvs", p)?,
+                    kps: num_field(g, "kps", p)?,
+                },
+            })
+        }
+        "impedance-matrix" => {
+            let rows = field(m, "z", "network")?
+                .as_array()
+                .ok_or_else(|| LarError::invalid("network.z", "must be an array of rows"))?;
+            let mut entries = Vec::with_capacity(rows.len());
+            for (i, row) in rows.iter().enumerate() {
+                let rp = format!("network.z[{i}]");
+                let row = row
+                    .as_array()
+                    .ok_or_else(|| LarError::invalid(&rp, "must be an array of entries"))?;
+                let mut out = Vec::with_capacity(row.len());
+                for (j, e) in row.iter().enumerate() {
+                    let ep = format!("{rp}[{j}]");
+                    let e = obj(e, &ep)?;
+                    let n = num_array(field(e, "num", &ep)?, &format!("{ep}.num"))?;
+                    let d = num_array(field(e, "den", &ep)?, &format!("{ep}.den"))?;
+                    out.push((n, d));
+                }
+                entries.push(out);
+            }
+            // Re-prefix field names from `z…` to `network.z…`.
+            Network::from_coefficients(&entries)
+                .map(NetworkSpec::Matrix)
+                .map_err(|e| match e {
+                    LarError::Invalid { field, reason } => {
+                        LarError::invalid(format!("network.{field}"), reason)
+                    }
+                    other => other,
+                })
+        }
+        "dfr-1dof" => {
+            let d = crate::teleop::OneDofTeleoperator::table_3_2();
+            let get = |k: &str, default: f64| -> Result<f64, LarError> {
+                m.get(k)
+                    .map_or(Ok(default), |v| num(v, &format!("network.{k}")))
+            };
+            Ok(NetworkSpec::Dfr1Dof(crate::teleop::OneDofTeleoperator {
+                master_inertia_kg_m2: get("mm", d.master_inertia_kg_m2)?,
+                slave_inertia_kg_m2: get("ms", d.slave_inertia_kg_m2)?,
+                slave_damping_nms_rad: get("bs", d.slave_damping_nms_rad)?,
+                master_link_m: get("lm_m", d.master_link_m)?,
+                slave_link_m: get("ls_m", d.slave_link_m)?,
+                kf: get("kf", d.kf)?,
+                kv: get("kv", d.kv)?,
+                kp: get("kp", d.kp)?,
+            }))
+        }
+        other => Err(LarError::invalid(
+            "network.kind",
+            format!(
+                "unknown network `{other}` (bilateral-peb, trilateral-peb, impedance-matrix, dfr-1dof)"
+            ),
+        )),
+    }
+}
+
+/// Prefix a builder's field name (e.g. `gains.kvm`, `masses[0]`) with `network.`.
+fn in_network(e: LarError) -> LarError {
+    match e {
+        LarError::Invalid { field, reason } if !field.starts_with("network") => {
+            LarError::invalid(format!("network.{field}"), reason)
+        }
+        other => other,
+    }
+}
+
+fn terminations(v: &Value, grid: &FrequencyGrid) -> Result<Vec<Termination>, LarError> {
+    let a = v
+        .as_array()
+        .ok_or_else(|| LarError::invalid("terminations", "must be an array"))?;
+    a.iter()
+        .enumerate()
+        .map(|(i, t)| {
+            let p = format!("terminations[{i}]");
+            let o = obj(t, &p)?;
+            let kind = field(o, "kind", &p)?
+                .as_str()
+                .ok_or_else(|| LarError::invalid(format!("{p}.kind"), "must be a string"))?;
+            let side = |default: &str| -> Result<Side, LarError> {
+                let s = match o.get("side") {
+                    None => default,
+                    Some(v) => v.as_str().ok_or_else(|| {
+                        LarError::invalid(format!("{p}.side"), "must be a string")
+                    })?,
+                };
+                Side::parse(s, &format!("{p}.side"))
+            };
+            match kind {
+                "transfer-function" => {
+                    let n = num_array(field(o, "num", &p)?, &format!("{p}.num"))?;
+                    let d = num_array(field(o, "den", &p)?, &format!("{p}.den"))?;
+                    let g = Rational::from_descending(&n, &d);
+                    classify_transfer_function(&g, grid, side("input")?, &p)
+                }
+                "record" => {
+                    let f = num_array(field(o, "force_n", &p)?, &format!("{p}.force_n"))?;
+                    let v = num_array(field(o, "velocity_m_s", &p)?, &format!("{p}.velocity_m_s"))?;
+                    let opt = |k: &str| o.get(k).map_or(Ok(0.0), |x| num(x, &format!("{p}.{k}")));
+                    let e = energy_indices(
+                        &f,
+                        &v,
+                        num_field(o, "dt_s", &p)?,
+                        opt("initial_energy_j")?,
+                        opt("settle_s")?,
+                    )
+                    .map_err(|e| match e {
+                        LarError::Invalid { field, reason } => {
+                            LarError::invalid(format!("{p}.{field}"), reason)
+                        }
+                        LarError::Infeasible { field, reason } => {
+                            LarError::infeasible(format!("{p}.{field}"), reason)
+                        }
+                        other => other,
+                    })?;
+                    match side("input")? {
+                        Side::Input => Ok(e.input_class()),
+                        Side::Output => Ok(e.output_class()),
+                        Side::Disc => Ok(Termination::Dnp(e.dnp_sop)),
+                    }
+                }
+                _ => {
+                    let value = o
+                        .get("value")
+                        .map(|x| num(x, &format!("{p}.value")))
+                        .transpose()?;
+                    Termination::from_kind(kind, value, &p)
+                }
+            }
+        })
+        .collect()
+}
+
+fn grid(v: Option<&Value>) -> Result<FrequencyGrid, LarError> {
+    let Some(v) = v else {
+        return Ok(FrequencyGrid::wide());
+    };
+    let o = obj(v, "omega_rad_s")?;
+    let points = num_field(o, "points", "omega_rad_s")?;
+    if points.fract() != 0.0 || points < 0.0 {
+        return Err(LarError::invalid(
+            "omega_rad_s.points",
+            format!("must be a whole number, got {points}"),
+        ));
+    }
+    FrequencyGrid::new(
+        num_field(o, "min", "omega_rad_s")?,
+        num_field(o, "max", "omega_rad_s")?,
+        points as usize,
+    )
+}
+
+fn verdict_json(v: &Verdict) -> Value {
+    json!({
+        "stable": v.stable,
+        "margin": v.margin,
+        "worst_omega": v.worst_omega_rad_s,
+        "failed_condition": v.failed_condition,
+        "conditions": v.conditions,
+    })
+}
+
+/// Parse and evaluate a case.
+pub fn evaluate(text: &str) -> Result<Value, CaseError> {
+    let case = super::parse_value(text)?;
+    Ok(evaluate_value(&case)?)
+}
+
+/// Evaluate a parsed case.
+pub fn evaluate_value(case: &Value) -> Result<Value, LarError> {
+    let root = obj(case, "case")?;
+    let spec = network(
+        field(root, "network", "case").map_err(|_| LarError::invalid("network", "is required"))?,
+    )?;
+    let grid = grid(root.get("omega_rad_s"))?;
+    let terms = terminations(
+        root.get("terminations")
+            .ok_or_else(|| LarError::invalid("terminations", "is required (one per port)"))?,
+        &grid,
+    )?;
+    // Build once here so that builder errors are reported under `network.…`.
+    spec.build().map_err(in_network)?;
+    let a = analyze(&spec, &terms, &grid)?;
+    let closed_loop = match root.get("closed_loop_terminations") {
+        None => None,
+        Some(v) => {
+            let p = "closed_loop_terminations";
+            let arr = v
+                .as_array()
+                .ok_or_else(|| LarError::invalid(p, "must be an array of {num, den}"))?;
+            let mut zt = Vec::with_capacity(arr.len());
+            for (i, e) in arr.iter().enumerate() {
+                let ep = format!("{p}[{i}]");
+                let o = obj(e, &ep)?;
+                let n = num_array(field(o, "num", &ep)?, &format!("{ep}.num"))?;
+                let d = num_array(field(o, "den", &ep)?, &format!("{ep}.den"))?;
+                zt.push(Rational::from_descending(&n, &d));
+            }
+            let net = spec.build()?;
+            Some(closed_loop_poles(&net, &zt).map_err(|e| match e {
+                LarError::Invalid { field, reason } => {
+                    LarError::invalid(field.replacen("terminations", p, 1), reason)
+                }
+                other => other,
+            })?)
+        }
+    };
+    Ok(json!({
+        "llewellyn": verdict_json(&a.llewellyn),
+        "series_shunt": verdict_json(&a.series_shunt),
+        "series_shunt_consistent_branch": a.series_shunt_consistent_branch.as_ref().map(verdict_json),
+        "terminations": terms,
+        "closed_form": a.closed_form,
+        "symmetrization": a.symmetrization,
+        "closed_loop": closed_loop,
+        "warnings": a.warnings,
+    }))
+}
