@@ -293,6 +293,7 @@ fn desired_json(d: &Desired, zeta_min: f64) -> Value {
     })
 }
 
+/// Evaluate a 1-DOF case: Z_d (3.23), its reduction, responses at `report_hz`.
 pub fn one_dof(case: &OneDofCase) -> Result<Value, LarError> {
     report_freqs(&case.report_hz)?;
     let opts = options(&case.reduction)?;
@@ -332,8 +333,7 @@ pub fn one_dof(case: &OneDofCase) -> Result<Value, LarError> {
             return Err(LarError::invalid(
                 "coefficients",
                 "only applies to reduction.method = \"coefficients-l1\"",
-            )
-            .into());
+            ));
         }
         (ReductionMethod::MagnitudeFit, None) => {
             magnitude_fit_rational(&zd, &opts).map_err(in_reduction)?
@@ -377,14 +377,14 @@ fn robot(field: &str, r: &Robot2Dof) -> Result<([f64; 2], LinearImpedance), LarE
     Ok((r.joint_angles_deg.map(f64::to_radians), z))
 }
 
+/// Evaluate a 2-DOF case: Z_d (4.46) on the grid, the diagonal magnitude fit, Theorem 1.
 pub fn two_dof(case: &TwoDofCase) -> Result<Value, LarError> {
     report_freqs(&case.report_hz)?;
     if case.reduction.method != ReductionMethod::MagnitudeFit {
         return Err(LarError::invalid(
             "reduction.method",
             "2-DOF Z_d (4.46) has no closed-form coefficients: use \"magnitude-fit\"",
-        )
-        .into());
+        ));
     }
     let opts = options(&case.reduction)?;
     let (theta_m, zm) = robot("master", &case.master)?;
