@@ -5,13 +5,14 @@
 //! Layout: [`config`] (command line and environment), [`db`] (the only module that talks SQL;
 //! every query is compile-checked by `sqlx::query!`), [`auth`] (passwords, sessions, tokens),
 //! [`http`] (one module per resource, one error type), [`recording`] (the telemetry block
-//! encoding), [`metrics`]. `main.rs` only parses the command line and calls into here.
+//! encoding), [`jobs`] (identification after a TIL session, off the runtime), [`metrics`]. `main.rs` only parses the command line and calls into here.
 //! This crate never imports `agent`; it shares only `lar-core` with it.
 
 pub mod auth;
 pub mod config;
 pub mod db;
 pub mod http;
+pub mod jobs;
 pub mod metrics;
 pub mod recording;
 
@@ -48,6 +49,7 @@ pub async fn run(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
     let housekeeping = tokio::spawn(housekeeping(state.clone()));
+    jobs::resume_pending(&state).await;
     let router = app(state);
     let served = axum::serve(listener, router)
         .with_graceful_shutdown(shutdown)

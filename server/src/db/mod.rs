@@ -6,9 +6,11 @@
 pub mod agents;
 pub mod audit;
 pub mod auth;
+pub mod identification_jobs;
 pub mod identifications;
 pub mod patients;
 pub mod prescriptions;
+pub mod recording_export;
 pub mod recordings;
 pub mod sessions;
 pub mod tasks;

@@ -5,12 +5,14 @@
 //! in [`crate::db`].
 
 pub mod agents;
+pub mod analysis;
 pub mod auth;
 pub mod error;
 pub mod extract;
 pub mod ops;
 pub mod patients;
 pub mod prescriptions;
+pub mod recordings;
 pub mod schedule;
 pub mod sessions;
 pub mod tasks;
@@ -80,10 +82,19 @@ pub fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(sessions::get_one))
         .routes(routes!(sessions::start))
         .routes(routes!(sessions::stop))
-        .routes(routes!(sessions::identification))
+        .routes(routes!(analysis::identification))
+        .routes(routes!(analysis::identify_session))
+        .routes(routes!(recordings::export))
         .routes(routes!(prescriptions::list, prescriptions::create))
         .routes(routes!(prescriptions::approve))
-        .routes(routes!(schedule::get_schedule));
+        .routes(routes!(schedule::get_schedule))
+        .merge(
+            OpenApiRouter::new()
+                .routes(routes!(analysis::identify))
+                .routes(routes!(analysis::desired_impedance))
+                .routes(routes!(analysis::stability))
+                .layer(DefaultBodyLimit::max(analysis::ANALYSIS_BODY_LIMIT_BYTES)),
+        );
     OpenApiRouter::with_openapi(ApiDoc::openapi())
         .nest(API_PREFIX, v1)
         .routes(routes!(ops::healthz))
@@ -114,7 +125,13 @@ pub fn app(state: AppState) -> Router {
             settings.request_timeout,
         ))
         .layer(DefaultBodyLimit::max(settings.body_limit_bytes))
-        .layer(RequestBodyLimitLayer::new(settings.body_limit_bytes))
+        // The outer limit admits the analysis routes' larger bodies (session CSVs); every other
+        // route reads its body through an extractor bounded by `DefaultBodyLimit` above.
+        .layer(RequestBodyLimitLayer::new(
+            settings
+                .body_limit_bytes
+                .max(analysis::ANALYSIS_BODY_LIMIT_BYTES),
+        ))
         .layer(middleware::map_response(json_for_bare_errors))
         .layer(middleware::from_fn_with_state(state.clone(), track_metrics))
         .layer(TraceLayer::new_for_http())

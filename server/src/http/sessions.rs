@@ -113,7 +113,7 @@ async fn session_out(state: &AppState, s: db::sessions::Session) -> Result<Sessi
 }
 
 /// The caller's session `id` (audited as access to its patient's data).
-async fn own_session(
+pub(crate) async fn own_session(
     state: &AppState,
     caller: Caller,
     id: i64,
@@ -385,95 +385,12 @@ pub async fn stop(
         }
         Err(e) => return Err(e.into()),
     }
+    // The learn step: a completed TIL session is identified in the background.
+    if s.kind == SessionKind::Til.as_str() && req.outcome == Outcome::Completed {
+        crate::jobs::identification::request(&state, id).await?;
+    }
     let s = db::sessions::get(&state.db, id)
         .await?
         .ok_or(ApiError::NotFound("session"))?;
     Ok(Json(session_out(&state, s).await?))
-}
-
-/// A confidence interval at `level` (e.g. 0.95).
-#[derive(Debug, Serialize, ToSchema)]
-pub struct Interval {
-    pub lo: f64,
-    pub hi: f64,
-}
-
-/// Identified arm impedance of one axis (thesis 3.3): M ẍ + B ẋ + K x = F.
-#[derive(Debug, Serialize, ToSchema)]
-pub struct AxisIdentification {
-    pub axis: String,
-    pub method: String,
-    /// kg.
-    pub m: f64,
-    /// N·s/m.
-    pub b: f64,
-    /// N/m.
-    pub k: f64,
-    pub m_ci: Option<Interval>,
-    pub b_ci: Option<Interval>,
-    pub k_ci: Option<Interval>,
-    pub ci_level: Option<f64>,
-    /// Identification window within the recording, s.
-    pub window_start_s: f64,
-    pub window_end_s: f64,
-    /// Variance accounted for, %.
-    pub vaf_percent: f64,
-    pub created_at: String,
-}
-
-#[derive(Debug, Serialize, ToSchema)]
-pub struct IdentificationOut {
-    pub session_id: i64,
-    pub axes: Vec<AxisIdentification>,
-}
-
-fn interval(lo: Option<f64>, hi: Option<f64>) -> Option<Interval> {
-    Some(Interval { lo: lo?, hi: hi? })
-}
-
-/// The therapist impedance identified from the session's recording (404 until the
-/// identification job has filed it).
-#[utoipa::path(get, path = "/sessions/{id}/identification", tag = "sessions",
-    params(("id" = i64, Path, description = "Session id")),
-    security(("cookie" = []), ("bearer" = [])),
-    responses((status = 200, body = IdentificationOut), (status = 400, body = ErrorBody),
-        (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
-pub async fn identification(
-    State(state): State<AppState>,
-    caller: Caller,
-    ApiPath(id): ApiPath<i64>,
-) -> Result<Json<IdentificationOut>, ApiError> {
-    own_session(
-        &state,
-        caller,
-        id,
-        "identification.read",
-        "GET /api/v1/sessions/{id}/identification",
-    )
-    .await?;
-    let rows = db::identifications::for_session(&state.db, id).await?;
-    if rows.is_empty() {
-        return Err(ApiError::NotFound("identification"));
-    }
-    Ok(Json(IdentificationOut {
-        session_id: id,
-        axes: rows
-            .into_iter()
-            .map(|r| AxisIdentification {
-                m_ci: interval(r.m_ci_lo, r.m_ci_hi),
-                b_ci: interval(r.b_ci_lo, r.b_ci_hi),
-                k_ci: interval(r.k_ci_lo, r.k_ci_hi),
-                axis: r.axis,
-                method: r.method,
-                m: r.m,
-                b: r.b,
-                k: r.k,
-                ci_level: r.ci_level,
-                window_start_s: r.window_start_s,
-                window_end_s: r.window_end_s,
-                vaf_percent: r.vaf_percent,
-                created_at: rfc3339(r.created_ms),
-            })
-            .collect(),
-    }))
 }

@@ -1,0 +1,169 @@
+//! Identification jobs (one per TIL session; pending → done | failed) and the details of the
+//! identifications they file (`identifications.reliable`, `identifications.details`).
+//! Written by [`crate::jobs`], read by the API.
+
+use sqlx::SqlitePool;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Job {
+    pub session_id: i64,
+    pub status: String,
+    pub error_code: Option<String>,
+    pub error_message: Option<String>,
+    pub error_field: Option<String>,
+    pub prescription_id: Option<i64>,
+    pub derivation: Option<String>,
+    pub requested_ms: i64,
+    pub finished_ms: Option<i64>,
+}
+
+/// Claim the job of `session_id`: creates it as pending, or turns a failed one pending again.
+/// `true` if the caller now owns a pending job and must run it; `false` if it is already
+/// pending or done (nothing to do: re-requests never duplicate work).
+pub async fn claim(db: &SqlitePool, session_id: i64, now_ms: i64) -> sqlx::Result<bool> {
+    let claimed = sqlx::query_scalar!(
+        r#"INSERT INTO identification_jobs (session_id, status, requested_ms) VALUES (?1, 'pending', ?2)
+           ON CONFLICT (session_id) DO UPDATE SET status = 'pending', error_code = NULL,
+             error_message = NULL, error_field = NULL, requested_ms = ?2, finished_ms = NULL
+           WHERE identification_jobs.status = 'failed'
+           RETURNING session_id AS "session_id!""#,
+        session_id,
+        now_ms
+    )
+    .fetch_optional(db)
+    .await?;
+    Ok(claimed.is_some())
+}
+
+pub async fn get(db: &SqlitePool, session_id: i64) -> sqlx::Result<Option<Job>> {
+    sqlx::query_as!(
+        Job,
+        r#"SELECT session_id AS "session_id!", status, error_code, error_message, error_field, prescription_id, derivation, requested_ms, finished_ms
+           FROM identification_jobs WHERE session_id = ?"#,
+        session_id
+    )
+    .fetch_optional(db)
+    .await
+}
+
+/// Sessions whose job is pending (to resume after a restart).
+pub async fn pending(db: &SqlitePool) -> sqlx::Result<Vec<i64>> {
+    sqlx::query_scalar!(
+        r#"SELECT session_id AS "session_id!" FROM identification_jobs WHERE status = 'pending' ORDER BY requested_ms"#
+    )
+    .fetch_all(db)
+    .await
+}
+
+pub async fn fail(
+    db: &SqlitePool,
+    session_id: i64,
+    code: &str,
+    message: &str,
+    field: Option<&str>,
+    now_ms: i64,
+) -> sqlx::Result<()> {
+    sqlx::query!(
+        "UPDATE identification_jobs SET status = 'failed', error_code = ?, error_message = ?, error_field = ?, finished_ms = ? WHERE session_id = ? AND status = 'pending'",
+        code,
+        message,
+        field,
+        now_ms,
+        session_id
+    )
+    .execute(db)
+    .await?;
+    Ok(())
+}
+
+/// The details of one stored identification (after [`super::identifications::upsert`]).
+pub async fn set_details(
+    db: &SqlitePool,
+    identification_id: i64,
+    reliable: bool,
+    details_json: &str,
+) -> sqlx::Result<()> {
+    let reliable = i64::from(reliable);
+    sqlx::query!(
+        "UPDATE identifications SET reliable = ?, details = ? WHERE id = ?",
+        reliable,
+        details_json,
+        identification_id
+    )
+    .execute(db)
+    .await?;
+    Ok(())
+}
+
+#[derive(Debug, Clone)]
+pub struct Details {
+    pub id: i64,
+    pub reliable: Option<i64>,
+    pub details: Option<String>,
+}
+
+pub async fn details_for_session(db: &SqlitePool, session_id: i64) -> sqlx::Result<Vec<Details>> {
+    sqlx::query_as!(
+        Details,
+        r#"SELECT id AS "id!", reliable, details FROM identifications WHERE session_id = ? ORDER BY axis, method"#,
+        session_id
+    )
+    .fetch_all(db)
+    .await
+}
+
+/// File the job's proposed prescription as the patient's next version and mark the job done,
+/// in one transaction. Returns the prescription id, or `None` (nothing written) when the job
+/// is no longer pending (another run finished first).
+pub async fn finish_with_prescription(
+    db: &SqlitePool,
+    session_id: i64,
+    p: &super::prescriptions::NewPrescription<'_>,
+    derivation_json: &str,
+    now_ms: i64,
+) -> sqlx::Result<Option<i64>> {
+    let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
+    let still_pending = sqlx::query_scalar!(
+        r#"SELECT session_id AS "session_id!" FROM identification_jobs WHERE session_id = ? AND status = 'pending'"#,
+        session_id
+    )
+    .fetch_optional(&mut *tx)
+    .await?;
+    if still_pending.is_none() {
+        return Ok(None);
+    }
+    let version = sqlx::query_scalar!(
+        r#"SELECT COALESCE(MAX(version), 0) + 1 AS "v!: i64" FROM prescriptions WHERE patient_id = ?"#,
+        p.patient_id
+    )
+    .fetch_one(&mut *tx)
+    .await?;
+    let passive = i64::from(p.passive);
+    let done = sqlx::query!(
+        "INSERT INTO prescriptions (patient_id, task_id, version, status, impedance, z_d, source_session_id, passive, zeta_min, created_by, created_ms) VALUES (?, ?, ?, 'proposed', ?, ?, ?, ?, ?, ?, ?)",
+        p.patient_id,
+        p.task_id,
+        version,
+        p.impedance,
+        p.z_d,
+        p.source_session_id,
+        passive,
+        p.zeta_min,
+        p.created_by,
+        now_ms
+    )
+    .execute(&mut *tx)
+    .await?;
+    let prescription_id = done.last_insert_rowid();
+    sqlx::query!(
+        "UPDATE identification_jobs SET status = 'done', prescription_id = ?, derivation = ?, finished_ms = ? WHERE session_id = ? AND status = 'pending'",
+        prescription_id,
+        derivation_json,
+        now_ms,
+        session_id
+    )
+    .execute(&mut *tx)
+    .await?;
+    tx.commit().await?;
+    Ok(Some(prescription_id))
+}
