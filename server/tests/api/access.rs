@@ -26,6 +26,15 @@ struct Route {
     foreign: Foreign,
 }
 
+fn example(name: &str) -> String {
+    let path = format!("{}/../examples/{name}", env!("CARGO_MANIFEST_DIR"));
+    std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"))
+}
+
+fn example_json(name: &str) -> Value {
+    serde_json::from_str(&example(name)).expect("example is JSON")
+}
+
 struct World {
     a_patient: i64,
     a_session: i64,
@@ -148,6 +157,42 @@ fn routes(w: &World) -> Vec<Route> {
             NotFound,
         ),
         r(
+            Method::POST,
+            "/api/v1/sessions/{id}/identify",
+            format!("/api/v1/sessions/{sid}/identify"),
+            None,
+            NotFound,
+        ),
+        r(
+            Method::GET,
+            "/api/v1/sessions/{id}/recording",
+            format!("/api/v1/sessions/{sid}/recording?format=csv"),
+            None,
+            NotFound,
+        ),
+        // The analysis routes hold no patient data: B computes on its own input.
+        r(
+            Method::POST,
+            "/api/v1/analysis/identify",
+            "/api/v1/analysis/identify".into(),
+            Some(Value::String(example("session_1dof.csv"))),
+            OwnData,
+        ),
+        r(
+            Method::POST,
+            "/api/v1/analysis/desired-impedance",
+            "/api/v1/analysis/desired-impedance".into(),
+            Some(example_json("desired_impedance_1dof.json")),
+            OwnData,
+        ),
+        r(
+            Method::POST,
+            "/api/v1/analysis/stability",
+            "/api/v1/analysis/stability".into(),
+            Some(example_json("stability/bilateral_set1.json")),
+            OwnData,
+        ),
+        r(
             Method::GET,
             "/api/v1/patients/{id}/prescriptions",
             format!("/api/v1/patients/{p}/prescriptions"),
@@ -195,8 +240,13 @@ async fn send(
     if let Some((name, value)) = header {
         req = req.header(name, value);
     }
-    if let Some(b) = &route.body {
-        req = req.json(b);
+    match &route.body {
+        // A text body is a session CSV.
+        Some(Value::String(text)) => {
+            req = req.header("content-type", "text/csv").body(text.clone());
+        }
+        Some(b) => req = req.json(b),
+        None => {}
     }
     let resp = req.send().await.expect("sent");
     let status = resp.status();
