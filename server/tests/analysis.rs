@@ -27,11 +27,15 @@ async fn post_text(c: &Client, url: &str, content_type: &str, body: String) -> (
         .expect("sent");
     let status = resp.status();
     let text = resp.text().await.expect("body");
-    (status, serde_json::from_str(&text).unwrap_or(Value::String(text)))
+    (
+        status,
+        serde_json::from_str(&text).unwrap_or(Value::String(text)),
+    )
 }
 
 fn close(v: &Value, want: f64, rel: f64) -> bool {
-    v.as_f64().is_some_and(|g| (g - want).abs() <= rel * want.abs())
+    v.as_f64()
+        .is_some_and(|g| (g - want).abs() <= rel * want.abs())
 }
 
 #[tokio::test]
@@ -45,7 +49,11 @@ async fn identify_matches_the_cli_on_the_example_session() {
         assert_eq!(status, StatusCode::OK, "{body}");
         assert_eq!(body["method"], method);
         assert!(body["elapsed_s"].as_f64().is_some());
-        let m = if method == "pooled" { IdMethod::Pooled } else { IdMethod::Thesis };
+        let m = if method == "pooled" {
+            IdMethod::Pooled
+        } else {
+            IdMethod::Thesis
+        };
         let cli = cases::identify::identify_report(&csv, m).expect("CLI report");
         assert_eq!(body["axes"], cli["axes"], "{method}");
         let y = &body["axes"]["y"];
@@ -88,7 +96,10 @@ async fn desired_impedance_and_stability_match_the_cli_on_the_examples() {
     )
     .await;
     let d = &printed["desired"];
-    assert!(close(&d["m"], 3.891, 1e-3) && close(&d["b"], 160.13, 1e-3) && close(&d["k"], 3467.4, 1e-3), "{d}");
+    assert!(
+        close(&d["m"], 3.891, 1e-3) && close(&d["b"], 160.13, 1e-3) && close(&d["k"], 3467.4, 1e-3),
+        "{d}"
+    );
 
     let url = s.url("/api/v1/analysis/stability");
     for (name, llewellyn, series_shunt) in [
@@ -99,11 +110,25 @@ async fn desired_impedance_and_stability_match_the_cli_on_the_examples() {
         let text = example(name);
         let (status, body) = post_text(&c, &url, "application/json", text.clone()).await;
         assert_eq!(status, StatusCode::OK, "{name}: {body}");
-        assert_eq!(body, cases::stability::evaluate(&text).expect("CLI"), "{name}");
+        assert_eq!(
+            body,
+            cases::stability::evaluate(&text).expect("CLI"),
+            "{name}"
+        );
         assert_eq!(body["llewellyn"]["stable"], llewellyn, "{name}");
         assert_eq!(body["series_shunt"]["stable"], series_shunt, "{name}");
     }
 }
+
+/// (what, url, content type, body, expected status, expected field).
+type BadInput<'a> = (
+    &'a str,
+    String,
+    &'a str,
+    String,
+    StatusCode,
+    Option<&'a str>,
+);
 
 #[tokio::test]
 async fn malformed_and_invalid_input_is_named() {
@@ -114,11 +139,14 @@ async fn malformed_and_invalid_input_is_named() {
     let stability = s.url("/api/v1/analysis/stability");
     let mut missing_m: Value =
         serde_json::from_str(&example("desired_impedance_1dof.json")).expect("json");
-    missing_m["therapist"].as_object_mut().expect("obj").remove("m");
+    missing_m["therapist"]
+        .as_object_mut()
+        .expect("obj")
+        .remove("m");
     let mut negative_link: Value =
         serde_json::from_str(&example("desired_impedance_1dof.json")).expect("json");
     negative_link["slave"]["link"] = json!(-0.2);
-    let cases: Vec<(&str, String, &str, String, StatusCode, Option<&str>)> = vec![
+    let cases: Vec<BadInput<'_>> = vec![
         ("ragged CSV row", identify.clone(), "text/csv", "t,y,fy\n0,0,1\n0.001,0\n".into(), StatusCode::BAD_REQUEST, Some("row 2")),
         ("non-numeric CSV value", identify.clone(), "text/csv", "t,y,fy\n0,0,1\n0.001,abc,2\n".into(), StatusCode::UNPROCESSABLE_ENTITY, Some("row 2, column y")),
         ("missing CSV column", identify.clone(), "text/csv", "t,y\n0,1\n0.001,2\n".into(), StatusCode::UNPROCESSABLE_ENTITY, Some("fy")),
@@ -140,7 +168,11 @@ async fn malformed_and_invalid_input_is_named() {
     for (what, url, content_type, body, want, field_name) in cases {
         let (status, answer) = post_text(&c, &url, content_type, body).await;
         assert_eq!(status, want, "{what}: {answer}");
-        let code = if want == StatusCode::BAD_REQUEST { "malformed" } else { "invalid" };
+        let code = if want == StatusCode::BAD_REQUEST {
+            "malformed"
+        } else {
+            "invalid"
+        };
         assert_eq!(answer["error"]["code"], code, "{what}: {answer}");
         if let Some(f) = field_name {
             assert_eq!(field(&answer), Some(f), "{what}: {answer}");

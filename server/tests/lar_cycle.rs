@@ -89,7 +89,15 @@ async fn til_session_is_identified_prescribed_and_approved() {
     )
     .expect("simulated");
     let y = sim.axis("y").expect("axis y");
-    record(&s, sid, &sim.t_s, &y.position_m, &y.force_n, sim.sample_rate_hz).await;
+    record(
+        &s,
+        sid,
+        &sim.t_s,
+        &y.position_m,
+        &y.force_n,
+        sim.sample_rate_hz,
+    )
+    .await;
 
     let (status, body) = call(
         &c,
@@ -111,7 +119,10 @@ async fn til_session_is_identified_prescribed_and_approved() {
     for (key, truth) in [("m", 1.6), ("b", 48.0), ("k", 1250.0)] {
         let got = pooled[key].as_f64().expect("number");
         let rel = (got / truth - 1.0).abs();
-        println!("{key}: identified {got:.4}, simulated {truth}, error {:.2} %", 100.0 * rel);
+        println!(
+            "{key}: identified {got:.4}, simulated {truth}, error {:.2} %",
+            100.0 * rel
+        );
         assert!(rel < 0.10, "{key}: {got} vs {truth}");
     }
     assert_eq!(pooled["reliable"], true, "{pooled}");
@@ -141,7 +152,9 @@ async fn til_session_is_identified_prescribed_and_approved() {
     .expect("derivation");
     assert_eq!(derivation["z_d"]["desired"], expected["desired"]);
 
-    let pid = ident["prescription_id"].as_i64().expect("prescription filed");
+    let pid = ident["prescription_id"]
+        .as_i64()
+        .expect("prescription filed");
     let url = s.url(&format!("/api/v1/patients/{p}/prescriptions"));
     let (status, list) = call(&c, Method::GET, &url, None).await;
     assert_eq!(status, StatusCode::OK, "{list}");
@@ -177,9 +190,14 @@ async fn til_session_is_identified_prescribed_and_approved() {
     let (_, list) = call(&c, Method::GET, &url, None).await;
     assert_eq!(list.as_array().map(Vec::len), Some(1));
     assert_eq!(
-        call(&c, Method::GET, &s.url(&format!("/api/v1/sessions/{sid}/identification")), None)
-            .await
-            .1["axes"]
+        call(
+            &c,
+            Method::GET,
+            &s.url(&format!("/api/v1/sessions/{sid}/identification")),
+            None
+        )
+        .await
+        .1["axes"]
             .as_array()
             .map(Vec::len),
         ident["axes"].as_array().map(Vec::len)
@@ -199,10 +217,19 @@ async fn til_session_is_identified_prescribed_and_approved() {
     // Another therapist sees none of it.
     let other = s.signed_in("b@clinic.test").await;
     for (method, path) in [
-        (Method::GET, format!("/api/v1/sessions/{sid}/identification")),
+        (
+            Method::GET,
+            format!("/api/v1/sessions/{sid}/identification"),
+        ),
         (Method::POST, format!("/api/v1/sessions/{sid}/identify")),
-        (Method::GET, format!("/api/v1/sessions/{sid}/recording?format=csv")),
-        (Method::GET, format!("/api/v1/sessions/{sid}/recording?format=mcap")),
+        (
+            Method::GET,
+            format!("/api/v1/sessions/{sid}/recording?format=csv"),
+        ),
+        (
+            Method::GET,
+            format!("/api/v1/sessions/{sid}/recording?format=mcap"),
+        ),
     ] {
         let (status, body) = call(&other, method, &s.url(&path), None).await;
         assert_eq!(status, StatusCode::NOT_FOUND, "{path}: {body}");
@@ -219,7 +246,13 @@ async fn a_session_without_recording_fails_with_a_stable_code_and_can_be_retried
     // Not completed yet.
     let (status, body) = call(&c, Method::POST, &identify, None).await;
     assert_eq!(status, StatusCode::CONFLICT, "{body}");
-    call(&c, Method::POST, &s.url(&format!("/api/v1/sessions/{sid}/start")), None).await;
+    call(
+        &c,
+        Method::POST,
+        &s.url(&format!("/api/v1/sessions/{sid}/start")),
+        None,
+    )
+    .await;
     let (status, _) = call(
         &c,
         Method::POST,

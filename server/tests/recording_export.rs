@@ -35,7 +35,11 @@ async fn peg_session(s: &TestServer, c: &reqwest::Client) -> i64 {
 /// 3.5 s in blocks of 1000, 1000, 1000 and 500 samples, f64 and one f32 block.
 async fn write_blocks(s: &TestServer, sid: i64) -> u64 {
     let layout = serde_json::to_string(&CHANNELS).expect("json");
-    assert!(recordings::ensure(&s.pool, sid, RATE_HZ, &layout, 0).await.expect("ensure"));
+    assert!(
+        recordings::ensure(&s.pool, sid, RATE_HZ, &layout, 0)
+            .await
+            .expect("ensure")
+    );
     let sizes = [1000u64, 1000, 1000, 500];
     let mut first = 0u64;
     for (seq, &n) in sizes.iter().enumerate() {
@@ -90,7 +94,12 @@ async fn csv_export_round_trips_through_the_identify_parser() {
         assert_eq!(a.position_m.len() as u64, n);
         for i in 0..n {
             let k = usize::try_from(i).expect("fits");
-            assert_eq!(a.position_m[k], value(p, i), "{} position sample {i}", a.name);
+            assert_eq!(
+                a.position_m[k],
+                value(p, i),
+                "{} position sample {i}",
+                a.name
+            );
             assert_eq!(a.force_n[k], value(f, i), "{} force sample {i}", a.name);
         }
     }
@@ -131,7 +140,11 @@ async fn mcap_export_has_one_channel_per_signal_and_every_sample() {
     let summary = mcap::Summary::read(&bytes)
         .expect("summary readable")
         .expect("has a summary");
-    let mut topics: Vec<String> = summary.channels.values().map(|ch| ch.topic.clone()).collect();
+    let mut topics: Vec<String> = summary
+        .channels
+        .values()
+        .map(|ch| ch.topic.clone())
+        .collect();
     topics.sort();
     let mut want: Vec<String> = CHANNELS.iter().map(|c| format!("/{c}")).collect();
     want.sort();
@@ -154,7 +167,12 @@ async fn mcap_export_has_one_channel_per_signal_and_every_sample() {
             .expect("known topic");
         let i = u64::from(message.sequence);
         let v: serde_json::Value = serde_json::from_slice(&message.data).expect("json message");
-        assert_eq!(v["value"].as_f64(), Some(value(c, i)), "{} sample {i}", CHANNELS[c]);
+        assert_eq!(
+            v["value"].as_f64(),
+            Some(value(c, i)),
+            "{} sample {i}",
+            CHANNELS[c]
+        );
         if let Some(prev) = last_time[c] {
             assert!(message.log_time > prev, "log time increases");
             assert_eq!(message.log_time - prev, 1_000_000, "1 kHz");

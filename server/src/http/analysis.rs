@@ -188,7 +188,10 @@ fn interval(lo: Option<f64>, hi: Option<f64>) -> Option<Interval> {
     Some(Interval { lo: lo?, hi: hi? })
 }
 
-async fn identification_out(state: &AppState, id: i64) -> Result<Option<IdentificationOut>, ApiError> {
+async fn identification_out(
+    state: &AppState,
+    id: i64,
+) -> Result<Option<IdentificationOut>, ApiError> {
     let job = db::identification_jobs::get(&state.db, id).await?;
     let rows = db::identifications::for_session(&state.db, id).await?;
     if job.is_none() && rows.is_empty() {
@@ -230,7 +233,9 @@ async fn identification_out(state: &AppState, id: i64) -> Result<Option<Identifi
                 field: j.error_field,
             }),
             j.prescription_id,
-            j.derivation.as_deref().and_then(|t| serde_json::from_str(t).ok()),
+            j.derivation
+                .as_deref()
+                .and_then(|t| serde_json::from_str(t).ok()),
         ),
     };
     Ok(Some(IdentificationOut {

@@ -83,9 +83,8 @@ pub async fn export(
     let Some(layout) = db::recording_export::layout(&state.db, id).await? else {
         return Err(ApiError::NotFound("recording"));
     };
-    let names: Vec<String> = serde_json::from_str(&layout.channels).map_err(|e| {
-        ApiError::Internal(anyhow::anyhow!("recording {id}: channel list: {e}"))
-    })?;
+    let names: Vec<String> = serde_json::from_str(&layout.channels)
+        .map_err(|e| ApiError::Internal(anyhow::anyhow!("recording {id}: channel list: {e}")))?;
     let axes = db::tasks::by_id(&state.db, session.task_id)
         .await?
         .map(|t| t.axis_names())
@@ -154,8 +153,14 @@ pub async fn export(
 
 #[derive(Debug)]
 enum Plan {
-    Csv { header: String, columns: Vec<usize> },
-    Mcap { channels: Vec<String>, start_ns: u64 },
+    Csv {
+        header: String,
+        columns: Vec<usize>,
+    },
+    Mcap {
+        channels: Vec<String>,
+        start_ns: u64,
+    },
 }
 
 /// A `Write` that hands the body out in chunks of about [`CHUNK`] bytes; it blocks while the
@@ -200,7 +205,9 @@ fn for_each_block(
     let mut after = -1;
     loop {
         let page = handle
-            .block_on(db::recording_export::blocks_after(db, session_id, after, PAGE))
+            .block_on(db::recording_export::blocks_after(
+                db, session_id, after, PAGE,
+            ))
             .map_err(io_err)?;
         let Some(last) = page.last() else {
             return Ok(());

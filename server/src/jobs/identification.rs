@@ -117,12 +117,13 @@ async fn run(state: &AppState, session_id: i64) -> Result<(), JobError> {
     let axes = task.axis_names();
     let (rate_hz, data) = load(state, session_id, &axes).await?;
     let task_code = task.code.clone();
-    let computed = tokio::task::spawn_blocking(move || compute(session_id, rate_hz, &data, &task_code))
-        .await
-        .map_err(|e| {
-            tracing::error!(error = %e, "identification job panicked");
-            JobError::new("internal", "internal error")
-        })??;
+    let computed =
+        tokio::task::spawn_blocking(move || compute(session_id, rate_hz, &data, &task_code))
+            .await
+            .map_err(|e| {
+                tracing::error!(error = %e, "identification job panicked");
+                JobError::new("internal", "internal error")
+            })??;
     let now = db::now_ms();
     for (row, reliable, details) in &computed.rows {
         let id = db::identifications::upsert(&state.db, row, now).await?;
@@ -148,8 +149,14 @@ async fn run(state: &AppState, session_id: i64) -> Result<(), JobError> {
         zeta_min,
         created_by: session.therapist_id,
     };
-    db::identification_jobs::finish_with_prescription(&state.db, session_id, &new, &derivation, now)
-        .await?;
+    db::identification_jobs::finish_with_prescription(
+        &state.db,
+        session_id,
+        &new,
+        &derivation,
+        now,
+    )
+    .await?;
     Ok(())
 }
 
@@ -160,14 +167,24 @@ async fn load(
     axes: &[String],
 ) -> Result<(f64, Vec<AxisData>), JobError> {
     let Some(layout) = db::recording_export::layout(&state.db, session_id).await? else {
-        return Err(JobError::new("no_recording", "the session has no recording"));
+        return Err(JobError::new(
+            "no_recording",
+            "the session has no recording",
+        ));
     };
-    let names: Vec<String> = serde_json::from_str(&layout.channels)
-        .map_err(|_| JobError::new("recording_layout", "the channel list is not a JSON array of names"))?;
+    let names: Vec<String> = serde_json::from_str(&layout.channels).map_err(|_| {
+        JobError::new(
+            "recording_layout",
+            "the channel list is not a JSON array of names",
+        )
+    })?;
     let axis_refs: Vec<&str> = axes.iter().map(String::as_str).collect();
     let cols = channels::axis_columns(&names, &axis_refs).map_err(|missing| JobError {
         code: "recording_layout",
-        message: format!("the recording has no channel `{missing}` (channels: {})", names.join(", ")),
+        message: format!(
+            "the recording has no channel `{missing}` (channels: {})",
+            names.join(", ")
+        ),
         field: Some(missing),
     })?;
     let mut data: Vec<AxisData> = axes
@@ -191,7 +208,12 @@ async fn load(
             if block.columns.len() != names.len() {
                 return Err(JobError::new(
                     "recording_layout",
-                    format!("block {} has {} channels, the recording {}", row.seq, block.columns.len(), names.len()),
+                    format!(
+                        "block {} has {} channels, the recording {}",
+                        row.seq,
+                        block.columns.len(),
+                        names.len()
+                    ),
                 ));
             }
             if let Some(expected) = next_sample
@@ -199,7 +221,10 @@ async fn load(
             {
                 return Err(JobError::new(
                     "recording_gap",
-                    format!("block {} starts at sample {}, expected {expected}", row.seq, block.first_sample),
+                    format!(
+                        "block {} starts at sample {}, expected {expected}",
+                        row.seq, block.first_sample
+                    ),
                 ));
             }
             next_sample = Some(block.first_sample + block.n_samples() as u64);
@@ -210,7 +235,10 @@ async fn load(
         }
     }
     if next_sample.is_none() {
-        return Err(JobError::new("no_recording", "the recording has no samples"));
+        return Err(JobError::new(
+            "no_recording",
+            "the recording has no samples",
+        ));
     }
     Ok((layout.sample_rate_hz, data))
 }
@@ -230,8 +258,9 @@ fn compute(
     let mut rows = Vec::new();
     let mut arms = Vec::new();
     for axis in data {
-        let (kin, onsets) = prepare_axis(&axis.name, &axis.position_m, &axis.force_n, rate_hz, &cfg)
-            .map_err(|e| JobError::lar("identification_failed", &e))?;
+        let (kin, onsets) =
+            prepare_axis(&axis.name, &axis.position_m, &axis.force_n, rate_hz, &cfg)
+                .map_err(|e| JobError::lar("identification_failed", &e))?;
         let pooled = pooled_estimate(&axis.name, &kin, &onsets, &cfg.pooled)
             .map_err(|e| JobError::lar("identification_failed", &e))?;
         let r = &pooled.result;
@@ -282,14 +311,21 @@ fn compute(
                 });
                 rows.push((row("thesis", &t.result), t.result.reliable, details));
             }
-            Err(e) => tracing::info!(session_id, axis = %axis.name, error = %e, "thesis method found no window"),
+            Err(e) => {
+                tracing::info!(session_id, axis = %axis.name, error = %e, "thesis method found no window")
+            }
         }
-        arms.push(Msd { m: r.m, b: r.b, k: r.k });
+        arms.push(Msd {
+            m: r.m,
+            b: r.b,
+            k: r.k,
+        });
     }
     let derivation_err = |e: LarError| JobError::lar("derivation_failed", &e);
     let (z_d, reduced, stability) = match (task_code, arms.as_slice()) {
         (_, [arm]) => {
-            let z = one_dof(&OneDofCase::thesis_screwdriving(*arm, ZETA_MIN)).map_err(derivation_err)?;
+            let z = one_dof(&OneDofCase::thesis_screwdriving(*arm, ZETA_MIN))
+                .map_err(derivation_err)?;
             let reduced = vec![axis_from(&data[0].name, &z["desired"])?];
             let verdict = lar_core::cases::stability::evaluate_value(&json!({
                 "network": {"kind": "dfr-1dof"},
@@ -305,7 +341,8 @@ fn compute(
             (z, reduced, stability)
         }
         (_, [x, y]) => {
-            let z = two_dof(&TwoDofCase::thesis_peg_in_hole(*x, *y, ZETA_MIN)).map_err(derivation_err)?;
+            let z = two_dof(&TwoDofCase::thesis_peg_in_hole(*x, *y, ZETA_MIN))
+                .map_err(derivation_err)?;
             let reduced = vec![
                 axis_from(&data[0].name, &z["desired"]["x"])?,
                 axis_from(&data[1].name, &z["desired"]["y"])?,
