@@ -387,7 +387,11 @@ pub async fn stop(
     }
     // The learn step: a completed TIL session is identified in the background.
     if s.kind == SessionKind::Til.as_str() && req.outcome == Outcome::Completed {
-        crate::jobs::identification::request(&state, id).await?;
+        // The stop itself has happened; a job that cannot be queued now can be requested
+        // again with POST /sessions/{id}/identify.
+        if let Err(e) = crate::jobs::identification::request(&state, id).await {
+            tracing::error!(session_id = id, error = %e, "cannot queue the identification job");
+        }
     }
     let s = db::sessions::get(&state.db, id)
         .await?
