@@ -15,32 +15,32 @@ use serde_json::{Value, json};
 use server::db::recordings;
 use server::recording::{Block, SampleType};
 
-/// Write `t, y, fy` of a simulated session as one-second blocks.
-async fn record(s: &TestServer, sid: i64, t: &[f64], y: &[f64], fy: &[f64], rate_hz: f64) {
-    let layout = serde_json::to_string(&channels::master_til(&["y"])).expect("json");
+/// Write a simulated session as one-second blocks in the master-side channel layout
+/// (`t_s, <a>_m…, f<a>_n…`).
+async fn record(s: &TestServer, sid: i64, sim: &lar_core::sim::SimulatedSession) {
+    let axes: Vec<&str> = sim.axes.iter().map(|a| a.name.as_str()).collect();
+    let layout = serde_json::to_string(&channels::master_til(&axes)).expect("json");
     assert!(
-        recordings::ensure(&s.pool, sid, rate_hz, &layout, 0)
+        recordings::ensure(&s.pool, sid, sim.sample_rate_hz, &layout, 0)
             .await
             .expect("recording")
     );
-    let per_block = rate_hz as usize;
-    for (seq, start) in (0..t.len()).step_by(per_block).enumerate() {
-        let end = (start + per_block).min(t.len());
+    let mut columns: Vec<&[f64]> = vec![&sim.t_s];
+    columns.extend(sim.axes.iter().map(|a| a.position_m.as_slice()));
+    columns.extend(sim.axes.iter().map(|a| a.force_n.as_slice()));
+    let per_block = sim.sample_rate_hz as usize;
+    for (seq, start) in (0..sim.t_s.len()).step_by(per_block).enumerate() {
+        let end = (start + per_block).min(sim.t_s.len());
         let block = Block {
             sample_type: SampleType::F64,
             first_sample: start as u64,
-            columns: vec![
-                t[start..end].to_vec(),
-                y[start..end].to_vec(),
-                fy[start..end].to_vec(),
-            ],
+            columns: columns.iter().map(|c| c[start..end].to_vec()).collect(),
         };
         let bytes = block.encode().expect("encode");
-        let seq = i64::try_from(seq).expect("fits");
         recordings::insert_block(
             &s.pool,
             sid,
-            seq,
+            i64::try_from(seq).expect("fits"),
             i64::try_from(start).expect("fits"),
             i64::try_from(end - start).expect("fits"),
             &bytes,
@@ -49,6 +49,49 @@ async fn record(s: &TestServer, sid: i64, t: &[f64], y: &[f64], fy: &[f64], rate
         .await
         .expect("block stored");
     }
+}
+
+async fn start(s: &TestServer, c: &reqwest::Client, sid: i64) {
+    let (status, body) = call(
+        c,
+        Method::POST,
+        &s.url(&format!("/api/v1/sessions/{sid}/start")),
+        None,
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{body}");
+}
+
+async fn complete(s: &TestServer, c: &reqwest::Client, sid: i64) {
+    let (status, body) = call(
+        c,
+        Method::POST,
+        &s.url(&format!("/api/v1/sessions/{sid}/stop")),
+        Some(json!({"outcome": "completed"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::OK, "{body}");
+}
+
+/// The pooled result of `axis`, checked within `tol` (relative) of the simulated arm.
+fn check_arm(ident: &Value, axis: &str, truth: [f64; 3], tol: f64) -> Value {
+    let found = ident["axes"]
+        .as_array()
+        .expect("axes")
+        .iter()
+        .find(|a| a["method"] == "pooled" && a["axis"] == axis)
+        .expect("pooled result")
+        .clone();
+    for (key, truth) in ["m", "b", "k"].into_iter().zip(truth) {
+        let got = found[key].as_f64().expect("number");
+        let rel = (got / truth - 1.0).abs();
+        println!(
+            "{axis}.{key}: identified {got:.4}, simulated {truth}, error {:.2} %",
+            100.0 * rel
+        );
+        assert!(rel < tol, "{axis}.{key}: {got} vs {truth}");
+    }
+    found
 }
 
 /// Poll the identification until the job leaves `pending` (bounded number of polls).
@@ -71,14 +114,7 @@ async fn til_session_is_identified_prescribed_and_approved() {
     let c = s.signed_in("a@clinic.test").await;
     let p = patient(&s, &c, "P").await;
     let sid = session(&s, &c, p, "TIL").await;
-    let (status, body) = call(
-        &c,
-        Method::POST,
-        &s.url(&format!("/api/v1/sessions/{sid}/start")),
-        None,
-    )
-    .await;
-    assert_eq!(status, StatusCode::OK, "{body}");
+    start(&s, &c, sid).await;
 
     // A therapist unlike Table 3.1's average, so nothing can come from defaults.
     let arm = lar_core::sim::ArmImpedance::new(1.6, 48.0, 1250.0).expect("arm");
@@ -88,44 +124,15 @@ async fn til_session_is_identified_prescribed_and_approved() {
         (3.0, 15.0),
     )
     .expect("simulated");
-    let y = sim.axis("y").expect("axis y");
-    record(
-        &s,
-        sid,
-        &sim.t_s,
-        &y.position_m,
-        &y.force_n,
-        sim.sample_rate_hz,
-    )
-    .await;
-
-    let (status, body) = call(
-        &c,
-        Method::POST,
-        &s.url(&format!("/api/v1/sessions/{sid}/stop")),
-        Some(json!({"outcome": "completed"})),
-    )
-    .await;
-    assert_eq!(status, StatusCode::OK, "{body}");
+    record(&s, sid, &sim).await;
+    complete(&s, &c, sid).await;
 
     let ident = finished_identification(&s, &c, sid).await;
     assert_eq!(ident["status"], "done", "{ident}");
     assert!(ident["error"].is_null());
-    let axes = ident["axes"].as_array().expect("axes");
-    let pooled = axes
-        .iter()
-        .find(|a| a["method"] == "pooled")
-        .expect("pooled result");
-    for (key, truth) in [("m", 1.6), ("b", 48.0), ("k", 1250.0)] {
-        let got = pooled[key].as_f64().expect("number");
-        let rel = (got / truth - 1.0).abs();
-        println!(
-            "{key}: identified {got:.4}, simulated {truth}, error {:.2} %",
-            100.0 * rel
-        );
-        assert!(rel < 0.10, "{key}: {got} vs {truth}");
-    }
+    let pooled = check_arm(&ident, "y", [1.6, 48.0, 1250.0], 0.10);
     assert_eq!(pooled["reliable"], true, "{pooled}");
+    let axes = ident["axes"].as_array().expect("axes");
     // The thesis method's sweep table (Fig. 3.6) is kept for the dashboard.
     let thesis = axes
         .iter()
@@ -294,4 +301,56 @@ async fn a_session_without_recording_fails_with_a_stable_code_and_can_be_retried
     )
     .await;
     assert_eq!(list.as_array().map(Vec::len), Some(0));
+}
+
+#[tokio::test]
+async fn peg_in_hole_session_is_identified_per_axis_and_prescribed() {
+    let s = TestServer::spawn().await;
+    let c = s.signed_in("a@clinic.test").await;
+    let p = patient(&s, &c, "P").await;
+    let mut body = session_body(p, "TIL");
+    body["task"] = "peg_in_hole".into();
+    let (status, created) = call(&c, Method::POST, &s.url("/api/v1/sessions"), Some(body)).await;
+    assert_eq!(status, StatusCode::CREATED, "{created}");
+    let sid = created["id"].as_i64().expect("id");
+    start(&s, &c, sid).await;
+    // The 2-DOF arm of (4.60), as `lar simulate --dof 2`.
+    let x = lar_core::sim::ArmImpedance::new(3.379, 25.15, 980.552).expect("arm");
+    let y = lar_core::sim::ArmImpedance::new(0.518, 12.96, 112.617).expect("arm");
+    let sim = lar_core::sim::simulate_peg_in_hole(
+        &SessionConfig::new(60.0, 4),
+        &AxisConfig::peg_in_hole_x(x, None),
+        &AxisConfig::peg_in_hole_y(y, None),
+        (5.0, 15.0),
+    )
+    .expect("simulated");
+    record(&s, sid, &sim).await;
+    complete(&s, &c, sid).await;
+    let ident = finished_identification(&s, &c, sid).await;
+    assert_eq!(ident["status"], "done", "{ident}");
+    // The bound of `lar_core::identify`'s own 2-DOF test: the light Y arm, excited only by
+    // short alignment wiggles, is the hardest axis.
+    check_arm(&ident, "x", [3.379, 25.15, 980.552], 0.15);
+    check_arm(&ident, "y", [0.518, 12.96, 112.617], 0.15);
+    assert_eq!(ident["derivation"]["z_d"]["dof"], 2);
+    assert_eq!(ident["derivation"]["stability"]["assessed"], false);
+    let (_, list) = call(
+        &c,
+        Method::GET,
+        &s.url(&format!("/api/v1/patients/{p}/prescriptions")),
+        None,
+    )
+    .await;
+    let rx = &list[0];
+    assert_eq!(rx["task"], "peg_in_hole");
+    assert_eq!(rx["passive"], true);
+    assert!(rx["zeta_min"].as_f64().expect("zeta") >= 0.6 - 1e-9);
+    let names: Vec<&str> = rx["axes"]
+        .as_array()
+        .expect("axes")
+        .iter()
+        .filter_map(|a| a["axis"].as_str())
+        .collect();
+    assert_eq!(names, ["x", "y"]);
+    println!("2-DOF prescription: {}", rx["axes"]);
 }
