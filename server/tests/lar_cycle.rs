@@ -354,3 +354,56 @@ async fn peg_in_hole_session_is_identified_per_axis_and_prescribed() {
     assert_eq!(names, ["x", "y"]);
     println!("2-DOF prescription: {}", rx["axes"]);
 }
+
+#[tokio::test]
+async fn a_job_pending_at_shutdown_runs_when_the_server_starts_again() {
+    let s = TestServer::spawn().await;
+    let c = s.signed_in("a@clinic.test").await;
+    let p = patient(&s, &c, "P").await;
+    let sid = session(&s, &c, p, "TIL").await;
+    start(&s, &c, sid).await;
+    let sim = simulate_screwdriving(
+        &SessionConfig::new(40.0, 21),
+        &AxisConfig::screwdriving(lar_core::sim::ArmImpedance::table_3_1_average(), None),
+        (3.0, 15.0),
+    )
+    .expect("simulated");
+    record(&s, sid, &sim).await;
+    // As if the server died right after the session stopped and the job was queued: the
+    // state changes are written, the job is pending, nothing runs it.
+    assert!(
+        server::db::sessions::stop(&s.pool, sid, None, 1)
+            .await
+            .expect("stopped")
+    );
+    assert!(
+        server::db::identification_jobs::claim(&s.pool, sid, 1)
+            .await
+            .expect("claimed")
+    );
+    let (_, pending) = call(
+        &c,
+        Method::GET,
+        &s.url(&format!("/api/v1/sessions/{sid}/identification")),
+        None,
+    )
+    .await;
+    assert_eq!(pending["status"], "pending");
+    // A second server on the same database picks it up at start.
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .expect("bind");
+    let state = server::AppState::new(s.pool.clone(), s.settings.clone());
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    tokio::spawn(async move {
+        server::run(listener, state, async {
+            let _ = stopped.await;
+        })
+        .await
+        .expect("second server runs");
+    });
+    let ident = finished_identification(&s, &c, sid).await;
+    assert_eq!(ident["status"], "done", "{ident}");
+    check_arm(&ident, "y", [1.92, 55.54, 1454.52], 0.10);
+    let _ = stop.send(());
+}
