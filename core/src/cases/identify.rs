@@ -176,12 +176,15 @@ pub fn identify_session(
     Ok(out)
 }
 
-/// The report of `lar identify` without its timing: `{"axes": {name: AxisIdentification},
-/// "method": "thesis" | "pooled"}`.
+/// The report of `lar identify`: `{"axes": {name: AxisIdentification}, "method": "thesis" |
+/// "pooled", "elapsed_s"}`, where `elapsed_s` times the identification alone, after the CSV is
+/// parsed (so it compares with the scipy peer's `identify_seconds`).
 pub fn identify_report(text: &str, method: Method) -> Result<Value, CaseError> {
     let session = parse_session_csv(text)?;
+    let start = std::time::Instant::now();
     let axes = identify_session(&session, method, &IdentifyConfig::default())?;
-    Ok(json!({ "axes": axes, "method": method.name() }))
+    let elapsed_s = start.elapsed().as_secs_f64();
+    Ok(json!({ "axes": axes, "method": method.name(), "elapsed_s": elapsed_s }))
 }
 
 /// Parse a `--method` / `?method=` value.

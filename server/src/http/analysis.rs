@@ -82,13 +82,7 @@ pub async fn identify(
         message: "CSV: body is not UTF-8 text".to_owned(),
         field: None,
     })?;
-    let value = blocking(move || {
-        let start = std::time::Instant::now();
-        let mut report = cases::identify::identify_report(&text, method)?;
-        report["elapsed_s"] = Value::from(start.elapsed().as_secs_f64());
-        Ok(report)
-    })
-    .await?;
+    let value = blocking(move || cases::identify::identify_report(&text, method)).await?;
     Ok(Json(value))
 }
 

@@ -6,7 +6,6 @@ use clap::{Args, ValueEnum};
 use lar_core::cases::identify::identify_report;
 use lar_core::identify::Method;
 use serde_json::Value;
-use std::time::Instant;
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum MethodArg {
@@ -38,9 +37,5 @@ pub struct IdentifyArgs {
 
 pub fn run(args: &IdentifyArgs) -> Result<Value, CliError> {
     let text = crate::read_input(&args.input)?;
-    let start = Instant::now();
-    let mut report =
-        identify_report(&text, args.method.into()).map_err(|e| crate::case(&args.input, e))?;
-    report["elapsed_s"] = Value::from(start.elapsed().as_secs_f64());
-    Ok(report)
+    identify_report(&text, args.method.into()).map_err(|e| crate::case(&args.input, e))
 }
