@@ -1,0 +1,84 @@
+// Shapes of the API that is NOT yet on main: the live view websocket, the analysis endpoints,
+// the identification window sweep, e-stop and safety-event acknowledgement. They are the
+// dashboard's assumptions, listed in web/README.md ("API assumptions") so the server can match
+// them; when the server's final shapes differ, this file (and live.ts) is what changes.
+
+import type { Session } from "./types";
+
+// ---------------------------------------------------------------- live view (/api/v1/live/ws)
+
+/** Decimated telemetry (≤ 100 Hz per signal) of one running session. `t_s` is seconds since
+ *  the session started; every array in `signals` has the length of `t_s`. Signal names follow
+ *  `signalName` below. */
+export interface LiveTelemetry {
+  type: "telemetry"; session_id: number; agent_id?: number; t_s: number[]; signals: Record<string, number[]>;
+}
+export interface LiveSessionChange { type: "session"; session: Session }
+export interface SafetyEvent {
+  id: number; session_id: number | null; agent_id: number | null;
+  /** e.g. "force_limit", "excursion_limit", "link_lost", "estop", "watchdog". */
+  kind: string; message: string; at: string; acknowledged: boolean;
+}
+export interface LiveSafety { type: "safety"; event: SafetyEvent }
+/** Agent link state. `state` is the robot's reported mode ("running", "idle", "safe", …). */
+export interface AgentStatus {
+  agent_id: number; online: boolean; rtt_ms: number | null; loss_percent: number | null; state: string | null;
+}
+export interface LiveAgent extends AgentStatus { type: "agent" }
+/** A perturbation onset detected in a running TIL session (s since the session started). */
+export interface LiveOnset { type: "onset"; session_id: number; t_s: number }
+/** Sent once on connect: the current state so the board needs no extra round trips. */
+export interface LiveSnapshot { type: "snapshot"; agents: AgentStatus[]; safety: SafetyEvent[] }
+
+export type LiveMessage = LiveTelemetry | LiveSessionChange | LiveSafety | LiveAgent | LiveOnset | LiveSnapshot;
+
+export type SignalKind = "position" | "velocity" | "force";
+/** Telemetry signal names: `x_m`, `vx_m_s`, `fx_n` (hand force) per axis; `energy_j` for the
+ *  absorbed energy if the server computes it (otherwise the dashboard integrates F·v). */
+export function signalName(kind: SignalKind, axis: string): string {
+  switch (kind) {
+    case "position": return `${axis}_m`;
+    case "velocity": return `v${axis}_m_s`;
+    case "force": return `f${axis}_n`;
+  }
+}
+export const ENERGY_SIGNAL = "energy_j";
+
+// ---------------------------------------------------------------- identification (extended)
+
+/** One row of the window sweep (Fig. 3.6 / 4.8): fits at window T_w. */
+export interface SweepRow {
+  axis: string; window_ms: number; count: number; n_total: number; vaf_percent: number;
+  m: number; b: number; k: number;
+}
+/** Model versus measured force for one perturbation. */
+export interface FitExample {
+  axis: string; onset_s: number; t_s: number[]; measured_n: number[]; model_n: number[];
+}
+/** Extra fields of GET /sessions/{id}/identification (absent on main today). */
+export interface IdentificationExtra { sweep?: SweepRow[]; fit_example?: FitExample | null }
+
+/** GET /sessions/{id}/validation (TOOL): actual vs model-predicted slave position (Fig. 3.8). */
+export interface Validation { axis: string; t_s: number[]; actual_m: number[]; predicted_m: number[] }
+
+// ---------------------------------------------------------------- analysis
+
+/** One condition of a verdict (lar_core::stability::ConditionReport). */
+export interface ConditionReport { name: string; min_value: number; worst_omega_rad_s: number; holds: boolean }
+export interface Verdict {
+  stable: boolean; margin: number; worst_omega_rad_s: number; failed_condition: string | null;
+  conditions: ConditionReport[]; poles: [string, unknown][];
+}
+/** POST /analysis/stability: the `lar stability` report, plus `curve` (assumed): every
+ *  condition's value on the frequency grid, for the binding-condition plot. */
+export interface StabilityReport {
+  llewellyn: Verdict; series_shunt: Verdict; series_shunt_consistent_branch: Verdict | null;
+  closed_form: unknown; symmetrization: { holds: boolean; residual: number } | null; warnings: string[];
+  closed_loop?: { max_real_part: number; stable: boolean };
+  curve?: { omega_rad_s: number[]; conditions: { name: string; values: number[] }[] };
+}
+/** Body of POST /analysis/stability: the `lar stability` case JSON (see core/src/bin/lar/stability.rs). */
+export type StabilityCase = Record<string, unknown>;
+
+/** The reduced desired impedance as `lar desired-impedance` reports it. */
+export interface Desired { m: number; b: number; k: number; zeta: number | null; cost: number; meets_zeta_min: boolean }

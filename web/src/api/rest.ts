@@ -1,0 +1,90 @@
+// Typed REST calls, one method per route (docs/api.md). Routes marked "assumed" are not on
+// main yet; see pending.ts.
+
+import { Http, type HttpOptions } from "./http";
+import type {
+  Agent, AgentRole, AxisIdentification, NewPatient, NewPrescription, NewSession, Patient,
+  Prescription, RationalJson, ScheduleEntry, Session, StopRequest, Task, Therapist,
+} from "./types";
+import type {
+  Desired, IdentificationExtra, SafetyEvent, StabilityCase, StabilityReport, Validation,
+} from "./pending";
+
+
+export interface Identification extends IdentificationExtra { session_id: number; axes: AxisIdentification[] }
+
+export class Api {
+  readonly http: Http;
+  constructor(opts: HttpOptions = {}) {
+    this.http = new Http(opts);
+  }
+
+  // auth
+  login(email: string, password: string): Promise<Therapist> {
+    return this.http.request("POST", "/auth/login", { email, password });
+  }
+  logout(): Promise<void> {
+    return this.http.request("POST", "/auth/logout");
+  }
+
+  // patients, agents, tasks
+  patients(): Promise<Patient[]> { return this.http.request("GET", "/patients"); }
+  patient(id: number): Promise<Patient> { return this.http.request("GET", `/patients/${id}`); }
+  createPatient(p: NewPatient): Promise<Patient> { return this.http.request("POST", "/patients", p); }
+  agents(): Promise<Agent[]> { return this.http.request("GET", "/agents"); }
+  createAgent(name: string, role: AgentRole, patient_id?: number): Promise<{ agent: Agent; token: string }> {
+    return this.http.request("POST", "/agents", { name, role, ...(patient_id === undefined ? {} : { patient_id }) });
+  }
+  tasks(): Promise<Task[]> { return this.http.request("GET", "/tasks"); }
+
+  // sessions and schedule
+  sessions(): Promise<Session[]> { return this.http.request("GET", "/sessions"); }
+  session(id: number): Promise<Session> { return this.http.request("GET", `/sessions/${id}`); }
+  createSession(s: NewSession): Promise<Session> { return this.http.request("POST", "/sessions", s); }
+  startSession(id: number): Promise<Session> { return this.http.request("POST", `/sessions/${id}/start`); }
+  stopSession(id: number, req: StopRequest): Promise<Session> {
+    return this.http.request("POST", `/sessions/${id}/stop`, req);
+  }
+  schedule(from: Date, to: Date): Promise<ScheduleEntry[]> {
+    return this.http.request("GET", "/schedule", undefined, { from: from.toISOString(), to: to.toISOString() });
+  }
+  identification(sessionId: number): Promise<Identification> {
+    return this.http.request("GET", `/sessions/${sessionId}/identification`);
+  }
+  recordingCsvUrl(sessionId: number): string {
+    return `${this.http.base}/sessions/${sessionId}/recording?format=csv`;
+  }
+
+  // prescriptions
+  prescriptions(patientId: number): Promise<Prescription[]> {
+    return this.http.request("GET", `/patients/${patientId}/prescriptions`);
+  }
+  createPrescription(patientId: number, p: NewPrescription): Promise<Prescription> {
+    return this.http.request("POST", `/patients/${patientId}/prescriptions`, p);
+  }
+  approvePrescription(id: number): Promise<Prescription> {
+    return this.http.request("POST", `/prescriptions/${id}/approve`);
+  }
+
+  // assumed (not on main yet)
+  /** Assumed: e-stop reaches every agent of the session; answers the session. */
+  estop(sessionId: number): Promise<Session> { return this.http.request("POST", `/sessions/${sessionId}/estop`); }
+  /** Assumed: safety events of the caller's sessions, newest first. */
+  safetyEvents(unacknowledgedOnly: boolean): Promise<SafetyEvent[]> {
+    return this.http.request("GET", "/safety-events", undefined, unacknowledgedOnly ? { unacknowledged: "true" } : {});
+  }
+  /** Assumed: acknowledge one safety event (204). */
+  acknowledge(eventId: number): Promise<void> {
+    return this.http.request("POST", `/safety-events/${eventId}/ack`);
+  }
+  /** Assumed: TOOL validation trace. */
+  validation(sessionId: number): Promise<Validation> {
+    return this.http.request("GET", `/sessions/${sessionId}/validation`);
+  }
+  stability(c: StabilityCase): Promise<StabilityReport> {
+    return this.http.request("POST", "/analysis/stability", c);
+  }
+  desiredImpedance(c: Record<string, unknown>): Promise<{ dof: number; zd?: RationalJson; desired?: Desired }> {
+    return this.http.request("POST", "/analysis/desired-impedance", c);
+  }
+}

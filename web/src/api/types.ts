@@ -1,0 +1,68 @@
+// Shapes of the REST API on main (server/src/http/*.rs, docs/api.md). Field names match the
+// JSON exactly. Timestamps are RFC 3339 strings.
+
+export interface Therapist { id: number; email: string; name: string }
+
+export interface Patient {
+  id: number; therapist_id: number; name: string; date_of_birth: string; notes: string; created_at: string;
+}
+export interface NewPatient { name: string; date_of_birth: string; notes: string }
+
+export type AgentRole = "home" | "master";
+export interface Agent {
+  id: number; name: string; role: AgentRole; patient_id: number | null;
+  created_at: string; last_seen_at: string | null;
+}
+
+export interface Task {
+  id: number; code: string; name: string; dof: number; axes: string[];
+  zero_master_joint_rad: number[]; zero_slave_joint_rad: number[];
+  max_joint_speed_rad_s: number; max_joint_accel_rad_s2: number;
+  max_hand_force_n: number; max_excursion_m: number;
+}
+
+export type SessionKind = "TIL" | "TOOL";
+export type SessionState = "scheduled" | "running" | "completed" | "aborted";
+export interface Session {
+  id: number; therapist_id: number; patient_id: number; task: string; kind: SessionKind;
+  state: SessionState; scheduled_start: string; scheduled_end: string;
+  home_agent_id: number | null; master_agent_id: number | null; prescription_id: number | null;
+  started_at: string | null; ended_at: string | null; abort_reason: string | null;
+}
+export interface NewSession {
+  patient_id: number; task: string; kind: SessionKind; scheduled_start: string; scheduled_end: string;
+  home_agent_id?: number; master_agent_id?: number;
+}
+export interface StopRequest { outcome: "completed" | "aborted"; reason?: string }
+
+export interface ScheduleEntry {
+  session_id: number; patient_id: number; patient_name: string; task: string; kind: SessionKind;
+  state: SessionState; scheduled_start: string; scheduled_end: string;
+  home_agent_id: number | null; master_agent_id: number | null;
+}
+
+export interface Interval { lo: number; hi: number }
+export interface AxisIdentification {
+  axis: string; method: string; m: number; b: number; k: number;
+  m_ci: Interval | null; b_ci: Interval | null; k_ci: Interval | null; ci_level: number | null;
+  window_start_s: number; window_end_s: number; vaf_percent: number; created_at: string;
+  /** Not yet on main: Table 3.1's "positive fraction" (n_positive / n_total) and window T_w. */
+  n_positive?: number; n_total?: number; window_ms?: number;
+}
+
+export interface AxisImpedance { axis: string; m: number; b: number; k: number }
+/** Z_d as `lar desired-impedance` reports it: descending coefficients in s. */
+export interface RationalJson { num: number[]; den: number[] }
+export type PrescriptionStatus = "proposed" | "approved" | "superseded";
+export interface Prescription {
+  id: number; patient_id: number; task: string; version: number; status: PrescriptionStatus;
+  axes: AxisImpedance[];
+  /** Verbatim from the filer; the dashboard reads `zd` / `{x,y}.zd` / `num,den` (see bode.ts). */
+  z_d: unknown;
+  source_session_id: number | null; passive: boolean; zeta_min: number;
+  created_by: number; created_at: string; approved_by: number | null; approved_at: string | null;
+  dispatched_to: number | null; dispatched_at: string | null; superseded_by: number | null;
+}
+export interface NewPrescription {
+  task: string; axes: AxisImpedance[]; z_d?: unknown; source_session_id?: number;
+}

@@ -1,0 +1,106 @@
+// What the dashboard knows live, built from live-view messages: per session a fixed ring buffer
+// of position, velocity, force (per axis) and absorbed energy; agent link states; safety events
+// awaiting acknowledgement; detected perturbation onsets. Pure (no DOM), so it is unit-tested.
+
+import { ENERGY_SIGNAL, signalName, type AgentStatus, type LiveMessage, type SafetyEvent } from "../api/pending";
+import type { Session } from "../api/types";
+import { EnergyIntegrator } from "./decimate";
+import { RingSeries } from "./ring";
+
+/** Channel layout of a session's ring: for each axis [pos, vel, force], then energy. */
+export function channelIndex(axes: readonly string[], kind: "position" | "velocity" | "force" | "energy", axis?: string): number {
+  if (kind === "energy") return axes.length * 3;
+  const a = axes.indexOf(axis ?? "");
+  if (a < 0) throw new RangeError(`unknown axis ${String(axis)}`);
+  return a * 3 + (kind === "position" ? 0 : kind === "velocity" ? 1 : 2);
+}
+
+export class SessionStream {
+  readonly ring: RingSeries;
+  readonly onsets: number[] = [];
+  private readonly energy = new EnergyIntegrator();
+  private readonly row: Float64Array;
+  received = 0;
+
+  constructor(readonly axes: readonly string[], capacity: number, private readonly maxOnsets = 200) {
+    this.ring = new RingSeries(capacity, axes.length * 3 + 1);
+    this.row = new Float64Array(axes.length * 3 + 1);
+  }
+
+  ingest(t: number[], signals: Record<string, number[]>): void {
+    const names = this.axes.flatMap((a) => [signalName("position", a), signalName("velocity", a), signalName("force", a)]);
+    const cols = names.map((n) => signals[n]);
+    const e = signals[ENERGY_SIGNAL];
+    for (let i = 0; i < t.length; i++) {
+      let p = 0;
+      for (let c = 0; c < cols.length; c++) this.row[c] = cols[c]?.[i] ?? NaN;
+      for (let a = 0; a < this.axes.length; a++) p += (this.row[a * 3 + 1] as number) * (this.row[a * 3 + 2] as number);
+      const ti = t[i] as number;
+      this.row[cols.length] = e ? (e[i] as number) : this.energy.add(ti, p);
+      this.ring.push(ti, this.row);
+    }
+    this.received += t.length;
+  }
+
+  addOnset(t: number): void {
+    this.onsets.push(t);
+    if (this.onsets.length > this.maxOnsets) this.onsets.shift();
+  }
+}
+
+export class LiveStore {
+  readonly streams = new Map<number, SessionStream>();
+  readonly sessions = new Map<number, Session>();
+  readonly agents = new Map<number, AgentStatus>();
+  /** Unacknowledged safety events by id. */
+  readonly alerts = new Map<number, SafetyEvent>();
+  private readonly listeners = new Set<(m: LiveMessage) => void>();
+
+  /** `axesOf(session_id)` gives the task axes of a session (from GET /tasks + the session). */
+  constructor(private readonly axesOf: (sessionId: number) => readonly string[], private readonly capacity = 1000) {}
+
+  stream(sessionId: number): SessionStream {
+    let s = this.streams.get(sessionId);
+    if (!s) {
+      s = new SessionStream(this.axesOf(sessionId), this.capacity);
+      this.streams.set(sessionId, s);
+    }
+    return s;
+  }
+
+  subscribe(f: (m: LiveMessage) => void): () => void {
+    this.listeners.add(f);
+    return () => this.listeners.delete(f);
+  }
+
+  apply(m: LiveMessage): void {
+    switch (m.type) {
+      case "telemetry":
+        this.stream(m.session_id).ingest(m.t_s, m.signals);
+        break;
+      case "session":
+        this.sessions.set(m.session.id, m.session);
+        if (m.session.state === "running" && !this.streams.has(m.session.id)) this.stream(m.session.id);
+        break;
+      case "safety":
+        if (!m.event.acknowledged) this.alerts.set(m.event.id, m.event);
+        else this.alerts.delete(m.event.id);
+        break;
+      case "agent":
+        this.agents.set(m.agent_id, { agent_id: m.agent_id, online: m.online, rtt_ms: m.rtt_ms ?? null, loss_percent: m.loss_percent ?? null, state: m.state ?? null });
+        break;
+      case "onset":
+        this.stream(m.session_id).addOnset(m.t_s);
+        break;
+      case "snapshot":
+        for (const a of m.agents) this.agents.set(a.agent_id, a);
+        for (const e of m.safety) if (!e.acknowledged) this.alerts.set(e.id, e);
+        break;
+    }
+    if (m.type !== "telemetry") for (const f of this.listeners) f(m);
+  }
+
+  acknowledged(id: number): void {
+    this.alerts.delete(id);
+  }
+}

@@ -1,0 +1,120 @@
+// uPlot wrappers. Every plot lives in a container of fixed size (CSS), so streaming data never
+// shifts the layout. Live plots are redrawn by one shared requestAnimationFrame loop, only when
+// their ring buffer changed — never per websocket message.
+
+import uPlot from "uplot";
+import "uplot/dist/uPlot.min.css";
+import type { RingSeries } from "../model/ring";
+
+export const COLORS = ["#1f6fd1", "#d14b1f", "#2e9b4f", "#8a4fd1", "#b08900", "#555"];
+
+export interface SeriesSpec { label: string; unit?: string; scale?: string; color?: string; dash?: number[]; points?: boolean; show?: boolean }
+
+export interface PlotSpec {
+  width: number; height: number; title?: string;
+  xLabel?: string; xLog?: boolean; time?: boolean;
+  series: SeriesSpec[];
+  /** Extra axis for a second scale (e.g. position on the right). */
+  scales?: Record<string, { label: string; side?: 1 | 3; log?: boolean }>;
+  yLabel?: string; yLog?: boolean;
+  /** asinh y scale (linear near 0, logarithmic beyond ±yAsinh): for signed values over decades. */
+  yAsinh?: number;
+  legend?: boolean;
+  /** Vertical markers (x values) drawn over the plot, e.g. perturbation onsets. */
+  markers?: () => number[];
+}
+
+export function makePlot(target: HTMLElement, spec: PlotSpec, data: uPlot.AlignedData): uPlot {
+  const scales: uPlot.Scales = { x: { time: spec.time ?? false, distr: spec.xLog ? 3 : 1 } };
+  const axes: uPlot.Axis[] = [{ label: spec.xLabel }, { label: spec.yLabel, scale: "y" }];
+  scales.y = spec.yAsinh ? { distr: 4, asinh: spec.yAsinh } : { distr: spec.yLog ? 3 : 1 };
+  for (const [name, s] of Object.entries(spec.scales ?? {})) {
+    scales[name] = { distr: s.log ? 3 : 1 };
+    axes.push({ scale: name, label: s.label, side: s.side ?? 1, grid: { show: false } });
+  }
+  const markers = spec.markers;
+  const opts: uPlot.Options = {
+    width: spec.width,
+    height: spec.height,
+    title: spec.title,
+    scales,
+    axes,
+    legend: { show: spec.legend ?? true, live: false },
+    cursor: { drag: { x: false, y: false } },
+    series: [
+      { label: spec.xLabel ?? "x" },
+      ...spec.series.map((s, i) => ({
+        label: s.unit ? `${s.label} (${s.unit})` : s.label,
+        scale: s.scale ?? "y",
+        stroke: s.color ?? COLORS[i % COLORS.length],
+        width: 1.5,
+        dash: s.dash,
+        points: { show: s.points ?? false },
+        spanGaps: false,
+        show: s.show ?? true,
+      })),
+    ],
+    hooks: markers ? {
+      draw: [(u: uPlot) => {
+        const ctx = u.ctx;
+        ctx.save();
+        ctx.strokeStyle = "#c0392b";
+        ctx.setLineDash([4, 3]);
+        ctx.lineWidth = 1;
+        for (const x of markers()) {
+          const px = u.valToPos(x, "x", true);
+          if (px < u.bbox.left || px > u.bbox.left + u.bbox.width) continue;
+          ctx.beginPath();
+          ctx.moveTo(px, u.bbox.top);
+          ctx.lineTo(px, u.bbox.top + u.bbox.height);
+          ctx.stroke();
+        }
+        ctx.restore();
+      }],
+    } : {},
+  };
+  return new uPlot(opts, data, target);
+}
+
+/** A plot fed by a ring buffer and redrawn on animation frames when the buffer changed. */
+export interface LivePlot { plot: uPlot; ring: RingSeries; windowS: number; seen: number }
+
+const livePlots = new Set<LivePlot>();
+let rafId = 0;
+/** Frames rendered by the loop (exposed on window for the browser tests' fps measurement). */
+export const frameStats = { frames: 0, redraws: 0 };
+
+function frame(): void {
+  frameStats.frames++;
+  for (const lp of livePlots) {
+    if (lp.ring.version === lp.seen) continue;
+    lp.seen = lp.ring.version;
+    const cols = lp.ring.view();
+    const tEnd = lp.ring.lastTime();
+    lp.plot.batch(() => {
+      lp.plot.setData(cols as unknown as uPlot.AlignedData, false);
+      if (Number.isFinite(tEnd)) lp.plot.setScale("x", { min: tEnd - lp.windowS, max: tEnd });
+    });
+    frameStats.redraws++;
+  }
+  rafId = livePlots.size > 0 ? requestAnimationFrame(frame) : 0;
+}
+
+export function attachLive(plot: uPlot, ring: RingSeries, windowS: number): LivePlot {
+  const lp: LivePlot = { plot, ring, windowS, seen: -1 };
+  livePlots.add(lp);
+  if (!rafId) rafId = requestAnimationFrame(frame);
+  return lp;
+}
+
+export function detachLive(lp: LivePlot): void {
+  livePlots.delete(lp);
+  lp.plot.destroy();
+}
+
+/** Detach every live plot (on route change). */
+export function detachAllLive(): void {
+  for (const lp of [...livePlots]) detachLive(lp);
+}
+
+(globalThis as { tandemFrameStats?: typeof frameStats }).tandemFrameStats = frameStats;

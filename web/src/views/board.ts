@@ -1,0 +1,160 @@
+// The time-sharing board: one tile per patient with a running or scheduled session.
+
+import type { View, Ctx } from "../app";
+import type { Prescription, ScheduleEntry } from "../api";
+import { linkQuality, fmtFixed, fmtTime, toSig } from "../model/format";
+import { channelIndex } from "../model/livestore";
+import { boardSessions } from "../model/week";
+import { clear, errorText, h, statusLine } from "../ui/dom";
+import { attachLive, makePlot } from "../ui/plot";
+
+const TILE_PLOT_W = 360;
+const TILE_PLOT_H = 140;
+
+export const boardView: View = (ctx, root) => {
+  const status = statusLine();
+  const alerts = h("section", { class: "alerts", "aria-label": "safety alerts", "aria-live": "assertive" });
+  const grid = h("section", { class: "tiles", "aria-label": "patients" });
+  root.append(h("h1", {}, "Board"), alerts, status, grid);
+  const prescriptions = new Map<number, Prescription | null>();
+  const tileUpdaters: (() => void)[] = [];
+  let disposed = false;
+
+  const renderAlerts = () => {
+    clear(alerts);
+    for (const ev of ctx.store.alerts.values()) {
+      const ack = h("button", { type: "button" }, "Acknowledge");
+      ack.addEventListener("click", async () => {
+        ack.disabled = true;
+        try {
+          await ctx.api.acknowledge(ev.id);
+          ctx.store.acknowledged(ev.id);
+          renderAlerts();
+        } catch (e) {
+          status.show(errorText(e));
+          ack.disabled = false;
+        }
+      });
+      const s = ev.session_id !== null ? ctx.sessions.get(ev.session_id) : undefined;
+      alerts.append(h("div", { class: "alert", role: "alert" },
+        h("strong", {}, ev.kind.replace(/_/g, " ")), " ",
+        s ? `session ${s.id} (${s.kind}) · ` : "", ev.message, " ",
+        h("time", { datetime: ev.at }, fmtTime(ev.at)), " ", ack));
+    }
+  };
+
+  const load = async () => {
+    const now = Date.now();
+    const entries = await ctx.api.schedule(new Date(now - 12 * 3_600_000), new Date(now + 7 * 24 * 3_600_000));
+    const tiles = boardSessions(entries);
+    try {
+      for (const e of await ctx.api.safetyEvents(true)) if (!e.acknowledged) ctx.store.alerts.set(e.id, e);
+    } catch {
+      // older server without the safety-events route: alerts still arrive live
+    }
+    await Promise.all(tiles.map(async (t) => {
+      if (prescriptions.has(t.patient_id)) return;
+      const list = await ctx.api.prescriptions(t.patient_id);
+      prescriptions.set(t.patient_id, list.find((p) => p.status === "approved") ?? list.find((p) => p.status === "proposed") ?? null);
+    }));
+    if (disposed) return;
+    clear(grid);
+    tileUpdaters.length = 0;
+    if (tiles.length === 0) grid.append(h("p", {}, "No running or scheduled sessions. ", h("a", { href: "#/schedule" }, "Schedule one")));
+    for (const t of tiles) grid.append(tile(ctx, t, prescriptions.get(t.patient_id) ?? null, tileUpdaters));
+    renderAlerts();
+  };
+
+  const unsub = ctx.store.subscribe((m) => {
+    if (m.type === "safety" || m.type === "snapshot") renderAlerts();
+    if (m.type === "session") void load().catch((e) => status.show(errorText(e)));
+    if (m.type === "agent" || m.type === "session") for (const f of tileUpdaters) f();
+  });
+  // numeric readouts at 4 Hz (text changes are cheap but need no 60 fps)
+  const readouts = setInterval(() => { for (const f of tileUpdaters) f(); }, 250);
+  void load().catch((e) => status.show(errorText(e)));
+  return () => {
+    disposed = true;
+    unsub();
+    clearInterval(readouts);
+  };
+};
+
+function tile(ctx: Ctx, e: ScheduleEntry, rx: Prescription | null, updaters: (() => void)[]): HTMLElement {
+  const running = e.state === "running";
+  const phase = running ? e.kind : "idle";
+  const agentEl = h("span", { class: "agent" });
+  const forceEl = h("span", { class: "readout" });
+  const posEl = h("span", { class: "readout" });
+  const plotBox = h("div", { class: "plot-box", style: `width:${TILE_PLOT_W}px;height:${TILE_PLOT_H}px` });
+  const axes = ctx.tasks.get(e.task)?.axes ?? ["y"];
+  const axis = axes[axes.length - 1] ?? "y";
+  const el = h("article", { class: `tile phase-${phase.toLowerCase()}`, "aria-label": `${e.patient_name}, ${phase}` },
+    h("header", {},
+      h("h2", {}, h("a", { href: `#/sessions/${e.session_id}` }, e.patient_name)),
+      h("span", { class: `phase phase-${phase.toLowerCase()}` }, phase)),
+    h("p", { class: "meta" }, `${e.task.replace(/_/g, " ")} · ${e.kind} ${running ? "running" : `at ${fmtTime(e.scheduled_start)}`}`),
+    h("p", { class: "meta" }, agentEl),
+    plotBox,
+    h("p", { class: "meta" }, h("span", { class: "key force" }, `F${axis} `), forceEl, " · ", h("span", { class: "key pos" }, `${axis} `), posEl),
+    h("p", { class: "meta rx" }, rx
+      ? [`Rx v${rx.version} (${rx.status}) `, ...rx.axes.map((a) => `${a.axis}: M ${toSig(a.m, 3)} kg, B ${toSig(a.b, 3)} N·s/m, K ${toSig(a.k, 3)} N/m `),
+        h("a", { href: `#/patients/${e.patient_id}/prescriptions` }, "view")]
+      : ["No prescription yet ", h("a", { href: `#/patients/${e.patient_id}/prescriptions` }, "prescriptions")]),
+  );
+  const stream = running ? ctx.store.stream(e.session_id) : null;
+  if (stream) {
+    const sAxes = stream.axes;
+    const fi = channelIndex(sAxes, "force", sAxes.includes(axis) ? axis : sAxes[0]);
+    const pi = channelIndex(sAxes, "position", sAxes.includes(axis) ? axis : sAxes[0]);
+    // uPlot series select ring channels: map [t, ...all] to [t, force, position] via a view ring
+    const plot = makePlot(plotBox, {
+      width: TILE_PLOT_W, height: TILE_PLOT_H, legend: false,
+      series: stream.ring.channels > 0 ? allSeries(sAxes, fi, pi) : [],
+      scales: { pos: { label: "m", side: 1 } }, yLabel: "N",
+    }, [[]]);
+    attachLive(plot, stream.ring, 10);
+  } else {
+    plotBox.append(h("p", { class: "placeholder" }, "Not running"));
+  }
+  const update = () => {
+    const hid = e.home_agent_id;
+    const st = hid !== null ? ctx.store.agents.get(hid) : undefined;
+    if (!st) agentEl.textContent = hid === null ? "no home agent" : "home agent: status unknown";
+    else {
+      const q = linkQuality(st.rtt_ms, st.loss_percent);
+      agentEl.textContent = `home agent ${st.online ? "online" : "OFFLINE"} · link ${q}` +
+        (st.rtt_ms !== null ? ` (${st.rtt_ms.toFixed(0)} ms` + (st.loss_percent !== null ? `, ${st.loss_percent.toFixed(1)} % loss)` : ")") : "") +
+        (st.state ? ` · ${st.state}` : "");
+      agentEl.className = `agent ${st.online ? "online" : "offline"} q-${q}`;
+    }
+    if (stream) {
+      const sAxes = stream.axes;
+      const a = sAxes.includes(axis) ? axis : (sAxes[0] ?? "y");
+      forceEl.textContent = `${fmtFixed(stream.ring.last(channelIndex(sAxes, "force", a)), 2)} N`;
+      posEl.textContent = `${fmtFixed(stream.ring.last(channelIndex(sAxes, "position", a)) * 1000, 1)} mm`;
+    } else {
+      forceEl.textContent = "— N";
+      posEl.textContent = "— mm";
+    }
+  };
+  update();
+  updaters.push(update);
+  return el;
+}
+
+/** Series for every ring channel, showing only force `fi` and position `pi` (others hidden). */
+function allSeries(axes: readonly string[], fi: number, pi: number) {
+  const n = axes.length * 3 + 1;
+  return Array.from({ length: n }, (_, c) => {
+    const a = axes[Math.floor(c / 3)] ?? "";
+    const kind = c === n - 1 ? "E" : ["", "v", "F"][c % 3];
+    return {
+      label: c === n - 1 ? "E" : `${kind}${a}`,
+      unit: c === fi ? "N" : c === pi ? "m" : undefined,
+      scale: c === pi ? "pos" : c === fi ? "y" : "hidden",
+      color: c === fi ? "#d14b1f" : "#1f6fd1",
+      show: c === fi || c === pi,
+    };
+  });
+}

@@ -1,0 +1,96 @@
+// Identification report of a finished TIL session: Table 3.1-style parameters with confidence
+// intervals, the window sweep (Fig. 3.6 / 4.8) and model-versus-measured force of one
+// perturbation.
+
+import type { View } from "../app";
+import type { Identification, SweepRow } from "../api";
+import { ApiError } from "../api";
+import { fmtCi, fmtPercent, toSig } from "../model/format";
+import { errorText, h, statusLine } from "../ui/dom";
+import { makePlot } from "../ui/plot";
+
+const SW = 380;
+const SH = 170;
+
+export const reportView: View = (ctx, root, params) => {
+  const id = Number(params[0]);
+  const status = statusLine();
+  root.append(h("h1", {}, `Identification — session ${id}`), status);
+  let timer: ReturnType<typeof setTimeout> | undefined;
+
+  const render = (r: Identification) => {
+    const s = ctx.sessions.get(id);
+    const tbody = h("tbody");
+    for (const a of r.axes) {
+      const pos = a.n_positive !== undefined && a.n_total ? `${a.n_positive}/${a.n_total} (${fmtPercent((100 * a.n_positive) / a.n_total)})` : "—";
+      const tw = a.window_ms !== undefined ? `${toSig(a.window_ms, 3)} ms` : `${toSig((a.window_end_s - a.window_start_s) * 1000, 3)} ms`;
+      tbody.append(h("tr", {},
+        h("th", { scope: "row" }, a.axis), h("td", {}, a.method),
+        h("td", {}, fmtCi(a.m, a.m_ci)), h("td", {}, fmtCi(a.b, a.b_ci)), h("td", {}, fmtCi(a.k, a.k_ci)),
+        h("td", {}, pos), h("td", {}, tw), h("td", {}, fmtPercent(a.vaf_percent))));
+    }
+    const level = r.axes.find((a) => a.ci_level !== null)?.ci_level;
+    root.append(h("table", { class: "data" },
+      h("caption", {}, `Identified therapist impedance (cf. thesis Table 3.1)` + (level ? `, ${Math.round(level * 100)} % confidence intervals` : "")),
+      h("thead", {}, h("tr", {}, ...["Axis", "Method", "M (kg)", "B (N·s/m)", "K (N/m)", "Positive fraction", "T_w", "VAF"].map((c) => h("th", { scope: "col" }, c)))),
+      tbody));
+    root.append(h("p", { class: "toolbar" },
+      h("a", { href: ctx.api.recordingCsvUrl(id), download: `session-${id}.csv` }, "Download recording (CSV)"), " ",
+      s ? h("a", { href: `#/patients/${s.patient_id}/prescriptions` }, "Prescription from this session") : null));
+
+    if (r.sweep && r.sweep.length > 0) {
+      root.append(h("h2", {}, "Window sweep (cf. Fig. 3.6 / 4.8)"));
+      for (const axis of [...new Set(r.sweep.map((x) => x.axis))]) {
+        const rows = r.sweep.filter((x) => x.axis === axis).sort((a, b) => a.window_ms - b.window_ms);
+        const grid = h("div", { class: "plot-grid small", "aria-label": `window sweep, axis ${axis}` });
+        root.append(h("h3", {}, `Axis ${axis}`), grid);
+        const tw = rows.map((x) => x.window_ms);
+        const pick = (f: (x: SweepRow) => number) => rows.map(f);
+        const sel = r.axes.find((a) => a.axis === axis)?.window_ms;
+        const plots: [string, string, number[]][] = [
+          ["All-positive fits", "count", pick((x) => x.count)],
+          ["VAF", "%", pick((x) => x.vaf_percent)],
+          ["M", "kg", pick((x) => x.m)],
+          ["B", "N·s/m", pick((x) => x.b)],
+          ["K", "N/m", pick((x) => x.k)],
+        ];
+        for (const [title, unit, ys] of plots) {
+          const box = h("figure", { class: "plot-box", style: `width:${SW}px;height:${SH + 50}px` });
+          grid.append(box);
+          makePlot(box, {
+            width: SW, height: SH, title, xLabel: "T_w (ms)", yLabel: unit, legend: false,
+            series: [{ label: title, unit, points: true }], markers: sel !== undefined ? () => [sel] : undefined,
+          }, [tw, ys]);
+        }
+      }
+    } else {
+      root.append(h("p", { class: "meta" }, "The server did not include a window sweep for this session."));
+    }
+
+    const fx = r.fit_example;
+    if (fx) {
+      root.append(h("h2", {}, `Model versus measured force — axis ${fx.axis}, perturbation at ${toSig(fx.onset_s, 4)} s`));
+      const box = h("figure", { class: "plot-box", style: `width:800px;height:300px` });
+      root.append(box);
+      makePlot(box, {
+        width: 800, height: 250, xLabel: "t (s)", yLabel: "N",
+        series: [{ label: "measured", unit: "N" }, { label: "model M ẍ + B ẋ + K x", unit: "N", dash: [6, 3] }],
+      }, [fx.t_s, fx.measured_n, fx.model_n]);
+    }
+  };
+
+  const load = async () => {
+    try {
+      if (!ctx.sessions.has(id)) ctx.sessions.set(id, await ctx.api.session(id));
+      render(await ctx.api.identification(id));
+      status.show("");
+    } catch (e) {
+      if (e instanceof ApiError && e.status === 404) {
+        status.show("No identification filed yet — the job runs when the TIL session ends. Checking again in 3 s…", "ok");
+        timer = setTimeout(() => void load(), 3000);
+      } else status.show(errorText(e));
+    }
+  };
+  void load();
+  return () => { if (timer) clearTimeout(timer); };
+};

@@ -1,0 +1,117 @@
+// Live session: position, velocity and force per axis, absorbed energy with detected onsets;
+// start / stop; an e-stop that is always visible (sticky) and reachable with Alt+S.
+
+import type { View } from "../app";
+import type { Session } from "../api";
+import { fmtElapsed, fmtFixed, fmtTime } from "../model/format";
+import { channelIndex } from "../model/livestore";
+import { errorText, h, statusLine } from "../ui/dom";
+import { attachLive, COLORS, makePlot, type SeriesSpec } from "../ui/plot";
+
+const W = 600;
+const H = 190;
+const WINDOW_S = 10;
+
+export const sessionView: View = (ctx, root, params) => {
+  const id = Number(params[0]);
+  const status = statusLine();
+  const head = h("h1", {}, `Session ${id}`);
+  const meta = h("p", { class: "meta" });
+  const startBtn = h("button", { type: "button" }, "Start");
+  const stopBtn = h("button", { type: "button", class: "secondary" }, "Stop (completed)");
+  const abortBtn = h("button", { type: "button", class: "secondary" }, "Abort…");
+  const estop = h("button", { type: "button", class: "estop big", "aria-keyshortcuts": "Alt+S", title: "E-stop this session (Alt+S)" }, "E-STOP SESSION");
+  const reportLink = h("a", { href: `#/sessions/${id}/report`, hidden: true }, "Identification report");
+  const readout = h("p", { class: "readout-row", "aria-live": "off" });
+  const plots = h("div", { class: "plot-grid" });
+  root.append(h("div", { class: "sticky-bar" }, head, estop), meta,
+    h("div", { class: "toolbar" }, startBtn, stopBtn, abortBtn, reportLink), status, readout, plots);
+
+  let session: Session | undefined;
+  const show = (s: Session) => {
+    session = s;
+    ctx.sessions.set(s.id, s);
+    meta.textContent = `${s.kind} · ${s.task.replace(/_/g, " ")} · ${s.state}` +
+      (s.started_at ? ` · started ${fmtTime(s.started_at)}` : ` · scheduled ${fmtTime(s.scheduled_start)}`) +
+      (s.abort_reason ? ` · aborted: ${s.abort_reason}` : "");
+    startBtn.disabled = s.state !== "scheduled";
+    stopBtn.disabled = abortBtn.disabled = s.state !== "running";
+    reportLink.hidden = !(s.kind === "TIL" && s.state === "completed");
+  };
+
+  const act = async (f: () => Promise<Session>, done: string) => {
+    try {
+      show(await f());
+      status.show(done, "ok");
+    } catch (e) {
+      status.show(errorText(e));
+    }
+  };
+  startBtn.addEventListener("click", () => void act(() => ctx.api.startSession(id), "Started."));
+  stopBtn.addEventListener("click", () => void act(() => ctx.api.stopSession(id, { outcome: "completed" }), "Stopped."));
+  abortBtn.addEventListener("click", () => {
+    const reason = prompt("Reason for aborting the session");
+    if (reason) void act(() => ctx.api.stopSession(id, { outcome: "aborted", reason }), "Aborted.");
+  });
+  const doEstop = () => void act(() => ctx.api.estop(id), "E-stop sent; waiting for the agent to report the safe state.");
+  estop.addEventListener("click", doEstop);
+  const onKey = (ev: KeyboardEvent) => {
+    if (ev.altKey && (ev.key === "s" || ev.key === "S")) {
+      ev.preventDefault();
+      doEstop();
+    }
+  };
+  document.addEventListener("keydown", onKey);
+
+  const buildPlots = () => {
+    const stream = ctx.store.stream(id);
+    const axes = stream.axes;
+    const n = axes.length * 3 + 1;
+    const only = (pick: (c: number) => boolean, unit: string): SeriesSpec[] => Array.from({ length: n }, (_, c) => ({
+      label: c === n - 1 ? "E" : `${["", "v", "F"][c % 3]}${axes[Math.floor(c / 3)]}`,
+      unit, show: pick(c), color: COLORS[Math.floor(c / 3) % COLORS.length],
+    }));
+    const kinds: [string, "position" | "velocity" | "force", string][] = [["Position", "position", "m"], ["Velocity", "velocity", "m/s"], ["Hand force", "force", "N"]];
+    for (const [title, kind, unit] of kinds) {
+      const box = h("figure", { class: "plot-box", style: `width:${W}px;height:${H + 60}px`, "aria-label": `${title} per axis` });
+      plots.append(box);
+      const idx = new Set(axes.map((a) => channelIndex(axes, kind, a)));
+      attachLive(makePlot(box, { width: W, height: H, title, xLabel: "t (s)", yLabel: unit, series: only((c) => idx.has(c), unit) }, [[]]), stream.ring, WINDOW_S);
+    }
+    const ebox = h("figure", { class: "plot-box", style: `width:${W}px;height:${H + 60}px`, "aria-label": "absorbed energy with perturbation onsets" });
+    plots.append(ebox);
+    attachLive(makePlot(ebox, {
+      width: W, height: H, title: "Absorbed energy (onsets dashed)", xLabel: "t (s)", yLabel: "J",
+      series: only((c) => c === n - 1, "J"), markers: () => stream.onsets,
+    }, [[]]), stream.ring, WINDOW_S);
+    return stream;
+  };
+
+  let stream: ReturnType<typeof buildPlots> | undefined;
+  const unsub = ctx.store.subscribe((m) => {
+    if (m.type === "session" && m.session.id === id) show(m.session);
+    if (m.type === "safety" && m.event.session_id === id) status.show(`Safety: ${m.event.kind} — ${m.event.message}`);
+    if (m.type === "agent" && session && (m.agent_id === session.home_agent_id || m.agent_id === session.master_agent_id) && m.state) {
+      status.show(`Agent ${m.agent_id}: ${m.online ? "online" : "offline"}, ${m.state}`, m.state === "safe" ? "ok" : "error");
+    }
+  });
+  const tick = setInterval(() => {
+    if (!stream) return;
+    const axes = stream.axes;
+    const parts = axes.map((a) =>
+      `${a}: ${fmtFixed(stream!.ring.last(channelIndex(axes, "position", a)) * 1000, 1)} mm, ` +
+      `${fmtFixed(stream!.ring.last(channelIndex(axes, "velocity", a)) * 1000, 0)} mm/s, ` +
+      `${fmtFixed(stream!.ring.last(channelIndex(axes, "force", a)), 2)} N`);
+    readout.textContent = `t ${fmtElapsed(stream.ring.lastTime())} · ${parts.join(" · ")} · E ${fmtFixed(stream.ring.last(channelIndex(axes, "energy")), 3)} J · onsets ${stream.onsets.length}`;
+  }, 250);
+
+  void ctx.api.session(id).then((s) => {
+    show(s);
+    stream = buildPlots();
+  }).catch((e) => status.show(errorText(e)));
+  return () => {
+    unsub();
+    clearInterval(tick);
+    document.removeEventListener("keydown", onKey);
+  };
+};
