@@ -8,6 +8,7 @@ export function h<K extends keyof HTMLElementTagNameMap>(tag: K, attrs: Attrs = 
   for (const [k, v] of Object.entries(attrs)) {
     if (v === undefined || v === null || v === false) continue;
     if (typeof v === "function") el.addEventListener(k.replace(/^on/, ""), v as EventListener);
+    else if (k === "style") el.style.cssText = String(v); // CSSOM, allowed under a strict style-src CSP
     else if (v === true) el.setAttribute(k, "");
     else el.setAttribute(k, String(v));
   }

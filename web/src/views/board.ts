@@ -1,5 +1,6 @@
 // The time-sharing board: one tile per patient with a running or scheduled session.
 
+import type uPlot from "uplot";
 import type { View, Ctx } from "../app";
 import type { Prescription, ScheduleEntry } from "../api";
 import { linkQuality, fmtFixed, fmtTime, toSig } from "../model/format";
@@ -112,7 +113,7 @@ function tile(ctx: Ctx, e: ScheduleEntry, rx: Prescription | null, updaters: (()
       width: TILE_PLOT_W, height: TILE_PLOT_H, legend: false,
       series: stream.ring.channels > 0 ? allSeries(sAxes, fi, pi) : [],
       scales: { pos: { label: "m", side: 1 } }, yLabel: "N",
-    }, [[]]);
+    }, stream.ring.view() as unknown as uPlot.AlignedData);
     attachLive(plot, stream.ring, 10);
   } else {
     plotBox.append(h("p", { class: "placeholder" }, "Not running"));

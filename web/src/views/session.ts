@@ -1,6 +1,7 @@
 // Live session: position, velocity and force per axis, absorbed energy with detected onsets;
 // start / stop; an e-stop that is always visible (sticky) and reachable with Alt+S.
 
+import type uPlot from "uplot";
 import type { View } from "../app";
 import type { Session } from "../api";
 import { fmtElapsed, fmtFixed, fmtTime } from "../model/format";
@@ -76,14 +77,14 @@ export const sessionView: View = (ctx, root, params) => {
       const box = h("figure", { class: "plot-box", style: `width:${W}px;height:${H + 60}px`, "aria-label": `${title} per axis` });
       plots.append(box);
       const idx = new Set(axes.map((a) => channelIndex(axes, kind, a)));
-      attachLive(makePlot(box, { width: W, height: H, title, xLabel: "t (s)", yLabel: unit, series: only((c) => idx.has(c), unit) }, [[]]), stream.ring, WINDOW_S);
+      attachLive(makePlot(box, { width: W, height: H, title, xLabel: "t (s)", yLabel: unit, series: only((c) => idx.has(c), unit) }, stream.ring.view() as unknown as uPlot.AlignedData), stream.ring, WINDOW_S);
     }
     const ebox = h("figure", { class: "plot-box", style: `width:${W}px;height:${H + 60}px`, "aria-label": "absorbed energy with perturbation onsets" });
     plots.append(ebox);
     attachLive(makePlot(ebox, {
       width: W, height: H, title: "Absorbed energy (onsets dashed)", xLabel: "t (s)", yLabel: "J",
       series: only((c) => c === n - 1, "J"), markers: () => stream.onsets,
-    }, [[]]), stream.ring, WINDOW_S);
+    }, stream.ring.view() as unknown as uPlot.AlignedData), stream.ring, WINDOW_S);
     return stream;
   };
 
