@@ -5,6 +5,7 @@ import { Api, ApiError, LiveClient, type Session, type Task, type Therapist } fr
 import { LiveStore } from "./model/livestore";
 import { detachAllLive } from "./ui/plot";
 import { clear, errorText, h } from "./ui/dom";
+import { alertsBar, loadAlerts } from "./ui/alerts";
 
 export interface Ctx {
   api: Api;
@@ -15,8 +16,8 @@ export interface Ctx {
   sessions: Map<number, Session>;
   me: Therapist | null;
   navigate(hash: string): void;
-  /** Axes of a session's task ("y" or "x","y"). */
-  axesOf(sessionId: number): readonly string[];
+  /** Axes of a session's task ("y" or "x","y"); null while the session is unknown. */
+  axesOf(sessionId: number): readonly string[] | null;
   refreshSessions(): Promise<void>;
 }
 
@@ -39,9 +40,9 @@ export function startApp(mount: HTMLElement): void {
   const sessions = new Map<number, Session>();
   const tasks = new Map<string, Task>();
   let cleanup: (() => void) | void;
-  const axesOf = (id: number): readonly string[] => {
+  const axesOf = (id: number): readonly string[] | null => {
     const s = sessions.get(id);
-    return (s && tasks.get(s.task)?.axes) ?? ["x", "y"];
+    return (s && tasks.get(s.task)?.axes) ?? null;
   };
   const store = new LiveStore(axesOf, 1000);
   const live = LiveClient.forLocation();
@@ -80,7 +81,8 @@ export function startApp(mount: HTMLElement): void {
   const estopMsg = h("span", { class: "estop-msg", role: "status", "aria-live": "assertive" });
   const signout = h("button", { type: "button", class: "secondary" }, "Sign out");
   const header = h("header", { class: "top" }, h("strong", { class: "brand" }, "Tandem"), nav, linkDot, who, estopMsg, estop, signout);
-  mount.append(header, main);
+  const alerts = alertsBar(ctx) as HTMLElement & { render(): void };
+  mount.append(header, alerts, main);
 
   const estopAll = async () => {
     estop.disabled = true;
@@ -114,6 +116,8 @@ export function startApp(mount: HTMLElement): void {
     ctx.me = null;
     sessionStorage.removeItem("tandem.me");
     live.stop();
+    ctx.store.alerts.clear();
+    alerts.render();
     header.hidden = true;
     if (!location.hash.startsWith("#/signin")) location.hash = "#/signin";
   }
@@ -125,6 +129,8 @@ export function startApp(mount: HTMLElement): void {
     header.hidden = false;
     for (const t of await ctx.api.tasks()) tasks.set(t.code, t);
     await ctx.refreshSessions();
+    await loadAlerts(ctx);
+    alerts.render();
     if (live.state === "closed") live.start();
   }
   (ctx as Ctx & { signedIn?: typeof signedIn }).signedIn = signedIn;

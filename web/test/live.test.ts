@@ -71,3 +71,17 @@ describe("LiveStore", () => {
     expect(seen).toEqual(["snapshot", "agent", "safety"]);
   });
 });
+
+describe("LiveStore axes", () => {
+  it("takes a known session's task axes, else reads them off the telemetry's force signals", async () => {
+    const { axesFromSignals } = await import("../src/model/livestore");
+    expect(axesFromSignals({ x_m: [], fx_n: [], fy_n: [], vy_m_s: [] })).toEqual(["x", "y"]);
+    expect(axesFromSignals({ energy_j: [] })).toEqual(["y"]);
+    const known = new LiveStore((id) => (id === 1 ? ["y"] : null), 10);
+    known.apply({ type: "telemetry", session_id: 1, t_s: [0], signals: { fx_n: [1], fy_n: [2] } });
+    known.apply({ type: "telemetry", session_id: 2, t_s: [0], signals: { fx_n: [1], fy_n: [2] } });
+    expect(known.stream(1).axes).toEqual(["y"]);
+    expect(known.stream(2).axes).toEqual(["x", "y"]);
+    expect(known.stream(2).ring.last(channelIndex(["x", "y"], "force", "y"))).toBe(2);
+  });
+});

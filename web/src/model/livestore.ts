@@ -15,6 +15,12 @@ export function channelIndex(axes: readonly string[], kind: "position" | "veloci
   return a * 3 + (kind === "position" ? 0 : kind === "velocity" ? 1 : 2);
 }
 
+/** Task axes present in a telemetry message, from its force signals (`fx_n`, `fy_n`), sorted. */
+export function axesFromSignals(signals: Record<string, unknown>): string[] {
+  const axes = Object.keys(signals).flatMap((k) => /^f([a-z]+)_n$/.exec(k)?.[1] ?? []);
+  return axes.length ? axes.sort() : ["y"];
+}
+
 export class SessionStream {
   readonly ring: RingSeries;
   readonly onsets: number[] = [];
@@ -56,13 +62,16 @@ export class LiveStore {
   readonly alerts = new Map<number, SafetyEvent>();
   private readonly listeners = new Set<(m: LiveMessage) => void>();
 
-  /** `axesOf(session_id)` gives the task axes of a session (from GET /tasks + the session). */
-  constructor(private readonly axesOf: (sessionId: number) => readonly string[], private readonly capacity = 1000) {}
+  /** `axesOf(session_id)` gives the task axes of a session (from GET /tasks + the session), or
+   *  null when the session is not known yet (then the axes are read off the telemetry). */
+  constructor(private readonly axesOf: (sessionId: number) => readonly string[] | null, private readonly capacity = 1000) {}
 
-  stream(sessionId: number): SessionStream {
+  /** The session's stream, created on first use with the session's axes (`fallback` when the
+   *  session is unknown). */
+  stream(sessionId: number, fallback: readonly string[] = ["y"]): SessionStream {
     let s = this.streams.get(sessionId);
     if (!s) {
-      s = new SessionStream(this.axesOf(sessionId), this.capacity);
+      s = new SessionStream(this.axesOf(sessionId) ?? fallback, this.capacity);
       this.streams.set(sessionId, s);
     }
     return s;
@@ -76,7 +85,7 @@ export class LiveStore {
   apply(m: LiveMessage): void {
     switch (m.type) {
       case "telemetry":
-        this.stream(m.session_id).ingest(m.t_s, m.signals);
+        this.stream(m.session_id, axesFromSignals(m.signals)).ingest(m.t_s, m.signals);
         break;
       case "session":
         this.sessions.set(m.session.id, m.session);

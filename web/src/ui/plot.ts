@@ -108,8 +108,7 @@ export function attachLive(plot: uPlot, ring: RingSeries, windowS: number): Live
 }
 
 export function detachLive(lp: LivePlot): void {
-  livePlots.delete(lp);
-  lp.plot.destroy();
+  if (livePlots.delete(lp)) lp.plot.destroy();
 }
 
 /** Detach every live plot (on route change). */

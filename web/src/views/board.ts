@@ -7,81 +7,60 @@ import { linkQuality, fmtFixed, fmtTime, toSig } from "../model/format";
 import { channelIndex } from "../model/livestore";
 import { boardSessions } from "../model/week";
 import { clear, errorText, h, statusLine } from "../ui/dom";
-import { attachLive, makePlot } from "../ui/plot";
+import { attachLive, detachLive, makePlot, type LivePlot } from "../ui/plot";
 
 const TILE_PLOT_W = 360;
 const TILE_PLOT_H = 140;
 
 export const boardView: View = (ctx, root) => {
   const status = statusLine();
-  const alerts = h("section", { class: "alerts", "aria-label": "safety alerts", "aria-live": "assertive" });
   const grid = h("section", { class: "tiles", "aria-label": "patients" });
-  root.append(h("h1", {}, "Board"), alerts, status, grid);
+  root.append(h("h1", {}, "Board"), status, grid);
+  const plots: LivePlot[] = [];
   const prescriptions = new Map<number, Prescription | null>();
   const tileUpdaters: (() => void)[] = [];
   let disposed = false;
-
-  const renderAlerts = () => {
-    clear(alerts);
-    for (const ev of ctx.store.alerts.values()) {
-      const ack = h("button", { type: "button" }, "Acknowledge");
-      ack.addEventListener("click", async () => {
-        ack.disabled = true;
-        try {
-          await ctx.api.acknowledge(ev.id);
-          ctx.store.acknowledged(ev.id);
-          renderAlerts();
-        } catch (e) {
-          status.show(errorText(e));
-          ack.disabled = false;
-        }
-      });
-      const s = ev.session_id !== null ? ctx.sessions.get(ev.session_id) : undefined;
-      alerts.append(h("div", { class: "alert", role: "alert" },
-        h("strong", {}, ev.kind.replace(/_/g, " ")), " ",
-        s ? `session ${s.id} (${s.kind}) · ` : "", ev.message, " ",
-        h("time", { datetime: ev.at }, fmtTime(ev.at)), " ", ack));
-    }
-  };
 
   const load = async () => {
     const now = Date.now();
     const entries = await ctx.api.schedule(new Date(now - 12 * 3_600_000), new Date(now + 7 * 24 * 3_600_000));
     const tiles = boardSessions(entries);
-    try {
-      for (const e of await ctx.api.safetyEvents(true)) if (!e.acknowledged) ctx.store.alerts.set(e.id, e);
-    } catch {
-      // older server without the safety-events route: alerts still arrive live
-    }
+    if (tiles.some((t) => !ctx.sessions.has(t.session_id))) await ctx.refreshSessions();
     await Promise.all(tiles.map(async (t) => {
       if (prescriptions.has(t.patient_id)) return;
       const list = await ctx.api.prescriptions(t.patient_id);
       prescriptions.set(t.patient_id, list.find((p) => p.status === "approved") ?? list.find((p) => p.status === "proposed") ?? null);
     }));
     if (disposed) return;
+    for (const lp of plots.splice(0)) detachLive(lp);
     clear(grid);
     tileUpdaters.length = 0;
     if (tiles.length === 0) grid.append(h("p", {}, "No running or scheduled sessions. ", h("a", { href: "#/schedule" }, "Schedule one")));
-    for (const t of tiles) grid.append(tile(ctx, t, prescriptions.get(t.patient_id) ?? null, tileUpdaters));
-    renderAlerts();
+    for (const t of tiles) grid.append(tile(ctx, t, prescriptions.get(t.patient_id) ?? null, tileUpdaters, plots));
   };
 
   const unsub = ctx.store.subscribe((m) => {
-    if (m.type === "safety" || m.type === "snapshot") renderAlerts();
-    if (m.type === "session") void load().catch((e) => status.show(errorText(e)));
+    if (m.type === "session") prescriptions.delete(m.session.patient_id);
+    if (m.type === "session") reload();
     if (m.type === "agent" || m.type === "session") for (const f of tileUpdaters) f();
   });
   // numeric readouts at 4 Hz (text changes are cheap but need no 60 fps)
   const readouts = setInterval(() => { for (const f of tileUpdaters) f(); }, 250);
-  void load().catch((e) => status.show(errorText(e)));
+  // reloads run one after another (several session changes can arrive together)
+  let chain = Promise.resolve();
+  function reload(): void {
+    chain = chain.then(load).catch((e) => status.show(errorText(e)));
+  }
+  reload();
   return () => {
     disposed = true;
+    for (const lp of plots.splice(0)) detachLive(lp);
     unsub();
     clearInterval(readouts);
   };
 };
 
-function tile(ctx: Ctx, e: ScheduleEntry, rx: Prescription | null, updaters: (() => void)[]): HTMLElement {
+function tile(ctx: Ctx, e: ScheduleEntry, rx: Prescription | null, updaters: (() => void)[], plots: LivePlot[]): HTMLElement {
   const running = e.state === "running";
   const phase = running ? e.kind : "idle";
   const agentEl = h("span", { class: "agent" });
@@ -114,7 +93,7 @@ function tile(ctx: Ctx, e: ScheduleEntry, rx: Prescription | null, updaters: (()
       series: stream.ring.channels > 0 ? allSeries(sAxes, fi, pi) : [],
       scales: { pos: { label: "m", side: 1 } }, yLabel: "N",
     }, stream.ring.view() as unknown as uPlot.AlignedData);
-    attachLive(plot, stream.ring, 10);
+    plots.push(attachLive(plot, stream.ring, 10));
   } else {
     plotBox.append(h("p", { class: "placeholder" }, "Not running"));
   }
