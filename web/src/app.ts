@@ -36,7 +36,14 @@ const routes: Route[] = [
   { pattern: /^\/workbench$/, view: async () => (await import("./views/workbench")).workbenchView, title: "Stability workbench", nav: "workbench" },
 ];
 
-export function startApp(mount: HTMLElement): void {
+export interface AppOptions {
+  /** The REST client (default: same-origin /api/v1). */
+  api?: Api;
+  /** The live client; null runs without the live view (tests of REST-only flows). */
+  live?: LiveClient | null;
+}
+
+export function startApp(mount: HTMLElement, opts: AppOptions = {}): Ctx {
   const sessions = new Map<number, Session>();
   const tasks = new Map<string, Task>();
   let cleanup: (() => void) | void;
@@ -45,9 +52,10 @@ export function startApp(mount: HTMLElement): void {
     return (s && tasks.get(s.task)?.axes) ?? null;
   };
   const store = new LiveStore(axesOf, 1000);
-  const live = LiveClient.forLocation();
+  const live = opts.live === undefined ? LiveClient.forLocation() : opts.live ?? new LiveClient("");
+  const liveEnabled = opts.live !== null;
   const ctx: Ctx = {
-    api: new Api({ onUnauthenticated: () => signedOut() }),
+    api: opts.api ?? new Api({ onUnauthenticated: () => signedOut() }),
     live,
     store,
     tasks,
@@ -131,7 +139,7 @@ export function startApp(mount: HTMLElement): void {
     await ctx.refreshSessions();
     await loadAlerts(ctx);
     alerts.render();
-    if (live.state === "closed") live.start();
+    if (liveEnabled && live.state === "closed") live.start();
   }
   (ctx as Ctx & { signedIn?: typeof signedIn }).signedIn = signedIn;
 
@@ -176,6 +184,8 @@ export function startApp(mount: HTMLElement): void {
     }
     await route();
   })();
+  (ctx as Ctx & { signedOut?: () => void }).signedOut = signedOut;
+  return ctx;
 }
 
 export function signedInHook(ctx: Ctx): (me: Therapist) => Promise<void> {

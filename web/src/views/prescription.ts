@@ -16,7 +16,7 @@ export const prescriptionView: View = (ctx, root, params) => {
   const pid = Number(params[0]);
   const status = statusLine();
   const title = h("h1", {}, "Prescriptions");
-  const list = h("div", { class: "rx-list", role: "tablist", "aria-label": "versions" });
+  const list = h("div", { class: "rx-list", role: "group", "aria-label": "versions" });
   const detail = h("section", { class: "rx-detail" });
   const validation = h("section", { class: "rx-validation" });
   root.append(title, status, list, detail, validation);
@@ -28,7 +28,7 @@ export const prescriptionView: View = (ctx, root, params) => {
     const sorted = [...rxs].sort((a, b) => b.version - a.version);
     const current = sorted.find((p) => p.id === selectId) ?? sorted.find((p) => p.status === "proposed") ?? sorted.find((p) => p.status === "approved") ?? sorted[0];
     for (const p of sorted) {
-      const b = h("button", { type: "button", role: "tab", "aria-selected": String(p === current), class: `tab status-${p.status}` }, `v${p.version} · ${p.task.replace(/_/g, " ")} · ${p.status}`);
+      const b = h("button", { type: "button", "aria-pressed": String(p === current), class: `tab status-${p.status}` }, `v${p.version} · ${p.task.replace(/_/g, " ")} · ${p.status}`);
       b.addEventListener("click", () => void load(p.id).catch((e) => status.show(errorText(e))));
       list.append(b);
     }

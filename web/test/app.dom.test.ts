@@ -1,0 +1,105 @@
+// @vitest-environment happy-dom
+// The shell and REST-only views in a DOM: sign-in → board → patients, against a scripted
+// transport answering with bodies in the server's documented shapes (captured from
+// `server serve`). Checks what the UI sends and what it shows.
+import { afterEach, describe, expect, it } from "vitest";
+import { Api, type FetchLike } from "../src/api";
+import { startApp } from "../src/app";
+
+const therapist = { id: 1, email: "t@c.ex", name: "Dr T" };
+const ann = { id: 1, therapist_id: 1, name: "Ann", date_of_birth: "1950-02-03", notes: "", created_at: "2026-12-14T22:52:51.642Z" };
+const task = {
+  id: 1, code: "screwdriving", name: "Screwdriving (1-DOF)", dof: 1, axes: ["y"], zero_master_joint_rad: [0], zero_slave_joint_rad: [0],
+  max_joint_speed_rad_s: 0.349, max_joint_accel_rad_s2: 6.54, max_hand_force_n: 40, max_excursion_m: 0.1,
+};
+const session = {
+  id: 1, therapist_id: 1, patient_id: 1, task: "screwdriving", kind: "TIL", state: "scheduled",
+  scheduled_start: "2026-12-14T23:00:00Z", scheduled_end: "2026-12-14T23:30:00Z", home_agent_id: 1, master_agent_id: 2,
+  prescription_id: null, started_at: null, ended_at: null, abort_reason: null,
+};
+const entry = {
+  session_id: 1, patient_id: 1, patient_name: "Ann", task: "screwdriving", kind: "TIL", state: "scheduled",
+  scheduled_start: "2026-12-14T23:00:00Z", scheduled_end: "2026-12-14T23:30:00Z", home_agent_id: 1, master_agent_id: 2,
+};
+const homeAgent = { id: 1, name: "home1", role: "home", patient_id: 1, created_at: "2026-12-14T22:52:51.664Z", last_seen_at: null };
+
+function server() {
+  const patients = [ann];
+  const calls: string[] = [];
+  const bodies: unknown[] = [];
+  const json = (status: number, body: unknown) => new Response(JSON.stringify(body), { status, headers: { "Content-Type": "application/json" } });
+  const fetch: FetchLike = async (url, init) => {
+    const method = init?.method ?? "GET";
+    const path = url.replace(/\?.*$/, "");
+    calls.push(`${method} ${path}`);
+    if (init?.body) bodies.push(JSON.parse(init.body as string));
+    switch (`${method} ${path}`) {
+      case "POST /api/v1/auth/login": return json(200, therapist);
+      case "GET /api/v1/tasks": return json(200, [task]);
+      case "GET /api/v1/sessions": return json(200, [session]);
+      case "GET /api/v1/schedule": return json(200, [entry]);
+      case "GET /api/v1/patients": return json(200, patients);
+      case "GET /api/v1/agents": return json(200, [homeAgent]);
+      case "GET /api/v1/patients/1/prescriptions": return json(200, []);
+      case "POST /api/v1/patients": {
+        const b = JSON.parse(init?.body as string) as { name: string; date_of_birth: string; notes: string };
+        const p = { ...ann, id: patients.length + 1, ...b };
+        patients.push(p);
+        return json(201, p);
+      }
+      default: return json(404, { error: { code: "not_found", message: "not found", field: null } });
+    }
+  };
+  return { fetch, calls, bodies };
+}
+
+async function until<T>(f: () => T | null | undefined | false, ms = 2000): Promise<T> {
+  const t0 = Date.now();
+  for (;;) {
+    const v = f();
+    if (v) return v;
+    if (Date.now() - t0 > ms) throw new Error("timed out waiting for the page");
+    await new Promise((r) => setTimeout(r, 10));
+  }
+}
+
+afterEach(() => {
+  document.body.innerHTML = "";
+  sessionStorage.clear();
+  location.hash = "";
+});
+
+describe("dashboard shell", () => {
+  it("signs in, shows the board tile, lists and creates patients", async () => {
+    const s = server();
+    const mount = document.createElement("div");
+    document.body.append(mount);
+    startApp(mount, { api: new Api({ fetch: s.fetch }), live: null });
+
+    const email = await until(() => document.querySelector<HTMLInputElement>("#email"));
+    expect(document.querySelector("header.top")?.hasAttribute("hidden")).toBe(true);
+    email.value = "t@c.ex";
+    document.querySelector<HTMLInputElement>("#password")!.value = "secret-pass-123";
+    document.querySelector("form")!.dispatchEvent(new Event("submit", { cancelable: true }));
+
+    const tile = await until(() => document.querySelector<HTMLElement>("article.tile"));
+    expect(s.bodies[0]).toEqual({ email: "t@c.ex", password: "secret-pass-123" });
+    expect(tile.textContent).toContain("Ann");
+    expect(tile.querySelector(".phase")?.textContent).toBe("idle");
+    expect(tile.textContent).toContain("No prescription yet");
+    expect(document.querySelector("header.top")?.hasAttribute("hidden")).toBe(false);
+    expect(document.querySelector(".who")?.textContent).toBe("Dr T");
+    expect(s.calls).toContain("GET /api/v1/schedule");
+
+    location.hash = "#/patients";
+    const row = await until(() => document.querySelector("table.data tbody tr"));
+    expect(row.textContent).toContain("Ann");
+    expect(row.textContent).toContain("home1");
+    document.querySelector<HTMLInputElement>("#p-name")!.value = "Ben";
+    document.querySelector<HTMLInputElement>("#p-dob")!.value = "1961-07-08";
+    document.querySelector<HTMLFormElement>("form.inline-form")!.dispatchEvent(new Event("submit", { cancelable: true }));
+    await until(() => document.querySelectorAll("table.data tbody tr").length === 2);
+    expect(s.bodies.at(-1)).toEqual({ name: "Ben", date_of_birth: "1961-07-08", notes: "" });
+    expect(document.querySelector(".status")?.textContent).toBe("Added Ben.");
+  });
+});
