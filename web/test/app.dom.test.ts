@@ -23,6 +23,16 @@ const entry = {
 };
 const homeAgent = { id: 1, name: "home1", role: "home", patient_id: 1, created_at: "2026-12-14T22:52:51.664Z", last_seen_at: null };
 
+const identification = {
+  session_id: 1,
+  axes: [{
+    axis: "y", method: "pooled", m: 1.92, b: 55.54, k: 1454.52,
+    m_ci: { lo: 1.8, hi: 2.05 }, b_ci: { lo: 52.1, hi: 58.9 }, k_ci: null, ci_level: 0.95,
+    window_start_s: 0, window_end_s: 0.15, vaf_percent: 97.34, created_at: "2026-12-14T23:31:00Z",
+    n_positive: 18, n_total: 20, window_ms: 150,
+  }],
+};
+
 function server() {
   const patients = [ann];
   const calls: string[] = [];
@@ -41,6 +51,12 @@ function server() {
       case "GET /api/v1/patients": return json(200, patients);
       case "GET /api/v1/agents": return json(200, [homeAgent]);
       case "GET /api/v1/patients/1/prescriptions": return json(200, []);
+      case "GET /api/v1/sessions/1": return json(200, { ...session, state: "completed" });
+      case "GET /api/v1/sessions/1/identification": return json(200, identification);
+      case "POST /api/v1/sessions": {
+        const b = JSON.parse(init?.body as string) as Record<string, unknown>;
+        return json(201, { ...session, ...b, id: 2 });
+      }
       case "POST /api/v1/patients": {
         const b = JSON.parse(init?.body as string) as { name: string; date_of_birth: string; notes: string };
         const p = { ...ann, id: patients.length + 1, ...b };
@@ -101,5 +117,32 @@ describe("dashboard shell", () => {
     await until(() => document.querySelectorAll("table.data tbody tr").length === 2);
     expect(s.bodies.at(-1)).toEqual({ name: "Ben", date_of_birth: "1961-07-08", notes: "" });
     expect(document.querySelector(".status")?.textContent).toBe("Added Ben.");
+  });
+
+  it("shows the identification table with intervals and schedules a session", async () => {
+    const s = server();
+    sessionStorage.setItem("tandem.me", JSON.stringify(therapist));
+    location.hash = "#/sessions/1/report";
+    const mount = document.createElement("div");
+    document.body.append(mount);
+    startApp(mount, { api: new Api({ fetch: s.fetch }), live: null });
+    const row = await until(() => document.querySelector("table.data tbody tr"));
+    const cells = [...row.children].map((c) => c.textContent);
+    expect(cells).toEqual(["y", "pooled", "1.92 [1.80, 2.05]", "55.5 [52.1, 58.9]", "1455", "18/20 (90.0 %)", "150 ms", "97.3 %"]);
+    expect(document.querySelector("caption")?.textContent).toContain("95 % confidence intervals");
+    expect(document.querySelector<HTMLAnchorElement>("a[download]")?.getAttribute("href")).toBe("/api/v1/sessions/1/recording?format=csv");
+
+    location.hash = "#/schedule";
+    await until(() => document.querySelector("#s-patient option") && document.querySelector(".slot, .session-list li"));
+    expect(document.querySelector(".session-list li")?.textContent).toContain("Ann");
+    document.querySelector<HTMLSelectElement>("#s-kind")!.value = "TOOL";
+    document.querySelector<HTMLInputElement>("#s-start")!.value = "2026-12-15T10:00";
+    document.querySelector<HTMLInputElement>("#s-min")!.value = "45";
+    document.querySelector<HTMLFormElement>("form.inline-form")!.dispatchEvent(new Event("submit", { cancelable: true }));
+    await until(() => document.querySelector(".status")?.textContent === "Scheduled session 2.");
+    const body = s.bodies.at(-1) as Record<string, unknown>;
+    expect(body).toMatchObject({ patient_id: 1, task: "screwdriving", kind: "TOOL", home_agent_id: 1 });
+    expect(body.master_agent_id).toBeUndefined();
+    expect(new Date(body.scheduled_end as string).getTime() - new Date(body.scheduled_start as string).getTime()).toBe(45 * 60_000);
   });
 });

@@ -117,3 +117,10 @@ export function detachAllLive(): void {
 }
 
 (globalThis as { tandemFrameStats?: typeof frameStats }).tandemFrameStats = frameStats;
+
+/** Width for a plot in `container`: `max` px, or less on a narrow screen (tablet portrait).
+ *  Chosen once at creation, so the layout never changes while data streams. */
+export function plotWidth(container: HTMLElement, max: number): number {
+  const w = container.clientWidth;
+  return w > 0 ? Math.max(320, Math.min(max, w - 4)) : max;
+}

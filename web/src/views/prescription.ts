@@ -7,7 +7,7 @@ import { ApiError } from "../api";
 import { bodeCurves, dampingRatio, zdSource } from "../model/bode";
 import { fmtTime, toSig } from "../model/format";
 import { clear, errorText, h, statusLine } from "../ui/dom";
-import { makePlot } from "../ui/plot";
+import { makePlot, plotWidth } from "../ui/plot";
 
 const BW = 560;
 const BH = 200;
@@ -118,10 +118,11 @@ async function renderValidation(ctx: Ctx, root: HTMLElement, pid: number): Promi
   }
   try {
     const v = await ctx.api.validation(tool.id);
-    const box = h("figure", { class: "plot-box", style: "width:800px;height:300px" });
+    const w = plotWidth(root, 800);
+    const box = h("figure", { class: "plot-box", style: `width:${w}px;height:300px` });
     root.append(h("p", { class: "meta" }, `Session ${tool.id}, axis ${v.axis}`), box);
     makePlot(box, {
-      width: 800, height: 250, xLabel: "t (s)", yLabel: "m",
+      width: w, height: 250, xLabel: "t (s)", yLabel: "m",
       series: [{ label: "actual slave position", unit: "m" }, { label: "model-predicted", unit: "m", dash: [6, 3] }],
     }, [v.t_s, v.actual_m, v.predicted_m]);
   } catch (e) {

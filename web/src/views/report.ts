@@ -7,7 +7,7 @@ import type { Identification, SweepRow } from "../api";
 import { ApiError } from "../api";
 import { fmtCi, fmtPercent, toSig } from "../model/format";
 import { errorText, h, statusLine } from "../ui/dom";
-import { makePlot } from "../ui/plot";
+import { makePlot, plotWidth } from "../ui/plot";
 
 const SW = 380;
 const SH = 170;
@@ -70,10 +70,11 @@ export const reportView: View = (ctx, root, params) => {
     const fx = r.fit_example;
     if (fx) {
       root.append(h("h2", {}, `Model versus measured force — axis ${fx.axis}, perturbation at ${toSig(fx.onset_s, 4)} s`));
-      const box = h("figure", { class: "plot-box", style: `width:800px;height:300px` });
+      const w = plotWidth(root, 800);
+      const box = h("figure", { class: "plot-box", style: `width:${w}px;height:300px` });
       root.append(box);
       makePlot(box, {
-        width: 800, height: 250, xLabel: "t (s)", yLabel: "N",
+        width: w, height: 250, xLabel: "t (s)", yLabel: "N",
         series: [{ label: "measured", unit: "N" }, { label: "model M ẍ + B ẋ + K x", unit: "N", dash: [6, 3] }],
       }, [fx.t_s, fx.measured_n, fx.model_n]);
     }

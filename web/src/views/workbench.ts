@@ -7,7 +7,7 @@ import type { StabilityReport } from "../api";
 import { toSig } from "../model/format";
 import { bilateralCase, bilateralForm, bindingCondition, PRESETS, type BilateralForm, type TerminationKind } from "../model/stabilitycase";
 import { clear, errorText, h, statusLine } from "../ui/dom";
-import { makePlot } from "../ui/plot";
+import { makePlot, plotWidth } from "../ui/plot";
 import { verdictTable } from "./prescription";
 
 const KINDS: TerminationKind[] = ["passive", "ISP", "OSP", "INP", "ONP", "DNP"];
@@ -107,10 +107,11 @@ export const workbenchView: View = (ctx, root) => {
     const curve = r.curve;
     if (curve && bind) {
       const ordered = [...curve.conditions].sort((a, b) => (a.name === bind.name ? -1 : b.name === bind.name ? 1 : 0));
-      const box = h("figure", { class: "plot-box", style: "width:900px;height:340px", "aria-label": "conditions over frequency" });
+      const w = plotWidth(out, 900);
+      const box = h("figure", { class: "plot-box", style: `width:${w}px;height:340px`, "aria-label": "conditions over frequency" });
       out.append(h("h2", {}, `Binding condition over frequency: ${bind.name}`), box);
       makePlot(box, {
-        width: 900, height: 280, xLabel: "ω (rad/s)", xLog: true, yLabel: "condition value", yAsinh: 1e-3,
+        width: w, height: 280, xLabel: "ω (rad/s)", xLog: true, yLabel: "condition value", yAsinh: 1e-3,
         series: ordered.map((c) => ({ label: c.name, show: true, dash: c.name === bind.name ? undefined : [4, 4] })),
         markers: () => [bind.worst_omega_rad_s],
       }, [curve.omega_rad_s, ...ordered.map((c) => c.values)]);
