@@ -7,4 +7,5 @@
 pub mod cli;
 pub mod drivers;
 pub mod rt;
+pub mod server_link;
 pub mod teleop_link;

@@ -8,10 +8,12 @@
 //! encoding), [`metrics`]. `main.rs` only parses the command line and calls into here.
 //! This crate never imports `agent`; it shares only `lar-core` with it.
 
+pub mod agents;
 pub mod auth;
 pub mod config;
 pub mod db;
 pub mod http;
+pub mod live;
 pub mod metrics;
 pub mod recording;
 
@@ -29,14 +31,36 @@ pub struct AppState {
     pub db: sqlx::SqlitePool,
     pub settings: Arc<Settings>,
     pub metrics: Arc<metrics::Metrics>,
+    /// Connected agents (`/api/v1/agents/ws`).
+    pub agents: Arc<agents::AgentHub>,
+    /// Dashboard fan-out (`/api/v1/live/ws`).
+    pub live: Arc<live::LiveHub>,
 }
 
 impl AppState {
     pub fn new(db: sqlx::SqlitePool, settings: Settings) -> Self {
+        Self::with_link(
+            db,
+            settings,
+            agents::LinkSettings::default(),
+            live::LiveSettings::default(),
+        )
+    }
+
+    /// With explicit agent-link and live-view settings.
+    pub fn with_link(
+        db: sqlx::SqlitePool,
+        settings: Settings,
+        link: agents::LinkSettings,
+        live_settings: live::LiveSettings,
+    ) -> Self {
+        let metrics = Arc::new(metrics::Metrics::new());
         Self {
             db,
             settings: Arc::new(settings),
-            metrics: Arc::new(metrics::Metrics::new()),
+            agents: Arc::new(agents::AgentHub::new(link, metrics.clone())),
+            live: Arc::new(live::LiveHub::new(live_settings, metrics.clone())),
+            metrics,
         }
     }
 }
@@ -48,7 +72,13 @@ pub async fn run(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
     let housekeeping = tokio::spawn(housekeeping(state.clone()));
+    let agents = state.agents.clone();
     let router = app(state);
+    // Websocket connections are detached from the HTTP server: end them explicitly.
+    let shutdown = async move {
+        shutdown.await;
+        agents.shutdown();
+    };
     let served = axum::serve(listener, router)
         .with_graceful_shutdown(shutdown)
         .await;

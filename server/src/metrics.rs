@@ -6,6 +6,7 @@ use std::time::Duration;
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::metrics::histogram::{Histogram, exponential_buckets};
 use prometheus_client::registry::Registry;
 
@@ -32,6 +33,40 @@ pub struct Metrics {
     registry: Registry,
     requests: Family<RequestLabels, Counter>,
     latency: Family<RouteLabels, Histogram, fn() -> Histogram>,
+    /// Agent link and live view (`crate::agents`, `crate::live`).
+    pub link: LinkMetrics,
+}
+
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+pub struct OutcomeLabels {
+    pub outcome: String,
+}
+
+/// Counters of the agent link and the live view.
+#[derive(Debug, Default)]
+pub struct LinkMetrics {
+    /// Telemetry batches by outcome: stored, duplicate, rejected, failed.
+    pub batches: Family<OutcomeLabels, Counter>,
+    /// Samples (per channel) newly stored.
+    pub samples: Counter,
+    pub agents_online: Gauge,
+    pub live_clients: Gauge,
+    /// Live frames dropped (stale telemetry displaced in a full client queue).
+    pub live_dropped: Counter,
+    /// Live clients disconnected because their queue was full of non-droppable events.
+    pub live_slow_disconnects: Counter,
+    /// Frames queued over all live clients now.
+    pub live_queued: Gauge,
+}
+
+impl LinkMetrics {
+    pub fn batch(&self, outcome: &str) {
+        self.batches
+            .get_or_create(&OutcomeLabels {
+                outcome: outcome.to_owned(),
+            })
+            .inc();
+    }
 }
 
 impl Default for Metrics {
@@ -53,10 +88,47 @@ impl Metrics {
             "HTTP request latency",
             latency.clone(),
         );
+        let link = LinkMetrics::default();
+        registry.register(
+            "agent_batches",
+            "Telemetry batches received from agents, by outcome",
+            link.batches.clone(),
+        );
+        registry.register(
+            "agent_samples",
+            "Telemetry samples newly stored",
+            link.samples.clone(),
+        );
+        registry.register(
+            "agents_online",
+            "Agents connected now",
+            link.agents_online.clone(),
+        );
+        registry.register(
+            "live_clients",
+            "Live-view clients connected now",
+            link.live_clients.clone(),
+        );
+        registry.register(
+            "live_dropped_frames",
+            "Stale live telemetry frames dropped for slow clients",
+            link.live_dropped.clone(),
+        );
+        registry.register(
+            "live_slow_disconnects",
+            "Live clients disconnected for not keeping up with events",
+            link.live_slow_disconnects.clone(),
+        );
+        registry.register(
+            "live_queued_frames",
+            "Frames queued for live clients now",
+            link.live_queued.clone(),
+        );
         Self {
             registry,
             requests,
             latency,
+            link,
         }
     }
 

@@ -14,6 +14,7 @@
 //! [`LarError::Invalid`](crate::LarError) for reporting off the hot path.
 
 pub mod bridge;
+pub mod link;
 pub mod rdt;
 pub mod seq;
 pub mod til;

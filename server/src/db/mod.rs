@@ -7,6 +7,7 @@ pub mod agents;
 pub mod audit;
 pub mod auth;
 pub mod identifications;
+pub mod link;
 pub mod patients;
 pub mod prescriptions;
 pub mod recordings;

@@ -83,7 +83,9 @@ pub fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(sessions::identification))
         .routes(routes!(prescriptions::list, prescriptions::create))
         .routes(routes!(prescriptions::approve))
-        .routes(routes!(schedule::get_schedule));
+        .routes(routes!(schedule::get_schedule))
+        .routes(routes!(crate::agents::http::estop))
+        .routes(routes!(crate::agents::http::reset_estop));
     OpenApiRouter::with_openapi(ApiDoc::openapi())
         .nest(API_PREFIX, v1)
         .routes(routes!(ops::healthz))
@@ -108,6 +110,8 @@ pub fn app(state: AppState) -> Router {
                 async move { axum::Json(doc.as_ref().clone()) }
             }),
         )
+        .route("/api/v1/agents/ws", get(crate::agents::conn::agents_ws))
+        .route("/api/v1/live/ws", get(crate::live::live_ws))
         .fallback(|| async { ApiError::NotFound("route") })
         .layer(TimeoutLayer::with_status_code(
             StatusCode::REQUEST_TIMEOUT,

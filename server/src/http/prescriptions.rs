@@ -311,5 +311,6 @@ pub async fn approve(
     let p = db::prescriptions::get(&state.db, id)
         .await?
         .ok_or(ApiError::NotFound("prescription"))?;
+    crate::agents::on_prescription_approved(&state, id).await;
     Ok(Json(prescription_out(&state, p).await?))
 }

@@ -328,6 +328,7 @@ pub async fn start(
     let s = db::sessions::get(&state.db, id)
         .await?
         .ok_or(ApiError::NotFound("session"))?;
+    crate::agents::on_session_started(&state, id).await;
     Ok(Json(session_out(&state, s).await?))
 }
 
@@ -388,6 +389,7 @@ pub async fn stop(
     let s = db::sessions::get(&state.db, id)
         .await?
         .ok_or(ApiError::NotFound("session"))?;
+    crate::agents::on_session_stopped(&state, id).await;
     Ok(Json(session_out(&state, s).await?))
 }
 

@@ -1,0 +1,540 @@
+//! One agent connection: authenticate (in [`agents_ws`], before the upgrade), wait for
+//! `hello`, send `welcome`, resynchronise (running sessions, undelivered prescriptions), then
+//! read messages until the socket closes, the agent is silent for `missed_heartbeats`
+//! intervals, or the server shuts down.
+//!
+//! Telemetry batches are handled one at a time in arrival order on the reading task: decode,
+//! check the session is this agent's, store in one transaction, and only then ack. While a
+//! batch is being committed the task reads nothing more, which is the back-pressure: the
+//! agent's in-flight window (and TCP) bound what is buffered.
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use axum::extract::State;
+use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
+use axum::http::HeaderMap;
+use axum::http::header::AUTHORIZATION;
+use axum::response::Response;
+use futures_util::stream::SplitSink;
+use futures_util::{SinkExt, StreamExt};
+use lar_core::protocol::link::{
+    AgentMessage, FRAME_MAGIC, FieldError, LINK_VERSION, ServerMessage, TelemetryFrame,
+};
+use tokio::sync::mpsc;
+
+use super::{Outbound, assignment, dispatch_message};
+use crate::AppState;
+use crate::auth::{AGENT_TOKEN_PREFIX, secret};
+use crate::db;
+use crate::db::link::BatchOutcome;
+use crate::db::recordings::Stored;
+use crate::http::error::ApiError;
+use crate::live::LiveEvent;
+use crate::recording::{Block, SampleType};
+
+/// `GET /api/v1/agents/ws` with `Authorization: Bearer tdm_agt_…`: 401 before any upgrade
+/// unless the token is a registered agent's.
+pub async fn agents_ws(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+    ws: WebSocketUpgrade,
+) -> Result<Response, ApiError> {
+    let token = headers
+        .get(AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "))
+        .map(str::trim)
+        .filter(|t| t.starts_with(AGENT_TOKEN_PREFIX))
+        .ok_or(ApiError::Unauthenticated)?;
+    let agent = db::agents::by_token_hash(&state.db, &secret::hash(token))
+        .await?
+        .ok_or(ApiError::Unauthenticated)?;
+    let limit = state.agents.settings().max_message_bytes;
+    Ok(ws
+        .max_message_size(limit)
+        .max_frame_size(limit)
+        .on_upgrade(move |socket| serve(state, agent, socket)))
+}
+
+type Sink = SplitSink<WebSocket, Message>;
+
+async fn writer(mut sink: Sink, mut rx: mpsc::Receiver<Outbound>) {
+    while let Some(out) = rx.recv().await {
+        match out {
+            Outbound::Msg(msg) => {
+                let Ok(text) = serde_json::to_string(&msg) else {
+                    continue;
+                };
+                if sink.send(Message::Text(text.into())).await.is_err() {
+                    return;
+                }
+            }
+            Outbound::Close(code, reason) => {
+                let _ = sink
+                    .send(Message::Close(Some(CloseFrame {
+                        code,
+                        reason: reason.into(),
+                    })))
+                    .await;
+                return;
+            }
+        }
+    }
+    let _ = sink.close().await;
+}
+
+/// What the connection knows about a session it received telemetry for.
+#[derive(Debug, Clone, Copy)]
+enum SessionAccess {
+    Allowed { therapist_id: i64 },
+    Denied,
+}
+
+struct Connection {
+    state: AppState,
+    agent: db::agents::Agent,
+    tx: mpsc::Sender<Outbound>,
+    sessions: HashMap<i64, SessionAccess>,
+}
+
+async fn serve(state: AppState, agent: db::agents::Agent, socket: WebSocket) {
+    let settings = state.agents.settings();
+    let (sink, mut stream) = socket.split();
+    let (tx, rx) = mpsc::channel(settings.outbound_queue);
+    let writer = tokio::spawn(writer(sink, rx));
+    let mut shutdown = state.agents.shutdown_signal();
+
+    // hello
+    let hello = tokio::time::timeout(settings.hello_timeout, stream.next()).await;
+    let til_endpoint = match hello {
+        Ok(Some(Ok(Message::Text(text)))) => match serde_json::from_str::<AgentMessage>(&text) {
+            Ok(AgentMessage::Hello {
+                protocol_version,
+                til_endpoint,
+                ..
+            }) if protocol_version == LINK_VERSION => til_endpoint,
+            Ok(AgentMessage::Hello { .. }) => {
+                refuse(&tx, "unsupported_version", "protocol version not spoken").await;
+                let _ = writer.await;
+                return;
+            }
+            _ => {
+                refuse(&tx, "expected_hello", "the first message must be hello").await;
+                let _ = writer.await;
+                return;
+            }
+        },
+        _ => {
+            let _ = tx.send(Outbound::Close(1008, "no hello")).await;
+            let _ = writer.await;
+            return;
+        }
+    };
+    let conn_id = state
+        .agents
+        .register(agent.id, tx.clone(), til_endpoint.clone());
+    tracing::info!(agent_id = agent.id, "agent connected");
+    let mut conn = Connection {
+        state: state.clone(),
+        agent,
+        tx,
+        sessions: HashMap::new(),
+    };
+    let welcome = ServerMessage::Welcome {
+        protocol_version: LINK_VERSION,
+        agent_id: conn.agent.id,
+        server_version: env!("CARGO_PKG_VERSION").to_owned(),
+        heartbeat_interval_ms: u64::try_from(settings.heartbeat_interval.as_millis())
+            .unwrap_or(u64::MAX),
+        missed_heartbeats: settings.missed_heartbeats,
+        max_message_bytes: settings.max_message_bytes as u64,
+    };
+    let mut alive = conn.send(welcome).await;
+    if alive && let Err(e) = conn.resync().await {
+        tracing::warn!(agent_id = conn.agent.id, error = %e, "resynchronising agent failed");
+    }
+    conn.presence(true).await;
+
+    let mut heartbeat = tokio::time::interval(settings.heartbeat_interval);
+    let silence_limit = settings.heartbeat_interval * settings.missed_heartbeats;
+    let mut last_rx = Instant::now();
+    while alive {
+        tokio::select! {
+            incoming = stream.next() => {
+                last_rx = Instant::now();
+                alive = match incoming {
+                    Some(Ok(Message::Text(text))) => conn.on_text(&text).await,
+                    Some(Ok(Message::Binary(bytes))) => conn.on_batch(&bytes).await,
+                    Some(Ok(Message::Ping(_) | Message::Pong(_))) => true,
+                    Some(Ok(Message::Close(_))) | None => false,
+                    Some(Err(e)) => {
+                        tracing::info!(agent_id = conn.agent.id, error = %e, "agent socket error");
+                        false
+                    }
+                };
+            }
+            _ = heartbeat.tick() => {
+                if last_rx.elapsed() > silence_limit {
+                    tracing::warn!(agent_id = conn.agent.id, "agent missed heartbeats; marking offline");
+                    let _ = conn.tx.try_send(Outbound::Close(4001, "missed heartbeats"));
+                    alive = false;
+                } else {
+                    alive = conn.send(ServerMessage::Heartbeat { t_ms: db::now_ms() }).await;
+                }
+            }
+            _ = shutdown.changed() => {
+                let _ = conn.tx.try_send(Outbound::Close(1012, "server restarting"));
+                alive = false;
+            }
+        }
+    }
+    let agent_id = conn.agent.id;
+    if state.agents.unregister(agent_id, conn_id) {
+        conn.presence(false).await;
+    }
+    drop(conn);
+    let _ = writer.await;
+    tracing::info!(agent_id, "agent disconnected");
+}
+
+async fn refuse(tx: &mpsc::Sender<Outbound>, code: &str, message: &str) {
+    let _ = tx
+        .send(Outbound::Msg(ServerMessage::Error {
+            code: code.to_owned(),
+            message: message.to_owned(),
+        }))
+        .await;
+    let _ = tx.send(Outbound::Close(1008, "protocol error")).await;
+}
+
+impl Connection {
+    async fn send(&self, msg: ServerMessage) -> bool {
+        self.tx.send(Outbound::Msg(msg)).await.is_ok()
+    }
+
+    async fn presence(&self, online: bool) {
+        if let Err(e) = db::link::touch_agent(&self.state.db, self.agent.id, db::now_ms()).await {
+            tracing::warn!(agent_id = self.agent.id, error = %e, "cannot record last_seen");
+        }
+        self.state.live.publish(
+            self.agent.therapist_id,
+            &LiveEvent::AgentPresence {
+                agent_id: self.agent.id,
+                online,
+            },
+        );
+    }
+
+    /// Re-send what a (re)connecting agent must know: its running sessions and the approved
+    /// prescriptions it has not answered.
+    async fn resync(&self) -> anyhow::Result<()> {
+        for s in db::link::running_sessions_of_agent(&self.state.db, self.agent.id).await? {
+            self.send(assignment(&self.state, &s, self.agent.id).await?)
+                .await;
+            self.send(ServerMessage::Start { session_id: s.id }).await;
+        }
+        for p in db::link::undelivered_prescriptions(&self.state.db, self.agent.id).await? {
+            self.send(dispatch_message(&self.state, &p).await?).await;
+            db::link::mark_dispatched(&self.state.db, p.id, self.agent.id, db::now_ms()).await?;
+        }
+        Ok(())
+    }
+
+    async fn protocol_error(&self, code: &str, message: String) -> bool {
+        tracing::warn!(agent_id = self.agent.id, code, %message, "agent protocol error");
+        refuse(&self.tx, code, &message).await;
+        false
+    }
+
+    async fn on_text(&mut self, text: &str) -> bool {
+        let msg = match serde_json::from_str::<AgentMessage>(text) {
+            Ok(m) => m,
+            Err(e) => return self.protocol_error("malformed", e.to_string()).await,
+        };
+        let result = match msg {
+            AgentMessage::Hello { .. } => {
+                return self
+                    .protocol_error("unexpected_hello", "hello was already received".into())
+                    .await;
+            }
+            AgentMessage::Heartbeat { .. } => Ok(()),
+            AgentMessage::PrescriptionValidation {
+                prescription_id,
+                version,
+                accepted,
+                error,
+            } => self
+                .on_validation(prescription_id, version, accepted, error)
+                .await,
+            AgentMessage::SafetyEvent {
+                session_id,
+                reason,
+                t_s,
+                detail,
+            } => self.on_safety(session_id, reason, t_s, detail).await,
+            AgentMessage::StateChange {
+                session_id,
+                state,
+                detail,
+            } => {
+                let code = serde_json::to_value(state)
+                    .ok()
+                    .and_then(|v| v.as_str().map(str::to_owned))
+                    .unwrap_or_default();
+                self.state.live.publish(
+                    self.agent.therapist_id,
+                    &LiveEvent::AgentState {
+                        agent_id: self.agent.id,
+                        session_id,
+                        state: &code,
+                        detail: detail.as_deref(),
+                    },
+                );
+                Ok(())
+            }
+        };
+        match result {
+            Ok(()) => true,
+            Err(e) => {
+                tracing::error!(agent_id = self.agent.id, error = ?e, "agent message failed");
+                false
+            }
+        }
+    }
+
+    async fn on_validation(
+        &self,
+        prescription_id: i64,
+        version: i64,
+        accepted: bool,
+        error: Option<FieldError>,
+    ) -> anyhow::Result<()> {
+        // Only prescriptions of this home agent's patient.
+        let ok = db::prescriptions::get(&self.state.db, prescription_id)
+            .await?
+            .is_some_and(|p| Some(p.patient_id) == self.agent.patient_id);
+        if !ok {
+            tracing::warn!(
+                agent_id = self.agent.id,
+                prescription_id,
+                "validation for a prescription not of this agent's patient ignored"
+            );
+            return Ok(());
+        }
+        let (field, reason) = match (accepted, error) {
+            (true, _) => (None, None),
+            (false, Some(e)) => (Some(e.field), Some(e.reason)),
+            (false, None) => (None, Some("refused without a reason".to_owned())),
+        };
+        db::link::insert_validation(
+            &self.state.db,
+            &db::link::ValidationRow {
+                prescription_id,
+                agent_id: self.agent.id,
+                version,
+                accepted: i64::from(accepted),
+                field,
+                reason,
+                received_ms: db::now_ms(),
+            },
+        )
+        .await?;
+        Ok(())
+    }
+
+    async fn on_safety(
+        &mut self,
+        session_id: Option<i64>,
+        reason: lar_core::safety::TripReason,
+        t_s: f64,
+        detail: String,
+    ) -> anyhow::Result<()> {
+        // A session id that is not this agent's is stored as none (the event is still kept).
+        let session_id = match session_id {
+            Some(id) => match self.access(id).await? {
+                SessionAccess::Allowed { .. } => Some(id),
+                SessionAccess::Denied => None,
+            },
+            None => None,
+        };
+        let detail: String = detail.chars().take(2000).collect();
+        let t_s = if t_s.is_finite() { t_s } else { -1.0 };
+        db::link::insert_safety_event(
+            &self.state.db,
+            self.agent.id,
+            session_id,
+            reason.as_str(),
+            t_s,
+            &detail,
+            db::now_ms(),
+        )
+        .await?;
+        tracing::warn!(agent_id = self.agent.id, ?session_id, reason = reason.as_str(), %detail, "safety event");
+        self.state.live.publish(
+            self.agent.therapist_id,
+            &LiveEvent::SafetyEvent {
+                agent_id: self.agent.id,
+                session_id,
+                reason: reason.as_str(),
+                t_s,
+                detail: &detail,
+            },
+        );
+        Ok(())
+    }
+
+    async fn access(&mut self, session_id: i64) -> anyhow::Result<SessionAccess> {
+        if let Some(a) = self.sessions.get(&session_id) {
+            return Ok(*a);
+        }
+        let a = match db::sessions::get(&self.state.db, session_id).await? {
+            Some(s)
+                if s.started_ms.is_some()
+                    && (s.home_agent_id == Some(self.agent.id)
+                        || s.master_agent_id == Some(self.agent.id)) =>
+            {
+                SessionAccess::Allowed {
+                    therapist_id: s.therapist_id,
+                }
+            }
+            _ => SessionAccess::Denied,
+        };
+        self.sessions.insert(session_id, a);
+        Ok(a)
+    }
+
+    async fn reject(&self, session_id: i64, seq: u64, field: &str, reason: String) -> bool {
+        self.state.metrics.link.batch("rejected");
+        tracing::warn!(agent_id = self.agent.id, session_id, seq, field, %reason, "telemetry batch rejected");
+        self.send(ServerMessage::TelemetryReject {
+            session_id,
+            seq,
+            error: FieldError {
+                field: field.to_owned(),
+                reason,
+            },
+        })
+        .await
+    }
+
+    async fn on_batch(&mut self, bytes: &[u8]) -> bool {
+        let frame = match TelemetryFrame::decode(bytes) {
+            Ok(f) => f,
+            Err(e) => {
+                // Name the batch if its header is readable, so the agent can drop it.
+                if bytes.len() >= 24 && &bytes[..4] == FRAME_MAGIC {
+                    let mut sid = [0u8; 8];
+                    sid.copy_from_slice(&bytes[8..16]);
+                    let mut seq = [0u8; 8];
+                    seq.copy_from_slice(&bytes[16..24]);
+                    if let Ok(session_id) = i64::try_from(u64::from_le_bytes(sid)) {
+                        return self
+                            .reject(
+                                session_id,
+                                u64::from_le_bytes(seq),
+                                e.field,
+                                e.problem.to_string(),
+                            )
+                            .await;
+                    }
+                }
+                self.state.metrics.link.batch("rejected");
+                return self.protocol_error("malformed_frame", e.to_string()).await;
+            }
+        };
+        let therapist_id = match self.access(frame.session_id).await {
+            Ok(SessionAccess::Allowed { therapist_id }) => therapist_id,
+            Ok(SessionAccess::Denied) => {
+                return self
+                    .reject(
+                        frame.session_id,
+                        frame.seq,
+                        "session_id",
+                        "not a started session of this agent".into(),
+                    )
+                    .await;
+            }
+            Err(e) => {
+                tracing::error!(error = ?e, "session lookup failed");
+                return false;
+            }
+        };
+        let (Ok(seq), Ok(first), Ok(n)) = (
+            i64::try_from(frame.seq),
+            i64::try_from(frame.first_sample),
+            i64::try_from(frame.n_samples()),
+        ) else {
+            return self
+                .reject(frame.session_id, frame.seq, "seq", "out of range".into())
+                .await;
+        };
+        let block = Block {
+            sample_type: match frame.sample_type {
+                lar_core::protocol::link::SampleType::F32 => SampleType::F32,
+                lar_core::protocol::link::SampleType::F64 => SampleType::F64,
+            },
+            first_sample: frame.first_sample,
+            columns: frame.columns.clone(),
+        };
+        let Ok(data) = block.encode() else {
+            return self
+                .reject(frame.session_id, frame.seq, "columns", "cannot encode".into())
+                .await;
+        };
+        let Ok(channels_json) = serde_json::to_string(&frame.channels) else {
+            return false;
+        };
+        let stored = db::link::store_batch(
+            &self.state.db,
+            frame.session_id,
+            frame.sample_rate_hz,
+            &channels_json,
+            seq,
+            first,
+            n,
+            &data,
+            db::now_ms(),
+        )
+        .await;
+        match stored {
+            Ok(BatchOutcome::Stored(kind)) => {
+                // Committed: now (and only now) acknowledge.
+                if kind == Stored::New {
+                    self.state.metrics.link.batch("stored");
+                    self.state
+                        .metrics
+                        .link
+                        .samples
+                        .inc_by(frame.n_samples() as u64);
+                    self.state.live.telemetry(therapist_id, &frame);
+                } else {
+                    self.state.metrics.link.batch("duplicate");
+                }
+                self.send(ServerMessage::TelemetryAck {
+                    session_id: frame.session_id,
+                    seq: frame.seq,
+                })
+                .await
+            }
+            Ok(BatchOutcome::LayoutMismatch) => {
+                self.reject(
+                    frame.session_id,
+                    frame.seq,
+                    "channel_layout",
+                    "differs from the session's recording (sample rate or channels)".into(),
+                )
+                .await
+            }
+            Err(e) => {
+                // Not committed, not acked: close so the agent resends after reconnecting.
+                self.state.metrics.link.batch("failed");
+                tracing::error!(agent_id = self.agent.id, error = %e, "storing a batch failed");
+                let _ = self
+                    .tx
+                    .try_send(Outbound::Close(1011, "storage failure; resend"));
+                false
+            }
+        }
+    }
+}

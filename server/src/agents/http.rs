@@ -1,0 +1,100 @@
+//! REST relays onto the agent link: `POST /sessions/{id}/estop` and
+//! `POST /sessions/{id}/reset-estop` send `e_stop` / `reset_e_stop` to the session's agents
+//! that are online now. An e-stop is also the agent's own business (local button, watchdog);
+//! this is the therapist's remote one.
+
+use axum::Json;
+use axum::extract::State;
+use lar_core::protocol::link::ServerMessage;
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::AppState;
+use crate::auth::Caller;
+use crate::db;
+use crate::http::error::{ApiError, ErrorBody};
+use crate::http::extract::{ApiJson, ApiPath};
+use crate::http::text_field;
+
+#[derive(Debug, Deserialize, ToSchema)]
+pub struct EStopRequest {
+    /// Why (shown to the agent's log and stored with its safety event).
+    pub reason: String,
+}
+
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Relayed {
+    pub session_id: i64,
+    /// Agents the message was queued for (online now).
+    pub delivered_to: Vec<i64>,
+    /// Agents of the session that are offline (they are in their own safe state when the
+    /// link is lost; see docs/protocol.md).
+    pub offline: Vec<i64>,
+}
+
+async fn own_session(
+    state: &AppState,
+    caller: Caller,
+    id: i64,
+) -> Result<db::sessions::Session, ApiError> {
+    match db::sessions::get(&state.db, id).await? {
+        Some(s) if s.therapist_id == caller.therapist_id => Ok(s),
+        _ => Err(ApiError::NotFound("session")),
+    }
+}
+
+fn relay(state: &AppState, s: &db::sessions::Session, msg: &ServerMessage) -> Relayed {
+    let mut out = Relayed {
+        session_id: s.id,
+        delivered_to: Vec::new(),
+        offline: Vec::new(),
+    };
+    for agent_id in s.home_agent_id.into_iter().chain(s.master_agent_id) {
+        if state.agents.send(agent_id, msg.clone()) {
+            out.delivered_to.push(agent_id);
+        } else {
+            out.offline.push(agent_id);
+        }
+    }
+    out
+}
+
+/// Emergency stop of a session's robots (relayed to its online agents).
+#[utoipa::path(post, path = "/sessions/{id}/estop", tag = "sessions", request_body = EStopRequest,
+    params(("id" = i64, Path, description = "Session id")),
+    security(("cookie" = []), ("bearer" = [])),
+    responses((status = 200, body = Relayed), (status = 400, body = ErrorBody),
+        (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
+        (status = 422, body = ErrorBody)))]
+pub async fn estop(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(id): ApiPath<i64>,
+    ApiJson(req): ApiJson<EStopRequest>,
+) -> Result<Json<Relayed>, ApiError> {
+    let reason = text_field("reason", &req.reason, 500)?;
+    let s = own_session(&state, caller, id).await?;
+    let msg = ServerMessage::EStop {
+        session_id: Some(s.id),
+        reason,
+    };
+    Ok(Json(relay(&state, &s, &msg)))
+}
+
+/// Release a latched e-stop on a session's robots.
+#[utoipa::path(post, path = "/sessions/{id}/reset-estop", tag = "sessions",
+    params(("id" = i64, Path, description = "Session id")),
+    security(("cookie" = []), ("bearer" = [])),
+    responses((status = 200, body = Relayed), (status = 400, body = ErrorBody),
+        (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn reset_estop(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<Relayed>, ApiError> {
+    let s = own_session(&state, caller, id).await?;
+    let msg = ServerMessage::ResetEStop {
+        session_id: Some(s.id),
+    };
+    Ok(Json(relay(&state, &s, &msg)))
+}

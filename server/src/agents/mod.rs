@@ -1,0 +1,396 @@
+//! The agent link (`GET /api/v1/agents/ws`, `docs/protocol.md`): a hub of connected agents,
+//! the per-connection protocol ([`conn`]), and the relays the REST handlers call when a
+//! session starts or stops, a prescription is approved, or an e-stop is requested ([`http`]).
+//!
+//! Concurrency: the hub's maps sit behind `std::sync::Mutex`es held for one insert, remove or
+//! clone — never across `.await`. Each connection has a bounded outbound queue
+//! ([`LinkSettings::outbound_queue`]); a relay that finds it full closes that connection (the
+//! agent reconnects and is resynchronised from the database), so control messages are never
+//! silently dropped and memory never grows.
+//!
+//! Owns: connection lifecycle, presence, relays. Must not own: SQL (in `crate::db::link`),
+//! the wire format (`lar_core::protocol::link`), live fan-out (`crate::live`).
+
+pub mod conn;
+pub mod http;
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use lar_core::protocol::link::{
+    AxisImpedance, AxisName, PrescriptionDispatch, ServerMessage, SessionMode, TilPairing, TilRole,
+};
+use tokio::sync::{mpsc, watch};
+
+use crate::AppState;
+use crate::db;
+use crate::live::LiveEvent;
+use crate::metrics::Metrics;
+
+/// Link timing and limits.
+#[derive(Debug, Clone, Copy)]
+pub struct LinkSettings {
+    /// Both sides send a heartbeat this often.
+    pub heartbeat_interval: Duration,
+    /// An agent silent for this many intervals is marked offline and disconnected.
+    pub missed_heartbeats: u32,
+    /// Outbound control messages queued per connection before it is closed as stuck.
+    pub outbound_queue: usize,
+    /// Largest websocket message accepted from an agent.
+    pub max_message_bytes: usize,
+    /// Time allowed between the upgrade and the agent's `hello`.
+    pub hello_timeout: Duration,
+}
+
+impl Default for LinkSettings {
+    fn default() -> Self {
+        Self {
+            heartbeat_interval: Duration::from_secs(5),
+            missed_heartbeats: 3,
+            outbound_queue: 256,
+            max_message_bytes: lar_core::protocol::link::MAX_MESSAGE_BYTES,
+            hello_timeout: Duration::from_secs(10),
+        }
+    }
+}
+
+/// A message for one connection's writer.
+#[derive(Debug)]
+pub(crate) enum Outbound {
+    Msg(ServerMessage),
+    /// Close with this code and reason.
+    Close(u16, &'static str),
+}
+
+#[derive(Debug, Clone)]
+struct Conn {
+    conn_id: u64,
+    tx: mpsc::Sender<Outbound>,
+    til_endpoint: Option<String>,
+}
+
+/// Connected agents.
+#[derive(Debug)]
+pub struct AgentHub {
+    settings: LinkSettings,
+    metrics: Arc<Metrics>,
+    conns: Mutex<HashMap<i64, Conn>>,
+    /// TIL session keys of running sessions (fresh per start; in memory only).
+    til_keys: Mutex<HashMap<i64, String>>,
+    next_conn: AtomicU64,
+    shutdown: watch::Sender<bool>,
+}
+
+impl AgentHub {
+    pub fn new(settings: LinkSettings, metrics: Arc<Metrics>) -> Self {
+        Self {
+            settings,
+            metrics,
+            conns: Mutex::new(HashMap::new()),
+            til_keys: Mutex::new(HashMap::new()),
+            next_conn: AtomicU64::new(1),
+            shutdown: watch::channel(false).0,
+        }
+    }
+
+    pub fn settings(&self) -> LinkSettings {
+        self.settings
+    }
+
+    /// Resolves when [`AgentHub::shutdown`] is called (connection and live tasks exit).
+    pub fn shutdown_signal(&self) -> watch::Receiver<bool> {
+        self.shutdown.subscribe()
+    }
+
+    /// End every agent and live connection (server shutdown).
+    pub fn shutdown(&self) {
+        self.shutdown.send_replace(true);
+    }
+
+    /// Whether the agent has a live connection.
+    pub fn is_online(&self, agent_id: i64) -> bool {
+        self.conns
+            .lock()
+            .is_ok_and(|c| c.contains_key(&agent_id))
+    }
+
+    /// Agents connected now.
+    pub fn online(&self) -> Vec<i64> {
+        let mut ids: Vec<i64> = self
+            .conns
+            .lock()
+            .map(|c| c.keys().copied().collect())
+            .unwrap_or_default();
+        ids.sort_unstable();
+        ids
+    }
+
+    /// Register a connection, closing an older one of the same agent. Returns its id.
+    pub(crate) fn register(
+        &self,
+        agent_id: i64,
+        tx: mpsc::Sender<Outbound>,
+        til_endpoint: Option<String>,
+    ) -> u64 {
+        let conn_id = self.next_conn.fetch_add(1, Ordering::Relaxed);
+        let old = self.conns.lock().ok().and_then(|mut c| {
+            c.insert(
+                agent_id,
+                Conn {
+                    conn_id,
+                    tx,
+                    til_endpoint,
+                },
+            )
+        });
+        match old {
+            Some(old) => {
+                let _ = old
+                    .tx
+                    .try_send(Outbound::Close(4000, "replaced by a newer connection"));
+            }
+            None => {
+                self.metrics.link.agents_online.inc();
+            }
+        }
+        conn_id
+    }
+
+    /// Remove the connection if it is still the registered one; returns whether it was.
+    pub(crate) fn unregister(&self, agent_id: i64, conn_id: u64) -> bool {
+        let removed = self.conns.lock().is_ok_and(|mut c| {
+            if c.get(&agent_id).is_some_and(|x| x.conn_id == conn_id) {
+                c.remove(&agent_id);
+                true
+            } else {
+                false
+            }
+        });
+        if removed {
+            self.metrics.link.agents_online.dec();
+        }
+        removed
+    }
+
+    /// Queue `msg` for the agent. `false` if it is offline or its queue was full (then the
+    /// connection is closed so it resynchronises on reconnect).
+    pub fn send(&self, agent_id: i64, msg: ServerMessage) -> bool {
+        let Some(conn) = self
+            .conns
+            .lock()
+            .ok()
+            .and_then(|c| c.get(&agent_id).cloned())
+        else {
+            return false;
+        };
+        match conn.tx.try_send(Outbound::Msg(msg)) {
+            Ok(()) => true,
+            Err(mpsc::error::TrySendError::Full(_)) => {
+                tracing::warn!(agent_id, "agent outbound queue full; closing its connection");
+                self.unregister(agent_id, conn.conn_id);
+                false
+            }
+            Err(mpsc::error::TrySendError::Closed(_)) => false,
+        }
+    }
+
+    fn til_endpoint(&self, agent_id: i64) -> Option<String> {
+        self.conns
+            .lock()
+            .ok()
+            .and_then(|c| c.get(&agent_id).and_then(|x| x.til_endpoint.clone()))
+    }
+
+    fn til_key(&self, session_id: i64) -> anyhow::Result<String> {
+        if let Some(k) = self
+            .til_keys
+            .lock()
+            .ok()
+            .and_then(|k| k.get(&session_id).cloned())
+        {
+            return Ok(k);
+        }
+        let mut bytes = [0u8; 32];
+        rand::TryRngCore::try_fill_bytes(&mut rand::rngs::OsRng, &mut bytes)
+            .map_err(|e| anyhow::anyhow!("OS random generator failed: {e}"))?;
+        let key: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
+        if let Ok(mut k) = self.til_keys.lock() {
+            return Ok(k.entry(session_id).or_insert(key).clone());
+        }
+        Ok(key)
+    }
+
+    fn forget_til_key(&self, session_id: i64) {
+        if let Ok(mut k) = self.til_keys.lock() {
+            k.remove(&session_id);
+        }
+    }
+}
+
+/// The `session_assigned` message for `agent_id`'s part in session `s`.
+pub(crate) async fn assignment(
+    state: &AppState,
+    s: &db::sessions::Session,
+    agent_id: i64,
+) -> anyhow::Result<ServerMessage> {
+    let task = db::tasks::by_id(&state.db, s.task_id)
+        .await?
+        .ok_or_else(|| anyhow::anyhow!("task {} of session {} missing", s.task_id, s.id))?;
+    let mode = if s.kind == "TIL" {
+        SessionMode::Til
+    } else {
+        SessionMode::Tool
+    };
+    let til = match (mode, s.home_agent_id, s.master_agent_id) {
+        (SessionMode::Til, Some(home), Some(master)) => {
+            let (role, peer) = if agent_id == master {
+                (TilRole::Master, home)
+            } else {
+                (TilRole::Home, master)
+            };
+            Some(TilPairing {
+                role,
+                peer_agent_id: peer,
+                peer_endpoint: state.agents.til_endpoint(peer),
+                session_key_hex: state.agents.til_key(s.id)?,
+            })
+        }
+        _ => None,
+    };
+    Ok(ServerMessage::SessionAssigned {
+        session_id: s.id,
+        mode,
+        task: task.code,
+        dof: u8::try_from(task.dof).unwrap_or(0),
+        prescription_id: s.prescription_id,
+        til,
+    })
+}
+
+#[derive(Debug, serde::Deserialize)]
+struct StoredAxis {
+    axis: String,
+    m: f64,
+    b: f64,
+    k: f64,
+}
+
+/// The dispatch message of a stored prescription.
+pub(crate) async fn dispatch_message(
+    state: &AppState,
+    p: &db::prescriptions::Prescription,
+) -> anyhow::Result<ServerMessage> {
+    let task = db::tasks::by_id(&state.db, p.task_id)
+        .await?
+        .map(|t| t.code)
+        .unwrap_or_default();
+    let axes: Vec<StoredAxis> = serde_json::from_str(&p.impedance)?;
+    let axes = axes
+        .into_iter()
+        .map(|a| {
+            let axis = match a.axis.as_str() {
+                "x" => AxisName::X,
+                "y" => AxisName::Y,
+                other => anyhow::bail!("prescription {}: unknown axis {other:?}", p.id),
+            };
+            Ok(AxisImpedance {
+                axis,
+                mass_kg: a.m,
+                damping_n_s_m: a.b,
+                stiffness_n_m: a.k,
+            })
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    Ok(ServerMessage::PrescriptionDispatch(PrescriptionDispatch {
+        prescription_id: p.id,
+        version: p.version,
+        task,
+        axes,
+    }))
+}
+
+fn agents_of(s: &db::sessions::Session) -> impl Iterator<Item = i64> {
+    s.home_agent_id.into_iter().chain(s.master_agent_id)
+}
+
+/// After `POST /sessions/{id}/start` committed: tell its agents (assignment, then start) and
+/// the therapist's dashboards. Failures are logged; the agents resynchronise on reconnect.
+pub async fn on_session_started(state: &AppState, session_id: i64) {
+    if let Err(e) = session_started(state, session_id).await {
+        tracing::warn!(session_id, error = %e, "notifying agents of a session start failed");
+    }
+}
+
+async fn session_started(state: &AppState, session_id: i64) -> anyhow::Result<()> {
+    let Some(s) = db::sessions::get(&state.db, session_id).await? else {
+        return Ok(());
+    };
+    for agent_id in agents_of(&s) {
+        let msg = assignment(state, &s, agent_id).await?;
+        if state.agents.send(agent_id, msg) {
+            state
+                .agents
+                .send(agent_id, ServerMessage::Start { session_id });
+        }
+    }
+    state.live.publish(
+        s.therapist_id,
+        &LiveEvent::SessionState {
+            session_id,
+            state: &s.state,
+            detail: None,
+        },
+    );
+    Ok(())
+}
+
+/// After `POST /sessions/{id}/stop` committed.
+pub async fn on_session_stopped(state: &AppState, session_id: i64) {
+    match db::sessions::get(&state.db, session_id).await {
+        Ok(Some(s)) => {
+            for agent_id in agents_of(&s) {
+                state.agents.send(
+                    agent_id,
+                    ServerMessage::Stop {
+                        session_id,
+                        outcome: s.state.clone(),
+                    },
+                );
+            }
+            state.agents.forget_til_key(session_id);
+            state.live.publish(
+                s.therapist_id,
+                &LiveEvent::SessionState {
+                    session_id,
+                    state: &s.state,
+                    detail: s.abort_reason.as_deref(),
+                },
+            );
+        }
+        Ok(None) => {}
+        Err(e) => tracing::warn!(session_id, error = %e, "notifying agents of a stop failed"),
+    }
+}
+
+/// After `POST /prescriptions/{id}/approve` committed: dispatch it to the patient's online
+/// home agents (offline ones get it when they connect) and note `dispatched_to`.
+pub async fn on_prescription_approved(state: &AppState, prescription_id: i64) {
+    if let Err(e) = prescription_approved(state, prescription_id).await {
+        tracing::warn!(prescription_id, error = %e, "dispatching a prescription failed");
+    }
+}
+
+async fn prescription_approved(state: &AppState, prescription_id: i64) -> anyhow::Result<()> {
+    let Some(p) = db::prescriptions::get(&state.db, prescription_id).await? else {
+        return Ok(());
+    };
+    let msg = dispatch_message(state, &p).await?;
+    for agent_id in db::link::home_agents_of_patient(&state.db, p.patient_id).await? {
+        if state.agents.send(agent_id, msg.clone()) {
+            db::link::mark_dispatched(&state.db, p.id, agent_id, db::now_ms()).await?;
+        }
+    }
+    Ok(())
+}

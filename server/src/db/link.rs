@@ -1,0 +1,233 @@
+//! Queries of the agent link (`crate::agents`): telemetry batches stored as recording blocks
+//! in one transaction with the recording's layout, safety events, the agent's validation of
+//! dispatched prescriptions, presence, and what to (re)send an agent when it connects.
+
+use sqlx::SqlitePool;
+
+use super::prescriptions::Prescription;
+use super::recordings::Stored;
+use super::sessions::Session;
+
+/// Outcome of [`store_batch`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BatchOutcome {
+    Stored(Stored),
+    /// The session's recording has another sample rate or channel layout.
+    LayoutMismatch,
+}
+
+/// Create the session's recording if needed and store one encoded block, in one write
+/// transaction. When this returns `Stored`, the block is committed (an ack may follow).
+pub async fn store_batch(
+    db: &SqlitePool,
+    session_id: i64,
+    sample_rate_hz: f64,
+    channels_json: &str,
+    seq: i64,
+    first_sample: i64,
+    n_samples: i64,
+    data: &[u8],
+    now_ms: i64,
+) -> sqlx::Result<BatchOutcome> {
+    let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
+    sqlx::query!(
+        "INSERT INTO recordings (session_id, sample_rate_hz, channels, created_ms) VALUES (?, ?, ?, ?) ON CONFLICT (session_id) DO NOTHING",
+        session_id,
+        sample_rate_hz,
+        channels_json,
+        now_ms
+    )
+    .execute(&mut *tx)
+    .await?;
+    let row = sqlx::query!(
+        "SELECT sample_rate_hz, channels FROM recordings WHERE session_id = ?",
+        session_id
+    )
+    .fetch_one(&mut *tx)
+    .await?;
+    if row.sample_rate_hz != sample_rate_hz || row.channels != channels_json {
+        return Ok(BatchOutcome::LayoutMismatch);
+    }
+    let done = sqlx::query!(
+        "INSERT INTO recording_blocks (session_id, seq, first_sample, n_samples, data, received_ms) VALUES (?, ?, ?, ?, ?, ?) ON CONFLICT (session_id, seq) DO NOTHING",
+        session_id,
+        seq,
+        first_sample,
+        n_samples,
+        data,
+        now_ms
+    )
+    .execute(&mut *tx)
+    .await?;
+    tx.commit().await?;
+    Ok(BatchOutcome::Stored(if done.rows_affected() == 1 {
+        Stored::New
+    } else {
+        Stored::Duplicate
+    }))
+}
+
+/// Record that the agent was heard from now.
+pub async fn touch_agent(db: &SqlitePool, agent_id: i64, now_ms: i64) -> sqlx::Result<()> {
+    sqlx::query!(
+        "UPDATE agents SET last_seen_ms = ? WHERE id = ?",
+        now_ms,
+        agent_id
+    )
+    .execute(db)
+    .await?;
+    Ok(())
+}
+
+/// A stored safety event.
+#[derive(Debug, Clone)]
+pub struct SafetyEventRow {
+    pub id: i64,
+    pub agent_id: i64,
+    pub session_id: Option<i64>,
+    pub reason: String,
+    pub t_s: f64,
+    pub detail: String,
+    pub received_ms: i64,
+}
+
+pub async fn insert_safety_event(
+    db: &SqlitePool,
+    agent_id: i64,
+    session_id: Option<i64>,
+    reason: &str,
+    t_s: f64,
+    detail: &str,
+    now_ms: i64,
+) -> sqlx::Result<i64> {
+    let done = sqlx::query!(
+        "INSERT INTO safety_events (agent_id, session_id, reason, t_s, detail, received_ms) VALUES (?, ?, ?, ?, ?, ?)",
+        agent_id,
+        session_id,
+        reason,
+        t_s,
+        detail,
+        now_ms
+    )
+    .execute(db)
+    .await?;
+    Ok(done.last_insert_rowid())
+}
+
+/// The safety events reported by `agent_id`, oldest first.
+pub async fn safety_events_of_agent(
+    db: &SqlitePool,
+    agent_id: i64,
+) -> sqlx::Result<Vec<SafetyEventRow>> {
+    sqlx::query_as!(
+        SafetyEventRow,
+        r#"SELECT id AS "id!", agent_id, session_id, reason, t_s, detail, received_ms FROM safety_events WHERE agent_id = ? ORDER BY id"#,
+        agent_id
+    )
+    .fetch_all(db)
+    .await
+}
+
+/// A stored validation result.
+#[derive(Debug, Clone)]
+pub struct ValidationRow {
+    pub prescription_id: i64,
+    pub agent_id: i64,
+    pub version: i64,
+    pub accepted: i64,
+    pub field: Option<String>,
+    pub reason: Option<String>,
+    pub received_ms: i64,
+}
+
+pub async fn insert_validation(
+    db: &SqlitePool,
+    v: &ValidationRow,
+) -> sqlx::Result<()> {
+    sqlx::query!(
+        "INSERT INTO prescription_validations (prescription_id, agent_id, version, accepted, field, reason, received_ms) VALUES (?, ?, ?, ?, ?, ?, ?)",
+        v.prescription_id,
+        v.agent_id,
+        v.version,
+        v.accepted,
+        v.field,
+        v.reason,
+        v.received_ms
+    )
+    .execute(db)
+    .await?;
+    Ok(())
+}
+
+pub async fn validations_of(
+    db: &SqlitePool,
+    prescription_id: i64,
+) -> sqlx::Result<Vec<ValidationRow>> {
+    sqlx::query_as!(
+        ValidationRow,
+        "SELECT prescription_id, agent_id, version, accepted, field, reason, received_ms FROM prescription_validations WHERE prescription_id = ? ORDER BY id",
+        prescription_id
+    )
+    .fetch_all(db)
+    .await
+}
+
+/// Note that the prescription was sent to `agent_id`.
+pub async fn mark_dispatched(
+    db: &SqlitePool,
+    prescription_id: i64,
+    agent_id: i64,
+    now_ms: i64,
+) -> sqlx::Result<()> {
+    sqlx::query!(
+        "UPDATE prescriptions SET dispatched_to = ?, dispatched_ms = ? WHERE id = ?",
+        agent_id,
+        now_ms,
+        prescription_id
+    )
+    .execute(db)
+    .await?;
+    Ok(())
+}
+
+/// Running sessions in which `agent_id` is the home or the master agent.
+pub async fn running_sessions_of_agent(
+    db: &SqlitePool,
+    agent_id: i64,
+) -> sqlx::Result<Vec<Session>> {
+    sqlx::query_as!(
+        Session,
+        r#"SELECT id AS "id!", therapist_id, patient_id, task_id, kind, state, scheduled_start_ms, scheduled_end_ms, home_agent_id, master_agent_id, prescription_id, started_ms, ended_ms, abort_reason, created_ms FROM sessions WHERE state = 'running' AND (home_agent_id = ?1 OR master_agent_id = ?1) ORDER BY id"#,
+        agent_id
+    )
+    .fetch_all(db)
+    .await
+}
+
+/// Home agents of a patient.
+pub async fn home_agents_of_patient(db: &SqlitePool, patient_id: i64) -> sqlx::Result<Vec<i64>> {
+    sqlx::query_scalar!(
+        r#"SELECT id AS "id!" FROM agents WHERE role = 'home' AND patient_id = ? ORDER BY id"#,
+        patient_id
+    )
+    .fetch_all(db)
+    .await
+}
+
+/// Approved prescriptions of the home agent's patient that this agent has not answered yet.
+pub async fn undelivered_prescriptions(
+    db: &SqlitePool,
+    agent_id: i64,
+) -> sqlx::Result<Vec<Prescription>> {
+    sqlx::query_as!(
+        Prescription,
+        r#"SELECT p.id AS "id!", p.patient_id, p.task_id, p.version, p.status, p.impedance, p.z_d, p.source_session_id, p.passive, p.zeta_min, p.created_by, p.created_ms, p.approved_by, p.approved_ms, p.dispatched_to, p.dispatched_ms, p.superseded_by
+           FROM prescriptions p JOIN agents a ON a.patient_id = p.patient_id AND a.role = 'home'
+           WHERE a.id = ?1 AND p.status = 'approved'
+             AND NOT EXISTS (SELECT 1 FROM prescription_validations v WHERE v.prescription_id = p.id AND v.agent_id = ?1)
+           ORDER BY p.id"#,
+        agent_id
+    )
+    .fetch_all(db)
+    .await
+}
