@@ -283,11 +283,6 @@ impl Link {
             match self.connect().await {
                 Ok(ws) => {
                     backoff = self.config.backoff_min;
-                    self.status_tx.send_modify(|s| {
-                        s.connected = true;
-                        s.connections += 1;
-                        s.last_error = None;
-                    });
                     let end = self.session(ws).await;
                     self.status_tx.send_modify(|s| s.connected = false);
                     match end {
@@ -374,7 +369,12 @@ impl Link {
                     missed_heartbeats,
                     ..
                 }) => {
-                    self.status_tx.send_modify(|s| s.agent_id = Some(agent_id));
+                    self.status_tx.send_modify(|s| {
+                        s.agent_id = Some(agent_id);
+                        s.connected = true;
+                        s.connections += 1;
+                        s.last_error = None;
+                    });
                     (
                         Duration::from_millis(heartbeat_interval_ms.max(10)),
                         missed_heartbeats.max(1),

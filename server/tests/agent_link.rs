@@ -1,0 +1,844 @@
+//! Agent link and live view, end to end: the real server (`server::run` on 127.0.0.1, its own
+//! tokio runtime on its own thread so a test can kill it and start another on the same
+//! database and port) and the real `agent::server_link` client, over loopback.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use agent::rt::buffers::{TelemetryTx, telemetry};
+use agent::server_link::spool::Spool;
+use agent::server_link::{
+    BatchConfig, Batcher, Control, LinkConfig, LinkHandle, TelemetrySample, spawn_batcher,
+    spawn_link,
+};
+use futures_util::{SinkExt, StreamExt};
+use lar_core::protocol::link::{
+    AgentMessage, LINK_VERSION, SampleType, ServerMessage, SessionMode, TelemetryFrame, TilRole,
+};
+use lar_core::safety::TripReason;
+use reqwest::{Client, Method, StatusCode};
+use serde_json::{Value, json};
+use server::agents::LinkSettings;
+use server::auth::password::HashParams;
+use server::live::LiveSettings;
+use server::{AppState, Settings};
+use tokio_tungstenite::tungstenite::Message;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+
+const PASSWORD: &str = "correct horse battery";
+const WAIT: Duration = Duration::from_secs(20);
+
+fn settings() -> Settings {
+    Settings {
+        password_hashing: HashParams::insecure_fast_for_tests(),
+        cookie_secure: false,
+        ..Settings::production()
+    }
+}
+
+fn link_settings() -> LinkSettings {
+    LinkSettings {
+        heartbeat_interval: Duration::from_millis(200),
+        missed_heartbeats: 3,
+        ..LinkSettings::default()
+    }
+}
+
+/// A server on its own runtime; [`Server::kill`] drops that runtime (every task, connection
+/// and uncommitted transaction with it), as a crash would.
+struct Server {
+    addr: SocketAddr,
+    kill: Option<std::sync::mpsc::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Server {
+    fn start(db_url: &str, addr: Option<SocketAddr>, live: LiveSettings) -> Self {
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let (kill_tx, kill_rx) = std::sync::mpsc::channel::<()>();
+        let url = db_url.to_owned();
+        let thread = std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(1)
+                .enable_all()
+                .build()
+                .expect("server runtime");
+            rt.block_on(async {
+                let pool = server::db::connect(&url).await.expect("database opens");
+                let bind = addr.unwrap_or_else(|| "127.0.0.1:0".parse().expect("addr"));
+                let mut listener = None;
+                for _ in 0..100 {
+                    match tokio::net::TcpListener::bind(bind).await {
+                        Ok(l) => {
+                            listener = Some(l);
+                            break;
+                        }
+                        Err(_) => tokio::time::sleep(Duration::from_millis(50)).await,
+                    }
+                }
+                let listener = listener.expect("bind");
+                ready_tx
+                    .send(listener.local_addr().expect("addr"))
+                    .expect("ready");
+                let state = AppState::with_link(pool, settings(), link_settings(), live);
+                tokio::spawn(async move {
+                    let _ = server::run(listener, state, std::future::pending()).await;
+                });
+            });
+            let _ = kill_rx.recv();
+            rt.shutdown_background();
+        });
+        let addr = ready_rx.recv().expect("server started");
+        Self {
+            addr,
+            kill: Some(kill_tx),
+            thread: Some(thread),
+        }
+    }
+
+    fn kill(mut self) {
+        self.stop();
+    }
+
+    fn stop(&mut self) {
+        if let Some(k) = self.kill.take() {
+            let _ = k.send(());
+        }
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+
+    fn url(&self, path: &str) -> String {
+        format!("http://{}{}", self.addr, path)
+    }
+
+    fn ws_url(&self) -> String {
+        format!("ws://{}/api/v1/agents/ws", self.addr)
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+struct Clinic {
+    _dir: tempfile::TempDir,
+    db_url: String,
+    /// The test's own pool on the same file (for assertions).
+    pool: sqlx::SqlitePool,
+    spool_dir: std::path::PathBuf,
+}
+
+async fn clinic() -> Clinic {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let db_url = format!("sqlite://{}/data/tandem.db", dir.path().display());
+    let pool = server::db::connect(&db_url).await.expect("db");
+    let spool_dir = dir.path().join("spool");
+    Clinic {
+        _dir: dir,
+        db_url,
+        pool,
+        spool_dir,
+    }
+}
+
+async fn call(client: &Client, method: Method, url: &str, body: Option<Value>) -> (StatusCode, Value) {
+    let mut req = client.request(method, url);
+    if let Some(b) = body {
+        req = req.json(&b);
+    }
+    let resp = req.send().await.expect("request");
+    let status = resp.status();
+    let text = resp.text().await.expect("body");
+    (status, serde_json::from_str(&text).unwrap_or(Value::Null))
+}
+
+/// A signed-in therapist with one patient and its home agent.
+struct Therapist {
+    client: Client,
+    cookie: String,
+    patient_id: i64,
+    home_id: i64,
+    home_token: String,
+}
+
+async fn therapist(c: &Clinic, s: &Server, email: &str) -> Therapist {
+    server::auth::create_therapist(
+        &c.pool,
+        email,
+        "T",
+        PASSWORD.to_owned(),
+        HashParams::insecure_fast_for_tests(),
+    )
+    .await
+    .expect("therapist");
+    let client = Client::builder().cookie_store(true).build().expect("client");
+    let resp = client
+        .post(s.url("/api/v1/auth/login"))
+        .json(&json!({"email": email, "password": PASSWORD}))
+        .send()
+        .await
+        .expect("login");
+    assert_eq!(resp.status(), StatusCode::OK);
+    let cookie = resp
+        .headers()
+        .get("set-cookie")
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .expect("cookie")
+        .to_owned();
+    let (st, p) = call(
+        &client,
+        Method::POST,
+        &s.url("/api/v1/patients"),
+        Some(json!({"name":"P","date_of_birth":"1950-01-01","notes":""})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CREATED, "{p}");
+    let patient_id = p["id"].as_i64().expect("id");
+    let (home_id, home_token) = register(&client, s, "home", Some(patient_id)).await;
+    Therapist {
+        client,
+        cookie,
+        patient_id,
+        home_id,
+        home_token,
+    }
+}
+
+async fn register(client: &Client, s: &Server, role: &str, patient: Option<i64>) -> (i64, String) {
+    let (st, a) = call(
+        client,
+        Method::POST,
+        &s.url("/api/v1/agents"),
+        Some(json!({"name": role, "role": role, "patient_id": patient})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CREATED, "{a}");
+    (
+        a["agent"]["id"].as_i64().expect("id"),
+        a["token"].as_str().expect("token").to_owned(),
+    )
+}
+
+async fn session(t: &Therapist, s: &Server, kind: &str, master: Option<i64>) -> i64 {
+    let (st, body) = call(
+        &t.client,
+        Method::POST,
+        &s.url("/api/v1/sessions"),
+        Some(json!({
+            "patient_id": t.patient_id, "task": "screwdriving", "kind": kind,
+            "scheduled_start": "2026-12-14T10:00:00Z", "scheduled_end": "2026-12-14T11:00:00Z",
+            "home_agent_id": t.home_id, "master_agent_id": master
+        })),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CREATED, "{body}");
+    body["id"].as_i64().expect("id")
+}
+
+async fn start(t: &Therapist, s: &Server, id: i64) {
+    let (st, body) = call(
+        &t.client,
+        Method::POST,
+        &s.url(&format!("/api/v1/sessions/{id}/start")),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+}
+
+fn link(ws_url: &str, token: &str, spool: Arc<Spool>, notify: Arc<tokio::sync::Notify>) -> LinkHandle {
+    let mut cfg = LinkConfig::new(ws_url, token);
+    cfg.backoff_min = Duration::from_millis(20);
+    cfg.backoff_max = Duration::from_millis(200);
+    spawn_link(cfg, spool, notify)
+}
+
+fn control_link(c: &Clinic, s: &Server, token: &str, name: &str) -> LinkHandle {
+    let spool = Arc::new(Spool::open(c.spool_dir.join(name), 1 << 30).expect("spool"));
+    link(&s.ws_url(), token, spool, Arc::new(tokio::sync::Notify::new()))
+}
+
+async fn connected(h: &mut LinkHandle) -> i64 {
+    let st = tokio::time::timeout(WAIT, h.status.wait_for(|s| s.connected))
+        .await
+        .expect("connects in time")
+        .expect("link alive")
+        .clone();
+    st.agent_id.expect("welcome carries the agent id")
+}
+
+async fn next_control(h: &mut LinkHandle) -> Control {
+    tokio::time::timeout(WAIT, h.control.recv())
+        .await
+        .expect("control message in time")
+        .expect("link alive")
+}
+
+async fn until<F: std::future::Future<Output = bool>>(mut f: impl FnMut() -> F) {
+    let deadline = tokio::time::Instant::now() + WAIT;
+    while !f().await {
+        assert!(tokio::time::Instant::now() < deadline, "condition not reached in time");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+#[tokio::test]
+async fn bad_or_missing_tokens_are_refused_and_a_good_one_is_welcomed() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "a@clinic.example").await;
+    for header in [None, Some("Bearer tdm_agt_not-a-registered-token"), Some("Bearer tdm_pat_x")] {
+        let mut req = s.ws_url().into_client_request().expect("request");
+        if let Some(h) = header {
+            req.headers_mut().insert("authorization", h.parse().expect("header"));
+        }
+        match tokio_tungstenite::connect_async(req).await {
+            Err(tokio_tungstenite::tungstenite::Error::Http(resp)) => {
+                assert_eq!(resp.status().as_u16(), 401, "{header:?}");
+            }
+            other => panic!("{header:?} was not refused: {:?}", other.map(|_| ())),
+        }
+    }
+    let mut h = control_link(&c, &s, &t.home_token, "home");
+    assert_eq!(connected(&mut h).await, t.home_id);
+    let (pool, home_id) = (&c.pool, t.home_id);
+    until(|| async move {
+        let a = server::db::agents::get(pool, home_id).await.expect("db");
+        a.is_some_and(|a| a.last_seen_ms.is_some())
+    })
+    .await;
+    h.shutdown().await;
+}
+
+#[tokio::test]
+async fn til_start_assigns_both_agents_with_one_key_then_stop_reaches_them() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "a@clinic.example").await;
+    let (master_id, master_token) = register(&t.client, &s, "master", None).await;
+    let mut home = control_link(&c, &s, &t.home_token, "home");
+    let mut master = control_link(&c, &s, &master_token, "master");
+    connected(&mut home).await;
+    connected(&mut master).await;
+    let sid = session(&t, &s, "TIL", Some(master_id)).await;
+    start(&t, &s, sid).await;
+    let mut keys = Vec::new();
+    for (h, role, peer) in [
+        (&mut home, TilRole::Home, master_id),
+        (&mut master, TilRole::Master, t.home_id),
+    ] {
+        match next_control(h).await {
+            Control::SessionAssigned {
+                session_id,
+                mode,
+                task,
+                dof,
+                til: Some(til),
+                ..
+            } => {
+                assert_eq!((session_id, mode, task.as_str(), dof), (sid, SessionMode::Til, "screwdriving", 1));
+                assert_eq!((til.role, til.peer_agent_id), (role, peer));
+                assert_eq!(til.session_key_hex.len(), 64);
+                keys.push(til.session_key_hex);
+            }
+            other => panic!("expected a TIL assignment, got {other:?}"),
+        }
+        assert_eq!(next_control(h).await, Control::Start { session_id: sid });
+    }
+    assert_eq!(keys[0], keys[1], "both ends get the same session key");
+    let (st, body) = call(
+        &t.client,
+        Method::POST,
+        &s.url(&format!("/api/v1/sessions/{sid}/stop")),
+        Some(json!({"outcome": "completed"})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    for h in [&mut home, &mut master] {
+        assert_eq!(
+            next_control(h).await,
+            Control::Stop {
+                session_id: sid,
+                outcome: "completed".into()
+            }
+        );
+    }
+}
+
+async fn prescribe(t: &Therapist, s: &Server, m: f64, b: f64, k: f64) -> i64 {
+    let (st, p) = call(
+        &t.client,
+        Method::POST,
+        &s.url(&format!("/api/v1/patients/{}/prescriptions", t.patient_id)),
+        Some(json!({"task": "screwdriving", "axes": [{"axis": "y", "m": m, "b": b, "k": k}]})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CREATED, "{p}");
+    let id = p["id"].as_i64().expect("id");
+    let (st, p) = call(
+        &t.client,
+        Method::POST,
+        &s.url(&format!("/api/v1/prescriptions/{id}/approve")),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{p}");
+    id
+}
+
+#[tokio::test]
+async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "a@clinic.example").await;
+    let mut h = control_link(&c, &s, &t.home_token, "home");
+    connected(&mut h).await;
+
+    // The thesis' reduced impedance (3.29): accepted and handed to the agent.
+    let good = prescribe(&t, &s, 3.89, 160.14, 3467.36).await;
+    match next_control(&mut h).await {
+        Control::Prescription(p) => {
+            assert_eq!((p.dispatch.prescription_id, p.dispatch.version), (good, 1));
+        }
+        other => panic!("expected the prescription, got {other:?}"),
+    }
+    let pool = &c.pool;
+    until(|| async move { !server::db::link::validations_of(pool, good).await.expect("db").is_empty() }).await;
+    let v = server::db::link::validations_of(&c.pool, good).await.expect("db");
+    assert_eq!((v[0].agent_id, v[0].accepted, v[0].version), (t.home_id, 1, 1));
+    let p = server::db::prescriptions::get(&c.pool, good).await.expect("db").expect("row");
+    assert_eq!(p.dispatched_to, Some(t.home_id));
+
+    // Stiffness above the (4.59) box: the server files it, the agent refuses it by name.
+    let stiff = prescribe(&t, &s, 4.0, 400.0, 20_000.0).await;
+    until(|| async move { !server::db::link::validations_of(pool, stiff).await.expect("db").is_empty() }).await;
+    let v = server::db::link::validations_of(&c.pool, stiff).await.expect("db");
+    assert_eq!(v[0].accepted, 0);
+    assert_eq!(v[0].field.as_deref(), Some("impedance.stiffness_n_m"));
+
+    // ζ < 0.6 filed behind the API's back (e.g. by an older server): delivered when the
+    // agent next connects, and refused naming the damping.
+    h.shutdown().await;
+    let now = server::db::now_ms();
+    sqlx::query("UPDATE prescriptions SET status = 'superseded', superseded_by = ?1 WHERE id = ?1")
+        .bind(stiff)
+        .execute(&c.pool)
+        .await
+        .expect("supersede");
+    let therapist_id: i64 = sqlx::query_scalar("SELECT therapist_id FROM patients WHERE id = ?")
+        .bind(t.patient_id)
+        .fetch_one(&c.pool)
+        .await
+        .expect("patient");
+    let low = sqlx::query(
+        "INSERT INTO prescriptions (patient_id, task_id, version, status, impedance, passive, zeta_min, created_by, created_ms, approved_by, approved_ms) \
+         VALUES (?, 1, 3, 'approved', '[{\"axis\":\"y\",\"m\":4.0,\"b\":10.0,\"k\":3000.0}]', 1, 0.046, ?, ?, ?, ?)",
+    )
+    .bind(t.patient_id)
+    .bind(therapist_id)
+    .bind(now)
+    .bind(therapist_id)
+    .bind(now)
+    .execute(&c.pool)
+    .await
+    .expect("insert")
+    .last_insert_rowid();
+    let mut h = control_link(&c, &s, &t.home_token, "home");
+    connected(&mut h).await;
+    until(|| async move { !server::db::link::validations_of(pool, low).await.expect("db").is_empty() }).await;
+    let v = server::db::link::validations_of(&c.pool, low).await.expect("db");
+    assert_eq!(v[0].accepted, 0);
+    assert_eq!(v[0].field.as_deref(), Some("impedance.damping_n_s_m"));
+    assert!(v[0].reason.as_deref().is_some_and(|r| r.contains("ζ")), "{:?}", v[0].reason);
+}
+
+async fn live_client(s: &Server, cookie: &str) -> tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>> {
+    let mut req = format!("ws://{}/api/v1/live/ws", s.addr)
+        .into_client_request()
+        .expect("request");
+    req.headers_mut().insert("cookie", cookie.parse().expect("cookie"));
+    let (mut ws, _) = tokio_tungstenite::connect_async(req).await.expect("live connects");
+    let hello = next_json(&mut ws).await;
+    assert_eq!(hello["type"], "hello");
+    ws
+}
+
+async fn next_json<S>(ws: &mut S) -> Value
+where
+    S: futures_util::Stream<Item = Result<Message, tokio_tungstenite::tungstenite::Error>> + Unpin,
+{
+    loop {
+        let msg = tokio::time::timeout(WAIT, ws.next())
+            .await
+            .expect("live message in time")
+            .expect("open")
+            .expect("ok");
+        if let Message::Text(t) = msg {
+            return serde_json::from_str(&t).expect("json");
+        }
+    }
+}
+
+#[tokio::test]
+async fn estop_is_relayed_and_the_safety_event_is_stored_and_seen_live() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "a@clinic.example").await;
+    let unauth = tokio_tungstenite::connect_async(format!("ws://{}/api/v1/live/ws", s.addr)).await;
+    assert!(matches!(unauth, Err(tokio_tungstenite::tungstenite::Error::Http(r)) if r.status().as_u16() == 401));
+    let mut live = live_client(&s, &t.cookie).await;
+    let mut h = control_link(&c, &s, &t.home_token, "home");
+    connected(&mut h).await;
+    let presence = next_json(&mut live).await;
+    assert_eq!((presence["type"].as_str(), presence["online"].as_bool()), (Some("agent_presence"), Some(true)));
+    let sid = session(&t, &s, "TIL", None).await;
+    start(&t, &s, sid).await;
+    let _assigned = next_control(&mut h).await;
+    let _start = next_control(&mut h).await;
+    let state = next_json(&mut live).await;
+    assert_eq!((state["type"].as_str(), state["state"].as_str()), (Some("session_state"), Some("running")));
+
+    let (st, body) = call(
+        &t.client,
+        Method::POST,
+        &s.url(&format!("/api/v1/sessions/{sid}/estop")),
+        Some(json!({"reason": "patient distressed"})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    assert_eq!(body["delivered_to"], json!([t.home_id]));
+    assert_eq!(
+        next_control(&mut h).await,
+        Control::EStop {
+            session_id: Some(sid),
+            reason: "patient distressed".into()
+        }
+    );
+    assert!(h.estop.borrow().latched);
+    // The consumer (the agent's loop) trips and reports it.
+    h.report(AgentMessage::SafetyEvent {
+        session_id: Some(sid),
+        reason: TripReason::EStopRemote,
+        t_s: 12.5,
+        detail: "remote e-stop: patient distressed".into(),
+    })
+    .expect("queued");
+    let ev = next_json(&mut live).await;
+    assert_eq!(ev["type"], "safety_event");
+    assert_eq!(ev["reason"], "e_stop_remote");
+    assert_eq!(ev["session_id"], json!(sid));
+    let rows = server::db::link::safety_events_of_agent(&c.pool, t.home_id).await.expect("db");
+    assert_eq!(rows.len(), 1);
+    assert_eq!((rows[0].session_id, rows[0].reason.as_str(), rows[0].t_s), (Some(sid), "e_stop_remote", 12.5));
+
+    let (st, _) = call(
+        &t.client,
+        Method::POST,
+        &s.url(&format!("/api/v1/sessions/{sid}/reset-estop")),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(next_control(&mut h).await, Control::ResetEStop { session_id: Some(sid) });
+    assert!(!h.estop.borrow().latched);
+    h.shutdown().await;
+    let gone = next_json(&mut live).await;
+    assert_eq!((gone["type"].as_str(), gone["online"].as_bool()), (Some("agent_presence"), Some(false)));
+}
+
+const CHANNELS: [&str; 3] = ["t_s", "x_m", "f_n"];
+
+fn sample(session_id: i64, index: u64) -> TelemetrySample<3> {
+    TelemetrySample {
+        session_id,
+        index,
+        values: [index as f64 * 1e-3, (index as f64 * 0.01).sin() * 0.02, index as f64],
+    }
+}
+
+fn uploader(c: &Clinic, ws_url: &str, token: &str) -> (TelemetryTx<TelemetrySample<3>>, Batcher, LinkHandle) {
+    let (tx, rx) = telemetry::<TelemetrySample<3>>(1 << 16);
+    let spool = Arc::new(Spool::open(&c.spool_dir, 1 << 30).expect("spool"));
+    let mut cfg = BatchConfig::new(CHANNELS.iter().map(|s| (*s).to_owned()).collect(), 1000.0);
+    cfg.max_batch_age = Duration::from_millis(50);
+    let batcher = spawn_batcher(rx, cfg, spool.clone()).expect("batcher");
+    let h = link(ws_url, token, spool, batcher.notify.clone());
+    (tx, batcher, h)
+}
+
+/// Every stored sample of the session: exactly indices 0..n, once, with the pushed values.
+async fn assert_recording_exact(pool: &sqlx::SqlitePool, session_id: i64, n: u64) {
+    let blocks = server::db::recordings::blocks(pool, session_id).await.expect("db");
+    let mut next = 0u64;
+    for (i, b) in blocks.iter().enumerate() {
+        assert_eq!(b.seq, i as i64, "sequence numbers continue without gaps");
+        let block = server::recording::Block::decode(&b.data).expect("block decodes");
+        assert_eq!(block.first_sample, next, "block {i} starts where the previous ended");
+        for j in 0..block.n_samples() {
+            let want = sample(session_id, next + j as u64).values;
+            for c in 0..3 {
+                assert_eq!(block.columns[c][j], want[c]);
+            }
+        }
+        next += block.n_samples() as u64;
+    }
+    assert_eq!(next, n, "every sample exactly once");
+}
+
+async fn stored_samples(pool: &sqlx::SqlitePool, session_id: i64) -> i64 {
+    sqlx::query_scalar::<_, i64>("SELECT COALESCE(SUM(n_samples), 0) FROM recording_blocks WHERE session_id = ?")
+        .bind(session_id)
+        .fetch_one(pool)
+        .await
+        .expect("db")
+}
+
+#[tokio::test]
+async fn upload_is_lossless_across_a_server_restart() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let addr = s.addr;
+    let t = therapist(&c, &s, "a@clinic.example").await;
+    let sid = session(&t, &s, "TIL", None).await;
+    start(&t, &s, sid).await;
+    let (tx, batcher, mut h) = uploader(&c, &s.ws_url(), &t.home_token);
+    connected(&mut h).await;
+    let total = 6000u64;
+    let mut s = Some(s);
+    for i in 0..total {
+        assert!(tx.push(sample(sid, i)), "ring never overflows in this test");
+        if i % 100 == 99 {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        if i == 2500 {
+            let pool = &c.pool;
+            until(|| async move { stored_samples(pool, sid).await > 0 }).await;
+            // Crash mid-stream (in-flight batches are neither committed nor acked, or
+            // committed but not acked), keep producing while it is down, then restart.
+            if let Some(s) = s.take() {
+                s.kill();
+            }
+        }
+        if i == 4000 {
+            let st = &h.status;
+            until(|| async move { !st.borrow().connected }).await;
+            s = Some(Server::start(&c.db_url, Some(addr), LiveSettings::default()));
+        }
+    }
+    batcher.finish().await;
+    let (st, dir) = (&h.status, &c.spool_dir);
+    until(|| async move {
+        st.borrow().connections >= 2
+            && std::fs::read_dir(dir)
+                .expect("dir")
+                .filter_map(Result::ok)
+                .all(|e| !e.file_name().to_string_lossy().ends_with(".tdtf"))
+    })
+    .await;
+    assert_recording_exact(&c.pool, sid, total).await;
+    assert_eq!(h.status.borrow().rejected, 0);
+    h.shutdown().await;
+}
+
+#[tokio::test]
+async fn a_restarted_agent_resends_its_spool() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let addr = s.addr;
+    let t = therapist(&c, &s, "a@clinic.example").await;
+    let sid = session(&t, &s, "TIL", None).await;
+    start(&t, &s, sid).await;
+    s.kill();
+    // The agent records while the server is unreachable, then dies.
+    let ws_url = format!("ws://{addr}/api/v1/agents/ws");
+    let (tx, batcher, h) = uploader(&c, &ws_url, &t.home_token);
+    for i in 0..1500 {
+        assert!(tx.push(sample(sid, i)));
+    }
+    batcher.finish().await;
+    h.abort();
+    let spool = Spool::open(&c.spool_dir, 1 << 30).expect("spool");
+    assert_eq!(spool.len(), 15, "100-sample batches spooled on disk");
+    assert_eq!(spool.next_seq(sid), 15);
+    drop(spool);
+    // Server back; a new agent process (new spool handle on the same directory) uploads.
+    let s = Server::start(&c.db_url, Some(addr), LiveSettings::default());
+    let (tx, batcher, mut h) = uploader(&c, &s.ws_url(), &t.home_token);
+    connected(&mut h).await;
+    for i in 1500..2000 {
+        assert!(tx.push(sample(sid, i)));
+    }
+    batcher.finish().await;
+    let (pool, st) = (&c.pool, &h.status);
+    until(|| async move { stored_samples(pool, sid).await == 2000 }).await;
+    until(|| async move { st.borrow().acked == 20 }).await;
+    assert_recording_exact(&c.pool, sid, 2000).await;
+    h.shutdown().await;
+}
+
+#[tokio::test]
+async fn duplicate_batches_are_acked_again_but_stored_once_and_bad_ones_are_rejected() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "a@clinic.example").await;
+    let sid = session(&t, &s, "TIL", None).await;
+    let other = session(&t, &s, "TIL", None).await; // never started
+    start(&t, &s, sid).await;
+    let mut req = s.ws_url().into_client_request().expect("req");
+    req.headers_mut().insert("authorization", format!("Bearer {}", t.home_token).parse().expect("h"));
+    let (mut ws, _) = tokio_tungstenite::connect_async(req).await.expect("connects");
+    let hello = AgentMessage::Hello {
+        protocol_version: LINK_VERSION,
+        agent_version: "test".into(),
+        capabilities: vec![],
+        agent_id: None,
+        til_endpoint: None,
+    };
+    ws.send(Message::text(serde_json::to_string(&hello).expect("json"))).await.expect("send");
+    assert!(matches!(next_server(&mut ws).await, ServerMessage::Welcome { .. }));
+    let frame = |session_id: i64, seq: u64| TelemetryFrame {
+        session_id,
+        seq,
+        first_sample: seq * 10,
+        sample_rate_hz: 1000.0,
+        sample_type: SampleType::F32,
+        channels: vec!["t_s".into()],
+        columns: vec![(0..10).map(|i| (seq * 10 + i) as f64).collect()],
+    };
+    let bytes = frame(sid, 0).encode().expect("encodes");
+    for _ in 0..2 {
+        ws.send(Message::binary(bytes.clone())).await.expect("send");
+        assert_eq!(next_server(&mut ws).await, ServerMessage::TelemetryAck { session_id: sid, seq: 0 });
+    }
+    assert_eq!(server::db::recordings::blocks(&c.pool, sid).await.expect("db").len(), 1);
+    // Not a started session of this agent: refused for good, naming the field.
+    ws.send(Message::binary(frame(other, 0).encode().expect("e"))).await.expect("send");
+    match next_server(&mut ws).await {
+        ServerMessage::TelemetryReject { session_id, error, .. } => {
+            assert_eq!((session_id, error.field.as_str()), (other, "session_id"));
+        }
+        m => panic!("expected a reject, got {m:?}"),
+    }
+    // A corrupted frame: refused naming the CRC.
+    let mut bad = frame(sid, 1).encode().expect("e");
+    bad[50] ^= 1;
+    ws.send(Message::binary(bad)).await.expect("send");
+    match next_server(&mut ws).await {
+        ServerMessage::TelemetryReject { seq, error, .. } => assert_eq!((seq, error.field.as_str()), (1, "crc32")),
+        m => panic!("expected a reject, got {m:?}"),
+    }
+    let metrics = reqwest::get(s.url("/metrics")).await.expect("metrics").text().await.expect("text");
+    assert!(metrics.contains("tandem_agent_batches_total{outcome=\"duplicate\"} 1"), "{metrics}");
+    assert!(metrics.contains("tandem_agent_batches_total{outcome=\"stored\"} 1"), "{metrics}");
+}
+
+type Client2 = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// The next server message that is not a heartbeat or resynchronisation.
+async fn next_server(ws: &mut Client2) -> ServerMessage {
+    loop {
+        let v = next_json(ws).await;
+        match serde_json::from_value(v).expect("server message") {
+            ServerMessage::Heartbeat { .. } | ServerMessage::SessionAssigned { .. } | ServerMessage::Start { .. } => {}
+            m => return m,
+        }
+    }
+}
+
+#[tokio::test]
+async fn live_view_shows_only_own_sessions_decimated() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let a = therapist(&c, &s, "a@clinic.example").await;
+    let b = therapist(&c, &s, "b@clinic.example").await;
+    let mut live_a = live_client(&s, &a.cookie).await;
+    let mut live_b = live_client(&s, &b.cookie).await;
+    let sid = session(&a, &s, "TIL", None).await;
+    start(&a, &s, sid).await;
+    let (tx, batcher, mut h) = uploader(&c, &s.ws_url(), &a.home_token);
+    connected(&mut h).await;
+    for i in 0..1000 {
+        assert!(tx.push(sample(sid, i)));
+    }
+    batcher.finish().await;
+    let mut got = 0usize;
+    while got < 100 {
+        let v = next_json(&mut live_a).await;
+        if v["type"] == "telemetry" {
+            assert_eq!(v["session_id"], json!(sid));
+            assert_eq!(v["decimation"], json!(10));
+            assert!(v["rate_hz"].as_f64().expect("rate") <= 100.0);
+            let first = v["first_sample"].as_u64().expect("first");
+            assert_eq!(first % 10, 0);
+            let col = v["columns"][2].as_array().expect("f_n");
+            for (k, x) in col.iter().enumerate() {
+                assert_eq!(x.as_f64(), Some((first + 10 * k as u64) as f64));
+            }
+            got += col.len();
+        }
+    }
+    assert_eq!(got, 100, "1000 samples at 1 kHz -> 100 at 100 Hz");
+    // B's first event is its own agent coming online, not anything of A's.
+    let mut hb = control_link(&c, &s, &b.home_token, "b");
+    connected(&mut hb).await;
+    let v = next_json(&mut live_b).await;
+    assert_eq!((v["type"].as_str(), v["agent_id"].as_i64()), (Some("agent_presence"), Some(b.home_id)));
+    h.shutdown().await;
+    hb.shutdown().await;
+}
+
+#[tokio::test]
+async fn a_slow_live_client_gets_drops_not_growth() {
+    let c = clinic().await;
+    let capacity = 8;
+    let s = Server::start(&c.db_url, None, LiveSettings { queue_capacity: capacity, max_rate_hz: 1000.0 });
+    let t = therapist(&c, &s, "a@clinic.example").await;
+    let sid = session(&t, &s, "TIL", None).await;
+    start(&t, &s, sid).await;
+    // A dashboard that connects and then never reads, through a tiny receive buffer.
+    let sock = tokio::net::TcpSocket::new_v4().expect("socket");
+    sock.set_recv_buffer_size(4096).expect("rcvbuf");
+    let stream = sock.connect(s.addr).await.expect("connect");
+    let mut req = format!("ws://{}/api/v1/live/ws", s.addr).into_client_request().expect("req");
+    req.headers_mut().insert("cookie", t.cookie.parse().expect("cookie"));
+    let (_stalled, _) = tokio_tungstenite::client_async(req, stream).await.expect("live connects");
+    // Wide 1 s batches, undecimated: each live frame is a few hundred kB of JSON.
+    let (tx, rx) = telemetry::<TelemetrySample<16>>(1 << 16);
+    let spool = Arc::new(Spool::open(&c.spool_dir, 1 << 30).expect("spool"));
+    let names: Vec<String> = (0..16).map(|i| format!("c{i}_n")).collect();
+    let mut cfg = BatchConfig::new(names, 1000.0);
+    cfg.batch_samples = 1000;
+    cfg.sample_type = SampleType::F32;
+    let batcher = spawn_batcher(rx, cfg, spool.clone()).expect("batcher");
+    let mut h = link(&s.ws_url(), &t.home_token, spool, batcher.notify.clone());
+    connected(&mut h).await;
+    let seconds = 60u64;
+    for i in 0..seconds * 1000 {
+        let v = i as f64 + 0.123_456_789;
+        while !tx.push(TelemetrySample { session_id: sid, index: i, values: [v; 16] }) {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+    }
+    batcher.finish().await;
+    let pool = &c.pool;
+    until(|| async move { stored_samples(pool, sid).await == (seconds * 1000) as i64 }).await;
+    let metrics = reqwest::get(s.url("/metrics")).await.expect("metrics").text().await.expect("text");
+    let value = |name: &str| -> f64 {
+        metrics
+            .lines()
+            .find(|l| l.starts_with(name) && !l.starts_with('#'))
+            .and_then(|l| l.rsplit(' ').next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{name} missing in {metrics}"))
+    };
+    assert!(value("tandem_live_dropped_frames_total") > 0.0, "{metrics}");
+    assert!(value("tandem_live_queued_frames") <= capacity as f64, "{metrics}");
+    assert_eq!(value("tandem_live_clients"), 1.0, "stale telemetry is dropped; the client stays");
+    h.shutdown().await;
+}
