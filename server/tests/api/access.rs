@@ -141,6 +141,20 @@ fn routes(w: &World) -> Vec<Route> {
             NotFound,
         ),
         r(
+            Method::POST,
+            "/api/v1/sessions/{id}/estop",
+            format!("/api/v1/sessions/{sid}/estop"),
+            Some(json!({"reason": "test"})),
+            NotFound,
+        ),
+        r(
+            Method::POST,
+            "/api/v1/sessions/{id}/reset-estop",
+            format!("/api/v1/sessions/{sid}/reset-estop"),
+            None,
+            NotFound,
+        ),
+        r(
             Method::GET,
             "/api/v1/sessions/{id}/identification",
             format!("/api/v1/sessions/{sid}/identification"),

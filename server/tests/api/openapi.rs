@@ -31,6 +31,8 @@ async fn openapi_lists_every_route_with_its_methods() {
         ("get", "/api/v1/sessions/{id}"),
         ("post", "/api/v1/sessions/{id}/start"),
         ("post", "/api/v1/sessions/{id}/stop"),
+        ("post", "/api/v1/sessions/{id}/estop"),
+        ("post", "/api/v1/sessions/{id}/reset-estop"),
         ("get", "/api/v1/sessions/{id}/identification"),
         ("get", "/api/v1/patients/{id}/prescriptions"),
         ("post", "/api/v1/patients/{id}/prescriptions"),
