@@ -35,8 +35,12 @@ fn spooled_batches_survive_a_restart_in_order_and_acks_delete_them() {
     let mut other = frame(3, 0);
     spool.append(&mut other).expect("append");
     // An interrupted write from a crash.
-    std::fs::write(dir.path().join("s00000000000000000007-q00000000000000000005.tdtf.tmp"), b"xx")
-        .expect("tmp");
+    std::fs::write(
+        dir.path()
+            .join("s00000000000000000007-q00000000000000000005.tdtf.tmp"),
+        b"xx",
+    )
+    .expect("tmp");
     drop(spool);
 
     let spool = Spool::open(dir.path(), 1 << 20).expect("reopen");
@@ -44,7 +48,11 @@ fn spooled_batches_survive_a_restart_in_order_and_acks_delete_them() {
         spool.pending(),
         vec![(3, 0), (7, 0), (7, 1), (7, 2), (7, 3), (7, 4)]
     );
-    assert!(!dir.path().join("s00000000000000000007-q00000000000000000005.tdtf.tmp").exists());
+    assert!(
+        !dir.path()
+            .join("s00000000000000000007-q00000000000000000005.tdtf.tmp")
+            .exists()
+    );
     let bytes = spool.read((7, 2)).expect("read");
     let back = TelemetryFrame::decode(&bytes).expect("decodes");
     assert_eq!((back.seq, back.first_sample), (2, 200));
@@ -52,14 +60,18 @@ fn spooled_batches_survive_a_restart_in_order_and_acks_delete_them() {
     for k in 0..5 {
         assert!(spool.ack((7, k)).expect("ack"));
     }
-    assert!(!spool.ack((7, 0)).expect("repeated ack"), "a repeated ack is harmless");
+    assert!(
+        !spool.ack((7, 0)).expect("repeated ack"),
+        "a repeated ack is harmless"
+    );
     assert!(spool.reject((3, 0)).expect("reject"));
     assert!(spool.is_empty());
     assert_eq!(spool.bytes(), 0);
-    assert!(dir
-        .path()
-        .join("rejected/s00000000000000000003-q00000000000000000000.tdtf")
-        .exists());
+    assert!(
+        dir.path()
+            .join("rejected/s00000000000000000003-q00000000000000000000.tdtf")
+            .exists()
+    );
     drop(spool);
 
     // Everything acked, agent restarted: sequence numbers continue, never reuse.
@@ -114,7 +126,10 @@ fn the_agent_validates_prescriptions_itself_naming_the_field() {
     ));
     assert!(matches!(
         validate_prescription(
-            &dispatch(vec![(AxisName::X, 10.3, 226.0, 3400.0), (AxisName::Y, 3.0, 49.0, 390.0)]),
+            &dispatch(vec![
+                (AxisName::X, 10.3, 226.0, 3400.0),
+                (AxisName::Y, 3.0, 49.0, 390.0)
+            ]),
             &b
         ),
         Ok(ValidatedImpedance::Two(_))
@@ -126,11 +141,18 @@ fn the_agent_validates_prescriptions_itself_naming_the_field() {
     assert!(e.reason.contains("0.6"), "{}", e.reason);
     // Negative damping on the y axis: not passive.
     let e = validate_prescription(
-        &dispatch(vec![(AxisName::X, 10.3, 226.0, 3400.0), (AxisName::Y, 3.0, -49.0, 390.0)]),
+        &dispatch(vec![
+            (AxisName::X, 10.3, 226.0, 3400.0),
+            (AxisName::Y, 3.0, -49.0, 390.0),
+        ]),
         &b,
     )
     .expect_err("active");
-    assert!(e.field.starts_with("impedance.damping_n_s_m"), "{}", e.field);
+    assert!(
+        e.field.starts_with("impedance.damping_n_s_m"),
+        "{}",
+        e.field
+    );
     let e = validate_prescription(&dispatch(vec![(AxisName::Y, f64::NAN, 1.0, 1.0)]), &b)
         .expect_err("nan");
     assert_eq!(e.field, "impedance.mass_kg");

@@ -146,7 +146,12 @@ async fn clinic() -> Clinic {
     }
 }
 
-async fn call(client: &Client, method: Method, url: &str, body: Option<Value>) -> (StatusCode, Value) {
+async fn call(
+    client: &Client,
+    method: Method,
+    url: &str,
+    body: Option<Value>,
+) -> (StatusCode, Value) {
     let mut req = client.request(method, url);
     if let Some(b) = body {
         req = req.json(&b);
@@ -176,7 +181,10 @@ async fn therapist(c: &Clinic, s: &Server, email: &str) -> Therapist {
     )
     .await
     .expect("therapist");
-    let client = Client::builder().cookie_store(true).build().expect("client");
+    let client = Client::builder()
+        .cookie_store(true)
+        .build()
+        .expect("client");
     let resp = client
         .post(s.url("/api/v1/auth/login"))
         .json(&json!({"email": email, "password": PASSWORD}))
@@ -252,7 +260,12 @@ async fn start(t: &Therapist, s: &Server, id: i64) {
     assert_eq!(st, StatusCode::OK, "{body}");
 }
 
-fn link(ws_url: &str, token: &str, spool: Arc<Spool>, notify: Arc<tokio::sync::Notify>) -> LinkHandle {
+fn link(
+    ws_url: &str,
+    token: &str,
+    spool: Arc<Spool>,
+    notify: Arc<tokio::sync::Notify>,
+) -> LinkHandle {
     let mut cfg = LinkConfig::new(ws_url, token);
     cfg.backoff_min = Duration::from_millis(20);
     cfg.backoff_max = Duration::from_millis(200);
@@ -261,7 +274,12 @@ fn link(ws_url: &str, token: &str, spool: Arc<Spool>, notify: Arc<tokio::sync::N
 
 fn control_link(c: &Clinic, s: &Server, token: &str, name: &str) -> LinkHandle {
     let spool = Arc::new(Spool::open(c.spool_dir.join(name), 1 << 30).expect("spool"));
-    link(&s.ws_url(), token, spool, Arc::new(tokio::sync::Notify::new()))
+    link(
+        &s.ws_url(),
+        token,
+        spool,
+        Arc::new(tokio::sync::Notify::new()),
+    )
 }
 
 async fn connected(h: &mut LinkHandle) -> i64 {
@@ -283,7 +301,10 @@ async fn next_control(h: &mut LinkHandle) -> Control {
 async fn until<F: std::future::Future<Output = bool>>(mut f: impl FnMut() -> F) {
     let deadline = tokio::time::Instant::now() + WAIT;
     while !f().await {
-        assert!(tokio::time::Instant::now() < deadline, "condition not reached in time");
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "condition not reached in time"
+        );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
@@ -293,10 +314,15 @@ async fn bad_or_missing_tokens_are_refused_and_a_good_one_is_welcomed() {
     let c = clinic().await;
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "a@clinic.example").await;
-    for header in [None, Some("Bearer tdm_agt_not-a-registered-token"), Some("Bearer tdm_pat_x")] {
+    for header in [
+        None,
+        Some("Bearer tdm_agt_not-a-registered-token"),
+        Some("Bearer tdm_pat_x"),
+    ] {
         let mut req = s.ws_url().into_client_request().expect("request");
         if let Some(h) = header {
-            req.headers_mut().insert("authorization", h.parse().expect("header"));
+            req.headers_mut()
+                .insert("authorization", h.parse().expect("header"));
         }
         match tokio_tungstenite::connect_async(req).await {
             Err(tokio_tungstenite::tungstenite::Error::Http(resp)) => {
@@ -342,7 +368,10 @@ async fn til_start_assigns_both_agents_with_one_key_then_stop_reaches_them() {
                 til: Some(til),
                 ..
             } => {
-                assert_eq!((session_id, mode, task.as_str(), dof), (sid, SessionMode::Til, "screwdriving", 1));
+                assert_eq!(
+                    (session_id, mode, task.as_str(), dof),
+                    (sid, SessionMode::Til, "screwdriving", 1)
+                );
                 assert_eq!((til.role, til.peer_agent_id), (role, peer));
                 assert_eq!(til.session_key_hex.len(), 64);
                 keys.push(til.session_key_hex);
@@ -409,16 +438,38 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
         other => panic!("expected the prescription, got {other:?}"),
     }
     let pool = &c.pool;
-    until(|| async move { !server::db::link::validations_of(pool, good).await.expect("db").is_empty() }).await;
-    let v = server::db::link::validations_of(&c.pool, good).await.expect("db");
-    assert_eq!((v[0].agent_id, v[0].accepted, v[0].version), (t.home_id, 1, 1));
-    let p = server::db::prescriptions::get(&c.pool, good).await.expect("db").expect("row");
+    until(|| async move {
+        !server::db::link::validations_of(pool, good)
+            .await
+            .expect("db")
+            .is_empty()
+    })
+    .await;
+    let v = server::db::link::validations_of(&c.pool, good)
+        .await
+        .expect("db");
+    assert_eq!(
+        (v[0].agent_id, v[0].accepted, v[0].version),
+        (t.home_id, 1, 1)
+    );
+    let p = server::db::prescriptions::get(&c.pool, good)
+        .await
+        .expect("db")
+        .expect("row");
     assert_eq!(p.dispatched_to, Some(t.home_id));
 
     // Stiffness above the (4.59) box: the server files it, the agent refuses it by name.
     let stiff = prescribe(&t, &s, 4.0, 400.0, 20_000.0).await;
-    until(|| async move { !server::db::link::validations_of(pool, stiff).await.expect("db").is_empty() }).await;
-    let v = server::db::link::validations_of(&c.pool, stiff).await.expect("db");
+    until(|| async move {
+        !server::db::link::validations_of(pool, stiff)
+            .await
+            .expect("db")
+            .is_empty()
+    })
+    .await;
+    let v = server::db::link::validations_of(&c.pool, stiff)
+        .await
+        .expect("db");
     assert_eq!(v[0].accepted, 0);
     assert_eq!(v[0].field.as_deref(), Some("impedance.stiffness_n_m"));
 
@@ -451,19 +502,37 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
     .last_insert_rowid();
     let mut h = control_link(&c, &s, &t.home_token, "home");
     connected(&mut h).await;
-    until(|| async move { !server::db::link::validations_of(pool, low).await.expect("db").is_empty() }).await;
-    let v = server::db::link::validations_of(&c.pool, low).await.expect("db");
+    until(|| async move {
+        !server::db::link::validations_of(pool, low)
+            .await
+            .expect("db")
+            .is_empty()
+    })
+    .await;
+    let v = server::db::link::validations_of(&c.pool, low)
+        .await
+        .expect("db");
     assert_eq!(v[0].accepted, 0);
     assert_eq!(v[0].field.as_deref(), Some("impedance.damping_n_s_m"));
-    assert!(v[0].reason.as_deref().is_some_and(|r| r.contains("ζ")), "{:?}", v[0].reason);
+    assert!(
+        v[0].reason.as_deref().is_some_and(|r| r.contains("ζ")),
+        "{:?}",
+        v[0].reason
+    );
 }
 
-async fn live_client(s: &Server, cookie: &str) -> tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>> {
+async fn live_client(
+    s: &Server,
+    cookie: &str,
+) -> tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>> {
     let mut req = format!("ws://{}/api/v1/live/ws", s.addr)
         .into_client_request()
         .expect("request");
-    req.headers_mut().insert("cookie", cookie.parse().expect("cookie"));
-    let (mut ws, _) = tokio_tungstenite::connect_async(req).await.expect("live connects");
+    req.headers_mut()
+        .insert("cookie", cookie.parse().expect("cookie"));
+    let (mut ws, _) = tokio_tungstenite::connect_async(req)
+        .await
+        .expect("live connects");
     let hello = next_json(&mut ws).await;
     assert_eq!(hello["type"], "hello");
     ws
@@ -491,18 +560,26 @@ async fn estop_is_relayed_and_the_safety_event_is_stored_and_seen_live() {
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "a@clinic.example").await;
     let unauth = tokio_tungstenite::connect_async(format!("ws://{}/api/v1/live/ws", s.addr)).await;
-    assert!(matches!(unauth, Err(tokio_tungstenite::tungstenite::Error::Http(r)) if r.status().as_u16() == 401));
+    assert!(
+        matches!(unauth, Err(tokio_tungstenite::tungstenite::Error::Http(r)) if r.status().as_u16() == 401)
+    );
     let mut live = live_client(&s, &t.cookie).await;
     let mut h = control_link(&c, &s, &t.home_token, "home");
     connected(&mut h).await;
     let presence = next_json(&mut live).await;
-    assert_eq!((presence["type"].as_str(), presence["online"].as_bool()), (Some("agent_presence"), Some(true)));
+    assert_eq!(
+        (presence["type"].as_str(), presence["online"].as_bool()),
+        (Some("agent_presence"), Some(true))
+    );
     let sid = session(&t, &s, "TIL", None).await;
     start(&t, &s, sid).await;
     let _assigned = next_control(&mut h).await;
     let _start = next_control(&mut h).await;
     let state = next_json(&mut live).await;
-    assert_eq!((state["type"].as_str(), state["state"].as_str()), (Some("session_state"), Some("running")));
+    assert_eq!(
+        (state["type"].as_str(), state["state"].as_str()),
+        (Some("session_state"), Some("running"))
+    );
 
     let (st, body) = call(
         &t.client,
@@ -533,9 +610,14 @@ async fn estop_is_relayed_and_the_safety_event_is_stored_and_seen_live() {
     assert_eq!(ev["type"], "safety_event");
     assert_eq!(ev["reason"], "e_stop_remote");
     assert_eq!(ev["session_id"], json!(sid));
-    let rows = server::db::link::safety_events_of_agent(&c.pool, t.home_id).await.expect("db");
+    let rows = server::db::link::safety_events_of_agent(&c.pool, t.home_id)
+        .await
+        .expect("db");
     assert_eq!(rows.len(), 1);
-    assert_eq!((rows[0].session_id, rows[0].reason.as_str(), rows[0].t_s), (Some(sid), "e_stop_remote", 12.5));
+    assert_eq!(
+        (rows[0].session_id, rows[0].reason.as_str(), rows[0].t_s),
+        (Some(sid), "e_stop_remote", 12.5)
+    );
 
     let (st, _) = call(
         &t.client,
@@ -545,11 +627,19 @@ async fn estop_is_relayed_and_the_safety_event_is_stored_and_seen_live() {
     )
     .await;
     assert_eq!(st, StatusCode::OK);
-    assert_eq!(next_control(&mut h).await, Control::ResetEStop { session_id: Some(sid) });
+    assert_eq!(
+        next_control(&mut h).await,
+        Control::ResetEStop {
+            session_id: Some(sid)
+        }
+    );
     assert!(!h.estop.borrow().latched);
     h.shutdown().await;
     let gone = next_json(&mut live).await;
-    assert_eq!((gone["type"].as_str(), gone["online"].as_bool()), (Some("agent_presence"), Some(false)));
+    assert_eq!(
+        (gone["type"].as_str(), gone["online"].as_bool()),
+        (Some("agent_presence"), Some(false))
+    );
 }
 
 const CHANNELS: [&str; 3] = ["t_s", "x_m", "f_n"];
@@ -558,11 +648,19 @@ fn sample(session_id: i64, index: u64) -> TelemetrySample<3> {
     TelemetrySample {
         session_id,
         index,
-        values: [index as f64 * 1e-3, (index as f64 * 0.01).sin() * 0.02, index as f64],
+        values: [
+            index as f64 * 1e-3,
+            (index as f64 * 0.01).sin() * 0.02,
+            index as f64,
+        ],
     }
 }
 
-fn uploader(c: &Clinic, ws_url: &str, token: &str) -> (TelemetryTx<TelemetrySample<3>>, Batcher, LinkHandle) {
+fn uploader(
+    c: &Clinic,
+    ws_url: &str,
+    token: &str,
+) -> (TelemetryTx<TelemetrySample<3>>, Batcher, LinkHandle) {
     let (tx, rx) = telemetry::<TelemetrySample<3>>(1 << 16);
     let spool = Arc::new(Spool::open(&c.spool_dir, 1 << 30).expect("spool"));
     let mut cfg = BatchConfig::new(CHANNELS.iter().map(|s| (*s).to_owned()).collect(), 1000.0);
@@ -574,12 +672,17 @@ fn uploader(c: &Clinic, ws_url: &str, token: &str) -> (TelemetryTx<TelemetrySamp
 
 /// Every stored sample of the session: exactly indices 0..n, once, with the pushed values.
 async fn assert_recording_exact(pool: &sqlx::SqlitePool, session_id: i64, n: u64) {
-    let blocks = server::db::recordings::blocks(pool, session_id).await.expect("db");
+    let blocks = server::db::recordings::blocks(pool, session_id)
+        .await
+        .expect("db");
     let mut next = 0u64;
     for (i, b) in blocks.iter().enumerate() {
         assert_eq!(b.seq, i as i64, "sequence numbers continue without gaps");
         let block = server::recording::Block::decode(&b.data).expect("block decodes");
-        assert_eq!(block.first_sample, next, "block {i} starts where the previous ended");
+        assert_eq!(
+            block.first_sample, next,
+            "block {i} starts where the previous ended"
+        );
         for j in 0..block.n_samples() {
             let want = sample(session_id, next + j as u64).values;
             for c in 0..3 {
@@ -592,11 +695,13 @@ async fn assert_recording_exact(pool: &sqlx::SqlitePool, session_id: i64, n: u64
 }
 
 async fn stored_samples(pool: &sqlx::SqlitePool, session_id: i64) -> i64 {
-    sqlx::query_scalar::<_, i64>("SELECT COALESCE(SUM(n_samples), 0) FROM recording_blocks WHERE session_id = ?")
-        .bind(session_id)
-        .fetch_one(pool)
-        .await
-        .expect("db")
+    sqlx::query_scalar::<_, i64>(
+        "SELECT COALESCE(SUM(n_samples), 0) FROM recording_blocks WHERE session_id = ?",
+    )
+    .bind(session_id)
+    .fetch_one(pool)
+    .await
+    .expect("db")
 }
 
 #[tokio::test]
@@ -628,7 +733,11 @@ async fn upload_is_lossless_across_a_server_restart() {
         if i == 4000 {
             let st = &h.status;
             until(|| async move { !st.borrow().connected }).await;
-            s = Some(Server::start(&c.db_url, Some(addr), LiveSettings::default()));
+            s = Some(Server::start(
+                &c.db_url,
+                Some(addr),
+                LiveSettings::default(),
+            ));
         }
     }
     batcher.finish().await;
@@ -691,8 +800,13 @@ async fn duplicate_batches_are_acked_again_but_stored_once_and_bad_ones_are_reje
     let other = session(&t, &s, "TIL", None).await; // never started
     start(&t, &s, sid).await;
     let mut req = s.ws_url().into_client_request().expect("req");
-    req.headers_mut().insert("authorization", format!("Bearer {}", t.home_token).parse().expect("h"));
-    let (mut ws, _) = tokio_tungstenite::connect_async(req).await.expect("connects");
+    req.headers_mut().insert(
+        "authorization",
+        format!("Bearer {}", t.home_token).parse().expect("h"),
+    );
+    let (mut ws, _) = tokio_tungstenite::connect_async(req)
+        .await
+        .expect("connects");
     let hello = AgentMessage::Hello {
         protocol_version: LINK_VERSION,
         agent_version: "test".into(),
@@ -700,8 +814,13 @@ async fn duplicate_batches_are_acked_again_but_stored_once_and_bad_ones_are_reje
         agent_id: None,
         til_endpoint: None,
     };
-    ws.send(Message::text(serde_json::to_string(&hello).expect("json"))).await.expect("send");
-    assert!(matches!(next_server(&mut ws).await, ServerMessage::Welcome { .. }));
+    ws.send(Message::text(serde_json::to_string(&hello).expect("json")))
+        .await
+        .expect("send");
+    assert!(matches!(
+        next_server(&mut ws).await,
+        ServerMessage::Welcome { .. }
+    ));
     let frame = |session_id: i64, seq: u64| TelemetryFrame {
         session_id,
         seq,
@@ -714,13 +833,29 @@ async fn duplicate_batches_are_acked_again_but_stored_once_and_bad_ones_are_reje
     let bytes = frame(sid, 0).encode().expect("encodes");
     for _ in 0..2 {
         ws.send(Message::binary(bytes.clone())).await.expect("send");
-        assert_eq!(next_server(&mut ws).await, ServerMessage::TelemetryAck { session_id: sid, seq: 0 });
+        assert_eq!(
+            next_server(&mut ws).await,
+            ServerMessage::TelemetryAck {
+                session_id: sid,
+                seq: 0
+            }
+        );
     }
-    assert_eq!(server::db::recordings::blocks(&c.pool, sid).await.expect("db").len(), 1);
+    assert_eq!(
+        server::db::recordings::blocks(&c.pool, sid)
+            .await
+            .expect("db")
+            .len(),
+        1
+    );
     // Not a started session of this agent: refused for good, naming the field.
-    ws.send(Message::binary(frame(other, 0).encode().expect("e"))).await.expect("send");
+    ws.send(Message::binary(frame(other, 0).encode().expect("e")))
+        .await
+        .expect("send");
     match next_server(&mut ws).await {
-        ServerMessage::TelemetryReject { session_id, error, .. } => {
+        ServerMessage::TelemetryReject {
+            session_id, error, ..
+        } => {
             assert_eq!((session_id, error.field.as_str()), (other, "session_id"));
         }
         m => panic!("expected a reject, got {m:?}"),
@@ -730,22 +865,38 @@ async fn duplicate_batches_are_acked_again_but_stored_once_and_bad_ones_are_reje
     bad[50] ^= 1;
     ws.send(Message::binary(bad)).await.expect("send");
     match next_server(&mut ws).await {
-        ServerMessage::TelemetryReject { seq, error, .. } => assert_eq!((seq, error.field.as_str()), (1, "crc32")),
+        ServerMessage::TelemetryReject { seq, error, .. } => {
+            assert_eq!((seq, error.field.as_str()), (1, "crc32"))
+        }
         m => panic!("expected a reject, got {m:?}"),
     }
-    let metrics = reqwest::get(s.url("/metrics")).await.expect("metrics").text().await.expect("text");
-    assert!(metrics.contains("tandem_agent_batches_total{outcome=\"duplicate\"} 1"), "{metrics}");
-    assert!(metrics.contains("tandem_agent_batches_total{outcome=\"stored\"} 1"), "{metrics}");
+    let metrics = reqwest::get(s.url("/metrics"))
+        .await
+        .expect("metrics")
+        .text()
+        .await
+        .expect("text");
+    assert!(
+        metrics.contains("tandem_agent_batches_total{outcome=\"duplicate\"} 1"),
+        "{metrics}"
+    );
+    assert!(
+        metrics.contains("tandem_agent_batches_total{outcome=\"stored\"} 1"),
+        "{metrics}"
+    );
 }
 
-type Client2 = tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+type Client2 =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
 /// The next server message that is not a heartbeat or resynchronisation.
 async fn next_server(ws: &mut Client2) -> ServerMessage {
     loop {
         let v = next_json(ws).await;
         match serde_json::from_value(v).expect("server message") {
-            ServerMessage::Heartbeat { .. } | ServerMessage::SessionAssigned { .. } | ServerMessage::Start { .. } => {}
+            ServerMessage::Heartbeat { .. }
+            | ServerMessage::SessionAssigned { .. }
+            | ServerMessage::Start { .. } => {}
             m => return m,
         }
     }
@@ -788,7 +939,10 @@ async fn live_view_shows_only_own_sessions_decimated() {
     let mut hb = control_link(&c, &s, &b.home_token, "b");
     connected(&mut hb).await;
     let v = next_json(&mut live_b).await;
-    assert_eq!((v["type"].as_str(), v["agent_id"].as_i64()), (Some("agent_presence"), Some(b.home_id)));
+    assert_eq!(
+        (v["type"].as_str(), v["agent_id"].as_i64()),
+        (Some("agent_presence"), Some(b.home_id))
+    );
     h.shutdown().await;
     hb.shutdown().await;
 }
@@ -797,7 +951,14 @@ async fn live_view_shows_only_own_sessions_decimated() {
 async fn a_slow_live_client_gets_drops_not_growth() {
     let c = clinic().await;
     let capacity = 8;
-    let s = Server::start(&c.db_url, None, LiveSettings { queue_capacity: capacity, max_rate_hz: 1000.0 });
+    let s = Server::start(
+        &c.db_url,
+        None,
+        LiveSettings {
+            queue_capacity: capacity,
+            max_rate_hz: 1000.0,
+        },
+    );
     let t = therapist(&c, &s, "a@clinic.example").await;
     let sid = session(&t, &s, "TIL", None).await;
     start(&t, &s, sid).await;
@@ -805,9 +966,14 @@ async fn a_slow_live_client_gets_drops_not_growth() {
     let sock = tokio::net::TcpSocket::new_v4().expect("socket");
     sock.set_recv_buffer_size(4096).expect("rcvbuf");
     let stream = sock.connect(s.addr).await.expect("connect");
-    let mut req = format!("ws://{}/api/v1/live/ws", s.addr).into_client_request().expect("req");
-    req.headers_mut().insert("cookie", t.cookie.parse().expect("cookie"));
-    let (_stalled, _) = tokio_tungstenite::client_async(req, stream).await.expect("live connects");
+    let mut req = format!("ws://{}/api/v1/live/ws", s.addr)
+        .into_client_request()
+        .expect("req");
+    req.headers_mut()
+        .insert("cookie", t.cookie.parse().expect("cookie"));
+    let (_stalled, _) = tokio_tungstenite::client_async(req, stream)
+        .await
+        .expect("live connects");
     // Wide 1 s batches, undecimated: each live frame is a few hundred kB of JSON.
     let (tx, rx) = telemetry::<TelemetrySample<16>>(1 << 16);
     let spool = Arc::new(Spool::open(&c.spool_dir, 1 << 30).expect("spool"));
@@ -821,14 +987,23 @@ async fn a_slow_live_client_gets_drops_not_growth() {
     let seconds = 60u64;
     for i in 0..seconds * 1000 {
         let v = i as f64 + 0.123_456_789;
-        while !tx.push(TelemetrySample { session_id: sid, index: i, values: [v; 16] }) {
+        while !tx.push(TelemetrySample {
+            session_id: sid,
+            index: i,
+            values: [v; 16],
+        }) {
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
     }
     batcher.finish().await;
     let pool = &c.pool;
     until(|| async move { stored_samples(pool, sid).await == (seconds * 1000) as i64 }).await;
-    let metrics = reqwest::get(s.url("/metrics")).await.expect("metrics").text().await.expect("text");
+    let metrics = reqwest::get(s.url("/metrics"))
+        .await
+        .expect("metrics")
+        .text()
+        .await
+        .expect("text");
     let value = |name: &str| -> f64 {
         metrics
             .lines()
@@ -838,7 +1013,14 @@ async fn a_slow_live_client_gets_drops_not_growth() {
             .unwrap_or_else(|| panic!("{name} missing in {metrics}"))
     };
     assert!(value("tandem_live_dropped_frames_total") > 0.0, "{metrics}");
-    assert!(value("tandem_live_queued_frames") <= capacity as f64, "{metrics}");
-    assert_eq!(value("tandem_live_clients"), 1.0, "stale telemetry is dropped; the client stays");
+    assert!(
+        value("tandem_live_queued_frames") <= capacity as f64,
+        "{metrics}"
+    );
+    assert_eq!(
+        value("tandem_live_clients"),
+        1.0,
+        "stale telemetry is dropped; the client stays"
+    );
     h.shutdown().await;
 }

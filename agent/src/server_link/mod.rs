@@ -269,9 +269,8 @@ enum End {
     Lost(String),
 }
 
-type Ws = tokio_tungstenite::WebSocketStream<
-    tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>,
->;
+type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
 impl Link {
     async fn run(mut self) {
@@ -345,7 +344,9 @@ impl Link {
 
     async fn send_json(ws: &mut Ws, msg: &AgentMessage) -> Result<(), String> {
         let text = serde_json::to_string(msg).map_err(|e| e.to_string())?;
-        ws.send(Message::text(text)).await.map_err(|e| e.to_string())
+        ws.send(Message::text(text))
+            .await
+            .map_err(|e| e.to_string())
     }
 
     /// One connection: hello/welcome, then the upload and control loop.
@@ -643,10 +644,7 @@ pub fn spawn_batcher<const N: usize>(
     if config.batch_samples == 0 || config.batch_samples > lar_core::protocol::link::MAX_SAMPLES {
         return Err(LarError::invalid(
             "batch_samples",
-            format!(
-                "must be in 1..={}",
-                lar_core::protocol::link::MAX_SAMPLES
-            ),
+            format!("must be in 1..={}", lar_core::protocol::link::MAX_SAMPLES),
         ));
     }
     let notify = Arc::new(Notify::new());
@@ -726,7 +724,12 @@ async fn flush(
     match result {
         Ok(Ok(_)) => notify.notify_one(),
         Ok(Err(SpoolError::Full { bytes, limit })) => {
-            tracing::error!(bytes, limit, samples = n, "telemetry spool full; batch dropped");
+            tracing::error!(
+                bytes,
+                limit,
+                samples = n,
+                "telemetry spool full; batch dropped"
+            );
             full.send_modify(|c| *c += n);
         }
         Ok(Err(e)) => {

@@ -121,7 +121,9 @@ pub enum AgentMessage {
         /// UDP endpoint for TIL teleoperation (`host:port`), if the agent listens on one.
         til_endpoint: Option<String>,
     },
-    Heartbeat { t_ms: i64 },
+    Heartbeat {
+        t_ms: i64,
+    },
     PrescriptionValidation {
         prescription_id: i64,
         version: i64,
@@ -156,7 +158,9 @@ pub enum ServerMessage {
         missed_heartbeats: u32,
         max_message_bytes: u64,
     },
-    Heartbeat { t_ms: i64 },
+    Heartbeat {
+        t_ms: i64,
+    },
     SessionAssigned {
         session_id: i64,
         mode: SessionMode,
@@ -168,12 +172,25 @@ pub enum ServerMessage {
         til: Option<TilPairing>,
     },
     PrescriptionDispatch(PrescriptionDispatch),
-    Start { session_id: i64 },
-    Stop { session_id: i64, outcome: String },
-    EStop { session_id: Option<i64>, reason: String },
-    ResetEStop { session_id: Option<i64> },
+    Start {
+        session_id: i64,
+    },
+    Stop {
+        session_id: i64,
+        outcome: String,
+    },
+    EStop {
+        session_id: Option<i64>,
+        reason: String,
+    },
+    ResetEStop {
+        session_id: Option<i64>,
+    },
     /// Batch `seq` of `session_id` is committed (or was already): delete it from the spool.
-    TelemetryAck { session_id: i64, seq: u64 },
+    TelemetryAck {
+        session_id: i64,
+        seq: u64,
+    },
     /// Batch refused for good (malformed, not this agent's session): do not resend it.
     TelemetryReject {
         session_id: i64,
@@ -181,7 +198,10 @@ pub enum ServerMessage {
         error: FieldError,
     },
     /// The connection is about to be closed by the server for this reason.
-    Error { code: String, message: String },
+    Error {
+        code: String,
+        message: String,
+    },
 }
 
 /// Precision of the samples in a frame.
@@ -498,7 +518,12 @@ mod tests {
     fn f32_frame_round_trips_within_f32() {
         let f = frame(SampleType::F32);
         let back = TelemetryFrame::decode(&f.encode().expect("encodes")).expect("decodes");
-        for (a, b) in f.columns.iter().flatten().zip(back.columns.iter().flatten()) {
+        for (a, b) in f
+            .columns
+            .iter()
+            .flatten()
+            .zip(back.columns.iter().flatten())
+        {
             assert!((a - b).abs() <= a.abs() * f64::from(f32::EPSILON));
         }
     }
@@ -574,6 +599,9 @@ mod tests {
         });
         let s = serde_json::to_string(&d).expect("serialises");
         assert!(s.starts_with(r#"{"type":"prescription_dispatch","prescription_id":1"#));
-        assert_eq!(serde_json::from_str::<ServerMessage>(&s).expect("parses"), d);
+        assert_eq!(
+            serde_json::from_str::<ServerMessage>(&s).expect("parses"),
+            d
+        );
     }
 }

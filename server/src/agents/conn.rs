@@ -264,9 +264,10 @@ impl Connection {
                 version,
                 accepted,
                 error,
-            } => self
-                .on_validation(prescription_id, version, accepted, error)
-                .await,
+            } => {
+                self.on_validation(prescription_id, version, accepted, error)
+                    .await
+            }
             AgentMessage::SafetyEvent {
                 session_id,
                 reason,
@@ -479,7 +480,12 @@ impl Connection {
         };
         let Ok(data) = block.encode() else {
             return self
-                .reject(frame.session_id, frame.seq, "columns", "cannot encode".into())
+                .reject(
+                    frame.session_id,
+                    frame.seq,
+                    "columns",
+                    "cannot encode".into(),
+                )
                 .await;
         };
         let Ok(channels_json) = serde_json::to_string(&frame.channels) else {

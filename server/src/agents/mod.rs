@@ -111,9 +111,7 @@ impl AgentHub {
 
     /// Whether the agent has a live connection.
     pub fn is_online(&self, agent_id: i64) -> bool {
-        self.conns
-            .lock()
-            .is_ok_and(|c| c.contains_key(&agent_id))
+        self.conns.lock().is_ok_and(|c| c.contains_key(&agent_id))
     }
 
     /// Agents connected now.
@@ -188,7 +186,10 @@ impl AgentHub {
         match conn.tx.try_send(Outbound::Msg(msg)) {
             Ok(()) => true,
             Err(mpsc::error::TrySendError::Full(_)) => {
-                tracing::warn!(agent_id, "agent outbound queue full; closing its connection");
+                tracing::warn!(
+                    agent_id,
+                    "agent outbound queue full; closing its connection"
+                );
                 self.unregister(agent_id, conn.conn_id);
                 false
             }

@@ -140,10 +140,7 @@ pub struct ValidationRow {
     pub received_ms: i64,
 }
 
-pub async fn insert_validation(
-    db: &SqlitePool,
-    v: &ValidationRow,
-) -> sqlx::Result<()> {
+pub async fn insert_validation(db: &SqlitePool, v: &ValidationRow) -> sqlx::Result<()> {
     sqlx::query!(
         "INSERT INTO prescription_validations (prescription_id, agent_id, version, accepted, field, reason, received_ms) VALUES (?, ?, ?, ?, ?, ?, ?)",
         v.prescription_id,

@@ -212,7 +212,9 @@ impl LiveHub {
 
     /// Publish the decimated samples of a stored batch.
     pub fn telemetry(&self, therapist_id: i64, frame: &TelemetryFrame) {
-        let decimation = (frame.sample_rate_hz / self.settings.max_rate_hz).ceil().max(1.0) as u64;
+        let decimation = (frame.sample_rate_hz / self.settings.max_rate_hz)
+            .ceil()
+            .max(1.0) as u64;
         let n = frame.n_samples() as u64;
         let offset = (decimation - frame.first_sample % decimation) % decimation;
         if offset >= n {
