@@ -799,28 +799,7 @@ async fn duplicate_batches_are_acked_again_but_stored_once_and_bad_ones_are_reje
     let sid = session(&t, &s, "TIL", None).await;
     let other = session(&t, &s, "TIL", None).await; // never started
     start(&t, &s, sid).await;
-    let mut req = s.ws_url().into_client_request().expect("req");
-    req.headers_mut().insert(
-        "authorization",
-        format!("Bearer {}", t.home_token).parse().expect("h"),
-    );
-    let (mut ws, _) = tokio_tungstenite::connect_async(req)
-        .await
-        .expect("connects");
-    let hello = AgentMessage::Hello {
-        protocol_version: LINK_VERSION,
-        agent_version: "test".into(),
-        capabilities: vec![],
-        agent_id: None,
-        til_endpoint: None,
-    };
-    ws.send(Message::text(serde_json::to_string(&hello).expect("json")))
-        .await
-        .expect("send");
-    assert!(matches!(
-        next_server(&mut ws).await,
-        ServerMessage::Welcome { .. }
-    ));
+    let mut ws = raw_agent(&s, &t.home_token).await;
     let frame = |session_id: i64, seq: u64| TelemetryFrame {
         session_id,
         seq,
@@ -1023,4 +1002,111 @@ async fn a_slow_live_client_gets_drops_not_growth() {
         "stale telemetry is dropped; the client stays"
     );
     h.shutdown().await;
+}
+
+async fn raw_agent(s: &Server, token: &str) -> Client2 {
+    let mut req = s.ws_url().into_client_request().expect("req");
+    req.headers_mut().insert(
+        "authorization",
+        format!("Bearer {token}").parse().expect("h"),
+    );
+    let (mut ws, _) = tokio_tungstenite::connect_async(req)
+        .await
+        .expect("connects");
+    let hello = AgentMessage::Hello {
+        protocol_version: LINK_VERSION,
+        agent_version: "test".into(),
+        capabilities: vec![],
+        agent_id: None,
+        til_endpoint: None,
+    };
+    ws.send(Message::text(serde_json::to_string(&hello).expect("json")))
+        .await
+        .expect("send");
+    assert!(matches!(
+        next_server(&mut ws).await,
+        ServerMessage::Welcome { .. }
+    ));
+    ws
+}
+
+/// Read until the server closes; returns the close code, if it sent one.
+async fn closed_by_server(ws: &mut Client2) -> Option<u16> {
+    loop {
+        match tokio::time::timeout(WAIT, ws.next())
+            .await
+            .expect("closed in time")
+        {
+            Some(Ok(Message::Close(frame))) => return frame.map(|f| u16::from(f.code)),
+            Some(Ok(_)) => {}
+            Some(Err(_)) | None => return None,
+        }
+    }
+}
+
+#[tokio::test]
+async fn a_silent_agent_is_marked_offline_after_missed_heartbeats() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "a@clinic.example").await;
+    let mut live = live_client(&s, &t.cookie).await;
+    // Says hello, then never sends another message (but keeps the TCP connection open).
+    let mut ws = raw_agent(&s, &t.home_token).await;
+    let v = next_json(&mut live).await;
+    assert_eq!(
+        (v["type"].as_str(), v["online"].as_bool()),
+        (Some("agent_presence"), Some(true))
+    );
+    assert_eq!(closed_by_server(&mut ws).await, Some(4001));
+    let v = next_json(&mut live).await;
+    assert_eq!(
+        (v["type"].as_str(), v["online"].as_bool()),
+        (Some("agent_presence"), Some(false))
+    );
+}
+
+#[tokio::test]
+async fn oversized_messages_and_protocol_errors_close_the_connection() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "a@clinic.example").await;
+    let mut ws = raw_agent(&s, &t.home_token).await;
+    let big = vec![0u8; lar_core::protocol::link::MAX_MESSAGE_BYTES + 1];
+    let _ = ws.send(Message::binary(big)).await;
+    let _ = closed_by_server(&mut ws).await;
+    // A second hello is a protocol error.
+    let mut ws = raw_agent(&s, &t.home_token).await;
+    let hello = AgentMessage::Hello {
+        protocol_version: LINK_VERSION,
+        agent_version: "test".into(),
+        capabilities: vec![],
+        agent_id: None,
+        til_endpoint: None,
+    };
+    ws.send(Message::text(serde_json::to_string(&hello).expect("json")))
+        .await
+        .expect("send");
+    match next_server(&mut ws).await {
+        ServerMessage::Error { code, .. } => assert_eq!(code, "unexpected_hello"),
+        m => panic!("expected an error, got {m:?}"),
+    }
+    assert_eq!(closed_by_server(&mut ws).await, Some(1008));
+    // A hello of another protocol version is refused.
+    let mut req = s.ws_url().into_client_request().expect("req");
+    req.headers_mut().insert(
+        "authorization",
+        format!("Bearer {}", t.home_token).parse().expect("h"),
+    );
+    let (mut ws, _) = tokio_tungstenite::connect_async(req)
+        .await
+        .expect("connects");
+    let hello = json!({"type": "hello", "protocol_version": 99, "agent_version": "x",
+        "capabilities": [], "agent_id": null, "til_endpoint": null});
+    ws.send(Message::text(hello.to_string()))
+        .await
+        .expect("send");
+    match next_server(&mut ws).await {
+        ServerMessage::Error { code, .. } => assert_eq!(code, "unsupported_version"),
+        m => panic!("expected an error, got {m:?}"),
+    }
 }

@@ -16,6 +16,9 @@ use std::sync::Mutex;
 
 use lar_core::protocol::link::TelemetryFrame;
 
+/// Suggested spool limit: 1 GiB (about 12 h of 3 f64 channels at 1 kHz).
+pub const DEFAULT_SPOOL_LIMIT_BYTES: u64 = 1 << 30;
+
 /// (session id, batch sequence number).
 pub type BatchKey = (i64, u64);
 
