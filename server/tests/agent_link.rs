@@ -660,14 +660,19 @@ fn uploader(
     c: &Clinic,
     ws_url: &str,
     token: &str,
-) -> (TelemetryTx<TelemetrySample<3>>, Batcher, LinkHandle) {
+) -> (
+    TelemetryTx<TelemetrySample<3>>,
+    Batcher,
+    LinkHandle,
+    Arc<Spool>,
+) {
     let (tx, rx) = telemetry::<TelemetrySample<3>>(1 << 16);
     let spool = Arc::new(Spool::open(&c.spool_dir, 1 << 30).expect("spool"));
     let mut cfg = BatchConfig::new(CHANNELS.iter().map(|s| (*s).to_owned()).collect(), 1000.0);
     cfg.max_batch_age = Duration::from_millis(50);
     let batcher = spawn_batcher(rx, cfg, spool.clone()).expect("batcher");
-    let h = link(ws_url, token, spool, batcher.notify.clone());
-    (tx, batcher, h)
+    let h = link(ws_url, token, spool.clone(), batcher.notify.clone());
+    (tx, batcher, h, spool)
 }
 
 /// Every stored sample of the session: exactly indices 0..n, once, with the pushed values.
@@ -712,7 +717,7 @@ async fn upload_is_lossless_across_a_server_restart() {
     let t = therapist(&c, &s, "a@clinic.example").await;
     let sid = session(&t, &s, "TIL", None).await;
     start(&t, &s, sid).await;
-    let (tx, batcher, mut h) = uploader(&c, &s.ws_url(), &t.home_token);
+    let (tx, batcher, mut h, spool) = uploader(&c, &s.ws_url(), &t.home_token);
     connected(&mut h).await;
     let total = 6000u64;
     let mut s = Some(s);
@@ -721,18 +726,34 @@ async fn upload_is_lossless_across_a_server_restart() {
         if i % 100 == 99 {
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
-        if i == 2500 {
+        if i == 500 {
             let pool = &c.pool;
             until(|| async move { stored_samples(pool, sid).await > 0 }).await;
-            // Crash mid-stream (in-flight batches are neither committed nor acked, or
-            // committed but not acked), keep producing while it is down, then restart.
+        }
+        if i == 2500 {
+            // Crash mid-stream while batches are unacknowledged (unsent, in flight, or
+            // committed with the ack not yet received), keep producing while it is down,
+            // then restart on the same database and port.
+            let deadline = tokio::time::Instant::now() + WAIT;
+            while spool.is_empty() {
+                assert!(
+                    tokio::time::Instant::now() < deadline,
+                    "batches are spooled until acked"
+                );
+                tokio::time::sleep(Duration::from_millis(1)).await;
+            }
             if let Some(s) = s.take() {
                 s.kill();
             }
+            assert!(stored_samples(&c.pool, sid).await < 2501);
         }
         if i == 4000 {
             let st = &h.status;
             until(|| async move { !st.borrow().connected }).await;
+            assert!(
+                !spool.is_empty(),
+                "batches wait in the spool while the server is down"
+            );
             s = Some(Server::start(
                 &c.db_url,
                 Some(addr),
@@ -766,7 +787,7 @@ async fn a_restarted_agent_resends_its_spool() {
     s.kill();
     // The agent records while the server is unreachable, then dies.
     let ws_url = format!("ws://{addr}/api/v1/agents/ws");
-    let (tx, batcher, h) = uploader(&c, &ws_url, &t.home_token);
+    let (tx, batcher, h, _) = uploader(&c, &ws_url, &t.home_token);
     for i in 0..1500 {
         assert!(tx.push(sample(sid, i)));
     }
@@ -778,7 +799,7 @@ async fn a_restarted_agent_resends_its_spool() {
     drop(spool);
     // Server back; a new agent process (new spool handle on the same directory) uploads.
     let s = Server::start(&c.db_url, Some(addr), LiveSettings::default());
-    let (tx, batcher, mut h) = uploader(&c, &s.ws_url(), &t.home_token);
+    let (tx, batcher, mut h, _) = uploader(&c, &s.ws_url(), &t.home_token);
     connected(&mut h).await;
     for i in 1500..2000 {
         assert!(tx.push(sample(sid, i)));
@@ -891,7 +912,7 @@ async fn live_view_shows_only_own_sessions_decimated() {
     let mut live_b = live_client(&s, &b.cookie).await;
     let sid = session(&a, &s, "TIL", None).await;
     start(&a, &s, sid).await;
-    let (tx, batcher, mut h) = uploader(&c, &s.ws_url(), &a.home_token);
+    let (tx, batcher, mut h, _) = uploader(&c, &s.ws_url(), &a.home_token);
     connected(&mut h).await;
     for i in 0..1000 {
         assert!(tx.push(sample(sid, i)));
