@@ -210,8 +210,17 @@ impl LiveHub {
         q.notify.notify_one();
     }
 
+    fn has_clients(&self, therapist_id: i64) -> bool {
+        self.clients
+            .lock()
+            .is_ok_and(|c| c.values().any(|q| q.therapist_id == therapist_id))
+    }
+
     /// Publish the decimated samples of a stored batch.
     pub fn telemetry(&self, therapist_id: i64, frame: &TelemetryFrame) {
+        if !self.has_clients(therapist_id) {
+            return;
+        }
         let decimation = (frame.sample_rate_hz / self.settings.max_rate_hz)
             .ceil()
             .max(1.0) as u64;
