@@ -9,5 +9,6 @@
 pub mod cli;
 pub mod drivers;
 pub mod rt;
+pub mod server_link;
 pub mod session;
 pub mod teleop_link;

@@ -8,6 +8,7 @@ pub mod audit;
 pub mod auth;
 pub mod identification_jobs;
 pub mod identifications;
+pub mod link;
 pub mod patients;
 pub mod prescriptions;
 pub mod recording_export;

@@ -88,6 +88,8 @@ pub fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(prescriptions::list, prescriptions::create))
         .routes(routes!(prescriptions::approve))
         .routes(routes!(schedule::get_schedule))
+        .routes(routes!(crate::agents::http::estop))
+        .routes(routes!(crate::agents::http::reset_estop))
         .merge(
             OpenApiRouter::new()
                 .routes(routes!(analysis::identify))
@@ -119,6 +121,8 @@ pub fn app(state: AppState) -> Router {
                 async move { axum::Json(doc.as_ref().clone()) }
             }),
         )
+        .route("/api/v1/agents/ws", get(crate::agents::conn::agents_ws))
+        .route("/api/v1/live/ws", get(crate::live::live_ws))
         .fallback(|| async { ApiError::NotFound("route") })
         .layer(TimeoutLayer::with_status_code(
             StatusCode::REQUEST_TIMEOUT,
