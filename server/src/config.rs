@@ -2,6 +2,7 @@
 //! variable). Owns the defaults and their limits; knows nothing about HTTP or SQL.
 
 use std::net::SocketAddr;
+use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::{ArgAction, Args, Parser, Subcommand};
@@ -22,6 +23,40 @@ pub enum Command {
     /// Administrative tasks on the database.
     #[command(subcommand)]
     Admin(AdminCommand),
+    /// A self-contained demonstration: fresh database, demo therapist, three patients, real
+    /// `agent` processes on simulated robots, and the dashboard.
+    Demo(DemoArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct WebArgs {
+    /// Directory of the built dashboard (`npm run build` in `web/`), served at `/`.
+    /// Default: `<workspace>/web/dist`.
+    #[arg(long, env = "TANDEM_WEB_DIR")]
+    pub web_dir: Option<PathBuf>,
+    /// Serve the API only, no dashboard.
+    #[arg(long, default_value_t = false)]
+    pub no_web: bool,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct DemoArgs {
+    /// Address to listen on; port 0 picks a free port (the chosen address is printed as
+    /// `TANDEM_DEMO_URL=http://…` on standard output).
+    #[arg(long, env = "TANDEM_BIND", default_value = "127.0.0.1:8080")]
+    pub bind: SocketAddr,
+    /// Directory for the demo database and the agents' spools (default: `./data`); each run
+    /// creates `demo-<unix time>.db` and `demo-<unix time>-spool/` there.
+    #[arg(long, default_value = "data")]
+    pub data_dir: PathBuf,
+    /// The `agent` binary (default: next to this `server` binary).
+    #[arg(long, env = "TANDEM_AGENT_BIN")]
+    pub agent_bin: Option<PathBuf>,
+    /// Do not build `web/dist` when it is missing.
+    #[arg(long, default_value_t = false)]
+    pub no_build_web: bool,
+    #[command(flatten)]
+    pub web: WebArgs,
 }
 
 #[derive(Debug, Subcommand)]
@@ -70,6 +105,18 @@ pub struct ServeArgs {
     /// Mark the session cookie `Secure` (leave on unless serving plain HTTP on loopback).
     #[arg(long, env = "TANDEM_COOKIE_SECURE", default_value_t = true, action = ArgAction::Set)]
     pub cookie_secure: bool,
+    #[command(flatten)]
+    pub web: WebArgs,
+}
+
+impl WebArgs {
+    /// The dashboard directory to serve, if any.
+    pub fn dir(&self) -> Option<PathBuf> {
+        if self.no_web {
+            return None;
+        }
+        Some(self.web_dir.clone().unwrap_or_else(crate::web::default_dir))
+    }
 }
 
 /// Runtime settings derived from the command line (tests build them directly).

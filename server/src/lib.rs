@@ -12,11 +12,13 @@ pub mod agents;
 pub mod auth;
 pub mod config;
 pub mod db;
+pub mod demo;
 pub mod http;
 pub mod jobs;
 pub mod live;
 pub mod metrics;
 pub mod recording;
+pub mod web;
 
 use std::future::Future;
 use std::sync::Arc;
@@ -72,10 +74,20 @@ pub async fn run(
     state: AppState,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    run_with_web(listener, state, None, shutdown).await
+}
+
+/// [`run`], also serving the dashboard from `web_dir` at `/` (see [`web`]).
+pub async fn run_with_web(
+    listener: TcpListener,
+    state: AppState,
+    web_dir: Option<std::path::PathBuf>,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
     let housekeeping = tokio::spawn(housekeeping(state.clone()));
     jobs::resume_pending(&state).await;
     let agents = state.agents.clone();
-    let router = app(state);
+    let router = http::app_with_web(state, web_dir.as_deref());
     // Websocket connections are detached from the HTTP server: end them explicitly.
     let shutdown = async move {
         shutdown.await;

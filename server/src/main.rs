@@ -32,6 +32,7 @@ fn main() -> ExitCode {
             Command::Admin(AdminCommand::CreateTherapist { email, name, db }) => {
                 create_therapist(&email, &name, &db.database_url).await
             }
+            Command::Demo(args) => server::demo::run(args, shutdown_signal()).await,
         }
     });
     match result {
@@ -50,7 +51,13 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
         .with_context(|| format!("cannot listen on {}", args.bind))?;
     tracing::info!(addr = %listener.local_addr()?, database = %args.db.database_url, "serving");
     let state = AppState::new(pool, Settings::from_serve_args(&args));
-    server::run(listener, state, shutdown_signal()).await?;
+    let web_dir = args.web.dir();
+    if let Some(dir) = &web_dir
+        && !server::web::is_built(dir)
+    {
+        tracing::warn!(dir = %dir.display(), "no dashboard build there (npm ci && npm run build in web/); serving the API only at its routes");
+    }
+    server::run_with_web(listener, state, web_dir, shutdown_signal()).await?;
     tracing::info!("stopped");
     Ok(())
 }

@@ -108,12 +108,18 @@ pub fn openapi() -> utoipa::openapi::OpenApi {
     api_router().split_for_parts().1
 }
 
-/// The whole HTTP application.
+/// The whole HTTP application, API only (unmatched paths answer the JSON 404).
 pub fn app(state: AppState) -> Router {
+    app_with_web(state, None)
+}
+
+/// The whole HTTP application; with `web_dir`, unmatched paths outside `/api/` serve the
+/// dashboard from that directory (see [`crate::web`]).
+pub fn app_with_web(state: AppState, web_dir: Option<&std::path::Path>) -> Router {
     let (router, doc) = api_router().split_for_parts();
     let doc = std::sync::Arc::new(doc);
     let settings = state.settings.clone();
-    router
+    let router = router
         .route(
             "/api/v1/openapi.json",
             get(move || {
@@ -122,8 +128,13 @@ pub fn app(state: AppState) -> Router {
             }),
         )
         .route("/api/v1/agents/ws", get(crate::agents::conn::agents_ws))
-        .route("/api/v1/live/ws", get(crate::live::live_ws))
-        .fallback(|| async { ApiError::NotFound("route") })
+        .route("/api/v1/live/ws", get(crate::live::live_ws));
+    let router = match web_dir {
+        Some(dir) => crate::web::with_dashboard(router, dir),
+        None => crate::web::without_dashboard(router),
+    };
+    let router = crate::web::security_headers(router);
+    router
         .layer(TimeoutLayer::with_status_code(
             StatusCode::REQUEST_TIMEOUT,
             settings.request_timeout,
