@@ -68,6 +68,14 @@ export function startApp(mount: HTMLElement, opts: AppOptions = {}): Ctx {
     },
   };
   live.on((m) => {
+    if (m.type === "session_state") {
+      // The live view says only which state; fetch the session for the views.
+      void ctx.api.session(m.session_id).then((s) => {
+        sessions.set(s.id, s);
+        store.apply({ type: "session", session: s });
+      }).catch(() => undefined);
+      return;
+    }
     if (m.type === "session") sessions.set(m.session.id, m.session);
     store.apply(m);
   });

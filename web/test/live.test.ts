@@ -85,3 +85,46 @@ describe("LiveStore axes", () => {
     expect(known.stream(2).ring.last(channelIndex(["x", "y"], "force", "y"))).toBe(2);
   });
 });
+
+describe("server live-view shapes (docs/protocol.md)", () => {
+  it("telemetry channels/columns become signals with t_s from the sample index and a derived velocity", () => {
+    const m = parseLiveMessage(JSON.stringify({
+      type: "telemetry", session_id: 4, first_sample: 100, decimation: 10, rate_hz: 1000,
+      channels: ["y_m", "fy_n"], columns: [[0, 0.001, 0.003], [1, 2, 3]],
+    }));
+    expect(m?.type).toBe("telemetry");
+    if (m?.type !== "telemetry") return;
+    expect(m.t_s).toEqual([0.1, 0.11, 0.12]);
+    expect(m.signals.fy_n).toEqual([1, 2, 3]);
+    const v = m.signals.vy_m_s as number[];
+    expect(v[0]).toBeCloseTo(0.1, 9);
+    expect(v[1]).toBeCloseTo(0.15, 9);
+    expect(v[2]).toBeCloseTo(0.2, 9);
+  });
+  it("uses a t_s channel when present and rejects ragged columns", () => {
+    const m = parseLiveMessage(JSON.stringify({
+      type: "telemetry", session_id: 1, first_sample: 0, decimation: 1, rate_hz: 1000,
+      channels: ["t_s", "y_m"], columns: [[5, 6], [0, 1]],
+    }));
+    expect(m?.type === "telemetry" && m.t_s).toEqual([5, 6]);
+    expect(parseLiveMessage(JSON.stringify({
+      type: "telemetry", session_id: 1, first_sample: 0, decimation: 1, rate_hz: 1000,
+      channels: ["y_m", "fy_n"], columns: [[0, 1], [0]],
+    }))).toBeNull();
+  });
+  it("maps session_state, agent_state, agent_presence and safety_event", () => {
+    expect(parseLiveMessage('{"type":"session_state","session_id":3,"state":"running","detail":null}'))
+      .toEqual({ type: "session_state", session_id: 3, state: "running", detail: null });
+    expect(parseLiveMessage('{"type":"agent_state","agent_id":2,"session_id":3,"state":"safe_stop","detail":null}'))
+      .toEqual({ type: "agent", agent_id: 2, online: true, state: "safe_stop", session_id: 3 });
+    expect(parseLiveMessage('{"type":"agent_presence","agent_id":2,"online":false}'))
+      .toEqual({ type: "agent", agent_id: 2, online: false });
+    const s = parseLiveMessage('{"type":"safety_event","agent_id":2,"session_id":3,"reason":"force_limit","t_s":1.5,"detail":"|f| > 40 N"}');
+    expect(s?.type).toBe("safety");
+    if (s?.type !== "safety") return;
+    expect(s.event.id).toBeLessThan(0);
+    expect(s.event.kind).toBe("force_limit");
+    expect(s.event.message).toBe("|f| > 40 N");
+    expect(s.event.acknowledged).toBe(false);
+  });
+});

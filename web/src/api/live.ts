@@ -1,6 +1,12 @@
 // The live view websocket (`/api/v1/live/ws`, cookie-authenticated). Parses and validates every
 // frame into a `LiveMessage`; reconnects with capped backoff. Frames that do not parse are
 // counted and dropped (never thrown into the views).
+//
+// The server's shapes (docs/protocol.md "Live view": hello, telemetry with channels/columns,
+// session_state, agent_state, safety_event, agent_presence) are translated here into the
+// dashboard's internal messages (src/api/pending.ts), so the store and views do not depend on
+// the wire format. Velocity channels the agent does not send (`v{a}_m_s`) are derived from the
+// position by differences inside the batch.
 
 import type { LiveMessage } from "./pending";
 
@@ -15,7 +21,32 @@ export function parseLiveMessage(text: string): LiveMessage | null {
   if (typeof v !== "object" || v === null) return null;
   const m = v as Record<string, unknown>;
   switch (m.type) {
+    case "hello":
+      return typeof m.therapist_id === "number" ? (m as unknown as LiveMessage) : null;
+    case "session_state":
+      return typeof m.session_id === "number" && typeof m.state === "string"
+        ? { type: "session_state", session_id: m.session_id, state: m.state, detail: typeof m.detail === "string" ? m.detail : null }
+        : null;
+    case "agent_state":
+      return typeof m.agent_id === "number" && typeof m.state === "string"
+        ? { type: "agent", agent_id: m.agent_id, online: true, state: m.state, session_id: typeof m.session_id === "number" ? m.session_id : null }
+        : null;
+    case "agent_presence":
+      return typeof m.agent_id === "number" && typeof m.online === "boolean"
+        ? { type: "agent", agent_id: m.agent_id, online: m.online }
+        : null;
+    case "safety_event":
+      if (typeof m.agent_id !== "number" || typeof m.reason !== "string") return null;
+      return {
+        type: "safety",
+        event: {
+          id: --localEventId, session_id: typeof m.session_id === "number" ? m.session_id : null,
+          agent_id: m.agent_id, kind: m.reason, message: typeof m.detail === "string" ? m.detail : "",
+          at: new Date().toISOString(), acknowledged: false,
+        },
+      };
     case "telemetry": {
+      if (Array.isArray(m.channels)) return telemetryFromColumns(m);
       if (typeof m.session_id !== "number" || !isNumArray(m.t_s)) return null;
       const sig = m.signals;
       if (typeof sig !== "object" || sig === null) return null;
@@ -40,6 +71,49 @@ export function parseLiveMessage(text: string): LiveMessage | null {
     default:
       return null;
   }
+}
+
+/** Safety events that arrive only live get local ids −1, −2, … (see ui/alerts.ts). */
+let localEventId = 0;
+
+/** The server's telemetry frame → `LiveTelemetry`: `t_s` from the `t_s` channel, else from the
+ *  sample index; `v{a}_m_s` derived from `{a}_m` when absent. */
+function telemetryFromColumns(m: Record<string, unknown>): LiveMessage | null {
+  const { session_id, channels, columns, first_sample, decimation, rate_hz } = m;
+  if (typeof session_id !== "number" || !Array.isArray(channels) || !Array.isArray(columns)) return null;
+  if (channels.length !== columns.length || !channels.every((c) => typeof c === "string")) return null;
+  if (!columns.every(isNumArray)) return null;
+  const cols = columns as number[][];
+  const n = cols[0]?.length ?? 0;
+  if (!cols.every((c) => c.length === n)) return null;
+  const names = channels as string[];
+  let t: number[];
+  const ti = names.indexOf("t_s");
+  if (ti >= 0) t = cols[ti] as number[];
+  else {
+    if (typeof first_sample !== "number" || typeof decimation !== "number" || typeof rate_hz !== "number" || !(rate_hz > 0)) return null;
+    t = Array.from({ length: n }, (_, i) => (first_sample + i * decimation) / rate_hz);
+  }
+  const signals: Record<string, number[]> = {};
+  names.forEach((name, i) => { if (i !== ti) signals[name] = cols[i] as number[]; });
+  for (const name of names) {
+    const axis = /^([a-z])_m$/.exec(name)?.[1];
+    if (!axis || signals[`v${axis}_m_s`]) continue;
+    signals[`v${axis}_m_s`] = differentiate(t, signals[name] as number[]);
+  }
+  return { type: "telemetry", session_id, t_s: t, signals };
+}
+
+/** dy/dt by central differences (one-sided at the ends); 0 for a single sample. */
+export function differentiate(t: readonly number[], y: readonly number[]): number[] {
+  const n = y.length;
+  const out = new Array<number>(n).fill(0);
+  for (let i = 0; i < n; i++) {
+    const a = Math.max(0, i - 1), b = Math.min(n - 1, i + 1);
+    const dt = (t[b] as number) - (t[a] as number);
+    out[i] = b > a && dt > 0 ? ((y[b] as number) - (y[a] as number)) / dt : 0;
+  }
+  return out;
 }
 
 function isNumArray(a: unknown): boolean {

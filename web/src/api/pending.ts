@@ -24,13 +24,29 @@ export interface LiveSafety { type: "safety"; event: SafetyEvent }
 export interface AgentStatus {
   agent_id: number; online: boolean; rtt_ms: number | null; loss_percent: number | null; state: string | null;
 }
-export interface LiveAgent extends AgentStatus { type: "agent" }
+/** Internal agent update; fields left undefined keep their previous value (the server's
+ *  `agent_state` carries the state, `agent_presence` the online flag). */
+export interface LiveAgent {
+  type: "agent"; agent_id: number; online: boolean;
+  rtt_ms?: number | null; loss_percent?: number | null; state?: string | null; session_id?: number | null;
+}
+/** Server `session_state`: only the new state; the app fetches the session. */
+export interface LiveSessionState { type: "session_state"; session_id: number; state: string; detail: string | null }
+/** Server `hello`: the client's limits. */
+export interface LiveHello { type: "hello"; therapist_id: number; queue_capacity: number; max_rate_hz: number }
+/** Answer of POST /sessions/{id}/estop. */
+export interface EStopRelayed { session_id: number; delivered_to: number[]; offline: number[] }
+/** Robot states that mean "safe": the server's `safe_stop` (and the older assumed `safe`). */
+export function isSafeState(s: string | null | undefined): boolean {
+  return s === "safe_stop" || s === "safe";
+}
 /** A perturbation onset detected in a running TIL session (s since the session started). */
 export interface LiveOnset { type: "onset"; session_id: number; t_s: number }
 /** Sent once on connect: the current state so the board needs no extra round trips. */
 export interface LiveSnapshot { type: "snapshot"; agents: AgentStatus[]; safety: SafetyEvent[] }
 
-export type LiveMessage = LiveTelemetry | LiveSessionChange | LiveSafety | LiveAgent | LiveOnset | LiveSnapshot;
+export type LiveMessage = LiveTelemetry | LiveSessionChange | LiveSafety | LiveAgent | LiveOnset | LiveSnapshot
+  | LiveSessionState | LiveHello;
 
 export type SignalKind = "position" | "velocity" | "force";
 /** Telemetry signal names: `x_m`, `vx_m_s`, `fx_n` (hand force) per axis; `energy_j` for the

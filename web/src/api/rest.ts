@@ -2,6 +2,7 @@
 // main yet; see pending.ts.
 
 import { Http, type HttpOptions } from "./http";
+import type { EStopRelayed } from "./pending";
 import type {
   Agent, AgentRole, AxisIdentification, NewPatient, NewPrescription, NewSession, Patient,
   Prescription, RationalJson, ScheduleEntry, Session, StopRequest, Task, Therapist,
@@ -67,8 +68,11 @@ export class Api {
   }
 
   // assumed (not on main yet)
-  /** Assumed: e-stop reaches every agent of the session; answers the session. */
-  estop(sessionId: number): Promise<Session> { return this.http.request("POST", `/sessions/${sessionId}/estop`); }
+  /** E-stop: relayed to the session's online agents (`{session_id, delivered_to, offline}`); the
+   *  safe state then arrives live as `agent_state` `safe_stop`. */
+  estop(sessionId: number, reason = "e-stop from the dashboard"): Promise<EStopRelayed> {
+    return this.http.request("POST", `/sessions/${sessionId}/estop`, { reason });
+  }
   /** Assumed: safety events of the caller's sessions, newest first. */
   safetyEvents(unacknowledgedOnly: boolean): Promise<SafetyEvent[]> {
     return this.http.request("GET", "/safety-events", undefined, unacknowledgedOnly ? { unacknowledged: "true" } : {});

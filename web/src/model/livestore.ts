@@ -96,7 +96,16 @@ export class LiveStore {
         else this.alerts.delete(m.event.id);
         break;
       case "agent":
-        this.agents.set(m.agent_id, { agent_id: m.agent_id, online: m.online, rtt_ms: m.rtt_ms ?? null, loss_percent: m.loss_percent ?? null, state: m.state ?? null });
+        {
+          // agent_state and agent_presence each carry part of the status: merge.
+          const prev = this.agents.get(m.agent_id);
+          this.agents.set(m.agent_id, {
+            agent_id: m.agent_id, online: m.online,
+            rtt_ms: m.rtt_ms !== undefined ? m.rtt_ms : prev?.rtt_ms ?? null,
+            loss_percent: m.loss_percent !== undefined ? m.loss_percent : prev?.loss_percent ?? null,
+            state: m.state !== undefined ? m.state : prev?.state ?? null,
+          });
+        }
         break;
       case "onset":
         this.stream(m.session_id).addOnset(m.t_s);

@@ -17,7 +17,9 @@ export function alertsBar(ctx: Ctx): HTMLElement {
       ack.addEventListener("click", async () => {
         ack.disabled = true;
         try {
-          await ctx.api.acknowledge(ev.id);
+          // Events that came only over the live view carry a local id (< 0): the server has
+          // no acknowledgement route for them, so they are dismissed on this dashboard only.
+          if (ev.id > 0) await ctx.api.acknowledge(ev.id);
           ctx.store.acknowledged(ev.id);
           render();
         } catch (e) {

@@ -1,3 +1,4 @@
+import { isSafeState } from "../api/pending";
 // Live session: position, velocity and force per axis, absorbed energy with detected onsets;
 // start / stop; an e-stop that is always visible (sticky) and reachable with Alt+S.
 
@@ -54,7 +55,16 @@ export const sessionView: View = (ctx, root, params) => {
     const reason = prompt("Reason for aborting the session");
     if (reason) void act(() => ctx.api.stopSession(id, { outcome: "aborted", reason }), "Aborted.");
   });
-  const doEstop = () => void act(() => ctx.api.estop(id), "E-stop sent; waiting for the agent to report the safe state.");
+  const doEstop = () => void (async () => {
+    try {
+      const r = await ctx.api.estop(id);
+      status.show(r.delivered_to.length
+        ? `E-stop sent to agent(s) ${r.delivered_to.join(", ")}; waiting for the safe state.`
+        : `E-stop: no agent of this session is online (offline agents hold their own safe state).`, "ok");
+    } catch (e) {
+      status.show(errorText(e));
+    }
+  })();
   estop.addEventListener("click", doEstop);
   const onKey = (ev: KeyboardEvent) => {
     if (ev.altKey && (ev.key === "s" || ev.key === "S")) {
@@ -93,7 +103,7 @@ export const sessionView: View = (ctx, root, params) => {
     if (m.type === "session" && m.session.id === id) show(m.session);
     if (m.type === "safety" && m.event.session_id === id) status.show(`Safety: ${m.event.kind} — ${m.event.message}`);
     if (m.type === "agent" && session && (m.agent_id === session.home_agent_id || m.agent_id === session.master_agent_id) && m.state) {
-      status.show(`Agent ${m.agent_id}: ${m.online ? "online" : "offline"}, ${m.state}`, m.state === "safe" ? "ok" : "error");
+      status.show(`Agent ${m.agent_id}: ${m.online ? "online" : "offline"}, ${m.state}`, isSafeState(m.state) ? "ok" : "error");
     }
   });
   const tick = setInterval(() => {
