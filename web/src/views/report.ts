@@ -83,7 +83,19 @@ export const reportView: View = (ctx, root, params) => {
   const load = async () => {
     try {
       if (!ctx.sessions.has(id)) ctx.sessions.set(id, await ctx.api.session(id));
-      render(await ctx.api.identification(id));
+      const r = await ctx.api.identification(id);
+      // The server files the job's state with the results: pending / done / failed.
+      const job = r as unknown as { status?: string; error?: { code: string; message: string } | null };
+      if (job.status === "pending") {
+        status.show("Identification running on the server — checking again in 3 s…", "ok");
+        timer = setTimeout(() => void load(), 3000);
+        return;
+      }
+      if (job.status === "failed") {
+        status.show(`Identification failed (${job.error?.code ?? "unknown"}): ${job.error?.message ?? ""}`);
+        return;
+      }
+      render(r);
       status.show("");
     } catch (e) {
       if (e instanceof ApiError && e.status === 404) {
