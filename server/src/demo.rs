@@ -71,6 +71,9 @@ pub async fn run(
         Some(p) => p.clone(),
         None => default_agent_bin()?,
     };
+    if !agent_bin.is_file() && args.agent_bin.is_none() {
+        build_agent(&agent_bin).await;
+    }
     if !agent_bin.is_file() {
         eprintln!(
             "demo: warning: no agent binary at {} (build it: cargo build --release -p agent); \
@@ -181,6 +184,33 @@ fn default_agent_bin() -> anyhow::Result<PathBuf> {
         bail!("server binary has no parent directory");
     };
     Ok(dir.join(format!("agent{}", std::env::consts::EXE_SUFFIX)))
+}
+
+/// Under `cargo run`, build the `agent` binary that belongs next to this one (same profile), so
+/// `cargo run --release -p server -- demo` sets everything up. Failures are reported, not fatal.
+async fn build_agent(agent_bin: &Path) {
+    let Ok(cargo) = std::env::var("CARGO") else {
+        return;
+    };
+    let release = agent_bin
+        .parent()
+        .and_then(Path::file_name)
+        .is_some_and(|d| d == "release");
+    let mut args = vec!["build", "-p", "agent"];
+    if release {
+        args.push("--release");
+    }
+    eprintln!("demo: building the agent: cargo {}", args.join(" "));
+    match tokio::process::Command::new(cargo)
+        .args(&args)
+        .stdin(Stdio::null())
+        .status()
+        .await
+    {
+        Ok(s) if s.success() => {}
+        Ok(s) => eprintln!("demo: cargo {} failed ({s})", args.join(" ")),
+        Err(e) => eprintln!("demo: cannot run cargo: {e}"),
+    }
 }
 
 /// `npm ci` (when `node_modules` is missing) and `npm run build` in the `web/` directory that
