@@ -1,6 +1,7 @@
 //! The `agent` command line: clap definitions and the subcommand bodies. `main.rs` only parses
 //! and boots. Subcommands: `bench` (real-time timing of the loop next to a bare loop) and `run`
-//! (drive one robot: TIL master/home or TOOL replay; see [`crate::session::run`]).
+//! (drive one robot: TIL master/home or TOOL replay; see [`crate::session::run`]; with
+//! `--server` the service mode of [`crate::session::server_mode`]).
 
 use std::process::ExitCode;
 use std::time::Duration;
@@ -132,6 +133,22 @@ pub struct RunArgs {
     /// Loop watchdog: missed deadlines within a second before the safe state.
     #[arg(long, default_value_t = 25)]
     pub max_misses_per_s: u32,
+    /// Service mode: the hospital server's agent link, `ws://HOST:PORT/api/v1/agents/ws`.
+    /// The agent then waits for the server's session assignments (see
+    /// `agent::session::server_mode`); `--mode`, `--peer`, `--bind`, `--key-hex`,
+    /// `--impedance` and `--seconds` do not apply.
+    #[arg(long, requires_all = ["token", "spool_dir"])]
+    pub server: Option<String>,
+    /// Service mode: the agent token (`tdm_agt_…`).
+    #[arg(long, env = "TANDEM_AGENT_TOKEN")]
+    pub token: Option<String>,
+    /// Service mode: directory of the telemetry spool (unacknowledged batches survive a
+    /// restart here), validated prescriptions and sample high-water marks.
+    #[arg(long)]
+    pub spool_dir: Option<PathBuf>,
+    /// Service mode: our UDP address for TIL teleoperation, announced to the server.
+    #[arg(long)]
+    pub til_bind: Option<SocketAddr>,
 }
 
 #[derive(Debug, Args)]
@@ -226,7 +243,22 @@ fn run_options(a: &RunArgs) -> Result<RunOptions, LarError> {
 }
 
 fn run_cmd(args: &RunArgs) -> ExitCode {
-    let result = run_options(args).and_then(|o| session::run::run(&o, &mut std::io::stdout()));
+    let result = run_options(args).and_then(|o| match (&args.server, &args.token, &args.spool_dir) {
+        (Some(url), Some(token), Some(dir)) => {
+            let s = session::server_mode::ServerOptions {
+                url: url.clone(),
+                token: token.clone(),
+                spool_dir: dir.clone(),
+                til_bind: args.til_bind,
+            };
+            session::server_mode::run_server(&o, &s, &mut std::io::stdout())
+        }
+        (Some(_), _, _) => Err(LarError::invalid(
+            "server",
+            "service mode needs --token and --spool-dir",
+        )),
+        _ => session::run::run(&o, &mut std::io::stdout()),
+    });
     match result {
         Ok(_) => ExitCode::SUCCESS,
         Err(e) => {

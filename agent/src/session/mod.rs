@@ -31,6 +31,7 @@
 pub mod prescription;
 pub mod recorder;
 pub mod run;
+pub mod server_mode;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -582,6 +583,11 @@ impl<D: RobotDriver> AgentCycle<D> {
 
     pub fn driver(&self) -> &D {
         &self.driver
+    }
+
+    /// The driver, for commanding its safe state after the loop has ended (off the loop).
+    pub fn driver_mut(&mut self) -> &mut D {
+        &mut self.driver
     }
 
     pub fn link(&self) -> Option<&TilEndpoint> {
