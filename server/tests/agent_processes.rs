@@ -1,0 +1,536 @@
+//! The agent's service mode against the real server: real `agent` processes (`agent run
+//! --server …`) on simulated robots, the server in-process on 127.0.0.1:0 with a fresh
+//! database (`server::run` on its own runtime, killable like a crash).
+//!
+//! The agent binary is not built by `cargo test -p server` (binaries of other packages have no
+//! `CARGO_BIN_EXE_*`): these tests use `target/debug/agent` next to the test executable's
+//! directory and fail with a message when it is missing — run `cargo build -p agent` first
+//! (`scripts/test.sh` builds the workspace before testing).
+
+use std::io::{BufRead, BufReader, Write};
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use reqwest::{Client, Method, StatusCode};
+use serde_json::{Value, json};
+use server::agents::LinkSettings;
+use server::auth::password::HashParams;
+use server::live::LiveSettings;
+use server::{AppState, Settings};
+
+const PASSWORD: &str = "correct horse battery";
+const WAIT: Duration = Duration::from_secs(20);
+
+fn settings() -> Settings {
+    Settings {
+        password_hashing: HashParams::insecure_fast_for_tests(),
+        cookie_secure: false,
+        ..Settings::production()
+    }
+}
+
+fn link_settings() -> LinkSettings {
+    LinkSettings {
+        heartbeat_interval: Duration::from_millis(200),
+        missed_heartbeats: 3,
+        ..LinkSettings::default()
+    }
+}
+
+/// A server on its own runtime; [`Server::kill`] drops that runtime (every task, connection
+/// and uncommitted transaction with it), as a crash would.
+struct Server {
+    addr: SocketAddr,
+    kill: Option<std::sync::mpsc::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Server {
+    fn start(db_url: &str, addr: Option<SocketAddr>, live: LiveSettings) -> Self {
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let (kill_tx, kill_rx) = std::sync::mpsc::channel::<()>();
+        let url = db_url.to_owned();
+        let thread = std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(1)
+                .enable_all()
+                .build()
+                .expect("server runtime");
+            rt.block_on(async {
+                let pool = server::db::connect(&url).await.expect("database opens");
+                let bind = addr.unwrap_or_else(|| "127.0.0.1:0".parse().expect("addr"));
+                let mut listener = None;
+                for _ in 0..100 {
+                    match tokio::net::TcpListener::bind(bind).await {
+                        Ok(l) => {
+                            listener = Some(l);
+                            break;
+                        }
+                        Err(_) => tokio::time::sleep(Duration::from_millis(50)).await,
+                    }
+                }
+                let listener = listener.expect("bind");
+                ready_tx
+                    .send(listener.local_addr().expect("addr"))
+                    .expect("ready");
+                let state = AppState::with_link(pool, settings(), link_settings(), live);
+                tokio::spawn(async move {
+                    let _ = server::run(listener, state, std::future::pending()).await;
+                });
+            });
+            let _ = kill_rx.recv();
+            rt.shutdown_background();
+        });
+        let addr = ready_rx.recv().expect("server started");
+        Self {
+            addr,
+            kill: Some(kill_tx),
+            thread: Some(thread),
+        }
+    }
+
+    fn kill(mut self) {
+        self.stop();
+    }
+
+    fn stop(&mut self) {
+        if let Some(k) = self.kill.take() {
+            let _ = k.send(());
+        }
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+
+    fn url(&self, path: &str) -> String {
+        format!("http://{}{}", self.addr, path)
+    }
+
+    fn ws_url(&self) -> String {
+        format!("ws://{}/api/v1/agents/ws", self.addr)
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+struct Clinic {
+    _dir: tempfile::TempDir,
+    db_url: String,
+    /// The test's own pool on the same file (for assertions).
+    pool: sqlx::SqlitePool,
+    spool_dir: std::path::PathBuf,
+}
+
+async fn clinic() -> Clinic {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let db_url = format!("sqlite://{}/data/tandem.db", dir.path().display());
+    let pool = server::db::connect(&db_url).await.expect("db");
+    let spool_dir = dir.path().join("spool");
+    Clinic {
+        _dir: dir,
+        db_url,
+        pool,
+        spool_dir,
+    }
+}
+
+async fn call(
+    client: &Client,
+    method: Method,
+    url: &str,
+    body: Option<Value>,
+) -> (StatusCode, Value) {
+    let mut req = client.request(method, url);
+    if let Some(b) = body {
+        req = req.json(&b);
+    }
+    let resp = req.send().await.expect("request");
+    let status = resp.status();
+    let text = resp.text().await.expect("body");
+    (status, serde_json::from_str(&text).unwrap_or(Value::Null))
+}
+
+/// A signed-in therapist with one patient and its home agent.
+struct Therapist {
+    client: Client,
+    cookie: String,
+    patient_id: i64,
+    home_id: i64,
+    home_token: String,
+}
+
+async fn therapist(c: &Clinic, s: &Server, email: &str) -> Therapist {
+    server::auth::create_therapist(
+        &c.pool,
+        email,
+        "T",
+        PASSWORD.to_owned(),
+        HashParams::insecure_fast_for_tests(),
+    )
+    .await
+    .expect("therapist");
+    let client = Client::builder()
+        .cookie_store(true)
+        .build()
+        .expect("client");
+    let resp = client
+        .post(s.url("/api/v1/auth/login"))
+        .json(&json!({"email": email, "password": PASSWORD}))
+        .send()
+        .await
+        .expect("login");
+    assert_eq!(resp.status(), StatusCode::OK);
+    let cookie = resp
+        .headers()
+        .get("set-cookie")
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.split(';').next())
+        .expect("cookie")
+        .to_owned();
+    let (st, p) = call(
+        &client,
+        Method::POST,
+        &s.url("/api/v1/patients"),
+        Some(json!({"name":"P","date_of_birth":"1950-01-01","notes":""})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CREATED, "{p}");
+    let patient_id = p["id"].as_i64().expect("id");
+    let (home_id, home_token) = register(&client, s, "home", Some(patient_id)).await;
+    Therapist {
+        client,
+        cookie,
+        patient_id,
+        home_id,
+        home_token,
+    }
+}
+
+async fn register(client: &Client, s: &Server, role: &str, patient: Option<i64>) -> (i64, String) {
+    let (st, a) = call(
+        client,
+        Method::POST,
+        &s.url("/api/v1/agents"),
+        Some(json!({"name": role, "role": role, "patient_id": patient})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CREATED, "{a}");
+    (
+        a["agent"]["id"].as_i64().expect("id"),
+        a["token"].as_str().expect("token").to_owned(),
+    )
+}
+
+async fn session(t: &Therapist, s: &Server, kind: &str, master: Option<i64>) -> i64 {
+    let (st, body) = call(
+        &t.client,
+        Method::POST,
+        &s.url("/api/v1/sessions"),
+        Some(json!({
+            "patient_id": t.patient_id, "task": "screwdriving", "kind": kind,
+            "scheduled_start": "2026-12-14T10:00:00Z", "scheduled_end": "2026-12-14T11:00:00Z",
+            "home_agent_id": t.home_id, "master_agent_id": master
+        })),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CREATED, "{body}");
+    body["id"].as_i64().expect("id")
+}
+
+async fn start(t: &Therapist, s: &Server, id: i64) {
+    let (st, body) = call(
+        &t.client,
+        Method::POST,
+        &s.url(&format!("/api/v1/sessions/{id}/start")),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+}
+
+async fn prescribe(t: &Therapist, s: &Server, m: f64, b: f64, k: f64) -> i64 {
+    let (st, p) = call(
+        &t.client,
+        Method::POST,
+        &s.url(&format!("/api/v1/patients/{}/prescriptions", t.patient_id)),
+        Some(json!({"task": "screwdriving", "axes": [{"axis": "y", "m": m, "b": b, "k": k}]})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CREATED, "{p}");
+    let id = p["id"].as_i64().expect("id");
+    let (st, p) = call(
+        &t.client,
+        Method::POST,
+        &s.url(&format!("/api/v1/prescriptions/{id}/approve")),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{p}");
+    id
+}
+
+
+fn agent_exe() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable");
+    let dir = exe
+        .parent()
+        .and_then(|d| d.parent())
+        .expect("target/debug");
+    let p = dir.join(format!("agent{}", std::env::consts::EXE_SUFFIX));
+    assert!(
+        p.exists(),
+        "{} is missing: run `cargo build -p agent` before `cargo test -p server`",
+        p.display()
+    );
+    p
+}
+
+/// A running `agent run --server` process and its stdout event lines.
+struct AgentProc {
+    child: Child,
+    lines: mpsc::Receiver<Value>,
+    seen: Vec<Value>,
+}
+
+impl AgentProc {
+    fn spawn(url: &str, token: &str, spool: &std::path::Path, role: &str, til: Option<SocketAddr>) -> Self {
+        let mut cmd = Command::new(agent_exe());
+        cmd.args(["run", "--server", url, "--token", token, "--spool-dir"])
+            .arg(spool)
+            .args(["--driver", "sim", "--role", role, "--dof", "1", "--seed", "3"])
+            .args(["--clock", "real", "--no-realtime"]);
+        if let Some(a) = til {
+            cmd.args(["--til-bind", &a.to_string()]);
+        }
+        let mut child = cmd
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("agent starts");
+        let out = child.stdout.take().expect("stdout");
+        let (tx, lines) = mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines() {
+                let Ok(line) = line else { break };
+                if let Ok(v) = serde_json::from_str::<Value>(&line) {
+                    if tx.send(v).is_err() {
+                        break;
+                    }
+                }
+            }
+        });
+        Self {
+            child,
+            lines,
+            seen: Vec::new(),
+        }
+    }
+
+    /// The first event (seen before or arriving within `timeout`) matching `pred`.
+    fn wait(&mut self, what: &str, timeout: Duration, pred: impl Fn(&Value) -> bool) -> Value {
+        if let Some(v) = self.seen.iter().find(|v| pred(v)) {
+            return v.clone();
+        }
+        let end = Instant::now() + timeout;
+        loop {
+            let left = end.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(v) => {
+                    self.seen.push(v.clone());
+                    if pred(&v) {
+                        return v;
+                    }
+                }
+                Err(_) => panic!("no `{what}` event in {timeout:?}; seen: {:?}", self.seen),
+            }
+        }
+    }
+
+    fn event(&mut self, name: &str, timeout: Duration) -> Value {
+        self.wait(name, timeout, |v| v["event"] == name)
+    }
+
+    fn command(&mut self, line: &str) {
+        let stdin = self.child.stdin.as_mut().expect("stdin");
+        writeln!(stdin, "{line}").expect("command sent");
+        stdin.flush().expect("flush");
+    }
+
+    fn kill9(mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for AgentProc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn free_udp() -> SocketAddr {
+    let s = std::net::UdpSocket::bind("127.0.0.1:0").expect("udp");
+    s.local_addr().expect("addr")
+}
+
+async fn stop_session(t: &Therapist, s: &Server, id: i64) {
+    let (st, body) = call(
+        &t.client,
+        Method::POST,
+        &s.url(&format!("/api/v1/sessions/{id}/stop")),
+        Some(json!({"outcome": "completed"})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+}
+
+async fn block_rows(pool: &sqlx::SqlitePool, sid: i64) -> Vec<(i64, i64, i64)> {
+    sqlx::query_as::<_, (i64, i64, i64)>(
+        "SELECT seq, first_sample, n_samples FROM recording_blocks WHERE session_id = ? ORDER BY seq",
+    )
+    .bind(sid)
+    .fetch_all(pool)
+    .await
+    .expect("blocks")
+}
+
+/// Each block starts where the previous ended, or later (an agent restart leaves a gap of the
+/// time it was down); `seq` is 0, 1, 2, … — no duplicate, no overlap.
+fn assert_no_overlap(rows: &[(i64, i64, i64)]) -> i64 {
+    let mut next = 0;
+    let mut gaps = 0;
+    for (i, (seq, first, n)) in rows.iter().enumerate() {
+        assert_eq!(*seq, i64::try_from(i).expect("fits"), "seq continues");
+        assert!(*first >= next, "block {seq} overlaps: first {first} < {next}");
+        if *first > next {
+            gaps += 1;
+        }
+        next = first + n;
+    }
+    gaps
+}
+
+fn spooled_batches(dir: &std::path::Path) -> usize {
+    std::fs::read_dir(dir).map_or(0, |d| {
+        d.flatten()
+            .filter(|e| e.file_name().to_string_lossy().ends_with(".tdtf"))
+            .count()
+    })
+}
+
+async fn wait_spool_empty(dir: &std::path::Path) {
+    for _ in 0..200 {
+        if spooled_batches(dir) == 0 {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    panic!("spool {} not drained: {} batches", dir.display(), spooled_batches(dir));
+}
+
+/// TOOL replay driven by the server (prescription dispatched, validated, session started),
+/// then the server vanishes: the agent reports the lost link and keeps replaying the last
+/// validated prescription under its supervisor (documented policy) without a trip.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tool_replay_from_the_server_and_the_server_vanishing() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "tool@clinic.test").await;
+    let pid = prescribe(&t, &s, 3.89, 160.14, 3467.36).await;
+    let spool = c.spool_dir.join("home");
+    let mut home = AgentProc::spawn(&s.ws_url(), &t.home_token, &spool, "home", None);
+    home.wait("prescription", WAIT, |v| {
+        v["event"] == "prescription" && v["prescription_id"] == pid
+    });
+    let sid = session(&t, &s, "TOOL", None).await;
+    start(&t, &s, sid).await;
+    home.wait("session_start", WAIT, |v| {
+        v["event"] == "session_start" && v["session_id"] == sid
+    });
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let stored_before = block_rows(&c.pool, sid).await;
+    assert!(!stored_before.is_empty(), "telemetry reached the server");
+    s.kill();
+    let lost = home.wait("server_link lost", WAIT, |v| {
+        v["event"] == "server_link" && v["connected"] == false
+    });
+    assert_eq!(lost["session_id"], sid);
+    assert_eq!(
+        lost["policy"], "tool_continues_on_last_validated_prescription",
+        "{lost}"
+    );
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    home.command("stop");
+    let end = home.event("session_end", WAIT);
+    println!("TOOL session end: {end}");
+    assert_eq!(end["tripped"], false, "{end}");
+    assert!(end["trip"].is_null(), "{end}");
+    // It kept driving after the link was lost (≥ 3.5 s of cycles in all).
+    assert!(end["cycles"].as_u64().expect("cycles") > 3500, "{end}");
+    assert!(end["driving_cycles"].as_u64().expect("driving") > 3000, "{end}");
+    let max_mm = end["tracking_error_mm"]["max"].as_f64().expect("max");
+    assert!(max_mm < 0.2, "tracking max {max_mm} mm");
+    let summary = home.event("summary", WAIT);
+    assert!(
+        summary["spooled_batches"].as_u64().expect("spooled") > 0,
+        "what the server never acked stays spooled: {summary}"
+    );
+    assert!(spooled_batches(&spool) > 0);
+}
+
+/// `kill -9` of the agent mid-upload and a restart on the same spool: the server resumes the
+/// session on the new connection, the agent resends its spool and continues the sample index
+/// past its high-water mark: seq 0, 1, 2, … with no overlap (one gap: the time it was down).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_killed_agent_restarted_on_its_spool_loses_and_duplicates_nothing() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "kill@clinic.test").await;
+    let pid = prescribe(&t, &s, 3.89, 160.14, 3467.36).await;
+    let spool = c.spool_dir.join("home");
+    let mut home = AgentProc::spawn(&s.ws_url(), &t.home_token, &spool, "home", None);
+    home.wait("prescription", WAIT, |v| {
+        v["event"] == "prescription" && v["prescription_id"] == pid
+    });
+    let sid = session(&t, &s, "TOOL", None).await;
+    start(&t, &s, sid).await;
+    home.wait("session_start", WAIT, |v| v["event"] == "session_start");
+    tokio::time::sleep(Duration::from_millis(2500)).await;
+    home.kill9();
+    let before = block_rows(&c.pool, sid).await;
+    assert!(!before.is_empty());
+    // Restarted: the prescription comes from its own store (already answered), the session
+    // from the server's resynchronisation.
+    let mut home = AgentProc::spawn(&s.ws_url(), &t.home_token, &spool, "home", None);
+    let ready = home.event("ready", WAIT);
+    assert_eq!(ready["prescriptions"], json!([pid]), "{ready}");
+    let restarted = home.wait("session_start", WAIT, |v| v["event"] == "session_start");
+    assert!(restarted["sample_offset"].as_u64().expect("offset") > 0);
+    tokio::time::sleep(Duration::from_millis(2000)).await;
+    stop_session(&t, &s, sid).await;
+    let end = home.event("session_end", WAIT);
+    assert_eq!(end["tripped"], false, "{end}");
+    wait_spool_empty(&spool).await;
+    let rows = block_rows(&c.pool, sid).await;
+    let gaps = assert_no_overlap(&rows);
+    assert_eq!(gaps, 1, "one gap (the agent's downtime): {rows:?}");
+    // Everything stored before the kill is still there, unchanged.
+    assert_eq!(&rows[..before.len()], &before[..]);
+    let total: i64 = rows.iter().map(|r| r.2).sum();
+    println!(
+        "agent restart: {} blocks, {total} samples, offset {}",
+        rows.len(),
+        restarted["sample_offset"]
+    );
+    home.command("stop");
+    home.event("summary", WAIT);
+}
