@@ -160,7 +160,7 @@ async fn call(
 /// A signed-in therapist with one patient and its home agent.
 struct Therapist {
     client: Client,
-    cookie: String,
+    _cookie: String,
     patient_id: i64,
     home_id: i64,
     home_token: String,
@@ -206,7 +206,7 @@ async fn therapist(c: &Clinic, s: &Server, email: &str) -> Therapist {
     let (home_id, home_token) = register(&client, s, "home", Some(patient_id)).await;
     Therapist {
         client,
-        cookie,
+        _cookie: cookie,
         patient_id,
         home_id,
         home_token,
@@ -305,7 +305,13 @@ impl AgentProc {
         cmd.args(["run", "--server", url, "--token", token, "--spool-dir"])
             .arg(spool)
             .args(["--driver", "sim", "--role", role, "--dof", "1", "--seed", "3"])
-            .args(["--clock", "real", "--no-realtime"]);
+            .args(["--clock", "real", "--no-realtime"])
+            // Debug binaries of two agents, the server, the test and other builds share this
+            // VM's 2 cores, which stall both agents together for tens of ms now and then
+            // (measured: 20–27 consecutive missed periods): tolerate stalls up to 0.2 s here
+            // (the defaults are 5 / 25 a second and a 50 ms silent peer).
+            .args(["--max-consecutive-misses", "200", "--max-misses-per-s", "400"])
+            .args(["--peer-timeout-ms", "200"]);
         if let Some(a) = til {
             cmd.args(["--til-bind", &a.to_string()]);
         }
@@ -377,6 +383,7 @@ impl Drop for AgentProc {
     }
 }
 
+/// Loopback UDP port that was free a moment ago (bound and released).
 fn free_udp() -> SocketAddr {
     let s = std::net::UdpSocket::bind("127.0.0.1:0").expect("udp");
     s.local_addr().expect("addr")
@@ -532,5 +539,113 @@ async fn a_killed_agent_restarted_on_its_spool_loses_and_duplicates_nothing() {
         restarted["sample_offset"]
     );
     home.command("stop");
+    home.event("summary", WAIT);
+}
+
+/// Seconds of real-clock TIL: ≥ 8 patient pushes (20–26 a minute after a 2 s lead-in) for the
+/// identification.
+const TIL_SECONDS: u64 = 30;
+
+async fn finished_identification(t: &Therapist, s: &Server, sid: i64) -> Value {
+    let url = s.url(&format!("/api/v1/sessions/{sid}/identification"));
+    for _ in 0..600 {
+        let (status, body) = call(&t.client, Method::GET, &url, None).await;
+        if status == StatusCode::OK && body["status"] != "pending" {
+            return body;
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    panic!("identification still pending");
+}
+
+/// The whole learn-and-replay cycle with real agent processes on simulated robots: TIL
+/// between a master and a home agent over loopback UDP with the server-issued key → stop →
+/// the server identifies the simulated therapist (Table 3.1 average arm) from the master's
+/// upload → the therapist approves the proposed prescription → it is dispatched to and
+/// validated by the home agent → a TOOL session replays it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn full_lar_cycle_with_real_agents() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "lar@clinic.test").await;
+    let (master_id, master_token) = register(&t.client, &s, "master", None).await;
+    let home_spool = c.spool_dir.join("home");
+    let master_spool = c.spool_dir.join("master");
+    let mut home = AgentProc::spawn(&s.ws_url(), &t.home_token, &home_spool, "home", Some(free_udp()));
+    let mut master = AgentProc::spawn(&s.ws_url(), &master_token, &master_spool, "master", Some(free_udp()));
+    home.event("server_link", WAIT);
+    master.event("server_link", WAIT);
+    let sid = session(&t, &s, "TIL", Some(master_id)).await;
+    start(&t, &s, sid).await;
+    master.wait("master session_start", WAIT, |v| v["event"] == "session_start" && v["session_id"] == sid);
+    home.wait("home session_start", WAIT, |v| v["event"] == "session_start" && v["session_id"] == sid);
+    tokio::time::sleep(Duration::from_secs(TIL_SECONDS)).await;
+    // Let the master's last batches reach the server before the stop closes the recording.
+    stop_session(&t, &s, sid).await;
+    let m_end = master.event("session_end", WAIT);
+    let h_end = home.event("session_end", WAIT);
+    println!("TIL master: {m_end}\nTIL home: {h_end}");
+    // The only trips tolerated are the loop's deadline watchdog (this shared VM stalls both
+    // processes for tens of ms now and then) and the peer watchdog that follows it; anything
+    // else (force, velocity, workspace, …) fails the test.
+    for end in [&m_end, &h_end] {
+        if end["tripped"] == true {
+            let reason = end["trip"]["reason"].as_str().expect("reason");
+            assert!(
+                ["deadline_missed", "deadline_miss_rate", "peer_silent"].contains(&reason),
+                "{end}"
+            );
+            println!("tolerated VM-stall trip: {reason} at {} s", end["trip"]["time_s"]);
+        }
+    }
+    assert!(m_end["peer_packets"].as_u64().expect("packets") > 5000, "{m_end}");
+    let rows = block_rows(&c.pool, sid).await;
+    assert_eq!(assert_no_overlap(&rows), 0, "no gap");
+    let stored: i64 = rows.iter().map(|r| r.2).sum();
+    println!("TIL recording: {} blocks, {stored} samples", rows.len());
+
+    let ident = finished_identification(&t, &s, sid).await;
+    assert_eq!(ident["status"], "done", "{ident}");
+    let pooled = ident["axes"]
+        .as_array()
+        .expect("axes")
+        .iter()
+        .find(|a| a["method"] == "pooled" && a["axis"] == "y")
+        .expect("pooled")
+        .clone();
+    let truth = lar_core::sim::ArmImpedance::table_3_1_average();
+    for (key, want) in [("m", truth.m_kg), ("b", truth.b_n_s_m), ("k", truth.k_n_m)] {
+        let got = pooled[key].as_f64().expect("number");
+        let rel = (got / want - 1.0).abs();
+        println!("identified {key} = {got:.3} (simulated {want}), error {:.1} %", rel * 100.0);
+        assert!(rel < 0.10, "{key}: {got} vs {want}: {pooled}");
+    }
+    let pid = ident["prescription_id"].as_i64().expect("prescription filed");
+    let (st, body) = call(
+        &t.client,
+        Method::POST,
+        &s.url(&format!("/api/v1/prescriptions/{pid}/approve")),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    let rx = home.wait("prescription", WAIT, |v| v["event"] == "prescription" && v["prescription_id"] == pid);
+    println!("dispatched: {rx}");
+
+    let tool = session(&t, &s, "TOOL", None).await;
+    start(&t, &s, tool).await;
+    home.wait("TOOL session_start", WAIT, |v| v["event"] == "session_start" && v["session_id"] == tool);
+    tokio::time::sleep(Duration::from_secs(4)).await;
+    stop_session(&t, &s, tool).await;
+    let end = home.wait("TOOL session_end", WAIT, |v| v["event"] == "session_end" && v["session_id"] == tool);
+    println!("TOOL: {end}");
+    assert_eq!(end["tripped"], false, "{end}");
+    let max_mm = end["tracking_error_mm"]["max"].as_f64().expect("max");
+    assert!(max_mm < 0.2, "TOOL tracking max {max_mm} mm");
+    wait_spool_empty(&home_spool).await;
+    assert_eq!(assert_no_overlap(&block_rows(&c.pool, tool).await), 0);
+    master.command("stop");
+    home.command("stop");
+    master.event("summary", WAIT);
     home.event("summary", WAIT);
 }

@@ -472,12 +472,17 @@ impl<D: RobotDriver> AgentCycle<D> {
                 LarError::invalid("peer", "TIL needs a peer link (--peer, --bind)"),
             ));
         }
+        let peer_timeout_s = config.peer_timeout_s;
         let supervisor = match limits_for(config.role, n) {
             (Some(l), _) => {
-                SafetySupervisor::new(SupervisorConfig::with_limits(l)).map(Supervisor::One)
+                let mut sc = SupervisorConfig::with_limits(l);
+                sc.watchdog.peer_timeout_s = peer_timeout_s;
+                SafetySupervisor::new(sc).map(Supervisor::One)
             }
             (_, Some(l)) => {
-                SafetySupervisor::new(SupervisorConfig::with_limits(l)).map(Supervisor::Two)
+                let mut sc = SupervisorConfig::with_limits(l);
+                sc.watchdog.peer_timeout_s = peer_timeout_s;
+                SafetySupervisor::new(sc).map(Supervisor::Two)
             }
             _ => Err(LarError::invalid("dof", "no limits")),
         };
