@@ -446,9 +446,10 @@ async fn wait_spool_empty(dir: &std::path::Path) {
 
 /// TOOL replay driven by the server (prescription dispatched, validated, session started),
 /// then the server vanishes: the agent reports the lost link and keeps replaying the last
-/// validated prescription under its supervisor (documented policy) without a trip.
+/// validated prescription under its supervisor (documented policy) without a trip; the
+/// server restarts on the same database and the recording continues without a gap.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn tool_replay_from_the_server_and_the_server_vanishing() {
+async fn tool_replay_survives_the_server_vanishing_and_restarting() {
     let c = clinic().await;
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "tool@clinic.test").await;
@@ -466,6 +467,7 @@ async fn tool_replay_from_the_server_and_the_server_vanishing() {
     tokio::time::sleep(Duration::from_secs(3)).await;
     let stored_before = block_rows(&c.pool, sid).await;
     assert!(!stored_before.is_empty(), "telemetry reached the server");
+    let s_addr = s.addr;
     s.kill();
     let lost = home.wait("server_link lost", WAIT, |v| {
         v["event"] == "server_link" && v["connected"] == false
@@ -476,7 +478,16 @@ async fn tool_replay_from_the_server_and_the_server_vanishing() {
         "{lost}"
     );
     tokio::time::sleep(Duration::from_secs(1)).await;
-    home.command("stop");
+    // The server comes back on the same database and port (a crash: its runtime was dropped
+    // with every connection and open transaction): the agent reconnects, the server
+    // resynchronises the running session (the agent keeps its loop), the spool is resent and
+    // the recording continues without a gap.
+    let s = Server::start(&c.db_url, Some(s_addr), LiveSettings::default());
+    home.wait("server_link back", WAIT, |v| {
+        v["event"] == "server_link" && v["connected"] == true && v["session_id"] == sid
+    });
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    stop_session(&t, &s, sid).await;
     let end = home.event("session_end", WAIT);
     println!("TOOL session end: {end}");
     assert_eq!(end["tripped"], false, "{end}");
@@ -486,12 +497,18 @@ async fn tool_replay_from_the_server_and_the_server_vanishing() {
     assert!(end["driving_cycles"].as_u64().expect("driving") > 3000, "{end}");
     let max_mm = end["tracking_error_mm"]["max"].as_f64().expect("max");
     assert!(max_mm < 0.2, "tracking max {max_mm} mm");
+    wait_spool_empty(&spool).await;
+    let rows = block_rows(&c.pool, sid).await;
+    assert_eq!(assert_no_overlap(&rows), 0, "no gap across the server restart: {rows:?}");
+    assert_eq!(&rows[..stored_before.len()], &stored_before[..]);
+    let stored: i64 = rows.iter().map(|r| r.2).sum();
+    // Everything but the partial batch cut after the stop (refused: the session has ended).
+    let cycles = i64::try_from(end["cycles"].as_u64().expect("cycles")).expect("fits");
+    println!("server restart: {} blocks, {stored} of {cycles} samples stored", rows.len());
+    assert!(cycles - stored < 100, "{stored} of {cycles}");
+    home.command("stop");
     let summary = home.event("summary", WAIT);
-    assert!(
-        summary["spooled_batches"].as_u64().expect("spooled") > 0,
-        "what the server never acked stays spooled: {summary}"
-    );
-    assert!(spooled_batches(&spool) > 0);
+    assert_eq!(summary["spooled_batches"], 0, "{summary}");
 }
 
 /// `kill -9` of the agent mid-upload and a restart on the same spool: the server resumes the
