@@ -243,22 +243,23 @@ fn run_options(a: &RunArgs) -> Result<RunOptions, LarError> {
 }
 
 fn run_cmd(args: &RunArgs) -> ExitCode {
-    let result = run_options(args).and_then(|o| match (&args.server, &args.token, &args.spool_dir) {
-        (Some(url), Some(token), Some(dir)) => {
-            let s = session::server_mode::ServerOptions {
-                url: url.clone(),
-                token: token.clone(),
-                spool_dir: dir.clone(),
-                til_bind: args.til_bind,
-            };
-            session::server_mode::run_server(&o, &s, &mut std::io::stdout())
-        }
-        (Some(_), _, _) => Err(LarError::invalid(
-            "server",
-            "service mode needs --token and --spool-dir",
-        )),
-        _ => session::run::run(&o, &mut std::io::stdout()),
-    });
+    let result =
+        run_options(args).and_then(|o| match (&args.server, &args.token, &args.spool_dir) {
+            (Some(url), Some(token), Some(dir)) => {
+                let s = session::server_mode::ServerOptions {
+                    url: url.clone(),
+                    token: token.clone(),
+                    spool_dir: dir.clone(),
+                    til_bind: args.til_bind,
+                };
+                session::server_mode::run_server(&o, &s, &mut std::io::stdout())
+            }
+            (Some(_), _, _) => Err(LarError::invalid(
+                "server",
+                "service mode needs --token and --spool-dir",
+            )),
+            _ => session::run::run(&o, &mut std::io::stdout()),
+        });
     match result {
         Ok(_) => ExitCode::SUCCESS,
         Err(e) => {

@@ -276,13 +276,9 @@ async fn prescribe(t: &Therapist, s: &Server, m: f64, b: f64, k: f64) -> i64 {
     id
 }
 
-
 fn agent_exe() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable");
-    let dir = exe
-        .parent()
-        .and_then(|d| d.parent())
-        .expect("target/debug");
+    let dir = exe.parent().and_then(|d| d.parent()).expect("target/debug");
     let p = dir.join(format!("agent{}", std::env::consts::EXE_SUFFIX));
     assert!(
         p.exists(),
@@ -300,17 +296,30 @@ struct AgentProc {
 }
 
 impl AgentProc {
-    fn spawn(url: &str, token: &str, spool: &std::path::Path, role: &str, til: Option<SocketAddr>) -> Self {
+    fn spawn(
+        url: &str,
+        token: &str,
+        spool: &std::path::Path,
+        role: &str,
+        til: Option<SocketAddr>,
+    ) -> Self {
         let mut cmd = Command::new(agent_exe());
         cmd.args(["run", "--server", url, "--token", token, "--spool-dir"])
             .arg(spool)
-            .args(["--driver", "sim", "--role", role, "--dof", "1", "--seed", "3"])
+            .args([
+                "--driver", "sim", "--role", role, "--dof", "1", "--seed", "3",
+            ])
             .args(["--clock", "real", "--no-realtime"])
             // Debug binaries of two agents, the server, the test and other builds share this
             // VM's 2 cores, which stall both agents together for tens of ms now and then
             // (measured: 20–27 consecutive missed periods): tolerate stalls up to 0.2 s here
             // (the defaults are 5 / 25 a second and a 50 ms silent peer).
-            .args(["--max-consecutive-misses", "200", "--max-misses-per-s", "400"])
+            .args([
+                "--max-consecutive-misses",
+                "200",
+                "--max-misses-per-s",
+                "400",
+            ])
             .args(["--peer-timeout-ms", "200"]);
         if let Some(a) = til {
             cmd.args(["--til-bind", &a.to_string()]);
@@ -326,10 +335,10 @@ impl AgentProc {
         std::thread::spawn(move || {
             for line in BufReader::new(out).lines() {
                 let Ok(line) = line else { break };
-                if let Ok(v) = serde_json::from_str::<Value>(&line) {
-                    if tx.send(v).is_err() {
-                        break;
-                    }
+                if let Ok(v) = serde_json::from_str::<Value>(&line)
+                    && tx.send(v).is_err()
+                {
+                    break;
                 }
             }
         });
@@ -417,7 +426,10 @@ fn assert_no_overlap(rows: &[(i64, i64, i64)]) -> i64 {
     let mut gaps = 0;
     for (i, (seq, first, n)) in rows.iter().enumerate() {
         assert_eq!(*seq, i64::try_from(i).expect("fits"), "seq continues");
-        assert!(*first >= next, "block {seq} overlaps: first {first} < {next}");
+        assert!(
+            *first >= next,
+            "block {seq} overlaps: first {first} < {next}"
+        );
         if *first > next {
             gaps += 1;
         }
@@ -441,7 +453,11 @@ async fn wait_spool_empty(dir: &std::path::Path) {
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    panic!("spool {} not drained: {} batches", dir.display(), spooled_batches(dir));
+    panic!(
+        "spool {} not drained: {} batches",
+        dir.display(),
+        spooled_batches(dir)
+    );
 }
 
 /// TOOL replay driven by the server (prescription dispatched, validated, session started),
@@ -494,17 +510,27 @@ async fn tool_replay_survives_the_server_vanishing_and_restarting() {
     assert!(end["trip"].is_null(), "{end}");
     // It kept driving after the link was lost (≥ 3.5 s of cycles in all).
     assert!(end["cycles"].as_u64().expect("cycles") > 3500, "{end}");
-    assert!(end["driving_cycles"].as_u64().expect("driving") > 3000, "{end}");
+    assert!(
+        end["driving_cycles"].as_u64().expect("driving") > 3000,
+        "{end}"
+    );
     let max_mm = end["tracking_error_mm"]["max"].as_f64().expect("max");
     assert!(max_mm < 0.2, "tracking max {max_mm} mm");
     wait_spool_empty(&spool).await;
     let rows = block_rows(&c.pool, sid).await;
-    assert_eq!(assert_no_overlap(&rows), 0, "no gap across the server restart: {rows:?}");
+    assert_eq!(
+        assert_no_overlap(&rows),
+        0,
+        "no gap across the server restart: {rows:?}"
+    );
     assert_eq!(&rows[..stored_before.len()], &stored_before[..]);
     let stored: i64 = rows.iter().map(|r| r.2).sum();
     // Everything but the partial batch cut after the stop (refused: the session has ended).
     let cycles = i64::try_from(end["cycles"].as_u64().expect("cycles")).expect("fits");
-    println!("server restart: {} blocks, {stored} of {cycles} samples stored", rows.len());
+    println!(
+        "server restart: {} blocks, {stored} of {cycles} samples stored",
+        rows.len()
+    );
     assert!(cycles - stored < 100, "{stored} of {cycles}");
     home.command("stop");
     let summary = home.event("summary", WAIT);
@@ -588,14 +614,30 @@ async fn full_lar_cycle_with_real_agents() {
     let (master_id, master_token) = register(&t.client, &s, "master", None).await;
     let home_spool = c.spool_dir.join("home");
     let master_spool = c.spool_dir.join("master");
-    let mut home = AgentProc::spawn(&s.ws_url(), &t.home_token, &home_spool, "home", Some(free_udp()));
-    let mut master = AgentProc::spawn(&s.ws_url(), &master_token, &master_spool, "master", Some(free_udp()));
+    let mut home = AgentProc::spawn(
+        &s.ws_url(),
+        &t.home_token,
+        &home_spool,
+        "home",
+        Some(free_udp()),
+    );
+    let mut master = AgentProc::spawn(
+        &s.ws_url(),
+        &master_token,
+        &master_spool,
+        "master",
+        Some(free_udp()),
+    );
     home.event("server_link", WAIT);
     master.event("server_link", WAIT);
     let sid = session(&t, &s, "TIL", Some(master_id)).await;
     start(&t, &s, sid).await;
-    master.wait("master session_start", WAIT, |v| v["event"] == "session_start" && v["session_id"] == sid);
-    home.wait("home session_start", WAIT, |v| v["event"] == "session_start" && v["session_id"] == sid);
+    master.wait("master session_start", WAIT, |v| {
+        v["event"] == "session_start" && v["session_id"] == sid
+    });
+    home.wait("home session_start", WAIT, |v| {
+        v["event"] == "session_start" && v["session_id"] == sid
+    });
     tokio::time::sleep(Duration::from_secs(TIL_SECONDS)).await;
     // Let the master's last batches reach the server before the stop closes the recording.
     stop_session(&t, &s, sid).await;
@@ -612,10 +654,16 @@ async fn full_lar_cycle_with_real_agents() {
                 ["deadline_missed", "deadline_miss_rate", "peer_silent"].contains(&reason),
                 "{end}"
             );
-            println!("tolerated VM-stall trip: {reason} at {} s", end["trip"]["time_s"]);
+            println!(
+                "tolerated VM-stall trip: {reason} at {} s",
+                end["trip"]["time_s"]
+            );
         }
     }
-    assert!(m_end["peer_packets"].as_u64().expect("packets") > 5000, "{m_end}");
+    assert!(
+        m_end["peer_packets"].as_u64().expect("packets") > 5000,
+        "{m_end}"
+    );
     let rows = block_rows(&c.pool, sid).await;
     assert_eq!(assert_no_overlap(&rows), 0, "no gap");
     let stored: i64 = rows.iter().map(|r| r.2).sum();
@@ -634,10 +682,15 @@ async fn full_lar_cycle_with_real_agents() {
     for (key, want) in [("m", truth.m_kg), ("b", truth.b_n_s_m), ("k", truth.k_n_m)] {
         let got = pooled[key].as_f64().expect("number");
         let rel = (got / want - 1.0).abs();
-        println!("identified {key} = {got:.3} (simulated {want}), error {:.1} %", rel * 100.0);
+        println!(
+            "identified {key} = {got:.3} (simulated {want}), error {:.1} %",
+            rel * 100.0
+        );
         assert!(rel < 0.10, "{key}: {got} vs {want}: {pooled}");
     }
-    let pid = ident["prescription_id"].as_i64().expect("prescription filed");
+    let pid = ident["prescription_id"]
+        .as_i64()
+        .expect("prescription filed");
     let (st, body) = call(
         &t.client,
         Method::POST,
@@ -646,15 +699,21 @@ async fn full_lar_cycle_with_real_agents() {
     )
     .await;
     assert_eq!(st, StatusCode::OK, "{body}");
-    let rx = home.wait("prescription", WAIT, |v| v["event"] == "prescription" && v["prescription_id"] == pid);
+    let rx = home.wait("prescription", WAIT, |v| {
+        v["event"] == "prescription" && v["prescription_id"] == pid
+    });
     println!("dispatched: {rx}");
 
     let tool = session(&t, &s, "TOOL", None).await;
     start(&t, &s, tool).await;
-    home.wait("TOOL session_start", WAIT, |v| v["event"] == "session_start" && v["session_id"] == tool);
+    home.wait("TOOL session_start", WAIT, |v| {
+        v["event"] == "session_start" && v["session_id"] == tool
+    });
     tokio::time::sleep(Duration::from_secs(4)).await;
     stop_session(&t, &s, tool).await;
-    let end = home.wait("TOOL session_end", WAIT, |v| v["event"] == "session_end" && v["session_id"] == tool);
+    let end = home.wait("TOOL session_end", WAIT, |v| {
+        v["event"] == "session_end" && v["session_id"] == tool
+    });
     println!("TOOL: {end}");
     assert_eq!(end["tripped"], false, "{end}");
     let max_mm = end["tracking_error_mm"]["max"].as_f64().expect("max");

@@ -94,7 +94,11 @@ pub fn channel_layout(role: Role, n_dof: usize) -> Vec<String> {
 }
 
 /// Run the service mode until `stop` on stdin. Returns whether no session ended tripped.
-pub fn run_server(o: &RunOptions, s: &ServerOptions, out: &mut dyn Write) -> Result<bool, LarError> {
+pub fn run_server(
+    o: &RunOptions,
+    s: &ServerOptions,
+    out: &mut dyn Write,
+) -> Result<bool, LarError> {
     if o.driver != DriverKind::Sim {
         return Err(LarError::invalid(
             "driver",
@@ -121,7 +125,13 @@ pub fn run_server(o: &RunOptions, s: &ServerOptions, out: &mut dyn Write) -> Res
             [t, x.position_m[0], x.force_n[0]]
         })),
         (Role::Master, 2) => rt.block_on(serve::<5>(o, s, out, |x, t| {
-            [t, x.position_m[0], x.position_m[1], x.force_n[0], x.force_n[1]]
+            [
+                t,
+                x.position_m[0],
+                x.position_m[1],
+                x.force_n[0],
+                x.force_n[1],
+            ]
         })),
         (Role::Home, 1) => rt.block_on(serve::<4>(o, s, out, |x, t| {
             [t, x.position_m[0], x.force_n[0], x.target_m[0]]
@@ -228,9 +238,11 @@ async fn serve<const N: usize>(
         estop_latched: false,
         clean: true,
     };
-    cx.emit(json!({"event": "ready", "role": role_name(o.role), "dof": o.n_dof,
+    cx.emit(
+        json!({"event": "ready", "role": role_name(o.role), "dof": o.n_dof,
         "channels": channel_layout(o.role, o.n_dof),
-        "prescriptions": cx.prescriptions.keys().collect::<Vec<_>>()}));
+        "prescriptions": cx.prescriptions.keys().collect::<Vec<_>>()}),
+    );
     let (stdin_tx, mut stdin_rx) = tokio::sync::mpsc::unbounded_channel::<String>();
     let _ = std::thread::Builder::new()
         .name("tandem-stdin".into())
@@ -287,9 +299,11 @@ async fn serve<const N: usize>(
     let st = cx.link.status.borrow().clone();
     let spooled = cx.spool.len();
     let clean = cx.clean;
-    cx.emit(json!({"event": "summary", "role": role_name(o.role), "dof": o.n_dof,
+    cx.emit(
+        json!({"event": "summary", "role": role_name(o.role), "dof": o.n_dof,
         "acked_batches": st.acked, "rejected_batches": st.rejected,
-        "spooled_batches": spooled, "connections": st.connections}));
+        "spooled_batches": spooled, "connections": st.connections}),
+    );
     cx.link.shutdown().await;
     Ok(clean)
 }
@@ -379,8 +393,10 @@ impl<const N: usize> Ctx<'_, N> {
                 til,
                 ..
             } => {
-                self.emit(json!({"event": "session_assigned", "session_id": session_id,
-                    "mode": mode, "dof": dof, "prescription_id": prescription_id}));
+                self.emit(
+                    json!({"event": "session_assigned", "session_id": session_id,
+                    "mode": mode, "dof": dof, "prescription_id": prescription_id}),
+                );
                 self.assigned = Some(Assignment {
                     session_id,
                     mode,
@@ -388,7 +404,11 @@ impl<const N: usize> Ctx<'_, N> {
                     prescription_id,
                     til,
                 });
-                if self.running.as_ref().is_none_or(|r| r.session_id != session_id) {
+                if self
+                    .running
+                    .as_ref()
+                    .is_none_or(|r| r.session_id != session_id)
+                {
                     self.state(Some(session_id), AgentState::Ready, None);
                 }
             }
@@ -397,10 +417,18 @@ impl<const N: usize> Ctx<'_, N> {
                 session_id,
                 outcome,
             } => {
-                if self.running.as_ref().is_some_and(|r| r.session_id == session_id) {
+                if self
+                    .running
+                    .as_ref()
+                    .is_some_and(|r| r.session_id == session_id)
+                {
                     self.end_session(&outcome);
                 }
-                if self.assigned.as_ref().is_some_and(|a| a.session_id == session_id) {
+                if self
+                    .assigned
+                    .as_ref()
+                    .is_some_and(|a| a.session_id == session_id)
+                {
                     self.assigned = None;
                 }
             }
@@ -459,15 +487,21 @@ impl<const N: usize> Ctx<'_, N> {
                 }
                 Err(e) => {
                     let sid = r.session_id;
-                    self.emit(json!({"event": "prescription_not_applied", "session_id": sid,
-                        "prescription_id": id, "reason": e.to_string()}));
+                    self.emit(
+                        json!({"event": "prescription_not_applied", "session_id": sid,
+                        "prescription_id": id, "reason": e.to_string()}),
+                    );
                 }
             }
         }
     }
 
     fn start(&mut self, session_id: i64) {
-        if self.running.as_ref().is_some_and(|r| r.session_id == session_id) {
+        if self
+            .running
+            .as_ref()
+            .is_some_and(|r| r.session_id == session_id)
+        {
             return; // resynchronisation after a reconnect: already running
         }
         let Some(a) = self.assigned.clone().filter(|a| a.session_id == session_id) else {
@@ -631,11 +665,7 @@ impl<const N: usize> Ctx<'_, N> {
         if r.hwm_written.elapsed() >= Duration::from_millis(100) {
             r.hwm_written = Instant::now();
             let n = r.next_index;
-            let path = self
-                .s
-                .spool_dir
-                .join("samples")
-                .join(format!("s{sid}.hwm"));
+            let path = self.s.spool_dir.join("samples").join(format!("s{sid}.hwm"));
             if let Err(e) = write_atomic(&path, &n.to_string()) {
                 tracing::warn!(error = %e, "cannot write the sample high-water mark");
             }
