@@ -276,6 +276,10 @@ async fn prescribe(t: &Therapist, s: &Server, m: f64, b: f64, k: f64) -> i64 {
     id
 }
 
+/// The tests of this file run one at a time: each runs 1 kHz agent processes in real time,
+/// and two cores do not hold several at once without stalling their loops.
+static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 fn agent_exe() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable");
     let dir = exe.parent().and_then(|d| d.parent()).expect("target/debug");
@@ -446,6 +450,20 @@ fn spooled_batches(dir: &std::path::Path) -> usize {
     })
 }
 
+/// Samples in the batches the server refused (`spool/rejected/`), all of them after the stop.
+fn rejected_samples(dir: &std::path::Path) -> i64 {
+    let Ok(d) = std::fs::read_dir(dir.join("rejected")) else {
+        return 0;
+    };
+    d.flatten()
+        .map(|e| {
+            let bytes = std::fs::read(e.path()).expect("rejected batch");
+            let f = lar_core::protocol::link::TelemetryFrame::decode(&bytes).expect("a frame");
+            i64::try_from(f.n_samples()).expect("fits")
+        })
+        .sum()
+}
+
 async fn wait_spool_empty(dir: &std::path::Path) {
     for _ in 0..200 {
         if spooled_batches(dir) == 0 {
@@ -466,6 +484,7 @@ async fn wait_spool_empty(dir: &std::path::Path) {
 /// server restarts on the same database and the recording continues without a gap.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tool_replay_survives_the_server_vanishing_and_restarting() {
+    let _serial = SERIAL.lock().await;
     let c = clinic().await;
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "tool@clinic.test").await;
@@ -516,7 +535,10 @@ async fn tool_replay_survives_the_server_vanishing_and_restarting() {
     );
     let max_mm = end["tracking_error_mm"]["max"].as_f64().expect("max");
     assert!(max_mm < 0.2, "tracking max {max_mm} mm");
-    wait_spool_empty(&spool).await;
+    // End the process: the batcher flushes its partial batch and the link drains the spool.
+    home.command("stop");
+    let summary = home.event("summary", WAIT);
+    assert_eq!(summary["spooled_batches"], 0, "{summary}");
     let rows = block_rows(&c.pool, sid).await;
     assert_eq!(
         assert_no_overlap(&rows),
@@ -525,16 +547,15 @@ async fn tool_replay_survives_the_server_vanishing_and_restarting() {
     );
     assert_eq!(&rows[..stored_before.len()], &stored_before[..]);
     let stored: i64 = rows.iter().map(|r| r.2).sum();
-    // Everything but the partial batch cut after the stop (refused: the session has ended).
+    // Every sample is stored, or was in a batch that reached the server after the stop and was
+    // refused (the session had ended; kept in `spool/rejected/`, never resent).
     let cycles = i64::try_from(end["cycles"].as_u64().expect("cycles")).expect("fits");
+    let after_stop = rejected_samples(&spool);
     println!(
-        "server restart: {} blocks, {stored} of {cycles} samples stored",
+        "server restart: {} blocks, {stored} of {cycles} samples stored, {after_stop} refused after the stop",
         rows.len()
     );
-    assert!(cycles - stored < 100, "{stored} of {cycles}");
-    home.command("stop");
-    let summary = home.event("summary", WAIT);
-    assert_eq!(summary["spooled_batches"], 0, "{summary}");
+    assert_eq!(stored + after_stop, cycles);
 }
 
 /// `kill -9` of the agent mid-upload and a restart on the same spool: the server resumes the
@@ -542,6 +563,7 @@ async fn tool_replay_survives_the_server_vanishing_and_restarting() {
 /// past its high-water mark: seq 0, 1, 2, … with no overlap (one gap: the time it was down).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_killed_agent_restarted_on_its_spool_loses_and_duplicates_nothing() {
+    let _serial = SERIAL.lock().await;
     let c = clinic().await;
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "kill@clinic.test").await;
@@ -586,8 +608,9 @@ async fn a_killed_agent_restarted_on_its_spool_loses_and_duplicates_nothing() {
 }
 
 /// Seconds of real-clock TIL: ≥ 8 patient pushes (20–26 a minute after a 2 s lead-in) for the
-/// identification.
-const TIL_SECONDS: u64 = 30;
+/// identification; 40 s as in `agent/tests/run_til_identify.rs` (30 s gave M within 4.8–8.8 %
+/// alone, 13 % with the other tests' agents running alongside).
+const TIL_SECONDS: u64 = 40;
 
 async fn finished_identification(t: &Therapist, s: &Server, sid: i64) -> Value {
     let url = s.url(&format!("/api/v1/sessions/{sid}/identification"));
@@ -608,6 +631,7 @@ async fn finished_identification(t: &Therapist, s: &Server, sid: i64) -> Value {
 /// validated by the home agent → a TOOL session replays it.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn full_lar_cycle_with_real_agents() {
+    let _serial = SERIAL.lock().await;
     let c = clinic().await;
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "lar@clinic.test").await;

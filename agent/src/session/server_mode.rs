@@ -754,6 +754,8 @@ impl<const N: usize> Ctx<'_, N> {
                         "max": stats.tracking_max_m * 1e3},
                     "target_max_mm": stats.target_max_m * 1e3,
                     "max_force_n": stats.max_force_n, "peer_packets": stats.peer_packets,
+                    "loop": {"skipped": report.skipped, "overruns": report.overruns,
+                        "period_error_us": report.period_error.summary()},
                     "last_sample": r.offset + report.cycles})
             }
             Ok(Err(e)) => {
