@@ -797,3 +797,64 @@ async fn full_lar_cycle_with_real_agents() {
     master.event("summary", WAIT);
     home.event("summary", WAIT);
 }
+
+/// A server e-stop during a TOOL replay: the agent's loop enters the safe state in the next
+/// cycle, the trip reaches the server as `safety_event{e_stop_remote}`, a reset lets the
+/// replay drive again (with the handover ramp).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_server_estop_latches_the_replay_and_a_reset_releases_it() {
+    let _serial = SERIAL.lock().await;
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "estop@clinic.test").await;
+    let pid = prescribe(&t, &s, 3.89, 160.14, 3467.36).await;
+    let spool = c.spool_dir.join("home");
+    let mut home = AgentProc::spawn(&s.ws_url(), &t.home_token, &spool, "home", None);
+    home.wait("prescription", WAIT, |v| {
+        v["event"] == "prescription" && v["prescription_id"] == pid
+    });
+    let sid = session(&t, &s, "TOOL", None).await;
+    start(&t, &s, sid).await;
+    home.wait("session_start", WAIT, |v| v["event"] == "session_start");
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    let (st, body) = call(
+        &t.client,
+        Method::POST,
+        &s.url(&format!("/api/v1/sessions/{sid}/estop")),
+        Some(json!({"reason": "therapist pressed stop"})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    let trip = home.wait("trip", WAIT, |v| v["event"] == "trip");
+    assert_eq!(trip["trip"]["reason"], "e_stop_local", "{trip}");
+    let mut stored = Vec::new();
+    for _ in 0..100 {
+        stored =
+            sqlx::query_as::<_, (String,)>("SELECT reason FROM safety_events WHERE session_id = ?")
+                .bind(sid)
+                .fetch_all(&c.pool)
+                .await
+                .expect("safety events");
+        if !stored.is_empty() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert_eq!(stored, vec![("e_stop_remote".to_owned(),)]);
+    let (st, body) = call(
+        &t.client,
+        Method::POST,
+        &s.url(&format!("/api/v1/sessions/{sid}/reset-estop")),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    home.wait("reset", WAIT, |v| v["event"] == "reset");
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    stop_session(&t, &s, sid).await;
+    let end = home.event("session_end", WAIT);
+    // Driving again after the reset (the loop did not just stay in the safe state).
+    assert_eq!(end["tripped"], false, "{end}");
+    home.command("stop");
+    home.event("summary", WAIT);
+}

@@ -265,8 +265,9 @@ async fn serve<const N: usize>(
             },
             line = stdin_rx.recv() => match line.as_deref() {
                 Some("stop") => break,
-                Some("estop") => cx.on_control(Control::EStop { session_id: None, reason: "local".into() }),
-                Some("reset") => cx.on_control(Control::ResetEStop { session_id: None }),
+                // The local e-stop button: a level input of the running loop (`e_stop_local`).
+                Some("estop") => cx.local_estop(true),
+                Some("reset") => cx.local_estop(false),
                 Some(_) => {}
                 // EOF: keep serving (a service may run with stdin closed).
                 None => stdin_rx = tokio::sync::mpsc::unbounded_channel().1,
@@ -456,6 +457,20 @@ impl<const N: usize> Ctx<'_, N> {
                     Some(r) => r.handle.reset(),
                     None => self.state(session_id, AgentState::Idle, None),
                 }
+            }
+        }
+    }
+
+    fn local_estop(&mut self, pressed: bool) {
+        self.emit(
+            json!({"event": if pressed { "local_e_stop" } else { "local_reset" },
+            "session_id": self.running.as_ref().map(|r| r.session_id)}),
+        );
+        if let Some(r) = &self.running {
+            if pressed {
+                r.handle.press_estop();
+            } else {
+                r.handle.reset();
             }
         }
     }
