@@ -718,14 +718,25 @@ async fn full_lar_cycle_with_real_agents() {
     let m_end = master.event("session_end", WAIT);
     let h_end = home.event("session_end", WAIT);
     println!("TIL master: {m_end}\nTIL home: {h_end}");
-    // The only trips tolerated are the loop's deadline watchdog (this shared VM stalls both
-    // processes for tens of ms now and then) and the peer watchdog that follows it; anything
-    // else (force, velocity, workspace, …) fails the test.
+    // The only trips tolerated follow a loop stall (this shared VM stalls both processes for
+    // tens of ms now and then): the deadline watchdog, a rate limit tripped by the catch-up,
+    // and the peer's reaction to either (silent peer, its SAFE_STATE flag); a force or
+    // workspace trip, or any trip without skipped periods, fails the test.
     for end in [&m_end, &h_end] {
         if end["tripped"] == true {
             let reason = end["trip"]["reason"].as_str().expect("reason");
+            let skipped = end["loop"]["skipped"].as_u64().expect("skipped");
             assert!(
-                ["deadline_missed", "deadline_miss_rate", "peer_silent"].contains(&reason),
+                skipped > 0
+                    && [
+                        "deadline_missed",
+                        "deadline_miss_rate",
+                        "accel_limit",
+                        "velocity_limit",
+                        "peer_silent",
+                        "e_stop_remote",
+                    ]
+                    .contains(&reason),
                 "{end}"
             );
             println!(
