@@ -31,6 +31,7 @@
 pub mod prescription;
 pub mod recorder;
 pub mod run;
+pub mod server_mode;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -471,12 +472,17 @@ impl<D: RobotDriver> AgentCycle<D> {
                 LarError::invalid("peer", "TIL needs a peer link (--peer, --bind)"),
             ));
         }
+        let peer_timeout_s = config.peer_timeout_s;
         let supervisor = match limits_for(config.role, n) {
             (Some(l), _) => {
-                SafetySupervisor::new(SupervisorConfig::with_limits(l)).map(Supervisor::One)
+                let mut sc = SupervisorConfig::with_limits(l);
+                sc.watchdog.peer_timeout_s = peer_timeout_s;
+                SafetySupervisor::new(sc).map(Supervisor::One)
             }
             (_, Some(l)) => {
-                SafetySupervisor::new(SupervisorConfig::with_limits(l)).map(Supervisor::Two)
+                let mut sc = SupervisorConfig::with_limits(l);
+                sc.watchdog.peer_timeout_s = peer_timeout_s;
+                SafetySupervisor::new(sc).map(Supervisor::Two)
             }
             _ => Err(LarError::invalid("dof", "no limits")),
         };
@@ -582,6 +588,11 @@ impl<D: RobotDriver> AgentCycle<D> {
 
     pub fn driver(&self) -> &D {
         &self.driver
+    }
+
+    /// The driver, for commanding its safe state after the loop has ended (off the loop).
+    pub fn driver_mut(&mut self) -> &mut D {
+        &mut self.driver
     }
 
     pub fn link(&self) -> Option<&TilEndpoint> {
