@@ -657,10 +657,10 @@ async fn a_killed_agent_restarted_on_its_spool_loses_and_duplicates_nothing() {
     home.event("summary", WAIT);
 }
 
-/// Seconds of real-clock TIL: ≥ 8 patient pushes (20–26 a minute after a 2 s lead-in) for the
-/// identification; 40 s as in `agent/tests/run_til_identify.rs` (30 s gave M within 4.8–8.8 %
-/// alone, 13 % with the other tests' agents running alongside).
-const TIL_SECONDS: u64 = 40;
+/// Seconds of real-clock TIL: a thesis-length session (about 60 s, 20–26 patient pushes a minute
+/// after a 2 s lead-in) for the identification. 30 s gave M within 4.8–8.8 % alone and 13 % under
+/// load; 40 s once missed 10 % on M on this shared VM, whose loop stalls perturb the recording.
+const TIL_SECONDS: u64 = 60;
 
 async fn finished_identification(t: &Therapist, s: &Server, sid: i64) -> Value {
     let url = s.url(&format!("/api/v1/sessions/{sid}/identification"));
