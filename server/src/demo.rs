@@ -284,6 +284,18 @@ async fn supervise(
             .arg(&dir)
             .args(["--driver", "sim", "--role", spec.role, "--dof", "1"])
             .args(["--seed", &spec.seed.to_string(), "--clock", "real"])
+            // Simulated robots on a shared VM: this machine stalls processes for tens of ms
+            // (hypervisor preemption), which the default deadline watchdog (5 consecutive misses,
+            // 25 a second) rightly treats as a stalled loop. The demo's agents drive simulated
+            // plants, so they tolerate longer stalls, as the process-level tests do; a real
+            // robot keeps the defaults.
+            .args([
+                "--max-consecutive-misses",
+                "200",
+                "--max-misses-per-s",
+                "400",
+            ])
+            .args(["--peer-timeout-ms", "200"])
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err)

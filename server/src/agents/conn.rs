@@ -226,17 +226,18 @@ impl Connection {
         );
     }
 
-    /// Re-send what a (re)connecting agent must know: its running sessions and the approved
-    /// prescriptions it has not answered.
+    /// Re-send what a (re)connecting agent must know: the approved prescriptions it has not
+    /// answered, then its running sessions. Prescriptions go first so that a running TOOL
+    /// session's assignment finds its prescription already validated by the agent.
     async fn resync(&self) -> anyhow::Result<()> {
+        for p in db::link::undelivered_prescriptions(&self.state.db, self.agent.id).await? {
+            self.send(dispatch_message(&self.state, &p).await?).await;
+            db::link::mark_dispatched(&self.state.db, p.id, self.agent.id, db::now_ms()).await?;
+        }
         for s in db::link::running_sessions_of_agent(&self.state.db, self.agent.id).await? {
             self.send(assignment(&self.state, &s, self.agent.id).await?)
                 .await;
             self.send(ServerMessage::Start { session_id: s.id }).await;
-        }
-        for p in db::link::undelivered_prescriptions(&self.state.db, self.agent.id).await? {
-            self.send(dispatch_message(&self.state, &p).await?).await;
-            db::link::mark_dispatched(&self.state.db, p.id, self.agent.id, db::now_ms()).await?;
         }
         Ok(())
     }
