@@ -20,3 +20,29 @@ pub use linear::LinearImpedance;
 pub use master::{MasterDynamics, THESIS_ALPHA, thesis_z_m_4_64};
 pub use one_dof::OneDofJoint;
 pub use slave::{SlaveDynamics, thesis_z_s_4_66};
+
+/// Forward dynamics of a 2-joint rigid arm, `θ̈ = M⁻¹ (τ − C θ̇ − f)`, shared by the master
+/// (4.13) and the slave (4.65) models. `arm` names the robot in the error when `M` is not
+/// positive definite (parameters not validated).
+pub(crate) fn joint_acceleration(
+    arm: &str,
+    mass: nalgebra::Matrix2<f64>,
+    coriolis: nalgebra::Matrix2<f64>,
+    friction_n_m: nalgebra::Vector2<f64>,
+    theta_dot_rad_s: [f64; 2],
+    torque_n_m: nalgebra::Vector2<f64>,
+) -> crate::Result<nalgebra::Vector2<f64>> {
+    let rhs = torque_n_m - coriolis * nalgebra::Vector2::from(theta_dot_rad_s) - friction_n_m;
+    let Some(chol) = mass.cholesky() else {
+        return Err(crate::error::LarError::Solver(format!(
+            "{arm} mass matrix is not positive definite (parameters not validated?)"
+        )));
+    };
+    Ok(chol.solve(&rhs))
+}
+
+/// Kinetic energy `½ θ̇ᵀ M θ̇` (J) of a 2-joint arm with mass matrix `mass`.
+pub(crate) fn kinetic_energy_j(mass: nalgebra::Matrix2<f64>, theta_dot_rad_s: [f64; 2]) -> f64 {
+    let w = nalgebra::Vector2::from(theta_dot_rad_s);
+    0.5 * w.dot(&(mass * w))
+}

@@ -154,21 +154,19 @@ impl SlaveDynamics {
         theta_dot_rad_s: [f64; 2],
         torque_n_m: Vector2<f64>,
     ) -> Result<Vector2<f64>> {
-        let rhs = torque_n_m
-            - self.coriolis(theta_rad, theta_dot_rad_s) * Vector2::from(theta_dot_rad_s)
-            - self.friction(theta_rad, theta_dot_rad_s);
-        let Some(chol) = self.mass_matrix(theta_rad).cholesky() else {
-            return Err(LarError::Solver(
-                "slave mass matrix is not positive definite (parameters not validated?)".into(),
-            ));
-        };
-        Ok(chol.solve(&rhs))
+        super::joint_acceleration(
+            "slave",
+            self.mass_matrix(theta_rad),
+            self.coriolis(theta_rad, theta_dot_rad_s),
+            self.friction(theta_rad, theta_dot_rad_s),
+            theta_dot_rad_s,
+            torque_n_m,
+        )
     }
 
     /// Kinetic energy `½ θ̇ᵀ M_s θ̇` (J). Pure math.
     pub fn kinetic_energy_j(&self, theta_rad: [f64; 2], theta_dot_rad_s: [f64; 2]) -> f64 {
-        let w = Vector2::from(theta_dot_rad_s);
-        0.5 * w.dot(&(self.mass_matrix(theta_rad) * w))
+        super::kinetic_energy_j(self.mass_matrix(theta_rad), theta_dot_rad_s)
     }
 
     /// Linearisation about a rest point (4.66): `Z_s(s) = M_s(θ_op) s + diag(B) + diag(K)/s`.
