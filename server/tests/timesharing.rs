@@ -233,6 +233,25 @@ async fn a_second_til_is_refused_while_the_tool_replay_runs_on() {
     }
     let til_samples = stored_samples_of(&c.pool, til).await;
     assert!(til_samples > 0, "the master uploaded the TIL recording");
+    // No TIL runs now, but patient A's home agent is still replaying: the TIL scheduled with
+    // it cannot start either (one session per agent at a time), and the replay is untouched.
+    let before = stored_samples_of(&c.pool, tool).await;
+    let (st, body) = start_session(&t.client, &s, refused[0]).await;
+    assert_eq!(st, StatusCode::CONFLICT, "{body}");
+    assert_eq!(body["error"]["code"], "conflict", "{body}");
+    assert_eq!(body["error"]["field"], serde_json::Value::Null, "{body}");
+    let msg = body["error"]["message"].as_str().expect("message");
+    assert!(
+        msg.contains(&format!("agent {} ", t.home_id)) && msg.contains(&format!("session {tool};")),
+        "names the busy agent and its session: {msg}"
+    );
+    wait_growth(&c.pool, tool, before + 500).await;
+    agent_a.drain();
+    assert!(
+        agent_a.seen.iter().all(|v| v["event"] != "session_end"),
+        "the replay was not superseded: {:?}",
+        agent_a.seen
+    );
     stop_session(&t.client, &s, tool).await;
     let end = agent_a.wait("TOOL session_end", SLOW, |v| {
         v["event"] == "session_end" && v["session_id"] == tool
@@ -250,4 +269,70 @@ async fn a_second_til_is_refused_while_the_tool_replay_runs_on() {
         assert_eq!(first, next, "TOOL block {seq}: gap or overlap: {rows:?}");
         next = first + n;
     }
+}
+
+/// The guard on its own (no agent processes, the server in-process): an agent runs one session
+/// at a time — a second session on a busy agent is refused with 409 naming the agent and the
+/// session that holds it, and starts once that one has stopped; sessions without agents do not
+/// collide; a second TIL is refused for the TIL rule first.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_agent_runs_one_session_at_a_time() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, server::live::LiveSettings::default());
+    let t = therapist(&c, &s, "busy@clinic.test").await;
+    let (master_id, _) = register(&t.client, &s, "master", None).await;
+    prescribe(&t.client, &s, t.patient_id, THESIS_ZD).await;
+    let new = |kind: &'static str, home: Option<i64>, master: Option<i64>| {
+        let (client, url, patient) = (t.client.clone(), s.url("/api/v1/sessions"), t.patient_id);
+        async move {
+            let (st, body) = call(
+                &client,
+                Method::POST,
+                &url,
+                Some(json!({
+                    "patient_id": patient, "task": "screwdriving", "kind": kind,
+                    "scheduled_start": "2026-12-14T10:00:00Z",
+                    "scheduled_end": "2026-12-14T11:00:00Z",
+                    "home_agent_id": home, "master_agent_id": master
+                })),
+            )
+            .await;
+            assert_eq!(st, StatusCode::CREATED, "{body}");
+            body["id"].as_i64().expect("id")
+        }
+    };
+    let first = new("TOOL", Some(t.home_id), None).await;
+    let second = new("TOOL", Some(t.home_id), None).await;
+    assert_eq!(start_session(&t.client, &s, first).await.0, StatusCode::OK);
+    let (st, body) = start_session(&t.client, &s, second).await;
+    assert_eq!(st, StatusCode::CONFLICT, "{body}");
+    assert_eq!(
+        body,
+        json!({"error": {"code": "conflict", "field": null, "message": format!(
+            "agent {} is in running session {first}; stop that session first", t.home_id)}})
+    );
+    // Sessions without agents hold none.
+    for _ in 0..2 {
+        let free = new("TOOL", None, None).await;
+        assert_eq!(start_session(&t.client, &s, free).await.0, StatusCode::OK);
+    }
+    // A TIL whose agents are busy too is refused for the TIL rule first.
+    let til = new("TIL", None, Some(master_id)).await;
+    assert_eq!(start_session(&t.client, &s, til).await.0, StatusCode::OK);
+    let til2 = new("TIL", Some(t.home_id), Some(master_id)).await;
+    let (st, body) = start_session(&t.client, &s, til2).await;
+    assert_eq!(st, StatusCode::CONFLICT, "{body}");
+    assert_eq!(
+        body["error"]["message"], "you already have a running TIL session",
+        "{body}"
+    );
+    // Once the holder stops, the refused session starts.
+    stop_session(&t.client, &s, first).await;
+    assert_eq!(start_session(&t.client, &s, second).await.0, StatusCode::OK);
+    let (st, body) = start_session(&t.client, &s, second).await;
+    assert_eq!(st, StatusCode::CONFLICT, "{body}");
+    assert_eq!(
+        body["error"]["message"],
+        "session is running, not scheduled"
+    );
 }

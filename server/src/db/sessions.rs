@@ -73,23 +73,88 @@ pub async fn list_for_therapist(db: &SqlitePool, therapist_id: i64) -> sqlx::Res
     .await
 }
 
-/// scheduled → running, fixing the prescription a TOOL session replays. `Ok(false)` if the
-/// session was not scheduled; a unique violation if the therapist already runs a TIL.
+/// What [`start`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Started {
+    Started,
+    /// The session was not (or no longer) scheduled.
+    NotScheduled,
+    /// A TIL session, and the therapist already runs one.
+    TilRunning,
+    /// `agent_id`, one of the session's agents, is in running session `session_id`.
+    AgentBusy {
+        agent_id: i64,
+        session_id: i64,
+    },
+}
+
+/// scheduled → running, fixing the prescription a TOOL session replays, unless one of its
+/// agents is already in a running session (an agent runs one session at a time: starting
+/// another would end the first on the robot while it stayed `running` here). The guard is in
+/// the same `UPDATE`, so two racing starts cannot both pass it. A unique violation if the
+/// therapist already runs a TIL and the agents are free.
+///
+/// `sqlx::query` (checked at run time by the tests) rather than `query!`, to add the guard
+/// without regenerating the offline data.
 pub async fn start(
     db: &SqlitePool,
     id: i64,
     prescription_id: Option<i64>,
     now_ms: i64,
-) -> sqlx::Result<bool> {
-    let done = sqlx::query!(
-        "UPDATE sessions SET state = 'running', started_ms = ?, prescription_id = ? WHERE id = ? AND state = 'scheduled'",
-        now_ms,
-        prescription_id,
-        id
-    )
-    .execute(db)
-    .await?;
-    Ok(done.rows_affected() == 1)
+) -> sqlx::Result<Started> {
+    // A blocking session that ends between the `UPDATE` and the look-up leaves no reason:
+    // try again (twice; a third miss is reported as not scheduled, the safe answer).
+    for _ in 0..3 {
+        let done = sqlx::query(
+            "UPDATE sessions SET state = 'running', started_ms = ?1, prescription_id = ?2 \
+             WHERE id = ?3 AND state = 'scheduled' AND NOT EXISTS (SELECT 1 FROM sessions o \
+               WHERE o.state = 'running' AND o.id <> sessions.id \
+               AND (o.home_agent_id IN (sessions.home_agent_id, sessions.master_agent_id) \
+                 OR o.master_agent_id IN (sessions.home_agent_id, sessions.master_agent_id)))",
+        )
+        .bind(now_ms)
+        .bind(prescription_id)
+        .bind(id)
+        .execute(db)
+        .await?;
+        if done.rows_affected() == 1 {
+            return Ok(Started::Started);
+        }
+        // Why not, most fundamental reason first.
+        let Some(s) = get(db, id).await? else {
+            return Ok(Started::NotScheduled);
+        };
+        if s.state != "scheduled" {
+            return Ok(Started::NotScheduled);
+        }
+        let til_running = sqlx::query_scalar::<_, i64>(
+            "SELECT COUNT(*) FROM sessions WHERE therapist_id = ? AND kind = 'TIL' AND state = 'running'",
+        )
+        .bind(s.therapist_id)
+        .fetch_one(db)
+        .await?;
+        if s.kind == "TIL" && til_running > 0 {
+            return Ok(Started::TilRunning);
+        }
+        for agent_id in [s.home_agent_id, s.master_agent_id].into_iter().flatten() {
+            let busy = sqlx::query_scalar::<_, i64>(
+                "SELECT id FROM sessions WHERE state = 'running' AND id <> ?1 \
+                 AND (home_agent_id = ?2 OR master_agent_id = ?2) ORDER BY id LIMIT 1",
+            )
+            .bind(id)
+            .bind(agent_id)
+            .fetch_optional(db)
+            .await?;
+            if let Some(session_id) = busy {
+                return Ok(Started::AgentBusy {
+                    agent_id,
+                    session_id,
+                });
+            }
+        }
+        // The blocking session ended in between: one more try.
+    }
+    Ok(Started::NotScheduled)
 }
 
 /// running → completed (no reason) or aborted (with reason). `Ok(false)` if not running.

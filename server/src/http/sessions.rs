@@ -275,7 +275,7 @@ pub async fn get_one(
     security(("cookie" = []), ("bearer" = [])),
     responses((status = 200, body = SessionOut), (status = 400, body = ErrorBody),
         (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
-        (status = 409, body = ErrorBody, description = "Not scheduled, a TIL already running, or no approved prescription")))]
+        (status = 409, body = ErrorBody, description = "Not scheduled, a TIL already running, one of its agents in another running session, or no approved prescription")))]
 pub async fn start(
     State(state): State<AppState>,
     caller: Caller,
@@ -307,10 +307,23 @@ pub async fn start(
         None
     };
     match db::sessions::start(&state.db, id, prescription_id, db::now_ms()).await {
-        Ok(true) => {}
-        Ok(false) => {
+        Ok(db::sessions::Started::Started) => {}
+        Ok(db::sessions::Started::NotScheduled) => {
             return Err(ApiError::Conflict(
                 "session is no longer scheduled".to_owned(),
+            ));
+        }
+        Ok(db::sessions::Started::AgentBusy {
+            agent_id,
+            session_id,
+        }) => {
+            return Err(ApiError::Conflict(format!(
+                "agent {agent_id} is in running session {session_id}; stop that session first"
+            )));
+        }
+        Ok(db::sessions::Started::TilRunning) => {
+            return Err(ApiError::Conflict(
+                "you already have a running TIL session".to_owned(),
             ));
         }
         Err(e) if db::is_unique_violation(&e) => {
