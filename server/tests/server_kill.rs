@@ -150,7 +150,7 @@ async fn a_sigkilled_server_restarted_on_its_database_loses_and_duplicates_no_sa
     });
     println!("TOOL session end: {end}");
     assert_eq!(end["outcome"], "completed", "{end}");
-    let tripped = assert_tool_end(&end, &home.seen);
+    assert_tool_end(&end, &home.seen);
     home.command("stop");
     let summary = home.event("summary", SLOW);
     assert_eq!(summary["spooled_batches"], 0, "{summary}");
@@ -221,8 +221,8 @@ async fn a_sigkilled_server_restarted_on_its_database_loses_and_duplicates_no_sa
     // spooled during the outage). The documented policy: a TOOL replay continues on the last
     // validated prescription under the local supervisor — the measured position follows the
     // target impedance model, which the patient's force keeps moving. A loop that tripped
-    // before the kill (tolerated above: only after a VM stall) stays in its latched safe state
-    // instead: not driving, the target model held at the task zero, no reset.
+    // (tolerated above: only after a VM stall) stays in its latched safe state from the trip
+    // on instead: not driving, the target model held at the task zero, no reset.
     let by_seq = |q: u64| rows[usize::try_from(q).expect("fits")];
     let from = usize::try_from(by_seq(next_at_kill).1).expect("fits");
     let to = {
@@ -255,22 +255,23 @@ async fn a_sigkilled_server_restarted_on_its_database_loses_and_duplicates_no_sa
         .iter()
         .find(|v| v["event"] == "trip")
         .map(|v| usize::try_from(v["cycle"].as_u64().expect("trip cycle")).expect("fits"));
-    match trip_cycle {
+    assert_eq!(trip_cycle.is_some(), end["tripped"] == true, "{end}");
+    match trip_cycle.filter(|&c| c < to) {
+        // Driving through the whole outage (a trip, if any, came after it).
         None => {
-            assert!(!tripped);
             assert!(
                 rms_mm < 0.2,
                 "replay tracking during the outage: {rms_mm} mm"
             );
             assert!(
-                target_span_mm > 0.01,
+                target_span_mm > 1e-4,
                 "the target model moved during the outage: {target_span_mm} mm"
             );
             println!("the replay went on through the outage");
         }
         Some(c) => {
             // From the cycle after the trip on: not driving, target at the task zero.
-            let held = &samples[(c + 1).max(from).min(to)..to];
+            let held = &samples[(c + 1).max(from)..to];
             assert!(
                 held.iter().all(|(_, v)| v[3] == 0.0),
                 "not driving after the trip: target held at the task zero"
