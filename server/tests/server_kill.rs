@@ -65,8 +65,16 @@ async fn a_sigkilled_server_restarted_on_its_database_loses_and_duplicates_no_sa
     assert_eq!(started["mode"], "tool", "{started}");
     assert_eq!(started["sample_offset"], 0, "{started}");
 
-    // Several seconds of upload (30 batches of 0.1 s committed), then SIGKILL.
-    let before = wait_blocks(&c.pool, sid, 30, SLOW).await;
+    // Several seconds of upload (30 batches of 0.1 s committed), then SIGKILL — preferably
+    // while a batch is in flight (spooled, not yet acked: sent, being committed, or committed
+    // with its ack on the way), so that the restart has a batch to resend and, when it was
+    // committed, to recognise as a duplicate. Polled for up to 5 s; killed regardless then.
+    wait_blocks(&c.pool, sid, 30, SLOW).await;
+    let polling = Instant::now();
+    while spool_state(&spool, sid).1.is_empty() && polling.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_micros(500));
+    }
+    let before = block_rows(&c.pool, sid).await;
     srv.kill9();
     let lost = home.wait("server_link lost", SLOW, |v| {
         v["event"] == "server_link" && v["connected"] == false
@@ -102,8 +110,9 @@ async fn a_sigkilled_server_restarted_on_its_database_loses_and_duplicates_no_sa
         "committed rows unchanged"
     );
     assert!(committed.iter().all(|&q| q < next_at_kill), "{committed:?}");
+    let committed_unacked = unacked.iter().filter(|q| committed.contains(q)).count();
     println!(
-        "at the kill: {} batches acked, {} committed, {} unacked in the spool (next seq {next_at_kill})",
+        "at the kill: {} batches acked, {} committed, {} unacked in the spool ({committed_unacked} of them committed; next seq {next_at_kill})",
         acked.len(),
         committed.len(),
         unacked.len()
