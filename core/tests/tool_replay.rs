@@ -82,7 +82,7 @@ fn tool_1dof(estimation: Estimation, mbar: f64, seed: u64) -> Run1 {
             estop_local: false,
             estop_remote: false,
         };
-        let tau = safety.step(&snapshot, [cmd]).torque_n_m[0];
+        let tau = safety.step(&snapshot, [cmd], DT).torque_n_m[0];
         ctrl.set_applied_torque(tau);
         let y_target = target.step(DT, ctrl.filtered_force_n());
         let ext = slave.jacobian_m() * f;
@@ -293,7 +293,7 @@ fn tool_2dof(
             estop_local: false,
             estop_remote: false,
         };
-        let tau = safety.step(&snapshot, cmd).torque_n_m;
+        let tau = safety.step(&snapshot, cmd, DT).torque_n_m;
         ctrl.set_applied_torque(tau);
         let pt = target.step(DT, ctrl.filtered_force_n());
         let ext: [f64; 2] = (slave.jacobian().transpose() * Vector2::from(f)).into();

@@ -301,7 +301,7 @@ struct Snap {
 }
 
 impl Supervisor {
-    fn step(&mut self, s: &Snap, torque: [f64; 2]) -> Verdict {
+    fn step(&mut self, s: &Snap, torque: [f64; 2], dt_s: f64) -> Verdict {
         match self {
             Self::One(sup) => {
                 let snap = SensorSnapshot {
@@ -316,7 +316,7 @@ impl Supervisor {
                     estop_local: s.estop_local,
                     estop_remote: s.estop_remote,
                 };
-                let c = sup.step(&snap, [torque[0]]);
+                let c = sup.step(&snap, [torque[0]], dt_s);
                 Verdict {
                     torque: [c.torque_n_m[0], 0.0],
                     brake: c.brake,
@@ -337,7 +337,7 @@ impl Supervisor {
                     estop_local: s.estop_local,
                     estop_remote: s.estop_remote,
                 };
-                let c = sup.step(&snap, torque);
+                let c = sup.step(&snap, torque, dt_s);
                 Verdict {
                     torque: c.torque_n_m,
                     brake: c.brake,
@@ -830,7 +830,8 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
             estop_local,
             estop_remote,
         };
-        let v = self.supervisor.step(&snap, cmd);
+        // Measured time since the previous wake (the driver samples at wake), not the period.
+        let v = self.supervisor.step(&snap, cmd, tick.dt_s);
         if let Some(t) = v.new_trip {
             self.tripped_by_peer = t.reason == TripReason::EStopRemote;
         }

@@ -21,18 +21,36 @@
 //! | > 20 misses in a rolling second | at the 21st miss |
 //! | joint speed > limit (20 °/s), accelerating at 0.8× the accel limit | ≤ 12 after the true speed crosses it (measured 11.3) |
 //! | joint acceleration > limit (375 °/s²), step to 2× the limit | ≤ 13 (measured 12) |
+//! | same, a 7 ms stall 3 ms after the onset | ≤ 20 ms after the onset (measured 14) |
+//! | same, every wake 0–0.9 ms late (dt 0.1–1.9 ms) | ≤ 15 ms after the onset (measured 14.9) |
 //!
 //! Speed and acceleration are estimated from the encoder angles: backward difference,
 //! Butterworth low-pass (order 2, `estimator_cutoff_hz`, default 20 Hz), and the difference of
 //! the filtered speed. Unfiltered double differences of a 2²⁰-count encoder at 1 kHz carry
 //! ~6 rad/s² of quantisation noise — the whole 6.5 rad/s² joint-6 limit — and TDE stick–slip
 //! produces short acceleration spikes that are not motion hazards.
+//!
+//! **Elapsed time.** [`SafetySupervisor::step`] takes the measured `dt_s` since the previous
+//! step's sample (the loop's `Tick::dt_s`), never an assumed period: after a VM stall of 7 ms
+//! the raw speed is `Δθ / 7 ms`, not `Δθ / 1 ms`. The filter runs at its design rate
+//! (`sample_rate_hz`) on that speed held over the elapsed time (zero-order hold, `round(elapsed
+//! / T)` filter steps, remainder carried, at most [`MAX_ESTIMATOR_STEPS`]), so its bandwidth in
+//! real time does not depend on the loop's jitter, and the acceleration is the filtered speed's
+//! change over the filter time it advanced. An interval shorter than `T/2` is carried into the
+//! next one (estimates held). `dt_s` NaN/±∞ trips [`TripReason::NonFinite`], negative trips
+//! [`TripReason::ClockFault`] (same cycle); zero holds the estimates and keeps the previous
+//! angle, so a motion is attributed to the next positive interval (over-, never
+//! under-estimated). Stalls themselves are the deadline watchdog's business.
 
 use super::limits::SafetyLimits;
 use super::trip::{TripEvent, TripReason};
 use super::watchdog::{Watchdog, WatchdogConfig};
 use crate::error::{LarError, Result, positive};
 use crate::signal::{Butterworth, ButterworthState};
+
+/// Most estimator filter steps one supervisor step runs (1 s at 1 kHz): bounds the work after a
+/// long gap; beyond it the filter advances this far only (the deadline watchdog trips first).
+pub const MAX_ESTIMATOR_STEPS: u32 = 1000;
 
 /// Supervisor configuration.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -102,6 +120,8 @@ pub struct SafetySupervisor<const N: usize> {
     filters: [ButterworthState; N],
     prev_theta: Option<[f64; N]>,
     samples: u32,
+    /// Elapsed time since `prev_theta` not yet consumed by filter steps (s).
+    pending_s: f64,
     velocity_rad_s: [f64; N],
     accel_rad_s2: [f64; N],
     last_now_s: Option<f64>,
@@ -131,6 +151,7 @@ impl<const N: usize> SafetySupervisor<N> {
             filters: std::array::from_fn(|_| f.clone()),
             prev_theta: None,
             samples: 0,
+            pending_s: 0.0,
             velocity_rad_s: [0.0; N],
             accel_rad_s2: [0.0; N],
             last_now_s: None,
@@ -202,23 +223,43 @@ impl<const N: usize> SafetySupervisor<N> {
         Ok(())
     }
 
-    fn update_estimators(&mut self, theta: &[f64; N], dt: f64) {
-        if let Some(prev) = self.prev_theta {
-            for i in 0..N {
-                let raw = (theta[i] - prev[i]) / dt;
-                let v = if self.samples == 1 {
-                    self.filters[i].reset_steady(raw);
-                    raw
-                } else {
-                    self.filters[i].step(raw)
-                };
-                self.accel_rad_s2[i] = if self.samples >= 2 {
-                    (v - self.velocity_rad_s[i]) / dt
-                } else {
-                    0.0
-                };
-                self.velocity_rad_s[i] = v;
-            }
+    /// Advance the speed/acceleration estimates by the elapsed `dt_s` (> 0, finite).
+    fn update_estimators(&mut self, theta: &[f64; N], dt_s: f64) {
+        let Some(prev) = self.prev_theta else {
+            self.prev_theta = Some(*theta);
+            self.pending_s = 0.0;
+            self.samples = 1;
+            return;
+        };
+        let ts = 1.0 / self.config.sample_rate_hz;
+        let elapsed = self.pending_s + dt_s;
+        let steps = (elapsed / ts).round();
+        if steps < 1.0 {
+            // Less than half a filter period: carry it (and the angle change) into the next.
+            self.pending_s = elapsed;
+            return;
+        }
+        let steps = steps.min(f64::from(MAX_ESTIMATOR_STEPS));
+        self.pending_s = (elapsed - steps * ts).max(0.0);
+        let n = steps as u32;
+        for i in 0..N {
+            let raw = (theta[i] - prev[i]) / elapsed;
+            let v = if self.samples == 1 {
+                self.filters[i].reset_steady(raw);
+                raw
+            } else {
+                let mut v = self.velocity_rad_s[i];
+                for _ in 0..n {
+                    v = self.filters[i].step(raw);
+                }
+                v
+            };
+            self.accel_rad_s2[i] = if self.samples >= 2 {
+                (v - self.velocity_rad_s[i]) / (steps * ts)
+            } else {
+                0.0
+            };
+            self.velocity_rad_s[i] = v;
         }
         self.prev_theta = Some(*theta);
         self.samples = self.samples.saturating_add(1);
@@ -229,6 +270,7 @@ impl<const N: usize> SafetySupervisor<N> {
         &mut self,
         s: &SensorSnapshot<N>,
         torque: &[f64; N],
+        dt_s: f64,
     ) -> Option<(TripReason, Option<usize>, f64, f64)> {
         if s.estop_local {
             return Some((TripReason::EStopLocal, None, 1.0, 0.0));
@@ -241,6 +283,7 @@ impl<const N: usize> SafetySupervisor<N> {
             s.encoder_time_s,
             s.force_time_s,
             s.peer_last_heard_s.unwrap_or(0.0),
+            dt_s,
         ];
         if let Some(v) = scalars.iter().find(|v| !v.is_finite()) {
             return Some((TripReason::NonFinite, None, *v, f64::NAN));
@@ -261,6 +304,9 @@ impl<const N: usize> SafetySupervisor<N> {
             && s.now_s < last
         {
             return Some((TripReason::ClockFault, None, s.now_s, last));
+        }
+        if dt_s < 0.0 {
+            return Some((TripReason::ClockFault, None, dt_s, 0.0));
         }
         if let Some((r, v, l)) = self.watchdog.check(
             s.now_s,
@@ -325,14 +371,20 @@ impl<const N: usize> SafetySupervisor<N> {
         None
     }
 
-    /// One cycle: the command to apply. No allocation.
-    pub fn step(&mut self, snapshot: &SensorSnapshot<N>, torque_cmd_n_m: [f64; N]) -> Command<N> {
+    /// One cycle: the command to apply. `dt_s` is the measured time since the previous step's
+    /// sample (s; the loop's `Tick::dt_s`); see the module docs for NaN, zero and negative
+    /// values. No allocation.
+    pub fn step(
+        &mut self,
+        snapshot: &SensorSnapshot<N>,
+        torque_cmd_n_m: [f64; N],
+        dt_s: f64,
+    ) -> Command<N> {
         self.estop_pressed = (snapshot.estop_local, snapshot.estop_remote);
-        let dt = 1.0 / self.config.sample_rate_hz;
-        if snapshot.theta_rad.iter().all(|t| t.is_finite()) {
-            self.update_estimators(&snapshot.theta_rad, dt);
+        if dt_s.is_finite() && dt_s > 0.0 && snapshot.theta_rad.iter().all(|t| t.is_finite()) {
+            self.update_estimators(&snapshot.theta_rad, dt_s);
         }
-        let fault = self.detect(snapshot, &torque_cmd_n_m);
+        let fault = self.detect(snapshot, &torque_cmd_n_m, dt_s);
         if snapshot.now_s.is_finite() {
             self.last_now_s = Some(
                 self.last_now_s
@@ -394,7 +446,7 @@ mod tests {
         fault: impl Fn(usize, &mut SensorSnapshot<1>, &mut [f64; 1]),
     ) -> (usize, TripEvent) {
         for k in 0..100 {
-            let c = s.step(&at_rest(k), [1.0]);
+            let c = s.step(&at_rest(k), [1.0], DT);
             assert!(
                 !c.tripped,
                 "nominal cycle {k} tripped: {:?}",
@@ -406,14 +458,14 @@ mod tests {
             let mut snap = at_rest(k);
             let mut tau = [1.0];
             fault(k, &mut snap, &mut tau);
-            let c = s.step(&snap, tau);
+            let c = s.step(&snap, tau, DT);
             if c.tripped {
                 assert_eq!(c.torque_n_m, [0.0]);
                 assert!(c.brake);
                 let e = c.new_trip.expect("the trip is reported on its cycle");
                 // Latched: nominal snapshots keep the safe state.
                 for j in 1..10 {
-                    let c2 = s.step(&at_rest(k + j), [1.0]);
+                    let c2 = s.step(&at_rest(k + j), [1.0], DT);
                     assert!(
                         c2.tripped && c2.brake && c2.torque_n_m == [0.0] && c2.new_trip.is_none()
                     );
@@ -432,23 +484,23 @@ mod tests {
         assert_eq!((n, e.reason), (0, TripReason::EStopRemote));
 
         let mut s = sup();
-        s.step(&at_rest(0), [1.0]);
+        s.step(&at_rest(0), [1.0], DT);
         let mut p = at_rest(1);
         p.estop_local = true;
-        assert!(s.step(&p, [1.0]).tripped);
+        assert!(s.step(&p, [1.0], DT).tripped);
         // Still pressed: reset refused, still safe.
         p.now_s = 2.0 * DT;
         p.encoder_time_s = p.now_s;
         p.force_time_s = p.now_s;
         p.peer_last_heard_s = Some(p.now_s);
-        s.step(&p, [1.0]);
+        s.step(&p, [1.0], DT);
         assert_eq!(s.reset(), Err(TripReason::EStopLocal));
         // Released but not reset: still latched.
         for k in 3..50 {
-            assert!(s.step(&at_rest(k), [1.0]).tripped);
+            assert!(s.step(&at_rest(k), [1.0], DT).tripped);
         }
         s.reset().expect("released");
-        let c = s.step(&at_rest(50), [1.0]);
+        let c = s.step(&at_rest(50), [1.0], DT);
         assert!(!c.tripped && !c.brake && c.torque_n_m == [1.0]);
     }
 
@@ -501,7 +553,7 @@ mod tests {
             if k == 50 {
                 p.force_n[0] = 60.0;
             }
-            assert!(!s.step(&p, [0.0]).tripped);
+            assert!(!s.step(&p, [0.0], DT).tripped);
         }
     }
 
@@ -540,10 +592,163 @@ mod tests {
         assert!(after_cross <= 12.0, "{after_cross}");
     }
 
+    fn snap_at(t: f64, theta: f64) -> SensorSnapshot<1> {
+        let mut s = at_rest(0);
+        (s.now_s, s.encoder_time_s, s.force_time_s) = (t, t, t);
+        s.peer_last_heard_s = Some(t);
+        s.theta_rad = [theta];
+        s
+    }
+
+    /// Feed `theta(t)` sampled at the wake times `times` (s), quantised to a 2²⁰-count encoder,
+    /// with `dt_of(measured gap)` as the step's dt; the first trip, if any.
+    fn first_trip(
+        times: &[f64],
+        theta: impl Fn(f64) -> f64,
+        dt_of: impl Fn(f64) -> f64,
+    ) -> Option<TripEvent> {
+        let q = std::f64::consts::TAU / f64::from(1u32 << 20);
+        let mut s = sup();
+        let mut prev = times[0] - DT;
+        for &t in times {
+            let th = (theta(t) / q).round() * q;
+            let c = s.step(&snap_at(t, th), [0.0], dt_of(t - prev));
+            prev = t;
+            if c.tripped {
+                return s.trip_event();
+            }
+        }
+        None
+    }
+
+    /// 1 ms wake times over `seconds`, with a `stall_s` gap (deadlines skipped) every `every_s`.
+    fn times_with_stalls(seconds: f64, stall_s: f64, every_s: f64) -> Vec<f64> {
+        let mut out = Vec::new();
+        let (mut t, mut next_stall) = (0.0, every_s);
+        while t < seconds {
+            out.push(t);
+            if t >= next_stall {
+                t += stall_s;
+                next_stall += every_s;
+            } else {
+                t += DT;
+            }
+        }
+        out
+    }
+
+    /// Normal therapy motion: a 3 Hz sine at 60 % of both the speed and acceleration limits.
+    fn normal_motion() -> impl Fn(f64) -> f64 {
+        let lim = SafetyLimits::motoman_1dof().joints[0];
+        let w = lim.accel_rad_s2 / lim.velocity_rad_s;
+        let amp = 0.6 * lim.velocity_rad_s / w;
+        move |t| amp * (w * t).sin()
+    }
+
+    #[test]
+    fn a_7_ms_stall_with_normal_motion_does_not_trip_the_rate_limits() {
+        let times = times_with_stalls(3.0, 0.007, 0.137);
+        assert_eq!(first_trip(&times, normal_motion(), |gap| gap), None);
+        // The same samples with the old fixed-period assumption see 7× the speed after each
+        // stall and trip: the test can fail.
+        let old = first_trip(&times, normal_motion(), |_| DT).expect("fixed dt trips");
+        assert!(
+            matches!(
+                old.reason,
+                TripReason::AccelLimit | TripReason::VelocityLimit
+            ),
+            "{old:?}"
+        );
+    }
+
+    #[test]
+    fn jittered_wake_ups_with_normal_motion_do_not_trip() {
+        use rand::{Rng, SeedableRng};
+        // Each wake 0–900 µs after its 1 ms deadline: dt between 0.1 and 1.9 ms.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let times: Vec<f64> = (0..3000)
+            .map(|k| k as f64 * DT + rng.random_range(0.0..0.9e-3))
+            .collect();
+        assert_eq!(first_trip(&times, normal_motion(), |gap| gap), None);
+    }
+
+    #[test]
+    fn over_acceleration_still_trips_through_stalls_and_jitter() {
+        let lim = SafetyLimits::motoman_1dof().joints[0];
+        let a = 2.0 * lim.accel_rad_s2;
+        let onset = 0.1;
+        let ramp = move |t: f64| {
+            let u = (t - onset).max(0.0);
+            0.5 * a * u * u
+        };
+        // A 7 ms stall 3 ms after the onset, and stalls every 137 ms elsewhere.
+        let mut times = times_with_stalls(0.103, 0.007, 0.137);
+        let resume = 0.103 + 0.007;
+        times.extend((0..500).map(|k| resume + k as f64 * DT));
+        let e = first_trip(&times, ramp, |gap| gap).expect("trips");
+        assert_eq!(e.reason, TripReason::AccelLimit);
+        let after_ms = (e.time_s - onset) * 1e3;
+        println!("accel 2x with a 7 ms stall: tripped {after_ms:.1} ms after the onset");
+        // Bound: 13 ms at 1 kHz (see the table) plus the 7 ms the stall hid.
+        assert!(after_ms <= 20.0 + 1e-9, "{after_ms}");
+
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let times: Vec<f64> = (0..1000)
+            .map(|k| k as f64 * DT + rng.random_range(0.0..0.9e-3))
+            .collect();
+        let e = first_trip(&times, ramp, |gap| gap).expect("trips");
+        assert_eq!(e.reason, TripReason::AccelLimit);
+        let after_ms = (e.time_s - onset) * 1e3;
+        println!("accel 2x with jitter: tripped {after_ms:.1} ms after the onset");
+        // Bound: 13 cycles plus up to one period of wake lateness and one held interval.
+        assert!(after_ms <= 15.0, "{after_ms}");
+    }
+
+    #[test]
+    fn invalid_dt_has_a_defined_safe_result() {
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let (n, e) = cycles_to_safe_dt(bad);
+            assert_eq!((n, e.reason), (0, TripReason::NonFinite), "dt = {bad}");
+        }
+        let (n, e) = cycles_to_safe_dt(-1e-3);
+        assert_eq!((n, e.reason), (0, TripReason::ClockFault));
+        assert_eq!(e.value, -1e-3);
+
+        // Zero dt: estimates are held (no trip, no division by zero) and the angle change is
+        // attributed to the next positive interval — here 10 mrad in 1 ms, a rate trip.
+        let mut s = sup();
+        for k in 0..100 {
+            assert!(!s.step(&at_rest(k), [0.0], DT).tripped);
+        }
+        let c = s.step(&snap_at(100.0 * DT, 0.01), [0.0], 0.0);
+        assert!(!c.tripped);
+        assert_eq!(s.velocity_rad_s(), [0.0]);
+        assert!(s.accel_rad_s2()[0].is_finite());
+        let c = s.step(&snap_at(101.0 * DT, 0.01), [0.0], DT);
+        assert!(c.tripped);
+        let r = s.trip_event().map(|e| e.reason);
+        assert!(
+            matches!(r, Some(TripReason::AccelLimit | TripReason::VelocityLimit)),
+            "{r:?}"
+        );
+    }
+
+    /// Nominal cycles, then one step with `dt`: cycles to the safe state and the event.
+    fn cycles_to_safe_dt(dt: f64) -> (usize, TripEvent) {
+        let mut s = sup();
+        for k in 0..100 {
+            assert!(!s.step(&at_rest(k), [1.0], DT).tripped);
+        }
+        let c = s.step(&at_rest(100), [1.0], dt);
+        assert!(c.tripped && c.brake && c.torque_n_m == [0.0]);
+        (0, c.new_trip.expect("reported on its cycle"))
+    }
+
     #[test]
     fn torque_is_clamped_and_external_trips_latch() {
         let mut s = sup();
-        let c = s.step(&at_rest(0), [100.0]);
+        let c = s.step(&at_rest(0), [100.0], DT);
         assert!(c.clamped && !c.tripped && c.torque_n_m == [30.0]);
         let e = s.trip(TripReason::InvalidParameters, 0.001).expect("first");
         assert_eq!(e.reason, TripReason::InvalidParameters);
@@ -551,12 +756,12 @@ mod tests {
             s.trip(TripReason::ForceLimit, 0.002).is_none(),
             "first trip stays"
         );
-        assert!(s.step(&at_rest(1), [1.0]).tripped);
+        assert!(s.step(&at_rest(1), [1.0], DT).tripped);
         assert_eq!(
             s.trip_event().map(|e| e.reason),
             Some(TripReason::InvalidParameters)
         );
         s.reset().expect("no e-stop");
-        assert!(!s.step(&at_rest(2), [1.0]).tripped);
+        assert!(!s.step(&at_rest(2), [1.0], DT).tripped);
     }
 }
