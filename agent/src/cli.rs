@@ -18,7 +18,7 @@ use crate::session::run::{ClockKind, DriverKind, RunOptions};
 use crate::session::{self, Mode, Prescription};
 
 use crate::rt::RealtimeRequest;
-use crate::rt::bench::{BenchConfig, format_table, run_bench};
+use crate::rt::bench::{BenchConfig, Pinning, format_table, run_bench};
 
 #[derive(Debug, Parser)]
 #[command(name = "agent", version, about = "Tandem home agent")]
@@ -153,9 +153,21 @@ pub struct RunArgs {
 
 #[derive(Debug, Args)]
 pub struct BenchArgs {
-    /// Seconds per phase (bare loop, then the full loop).
+    /// Seconds per phase (bare loop and full loop each), split over `--rounds`.
     #[arg(long, default_value_t = 60.0)]
     pub seconds: f64,
+    /// Alternating rounds (bare/loop, loop/bare, …) so both phases see the same conditions.
+    #[arg(long, default_value_t = 6)]
+    pub rounds: u32,
+    /// Pin the measuring thread to this CPU (default: the last allowed CPU when there are 2+).
+    #[arg(long, conflicts_with = "no_pin")]
+    pub rt_cpu: Option<usize>,
+    /// Pin the telemetry consumer to this CPU (default: the other allowed CPUs).
+    #[arg(long, conflicts_with = "no_pin")]
+    pub consumer_cpu: Option<usize>,
+    /// Do not pin any thread.
+    #[arg(long)]
+    pub no_pin: bool,
     /// Loop period, µs.
     #[arg(long, default_value_t = 1000)]
     pub period_us: u64,
@@ -281,11 +293,32 @@ fn bench(args: &BenchArgs) -> ExitCode {
             lock_memory: true,
         }
     };
+    let pinning = if args.no_pin {
+        Pinning::default()
+    } else {
+        let auto = Pinning::auto();
+        let rt_cpu = args.rt_cpu.or(auto.rt_cpu);
+        let consumer_cpus = match args.consumer_cpu {
+            Some(c) => vec![c],
+            None => auto
+                .consumer_cpus
+                .into_iter()
+                .chain(auto.rt_cpu)
+                .filter(|c| Some(*c) != rt_cpu)
+                .collect(),
+        };
+        Pinning {
+            rt_cpu,
+            consumer_cpus,
+        }
+    };
     let config = BenchConfig {
         seconds: args.seconds,
         period: Duration::from_micros(args.period_us),
         spin: Duration::from_micros(args.spin_us),
         realtime,
+        rounds: args.rounds,
+        pinning,
     };
     let report = match run_bench(config) {
         Ok(r) => r,

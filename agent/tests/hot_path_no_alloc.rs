@@ -1,15 +1,13 @@
 //! The hot path allocates nothing: a counting global allocator, armed on the loop thread from
 //! the first period to the last, sees zero allocations while the loop runs a cycle that uses the
 //! udp driver, both ends of a TIL link, the telemetry queue and the command slot.
-// A `GlobalAlloc` impl needs `unsafe`; it only forwards to `System` and bumps a counter.
-#![allow(unsafe_code)]
 
 mod common;
+#[path = "common/counting_alloc.rs"]
+mod counting_alloc;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::net::UdpSocket;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use agent::drivers::udp::{UdpBridgeConfig, UdpBridgeDriver};
@@ -23,44 +21,6 @@ use agent::teleop_link::{LossPolicy, TilConfig, TilEndpoint};
 use common::loopback;
 use lar_core::protocol::bridge::{BridgeState, STATE_LEN};
 use lar_core::protocol::til::{Role, SessionKey};
-
-struct Counting;
-
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-thread_local! {
-    static ARMED: Cell<bool> = const { Cell::new(false) };
-}
-
-fn note() {
-    if ARMED.with(Cell::get) {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
-    }
-}
-
-// SAFETY: every method forwards unchanged to the system allocator.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        note();
-        // SAFETY: `ptr` came from `System.alloc` with this layout.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 const CYCLES: u64 = 2000;
 
@@ -83,10 +43,10 @@ struct Everything {
 impl Cycle for Everything {
     fn step(&mut self, tick: &Tick) -> CycleOutcome {
         if tick.index == 0 {
-            ARMED.with(|a| a.set(true));
+            counting_alloc::set_armed(true);
         }
         if tick.index == CYCLES - 1 {
-            ARMED.with(|a| a.set(false));
+            counting_alloc::set_armed(false);
         }
         let now = tick.wake;
         let _ = self.driver.read(now, &mut self.state);
@@ -181,7 +141,7 @@ fn the_loop_and_its_drivers_never_allocate_on_the_hot_path() {
     let clock = SimClock::new();
     let report = run_loop(&clock, &mut cycle, &config, &AtomicBool::new(false)).expect("runs");
     assert_eq!(report.exit, LoopExit::MaxCycles);
-    assert_eq!(ALLOCATIONS.load(Ordering::SeqCst), 0);
+    assert_eq!(counting_alloc::allocations(), 0);
     // The cycle really did the work being measured.
     assert!(cycle.driver.stats().commands_sent >= CYCLES - 1);
     assert!(cycle.master.stats().sent == CYCLES && cycle.home.stats().sent == CYCLES);

@@ -4,8 +4,9 @@
 //!
 //! Hot-path rules (everything inside [`run_loop`]'s `loop`): no allocation, no locks, no logging,
 //! no blocking I/O. All buffers are allocated before the first period; the loop talks to the
-//! rest of the agent only through [`buffers`]. Real-time scheduling (`SCHED_FIFO`, `mlockall`)
-//! is requested in [`spawn`] and logged there, before the loop starts.
+//! rest of the agent only through [`buffers`]. Real-time scheduling (`SCHED_FIFO`, `mlockall`,
+//! a pre-faulted stack, optional CPU pinning with [`LoopConfig::cpu`]) is requested in
+//! [`spawn`] and logged there, before the loop starts.
 //!
 //! Owns: timing, scheduling, the watchdog. Must not own: control laws (`lar_core::control`),
 //! safety limits (`lar_core::safety`), drivers (`crate::drivers`) — those live in the `Cycle`.
@@ -96,6 +97,8 @@ impl Default for RealtimeRequest {
 pub struct RealtimeStatus {
     pub fifo_priority: Option<i32>,
     pub memory_locked: bool,
+    /// The CPU the loop thread is pinned to, when pinning was requested and granted.
+    pub cpu: Option<usize>,
 }
 
 #[derive(Debug, Clone)]
@@ -107,6 +110,10 @@ pub struct LoopConfig {
     pub max_cycles: Option<u64>,
     pub thread_name: String,
     pub realtime: RealtimeRequest,
+    /// Pin the loop thread to this CPU (`None`: the scheduler's choice). Worth it with
+    /// `SCHED_FIFO` on a machine whose other threads are pinned elsewhere; under the normal
+    /// scheduler a pinned thread cannot escape a busy CPU, so it is off by default.
+    pub cpu: Option<usize>,
 }
 
 impl Default for LoopConfig {
@@ -118,6 +125,7 @@ impl Default for LoopConfig {
             max_cycles: None,
             thread_name: "tandem-rt".into(),
             realtime: RealtimeRequest::default(),
+            cpu: None,
         }
     }
 }
@@ -290,8 +298,6 @@ pub fn apply_realtime(request: RealtimeRequest) -> RealtimeStatus {
         match os::lock_memory() {
             Ok(()) => {
                 status.memory_locked = true;
-                // Pre-fault a stack region so the first periods do not page-fault.
-                std::hint::black_box([0u8; 256 * 1024]);
                 tracing::info!("rt loop: memory locked (mlockall)");
             }
             Err(e) => tracing::warn!(
@@ -300,7 +306,57 @@ pub fn apply_realtime(request: RealtimeRequest) -> RealtimeStatus {
             ),
         }
     }
+    prefault_stack();
     status
+}
+
+/// Touch 256 KiB of this thread's stack so the loop's first deep calls do not page-fault
+/// (locked in RAM by `mlockall`, resident anyway otherwise).
+#[inline(never)]
+fn prefault_stack() {
+    let mut page = [0u8; 256 * 1024];
+    for b in page.iter_mut().step_by(4096) {
+        // Through `black_box` so the writes (and the array) are not optimised away.
+        *std::hint::black_box(b) = 1;
+    }
+    std::hint::black_box(&page);
+}
+
+/// Pin the calling thread to `cpus`, logging the outcome; `false` (and a warning naming the
+/// error) when refused or when a CPU is not in the process's allowed set.
+pub fn pin_current_thread(what: &str, cpus: &[usize]) -> bool {
+    match os::allowed_cpus() {
+        Ok(allowed) if cpus.iter().any(|c| !allowed.contains(c)) => {
+            tracing::warn!(
+                thread = what,
+                ?cpus,
+                ?allowed,
+                "rt: cannot pin, CPU not in the allowed set; running unpinned"
+            );
+            return false;
+        }
+        _ => {}
+    }
+    match os::set_affinity(cpus) {
+        Ok(()) => {
+            tracing::info!(thread = what, ?cpus, "rt: thread pinned");
+            true
+        }
+        Err(e) => {
+            tracing::warn!(
+                thread = what,
+                ?cpus,
+                error = %e,
+                "rt: sched_setaffinity not permitted; running unpinned"
+            );
+            false
+        }
+    }
+}
+
+/// The CPUs this process may run on, ascending (empty if the kernel will not say).
+pub fn allowed_cpus() -> Vec<usize> {
+    os::allowed_cpus().unwrap_or_default()
 }
 
 /// The loop thread: joins to the cycle (final state) and the report.
@@ -322,7 +378,12 @@ where
     std::thread::Builder::new()
         .name(config.thread_name.clone())
         .spawn(move || {
-            let realtime = apply_realtime(config.realtime);
+            let mut realtime = apply_realtime(config.realtime);
+            if let Some(cpu) = config.cpu
+                && pin_current_thread(&config.thread_name, &[cpu])
+            {
+                realtime.cpu = Some(cpu);
+            }
             let mut report = run_loop(&clock, &mut cycle, &config, &stop)?;
             report.realtime = realtime;
             Ok((cycle, report))
