@@ -93,6 +93,8 @@ pub struct PhaseReport {
     /// Watchdog trips that would have stopped a robot (loop phase only).
     pub watchdog_trips: u64,
     pub counters: ThreadCounters,
+    /// `(s since the bench started, lateness ms)` of the first periods that woke ≥ 1 ms late.
+    pub late_periods: Vec<(f64, f64)>,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -123,8 +125,59 @@ pub struct BenchReport {
     pub telemetry_dropped: u64,
 }
 
+/// Most late periods whose time is kept per phase and round.
+pub const LATE_LOG_CAPACITY: usize = 32;
+
+/// When (monotonic time) and how late the first [`LATE_LOG_CAPACITY`] periods of a phase that
+/// woke ≥ 1 ms late were; fixed storage, no allocation when recording.
+#[derive(Debug, Clone, Copy)]
+struct LateLog {
+    events: [(Duration, Duration); LATE_LOG_CAPACITY],
+    len: usize,
+}
+
+impl LateLog {
+    const THRESHOLD: Duration = Duration::from_millis(1);
+
+    fn new() -> Self {
+        Self {
+            events: [(Duration::ZERO, Duration::ZERO); LATE_LOG_CAPACITY],
+            len: 0,
+        }
+    }
+
+    fn note(&mut self, late: Duration) {
+        if late >= Self::THRESHOLD && self.len < LATE_LOG_CAPACITY {
+            self.events[self.len] = (os::monotonic_now(), late);
+            self.len += 1;
+        }
+    }
+
+    /// `(seconds since `start`, lateness ms)` of the logged periods.
+    fn relative_to(&self, start: Duration) -> Vec<(f64, f64)> {
+        self.events[..self.len]
+            .iter()
+            .map(|(at, late)| {
+                (
+                    at.saturating_sub(start).as_secs_f64(),
+                    late.as_secs_f64() * 1e3,
+                )
+            })
+            .collect()
+    }
+}
+
 /// Sleep to each deadline and record the lateness, `cycles` times; the bare reference loop.
 pub fn bare_loop<C: Clock + ?Sized>(clock: &C, period: Duration, cycles: u64) -> (Histogram, u64) {
+    bare_loop_logged(clock, period, cycles, &mut LateLog::new())
+}
+
+fn bare_loop_logged<C: Clock + ?Sized>(
+    clock: &C,
+    period: Duration,
+    cycles: u64,
+    log: &mut LateLog,
+) -> (Histogram, u64) {
     let mut h = Histogram::timing();
     let period_ns = period.as_nanos() as u64;
     let mut skipped = 0;
@@ -133,6 +186,7 @@ pub fn bare_loop<C: Clock + ?Sized>(clock: &C, period: Duration, cycles: u64) ->
         clock.sleep_until(deadline);
         let wake = clock.now();
         h.record(wake.saturating_sub(deadline));
+        log.note(wake.saturating_sub(deadline));
         let misses = wake.saturating_sub(deadline).as_nanos() as u64 / period_ns;
         skipped += misses;
         deadline += Duration::from_nanos(period_ns * (misses + 1));
@@ -151,6 +205,7 @@ struct BenchCycle {
     tx: TelemetryTx<Sample>,
     commands: CommandRx<[f64; 7]>,
     held: [f64; 7],
+    late: LateLog,
 }
 
 impl std::fmt::Debug for BenchCycle {
@@ -161,6 +216,7 @@ impl std::fmt::Debug for BenchCycle {
 
 impl Cycle for BenchCycle {
     fn step(&mut self, tick: &Tick) -> CycleOutcome {
+        self.late.note(tick.wake.saturating_sub(tick.deadline));
         if let Some(c) = self.commands.take() {
             self.held = c;
         }
@@ -189,6 +245,7 @@ fn phase(h: &Histogram, skipped: u64, counters: ThreadCounters) -> PhaseReport {
         overruns: 0,
         watchdog_trips: 0,
         counters,
+        late_periods: Vec::new(),
     }
 }
 
@@ -252,6 +309,7 @@ fn spawn_err(e: std::io::Error) -> LarError {
 fn run_bare_round(
     config: &BenchConfig,
     cycles: u64,
+    start: Duration,
 ) -> Result<(Histogram, PhaseReport, RealtimeStatus), LarError> {
     let (period, spin, realtime) = (config.period, config.spin, config.realtime);
     let cpu = config.pinning.rt_cpu;
@@ -261,9 +319,11 @@ fn run_bare_round(
             let status = setup_measuring_thread(realtime, cpu);
             let clock = MonotonicClock::new(spin);
             let probe = Probe::start(status.cpu);
-            let (h, skipped) = bare_loop(&clock, period, cycles);
+            let mut log = LateLog::new();
+            let (h, skipped) = bare_loop_logged(&clock, period, cycles, &mut log);
             let counters = probe.finish();
-            let report = phase(&h, skipped, counters);
+            let mut report = phase(&h, skipped, counters);
+            report.late_periods = log.relative_to(start);
             (h, report, status)
         })
         .map_err(spawn_err)?;
@@ -279,7 +339,11 @@ struct LoopRound {
     dropped: u64,
 }
 
-fn run_loop_round(config: &BenchConfig, cycles: u64) -> Result<LoopRound, LarError> {
+fn run_loop_round(
+    config: &BenchConfig,
+    cycles: u64,
+    start: Duration,
+) -> Result<LoopRound, LarError> {
     let loop_config = LoopConfig {
         period: config.period,
         watchdog_action: WatchdogAction::CountAndRearm,
@@ -329,12 +393,13 @@ fn run_loop_round(config: &BenchConfig, cycles: u64) -> Result<LoopRound, LarErr
                 tx,
                 commands: cmd_rx,
                 held: [0.0; 7],
+                late: LateLog::new(),
             };
             let clock = MonotonicClock::new(spin);
             let probe = Probe::start(status.cpu);
             let report = run_loop(&clock, &mut cycle, &loop_config, &AtomicBool::new(false));
             let counters = probe.finish();
-            report.map(|r| (r, counters, status))
+            report.map(|r| (r, counters, status, cycle.late.relative_to(start)))
         })
         .map_err(spawn_err)?;
     let joined = rt.join();
@@ -342,7 +407,7 @@ fn run_loop_round(config: &BenchConfig, cycles: u64) -> Result<LoopRound, LarErr
     let Ok(result) = joined else {
         return Err(LarError::invalid("bench", "loop thread panicked"));
     };
-    let (report, counters, status) = result?;
+    let (report, counters, status, late_periods) = result?;
     let Ok((received, dropped)) = consumer.join() else {
         return Err(LarError::invalid("bench", "consumer thread panicked"));
     };
@@ -350,6 +415,7 @@ fn run_loop_round(config: &BenchConfig, cycles: u64) -> Result<LoopRound, LarErr
     p.compute = Some(report.compute.summary());
     p.overruns = report.overruns;
     p.watchdog_trips = report.trips;
+    p.late_periods = late_periods;
     Ok(LoopRound {
         report,
         phase: p,
@@ -405,6 +471,7 @@ pub fn run_bench(config: BenchConfig) -> Result<BenchReport, LarError> {
         });
     };
     let mut per_round = Vec::with_capacity(config.rounds as usize);
+    let start = os::monotonic_now();
     for round in 0..config.rounds {
         // ABBA: rounds 0, 3, 4, 7, … start with bare; 1, 2, 5, 6, … with the loop.
         let bare_first = matches!(round % 4, 0 | 3);
@@ -412,14 +479,14 @@ pub fn run_bench(config: BenchConfig) -> Result<BenchReport, LarError> {
         let mut rt = None;
         for bare_now in [bare_first, !bare_first] {
             if bare_now {
-                let (h, p, s) = run_bare_round(&config, cycles)?;
+                let (h, p, s) = run_bare_round(&config, cycles, start)?;
                 bare_total.merge(&h);
                 bare_skipped += p.skipped;
                 add_counters(&mut bare_counters, p.counters);
                 merge_status(s);
                 bare = Some(p);
             } else {
-                let r = run_loop_round(&config, cycles)?;
+                let r = run_loop_round(&config, cycles, start)?;
                 loop_total.merge(&r.report.period_error);
                 compute_total.merge(&r.report.compute);
                 loop_skipped += r.report.skipped;
@@ -540,6 +607,19 @@ pub fn format_table(r: &BenchReport) -> String {
             "{:<12} {:>8} {:>7.0} {:>7.0} {:>8.0} {:>7.0}\n",
             "loop compute", c.count, c.p50_us, c.p99_us, c.p999_us, c.max_us
         ));
+    }
+    let mut late: Vec<(f64, f64, &str)> = Vec::new();
+    for rr in &r.per_round {
+        late.extend(rr.bare.late_periods.iter().map(|&(t, l)| (t, l, "bare")));
+        late.extend(rr.rt_loop.late_periods.iter().map(|&(t, l)| (t, l, "loop")));
+    }
+    late.sort_by(|a, b| a.0.total_cmp(&b.0));
+    if !late.is_empty() {
+        out.push_str("periods ≥ 1 ms late (s since start: ms late, phase):");
+        for (t, l, p) in &late {
+            out.push_str(&format!(" {t:.1}: {l:.1} {p};"));
+        }
+        out.push('\n');
     }
     out.push_str(&format!(
         "overruns {}; watchdog trips (would stop a robot): {}; telemetry received {}, dropped \
