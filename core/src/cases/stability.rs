@@ -23,6 +23,12 @@
 //! by Definition 1. The grid defaults to 10⁻³ … 10⁴ rad/s, 2000 points.
 //! `closed_loop_terminations` (specific impedances, one per port) adds `"closed_loop":
 //! {poles, max_real_part, stable}`, the coupled system's poles.
+//!
+//! Each verdict (`llewellyn`, `series_shunt`, `series_shunt_consistent_branch`) has
+//! `stable, margin, worst_omega, failed_condition, conditions[]` and `"curve": {"omega_rad_s":
+//! [...], "conditions": {"<name>": [...]}}`: every condition's value (impedance units) on a log
+//! grid of at most 400 frequencies over `omega_rad_s`, for plotting. Its minimum is at least
+//! `margin` (which comes from the finer, refined sweep) and within the curve's grid step of it.
 
 use super::CaseError;
 use crate::LarError;
@@ -278,6 +284,7 @@ fn verdict_json(v: &Verdict) -> Value {
         "worst_omega": v.worst_omega_rad_s,
         "failed_condition": v.failed_condition,
         "conditions": v.conditions,
+        "curve": v.curve,
     })
 }
 
@@ -336,4 +343,87 @@ pub fn evaluate_value(case: &Value) -> Result<Value, LarError> {
         "closed_loop": closed_loop,
         "warnings": a.warnings,
     }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn example(name: &str) -> String {
+        let path = format!("{}/../examples/stability/{name}", env!("CARGO_MANIFEST_DIR"));
+        std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"))
+    }
+
+    /// The curve's minimum over all conditions is the reported margin up to the curve's grid
+    /// resolution: never below it (the margin is the refined minimum), and above it by no more
+    /// than the largest step of the binding condition next to its curve minimum.
+    fn check_curve(v: &Value, what: &str) {
+        let margin = v["margin"].as_f64().expect("margin");
+        let curve = &v["curve"];
+        let omegas = curve["omega_rad_s"].as_array().expect("omega_rad_s");
+        assert!(omegas.len() >= 2 && omegas.len() <= 400, "{what}: {}", omegas.len());
+        let conditions = curve["conditions"].as_object().expect("conditions");
+        assert_eq!(
+            conditions.len(),
+            v["conditions"].as_array().expect("conditions").len(),
+            "{what}: one series per condition"
+        );
+        let mut best = (f64::INFINITY, 0.0_f64);
+        for (name, series) in conditions {
+            let s: Vec<f64> = series
+                .as_array()
+                .expect("series")
+                .iter()
+                .map(|x| x.as_f64().expect("finite value"))
+                .collect();
+            assert_eq!(s.len(), omegas.len(), "{what} {name}");
+            let (i, &min) = s
+                .iter()
+                .enumerate()
+                .min_by(|a, b| a.1.total_cmp(b.1))
+                .expect("non-empty");
+            let step = [i.saturating_sub(1), (i + 1).min(s.len() - 1)]
+                .iter()
+                .map(|&j| (s[j] - min).abs())
+                .fold(0.0, f64::max);
+            if min < best.0 {
+                best = (min, step);
+            }
+        }
+        let (min, step) = best;
+        let tol = 1e-9 * margin.abs().max(1.0);
+        println!("{what}: margin {margin:.6e}, curve min {min:.6e}, grid step {step:.3e}");
+        assert!(min >= margin - tol, "{what}: curve min {min} below margin {margin}");
+        assert!(
+            min - margin <= step + tol,
+            "{what}: curve min {min} vs margin {margin}, step {step}"
+        );
+    }
+
+    #[test]
+    fn every_verdict_has_a_curve_whose_minimum_is_the_margin_within_grid_resolution() {
+        for name in ["bilateral_set1.json", "bilateral_set2.json", "trilateral.json"] {
+            let out = evaluate(&example(name)).expect("evaluates");
+            for key in ["llewellyn", "series_shunt", "series_shunt_consistent_branch"] {
+                if out[key].is_null() {
+                    continue;
+                }
+                check_curve(&out[key], &format!("{name} {key}"));
+            }
+        }
+    }
+
+    #[test]
+    fn a_coarse_grid_gives_a_curve_of_the_grid_itself() {
+        let mut case: Value = serde_json::from_str(&example("bilateral_set1.json")).expect("json");
+        case["omega_rad_s"] = json!({"min": 0.1, "max": 100.0, "points": 50});
+        let out = evaluate_value(&case).expect("evaluates");
+        let omegas = out["llewellyn"]["curve"]["omega_rad_s"]
+            .as_array()
+            .expect("omegas");
+        assert_eq!(omegas.len(), 50);
+        assert!((omegas[0].as_f64().expect("num") - 0.1).abs() < 1e-12);
+        assert!((omegas[49].as_f64().expect("num") - 100.0).abs() < 1e-9);
+        check_curve(&out["llewellyn"], "coarse llewellyn");
+    }
 }

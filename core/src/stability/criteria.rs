@@ -6,6 +6,10 @@
 //! Margins are reported in impedance units so that conditions can be compared: a product
 //! condition `x ≥ 0` of two impedances is reported as `sign(x)·√(|x|/2)`, of three as
 //! `sign(x)·∛(|x|/2)`; the overall margin is the smallest of them.
+//!
+//! Each verdict also carries a [`Curve`]: every condition's value on a log grid of at most
+//! [`CURVE_POINTS`] frequencies over the same range, for plotting (the margin itself comes
+//! from the finer, refined sweep, so the curve's minimum is never below it).
 
 use super::network::Network;
 use super::poles::{PoleCheck, pole_condition};
@@ -13,6 +17,7 @@ use crate::error::{LarError, Result, positive};
 use nalgebra::DMatrix;
 use num_complex::Complex64;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 /// A logarithmic frequency grid `[min, max]` rad/s with `points` samples, refined by the sweep
 /// near each condition's worst point.
@@ -141,6 +146,19 @@ pub struct ConditionReport {
     pub holds: bool,
 }
 
+/// Most frequencies in a [`Curve`].
+pub const CURVE_POINTS: usize = 400;
+
+/// The frequency conditions of a verdict sampled over its grid's range, for plotting.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Curve {
+    /// Log-spaced, `min(grid.points, CURVE_POINTS)` frequencies from the grid's min to max.
+    pub omega_rad_s: Vec<f64>,
+    /// Condition name (as in [`ConditionReport::name`]) → its value at each frequency
+    /// (impedance units, like `min_value`).
+    pub conditions: BTreeMap<String, Vec<f64>>,
+}
+
 /// The verdict of one criterion on one (augmented) network.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Verdict {
@@ -155,6 +173,8 @@ pub struct Verdict {
     pub conditions: Vec<ConditionReport>,
     /// Pole conditions on `Z_ii` (named `"poles of Z11"`, …).
     pub poles: Vec<(String, PoleCheck)>,
+    /// Every frequency condition over the grid's range (at most [`CURVE_POINTS`] points).
+    pub curve: Curve,
 }
 
 /// The (5.6) check: `max_ω |Z13 Z21 Z32 − Z12 Z23 Z31| / (|Z13 Z21 Z32| + |Z12 Z23 Z31|)`.
@@ -259,15 +279,29 @@ const THREE_PORT_NAMES: [&str; 7] = [
 /// `grid`. Lemma 5.5 presumes (5.6); check it separately with [`symmetrization`].
 pub fn evaluate(net: &Network, criterion: Criterion, grid: &FrequencyGrid) -> Result<Verdict> {
     let n = net.ports();
-    let (minima, names): (Vec<(f64, f64)>, &[&str]) = match (criterion, n) {
-        (Criterion::TwoPort, 2) => (
-            sweep_minima(grid, |w| two_port_values(&net.eval_jw(w))).to_vec(),
-            &TWO_PORT_NAMES,
-        ),
-        (Criterion::ThreePort(b), 3) => (
-            sweep_minima(grid, |w| three_port_values(&net.eval_jw(w), b)).to_vec(),
-            &THREE_PORT_NAMES,
-        ),
+    let curve_omegas = log_space(
+        grid.min_rad_s,
+        grid.max_rad_s,
+        grid.points.min(CURVE_POINTS),
+    );
+    let (minima, names, samples): (Vec<(f64, f64)>, &[&str], Vec<Vec<f64>>) = match (criterion, n)
+    {
+        (Criterion::TwoPort, 2) => {
+            let f = |w| two_port_values(&net.eval_jw(w));
+            (
+                sweep_minima(grid, f).to_vec(),
+                &TWO_PORT_NAMES,
+                curve_omegas.iter().map(|&w| f(w).to_vec()).collect(),
+            )
+        }
+        (Criterion::ThreePort(b), 3) => {
+            let f = |w| three_port_values(&net.eval_jw(w), b);
+            (
+                sweep_minima(grid, f).to_vec(),
+                &THREE_PORT_NAMES,
+                curve_omegas.iter().map(|&w| f(w).to_vec()).collect(),
+            )
+        }
         _ => {
             return Err(LarError::invalid(
                 "network",
@@ -309,6 +343,14 @@ pub fn evaluate(net: &Network, criterion: Criterion, grid: &FrequencyGrid) -> Re
         .find(|(_, p)| !p.ok)
         .map(|(name, p)| format!("{name}: {}", p.reason.clone().unwrap_or_default()))
         .or_else(|| worst.filter(|c| !c.holds).map(|c| c.name.clone()));
+    let curve = Curve {
+        conditions: names
+            .iter()
+            .enumerate()
+            .map(|(k, name)| ((*name).to_owned(), samples.iter().map(|v| v[k]).collect()))
+            .collect(),
+        omega_rad_s: curve_omegas,
+    };
     Ok(Verdict {
         stable: failed_condition.is_none(),
         margin,
@@ -316,5 +358,6 @@ pub fn evaluate(net: &Network, criterion: Criterion, grid: &FrequencyGrid) -> Re
         failed_condition,
         conditions,
         poles,
+        curve,
     })
 }
