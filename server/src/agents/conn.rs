@@ -362,7 +362,7 @@ impl Connection {
         };
         let detail: String = detail.chars().take(2000).collect();
         let t_s = if t_s.is_finite() { t_s } else { -1.0 };
-        db::link::insert_safety_event(
+        let id = db::link::insert_safety_event(
             &self.state.db,
             self.agent.id,
             session_id,
@@ -373,16 +373,10 @@ impl Connection {
         )
         .await?;
         tracing::warn!(agent_id = self.agent.id, ?session_id, reason = reason.as_str(), %detail, "safety event");
-        self.state.live.publish(
-            self.agent.therapist_id,
-            &LiveEvent::SafetyEvent {
-                agent_id: self.agent.id,
-                session_id,
-                reason: reason.as_str(),
-                t_s,
-                detail: &detail,
-            },
-        );
+        // As stored (with its id and patient), so a dashboard can acknowledge it.
+        if let Some(e) = db::safety::get(&self.state.db, id).await? {
+            self.state.live.safety_event(&e);
+        }
         Ok(())
     }
 

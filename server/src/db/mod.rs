@@ -13,6 +13,7 @@ pub mod patients;
 pub mod prescriptions;
 pub mod recording_export;
 pub mod recordings;
+pub mod safety;
 pub mod sessions;
 pub mod tasks;
 

@@ -28,6 +28,10 @@ pub enum ApiError {
     /// 409: the resource is not in a state that allows this.
     #[error("{0}")]
     Conflict(String),
+    /// 409 with its own stable code (e.g. `already_acknowledged`), for conflicts a client
+    /// handles specifically.
+    #[error("{1}")]
+    ConflictCode(&'static str, String),
     /// 408: the request took longer than the configured timeout.
     #[error("request timed out")]
     Timeout,
@@ -68,7 +72,7 @@ impl ApiError {
             Self::Malformed { .. } => StatusCode::BAD_REQUEST,
             Self::Unauthenticated | Self::BadCredentials => StatusCode::UNAUTHORIZED,
             Self::NotFound(_) => StatusCode::NOT_FOUND,
-            Self::Conflict(_) => StatusCode::CONFLICT,
+            Self::Conflict(_) | Self::ConflictCode(..) => StatusCode::CONFLICT,
             Self::Timeout => StatusCode::REQUEST_TIMEOUT,
             Self::PayloadTooLarge => StatusCode::PAYLOAD_TOO_LARGE,
             Self::UnsupportedMediaType => StatusCode::UNSUPPORTED_MEDIA_TYPE,
@@ -85,6 +89,7 @@ impl ApiError {
             Self::BadCredentials => "bad_credentials",
             Self::NotFound(_) => "not_found",
             Self::Conflict(_) => "conflict",
+            Self::ConflictCode(code, _) => code,
             Self::Timeout => "timeout",
             Self::PayloadTooLarge => "payload_too_large",
             Self::UnsupportedMediaType => "unsupported_media_type",
@@ -119,7 +124,8 @@ pub struct ErrorBody {
 #[derive(Debug, Serialize, ToSchema)]
 pub struct ErrorDetail {
     /// Stable machine-readable code: malformed, unauthenticated, bad_credentials, not_found,
-    /// conflict, timeout, payload_too_large, unsupported_media_type, invalid, too_many_attempts, internal.
+    /// conflict (or a specific conflict: already_acknowledged), timeout, payload_too_large,
+    /// unsupported_media_type, invalid, too_many_attempts, internal.
     pub code: String,
     pub message: String,
     /// The offending field (JSON path or parameter name), when there is one.

@@ -13,9 +13,11 @@ pub mod ops;
 pub mod patients;
 pub mod prescriptions;
 pub mod recordings;
+pub mod safety;
 pub mod schedule;
 pub mod sessions;
 pub mod tasks;
+pub mod validation;
 
 use std::time::Instant;
 
@@ -90,6 +92,9 @@ pub fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(schedule::get_schedule))
         .routes(routes!(crate::agents::http::estop))
         .routes(routes!(crate::agents::http::reset_estop))
+        .routes(routes!(safety::list))
+        .routes(routes!(safety::ack))
+        .routes(routes!(validation::series))
         .merge(
             OpenApiRouter::new()
                 .routes(routes!(analysis::identify))

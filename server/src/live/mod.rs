@@ -13,7 +13,15 @@
 //! Frames are serialised once and shared (`Arc<str>`) by every client they go to. The queue
 //! locks are `std::sync::Mutex`es held for a push or pop only, never across `.await`.
 //!
-//! Owns: fan-out. Must not touch: storage (callers pass what happened), the agent protocol.
+//! **Initial snapshot.** Right after `hello` a client gets one `snapshot` frame with the
+//! current state: its therapist's agents (online now, last reported state), running sessions
+//! and unacknowledged safety events ([`snapshot`], read from the database and the hubs). The
+//! client is registered *before* the snapshot is read, so nothing that happens meanwhile is
+//! lost; such an event may appear both in the snapshot and in a following frame (clients
+//! deduplicate safety events by `id`).
+//!
+//! Owns: fan-out and the snapshot. Must not touch: writes to storage (callers pass what
+//! happened), the agent protocol.
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -29,8 +37,13 @@ use tokio::sync::Notify;
 
 use crate::AppState;
 use crate::auth::Caller;
+use crate::db;
 use crate::http::error::ApiError;
+use crate::http::safety::SafetyEventOut;
 use crate::metrics::Metrics;
+
+/// Most unacknowledged safety events in a snapshot (the newest; older ones via REST).
+pub const SNAPSHOT_MAX_SAFETY_EVENTS: i64 = 200;
 
 /// Live-view limits.
 #[derive(Debug, Clone, Copy)]
@@ -82,17 +95,77 @@ pub enum LiveEvent<'a> {
         state: &'a str,
         detail: Option<&'a str>,
     },
+    /// As stored: `id` is what `POST /api/v1/safety-events/{id}/ack` takes.
     SafetyEvent {
+        id: i64,
         agent_id: i64,
         session_id: Option<i64>,
+        patient_id: Option<i64>,
         reason: &'a str,
         t_s: f64,
         detail: &'a str,
+        received_ms: i64,
+    },
+    /// A safety event was acknowledged (by this therapist, from any client).
+    SafetyEventAck {
+        id: i64,
+        therapist_id: i64,
+        acknowledged_ms: i64,
+        note: Option<&'a str>,
     },
     AgentPresence {
         agent_id: i64,
         online: bool,
     },
+    /// Sent once, right after `hello`: the current state (module docs).
+    Snapshot {
+        agents: Vec<AgentSnapshot>,
+        sessions: Vec<SessionSnapshot>,
+        /// Unacknowledged, newest first, at most [`SNAPSHOT_MAX_SAFETY_EVENTS`]; the shape of
+        /// `GET /api/v1/safety-events`.
+        safety: Vec<SafetyEventOut>,
+    },
+}
+
+/// One agent of the therapist in the snapshot.
+#[derive(Debug, Clone, Serialize)]
+pub struct AgentSnapshot {
+    pub agent_id: i64,
+    pub name: String,
+    /// "home" or "master".
+    pub role: String,
+    pub patient_id: Option<i64>,
+    /// Connected to the server now.
+    pub online: bool,
+    /// When the server last heard from it (connect or disconnect), ms since the epoch.
+    pub last_seen_ms: Option<i64>,
+    /// The agent's last reported `state_change` since the server started (`running`,
+    /// `safe_stop`, `stopped`, …), with its session and detail; null if none was reported.
+    pub state: Option<String>,
+    pub state_session_id: Option<i64>,
+    pub state_detail: Option<String>,
+}
+
+/// One running session of the therapist in the snapshot.
+#[derive(Debug, Clone, Serialize)]
+pub struct SessionSnapshot {
+    pub session_id: i64,
+    pub patient_id: i64,
+    /// "TIL" or "TOOL".
+    pub kind: String,
+    /// "running".
+    pub state: String,
+    pub started_ms: Option<i64>,
+    pub home_agent_id: Option<i64>,
+    pub master_agent_id: Option<i64>,
+}
+
+/// An agent's last reported state.
+#[derive(Debug, Clone)]
+struct LastAgentState {
+    session_id: Option<i64>,
+    state: String,
+    detail: Option<String>,
 }
 
 #[derive(Debug)]
@@ -116,6 +189,8 @@ pub struct LiveHub {
     metrics: Arc<Metrics>,
     clients: Mutex<HashMap<u64, Arc<ClientQueue>>>,
     next_id: AtomicU64,
+    /// Last `agent_state` per agent (in memory; for the snapshot).
+    agent_states: Mutex<HashMap<i64, LastAgentState>>,
 }
 
 impl LiveHub {
@@ -125,6 +200,7 @@ impl LiveHub {
             metrics,
             clients: Mutex::new(HashMap::new()),
             next_id: AtomicU64::new(1),
+            agent_states: Mutex::new(HashMap::new()),
         }
     }
 
@@ -158,6 +234,23 @@ impl LiveHub {
 
     /// Queue `event` for every client of `therapist_id`.
     pub fn publish(&self, therapist_id: i64, event: &LiveEvent<'_>) {
+        if let LiveEvent::AgentState {
+            agent_id,
+            session_id,
+            state,
+            detail,
+        } = event
+            && let Ok(mut states) = self.agent_states.lock()
+        {
+            states.insert(
+                *agent_id,
+                LastAgentState {
+                    session_id: *session_id,
+                    state: (*state).to_owned(),
+                    detail: detail.map(str::to_owned),
+                },
+            );
+        }
         let targets: Vec<Arc<ClientQueue>> = match self.clients.lock() {
             Ok(c) => c
                 .values()
@@ -216,6 +309,30 @@ impl LiveHub {
             .is_ok_and(|c| c.values().any(|q| q.therapist_id == therapist_id))
     }
 
+    /// Publish a stored safety event to its therapist's clients.
+    pub fn safety_event(&self, e: &db::safety::SafetyEvent) {
+        self.publish(
+            e.therapist_id,
+            &LiveEvent::SafetyEvent {
+                id: e.id,
+                agent_id: e.agent_id,
+                session_id: e.session_id,
+                patient_id: e.patient_id,
+                reason: &e.reason,
+                t_s: e.t_s,
+                detail: &e.detail,
+                received_ms: e.received_ms,
+            },
+        );
+    }
+
+    fn last_agent_state(&self, agent_id: i64) -> Option<LastAgentState> {
+        self.agent_states
+            .lock()
+            .ok()
+            .and_then(|s| s.get(&agent_id).cloned())
+    }
+
     /// Publish the decimated samples of a stored batch.
     pub fn telemetry(&self, therapist_id: i64, frame: &TelemetryFrame) {
         if !self.has_clients(therapist_id) {
@@ -265,6 +382,61 @@ pub async fn live_ws(
         .on_upgrade(move |socket| serve_client(state, caller.therapist_id, socket)))
 }
 
+/// The current state of `therapist_id`'s agents, running sessions and unacknowledged safety
+/// events (the `snapshot` frame).
+pub async fn snapshot(state: &AppState, therapist_id: i64) -> sqlx::Result<LiveEvent<'static>> {
+    let agents = db::agents::list_for_therapist(&state.db, therapist_id)
+        .await?
+        .into_iter()
+        .map(|a| {
+            let last = state.live.last_agent_state(a.id);
+            AgentSnapshot {
+                agent_id: a.id,
+                online: state.agents.is_online(a.id),
+                name: a.name,
+                role: a.role,
+                patient_id: a.patient_id,
+                last_seen_ms: a.last_seen_ms,
+                state: last.as_ref().map(|l| l.state.clone()),
+                state_session_id: last.as_ref().and_then(|l| l.session_id),
+                state_detail: last.and_then(|l| l.detail),
+            }
+        })
+        .collect();
+    let sessions = db::sessions::list_for_therapist(&state.db, therapist_id)
+        .await?
+        .into_iter()
+        .filter(|s| s.state == "running")
+        .map(|s| SessionSnapshot {
+            session_id: s.id,
+            patient_id: s.patient_id,
+            kind: s.kind,
+            state: s.state,
+            started_ms: s.started_ms,
+            home_agent_id: s.home_agent_id,
+            master_agent_id: s.master_agent_id,
+        })
+        .collect();
+    let safety = db::safety::list(
+        &state.db,
+        therapist_id,
+        db::safety::Filter {
+            unacknowledged_only: true,
+            limit: SNAPSHOT_MAX_SAFETY_EVENTS,
+            ..db::safety::Filter::default()
+        },
+    )
+    .await?
+    .into_iter()
+    .map(SafetyEventOut::from)
+    .collect();
+    Ok(LiveEvent::Snapshot {
+        agents,
+        sessions,
+        safety,
+    })
+}
+
 async fn serve_client(state: AppState, therapist_id: i64, socket: WebSocket) {
     let hub = state.live.clone();
     let (id, q) = hub.register(therapist_id);
@@ -278,6 +450,24 @@ async fn serve_client(state: AppState, therapist_id: i64, socket: WebSocket) {
         Ok(t) => sink.send(Message::Text(t.into())).await.is_ok(),
         Err(_) => false,
     };
+    if ok {
+        ok = match snapshot(&state, therapist_id).await {
+            Ok(snap) => match serde_json::to_string(&snap) {
+                Ok(t) => sink.send(Message::Text(t.into())).await.is_ok(),
+                Err(_) => false,
+            },
+            Err(e) => {
+                tracing::error!(therapist_id, error = %e, "live snapshot failed");
+                let _ = sink
+                    .send(Message::Close(Some(axum::extract::ws::CloseFrame {
+                        code: 1011,
+                        reason: "snapshot failed".into(),
+                    })))
+                    .await;
+                false
+            }
+        };
+    }
     let mut shutdown = state.agents.shutdown_signal();
     while ok {
         if q.closed.load(Ordering::Relaxed) {
