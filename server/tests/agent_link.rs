@@ -327,6 +327,8 @@ async fn live_client(
         .expect("live connects");
     let hello = next_json(&mut ws).await;
     assert_eq!(hello["type"], "hello");
+    let snapshot = next_json(&mut ws).await;
+    assert_eq!(snapshot["type"], "snapshot");
     ws
 }
 

@@ -166,6 +166,10 @@ pub struct Sample {
     pub torque_n_m: [f64; 2],
     /// TOOL: the target model's position relative to the task zero, m.
     pub target_m: [f64; 2],
+    /// TIL master: the home robot's end-point position relative to its task zero, m, and its
+    /// task-space force `J_s⁻ᵀ τ_s`, N, from the newest peer packet (zeros before the first).
+    pub peer_position_m: [f64; 2],
+    pub peer_force_n: [f64; 2],
     pub tripped: bool,
     pub driving: bool,
 }
@@ -654,6 +658,16 @@ impl<D: RobotDriver> AgentCycle<D> {
         ([p[0] - p0[0], p[1] - p0[1]], [p[0], p[1]])
     }
 
+    /// The slave's end-point position relative to its task zero from the home packet's joints.
+    fn slave_position_from_packet(n: usize, q_s: &[f64]) -> [f64; 2] {
+        if n == 1 {
+            return [one_dof::position_m(one_dof::THESIS_LINK_M, q_s[0]), 0.0];
+        }
+        let p = planar::slave_position_m(planar::THESIS_LINKS_M, [q_s[0], q_s[1]]);
+        let p0 = planar::slave_position_m(planar::THESIS_LINKS_M, slave_zero_rad());
+        [p[0] - p0[0], p[1] - p0[1]]
+    }
+
     /// The slave's task-space force from the home packet's joint torques `τ_s = J_sᵀ f_s`.
     fn slave_force_from_packet(n: usize, q_s: &[f64], tau_s: &[f64]) -> [f64; 2] {
         if n == 1 {
@@ -905,6 +919,13 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
         }
 
         // 8. Telemetry and figures.
+        let (peer_position_m, peer_force_n) = match (&peer, self.config.role) {
+            (Some(p), Role::Master) => (
+                Self::slave_position_from_packet(n, &p.q_rad),
+                Self::slave_force_from_packet(n, &p.q_rad, &p.tau_nm),
+            ),
+            _ => ([0.0; 2], [0.0; 2]),
+        };
         if self.driving && !v.tripped {
             self.stats.driving_cycles += 1;
             if self.config.mode == Mode::Tool && !self.blend.is_active() {
@@ -928,6 +949,8 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
             force_n: force,
             torque_n_m: self.applied,
             target_m: target,
+            peer_position_m,
+            peer_force_n,
             tripped: v.tripped,
             driving: self.driving,
         });

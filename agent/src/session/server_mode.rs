@@ -12,8 +12,11 @@
 //! cycle's bounded rings (samples, events), its last-value command slot and the e-stop level.
 //!
 //! **Telemetry channels** (one batch = 100 samples at 1 kHz; `t_s` = sample index / 1000):
-//! - master (TIL): `t_s, y_m, fy_n` (1-DOF) / `t_s, x_m, y_m, fx_n, fy_n` (2-DOF) —
-//!   [`lar_core::cases::channels::master_til`], what the server's identification job reads;
+//! - master (TIL): `t_s, y_m, fy_n, slave_y_m, slave_fy_n` (1-DOF) / `t_s, x_m, y_m, fx_n,
+//!   fy_n, slave_x_m, slave_y_m, slave_fx_n, slave_fy_n` (2-DOF) — first
+//!   [`lar_core::cases::channels::master_til`], what the server's identification job reads,
+//!   then the home robot's position and force as received over the TIL link, so the live view
+//!   shows both sides;
 //! - home (TOOL): `t_s, y_m, fy_n, target_y_m` / `t_s, x_m, y_m, fx_n, fy_n, target_x_m,
 //!   target_y_m` — measured position and patient force, and the target impedance model's
 //!   position, so the server can check the replay. In a TIL session only the master uploads
@@ -87,8 +90,12 @@ pub struct ServerOptions {
 pub fn channel_layout(role: Role, n_dof: usize) -> Vec<String> {
     let axes: &[&str] = if n_dof == 1 { &["y"] } else { &["x", "y"] };
     let mut c = channels::master_til(axes);
-    if role == Role::Home {
-        c.extend(axes.iter().map(|a| format!("target_{a}_m")));
+    match role {
+        Role::Home => c.extend(axes.iter().map(|a| format!("target_{a}_m"))),
+        Role::Master => {
+            c.extend(axes.iter().map(|a| format!("slave_{}", channels::position(a))));
+            c.extend(axes.iter().map(|a| format!("slave_{}", channels::force(a))));
+        }
     }
     c
 }
@@ -121,16 +128,26 @@ pub fn run_server(
         .build()
         .map_err(|e| LarError::invalid("runtime", e.to_string()))?;
     match (o.role, o.n_dof) {
-        (Role::Master, 1) => rt.block_on(serve::<3>(o, s, out, |x, t| {
-            [t, x.position_m[0], x.force_n[0]]
+        (Role::Master, 1) => rt.block_on(serve::<5>(o, s, out, |x, t| {
+            [
+                t,
+                x.position_m[0],
+                x.force_n[0],
+                x.peer_position_m[0],
+                x.peer_force_n[0],
+            ]
         })),
-        (Role::Master, 2) => rt.block_on(serve::<5>(o, s, out, |x, t| {
+        (Role::Master, 2) => rt.block_on(serve::<9>(o, s, out, |x, t| {
             [
                 t,
                 x.position_m[0],
                 x.position_m[1],
                 x.force_n[0],
                 x.force_n[1],
+                x.peer_position_m[0],
+                x.peer_position_m[1],
+                x.peer_force_n[0],
+                x.peer_force_n[1],
             ]
         })),
         (Role::Home, 1) => rt.block_on(serve::<4>(o, s, out, |x, t| {

@@ -39,12 +39,15 @@ struct World {
     a_patient: i64,
     a_session: i64,
     a_prescription: i64,
+    /// A safety event of A's patient (reported by A's master agent in A's session).
+    a_safety_event: i64,
 }
 
 fn routes(w: &World) -> Vec<Route> {
     let p = w.a_patient;
     let sid = w.a_session;
     let rx = w.a_prescription;
+    let ev = w.a_safety_event;
     let r = |method: Method,
              template: &'static str,
              path: String,
@@ -229,6 +232,41 @@ fn routes(w: &World) -> Vec<Route> {
         ),
         r(
             Method::GET,
+            "/api/v1/sessions/{id}/validation",
+            format!("/api/v1/sessions/{sid}/validation?max_points=100"),
+            None,
+            NotFound,
+        ),
+        r(
+            Method::GET,
+            "/api/v1/safety-events",
+            "/api/v1/safety-events".into(),
+            None,
+            OwnData,
+        ),
+        r(
+            Method::GET,
+            "/api/v1/safety-events",
+            format!("/api/v1/safety-events?session_id={sid}"),
+            None,
+            NotFound,
+        ),
+        r(
+            Method::GET,
+            "/api/v1/safety-events",
+            format!("/api/v1/safety-events?patient_id={p}&unacknowledged=true"),
+            None,
+            NotFound,
+        ),
+        r(
+            Method::POST,
+            "/api/v1/safety-events/{id}/ack",
+            format!("/api/v1/safety-events/{ev}/ack"),
+            Some(json!({"note": "seen"})),
+            NotFound,
+        ),
+        r(
+            Method::GET,
             "/api/v1/schedule",
             "/api/v1/schedule?from=2026-12-15T00:00:00Z&to=2026-12-16T00:00:00Z".into(),
             None,
@@ -273,6 +311,27 @@ async fn world(s: &TestServer) -> (World, String) {
     let a_patient = patient(s, &a, "Alice's patient").await;
     let a_session = session(s, &a, a_patient, "TIL").await;
     let a_prescription = prescription(s, &a, a_patient).await;
+    // A's master agent (no patient of its own) reports a trip in A's session.
+    let (status, body) = call(
+        &a,
+        Method::POST,
+        &s.url("/api/v1/agents"),
+        Some(json!({"name": "a master", "role": "master"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::CREATED, "{body}");
+    let a_master = body["agent"]["id"].as_i64().expect("agent id");
+    let a_safety_event = server::db::link::insert_safety_event(
+        &s.pool,
+        a_master,
+        Some(a_session),
+        "force_limit",
+        1.5,
+        "value 41 limit 40",
+        1,
+    )
+    .await
+    .expect("safety event");
     s.therapist("b@clinic.test").await;
     let b = cookie_client();
     let (status, _) = call(
@@ -297,6 +356,7 @@ async fn world(s: &TestServer) -> (World, String) {
             a_patient,
             a_session,
             a_prescription,
+            a_safety_event,
         },
         b_token,
     )
@@ -325,6 +385,7 @@ async fn the_table_covers_every_authenticated_route_in_the_openapi_document() {
         a_patient: 1,
         a_session: 1,
         a_prescription: 1,
+        a_safety_event: 1,
     };
     let mut tabled: BTreeSet<(String, String)> = routes(&w)
         .iter()
@@ -427,6 +488,11 @@ async fn another_therapists_data_is_404_and_left_untouched() {
         .await
         .expect("prescription");
     assert_eq!(status, "proposed");
+    let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM safety_event_acks")
+        .fetch_one(&s.pool)
+        .await
+        .expect("count");
+    assert_eq!(n, 0, "A's safety event is not acknowledged by B");
     let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM prescriptions WHERE patient_id = ?")
         .bind(w.a_patient)
         .fetch_one(&s.pool)
