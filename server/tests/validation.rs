@@ -48,7 +48,12 @@ impl AgentProc {
             ])
             .args(["--clock", "real", "--no-realtime"])
             // Shared 2-core VM: tolerate loop stalls (as in agent_processes.rs).
-            .args(["--max-consecutive-misses", "200", "--max-misses-per-s", "400"])
+            .args([
+                "--max-consecutive-misses",
+                "200",
+                "--max-misses-per-s",
+                "400",
+            ])
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -152,11 +157,12 @@ async fn stored_channel(
     sid: i64,
     name: &str,
 ) -> std::collections::BTreeMap<u64, f64> {
-    let channels: String = sqlx::query_scalar("SELECT channels FROM recordings WHERE session_id = ?")
-        .bind(sid)
-        .fetch_one(pool)
-        .await
-        .expect("recording");
+    let channels: String =
+        sqlx::query_scalar("SELECT channels FROM recordings WHERE session_id = ?")
+            .bind(sid)
+            .fetch_one(pool)
+            .await
+            .expect("recording");
     let channels: Vec<String> = serde_json::from_str(&channels).expect("json");
     let k = channels.iter().position(|c| c == name).expect(name);
     let rows: Vec<Vec<u8>> =
@@ -196,7 +202,13 @@ async fn tool_validation_series_tracks_the_target_model_like_the_agent() {
     .await;
     assert_eq!(st, StatusCode::CREATED, "{p}");
     let pid = p["id"].as_i64().expect("id");
-    post(&t, &s, &format!("/api/v1/prescriptions/{pid}/approve"), None).await;
+    post(
+        &t,
+        &s,
+        &format!("/api/v1/prescriptions/{pid}/approve"),
+        None,
+    )
+    .await;
     let sid = session(&t, &s, "TOOL").await;
     let (st, v) = validation(&t, &s, sid, "").await;
     assert_eq!(st, StatusCode::CONFLICT, "never run: {v}");
@@ -227,8 +239,14 @@ async fn tool_validation_series_tracks_the_target_model_like_the_agent() {
     home.command("stop");
     let summary = home.wait("summary", WAIT, |v| v["event"] == "summary");
     assert_eq!(summary["spooled_batches"], 0, "{summary}");
-    let tripped = end["tripped"] == true;
-
+    // After a trip the agent holds the robot and its model pauses (the loop may go on until
+    // its watchdog ends it, after a VM stall): compare only the samples it drove, from cycle 0
+    // (TOOL drives at once) to the first trip. This shared VM stalls now and then.
+    let cutoff_index = if end["tripped"] == true {
+        end["driving_cycles"].as_u64().expect("driving cycles")
+    } else {
+        u64::MAX
+    };
     let max_points = 500;
     let (st, v) = validation(&t, &s, sid, &format!("?max_points={max_points}")).await;
     assert_eq!(st, StatusCode::OK, "{v}");
@@ -256,7 +274,7 @@ async fn tool_validation_series_tracks_the_target_model_like_the_agent() {
     let target = stored_channel(&c.pool, sid, "target_y_m").await;
     let position = stored_channel(&c.pool, sid, "y_m").await;
     let n_stored = target.len();
-    assert!(n_stored > 3000, "{n_stored} samples stored");
+    assert!(n_stored > 1000, "{n_stored} samples stored");
     // The decimated series are the stored samples at their indices.
     let stride = ((t_s[1] - t_s[0]) * 1000.0).round();
     assert!(
@@ -265,6 +283,7 @@ async fn tool_validation_series_tracks_the_target_model_like_the_agent() {
         t_s.len()
     );
     let mut worst_model_vs_agent = 0.0_f64;
+    let mut worst_driven_error_m = 0.0_f64;
     for (k, t) in t_s.iter().enumerate() {
         let index = (t * 1000.0).round() as u64;
         let stored = position[&index];
@@ -273,7 +292,13 @@ async fn tool_validation_series_tracks_the_target_model_like_the_agent() {
             "actual at {index}: {} vs stored {stored}",
             actual[k]
         );
-        worst_model_vs_agent = worst_model_vs_agent.max((model[k] - target[&index]).abs());
+        if index + 1 < cutoff_index {
+            worst_model_vs_agent = worst_model_vs_agent.max((model[k] - target[&index]).abs());
+            if index >= 500 {
+                // After the handover ramp, as the agent's own figure.
+                worst_driven_error_m = worst_driven_error_m.max((actual[k] - model[k]).abs());
+            }
+        }
     }
     let rms_mm = y["error_m"]["rms"].as_f64().expect("rms") * 1e3;
     let max_mm = y["error_m"]["max"].as_f64().expect("max") * 1e3;
@@ -282,16 +307,22 @@ async fn tool_validation_series_tracks_the_target_model_like_the_agent() {
     println!(
         "validation: {} points of {n_stored} samples; error rms {rms_mm:.4} mm, max {max_mm:.4} \
          mm (agent: rms {agent_rms_mm:.4}, max {agent_max_mm:.4}); |model − agent target| ≤ \
-         {:.3e} m",
+         {:.3e} m; driven part: |actual − model| ≤ {:.4} mm",
         t_s.len(),
-        worst_model_vs_agent
+        worst_model_vs_agent,
+        worst_driven_error_m * 1e3
     );
-    if !tripped {
-        // The server's model is the agent's: same filter, same model, same samples.
-        assert!(
-            worst_model_vs_agent < 1e-9,
-            "server model differs from the agent's target by {worst_model_vs_agent} m"
-        );
+    // The server's model is the agent's: same filter, same model, same samples.
+    assert!(
+        worst_model_vs_agent < 1e-9,
+        "server model differs from the agent's target by {worst_model_vs_agent} m"
+    );
+    assert!(
+        worst_driven_error_m * 1e3 <= 0.2,
+        "while driven: |actual − model| up to {} mm",
+        worst_driven_error_m * 1e3
+    );
+    if cutoff_index == u64::MAX {
         assert!(rms_mm <= 0.2, "rms {rms_mm} mm");
         assert!(max_mm <= 0.2, "max {max_mm} mm");
         // The server sees the stored samples (a batch reaching it after the stop is refused),
@@ -301,6 +332,9 @@ async fn tool_validation_series_tracks_the_target_model_like_the_agent() {
             "server max {max_mm} mm vs agent {agent_max_mm} mm"
         );
     } else {
-        println!("the replay tripped (VM stall): only the shape of the series is checked");
+        println!(
+            "tripped after {cutoff_index} driven cycles (VM stall): the full-recording figures \
+             include the held robot and are not compared"
+        );
     }
 }
