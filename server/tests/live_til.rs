@@ -244,7 +244,11 @@ async fn a_running_til_session_streams_both_sides_forces_to_the_live_view() {
         let columns = v["columns"].as_array().expect("columns");
         assert_eq!(columns.len(), channels.len());
         let n = columns[0].as_array().expect("column").len();
-        assert!(columns.iter().all(|c| c.as_array().map(Vec::len) == Some(n)));
+        assert!(
+            columns
+                .iter()
+                .all(|c| c.as_array().map(Vec::len) == Some(n))
+        );
         if let Some(expected) = next_first {
             // Frames follow each other (batches of 100 samples → 10 decimated samples).
             assert!(first >= expected, "{first} after {expected}");

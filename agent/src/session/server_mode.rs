@@ -93,7 +93,10 @@ pub fn channel_layout(role: Role, n_dof: usize) -> Vec<String> {
     match role {
         Role::Home => c.extend(axes.iter().map(|a| format!("target_{a}_m"))),
         Role::Master => {
-            c.extend(axes.iter().map(|a| format!("slave_{}", channels::position(a))));
+            c.extend(
+                axes.iter()
+                    .map(|a| format!("slave_{}", channels::position(a))),
+            );
             c.extend(axes.iter().map(|a| format!("slave_{}", channels::force(a))));
         }
     }

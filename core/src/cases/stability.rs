@@ -350,7 +350,10 @@ mod tests {
     use super::*;
 
     fn example(name: &str) -> String {
-        let path = format!("{}/../examples/stability/{name}", env!("CARGO_MANIFEST_DIR"));
+        let path = format!(
+            "{}/../examples/stability/{name}",
+            env!("CARGO_MANIFEST_DIR")
+        );
         std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"))
     }
 
@@ -361,7 +364,11 @@ mod tests {
         let margin = v["margin"].as_f64().expect("margin");
         let curve = &v["curve"];
         let omegas = curve["omega_rad_s"].as_array().expect("omega_rad_s");
-        assert!(omegas.len() >= 2 && omegas.len() <= 400, "{what}: {}", omegas.len());
+        assert!(
+            omegas.len() >= 2 && omegas.len() <= 400,
+            "{what}: {}",
+            omegas.len()
+        );
         let conditions = curve["conditions"].as_object().expect("conditions");
         assert_eq!(
             conditions.len(),
@@ -393,7 +400,10 @@ mod tests {
         let (min, step) = best;
         let tol = 1e-9 * margin.abs().max(1.0);
         println!("{what}: margin {margin:.6e}, curve min {min:.6e}, grid step {step:.3e}");
-        assert!(min >= margin - tol, "{what}: curve min {min} below margin {margin}");
+        assert!(
+            min >= margin - tol,
+            "{what}: curve min {min} below margin {margin}"
+        );
         assert!(
             min - margin <= step + tol,
             "{what}: curve min {min} vs margin {margin}, step {step}"
@@ -402,9 +412,17 @@ mod tests {
 
     #[test]
     fn every_verdict_has_a_curve_whose_minimum_is_the_margin_within_grid_resolution() {
-        for name in ["bilateral_set1.json", "bilateral_set2.json", "trilateral.json"] {
+        for name in [
+            "bilateral_set1.json",
+            "bilateral_set2.json",
+            "trilateral.json",
+        ] {
             let out = evaluate(&example(name)).expect("evaluates");
-            for key in ["llewellyn", "series_shunt", "series_shunt_consistent_branch"] {
+            for key in [
+                "llewellyn",
+                "series_shunt",
+                "series_shunt_consistent_branch",
+            ] {
                 if out[key].is_null() {
                     continue;
                 }

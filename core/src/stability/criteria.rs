@@ -284,8 +284,7 @@ pub fn evaluate(net: &Network, criterion: Criterion, grid: &FrequencyGrid) -> Re
         grid.max_rad_s,
         grid.points.min(CURVE_POINTS),
     );
-    let (minima, names, samples): (Vec<(f64, f64)>, &[&str], Vec<Vec<f64>>) = match (criterion, n)
-    {
+    let (minima, names, samples): (Vec<(f64, f64)>, &[&str], Vec<Vec<f64>>) = match (criterion, n) {
         (Criterion::TwoPort, 2) => {
             let f = |w| two_port_values(&net.eval_jw(w));
             (

@@ -139,9 +139,8 @@ pub async fn series(
             "prescription {prescription_id} of session {id} missing"
         )));
     };
-    let impedance: Vec<AxisImpedanceOut> = serde_json::from_str(&p.impedance).map_err(|e| {
-        ApiError::Internal(anyhow::anyhow!("prescription {prescription_id}: {e}"))
-    })?;
+    let impedance: Vec<AxisImpedanceOut> = serde_json::from_str(&p.impedance)
+        .map_err(|e| ApiError::Internal(anyhow::anyhow!("prescription {prescription_id}: {e}")))?;
     let task = db::tasks::by_id(&state.db, s.task_id)
         .await?
         .ok_or_else(|| ApiError::Internal(anyhow::anyhow!("task of session {id} missing")))?;
@@ -447,7 +446,9 @@ mod tests {
     /// Blocks of `t, y, f` where `y` is exactly what the model predicts from `f` (computed with
     /// an independent filter and model), so the error must vanish.
     fn ideal_blocks(n: usize, first: u64) -> Vec<Block> {
-        let mut filter = Butterworth::lowpass(2, 5.0, 1000.0).expect("filter").state();
+        let mut filter = Butterworth::lowpass(2, 5.0, 1000.0)
+            .expect("filter")
+            .state();
         let mut model = TargetModel1::new(Impedance1::THESIS, 0.0).expect("model");
         let (mut t, mut y, mut f) = (Vec::new(), Vec::new(), Vec::new());
         for i in 0..n {
@@ -511,6 +512,9 @@ mod tests {
             v.push_block(&b).expect("block");
         }
         let e = v.finish().axes[0].error_m;
-        assert!((e.rms - 1e-3).abs() < 1e-12 && (e.max - 1e-3).abs() < 1e-12, "{e:?}");
+        assert!(
+            (e.rms - 1e-3).abs() < 1e-12 && (e.max - 1e-3).abs() < 1e-12,
+            "{e:?}"
+        );
     }
 }
