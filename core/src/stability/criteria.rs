@@ -275,6 +275,10 @@ const THREE_PORT_NAMES: [&str; 7] = [
     "three-port determinant condition (5.11)",
 ];
 
+/// Per condition: (minimum, its ω) of the refined sweep; the names; per curve frequency, every
+/// condition's value.
+type Sweep = (Vec<(f64, f64)>, &'static [&'static str], Vec<Vec<f64>>);
+
 /// Apply `criterion` to `net` (already augmented if terminations are not merely passive) on
 /// `grid`. Lemma 5.5 presumes (5.6); check it separately with [`symmetrization`].
 pub fn evaluate(net: &Network, criterion: Criterion, grid: &FrequencyGrid) -> Result<Verdict> {
@@ -284,7 +288,7 @@ pub fn evaluate(net: &Network, criterion: Criterion, grid: &FrequencyGrid) -> Re
         grid.max_rad_s,
         grid.points.min(CURVE_POINTS),
     );
-    let (minima, names, samples): (Vec<(f64, f64)>, &[&str], Vec<Vec<f64>>) = match (criterion, n) {
+    let (minima, names, samples): Sweep = match (criterion, n) {
         (Criterion::TwoPort, 2) => {
             let f = |w| two_port_values(&net.eval_jw(w));
             (

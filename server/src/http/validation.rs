@@ -348,7 +348,7 @@ impl Validation {
         for i in 0..block.n_samples() {
             let index = block.first_sample + i as u64;
             let counted = index - self.segment_start >= self.handover_samples;
-            let keep = index % self.stride == 0;
+            let keep = index.is_multiple_of(self.stride);
             for a in &mut self.axes {
                 let f = a.filter.step(block.columns[a.plan.force_col][i]);
                 let model = a.model.step(dt, f);
