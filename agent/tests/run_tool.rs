@@ -103,13 +103,14 @@ fn tool_2dof_printed_impedance_tracks_within_0_5_mm_and_beats_model_only() {
     let (tde, trip) = tool(2, p, Estimation::Tde, pushes(), 6.0, 5);
     let (mo, trip_mo) = tool(2, p, Estimation::ModelOnly, pushes(), 6.0, 5);
     println!(
-        "2-DOF printed (4.67)-(4.69), M̄ = (2.5, 0.2): TDE max {:.4} mm rms {:.4} mm (target up to {:.3} mm); model-only max {:.4} mm",
+        "2-DOF printed (4.67)-(4.69), agent defaults: TDE max {:.4} mm rms {:.4} mm (target up to {:.3} mm); model-only max {:.4} mm (tripped: {trip_mo})",
         tde.tracking_max_m * 1e3,
         tde.tracking_rms_m() * 1e3,
         tde.target_max_m * 1e3,
         mo.tracking_max_m * 1e3
     );
-    assert!(!trip && !trip_mo, "no safety trip in TOOL");
+    // Model-only may trip the acceleration limit at a stiction breakaway (that is the point).
+    assert!(!trip, "no safety trip in TOOL with TDE");
     assert!(tde.target_max_m > 2e-3);
     assert!(
         tde.tracking_max_m <= 0.5e-3,
@@ -117,4 +118,108 @@ fn tool_2dof_printed_impedance_tracks_within_0_5_mm_and_beats_model_only() {
         tde.tracking_max_m
     );
     assert!(mo.tracking_max_m >= 3.0 * tde.tracking_max_m);
+}
+
+/// The NOTES.md 2-DOF desired impedance: `lar desired-impedance` on the bundled section 4.5.1
+/// case (x 10.35 / 225.7 / 3419, y 2.98 / 49.05 / 386; the Y axis is light).
+fn notes_2dof() -> Prescription {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../examples/desired_impedance_2dof.json"
+    );
+    let text = std::fs::read_to_string(path).expect("bundled case");
+    let out = lar_core::cases::desired_impedance::evaluate(&text).expect("case evaluates");
+    let p = Prescription::parse_json(&out.to_string()).expect("prescription");
+    let Prescription::Two(z) = p else {
+        panic!("2-DOF case")
+    };
+    assert!((z.mass_kg[1][1] - 2.98).abs() < 0.01 && (z.stiffness_n_m[0][0] - 3419.0).abs() < 1.0);
+    p
+}
+
+/// TOOL replay of the default simulated peg-in-hole patient (drawn Y wiggles and X pushes,
+/// patient arm damping 10 N·s/m), as `agent simulate --task peg-in-hole --phase tool` runs it.
+fn peg_in_hole(
+    p: Prescription,
+    configure: impl Fn(&mut AgentConfig),
+    seconds: f64,
+    seed: u64,
+) -> (CycleStats, Option<lar_core::safety::TripEvent>) {
+    let driver = SimDriver::new(SimConfig::new(SimRole::Home, 2, seed, seconds)).expect("sim");
+    let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 2);
+    cfg.prescription = Some(p);
+    configure(&mut cfg);
+    let (mut cycle, _handle, _rings) = AgentCycle::new(cfg, driver, None, 16).expect("cycle");
+    let cycles = (seconds * 1000.0) as u64;
+    let loop_cfg = LoopConfig {
+        max_cycles: Some(cycles),
+        ..LoopConfig::default()
+    };
+    run_loop(
+        &SimClock::new(),
+        &mut cycle,
+        &loop_cfg,
+        &AtomicBool::new(false),
+    )
+    .expect("loop");
+    (cycle.stats(), cycle.trip_event())
+}
+
+#[test]
+fn tool_2dof_notes_impedance_peg_in_hole_tracks_within_0_5_mm_on_seeds_1_to_5() {
+    let p = notes_2dof();
+    let mut worst = 0.0f64;
+    for seed in 1..=5 {
+        let (s, trip) = peg_in_hole(p, |_| {}, 30.0, seed);
+        println!(
+            "seed {seed}: TDE (M̄ = {:?}, error ω = 60 rad/s) max {:.4} mm rms {:.4} mm, target up to {:.3} mm",
+            agent::session::MBAR_2DOF,
+            s.tracking_max_m * 1e3,
+            s.tracking_rms_m() * 1e3,
+            s.target_max_m * 1e3
+        );
+        assert!(trip.is_none(), "seed {seed}: {trip:?}");
+        assert!(
+            s.target_max_m > 5e-3,
+            "the patient displaces the target by mm"
+        );
+        assert!(
+            s.tracking_max_m <= 0.5e-3,
+            "seed {seed}: {} m",
+            s.tracking_max_m
+        );
+        worst = worst.max(s.tracking_max_m);
+    }
+    // Without the TDE term (same M̄, same error dynamics) the stiction is not compensated:
+    // millimetres behind the target, or the joint breaks away hard enough to trip the
+    // Appendix E acceleration limit.
+    let (mo, trip_mo) = peg_in_hole(p, |c| c.estimation = Estimation::ModelOnly, 30.0, 1);
+    println!(
+        "seed 1 model-only: max {:.4} mm rms {:.4} mm, trip {trip_mo:?}",
+        mo.tracking_max_m * 1e3,
+        mo.tracking_rms_m() * 1e3
+    );
+    assert!(
+        mo.tracking_max_m >= 5.0 * worst,
+        "model-only {} m",
+        mo.tracking_max_m
+    );
+    // (4.43) as printed (error decaying with the light Y impedance's own 11 rad/s) with the
+    // thesis-tuned M̄ = (2.5, 0.2): the breakaway lag after each Y reversal stays > 0.5 mm.
+    let (printed, trip_pr) = peg_in_hole(
+        p,
+        |c| {
+            c.error_dynamics = None;
+            c.nominal_inertia = Some([2.5, 0.2]);
+        },
+        30.0,
+        1,
+    );
+    println!(
+        "seed 1 printed (4.43), M̄ = (2.5, 0.2): max {:.4} mm rms {:.4} mm",
+        printed.tracking_max_m * 1e3,
+        printed.tracking_rms_m() * 1e3
+    );
+    assert!(trip_pr.is_none());
+    assert!(printed.tracking_max_m > 0.5e-3 && printed.tracking_max_m > 2.0 * worst);
 }

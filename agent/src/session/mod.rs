@@ -41,9 +41,9 @@ use nalgebra::Vector2;
 
 use lar_core::LarError;
 use lar_core::control::{
-    CosineBlend, Dfr1, Dfr2, Estimation, JointDifferentiator2, TargetModel1, TargetModel2,
-    TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeInput1, TdeInput2, TdeSwitch1,
-    TdeSwitch2,
+    CosineBlend, Dfr1, Dfr2, ErrorDynamics, Estimation, JointDifferentiator2, TargetModel1,
+    TargetModel2, TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeInput1, TdeInput2,
+    TdeSwitch1, TdeSwitch2,
 };
 use lar_core::kinematics::{one_dof, planar};
 use lar_core::protocol::til::{self, Role};
@@ -84,6 +84,9 @@ pub struct AgentConfig {
     /// TOOL: nominal inertia M̄_s; `None` → 1-DOF 0.3 (3.5.2), 2-DOF (2.5, 0.2) (see
     /// [`MBAR_2DOF`]).
     pub nominal_inertia: Option<[f64; 2]>,
+    /// TOOL, 2-DOF: the model-following error dynamics of the TDE law ([`ErrorDynamics`]);
+    /// `None` runs (4.43) exactly as printed. Default [`ERROR_DYNAMICS_2DOF`].
+    pub error_dynamics: Option<ErrorDynamics>,
     pub bounds: ImpedanceBounds,
     /// TIL: the supervisor's silent-peer limit, s (default 0.05; keep the link's
     /// `LossPolicy::safe_after` equal).
@@ -92,7 +95,13 @@ pub struct AgentConfig {
 
 /// M̄_s of the 2-DOF TOOL replay: (4.70)'s 2.5 on joint 1 and 0.2 on joint 2 (the thesis's 0.3
 /// diverges on the simulated slave, M_s22 = 0.086; see `core/tests/tool_replay.rs`).
-pub const MBAR_2DOF: [f64; 2] = [2.5, 0.2];
+pub const MBAR_2DOF: [f64; 2] = [1.35, 0.12];
+
+/// Error dynamics of the 2-DOF TOOL law: see [`ErrorDynamics`].
+pub const ERROR_DYNAMICS_2DOF: ErrorDynamics = ErrorDynamics {
+    natural_frequency_rad_s: [60.0, 60.0],
+    damping_ratio: 1.0,
+};
 
 impl AgentConfig {
     pub fn new(role: Role, mode: Mode, n_dof: usize) -> Self {
@@ -103,6 +112,7 @@ impl AgentConfig {
             prescription: None,
             estimation: Estimation::Tde,
             nominal_inertia: None,
+            error_dynamics: Some(ERROR_DYNAMICS_2DOF),
             bounds: ImpedanceBounds::THESIS,
             peer_timeout_s: lar_core::safety::WatchdogConfig::DEFAULT.peer_timeout_s,
         }
@@ -572,6 +582,7 @@ impl<D: RobotDriver> AgentCycle<D> {
                             setpoint_m: p0,
                             nominal_inertia_kg_m2: c.nominal_inertia.unwrap_or(MBAR_2DOF),
                             estimation: c.estimation,
+                            error_dynamics: c.error_dynamics,
                             ..TdeConfig2::THESIS
                         };
                         lar_core::safety::validate::validate_tde_config2(&cfg)?;
@@ -689,9 +700,8 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
                     self.emit(AgentEvent::PrescriptionApplied { cycle, t_s: now_s });
                 }
                 (Law::Tool2 { sw, target }, Prescription::Two(z)) => {
-                    let accepted = sw.request(z).is_ok();
+                    let accepted = sw.request(z).is_ok() && target.set_impedance(z).is_ok();
                     if accepted {
-                        target.impedance = z;
                         self.emit(AgentEvent::PrescriptionApplied { cycle, t_s: now_s });
                     }
                 }

@@ -217,6 +217,24 @@ impl TargetModel2 {
     pub fn position_m(&self) -> [f64; 2] {
         self.p_m.into()
     }
+
+    pub fn velocity_m_s(&self) -> [f64; 2] {
+        self.v_m_s.into()
+    }
+
+    pub(crate) fn velocity(&self) -> Vector2<f64> {
+        self.v_m_s
+    }
+
+    /// Replace the impedance, keeping the state. Fails (nothing changes) if `M_d` is singular.
+    pub fn set_impedance(&mut self, impedance: Impedance2) -> Result<()> {
+        let Some(inv) = impedance.mass().try_inverse() else {
+            return Err(LarError::invalid("impedance.mass_kg", "must be invertible"));
+        };
+        self.impedance = impedance;
+        self.mass_inv = inv;
+        Ok(())
+    }
 }
 
 #[cfg(test)]

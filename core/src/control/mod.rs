@@ -36,5 +36,6 @@ pub use differentiator::{JointDifferentiator1, JointDifferentiator2};
 pub use handover::{CosineBlend, TdeSwitch1, TdeSwitch2};
 pub use impedance::{Impedance1, Impedance2, TargetModel1, TargetModel2};
 pub use tde::{
-    Estimation, TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeInput1, TdeInput2,
+    ErrorDynamics, Estimation, TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeInput1,
+    TdeInput2,
 };

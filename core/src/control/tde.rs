@@ -27,14 +27,41 @@
 //! stiction (the motion becomes micro stick–slip, the "noisy response" section 3.4.1 tunes
 //! up to), and without dry friction it diverges. Smaller `M̄_s` is smooth but slower to break
 //! stiction. See `core/tests/tool_replay.rs` for the measured trade-off.
+//!
+//! In 2-DOF the condition is on the coupled inertia: the error recursion's matrix is
+//! `I − M_s⁻¹ M̄_s` and needs spectral radius < 1 ([`tde_contraction`]). A diagonal `M̄_s` that
+//! is stable per joint can still violate it through the off-diagonal `M_s12`: on the (4.65)
+//! slave at the task zero (`M_s = [[1.35, 0.086], [0.086, 0.086]]`), (4.70)'s (2.5, 0.3) gives
+//! 2.7 and (2.5, 0.2) gives 1.8 (held only by stick–slip, torque chatter while sliding);
+//! (1.35, 0.12) gives 0.66.
 
 use nalgebra::{Matrix2, Vector2};
 use serde::{Deserialize, Serialize};
 
-use super::impedance::{Impedance1, Impedance2};
+use super::impedance::{Impedance1, Impedance2, TargetModel2};
 use crate::error::{LarError, Result, finite, positive};
 use crate::kinematics::{one_dof, planar};
 use crate::signal::{Butterworth, ButterworthState};
+
+/// Spectral radius of `I − M⁻¹ M̄` for the slave inertia `mass_matrix` and a diagonal nominal
+/// inertia `M̄ = diag(nominal_inertia_kg_m2)`: the factor by which the delayed-estimate error
+/// shrinks per sample. The TDE loop is stable (without relying on friction) iff this is < 1.
+/// `+∞` if `mass_matrix` is singular.
+pub fn tde_contraction(mass_matrix: &Matrix2<f64>, nominal_inertia_kg_m2: [f64; 2]) -> f64 {
+    let Some(inv) = mass_matrix.try_inverse() else {
+        return f64::INFINITY;
+    };
+    let a =
+        Matrix2::identity() - inv * Matrix2::from_diagonal(&Vector2::from(nominal_inertia_kg_m2));
+    let (tr, det) = (a.trace(), a.determinant());
+    let disc = tr * tr - 4.0 * det;
+    if disc >= 0.0 {
+        let r = disc.sqrt();
+        ((tr + r) * 0.5).abs().max(((tr - r) * 0.5).abs())
+    } else {
+        det.abs().sqrt()
+    }
+}
 
 /// Whether the controller adds the time-delay estimate `N̂`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -213,6 +240,24 @@ pub struct TdeConfig2 {
     pub force_cutoff_hz: f64,
     pub sample_rate_hz: f64,
     pub estimation: Estimation,
+    /// `None`: (4.43) as printed. `Some`: the same law in model-following form (see
+    /// [`ErrorDynamics`]) with a faster error decay than the impedance's own.
+    #[serde(default)]
+    pub error_dynamics: Option<ErrorDynamics>,
+}
+
+/// Model-following form of (4.43). With the target model `M_d p̈_r + B_d ṗ_r + K_d (p_r − p_sd)
+/// = f_p` integrated inside the controller from the same filtered force, (4.43) is exactly
+/// `a = p̈_r − M_d⁻¹[B_d (ṗ − ṗ_r) + K_d (p − p_r)]`: the tracking error `e = p − p_r` decays
+/// with the impedance's own poles (`ω_y = √(K/M) ≈ 11 rad/s` for the NOTES Y axis). Replacing
+/// `M_d⁻¹B_d, M_d⁻¹K_d` by `2ζω, ω²` keeps the ideal closed loop (`e = 0` ⇒ the slave *is* the
+/// target impedance to the patient) but removes the error left by each stiction breakaway
+/// `ω/ω_y` times faster, and the growing error term breaks the joint loose sooner.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ErrorDynamics {
+    /// Natural frequency of the error dynamics per task axis (rad/s).
+    pub natural_frequency_rad_s: [f64; 2],
+    pub damping_ratio: f64,
 }
 
 impl TdeConfig2 {
@@ -227,6 +272,7 @@ impl TdeConfig2 {
         force_cutoff_hz: 5.0,
         sample_rate_hz: 1000.0,
         estimation: Estimation::Tde,
+        error_dynamics: None,
     };
 }
 
@@ -257,6 +303,10 @@ pub struct TdeImpedance2 {
     history: Option<History2>,
     filtered_force_n: [f64; 2],
     estimate_n_m: [f64; 2],
+    /// Model-following reference (with [`TdeConfig2::error_dynamics`]); started at the measured
+    /// state on the first step after construction or `reset`.
+    reference: Option<TargetModel2>,
+    reference_started: bool,
 }
 
 impl TdeImpedance2 {
@@ -270,8 +320,21 @@ impl TdeImpedance2 {
             finite(&format!("tde.setpoint_m[{i}]"), config.setpoint_m[i])?;
         }
         planar::validate_links("tde.links_m", config.links_m)?;
+        if let Some(e) = config.error_dynamics {
+            for i in 0..2 {
+                positive(
+                    &format!("tde.error_dynamics.natural_frequency_rad_s[{i}]"),
+                    e.natural_frequency_rad_s[i],
+                )?;
+            }
+            positive("tde.error_dynamics.damping_ratio", e.damping_ratio)?;
+        }
         let Some(mass_inv) = impedance.mass().try_inverse() else {
             return Err(LarError::invalid("impedance.mass_kg", "must be invertible"));
+        };
+        let reference = match config.error_dynamics {
+            Some(_) => Some(TargetModel2::new(impedance, config.setpoint_m)?),
+            None => None,
         };
         let filter = Butterworth::lowpass(
             config.force_filter_order,
@@ -288,6 +351,8 @@ impl TdeImpedance2 {
             history: None,
             filtered_force_n: [0.0; 2],
             estimate_n_m: [0.0; 2],
+            reference,
+            reference_started: false,
         })
     }
 
@@ -304,6 +369,9 @@ impl TdeImpedance2 {
         };
         self.impedance = impedance;
         self.mass_inv = inv;
+        if let Some(r) = self.reference.as_mut() {
+            r.set_impedance(impedance)?;
+        }
         Ok(())
     }
     pub fn filtered_force_n(&self) -> [f64; 2] {
@@ -318,6 +386,12 @@ impl TdeImpedance2 {
         self.history = None;
         self.filtered_force_n = [0.0; 2];
         self.estimate_n_m = [0.0; 2];
+        self.reference_started = false;
+    }
+
+    /// The model-following reference position (m), if [`TdeConfig2::error_dynamics`] is set.
+    pub fn reference_position_m(&self) -> Option<[f64; 2]> {
+        self.reference.as_ref().map(TargetModel2::position_m)
     }
 
     /// Overwrite the remembered `τ̃_s` with the torque actually applied this cycle.
@@ -357,7 +431,25 @@ impl TdeImpedance2 {
                 let p = planar::slave_position_m(cfg.links_m, input.theta_rad)
                     - Vector2::from(cfg.setpoint_m);
                 let pdot = j * w;
-                let a_p = -self.mass_inv * (z.damping() * pdot + z.stiffness() * p - f);
+                let a_p = match (self.reference.as_mut(), cfg.error_dynamics) {
+                    (Some(r), Some(e)) => {
+                        if !self.reference_started {
+                            let p_abs = p + Vector2::from(cfg.setpoint_m);
+                            r.reset(p_abs.into(), pdot.into());
+                            self.reference_started = true;
+                        }
+                        r.step(dt_s, f.into());
+                        let sp = Vector2::from(cfg.setpoint_m);
+                        let (pr, vr) = (Vector2::from(r.position_m()) - sp, r.velocity());
+                        let ar = self.mass_inv * (f - z.damping() * vr - z.stiffness() * pr);
+                        let w2 = Vector2::from(e.natural_frequency_rad_s.map(|x| x * x));
+                        let kv = Vector2::from(
+                            e.natural_frequency_rad_s.map(|x| 2.0 * e.damping_ratio * x),
+                        );
+                        ar + kv.component_mul(&(vr - pdot)) + w2.component_mul(&(pr - p))
+                    }
+                    _ => -self.mass_inv * (z.damping() * pdot + z.stiffness() * p - f),
+                };
                 let jdot =
                     planar::slave_jacobian_dot(cfg.links_m, input.theta_rad, input.theta_dot_rad_s);
                 mbar * j_inv * (a_p - jdot * w) + estimate - j.transpose() * f
@@ -415,6 +507,91 @@ mod tests {
         c.set_applied_torque(4.0);
         c.step(1e-3, i);
         assert!((c.estimate_n_m() - 4.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn coupled_contraction_of_the_simulated_slave() {
+        let m = Matrix2::new(1.35, 0.086, 0.086, 0.086);
+        // Joint by joint 2.5 < 2·1.35 but 0.2 > 2·0.086; coupled, both (4.70)-like choices fail.
+        assert!(tde_contraction(&m, [2.5, 0.3]) > 2.5);
+        assert!((tde_contraction(&m, [2.5, 0.2]) - 1.84).abs() < 0.02);
+        let r = tde_contraction(&m, [1.35, 0.12]);
+        assert!((r - 0.66).abs() < 0.02, "{r}");
+        // M̄ = M (full) would be exact; the identity check on a diagonal plant.
+        let d = Matrix2::new(2.0, 0.0, 0.0, 0.5);
+        assert!(tde_contraction(&d, [2.0, 0.5]).abs() < 1e-12);
+        assert!((tde_contraction(&d, [1.0, 0.75]) - 0.5).abs() < 1e-12);
+        assert_eq!(
+            tde_contraction(&Matrix2::zeros(), [1.0, 1.0]),
+            f64::INFINITY
+        );
+    }
+
+    #[test]
+    fn model_following_with_thesis_gains_equals_the_printed_law() {
+        // a = p̈_r − M_d⁻¹[B_d ė + K_d e] with ω² = K/M, 2ζω = B/M per axis is (4.43).
+        let z = Impedance2::notes_reduced();
+        let (m, b, k) = (z.mass_kg, z.damping_n_s_m, z.stiffness_n_m);
+        let wn = [(k[0][0] / m[0][0]).sqrt(), (k[1][1] / m[1][1]).sqrt()];
+        let zeta = b[0][0] / (2.0 * m[0][0] * wn[0]);
+        // Same ζ on both axes only if B/(2√(KM)) agree; scale y's B to make it so.
+        let mut z2 = z;
+        z2.damping_n_s_m[1][1] = zeta * 2.0 * m[1][1] * wn[1];
+        let th0 = [-0.157, 0.157];
+        let p0: [f64; 2] = planar::slave_position_m(planar::THESIS_LINKS_M, th0).into();
+        let base = TdeConfig2 {
+            setpoint_m: p0,
+            nominal_inertia_kg_m2: [1.35, 0.12],
+            ..TdeConfig2::THESIS
+        };
+        let mut printed = TdeImpedance2::new(base, z2).expect("valid");
+        let mut follow = TdeImpedance2::new(
+            TdeConfig2 {
+                error_dynamics: Some(ErrorDynamics {
+                    natural_frequency_rad_s: wn,
+                    damping_ratio: zeta,
+                }),
+                ..base
+            },
+            z2,
+        )
+        .expect("valid");
+        // Open loop (a made-up joint trajectory and force, so the reference drifts away from the
+        // measured state): the reference terms cancel exactly, whatever its state.
+        for k in 0..2000 {
+            let t = k as f64 * 1e-3;
+            let input = TdeInput2 {
+                theta_rad: [
+                    th0[0] + 0.01 * (3.0 * t).sin(),
+                    th0[1] - 0.02 * (2.0 * t).sin(),
+                ],
+                theta_dot_rad_s: [0.03 * (3.0 * t).cos(), -0.04 * (2.0 * t).cos()],
+                force_n: [4.0 * (1.5 * t).sin(), 2.0],
+            };
+            let (a, b) = (printed.step(1e-3, input), follow.step(1e-3, input));
+            assert!(
+                (a[0] - b[0]).abs() < 1e-6 && (a[1] - b[1]).abs() < 1e-6,
+                "step {k}: {a:?} vs {b:?}"
+            );
+        }
+        assert!(follow.reference_position_m().is_some());
+        assert!(printed.reference_position_m().is_none());
+    }
+
+    #[test]
+    fn error_dynamics_are_validated() {
+        let cfg = TdeConfig2 {
+            error_dynamics: Some(ErrorDynamics {
+                natural_frequency_rad_s: [60.0, 0.0],
+                damping_ratio: 1.0,
+            }),
+            ..TdeConfig2::THESIS
+        };
+        let e = TdeImpedance2::new(cfg, Impedance2::notes_reduced()).expect_err("ω = 0");
+        assert_eq!(
+            e.field(),
+            Some("tde.error_dynamics.natural_frequency_rad_s[1]")
+        );
     }
 
     #[test]
