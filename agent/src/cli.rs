@@ -1,7 +1,8 @@
 //! The `agent` command line: clap definitions and the subcommand bodies. `main.rs` only parses
 //! and boots. Subcommands: `bench` (real-time timing of the loop next to a bare loop) and `run`
 //! (drive one robot: TIL master/home or TOOL replay; see [`crate::session::run`]; with
-//! `--server` the service mode of [`crate::session::server_mode`]).
+//! `--server` the service mode of [`crate::session::server_mode`]) and `simulate` (a whole
+//! simulated session on the simulated clock, a shorthand for `run` with the sim driver).
 
 use std::process::ExitCode;
 use std::time::Duration;
@@ -37,6 +38,55 @@ pub enum Command {
     /// Prints events (trips, resets) as JSON lines and a final summary line. Stdin commands:
     /// `estop`, `reset`, `stop`.
     Run(RunArgs),
+    /// A whole simulated session on the simulated clock (sim robots and people, no real time):
+    /// `--phase til` runs both ends in one process, `--phase tool` replays a prescription on
+    /// the simulated home robot. Same output as `run`.
+    Simulate(SimulateArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum TaskArg {
+    /// 1-DOF screwdriving (chapter 3).
+    Screwdriving,
+    /// 2-DOF peg-in-hole (chapter 4).
+    PegInHole,
+}
+
+#[derive(Debug, Args)]
+pub struct SimulateArgs {
+    #[arg(long, value_enum)]
+    pub task: TaskArg,
+    #[arg(long, value_enum)]
+    pub phase: ModeArg,
+    /// TOOL: a prescription JSON (the output of `lar desired-impedance`).
+    #[arg(long, conflicts_with = "impedance")]
+    pub impedance_file: Option<PathBuf>,
+    /// TOOL: M,B,K (1-DOF) or Mx,Bx,Kx,My,By,Ky (diagonal 2-DOF).
+    #[arg(long)]
+    pub impedance: Option<String>,
+    #[arg(long, value_enum, default_value = "tde")]
+    pub estimation: EstimationArg,
+    #[command(flatten)]
+    pub law: LawArgs,
+    #[arg(long, default_value_t = 60.0)]
+    pub seconds: f64,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Write the `lar identify` CSV here (TIL: the master's record).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+}
+
+/// TOOL law options shared by `run` and `simulate`.
+#[derive(Debug, Args)]
+pub struct LawArgs {
+    /// TOOL: nominal inertia M̄_s, `M` (1-DOF) or `M1,M2` (2-DOF), kg·m².
+    #[arg(long)]
+    pub nominal_inertia: Option<String>,
+    /// TOOL, 2-DOF: run (4.43) exactly as printed (tracking error decaying with the impedance's
+    /// own poles) instead of its model-following form.
+    #[arg(long)]
+    pub printed_law: bool,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -102,6 +152,8 @@ pub struct RunArgs {
     pub prescription: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "tde")]
     pub estimation: EstimationArg,
+    #[command(flatten)]
+    pub law: LawArgs,
     /// Run for this long (default: until `stop` on stdin).
     #[arg(long)]
     pub seconds: Option<f64>,
@@ -118,6 +170,11 @@ pub struct RunArgs {
     /// udp driver: our address towards the controller.
     #[arg(long)]
     pub controller_bind: Option<SocketAddr>,
+    /// udp driver: take the hand force from an ATI Net F/T over RDT instead of the controller,
+    /// `ati:HOST[:PORT][,counts_per_force=N,counts_per_torque=N]` (port 49152, counts
+    /// 1000000 by default; a sensor status fault trips the safe state until `reset`).
+    #[arg(long)]
+    pub ft: Option<String>,
     /// Do not request SCHED_FIFO or mlockall.
     #[arg(long)]
     pub no_realtime: bool,
@@ -178,6 +235,99 @@ pub fn run(cli: Cli) -> ExitCode {
     match cli.command {
         Command::Bench(args) => bench(&args),
         Command::Run(args) => run_cmd(&args),
+        Command::Simulate(args) => simulate_cmd(&args),
+    }
+}
+
+fn parse_nominal_inertia(text: Option<&str>) -> Result<Option<[f64; 2]>, LarError> {
+    let Some(text) = text else { return Ok(None) };
+    let v: Vec<f64> = text
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|e| LarError::invalid("nominal_inertia", format!("`{text}`: {e}")))?;
+    let m = match v.as_slice() {
+        [a] => [*a, *a],
+        [a, b] => [*a, *b],
+        _ => {
+            return Err(LarError::invalid(
+                "nominal_inertia",
+                format!("expected M or M1,M2, got {} values", v.len()),
+            ));
+        }
+    };
+    for (i, x) in m.iter().enumerate() {
+        lar_core::error::positive(&format!("nominal_inertia[{i}]"), *x)?;
+    }
+    Ok(Some(m))
+}
+
+fn simulate_options(a: &SimulateArgs) -> Result<RunOptions, LarError> {
+    let prescription = match (&a.impedance, &a.impedance_file) {
+        (Some(s), _) => Some(Prescription::parse_triplets(s)?),
+        (None, Some(p)) => {
+            let text = std::fs::read_to_string(p).map_err(|e| {
+                LarError::invalid("impedance_file", format!("{}: {e}", p.display()))
+            })?;
+            Some(Prescription::parse_json(&text)?)
+        }
+        (None, None) => None,
+    };
+    let tool = matches!(a.phase, ModeArg::Tool);
+    if tool && prescription.is_none() {
+        return Err(LarError::invalid(
+            "impedance_file",
+            "the TOOL phase needs --impedance-file or --impedance",
+        ));
+    }
+    Ok(RunOptions {
+        driver: DriverKind::Sim,
+        role: if tool { Role::Home } else { Role::Master },
+        pair: !tool,
+        mode: if tool { Mode::Tool } else { Mode::Til },
+        n_dof: match a.task {
+            TaskArg::Screwdriving => 1,
+            TaskArg::PegInHole => 2,
+        },
+        peer: None,
+        bind: None,
+        session_id: 1,
+        key_hex: None,
+        prescription,
+        estimation: match a.estimation {
+            EstimationArg::Tde => Estimation::Tde,
+            EstimationArg::ModelOnly => Estimation::ModelOnly,
+        },
+        seconds: Some(a.seconds),
+        seed: a.seed,
+        record: a.record.clone(),
+        clock: ClockKind::Sim,
+        controller: None,
+        controller_bind: None,
+        realtime: RealtimeRequest {
+            fifo_priority: None,
+            lock_memory: false,
+        },
+        spin: Duration::ZERO,
+        peer_timeout: Duration::from_millis(50),
+        watchdog: crate::rt::WatchdogConfig {
+            max_consecutive: 5,
+            max_in_window: 25,
+            window: Duration::from_secs(1),
+        },
+        ft: None,
+        nominal_inertia: parse_nominal_inertia(a.law.nominal_inertia.as_deref())?,
+        printed_law: a.law.printed_law,
+    })
+}
+
+fn simulate_cmd(args: &SimulateArgs) -> ExitCode {
+    match simulate_options(args).and_then(|o| session::run::run(&o, &mut std::io::stdout())) {
+        Ok(_) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("agent simulate: {e}");
+            ExitCode::from(2)
+        }
     }
 }
 
@@ -239,6 +389,13 @@ fn run_options(a: &RunArgs) -> Result<RunOptions, LarError> {
             max_in_window: a.max_misses_per_s,
             window: Duration::from_secs(1),
         },
+        ft: a
+            .ft
+            .as_deref()
+            .map(crate::drivers::udp_netft::FtSpec::parse)
+            .transpose()?,
+        nominal_inertia: parse_nominal_inertia(a.law.nominal_inertia.as_deref())?,
+        printed_law: a.law.printed_law,
     })
 }
 

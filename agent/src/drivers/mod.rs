@@ -10,6 +10,7 @@
 pub mod ati_netft;
 pub mod sim;
 pub mod udp;
+pub mod udp_netft;
 
 use std::fmt;
 use std::io;
@@ -112,4 +113,15 @@ pub trait RobotDriver: Send {
     /// Command the robot's own safe state (zero torque / brakes). Must be idempotent and must
     /// work even after other calls have failed.
     fn safe_state(&mut self, now: Duration) -> Result<(), DriverFault>;
+
+    /// Clear latched sensor faults (the operator's reset; a fault still present latches again
+    /// on the next read). Non-blocking, no allocation. Default: nothing latches.
+    fn clear_faults(&mut self) -> Result<(), DriverFault> {
+        Ok(())
+    }
+
+    /// Counters of an attached ATI Net F/T (records, sequence gaps, faults), if any.
+    fn force_sensor_stats(&self) -> Option<ati_netft::NetFtStats> {
+        None
+    }
 }

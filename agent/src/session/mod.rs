@@ -198,6 +198,10 @@ pub enum AgentEvent {
     Driving { cycle: u64, t_s: f64 },
     /// A new prescription started blending in.
     PrescriptionApplied { cycle: u64, t_s: f64 },
+    /// The force sensor reported a non-zero status word (ATI RDT): latched in the driver until
+    /// the next accepted reset; the supervisor trips (`sensor_stale`, the sensor's data is not
+    /// usable) in the same cycle. Reported once per latch.
+    SensorFault { cycle: u64, t_s: f64, status: u32 },
 }
 
 /// Commands into the loop (last value wins; e-stop is a separate level input).
@@ -401,6 +405,8 @@ pub struct CycleStats {
     pub max_force_n: f64,
     pub trips: u64,
     pub driver_faults: u64,
+    /// Latched force-sensor status faults ([`AgentEvent::SensorFault`]).
+    pub sensor_faults: u64,
     /// Cycle index of the first trip.
     pub first_trip_cycle: Option<u64>,
     pub peer_packets: u64,
@@ -436,6 +442,8 @@ pub struct AgentCycle<D: RobotDriver> {
     last_heard_s: Option<f64>,
     /// Whether this side's trip came from its peer (then it does not flag SAFE_STATE back).
     tripped_by_peer: bool,
+    /// A latched sensor status fault has been reported (until the next accepted reset).
+    sensor_fault_reported: bool,
     applied: [f64; 2],
     stats: CycleStats,
 }
@@ -527,6 +535,7 @@ impl<D: RobotDriver> AgentCycle<D> {
             state: RobotState::default(),
             last_heard_s: None,
             tripped_by_peer: false,
+            sensor_fault_reported: false,
             applied: [0.0; 2],
             stats: CycleStats::default(),
         };
@@ -713,9 +722,20 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
 
         // 2. Driver.
         let mut driver_fault = false;
-        if self.driver.read(now, &mut self.state).is_err() {
+        if let Err(fault) = self.driver.read(now, &mut self.state) {
             driver_fault = true;
             self.stats.driver_faults += 1;
+            if let crate::drivers::DriverFault::SensorStatus { status } = fault
+                && !self.sensor_fault_reported
+            {
+                self.sensor_fault_reported = true;
+                self.stats.sensor_faults += 1;
+                self.emit(AgentEvent::SensorFault {
+                    cycle,
+                    t_s: now_s,
+                    status,
+                });
+            }
         }
         let s = self.state;
         let q = [s.q_rad[0], if n == 2 { s.q_rad[1] } else { 0.0 }];
@@ -854,6 +874,12 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
                     }
                     self.tripped_by_peer = false;
                     self.driving = false;
+                    // The operator's reset also re-arms latched sensor faults; one still
+                    // present latches (and trips) again on the next read.
+                    if self.driver.clear_faults().is_err() {
+                        self.stats.driver_faults += 1;
+                    }
+                    self.sensor_fault_reported = false;
                     self.emit(AgentEvent::Reset { cycle, t_s: now_s });
                 }
                 Err(reason) => self.emit(AgentEvent::ResetRefused {

@@ -26,6 +26,7 @@ use super::{AgentConfig, AgentCycle, AgentEvent, Mode, Prescription};
 use crate::drivers::RobotDriver;
 use crate::drivers::sim::{SimConfig, SimDriver, SimRole};
 use crate::drivers::udp::{UdpBridgeConfig, UdpBridgeDriver};
+use crate::drivers::udp_netft::{FtSpec, UdpNetFtDriver};
 use crate::rt::{self, Clock, LoopConfig, MonotonicClock, RealtimeRequest, SimClock};
 use crate::teleop_link::{LossPolicy, TilConfig, TilEndpoint};
 
@@ -70,6 +71,12 @@ pub struct RunOptions {
     pub peer_timeout: Duration,
     /// The loop's deadline watchdog (5 consecutive / 25 a second by default).
     pub watchdog: crate::rt::WatchdogConfig,
+    /// udp driver: take the hand force from this ATI Net F/T (`--ft ati:HOST…`).
+    pub ft: Option<FtSpec>,
+    /// TOOL: M̄_s override (`None`: the agent's defaults).
+    pub nominal_inertia: Option<[f64; 2]>,
+    /// TOOL, 2-DOF: run (4.43) as printed, without the model-following error dynamics.
+    pub printed_law: bool,
 }
 
 fn loss_policy(o: &RunOptions) -> LossPolicy {
@@ -112,6 +119,12 @@ pub fn run(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
     if o.pair {
         return run_pair(o, out);
     }
+    if o.ft.is_some() && o.driver != DriverKind::Udp {
+        return Err(LarError::invalid(
+            "ft",
+            "--ft attaches a force sensor to the udp driver (--driver udp)",
+        ));
+    }
     if !(1..=2).contains(&o.n_dof) {
         return Err(LarError::invalid(
             "dof",
@@ -143,13 +156,19 @@ pub fn run(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
             let local = o
                 .controller_bind
                 .unwrap_or_else(|| SocketAddr::from(([0, 0, 0, 0], 0)));
-            let driver = UdpBridgeDriver::connect(UdpBridgeConfig {
+            let bridge = UdpBridgeConfig {
                 local,
                 controller,
                 n_joints: o.n_dof,
                 stale_after: Duration::from_millis(5),
-            })?;
-            with_driver(o, driver, out)
+            };
+            match o.ft {
+                Some(spec) => {
+                    let driver = UdpNetFtDriver::from_spec(bridge, spec, Duration::from_millis(5))?;
+                    with_driver(o, driver, out)
+                }
+                None => with_driver(o, UdpBridgeDriver::connect(bridge)?, out),
+            }
         }
     }
 }
@@ -169,6 +188,10 @@ fn with_driver<D: RobotDriver + 'static>(
     let mut cfg = AgentConfig::new(o.role, o.mode, o.n_dof);
     cfg.prescription = o.prescription;
     cfg.estimation = o.estimation;
+    cfg.nominal_inertia = o.nominal_inertia;
+    if o.printed_law {
+        cfg.error_dynamics = None;
+    }
     cfg.peer_timeout_s = o.peer_timeout.as_secs_f64();
     // Under the simulated clock the loop outruns any writer: size the ring to the whole run.
     let capacity = match (o.clock, o.seconds) {
@@ -230,6 +253,8 @@ fn with_driver<D: RobotDriver + 'static>(
         "max_force_n": stats.max_force_n,
         "peer_packets": stats.peer_packets,
         "trips": stats.trips,
+        "sensor_faults": stats.sensor_faults,
+        "force_sensor": cycle.driver().force_sensor_stats(),
         "teleop": teleop_json(cycle.link()),
         "loop": loop_json(&report),
         "record": record,

@@ -723,7 +723,7 @@ impl<const N: usize> Ctx<'_, N> {
             }
             AgentEvent::Reset { .. } => self.state(Some(sid), AgentState::Running, None),
             AgentEvent::Driving { .. } | AgentEvent::PrescriptionApplied { .. } => {}
-            AgentEvent::ResetRefused { .. } => {}
+            AgentEvent::ResetRefused { .. } | AgentEvent::SensorFault { .. } => {}
         }
     }
 
