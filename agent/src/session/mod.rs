@@ -93,11 +93,18 @@ pub struct AgentConfig {
     pub peer_timeout_s: f64,
 }
 
-/// M̄_s of the 2-DOF TOOL replay: (4.70)'s 2.5 on joint 1 and 0.2 on joint 2 (the thesis's 0.3
-/// diverges on the simulated slave, M_s22 = 0.086; see `core/tests/tool_replay.rs`).
+/// M̄_s of the 2-DOF TOOL replay, chosen by the TDE stability condition on the *coupled*
+/// slave inertia (4.65) at the task zero, `ρ(I − M_s⁻¹ M̄_s) < 1`
+/// ([`lar_core::control::tde::tde_contraction`] = 0.66 here): joint 1 at M_s11 = 1.35, joint 2
+/// at 1.4 × M_s22. The thesis's (2.5, 0.3) (4.70) was tuned on the real arm "until jerky"; on
+/// the simulated slave it diverges, and (2.5, 0.2) (contraction 1.8) only survives on stick–
+/// slip with torque chatter (see `core/tests/tool_replay.rs`).
 pub const MBAR_2DOF: [f64; 2] = [1.35, 0.12];
 
-/// Error dynamics of the 2-DOF TOOL law: see [`ErrorDynamics`].
+/// Error dynamics of the 2-DOF TOOL law ([`ErrorDynamics`]): ω = 60 rad/s, ζ = 1 on both axes
+/// (the NOTES impedance's own error poles are 18 and 11 rad/s). Measured on the default
+/// peg-in-hole patient, seeds 1–5, 60 s: tracking max 0.19 mm (0.86 mm with (4.43) as printed
+/// and M̄ = (2.5, 0.2)); see `agent/tests/run_tool.rs`.
 pub const ERROR_DYNAMICS_2DOF: ErrorDynamics = ErrorDynamics {
     natural_frequency_rad_s: [60.0, 60.0],
     damping_ratio: 1.0,

@@ -37,5 +37,5 @@ pub use handover::{CosineBlend, TdeSwitch1, TdeSwitch2};
 pub use impedance::{Impedance1, Impedance2, TargetModel1, TargetModel2};
 pub use tde::{
     ErrorDynamics, Estimation, TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeInput1,
-    TdeInput2,
+    TdeInput2, tde_contraction,
 };

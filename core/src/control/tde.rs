@@ -261,9 +261,11 @@ pub struct ErrorDynamics {
 }
 
 impl TdeConfig2 {
-    /// (4.70) M̄_s = diag(2.5, 0.3), thesis links, p_sd = 0, 5 Hz order-2 filter at 1 kHz.
-    /// On the simulated slave ([`crate::sim::robots::PlanarSlave::thesis`], M_s22 = 0.086) the
-    /// 0.3 on joint 2 diverges (the safety layer trips on acceleration); (2.5, 0.2) is stable.
+    /// (4.70) M̄_s = diag(2.5, 0.3), thesis links, p_sd = 0, 5 Hz order-2 filter at 1 kHz,
+    /// (4.43) as printed (no [`ErrorDynamics`]). On the simulated slave
+    /// ([`crate::sim::robots::PlanarSlave::thesis`], M_s22 = 0.086) the 0.3 on joint 2 diverges
+    /// (the safety layer trips on acceleration); (2.5, 0.2) survives on stick–slip only
+    /// ([`tde_contraction`] 1.8); the agent uses (1.35, 0.12) (contraction 0.66).
     pub const THESIS: Self = Self {
         nominal_inertia_kg_m2: [2.5, 0.3],
         links_m: planar::THESIS_LINKS_M,
