@@ -41,9 +41,9 @@ use nalgebra::Vector2;
 
 use lar_core::LarError;
 use lar_core::control::{
-    CosineBlend, Dfr1, Dfr2, Estimation, JointDifferentiator2, TargetModel1, TargetModel2,
-    TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeInput1, TdeInput2, TdeSwitch1,
-    TdeSwitch2,
+    CosineBlend, Dfr1, Dfr2, ErrorDynamics, Estimation, JointDifferentiator2, TargetModel1,
+    TargetModel2, TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeInput1, TdeInput2,
+    TdeSwitch1, TdeSwitch2,
 };
 use lar_core::kinematics::{one_dof, planar};
 use lar_core::protocol::til::{self, Role};
@@ -84,15 +84,31 @@ pub struct AgentConfig {
     /// TOOL: nominal inertia M̄_s; `None` → 1-DOF 0.3 (3.5.2), 2-DOF (2.5, 0.2) (see
     /// [`MBAR_2DOF`]).
     pub nominal_inertia: Option<[f64; 2]>,
+    /// TOOL, 2-DOF: the model-following error dynamics of the TDE law ([`ErrorDynamics`]);
+    /// `None` runs (4.43) exactly as printed. Default [`ERROR_DYNAMICS_2DOF`].
+    pub error_dynamics: Option<ErrorDynamics>,
     pub bounds: ImpedanceBounds,
     /// TIL: the supervisor's silent-peer limit, s (default 0.05; keep the link's
     /// `LossPolicy::safe_after` equal).
     pub peer_timeout_s: f64,
 }
 
-/// M̄_s of the 2-DOF TOOL replay: (4.70)'s 2.5 on joint 1 and 0.2 on joint 2 (the thesis's 0.3
-/// diverges on the simulated slave, M_s22 = 0.086; see `core/tests/tool_replay.rs`).
-pub const MBAR_2DOF: [f64; 2] = [2.5, 0.2];
+/// M̄_s of the 2-DOF TOOL replay, chosen by the TDE stability condition on the *coupled*
+/// slave inertia (4.65) at the task zero, `ρ(I − M_s⁻¹ M̄_s) < 1`
+/// ([`lar_core::control::tde::tde_contraction`] = 0.66 here): joint 1 at M_s11 = 1.35, joint 2
+/// at 1.4 × M_s22. The thesis's (2.5, 0.3) (4.70) was tuned on the real arm "until jerky"; on
+/// the simulated slave it diverges, and (2.5, 0.2) (contraction 1.8) only survives on stick–
+/// slip with torque chatter (see `core/tests/tool_replay.rs`).
+pub const MBAR_2DOF: [f64; 2] = [1.35, 0.12];
+
+/// Error dynamics of the 2-DOF TOOL law ([`ErrorDynamics`]): ω = 60 rad/s, ζ = 1 on both axes
+/// (the NOTES impedance's own error poles are 18 and 11 rad/s). Measured on the default
+/// peg-in-hole patient, seeds 1–5, 60 s: tracking max 0.19 mm (0.86 mm with (4.43) as printed
+/// and M̄ = (2.5, 0.2)); see `agent/tests/run_tool.rs`.
+pub const ERROR_DYNAMICS_2DOF: ErrorDynamics = ErrorDynamics {
+    natural_frequency_rad_s: [60.0, 60.0],
+    damping_ratio: 1.0,
+};
 
 impl AgentConfig {
     pub fn new(role: Role, mode: Mode, n_dof: usize) -> Self {
@@ -103,6 +119,7 @@ impl AgentConfig {
             prescription: None,
             estimation: Estimation::Tde,
             nominal_inertia: None,
+            error_dynamics: Some(ERROR_DYNAMICS_2DOF),
             bounds: ImpedanceBounds::THESIS,
             peer_timeout_s: lar_core::safety::WatchdogConfig::DEFAULT.peer_timeout_s,
         }
@@ -192,6 +209,10 @@ pub enum AgentEvent {
     Driving { cycle: u64, t_s: f64 },
     /// A new prescription started blending in.
     PrescriptionApplied { cycle: u64, t_s: f64 },
+    /// The force sensor reported a non-zero status word (ATI RDT): latched in the driver until
+    /// the next accepted reset; the supervisor trips (`sensor_stale`, the sensor's data is not
+    /// usable) in the same cycle. Reported once per latch.
+    SensorFault { cycle: u64, t_s: f64, status: u32 },
 }
 
 /// Commands into the loop (last value wins; e-stop is a separate level input).
@@ -395,6 +416,8 @@ pub struct CycleStats {
     pub max_force_n: f64,
     pub trips: u64,
     pub driver_faults: u64,
+    /// Latched force-sensor status faults ([`AgentEvent::SensorFault`]).
+    pub sensor_faults: u64,
     /// Cycle index of the first trip.
     pub first_trip_cycle: Option<u64>,
     pub peer_packets: u64,
@@ -430,6 +453,8 @@ pub struct AgentCycle<D: RobotDriver> {
     last_heard_s: Option<f64>,
     /// Whether this side's trip came from its peer (then it does not flag SAFE_STATE back).
     tripped_by_peer: bool,
+    /// A latched sensor status fault has been reported (until the next accepted reset).
+    sensor_fault_reported: bool,
     applied: [f64; 2],
     stats: CycleStats,
 }
@@ -521,6 +546,7 @@ impl<D: RobotDriver> AgentCycle<D> {
             state: RobotState::default(),
             last_heard_s: None,
             tripped_by_peer: false,
+            sensor_fault_reported: false,
             applied: [0.0; 2],
             stats: CycleStats::default(),
         };
@@ -576,6 +602,7 @@ impl<D: RobotDriver> AgentCycle<D> {
                             setpoint_m: p0,
                             nominal_inertia_kg_m2: c.nominal_inertia.unwrap_or(MBAR_2DOF),
                             estimation: c.estimation,
+                            error_dynamics: c.error_dynamics,
                             ..TdeConfig2::THESIS
                         };
                         lar_core::safety::validate::validate_tde_config2(&cfg)?;
@@ -703,9 +730,8 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
                     self.emit(AgentEvent::PrescriptionApplied { cycle, t_s: now_s });
                 }
                 (Law::Tool2 { sw, target }, Prescription::Two(z)) => {
-                    let accepted = sw.request(z).is_ok();
+                    let accepted = sw.request(z).is_ok() && target.set_impedance(z).is_ok();
                     if accepted {
-                        target.impedance = z;
                         self.emit(AgentEvent::PrescriptionApplied { cycle, t_s: now_s });
                     }
                 }
@@ -717,9 +743,20 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
 
         // 2. Driver.
         let mut driver_fault = false;
-        if self.driver.read(now, &mut self.state).is_err() {
+        if let Err(fault) = self.driver.read(now, &mut self.state) {
             driver_fault = true;
             self.stats.driver_faults += 1;
+            if let crate::drivers::DriverFault::SensorStatus { status } = fault
+                && !self.sensor_fault_reported
+            {
+                self.sensor_fault_reported = true;
+                self.stats.sensor_faults += 1;
+                self.emit(AgentEvent::SensorFault {
+                    cycle,
+                    t_s: now_s,
+                    status,
+                });
+            }
         }
         let s = self.state;
         let q = [s.q_rad[0], if n == 2 { s.q_rad[1] } else { 0.0 }];
@@ -859,6 +896,12 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
                     }
                     self.tripped_by_peer = false;
                     self.driving = false;
+                    // The operator's reset also re-arms latched sensor faults; one still
+                    // present latches (and trips) again on the next read.
+                    if self.driver.clear_faults().is_err() {
+                        self.stats.driver_faults += 1;
+                    }
+                    self.sensor_fault_reported = false;
                     self.emit(AgentEvent::Reset { cycle, t_s: now_s });
                 }
                 Err(reason) => self.emit(AgentEvent::ResetRefused {
