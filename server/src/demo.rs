@@ -30,6 +30,8 @@ use crate::{AppState, Settings, db};
 pub const DEMO_EMAIL: &str = "therapist@demo.tandem";
 /// The demo therapist's password.
 pub const DEMO_PASSWORD: &str = "tandem-demo";
+/// The thesis's reduced 1-DOF desired impedance (3.29): M_d (kg), B_d (N·s/m), K_d (N/m).
+pub const THESIS_1DOF_MBK: [f64; 3] = [3.89, 160.14, 3467.36];
 
 /// One agent process to keep running.
 #[derive(Debug, Clone)]
@@ -44,8 +46,14 @@ pub struct AgentSpec {
 #[derive(Debug, Clone)]
 pub struct Seeded {
     pub agents: Vec<AgentSpec>,
+    /// Patient 1's running TOOL session (prescription derived by the magnitude fit).
     pub tool_session_id: i64,
+    /// Patient 3's running TOOL session (the thesis's printed 1-DOF reduction (3.29)).
+    pub second_tool_session_id: i64,
+    /// Patient 2's TIL session, ready to start (with it, three sessions are live).
     pub til_session_id: i64,
+    /// Patient 2's TOOL session after the TIL: startable once the learned prescription is
+    /// approved.
     pub later_session_id: i64,
 }
 
@@ -154,8 +162,11 @@ pub async fn run(
         spool_root.display()
     );
     println!(
-        "  sessions:   #{} TOOL running, #{} TIL ready to start, #{} scheduled later",
-        seeded.tool_session_id, seeded.til_session_id, seeded.later_session_id
+        "  sessions:   #{} and #{} TOOL running, #{} TIL ready to start, #{} TOOL after it",
+        seeded.tool_session_id,
+        seeded.second_tool_session_id,
+        seeded.til_session_id,
+        seeded.later_session_id
     );
     if web_dir.as_deref().is_none_or(|d| !crate::web::is_built(d)) {
         println!("  (no dashboard build: API only)");
@@ -374,12 +385,12 @@ pub async fn seed(state: &AppState) -> anyhow::Result<Seeded> {
         (
             "Bram Stoker",
             "1955-11-08",
-            "Left arm, screwdriving. TIL session today.",
+            "Left arm, screwdriving. TIL session today, home replay afterwards.",
         ),
         (
             "Clara Schumann",
             "1970-09-13",
-            "Right arm, screwdriving. Next TIL later today.",
+            "Right arm, screwdriving. In home replay (thesis prescription).",
         ),
     ];
     let mut patients = Vec::new();
@@ -466,6 +477,26 @@ pub async fn seed(state: &AppState) -> anyhow::Result<Seeded> {
     )
     .await?;
 
+    // Patient 3's prescription: the thesis's own 1-DOF reduction (3.29) of the same Z_d,
+    // M_d = 3.89 kg, B_d = 160.14 N·s/m, K_d = 3467.36 N/m (ζ = 0.69), filed with that Z_d.
+    let thesis = api
+        .post(
+            &format!("/api/v1/patients/{}/prescriptions", patients[2]),
+            json!({
+                "task": "screwdriving",
+                "axes": [{"axis": "y", "m": THESIS_1DOF_MBK[0], "b": THESIS_1DOF_MBK[1], "k": THESIS_1DOF_MBK[2]}],
+                "z_d": z_d,
+                "source_session_id": null,
+            }),
+        )
+        .await?;
+    let thesis_id = id_of(&thesis)?;
+    api.post(
+        &format!("/api/v1/prescriptions/{thesis_id}/approve"),
+        json!({}),
+    )
+    .await?;
+
     let now = db::now_ms();
     let min = 60_000;
     let at = crate::http::rfc3339;
@@ -493,6 +524,22 @@ pub async fn seed(state: &AppState) -> anyhow::Result<Seeded> {
     )?;
     api.post(&format!("/api/v1/sessions/{tool}/start"), json!({}))
         .await?;
+    let second_tool = id_of(
+        &api.post(
+            "/api/v1/sessions",
+            session(
+                patients[2],
+                "TOOL",
+                now - 3 * min,
+                now + 57 * min,
+                home[2],
+                None,
+            ),
+        )
+        .await?,
+    )?;
+    api.post(&format!("/api/v1/sessions/{second_tool}/start"), json!({}))
+        .await?;
     let til = id_of(
         &api.post(
             "/api/v1/sessions",
@@ -511,12 +558,12 @@ pub async fn seed(state: &AppState) -> anyhow::Result<Seeded> {
         &api.post(
             "/api/v1/sessions",
             session(
-                patients[2],
-                "TIL",
-                now + 180 * min,
-                now + 225 * min,
-                home[2],
-                Some(master),
+                patients[1],
+                "TOOL",
+                now + 50 * min,
+                now + 110 * min,
+                home[1],
+                None,
             ),
         )
         .await?,
@@ -524,6 +571,7 @@ pub async fn seed(state: &AppState) -> anyhow::Result<Seeded> {
     Ok(Seeded {
         agents,
         tool_session_id: tool,
+        second_tool_session_id: second_tool,
         til_session_id: til,
         later_session_id: later,
     })

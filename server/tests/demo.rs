@@ -1,6 +1,7 @@
 //! `server demo`'s seeding goes through the REST handlers and leaves the clinic the demo
 //! promises: three patients with home agents, one master agent, a running TOOL session on an
-//! approved, passive prescription, a TIL session ready to start and one later.
+//! approved, passive prescription, a second running TOOL session (the thesis's reduction), a TIL
+//! session ready to start and that patient's TOOL session after it.
 
 use server::{AppState, Settings, db};
 
@@ -70,4 +71,27 @@ async fn seed_creates_the_demo_clinic() {
     assert_eq!(rx[0].passive, 1, "the reduced desired impedance is passive");
     assert_eq!(tool.prescription_id, Some(rx[0].id));
     assert!(rx[0].zeta_min >= server::http::prescriptions::ZETA_MIN - 1e-9);
+
+    // A second patient replays the thesis's reduction (3.29) in a running TOOL session.
+    let second = db::sessions::get(&pool, seeded.second_tool_session_id)
+        .await
+        .expect("query")
+        .expect("second tool session");
+    assert_eq!(
+        (second.kind.as_str(), second.state.as_str()),
+        ("TOOL", "running")
+    );
+    assert_ne!(second.patient_id, tool.patient_id);
+    assert_ne!(second.patient_id, til.patient_id);
+    let rx2 = db::prescriptions::list_for_patient(&pool, second.patient_id)
+        .await
+        .expect("prescriptions");
+    assert_eq!(rx2.len(), 1);
+    assert_eq!(rx2[0].status, "approved");
+    assert_eq!(second.prescription_id, Some(rx2[0].id));
+    // The TIL patient's TOOL session waits for the prescription the TIL will propose.
+    assert_eq!(
+        (later.kind.as_str(), later.patient_id),
+        ("TOOL", til.patient_id)
+    );
 }

@@ -23,13 +23,14 @@ const entry = {
 };
 const homeAgent = { id: 1, name: "home1", role: "home", patient_id: 1, created_at: "2026-12-14T22:52:51.664Z", last_seen_at: null };
 
+// As server/src/http/analysis.rs files it: per-axis `details` from the identification job.
 const identification = {
-  session_id: 1,
+  session_id: 1, status: "done", error: null, prescription_id: 5,
   axes: [{
     axis: "y", method: "pooled", m: 1.92, b: 55.54, k: 1454.52,
     m_ci: { lo: 1.8, hi: 2.05 }, b_ci: { lo: 52.1, hi: 58.9 }, k_ci: null, ci_level: 0.95,
     window_start_s: 0, window_end_s: 0.15, vaf_percent: 97.34, created_at: "2026-12-14T23:31:00Z",
-    n_positive: 18, n_total: 20, window_ms: 150,
+    reliable: true, details: { n_positive: 18, n_total: 20, window_ms: 150 },
   }],
 };
 
@@ -128,7 +129,7 @@ describe("dashboard shell", () => {
     startApp(mount, { api: new Api({ fetch: s.fetch }), live: null });
     const row = await until(() => document.querySelector("table.data tbody tr"));
     const cells = [...row.children].map((c) => c.textContent);
-    expect(cells).toEqual(["y", "pooled", "1.92 [1.80, 2.05]", "55.5 [52.1, 58.9]", "1455", "18/20 (90.0 %)", "150 ms", "97.3 %"]);
+    expect(cells).toEqual(["y", "pooled", "1.92 [1.80, 2.05]", "55.5 [52.1, 58.9]", "1455", "18/20 (90.0 %)", "150 ms", "97.3 %", "yes"]);
     expect(document.querySelector("caption")?.textContent).toContain("95 % confidence intervals");
     expect(document.querySelector<HTMLAnchorElement>("a[download]")?.getAttribute("href")).toBe("/api/v1/sessions/1/recording?format=csv");
 

@@ -8,7 +8,7 @@
 // the wire format. Velocity channels the agent does not send (`v{a}_m_s`) are derived from the
 // position by differences inside the batch.
 
-import type { LiveMessage } from "./pending";
+import type { AgentStatus, LiveMessage, SafetyEvent } from "./pending";
 
 /** Parse one text frame. Returns null for anything that is not a known, well-formed message. */
 export function parseLiveMessage(text: string): LiveMessage | null {
@@ -35,16 +35,19 @@ export function parseLiveMessage(text: string): LiveMessage | null {
       return typeof m.agent_id === "number" && typeof m.online === "boolean"
         ? { type: "agent", agent_id: m.agent_id, online: m.online }
         : null;
-    case "safety_event":
-      if (typeof m.agent_id !== "number" || typeof m.reason !== "string") return null;
-      return {
-        type: "safety",
-        event: {
-          id: --localEventId, session_id: typeof m.session_id === "number" ? m.session_id : null,
-          agent_id: m.agent_id, kind: m.reason, message: typeof m.detail === "string" ? m.detail : "",
-          at: new Date().toISOString(), acknowledged: false,
-        },
-      };
+    case "safety_event": {
+      // Newer servers send the stored event's `id` and `patient_id` (acknowledgeable); older
+      // ones neither, and those events get a local id.
+      const ev = safetyEventFromServer(m.event !== undefined ? m.event : m);
+      return ev ? { type: "safety", event: ev } : null;
+    }
+    case "safety_ack":
+    case "safety_event_acknowledged": {
+      // An acknowledgement made on another dashboard of the therapist.
+      const id = typeof m.id === "number" ? m.id : typeof m.event_id === "number" ? m.event_id : null;
+      if (id === null) return null;
+      return { type: "safety", event: { id, session_id: null, agent_id: null, kind: "", message: "", at: "", acknowledged: true } };
+    }
     case "telemetry": {
       if (Array.isArray(m.channels)) return telemetryFromColumns(m);
       if (typeof m.session_id !== "number" || !isNumArray(m.t_s)) return null;
@@ -67,7 +70,7 @@ export function parseLiveMessage(text: string): LiveMessage | null {
     case "onset":
       return typeof m.session_id === "number" && typeof m.t_s === "number" ? (m as unknown as LiveMessage) : null;
     case "snapshot":
-      return Array.isArray(m.agents) && Array.isArray(m.safety) ? (m as unknown as LiveMessage) : null;
+      return snapshotFrom(m);
     default:
       return null;
   }
@@ -75,6 +78,56 @@ export function parseLiveMessage(text: string): LiveMessage | null {
 
 /** Safety events that arrive only live get local ids −1, −2, … (see ui/alerts.ts). */
 let localEventId = 0;
+
+/** The server's safety-event record (REST list, ack answer, live `safety_event` frame) → the
+ *  dashboard's `SafetyEvent`. Without an `id` (older live frames) a local negative id is given.
+ *  Null when `reason` is missing. `at` is `received_ms` when present, else now. */
+export function safetyEventFromServer(raw: unknown): SafetyEvent | null {
+  if (typeof raw !== "object" || raw === null) return null;
+  const m = raw as Record<string, unknown>;
+  const reason = typeof m.reason === "string" ? m.reason : typeof m.kind === "string" ? m.kind : null;
+  if (reason === null) return null;
+  const num = (v: unknown) => (typeof v === "number" ? v : null);
+  const ack = m.acknowledged;
+  return {
+    id: typeof m.id === "number" && m.id > 0 ? m.id : --localEventId,
+    session_id: num(m.session_id), agent_id: num(m.agent_id), patient_id: num(m.patient_id),
+    kind: reason,
+    message: typeof m.detail === "string" ? m.detail : typeof m.message === "string" ? m.message : "",
+    at: typeof m.received_ms === "number" ? new Date(m.received_ms).toISOString() : typeof m.at === "string" ? m.at : new Date().toISOString(),
+    // null / absent / false: open; an acknowledgement record or true: acknowledged
+    acknowledged: ack !== null && ack !== undefined && ack !== false,
+  };
+}
+
+/** The connect snapshot: agents' online state, running sessions, unacknowledged events. The
+ *  keys are read leniently (`agents` | `presence`, `safety` | `safety_events` | `events`,
+ *  `sessions` | `running_sessions` as ids or session objects). */
+function snapshotFrom(m: Record<string, unknown>): LiveMessage | null {
+  const agentsRaw = Array.isArray(m.agents) ? m.agents : Array.isArray(m.presence) ? m.presence : [];
+  const eventsRaw = [m.safety, m.safety_events, m.events, m.unacknowledged].find(Array.isArray) as unknown[] | undefined ?? [];
+  const sessionsRaw = [m.running_sessions, m.sessions].find(Array.isArray) as unknown[] | undefined ?? [];
+  if (!Array.isArray(m.agents) && !Array.isArray(m.presence) && eventsRaw.length === 0 && sessionsRaw.length === 0 &&
+    ![m.safety, m.safety_events, m.events, m.sessions, m.running_sessions].some(Array.isArray)) return null;
+  const agents: AgentStatus[] = [];
+  for (const a of agentsRaw as unknown[]) {
+    if (typeof a !== "object" || a === null) continue;
+    const r = a as Record<string, unknown>;
+    const id = typeof r.agent_id === "number" ? r.agent_id : typeof r.id === "number" ? r.id : null;
+    if (id === null) continue;
+    agents.push({
+      agent_id: id, online: r.online !== false,
+      rtt_ms: typeof r.rtt_ms === "number" ? r.rtt_ms : null,
+      loss_percent: typeof r.loss_percent === "number" ? r.loss_percent : null,
+      state: typeof r.state === "string" ? r.state : null,
+    });
+  }
+  const safety = eventsRaw.map(safetyEventFromServer).filter((e): e is SafetyEvent => e !== null);
+  const running_session_ids = sessionsRaw.flatMap((s) => typeof s === "number" ? [s]
+    : typeof s === "object" && s !== null && typeof (s as { session_id?: unknown }).session_id === "number" ? [(s as { session_id: number }).session_id]
+      : typeof s === "object" && s !== null && typeof (s as { id?: unknown }).id === "number" ? [(s as { id: number }).id] : []);
+  return { type: "snapshot", agents, safety, running_session_ids };
+}
 
 /** The server's telemetry frame → `LiveTelemetry`: `t_s` from the `t_s` channel, else from the
  *  sample index; `v{a}_m_s` derived from `{a}_m` when absent. */

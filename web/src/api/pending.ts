@@ -14,10 +14,19 @@ export interface LiveTelemetry {
   type: "telemetry"; session_id: number; agent_id?: number; t_s: number[]; signals: Record<string, number[]>;
 }
 export interface LiveSessionChange { type: "session"; session: Session }
+/** A safety event as the dashboard keeps it (built from the server's record by
+ *  `safetyEventFromServer`, or from a live `safety_event` frame). `id` < 0: a live-only event
+ *  without a server id (older server), dismissed locally. */
 export interface SafetyEvent {
-  id: number; session_id: number | null; agent_id: number | null;
-  /** e.g. "force_limit", "excursion_limit", "link_lost", "estop", "watchdog". */
+  id: number; session_id: number | null; agent_id: number | null; patient_id?: number | null;
+  /** The agent's trip reason, e.g. "force_limit", "excursion_limit", "e_stop_remote", "watchdog". */
   kind: string; message: string; at: string; acknowledged: boolean;
+}
+/** The server's safety-event record (GET /safety-events, POST /safety-events/{id}/ack). */
+export interface ServerSafetyEvent {
+  id: number; agent_id: number | null; session_id: number | null; patient_id: number | null;
+  reason: string; t_s: number | null; detail: string; received_ms: number;
+  acknowledged: null | { therapist_id: number; acknowledged_ms: number; note: string | null };
 }
 export interface LiveSafety { type: "safety"; event: SafetyEvent }
 /** Agent link state. `state` is the robot's reported mode ("running", "idle", "safe", …). */
@@ -43,7 +52,7 @@ export function isSafeState(s: string | null | undefined): boolean {
 /** A perturbation onset detected in a running TIL session (s since the session started). */
 export interface LiveOnset { type: "onset"; session_id: number; t_s: number }
 /** Sent once on connect: the current state so the board needs no extra round trips. */
-export interface LiveSnapshot { type: "snapshot"; agents: AgentStatus[]; safety: SafetyEvent[] }
+export interface LiveSnapshot { type: "snapshot"; agents: AgentStatus[]; safety: SafetyEvent[]; running_session_ids?: number[] }
 
 export type LiveMessage = LiveTelemetry | LiveSessionChange | LiveSafety | LiveAgent | LiveOnset | LiveSnapshot
   | LiveSessionState | LiveHello;
@@ -74,8 +83,14 @@ export interface FitExample {
 /** Extra fields of GET /sessions/{id}/identification (absent on main today). */
 export interface IdentificationExtra { sweep?: SweepRow[]; fit_example?: FitExample | null }
 
-/** GET /sessions/{id}/validation (TOOL): actual vs model-predicted slave position (Fig. 3.8). */
-export interface Validation { axis: string; t_s: number[]; actual_m: number[]; predicted_m: number[] }
+/** GET /sessions/{id}/validation?max_points= (TOOL): actual vs model-predicted slave position
+ *  per axis (Fig. 3.8 / 4.12), with the prescription replayed. */
+export interface Validation {
+  session_id: number; dof: number; prescription_id: number | null;
+  impedance: { axis: string; m: number; b: number; k: number }[];
+  t_s: number[];
+  axes: { axis: string; actual_m: number[]; model_m: number[]; error_m: { rms: number; max: number } }[];
+}
 
 // ---------------------------------------------------------------- analysis
 
@@ -91,7 +106,8 @@ export interface StabilityReport {
   llewellyn: Verdict; series_shunt: Verdict; series_shunt_consistent_branch: Verdict | null;
   closed_form: unknown; symmetrization: { holds: boolean; residual: number } | null; warnings: string[];
   closed_loop?: { max_real_part: number; stable: boolean };
-  curve?: { omega_rad_s: number[]; conditions: { name: string; values: number[] }[] };
+  /** Every series-shunt condition's value on the frequency grid (`conditions` by name). */
+  curve?: { omega_rad_s: number[]; conditions: Record<string, number[]> };
 }
 /** Body of POST /analysis/stability: the `lar stability` case JSON (see core/src/bin/lar/stability.rs). */
 export type StabilityCase = Record<string, unknown>;

@@ -3,6 +3,7 @@
 
 import { Http, type HttpOptions } from "./http";
 import type { EStopRelayed } from "./pending";
+import { safetyEventFromServer } from "./live";
 import type {
   Agent, AgentRole, AxisIdentification, NewPatient, NewPrescription, NewSession, Patient,
   Prescription, RationalJson, ScheduleEntry, Session, StopRequest, Task, Therapist,
@@ -73,17 +74,24 @@ export class Api {
   estop(sessionId: number, reason = "e-stop from the dashboard"): Promise<EStopRelayed> {
     return this.http.request("POST", `/sessions/${sessionId}/estop`, { reason });
   }
-  /** Assumed: safety events of the caller's sessions, newest first. */
-  safetyEvents(unacknowledgedOnly: boolean): Promise<SafetyEvent[]> {
-    return this.http.request("GET", "/safety-events", undefined, unacknowledgedOnly ? { unacknowledged: "true" } : {});
+  /** Safety events of the caller's patients, newest first (normalised; see
+   *  `safetyEventFromServer`). */
+  async safetyEvents(q: { unacknowledged?: boolean; session_id?: number; patient_id?: number; limit?: number } = {}): Promise<SafetyEvent[]> {
+    const query: Record<string, string> = {};
+    if (q.unacknowledged) query.unacknowledged = "true";
+    if (q.session_id !== undefined) query.session_id = String(q.session_id);
+    if (q.patient_id !== undefined) query.patient_id = String(q.patient_id);
+    if (q.limit !== undefined) query.limit = String(q.limit);
+    const raw = await this.http.request<unknown[]>("GET", "/safety-events", undefined, query);
+    return (Array.isArray(raw) ? raw : []).map(safetyEventFromServer).filter((e): e is SafetyEvent => e !== null);
   }
-  /** Assumed: acknowledge one safety event (204). */
-  acknowledge(eventId: number): Promise<void> {
-    return this.http.request("POST", `/safety-events/${eventId}/ack`);
+  /** Acknowledge one safety event: 200 with the event; 409 when it already was acknowledged. */
+  async acknowledge(eventId: number, note?: string): Promise<SafetyEvent | null> {
+    return safetyEventFromServer(await this.http.request<unknown>("POST", `/safety-events/${eventId}/ack`, note ? { note } : {}));
   }
-  /** Assumed: TOOL validation trace. */
-  validation(sessionId: number): Promise<Validation> {
-    return this.http.request("GET", `/sessions/${sessionId}/validation`);
+  /** TOOL validation: actual vs model-predicted slave position, decimated to `maxPoints`. */
+  validation(sessionId: number, maxPoints = 2000): Promise<Validation> {
+    return this.http.request("GET", `/sessions/${sessionId}/validation`, undefined, { max_points: String(maxPoints) });
   }
   stability(c: StabilityCase): Promise<StabilityReport> {
     return this.http.request("POST", "/analysis/stability", c);

@@ -61,3 +61,28 @@ export function bindingCondition<T extends { name: string; min_value: number }>(
   for (const c of conds) if (best === null || c.min_value < best.min_value) best = c;
   return best;
 }
+
+/** One plotted condition of the per-frequency curve. */
+export interface CurveSeries { name: string; values: (number | null)[]; binding: boolean }
+
+/** The `curve` of a stability report (`{omega_rad_s, conditions: {name: values}}`) as plot
+ *  series: the binding condition first, then the others by name; non-finite values become gaps
+ *  (null); a condition whose length differs from the grid is left out (named in `skipped`). */
+export function curveSeries(curve: { omega_rad_s: number[]; conditions: Record<string, number[]> | { name: string; values: number[] }[] },
+  bindingName: string | null): { omega: number[]; series: CurveSeries[]; skipped: string[] } {
+  const entries: [string, number[]][] = Array.isArray(curve.conditions)
+    ? curve.conditions.map((c) => [c.name, c.values])
+    : Object.entries(curve.conditions);
+  const n = curve.omega_rad_s.length;
+  const skipped: string[] = [];
+  const series: CurveSeries[] = [];
+  for (const [name, values] of entries) {
+    if (!Array.isArray(values) || values.length !== n) {
+      skipped.push(name);
+      continue;
+    }
+    series.push({ name, values: values.map((v) => (typeof v === "number" && Number.isFinite(v) ? v : null)), binding: name === bindingName });
+  }
+  series.sort((a, b) => Number(b.binding) - Number(a.binding) || a.name.localeCompare(b.name));
+  return { omega: curve.omega_rad_s, series, skipped };
+}

@@ -42,7 +42,7 @@ export const boardView: View = (ctx, root) => {
   const unsub = ctx.store.subscribe((m) => {
     if (m.type === "session") prescriptions.delete(m.session.patient_id);
     if (m.type === "session") reload();
-    if (m.type === "agent" || m.type === "session") for (const f of tileUpdaters) f();
+    if (m.type === "agent" || m.type === "session" || m.type === "safety" || m.type === "snapshot") for (const f of tileUpdaters) f();
   });
   // numeric readouts at 4 Hz (text changes are cheap but need no 60 fps)
   const readouts = setInterval(() => { for (const f of tileUpdaters) f(); }, 250);
@@ -64,6 +64,7 @@ function tile(ctx: Ctx, e: ScheduleEntry, rx: Prescription | null, updaters: (()
   const running = e.state === "running";
   const phase = running ? e.kind : "idle";
   const agentEl = h("span", { class: "agent" });
+  const badge = h("a", { class: "alert-badge", href: `#/sessions/${e.session_id}`, hidden: true });
   const forceEl = h("span", { class: "readout" });
   const posEl = h("span", { class: "readout" });
   const plotBox = h("div", { class: "plot-box", style: `width:${TILE_PLOT_W}px;height:${TILE_PLOT_H}px` });
@@ -71,7 +72,7 @@ function tile(ctx: Ctx, e: ScheduleEntry, rx: Prescription | null, updaters: (()
   const axis = axes[axes.length - 1] ?? "y";
   const el = h("article", { class: `tile phase-${phase.toLowerCase()}`, "aria-label": `${e.patient_name}, ${phase}` },
     h("header", {},
-      h("h2", {}, h("a", { href: `#/sessions/${e.session_id}` }, e.patient_name)),
+      h("h2", {}, h("a", { href: `#/sessions/${e.session_id}` }, e.patient_name), badge),
       h("span", { class: `phase phase-${phase.toLowerCase()}` }, phase)),
     h("p", { class: "meta" }, `${e.task.replace(/_/g, " ")} · ${e.kind} ${running ? "running" : `at ${fmtTime(e.scheduled_start)}`}`),
     h("p", { class: "meta" }, agentEl),
@@ -108,7 +109,12 @@ function tile(ctx: Ctx, e: ScheduleEntry, rx: Prescription | null, updaters: (()
         (st.state ? ` · ${st.state}` : "");
       agentEl.className = `agent ${st.online ? "online" : "offline"} q-${q}`;
     }
+    const open = unacknowledgedFor(ctx, e);
+    badge.hidden = open === 0;
+    badge.textContent = open === 1 ? "1 alert" : `${open} alerts`;
+    badge.setAttribute("aria-label", `${open} unacknowledged safety event(s)`);
     if (stream) {
+      el.dataset.samples = String(stream.received);
       const sAxes = stream.axes;
       const a = sAxes.includes(axis) ? axis : (sAxes[0] ?? "y");
       forceEl.textContent = `${fmtFixed(stream.ring.last(channelIndex(sAxes, "force", a)), 2)} N`;
@@ -121,6 +127,15 @@ function tile(ctx: Ctx, e: ScheduleEntry, rx: Prescription | null, updaters: (()
   update();
   updaters.push(update);
   return el;
+}
+
+/** Unacknowledged safety events of the tile's session or patient. */
+function unacknowledgedFor(ctx: Ctx, e: ScheduleEntry): number {
+  let n = 0;
+  for (const ev of ctx.store.alerts.values()) {
+    if (ev.session_id === e.session_id || (ev.patient_id !== undefined && ev.patient_id !== null && ev.patient_id === e.patient_id)) n++;
+  }
+  return n;
 }
 
 /** Series for every ring channel, showing only force `fi` and position `pi` (others hidden). */

@@ -3,11 +3,11 @@
 
 import type { View, Ctx } from "../app";
 import type { Prescription, StabilityReport, Verdict } from "../api";
-import { ApiError } from "../api";
 import { bodeCurves, dampingRatio, zdSource } from "../model/bode";
 import { fmtTime, toSig } from "../model/format";
 import { clear, errorText, h, statusLine } from "../ui/dom";
-import { makePlot, plotWidth } from "../ui/plot";
+import { makePlot } from "../ui/plot";
+import { renderValidationOf } from "./validation";
 
 const BW = 560;
 const BH = 200;
@@ -72,6 +72,7 @@ function renderDetail(ctx: Ctx, root: HTMLElement, p: Prescription, status: Retu
     h("p", {}, h("span", { class: p.passive ? "badge ok" : "badge bad" }, p.passive ? "passive" : "NOT passive"), " ",
       h("span", { class: p.zeta_min >= 0.6 ? "badge ok" : "badge bad" }, `ζ_min ${toSig(p.zeta_min, 3)} (≥ 0.6)`), " ", approve),
   );
+  if (p.status === "approved") root.append(toolStarter(ctx, p, status));
   const stab = (p.z_d as { stability?: StabilityReport } | null)?.stability;
   root.append(h("h2", {}, "Stability"));
   if (stab) root.append(verdictTable(stab));
@@ -92,6 +93,35 @@ function renderDetail(ctx: Ctx, root: HTMLElement, p: Prescription, status: Retu
       }, [c.hz, zd.slice(), red.slice()]);
     }
   }
+}
+
+/** Buttons to start the patient's scheduled TOOL sessions of this task (they replay the approved
+ *  prescription); filled once the sessions are fetched. */
+function toolStarter(ctx: Ctx, p: Prescription, status: ReturnType<typeof statusLine>): HTMLElement {
+  const box = h("p", { class: "toolbar tool-start" });
+  void ctx.refreshSessions().then(() => {
+    const due = [...ctx.sessions.values()].filter((s) => s.patient_id === p.patient_id && s.task === p.task && s.kind === "TOOL" && s.state === "scheduled")
+      .sort((a, b) => a.scheduled_start.localeCompare(b.scheduled_start));
+    const running = [...ctx.sessions.values()].find((s) => s.patient_id === p.patient_id && s.task === p.task && s.kind === "TOOL" && s.state === "running");
+    if (running) box.append(h("a", { href: `#/sessions/${running.id}` }, `TOOL session ${running.id} is replaying a prescription`), " ");
+    for (const s of due) {
+      const b = h("button", { type: "button", "data-session-id": s.id }, `Start TOOL session ${s.id} (scheduled ${fmtTime(s.scheduled_start)})`);
+      b.addEventListener("click", async () => {
+        b.disabled = true;
+        try {
+          const r = await ctx.api.startSession(s.id);
+          ctx.sessions.set(r.id, r);
+          status.show(`TOOL session ${r.id} started: the home agent replays version ${p.version}.`, "ok");
+          b.replaceWith(h("a", { href: `#/sessions/${r.id}` }, `TOOL session ${r.id} running`));
+        } catch (e) {
+          status.show(errorText(e));
+          b.disabled = false;
+        }
+      });
+      box.append(b, " ");
+    }
+  }).catch((e) => status.show(errorText(e)));
+  return box;
 }
 
 export function verdictTable(r: StabilityReport): HTMLElement {
@@ -116,16 +146,7 @@ async function renderValidation(ctx: Ctx, root: HTMLElement, pid: number): Promi
     root.append(h("p", { class: "meta" }, "No TOOL session of this patient has run yet."));
     return;
   }
-  try {
-    const v = await ctx.api.validation(tool.id);
-    const w = plotWidth(root, 800);
-    const box = h("figure", { class: "plot-box", style: `width:${w}px;height:300px` });
-    root.append(h("p", { class: "meta" }, `Session ${tool.id}, axis ${v.axis}`), box);
-    makePlot(box, {
-      width: w, height: 250, xLabel: "t (s)", yLabel: "m",
-      series: [{ label: "actual slave position", unit: "m" }, { label: "model-predicted", unit: "m", dash: [6, 3] }],
-    }, [v.t_s, v.actual_m, v.predicted_m]);
-  } catch (e) {
-    root.append(h("p", { class: "meta" }, e instanceof ApiError && e.status === 404 ? `No validation trace for session ${tool.id} yet.` : errorText(e)));
-  }
+  const body = h("div", {});
+  root.append(body);
+  await renderValidationOf(ctx, body, tool.id);
 }

@@ -3,7 +3,9 @@
 // perturbation.
 
 import type { View } from "../app";
-import type { Identification, SweepRow } from "../api";
+import type uPlot from "uplot";
+import type { Identification } from "../api";
+import { reportRows, sweeps, type SweepPoint } from "../model/report";
 import { ApiError } from "../api";
 import { fmtCi, fmtPercent, toSig } from "../model/format";
 import { errorText, h, statusLine } from "../ui/dom";
@@ -21,50 +23,51 @@ export const reportView: View = (ctx, root, params) => {
   const render = (r: Identification) => {
     const s = ctx.sessions.get(id);
     const tbody = h("tbody");
-    for (const a of r.axes) {
-      const pos = a.n_positive !== undefined && a.n_total ? `${a.n_positive}/${a.n_total} (${fmtPercent((100 * a.n_positive) / a.n_total)})` : "—";
-      const tw = a.window_ms !== undefined ? `${toSig(a.window_ms, 3)} ms` : `${toSig((a.window_end_s - a.window_start_s) * 1000, 3)} ms`;
+    for (const a of reportRows(r.axes)) {
+      const pos = a.n_positive !== null && a.n_total ? `${a.n_positive}/${a.n_total} (${fmtPercent((100 * a.n_positive) / a.n_total)})` : "—";
+      const tw = a.window_ms !== null ? `${toSig(a.window_ms, 3)} ms` : "—";
       tbody.append(h("tr", {},
         h("th", { scope: "row" }, a.axis), h("td", {}, a.method),
         h("td", {}, fmtCi(a.m, a.m_ci)), h("td", {}, fmtCi(a.b, a.b_ci)), h("td", {}, fmtCi(a.k, a.k_ci)),
-        h("td", {}, pos), h("td", {}, tw), h("td", {}, fmtPercent(a.vaf_percent))));
+        h("td", {}, pos), h("td", {}, tw), h("td", {}, fmtPercent(a.vaf_percent)),
+        h("td", { class: a.reliable === false ? "bad" : "" }, a.reliable === null ? "—" : a.reliable ? "yes" : "no")));
     }
     const level = r.axes.find((a) => a.ci_level !== null)?.ci_level;
-    root.append(h("table", { class: "data" },
+    root.append(h("table", { class: "data ident" },
       h("caption", {}, `Identified therapist impedance (cf. thesis Table 3.1)` + (level ? `, ${Math.round(level * 100)} % confidence intervals` : "")),
-      h("thead", {}, h("tr", {}, ...["Axis", "Method", "M (kg)", "B (N·s/m)", "K (N/m)", "Positive fraction", "T_w", "VAF"].map((c) => h("th", { scope: "col" }, c)))),
+      h("thead", {}, h("tr", {}, ...["Axis", "Method", "M (kg)", "B (N·s/m)", "K (N/m)", "Positive fraction", "T_w", "VAF", "Reliable"].map((c) => h("th", { scope: "col" }, c)))),
       tbody));
+    const rxId = (r as { prescription_id?: number | null }).prescription_id;
     root.append(h("p", { class: "toolbar" },
       h("a", { href: ctx.api.recordingCsvUrl(id), download: `session-${id}.csv` }, "Download recording (CSV)"), " ",
-      s ? h("a", { href: `#/patients/${s.patient_id}/prescriptions` }, "Prescription from this session") : null));
+      s ? h("a", { href: `#/patients/${s.patient_id}/prescriptions` }, rxId ? `Prescription proposed from this session (id ${rxId})` : "Prescriptions of this patient") : null));
 
-    if (r.sweep && r.sweep.length > 0) {
-      root.append(h("h2", {}, "Window sweep (cf. Fig. 3.6 / 4.8)"));
-      for (const axis of [...new Set(r.sweep.map((x) => x.axis))]) {
-        const rows = r.sweep.filter((x) => x.axis === axis).sort((a, b) => a.window_ms - b.window_ms);
-        const grid = h("div", { class: "plot-grid small", "aria-label": `window sweep, axis ${axis}` });
-        root.append(h("h3", {}, `Axis ${axis}`), grid);
-        const tw = rows.map((x) => x.window_ms);
-        const pick = (f: (x: SweepRow) => number) => rows.map(f);
-        const sel = r.axes.find((a) => a.axis === axis)?.window_ms;
-        const plots: [string, string, number[]][] = [
+    const sw = sweeps(r);
+    if (sw.length > 0) {
+      root.append(h("h2", {}, "Window sweep of the thesis method (cf. Fig. 3.6 / 4.8)"));
+      for (const { axis, points, selected_ms } of sw) {
+        const grid = h("div", { class: "plot-grid small sweep", "aria-label": `window sweep, axis ${axis}` });
+        root.append(h("h3", {}, `Axis ${axis}` + (selected_ms !== null ? ` — selected T_w ${toSig(selected_ms, 3)} ms (dashed)` : "")), grid);
+        const tw = points.map((x) => x.window_ms);
+        const pick = (f: (x: SweepPoint) => number | null) => points.map(f);
+        const plots: [string, string, (number | null)[]][] = [
           ["All-positive fits", "count", pick((x) => x.count)],
-          ["VAF", "%", pick((x) => x.vaf_percent)],
-          ["M", "kg", pick((x) => x.m)],
-          ["B", "N·s/m", pick((x) => x.b)],
-          ["K", "N/m", pick((x) => x.k)],
+          ["Mean VAF", "%", pick((x) => x.vaf_percent)],
+          ["Mean M", "kg", pick((x) => x.m)],
+          ["Mean B", "N·s/m", pick((x) => x.b)],
+          ["Mean K", "N/m", pick((x) => x.k)],
         ];
         for (const [title, unit, ys] of plots) {
           const box = h("figure", { class: "plot-box", style: `width:${SW}px;height:${SH + 50}px` });
           grid.append(box);
           makePlot(box, {
             width: SW, height: SH, title, xLabel: "T_w (ms)", yLabel: unit, legend: false,
-            series: [{ label: title, unit, points: true }], markers: sel !== undefined ? () => [sel] : undefined,
-          }, [tw, ys]);
+            series: [{ label: title, unit, points: true }], markers: selected_ms !== null ? () => [selected_ms] : undefined,
+          }, [tw, ys] as unknown as uPlot.AlignedData);
         }
       }
     } else {
-      root.append(h("p", { class: "meta" }, "The server did not include a window sweep for this session."));
+      root.append(h("p", { class: "meta" }, "No window sweep filed for this session (the thesis method found no admissible window)."));
     }
 
     const fx = r.fit_example;

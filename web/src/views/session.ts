@@ -9,6 +9,7 @@ import { fmtElapsed, fmtFixed, fmtTime } from "../model/format";
 import { channelIndex } from "../model/livestore";
 import { errorText, h, statusLine } from "../ui/dom";
 import { attachLive, COLORS, makePlot, type SeriesSpec } from "../ui/plot";
+import { renderValidationOf } from "./validation";
 
 const W = 600;
 const H = 190;
@@ -26,8 +27,15 @@ export const sessionView: View = (ctx, root, params) => {
   const reportLink = h("a", { href: `#/sessions/${id}/report`, hidden: true }, "Identification report");
   const readout = h("p", { class: "readout-row", "aria-live": "off" });
   const plots = h("div", { class: "plot-grid" });
+  // the e-stop's own status: relayed to which agents, then the safe state the agent reports
+  const estopStatus = h("p", { class: "estop-status", role: "status", "aria-live": "assertive" });
+  const validation = h("section", { class: "session-validation", hidden: true });
+  const validationBody = h("div", {});
+  const validationBtn = h("button", { type: "button", class: "secondary" }, "Refresh validation");
+  validation.append(h("h2", {}, "TOOL validation: actual vs model-predicted position (cf. Fig. 3.8)"), validationBtn, validationBody);
+  validationBtn.addEventListener("click", () => void renderValidationOf(ctx, validationBody, id));
   root.append(h("div", { class: "sticky-bar" }, head, estop), meta,
-    h("div", { class: "toolbar" }, startBtn, stopBtn, abortBtn, reportLink), status, readout, plots);
+    h("div", { class: "toolbar" }, startBtn, stopBtn, abortBtn, reportLink), status, estopStatus, readout, plots, validation);
 
   let session: Session | undefined;
   const show = (s: Session) => {
@@ -55,16 +63,28 @@ export const sessionView: View = (ctx, root, params) => {
     const reason = prompt("Reason for aborting the session");
     if (reason) void act(() => ctx.api.stopSession(id, { outcome: "aborted", reason }), "Aborted.");
   });
+  let estopAgents: number[] = [];
   const doEstop = () => void (async () => {
+    estopStatus.dataset.state = "sending";
+    estopStatus.textContent = "E-stop: sending…";
     try {
       const r = await ctx.api.estop(id);
-      status.show(r.delivered_to.length
+      estopAgents = r.delivered_to;
+      estopStatus.dataset.state = r.delivered_to.length ? "relayed" : "offline";
+      estopStatus.textContent = r.delivered_to.length
         ? `E-stop sent to agent(s) ${r.delivered_to.join(", ")}; waiting for the safe state.`
-        : `E-stop: no agent of this session is online (offline agents hold their own safe state).`, "ok");
+        : `E-stop: no agent of this session is online (offline agents hold their own safe state).`;
+      // the agent may have reported the safe state before the answer arrived
+      for (const a of r.delivered_to) if (isSafeState(ctx.store.agents.get(a)?.state)) showSafe(a, ctx.store.agents.get(a)?.state ?? "");
     } catch (e) {
-      status.show(errorText(e));
+      estopStatus.dataset.state = "failed";
+      estopStatus.textContent = `E-stop failed: ${errorText(e)}`;
     }
   })();
+  const showSafe = (agent: number, state: string) => {
+    estopStatus.dataset.state = "safe";
+    estopStatus.textContent = `Agent ${agent} reports ${state}: the robot is in its safe state.`;
+  };
   estop.addEventListener("click", doEstop);
   const onKey = (ev: KeyboardEvent) => {
     if (ev.altKey && (ev.key === "s" || ev.key === "S")) {
@@ -104,6 +124,7 @@ export const sessionView: View = (ctx, root, params) => {
     if (m.type === "safety" && m.event.session_id === id) status.show(`Safety: ${m.event.kind} — ${m.event.message}`);
     if (m.type === "agent" && session && (m.agent_id === session.home_agent_id || m.agent_id === session.master_agent_id) && m.state) {
       status.show(`Agent ${m.agent_id}: ${m.online ? "online" : "offline"}, ${m.state}`, isSafeState(m.state) ? "ok" : "error");
+      if (isSafeState(m.state) && (estopAgents.includes(m.agent_id) || estopStatus.dataset.state === "sending")) showSafe(m.agent_id, m.state);
     }
   });
   const tick = setInterval(() => {
@@ -119,6 +140,10 @@ export const sessionView: View = (ctx, root, params) => {
   void ctx.api.session(id).then((s) => {
     show(s);
     stream = buildPlots();
+    if (s.kind === "TOOL" && s.state !== "scheduled") {
+      validation.hidden = false;
+      void renderValidationOf(ctx, validationBody, id);
+    }
   }).catch((e) => status.show(errorText(e)));
   return () => {
     unsub();

@@ -5,7 +5,8 @@
 import type { View } from "../app";
 import type { StabilityReport } from "../api";
 import { toSig } from "../model/format";
-import { bilateralCase, bilateralForm, bindingCondition, PRESETS, type BilateralForm, type TerminationKind } from "../model/stabilitycase";
+import type uPlot from "uplot";
+import { bilateralCase, bilateralForm, bindingCondition, curveSeries, PRESETS, type BilateralForm, type TerminationKind } from "../model/stabilitycase";
 import { clear, errorText, h, statusLine } from "../ui/dom";
 import { makePlot, plotWidth } from "../ui/plot";
 import { verdictTable } from "./prescription";
@@ -106,17 +107,18 @@ export const workbenchView: View = (ctx, root) => {
       h("thead", {}, h("tr", {}, ...["Condition", "", "Min value", "at ω (rad/s)"].map((x) => h("th", { scope: "col" }, x)))), conds));
     const curve = r.curve;
     if (curve && bind) {
-      const ordered = [...curve.conditions].sort((a, b) => (a.name === bind.name ? -1 : b.name === bind.name ? 1 : 0));
+      const { omega, series, skipped } = curveSeries(curve, bind.name);
       const w = plotWidth(out, 900);
       const box = h("figure", { class: "plot-box", style: `width:${w}px;height:340px`, "aria-label": "conditions over frequency" });
       out.append(h("h2", {}, `Binding condition over frequency: ${bind.name}`), box);
+      if (skipped.length) out.append(h("p", { class: "meta" }, `Not plotted (length differs from the grid): ${skipped.join(", ")}`));
       makePlot(box, {
         width: w, height: 280, xLabel: "ω (rad/s)", xLog: true, yLabel: "condition value", yAsinh: 1e-3,
-        series: ordered.map((c) => ({ label: c.name, show: true, dash: c.name === bind.name ? undefined : [4, 4] })),
+        series: series.map((c) => ({ label: c.binding ? `${c.name} (binding)` : c.name, show: true, dash: c.binding ? undefined : [4, 4] })),
         markers: () => [bind.worst_omega_rad_s],
-      }, [curve.omega_rad_s, ...ordered.map((c) => c.values)]);
+      }, [omega, ...series.map((c) => c.values)] as unknown as uPlot.AlignedData);
     } else {
-      out.append(h("p", { class: "meta" }, "The server's report has no per-frequency curve; the table lists each condition's worst value."));
+      out.append(h("p", { class: "meta" }, "The server's report has no per-frequency curve (older server); the table lists each condition's worst value."));
     }
   }
 };
