@@ -8,6 +8,7 @@
 //! Never fakes agent behaviour — what the dashboard shows live comes from the agent processes.
 
 use std::future::Future;
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::time::Duration;
@@ -141,10 +142,14 @@ pub async fn run(
         let dir = spool_root.join(&spec.name);
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;
+        // Every agent gets a loopback UDP address for TIL teleoperation (kept across restarts;
+        // the agent announces it in its hello and the server hands it to the TIL peer).
+        let til_bind = free_udp_addr()?;
         supervisors.push(tokio::spawn(supervise(
             agent_bin.clone(),
             ws.clone(),
             spec.clone(),
+            til_bind,
             dir,
             stop_rx.clone(),
         )));
@@ -186,6 +191,12 @@ pub async fn run(
     }
     eprintln!("demo: stopped");
     Ok(())
+}
+
+/// A free loopback UDP address (the OS picks the port; released for the agent to bind).
+fn free_udp_addr() -> anyhow::Result<SocketAddr> {
+    let s = std::net::UdpSocket::bind("127.0.0.1:0").context("cannot bind a loopback UDP port")?;
+    Ok(s.local_addr()?)
 }
 
 /// `agent` next to the running `server` binary (both land in the same cargo target directory).
@@ -271,6 +282,7 @@ async fn supervise(
     bin: PathBuf,
     ws: String,
     spec: AgentSpec,
+    til_bind: SocketAddr,
     dir: PathBuf,
     mut stop: watch::Receiver<bool>,
 ) {
@@ -307,6 +319,7 @@ async fn supervise(
                 "400",
             ])
             .args(["--peer-timeout-ms", "200"])
+            .args(["--til-bind", &til_bind.to_string()])
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err)

@@ -34,8 +34,14 @@ const identification = {
   }],
 };
 
-function server() {
+const safetyRecord = {
+  id: 12, agent_id: 1, session_id: 1, patient_id: 1, reason: "force_limit", t_s: 4.5,
+  detail: "|f| 41 N > 40 N", received_ms: Date.UTC(2026, 11, 15, 1, 0, 0), acknowledged: null,
+};
+
+function server(opts: { safety?: boolean } = {}) {
   const patients = [ann];
+  const open = opts.safety ? [safetyRecord] : [];
   const calls: string[] = [];
   const bodies: unknown[] = [];
   const json = (status: number, body: unknown) => new Response(JSON.stringify(body), { status, headers: { "Content-Type": "application/json" } });
@@ -54,6 +60,13 @@ function server() {
       case "GET /api/v1/patients/1/prescriptions": return json(200, []);
       case "GET /api/v1/sessions/1": return json(200, { ...session, state: "completed" });
       case "GET /api/v1/sessions/1/identification": return json(200, identification);
+      case "GET /api/v1/safety-events":
+        return opts.safety ? json(200, open) : json(404, { error: { code: "not_found", message: "not found", field: null } });
+      case "POST /api/v1/safety-events/12/ack": {
+        if (open.length === 0) return json(409, { error: { code: "conflict", message: "already acknowledged", field: null } });
+        open.splice(0);
+        return json(200, { ...safetyRecord, acknowledged: { therapist_id: 1, acknowledged_ms: 2, note: null } });
+      }
       case "POST /api/v1/sessions": {
         const b = JSON.parse(init?.body as string) as Record<string, unknown>;
         return json(201, { ...session, ...b, id: 2 });
@@ -87,6 +100,31 @@ afterEach(() => {
 });
 
 describe("dashboard shell", () => {
+  it("lists unacknowledged safety events; Alt+A focuses the ack button, which POSTs the ack and clears the alert", async () => {
+    const s = server({ safety: true });
+    sessionStorage.setItem("tandem.me", JSON.stringify(therapist));
+    location.hash = "#/board";
+    const mount = document.createElement("div");
+    document.body.append(mount);
+    startApp(mount, { api: new Api({ fetch: s.fetch }), live: null });
+    const alert = await until(() => document.querySelector<HTMLElement>(".alerts .alert"));
+    expect(alert.textContent).toContain("force limit");
+    expect(alert.textContent).toContain("|f| 41 N > 40 N");
+    expect(s.calls).toContain("GET /api/v1/safety-events");
+    const badge = await until(() => document.querySelector<HTMLElement>("article.tile .alert-badge:not([hidden])"));
+    expect(badge.textContent).toBe("1 alert");
+    document.dispatchEvent(new KeyboardEvent("keydown", { key: "a", altKey: true, bubbles: true }));
+    const btn = document.activeElement as HTMLButtonElement;
+    expect(btn.classList.contains("ack")).toBe(true);
+    expect(btn.getAttribute("aria-label")).toBe("Acknowledge force limit in session 1");
+    btn.click();
+    await until(() => document.querySelector(".alerts .alert") === null);
+    expect(s.calls).toContain("POST /api/v1/safety-events/12/ack");
+    expect(s.bodies.at(-1)).toEqual({});
+    expect(document.querySelector<HTMLElement>(".alerts")?.hidden).toBe(true);
+    await until(() => document.querySelector("article.tile .alert-badge[hidden]"));
+  });
+
   it("signs in, shows the board tile, lists and creates patients", async () => {
     const s = server();
     const mount = document.createElement("div");

@@ -96,9 +96,13 @@ export interface Validation {
 
 /** One condition of a verdict (lar_core::stability::ConditionReport). */
 export interface ConditionReport { name: string; min_value: number; worst_omega_rad_s: number; holds: boolean }
+/** Every condition's value on a frequency grid (≤ 400 points), by condition name. */
+export interface ConditionCurve { omega_rad_s: number[]; conditions: Record<string, number[]> }
 export interface Verdict {
   stable: boolean; margin: number; worst_omega_rad_s: number; failed_condition: string | null;
   conditions: ConditionReport[]; poles: [string, unknown][];
+  /** Per-frequency values of the verdict's conditions (servers from issue 6 on). */
+  curve?: ConditionCurve;
 }
 /** POST /analysis/stability: the `lar stability` report, plus `curve` (assumed): every
  *  condition's value on the frequency grid, for the binding-condition plot. */
@@ -106,8 +110,9 @@ export interface StabilityReport {
   llewellyn: Verdict; series_shunt: Verdict; series_shunt_consistent_branch: Verdict | null;
   closed_form: unknown; symmetrization: { holds: boolean; residual: number } | null; warnings: string[];
   closed_loop?: { max_real_part: number; stable: boolean };
-  /** Every series-shunt condition's value on the frequency grid (`conditions` by name). */
-  curve?: { omega_rad_s: number[]; conditions: Record<string, number[]> };
+  /** Top-level curve of the series-shunt verdict (the contract's first draft; the verdicts'
+   *  own `curve` is preferred). */
+  curve?: ConditionCurve;
 }
 /** Body of POST /analysis/stability: the `lar stability` case JSON (see core/src/bin/lar/stability.rs). */
 export type StabilityCase = Record<string, unknown>;

@@ -105,7 +105,7 @@ export const workbenchView: View = (ctx, root) => {
     }
     out.append(h("table", { class: "data" }, h("caption", {}, "Series-shunt conditions (binding one highlighted)"),
       h("thead", {}, h("tr", {}, ...["Condition", "", "Min value", "at ω (rad/s)"].map((x) => h("th", { scope: "col" }, x)))), conds));
-    const curve = r.curve;
+    const curve = r.series_shunt.curve ?? r.curve;
     if (curve && bind) {
       const { omega, series, skipped } = curveSeries(curve, bind.name);
       const w = plotWidth(out, 900);

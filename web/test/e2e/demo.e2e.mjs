@@ -5,10 +5,10 @@
 //
 // Environment: TANDEM_SERVER_BIN (default ../target/debug/server, else ../target/release/server),
 // TANDEM_AGENT_BIN (default: next to the server), CHROMIUM (default /usr/bin/chromium),
-// TANDEM_E2E_HEAP_S (seconds of heap sampling on the board, default 30; the issue's soak is 120).
+// TANDEM_E2E_HEAP_S (seconds of heap sampling on the board, default 120), TANDEM_E2E_TIL_S (TIL
+// session length, default 70 s: the identification wants about a minute of perturbations).
 //
-// What the demo cannot show yet is reported as PENDING (with the reason) instead of being faked;
-// everything else is asserted and fails the run.
+// Every check is asserted (PASS or FAIL, exit 1 on any FAIL); nothing is faked or skipped.
 
 import { spawn } from "node:child_process";
 import { existsSync, mkdirSync, mkdtempSync, rmSync } from "node:fs";
@@ -24,9 +24,10 @@ const artifacts = join(webDir, "test", "artifacts");
 mkdirSync(artifacts, { recursive: true });
 
 const results = [];
+const liveFrames = {};
+const liveSamples = [];
 let failed = false;
 const pass = (name, detail = "") => { results.push(["PASS", name, detail]); console.log(`PASS    ${name}${detail ? ` — ${detail}` : ""}`); };
-const pending = (name, why) => { results.push(["PENDING", name, why]); console.log(`PENDING ${name} — ${why}`); };
 const fail = (name, why) => { failed = true; results.push(["FAIL", name, why]); console.log(`FAIL    ${name} — ${why}`); };
 const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 
@@ -73,12 +74,20 @@ async function main() {
   const consoleErrors = [];
   page.on("console", (m) => { if (m.type() === "error") consoleErrors.push(m.text()); });
   page.on("pageerror", (e) => consoleErrors.push(String(e)));
+  // Live-view frames by type (printed at the end: what the server actually sent).
+  page.on("websocket", (ws) => ws.on("framereceived", ({ payload }) => {
+    const type = /"type":"([a-z_]+)"/.exec(String(payload))?.[1] ?? "?";
+    liveFrames[type] = (liveFrames[type] ?? 0) + 1;
+    if (type === "safety_event" || type === "snapshot") liveSamples.push(String(payload).slice(0, 300));
+  }));
   try {
     await run(page, context, base);
   } catch (e) {
     fail("run", String(e?.stack ?? e));
     await page.screenshot({ path: join(artifacts, "failure.png") }).catch(() => undefined);
   }
+  console.log(`live-view frames received by type: ${JSON.stringify(liveFrames)}`);
+  for (const f of liveSamples.slice(0, 5)) console.log(`  ${f}`);
   const csp = consoleErrors.filter((t) => /Content Security Policy/i.test(t));
   if (csp.length) fail("no CSP violations", csp.slice(0, 3).join(" | "));
   else pass("no CSP violations");
@@ -93,7 +102,7 @@ async function main() {
   else { fail("Ctrl-C stops server demo and its agents", JSON.stringify(ex)); demo.child.kill("SIGKILL"); }
   rmSync(tmp, { recursive: true, force: true });
 
-  console.log(`\nsummary: ${results.filter((r) => r[0] === "PASS").length} pass, ${results.filter((r) => r[0] === "PENDING").length} pending, ${results.filter((r) => r[0] === "FAIL").length} fail`);
+  console.log(`\nsummary: ${results.filter((r) => r[0] === "PASS").length} pass, ${results.filter((r) => r[0] === "FAIL").length} fail`);
   console.log(`screenshots in ${artifacts}`);
   process.exit(failed ? 1 : 0);
 }
@@ -108,7 +117,44 @@ async function api(page, method, path, body) {
   }, [method, path, body]);
 }
 
+/** The board's tiles: label, phase and the live sample counter (data-samples, 4 Hz). */
+async function boardTiles(page) {
+  return page.$$eval("article.tile", (els) => els.map((e) => ({
+    label: e.getAttribute("aria-label") ?? "", text: e.textContent ?? "",
+    samples: e.dataset.samples === undefined ? null : Number(e.dataset.samples),
+    canvases: e.querySelectorAll("canvas").length,
+    rect: (({ x, y, width, height }) => ({ x, y, width, height }))(e.getBoundingClientRect()),
+  })));
+}
+const byName = (tiles, name) => tiles.find((t) => t.label.startsWith(name));
+
+/** Poll until `f()` returns a truthy value or `ms` pass; returns the last value. */
+async function until(f, ms, every = 500) {
+  const t0 = Date.now();
+  let v;
+  while (Date.now() - t0 < ms) {
+    v = await f();
+    if (v) return v;
+    await sleep(every);
+  }
+  return v;
+}
+
+/** Tiles whose live sample counter advanced between two readings. */
+function advanced(before, after) {
+  return after.filter((t) => {
+    const b = before.find((x) => x.label.split(",")[0] === t.label.split(",")[0]);
+    return t.samples !== null && b?.samples !== null && b !== undefined && t.samples > b.samples;
+  }).map((t) => t.label.split(",")[0]);
+}
+
+async function gotoBoard(page, base) {
+  await page.goto(`${base}#/board`);
+  await page.waitForFunction(() => document.querySelectorAll("article.tile").length >= 3, null, { timeout: 20_000 });
+}
+
 async function run(page, context, base) {
+  const names = ["Ada Lovelace", "Bram Stoker", "Clara Schumann"];
   // ---------------------------------------------------------------- sign-in
   await page.goto(base);
   await page.waitForSelector("#email", { timeout: 15_000 });
@@ -120,34 +166,79 @@ async function run(page, context, base) {
 
   // ---------------------------------------------------------------- board: three patients
   await page.waitForFunction(() => document.querySelectorAll("article.tile").length >= 3, null, { timeout: 15_000 });
-  const tiles = await page.$$eval("article.tile", (els) => els.map((e) => ({ label: e.getAttribute("aria-label"), text: e.textContent })));
-  const names = ["Ada Lovelace", "Bram Stoker", "Clara Schumann"];
-  const missing = names.filter((n) => !tiles.some((t) => t.label?.startsWith(n)));
+  let tiles = await boardTiles(page);
+  const missing = names.filter((n) => !byName(tiles, n));
   if (missing.length === 0) pass("board shows the three demo patients", tiles.map((t) => t.label).join("; "));
   else fail("board shows the three demo patients", `missing ${missing.join(", ")}; tiles: ${JSON.stringify(tiles.map((t) => t.label))}`);
-  const ada = tiles.find((t) => t.label?.startsWith("Ada"));
-  if (ada?.label?.includes("TOOL")) pass("Ada Lovelace's tile is in TOOL replay");
-  else fail("Ada Lovelace's tile is in TOOL replay", String(ada?.label));
-  const bram = tiles.find((t) => t.label?.startsWith("Bram"));
-  if (bram?.text?.includes("TIL")) pass("Bram Stoker's tile shows the scheduled TIL session");
-  else fail("Bram Stoker's tile shows the scheduled TIL session", String(bram?.text));
+  for (const n of ["Ada Lovelace", "Clara Schumann"]) {
+    if (byName(tiles, n)?.label.includes("TOOL")) pass(`${n}'s tile is in TOOL replay`);
+    else fail(`${n}'s tile is in TOOL replay`, String(byName(tiles, n)?.label));
+  }
+  if (byName(tiles, "Bram Stoker")?.text.includes("TIL")) pass("Bram Stoker's tile shows the scheduled TIL session");
+  else fail("Bram Stoker's tile shows the scheduled TIL session", String(byName(tiles, "Bram Stoker")?.text));
 
-  // Live data: agents online and telemetry changing the plots.
-  const agents = await api(page, "GET", "/agents");
-  const seen = (agents.json ?? []).filter((a) => a.last_seen_at);
-  const redraws0 = await page.evaluate(() => globalThis.tandemFrameStats?.redraws ?? 0);
-  await sleep(3000);
-  const redraws1 = await page.evaluate(() => globalThis.tandemFrameStats?.redraws ?? 0);
-  const canvases = await page.$$eval("article.tile canvas", (c) => c.length);
-  const liveTiles = canvases;
-  if (seen.length === 0) pending("agents online", `no demo agent has connected (${(agents.json ?? []).length} registered; \`agent run --server …\` not on this branch yet — see the agent logs under the demo's data dir)`);
-  else pass("agents online", `${seen.length} of ${(agents.json ?? []).length} agents have connected`);
-  if (redraws1 > redraws0) pass("board plots change with live telemetry", `${redraws1 - redraws0} redraws in 3 s, ${liveTiles} plot canvases`);
-  else pending("board plots change with live telemetry", `0 redraws in 3 s (${liveTiles} plot canvases): no telemetry reaches the live view while the agents are not connected`);
-  await page.screenshot({ path: join(artifacts, "board.png"), fullPage: true });
-  pass("screenshot", "board.png");
+  const agentsUp = await until(async () => {
+    const a = (await api(page, "GET", "/agents")).json ?? [];
+    return a.length > 0 && a.every((x) => x.last_seen_at) ? a : null;
+  }, 30_000);
+  if (agentsUp) pass("agents online", `${agentsUp.length} of ${agentsUp.length} agents have connected`);
+  else fail("agents online", "not every demo agent connected within 30 s (agent logs under the demo's data dir)");
 
-  // ---------------------------------------------------------------- fps and heap on the board
+  // Live, changing plots on the two TOOL tiles.
+  const t0 = await boardTiles(page);
+  const liveTool = await until(async () => {
+    const adv = advanced(t0, await boardTiles(page));
+    return adv.length >= 2 ? adv : null;
+  }, 20_000);
+  if (liveTool) pass("board plots change with live telemetry", `advancing: ${liveTool.join(", ")}`);
+  else fail("board plots change with live telemetry", `advancing tiles: ${JSON.stringify(advanced(t0, await boardTiles(page)))}`);
+
+  // ---------------------------------------------------------------- live session (TOOL, running)
+  const sessions = (await api(page, "GET", "/sessions")).json ?? [];
+  const patients = (await api(page, "GET", "/patients")).json ?? [];
+  const pid = (n) => patients.find((p) => p.name === n)?.id;
+  const adaTool = sessions.find((s) => s.kind === "TOOL" && s.state === "running" && s.patient_id === pid("Ada Lovelace"));
+  const til = sessions.find((s) => s.kind === "TIL" && s.state === "scheduled" && s.master_agent_id && s.patient_id === pid("Bram Stoker"));
+  if (!adaTool) throw new Error(`no running TOOL session of Ada: ${JSON.stringify(sessions)}`);
+  if (!til) throw new Error(`no scheduled TIL session of Bram: ${JSON.stringify(sessions)}`);
+  await page.goto(`${base}#/sessions/${adaTool.id}`);
+  await page.waitForSelector("button.estop.big", { timeout: 10_000 });
+  await sleep(2500);
+  await page.screenshot({ path: join(artifacts, "session.png"), fullPage: true });
+  pass("live session view of the running TOOL session", `screenshot session.png (session ${adaTool.id})`);
+
+  // ---------------------------------------------------------------- TIL: start and stream
+  await page.goto(`${base}#/sessions/${til.id}`);
+  await page.waitForSelector("button.estop.big", { timeout: 10_000 });
+  await page.click("button:text-is('Start')");
+  const tilStart = Date.now();
+  const afterStart = await until(async () => {
+    const s = (await api(page, "GET", `/sessions/${til.id}`)).json;
+    return s?.state === "running" ? s : null;
+  }, 10_000);
+  if (!afterStart) throw new Error(`TIL session ${til.id} did not start`);
+  pass("start the TIL session", `session ${til.id} running`);
+  // Only this session's plots are attached on this page: redraws mean its telemetry arrives.
+  const r0 = await page.evaluate(() => globalThis.tandemFrameStats?.redraws ?? 0);
+  const forces = await until(async () => {
+    const r = await page.evaluate(() => globalThis.tandemFrameStats?.redraws ?? 0);
+    const text = await page.$eval(".readout-row", (e) => e.textContent ?? "");
+    return r - r0 > 20 && /-?\d+\.\d+ N/.test(text) ? { redraws: r - r0, text } : null;
+  }, 20_000);
+  if (forces) pass("TIL forces stream", `${forces.redraws} redraws; readout "${forces.text.slice(0, 90)}"`);
+  else fail("TIL forces stream", "no TIL telemetry reached the live view in 20 s");
+  await page.screenshot({ path: join(artifacts, "session-til.png"), fullPage: true });
+
+  // ---------------------------------------------------------------- board with three live sessions: fps
+  await gotoBoard(page, base);
+  const b0 = await boardTiles(page);
+  const live3 = await until(async () => {
+    const adv = advanced(b0, await boardTiles(page));
+    return adv.length >= 3 ? adv : null;
+  }, 20_000);
+  if (live3) pass("three live sessions on the board", live3.join(", "));
+  else fail("three live sessions on the board", `advancing: ${JSON.stringify(advanced(b0, await boardTiles(page)))}`);
+  const f0 = await boardTiles(page);
   const fps = await page.evaluate(() => new Promise((resolve) => {
     let n = 0;
     const t0 = performance.now();
@@ -159,102 +250,150 @@ async function run(page, context, base) {
     };
     requestAnimationFrame(f);
   }));
-  console.log(`MEASURED board requestAnimationFrame rate over 10 s: ${fps.toFixed(1)} frames/s (${liveTiles} tile plots, live redraws ${redraws1 > redraws0 ? "yes" : "no"})`);
-  if (redraws1 > redraws0) {
-    if (fps >= 30) pass("board renders at >= 30 frames/s with live sessions", `${fps.toFixed(1)} fps`);
-    else fail("board renders at >= 30 frames/s with live sessions", `${fps.toFixed(1)} fps`);
-  } else pending("board renders at >= 30 frames/s with three live sessions", `measured ${fps.toFixed(1)} fps, but with no live data streaming (agents not connected)`);
+  const liveDuringFps = advanced(f0, await boardTiles(page));
+  console.log(`MEASURED board requestAnimationFrame rate over 10 s: ${fps.toFixed(1)} frames/s with ${liveDuringFps.length} live tiles (${liveDuringFps.join(", ")})`);
+  if (liveDuringFps.length >= 3 && fps >= 30) pass("board renders at >= 30 frames/s with three live sessions", `${fps.toFixed(1)} fps`);
+  else fail("board renders at >= 30 frames/s with three live sessions", `${fps.toFixed(1)} fps, ${liveDuringFps.length} live tiles`);
+  await page.screenshot({ path: join(artifacts, "board.png") });
+  pass("screenshot", "board.png (1280×800, three live sessions)");
 
+  // ---------------------------------------------------------------- TIL: stop, report
+  // The identification wants about a minute of perturbations.
+  const tilS = Number(process.env.TANDEM_E2E_TIL_S ?? 70);
+  const left = tilS * 1000 - (Date.now() - tilStart);
+  if (left > 0) await sleep(left);
+  await page.goto(`${base}#/sessions/${til.id}`);
+  await page.waitForSelector("button:text-is('Stop (completed)'):not([disabled])", { timeout: 10_000 });
+  await page.click("button:text-is('Stop (completed)')");
+  const afterStop = await until(async () => {
+    const s = (await api(page, "GET", `/sessions/${til.id}`)).json;
+    return s?.state === "completed" ? s : null;
+  }, 10_000);
+  if (afterStop) pass("stop the TIL session", `after ${((Date.now() - tilStart) / 1000).toFixed(0)} s`);
+  else fail("stop the TIL session", JSON.stringify((await api(page, "GET", `/sessions/${til.id}`)).json));
+
+  await page.goto(`${base}#/sessions/${til.id}/report`);
+  const identT0 = Date.now();
+  const ident = await until(async () => {
+    const r = await api(page, "GET", `/sessions/${til.id}/identification`);
+    return r.status === 200 && r.json?.status !== "pending" ? r : null;
+  }, 300_000, 2000);
+  console.log(`MEASURED identification job: ${((Date.now() - identT0) / 1000).toFixed(1)} s after the stop`);
+  if (ident?.json?.status === "done" && ident.json.axes?.length) {
+    const shown = await until(() => page.evaluate(() => {
+      const t = document.querySelector("main table.ident");
+      const sweepPlots = document.querySelectorAll("main .sweep canvas").length;
+      return t && sweepPlots >= 5 ? { rows: t.querySelectorAll("tbody tr").length, sweepPlots } : null;
+    }), 15_000);
+    await sleep(500);
+    await page.screenshot({ path: join(artifacts, "report.png"), fullPage: true });
+    const pooled = ident.json.axes.find((a) => a.method === "pooled");
+    if (shown) pass("identification report shows the table and sweep plots", `${shown.rows} table rows, ${shown.sweepPlots} sweep plots; pooled M ${pooled?.m?.toFixed(3)} B ${pooled?.b?.toFixed(2)} K ${pooled?.k?.toFixed(1)}`);
+    else fail("identification report shows the table and sweep plots", (await page.$eval("main", (m) => m.textContent ?? "")).slice(0, 300));
+  } else {
+    await page.screenshot({ path: join(artifacts, "report.png"), fullPage: true });
+    fail("identification report shows the table and sweep plots", `GET /sessions/${til.id}/identification → ${ident?.status} ${JSON.stringify(ident?.json ?? null).slice(0, 300)}`);
+  }
+
+  // ---------------------------------------------------------------- approve → Bram's tile in TOOL
+  const bram = pid("Bram Stoker");
+  const rx = (await api(page, "GET", `/patients/${bram}/prescriptions`)).json ?? [];
+  const proposed = rx.find((p) => p.status === "proposed" && p.source_session_id === til.id);
+  if (!proposed) fail("approve the proposed prescription", `no prescription proposed from session ${til.id}: ${JSON.stringify(rx).slice(0, 300)}`);
+  else {
+    await page.goto(`${base}#/patients/${bram}/prescriptions`);
+    await page.click("button:has-text('Approve and dispatch')");
+    const approved = await until(async () => ((await api(page, "GET", `/patients/${bram}/prescriptions`)).json ?? [])
+      .find((p) => p.id === proposed.id && p.status === "approved"), 10_000);
+    if (approved) pass("approve the proposed prescription", `v${approved.version}: ${approved.axes.map((a) => `M ${a.m.toFixed(2)} B ${a.b.toFixed(1)} K ${a.k.toFixed(0)}`).join("; ")}`);
+    else fail("approve the proposed prescription", "not approved in 10 s");
+    const startTool = await page.waitForSelector("button:has-text('Start TOOL session')", { timeout: 10_000 }).catch(() => null);
+    if (startTool) {
+      await startTool.click();
+      await page.waitForSelector("a:has-text('running')", { timeout: 10_000 }).catch(() => undefined);
+    }
+    await page.screenshot({ path: join(artifacts, "prescription.png"), fullPage: true });
+    await gotoBoard(page, base);
+    const p0 = await boardTiles(page);
+    const toolNow = await until(async () => {
+      const t = await boardTiles(page);
+      const b = byName(t, "Bram Stoker");
+      return b?.label.includes("TOOL") && advanced(p0, t).includes("Bram Stoker") ? b : null;
+    }, 20_000);
+    if (toolNow) pass("approved: Bram Stoker's tile switches to TOOL and streams", toolNow.label);
+    else fail("approved: Bram Stoker's tile switches to TOOL and streams", JSON.stringify(byName(await boardTiles(page), "Bram Stoker")?.label));
+  }
+
+  // ---------------------------------------------------------------- heap and layout over the soak, three live sessions
+  await gotoBoard(page, base);
+  await sleep(2000);
+  await page.evaluate(() => {
+    globalThis.__shift = 0;
+    new PerformanceObserver((l) => { for (const e of l.getEntries()) globalThis.__shift += e.value; }).observe({ type: "layout-shift" });
+  });
   const cdp = await context.newCDPSession(page);
   await cdp.send("Performance.enable");
   const heap = async () => {
     const { metrics } = await cdp.send("Performance.getMetrics");
     return (metrics.find((m) => m.name === "JSHeapUsedSize")?.value ?? NaN) / 2 ** 20;
   };
-  const heapS = Number(process.env.TANDEM_E2E_HEAP_S ?? 30);
+  const heapS = Number(process.env.TANDEM_E2E_HEAP_S ?? 120);
   const samples = [];
+  const s0 = await boardTiles(page);
   for (let t = 0; t <= heapS; t += 5) {
     await cdp.send("HeapProfiler.collectGarbage").catch(() => undefined);
     samples.push(await heap());
     if (t < heapS) await sleep(5000);
   }
-  console.log(`MEASURED JS heap on the board over ${heapS} s (after GC, MiB): ${samples.map((s) => s.toFixed(2)).join(" ")}`);
-  const growth = samples[samples.length - 1] - samples[0];
-  if (growth < 5) pass("JS heap bounded on the board", `${samples[0].toFixed(2)} → ${samples[samples.length - 1].toFixed(2)} MiB over ${heapS} s`);
-  else fail("JS heap bounded on the board", `grew ${growth.toFixed(2)} MiB over ${heapS} s`);
+  const s1 = await boardTiles(page);
+  const liveSoak = advanced(s0, s1);
+  const first = samples[0], last = samples[samples.length - 1], max = Math.max(...samples);
+  console.log(`MEASURED JS heap on the board over ${heapS} s with ${liveSoak.length} live tiles (after GC, MiB): first ${first.toFixed(2)} last ${last.toFixed(2)} max ${max.toFixed(2)}; all: ${samples.map((s) => s.toFixed(2)).join(" ")}`);
+  const half = Math.floor(samples.length / 2);
+  const mean = (a) => a.reduce((x, y) => x + y, 0) / a.length;
+  const drift = mean(samples.slice(half)) - mean(samples.slice(0, half));
+  if (liveSoak.length < 3) fail("JS heap bounded over the soak with three live sessions", `only ${liveSoak.length} live tiles (${liveSoak.join(", ")})`);
+  else if (max - first <= 4 && drift <= 2) pass("JS heap bounded over the soak with three live sessions", `max − first ${(max - first).toFixed(2)} MiB (≤ 4), second-half − first-half mean ${drift.toFixed(2)} MiB (≤ 2)`);
+  else fail("JS heap bounded over the soak with three live sessions", `max − first ${(max - first).toFixed(2)} MiB, drift ${drift.toFixed(2)} MiB`);
+  const shift = await page.evaluate(() => globalThis.__shift);
+  const moved = s1.filter((t) => { const b = s0.find((x) => x.label.split(",")[0] === t.label.split(",")[0]); return !b || JSON.stringify(b.rect) !== JSON.stringify(t.rect); });
+  console.log(`MEASURED layout shift on the board while streaming ${heapS} s: ${shift.toFixed(4)} (cumulative layout-shift score), tiles moved: ${moved.length}`);
+  if (shift < 0.001 && moved.length === 0) pass("no layout shift while streaming", `layout-shift score ${shift.toFixed(4)}, tile boxes unchanged`);
+  else fail("no layout shift while streaming", `layout-shift score ${shift.toFixed(4)}, moved: ${moved.map((t) => t.label).join("; ")}`);
 
-  // ---------------------------------------------------------------- live session (TOOL, running)
-  const sessions = (await api(page, "GET", "/sessions")).json ?? [];
-  const tool = sessions.find((s) => s.kind === "TOOL" && s.state === "running");
-  const til = sessions.find((s) => s.kind === "TIL" && s.state === "scheduled" && s.master_agent_id);
-  if (!tool) throw new Error(`no running TOOL session: ${JSON.stringify(sessions)}`);
-  await page.goto(`${base}#/sessions/${tool.id}`);
+  // ---------------------------------------------------------------- TOOL validation (degrades without the server route)
+  await page.goto(`${base}#/sessions/${adaTool.id}`);
+  const val = await until(() => page.evaluate(() => {
+    const sec = document.querySelector(".session-validation");
+    const plots = sec?.querySelectorAll("canvas").length ?? 0;
+    const text = sec?.textContent ?? "";
+    return plots > 0 || /No validation trace|error/i.test(text) ? { plots, text } : null;
+  }), 15_000);
+  if (val?.plots) pass("TOOL validation plot (actual vs model-predicted)", val.text.slice(0, 160));
+  else fail("TOOL validation plot (actual vs model-predicted)", `${val?.text?.slice(0, 200) ?? "nothing shown"} (needs GET /sessions/{id}/validation)`);
+
+  // ---------------------------------------------------------------- e-stop → safe state, then the alert is acknowledged by keyboard
   await page.waitForSelector("button.estop.big", { timeout: 10_000 });
-  await sleep(1500);
-  await page.screenshot({ path: join(artifacts, "session.png"), fullPage: true });
-  pass("live session view of the running TOOL session", `screenshot session.png (session ${tool.id})`);
-
-  // E-stop reaches the agent: the server relays it; the agent reports safe_stop over the live view.
   await page.click("button.estop.big");
-  const status = await page.waitForFunction(() => {
-    const t = document.querySelector("main")?.textContent ?? "";
-    return /E-stop sent to agent|no agent of this session is online|E-stop failed|error/i.test(t) ? t : null;
-  }, null, { timeout: 10_000 }).then((h) => h.jsonValue()).catch(() => "");
-  if (/E-stop sent to agent/.test(status)) {
-    const safe = await page.waitForFunction(() => /safe_stop/.test(document.querySelector("main")?.textContent ?? ""), null, { timeout: 10_000 }).then(() => true).catch(() => false);
-    if (safe) pass("e-stop reaches the agent, which reports the safe state");
-    else fail("e-stop reaches the agent, which reports the safe state", "relayed, but no safe_stop state arrived in 10 s");
-  } else if (/no agent of this session is online/.test(status)) {
-    pass("e-stop button answered by the server", "relay reported the session's agent offline");
-    pending("agent reports the safe state after e-stop", "the home agent is not connected on this branch");
-  } else fail("e-stop", `unexpected status: ${status.slice(0, 300)}`);
+  const estop = await until(() => page.$eval(".estop-status", (e) => ({ state: e.dataset.state ?? "", text: e.textContent ?? "" })
+  ).then((s) => (s.state === "safe" || s.state === "failed" || s.state === "offline" ? s : null)), 15_000);
+  if (estop?.state === "safe") pass("e-stop reaches the agent, which reports the safe state", estop.text);
+  else fail("e-stop reaches the agent, which reports the safe state", JSON.stringify(estop ?? await page.$eval(".estop-status", (e) => e.textContent)));
 
-  // ---------------------------------------------------------------- TIL: start, stream, stop, report
-  if (!til) throw new Error("no scheduled TIL session in the demo");
-  await page.goto(`${base}#/sessions/${til.id}`);
-  await page.waitForSelector("button.estop.big", { timeout: 10_000 });
-  await page.click("text=Start");
-  await sleep(1500);
-  const afterStart = (await api(page, "GET", `/sessions/${til.id}`)).json;
-  if (afterStart?.state === "running") {
-    pass("start the TIL session", `session ${til.id} running`);
-    const r0 = await page.evaluate(() => globalThis.tandemFrameStats?.redraws ?? 0);
-    await sleep(4000);
-    const r1 = await page.evaluate(() => globalThis.tandemFrameStats?.redraws ?? 0);
-    if (r1 > r0) pass("TIL forces stream", `${r1 - r0} redraws in 4 s`);
-    else pending("TIL forces stream", "no telemetry: the agents are not connected on this branch");
-    await page.screenshot({ path: join(artifacts, "session-til.png"), fullPage: true });
-    await page.click("text=Stop (completed)");
-    await sleep(1500);
-    const afterStop = (await api(page, "GET", `/sessions/${til.id}`)).json;
-    if (afterStop?.state === "completed") pass("stop the TIL session");
-    else fail("stop the TIL session", JSON.stringify(afterStop));
-  } else fail("start the TIL session", JSON.stringify(afterStart));
-
-  await page.goto(`${base}#/sessions/${til.id}/report`);
-  await sleep(4000);
-  const ident = await api(page, "GET", `/sessions/${til.id}/identification`);
-  await page.screenshot({ path: join(artifacts, "report.png"), fullPage: true });
-  if (ident.status === 200 && ident.json?.status === "done" && ident.json.axes?.length) {
-    const table = await page.$$eval("main table", (t) => t.length);
-    const plots = await page.$$eval("main canvas", (c) => c.length);
-    if (table > 0 && plots > 0) pass("identification report shows the table and sweep plots", `${table} table(s), ${plots} plot(s)`);
-    else fail("identification report shows the table and sweep plots", `${table} tables, ${plots} plots`);
-    const rx = (await api(page, "GET", `/patients/${til.patient_id}/prescriptions`)).json ?? [];
-    const proposed = rx.find((p) => p.status === "proposed");
-    if (proposed) {
-      await page.goto(`${base}#/patients/${til.patient_id}/prescriptions`);
-      await page.click("text=Approve");
-      await sleep(1500);
-      const now = (await api(page, "GET", `/patients/${til.patient_id}/prescriptions`)).json ?? [];
-      if (now.some((p) => p.id === proposed.id && p.status === "approved")) pass("approve the proposed prescription");
-      else fail("approve the proposed prescription", JSON.stringify(now));
-    } else pending("approve the prescription; tile switches to TOOL", "no proposed prescription filed");
-  } else {
-    const shown = await page.$eval("main", (m) => m.textContent ?? "").catch(() => "");
-    if (ident.status === 200 && ident.json?.status === "failed" && shown.includes("Identification failed")) pass("report shows the identification job's failure", ident.json.error?.code ?? "");
-    pending("identification report with table and sweep plots", `GET /sessions/${til.id}/identification → ${ident.status} ${ident.json?.status ?? ""} ${JSON.stringify(ident.json?.error ?? null)} (no recording without connected agents); report.png shows that state`);
-    pending("approve the prescription; tile switches to TOOL", "needs the identification of a recorded TIL session");
+  const alert = await until(() => page.$$eval(".alerts .alert", (els) => els.map((e) => ({ id: Number(e.dataset.eventId), text: e.textContent ?? "" })))
+    .then((a) => a.find((x) => /e stop/i.test(x.text)) ?? null), 15_000);
+  if (!alert) fail("safety alert for the e-stop shown", "no alert in 15 s");
+  else {
+    pass("safety alert for the e-stop shown", alert.text.slice(0, 120));
+    await page.keyboard.press("Alt+A");
+    const focused = await page.evaluate(() => document.activeElement?.classList.contains("ack") ? Number(document.activeElement.getAttribute("data-event-id")) : null);
+    await page.keyboard.press("Enter");
+    const gone = await until(() => page.$$eval(".alerts .alert", (els, id) => !els.some((e) => Number(e.dataset.eventId) === id), alert.id), 10_000);
+    const list = await api(page, "GET", "/safety-events?unacknowledged=true");
+    const stillOpen = Array.isArray(list.json) && list.json.some((e) => e.id === alert.id);
+    if (focused !== null && gone && alert.id > 0 && list.status === 200 && !stillOpen) pass("alert acknowledged by keyboard (Alt+A, Enter): POST ack, alert gone", `event ${alert.id}`);
+    else fail("alert acknowledged by keyboard (Alt+A, Enter): POST ack, alert gone",
+      `focused ${focused}, gone ${gone}, event id ${alert.id} (${alert.id < 0 ? "live-only, no server id" : "server id"}), GET /safety-events → ${list.status}${stillOpen ? ", still unacknowledged" : ""}`);
   }
 }
 
