@@ -74,6 +74,10 @@ export class Api {
   estop(sessionId: number, reason = "e-stop from the dashboard"): Promise<EStopRelayed> {
     return this.http.request("POST", `/sessions/${sessionId}/estop`, { reason });
   }
+  /** Release the e-stop latched on the session's agents (they reset their supervisor). */
+  resetEstop(sessionId: number): Promise<EStopRelayed> {
+    return this.http.request("POST", `/sessions/${sessionId}/reset-estop`);
+  }
   /** Safety events of the caller's patients, newest first (normalised; see
    *  `safetyEventFromServer`). */
   async safetyEvents(q: { unacknowledged?: boolean; session_id?: number; patient_id?: number; limit?: number } = {}): Promise<SafetyEvent[]> {

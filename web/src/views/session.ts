@@ -24,6 +24,7 @@ export const sessionView: View = (ctx, root, params) => {
   const stopBtn = h("button", { type: "button", class: "secondary" }, "Stop (completed)");
   const abortBtn = h("button", { type: "button", class: "secondary" }, "Abort…");
   const estop = h("button", { type: "button", class: "estop big", "aria-keyshortcuts": "Alt+S", title: "E-stop this session (Alt+S)" }, "E-STOP SESSION");
+  const resetBtn = h("button", { type: "button", class: "secondary reset-estop", title: "Release the e-stop latched on this session's agents" }, "Reset e-stop");
   const reportLink = h("a", { href: `#/sessions/${id}/report`, hidden: true }, "Identification report");
   const readout = h("p", { class: "readout-row", "aria-live": "off" });
   const plots = h("div", { class: "plot-grid" });
@@ -35,7 +36,7 @@ export const sessionView: View = (ctx, root, params) => {
   validation.append(h("h2", {}, "TOOL validation: actual vs model-predicted position (cf. Fig. 3.8)"), validationBtn, validationBody);
   validationBtn.addEventListener("click", () => void renderValidationOf(ctx, validationBody, id));
   root.append(h("div", { class: "sticky-bar" }, head, estop), meta,
-    h("div", { class: "toolbar" }, startBtn, stopBtn, abortBtn, reportLink), status, estopStatus, readout, plots, validation);
+    h("div", { class: "toolbar" }, startBtn, stopBtn, abortBtn, resetBtn, reportLink), status, estopStatus, readout, plots, validation);
 
   let session: Session | undefined;
   const show = (s: Session) => {
@@ -64,7 +65,9 @@ export const sessionView: View = (ctx, root, params) => {
     if (reason) void act(() => ctx.api.stopSession(id, { outcome: "aborted", reason }), "Aborted.");
   });
   let estopAgents: number[] = [];
+  const reportedSinceEstop = new Set<number>();
   const doEstop = () => void (async () => {
+    reportedSinceEstop.clear();
     estopStatus.dataset.state = "sending";
     estopStatus.textContent = "E-stop: sending…";
     try {
@@ -74,8 +77,14 @@ export const sessionView: View = (ctx, root, params) => {
       estopStatus.textContent = r.delivered_to.length
         ? `E-stop sent to agent(s) ${r.delivered_to.join(", ")}; waiting for the safe state.`
         : `E-stop: no agent of this session is online (offline agents hold their own safe state).`;
-      // the agent may have reported the safe state before the answer arrived
-      for (const a of r.delivered_to) if (isSafeState(ctx.store.agents.get(a)?.state)) showSafe(a, ctx.store.agents.get(a)?.state ?? "");
+      // an agent already in its safe state (an earlier trip) does not report it again
+      for (const a of r.delivered_to) {
+        const st = ctx.store.agents.get(a)?.state;
+        if (estopStatus.dataset.state === "relayed" && isSafeState(st) && !reportedSinceEstop.has(a)) {
+          estopStatus.dataset.state = "already-safe";
+          estopStatus.textContent = `E-stop latched on agent ${a}, which was already in its safe state (${st}).`;
+        }
+      }
     } catch (e) {
       estopStatus.dataset.state = "failed";
       estopStatus.textContent = `E-stop failed: ${errorText(e)}`;
@@ -86,6 +95,16 @@ export const sessionView: View = (ctx, root, params) => {
     estopStatus.textContent = `Agent ${agent} reports ${state}: the robot is in its safe state.`;
   };
   estop.addEventListener("click", doEstop);
+  resetBtn.addEventListener("click", () => void (async () => {
+    try {
+      const r = await ctx.api.resetEstop(id);
+      estopAgents = [];
+      estopStatus.dataset.state = "reset";
+      estopStatus.textContent = r.delivered_to.length ? `E-stop reset sent to agent(s) ${r.delivered_to.join(", ")}.` : "E-stop reset: no agent of this session is online.";
+    } catch (e) {
+      estopStatus.textContent = `E-stop reset failed: ${errorText(e)}`;
+    }
+  })());
   const onKey = (ev: KeyboardEvent) => {
     if (ev.altKey && (ev.key === "s" || ev.key === "S")) {
       ev.preventDefault();
@@ -124,7 +143,10 @@ export const sessionView: View = (ctx, root, params) => {
     if (m.type === "safety" && m.event.session_id === id) status.show(`Safety: ${m.event.kind} — ${m.event.message}`);
     if (m.type === "agent" && session && (m.agent_id === session.home_agent_id || m.agent_id === session.master_agent_id) && m.state) {
       status.show(`Agent ${m.agent_id}: ${m.online ? "online" : "offline"}, ${m.state}`, isSafeState(m.state) ? "ok" : "error");
-      if (isSafeState(m.state) && (estopAgents.includes(m.agent_id) || estopStatus.dataset.state === "sending")) showSafe(m.agent_id, m.state);
+      if (isSafeState(m.state) && (estopAgents.includes(m.agent_id) || estopStatus.dataset.state === "sending")) {
+        reportedSinceEstop.add(m.agent_id);
+        showSafe(m.agent_id, m.state);
+      }
     }
   });
   const tick = setInterval(() => {

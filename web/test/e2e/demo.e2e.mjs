@@ -26,6 +26,7 @@ mkdirSync(artifacts, { recursive: true });
 const results = [];
 const liveFrames = {};
 const liveSamples = [];
+const trippedAgents = new Set();
 let failed = false;
 const pass = (name, detail = "") => { results.push(["PASS", name, detail]); console.log(`PASS    ${name}${detail ? ` — ${detail}` : ""}`); };
 const fail = (name, why) => { failed = true; results.push(["FAIL", name, why]); console.log(`FAIL    ${name} — ${why}`); };
@@ -79,6 +80,10 @@ async function main() {
     const type = /"type":"([a-z_]+)"/.exec(String(payload))?.[1] ?? "?";
     liveFrames[type] = (liveFrames[type] ?? 0) + 1;
     if (type === "safety_event" || type === "snapshot") liveSamples.push(String(payload).slice(0, 300));
+    if (type === "safety_event") {
+      const agent = /"agent_id":(\d+)/.exec(String(payload))?.[1];
+      if (agent) trippedAgents.add(Number(agent));
+    }
   }));
   try {
     await run(page, context, base);
@@ -100,7 +105,19 @@ async function main() {
   const ex = await Promise.race([exited, sleep(20_000).then(() => null)]);
   if (ex && ex.code === 0) pass("Ctrl-C stops server demo and its agents", "exit 0");
   else { fail("Ctrl-C stops server demo and its agents", JSON.stringify(ex)); demo.child.kill("SIGKILL"); }
-  rmSync(tmp, { recursive: true, force: true });
+  if (failed) {
+    // keep the demo's database and agent logs for the post-mortem; print the logs' tails
+    const { readdirSync, readFileSync } = await import("node:fs");
+    for (const d of readdirSync(join(tmp, "data")).filter((x) => x.endsWith("-agents"))) {
+      for (const a of readdirSync(join(tmp, "data", d))) {
+        const log = join(tmp, "data", d, a, "agent.log");
+        if (!existsSync(log)) continue;
+        const lines = readFileSync(log, "utf8").trim().split("\n");
+        console.log(`--- ${a} (${log}), last lines:\n  ${lines.slice(-6).join("\n  ")}`);
+      }
+    }
+    console.log(`demo data kept in ${tmp}`);
+  } else rmSync(tmp, { recursive: true, force: true });
 
   console.log(`\nsummary: ${results.filter((r) => r[0] === "PASS").length} pass, ${results.filter((r) => r[0] === "FAIL").length} fail`);
   console.log(`screenshots in ${artifacts}`);
@@ -198,6 +215,7 @@ async function run(page, context, base) {
   const patients = (await api(page, "GET", "/patients")).json ?? [];
   const pid = (n) => patients.find((p) => p.name === n)?.id;
   const adaTool = sessions.find((s) => s.kind === "TOOL" && s.state === "running" && s.patient_id === pid("Ada Lovelace"));
+  const claraTool = sessions.find((s) => s.kind === "TOOL" && s.state === "running" && s.patient_id === pid("Clara Schumann"));
   const til = sessions.find((s) => s.kind === "TIL" && s.state === "scheduled" && s.master_agent_id && s.patient_id === pid("Bram Stoker"));
   if (!adaTool) throw new Error(`no running TOOL session of Ada: ${JSON.stringify(sessions)}`);
   if (!til) throw new Error(`no scheduled TIL session of Bram: ${JSON.stringify(sessions)}`);
@@ -206,6 +224,36 @@ async function run(page, context, base) {
   await sleep(2500);
   await page.screenshot({ path: join(artifacts, "session.png"), fullPage: true });
   pass("live session view of the running TOOL session", `screenshot session.png (session ${adaTool.id})`);
+
+  // ---------------------------------------------------------------- e-stop → safe state, then the alert is acknowledged by keyboard
+  // E-stop a TOOL session whose agent has not tripped yet (a tripped agent is already in its
+  // safe state and reports nothing new): the agent must answer this press.
+  const target = [adaTool, claraTool].find((s) => s && !trippedAgents.has(s.home_agent_id));
+  if (!target) throw new Error(`every TOOL agent tripped before the e-stop check: ${[...trippedAgents].join(", ")}`);
+  await page.goto(`${base}#/sessions/${target.id}`);
+  await page.waitForSelector("button.estop.big", { timeout: 10_000 });
+  await sleep(1000);
+  await page.click("button.estop.big");
+  const estop = await until(() => page.$eval(".estop-status", (e) => ({ state: e.dataset.state ?? "", text: e.textContent ?? "" })
+  ).then((s) => (s.state === "safe" || s.state === "failed" || s.state === "offline" ? s : null)), 15_000);
+  if (estop?.state === "safe") pass("e-stop reaches the agent, which reports the safe state", `session ${target.id}: ${estop.text}`);
+  else fail("e-stop reaches the agent, which reports the safe state", JSON.stringify(estop ?? await page.$eval(".estop-status", (e) => e.textContent)));
+
+  const alert = await until(() => page.$$eval(".alerts .alert", (els) => els.map((e) => ({ id: Number(e.dataset.eventId), text: e.textContent ?? "" })))
+    .then((a) => a.find((x) => /e stop/i.test(x.text)) ?? null), 15_000);
+  if (!alert) fail("safety alert for the e-stop shown", "no alert in 15 s");
+  else {
+    pass("safety alert for the e-stop shown", alert.text.slice(0, 120));
+    await page.keyboard.press("Alt+A");
+    const focused = await page.evaluate(() => document.activeElement?.classList.contains("ack") ? Number(document.activeElement.getAttribute("data-event-id")) : null);
+    await page.keyboard.press("Enter");
+    const gone = await until(() => page.$$eval(".alerts .alert", (els, id) => !els.some((e) => Number(e.dataset.eventId) === id), alert.id), 10_000);
+    const list = await api(page, "GET", "/safety-events?unacknowledged=true");
+    const stillOpen = Array.isArray(list.json) && list.json.some((e) => e.id === alert.id);
+    if (focused !== null && gone && alert.id > 0 && list.status === 200 && !stillOpen) pass("alert acknowledged by keyboard (Alt+A, Enter): POST ack, alert gone", `event ${alert.id}`);
+    else fail("alert acknowledged by keyboard (Alt+A, Enter): POST ack, alert gone",
+      `focused ${focused}, gone ${gone}, event id ${alert.id} (${alert.id < 0 ? "live-only, no server id" : "server id"}), GET /safety-events → ${list.status}${stillOpen ? ", still unacknowledged" : ""}`);
+  }
 
   // ---------------------------------------------------------------- TIL: start and stream
   await page.goto(`${base}#/sessions/${til.id}`);
@@ -372,29 +420,7 @@ async function run(page, context, base) {
   if (val?.plots) pass("TOOL validation plot (actual vs model-predicted)", val.text.slice(0, 160));
   else fail("TOOL validation plot (actual vs model-predicted)", `${val?.text?.slice(0, 200) ?? "nothing shown"} (needs GET /sessions/{id}/validation)`);
 
-  // ---------------------------------------------------------------- e-stop → safe state, then the alert is acknowledged by keyboard
-  await page.waitForSelector("button.estop.big", { timeout: 10_000 });
-  await page.click("button.estop.big");
-  const estop = await until(() => page.$eval(".estop-status", (e) => ({ state: e.dataset.state ?? "", text: e.textContent ?? "" })
-  ).then((s) => (s.state === "safe" || s.state === "failed" || s.state === "offline" ? s : null)), 15_000);
-  if (estop?.state === "safe") pass("e-stop reaches the agent, which reports the safe state", estop.text);
-  else fail("e-stop reaches the agent, which reports the safe state", JSON.stringify(estop ?? await page.$eval(".estop-status", (e) => e.textContent)));
 
-  const alert = await until(() => page.$$eval(".alerts .alert", (els) => els.map((e) => ({ id: Number(e.dataset.eventId), text: e.textContent ?? "" })))
-    .then((a) => a.find((x) => /e stop/i.test(x.text)) ?? null), 15_000);
-  if (!alert) fail("safety alert for the e-stop shown", "no alert in 15 s");
-  else {
-    pass("safety alert for the e-stop shown", alert.text.slice(0, 120));
-    await page.keyboard.press("Alt+A");
-    const focused = await page.evaluate(() => document.activeElement?.classList.contains("ack") ? Number(document.activeElement.getAttribute("data-event-id")) : null);
-    await page.keyboard.press("Enter");
-    const gone = await until(() => page.$$eval(".alerts .alert", (els, id) => !els.some((e) => Number(e.dataset.eventId) === id), alert.id), 10_000);
-    const list = await api(page, "GET", "/safety-events?unacknowledged=true");
-    const stillOpen = Array.isArray(list.json) && list.json.some((e) => e.id === alert.id);
-    if (focused !== null && gone && alert.id > 0 && list.status === 200 && !stillOpen) pass("alert acknowledged by keyboard (Alt+A, Enter): POST ack, alert gone", `event ${alert.id}`);
-    else fail("alert acknowledged by keyboard (Alt+A, Enter): POST ack, alert gone",
-      `focused ${focused}, gone ${gone}, event id ${alert.id} (${alert.id < 0 ? "live-only, no server id" : "server id"}), GET /safety-events → ${list.status}${stillOpen ? ", still unacknowledged" : ""}`);
-  }
 }
 
 main().catch((e) => { console.error(e); process.exit(1); });
