@@ -37,8 +37,8 @@ describe("safety events", () => {
 
   it("reads the connect snapshot leniently and fills the store", () => {
     const m = parseLiveMessage(JSON.stringify({
-      type: "snapshot", agents: [{ agent_id: 3, online: true, state: "running" }, { id: 4, online: false }],
-      running_sessions: [{ session_id: 7 }, 9], safety_events: [record, { ...record, id: 13, acknowledged: { therapist_id: 1, acknowledged_ms: 2, note: "ok" } }],
+      type: "snapshot", agents: [{ agent_id: 3, name: "home-1", role: "home", patient_id: 2, online: true, last_seen_ms: 1, state: "running", state_session_id: 7, state_detail: null }, { id: 4, online: false }],
+      sessions: [{ session_id: 7, patient_id: 2, kind: "TOOL", state: "running", started_ms: 1, home_agent_id: 3, master_agent_id: null }, 9], safety: [record, { ...record, id: 13, acknowledged: { therapist_id: 1, acknowledged_ms: 2, note: "ok" } }],
     }));
     expect(m?.type).toBe("snapshot");
     if (m?.type !== "snapshot") return;
@@ -54,7 +54,7 @@ describe("safety events", () => {
   it("an acknowledgement from elsewhere clears the alert", () => {
     const store = new LiveStore(() => ["y"]);
     store.apply({ type: "safety", event: safetyEventFromServer(record)! });
-    const ack = parseLiveMessage('{"type":"safety_ack","id":12}');
+    const ack = parseLiveMessage('{"type":"safety_event_ack","id":12,"therapist_id":1,"acknowledged_ms":5,"note":null}');
     expect(ack).not.toBeNull();
     store.apply(ack!);
     expect(store.alerts.size).toBe(0);

@@ -41,6 +41,7 @@ export function parseLiveMessage(text: string): LiveMessage | null {
       const ev = safetyEventFromServer(m.event !== undefined ? m.event : m);
       return ev ? { type: "safety", event: ev } : null;
     }
+    case "safety_event_ack":
     case "safety_ack":
     case "safety_event_acknowledged": {
       // An acknowledgement made on another dashboard of the therapist.

@@ -31,8 +31,10 @@ export async function renderValidationOf(ctx: Ctx, root: HTMLElement, sessionId:
     return true;
   } catch (e) {
     root.append(h("p", { class: "meta" }, e instanceof ApiError && e.status === 404
-      ? `No validation trace for session ${sessionId} (no TOOL telemetry recorded yet, or this server has no validation route).`
-      : errorText(e)));
+      ? `No validation trace for session ${sessionId} (this server has no validation route).`
+      : e instanceof ApiError && e.status === 409
+        ? `No validation trace for session ${sessionId} yet: ${e.message}`
+        : errorText(e)));
     return false;
   }
 }
