@@ -60,14 +60,14 @@ describe("safety events", () => {
     expect(store.alerts.size).toBe(0);
   });
 
-  it("decides what an ack attempt means and lists newest first", () => {
+  it("decides what an ack attempt means and lists oldest first", () => {
     expect(ackOutcome(12, null)).toBe("cleared");
     expect(ackOutcome(12, new ApiError(409, "conflict", "already acknowledged", null))).toBe("cleared");
     expect(ackOutcome(12, new ApiError(404, "not_found", "", null))).toBe("local");
     expect(ackOutcome(-1, null)).toBe("local");
     expect(ackOutcome(12, new ApiError(500, "internal", "", null))).toBe("error");
     const a = safetyEventFromServer(record)!, b = { ...a, id: 13, at: "2026-12-15T02:00:00.000Z" };
-    expect(sortAlerts([a, b]).map((e) => e.id)).toEqual([13, 12]);
+    expect(sortAlerts([b, a]).map((e) => e.id)).toEqual([12, 13]);
   });
 });
 

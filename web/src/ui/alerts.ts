@@ -3,7 +3,8 @@
 // acknowledging; the ack goes to the server (POST /safety-events/{id}/ack), so every open
 // dashboard of the therapist clears it. Keyboard: every alert's button is a real <button>
 // (Tab / Enter / Space); Alt+A focuses the newest alert's button; after an ack the focus moves
-// to the next alert (or back to the page), never lost.
+// to the next alert (or back to the page), never lost. The list floats under the header at
+// the right, oldest first, so arriving alerts never shift the page or each other.
 
 import type { Ctx } from "../app";
 import { ApiError } from "../api";
@@ -11,9 +12,10 @@ import type { SafetyEvent } from "../api/pending";
 import { fmtTime } from "../model/format";
 import { clear, errorText, h } from "./dom";
 
-/** Newest first; the order alerts are listed and focused in. */
+/** Oldest first: a new alert is appended below the others, so none of them moves when it
+ *  arrives (no layout shift under the therapist's pointer). */
 export function sortAlerts(events: Iterable<SafetyEvent>): SafetyEvent[] {
-  return [...events].sort((a, b) => b.at.localeCompare(a.at) || b.id - a.id);
+  return [...events].sort((a, b) => a.at.localeCompare(b.at) || a.id - b.id);
 }
 
 /** What an acknowledgement attempt means for the alert: cleared (acknowledged now or already,
@@ -86,10 +88,11 @@ export function alertsBar(ctx: Ctx): HTMLElement & { render(): void } {
   });
   document.addEventListener("keydown", (ev) => {
     if (ev.altKey && (ev.key === "a" || ev.key === "A")) {
-      const first = list.querySelector<HTMLButtonElement>("button.ack");
-      if (first) {
+      const all = list.querySelectorAll<HTMLButtonElement>("button.ack");
+      const newest = all[all.length - 1];
+      if (newest) {
         ev.preventDefault();
-        first.focus();
+        newest.focus();
       }
     }
   });

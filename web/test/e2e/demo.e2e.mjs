@@ -377,7 +377,16 @@ async function run(page, context, base) {
   await sleep(2000);
   await page.evaluate(() => {
     globalThis.__shift = 0;
-    new PerformanceObserver((l) => { for (const e of l.getEntries()) globalThis.__shift += e.value; }).observe({ type: "layout-shift" });
+    globalThis.__shifted = [];
+    new PerformanceObserver((l) => {
+      for (const e of l.getEntries()) {
+        globalThis.__shift += e.value;
+        for (const s of e.sources ?? []) {
+          const n = s.node;
+          globalThis.__shifted.push(`${n?.nodeName ?? "?"}.${n?.className ?? ""} "${(n?.textContent ?? "").slice(0, 40)}"`);
+        }
+      }
+    }).observe({ type: "layout-shift" });
   });
   const cdp = await context.newCDPSession(page);
   await cdp.send("Performance.enable");
@@ -404,10 +413,11 @@ async function run(page, context, base) {
   else if (max - first <= 4 && drift <= 2) pass("JS heap bounded over the soak with three live sessions", `max − first ${(max - first).toFixed(2)} MiB (≤ 4), second-half − first-half mean ${drift.toFixed(2)} MiB (≤ 2)`);
   else fail("JS heap bounded over the soak with three live sessions", `max − first ${(max - first).toFixed(2)} MiB, drift ${drift.toFixed(2)} MiB`);
   const shift = await page.evaluate(() => globalThis.__shift);
+  const shifted = await page.evaluate(() => [...new Set(globalThis.__shifted)].slice(0, 5));
   const moved = s1.filter((t) => { const b = s0.find((x) => x.label.split(",")[0] === t.label.split(",")[0]); return !b || JSON.stringify(b.rect) !== JSON.stringify(t.rect); });
   console.log(`MEASURED layout shift on the board while streaming ${heapS} s: ${shift.toFixed(4)} (cumulative layout-shift score), tiles moved: ${moved.length}`);
   if (shift < 0.001 && moved.length === 0) pass("no layout shift while streaming", `layout-shift score ${shift.toFixed(4)}, tile boxes unchanged`);
-  else fail("no layout shift while streaming", `layout-shift score ${shift.toFixed(4)}, moved: ${moved.map((t) => t.label).join("; ")}`);
+  else fail("no layout shift while streaming", `layout-shift score ${shift.toFixed(4)}, tiles moved: ${moved.map((t) => t.label).join("; ") || "none"}; shifted: ${shifted.join(" | ")}`);
 
   // ---------------------------------------------------------------- TOOL validation (degrades without the server route)
   await page.goto(`${base}#/sessions/${adaTool.id}`);
