@@ -3,8 +3,8 @@
 // acknowledging; the ack goes to the server (POST /safety-events/{id}/ack), so every open
 // dashboard of the therapist clears it. Keyboard: every alert's button is a real <button>
 // (Tab / Enter / Space); Alt+A focuses the newest alert's button; after an ack the focus moves
-// to the next alert (or back to the page), never lost. The list floats under the header at
-// the right, oldest first, so arriving alerts never shift the page or each other.
+// to the next alert (or back to the page), never lost. The list floats in a fixed box at the
+// bottom right, oldest first, so arriving alerts never shift the page or each other.
 
 import type { Ctx } from "../app";
 import { ApiError } from "../api";
