@@ -247,12 +247,14 @@ async function run(page, context, base) {
     await page.keyboard.press("Alt+A");
     const focused = await page.evaluate(() => document.activeElement?.classList.contains("ack") ? Number(document.activeElement.getAttribute("data-event-id")) : null);
     await page.keyboard.press("Enter");
-    const gone = await until(() => page.$$eval(".alerts .alert", (els, id) => !els.some((e) => Number(e.dataset.eventId) === id), alert.id), 10_000);
+    // Alt+A focuses the newest alert (another trip may have arrived after the e-stop's)
+    const acked = focused ?? alert.id;
+    const gone = await until(() => page.$$eval(".alerts .alert", (els, id) => !els.some((e) => Number(e.dataset.eventId) === id), acked), 10_000);
     const list = await api(page, "GET", "/safety-events?unacknowledged=true");
-    const stillOpen = Array.isArray(list.json) && list.json.some((e) => e.id === alert.id);
-    if (focused !== null && gone && alert.id > 0 && list.status === 200 && !stillOpen) pass("alert acknowledged by keyboard (Alt+A, Enter): POST ack, alert gone", `event ${alert.id}`);
+    const stillOpen = Array.isArray(list.json) && list.json.some((e) => e.id === acked);
+    if (focused !== null && gone && acked > 0 && list.status === 200 && !stillOpen) pass("alert acknowledged by keyboard (Alt+A, Enter): POST ack, alert gone", `event ${acked}`);
     else fail("alert acknowledged by keyboard (Alt+A, Enter): POST ack, alert gone",
-      `focused ${focused}, gone ${gone}, event id ${alert.id} (${alert.id < 0 ? "live-only, no server id" : "server id"}), GET /safety-events → ${list.status}${stillOpen ? ", still unacknowledged" : ""}`);
+      `focused ${focused}, gone ${gone}, event id ${acked} (${acked < 0 ? "live-only, no server id" : "server id"}), GET /safety-events → ${list.status}${stillOpen ? ", still unacknowledged" : ""}`);
   }
 
   // ---------------------------------------------------------------- TIL: start and stream
