@@ -8,6 +8,7 @@
 //! Never fakes agent behaviour — what the dashboard shows live comes from the agent processes.
 
 use std::future::Future;
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::time::Duration;
@@ -30,6 +31,8 @@ use crate::{AppState, Settings, db};
 pub const DEMO_EMAIL: &str = "therapist@demo.tandem";
 /// The demo therapist's password.
 pub const DEMO_PASSWORD: &str = "tandem-demo";
+/// The thesis's reduced 1-DOF desired impedance (3.29): M_d (kg), B_d (N·s/m), K_d (N/m).
+pub const THESIS_1DOF_MBK: [f64; 3] = [3.89, 160.14, 3467.36];
 
 /// One agent process to keep running.
 #[derive(Debug, Clone)]
@@ -44,8 +47,14 @@ pub struct AgentSpec {
 #[derive(Debug, Clone)]
 pub struct Seeded {
     pub agents: Vec<AgentSpec>,
+    /// Patient 1's running TOOL session (prescription derived by the magnitude fit).
     pub tool_session_id: i64,
+    /// Patient 3's running TOOL session (the thesis's printed 1-DOF reduction (3.29)).
+    pub second_tool_session_id: i64,
+    /// Patient 2's TIL session, ready to start (with it, three sessions are live).
     pub til_session_id: i64,
+    /// Patient 2's TOOL session after the TIL: startable once the learned prescription is
+    /// approved.
     pub later_session_id: i64,
 }
 
@@ -133,10 +142,14 @@ pub async fn run(
         let dir = spool_root.join(&spec.name);
         std::fs::create_dir_all(&dir)
             .with_context(|| format!("cannot create {}", dir.display()))?;
+        // Every agent gets a loopback UDP address for TIL teleoperation (kept across restarts;
+        // the agent announces it in its hello and the server hands it to the TIL peer).
+        let til_bind = free_udp_addr()?;
         supervisors.push(tokio::spawn(supervise(
             agent_bin.clone(),
             ws.clone(),
             spec.clone(),
+            til_bind,
             dir,
             stop_rx.clone(),
         )));
@@ -154,8 +167,11 @@ pub async fn run(
         spool_root.display()
     );
     println!(
-        "  sessions:   #{} TOOL running, #{} TIL ready to start, #{} scheduled later",
-        seeded.tool_session_id, seeded.til_session_id, seeded.later_session_id
+        "  sessions:   #{} and #{} TOOL running, #{} TIL ready to start, #{} TOOL after it",
+        seeded.tool_session_id,
+        seeded.second_tool_session_id,
+        seeded.til_session_id,
+        seeded.later_session_id
     );
     if web_dir.as_deref().is_none_or(|d| !crate::web::is_built(d)) {
         println!("  (no dashboard build: API only)");
@@ -175,6 +191,12 @@ pub async fn run(
     }
     eprintln!("demo: stopped");
     Ok(())
+}
+
+/// A free loopback UDP address (the OS picks the port; released for the agent to bind).
+fn free_udp_addr() -> anyhow::Result<SocketAddr> {
+    let s = std::net::UdpSocket::bind("127.0.0.1:0").context("cannot bind a loopback UDP port")?;
+    Ok(s.local_addr()?)
 }
 
 /// `agent` next to the running `server` binary (both land in the same cargo target directory).
@@ -260,6 +282,7 @@ async fn supervise(
     bin: PathBuf,
     ws: String,
     spec: AgentSpec,
+    til_bind: SocketAddr,
     dir: PathBuf,
     mut stop: watch::Receiver<bool>,
 ) {
@@ -296,6 +319,7 @@ async fn supervise(
                 "400",
             ])
             .args(["--peer-timeout-ms", "200"])
+            .args(["--til-bind", &til_bind.to_string()])
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err)
@@ -374,12 +398,12 @@ pub async fn seed(state: &AppState) -> anyhow::Result<Seeded> {
         (
             "Bram Stoker",
             "1955-11-08",
-            "Left arm, screwdriving. TIL session today.",
+            "Left arm, screwdriving. TIL session today, home replay afterwards.",
         ),
         (
             "Clara Schumann",
             "1970-09-13",
-            "Right arm, screwdriving. Next TIL later today.",
+            "Right arm, screwdriving. In home replay (thesis prescription).",
         ),
     ];
     let mut patients = Vec::new();
@@ -466,6 +490,26 @@ pub async fn seed(state: &AppState) -> anyhow::Result<Seeded> {
     )
     .await?;
 
+    // Patient 3's prescription: the thesis's own 1-DOF reduction (3.29) of the same Z_d,
+    // M_d = 3.89 kg, B_d = 160.14 N·s/m, K_d = 3467.36 N/m (ζ = 0.69), filed with that Z_d.
+    let thesis = api
+        .post(
+            &format!("/api/v1/patients/{}/prescriptions", patients[2]),
+            json!({
+                "task": "screwdriving",
+                "axes": [{"axis": "y", "m": THESIS_1DOF_MBK[0], "b": THESIS_1DOF_MBK[1], "k": THESIS_1DOF_MBK[2]}],
+                "z_d": z_d,
+                "source_session_id": null,
+            }),
+        )
+        .await?;
+    let thesis_id = id_of(&thesis)?;
+    api.post(
+        &format!("/api/v1/prescriptions/{thesis_id}/approve"),
+        json!({}),
+    )
+    .await?;
+
     let now = db::now_ms();
     let min = 60_000;
     let at = crate::http::rfc3339;
@@ -493,6 +537,22 @@ pub async fn seed(state: &AppState) -> anyhow::Result<Seeded> {
     )?;
     api.post(&format!("/api/v1/sessions/{tool}/start"), json!({}))
         .await?;
+    let second_tool = id_of(
+        &api.post(
+            "/api/v1/sessions",
+            session(
+                patients[2],
+                "TOOL",
+                now - 3 * min,
+                now + 57 * min,
+                home[2],
+                None,
+            ),
+        )
+        .await?,
+    )?;
+    api.post(&format!("/api/v1/sessions/{second_tool}/start"), json!({}))
+        .await?;
     let til = id_of(
         &api.post(
             "/api/v1/sessions",
@@ -511,12 +571,12 @@ pub async fn seed(state: &AppState) -> anyhow::Result<Seeded> {
         &api.post(
             "/api/v1/sessions",
             session(
-                patients[2],
-                "TIL",
-                now + 180 * min,
-                now + 225 * min,
-                home[2],
-                Some(master),
+                patients[1],
+                "TOOL",
+                now + 50 * min,
+                now + 110 * min,
+                home[1],
+                None,
             ),
         )
         .await?,
@@ -524,6 +584,7 @@ pub async fn seed(state: &AppState) -> anyhow::Result<Seeded> {
     Ok(Seeded {
         agents,
         tool_session_id: tool,
+        second_tool_session_id: second_tool,
         til_session_id: til,
         later_session_id: later,
     })
