@@ -15,7 +15,9 @@
 //!
 //! The plant advances to the `now` given to [`RobotDriver::read`] in fixed sub-steps of
 //! `1 / plant_rate_hz` (default 10 kHz) under the torque last written (zero-order hold), so a
-//! [`crate::rt::SimClock`] runs whole sessions faster than real time. Everything is seeded
+//! [`crate::rt::SimClock`] runs whole sessions faster than real time. On the real clock a gap
+//! longer than [`SimConfig::max_plant_gap_s`] (default 1.2 ms: one period plus wake jitter)
+//! is a stall of the host the simulation runs on, and the simulated world freezes with it. Everything is seeded
 //! ([`component_rng`] streams), so a run is a pure function of its configuration.
 //!
 //! The therapist's hand is integrated *with* the handle (its mass added to the mass matrix,
@@ -95,6 +97,14 @@ pub struct SimConfig {
     pub faults: Vec<SimFault>,
     /// Explicit patient pushes per axis (home role), replacing the drawn task schedule.
     pub pushes: Option<[PushSchedule; 2]>,
+    /// The longest stretch of plant time one `read` integrates, s; `None` integrates every gap.
+    /// The simulated robot and person run on the agent's host, so a hypervisor preemption of
+    /// that host (on this class of VM, 5–50 ms every so often) freezes them too: the plant
+    /// integrates at most this much of a longer gap and skips the rest (time jumps, the state
+    /// doesn't). Without it a stall turns into open-loop physics under the last torque that a
+    /// robot next to a real-time host would never see. The deadline watchdog still counts the
+    /// late periods. Default 1.2 ms: one period plus wake jitter.
+    pub max_plant_gap_s: Option<f64>,
 }
 
 impl SimConfig {
@@ -120,6 +130,7 @@ impl SimConfig {
             plant_rate_hz: 10_000.0,
             faults: Vec::new(),
             pushes: None,
+            max_plant_gap_s: Some(0.0012),
         }
     }
 
@@ -131,6 +142,16 @@ impl SimConfig {
             ));
         }
         lar_core::error::positive("sim.session_s", self.session_s)?;
+        if let Some(gap) = self.max_plant_gap_s
+            && !(gap.is_finite() && gap >= 0.0011)
+        {
+            return Err(LarError::invalid(
+                "sim.max_plant_gap_s",
+                format!(
+                    "must be finite and at least the 1 ms period plus a sub-step (0.0011 s), got {gap}"
+                ),
+            ));
+        }
         lar_core::error::non_negative("sim.lead_in_s", self.lead_in_s)?;
         lar_core::error::non_negative("sim.patient_damping_n_s_m", self.patient_damping_n_s_m)?;
         lar_core::error::non_negative("sim.push_amplitude_n.min", self.push_amplitude_n.0)?;
@@ -197,6 +218,8 @@ pub struct SimStats {
     pub writes: u64,
     pub safe_states: u64,
     pub substeps: u64,
+    /// Plant time skipped over host stalls (see [`SimConfig::max_plant_gap_s`]), s.
+    pub frozen_s: f64,
 }
 
 /// The simulated robot, person and sensors of one agent.
@@ -585,6 +608,13 @@ impl RobotDriver for SimDriver {
             self.started = true;
             self.t_plant_s = now_s;
         }
+        if let Some(gap) = self.config.max_plant_gap_s
+            && now_s - self.t_plant_s > gap
+        {
+            // The host stalled: the simulated world was frozen with it (see `max_plant_gap_s`).
+            self.stats.frozen_s += now_s - self.t_plant_s - gap;
+            self.t_plant_s = now_s - gap;
+        }
         let mut f_true = [0.0; 2];
         let mut stepped = false;
         while self.t_plant_s + 0.5 * self.h_s <= now_s {
@@ -749,6 +779,47 @@ mod tests {
             d.write(now, &cmd).expect("write");
         }
         s
+    }
+
+    #[test]
+    fn a_host_stall_freezes_the_simulated_world() {
+        let mut frozen = SimDriver::new(quiet(SimRole::Master, 1)).expect("sim");
+        let mut open_loop = SimDriver::new(SimConfig {
+            max_plant_gap_s: None,
+            ..quiet(SimRole::Master, 1)
+        })
+        .expect("sim");
+        let mut s = RobotState::default();
+        for d in [&mut frozen, &mut open_loop] {
+            d.read(Duration::from_millis(0), &mut s).expect("read");
+            let mut cmd = TorqueCommand {
+                n_joints: 1,
+                ..TorqueCommand::default()
+            };
+            cmd.tau_nm[0] = 0.5;
+            d.write(Duration::from_millis(0), &cmd).expect("write");
+            // A 20 ms stall of the loop.
+            d.read(Duration::from_millis(20), &mut s).expect("read");
+        }
+        // Frozen: 1.2 ms of plant time integrated (12 sub-steps at 10 kHz), 18.8 ms skipped.
+        assert_eq!(frozen.stats.substeps, 12);
+        assert!(
+            (frozen.stats.frozen_s - 0.0188).abs() < 1e-9,
+            "{:?}",
+            frozen.stats
+        );
+        assert!((frozen.plant_time_s() - 0.020).abs() < 1e-9);
+        // Open loop: the whole gap under the held torque, so the handle moved much further.
+        assert_eq!(open_loop.stats.substeps, 200);
+        assert!(open_loop.true_position_m()[0].abs() > 10.0 * frozen.true_position_m()[0].abs());
+        // Bad configuration names the field.
+        let Err(e) = SimDriver::new(SimConfig {
+            max_plant_gap_s: Some(0.0005),
+            ..quiet(SimRole::Master, 1)
+        }) else {
+            panic!("accepted a gap shorter than the period");
+        };
+        assert!(e.to_string().contains("sim.max_plant_gap_s"), "{e}");
     }
 
     #[test]

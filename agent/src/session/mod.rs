@@ -715,14 +715,11 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
     fn step(&mut self, tick: &Tick) -> CycleOutcome {
         let now = tick.wake;
         let now_s = now.as_secs_f64();
-        // The measured time since the previous wake: after a late period the plant has moved
-        // for that long, so derivatives, the TDE's acceleration estimate and the target model
-        // use it (the nominal period only if the clock gave nothing usable).
-        let dt = if tick.dt_s.is_finite() && tick.dt_s > 0.0 {
-            tick.dt_s
-        } else {
-            tick.period.as_secs_f64()
-        };
+        // The control laws are discrete-time designs at the nominal rate (TDE with L = 1
+        // sample, fixed-coefficient filters), so they step by the nominal period; the safety
+        // supervisor takes the measured dt (below). A late period is the deadline watchdog's
+        // business, and the simulated plant freezes with its host (`SimConfig::max_plant_gap_s`).
+        let dt = tick.period.as_secs_f64();
         let n = self.config.n_dof;
         let cycle = tick.index;
         self.stats.cycles += 1;
