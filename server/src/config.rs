@@ -26,6 +26,44 @@ pub enum Command {
     /// A self-contained demonstration: fresh database, demo therapist, three patients, real
     /// `agent` processes on simulated robots, and the dashboard.
     Demo(DemoArgs),
+    /// Load test of telemetry ingest: starts this binary as a `serve` child process on a
+    /// fresh database and drives simulated home agents (real link protocol, 1 kHz TOOL
+    /// telemetry) over loopback; prints throughput, ack latency, the server's CPU and memory,
+    /// and verifies in the database that every acknowledged sample is stored exactly once.
+    BenchIngest(BenchIngestArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BenchIngestArgs {
+    /// Simulated agent connections (one patient, home agent and running TOOL session each).
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=2000))]
+    pub agents: u32,
+    /// Measured duration, s (after the warm-up).
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..=3600))]
+    pub seconds: u64,
+    /// Warm-up before the measurement, s: streamed, acknowledged and verified, but excluded
+    /// from throughput, latency and CPU figures.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(0..=600))]
+    pub warmup_s: u64,
+    /// Batch period, ms = samples per batch at 1 kHz (the agent's default is 100).
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=10_000))]
+    pub batch_ms: u64,
+    /// Unacknowledged batches allowed per agent (the agent's default is 32).
+    #[arg(long, default_value_t = 32, value_parser = clap::value_parser!(u64).range(1..=10_000))]
+    pub max_in_flight: u64,
+    /// Time allowed after the measurement for outstanding acks, s; what is still unacked then
+    /// counts as lost.
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=600))]
+    pub drain_s: u64,
+    /// Print the summary as one JSON object instead of a table.
+    #[arg(long, default_value_t = false)]
+    pub json: bool,
+    /// Directory for the bench database (default: a fresh temporary directory, removed after).
+    #[arg(long)]
+    pub data_dir: Option<PathBuf>,
+    /// The `server` binary to start as the child (default: this executable).
+    #[arg(long)]
+    pub server_bin: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Args)]

@@ -5,11 +5,12 @@
 //! Layout: [`config`] (command line and environment), [`db`] (the only module that talks SQL;
 //! every query is compile-checked by `sqlx::query!`), [`auth`] (passwords, sessions, tokens),
 //! [`http`] (one module per resource, one error type), [`recording`] (the telemetry block
-//! encoding), [`jobs`] (identification after a TIL session, off the runtime), [`metrics`]. `main.rs` only parses the command line and calls into here.
+//! encoding), [`jobs`] (identification after a TIL session, off the runtime), [`metrics`], [`bench`] (load benchmarks run against a child server). `main.rs` only parses the command line and calls into here.
 //! This crate never imports `agent`; it shares only `lar-core` with it.
 
 pub mod agents;
 pub mod auth;
+pub mod bench;
 pub mod config;
 pub mod db;
 pub mod demo;

@@ -95,3 +95,34 @@ pub async fn last_seq(db: &SqlitePool, session_id: i64) -> sqlx::Result<Option<i
     .fetch_one(db)
     .await
 }
+
+/// What is stored of a session's recording, for checking an upload against what was sent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct BlockSummary {
+    pub blocks: i64,
+    pub distinct_seqs: i64,
+    pub samples: i64,
+    /// Smallest `first_sample` (0 for a recording that starts at the beginning).
+    pub min_first_sample: i64,
+    /// Largest `first_sample + n_samples`: equal to `samples` when the blocks are contiguous
+    /// from 0 without overlap.
+    pub end_sample: i64,
+}
+
+/// Counts of the session's stored blocks (all zero when none).
+pub async fn block_summary(db: &SqlitePool, session_id: i64) -> sqlx::Result<BlockSummary> {
+    let (blocks, distinct_seqs, samples, min_first_sample, end_sample) =
+        sqlx::query_as::<_, (i64, i64, i64, i64, i64)>(
+            "SELECT COUNT(*), COUNT(DISTINCT seq), COALESCE(SUM(n_samples), 0), COALESCE(MIN(first_sample), 0), COALESCE(MAX(first_sample + n_samples), 0) FROM recording_blocks WHERE session_id = ?",
+        )
+        .bind(session_id)
+        .fetch_one(db)
+        .await?;
+    Ok(BlockSummary {
+        blocks,
+        distinct_seqs,
+        samples,
+        min_first_sample,
+        end_sample,
+    })
+}

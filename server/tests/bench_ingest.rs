@@ -1,0 +1,61 @@
+//! `server bench-ingest` end to end: the real binary starts the real server as a child, drives
+//! a few simulated agents over loopback and verifies the database. Asserts the bookkeeping
+//! (nothing lost, nothing duplicated, every acknowledged sample stored), never timings.
+
+use std::process::Command;
+
+use serde_json::Value;
+
+#[test]
+fn a_short_run_stores_every_acknowledged_sample_exactly_once() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = Command::new(env!("CARGO_BIN_EXE_server"))
+        .args([
+            "bench-ingest",
+            "--agents",
+            "3",
+            "--seconds",
+            "2",
+            "--warmup-s",
+            "1",
+            "--drain-s",
+            "30",
+            "--json",
+            "--data-dir",
+        ])
+        .arg(dir.path())
+        .output()
+        .expect("bench runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "bench failed: {stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    assert_eq!(r["agents"], 3);
+    assert_eq!(r["verified"], true, "{r}");
+    assert_eq!(r["lost_samples"], 0, "{r}");
+    assert_eq!(r["duplicate_blocks"], 0, "{r}");
+    assert_eq!(r["failed_agents"], 0, "{r}");
+    let generated = r["generated_samples"].as_u64().expect("generated");
+    // 3 agents at 1 kHz for 3 s of warm-up and measurement (less only if the VM stalled).
+    assert!(generated > 3 * 1000, "{r}");
+    assert_eq!(r["acked_samples"].as_u64(), Some(generated), "{r}");
+    assert_eq!(r["stored_samples"].as_u64(), Some(generated), "{r}");
+    assert_eq!(r["server"]["batches_by_outcome"]["stored"].as_u64(), Some(generated / 100), "{r}");
+    assert!(r["ack_latency"]["n"].as_u64().is_some_and(|n| n > 0), "{r}");
+    assert!(r["server"]["rss_peak_mib"].as_f64().is_some_and(|m| m > 0.0), "{r}");
+    // The database was left in --data-dir and holds what the report says.
+    assert!(dir.path().join("bench.db").exists());
+}
+
+#[test]
+fn bad_arguments_are_refused_naming_the_flag() {
+    let out = Command::new(env!("CARGO_BIN_EXE_server"))
+        .args(["bench-ingest", "--agents", "0"])
+        .output()
+        .expect("runs");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--agents"));
+}
