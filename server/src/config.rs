@@ -64,6 +64,10 @@ pub struct BenchIngestArgs {
     /// The `server` binary to start as the child (default: this executable).
     #[arg(long)]
     pub server_bin: Option<PathBuf>,
+    /// Extra argument for the child's `serve` (repeatable), e.g.
+    /// `--serve-arg=--ingest-max-group-batches=1`.
+    #[arg(long, allow_hyphen_values = true)]
+    pub serve_arg: Vec<String>,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -143,6 +147,10 @@ pub struct ServeArgs {
     /// Mark the session cookie `Secure` (leave on unless serving plain HTTP on loopback).
     #[arg(long, env = "TANDEM_COOKIE_SECURE", default_value_t = true, action = ArgAction::Set)]
     pub cookie_secure: bool,
+    /// Most telemetry batches committed in one transaction (group commit of all agents'
+    /// batches waiting when the writer is free; 1 = one transaction per batch).
+    #[arg(long, env = "TANDEM_INGEST_MAX_GROUP_BATCHES", default_value_t = 512, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    pub ingest_max_group_batches: u32,
     #[command(flatten)]
     pub web: WebArgs,
 }

@@ -51,7 +51,14 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
         .await
         .with_context(|| format!("cannot listen on {}", args.bind))?;
     tracing::info!(addr = %listener.local_addr()?, database = %args.db.database_url, "serving");
-    let state = AppState::new(pool, Settings::from_serve_args(&args));
+    let mut link = server::agents::LinkSettings::default();
+    link.ingest.max_group_batches = args.ingest_max_group_batches as usize;
+    let state = AppState::with_link(
+        pool,
+        Settings::from_serve_args(&args),
+        link,
+        server::live::LiveSettings::default(),
+    );
     let web_dir = args.web.dir();
     if let Some(dir) = &web_dir
         && !server::web::is_built(dir)

@@ -49,6 +49,9 @@ pub struct LinkMetrics {
     pub batches: Family<OutcomeLabels, Counter>,
     /// Samples (per channel) newly stored.
     pub samples: Counter,
+    /// Group-commit transactions of telemetry (`crate::agents::ingest`); batches per commit =
+    /// `agent_batches` (stored + duplicate) / this.
+    pub ingest_commits: Counter,
     pub agents_online: Gauge,
     pub live_clients: Gauge,
     /// Live frames dropped (stale telemetry displaced in a full client queue).
@@ -98,6 +101,11 @@ impl Metrics {
             "agent_samples",
             "Telemetry samples newly stored",
             link.samples.clone(),
+        );
+        registry.register(
+            "agent_ingest_commits",
+            "Telemetry group-commit transactions (each stores many agents' batches)",
+            link.ingest_commits.clone(),
         );
         registry.register(
             "agents_online",

@@ -43,9 +43,18 @@ fn a_short_run_stores_every_acknowledged_sample_exactly_once() {
     assert!(generated > 3 * 1000, "{r}");
     assert_eq!(r["acked_samples"].as_u64(), Some(generated), "{r}");
     assert_eq!(r["stored_samples"].as_u64(), Some(generated), "{r}");
-    assert_eq!(r["server"]["batches_by_outcome"]["stored"].as_u64(), Some(generated / 100), "{r}");
+    assert_eq!(
+        r["server"]["batches_by_outcome"]["stored"].as_u64(),
+        Some(generated / 100),
+        "{r}"
+    );
     assert!(r["ack_latency"]["n"].as_u64().is_some_and(|n| n > 0), "{r}");
-    assert!(r["server"]["rss_peak_mib"].as_f64().is_some_and(|m| m > 0.0), "{r}");
+    assert!(
+        r["server"]["rss_peak_mib"]
+            .as_f64()
+            .is_some_and(|m| m > 0.0),
+        "{r}"
+    );
     // The database was left in --data-dir and holds what the report says.
     assert!(dir.path().join("bench.db").exists());
 }

@@ -4,9 +4,10 @@
 //! intervals, or the server shuts down.
 //!
 //! Telemetry batches are handled one at a time in arrival order on the reading task: decode,
-//! check the session is this agent's, store in one transaction, and only then ack. While a
-//! batch is being committed the task reads nothing more, which is the back-pressure: the
-//! agent's in-flight window (and TCP) bound what is buffered.
+//! check the session is this agent's, hand the block to the group-commit writer
+//! ([`super::ingest`], one transaction for the batches of many connections), and only after
+//! that commit ack. While a batch is being committed the task reads nothing more, which is the
+//! back-pressure: the agent's in-flight window (and TCP) bound what is buffered.
 
 use std::collections::HashMap;
 use std::time::Instant;
@@ -27,8 +28,7 @@ use super::{Outbound, assignment, dispatch_message};
 use crate::AppState;
 use crate::auth::{AGENT_TOKEN_PREFIX, secret};
 use crate::db;
-use crate::db::link::BatchOutcome;
-use crate::db::recordings::Stored;
+use crate::db::recordings::{BatchOutcome, NewBatch, Stored};
 use crate::http::error::ApiError;
 use crate::live::LiveEvent;
 use crate::recording::{Block, SampleType};
@@ -421,7 +421,7 @@ impl Connection {
     }
 
     async fn on_batch(&mut self, bytes: &[u8]) -> bool {
-        let frame = match TelemetryFrame::decode(bytes) {
+        let mut frame = match TelemetryFrame::decode(bytes) {
             Ok(f) => f,
             Err(e) => {
                 // Name the batch if its header is readable, so the agent can drop it.
@@ -477,9 +477,11 @@ impl Connection {
                 lar_core::protocol::link::SampleType::F64 => SampleType::F64,
             },
             first_sample: frame.first_sample,
-            columns: frame.columns.clone(),
+            columns: std::mem::take(&mut frame.columns),
         };
-        let Ok(data) = block.encode() else {
+        let encoded = block.encode();
+        frame.columns = block.columns;
+        let Ok(data) = encoded else {
             return self
                 .reject(
                     frame.session_id,
@@ -492,18 +494,20 @@ impl Connection {
         let Ok(channels_json) = serde_json::to_string(&frame.channels) else {
             return false;
         };
-        let stored = db::link::store_batch(
-            &self.state.db,
-            frame.session_id,
-            frame.sample_rate_hz,
-            &channels_json,
-            seq,
-            first,
-            n,
-            &data,
-            db::now_ms(),
-        )
-        .await;
+        let stored = self
+            .state
+            .agents
+            .ingest(&self.state.db)
+            .store(NewBatch {
+                session_id: frame.session_id,
+                sample_rate_hz: frame.sample_rate_hz,
+                channels_json,
+                seq,
+                first_sample: first,
+                n_samples: n,
+                data,
+            })
+            .await;
         match stored {
             Ok(BatchOutcome::Stored(kind)) => {
                 // Committed: now (and only now) acknowledge.

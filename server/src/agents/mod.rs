@@ -13,10 +13,11 @@
 
 pub mod conn;
 pub mod http;
+pub mod ingest;
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Duration;
 
 use lar_core::protocol::link::{
@@ -42,6 +43,8 @@ pub struct LinkSettings {
     pub max_message_bytes: usize,
     /// Time allowed between the upgrade and the agent's `hello`.
     pub hello_timeout: Duration,
+    /// Group commit of telemetry batches ([`ingest`]).
+    pub ingest: ingest::IngestSettings,
 }
 
 impl Default for LinkSettings {
@@ -52,6 +55,7 @@ impl Default for LinkSettings {
             outbound_queue: 256,
             max_message_bytes: lar_core::protocol::link::MAX_MESSAGE_BYTES,
             hello_timeout: Duration::from_secs(10),
+            ingest: ingest::IngestSettings::default(),
         }
     }
 }
@@ -81,6 +85,8 @@ pub struct AgentHub {
     til_keys: Mutex<HashMap<i64, String>>,
     next_conn: AtomicU64,
     shutdown: watch::Sender<bool>,
+    /// The telemetry writer, started by the first batch (on the serving runtime).
+    ingest: OnceLock<ingest::Ingest>,
 }
 
 impl AgentHub {
@@ -92,11 +98,20 @@ impl AgentHub {
             til_keys: Mutex::new(HashMap::new()),
             next_conn: AtomicU64::new(1),
             shutdown: watch::channel(false).0,
+            ingest: OnceLock::new(),
         }
     }
 
     pub fn settings(&self) -> LinkSettings {
         self.settings
+    }
+
+    /// The group-commit writer of telemetry batches on `db`, started on first use (must be
+    /// called on a tokio runtime).
+    pub fn ingest(&self, db: &sqlx::SqlitePool) -> &ingest::Ingest {
+        self.ingest.get_or_init(|| {
+            ingest::Ingest::spawn(db.clone(), self.settings.ingest, self.metrics.clone())
+        })
     }
 
     /// Resolves when [`AgentHub::shutdown`] is called (connection and live tasks exit).

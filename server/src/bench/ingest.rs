@@ -100,6 +100,12 @@ pub struct ServerUsage {
     pub rss_end_mib: f64,
     /// `tandem_agent_batches_total` by outcome, read from the server's `/metrics` at the end.
     pub batches_by_outcome: HashMap<String, u64>,
+    /// `tandem_agent_ingest_commits_total`: group-commit transactions.
+    pub ingest_commits: u64,
+    /// (stored + duplicate batches) / commits.
+    pub batches_per_commit: f64,
+    /// Extra `serve` arguments of this run (`--serve-arg`).
+    pub serve_args: Vec<String>,
     /// Warnings and errors the server logged (the last few are in `log_tail`).
     pub warn_lines: usize,
     pub log_tail: Vec<String>,
@@ -188,7 +194,13 @@ impl Report {
         );
         let mut outcomes: Vec<_> = self.server.batches_by_outcome.iter().collect();
         outcomes.sort();
-        out += &format!("{:<24} {outcomes:?}\n", "server batches");
+        out += &format!(
+            "{:<24} {outcomes:?} in {} commits ({:.1} batches per commit) {:?}\n",
+            "server batches",
+            self.server.ingest_commits,
+            self.server.batches_per_commit,
+            self.server.serve_args
+        );
         out += &format!(
             "{:<24} {:.1} % of one core\n",
             "generator cpu", self.generator_cpu_percent
@@ -268,7 +280,7 @@ pub async fn run(args: &BenchIngestArgs) -> anyhow::Result<Report> {
         Some(b) => b.clone(),
         None => std::env::current_exe().context("cannot find the server executable")?,
     };
-    let mut child = Child::start(&bin, &db_url).await?;
+    let mut child = Child::start(&bin, &db_url, &args.serve_arg).await?;
     let result = drive(args, batch_samples, &mut child, &db_url).await;
     let usage_tail = child.stop().await;
     let mut report = result?;
@@ -288,7 +300,7 @@ struct Child {
 }
 
 impl Child {
-    async fn start(bin: &Path, db_url: &str) -> anyhow::Result<Self> {
+    async fn start(bin: &Path, db_url: &str, extra: &[String]) -> anyhow::Result<Self> {
         let mut proc = tokio::process::Command::new(bin)
             .args([
                 "serve",
@@ -300,6 +312,7 @@ impl Child {
                 "--cookie-secure",
                 "false",
             ])
+            .args(extra)
             .env("RUST_LOG", "info")
             .stdin(Stdio::null())
             .stdout(Stdio::null())
@@ -466,9 +479,7 @@ async fn drive(
     let warmup_end = Instant::now() + Duration::from_secs(args.warmup_s);
     let end = warmup_end + Duration::from_secs(args.seconds);
     let _ = phases.end.set(end);
-    let _ = phases
-        .give_up
-        .set(end + Duration::from_secs(args.drain_s));
+    let _ = phases.give_up.set(end + Duration::from_secs(args.drain_s));
     tokio::time::sleep_until(warmup_end.into()).await;
     let cpu0 = proc_cpu_s(&child.pid.to_string())?;
     let gen0 = proc_cpu_s("self")?;
@@ -485,7 +496,9 @@ async fn drive(
             ..AgentOutcome::default()
         }));
     }
-    let batches_by_outcome = api.batch_outcomes().await.unwrap_or_default();
+    let (batches_by_outcome, ingest_commits) = api.batch_outcomes().await.unwrap_or_default();
+    let committed_batches = batches_by_outcome.get("stored").copied().unwrap_or(0)
+        + batches_by_outcome.get("duplicate").copied().unwrap_or(0);
     let loadavg_after = loadavg();
 
     // Figures of the measured window.
@@ -567,6 +580,9 @@ async fn drive(
             rss_peak_mib,
             rss_end_mib,
             batches_by_outcome,
+            ingest_commits,
+            batches_per_commit: committed_batches as f64 / ingest_commits.max(1) as f64,
+            serve_args: args.serve_arg.clone(),
             warn_lines: 0,
             log_tail: Vec::new(),
         },
@@ -702,8 +718,8 @@ impl Api {
         .map(drop)
     }
 
-    /// `tandem_agent_batches_total` by outcome.
-    async fn batch_outcomes(&self) -> anyhow::Result<HashMap<String, u64>> {
+    /// `tandem_agent_batches_total` by outcome, and `tandem_agent_ingest_commits_total`.
+    async fn batch_outcomes(&self) -> anyhow::Result<(HashMap<String, u64>, u64)> {
         let text = self
             .client
             .get(format!("{}/metrics", self.base))
@@ -712,7 +728,11 @@ impl Api {
             .text()
             .await?;
         let mut out = HashMap::new();
+        let mut commits = 0;
         for line in text.lines() {
+            if let Some(v) = line.strip_prefix("tandem_agent_ingest_commits_total ") {
+                commits = v.trim().parse::<f64>()? as u64;
+            }
             let Some(rest) = line.strip_prefix("tandem_agent_batches_total{") else {
                 continue;
             };
@@ -728,7 +748,7 @@ impl Api {
             };
             out.insert(outcome.to_owned(), value.trim().parse::<f64>()? as u64);
         }
-        Ok(out)
+        Ok((out, commits))
     }
 }
 
@@ -1002,7 +1022,10 @@ mod tests {
     #[test]
     fn percentiles_use_the_nearest_rank() {
         let l = Latency::of((1..=1000).map(f64::from).collect());
-        assert_eq!((l.p50_ms, l.p99_ms, l.p999_ms, l.max_ms), (500.0, 990.0, 999.0, 1000.0));
+        assert_eq!(
+            (l.p50_ms, l.p99_ms, l.p999_ms, l.max_ms),
+            (500.0, 990.0, 999.0, 1000.0)
+        );
         assert_eq!(Latency::of(Vec::new()).n, 0);
     }
 

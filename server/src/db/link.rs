@@ -1,71 +1,10 @@
-//! Queries of the agent link (`crate::agents`): telemetry batches stored as recording blocks
-//! in one transaction with the recording's layout, safety events, the agent's validation of
+//! Queries of the agent link (`crate::agents`): safety events, the agent's validation of
 //! dispatched prescriptions, presence, and what to (re)send an agent when it connects.
 
 use sqlx::SqlitePool;
 
 use super::prescriptions::Prescription;
-use super::recordings::Stored;
 use super::sessions::Session;
-
-/// Outcome of [`store_batch`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum BatchOutcome {
-    Stored(Stored),
-    /// The session's recording has another sample rate or channel layout.
-    LayoutMismatch,
-}
-
-/// Create the session's recording if needed and store one encoded block, in one write
-/// transaction. When this returns `Stored`, the block is committed (an ack may follow).
-pub async fn store_batch(
-    db: &SqlitePool,
-    session_id: i64,
-    sample_rate_hz: f64,
-    channels_json: &str,
-    seq: i64,
-    first_sample: i64,
-    n_samples: i64,
-    data: &[u8],
-    now_ms: i64,
-) -> sqlx::Result<BatchOutcome> {
-    let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
-    sqlx::query!(
-        "INSERT INTO recordings (session_id, sample_rate_hz, channels, created_ms) VALUES (?, ?, ?, ?) ON CONFLICT (session_id) DO NOTHING",
-        session_id,
-        sample_rate_hz,
-        channels_json,
-        now_ms
-    )
-    .execute(&mut *tx)
-    .await?;
-    let row = sqlx::query!(
-        "SELECT sample_rate_hz, channels FROM recordings WHERE session_id = ?",
-        session_id
-    )
-    .fetch_one(&mut *tx)
-    .await?;
-    if row.sample_rate_hz != sample_rate_hz || row.channels != channels_json {
-        return Ok(BatchOutcome::LayoutMismatch);
-    }
-    let done = sqlx::query!(
-        "INSERT INTO recording_blocks (session_id, seq, first_sample, n_samples, data, received_ms) VALUES (?, ?, ?, ?, ?, ?) ON CONFLICT (session_id, seq) DO NOTHING",
-        session_id,
-        seq,
-        first_sample,
-        n_samples,
-        data,
-        now_ms
-    )
-    .execute(&mut *tx)
-    .await?;
-    tx.commit().await?;
-    Ok(BatchOutcome::Stored(if done.rows_affected() == 1 {
-        Stored::New
-    } else {
-        Stored::Duplicate
-    }))
-}
 
 /// Record that the agent was heard from now.
 pub async fn touch_agent(db: &SqlitePool, agent_id: i64, now_ms: i64) -> sqlx::Result<()> {

@@ -1,6 +1,11 @@
 //! Recordings: one row per session with the channel layout, and telemetry blocks keyed by
 //! (session, sequence number) so a resent block is recognised and dropped. Blocks are stored
 //! in the [`crate::recording`] encoding; this module does not look inside them.
+//!
+//! [`store_batches`] is the agent link's ingest: many sessions' batches in one write
+//! transaction (group commit, driven by `crate::agents::ingest`).
+
+use std::collections::HashMap;
 
 use sqlx::SqlitePool;
 
@@ -65,6 +70,127 @@ pub async fn insert_block(
     } else {
         Stored::Duplicate
     })
+}
+
+/// Outcome of one batch of [`store_batches`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BatchOutcome {
+    Stored(Stored),
+    /// The session's recording has another sample rate or channel layout.
+    LayoutMismatch,
+}
+
+/// One telemetry batch to store: the recording's layout (fixed by the session's first batch)
+/// and one encoded block.
+#[derive(Debug, Clone)]
+pub struct NewBatch {
+    pub session_id: i64,
+    pub sample_rate_hz: f64,
+    /// JSON array of the channel names.
+    pub channels_json: String,
+    pub seq: i64,
+    pub first_sample: i64,
+    pub n_samples: i64,
+    pub data: Vec<u8>,
+}
+
+/// Layouts `(sample_rate_hz, channels_json)` of recordings known to be committed, by session.
+/// A recording's layout never changes once created, so a cached entry stays true; it saves
+/// the ensure-and-compare statements on every batch after a session's first.
+pub type KnownLayouts = HashMap<i64, (f64, String)>;
+
+/// Why [`store_batches`] stored nothing.
+#[derive(Debug, thiserror::Error)]
+pub enum GroupError {
+    /// The statements of `batches[index]` failed; the transaction was rolled back.
+    #[error("storing batch {index} of the group failed: {source}")]
+    Batch { index: usize, source: sqlx::Error },
+    /// Beginning or committing the transaction failed.
+    #[error("the group's transaction failed: {0}")]
+    Transaction(sqlx::Error),
+}
+
+/// Store `batches` in **one** `BEGIN IMMEDIATE` transaction: per batch, create the session's
+/// recording if needed, check the layout, insert the block (a (session, seq) already stored is
+/// a duplicate, not stored again; also within the group). When this returns `Ok`, every
+/// `Stored` outcome is committed (acks may follow); on `Err` nothing was stored. `known` is
+/// used and, after the commit, extended with the recordings seen.
+pub async fn store_batches(
+    db: &SqlitePool,
+    batches: &[&NewBatch],
+    known: &mut KnownLayouts,
+    now_ms: i64,
+) -> Result<Vec<BatchOutcome>, GroupError> {
+    let mut tx = db
+        .begin_with(super::BEGIN_WRITE)
+        .await
+        .map_err(GroupError::Transaction)?;
+    let mut outcomes = Vec::with_capacity(batches.len());
+    let mut learned: Vec<(i64, f64, &str)> = Vec::new();
+    for (index, b) in batches.iter().enumerate() {
+        let fail = |source| GroupError::Batch { index, source };
+        let layout = match known.get(&b.session_id) {
+            Some((rate, channels)) => Some((*rate, channels.as_str())),
+            None => learned
+                .iter()
+                .find(|(s, _, _)| *s == b.session_id)
+                .map(|(_, rate, channels)| (*rate, *channels)),
+        };
+        let same = match layout {
+            Some((rate, channels)) => rate == b.sample_rate_hz && channels == b.channels_json,
+            None => {
+                sqlx::query!(
+                    "INSERT INTO recordings (session_id, sample_rate_hz, channels, created_ms) VALUES (?, ?, ?, ?) ON CONFLICT (session_id) DO NOTHING",
+                    b.session_id,
+                    b.sample_rate_hz,
+                    b.channels_json,
+                    now_ms
+                )
+                .execute(&mut *tx)
+                .await
+                .map_err(fail)?;
+                let row = sqlx::query!(
+                    "SELECT sample_rate_hz, channels FROM recordings WHERE session_id = ?",
+                    b.session_id
+                )
+                .fetch_one(&mut *tx)
+                .await
+                .map_err(fail)?;
+                let same =
+                    row.sample_rate_hz == b.sample_rate_hz && row.channels == b.channels_json;
+                if same {
+                    learned.push((b.session_id, b.sample_rate_hz, b.channels_json.as_str()));
+                }
+                same
+            }
+        };
+        if !same {
+            outcomes.push(BatchOutcome::LayoutMismatch);
+            continue;
+        }
+        let done = sqlx::query!(
+            "INSERT INTO recording_blocks (session_id, seq, first_sample, n_samples, data, received_ms) VALUES (?, ?, ?, ?, ?, ?) ON CONFLICT (session_id, seq) DO NOTHING",
+            b.session_id,
+            b.seq,
+            b.first_sample,
+            b.n_samples,
+            b.data,
+            now_ms
+        )
+        .execute(&mut *tx)
+        .await
+        .map_err(fail)?;
+        outcomes.push(BatchOutcome::Stored(if done.rows_affected() == 1 {
+            Stored::New
+        } else {
+            Stored::Duplicate
+        }));
+    }
+    tx.commit().await.map_err(GroupError::Transaction)?;
+    for (session_id, rate, channels) in learned {
+        known.insert(session_id, (rate, channels.to_owned()));
+    }
+    Ok(outcomes)
 }
 
 #[derive(Debug, Clone)]
