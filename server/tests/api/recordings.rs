@@ -138,3 +138,136 @@ async fn identification_is_served_once_filed_and_only_to_the_sessions_therapist(
     assert!(axes[0]["k_ci"].is_null());
     assert_eq!(axes[0]["vaf_percent"], 97.5);
 }
+
+fn batch(session_id: i64, seq: i64, rate_hz: f64) -> recordings::NewBatch {
+    let k = u64::try_from(seq).expect("non-negative");
+    recordings::NewBatch {
+        session_id,
+        sample_rate_hz: rate_hz,
+        channels_json: r#"["t_s","y_m","f_n"]"#.to_owned(),
+        seq,
+        first_sample: seq * 1000,
+        n_samples: 1000,
+        data: second(k).encode().expect("encode"),
+    }
+}
+
+async fn started_session(s: &TestServer, c: &reqwest::Client, p: i64) -> i64 {
+    let sid = session(s, c, p, "TIL").await;
+    call(
+        c,
+        Method::POST,
+        &s.url(&format!("/api/v1/sessions/{sid}/start")),
+        None,
+    )
+    .await;
+    sid
+}
+
+#[tokio::test]
+async fn a_group_commit_stores_many_sessions_batches_once_or_nothing() {
+    use recordings::{BatchOutcome, GroupError, KnownLayouts};
+    let s = TestServer::spawn().await;
+    let c = s.signed_in("a@clinic.test").await;
+    let p = patient(&s, &c, "P").await;
+    let a = started_session(&s, &c, p).await;
+    let q = patient(&s, &c, "Q").await;
+    let b = started_session(&s, &c, q).await;
+    let mut known = KnownLayouts::new();
+
+    // Two sessions in one transaction; a resend inside the same group is a duplicate; a batch
+    // with another sample rate than its recording's first is refused without failing the rest.
+    let group = [
+        batch(a, 0, 1000.0),
+        batch(b, 0, 1000.0),
+        batch(a, 0, 1000.0),
+        batch(a, 1, 1000.0),
+        batch(b, 1, 500.0),
+    ];
+    let refs: Vec<_> = group.iter().collect();
+    let out = recordings::store_batches(&s.pool, &refs, &mut known, 0)
+        .await
+        .expect("committed");
+    assert_eq!(
+        out,
+        [
+            BatchOutcome::Stored(Stored::New),
+            BatchOutcome::Stored(Stored::New),
+            BatchOutcome::Stored(Stored::Duplicate),
+            BatchOutcome::Stored(Stored::New),
+            BatchOutcome::LayoutMismatch,
+        ]
+    );
+    assert_eq!(known.len(), 2, "both layouts learned after the commit");
+    // With the layouts cached: duplicates and mismatches are still recognised.
+    let again = [batch(a, 1, 1000.0), batch(b, 2, 500.0), batch(b, 2, 1000.0)];
+    let refs: Vec<_> = again.iter().collect();
+    let out = recordings::store_batches(&s.pool, &refs, &mut known, 0)
+        .await
+        .expect("committed");
+    assert_eq!(
+        out,
+        [
+            BatchOutcome::Stored(Stored::Duplicate),
+            BatchOutcome::LayoutMismatch,
+            BatchOutcome::Stored(Stored::New),
+        ]
+    );
+
+    // A batch that cannot be stored (no such session) rolls the whole group back.
+    let bad = [batch(a, 2, 1000.0), batch(9999, 0, 1000.0)];
+    let refs: Vec<_> = bad.iter().collect();
+    match recordings::store_batches(&s.pool, &refs, &mut known, 0).await {
+        Err(GroupError::Batch { index: 1, source }) => {
+            assert!(source.to_string().contains("FOREIGN KEY"), "{source}");
+        }
+        other => panic!("expected batch 1 to fail, got {other:?}"),
+    }
+    assert!(!known.contains_key(&9999));
+    let seqs = |sid| {
+        let pool = s.pool.clone();
+        async move {
+            recordings::blocks(&pool, sid)
+                .await
+                .expect("blocks")
+                .iter()
+                .map(|r| r.seq)
+                .collect::<Vec<_>>()
+        }
+    };
+    assert_eq!(
+        seqs(a).await,
+        [0, 1],
+        "a's seq 2 was rolled back with the group"
+    );
+    assert_eq!(seqs(b).await, [0, 2]);
+}
+
+#[tokio::test]
+async fn the_ingest_writer_answers_each_batch_and_isolates_a_failing_one() {
+    use recordings::BatchOutcome;
+    use server::agents::ingest::{Ingest, IngestSettings};
+    let s = TestServer::spawn().await;
+    let c = s.signed_in("a@clinic.test").await;
+    let p = patient(&s, &c, "P").await;
+    let a = started_session(&s, &c, p).await;
+    let metrics = std::sync::Arc::new(server::metrics::Metrics::new());
+    let ingest = Ingest::spawn(s.pool.clone(), IngestSettings::default(), metrics);
+    // Submitted together, so they usually share a group; the outcomes are the same either way.
+    let (x, y, z, w) = tokio::join!(
+        ingest.store(batch(a, 0, 1000.0)),
+        ingest.store(batch(9999, 0, 1000.0)),
+        ingest.store(batch(a, 1, 1000.0)),
+        ingest.store(batch(a, 0, 1000.0)),
+    );
+    assert_eq!(x.expect("stored"), BatchOutcome::Stored(Stored::New));
+    let err = y.expect_err("no such session");
+    assert!(err.to_string().contains("FOREIGN KEY"), "{err}");
+    assert_eq!(z.expect("stored"), BatchOutcome::Stored(Stored::New));
+    assert_eq!(
+        w.expect("answered"),
+        BatchOutcome::Stored(Stored::Duplicate)
+    );
+    let rows = recordings::blocks(&s.pool, a).await.expect("blocks");
+    assert_eq!(rows.iter().map(|r| r.seq).collect::<Vec<_>>(), [0, 1]);
+}
