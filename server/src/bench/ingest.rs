@@ -380,13 +380,13 @@ async fn read_log(
         {
             let _ = tx.send(addr.to_owned());
         }
-        if line.contains("WARN") || line.contains("ERROR") {
-            if let Ok(mut l) = log.lock() {
-                l.0 += 1;
-                l.1.push_back(line);
-                if l.1.len() > 10 {
-                    l.1.pop_front();
-                }
+        if (line.contains("WARN") || line.contains("ERROR"))
+            && let Ok(mut l) = log.lock()
+        {
+            l.0 += 1;
+            l.1.push_back(line);
+            if l.1.len() > 10 {
+                l.1.pop_front();
             }
         }
     }
