@@ -10,6 +10,11 @@
 //! per batch exactly as before. No timer: a group is whatever arrived while the previous
 //! commit ran, so an idle server commits a lone batch at once.
 //!
+//! The writer has a connection of its own with automatic WAL checkpoints off; a checkpointer
+//! task copies the WAL into the database file (`PRAGMA wal_checkpoint(PASSIVE)`, which blocks
+//! no writer) every [`IngestSettings::checkpoint_interval`] after commits, so no group of acks
+//! waits for a checkpoint.
+//!
 //! A batch whose statements fail is answered with the error (its connection closes with 1011
 //! and the agent resends) and the rest of the group is retried in a new transaction without
 //! it; a failed commit fails every batch of the group (nothing of it was stored).
@@ -18,8 +23,10 @@
 //! protocol (in [`super::conn`]).
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
 
-use sqlx::SqlitePool;
+use sqlx::{SqliteConnection, SqlitePool};
 use tokio::sync::{mpsc, oneshot};
 
 use crate::db;
@@ -35,6 +42,8 @@ pub struct IngestSettings {
     pub max_group_batches: usize,
     /// Most block bytes in one transaction (a group always takes at least one batch).
     pub max_group_bytes: usize,
+    /// How often the WAL is checkpointed while batches are being committed.
+    pub checkpoint_interval: Duration,
 }
 
 impl Default for IngestSettings {
@@ -43,6 +52,7 @@ impl Default for IngestSettings {
             queue: 1024,
             max_group_batches: 512,
             max_group_bytes: 32 << 20,
+            checkpoint_interval: Duration::from_millis(500),
         }
     }
 }
@@ -64,7 +74,14 @@ impl Ingest {
     /// Start the writer on the current tokio runtime.
     pub fn spawn(db: SqlitePool, settings: IngestSettings, metrics: Arc<Metrics>) -> Self {
         let (tx, rx) = mpsc::channel(settings.queue.max(1));
-        tokio::spawn(writer(db, settings, metrics, rx));
+        let commits = Arc::new(AtomicU64::new(0));
+        tokio::spawn(checkpointer(
+            db.clone(),
+            settings.checkpoint_interval,
+            commits.clone(),
+            tx.downgrade(),
+        ));
+        tokio::spawn(writer(db, settings, metrics, commits, rx));
         Self { tx }
     }
 
@@ -81,13 +98,44 @@ impl Ingest {
     }
 }
 
+/// Checkpoint the WAL after commits, until the writer's queue is gone.
+async fn checkpointer(
+    db: SqlitePool,
+    interval: Duration,
+    commits: Arc<AtomicU64>,
+    alive: mpsc::WeakSender<(NewBatch, Reply)>,
+) {
+    let mut tick = tokio::time::interval(interval);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut done = 0;
+    loop {
+        tick.tick().await;
+        let now = commits.load(Ordering::Relaxed);
+        if now != done {
+            done = now;
+            if let Err(e) = db::recordings::checkpoint_wal(&db).await {
+                tracing::warn!(error = %e, "WAL checkpoint failed");
+            }
+        }
+        if alive.upgrade().is_none() {
+            // Last one, so that nothing committed stays only in the WAL.
+            if commits.load(Ordering::Relaxed) != done {
+                let _ = db::recordings::checkpoint_wal(&db).await;
+            }
+            return;
+        }
+    }
+}
+
 async fn writer(
     db: SqlitePool,
     settings: IngestSettings,
     metrics: Arc<Metrics>,
+    commits: Arc<AtomicU64>,
     mut rx: mpsc::Receiver<(NewBatch, Reply)>,
 ) {
     let mut known = KnownLayouts::new();
+    let mut conn: Option<SqliteConnection> = None;
     let mut group: Vec<(NewBatch, Reply)> = Vec::new();
     while let Some(first) = rx.recv().await {
         let mut bytes = first.0.data.len();
@@ -99,26 +147,54 @@ async fn writer(
             bytes += next.0.data.len();
             group.push(next);
         }
-        if commit_group(&db, &mut known, &mut group).await {
-            metrics.link.ingest_commits.inc();
+        if conn.is_none() {
+            match db::recordings::ingest_connection(&db).await {
+                Ok(c) => conn = Some(c),
+                Err(e) => {
+                    tracing::error!(error = %e, "no database connection for telemetry");
+                    let e = IngestError(e.to_string().into());
+                    for (_, reply) in group.drain(..) {
+                        let _ = reply.send(Err(e.clone()));
+                    }
+                    continue;
+                }
+            }
+        }
+        let Some(c) = conn.as_mut() else {
+            continue;
+        };
+        match commit_group(c, &mut known, &mut group).await {
+            Committed::Yes => {
+                metrics.link.ingest_commits.inc();
+                commits.fetch_add(1, Ordering::Relaxed);
+            }
+            Committed::No => {}
+            // A fresh connection for the next group.
+            Committed::TransactionFailed => conn = None,
         }
     }
 }
 
-/// Store `group` (emptied on return), answering every batch. Whether a transaction committed.
+enum Committed {
+    Yes,
+    No,
+    TransactionFailed,
+}
+
+/// Store `group` (emptied on return), answering every batch.
 async fn commit_group(
-    db: &SqlitePool,
+    conn: &mut SqliteConnection,
     known: &mut KnownLayouts,
     group: &mut Vec<(NewBatch, Reply)>,
-) -> bool {
+) -> Committed {
     loop {
         let batches: Vec<&NewBatch> = group.iter().map(|(b, _)| b).collect();
-        match db::recordings::store_batches(db, &batches, known, db::now_ms()).await {
+        match db::recordings::store_batches(conn, &batches, known, db::now_ms()).await {
             Ok(outcomes) => {
                 for ((_, reply), outcome) in group.drain(..).zip(outcomes) {
                     let _ = reply.send(Ok(outcome));
                 }
-                return true;
+                return Committed::Yes;
             }
             Err(GroupError::Batch { index, source }) => {
                 let (bad, reply) = group.remove(index);
@@ -126,7 +202,7 @@ async fn commit_group(
                 known.remove(&bad.session_id);
                 let _ = reply.send(Err(IngestError(source.to_string().into())));
                 if group.is_empty() {
-                    return false;
+                    return Committed::No;
                 }
             }
             Err(GroupError::Transaction(e)) => {
@@ -134,7 +210,7 @@ async fn commit_group(
                 for (_, reply) in group.drain(..) {
                     let _ = reply.send(Err(e.clone()));
                 }
-                return false;
+                return Committed::TransactionFailed;
             }
         }
     }

@@ -7,7 +7,7 @@
 
 use std::collections::HashMap;
 
-use sqlx::SqlitePool;
+use sqlx::{Connection, SqliteConnection, SqlitePool};
 
 /// Create the recording of `session_id` if it does not exist yet; an existing one must have
 /// the same layout. Returns whether the layouts agree.
@@ -110,18 +110,39 @@ pub enum GroupError {
     Transaction(sqlx::Error),
 }
 
+/// A connection of its own for the ingest writer, detached from the pool (so the pool keeps
+/// all its connections for requests), with automatic WAL checkpoints **off**: a checkpoint
+/// copies the WAL into the database file and syncs it inside whichever commit crosses the
+/// threshold, which would stall a whole group of acks. [`checkpoint_wal`] does it off the
+/// commit path instead.
+pub async fn ingest_connection(db: &SqlitePool) -> sqlx::Result<SqliteConnection> {
+    let mut conn = db.acquire().await?.detach();
+    sqlx::query("PRAGMA wal_autocheckpoint = 0")
+        .execute(&mut conn)
+        .await?;
+    Ok(conn)
+}
+
+/// Copy committed WAL content into the database file without blocking writers or readers
+/// (`PRAGMA wal_checkpoint(PASSIVE)`). Returns (busy, WAL frames, frames checkpointed).
+pub async fn checkpoint_wal(db: &SqlitePool) -> sqlx::Result<(i64, i64, i64)> {
+    sqlx::query_as::<_, (i64, i64, i64)>("PRAGMA wal_checkpoint(PASSIVE)")
+        .fetch_one(db)
+        .await
+}
+
 /// Store `batches` in **one** `BEGIN IMMEDIATE` transaction: per batch, create the session's
 /// recording if needed, check the layout, insert the block (a (session, seq) already stored is
 /// a duplicate, not stored again; also within the group). When this returns `Ok`, every
 /// `Stored` outcome is committed (acks may follow); on `Err` nothing was stored. `known` is
 /// used and, after the commit, extended with the recordings seen.
 pub async fn store_batches(
-    db: &SqlitePool,
+    conn: &mut SqliteConnection,
     batches: &[&NewBatch],
     known: &mut KnownLayouts,
     now_ms: i64,
 ) -> Result<Vec<BatchOutcome>, GroupError> {
-    let mut tx = db
+    let mut tx = conn
         .begin_with(super::BEGIN_WRITE)
         .await
         .map_err(GroupError::Transaction)?;

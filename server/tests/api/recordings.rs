@@ -174,6 +174,9 @@ async fn a_group_commit_stores_many_sessions_batches_once_or_nothing() {
     let q = patient(&s, &c, "Q").await;
     let b = started_session(&s, &c, q).await;
     let mut known = KnownLayouts::new();
+    let mut conn = recordings::ingest_connection(&s.pool)
+        .await
+        .expect("connection");
 
     // Two sessions in one transaction; a resend inside the same group is a duplicate; a batch
     // with another sample rate than its recording's first is refused without failing the rest.
@@ -185,7 +188,7 @@ async fn a_group_commit_stores_many_sessions_batches_once_or_nothing() {
         batch(b, 1, 500.0),
     ];
     let refs: Vec<_> = group.iter().collect();
-    let out = recordings::store_batches(&s.pool, &refs, &mut known, 0)
+    let out = recordings::store_batches(&mut conn, &refs, &mut known, 0)
         .await
         .expect("committed");
     assert_eq!(
@@ -202,7 +205,7 @@ async fn a_group_commit_stores_many_sessions_batches_once_or_nothing() {
     // With the layouts cached: duplicates and mismatches are still recognised.
     let again = [batch(a, 1, 1000.0), batch(b, 2, 500.0), batch(b, 2, 1000.0)];
     let refs: Vec<_> = again.iter().collect();
-    let out = recordings::store_batches(&s.pool, &refs, &mut known, 0)
+    let out = recordings::store_batches(&mut conn, &refs, &mut known, 0)
         .await
         .expect("committed");
     assert_eq!(
@@ -217,7 +220,7 @@ async fn a_group_commit_stores_many_sessions_batches_once_or_nothing() {
     // A batch that cannot be stored (no such session) rolls the whole group back.
     let bad = [batch(a, 2, 1000.0), batch(9999, 0, 1000.0)];
     let refs: Vec<_> = bad.iter().collect();
-    match recordings::store_batches(&s.pool, &refs, &mut known, 0).await {
+    match recordings::store_batches(&mut conn, &refs, &mut known, 0).await {
         Err(GroupError::Batch { index: 1, source }) => {
             assert!(source.to_string().contains("FOREIGN KEY"), "{source}");
         }
