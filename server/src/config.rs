@@ -151,6 +151,10 @@ pub struct ServeArgs {
     /// batches waiting when the writer is free; 1 = one transaction per batch).
     #[arg(long, env = "TANDEM_INGEST_MAX_GROUP_BATCHES", default_value_t = 512, value_parser = clap::value_parser!(u32).range(1..=100_000))]
     pub ingest_max_group_batches: u32,
+    /// How often the WAL is checkpointed into the database file while telemetry is being
+    /// committed, ms (off the commit path; automatic checkpoints inside commits are off).
+    #[arg(long, env = "TANDEM_INGEST_CHECKPOINT_MS", default_value_t = 500, value_parser = clap::value_parser!(u64).range(10..=3_600_000))]
+    pub ingest_checkpoint_ms: u64,
     #[command(flatten)]
     pub web: WebArgs,
 }

@@ -53,6 +53,7 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     tracing::info!(addr = %listener.local_addr()?, database = %args.db.database_url, "serving");
     let mut link = server::agents::LinkSettings::default();
     link.ingest.max_group_batches = args.ingest_max_group_batches as usize;
+    link.ingest.checkpoint_interval = std::time::Duration::from_millis(args.ingest_checkpoint_ms);
     let state = AppState::with_link(
         pool,
         Settings::from_serve_args(&args),
