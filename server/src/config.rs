@@ -153,7 +153,7 @@ pub struct ServeArgs {
     pub ingest_max_group_batches: u32,
     /// How often the WAL is checkpointed into the database file while telemetry is being
     /// committed, ms (off the commit path; automatic checkpoints inside commits are off).
-    #[arg(long, env = "TANDEM_INGEST_CHECKPOINT_MS", default_value_t = 500, value_parser = clap::value_parser!(u64).range(10..=3_600_000))]
+    #[arg(long, env = "TANDEM_INGEST_CHECKPOINT_MS", default_value_t = 5000, value_parser = clap::value_parser!(u64).range(10..=3_600_000))]
     pub ingest_checkpoint_ms: u64,
     #[command(flatten)]
     pub web: WebArgs,

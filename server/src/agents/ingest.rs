@@ -42,7 +42,10 @@ pub struct IngestSettings {
     pub max_group_batches: usize,
     /// Most block bytes in one transaction (a group always takes at least one batch).
     pub max_group_bytes: usize,
-    /// How often the WAL is checkpointed while batches are being committed.
+    /// How often the WAL is checkpointed while batches are being committed. Few large
+    /// checkpoints disturb the commits' syncs less than many small ones (bench-ingest, 100
+    /// agents: ack p99 43 ms at 0.5 s, 5 ms at 5 s); the WAL grows by what is committed in
+    /// one interval (≈ 17 MiB at 100 agents).
     pub checkpoint_interval: Duration,
 }
 
@@ -52,7 +55,7 @@ impl Default for IngestSettings {
             queue: 1024,
             max_group_batches: 512,
             max_group_bytes: 32 << 20,
-            checkpoint_interval: Duration::from_millis(500),
+            checkpoint_interval: Duration::from_secs(5),
         }
     }
 }
