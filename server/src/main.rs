@@ -33,6 +33,7 @@ fn main() -> ExitCode {
                 create_therapist(&email, &name, &db.database_url).await
             }
             Command::Demo(args) => server::demo::run(args, shutdown_signal()).await,
+            Command::BenchIngest(args) => bench_ingest(&args).await,
         }
     });
     match result {
@@ -50,7 +51,15 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
         .await
         .with_context(|| format!("cannot listen on {}", args.bind))?;
     tracing::info!(addr = %listener.local_addr()?, database = %args.db.database_url, "serving");
-    let state = AppState::new(pool, Settings::from_serve_args(&args));
+    let mut link = server::agents::LinkSettings::default();
+    link.ingest.max_group_batches = args.ingest_max_group_batches as usize;
+    link.ingest.checkpoint_interval = std::time::Duration::from_millis(args.ingest_checkpoint_ms);
+    let state = AppState::with_link(
+        pool,
+        Settings::from_serve_args(&args),
+        link,
+        server::live::LiveSettings::default(),
+    );
     let web_dir = args.web.dir();
     if let Some(dir) = &web_dir
         && !server::web::is_built(dir)
@@ -59,6 +68,19 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     }
     server::run_with_web(listener, state, web_dir, shutdown_signal()).await?;
     tracing::info!("stopped");
+    Ok(())
+}
+
+async fn bench_ingest(args: &server::config::BenchIngestArgs) -> anyhow::Result<()> {
+    let report = server::bench::ingest::run(args).await?;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print!("{}", report.table());
+    }
+    if !report.verified {
+        anyhow::bail!("verification failed: acknowledged samples lost, duplicated or not stored");
+    }
     Ok(())
 }
 

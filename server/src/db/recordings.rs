@@ -1,8 +1,13 @@
 //! Recordings: one row per session with the channel layout, and telemetry blocks keyed by
 //! (session, sequence number) so a resent block is recognised and dropped. Blocks are stored
 //! in the [`crate::recording`] encoding; this module does not look inside them.
+//!
+//! [`store_batches`] is the agent link's ingest: many sessions' batches in one write
+//! transaction (group commit, driven by `crate::agents::ingest`).
 
-use sqlx::SqlitePool;
+use std::collections::HashMap;
+
+use sqlx::{Connection, SqliteConnection, SqlitePool};
 
 /// Create the recording of `session_id` if it does not exist yet; an existing one must have
 /// the same layout. Returns whether the layouts agree.
@@ -67,6 +72,148 @@ pub async fn insert_block(
     })
 }
 
+/// Outcome of one batch of [`store_batches`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BatchOutcome {
+    Stored(Stored),
+    /// The session's recording has another sample rate or channel layout.
+    LayoutMismatch,
+}
+
+/// One telemetry batch to store: the recording's layout (fixed by the session's first batch)
+/// and one encoded block.
+#[derive(Debug, Clone)]
+pub struct NewBatch {
+    pub session_id: i64,
+    pub sample_rate_hz: f64,
+    /// JSON array of the channel names.
+    pub channels_json: String,
+    pub seq: i64,
+    pub first_sample: i64,
+    pub n_samples: i64,
+    pub data: Vec<u8>,
+}
+
+/// Layouts `(sample_rate_hz, channels_json)` of recordings known to be committed, by session.
+/// A recording's layout never changes once created, so a cached entry stays true; it saves
+/// the ensure-and-compare statements on every batch after a session's first.
+pub type KnownLayouts = HashMap<i64, (f64, String)>;
+
+/// Why [`store_batches`] stored nothing.
+#[derive(Debug, thiserror::Error)]
+pub enum GroupError {
+    /// The statements of `batches[index]` failed; the transaction was rolled back.
+    #[error("storing batch {index} of the group failed: {source}")]
+    Batch { index: usize, source: sqlx::Error },
+    /// Beginning or committing the transaction failed.
+    #[error("the group's transaction failed: {0}")]
+    Transaction(sqlx::Error),
+}
+
+/// A connection of its own for the ingest writer, detached from the pool (so the pool keeps
+/// all its connections for requests), with automatic WAL checkpoints **off**: a checkpoint
+/// copies the WAL into the database file and syncs it inside whichever commit crosses the
+/// threshold, which would stall a whole group of acks. [`checkpoint_wal`] does it off the
+/// commit path instead.
+pub async fn ingest_connection(db: &SqlitePool) -> sqlx::Result<SqliteConnection> {
+    let mut conn = db.acquire().await?.detach();
+    sqlx::query("PRAGMA wal_autocheckpoint = 0")
+        .execute(&mut conn)
+        .await?;
+    Ok(conn)
+}
+
+/// Copy committed WAL content into the database file without blocking writers or readers
+/// (`PRAGMA wal_checkpoint(PASSIVE)`). Returns (busy, WAL frames, frames checkpointed).
+pub async fn checkpoint_wal(db: &SqlitePool) -> sqlx::Result<(i64, i64, i64)> {
+    sqlx::query_as::<_, (i64, i64, i64)>("PRAGMA wal_checkpoint(PASSIVE)")
+        .fetch_one(db)
+        .await
+}
+
+/// Store `batches` in **one** `BEGIN IMMEDIATE` transaction: per batch, create the session's
+/// recording if needed, check the layout, insert the block (a (session, seq) already stored is
+/// a duplicate, not stored again; also within the group). When this returns `Ok`, every
+/// `Stored` outcome is committed (acks may follow); on `Err` nothing was stored. `known` is
+/// used and, after the commit, extended with the recordings seen.
+pub async fn store_batches(
+    conn: &mut SqliteConnection,
+    batches: &[&NewBatch],
+    known: &mut KnownLayouts,
+    now_ms: i64,
+) -> Result<Vec<BatchOutcome>, GroupError> {
+    let mut tx = conn
+        .begin_with(super::BEGIN_WRITE)
+        .await
+        .map_err(GroupError::Transaction)?;
+    let mut outcomes = Vec::with_capacity(batches.len());
+    let mut learned: Vec<(i64, f64, &str)> = Vec::new();
+    for (index, b) in batches.iter().enumerate() {
+        let fail = |source| GroupError::Batch { index, source };
+        let layout = match known.get(&b.session_id) {
+            Some((rate, channels)) => Some((*rate, channels.as_str())),
+            None => learned
+                .iter()
+                .find(|(s, _, _)| *s == b.session_id)
+                .map(|(_, rate, channels)| (*rate, *channels)),
+        };
+        let same = match layout {
+            Some((rate, channels)) => rate == b.sample_rate_hz && channels == b.channels_json,
+            None => {
+                sqlx::query!(
+                    "INSERT INTO recordings (session_id, sample_rate_hz, channels, created_ms) VALUES (?, ?, ?, ?) ON CONFLICT (session_id) DO NOTHING",
+                    b.session_id,
+                    b.sample_rate_hz,
+                    b.channels_json,
+                    now_ms
+                )
+                .execute(&mut *tx)
+                .await
+                .map_err(fail)?;
+                let row = sqlx::query!(
+                    "SELECT sample_rate_hz, channels FROM recordings WHERE session_id = ?",
+                    b.session_id
+                )
+                .fetch_one(&mut *tx)
+                .await
+                .map_err(fail)?;
+                let same =
+                    row.sample_rate_hz == b.sample_rate_hz && row.channels == b.channels_json;
+                if same {
+                    learned.push((b.session_id, b.sample_rate_hz, b.channels_json.as_str()));
+                }
+                same
+            }
+        };
+        if !same {
+            outcomes.push(BatchOutcome::LayoutMismatch);
+            continue;
+        }
+        let done = sqlx::query!(
+            "INSERT INTO recording_blocks (session_id, seq, first_sample, n_samples, data, received_ms) VALUES (?, ?, ?, ?, ?, ?) ON CONFLICT (session_id, seq) DO NOTHING",
+            b.session_id,
+            b.seq,
+            b.first_sample,
+            b.n_samples,
+            b.data,
+            now_ms
+        )
+        .execute(&mut *tx)
+        .await
+        .map_err(fail)?;
+        outcomes.push(BatchOutcome::Stored(if done.rows_affected() == 1 {
+            Stored::New
+        } else {
+            Stored::Duplicate
+        }));
+    }
+    tx.commit().await.map_err(GroupError::Transaction)?;
+    for (session_id, rate, channels) in learned {
+        known.insert(session_id, (rate, channels.to_owned()));
+    }
+    Ok(outcomes)
+}
+
 #[derive(Debug, Clone)]
 pub struct BlockRow {
     pub seq: i64,
@@ -94,4 +241,35 @@ pub async fn last_seq(db: &SqlitePool, session_id: i64) -> sqlx::Result<Option<i
     )
     .fetch_one(db)
     .await
+}
+
+/// What is stored of a session's recording, for checking an upload against what was sent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct BlockSummary {
+    pub blocks: i64,
+    pub distinct_seqs: i64,
+    pub samples: i64,
+    /// Smallest `first_sample` (0 for a recording that starts at the beginning).
+    pub min_first_sample: i64,
+    /// Largest `first_sample + n_samples`: equal to `samples` when the blocks are contiguous
+    /// from 0 without overlap.
+    pub end_sample: i64,
+}
+
+/// Counts of the session's stored blocks (all zero when none).
+pub async fn block_summary(db: &SqlitePool, session_id: i64) -> sqlx::Result<BlockSummary> {
+    let (blocks, distinct_seqs, samples, min_first_sample, end_sample) =
+        sqlx::query_as::<_, (i64, i64, i64, i64, i64)>(
+            "SELECT COUNT(*), COUNT(DISTINCT seq), COALESCE(SUM(n_samples), 0), COALESCE(MIN(first_sample), 0), COALESCE(MAX(first_sample + n_samples), 0) FROM recording_blocks WHERE session_id = ?",
+        )
+        .bind(session_id)
+        .fetch_one(db)
+        .await?;
+    Ok(BlockSummary {
+        blocks,
+        distinct_seqs,
+        samples,
+        min_first_sample,
+        end_sample,
+    })
 }
