@@ -732,12 +732,7 @@ impl<const N: usize> Ctx<'_, N> {
                     session_id: Some(sid),
                     reason,
                     t_s: trip.time_s,
-                    detail: format!(
-                        "value {} limit {}{}",
-                        trip.value,
-                        trip.limit,
-                        trip.index.map_or(String::new(), |i| format!(" axis {i}"))
-                    ),
+                    detail: trip.detail(),
                 });
                 self.state(Some(sid), AgentState::SafeStop, Some(format!("{reason:?}")));
             }

@@ -77,6 +77,62 @@ impl TripReason {
     }
 }
 
+impl TripReason {
+    /// The SI unit of [`TripEvent::value`] and [`TripEvent::limit`] for this reason (empty where
+    /// the value is a count or not applicable).
+    pub fn unit(self) -> &'static str {
+        match self {
+            Self::ForceLimit => "N",
+            Self::VelocityLimit => "rad/s",
+            Self::AccelLimit => "rad/s²",
+            Self::Workspace => "m",
+            Self::JointRange => "rad",
+            Self::PeerSilent | Self::SensorStale => "s",
+            Self::DeadlineMissed | Self::DeadlineMissRate => "periods",
+            Self::NonFinite
+            | Self::ClockFault
+            | Self::EStopLocal
+            | Self::EStopRemote
+            | Self::InvalidParameters => "",
+        }
+    }
+}
+
+impl TripEvent {
+    /// A one-line description for people: `"-15.70 rad/s² against the limit 6.545 rad/s² (axis
+    /// 0)"`; just the axis (or nothing) where the value is not applicable (NaN).
+    pub fn detail(&self) -> String {
+        let unit = self.reason.unit();
+        let sep = if unit.is_empty() { "" } else { " " };
+        let axis = self.index.map_or(String::new(), |i| format!(" (axis {i})"));
+        if self.value.is_finite() && self.limit.is_finite() {
+            format!(
+                "{:.4}{sep}{unit} against the limit {:.4}{sep}{unit}{axis}",
+                Sig(self.value),
+                Sig(self.limit)
+            )
+        } else {
+            axis.trim_start().to_string()
+        }
+    }
+}
+
+/// Four significant digits without exponent noise (`-15.70`, `6.545`, `0.3491`).
+struct Sig(f64);
+
+impl std::fmt::Display for Sig {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let digits = f.precision().unwrap_or(4) as i32;
+        let x = self.0;
+        if x == 0.0 {
+            return f.write_str("0");
+        }
+        let magnitude = x.abs().log10().floor() as i32;
+        let decimals = (digits - 1 - magnitude).max(0) as usize;
+        write!(f, "{x:.decimals$}")
+    }
+}
+
 impl std::fmt::Display for TripReason {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(self.as_str())
@@ -99,6 +155,29 @@ pub struct TripEvent {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn detail_names_value_limit_unit_and_axis() {
+        let e = TripEvent {
+            reason: TripReason::AccelLimit,
+            time_s: 2.4,
+            index: Some(0),
+            value: -15.704306879509973,
+            limit: 6.544984694978735,
+        };
+        assert_eq!(e.detail(), "-15.70 rad/s² against the limit 6.545 rad/s² (axis 0)");
+        let e = TripEvent {
+            reason: TripReason::EStopLocal,
+            time_s: 1.0,
+            index: None,
+            value: f64::NAN,
+            limit: f64::NAN,
+        };
+        assert_eq!(e.detail(), "");
+        for r in TripReason::ALL {
+            let _ = r.unit();
+        }
+    }
 
     #[test]
     fn codes_are_stable_snake_case_and_match_serde() {
