@@ -165,7 +165,10 @@ mod tests {
             value: -15.704306879509973,
             limit: 6.544984694978735,
         };
-        assert_eq!(e.detail(), "-15.70 rad/s² against the limit 6.545 rad/s² (axis 0)");
+        assert_eq!(
+            e.detail(),
+            "-15.70 rad/s² against the limit 6.545 rad/s² (axis 0)"
+        );
         let e = TripEvent {
             reason: TripReason::EStopLocal,
             time_s: 1.0,
