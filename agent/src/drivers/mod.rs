@@ -36,6 +36,10 @@ pub struct RobotState {
     pub sequence: u64,
     /// Agent clock time at which this sample was received.
     pub received_at: Duration,
+    /// The span of robot time since the previous sample, s, where the source knows it (the
+    /// simulated plant's integrated time; a controller's own timestamps). The safety
+    /// supervisor differentiates by it; `None` falls back to the loop's measured dt.
+    pub sample_interval_s: Option<f64>,
     /// The controller reports it is holding its own safe state.
     pub controller_safe: bool,
     /// The hardware emergency stop is pressed.

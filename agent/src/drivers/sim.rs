@@ -615,6 +615,7 @@ impl RobotDriver for SimDriver {
             self.stats.frozen_s += now_s - self.t_plant_s - gap;
             self.t_plant_s = now_s - gap;
         }
+        let plant_from_s = self.t_plant_s;
         let mut f_true = [0.0; 2];
         let mut stepped = false;
         while self.t_plant_s + 0.5 * self.h_s <= now_s {
@@ -691,6 +692,9 @@ impl RobotDriver for SimDriver {
             n_joints: n,
             sequence: self.sequence + 1,
             received_at: now,
+            // The plant time this sample's motion spans (less than the wall-clock gap when
+            // the host stalled and the world froze).
+            sample_interval_s: (self.sequence > 0).then_some(self.t_plant_s - plant_from_s),
             has_wrench: true,
             controller_safe: self.in_safe,
             ..RobotState::default()

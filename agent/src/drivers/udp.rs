@@ -201,6 +201,7 @@ impl RobotDriver for UdpBridgeDriver {
             has_wrench: true,
             sequence: s.sequence,
             received_at: at,
+            sample_interval_s: None,
             controller_safe: s.flags & state_flags::SAFE_STATE != 0,
             estop: s.flags & state_flags::ESTOP != 0,
         };

@@ -885,8 +885,14 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
             estop_local,
             estop_remote,
         };
-        // Measured time since the previous wake (the driver samples at wake), not the period.
-        let v = self.supervisor.step(&snap, cmd, tick.dt_s);
+        // The robot time the sample spans where the driver knows it (the simulated plant freezes
+        // with a stalled host), else the measured time since the previous wake (the driver
+        // samples at wake); not the nominal period.
+        let sample_dt_s = s
+            .sample_interval_s
+            .filter(|dt| dt.is_finite() && *dt > 0.0)
+            .unwrap_or(tick.dt_s);
+        let v = self.supervisor.step(&snap, cmd, sample_dt_s);
         if let Some(t) = v.new_trip {
             self.tripped_by_peer = t.reason == TripReason::EStopRemote;
         }
