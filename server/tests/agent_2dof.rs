@@ -5,127 +5,15 @@
 //!
 //! Like `agent_processes.rs`, this needs `target/debug/agent` (`cargo build -p agent` first).
 
-use std::io::{BufRead, BufReader, Write};
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use reqwest::{Method, StatusCode};
+use reqwest::StatusCode;
 use serde_json::{Value, json};
 use server::live::LiveSettings;
 
 mod common;
+use common::procs::*;
 use common::*;
-
-fn agent_exe() -> PathBuf {
-    let exe = std::env::current_exe().expect("test executable");
-    let dir = exe.parent().and_then(|d| d.parent()).expect("target/debug");
-    let p = dir.join(format!("agent{}", std::env::consts::EXE_SUFFIX));
-    assert!(
-        p.exists(),
-        "{} is missing: run `cargo build -p agent` before `cargo test -p server`",
-        p.display()
-    );
-    p
-}
-
-/// A running 2-DOF home agent in service mode and its stdout event lines.
-struct HomeAgent {
-    child: Child,
-    lines: mpsc::Receiver<Value>,
-    seen: Vec<Value>,
-}
-
-impl HomeAgent {
-    fn spawn(url: &str, token: &str, spool: &std::path::Path) -> Self {
-        let mut child = Command::new(agent_exe())
-            .args(["run", "--server", url, "--token", token, "--spool-dir"])
-            .arg(spool)
-            .args([
-                "--driver", "sim", "--role", "home", "--dof", "2", "--seed", "3",
-            ])
-            .args(["--clock", "real", "--no-realtime"])
-            // This test is about the 2-DOF data path, not timing: on the shared 2-core VM (load
-            // 10+ while others build) a debug loop misses most periods, so the deadline
-            // watchdog only catches a loop that stopped (1 s) here. The plant follows the real
-            // clock whatever the loop does.
-            .args([
-                "--max-consecutive-misses",
-                "1000",
-                "--max-misses-per-s",
-                "100000",
-            ])
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("agent starts");
-        let out = child.stdout.take().expect("stdout");
-        let (tx, lines) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(out).lines() {
-                let Ok(line) = line else { break };
-                if let Ok(v) = serde_json::from_str::<Value>(&line)
-                    && tx.send(v).is_err()
-                {
-                    break;
-                }
-            }
-        });
-        Self {
-            child,
-            lines,
-            seen: Vec::new(),
-        }
-    }
-
-    fn wait(&mut self, what: &str, timeout: Duration, pred: impl Fn(&Value) -> bool) -> Value {
-        if let Some(v) = self.seen.iter().find(|v| pred(v)) {
-            return v.clone();
-        }
-        let end = Instant::now() + timeout;
-        loop {
-            let left = end.saturating_duration_since(Instant::now());
-            match self.lines.recv_timeout(left) {
-                Ok(v) => {
-                    self.seen.push(v.clone());
-                    if pred(&v) {
-                        return v;
-                    }
-                }
-                Err(_) => panic!("no `{what}` event in {timeout:?}; seen: {:?}", self.seen),
-            }
-        }
-    }
-
-    fn command(&mut self, line: &str) {
-        let stdin = self.child.stdin.as_mut().expect("stdin");
-        writeln!(stdin, "{line}").expect("command sent");
-        stdin.flush().expect("flush");
-    }
-}
-
-impl Drop for HomeAgent {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// Samples in the batches the server refused after the stop (`spool/rejected/`).
-fn rejected_samples(dir: &std::path::Path) -> u64 {
-    let Ok(d) = std::fs::read_dir(dir.join("rejected")) else {
-        return 0;
-    };
-    d.flatten()
-        .map(|e| {
-            let bytes = std::fs::read(e.path()).expect("rejected batch");
-            let f = lar_core::protocol::link::TelemetryFrame::decode(&bytes).expect("a frame");
-            u64::try_from(f.n_samples()).expect("fits")
-        })
-        .sum()
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn two_dof_peg_in_hole_tool_session_uploads_and_exports_both_axes() {
@@ -133,29 +21,22 @@ async fn two_dof_peg_in_hole_tool_session_uploads_and_exports_both_axes() {
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "peg@clinic.test").await;
     // The NOTES.md 2-DOF reduction (`lar desired-impedance` on examples/desired_impedance_2dof.json).
-    let (st, p) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/patients/{}/prescriptions", t.patient_id)),
-        Some(json!({"task": "peg_in_hole", "axes": [
-            {"axis": "x", "m": 10.349, "b": 225.8, "k": 3419.48},
-            {"axis": "y", "m": 2.9836, "b": 49.054, "k": 386.09}
-        ]})),
-    )
-    .await;
-    assert_eq!(st, StatusCode::CREATED, "{p}");
-    let pid = p["id"].as_i64().expect("id");
-    let (st, p) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/prescriptions/{pid}/approve")),
-        None,
-    )
-    .await;
-    assert_eq!(st, StatusCode::OK, "{p}");
+    let axes = json!([
+        {"axis": "x", "m": 10.349, "b": 225.8, "k": 3419.48},
+        {"axis": "y", "m": 2.9836, "b": 49.054, "k": 386.09}
+    ]);
+    let pid = prescribe_axes(&t.client, &s, t.patient_id, "peg_in_hole", axes).await;
 
     let spool = c.spool_dir.join("home2");
-    let mut home = HomeAgent::spawn(&s.ws_url(), &t.home_token, &spool);
+    // This test is about the 2-DOF data path, not timing: on the shared 2-core VM (load 10+
+    // while others build) a debug loop misses most periods, so the deadline watchdog only
+    // catches a loop that stopped (1 s) here. The plant follows the real clock whatever the
+    // loop does. No TIL peer: the agent's default peer timeout.
+    let args = AgentArgs::new("home")
+        .dof(2)
+        .watchdog(1000, 100_000)
+        .peer_timeout_ms(None);
+    let mut home = AgentProc::start(&s.ws_url(), &t.home_token, &spool, &args);
     let ready = home.wait("ready", WAIT, |v| v["event"] == "ready");
     assert_eq!(ready["dof"], 2, "{ready}");
     let channels: Vec<&str> = ready["channels"]
@@ -171,41 +52,26 @@ async fn two_dof_peg_in_hole_tool_session_uploads_and_exports_both_axes() {
         v["event"] == "prescription" && v["prescription_id"] == pid
     });
 
-    let (st, body) = call(
+    let (st, body) = create_task_session(
         &t.client,
-        Method::POST,
-        &s.url("/api/v1/sessions"),
-        Some(json!({
-            "patient_id": t.patient_id, "task": "peg_in_hole", "kind": "TOOL",
-            "scheduled_start": "2026-12-14T10:00:00Z", "scheduled_end": "2026-12-14T11:00:00Z",
-            "home_agent_id": t.home_id, "master_agent_id": null
-        })),
+        &s,
+        t.patient_id,
+        "peg_in_hole",
+        "TOOL",
+        t.home_id,
+        None,
     )
     .await;
     assert_eq!(st, StatusCode::CREATED, "{body}");
     let sid = body["id"].as_i64().expect("id");
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/sessions/{sid}/start")),
-        None,
-    )
-    .await;
-    assert_eq!(st, StatusCode::OK, "{body}");
+    start(&t, &s, sid).await;
     let started = home.wait("session_start", WAIT, |v| {
         v["event"] == "session_start" && v["session_id"] == sid
     });
     assert_eq!(started["mode"], "tool", "{started}");
     // Y wiggles from ~2 s, the X insertion push by ~5 s (PushSchedule::peg_in_hole).
     tokio::time::sleep(Duration::from_secs(8)).await;
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/sessions/{sid}/stop")),
-        Some(json!({"outcome": "completed"})),
-    )
-    .await;
-    assert_eq!(st, StatusCode::OK, "{body}");
+    stop_session(&t.client, &s, sid).await;
     let end = home.wait("session_end", WAIT, |v| v["event"] == "session_end");
     println!("2-DOF TOOL session end: {end}");
     let cycles = end["cycles"].as_u64().expect("cycles");

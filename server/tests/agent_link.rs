@@ -25,33 +25,6 @@ use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 mod common;
 use common::*;
 
-async fn session(t: &Therapist, s: &Server, kind: &str, master: Option<i64>) -> i64 {
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url("/api/v1/sessions"),
-        Some(json!({
-            "patient_id": t.patient_id, "task": "screwdriving", "kind": kind,
-            "scheduled_start": "2026-12-14T10:00:00Z", "scheduled_end": "2026-12-14T11:00:00Z",
-            "home_agent_id": t.home_id, "master_agent_id": master
-        })),
-    )
-    .await;
-    assert_eq!(st, StatusCode::CREATED, "{body}");
-    body["id"].as_i64().expect("id")
-}
-
-async fn start(t: &Therapist, s: &Server, id: i64) {
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/sessions/{id}/start")),
-        None,
-    )
-    .await;
-    assert_eq!(st, StatusCode::OK, "{body}");
-}
-
 fn link(
     ws_url: &str,
     token: &str,
@@ -173,14 +146,7 @@ async fn til_start_assigns_both_agents_with_one_key_then_stop_reaches_them() {
         assert_eq!(next_control(h).await, Control::Start { session_id: sid });
     }
     assert_eq!(keys[0], keys[1], "both ends get the same session key");
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/sessions/{sid}/stop")),
-        Some(json!({"outcome": "completed"})),
-    )
-    .await;
-    assert_eq!(st, StatusCode::OK, "{body}");
+    stop_session(&t.client, &s, sid).await;
     for h in [&mut home, &mut master] {
         assert_eq!(
             next_control(h).await,
@@ -192,27 +158,6 @@ async fn til_start_assigns_both_agents_with_one_key_then_stop_reaches_them() {
     }
 }
 
-async fn prescribe(t: &Therapist, s: &Server, m: f64, b: f64, k: f64) -> i64 {
-    let (st, p) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/patients/{}/prescriptions", t.patient_id)),
-        Some(json!({"task": "screwdriving", "axes": [{"axis": "y", "m": m, "b": b, "k": k}]})),
-    )
-    .await;
-    assert_eq!(st, StatusCode::CREATED, "{p}");
-    let id = p["id"].as_i64().expect("id");
-    let (st, p) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/prescriptions/{id}/approve")),
-        None,
-    )
-    .await;
-    assert_eq!(st, StatusCode::OK, "{p}");
-    id
-}
-
 #[tokio::test]
 async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
     let c = clinic().await;
@@ -222,7 +167,7 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
     connected(&mut h).await;
 
     // The thesis' reduced impedance (3.29): accepted and handed to the agent.
-    let good = prescribe(&t, &s, 3.89, 160.14, 3467.36).await;
+    let good = prescribe(&t.client, &s, t.patient_id, [3.89, 160.14, 3467.36]).await;
     match next_control(&mut h).await {
         Control::Prescription(p) => {
             assert_eq!((p.dispatch.prescription_id, p.dispatch.version), (good, 1));
@@ -251,7 +196,7 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
     assert_eq!(p.dispatched_to, Some(t.home_id));
 
     // Stiffness above the (4.59) box: the server files it, the agent refuses it by name.
-    let stiff = prescribe(&t, &s, 4.0, 400.0, 20_000.0).await;
+    let stiff = prescribe(&t.client, &s, t.patient_id, [4.0, 400.0, 20_000.0]).await;
     until(|| async move {
         !server::db::link::validations_of(pool, stiff)
             .await

@@ -7,214 +7,22 @@
 //! directory and fail with a message when it is missing — run `cargo build -p agent` first
 //! (`scripts/test.sh` builds the workspace before testing).
 
-use std::io::{BufRead, BufReader, Write};
-use std::net::SocketAddr;
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use reqwest::{Method, StatusCode};
 use serde_json::{Value, json};
 use server::live::LiveSettings;
 
 mod common;
+use common::procs::*;
 use common::*;
 
-async fn session(t: &Therapist, s: &Server, kind: &str, master: Option<i64>) -> i64 {
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url("/api/v1/sessions"),
-        Some(json!({
-            "patient_id": t.patient_id, "task": "screwdriving", "kind": kind,
-            "scheduled_start": "2026-12-14T10:00:00Z", "scheduled_end": "2026-12-14T11:00:00Z",
-            "home_agent_id": t.home_id, "master_agent_id": master
-        })),
-    )
-    .await;
-    assert_eq!(st, StatusCode::CREATED, "{body}");
-    body["id"].as_i64().expect("id")
-}
-
-async fn start(t: &Therapist, s: &Server, id: i64) {
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/sessions/{id}/start")),
-        None,
-    )
-    .await;
-    assert_eq!(st, StatusCode::OK, "{body}");
-}
-
-async fn prescribe(t: &Therapist, s: &Server, m: f64, b: f64, k: f64) -> i64 {
-    let (st, p) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/patients/{}/prescriptions", t.patient_id)),
-        Some(json!({"task": "screwdriving", "axes": [{"axis": "y", "m": m, "b": b, "k": k}]})),
-    )
-    .await;
-    assert_eq!(st, StatusCode::CREATED, "{p}");
-    let id = p["id"].as_i64().expect("id");
-    let (st, p) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/prescriptions/{id}/approve")),
-        None,
-    )
-    .await;
-    assert_eq!(st, StatusCode::OK, "{p}");
-    id
-}
+/// The thesis's 1-DOF desired impedance (M_d, B_d, K_d), section 3.4.
+const THESIS_ZD: [f64; 3] = [3.89, 160.14, 3467.36];
 
 /// The tests of this file run one at a time: each runs 1 kHz agent processes in real time,
 /// and two cores do not hold several at once without stalling their loops.
 static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
-
-fn agent_exe() -> PathBuf {
-    let exe = std::env::current_exe().expect("test executable");
-    let dir = exe.parent().and_then(|d| d.parent()).expect("target/debug");
-    let p = dir.join(format!("agent{}", std::env::consts::EXE_SUFFIX));
-    assert!(
-        p.exists(),
-        "{} is missing: run `cargo build -p agent` before `cargo test -p server`",
-        p.display()
-    );
-    p
-}
-
-/// A running `agent run --server` process and its stdout event lines.
-struct AgentProc {
-    child: Child,
-    lines: mpsc::Receiver<Value>,
-    seen: Vec<Value>,
-}
-
-impl AgentProc {
-    fn spawn(
-        url: &str,
-        token: &str,
-        spool: &std::path::Path,
-        role: &str,
-        til: Option<SocketAddr>,
-    ) -> Self {
-        let mut cmd = Command::new(agent_exe());
-        cmd.args(["run", "--server", url, "--token", token, "--spool-dir"])
-            .arg(spool)
-            .args([
-                "--driver", "sim", "--role", role, "--dof", "1", "--seed", "3",
-            ])
-            .args(["--clock", "real", "--no-realtime"])
-            // Debug binaries of two agents, the server, the test and other builds share this
-            // VM's 2 cores, which stall both agents together for tens of ms now and then
-            // (measured: 20–27 consecutive missed periods): tolerate stalls up to 0.2 s here
-            // (the defaults are 5 / 25 a second and a 50 ms silent peer).
-            .args([
-                "--max-consecutive-misses",
-                "200",
-                "--max-misses-per-s",
-                "400",
-            ])
-            .args(["--peer-timeout-ms", "200"]);
-        if let Some(a) = til {
-            cmd.args(["--til-bind", &a.to_string()]);
-        }
-        let mut child = cmd
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("agent starts");
-        let out = child.stdout.take().expect("stdout");
-        let (tx, lines) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(out).lines() {
-                let Ok(line) = line else { break };
-                if let Ok(v) = serde_json::from_str::<Value>(&line)
-                    && tx.send(v).is_err()
-                {
-                    break;
-                }
-            }
-        });
-        Self {
-            child,
-            lines,
-            seen: Vec::new(),
-        }
-    }
-
-    /// The first event (seen before or arriving within `timeout`) matching `pred`.
-    fn wait(&mut self, what: &str, timeout: Duration, pred: impl Fn(&Value) -> bool) -> Value {
-        if let Some(v) = self.seen.iter().find(|v| pred(v)) {
-            return v.clone();
-        }
-        let end = Instant::now() + timeout;
-        loop {
-            let left = end.saturating_duration_since(Instant::now());
-            match self.lines.recv_timeout(left) {
-                Ok(v) => {
-                    self.seen.push(v.clone());
-                    if pred(&v) {
-                        return v;
-                    }
-                }
-                Err(_) => panic!("no `{what}` event in {timeout:?}; seen: {:?}", self.seen),
-            }
-        }
-    }
-
-    fn event(&mut self, name: &str, timeout: Duration) -> Value {
-        self.wait(name, timeout, |v| v["event"] == name)
-    }
-
-    fn command(&mut self, line: &str) {
-        let stdin = self.child.stdin.as_mut().expect("stdin");
-        writeln!(stdin, "{line}").expect("command sent");
-        stdin.flush().expect("flush");
-    }
-
-    fn kill9(mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-impl Drop for AgentProc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// Loopback UDP port that was free a moment ago (bound and released).
-fn free_udp() -> SocketAddr {
-    let s = std::net::UdpSocket::bind("127.0.0.1:0").expect("udp");
-    s.local_addr().expect("addr")
-}
-
-async fn stop_session(t: &Therapist, s: &Server, id: i64) {
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/sessions/{id}/stop")),
-        Some(json!({"outcome": "completed"})),
-    )
-    .await;
-    assert_eq!(st, StatusCode::OK, "{body}");
-}
-
-async fn block_rows(pool: &sqlx::SqlitePool, sid: i64) -> Vec<(i64, i64, i64)> {
-    sqlx::query_as::<_, (i64, i64, i64)>(
-        "SELECT seq, first_sample, n_samples FROM recording_blocks WHERE session_id = ? ORDER BY seq",
-    )
-    .bind(sid)
-    .fetch_all(pool)
-    .await
-    .expect("blocks")
-}
 
 /// Each block starts where the previous ended, or later (an agent restart leaves a gap of the
 /// time it was down); `seq` is 0, 1, 2, … — no duplicate, no overlap.
@@ -235,77 +43,12 @@ fn assert_no_overlap(rows: &[(i64, i64, i64)]) -> i64 {
     gaps
 }
 
-/// A TOOL session's end: either it replayed without a trip, tracking the target model within
-/// 0.2 mm (rms always; max when no period was more than 10 ms late), or — only after the loop itself stalled (skipped periods; this shared VM stalls
-/// agents for up to ~25 ms, and the catch-up reads as a joint acceleration above the Appendix
-/// E limit) — it tripped on a rate limit, reported the trip as an event, and stayed in the
-/// latched safe state (no driving after it). Any other trip fails.
-fn assert_tool_end(end: &Value, events: &[Value]) {
-    if end["tripped"] == false {
-        let max_mm = end["tracking_error_mm"]["max"].as_f64().expect("max");
-        let rms_mm = end["tracking_error_mm"]["rms"].as_f64().expect("rms");
-        let worst_late_us = end["loop"]["period_error_us"]["max_us"]
-            .as_f64()
-            .expect("max_us");
-        assert!(rms_mm < 0.2, "TOOL tracking rms {rms_mm} mm: {end}");
-        // The thesis's 0.2 mm max holds for a loop that keeps its deadlines; a stall of
-        // > 10 ms (TDE with L = 1 sample, then a catch-up) costs more, measured up to 0.58 mm.
-        if worst_late_us < 10_000.0 {
-            assert!(max_mm < 0.2, "TOOL tracking max {max_mm} mm: {end}");
-        } else {
-            println!(
-                "loop stalled {:.1} ms: tracking max {max_mm:.3} mm not held to 0.2 mm",
-                worst_late_us / 1e3
-            );
-        }
-        return;
-    }
-    let reason = end["trip"]["reason"].as_str().expect("reason");
-    let skipped = end["loop"]["skipped"].as_u64().expect("skipped");
-    assert!(
-        skipped > 0
-            && [
-                "accel_limit",
-                "velocity_limit",
-                "deadline_missed",
-                "deadline_miss_rate"
-            ]
-            .contains(&reason),
-        "trip not explained by a loop stall: {end}"
-    );
-    assert!(
-        events
-            .iter()
-            .any(|e| e["event"] == "trip" && e["trip"]["reason"] == reason),
-        "the trip was reported"
-    );
-    assert!(
-        end["driving_cycles"].as_u64() < end["cycles"].as_u64(),
-        "{end}"
-    );
-    println!("tolerated trip after a loop stall ({skipped} skipped periods): {reason}");
-}
-
 fn spooled_batches(dir: &std::path::Path) -> usize {
     std::fs::read_dir(dir).map_or(0, |d| {
         d.flatten()
             .filter(|e| e.file_name().to_string_lossy().ends_with(".tdtf"))
             .count()
     })
-}
-
-/// Samples in the batches the server refused (`spool/rejected/`), all of them after the stop.
-fn rejected_samples(dir: &std::path::Path) -> i64 {
-    let Ok(d) = std::fs::read_dir(dir.join("rejected")) else {
-        return 0;
-    };
-    d.flatten()
-        .map(|e| {
-            let bytes = std::fs::read(e.path()).expect("rejected batch");
-            let f = lar_core::protocol::link::TelemetryFrame::decode(&bytes).expect("a frame");
-            i64::try_from(f.n_samples()).expect("fits")
-        })
-        .sum()
 }
 
 async fn wait_spool_empty(dir: &std::path::Path) {
@@ -332,7 +75,7 @@ async fn tool_replay_survives_the_server_vanishing_and_restarting() {
     let c = clinic().await;
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "tool@clinic.test").await;
-    let pid = prescribe(&t, &s, 3.89, 160.14, 3467.36).await;
+    let pid = prescribe(&t.client, &s, t.patient_id, THESIS_ZD).await;
     let spool = c.spool_dir.join("home");
     let mut home = AgentProc::spawn(&s.ws_url(), &t.home_token, &spool, "home", None);
     home.wait("prescription", WAIT, |v| {
@@ -366,18 +109,13 @@ async fn tool_replay_survives_the_server_vanishing_and_restarting() {
         v["event"] == "server_link" && v["connected"] == true && v["session_id"] == sid
     });
     tokio::time::sleep(Duration::from_secs(1)).await;
-    stop_session(&t, &s, sid).await;
+    stop_session(&t.client, &s, sid).await;
     let end = home.event("session_end", WAIT);
     println!("TOOL session end: {end}");
     // The loop ran on through the link loss and the restart (≥ 3.5 s of cycles in all).
     assert!(end["cycles"].as_u64().expect("cycles") > 3500, "{end}");
+    // Untripped, it drove throughout (`assert_tool_end` checks `driving_cycles == cycles`).
     assert_tool_end(&end, &home.seen);
-    if end["tripped"] == false {
-        assert_eq!(
-            end["driving_cycles"], end["cycles"],
-            "drove throughout: {end}"
-        );
-    }
     // End the process: the batcher flushes its partial batch and the link drains the spool.
     home.command("stop");
     let summary = home.event("summary", WAIT);
@@ -389,10 +127,10 @@ async fn tool_replay_survives_the_server_vanishing_and_restarting() {
         "no gap across the server restart: {rows:?}"
     );
     assert_eq!(&rows[..stored_before.len()], &stored_before[..]);
-    let stored: i64 = rows.iter().map(|r| r.2).sum();
+    let stored: u64 = rows.iter().map(|r| r.2.unsigned_abs()).sum();
     // Every sample is stored, or was in a batch that reached the server after the stop and was
     // refused (the session had ended; kept in `spool/rejected/`, never resent).
-    let cycles = i64::try_from(end["cycles"].as_u64().expect("cycles")).expect("fits");
+    let cycles = end["cycles"].as_u64().expect("cycles");
     let after_stop = rejected_samples(&spool);
     println!(
         "server restart: {} blocks, {stored} of {cycles} samples stored, {after_stop} refused after the stop",
@@ -410,7 +148,7 @@ async fn a_killed_agent_restarted_on_its_spool_loses_and_duplicates_nothing() {
     let c = clinic().await;
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "kill@clinic.test").await;
-    let pid = prescribe(&t, &s, 3.89, 160.14, 3467.36).await;
+    let pid = prescribe(&t.client, &s, t.patient_id, THESIS_ZD).await;
     let spool = c.spool_dir.join("home");
     let mut home = AgentProc::spawn(&s.ws_url(), &t.home_token, &spool, "home", None);
     home.wait("prescription", WAIT, |v| {
@@ -431,7 +169,7 @@ async fn a_killed_agent_restarted_on_its_spool_loses_and_duplicates_nothing() {
     let restarted = home.wait("session_start", WAIT, |v| v["event"] == "session_start");
     assert!(restarted["sample_offset"].as_u64().expect("offset") > 0);
     tokio::time::sleep(Duration::from_millis(2000)).await;
-    stop_session(&t, &s, sid).await;
+    stop_session(&t.client, &s, sid).await;
     let end = home.event("session_end", WAIT);
     assert_tool_end(&end, &home.seen);
     wait_spool_empty(&spool).await;
@@ -507,7 +245,7 @@ async fn full_lar_cycle_with_real_agents() {
     });
     tokio::time::sleep(Duration::from_secs(TIL_SECONDS)).await;
     // Let the master's last batches reach the server before the stop closes the recording.
-    stop_session(&t, &s, sid).await;
+    stop_session(&t.client, &s, sid).await;
     let m_end = master.event("session_end", WAIT);
     let h_end = home.event("session_end", WAIT);
     println!("TIL master: {m_end}\nTIL home: {h_end}");
@@ -588,7 +326,7 @@ async fn full_lar_cycle_with_real_agents() {
         v["event"] == "session_start" && v["session_id"] == tool
     });
     tokio::time::sleep(Duration::from_secs(4)).await;
-    stop_session(&t, &s, tool).await;
+    stop_session(&t.client, &s, tool).await;
     let end = home.wait("TOOL session_end", WAIT, |v| {
         v["event"] == "session_end" && v["session_id"] == tool
     });
@@ -611,7 +349,7 @@ async fn a_server_estop_latches_the_replay_and_a_reset_releases_it() {
     let c = clinic().await;
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "estop@clinic.test").await;
-    let pid = prescribe(&t, &s, 3.89, 160.14, 3467.36).await;
+    let pid = prescribe(&t.client, &s, t.patient_id, THESIS_ZD).await;
     let spool = c.spool_dir.join("home");
     let mut home = AgentProc::spawn(&s.ws_url(), &t.home_token, &spool, "home", None);
     home.wait("prescription", WAIT, |v| {
@@ -655,7 +393,7 @@ async fn a_server_estop_latches_the_replay_and_a_reset_releases_it() {
     assert_eq!(st, StatusCode::OK, "{body}");
     home.wait("reset", WAIT, |v| v["event"] == "reset");
     tokio::time::sleep(Duration::from_millis(700)).await;
-    stop_session(&t, &s, sid).await;
+    stop_session(&t.client, &s, sid).await;
     let end = home.event("session_end", WAIT);
     // Driving again after the reset (the loop did not just stay in the safe state).
     assert_eq!(end["tripped"], false, "{end}");

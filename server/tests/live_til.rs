@@ -6,123 +6,17 @@
 //!
 //! Needs `target/debug/agent` (`cargo build -p agent`; `scripts/test.sh` builds the workspace).
 
-use std::io::{BufRead, BufReader, Write};
-use std::net::SocketAddr;
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use futures_util::StreamExt;
-use reqwest::{Method, StatusCode};
 use serde_json::{Value, json};
 use server::live::LiveSettings;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
 mod common;
+use common::procs::*;
 use common::*;
-
-fn agent_exe() -> PathBuf {
-    let exe = std::env::current_exe().expect("test executable");
-    let dir = exe.parent().and_then(|d| d.parent()).expect("target/debug");
-    let p = dir.join(format!("agent{}", std::env::consts::EXE_SUFFIX));
-    assert!(
-        p.exists(),
-        "{} is missing: run `cargo build -p agent` before `cargo test -p server`",
-        p.display()
-    );
-    p
-}
-
-/// A running `agent run --server` process and its stdout event lines.
-struct AgentProc {
-    child: Child,
-    lines: mpsc::Receiver<Value>,
-    seen: Vec<Value>,
-}
-
-impl AgentProc {
-    fn spawn(url: &str, token: &str, spool: &std::path::Path, role: &str, til: SocketAddr) -> Self {
-        let mut child = Command::new(agent_exe())
-            .args(["run", "--server", url, "--token", token, "--spool-dir"])
-            .arg(spool)
-            .args([
-                "--driver", "sim", "--role", role, "--dof", "1", "--seed", "5",
-            ])
-            .args(["--clock", "real", "--no-realtime"])
-            // Shared 2-core VM: tolerate loop stalls (as in agent_processes.rs).
-            .args([
-                "--max-consecutive-misses",
-                "200",
-                "--max-misses-per-s",
-                "400",
-                "--peer-timeout-ms",
-                "200",
-            ])
-            .args(["--til-bind", &til.to_string()])
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("agent starts");
-        let out = child.stdout.take().expect("stdout");
-        let (tx, lines) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(out).lines() {
-                let Ok(line) = line else { break };
-                if let Ok(v) = serde_json::from_str::<Value>(&line)
-                    && tx.send(v).is_err()
-                {
-                    break;
-                }
-            }
-        });
-        Self {
-            child,
-            lines,
-            seen: Vec::new(),
-        }
-    }
-
-    fn wait(&mut self, what: &str, timeout: Duration, pred: impl Fn(&Value) -> bool) -> Value {
-        if let Some(v) = self.seen.iter().find(|v| pred(v)) {
-            return v.clone();
-        }
-        let end = Instant::now() + timeout;
-        loop {
-            let left = end.saturating_duration_since(Instant::now());
-            match self.lines.recv_timeout(left) {
-                Ok(v) => {
-                    self.seen.push(v.clone());
-                    if pred(&v) {
-                        return v;
-                    }
-                }
-                Err(_) => panic!("no `{what}` event in {timeout:?}; seen: {:?}", self.seen),
-            }
-        }
-    }
-
-    fn stop(&mut self) {
-        if let Some(stdin) = self.child.stdin.as_mut() {
-            let _ = writeln!(stdin, "stop");
-            let _ = stdin.flush();
-        }
-    }
-}
-
-impl Drop for AgentProc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn free_udp() -> SocketAddr {
-    let s = std::net::UdpSocket::bind("127.0.0.1:0").expect("udp");
-    s.local_addr().expect("addr")
-}
 
 type Ws =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
@@ -164,19 +58,19 @@ async fn a_running_til_session_streams_both_sides_forces_to_the_live_view() {
     assert_eq!(snap["type"], "snapshot");
     assert_eq!(snap["sessions"], json!([]));
 
-    let mut home = AgentProc::spawn(
+    // Seed 5, a direct UDP link each; stall-tolerant as `AgentArgs::new` says.
+    let agent = |role| AgentArgs::new(role).seed(5).til_bind(Some(free_udp()));
+    let mut home = AgentProc::start(
         &s.ws_url(),
         &t.home_token,
         &c.spool_dir.join("home"),
-        "home",
-        free_udp(),
+        &agent("home"),
     );
-    let mut master = AgentProc::spawn(
+    let mut master = AgentProc::start(
         &s.ws_url(),
         &master_token,
         &c.spool_dir.join("master"),
-        "master",
-        free_udp(),
+        &agent("master"),
     );
     home.wait("home link", WAIT, |v| {
         v["event"] == "server_link" && v["connected"] == true
@@ -184,27 +78,8 @@ async fn a_running_til_session_streams_both_sides_forces_to_the_live_view() {
     master.wait("master link", WAIT, |v| {
         v["event"] == "server_link" && v["connected"] == true
     });
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url("/api/v1/sessions"),
-        Some(json!({
-            "patient_id": t.patient_id, "task": "screwdriving", "kind": "TIL",
-            "scheduled_start": "2026-12-14T10:00:00Z", "scheduled_end": "2026-12-14T11:00:00Z",
-            "home_agent_id": t.home_id, "master_agent_id": master_id
-        })),
-    )
-    .await;
-    assert_eq!(st, StatusCode::CREATED, "{body}");
-    let sid = body["id"].as_i64().expect("id");
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/sessions/{sid}/start")),
-        None,
-    )
-    .await;
-    assert_eq!(st, StatusCode::OK, "{body}");
+    let sid = session(&t, &s, "TIL", Some(master_id)).await;
+    start(&t, &s, sid).await;
     master.wait("master session_start", WAIT, |v| {
         v["event"] == "session_start" && v["session_id"] == sid
     });
@@ -295,18 +170,11 @@ async fn a_running_til_session_streams_both_sides_forces_to_the_live_view() {
         assert_eq!(a["state_session_id"], json!(sid), "{a}");
     }
 
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/sessions/{sid}/stop")),
-        Some(json!({"outcome": "completed"})),
-    )
-    .await;
-    assert_eq!(st, StatusCode::OK, "{body}");
+    stop_session(&t.client, &s, sid).await;
     master.wait("master session_end", WAIT, |v| v["event"] == "session_end");
     home.wait("home session_end", WAIT, |v| v["event"] == "session_end");
-    master.stop();
-    home.stop();
+    master.command("stop");
+    home.command("stop");
     master.wait("master summary", WAIT, |v| v["event"] == "summary");
     home.wait("home summary", WAIT, |v| v["event"] == "summary");
 }

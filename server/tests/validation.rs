@@ -6,132 +6,15 @@
 //!
 //! Needs `target/debug/agent` (`cargo build -p agent`; `scripts/test.sh` builds the workspace).
 
-use std::io::{BufRead, BufReader, Write};
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
-use std::sync::mpsc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use reqwest::{Method, StatusCode};
 use serde_json::{Value, json};
 use server::live::LiveSettings;
-use server::recording::Block;
 
 mod common;
+use common::procs::*;
 use common::*;
-
-fn agent_exe() -> PathBuf {
-    let exe = std::env::current_exe().expect("test executable");
-    let dir = exe.parent().and_then(|d| d.parent()).expect("target/debug");
-    let p = dir.join(format!("agent{}", std::env::consts::EXE_SUFFIX));
-    assert!(
-        p.exists(),
-        "{} is missing: run `cargo build -p agent` before `cargo test -p server`",
-        p.display()
-    );
-    p
-}
-
-struct AgentProc {
-    child: Child,
-    lines: mpsc::Receiver<Value>,
-    seen: Vec<Value>,
-}
-
-impl AgentProc {
-    fn spawn_home(url: &str, token: &str, spool: &std::path::Path) -> Self {
-        let mut child = Command::new(agent_exe())
-            .args(["run", "--server", url, "--token", token, "--spool-dir"])
-            .arg(spool)
-            .args([
-                "--driver", "sim", "--role", "home", "--dof", "1", "--seed", "3",
-            ])
-            .args(["--clock", "real", "--no-realtime"])
-            // Shared 2-core VM: tolerate loop stalls (as in agent_processes.rs).
-            .args([
-                "--max-consecutive-misses",
-                "200",
-                "--max-misses-per-s",
-                "400",
-            ])
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("agent starts");
-        let out = child.stdout.take().expect("stdout");
-        let (tx, lines) = mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(out).lines() {
-                let Ok(line) = line else { break };
-                if let Ok(v) = serde_json::from_str::<Value>(&line)
-                    && tx.send(v).is_err()
-                {
-                    break;
-                }
-            }
-        });
-        Self {
-            child,
-            lines,
-            seen: Vec::new(),
-        }
-    }
-
-    fn wait(&mut self, what: &str, timeout: Duration, pred: impl Fn(&Value) -> bool) -> Value {
-        if let Some(v) = self.seen.iter().find(|v| pred(v)) {
-            return v.clone();
-        }
-        let end = Instant::now() + timeout;
-        loop {
-            let left = end.saturating_duration_since(Instant::now());
-            match self.lines.recv_timeout(left) {
-                Ok(v) => {
-                    self.seen.push(v.clone());
-                    if pred(&v) {
-                        return v;
-                    }
-                }
-                Err(_) => panic!("no `{what}` event in {timeout:?}; seen: {:?}", self.seen),
-            }
-        }
-    }
-
-    fn command(&mut self, line: &str) {
-        let stdin = self.child.stdin.as_mut().expect("stdin");
-        writeln!(stdin, "{line}").expect("command sent");
-        stdin.flush().expect("flush");
-    }
-}
-
-impl Drop for AgentProc {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-async fn session(t: &Therapist, s: &Server, kind: &str) -> i64 {
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url("/api/v1/sessions"),
-        Some(json!({
-            "patient_id": t.patient_id, "task": "screwdriving", "kind": kind,
-            "scheduled_start": "2026-12-14T10:00:00Z", "scheduled_end": "2026-12-14T11:00:00Z",
-            "home_agent_id": t.home_id
-        })),
-    )
-    .await;
-    assert_eq!(st, StatusCode::CREATED, "{body}");
-    body["id"].as_i64().expect("id")
-}
-
-async fn post(t: &Therapist, s: &Server, path: &str, body: Option<Value>) -> Value {
-    let (st, v) = call(&t.client, Method::POST, &s.url(path), body).await;
-    assert_eq!(st, StatusCode::OK, "{path}: {v}");
-    v
-}
 
 async fn validation(t: &Therapist, s: &Server, sid: i64, query: &str) -> (StatusCode, Value) {
     call(
@@ -151,36 +34,6 @@ fn f64s(v: &Value) -> Vec<f64> {
         .collect()
 }
 
-/// The stored channel `name` at full rate, by sample index.
-async fn stored_channel(
-    pool: &sqlx::SqlitePool,
-    sid: i64,
-    name: &str,
-) -> std::collections::BTreeMap<u64, f64> {
-    let channels: String =
-        sqlx::query_scalar("SELECT channels FROM recordings WHERE session_id = ?")
-            .bind(sid)
-            .fetch_one(pool)
-            .await
-            .expect("recording");
-    let channels: Vec<String> = serde_json::from_str(&channels).expect("json");
-    let k = channels.iter().position(|c| c == name).expect(name);
-    let rows: Vec<Vec<u8>> =
-        sqlx::query_scalar("SELECT data FROM recording_blocks WHERE session_id = ? ORDER BY seq")
-            .bind(sid)
-            .fetch_all(pool)
-            .await
-            .expect("blocks");
-    let mut out = std::collections::BTreeMap::new();
-    for data in rows {
-        let b = Block::decode(&data).expect("block");
-        for (i, x) in b.columns[k].iter().enumerate() {
-            out.insert(b.first_sample + i as u64, *x);
-        }
-    }
-    out
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tool_validation_series_tracks_the_target_model_like_the_agent() {
     let c = clinic().await;
@@ -188,28 +41,12 @@ async fn tool_validation_series_tracks_the_target_model_like_the_agent() {
     let t = therapist(&c, &s, "validation@clinic.test").await;
 
     // Not a TOOL session, or never run: 409.
-    let til = session(&t, &s, "TIL").await;
+    let til = session(&t, &s, "TIL", None).await;
     let (st, v) = validation(&t, &s, til, "").await;
     assert_eq!(st, StatusCode::CONFLICT, "{v}");
 
-    let (st, p) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/patients/{}/prescriptions", t.patient_id)),
-        Some(json!({"task": "screwdriving",
-            "axes": [{"axis": "y", "m": 3.89, "b": 160.14, "k": 3467.36}]})),
-    )
-    .await;
-    assert_eq!(st, StatusCode::CREATED, "{p}");
-    let pid = p["id"].as_i64().expect("id");
-    post(
-        &t,
-        &s,
-        &format!("/api/v1/prescriptions/{pid}/approve"),
-        None,
-    )
-    .await;
-    let sid = session(&t, &s, "TOOL").await;
+    let pid = prescribe(&t.client, &s, t.patient_id, [3.89, 160.14, 3467.36]).await;
+    let sid = session(&t, &s, "TOOL", None).await;
     let (st, v) = validation(&t, &s, sid, "").await;
     assert_eq!(st, StatusCode::CONFLICT, "never run: {v}");
     for bad in ["?max_points=1", "?max_points=100001"] {
@@ -218,22 +55,18 @@ async fn tool_validation_series_tracks_the_target_model_like_the_agent() {
         assert_eq!(v["error"]["field"], "max_points");
     }
 
-    let mut home = AgentProc::spawn_home(&s.ws_url(), &t.home_token, &c.spool_dir.join("home"));
+    // A TOOL replay without a TIL peer: the agent's default peer timeout.
+    let args = AgentArgs::new("home").peer_timeout_ms(None);
+    let mut home = AgentProc::start(&s.ws_url(), &t.home_token, &c.spool_dir.join("home"), &args);
     home.wait("prescription", WAIT, |v| {
         v["event"] == "prescription" && v["prescription_id"] == pid
     });
-    post(&t, &s, &format!("/api/v1/sessions/{sid}/start"), None).await;
+    start(&t, &s, sid).await;
     home.wait("session_start", WAIT, |v| {
         v["event"] == "session_start" && v["session_id"] == sid
     });
     tokio::time::sleep(Duration::from_secs(4)).await;
-    post(
-        &t,
-        &s,
-        &format!("/api/v1/sessions/{sid}/stop"),
-        Some(json!({"outcome": "completed"})),
-    )
-    .await;
+    stop_session(&t.client, &s, sid).await;
     let end = home.wait("session_end", WAIT, |v| v["event"] == "session_end");
     println!("TOOL session end: {end}");
     home.command("stop");

@@ -1,0 +1,80 @@
+//! What the end-to-end tests read back from the database (the test's own pool on the server's
+//! file): a session's stored recording blocks and their decoded samples. Writes nothing.
+#![allow(dead_code)] // each test crate uses a different subset
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+/// `(seq, first_sample, n_samples)` of a session's stored blocks, in seq order.
+pub async fn block_rows(pool: &sqlx::SqlitePool, sid: i64) -> Vec<(i64, i64, i64)> {
+    sqlx::query_as::<_, (i64, i64, i64)>(
+        "SELECT seq, first_sample, n_samples FROM recording_blocks WHERE session_id = ? ORDER BY seq",
+    )
+    .bind(sid)
+    .fetch_all(pool)
+    .await
+    .expect("blocks")
+}
+
+/// Poll until the session has at least `n` stored blocks; returns them.
+pub async fn wait_blocks(
+    pool: &sqlx::SqlitePool,
+    sid: i64,
+    n: usize,
+    timeout: Duration,
+) -> Vec<(i64, i64, i64)> {
+    let end = Instant::now() + timeout;
+    loop {
+        let rows = block_rows(pool, sid).await;
+        if rows.len() >= n {
+            return rows;
+        }
+        assert!(
+            Instant::now() < end,
+            "session {sid}: {} of {n} blocks stored after {timeout:?}",
+            rows.len()
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// A session's recording decoded from the database: its channel names and, per sample in
+/// block order, `(sample index, values)`.
+pub async fn stored_samples(
+    pool: &sqlx::SqlitePool,
+    sid: i64,
+) -> (Vec<String>, Vec<(u64, Vec<f64>)>) {
+    let (channels,) =
+        sqlx::query_as::<_, (String,)>("SELECT channels FROM recordings WHERE session_id = ?")
+            .bind(sid)
+            .fetch_one(pool)
+            .await
+            .expect("recording");
+    let channels: Vec<String> = serde_json::from_str(&channels).expect("channel list");
+    let rows = sqlx::query_as::<_, (Vec<u8>,)>(
+        "SELECT data FROM recording_blocks WHERE session_id = ? ORDER BY seq",
+    )
+    .bind(sid)
+    .fetch_all(pool)
+    .await
+    .expect("blocks");
+    let mut out = Vec::new();
+    for (data,) in rows {
+        let b = server::recording::Block::decode(&data).expect("a stored block decodes");
+        assert_eq!(b.columns.len(), channels.len(), "block width");
+        for i in 0..b.n_samples() {
+            out.push((
+                b.first_sample + i as u64,
+                b.columns.iter().map(|c| c[i]).collect(),
+            ));
+        }
+    }
+    (channels, out)
+}
+
+/// The stored channel `name` of a session's recording at full rate, by sample index.
+pub async fn stored_channel(pool: &sqlx::SqlitePool, sid: i64, name: &str) -> BTreeMap<u64, f64> {
+    let (channels, samples) = stored_samples(pool, sid).await;
+    let k = channels.iter().position(|c| c == name).expect(name);
+    samples.into_iter().map(|(i, v)| (i, v[k])).collect()
+}
