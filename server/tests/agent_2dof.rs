@@ -87,14 +87,7 @@ async fn two_dof_peg_in_hole_tool_session_uploads_and_exports_both_axes() {
         // Only a loop stall (this VM preempts for tens of ms) may explain a trip.
         let reason = end["trip"]["reason"].as_str().expect("reason");
         assert!(
-            end["loop"]["skipped"].as_u64() > Some(0)
-                && [
-                    "accel_limit",
-                    "velocity_limit",
-                    "deadline_missed",
-                    "deadline_miss_rate"
-                ]
-                .contains(&reason),
+            end["loop"]["skipped"].as_u64() > Some(0) && STALL_TRIPS.contains(&reason),
             "{end}"
         );
     }
@@ -103,14 +96,7 @@ async fn two_dof_peg_in_hole_tool_session_uploads_and_exports_both_axes() {
     assert_eq!(summary["spooled_batches"], 0, "{summary}");
 
     // The recording: both axes, every sample of the session.
-    let resp = t
-        .client
-        .get(s.url(&format!("/api/v1/sessions/{sid}/recording?format=csv")))
-        .send()
-        .await
-        .expect("export");
-    assert_eq!(resp.status(), StatusCode::OK);
-    let text = resp.text().await.expect("csv");
+    let text = recording_csv(&t.client, &s, sid).await;
     assert!(
         text.starts_with("t,x,y,fx,fy\n"),
         "{}",

@@ -8,8 +8,7 @@ use std::time::Duration;
 use agent::rt::buffers::{TelemetryTx, telemetry};
 use agent::server_link::spool::Spool;
 use agent::server_link::{
-    BatchConfig, Batcher, Control, LinkConfig, LinkHandle, TelemetrySample, spawn_batcher,
-    spawn_link,
+    BatchConfig, Batcher, Control, LinkHandle, TelemetrySample, spawn_batcher,
 };
 use futures_util::{SinkExt, StreamExt};
 use lar_core::protocol::link::{
@@ -17,44 +16,13 @@ use lar_core::protocol::link::{
 };
 use lar_core::safety::TripReason;
 use reqwest::{Method, StatusCode};
-use serde_json::{Value, json};
+use serde_json::json;
 use server::live::LiveSettings;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
 mod common;
 use common::*;
-
-fn link(
-    ws_url: &str,
-    token: &str,
-    spool: Arc<Spool>,
-    notify: Arc<tokio::sync::Notify>,
-) -> LinkHandle {
-    let mut cfg = LinkConfig::new(ws_url, token);
-    cfg.backoff_min = Duration::from_millis(20);
-    cfg.backoff_max = Duration::from_millis(200);
-    spawn_link(cfg, spool, notify)
-}
-
-fn control_link(c: &Clinic, s: &Server, token: &str, name: &str) -> LinkHandle {
-    let spool = Arc::new(Spool::open(c.spool_dir.join(name), 1 << 30).expect("spool"));
-    link(
-        &s.ws_url(),
-        token,
-        spool,
-        Arc::new(tokio::sync::Notify::new()),
-    )
-}
-
-async fn connected(h: &mut LinkHandle) -> i64 {
-    let st = tokio::time::timeout(WAIT, h.status.wait_for(|s| s.connected))
-        .await
-        .expect("connects in time")
-        .expect("link alive")
-        .clone();
-    st.agent_id.expect("welcome carries the agent id")
-}
 
 async fn next_control(h: &mut LinkHandle) -> Control {
     tokio::time::timeout(WAIT, h.control.recv())
@@ -258,41 +226,6 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
     );
 }
 
-async fn live_client(
-    s: &Server,
-    cookie: &str,
-) -> tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>> {
-    let mut req = format!("ws://{}/api/v1/live/ws", s.addr)
-        .into_client_request()
-        .expect("request");
-    req.headers_mut()
-        .insert("cookie", cookie.parse().expect("cookie"));
-    let (mut ws, _) = tokio_tungstenite::connect_async(req)
-        .await
-        .expect("live connects");
-    let hello = next_json(&mut ws).await;
-    assert_eq!(hello["type"], "hello");
-    let snapshot = next_json(&mut ws).await;
-    assert_eq!(snapshot["type"], "snapshot");
-    ws
-}
-
-async fn next_json<S>(ws: &mut S) -> Value
-where
-    S: futures_util::Stream<Item = Result<Message, tokio_tungstenite::tungstenite::Error>> + Unpin,
-{
-    loop {
-        let msg = tokio::time::timeout(WAIT, ws.next())
-            .await
-            .expect("live message in time")
-            .expect("open")
-            .expect("ok");
-        if let Message::Text(t) = msg {
-            return serde_json::from_str(&t).expect("json");
-        }
-    }
-}
-
 #[tokio::test]
 async fn estop_is_relayed_and_the_safety_event_is_stored_and_seen_live() {
     let c = clinic().await;
@@ -302,7 +235,7 @@ async fn estop_is_relayed_and_the_safety_event_is_stored_and_seen_live() {
     assert!(
         matches!(unauth, Err(tokio_tungstenite::tungstenite::Error::Http(r)) if r.status().as_u16() == 401)
     );
-    let mut live = live_client(&s, &t.cookie).await;
+    let (mut live, _) = live_view(&s, &t.cookie).await;
     let mut h = control_link(&c, &s, &t.home_token, "home");
     connected(&mut h).await;
     let presence = next_json(&mut live).await;
@@ -647,8 +580,8 @@ async fn live_view_shows_only_own_sessions_decimated() {
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let a = therapist(&c, &s, "a@clinic.example").await;
     let b = therapist(&c, &s, "b@clinic.example").await;
-    let mut live_a = live_client(&s, &a.cookie).await;
-    let mut live_b = live_client(&s, &b.cookie).await;
+    let (mut live_a, _) = live_view(&s, &a.cookie).await;
+    let (mut live_b, _) = live_view(&s, &b.cookie).await;
     let sid = session(&a, &s, "TIL", None).await;
     start(&a, &s, sid).await;
     let (tx, batcher, mut h, _) = uploader(&c, &s.ws_url(), &a.home_token);
@@ -809,7 +742,7 @@ async fn a_silent_agent_is_marked_offline_after_missed_heartbeats() {
     let c = clinic().await;
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "a@clinic.example").await;
-    let mut live = live_client(&s, &t.cookie).await;
+    let (mut live, _) = live_view(&s, &t.cookie).await;
     // Says hello, then never sends another message (but keeps the TCP connection open).
     let mut ws = raw_agent(&s, &t.home_token).await;
     let v = next_json(&mut live).await;

@@ -7,6 +7,7 @@
 //! directory and fail with a message when it is missing — run `cargo build -p agent` first
 //! (`scripts/test.sh` builds the workspace before testing).
 
+use std::path::Path;
 use std::time::Duration;
 
 use reqwest::{Method, StatusCode};
@@ -23,6 +24,22 @@ const THESIS_ZD: [f64; 3] = [3.89, 160.14, 3467.36];
 /// The tests of this file run one at a time: each runs 1 kHz agent processes in real time,
 /// and two cores do not hold several at once without stalling their loops.
 static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+/// The thesis's prescription filed, approved and validated by a home agent on `spool`, and a
+/// TOOL session with it started and begun on the agent: (agent, prescription id, session id).
+async fn tool_replay(s: &Server, t: &Therapist, spool: &Path) -> (AgentProc, i64, i64) {
+    let pid = prescribe(&t.client, s, t.patient_id, THESIS_ZD).await;
+    let mut home = AgentProc::spawn(&s.ws_url(), &t.home_token, spool, "home", None);
+    home.wait("prescription", WAIT, |v| {
+        v["event"] == "prescription" && v["prescription_id"] == pid
+    });
+    let sid = session(t, s, "TOOL", None).await;
+    start(t, s, sid).await;
+    home.wait("session_start", WAIT, |v| {
+        v["event"] == "session_start" && v["session_id"] == sid
+    });
+    (home, pid, sid)
+}
 
 /// Each block starts where the previous ended, or later (an agent restart leaves a gap of the
 /// time it was down); `seq` is 0, 1, 2, … — no duplicate, no overlap.
@@ -43,7 +60,7 @@ fn assert_no_overlap(rows: &[(i64, i64, i64)]) -> i64 {
     gaps
 }
 
-fn spooled_batches(dir: &std::path::Path) -> usize {
+fn spooled_batches(dir: &Path) -> usize {
     std::fs::read_dir(dir).map_or(0, |d| {
         d.flatten()
             .filter(|e| e.file_name().to_string_lossy().ends_with(".tdtf"))
@@ -51,7 +68,7 @@ fn spooled_batches(dir: &std::path::Path) -> usize {
     })
 }
 
-async fn wait_spool_empty(dir: &std::path::Path) {
+async fn wait_spool_empty(dir: &Path) {
     for _ in 0..200 {
         if spooled_batches(dir) == 0 {
             return;
@@ -75,17 +92,8 @@ async fn tool_replay_survives_the_server_vanishing_and_restarting() {
     let c = clinic().await;
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "tool@clinic.test").await;
-    let pid = prescribe(&t.client, &s, t.patient_id, THESIS_ZD).await;
     let spool = c.spool_dir.join("home");
-    let mut home = AgentProc::spawn(&s.ws_url(), &t.home_token, &spool, "home", None);
-    home.wait("prescription", WAIT, |v| {
-        v["event"] == "prescription" && v["prescription_id"] == pid
-    });
-    let sid = session(&t, &s, "TOOL", None).await;
-    start(&t, &s, sid).await;
-    home.wait("session_start", WAIT, |v| {
-        v["event"] == "session_start" && v["session_id"] == sid
-    });
+    let (mut home, _, sid) = tool_replay(&s, &t, &spool).await;
     tokio::time::sleep(Duration::from_secs(3)).await;
     let stored_before = block_rows(&c.pool, sid).await;
     assert!(!stored_before.is_empty(), "telemetry reached the server");
@@ -148,15 +156,8 @@ async fn a_killed_agent_restarted_on_its_spool_loses_and_duplicates_nothing() {
     let c = clinic().await;
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "kill@clinic.test").await;
-    let pid = prescribe(&t.client, &s, t.patient_id, THESIS_ZD).await;
     let spool = c.spool_dir.join("home");
-    let mut home = AgentProc::spawn(&s.ws_url(), &t.home_token, &spool, "home", None);
-    home.wait("prescription", WAIT, |v| {
-        v["event"] == "prescription" && v["prescription_id"] == pid
-    });
-    let sid = session(&t, &s, "TOOL", None).await;
-    start(&t, &s, sid).await;
-    home.wait("session_start", WAIT, |v| v["event"] == "session_start");
+    let (home, pid, sid) = tool_replay(&s, &t, &spool).await;
     tokio::time::sleep(Duration::from_millis(2500)).await;
     home.kill9();
     let before = block_rows(&c.pool, sid).await;
@@ -259,15 +260,8 @@ async fn full_lar_cycle_with_real_agents() {
             let skipped = end["loop"]["skipped"].as_u64().expect("skipped");
             assert!(
                 skipped > 0
-                    && [
-                        "deadline_missed",
-                        "deadline_miss_rate",
-                        "accel_limit",
-                        "velocity_limit",
-                        "peer_silent",
-                        "e_stop_remote",
-                    ]
-                    .contains(&reason),
+                    && (STALL_TRIPS.contains(&reason)
+                        || ["peer_silent", "e_stop_remote"].contains(&reason)),
                 "{end}"
             );
             println!(
@@ -349,15 +343,8 @@ async fn a_server_estop_latches_the_replay_and_a_reset_releases_it() {
     let c = clinic().await;
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "estop@clinic.test").await;
-    let pid = prescribe(&t.client, &s, t.patient_id, THESIS_ZD).await;
     let spool = c.spool_dir.join("home");
-    let mut home = AgentProc::spawn(&s.ws_url(), &t.home_token, &spool, "home", None);
-    home.wait("prescription", WAIT, |v| {
-        v["event"] == "prescription" && v["prescription_id"] == pid
-    });
-    let sid = session(&t, &s, "TOOL", None).await;
-    start(&t, &s, sid).await;
-    home.wait("session_start", WAIT, |v| v["event"] == "session_start");
+    let (mut home, _, sid) = tool_replay(&s, &t, &spool).await;
     tokio::time::sleep(Duration::from_millis(1000)).await;
     let (st, body) = call(
         &t.client,

@@ -8,43 +8,12 @@
 
 use std::time::{Duration, Instant};
 
-use futures_util::StreamExt;
-use serde_json::{Value, json};
+use serde_json::json;
 use server::live::LiveSettings;
-use tokio_tungstenite::tungstenite::Message;
-use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
 mod common;
 use common::procs::*;
 use common::*;
-
-type Ws =
-    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
-
-async fn live(s: &Server, cookie: &str) -> Ws {
-    let mut req = format!("ws://{}/api/v1/live/ws", s.addr)
-        .into_client_request()
-        .expect("request");
-    req.headers_mut()
-        .insert("cookie", cookie.parse().expect("cookie"));
-    let (ws, _) = tokio_tungstenite::connect_async(req)
-        .await
-        .expect("live connects");
-    ws
-}
-
-async fn next_json(ws: &mut Ws) -> Value {
-    loop {
-        let msg = tokio::time::timeout(WAIT, ws.next())
-            .await
-            .expect("live message in time")
-            .expect("open")
-            .expect("ok");
-        if let Message::Text(t) = msg {
-            return serde_json::from_str(&t).expect("json");
-        }
-    }
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_running_til_session_streams_both_sides_forces_to_the_live_view() {
@@ -52,10 +21,7 @@ async fn a_running_til_session_streams_both_sides_forces_to_the_live_view() {
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "til-live@clinic.test").await;
     let (master_id, master_token) = register(&t.client, &s, "master", None).await;
-    let mut board = live(&s, &t.cookie).await;
-    assert_eq!(next_json(&mut board).await["type"], "hello");
-    let snap = next_json(&mut board).await;
-    assert_eq!(snap["type"], "snapshot");
+    let (mut board, snap) = live_view(&s, &t.cookie).await;
     assert_eq!(snap["sessions"], json!([]));
 
     // Seed 5, a direct UDP link each; stall-tolerant as `AgentArgs::new` says.
@@ -150,10 +116,7 @@ async fn a_running_til_session_streams_both_sides_forces_to_the_live_view() {
     }
 
     // A dashboard opened now sees the running session, both agents online, in its snapshot.
-    let mut late = live(&s, &t.cookie).await;
-    assert_eq!(next_json(&mut late).await["type"], "hello");
-    let snap = next_json(&mut late).await;
-    assert_eq!(snap["type"], "snapshot", "{snap}");
+    let (_late, snap) = live_view(&s, &t.cookie).await;
     let sessions = snap["sessions"].as_array().expect("sessions");
     assert_eq!(sessions.len(), 1, "{snap}");
     assert_eq!(sessions[0]["session_id"], json!(sid));

@@ -4,101 +4,20 @@
 //! `already_acknowledged`, 422 for a too-long note), the acknowledgement is append-only and
 //! audited, and a dashboard that connects later finds the unacknowledged ones in its snapshot.
 
-use std::sync::Arc;
 use std::time::Duration;
 
-use agent::server_link::spool::Spool;
-use agent::server_link::{LinkConfig, LinkHandle, spawn_link};
-use futures_util::StreamExt;
 use lar_core::protocol::link::AgentMessage;
 use lar_core::safety::TripReason;
 use reqwest::{Method, StatusCode};
 use serde_json::{Value, json};
 use server::live::LiveSettings;
-use tokio_tungstenite::tungstenite::Message;
-use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
 mod common;
 use common::*;
 
-type Ws =
-    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
-
-fn agent_link(c: &Clinic, s: &Server, token: &str, name: &str) -> LinkHandle {
-    let spool = Arc::new(Spool::open(c.spool_dir.join(name), 1 << 30).expect("spool"));
-    let mut cfg = LinkConfig::new(s.ws_url(), token);
-    cfg.backoff_min = Duration::from_millis(20);
-    cfg.backoff_max = Duration::from_millis(200);
-    spawn_link(cfg, spool, Arc::new(tokio::sync::Notify::new()))
-}
-
-async fn connected(h: &mut LinkHandle) {
-    tokio::time::timeout(WAIT, h.status.wait_for(|s| s.connected))
-        .await
-        .expect("connects in time")
-        .expect("link alive");
-}
-
-async fn live(s: &Server, cookie: &str) -> (Ws, Value) {
-    let mut req = format!("ws://{}/api/v1/live/ws", s.addr)
-        .into_client_request()
-        .expect("request");
-    req.headers_mut()
-        .insert("cookie", cookie.parse().expect("cookie"));
-    let (mut ws, _) = tokio_tungstenite::connect_async(req)
-        .await
-        .expect("live connects");
-    assert_eq!(next_json(&mut ws).await["type"], "hello");
-    let snap = next_json(&mut ws).await;
-    assert_eq!(snap["type"], "snapshot", "{snap}");
-    (ws, snap)
-}
-
-async fn next_json(ws: &mut Ws) -> Value {
-    loop {
-        let msg = tokio::time::timeout(WAIT, ws.next())
-            .await
-            .expect("live message in time")
-            .expect("open")
-            .expect("ok");
-        if let Message::Text(t) = msg {
-            return serde_json::from_str(&t).expect("json");
-        }
-    }
-}
-
-/// The next frame of `kind`, skipping others (presence, state).
-async fn next_of(ws: &mut Ws, kind: &str) -> Value {
-    loop {
-        let v = next_json(ws).await;
-        if v["type"] == kind {
-            return v;
-        }
-    }
-}
-
 async fn running_session(t: &Therapist, s: &Server) -> i64 {
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url("/api/v1/sessions"),
-        Some(json!({
-            "patient_id": t.patient_id, "task": "screwdriving", "kind": "TIL",
-            "scheduled_start": "2026-12-14T10:00:00Z", "scheduled_end": "2026-12-14T11:00:00Z",
-            "home_agent_id": t.home_id
-        })),
-    )
-    .await;
-    assert_eq!(st, StatusCode::CREATED, "{body}");
-    let sid = body["id"].as_i64().expect("id");
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/sessions/{sid}/start")),
-        None,
-    )
-    .await;
-    assert_eq!(st, StatusCode::OK, "{body}");
+    let sid = session(t, s, "TIL", None).await;
+    start(t, s, sid).await;
     sid
 }
 
@@ -145,10 +64,10 @@ async fn safety_events_are_listed_acknowledged_once_and_seen_live() {
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let a = therapist(&c, &s, "a@clinic.test").await;
     let b = therapist(&c, &s, "b@clinic.test").await;
-    let (mut board, snap) = live(&s, &a.cookie).await;
+    let (mut board, snap) = live_view(&s, &a.cookie).await;
     assert_eq!(snap["safety"], json!([]));
-    let mut ha = agent_link(&c, &s, &a.home_token, "a");
-    let mut hb = agent_link(&c, &s, &b.home_token, "b");
+    let mut ha = control_link(&c, &s, &a.home_token, "a");
+    let mut hb = control_link(&c, &s, &b.home_token, "b");
     connected(&mut ha).await;
     connected(&mut hb).await;
     let sid = running_session(&a, &s).await;
@@ -260,7 +179,7 @@ async fn safety_events_are_listed_acknowledged_once_and_seen_live() {
     assert_eq!(ids(&v), b_ids, "B's event is untouched");
 
     // A dashboard opened now: the unacknowledged event only, in the list's shape.
-    let (_late, snap) = live(&s, &a.cookie).await;
+    let (_late, snap) = live_view(&s, &a.cookie).await;
     let pending = &snap["safety"];
     assert_eq!(ids(pending), vec![e2], "{snap}");
     assert_eq!(pending[0]["acknowledged"], Value::Null);

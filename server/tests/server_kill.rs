@@ -200,14 +200,7 @@ async fn a_sigkilled_server_restarted_on_its_database_loses_and_duplicates_no_sa
 
     // The CSV export of the same recording: one row per sample, t = index / 1 kHz, the values
     // exactly the stored ones.
-    let resp = t
-        .client
-        .get(s.url(&format!("/api/v1/sessions/{sid}/recording?format=csv")))
-        .send()
-        .await
-        .expect("export");
-    assert_eq!(resp.status(), StatusCode::OK);
-    let csv = resp.text().await.expect("csv");
+    let csv = recording_csv(&t.client, &s, sid).await;
     let mut lines = csv.lines();
     assert_eq!(lines.next(), Some("t,y,fy"));
     let mut n_rows = 0usize;

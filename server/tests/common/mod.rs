@@ -1,16 +1,23 @@
 //! The harness shared by the server's end-to-end tests of the agent link: the real server on
 //! 127.0.0.1 (`server::run` on its own tokio runtime and thread, so a test can kill it and start
 //! another on the same database and port), a signed-in therapist with a patient and a
-//! registered home agent, and a JSON request helper. Its parts: `rest` (prescriptions and
-//! sessions over the REST API), `store` (the recording as stored) and `procs` (`server serve`
-//! and `agent run` child processes); `rest` and `store` are re-exported here.
+//! registered home agent, and a JSON request helper. Its parts, all but `procs` re-exported
+//! here: `rest` (prescriptions and sessions over the REST API), `store` (the recording as
+//! stored), `live` (a dashboard on the live view), `link` (in-process agent links) and `procs`
+//! (`server serve` and `agent run` child processes).
 #![allow(dead_code)] // each test crate uses a different subset
 
+mod link;
+mod live;
 pub mod procs;
 mod rest;
 mod store;
 
-#[allow(unused_imports)] // as `dead_code` above: not every test crate reads the store
+#[allow(unused_imports)] // as `dead_code` above: not every test crate uses every part
+pub use link::*;
+#[allow(unused_imports)]
+pub use live::*;
+#[allow(unused_imports)]
 pub use rest::*;
 #[allow(unused_imports)]
 pub use store::*;

@@ -348,6 +348,15 @@ pub fn rejected_samples(spool: &Path) -> u64 {
         .sum()
 }
 
+/// The trips a loop stall explains (with skipped periods): the deadline watchdog, and a rate
+/// limit tripped by the catch-up of a plant that moved on in real time.
+pub const STALL_TRIPS: [&str; 4] = [
+    "accel_limit",
+    "velocity_limit",
+    "deadline_missed",
+    "deadline_miss_rate",
+];
+
 /// A TOOL session's end (`session_end`): either it replayed without a trip, tracking the
 /// target model within 0.2 mm rms (and 0.2 mm max when no period was more than 10 ms
 /// late: a stall's catch-up costs more, measured up to 0.58 mm), or — only after the loop
@@ -381,14 +390,7 @@ pub fn assert_tool_end(end: &Value, events: &[Value]) -> bool {
     let reason = end["trip"]["reason"].as_str().expect("reason");
     let skipped = end["loop"]["skipped"].as_u64().expect("skipped");
     assert!(
-        skipped > 0
-            && [
-                "accel_limit",
-                "velocity_limit",
-                "deadline_missed",
-                "deadline_miss_rate"
-            ]
-            .contains(&reason),
+        skipped > 0 && STALL_TRIPS.contains(&reason),
         "trip not explained by a loop stall: {end}"
     );
     assert!(

@@ -116,3 +116,14 @@ pub async fn stop_session(client: &Client, s: &Server, id: i64) {
     .await;
     assert_eq!(st, StatusCode::OK, "{body}");
 }
+
+/// `GET /sessions/{id}/recording?format=csv`, expecting 200; the CSV text.
+pub async fn recording_csv(client: &Client, s: &Server, sid: i64) -> String {
+    let resp = client
+        .get(s.url(&format!("/api/v1/sessions/{sid}/recording?format=csv")))
+        .send()
+        .await
+        .expect("export");
+    assert_eq!(resp.status(), StatusCode::OK);
+    resp.text().await.expect("csv")
+}
