@@ -65,9 +65,7 @@ async fn two_dof_peg_in_hole_tool_session_uploads_and_exports_both_axes() {
     assert_eq!(st, StatusCode::CREATED, "{body}");
     let sid = body["id"].as_i64().expect("id");
     start(&t, &s, sid).await;
-    let started = home.wait("session_start", WAIT, |v| {
-        v["event"] == "session_start" && v["session_id"] == sid
-    });
+    let started = home.session_event("session_start", sid, WAIT);
     assert_eq!(started["mode"], "tool", "{started}");
     // Y wiggles from ~2 s, the X insertion push by ~5 s (PushSchedule::peg_in_hole).
     tokio::time::sleep(Duration::from_secs(8)).await;

@@ -126,6 +126,20 @@ async fn til_start_assigns_both_agents_with_one_key_then_stop_reaches_them() {
     }
 }
 
+/// The agents' validations of prescription `id`, once the first is stored.
+async fn validations(pool: &sqlx::SqlitePool, id: i64) -> Vec<server::db::link::ValidationRow> {
+    until(|| async move {
+        !server::db::link::validations_of(pool, id)
+            .await
+            .expect("db")
+            .is_empty()
+    })
+    .await;
+    server::db::link::validations_of(pool, id)
+        .await
+        .expect("db")
+}
+
 #[tokio::test]
 async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
     let c = clinic().await;
@@ -143,16 +157,7 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
         other => panic!("expected the prescription, got {other:?}"),
     }
     let pool = &c.pool;
-    until(|| async move {
-        !server::db::link::validations_of(pool, good)
-            .await
-            .expect("db")
-            .is_empty()
-    })
-    .await;
-    let v = server::db::link::validations_of(&c.pool, good)
-        .await
-        .expect("db");
+    let v = validations(pool, good).await;
     assert_eq!(
         (v[0].agent_id, v[0].accepted, v[0].version),
         (t.home_id, 1, 1)
@@ -165,16 +170,7 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
 
     // Stiffness above the (4.59) box: the server files it, the agent refuses it by name.
     let stiff = prescribe(&t.client, &s, t.patient_id, [4.0, 400.0, 20_000.0]).await;
-    until(|| async move {
-        !server::db::link::validations_of(pool, stiff)
-            .await
-            .expect("db")
-            .is_empty()
-    })
-    .await;
-    let v = server::db::link::validations_of(&c.pool, stiff)
-        .await
-        .expect("db");
+    let v = validations(pool, stiff).await;
     assert_eq!(v[0].accepted, 0);
     assert_eq!(v[0].field.as_deref(), Some("impedance.stiffness_n_m"));
 
@@ -207,16 +203,7 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
     .last_insert_rowid();
     let mut h = control_link(&c, &s, &t.home_token, "home");
     connected(&mut h).await;
-    until(|| async move {
-        !server::db::link::validations_of(pool, low)
-            .await
-            .expect("db")
-            .is_empty()
-    })
-    .await;
-    let v = server::db::link::validations_of(&c.pool, low)
-        .await
-        .expect("db");
+    let v = validations(pool, low).await;
     assert_eq!(v[0].accepted, 0);
     assert_eq!(v[0].field.as_deref(), Some("impedance.damping_n_s_m"));
     assert!(
@@ -371,16 +358,6 @@ async fn assert_recording_exact(pool: &sqlx::SqlitePool, session_id: i64, n: u64
     assert_eq!(next, n, "every sample exactly once");
 }
 
-async fn stored_samples(pool: &sqlx::SqlitePool, session_id: i64) -> i64 {
-    sqlx::query_scalar::<_, i64>(
-        "SELECT COALESCE(SUM(n_samples), 0) FROM recording_blocks WHERE session_id = ?",
-    )
-    .bind(session_id)
-    .fetch_one(pool)
-    .await
-    .expect("db")
-}
-
 #[tokio::test]
 async fn upload_is_lossless_across_a_server_restart() {
     let c = clinic().await;
@@ -400,7 +377,7 @@ async fn upload_is_lossless_across_a_server_restart() {
         }
         if i == 500 {
             let pool = &c.pool;
-            until(|| async move { stored_samples(pool, sid).await > 0 }).await;
+            until(|| async move { stored_sample_count(pool, sid).await > 0 }).await;
         }
         if i == 2500 {
             // Crash mid-stream while batches are unacknowledged (unsent, in flight, or
@@ -417,7 +394,7 @@ async fn upload_is_lossless_across_a_server_restart() {
             if let Some(s) = s.take() {
                 s.kill();
             }
-            assert!(stored_samples(&c.pool, sid).await < 2501);
+            assert!(stored_sample_count(&c.pool, sid).await < 2501);
         }
         if i == 4000 {
             let st = &h.status;
@@ -478,7 +455,7 @@ async fn a_restarted_agent_resends_its_spool() {
     }
     batcher.finish().await;
     let (pool, st) = (&c.pool, &h.status);
-    until(|| async move { stored_samples(pool, sid).await == 2000 }).await;
+    until(|| async move { stored_sample_count(pool, sid).await == 2000 }).await;
     until(|| async move { st.borrow().acked == 20 }).await;
     assert_recording_exact(&c.pool, sid, 2000).await;
     h.shutdown().await;
@@ -669,7 +646,7 @@ async fn a_slow_live_client_gets_drops_not_growth() {
     }
     batcher.finish().await;
     let pool = &c.pool;
-    until(|| async move { stored_samples(pool, sid).await == (seconds * 1000) as i64 }).await;
+    until(|| async move { stored_sample_count(pool, sid).await == (seconds * 1000) as i64 }).await;
     let metrics = reqwest::get(s.url("/metrics"))
         .await
         .expect("metrics")

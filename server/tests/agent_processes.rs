@@ -35,9 +35,7 @@ async fn tool_replay(s: &Server, t: &Therapist, spool: &Path) -> (AgentProc, i64
     });
     let sid = session(t, s, "TOOL", None).await;
     start(t, s, sid).await;
-    home.wait("session_start", WAIT, |v| {
-        v["event"] == "session_start" && v["session_id"] == sid
-    });
+    home.session_event("session_start", sid, WAIT);
     (home, pid, sid)
 }
 
@@ -238,12 +236,8 @@ async fn full_lar_cycle_with_real_agents() {
     master.event("server_link", WAIT);
     let sid = session(&t, &s, "TIL", Some(master_id)).await;
     start(&t, &s, sid).await;
-    master.wait("master session_start", WAIT, |v| {
-        v["event"] == "session_start" && v["session_id"] == sid
-    });
-    home.wait("home session_start", WAIT, |v| {
-        v["event"] == "session_start" && v["session_id"] == sid
-    });
+    master.session_event("session_start", sid, WAIT);
+    home.session_event("session_start", sid, WAIT);
     tokio::time::sleep(Duration::from_secs(TIL_SECONDS)).await;
     // Let the master's last batches reach the server before the stop closes the recording.
     stop_session(&t.client, &s, sid).await;
@@ -316,14 +310,10 @@ async fn full_lar_cycle_with_real_agents() {
 
     let tool = session(&t, &s, "TOOL", None).await;
     start(&t, &s, tool).await;
-    home.wait("TOOL session_start", WAIT, |v| {
-        v["event"] == "session_start" && v["session_id"] == tool
-    });
+    home.session_event("session_start", tool, WAIT);
     tokio::time::sleep(Duration::from_secs(4)).await;
     stop_session(&t.client, &s, tool).await;
-    let end = home.wait("TOOL session_end", WAIT, |v| {
-        v["event"] == "session_end" && v["session_id"] == tool
-    });
+    let end = home.session_event("session_end", tool, WAIT);
     println!("TOOL: {end}");
     assert_tool_end(&end, &home.seen);
     wait_spool_empty(&home_spool).await;

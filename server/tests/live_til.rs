@@ -46,12 +46,8 @@ async fn a_running_til_session_streams_both_sides_forces_to_the_live_view() {
     });
     let sid = session(&t, &s, "TIL", Some(master_id)).await;
     start(&t, &s, sid).await;
-    master.wait("master session_start", WAIT, |v| {
-        v["event"] == "session_start" && v["session_id"] == sid
-    });
-    home.wait("home session_start", WAIT, |v| {
-        v["event"] == "session_start" && v["session_id"] == sid
-    });
+    master.session_event("session_start", sid, WAIT);
+    home.session_event("session_start", sid, WAIT);
 
     // Telemetry frames of the session: ≤ 100 Hz, the force and position channels of both
     // sides, consecutive decimated sample indices.

@@ -59,9 +59,7 @@ async fn a_sigkilled_server_restarted_on_its_database_loses_and_duplicates_no_sa
     let sid = body["id"].as_i64().expect("id");
     let (st, body) = start_session(&t.client, &s, sid).await;
     assert_eq!(st, StatusCode::OK, "{body}");
-    let started = home.wait("session_start", SLOW, |v| {
-        v["event"] == "session_start" && v["session_id"] == sid
-    });
+    let started = home.session_event("session_start", sid, SLOW);
     assert_eq!(started["mode"], "tool", "{started}");
     assert_eq!(started["sample_offset"], 0, "{started}");
 
@@ -154,9 +152,7 @@ async fn a_sigkilled_server_restarted_on_its_database_loses_and_duplicates_no_sa
     let resent = wait_all_below(&c.pool, sid, next_at_restart).await;
     wait_blocks(&c.pool, sid, resent.len() + 10, SLOW).await;
     stop_session(&t.client, &s, sid).await;
-    let end = home.wait("session_end", SLOW, |v| {
-        v["event"] == "session_end" && v["session_id"] == sid
-    });
+    let end = home.session_event("session_end", sid, SLOW);
     println!("TOOL session end: {end}");
     assert_eq!(end["outcome"], "completed", "{end}");
     assert_tool_end(&end, &home.seen);

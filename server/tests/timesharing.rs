@@ -22,15 +22,11 @@ const THESIS_ZD: [f64; 3] = [3.89, 160.14, 3467.36];
 /// Generous bound for anything a loaded 2-core VM does (process start, connect, dispatch).
 const SLOW: Duration = Duration::from_secs(60);
 
-async fn stored_samples_of(pool: &sqlx::SqlitePool, sid: i64) -> i64 {
-    block_rows(pool, sid).await.iter().map(|r| r.2).sum()
-}
-
 /// Poll until `sid` has stored more than `than` samples; returns the count.
 async fn wait_growth(pool: &sqlx::SqlitePool, sid: i64, than: i64) -> i64 {
     let end = Instant::now() + SLOW;
     loop {
-        let n = stored_samples_of(pool, sid).await;
+        let n = stored_sample_count(pool, sid).await;
         if n > than {
             return n;
         }
@@ -104,9 +100,7 @@ async fn a_second_til_is_refused_while_the_tool_replay_runs_on() {
     let tool = body["id"].as_i64().expect("id");
     let (st, body) = start_session(&t.client, &s, tool).await;
     assert_eq!(st, StatusCode::OK, "{body}");
-    agent_a.wait("TOOL session_start", SLOW, |v| {
-        v["event"] == "session_start" && v["session_id"] == tool
-    });
+    agent_a.session_event("session_start", tool, SLOW);
     wait_blocks(&c.pool, tool, 10, SLOW).await;
 
     // B: TIL with the therapist on the master.
@@ -116,14 +110,12 @@ async fn a_second_til_is_refused_while_the_tool_replay_runs_on() {
     let (st, body) = start_session(&t.client, &s, til).await;
     assert_eq!(st, StatusCode::OK, "{body}");
     for a in [&mut master, &mut agent_b] {
-        a.wait("TIL session_start", SLOW, |v| {
-            v["event"] == "session_start" && v["session_id"] == til
-        });
+        a.session_event("session_start", til, SLOW);
     }
 
     // A second TIL of the same therapist — with patient A, whose home agent is replaying, and
     // again with patient B — can be scheduled but not started: 409, the stable error body.
-    let before = stored_samples_of(&c.pool, tool).await;
+    let before = stored_sample_count(&c.pool, tool).await;
     let mut refused = Vec::new();
     for (patient, home) in [(t.patient_id, t.home_id), (patient_b, home_b)] {
         let (st, body) = create_session(&t.client, &s, patient, "TIL", home, Some(master_id)).await;
@@ -227,15 +219,13 @@ async fn a_second_til_is_refused_while_the_tool_replay_runs_on() {
     // End the TIL, then the replay; the replay's recording is one continuous run.
     stop_session(&t.client, &s, til).await;
     for a in [&mut master, &mut agent_b] {
-        a.wait("TIL session_end", SLOW, |v| {
-            v["event"] == "session_end" && v["session_id"] == til
-        });
+        a.session_event("session_end", til, SLOW);
     }
-    let til_samples = stored_samples_of(&c.pool, til).await;
+    let til_samples = stored_sample_count(&c.pool, til).await;
     assert!(til_samples > 0, "the master uploaded the TIL recording");
     // No TIL runs now, but patient A's home agent is still replaying: the TIL scheduled with
     // it cannot start either (one session per agent at a time), and the replay is untouched.
-    let before = stored_samples_of(&c.pool, tool).await;
+    let before = stored_sample_count(&c.pool, tool).await;
     let (st, body) = start_session(&t.client, &s, refused[0]).await;
     assert_eq!(st, StatusCode::CONFLICT, "{body}");
     assert_eq!(body["error"]["code"], "conflict", "{body}");
@@ -253,9 +243,7 @@ async fn a_second_til_is_refused_while_the_tool_replay_runs_on() {
         agent_a.seen
     );
     stop_session(&t.client, &s, tool).await;
-    let end = agent_a.wait("TOOL session_end", SLOW, |v| {
-        v["event"] == "session_end" && v["session_id"] == tool
-    });
+    let end = agent_a.session_event("session_end", tool, SLOW);
     println!("TOOL session end: {end}\nTIL: {til_samples} samples stored");
     assert_tool_end(&end, &agent_a.seen);
     for a in [&mut agent_a, &mut agent_b, &mut master] {

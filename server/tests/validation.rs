@@ -62,9 +62,7 @@ async fn tool_validation_series_tracks_the_target_model_like_the_agent() {
         v["event"] == "prescription" && v["prescription_id"] == pid
     });
     start(&t, &s, sid).await;
-    home.wait("session_start", WAIT, |v| {
-        v["event"] == "session_start" && v["session_id"] == sid
-    });
+    home.session_event("session_start", sid, WAIT);
     tokio::time::sleep(Duration::from_secs(4)).await;
     stop_session(&t.client, &s, sid).await;
     let end = home.wait("session_end", WAIT, |v| v["event"] == "session_end");

@@ -283,6 +283,14 @@ impl AgentProc {
         }
     }
 
+    /// The first `event` line (`session_start`, `session_end`, …) of session `sid`.
+    pub fn session_event(&mut self, event: &str, sid: i64, timeout: Duration) -> Value {
+        let what = format!("{event} of session {sid}");
+        self.wait(&what, timeout, |v| {
+            v["event"] == event && v["session_id"] == sid
+        })
+    }
+
     pub fn event(&mut self, name: &str, timeout: Duration) -> Value {
         self.wait(name, timeout, |v| v["event"] == name)
     }

@@ -16,6 +16,17 @@ pub async fn block_rows(pool: &sqlx::SqlitePool, sid: i64) -> Vec<(i64, i64, i64
     .expect("blocks")
 }
 
+/// How many samples of a session are stored (the sum over its blocks; 0 before the first).
+pub async fn stored_sample_count(pool: &sqlx::SqlitePool, sid: i64) -> i64 {
+    sqlx::query_scalar::<_, i64>(
+        "SELECT COALESCE(SUM(n_samples), 0) FROM recording_blocks WHERE session_id = ?",
+    )
+    .bind(sid)
+    .fetch_one(pool)
+    .await
+    .expect("db")
+}
+
 /// Poll until the session has at least `n` stored blocks; returns them.
 pub async fn wait_blocks(
     pool: &sqlx::SqlitePool,
