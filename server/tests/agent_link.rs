@@ -674,15 +674,8 @@ async fn a_slow_live_client_gets_drops_not_growth() {
     h.shutdown().await;
 }
 
-async fn raw_agent(s: &Server, token: &str) -> Client2 {
-    let mut req = s.ws_url().into_client_request().expect("req");
-    req.headers_mut().insert(
-        "authorization",
-        format!("Bearer {token}").parse().expect("h"),
-    );
-    let (mut ws, _) = tokio_tungstenite::connect_async(req)
-        .await
-        .expect("connects");
+/// A bare agent's `hello` (no id, no TIL endpoint, no capabilities).
+async fn send_hello(ws: &mut Client2) {
     let hello = AgentMessage::Hello {
         protocol_version: LINK_VERSION,
         agent_version: "test".into(),
@@ -693,6 +686,18 @@ async fn raw_agent(s: &Server, token: &str) -> Client2 {
     ws.send(Message::text(serde_json::to_string(&hello).expect("json")))
         .await
         .expect("send");
+}
+
+async fn raw_agent(s: &Server, token: &str) -> Client2 {
+    let mut req = s.ws_url().into_client_request().expect("req");
+    req.headers_mut().insert(
+        "authorization",
+        format!("Bearer {token}").parse().expect("h"),
+    );
+    let (mut ws, _) = tokio_tungstenite::connect_async(req)
+        .await
+        .expect("connects");
+    send_hello(&mut ws).await;
     assert!(matches!(
         next_server(&mut ws).await,
         ServerMessage::Welcome { .. }
@@ -746,16 +751,7 @@ async fn oversized_messages_and_protocol_errors_close_the_connection() {
     let _ = closed_by_server(&mut ws).await;
     // A second hello is a protocol error.
     let mut ws = raw_agent(&s, &t.home_token).await;
-    let hello = AgentMessage::Hello {
-        protocol_version: LINK_VERSION,
-        agent_version: "test".into(),
-        capabilities: vec![],
-        agent_id: None,
-        til_endpoint: None,
-    };
-    ws.send(Message::text(serde_json::to_string(&hello).expect("json")))
-        .await
-        .expect("send");
+    send_hello(&mut ws).await;
     match next_server(&mut ws).await {
         ServerMessage::Error { code, .. } => assert_eq!(code, "unexpected_hello"),
         m => panic!("expected an error, got {m:?}"),
