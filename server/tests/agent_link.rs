@@ -8,8 +8,7 @@ use std::time::Duration;
 use agent::rt::buffers::{TelemetryTx, telemetry};
 use agent::server_link::spool::Spool;
 use agent::server_link::{
-    BatchConfig, Batcher, Control, LinkConfig, LinkHandle, TelemetrySample, spawn_batcher,
-    spawn_link,
+    BatchConfig, Batcher, Control, LinkHandle, TelemetrySample, spawn_batcher,
 };
 use futures_util::{SinkExt, StreamExt};
 use lar_core::protocol::link::{
@@ -17,71 +16,13 @@ use lar_core::protocol::link::{
 };
 use lar_core::safety::TripReason;
 use reqwest::{Method, StatusCode};
-use serde_json::{Value, json};
+use serde_json::json;
 use server::live::LiveSettings;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
 mod common;
 use common::*;
-
-async fn session(t: &Therapist, s: &Server, kind: &str, master: Option<i64>) -> i64 {
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url("/api/v1/sessions"),
-        Some(json!({
-            "patient_id": t.patient_id, "task": "screwdriving", "kind": kind,
-            "scheduled_start": "2026-12-14T10:00:00Z", "scheduled_end": "2026-12-14T11:00:00Z",
-            "home_agent_id": t.home_id, "master_agent_id": master
-        })),
-    )
-    .await;
-    assert_eq!(st, StatusCode::CREATED, "{body}");
-    body["id"].as_i64().expect("id")
-}
-
-async fn start(t: &Therapist, s: &Server, id: i64) {
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/sessions/{id}/start")),
-        None,
-    )
-    .await;
-    assert_eq!(st, StatusCode::OK, "{body}");
-}
-
-fn link(
-    ws_url: &str,
-    token: &str,
-    spool: Arc<Spool>,
-    notify: Arc<tokio::sync::Notify>,
-) -> LinkHandle {
-    let mut cfg = LinkConfig::new(ws_url, token);
-    cfg.backoff_min = Duration::from_millis(20);
-    cfg.backoff_max = Duration::from_millis(200);
-    spawn_link(cfg, spool, notify)
-}
-
-fn control_link(c: &Clinic, s: &Server, token: &str, name: &str) -> LinkHandle {
-    let spool = Arc::new(Spool::open(c.spool_dir.join(name), 1 << 30).expect("spool"));
-    link(
-        &s.ws_url(),
-        token,
-        spool,
-        Arc::new(tokio::sync::Notify::new()),
-    )
-}
-
-async fn connected(h: &mut LinkHandle) -> i64 {
-    let st = tokio::time::timeout(WAIT, h.status.wait_for(|s| s.connected))
-        .await
-        .expect("connects in time")
-        .expect("link alive")
-        .clone();
-    st.agent_id.expect("welcome carries the agent id")
-}
 
 async fn next_control(h: &mut LinkHandle) -> Control {
     tokio::time::timeout(WAIT, h.control.recv())
@@ -173,14 +114,7 @@ async fn til_start_assigns_both_agents_with_one_key_then_stop_reaches_them() {
         assert_eq!(next_control(h).await, Control::Start { session_id: sid });
     }
     assert_eq!(keys[0], keys[1], "both ends get the same session key");
-    let (st, body) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/sessions/{sid}/stop")),
-        Some(json!({"outcome": "completed"})),
-    )
-    .await;
-    assert_eq!(st, StatusCode::OK, "{body}");
+    stop_session(&t.client, &s, sid).await;
     for h in [&mut home, &mut master] {
         assert_eq!(
             next_control(h).await,
@@ -192,25 +126,18 @@ async fn til_start_assigns_both_agents_with_one_key_then_stop_reaches_them() {
     }
 }
 
-async fn prescribe(t: &Therapist, s: &Server, m: f64, b: f64, k: f64) -> i64 {
-    let (st, p) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/patients/{}/prescriptions", t.patient_id)),
-        Some(json!({"task": "screwdriving", "axes": [{"axis": "y", "m": m, "b": b, "k": k}]})),
-    )
+/// The agents' validations of prescription `id`, once the first is stored.
+async fn validations(pool: &sqlx::SqlitePool, id: i64) -> Vec<server::db::link::ValidationRow> {
+    until(|| async move {
+        !server::db::link::validations_of(pool, id)
+            .await
+            .expect("db")
+            .is_empty()
+    })
     .await;
-    assert_eq!(st, StatusCode::CREATED, "{p}");
-    let id = p["id"].as_i64().expect("id");
-    let (st, p) = call(
-        &t.client,
-        Method::POST,
-        &s.url(&format!("/api/v1/prescriptions/{id}/approve")),
-        None,
-    )
-    .await;
-    assert_eq!(st, StatusCode::OK, "{p}");
-    id
+    server::db::link::validations_of(pool, id)
+        .await
+        .expect("db")
 }
 
 #[tokio::test]
@@ -222,7 +149,7 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
     connected(&mut h).await;
 
     // The thesis' reduced impedance (3.29): accepted and handed to the agent.
-    let good = prescribe(&t, &s, 3.89, 160.14, 3467.36).await;
+    let good = prescribe(&t.client, &s, t.patient_id, [3.89, 160.14, 3467.36]).await;
     match next_control(&mut h).await {
         Control::Prescription(p) => {
             assert_eq!((p.dispatch.prescription_id, p.dispatch.version), (good, 1));
@@ -230,16 +157,7 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
         other => panic!("expected the prescription, got {other:?}"),
     }
     let pool = &c.pool;
-    until(|| async move {
-        !server::db::link::validations_of(pool, good)
-            .await
-            .expect("db")
-            .is_empty()
-    })
-    .await;
-    let v = server::db::link::validations_of(&c.pool, good)
-        .await
-        .expect("db");
+    let v = validations(pool, good).await;
     assert_eq!(
         (v[0].agent_id, v[0].accepted, v[0].version),
         (t.home_id, 1, 1)
@@ -251,17 +169,8 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
     assert_eq!(p.dispatched_to, Some(t.home_id));
 
     // Stiffness above the (4.59) box: the server files it, the agent refuses it by name.
-    let stiff = prescribe(&t, &s, 4.0, 400.0, 20_000.0).await;
-    until(|| async move {
-        !server::db::link::validations_of(pool, stiff)
-            .await
-            .expect("db")
-            .is_empty()
-    })
-    .await;
-    let v = server::db::link::validations_of(&c.pool, stiff)
-        .await
-        .expect("db");
+    let stiff = prescribe(&t.client, &s, t.patient_id, [4.0, 400.0, 20_000.0]).await;
+    let v = validations(pool, stiff).await;
     assert_eq!(v[0].accepted, 0);
     assert_eq!(v[0].field.as_deref(), Some("impedance.stiffness_n_m"));
 
@@ -294,16 +203,7 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
     .last_insert_rowid();
     let mut h = control_link(&c, &s, &t.home_token, "home");
     connected(&mut h).await;
-    until(|| async move {
-        !server::db::link::validations_of(pool, low)
-            .await
-            .expect("db")
-            .is_empty()
-    })
-    .await;
-    let v = server::db::link::validations_of(&c.pool, low)
-        .await
-        .expect("db");
+    let v = validations(pool, low).await;
     assert_eq!(v[0].accepted, 0);
     assert_eq!(v[0].field.as_deref(), Some("impedance.damping_n_s_m"));
     assert!(
@@ -311,41 +211,6 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
         "{:?}",
         v[0].reason
     );
-}
-
-async fn live_client(
-    s: &Server,
-    cookie: &str,
-) -> tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>> {
-    let mut req = format!("ws://{}/api/v1/live/ws", s.addr)
-        .into_client_request()
-        .expect("request");
-    req.headers_mut()
-        .insert("cookie", cookie.parse().expect("cookie"));
-    let (mut ws, _) = tokio_tungstenite::connect_async(req)
-        .await
-        .expect("live connects");
-    let hello = next_json(&mut ws).await;
-    assert_eq!(hello["type"], "hello");
-    let snapshot = next_json(&mut ws).await;
-    assert_eq!(snapshot["type"], "snapshot");
-    ws
-}
-
-async fn next_json<S>(ws: &mut S) -> Value
-where
-    S: futures_util::Stream<Item = Result<Message, tokio_tungstenite::tungstenite::Error>> + Unpin,
-{
-    loop {
-        let msg = tokio::time::timeout(WAIT, ws.next())
-            .await
-            .expect("live message in time")
-            .expect("open")
-            .expect("ok");
-        if let Message::Text(t) = msg {
-            return serde_json::from_str(&t).expect("json");
-        }
-    }
 }
 
 #[tokio::test]
@@ -357,7 +222,7 @@ async fn estop_is_relayed_and_the_safety_event_is_stored_and_seen_live() {
     assert!(
         matches!(unauth, Err(tokio_tungstenite::tungstenite::Error::Http(r)) if r.status().as_u16() == 401)
     );
-    let mut live = live_client(&s, &t.cookie).await;
+    let (mut live, _) = live_view(&s, &t.cookie).await;
     let mut h = control_link(&c, &s, &t.home_token, "home");
     connected(&mut h).await;
     let presence = next_json(&mut live).await;
@@ -493,16 +358,6 @@ async fn assert_recording_exact(pool: &sqlx::SqlitePool, session_id: i64, n: u64
     assert_eq!(next, n, "every sample exactly once");
 }
 
-async fn stored_samples(pool: &sqlx::SqlitePool, session_id: i64) -> i64 {
-    sqlx::query_scalar::<_, i64>(
-        "SELECT COALESCE(SUM(n_samples), 0) FROM recording_blocks WHERE session_id = ?",
-    )
-    .bind(session_id)
-    .fetch_one(pool)
-    .await
-    .expect("db")
-}
-
 #[tokio::test]
 async fn upload_is_lossless_across_a_server_restart() {
     let c = clinic().await;
@@ -522,7 +377,7 @@ async fn upload_is_lossless_across_a_server_restart() {
         }
         if i == 500 {
             let pool = &c.pool;
-            until(|| async move { stored_samples(pool, sid).await > 0 }).await;
+            until(|| async move { stored_sample_count(pool, sid).await > 0 }).await;
         }
         if i == 2500 {
             // Crash mid-stream while batches are unacknowledged (unsent, in flight, or
@@ -539,7 +394,7 @@ async fn upload_is_lossless_across_a_server_restart() {
             if let Some(s) = s.take() {
                 s.kill();
             }
-            assert!(stored_samples(&c.pool, sid).await < 2501);
+            assert!(stored_sample_count(&c.pool, sid).await < 2501);
         }
         if i == 4000 {
             let st = &h.status;
@@ -600,7 +455,7 @@ async fn a_restarted_agent_resends_its_spool() {
     }
     batcher.finish().await;
     let (pool, st) = (&c.pool, &h.status);
-    until(|| async move { stored_samples(pool, sid).await == 2000 }).await;
+    until(|| async move { stored_sample_count(pool, sid).await == 2000 }).await;
     until(|| async move { st.borrow().acked == 20 }).await;
     assert_recording_exact(&c.pool, sid, 2000).await;
     h.shutdown().await;
@@ -702,8 +557,8 @@ async fn live_view_shows_only_own_sessions_decimated() {
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let a = therapist(&c, &s, "a@clinic.example").await;
     let b = therapist(&c, &s, "b@clinic.example").await;
-    let mut live_a = live_client(&s, &a.cookie).await;
-    let mut live_b = live_client(&s, &b.cookie).await;
+    let (mut live_a, _) = live_view(&s, &a.cookie).await;
+    let (mut live_b, _) = live_view(&s, &b.cookie).await;
     let sid = session(&a, &s, "TIL", None).await;
     start(&a, &s, sid).await;
     let (tx, batcher, mut h, _) = uploader(&c, &s.ws_url(), &a.home_token);
@@ -791,7 +646,7 @@ async fn a_slow_live_client_gets_drops_not_growth() {
     }
     batcher.finish().await;
     let pool = &c.pool;
-    until(|| async move { stored_samples(pool, sid).await == (seconds * 1000) as i64 }).await;
+    until(|| async move { stored_sample_count(pool, sid).await == (seconds * 1000) as i64 }).await;
     let metrics = reqwest::get(s.url("/metrics"))
         .await
         .expect("metrics")
@@ -819,15 +674,8 @@ async fn a_slow_live_client_gets_drops_not_growth() {
     h.shutdown().await;
 }
 
-async fn raw_agent(s: &Server, token: &str) -> Client2 {
-    let mut req = s.ws_url().into_client_request().expect("req");
-    req.headers_mut().insert(
-        "authorization",
-        format!("Bearer {token}").parse().expect("h"),
-    );
-    let (mut ws, _) = tokio_tungstenite::connect_async(req)
-        .await
-        .expect("connects");
+/// A bare agent's `hello` (no id, no TIL endpoint, no capabilities).
+async fn send_hello(ws: &mut Client2) {
     let hello = AgentMessage::Hello {
         protocol_version: LINK_VERSION,
         agent_version: "test".into(),
@@ -838,6 +686,18 @@ async fn raw_agent(s: &Server, token: &str) -> Client2 {
     ws.send(Message::text(serde_json::to_string(&hello).expect("json")))
         .await
         .expect("send");
+}
+
+async fn raw_agent(s: &Server, token: &str) -> Client2 {
+    let mut req = s.ws_url().into_client_request().expect("req");
+    req.headers_mut().insert(
+        "authorization",
+        format!("Bearer {token}").parse().expect("h"),
+    );
+    let (mut ws, _) = tokio_tungstenite::connect_async(req)
+        .await
+        .expect("connects");
+    send_hello(&mut ws).await;
     assert!(matches!(
         next_server(&mut ws).await,
         ServerMessage::Welcome { .. }
@@ -864,7 +724,7 @@ async fn a_silent_agent_is_marked_offline_after_missed_heartbeats() {
     let c = clinic().await;
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "a@clinic.example").await;
-    let mut live = live_client(&s, &t.cookie).await;
+    let (mut live, _) = live_view(&s, &t.cookie).await;
     // Says hello, then never sends another message (but keeps the TCP connection open).
     let mut ws = raw_agent(&s, &t.home_token).await;
     let v = next_json(&mut live).await;
@@ -891,16 +751,7 @@ async fn oversized_messages_and_protocol_errors_close_the_connection() {
     let _ = closed_by_server(&mut ws).await;
     // A second hello is a protocol error.
     let mut ws = raw_agent(&s, &t.home_token).await;
-    let hello = AgentMessage::Hello {
-        protocol_version: LINK_VERSION,
-        agent_version: "test".into(),
-        capabilities: vec![],
-        agent_id: None,
-        til_endpoint: None,
-    };
-    ws.send(Message::text(serde_json::to_string(&hello).expect("json")))
-        .await
-        .expect("send");
+    send_hello(&mut ws).await;
     match next_server(&mut ws).await {
         ServerMessage::Error { code, .. } => assert_eq!(code, "unexpected_hello"),
         m => panic!("expected an error, got {m:?}"),
