@@ -24,12 +24,23 @@ export interface PlotSpec {
   markers?: () => number[];
 }
 
+/** Linear auto-range that keeps a flat series (a held robot: position exactly 0) readable: a
+ * small band around the value instead of uPlot's default 0–100. */
+const flatSafeRange: uPlot.Range.Function = (_u, min, max) => {
+  if (min == null || max == null || !Number.isFinite(min) || !Number.isFinite(max)) return [-1, 1];
+  if (min === max) {
+    const pad = Math.abs(min) * 0.1 || 1e-3;
+    return [min - pad, max + pad];
+  }
+  return uPlot.rangeNum(min, max, 0.1, true);
+};
+
 export function makePlot(target: HTMLElement, spec: PlotSpec, data: uPlot.AlignedData): uPlot {
   const scales: uPlot.Scales = { x: { time: spec.time ?? false, distr: spec.xLog ? 3 : 1 } };
   const axes: uPlot.Axis[] = [{ label: spec.xLabel }, { label: spec.yLabel, scale: "y" }];
-  scales.y = spec.yAsinh ? { distr: 4, asinh: spec.yAsinh } : { distr: spec.yLog ? 3 : 1 };
+  scales.y = spec.yAsinh ? { distr: 4, asinh: spec.yAsinh } : spec.yLog ? { distr: 3 } : { distr: 1, range: flatSafeRange };
   for (const [name, s] of Object.entries(spec.scales ?? {})) {
-    scales[name] = { distr: s.log ? 3 : 1 };
+    scales[name] = s.log ? { distr: 3 } : { distr: 1, range: flatSafeRange };
     axes.push({ scale: name, label: s.label, side: s.side ?? 1, grid: { show: false } });
   }
   const markers = spec.markers;
