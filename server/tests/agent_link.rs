@@ -31,6 +31,19 @@ async fn next_control(h: &mut LinkHandle) -> Control {
         .expect("link alive")
 }
 
+/// The next control message that is not a resynchronisation replay of session `sid` (a
+/// `session_assigned` + `start` the server may repeat when its hello-time resync races a start;
+/// docs/protocol.md: agents ignore a start for the session already running).
+async fn next_control_after_resync(h: &mut LinkHandle, sid: i64) -> Control {
+    loop {
+        match next_control(h).await {
+            Control::SessionAssigned { session_id, .. } | Control::Start { session_id }
+                if session_id == sid => {}
+            other => return other,
+        }
+    }
+}
+
 async fn until<F: std::future::Future<Output = bool>>(mut f: impl FnMut() -> F) {
     let deadline = tokio::time::Instant::now() + WAIT;
     while !f().await {
@@ -117,7 +130,7 @@ async fn til_start_assigns_both_agents_with_one_key_then_stop_reaches_them() {
     stop_session(&t.client, &s, sid).await;
     for h in [&mut home, &mut master] {
         assert_eq!(
-            next_control(h).await,
+            next_control_after_resync(h, sid).await,
             Control::Stop {
                 session_id: sid,
                 outcome: "completed".into()
@@ -250,7 +263,7 @@ async fn estop_is_relayed_and_the_safety_event_is_stored_and_seen_live() {
     assert_eq!(st, StatusCode::OK, "{body}");
     assert_eq!(body["delivered_to"], json!([t.home_id]));
     assert_eq!(
-        next_control(&mut h).await,
+        next_control_after_resync(&mut h, sid).await,
         Control::EStop {
             session_id: Some(sid),
             reason: "patient distressed".into()
