@@ -100,12 +100,13 @@ impl TripReason {
 
 impl TripEvent {
     /// A one-line description for people: `"-15.70 rad/s² against the limit 6.545 rad/s² (axis
-    /// 0)"`; just the axis (or nothing) where the value is not applicable (NaN).
+    /// 0)"`; just the axis (or nothing) where no measured quantity applies (an e-stop, a clock
+    /// fault: no unit) or the value is NaN.
     pub fn detail(&self) -> String {
         let unit = self.reason.unit();
         let sep = if unit.is_empty() { "" } else { " " };
         let axis = self.index.map_or(String::new(), |i| format!(" (axis {i})"));
-        if self.value.is_finite() && self.limit.is_finite() {
+        if !unit.is_empty() && self.value.is_finite() && self.limit.is_finite() {
             format!(
                 "{:.4}{sep}{unit} against the limit {:.4}{sep}{unit}{axis}",
                 Sig(self.value),
@@ -175,6 +176,14 @@ mod tests {
             index: None,
             value: f64::NAN,
             limit: f64::NAN,
+        };
+        assert_eq!(e.detail(), "");
+        // An e-stop latch reports value 1 against 0: no quantity, no numbers.
+        let e = TripEvent {
+            reason: TripReason::EStopRemote,
+            value: 1.0,
+            limit: 0.0,
+            ..e
         };
         assert_eq!(e.detail(), "");
         for r in TripReason::ALL {
