@@ -8,9 +8,15 @@
 //! ([`super::ingest`], one transaction for the batches of many connections), and only after
 //! that commit ack. While a batch is being committed the task reads nothing more, which is the
 //! back-pressure: the agent's in-flight window (and TCP) bound what is buffered.
+//!
+//! Link quality: every [`LinkSettings::ping_interval`](super::LinkSettings) the task queues a
+//! websocket ping carrying a sequence number and, on the same tick, publishes what the
+//! [`LinkProbe`] measured (`agent_link` live frame, the hub's copy for snapshots and REST).
+//! Pongs are not liveness: an agent that only answers pings (its websocket library does that
+//! by itself) but sends no heartbeat is still dropped after `missed_heartbeats` intervals.
 
-use std::collections::HashMap;
-use std::time::Instant;
+use std::collections::{HashMap, VecDeque};
+use std::time::{Duration, Instant};
 
 use axum::extract::State;
 use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
@@ -24,7 +30,7 @@ use lar_core::protocol::link::{
 };
 use tokio::sync::mpsc;
 
-use super::{Outbound, assignment, dispatch_message};
+use super::{LinkQuality, Outbound, assignment, dispatch_message};
 use crate::AppState;
 use crate::auth::{AGENT_TOKEN_PREFIX, secret};
 use crate::db;
@@ -70,6 +76,15 @@ async fn writer(mut sink: Sink, mut rx: mpsc::Receiver<Outbound>) {
                     return;
                 }
             }
+            Outbound::Ping(payload) => {
+                if sink
+                    .send(Message::Ping(payload.to_vec().into()))
+                    .await
+                    .is_err()
+                {
+                    return;
+                }
+            }
             Outbound::Close(code, reason) => {
                 let _ = sink
                     .send(Message::Close(Some(CloseFrame {
@@ -84,6 +99,89 @@ async fn writer(mut sink: Sink, mut rx: mpsc::Receiver<Outbound>) {
     let _ = sink.close().await;
 }
 
+/// Round-trip time and loss of the server's pings on one connection. Hand-written: a few
+/// lines of bookkeeping over a window of at most `window / interval` pings.
+#[derive(Debug)]
+pub struct LinkProbe {
+    window: Duration,
+    /// A ping unanswered for this long counts as lost (until its pong arrives after all).
+    grace: Duration,
+    next_seq: u64,
+    /// Pings sent within the window, oldest first: sequence number, when, answered.
+    sent: VecDeque<(u64, Instant, bool)>,
+    srtt_ms: Option<f64>,
+}
+
+impl LinkProbe {
+    /// Loss over the last `window`; a ping counts as lost once unanswered for two `interval`s.
+    pub fn new(interval: Duration, window: Duration) -> Self {
+        Self {
+            window,
+            grace: interval * 2,
+            next_seq: 0,
+            sent: VecDeque::new(),
+            srtt_ms: None,
+        }
+    }
+
+    /// Record a ping sent at `now`; its payload.
+    pub fn ping(&mut self, now: Instant) -> [u8; 8] {
+        let seq = self.next_seq;
+        self.next_seq += 1;
+        while self
+            .sent
+            .front()
+            .is_some_and(|&(_, t, _)| now.saturating_duration_since(t) > self.window)
+        {
+            self.sent.pop_front();
+        }
+        self.sent.push_back((seq, now, false));
+        seq.to_be_bytes()
+    }
+
+    /// A pong with `payload` arrived at `now`. Pongs that answer no ping of the window (the
+    /// agent's own, duplicates, older ones) are ignored.
+    pub fn pong(&mut self, payload: &[u8], now: Instant) {
+        let Ok(bytes) = <[u8; 8]>::try_from(payload) else {
+            return;
+        };
+        let seq = u64::from_be_bytes(bytes);
+        let Some(entry) = self.sent.iter_mut().find(|e| e.0 == seq && !e.2) else {
+            return;
+        };
+        entry.2 = true;
+        let sample_ms = now.saturating_duration_since(entry.1).as_secs_f64() * 1e3;
+        // Smoothed like TCP's SRTT (RFC 6298, gain 1/8).
+        self.srtt_ms = Some(match self.srtt_ms {
+            Some(s) => s + (sample_ms - s) / 8.0,
+            None => sample_ms,
+        });
+    }
+
+    /// Undo the last [`LinkProbe::ping`] (it could not be queued).
+    pub fn forget_last(&mut self) {
+        self.sent.pop_back();
+    }
+
+    /// The figures at `now`: loss is null until a ping is old enough to judge.
+    pub fn quality(&self, now: Instant) -> LinkQuality {
+        let (judged, lost) = self
+            .sent
+            .iter()
+            .filter(|&&(_, t, _)| {
+                let age = now.saturating_duration_since(t);
+                age >= self.grace && age <= self.window
+            })
+            .fold((0u32, 0u32), |(n, l), &(_, _, answered)| {
+                (n + 1, l + u32::from(!answered))
+            });
+        LinkQuality {
+            rtt_ms: self.srtt_ms,
+            loss_percent: (judged > 0).then(|| 100.0 * f64::from(lost) / f64::from(judged)),
+        }
+    }
+}
+
 /// What the connection knows about a session it received telemetry for.
 #[derive(Debug, Clone, Copy)]
 enum SessionAccess {
@@ -96,6 +194,8 @@ struct Connection {
     agent: db::agents::Agent,
     tx: mpsc::Sender<Outbound>,
     sessions: HashMap<i64, SessionAccess>,
+    /// The link quality last published.
+    link: LinkQuality,
 }
 
 async fn serve(state: AppState, agent: db::agents::Agent, socket: WebSocket) {
@@ -140,6 +240,7 @@ async fn serve(state: AppState, agent: db::agents::Agent, socket: WebSocket) {
         agent,
         tx,
         sessions: HashMap::new(),
+        link: LinkQuality::default(),
     };
     let welcome = ServerMessage::Welcome {
         protocol_version: LINK_VERSION,
@@ -157,12 +258,20 @@ async fn serve(state: AppState, agent: db::agents::Agent, socket: WebSocket) {
     conn.presence(true).await;
 
     let mut heartbeat = tokio::time::interval(settings.heartbeat_interval);
+    let mut ping = tokio::time::interval(settings.ping_interval);
+    ping.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut probe = LinkProbe::new(settings.ping_interval, settings.link_window);
     let silence_limit = settings.heartbeat_interval * settings.missed_heartbeats;
     let mut last_rx = Instant::now();
     while alive {
         tokio::select! {
             incoming = stream.next() => {
-                last_rx = Instant::now();
+                let now = Instant::now();
+                if let Some(Ok(Message::Pong(payload))) = &incoming {
+                    probe.pong(payload, now);
+                    continue;
+                }
+                last_rx = now;
                 alive = match incoming {
                     Some(Ok(Message::Text(text))) => conn.on_text(&text).await,
                     Some(Ok(Message::Binary(bytes))) => conn.on_batch(&bytes).await,
@@ -181,6 +290,15 @@ async fn serve(state: AppState, agent: db::agents::Agent, socket: WebSocket) {
                     alive = false;
                 } else {
                     alive = conn.send(ServerMessage::Heartbeat { t_ms: db::now_ms() }).await;
+                }
+            }
+            _ = ping.tick() => {
+                let now = Instant::now();
+                conn.link(conn_id, probe.quality(now));
+                // A full queue skips this ping (not counted as sent, so not as lost).
+                let payload = probe.ping(now);
+                if conn.tx.try_send(Outbound::Ping(payload)).is_err() {
+                    probe.forget_last();
                 }
             }
             _ = shutdown.changed() => {
@@ -222,6 +340,24 @@ impl Connection {
             &LiveEvent::AgentPresence {
                 agent_id: self.agent.id,
                 online,
+            },
+        );
+    }
+
+    /// Keep `link` in the hub and publish it to the therapist's dashboards (`agent_link`)
+    /// when it differs from what was published last.
+    fn link(&mut self, conn_id: u64, link: LinkQuality) {
+        if link == self.link {
+            return;
+        }
+        self.link = link;
+        self.state.agents.set_link(self.agent.id, conn_id, link);
+        self.state.live.publish(
+            self.agent.therapist_id,
+            &LiveEvent::AgentLink {
+                agent_id: self.agent.id,
+                rtt_ms: link.rtt_ms,
+                loss_percent: link.loss_percent,
             },
         );
     }
@@ -541,5 +677,54 @@ impl Connection {
                 false
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const S: Duration = Duration::from_secs(1);
+
+    #[test]
+    fn rtt_is_smoothed_and_loss_counts_only_judged_pings() {
+        let t0 = Instant::now();
+        let mut p = LinkProbe::new(S, 30 * S);
+        assert_eq!(p.quality(t0), LinkQuality::default());
+        let a = p.ping(t0);
+        p.pong(&a, t0 + Duration::from_millis(10));
+        let q = p.quality(t0 + S);
+        assert_eq!(q.rtt_ms, Some(10.0));
+        // The only ping is younger than the grace (2 intervals): loss not yet judged.
+        assert_eq!(q.loss_percent, None);
+        let _lost = p.ping(t0 + S);
+        let c = p.ping(t0 + 2 * S);
+        p.pong(&c, t0 + 2 * S + Duration::from_millis(18));
+        // srtt = 10 + (18 - 10) / 8
+        let q = p.quality(t0 + 4 * S);
+        assert!((q.rtt_ms.expect("measured") - 11.0).abs() < 1e-9, "{q:?}");
+        // 3 judged, 1 unanswered.
+        let loss = q.loss_percent.expect("judged");
+        assert!((loss - 100.0 / 3.0).abs() < 1e-9, "{loss}");
+    }
+
+    #[test]
+    fn foreign_and_duplicate_pongs_are_ignored_and_the_window_slides() {
+        let t0 = Instant::now();
+        let mut p = LinkProbe::new(S, 5 * S);
+        let a = p.ping(t0);
+        p.pong(b"agent's own", t0);
+        p.pong(&a, t0 + Duration::from_millis(4));
+        p.pong(&a, t0 + Duration::from_millis(400));
+        assert_eq!(p.quality(t0 + 3 * S).rtt_ms, Some(4.0));
+        assert_eq!(p.quality(t0 + 3 * S).loss_percent, Some(0.0));
+        // Unanswered pings at 1..=9 s; the answered one at 0 s leaves the 5 s window.
+        for i in 1..10 {
+            let _ = p.ping(t0 + i * S);
+        }
+        assert_eq!(p.quality(t0 + 10 * S).loss_percent, Some(100.0));
+        assert!(p.sent.len() <= 6, "{}", p.sent.len());
+        p.forget_last();
+        assert_eq!(p.sent.back().map(|e| e.0), Some(8));
     }
 }

@@ -8,7 +8,10 @@
 //! agent reconnects and is resynchronised from the database), so control messages are never
 //! silently dropped and memory never grows.
 //!
-//! Owns: connection lifecycle, presence, relays. Must not own: SQL (in `crate::db::link`),
+//! Link quality: each connection pings its agent every [`LinkSettings::ping_interval`] and
+//! keeps the measured [`LinkQuality`] in the hub (for the snapshot and `GET /agents`).
+//!
+//! Owns: connection lifecycle, presence, link quality, relays. Must not own: SQL (in `crate::db::link`),
 //! the wire format (`lar_core::protocol::link`), live fan-out (`crate::live`).
 
 pub mod conn;
@@ -43,6 +46,10 @@ pub struct LinkSettings {
     pub max_message_bytes: usize,
     /// Time allowed between the upgrade and the agent's `hello`.
     pub hello_timeout: Duration,
+    /// The server sends a websocket ping this often to measure the link ([`conn::LinkProbe`]).
+    pub ping_interval: Duration,
+    /// Loss is the share of the pings of this last window left unanswered.
+    pub link_window: Duration,
     /// Group commit of telemetry batches ([`ingest`]).
     pub ingest: ingest::IngestSettings,
 }
@@ -55,6 +62,8 @@ impl Default for LinkSettings {
             outbound_queue: 256,
             max_message_bytes: lar_core::protocol::link::MAX_MESSAGE_BYTES,
             hello_timeout: Duration::from_secs(10),
+            ping_interval: Duration::from_secs(1),
+            link_window: Duration::from_secs(30),
             ingest: ingest::IngestSettings::default(),
         }
     }
@@ -66,6 +75,18 @@ pub(crate) enum Outbound {
     Msg(ServerMessage),
     /// Close with this code and reason.
     Close(u16, &'static str),
+    /// A websocket ping with this payload (the probe's sequence number).
+    Ping([u8; 8]),
+}
+
+/// What the server measured of an agent's link from its websocket pings; each `None` until
+/// measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, utoipa::ToSchema)]
+pub struct LinkQuality {
+    /// Smoothed round-trip time of the server's pings, ms.
+    pub rtt_ms: Option<f64>,
+    /// Share of the pings of the last window not answered, percent (0–100).
+    pub loss_percent: Option<f64>,
 }
 
 #[derive(Debug, Clone)]
@@ -73,6 +94,7 @@ struct Conn {
     conn_id: u64,
     tx: mpsc::Sender<Outbound>,
     til_endpoint: Option<String>,
+    link: LinkQuality,
 }
 
 /// Connected agents.
@@ -155,6 +177,7 @@ impl AgentHub {
                     conn_id,
                     tx,
                     til_endpoint,
+                    link: LinkQuality::default(),
                 },
             )
         });
@@ -169,6 +192,24 @@ impl AgentHub {
             }
         }
         conn_id
+    }
+
+    /// The agent's measured link quality; `None` while it is offline.
+    pub fn link(&self, agent_id: i64) -> Option<LinkQuality> {
+        self.conns
+            .lock()
+            .ok()
+            .and_then(|c| c.get(&agent_id).map(|x| x.link))
+    }
+
+    /// Record a connection's measured link quality (ignored once it was replaced).
+    pub(crate) fn set_link(&self, agent_id: i64, conn_id: u64, link: LinkQuality) {
+        if let Ok(mut c) = self.conns.lock()
+            && let Some(x) = c.get_mut(&agent_id)
+            && x.conn_id == conn_id
+        {
+            x.link = link;
+        }
     }
 
     /// Remove the connection if it is still the registered one; returns whether it was.

@@ -50,11 +50,36 @@ pub struct AgentOut {
     pub patient_id: Option<i64>,
     pub created_at: String,
     pub last_seen_at: Option<String>,
+    /// Connected to the server now.
+    pub online: bool,
+    /// Smoothed round-trip time of the server's websocket pings to it, ms; null while offline
+    /// or not yet measured.
+    pub rtt_ms: Option<f64>,
+    /// Share of those pings unanswered over the last 30 s, percent; null likewise.
+    pub loss_percent: Option<f64>,
+}
+
+impl AgentOut {
+    /// `a` with its link state from the hub.
+    fn with_link(a: db::agents::Agent, hub: &crate::agents::AgentHub) -> Self {
+        let link = hub.link(a.id);
+        let q = link.unwrap_or_default();
+        Self {
+            online: link.is_some(),
+            rtt_ms: q.rtt_ms,
+            loss_percent: q.loss_percent,
+            ..Self::from(a)
+        }
+    }
 }
 
 impl From<db::agents::Agent> for AgentOut {
+    /// Offline, nothing measured (a freshly registered agent).
     fn from(a: db::agents::Agent) -> Self {
         Self {
+            online: false,
+            rtt_ms: None,
+            loss_percent: None,
             id: a.id,
             name: a.name,
             role: a.role,
@@ -81,7 +106,12 @@ pub async fn list(
     caller: Caller,
 ) -> Result<Json<Vec<AgentOut>>, ApiError> {
     let agents = db::agents::list_for_therapist(&state.db, caller.therapist_id).await?;
-    Ok(Json(agents.into_iter().map(AgentOut::from).collect()))
+    Ok(Json(
+        agents
+            .into_iter()
+            .map(|a| AgentOut::with_link(a, &state.agents))
+            .collect(),
+    ))
 }
 
 /// Register a device and receive its token (once).

@@ -1,11 +1,11 @@
 //! Live view for dashboards (`GET /api/v1/live/ws`, cookie or bearer authenticated like the
 //! REST API): decimated telemetry (≤ [`LiveSettings::max_rate_hz`] per signal), session state
-//! changes, agent state, safety events and agent online/offline — each client sees only its
+//! changes, agent state, safety events, agent online/offline and agent link quality (RTT, loss) — each client sees only its
 //! therapist's sessions and agents.
 //!
 //! **Slow-consumer policy.** Every client has a bounded queue of
-//! [`LiveSettings::queue_capacity`] frames. When it is full, the oldest *telemetry* frame in
-//! it is dropped (stale telemetry is worthless) and counted in
+//! [`LiveSettings::queue_capacity`] frames. When it is full, the oldest *telemetry* or
+//! `agent_link` frame in it is dropped (stale figures are worthless) and counted in
 //! `tandem_live_dropped_frames_total`; events (state, safety, presence) are never dropped: a
 //! client whose full queue holds only events is disconnected and counted in
 //! `tandem_live_slow_disconnects_total` (it reconnects and reloads state over REST).
@@ -117,6 +117,13 @@ pub enum LiveEvent<'a> {
         agent_id: i64,
         online: bool,
     },
+    /// The server's measurement of a connected agent's link, once a second per agent
+    /// (`crate::agents::LinkQuality`; each null until measured).
+    AgentLink {
+        agent_id: i64,
+        rtt_ms: Option<f64>,
+        loss_percent: Option<f64>,
+    },
     /// Sent once, right after `hello`: the current state (module docs).
     Snapshot {
         agents: Vec<AgentSnapshot>,
@@ -144,6 +151,10 @@ pub struct AgentSnapshot {
     pub state: Option<String>,
     pub state_session_id: Option<i64>,
     pub state_detail: Option<String>,
+    /// The server's measurement of its link (as in `agent_link`); null while offline or not
+    /// yet measured.
+    pub rtt_ms: Option<f64>,
+    pub loss_percent: Option<f64>,
 }
 
 /// One running session of the therapist in the snapshot.
@@ -267,7 +278,11 @@ impl LiveHub {
         };
         let frame = Arc::new(Frame {
             text: text.into(),
-            droppable: matches!(event, LiveEvent::Telemetry { .. }),
+            // Stale telemetry and link figures are superseded by the next ones.
+            droppable: matches!(
+                event,
+                LiveEvent::Telemetry { .. } | LiveEvent::AgentLink { .. }
+            ),
         });
         for q in targets {
             self.push(&q, frame.clone());
@@ -390,7 +405,10 @@ pub async fn snapshot(state: &AppState, therapist_id: i64) -> sqlx::Result<LiveE
         .into_iter()
         .map(|a| {
             let last = state.live.last_agent_state(a.id);
+            let link = state.agents.link(a.id).unwrap_or_default();
             AgentSnapshot {
+                rtt_ms: link.rtt_ms,
+                loss_percent: link.loss_percent,
                 agent_id: a.id,
                 online: state.agents.is_online(a.id),
                 name: a.name,

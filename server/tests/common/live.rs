@@ -29,8 +29,19 @@ pub async fn live_view(s: &Server, cookie: &str) -> (Ws, Value) {
     (ws, snap)
 }
 
-/// The next text frame as JSON (within [`WAIT`]), skipping pings and other frames.
+/// The next text frame as JSON (within [`WAIT`]), skipping pings, other frames and the
+/// periodic `agent_link` frames (once a second per connected agent; see [`next_of`]).
 pub async fn next_json(ws: &mut Ws) -> Value {
+    loop {
+        let v = next_any(ws).await;
+        if v["type"] != "agent_link" {
+            return v;
+        }
+    }
+}
+
+/// The next text frame as JSON (within [`WAIT`]), whatever its type.
+pub async fn next_any(ws: &mut Ws) -> Value {
     loop {
         let msg = tokio::time::timeout(WAIT, ws.next())
             .await
@@ -46,7 +57,7 @@ pub async fn next_json(ws: &mut Ws) -> Value {
 /// The next frame of `kind`, skipping others (presence, state).
 pub async fn next_of(ws: &mut Ws, kind: &str) -> Value {
     loop {
-        let v = next_json(ws).await;
+        let v = next_any(ws).await;
         if v["type"] == kind {
             return v;
         }
