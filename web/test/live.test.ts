@@ -1,6 +1,7 @@
 import { describe, expect, it } from "vitest";
 import { parseLiveMessage, reconnectDelayMs } from "../src/api/live";
 import { LiveStore, channelIndex } from "../src/model/livestore";
+import { agentLinkText, linkQuality } from "../src/model/format";
 
 describe("parseLiveMessage", () => {
   it("accepts well-formed messages of every type", () => {
@@ -118,7 +119,7 @@ describe("server live-view shapes (docs/protocol.md)", () => {
     expect(parseLiveMessage('{"type":"agent_state","agent_id":2,"session_id":3,"state":"safe_stop","detail":null}'))
       .toEqual({ type: "agent", agent_id: 2, online: true, state: "safe_stop", session_id: 3 });
     expect(parseLiveMessage('{"type":"agent_presence","agent_id":2,"online":false}'))
-      .toEqual({ type: "agent", agent_id: 2, online: false });
+      .toEqual({ type: "agent", agent_id: 2, online: false, rtt_ms: null, loss_percent: null });
     const s = parseLiveMessage('{"type":"safety_event","agent_id":2,"session_id":3,"reason":"force_limit","t_s":1.5,"detail":"|f| > 40 N"}');
     expect(s?.type).toBe("safety");
     if (s?.type !== "safety") return;
@@ -126,5 +127,41 @@ describe("server live-view shapes (docs/protocol.md)", () => {
     expect(s.event.kind).toBe("force_limit");
     expect(s.event.message).toBe("|f| > 40 N");
     expect(s.event.acknowledged).toBe(false);
+  });
+});
+
+describe("agent link quality (server-measured)", () => {
+  const feed = (store: LiveStore, frame: object) => {
+    const m = parseLiveMessage(JSON.stringify(frame));
+    if (!m) throw new Error(`not parsed: ${JSON.stringify(frame)}`);
+    store.apply(m);
+  };
+  it("parses agent_link and rejects a frame without an agent id", () => {
+    expect(parseLiveMessage('{"type":"agent_link","agent_id":4,"rtt_ms":0.42,"loss_percent":0}'))
+      .toEqual({ type: "agent", agent_id: 4, online: true, rtt_ms: 0.42, loss_percent: 0 });
+    expect(parseLiveMessage('{"type":"agent_link","agent_id":4,"rtt_ms":null,"loss_percent":null}'))
+      .toEqual({ type: "agent", agent_id: 4, online: true, rtt_ms: null, loss_percent: null });
+    expect(parseLiveMessage('{"type":"agent_link","rtt_ms":3,"loss_percent":0}')).toBeNull();
+  });
+  it("the tile goes from link unknown to the measured quality, keeps it across agent_state, and forgets it offline", () => {
+    const store = new LiveStore(() => ["y"]);
+    feed(store, { type: "snapshot", agents: [{ agent_id: 4, online: true, state: null, rtt_ms: null, loss_percent: null }], sessions: [], safety: [] });
+    const st = () => store.agents.get(4) ?? (() => { throw new Error("agent 4 unknown"); })();
+    expect(agentLinkText("home agent", st())).toBe("home agent online · link unknown");
+    feed(store, { type: "agent_link", agent_id: 4, rtt_ms: 3.25, loss_percent: 0 });
+    expect(linkQuality(st().rtt_ms, st().loss_percent)).toBe("good");
+    expect(agentLinkText("home agent", st())).toBe("home agent online · link good (3.3 ms, 0.0 % loss)");
+    feed(store, { type: "agent_state", agent_id: 4, session_id: 7, state: "running", detail: null });
+    expect(agentLinkText("home agent", st())).toBe("home agent online · link good (3.3 ms, 0.0 % loss) · running");
+    feed(store, { type: "agent_link", agent_id: 4, rtt_ms: 180, loss_percent: 6.7 });
+    expect(agentLinkText("home agent", st())).toBe("home agent online · link poor (180 ms, 6.7 % loss) · running");
+    feed(store, { type: "agent_presence", agent_id: 4, online: false });
+    expect(agentLinkText("home agent", st())).toBe("home agent OFFLINE · link unknown · running");
+  });
+  it("reads the figures of the snapshot", () => {
+    const store = new LiveStore(() => ["y"]);
+    feed(store, { type: "snapshot", agents: [{ agent_id: 5, online: true, state: null, rtt_ms: 62, loss_percent: 0 }], sessions: [], safety: [] });
+    expect(agentLinkText("master agent", store.agents.get(5) ?? { online: false, rtt_ms: null, loss_percent: null, state: null }))
+      .toBe("master agent online · link fair (62 ms, 0.0 % loss)");
   });
 });

@@ -3,7 +3,7 @@
 // counted and dropped (never thrown into the views).
 //
 // The server's shapes (docs/protocol.md "Live view": hello, telemetry with channels/columns,
-// session_state, agent_state, safety_event, agent_presence) are translated here into the
+// session_state, agent_state, safety_event, agent_presence, agent_link) are translated here into the
 // dashboard's internal messages (src/api/pending.ts), so the store and views do not depend on
 // the wire format. Velocity channels the agent does not send (`v{a}_m_s`) are derived from the
 // position by differences inside the batch.
@@ -32,8 +32,14 @@ export function parseLiveMessage(text: string): LiveMessage | null {
         ? { type: "agent", agent_id: m.agent_id, online: true, state: m.state, session_id: typeof m.session_id === "number" ? m.session_id : null }
         : null;
     case "agent_presence":
+      // A (re)connected or disconnected agent's link is not measured yet: figures unknown.
       return typeof m.agent_id === "number" && typeof m.online === "boolean"
-        ? { type: "agent", agent_id: m.agent_id, online: m.online }
+        ? { type: "agent", agent_id: m.agent_id, online: m.online, rtt_ms: null, loss_percent: null }
+        : null;
+    case "agent_link":
+      // Sent only for a connected agent; each figure null until the server measured it.
+      return typeof m.agent_id === "number"
+        ? { type: "agent", agent_id: m.agent_id, online: true, rtt_ms: finiteOrNull(m.rtt_ms), loss_percent: finiteOrNull(m.loss_percent) }
         : null;
     case "safety_event": {
       // Newer servers send the stored event's `id` and `patient_id` (acknowledgeable); older
@@ -118,8 +124,8 @@ function snapshotFrom(m: Record<string, unknown>): LiveMessage | null {
     if (id === null) continue;
     agents.push({
       agent_id: id, online: r.online !== false,
-      rtt_ms: typeof r.rtt_ms === "number" ? r.rtt_ms : null,
-      loss_percent: typeof r.loss_percent === "number" ? r.loss_percent : null,
+      rtt_ms: finiteOrNull(r.rtt_ms),
+      loss_percent: finiteOrNull(r.loss_percent),
       state: typeof r.state === "string" ? r.state : null,
     });
   }
@@ -168,6 +174,10 @@ export function differentiate(t: readonly number[], y: readonly number[]): numbe
     out[i] = b > a && dt > 0 ? ((y[b] as number) - (y[a] as number)) / dt : 0;
   }
   return out;
+}
+
+function finiteOrNull(v: unknown): number | null {
+  return typeof v === "number" && Number.isFinite(v) ? v : null;
 }
 
 function isNumArray(a: unknown): boolean {

@@ -52,6 +52,19 @@ export function linkQuality(rttMs: number | null, lossPercent: number | null): L
   return "fair";
 }
 
+/** A board tile's agent line: online state, link quality with its figures, last robot state,
+ *  e.g. "home agent online · link good (3 ms, 0.0 % loss) · running". RTT under 10 ms gets
+ *  one decimal. */
+export function agentLinkText(who: string, st: { online: boolean; rtt_ms: number | null; loss_percent: number | null; state: string | null }): string {
+  const q = linkQuality(st.rtt_ms, st.loss_percent);
+  const figs = [
+    ...(st.rtt_ms !== null ? [`${st.rtt_ms.toFixed(st.rtt_ms < 10 ? 1 : 0)} ms`] : []),
+    ...(st.loss_percent !== null ? [`${st.loss_percent.toFixed(1)} % loss`] : []),
+  ];
+  return `${who} ${st.online ? "online" : "OFFLINE"} · link ${q}` + (figs.length ? ` (${figs.join(", ")})` : "") +
+    (st.state ? ` · ${st.state}` : "");
+}
+
 /** Local time of day "HH:MM" of an RFC 3339 time. */
 export function fmtTime(iso: string): string {
   const d = new Date(iso);

@@ -3,7 +3,7 @@
 import type uPlot from "uplot";
 import type { View, Ctx } from "../app";
 import type { Prescription, ScheduleEntry } from "../api";
-import { linkQuality, fmtFixed, fmtTime, toSig } from "../model/format";
+import { agentLinkText, linkQuality, fmtFixed, fmtTime, toSig } from "../model/format";
 import { channelIndex } from "../model/livestore";
 import { boardSessions } from "../model/week";
 import { clear, errorText, h, statusLine } from "../ui/dom";
@@ -104,9 +104,8 @@ function tile(ctx: Ctx, e: ScheduleEntry, rx: Prescription | null, updaters: (()
     if (!st) agentEl.textContent = hid === null ? "no home agent" : "home agent: status unknown";
     else {
       const q = linkQuality(st.rtt_ms, st.loss_percent);
-      agentEl.textContent = `home agent ${st.online ? "online" : "OFFLINE"} · link ${q}` +
-        (st.rtt_ms !== null ? ` (${st.rtt_ms.toFixed(0)} ms` + (st.loss_percent !== null ? `, ${st.loss_percent.toFixed(1)} % loss)` : ")") : "") +
-        (st.state ? ` · ${st.state}` : "");
+      agentEl.textContent = agentLinkText("home agent", st);
+      agentEl.title = agentEl.textContent;
       agentEl.className = `agent ${st.online ? "online" : "offline"} q-${q}`;
     }
     const open = unacknowledgedFor(ctx, e);
