@@ -165,3 +165,29 @@ describe("agent link quality (server-measured)", () => {
       .toBe("master agent online · link fair (62 ms, 0.0 % loss)");
   });
 });
+
+describe("TIL patient side", () => {
+  it("keeps the slave channels the master uploads after energy, NaN when absent", () => {
+    const axes = ["x", "y"];
+    expect(channelIndex(axes, "slave_position", "x")).toBe(7);
+    expect(channelIndex(axes, "slave_force", "y")).toBe(10);
+    const store = new LiveStore(() => ["y"], 100);
+    const m = parseLiveMessage(JSON.stringify({
+      type: "telemetry", session_id: 3, first_sample: 0, decimation: 10, rate_hz: 100,
+      channels: ["t_s", "y_m", "fy_n", "slave_y_m", "slave_fy_n"],
+      columns: [[0, 0.01], [0.01, 0.02], [1, 2], [0.009, 0.018], [-0.5, -1.5]],
+    }));
+    if (!m) throw new Error("telemetry not parsed");
+    store.apply(m);
+    const s = store.stream(3);
+    expect(s.ring.channels).toBe(6);
+    expect(s.ring.last(channelIndex(["y"], "position", "y"))).toBe(0.02);
+    expect(s.ring.last(channelIndex(["y"], "slave_position", "y"))).toBe(0.018);
+    expect(s.ring.last(channelIndex(["y"], "slave_force", "y"))).toBe(-1.5);
+    const tool = new LiveStore(() => ["y"], 100);
+    const t = parseLiveMessage(JSON.stringify({ type: "telemetry", session_id: 4, t_s: [0], signals: { y_m: [0.1], fy_n: [1] } }));
+    if (!t) throw new Error("telemetry not parsed");
+    tool.apply(t);
+    expect(tool.stream(4).ring.last(channelIndex(["y"], "slave_force", "y"))).toBeNaN();
+  });
+});

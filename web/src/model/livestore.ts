@@ -1,5 +1,5 @@
 // What the dashboard knows live, built from live-view messages: per session a fixed ring buffer
-// of position, velocity, force (per axis) and absorbed energy; agent link states; safety events
+// of position, velocity, force (per axis), absorbed energy and a TIL session's patient side; agent link states; safety events
 // awaiting acknowledgement; detected perturbation onsets. Pure (no DOM), so it is unit-tested.
 
 import { ENERGY_SIGNAL, signalName, type AgentStatus, type LiveMessage, type SafetyEvent } from "../api/pending";
@@ -7,12 +7,21 @@ import type { Session } from "../api/types";
 import { EnergyIntegrator } from "./decimate";
 import { RingSeries } from "./ring";
 
-/** Channel layout of a session's ring: for each axis [pos, vel, force], then energy. */
-export function channelIndex(axes: readonly string[], kind: "position" | "velocity" | "force" | "energy", axis?: string): number {
+export type ChannelKind = "position" | "velocity" | "force" | "energy" | "slave_position" | "slave_force";
+
+/** Channel layout of a session's ring: for each axis [pos, vel, force], then energy, then for
+ *  each axis the patient (slave) side a TIL master uploads [slave pos, slave force] (NaN in TOOL). */
+export function channelIndex(axes: readonly string[], kind: ChannelKind, axis?: string): number {
   if (kind === "energy") return axes.length * 3;
   const a = axes.indexOf(axis ?? "");
   if (a < 0) throw new RangeError(`unknown axis ${String(axis)}`);
+  if (kind === "slave_position" || kind === "slave_force") return axes.length * 3 + 1 + a * 2 + (kind === "slave_position" ? 0 : 1);
   return a * 3 + (kind === "position" ? 0 : kind === "velocity" ? 1 : 2);
+}
+
+/** Ring channels of a session with `axes`: see `channelIndex`. */
+export function channelCount(axes: readonly string[]): number {
+  return axes.length * 5 + 1;
 }
 
 /** Task axes present in a telemetry message, from its force signals (`fx_n`, `fy_n`), sorted. */
@@ -29,20 +38,23 @@ export class SessionStream {
   received = 0;
 
   constructor(readonly axes: readonly string[], capacity: number, private readonly maxOnsets = 200) {
-    this.ring = new RingSeries(capacity, axes.length * 3 + 1);
-    this.row = new Float64Array(axes.length * 3 + 1);
+    this.ring = new RingSeries(capacity, channelCount(axes));
+    this.row = new Float64Array(channelCount(axes));
   }
 
   ingest(t: number[], signals: Record<string, number[]>): void {
     const names = this.axes.flatMap((a) => [signalName("position", a), signalName("velocity", a), signalName("force", a)]);
     const cols = names.map((n) => signals[n]);
+    const slave = this.axes.flatMap((a) => [signals[`slave_${a}_m`], signals[`slave_f${a}_n`]]);
     const e = signals[ENERGY_SIGNAL];
+    const ei = cols.length;
     for (let i = 0; i < t.length; i++) {
       let p = 0;
       for (let c = 0; c < cols.length; c++) this.row[c] = cols[c]?.[i] ?? NaN;
       for (let a = 0; a < this.axes.length; a++) p += (this.row[a * 3 + 1] as number) * (this.row[a * 3 + 2] as number);
       const ti = t[i] as number;
-      this.row[cols.length] = e ? (e[i] as number) : this.energy.add(ti, p);
+      this.row[ei] = e ? (e[i] as number) : this.energy.add(ti, p);
+      for (let c = 0; c < slave.length; c++) this.row[ei + 1 + c] = slave[c]?.[i] ?? NaN;
       this.ring.push(ti, this.row);
     }
     this.received += t.length;

@@ -4,7 +4,7 @@ import type uPlot from "uplot";
 import type { View, Ctx } from "../app";
 import type { Prescription, ScheduleEntry } from "../api";
 import { agentLinkText, linkQuality, fmtFixed, fmtTime, toSig } from "../model/format";
-import { channelIndex } from "../model/livestore";
+import { channelCount, channelIndex } from "../model/livestore";
 import { boardSessions } from "../model/week";
 import { clear, errorText, h, statusLine } from "../ui/dom";
 import { attachLive, detachLive, makePlot, type LivePlot } from "../ui/plot";
@@ -139,12 +139,12 @@ function unacknowledgedFor(ctx: Ctx, e: ScheduleEntry): number {
 
 /** Series for every ring channel, showing only force `fi` and position `pi` (others hidden). */
 function allSeries(axes: readonly string[], fi: number, pi: number) {
-  const n = axes.length * 3 + 1;
-  return Array.from({ length: n }, (_, c) => {
+  const e = channelIndex(axes, "energy");
+  return Array.from({ length: channelCount(axes) }, (_, c) => {
     const a = axes[Math.floor(c / 3)] ?? "";
-    const kind = c === n - 1 ? "E" : ["", "v", "F"][c % 3];
+    const kind = ["", "v", "F"][c % 3];
     return {
-      label: c === n - 1 ? "E" : `${kind}${a}`,
+      label: c === e ? "E" : c > e ? `slave ${c}` : `${kind}${a}`,
       unit: c === fi ? "N" : c === pi ? "m" : undefined,
       scale: c === pi ? "pos" : c === fi ? "y" : "hidden",
       color: c === fi ? "#d14b1f" : "#1f6fd1",

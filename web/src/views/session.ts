@@ -1,15 +1,19 @@
 import { isSafeState } from "../api/pending";
-// Live session: position, velocity and force per axis, absorbed energy with detected onsets;
+// Live session: position, velocity and force per axis (a TIL session's patient side next to the
+// therapist's), absorbed energy with detected onsets;
 // start / stop; an e-stop that is always visible (sticky) and reachable with Alt+S.
 
 import type uPlot from "uplot";
 import type { View } from "../app";
 import type { Session } from "../api";
 import { fmtElapsed, fmtFixed, fmtTime } from "../model/format";
-import { channelIndex } from "../model/livestore";
+import { channelCount, channelIndex } from "../model/livestore";
 import { errorText, h, statusLine } from "../ui/dom";
 import { attachLive, COLORS, makePlot, type SeriesSpec } from "../ui/plot";
 import { renderValidationOf } from "./validation";
+
+/** The patient (slave) side of a TIL session, per axis: colours apart from the therapist's. */
+const SLAVE_COLORS = COLORS.slice(2);
 
 const W = 600;
 const H = 190;
@@ -116,23 +120,31 @@ export const sessionView: View = (ctx, root, params) => {
   const buildPlots = () => {
     const stream = ctx.store.stream(id);
     const axes = stream.axes;
-    const n = axes.length * 3 + 1;
-    const only = (pick: (c: number) => boolean, unit: string): SeriesSpec[] => Array.from({ length: n }, (_, c) => ({
-      label: c === n - 1 ? "E" : `${["", "v", "F"][c % 3]}${axes[Math.floor(c / 3)]}`,
-      unit, show: pick(c), color: COLORS[Math.floor(c / 3) % COLORS.length],
-    }));
-    const kinds: [string, "position" | "velocity" | "force", string][] = [["Position", "position", "m"], ["Velocity", "velocity", "m/s"], ["Hand force", "force", "N"]];
+    const e = channelIndex(axes, "energy");
+    // TIL: the master's upload carries the patient (slave) side too, plotted next to the therapist's.
+    const til = session?.kind === "TIL";
+    const only = (pick: (c: number) => boolean, unit: string): SeriesSpec[] => Array.from({ length: channelCount(axes) }, (_, c) => {
+      const slaveAxis = c > e ? axes[Math.floor((c - e - 1) / 2)] : undefined;
+      return {
+        label: c === e ? "E" : slaveAxis !== undefined ? `${(c - e - 1) % 2 ? "F" : ""}${slaveAxis} patient` : `${["", "v", "F"][c % 3]}${axes[Math.floor(c / 3)]}`,
+        unit, show: pick(c),
+        color: slaveAxis !== undefined ? SLAVE_COLORS[axes.indexOf(slaveAxis) % SLAVE_COLORS.length] : COLORS[Math.floor(c / 3) % COLORS.length],
+      };
+    });
+    const kinds: [string, "position" | "velocity" | "force", string][] = [["Position", "position", "m"], ["Velocity", "velocity", "m/s"], [til ? "Force (therapist hand, patient side)" : "Hand force", "force", "N"]];
     for (const [title, kind, unit] of kinds) {
       const box = h("figure", { class: "plot-box", style: `width:${W}px;height:${H + 60}px`, "aria-label": `${title} per axis` });
       plots.append(box);
       const idx = new Set(axes.map((a) => channelIndex(axes, kind, a)));
+      const slaveKind = kind === "position" ? "slave_position" : kind === "force" ? "slave_force" : null;
+      if (til && slaveKind) for (const a of axes) idx.add(channelIndex(axes, slaveKind, a));
       attachLive(makePlot(box, { width: W, height: H, title, xLabel: "t (s)", yLabel: unit, series: only((c) => idx.has(c), unit) }, stream.ring.view() as unknown as uPlot.AlignedData), stream.ring, WINDOW_S);
     }
     const ebox = h("figure", { class: "plot-box", style: `width:${W}px;height:${H + 60}px`, "aria-label": "absorbed energy with perturbation onsets" });
     plots.append(ebox);
     attachLive(makePlot(ebox, {
       width: W, height: H, title: "Absorbed energy (onsets dashed)", xLabel: "t (s)", yLabel: "J",
-      series: only((c) => c === n - 1, "J"), markers: () => stream.onsets,
+      series: only((c) => c === e, "J"), markers: () => stream.onsets,
     }, stream.ring.view() as unknown as uPlot.AlignedData), stream.ring, WINDOW_S);
     return stream;
   };
