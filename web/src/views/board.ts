@@ -3,8 +3,8 @@
 import type uPlot from "uplot";
 import type { View, Ctx } from "../app";
 import type { Prescription, ScheduleEntry } from "../api";
-import { linkQuality, fmtFixed, fmtTime, toSig } from "../model/format";
-import { channelIndex } from "../model/livestore";
+import { agentLinkText, linkQuality, fmtFixed, fmtTime, toSig } from "../model/format";
+import { channelCount, channelIndex } from "../model/livestore";
 import { boardSessions } from "../model/week";
 import { clear, errorText, h, statusLine } from "../ui/dom";
 import { attachLive, detachLive, makePlot, type LivePlot } from "../ui/plot";
@@ -104,9 +104,8 @@ function tile(ctx: Ctx, e: ScheduleEntry, rx: Prescription | null, updaters: (()
     if (!st) agentEl.textContent = hid === null ? "no home agent" : "home agent: status unknown";
     else {
       const q = linkQuality(st.rtt_ms, st.loss_percent);
-      agentEl.textContent = `home agent ${st.online ? "online" : "OFFLINE"} · link ${q}` +
-        (st.rtt_ms !== null ? ` (${st.rtt_ms.toFixed(0)} ms` + (st.loss_percent !== null ? `, ${st.loss_percent.toFixed(1)} % loss)` : ")") : "") +
-        (st.state ? ` · ${st.state}` : "");
+      agentEl.textContent = agentLinkText("home agent", st);
+      agentEl.title = agentEl.textContent;
       agentEl.className = `agent ${st.online ? "online" : "offline"} q-${q}`;
     }
     const open = unacknowledgedFor(ctx, e);
@@ -140,12 +139,12 @@ function unacknowledgedFor(ctx: Ctx, e: ScheduleEntry): number {
 
 /** Series for every ring channel, showing only force `fi` and position `pi` (others hidden). */
 function allSeries(axes: readonly string[], fi: number, pi: number) {
-  const n = axes.length * 3 + 1;
-  return Array.from({ length: n }, (_, c) => {
+  const e = channelIndex(axes, "energy");
+  return Array.from({ length: channelCount(axes) }, (_, c) => {
     const a = axes[Math.floor(c / 3)] ?? "";
-    const kind = c === n - 1 ? "E" : ["", "v", "F"][c % 3];
+    const kind = ["", "v", "F"][c % 3];
     return {
-      label: c === n - 1 ? "E" : `${kind}${a}`,
+      label: c === e ? "E" : c > e ? `slave ${c}` : `${kind}${a}`,
       unit: c === fi ? "N" : c === pi ? "m" : undefined,
       scale: c === pi ? "pos" : c === fi ? "y" : "hidden",
       color: c === fi ? "#d14b1f" : "#1f6fd1",
