@@ -94,6 +94,13 @@ pub async fn run_with_web(
         shutdown.await;
         agents.shutdown();
     };
+    // Agent links carry small latency-sensitive frames (acks, e-stop, start/stop): without
+    // TCP_NODELAY, Nagle + delayed ACK held them up to ~40 ms (measured on loopback).
+    let listener = axum::serve::ListenerExt::tap_io(listener, |tcp| {
+        if let Err(e) = tcp.set_nodelay(true) {
+            tracing::warn!(error = %e, "could not set TCP_NODELAY on an accepted connection");
+        }
+    });
     let served = axum::serve(listener, router)
         .with_graceful_shutdown(shutdown)
         .await;

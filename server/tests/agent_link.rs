@@ -407,7 +407,9 @@ async fn upload_is_lossless_across_a_server_restart() {
             if let Some(s) = s.take() {
                 s.kill();
             }
-            assert!(stored_sample_count(&c.pool, sid).await < 2501);
+            // Whatever was committed by the kill (possibly everything pushed so far: the
+            // server keeps up), the 3500 samples produced from here on need the restart.
+            assert!(stored_sample_count(&c.pool, sid).await <= 2501);
         }
         if i == 4000 {
             let st = &h.status;
