@@ -3,13 +3,30 @@
 
 mod common;
 
-use common::{Server, WAIT, clinic, therapist};
+use common::{Server, Therapist, WAIT, clinic, therapist};
 use common::{connected, control_link, live_view, next_of};
 use serde_json::Value;
 use server::live::LiveSettings;
 
 fn finite_rtt(v: &Value) -> Option<f64> {
     v["rtt_ms"].as_f64().filter(|r| r.is_finite() && *r >= 0.0)
+}
+
+/// The therapist's home agent as `GET /api/v1/agents` lists it.
+async fn listed_home_agent(t: &Therapist, s: &Server) -> Value {
+    let list: Value = t
+        .client
+        .get(s.url("/api/v1/agents"))
+        .send()
+        .await
+        .expect("list")
+        .json()
+        .await
+        .expect("json");
+    list.as_array()
+        .and_then(|a| a.iter().find(|x| x["id"] == t.home_id))
+        .cloned()
+        .expect("home agent listed")
 }
 
 #[tokio::test]
@@ -63,20 +80,7 @@ async fn a_connected_agents_rtt_and_loss_reach_the_live_view_and_the_rest_api() 
     assert_eq!(a["loss_percent"].as_f64(), Some(0.0), "{a}");
 
     // And so does the REST list.
-    let list: Value = t
-        .client
-        .get(s.url("/api/v1/agents"))
-        .send()
-        .await
-        .expect("list")
-        .json()
-        .await
-        .expect("json");
-    let a = list
-        .as_array()
-        .and_then(|a| a.iter().find(|x| x["id"] == t.home_id))
-        .cloned()
-        .expect("home agent listed");
+    let a = listed_home_agent(&t, &s).await;
     assert_eq!(a["online"], true, "{a}");
     assert!(finite_rtt(&a).is_some(), "{a}");
     assert_eq!(a["loss_percent"].as_f64(), Some(0.0), "{a}");
@@ -85,20 +89,7 @@ async fn a_connected_agents_rtt_and_loss_reach_the_live_view_and_the_rest_api() 
     h.shutdown().await;
     let v = next_of(&mut live, "agent_presence").await;
     assert_eq!(v["online"], false, "{v}");
-    let list: Value = t
-        .client
-        .get(s.url("/api/v1/agents"))
-        .send()
-        .await
-        .expect("list")
-        .json()
-        .await
-        .expect("json");
-    let a = list
-        .as_array()
-        .and_then(|a| a.iter().find(|x| x["id"] == t.home_id))
-        .cloned()
-        .expect("home agent listed");
+    let a = listed_home_agent(&t, &s).await;
     assert_eq!(a["online"], false, "{a}");
     assert!(a["rtt_ms"].is_null() && a["loss_percent"].is_null(), "{a}");
 }
