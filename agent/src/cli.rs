@@ -15,8 +15,9 @@ use lar_core::LarError;
 use lar_core::control::Estimation;
 use lar_core::protocol::til::Role;
 
-use crate::session::run::{ClockKind, DriverKind, RunOptions};
+use crate::session::run::{ClockKind, DriverKind, RunOptions, SimPerson};
 use crate::session::{self, Mode, Prescription};
+use lar_core::sim::ArmImpedance;
 
 use crate::rt::RealtimeRequest;
 use crate::rt::bench::{BenchConfig, Pinning, format_table, run_bench};
@@ -75,6 +76,69 @@ pub struct SimulateArgs {
     /// Write the `lar identify` CSV here (TIL: the master's record).
     #[arg(long)]
     pub record: Option<PathBuf>,
+    #[command(flatten)]
+    pub person: PersonArgs,
+}
+
+/// The simulated therapist of a TIL session (as `lar simulate` takes it).
+#[derive(Debug, Args)]
+pub struct PersonArgs {
+    /// TIL: the simulated therapist's arm, `M,B,K` (1-DOF) or `Mx,Bx,Kx,My,By,Ky` (2-DOF), kg,
+    /// N·s/m, N/m. Default: Table 3.1's average arm (1.92, 55.54, 1454.52) on every axis.
+    #[arg(long)]
+    pub therapist: Option<String>,
+    /// TIL: voluntary corrective stiffness as a fraction of the arm's K (0 = none), acting on
+    /// the position error delayed by `--delay-ms` (as `lar simulate --voluntary`).
+    #[arg(long, default_value_t = 0.0)]
+    pub voluntary: f64,
+    /// TIL: the therapist's reflex delay for `--voluntary`, ms.
+    #[arg(long, default_value_t = 180.0)]
+    pub delay_ms: f64,
+}
+
+/// The simulated therapist the arguments describe. Errors name `therapist`, `voluntary`,
+/// `delay_ms`.
+fn person_options(a: &PersonArgs, n_dof: usize) -> Result<SimPerson, LarError> {
+    let therapist = match &a.therapist {
+        None => None,
+        Some(text) => {
+            let v: Vec<f64> = text
+                .split(',')
+                .map(|s| s.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .map_err(|e| LarError::invalid("therapist", format!("not a number list: {e}")))?;
+            if v.len() != 3 * n_dof {
+                return Err(LarError::invalid(
+                    "therapist",
+                    format!(
+                        "expected {} values ({}), got {}",
+                        3 * n_dof,
+                        if n_dof == 1 {
+                            "M,B,K"
+                        } else {
+                            "Mx,Bx,Kx,My,By,Ky"
+                        },
+                        v.len()
+                    ),
+                ));
+            }
+            let arm = |i: usize| ArmImpedance::new(v[3 * i], v[3 * i + 1], v[3 * i + 2]);
+            let x = arm(0).map_err(|e| LarError::invalid("therapist", e.to_string()))?;
+            let y = if n_dof == 2 {
+                arm(1).map_err(|e| LarError::invalid("therapist", e.to_string()))?
+            } else {
+                x
+            };
+            Some([x, y])
+        }
+    };
+    lar_core::error::non_negative("voluntary", a.voluntary)?;
+    lar_core::error::non_negative("delay_ms", a.delay_ms)?;
+    Ok(SimPerson {
+        therapist,
+        voluntary_share: a.voluntary,
+        delay_s: a.delay_ms / 1000.0,
+    })
 }
 
 /// TOOL law options shared by `run` and `simulate`.
@@ -206,6 +270,8 @@ pub struct RunArgs {
     /// Service mode: our UDP address for TIL teleoperation, announced to the server.
     #[arg(long)]
     pub til_bind: Option<SocketAddr>,
+    #[command(flatten)]
+    pub person: PersonArgs,
 }
 
 #[derive(Debug, Args)]
@@ -286,6 +352,11 @@ fn simulate_options(a: &SimulateArgs) -> Result<RunOptions, LarError> {
         (None, None) => None,
     };
     let tool = matches!(a.phase, ModeArg::Tool);
+    let n_dof = match a.task {
+        TaskArg::Screwdriving => 1,
+        TaskArg::PegInHole => 2,
+    };
+    let person = person_options(&a.person, n_dof)?;
     if tool && prescription.is_none() {
         return Err(LarError::invalid(
             "impedance_file",
@@ -297,10 +368,8 @@ fn simulate_options(a: &SimulateArgs) -> Result<RunOptions, LarError> {
         role: if tool { Role::Home } else { Role::Master },
         pair: !tool,
         mode: if tool { Mode::Tool } else { Mode::Til },
-        n_dof: match a.task {
-            TaskArg::Screwdriving => 1,
-            TaskArg::PegInHole => 2,
-        },
+        n_dof,
+        person,
         peer: None,
         bind: None,
         session_id: 1,
@@ -368,6 +437,7 @@ fn run_options(a: &RunArgs) -> Result<RunOptions, LarError> {
             ModeArg::Tool => Mode::Tool,
         },
         n_dof: a.dof,
+        person: person_options(&a.person, a.dof)?,
         peer: a.peer,
         bind: a.bind,
         session_id: a.session_id,

@@ -179,7 +179,7 @@ async fn a_sigkilled_server_restarted_on_its_database_loses_and_duplicates_no_sa
     );
     // Sample by sample: indices 0, 1, 2, … and the agent's loop clock t_s = index / 1 kHz.
     let (channels, samples) = stored_samples(&c.pool, sid).await;
-    assert_eq!(channels, ["t_s", "y_m", "fy_n", "target_y_m"]);
+    assert_eq!(channels, ["t_s", "y_m", "fy_n", "target_y_m", "shaping"]);
     for (i, (index, v)) in samples.iter().enumerate() {
         assert_eq!(*index, i as u64, "sample index continues");
         assert!(

@@ -125,6 +125,14 @@ pub trait RobotDriver: Send {
     }
 
     /// Counters of an attached ATI Net F/T (records, sequence gaps, faults), if any.
+    /// The most robot time a host stall can let pass between two reads, if bounded: `Some`
+    /// only for a simulated world that runs on the agent's host and freezes with it. A real
+    /// robot lives through every stalled period (`None`), and the deadline watchdog counts
+    /// them all.
+    fn max_stall_exposure(&self) -> Option<Duration> {
+        None
+    }
+
     fn force_sensor_stats(&self) -> Option<ati_netft::NetFtStats> {
         None
     }

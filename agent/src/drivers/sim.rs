@@ -84,7 +84,8 @@ pub struct SimConfig {
     pub seed: u64,
     /// Therapist arm per task axis (1-DOF: `[0]` is the Y axis; 2-DOF: X, Y).
     pub therapist: [ArmImpedance; 2],
-    pub voluntary: Option<VoluntaryCorrection>,
+    /// The therapist's voluntary correction per task axis (1-DOF: `[0]`).
+    pub voluntary: [Option<VoluntaryCorrection>; 2],
     pub sway: PosturalSway,
     /// Patient push schedule length (s): pushes are drawn for `[0, session_s]`.
     pub session_s: f64,
@@ -118,7 +119,7 @@ impl SimConfig {
             n_dof,
             seed,
             therapist: [ArmImpedance::table_3_1_average(); 2],
-            voluntary: None,
+            voluntary: [None; 2],
             sway: PosturalSway {
                 rms_n: 0.1,
                 corner_hz: 0.5,
@@ -252,7 +253,7 @@ impl SimDriver {
         let therapist = |axis: usize| {
             Therapist::new(
                 config.therapist[axis],
-                config.voluntary,
+                config.voluntary[axis],
                 config.sway,
                 h_s,
                 component_rng(seed, 100 + axis as u64),
@@ -593,6 +594,12 @@ impl SimDriver {
 }
 
 impl RobotDriver for SimDriver {
+    fn max_stall_exposure(&self) -> Option<Duration> {
+        self.config
+            .max_plant_gap_s
+            .map(|g| Duration::from_secs_f64(g.max(0.0)))
+    }
+
     fn name(&self) -> &'static str {
         "sim"
     }

@@ -62,6 +62,14 @@ pub trait Cycle: Send {
     /// The watchdog tripped after `tick`'s period: command the safe state now. This is the last
     /// call the loop makes when [`WatchdogAction::SafeStop`] is configured.
     fn on_trip(&mut self, tick: &Tick, reason: TripReason);
+
+    /// Of `host_misses` periods the host just missed, how many the robot lived through on a
+    /// stale command — what the deadline watchdog counts. A real robot runs on through a host
+    /// stall (all of them, the default); a simulated world that runs on the stalled host
+    /// freezes with it (see `drivers::RobotDriver::max_stall_exposure`).
+    fn robot_misses(&self, _period: Duration, host_misses: u64) -> u64 {
+        host_misses
+    }
 }
 
 /// What the loop does when the watchdog trips.
@@ -252,7 +260,7 @@ where
         report.skipped += misses;
         deadline += Duration::from_nanos(period_ns.saturating_mul(misses + 1));
 
-        if let Some(reason) = watchdog.observe(end, misses) {
+        if let Some(reason) = watchdog.observe(end, cycle.robot_misses(period, misses)) {
             report.trips += 1;
             match config.watchdog_action {
                 WatchdogAction::SafeStop => {

@@ -41,9 +41,9 @@ use nalgebra::Vector2;
 
 use lar_core::LarError;
 use lar_core::control::{
-    CosineBlend, Dfr1, Dfr2, ErrorDynamics, Estimation, JointDifferentiator2, TargetModel1,
-    TargetModel2, TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeInput1, TdeInput2,
-    TdeSwitch1, TdeSwitch2,
+    CosineBlend, Dfr1, Dfr2, Envelope, ErrorDynamics, Estimation, JointDifferentiator2,
+    TargetModel1, TargetModel2, TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeInput1,
+    TdeInput2, TdeSwitch1, TdeSwitch2,
 };
 use lar_core::kinematics::{one_dof, planar};
 use lar_core::protocol::til::{self, Role};
@@ -81,12 +81,14 @@ pub struct AgentConfig {
     pub prescription: Option<Prescription>,
     /// TOOL: `Tde` (3.22/4.43) or `ModelOnly` (no TDE term, for comparison).
     pub estimation: Estimation,
-    /// TOOL: nominal inertia M̄_s; `None` → 1-DOF 0.3 (3.5.2), 2-DOF (2.5, 0.2) (see
-    /// [`MBAR_2DOF`]).
+    /// TOOL: nominal inertia M̄_s; `None` → [`MBAR_1DOF`] / [`MBAR_2DOF`].
     pub nominal_inertia: Option<[f64; 2]>,
-    /// TOOL, 2-DOF: the model-following error dynamics of the TDE law ([`ErrorDynamics`]);
-    /// `None` runs (4.43) exactly as printed. Default [`ERROR_DYNAMICS_2DOF`].
+    /// TOOL: the model-following error dynamics of the TDE law ([`ErrorDynamics`]); `None`
+    /// runs (3.22)/(4.43) exactly as printed. Default [`ERROR_DYNAMICS`].
     pub error_dynamics: Option<ErrorDynamics>,
+    /// TOOL: the share of the robot's limits the reference is shaped into
+    /// ([`lar_core::control::shaping`]); `None` never shapes. Default [`EnvelopeShare::DEFAULT`].
+    pub envelope: Option<EnvelopeShare>,
     pub bounds: ImpedanceBounds,
     /// TIL: the supervisor's silent-peer limit, s (default 0.05; keep the link's
     /// `LossPolicy::safe_after` equal).
@@ -101,14 +103,57 @@ pub struct AgentConfig {
 /// slip with torque chatter (see `core/tests/tool_replay.rs`).
 pub const MBAR_2DOF: [f64; 2] = [1.35, 0.12];
 
-/// Error dynamics of the 2-DOF TOOL law ([`ErrorDynamics`]): ω = 60 rad/s, ζ = 1 on both axes
-/// (the NOTES impedance's own error poles are 18 and 11 rad/s). Measured on the default
-/// peg-in-hole patient, seeds 1–5, 60 s: tracking max 0.19 mm (0.86 mm with (4.43) as printed
-/// and M̄ = (2.5, 0.2)); see `agent/tests/run_tool.rs`.
-pub const ERROR_DYNAMICS_2DOF: ErrorDynamics = ErrorDynamics {
-    natural_frequency_rad_s: [60.0, 60.0],
+/// M̄_s of the 1-DOF TOOL replay: 1.4 × the joint-6 inertia M_s = 0.072 kg·m² (Table 3.2),
+/// contraction |1 − M̄/M_s| = 0.39, the same rule as joint 2 of [`MBAR_2DOF`]. The thesis's
+/// 0.3 (section 3.5.2) is outside the TDE bound 0 < M̄ < 2 M_s and survives only on stick–slip:
+/// on the simulated joint it overshoots every breakaway (1.3–2.0 mm on seeds 1–7) and, with
+/// the model-following form below, trips the acceleration limit.
+pub const MBAR_1DOF: f64 = 0.1;
+
+/// Error dynamics of the TOOL law ([`ErrorDynamics`], the model-following form of
+/// time-delay control): ω = 100 rad/s, ζ = 1 on every axis (the thesis impedance's own error
+/// poles are 30 rad/s in 1-DOF, 18 and 11 rad/s for the NOTES 2-DOF one). Measured over seeds
+/// 1–20 of 60 s sessions (`agent/tests/tool_sweep.rs`, README "TOOL replay").
+pub const ERROR_DYNAMICS: ErrorDynamics = ErrorDynamics {
+    natural_frequency_rad_s: 100.0,
     damping_ratio: 1.0,
 };
+
+/// The share of the robot's joint limits the TOOL reference is kept in (see
+/// [`lar_core::control::shaping`]). The rest is the tracking loop's room: breaking stiction,
+/// the slave accelerates ahead of its reference for a few milliseconds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EnvelopeShare {
+    pub velocity: f64,
+    pub accel: f64,
+}
+
+impl EnvelopeShare {
+    /// 70 % of the speed limit, 50 % of the acceleration limit.
+    pub const DEFAULT: Self = Self {
+        velocity: 0.7,
+        accel: 0.5,
+    };
+
+    /// The envelope for `limits`. Errors name `envelope.*` (shares in (0, 1]).
+    pub fn envelope<const N: usize>(
+        &self,
+        limits: &SafetyLimits<N>,
+    ) -> Result<Envelope<N>, LarError> {
+        for (name, v) in [("velocity", self.velocity), ("accel", self.accel)] {
+            if !(v > 0.0 && v <= 1.0) {
+                return Err(LarError::invalid(
+                    format!("envelope.{name}_share"),
+                    format!("must be in (0, 1], got {v}"),
+                ));
+            }
+        }
+        Envelope::new(
+            limits.joints.map(|j| self.velocity * j.velocity_rad_s),
+            limits.joints.map(|j| self.accel * j.accel_rad_s2),
+        )
+    }
+}
 
 impl AgentConfig {
     pub fn new(role: Role, mode: Mode, n_dof: usize) -> Self {
@@ -119,7 +164,8 @@ impl AgentConfig {
             prescription: None,
             estimation: Estimation::Tde,
             nominal_inertia: None,
-            error_dynamics: Some(ERROR_DYNAMICS_2DOF),
+            error_dynamics: Some(ERROR_DYNAMICS),
+            envelope: Some(EnvelopeShare::DEFAULT),
             bounds: ImpedanceBounds::THESIS,
             peer_timeout_s: lar_core::safety::WatchdogConfig::DEFAULT.peer_timeout_s,
         }
@@ -181,8 +227,12 @@ pub struct Sample {
     pub force_n: [f64; 2],
     /// Torque applied (after the supervisor), N·m.
     pub torque_n_m: [f64; 2],
-    /// TOOL: the target model's position relative to the task zero, m.
+    /// TOOL: the reference the slave tracks, relative to the task zero, m: the target
+    /// impedance model, shaped into the joint envelope where it would leave it.
     pub target_m: [f64; 2],
+    /// TOOL: the reference was shaped this cycle (the target model asked for more speed or
+    /// acceleration than the envelope allows).
+    pub shaping: bool,
     /// TIL master: the home robot's end-point position relative to its task zero, m, and its
     /// task-space force `J_s⁻ᵀ τ_s`, N, from the newest peer packet (zeros before the first).
     pub peer_position_m: [f64; 2],
@@ -387,6 +437,25 @@ impl Supervisor {
         }
     }
 
+    /// The largest share of its limit that the estimated joint speed and acceleration reach
+    /// on any joint this cycle.
+    fn limit_shares(&self) -> (f64, f64) {
+        fn shares<const N: usize>(s: &SafetySupervisor<N>) -> (f64, f64) {
+            let lim = s.config().limits.joints;
+            let (v, a) = (s.velocity_rad_s(), s.accel_rad_s2());
+            (0..N).fold((0.0f64, 0.0f64), |(mv, ma), i| {
+                (
+                    mv.max(v[i].abs() / lim[i].velocity_rad_s),
+                    ma.max(a[i].abs() / lim[i].accel_rad_s2),
+                )
+            })
+        }
+        match self {
+            Self::One(s) => shares(s),
+            Self::Two(s) => shares(s),
+        }
+    }
+
     fn is_tripped(&self) -> bool {
         match self {
             Self::One(s) => s.is_tripped(),
@@ -413,6 +482,14 @@ pub struct CycleStats {
     pub tracking_samples: u64,
     /// Largest |target displacement| from the task zero, m.
     pub target_max_m: f64,
+    /// TOOL: tracked cycles in which the reference was shaped, and the largest distance
+    /// between the shaped reference and the unshaped target model, m.
+    pub shaping_cycles: u64,
+    pub shaping_deviation_max_m: f64,
+    /// Largest share of the joint speed / acceleration limit the supervisor's estimates
+    /// reached while driving (1.0 trips).
+    pub peak_velocity_share: f64,
+    pub peak_accel_share: f64,
     pub max_force_n: f64,
     pub trips: u64,
     pub driver_faults: u64,
@@ -424,6 +501,15 @@ pub struct CycleStats {
 }
 
 impl CycleStats {
+    /// Share of the tracked cycles in which the reference was shaped.
+    pub fn shaping_share(&self) -> f64 {
+        if self.tracking_samples == 0 {
+            0.0
+        } else {
+            self.shaping_cycles as f64 / self.tracking_samples as f64
+        }
+    }
+
     pub fn tracking_rms_m(&self) -> f64 {
         if self.tracking_samples == 0 {
             0.0
@@ -582,9 +668,15 @@ impl<D: RobotDriver> AgentCycle<D> {
                 check_prescription(&p, n, &c.bounds)?;
                 match p {
                     Prescription::One(z) => {
+                        let envelope = match (c.envelope, limits_for(c.role, 1).0) {
+                            (Some(share), Some(l)) => Some(share.envelope(&l)?),
+                            _ => None,
+                        };
                         let cfg = TdeConfig1 {
-                            nominal_inertia_kg_m2: c.nominal_inertia.map_or(0.3, |m| m[0]),
+                            nominal_inertia_kg_m2: c.nominal_inertia.map_or(MBAR_1DOF, |m| m[0]),
                             estimation: c.estimation,
+                            error_dynamics: c.error_dynamics,
+                            envelope,
                             ..TdeConfig1::THESIS
                         };
                         lar_core::safety::validate::validate_tde_config1(&cfg)?;
@@ -603,6 +695,10 @@ impl<D: RobotDriver> AgentCycle<D> {
                             nominal_inertia_kg_m2: c.nominal_inertia.unwrap_or(MBAR_2DOF),
                             estimation: c.estimation,
                             error_dynamics: c.error_dynamics,
+                            envelope: match (c.envelope, limits_for(c.role, 2).1) {
+                                (Some(share), Some(l)) => Some(share.envelope(&l)?),
+                                _ => None,
+                            },
                             ..TdeConfig2::THESIS
                         };
                         lar_core::safety::validate::validate_tde_config2(&cfg)?;
@@ -806,9 +902,24 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
         if wants_drive && !self.driving {
             self.driving = true;
             self.blend.start();
+            // A fresh start: no stale delayed sample, the reference at the measured state.
+            match &mut self.law {
+                Law::Tool1 { sw, target } => {
+                    sw.restart();
+                    target.reset(rel[0], 0.0);
+                }
+                Law::Tool2 { sw, target } => {
+                    sw.restart();
+                    let p0 = target.setpoint_m;
+                    target.reset([rel[0] + p0[0], rel[1] + p0[1]], [0.0; 2]);
+                }
+                _ => {}
+            }
             self.emit(AgentEvent::Driving { cycle, t_s: now_s });
         }
         let mut target = [0.0; 2];
+        let mut model = [0.0; 2];
+        let mut shaping = false;
         let mut cmd = [0.0; 2];
         if self.driving {
             match &mut self.law {
@@ -848,7 +959,9 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
                             force_n: force[0],
                         },
                     );
-                    target[0] = tm.step(dt, sw.active().filtered_force_n());
+                    model[0] = tm.step(dt, sw.active().filtered_force_n());
+                    target[0] = sw.active().reference_position_m().unwrap_or(model[0]);
+                    shaping = sw.active().reference_shaped();
                 }
                 Law::Tool2 { sw, target: tm } => {
                     cmd = sw.step(
@@ -861,7 +974,12 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
                     );
                     let pt = tm.step(dt, sw.active().filtered_force_n());
                     let p0 = tm.setpoint_m;
-                    target = [pt[0] - p0[0], pt[1] - p0[1]];
+                    model = [pt[0] - p0[0], pt[1] - p0[1]];
+                    target = sw
+                        .active()
+                        .reference_position_m()
+                        .map_or(model, |r| [r[0] - p0[0], r[1] - p0[1]]);
+                    shaping = sw.active().reference_shaped();
                 }
             }
             if self.blend.is_active() {
@@ -982,6 +1100,11 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
         };
         if self.driving && !v.tripped {
             self.stats.driving_cycles += 1;
+            let (vs, a_s) = self.supervisor.limit_shares();
+            if vs.is_finite() && a_s.is_finite() {
+                self.stats.peak_velocity_share = self.stats.peak_velocity_share.max(vs);
+                self.stats.peak_accel_share = self.stats.peak_accel_share.max(a_s);
+            }
             if self.config.mode == Mode::Tool && !self.blend.is_active() {
                 let e = ((rel[0] - target[0]).powi(2) + (rel[1] - target[1]).powi(2)).sqrt();
                 self.stats.tracking_max_m = self.stats.tracking_max_m.max(e);
@@ -989,6 +1112,11 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
                 self.stats.tracking_samples += 1;
                 let d = (target[0].powi(2) + target[1].powi(2)).sqrt();
                 self.stats.target_max_m = self.stats.target_max_m.max(d);
+                if shaping {
+                    self.stats.shaping_cycles += 1;
+                }
+                let dev = ((model[0] - target[0]).powi(2) + (model[1] - target[1]).powi(2)).sqrt();
+                self.stats.shaping_deviation_max_m = self.stats.shaping_deviation_max_m.max(dev);
             }
         }
         let fmag = (force[0].powi(2) + force[1].powi(2)).sqrt();
@@ -1003,6 +1131,7 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
             force_n: force,
             torque_n_m: self.applied,
             target_m: target,
+            shaping,
             peer_position_m,
             peer_force_n,
             tripped: v.tripped,
@@ -1019,6 +1148,14 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
         };
         let e = self.supervisor.trip(r, tick.wake.as_secs_f64());
         self.record_trip(tick.index, e);
+    }
+
+    /// A simulated world frozen with its stalled host lived through at most its plant gap.
+    fn robot_misses(&self, period: Duration, host_misses: u64) -> u64 {
+        match self.driver.max_stall_exposure() {
+            Some(gap) => host_misses.min((gap.as_nanos() / period.as_nanos().max(1)) as u64),
+            None => host_misses,
+        }
     }
 }
 
@@ -1043,6 +1180,12 @@ impl<M: RobotDriver, H: RobotDriver> Cycle for PairCycle<M, H> {
     fn on_trip(&mut self, tick: &Tick, reason: crate::rt::TripReason) {
         self.master.on_trip(tick, reason);
         self.home.on_trip(tick, reason);
+    }
+
+    fn robot_misses(&self, period: Duration, host_misses: u64) -> u64 {
+        self.master
+            .robot_misses(period, host_misses)
+            .max(self.home.robot_misses(period, host_misses))
     }
 }
 

@@ -1,6 +1,11 @@
 //! `agent run` orchestration (non-RT): build the driver, link and [`AgentCycle`], start the
 //! loop thread, the recorder and a stdin command reader, print every [`AgentEvent`] as a JSON
-//! line on stdout while the loop runs, then a final `{"event":"summary",…}` line.
+//! line on stdout while the loop runs, then a final `{"event":"summary",…}` line — always the
+//! last line (stdout is JSON lines; logs go to stderr). A TOOL summary carries
+//! `tracking_error_mm` (against the reference the slave tracks) and `shaping` (cycles and share
+//! of them in which the reference was shaped, its largest deviation from the unshaped target
+//! model, the peak share of the speed and acceleration limits); a sim-driver master or pair
+//! names the simulated therapist's arm in `therapist`.
 //!
 //! `--role pair` runs master and home in one process over a loopback link (sim drivers), so a
 //! whole TIL session can run on the simulated clock.
@@ -22,13 +27,14 @@ use lar_core::control::Estimation;
 use lar_core::protocol::til::{Role, SessionKey};
 
 use super::recorder::Recorder;
-use super::{AgentConfig, AgentCycle, AgentEvent, Mode, Prescription};
+use super::{AgentConfig, AgentCycle, AgentEvent, CycleStats, Mode, Prescription};
 use crate::drivers::RobotDriver;
 use crate::drivers::sim::{SimConfig, SimDriver, SimRole};
 use crate::drivers::udp::{UdpBridgeConfig, UdpBridgeDriver};
 use crate::drivers::udp_netft::{FtSpec, UdpNetFtDriver};
 use crate::rt::{self, Clock, LoopConfig, MonotonicClock, RealtimeRequest, SimClock};
 use crate::teleop_link::{LossPolicy, TilConfig, TilEndpoint};
+use lar_core::sim::{ArmImpedance, VoluntaryCorrection};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DriverKind {
@@ -51,6 +57,8 @@ pub struct RunOptions {
     pub pair: bool,
     pub mode: Mode,
     pub n_dof: usize,
+    /// The simulated therapist (sim driver, master side).
+    pub person: SimPerson,
     pub peer: Option<SocketAddr>,
     pub bind: Option<SocketAddr>,
     pub session_id: u64,
@@ -77,6 +85,53 @@ pub struct RunOptions {
     pub nominal_inertia: Option<[f64; 2]>,
     /// TOOL, 2-DOF: run (4.43) as printed, without the model-following error dynamics.
     pub printed_law: bool,
+}
+
+/// The simulated therapist of a sim-driver master (`--therapist`, `--voluntary`, `--delay-ms`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SimPerson {
+    /// Per task axis (1-DOF: `[0]`); `None`: Table 3.1's average arm on every axis.
+    pub therapist: Option<[ArmImpedance; 2]>,
+    /// Voluntary corrective stiffness as a share of each axis's K (0: none).
+    pub voluntary_share: f64,
+    /// Reflex delay of the voluntary correction, s.
+    pub delay_s: f64,
+}
+
+impl SimPerson {
+    /// The sim driver's configuration for `role` with this person.
+    pub fn sim_config(&self, role: SimRole, n_dof: usize, seed: u64, session_s: f64) -> SimConfig {
+        let mut c = SimConfig::new(role, n_dof, seed, session_s);
+        if let Some(t) = self.therapist {
+            c.therapist = t;
+        }
+        c.voluntary = c.therapist.map(|arm| {
+            (self.voluntary_share > 0.0).then_some(VoluntaryCorrection {
+                stiffness_n_m: self.voluntary_share * arm.k_n_m,
+                delay_s: self.delay_s,
+            })
+        });
+        c
+    }
+
+    /// The arm the simulated therapist uses, for the summary.
+    fn summary(&self, n_dof: usize, seed: u64) -> Value {
+        let c = self.sim_config(SimRole::Master, n_dof, seed, 1.0);
+        let axes: &[&str] = if n_dof == 1 { &["y"] } else { &["x", "y"] };
+        let arms: serde_json::Map<String, Value> = axes
+            .iter()
+            .enumerate()
+            .map(|(i, a)| {
+                let arm = c.therapist[i];
+                (
+                    (*a).to_owned(),
+                    json!({"m": arm.m_kg, "b": arm.b_n_s_m, "k": arm.k_n_m,
+                        "voluntary_stiffness_n_m": c.voluntary[i].map_or(0.0, |v| v.stiffness_n_m)}),
+                )
+            })
+            .collect();
+        json!({"arm": arms, "voluntary": self.voluntary_share, "delay_ms": self.delay_s * 1e3})
+    }
 }
 
 fn loss_policy(o: &RunOptions) -> LossPolicy {
@@ -146,7 +201,7 @@ pub fn run(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
                 Role::Home => SimRole::Home,
             };
             let session_s = o.seconds.unwrap_or(3600.0);
-            let driver = SimDriver::new(SimConfig::new(role, o.n_dof, o.seed, session_s))?;
+            let driver = SimDriver::new(o.person.sim_config(role, o.n_dof, o.seed, session_s))?;
             with_driver(o, driver, out)
         }
         DriverKind::Udp => {
@@ -247,9 +302,13 @@ fn with_driver<D: RobotDriver + 'static>(
         "exit": report.exit,
         "tripped": cycle.is_tripped(),
         "trip": trip,
+        "therapist": if o.driver == DriverKind::Sim && o.role == Role::Master {
+            o.person.summary(o.n_dof, o.seed)
+        } else { Value::Null },
         "tracking_error_mm": if o.mode == Mode::Tool {
             json!({"rms": stats.tracking_rms_m() * 1e3, "max": stats.tracking_max_m * 1e3})
         } else { Value::Null },
+        "shaping": if o.mode == Mode::Tool { shaping_json(&stats) } else { Value::Null },
         "max_force_n": stats.max_force_n,
         "peer_packets": stats.peer_packets,
         "trips": stats.trips,
@@ -263,6 +322,18 @@ fn with_driver<D: RobotDriver + 'static>(
     writeln!(out, "{summary}").map_err(|e| LarError::invalid("stdout", e.to_string()))?;
     let _ = out.flush();
     Ok(trip.is_none())
+}
+
+/// The TOOL reference shaping figures of a run: tracked cycles shaped, their share, and the
+/// largest distance of the shaped reference from the unshaped target model.
+pub fn shaping_json(stats: &CycleStats) -> Value {
+    json!({
+        "cycles": stats.shaping_cycles,
+        "share": stats.shaping_share(),
+        "max_deviation_mm": stats.shaping_deviation_max_m * 1e3,
+        "peak_velocity_share": stats.peak_velocity_share,
+        "peak_accel_share": stats.peak_accel_share,
+    })
 }
 
 /// Spawn the loop thread and print the rings' events as JSON lines until it ends. With more
@@ -347,7 +418,7 @@ fn run_pair(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
     let side = |role: Role, sim: SimRole, link: TilEndpoint, cap: usize| {
         let mut cfg = AgentConfig::new(role, Mode::Til, o.n_dof);
         cfg.peer_timeout_s = o.peer_timeout.as_secs_f64();
-        let driver = SimDriver::new(SimConfig::new(sim, o.n_dof, o.seed, seconds))?;
+        let driver = SimDriver::new(o.person.sim_config(sim, o.n_dof, o.seed, seconds))?;
         AgentCycle::new(cfg, driver, Some(link), cap)
     };
     let (m, mh, mr) = side(Role::Master, SimRole::Master, ml, capacity)?;
@@ -404,6 +475,7 @@ fn run_pair(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
         "exit": report.exit,
         "master": side_json(&pair.master),
         "home": side_json(&pair.home),
+        "therapist": o.person.summary(o.n_dof, o.seed),
         "loop": loop_json(&report),
         "record": record,
     });

@@ -17,9 +17,10 @@
 //!   [`lar_core::cases::channels::master_til`], what the server's identification job reads,
 //!   then the home robot's position and force as received over the TIL link, so the live view
 //!   shows both sides;
-//! - home (TOOL): `t_s, y_m, fy_n, target_y_m` / `t_s, x_m, y_m, fx_n, fy_n, target_x_m,
-//!   target_y_m` — measured position and patient force, and the target impedance model's
-//!   position, so the server can check the replay. In a TIL session only the master uploads
+//! - home (TOOL): `t_s, y_m, fy_n, target_y_m, shaping` / `t_s, x_m, y_m, fx_n, fy_n,
+//!   target_x_m, target_y_m, shaping` — measured position and patient force, the reference
+//!   the slave tracks (the target impedance model, shaped into the joint envelope where it
+//!   would leave it) and `shaping` (1 while shaped, else 0), so the server can check the replay. In a TIL session only the master uploads
 //!   (a recording belongs to the session, and its layout is the master's).
 //!
 //! Sample indices continue across an agent restart: the next index of a session is written to
@@ -86,12 +87,19 @@ pub struct ServerOptions {
     pub til_bind: Option<SocketAddr>,
 }
 
+/// The home agent's reference-shaping channel: 1 in a sample whose TOOL reference was shaped
+/// into the joint envelope, else 0.
+pub const SHAPING_CHANNEL: &str = "shaping";
+
 /// The telemetry channel layout of `role` with `n_dof` axes (module doc).
 pub fn channel_layout(role: Role, n_dof: usize) -> Vec<String> {
     let axes: &[&str] = if n_dof == 1 { &["y"] } else { &["x", "y"] };
     let mut c = channels::master_til(axes);
     match role {
-        Role::Home => c.extend(axes.iter().map(|a| format!("target_{a}_m"))),
+        Role::Home => {
+            c.extend(axes.iter().map(|a| format!("target_{a}_m")));
+            c.push(SHAPING_CHANNEL.to_owned());
+        }
         Role::Master => {
             c.extend(
                 axes.iter()
@@ -153,10 +161,16 @@ pub fn run_server(
                 x.peer_force_n[1],
             ]
         })),
-        (Role::Home, 1) => rt.block_on(serve::<4>(o, s, out, |x, t| {
-            [t, x.position_m[0], x.force_n[0], x.target_m[0]]
+        (Role::Home, 1) => rt.block_on(serve::<5>(o, s, out, |x, t| {
+            [
+                t,
+                x.position_m[0],
+                x.force_n[0],
+                x.target_m[0],
+                f64::from(u8::from(x.shaping)),
+            ]
         })),
-        (Role::Home, 2) => rt.block_on(serve::<7>(o, s, out, |x, t| {
+        (Role::Home, 2) => rt.block_on(serve::<8>(o, s, out, |x, t| {
             [
                 t,
                 x.position_m[0],
@@ -165,6 +179,7 @@ pub fn run_server(
                 x.force_n[1],
                 x.target_m[0],
                 x.target_m[1],
+                f64::from(u8::from(x.shaping)),
             ]
         })),
         (_, n) => Err(LarError::invalid("dof", format!("must be 1 or 2, got {n}"))),
@@ -783,6 +798,7 @@ impl<const N: usize> Ctx<'_, N> {
                     "tracking_error_mm": {"rms": stats.tracking_rms_m() * 1e3,
                         "max": stats.tracking_max_m * 1e3},
                     "target_max_mm": stats.target_max_m * 1e3,
+                    "shaping": super::run::shaping_json(&stats),
                     "max_force_n": stats.max_force_n, "peer_packets": stats.peer_packets,
                     "loop": {"skipped": report.skipped, "overruns": report.overruns,
                         "period_error_us": report.period_error.summary()},

@@ -142,6 +142,20 @@ impl TdeSwitch1 {
         self.blend.reset();
     }
 
+    /// A phase start (first drive, or after a reset): the newest requested impedance takes
+    /// over at once — the caller ramps the output up from zero, so there is nothing to blend
+    /// from — and the controller forgets its history and reference.
+    pub fn restart(&mut self) {
+        if let Some(inc) = self.incoming.take() {
+            self.active = inc;
+        }
+        if let Some(p) = self.pending.take() {
+            self.active.set_impedance(p);
+        }
+        self.blend.reset();
+        self.active.reset();
+    }
+
     /// Forward the torque actually applied (after safety) to every running controller.
     pub fn set_applied_torque(&mut self, torque_n_m: f64) {
         self.active.set_applied_torque(torque_n_m);
@@ -221,6 +235,21 @@ impl TdeSwitch2 {
         self.incoming = None;
         self.pending = None;
         self.blend.reset();
+    }
+
+    /// A phase start (first drive, or after a reset): the newest requested impedance takes
+    /// over at once — the caller ramps the output up from zero, so there is nothing to blend
+    /// from — and the controller forgets its history and reference.
+    pub fn restart(&mut self) {
+        if let Some(inc) = self.incoming.take() {
+            self.active = inc;
+        }
+        if let Some(p) = self.pending.take() {
+            // Checked invertible by `request`; on failure the previous impedance stays.
+            let _ = self.active.set_impedance(p);
+        }
+        self.blend.reset();
+        self.active.reset();
     }
 
     pub fn set_applied_torque(&mut self, torque_n_m: [f64; 2]) {

@@ -222,10 +222,6 @@ impl TargetModel2 {
         self.v_m_s.into()
     }
 
-    pub(crate) fn velocity(&self) -> Vector2<f64> {
-        self.v_m_s
-    }
-
     /// Replace the impedance, keeping the state. Fails (nothing changes) if `M_d` is singular.
     pub fn set_impedance(&mut self, impedance: Impedance2) -> Result<()> {
         let Some(inv) = impedance.mass().try_inverse() else {

@@ -29,12 +29,14 @@ pub mod dfr;
 pub mod differentiator;
 pub mod handover;
 pub mod impedance;
+pub mod shaping;
 pub mod tde;
 
 pub use dfr::{Dfr1, Dfr2, DfrGains1, DfrGains2};
 pub use differentiator::{JointDifferentiator1, JointDifferentiator2};
 pub use handover::{CosineBlend, TdeSwitch1, TdeSwitch2};
 pub use impedance::{Impedance1, Impedance2, TargetModel1, TargetModel2};
+pub use shaping::{Envelope, ShapedReference};
 pub use tde::{
     ErrorDynamics, Estimation, TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeInput1,
     TdeInput2, tde_contraction,

@@ -38,7 +38,10 @@
 use nalgebra::{Matrix2, Vector2};
 use serde::{Deserialize, Serialize};
 
-use super::impedance::{Impedance1, Impedance2, TargetModel2};
+use nalgebra::{SMatrix, SVector};
+
+use super::impedance::{Impedance1, Impedance2};
+use super::shaping::{Envelope, PoseJacobian, ShapedReference};
 use crate::error::{LarError, Result, finite, positive};
 use crate::kinematics::{one_dof, planar};
 use crate::signal::{Butterworth, ButterworthState};
@@ -87,6 +90,13 @@ pub struct TdeConfig1 {
     /// Loop rate the force filter is designed for; `step`'s `dt_s` must be `1/sample_rate_hz`.
     pub sample_rate_hz: f64,
     pub estimation: Estimation,
+    /// `None`: (3.22) as printed. `Some`: the model-following form ([`ErrorDynamics`]).
+    #[serde(default)]
+    pub error_dynamics: Option<ErrorDynamics>,
+    /// Reference shaping (model-following form only): keeps the reference inside the joint
+    /// envelope ([`super::shaping`]). Not serialised (built by the agent from its limits).
+    #[serde(skip)]
+    pub envelope: Option<Envelope<1>>,
 }
 
 impl TdeConfig1 {
@@ -99,6 +109,8 @@ impl TdeConfig1 {
         force_cutoff_hz: 5.0,
         sample_rate_hz: 1000.0,
         estimation: Estimation::Tde,
+        error_dynamics: None,
+        envelope: None,
     };
 }
 
@@ -128,6 +140,19 @@ pub struct TdeImpedance1 {
     history: Option<History1>,
     filtered_force_n: f64,
     estimate_n_m: f64,
+    /// Model-following reference (with [`TdeConfig1::error_dynamics`]), relative to the
+    /// set-point; started at the measured state on the first step after construction or reset.
+    reference: Option<ShapedReference<1>>,
+    reference_started: bool,
+}
+
+fn reference1(z: &Impedance1, envelope: Option<Envelope<1>>) -> ShapedReference<1> {
+    ShapedReference::new(
+        SMatrix::from_element(1.0 / z.mass_kg),
+        SMatrix::from_element(z.damping_n_s_m),
+        SMatrix::from_element(z.stiffness_n_m),
+        envelope,
+    )
 }
 
 impl TdeImpedance1 {
@@ -138,6 +163,9 @@ impl TdeImpedance1 {
         positive("tde.link_m", config.link_m)?;
         finite("tde.setpoint_m", config.setpoint_m)?;
         positive("impedance.mass_kg", impedance.mass_kg)?;
+        if let Some(e) = config.error_dynamics {
+            e.validate()?;
+        }
         let filter = Butterworth::lowpass(
             config.force_filter_order,
             config.force_cutoff_hz,
@@ -145,6 +173,9 @@ impl TdeImpedance1 {
         )
         .map_err(|e| LarError::invalid("tde.force_filter", e.to_string()))?
         .state();
+        let reference = config
+            .error_dynamics
+            .map(|_| reference1(&impedance, config.envelope));
         Ok(Self {
             config,
             impedance,
@@ -152,6 +183,8 @@ impl TdeImpedance1 {
             history: None,
             filtered_force_n: 0.0,
             estimate_n_m: 0.0,
+            reference,
+            reference_started: false,
         })
     }
 
@@ -164,6 +197,13 @@ impl TdeImpedance1 {
     /// Replace the impedance immediately (use [`super::TdeSwitch1`] for a smooth change).
     pub fn set_impedance(&mut self, impedance: Impedance1) {
         self.impedance = impedance;
+        if let Some(r) = self.reference.as_mut() {
+            r.set_impedance(
+                SMatrix::from_element(1.0 / impedance.mass_kg),
+                SMatrix::from_element(impedance.damping_n_s_m),
+                SMatrix::from_element(impedance.stiffness_n_m),
+            );
+        }
     }
     /// The low-passed force of the last step (N): the input to feed a
     /// [`super::TargetModel1`] when validating the implemented impedance.
@@ -175,12 +215,26 @@ impl TdeImpedance1 {
         self.estimate_n_m
     }
 
-    /// Forget history and filter state (next step starts with `N̂ = 0`).
+    /// Forget history and filter state (next step starts with `N̂ = 0`, the reference at the
+    /// measured state).
     pub fn reset(&mut self) {
         self.filter.reset();
         self.history = None;
         self.filtered_force_n = 0.0;
         self.estimate_n_m = 0.0;
+        self.reference_started = false;
+    }
+
+    /// The model-following reference position relative to the set-point (m), if
+    /// [`TdeConfig1::error_dynamics`] is set: what the slave tracks (the target model, shaped
+    /// by the envelope where it would leave it).
+    pub fn reference_position_m(&self) -> Option<f64> {
+        self.reference.as_ref().map(|r| r.position_m()[0])
+    }
+
+    /// Whether the last step shaped the reference ([`super::shaping`]).
+    pub fn reference_shaped(&self) -> bool {
+        self.reference.as_ref().is_some_and(ShapedReference::shaped)
     }
 
     /// Overwrite the remembered `τ̃_s` with the torque actually applied this cycle.
@@ -213,8 +267,26 @@ impl TdeImpedance1 {
         let torque = if j.abs() < 1e-6 * l {
             self.history.map_or(0.0, |h| h.torque_n_m)
         } else {
-            let a_y = -(z.damping_n_s_m * j * w + z.stiffness_n_m * (l * s - cfg.setpoint_m) - f)
-                / z.mass_kg;
+            let y = l * s - cfg.setpoint_m;
+            let ydot = j * w;
+            let a_y = match (self.reference.as_mut(), cfg.error_dynamics) {
+                (Some(r), Some(e)) => {
+                    if !self.reference_started {
+                        r.reset(SVector::from([y]), SVector::from([ydot]));
+                        self.reference_started = true;
+                    }
+                    let kin = PoseJacobian {
+                        j: SMatrix::from_element(j),
+                        j_inv: SMatrix::from_element(1.0 / j),
+                        j_dot: SMatrix::from_element(-l * s * w),
+                    };
+                    r.step(dt_s, &SVector::from([f]), &kin);
+                    let (kv, kp) = e.gains();
+                    let (pr, vr, ar) = (r.position_m()[0], r.velocity_m_s()[0], r.accel_m_s2()[0]);
+                    ar + kv * (vr - ydot) + kp * (pr - y)
+                }
+                _ => -(z.damping_n_s_m * ydot + z.stiffness_n_m * y - f) / z.mass_kg,
+            };
             mbar / j * (a_y + l * s * w * w) + estimate - j * f
         };
         self.estimate_n_m = estimate;
@@ -244,6 +316,9 @@ pub struct TdeConfig2 {
     /// [`ErrorDynamics`]) with a faster error decay than the impedance's own.
     #[serde(default)]
     pub error_dynamics: Option<ErrorDynamics>,
+    /// Reference shaping (model-following form only; [`super::shaping`]). Not serialised.
+    #[serde(skip)]
+    pub envelope: Option<Envelope<2>>,
 }
 
 /// Model-following form of (4.43). With the target model `M_d p̈_r + B_d ṗ_r + K_d (p_r − p_sd)
@@ -255,9 +330,26 @@ pub struct TdeConfig2 {
 /// `ω/ω_y` times faster, and the growing error term breaks the joint loose sooner.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ErrorDynamics {
-    /// Natural frequency of the error dynamics per task axis (rad/s).
-    pub natural_frequency_rad_s: [f64; 2],
+    /// Natural frequency of the error dynamics, every task axis (rad/s).
+    pub natural_frequency_rad_s: f64,
     pub damping_ratio: f64,
+}
+
+impl ErrorDynamics {
+    /// Errors name `tde.error_dynamics.*` (both must be finite and > 0).
+    pub fn validate(&self) -> Result<()> {
+        positive(
+            "tde.error_dynamics.natural_frequency_rad_s",
+            self.natural_frequency_rad_s,
+        )?;
+        positive("tde.error_dynamics.damping_ratio", self.damping_ratio)?;
+        Ok(())
+    }
+    /// `(2ζω, ω²)`.
+    fn gains(&self) -> (f64, f64) {
+        let w = self.natural_frequency_rad_s;
+        (2.0 * self.damping_ratio * w, w * w)
+    }
 }
 
 impl TdeConfig2 {
@@ -275,6 +367,7 @@ impl TdeConfig2 {
         sample_rate_hz: 1000.0,
         estimation: Estimation::Tde,
         error_dynamics: None,
+        envelope: None,
     };
 }
 
@@ -305,9 +398,9 @@ pub struct TdeImpedance2 {
     history: Option<History2>,
     filtered_force_n: [f64; 2],
     estimate_n_m: [f64; 2],
-    /// Model-following reference (with [`TdeConfig2::error_dynamics`]); started at the measured
-    /// state on the first step after construction or `reset`.
-    reference: Option<TargetModel2>,
+    /// Model-following reference (with [`TdeConfig2::error_dynamics`]), relative to the
+    /// set-point; started at the measured state on the first step after construction or reset.
+    reference: Option<ShapedReference<2>>,
     reference_started: bool,
 }
 
@@ -323,21 +416,19 @@ impl TdeImpedance2 {
         }
         planar::validate_links("tde.links_m", config.links_m)?;
         if let Some(e) = config.error_dynamics {
-            for i in 0..2 {
-                positive(
-                    &format!("tde.error_dynamics.natural_frequency_rad_s[{i}]"),
-                    e.natural_frequency_rad_s[i],
-                )?;
-            }
-            positive("tde.error_dynamics.damping_ratio", e.damping_ratio)?;
+            e.validate()?;
         }
         let Some(mass_inv) = impedance.mass().try_inverse() else {
             return Err(LarError::invalid("impedance.mass_kg", "must be invertible"));
         };
-        let reference = match config.error_dynamics {
-            Some(_) => Some(TargetModel2::new(impedance, config.setpoint_m)?),
-            None => None,
-        };
+        let reference = config.error_dynamics.map(|_| {
+            ShapedReference::new(
+                mass_inv,
+                impedance.damping(),
+                impedance.stiffness(),
+                config.envelope,
+            )
+        });
         let filter = Butterworth::lowpass(
             config.force_filter_order,
             config.force_cutoff_hz,
@@ -372,7 +463,7 @@ impl TdeImpedance2 {
         self.impedance = impedance;
         self.mass_inv = inv;
         if let Some(r) = self.reference.as_mut() {
-            r.set_impedance(impedance)?;
+            r.set_impedance(inv, impedance.damping(), impedance.stiffness());
         }
         Ok(())
     }
@@ -391,9 +482,18 @@ impl TdeImpedance2 {
         self.reference_started = false;
     }
 
-    /// The model-following reference position (m), if [`TdeConfig2::error_dynamics`] is set.
+    /// The model-following reference position (m, absolute like the set-point), if
+    /// [`TdeConfig2::error_dynamics`] is set.
     pub fn reference_position_m(&self) -> Option<[f64; 2]> {
-        self.reference.as_ref().map(TargetModel2::position_m)
+        let sp = Vector2::from(self.config.setpoint_m);
+        self.reference
+            .as_ref()
+            .map(|r| (r.position_m() + sp).into())
+    }
+
+    /// Whether the last step shaped the reference ([`super::shaping`]).
+    pub fn reference_shaped(&self) -> bool {
+        self.reference.as_ref().is_some_and(ShapedReference::shaped)
     }
 
     /// Overwrite the remembered `τ̃_s` with the torque actually applied this cycle.
@@ -433,27 +533,26 @@ impl TdeImpedance2 {
                 let p = planar::slave_position_m(cfg.links_m, input.theta_rad)
                     - Vector2::from(cfg.setpoint_m);
                 let pdot = j * w;
+                let jdot =
+                    planar::slave_jacobian_dot(cfg.links_m, input.theta_rad, input.theta_dot_rad_s);
                 let a_p = match (self.reference.as_mut(), cfg.error_dynamics) {
                     (Some(r), Some(e)) => {
                         if !self.reference_started {
-                            let p_abs = p + Vector2::from(cfg.setpoint_m);
-                            r.reset(p_abs.into(), pdot.into());
+                            r.reset(p, pdot);
                             self.reference_started = true;
                         }
-                        r.step(dt_s, f.into());
-                        let sp = Vector2::from(cfg.setpoint_m);
-                        let (pr, vr) = (Vector2::from(r.position_m()) - sp, r.velocity());
-                        let ar = self.mass_inv * (f - z.damping() * vr - z.stiffness() * pr);
-                        let w2 = Vector2::from(e.natural_frequency_rad_s.map(|x| x * x));
-                        let kv = Vector2::from(
-                            e.natural_frequency_rad_s.map(|x| 2.0 * e.damping_ratio * x),
-                        );
-                        ar + kv.component_mul(&(vr - pdot)) + w2.component_mul(&(pr - p))
+                        let kin = PoseJacobian {
+                            j,
+                            j_inv,
+                            j_dot: jdot,
+                        };
+                        r.step(dt_s, &f, &kin);
+                        let (kv, kp) = e.gains();
+                        let (pr, vr, ar) = (r.position_m(), r.velocity_m_s(), r.accel_m_s2());
+                        ar + (vr - pdot) * kv + (pr - p) * kp
                     }
                     _ => -self.mass_inv * (z.damping() * pdot + z.stiffness() * p - f),
                 };
-                let jdot =
-                    planar::slave_jacobian_dot(cfg.links_m, input.theta_rad, input.theta_dot_rad_s);
                 mbar * j_inv * (a_p - jdot * w) + estimate - j.transpose() * f
             }
             None => self.history.map_or(Vector2::zeros(), |h| h.torque_n_m),
@@ -531,14 +630,15 @@ mod tests {
 
     #[test]
     fn model_following_with_thesis_gains_equals_the_printed_law() {
-        // a = p̈_r − M_d⁻¹[B_d ė + K_d e] with ω² = K/M, 2ζω = B/M per axis is (4.43).
+        // a = p̈_r − M_d⁻¹[B_d ė + K_d e] with ω² = K/M, 2ζω = B/M on every axis is (4.43).
         let z = Impedance2::notes_reduced();
         let (m, b, k) = (z.mass_kg, z.damping_n_s_m, z.stiffness_n_m);
-        let wn = [(k[0][0] / m[0][0]).sqrt(), (k[1][1] / m[1][1]).sqrt()];
-        let zeta = b[0][0] / (2.0 * m[0][0] * wn[0]);
-        // Same ζ on both axes only if B/(2√(KM)) agree; scale y's B to make it so.
+        let wn = (k[0][0] / m[0][0]).sqrt();
+        let zeta = b[0][0] / (2.0 * m[0][0] * wn);
+        // Same ω and ζ on both axes only if K/M and B/M agree; scale y's K and B to make it so.
         let mut z2 = z;
-        z2.damping_n_s_m[1][1] = zeta * 2.0 * m[1][1] * wn[1];
+        z2.stiffness_n_m[1][1] = wn * wn * m[1][1];
+        z2.damping_n_s_m[1][1] = zeta * 2.0 * m[1][1] * wn;
         let th0 = [-0.157, 0.157];
         let p0: [f64; 2] = planar::slave_position_m(planar::THESIS_LINKS_M, th0).into();
         let base = TdeConfig2 {
@@ -584,7 +684,7 @@ mod tests {
     fn error_dynamics_are_validated() {
         let cfg = TdeConfig2 {
             error_dynamics: Some(ErrorDynamics {
-                natural_frequency_rad_s: [60.0, 0.0],
+                natural_frequency_rad_s: 0.0,
                 damping_ratio: 1.0,
             }),
             ..TdeConfig2::THESIS
@@ -592,8 +692,17 @@ mod tests {
         let e = TdeImpedance2::new(cfg, Impedance2::notes_reduced()).expect_err("ω = 0");
         assert_eq!(
             e.field(),
-            Some("tde.error_dynamics.natural_frequency_rad_s[1]")
+            Some("tde.error_dynamics.natural_frequency_rad_s")
         );
+        let cfg1 = TdeConfig1 {
+            error_dynamics: Some(ErrorDynamics {
+                natural_frequency_rad_s: 60.0,
+                damping_ratio: f64::NAN,
+            }),
+            ..TdeConfig1::THESIS
+        };
+        let e = TdeImpedance1::new(cfg1, Impedance1::THESIS).expect_err("NaN ζ");
+        assert_eq!(e.field(), Some("tde.error_dynamics.damping_ratio"));
     }
 
     #[test]

@@ -432,6 +432,18 @@ async function run(page, context, base) {
   if (val?.plots) pass("TOOL validation plot (actual vs model-predicted)", val.text.slice(0, 160));
   else fail("TOOL validation plot (actual vs model-predicted)", `${val?.text?.slice(0, 200) ?? "nothing shown"} (needs GET /sessions/{id}/validation)`);
 
+  // ---------------------------------------------------------------- no safety event the test did not cause
+  // The only trip this test causes is its e-stop; any other event (an acceleration limit on a
+  // replay, a deadline miss, a silent peer when the TIL session stopped) is a defect.
+  const events = await api(page, "GET", "/safety-events?limit=1000");
+  if (events.status !== 200 || !Array.isArray(events.json)) fail("no unexpected safety events over the whole demo", `GET /safety-events → ${events.status}`);
+  else {
+    const unexpected = events.json.filter((e) => !String(e.reason).startsWith("e_stop"));
+    const summary = events.json.map((e) => `${e.reason}@agent ${e.agent_id}`).join(", ");
+    if (unexpected.length === 0 && events.json.length > 0) pass("no unexpected safety events over the whole demo", `${events.json.length} event(s), all from the test's e-stop: ${summary}`);
+    else fail("no unexpected safety events over the whole demo", `${unexpected.length} unexpected of ${events.json.length}: ${unexpected.map((e) => `${e.reason} (agent ${e.agent_id}, session ${e.session_id}, t ${e.t_s} s): ${e.detail ?? ""}`).join(" | ").slice(0, 800)}`);
+  }
+
 
 }
 
