@@ -3,6 +3,8 @@
 //! - [`dfr`]: direct force reflection teleoperation, 1-DOF (3.4)–(3.5) and 2-DOF (4.25)–(4.26).
 //! - [`tde`]: time-delay-estimation impedance control, 1-DOF (3.11)–(3.22) with the corrected
 //!   delayed-estimate term of (3.22), and 2-DOF (4.39)–(4.43).
+//! - [`shaping`]: keeps the TOOL reference inside the joint envelope (soft acceleration clip,
+//!   speed-aware bound), so the controller, not the supervisor, keeps the robot in its limits.
 //! - [`handover`]: cosine blends between controller outputs when a phase starts or the
 //!   prescription changes (no step in commanded torque).
 //! - [`impedance`]: the desired impedance (M_d, B_d, K_d) and the target-model simulator used to

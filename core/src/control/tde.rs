@@ -21,6 +21,34 @@
 //! - [`Estimation::ModelOnly`] drops `N̂` (plain model-based impedance control with only `M̄_s`),
 //!   the baseline the thesis's TDE is compared against.
 //!
+//! **Model-following form (the replay law the agent runs).** With [`TdeConfig1::error_dynamics`]
+//! / [`TdeConfig2::error_dynamics`] the target impedance is integrated inside the controller as
+//! a reference `y_r` ([`super::shaping::ShapedReference`], from the same filtered force) and the
+//! commanded task acceleration is `ÿ_r + 2ζω (ẏ_r − ẏ) + ω² (y_r − y)`: the time-delay control
+//! of Youcef-Toumi and Ito (reference model plus desired error dynamics, TDE cancelling the
+//! unknown dynamics; "A time delay controller for systems with unknown dynamics", ASME J. Dyn.
+//! Syst. Meas. Control 112, 1990), applied to robot impedance as in Hsia and Gao (1990) and,
+//! with friction, Jin, Kang and Chang ("Robust compliant motion control of robot with nonlinear
+//! friction using time-delay estimation", IEEE Trans. Ind. Electron. 55, 2008). With `ω² = K/M`,
+//! `2ζω = B/M` it *is* the printed law (tested); a faster error decay is what follows a stiction
+//! breakaway: while the joint is stuck the TDE term integrates `M̄·θ̈_des` each sample, so the
+//! torque that breaks the joint loose builds with `ω²·e` instead of the impedance's own `K/M·e`,
+//! and the post-breakaway error is removed at `ω` instead of 30 rad/s. Chosen from these runs
+//! (`agent simulate --phase tool --seconds 60`, thesis impedance, simulated Motoman joint 6 with
+//! 9 N·m stiction, max tracking error):
+//!
+//! | law | M̄ (kg·m²) | seeds | max error |
+//! |---|---|---|---|
+//! | (3.22) as printed | 0.3 (thesis) | 1, 3, 7 | 1.35, 1.92, 1.99 mm |
+//! | (3.22) as printed | 0.1 / 0.14 | 1, 3, 7 | 0.55–0.56 / 0.41–0.42 mm |
+//! | model-following, ω = 60 | 0.1 | 1–20 | median 0.174, worst 0.187 mm |
+//! | model-following, ω = 100 (agent default) | 0.1 | 1–20 | median 0.103, worst 0.119 mm |
+//! | model-following, ω = 150 | 0.1 | 1–20 | median 0.069, worst 0.075 mm |
+//! | model-following, ω = 60–150 | 0.3 | 1, 3, 7 | trips the 375 °/s² limit |
+//!
+//! A switching (sliding-mode) term was not needed to reach these figures and would add torque
+//! chatter; ω = 100 leaves a 1.7× margin to the 0.2 mm floor with moderate gains.
+//!
 //! **Stability note.** For a plant of inertia `M` the delayed-estimate loop is stable only for
 //! `0 < M̄ < 2M` (the error recursion has the pole `1 − M̄/M`). The thesis's `M̄_s = 0.3 kg·m²`
 //! exceeds `2 × 0.072` of Table 3.2: on the simulated joint-6 plant it is held in check by the
