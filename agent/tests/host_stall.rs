@@ -147,3 +147,47 @@ fn the_watchdog_counts_a_stall_in_robot_time() {
     // A world that runs on (like a real robot) lived through all of it: the watchdog trips.
     assert_eq!(cycle(None).robot_misses(period, 30), 30);
 }
+
+#[test]
+fn a_stall_the_robot_lived_through_trips_the_supervisor_in_the_next_cycle() {
+    use agent::drivers::sim::{SimConfig, SimDriver, SimRole};
+    use agent::rt::{Cycle, Tick};
+    use agent::session::{AgentConfig, AgentCycle, Mode, Prescription};
+    use lar_core::control::Impedance1;
+    use lar_core::protocol::til::Role;
+    use lar_core::safety::TripReason;
+    use std::time::Duration;
+
+    // One deadline rule: the loop only reports `skipped`; the supervisor decides.
+    let run = |gap: Option<f64>| {
+        let mut sim = SimConfig::new(SimRole::Home, 1, 2, 10.0);
+        sim.max_plant_gap_s = gap;
+        let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
+        cfg.prescription = Some(Prescription::One(Impedance1::THESIS));
+        let driver = SimDriver::new(sim).expect("sim");
+        let (mut c, _h, _r) = AgentCycle::new(cfg, driver, None, 16).expect("cycle");
+        let period = Duration::from_millis(1);
+        let mut t = Duration::ZERO;
+        for k in 0..200u64 {
+            // A 6 ms stall before cycle 100.
+            let skipped = if k == 100 { 6 } else { 0 };
+            t += period * (skipped as u32 + 1);
+            c.step(&Tick {
+                index: k,
+                deadline: t,
+                wake: t,
+                period,
+                dt_s: 1e-3 * (skipped as f64 + 1.0),
+                skipped,
+            });
+            if c.is_tripped() {
+                return Some((k, c.trip_event().map(|e| e.reason)));
+            }
+        }
+        None
+    };
+    // A world that ran on through the stall: tripped in the cycle that learns of it.
+    assert_eq!(run(None), Some((100, Some(TripReason::DeadlineMissed))));
+    // The simulated world froze with its host: nothing to trip on.
+    assert_eq!(run(Some(0.0012)), None);
+}

@@ -2,7 +2,8 @@
 //! server: what survives a restart, what an ack deletes, what a reject quarantines.
 
 use agent::server_link::spool::Spool;
-use agent::server_link::{ValidatedImpedance, validate_prescription};
+use agent::server_link::validate_prescription;
+use lar_core::control::Prescription;
 use lar_core::protocol::link::{
     AxisImpedance, AxisName, PrescriptionDispatch, SampleType, TelemetryFrame,
 };
@@ -122,7 +123,7 @@ fn the_agent_validates_prescriptions_itself_naming_the_field() {
     // (3.29) and the NOTES 2-DOF reduction are accepted.
     assert!(matches!(
         validate_prescription(&dispatch(vec![(AxisName::Y, 3.89, 160.14, 3467.36)]), &b),
-        Ok(ValidatedImpedance::One(_))
+        Ok(Prescription::One(_))
     ));
     assert!(matches!(
         validate_prescription(
@@ -132,7 +133,7 @@ fn the_agent_validates_prescriptions_itself_naming_the_field() {
             ]),
             &b
         ),
-        Ok(ValidatedImpedance::Two(_))
+        Ok(Prescription::Two(_))
     ));
     // ζ = 10 / (2 √(4·3000)) ≈ 0.046 < 0.6.
     let e = validate_prescription(&dispatch(vec![(AxisName::Y, 4.0, 10.0, 3000.0)]), &b)

@@ -78,7 +78,7 @@ fn tool_1dof(estimation: Estimation, mbar: f64, seed: u64) -> Run1 {
             force_n: [input.force_n],
             cart_position_m: [lar_core::kinematics::one_dof::position_m(0.267, theta)],
             peer_last_heard_s: None,
-            deadline_missed: false,
+            missed_deadlines: 0,
             estop_local: false,
             estop_remote: false,
         };
@@ -289,7 +289,7 @@ fn tool_2dof(
             force_n: f_meas,
             cart_position_m: planar::slave_position_m(planar::THESIS_LINKS_M, th).into(),
             peer_last_heard_s: None,
-            deadline_missed: false,
+            missed_deadlines: 0,
             estop_local: false,
             estop_remote: false,
         };

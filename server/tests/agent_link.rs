@@ -181,11 +181,18 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
         .expect("row");
     assert_eq!(p.dispatched_to, Some(t.home_id));
 
-    // Stiffness above the (4.59) box: the server files it, the agent refuses it by name.
-    let stiff = prescribe(&t.client, &s, t.patient_id, [4.0, 400.0, 20_000.0]).await;
-    let v = validations(pool, stiff).await;
-    assert_eq!(v[0].accepted, 0);
-    assert_eq!(v[0].field.as_deref(), Some("impedance.stiffness_n_m"));
+    // Stiffness above the (4.59) box: one rule set, so the server refuses it as the agent
+    // would (before, the server filed and approved it and the agent refused it on dispatch).
+    let (st, err) = call(
+        &t.client,
+        Method::POST,
+        &s.url(&format!("/api/v1/patients/{}/prescriptions", t.patient_id)),
+        Some(json!({"task": "screwdriving", "axes": [{"axis": "y", "m": 4.0, "b": 400.0, "k": 20_000.0}]})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{err}");
+    assert_eq!(err["error"]["field"], "axes[0].k");
+    let stiff = good;
 
     // ζ < 0.6 filed behind the API's back (e.g. by an older server): delivered when the
     // agent next connects, and refused naming the damping.

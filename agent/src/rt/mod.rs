@@ -80,6 +80,10 @@ pub enum WatchdogAction {
     SafeStop,
     /// Count the trip, re-arm the watchdog and go on (for benchmarks only).
     CountAndRearm,
+    /// The loop only measures: each [`Tick::skipped`] tells the cycle how many deadlines the
+    /// previous period missed, and the cycle's own watchdog decides (the agent's cycles feed
+    /// their safety supervisor, the one deadline rule). [`LoopConfig::watchdog`] is not used.
+    Delegate,
 }
 
 /// Real-time scheduling requested for the loop thread.
@@ -260,7 +264,9 @@ where
         report.skipped += misses;
         deadline += Duration::from_nanos(period_ns.saturating_mul(misses + 1));
 
-        if let Some(reason) = watchdog.observe(end, cycle.robot_misses(period, misses)) {
+        if config.watchdog_action == WatchdogAction::Delegate {
+            // The cycle sees `skipped` on its next tick and decides.
+        } else if let Some(reason) = watchdog.observe(end, cycle.robot_misses(period, misses)) {
             report.trips += 1;
             match config.watchdog_action {
                 WatchdogAction::SafeStop => {
@@ -268,7 +274,7 @@ where
                     report.exit = LoopExit::Tripped(reason);
                     break;
                 }
-                WatchdogAction::CountAndRearm => watchdog.reset(),
+                WatchdogAction::CountAndRearm | WatchdogAction::Delegate => watchdog.reset(),
             }
         }
         if outcome == CycleOutcome::Stop {

@@ -1,7 +1,7 @@
 //! The agent's link to the hospital server (`docs/protocol.md`): a tokio +
 //! tokio-tungstenite websocket client that authenticates with the agent token, says hello,
 //! answers heartbeats, validates dispatched prescriptions itself
-//! (`lar_core::safety::validate_impedance1/2`) before anyone may use them, hands control
+//! (`lar_core::control::Prescription::validate`, the server's rule set) before anyone may use them, hands control
 //! messages to the rest of the agent, and uploads telemetry losslessly.
 //!
 //! **Telemetry.** [`spawn_batcher`] drains the RT loop's telemetry ring
@@ -15,9 +15,12 @@
 //!
 //! **Control.** [`LinkHandle::control`] is a bounded channel ([`LinkConfig::control_queue`]);
 //! if the consumer falls behind, further control messages are dropped and counted
-//! ([`LinkStatus::control_dropped`]), except that e-stop / reset always also land in the
-//! last-value slot [`LinkHandle::estop`], which is never lost. Only prescriptions that passed
-//! validation are forwarded.
+//! ([`LinkStatus::control_dropped`]). The server's e-stop does not depend on that queue: on
+//! arrival the link sets the level [`LinkHandle::remote_estop`] (an atomic the running 1 kHz
+//! cycle reads every period, `AgentCycle::attach_remote_estop`), so the robot is latched
+//! within one cycle of the message whatever the queue holds; `reset_e_stop` clears it (the
+//! loop still needs its reset). The last-value slot [`LinkHandle::estop`] tells the rest of
+//! the agent the same. Only prescriptions that passed validation are forwarded.
 //!
 //! Never runs on the 1 kHz thread; must not touch the robot: what to do on `Stop`, `EStop`
 //! or a lost link is the consumer's decision (see docs/protocol.md for the required one).
@@ -27,16 +30,17 @@ pub mod spool;
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use futures_util::{SinkExt, StreamExt};
 use lar_core::LarError;
-use lar_core::control::{Impedance1, Impedance2};
+use lar_core::control::Prescription;
 use lar_core::protocol::link::{
     AgentMessage, FieldError, LINK_VERSION, MAX_MESSAGE_BYTES, PrescriptionDispatch, SampleType,
     ServerMessage, SessionMode, TelemetryFrame, TilPairing,
 };
-use lar_core::safety::{ImpedanceBounds, validate_impedance1, validate_impedance2};
+use lar_core::safety::ImpedanceBounds;
 use tokio::sync::{Notify, mpsc, watch};
 use tokio::task::JoinHandle;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
@@ -87,13 +91,7 @@ impl LinkConfig {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ValidatedPrescription {
     pub dispatch: PrescriptionDispatch,
-    pub impedance: ValidatedImpedance,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum ValidatedImpedance {
-    One(Impedance1),
-    Two(Impedance2),
+    pub impedance: Prescription,
 }
 
 /// Control messages for the rest of the agent.
@@ -152,6 +150,8 @@ pub struct LinkStatus {
 pub struct LinkHandle {
     pub control: mpsc::Receiver<Control>,
     pub estop: watch::Receiver<EStopState>,
+    /// The server's e-stop as a level: set when `e_stop` arrives, cleared by `reset_e_stop`.
+    pub remote_estop: Arc<AtomicBool>,
     pub status: watch::Receiver<LinkStatus>,
     outbound: mpsc::Sender<AgentMessage>,
     stop: watch::Sender<bool>,
@@ -187,7 +187,7 @@ impl LinkHandle {
 pub fn validate_prescription(
     d: &PrescriptionDispatch,
     bounds: &ImpedanceBounds,
-) -> Result<ValidatedImpedance, FieldError> {
+) -> Result<Prescription, FieldError> {
     let to_field = |e: LarError| match e {
         LarError::Invalid { field, reason } | LarError::Infeasible { field, reason } => {
             FieldError { field, reason }
@@ -197,30 +197,14 @@ pub fn validate_prescription(
             reason,
         },
     };
-    match d.axes.as_slice() {
-        [a] => {
-            let z = Impedance1 {
-                mass_kg: a.mass_kg,
-                damping_n_s_m: a.damping_n_s_m,
-                stiffness_n_m: a.stiffness_n_m,
-            };
-            validate_impedance1(&z, bounds).map_err(to_field)?;
-            Ok(ValidatedImpedance::One(z))
-        }
-        [a, b] => {
-            let z = Impedance2::diagonal(
-                [a.mass_kg, b.mass_kg],
-                [a.damping_n_s_m, b.damping_n_s_m],
-                [a.stiffness_n_m, b.stiffness_n_m],
-            );
-            validate_impedance2(&z, bounds).map_err(to_field)?;
-            Ok(ValidatedImpedance::Two(z))
-        }
-        other => Err(FieldError {
-            field: "axes".to_owned(),
-            reason: format!("expected 1 or 2 axes, got {}", other.len()),
-        }),
-    }
+    let triples: Vec<[f64; 3]> = d
+        .axes
+        .iter()
+        .map(|a| [a.mass_kg, a.damping_n_s_m, a.stiffness_n_m])
+        .collect();
+    let p = Prescription::from_axes(&triples).map_err(to_field)?;
+    p.validate(bounds).map_err(to_field)?;
+    Ok(p)
 }
 
 /// Start the link on the current tokio runtime, uploading from `spool`. `spool_notify` is
@@ -228,6 +212,7 @@ pub fn validate_prescription(
 pub fn spawn_link(config: LinkConfig, spool: Arc<Spool>, spool_notify: Arc<Notify>) -> LinkHandle {
     let (control_tx, control) = mpsc::channel(config.control_queue.max(1));
     let (estop_tx, estop) = watch::channel(EStopState::default());
+    let remote_estop = Arc::new(AtomicBool::new(false));
     let (status_tx, status) = watch::channel(LinkStatus::default());
     let (outbound, outbound_rx) = mpsc::channel(256);
     let (stop, stop_rx) = watch::channel(false);
@@ -237,6 +222,7 @@ pub fn spawn_link(config: LinkConfig, spool: Arc<Spool>, spool_notify: Arc<Notif
         spool_notify,
         control_tx,
         estop_tx,
+        remote_estop: remote_estop.clone(),
         status_tx,
         outbound_rx,
         stop_rx,
@@ -245,6 +231,7 @@ pub fn spawn_link(config: LinkConfig, spool: Arc<Spool>, spool_notify: Arc<Notif
     LinkHandle {
         control,
         estop,
+        remote_estop,
         status,
         outbound,
         stop,
@@ -258,6 +245,7 @@ struct Link {
     spool_notify: Arc<Notify>,
     control_tx: mpsc::Sender<Control>,
     estop_tx: watch::Sender<EStopState>,
+    remote_estop: Arc<AtomicBool>,
     status_tx: watch::Sender<LinkStatus>,
     outbound_rx: mpsc::Receiver<AgentMessage>,
     stop_rx: watch::Receiver<bool>,
@@ -542,6 +530,8 @@ impl Link {
                 outcome,
             }),
             ServerMessage::EStop { session_id, reason } => {
+                // First the level the loop reads: nothing below can delay or drop it.
+                self.remote_estop.store(true, Ordering::SeqCst);
                 self.estop_tx.send_modify(|e| {
                     e.latched = true;
                     e.session_id = session_id;
@@ -551,6 +541,7 @@ impl Link {
                 self.forward(Control::EStop { session_id, reason });
             }
             ServerMessage::ResetEStop { session_id } => {
+                self.remote_estop.store(false, Ordering::SeqCst);
                 self.estop_tx.send_modify(|e| {
                     e.latched = false;
                     e.session_id = session_id;

@@ -16,9 +16,11 @@
 //!    reason, `HOLDING` otherwise when not driving);
 //! 7. push a [`Sample`] into the telemetry ring and any [`AgentEvent`] into the event ring.
 //!
-//! Nothing in `step` allocates, locks, logs or blocks. Deadline misses are the loop's
-//! [`crate::rt::DeadlineWatchdog`]'s business (5 consecutive or 25 a second; `on_trip` commands
-//! the safe state and reports [`TripReason::DeadlineMissed`]/[`TripReason::DeadlineMissRate`]).
+//! Nothing in `step` allocates, locks, logs or blocks. Deadline misses: the loop measures them
+//! (`Tick::skipped`, run with [`crate::rt::WatchdogAction::Delegate`]), the cycle counts the
+//! periods the robot lived through ([`Cycle::robot_misses`]) and the supervisor's watchdog — the
+//! one deadline rule, [`AgentConfig::watchdog`] — trips on 5 in a row or more than 25 a second
+//! ([`TripReason::DeadlineMissed`]/[`TripReason::DeadlineMissRate`]).
 //!
 //! E-stops: the local e-stop is a level input ([`AgentHandle::press_estop`]); a remote e-stop is
 //! a peer packet flagged `SAFE_STATE`. Both trip in the same cycle and latch until
@@ -90,9 +92,10 @@ pub struct AgentConfig {
     /// ([`lar_core::control::shaping`]); `None` never shapes. Default [`EnvelopeShare::DEFAULT`].
     pub envelope: Option<EnvelopeShare>,
     pub bounds: ImpedanceBounds,
-    /// TIL: the supervisor's silent-peer limit, s (default 0.05; keep the link's
-    /// `LossPolicy::safe_after` equal).
-    pub peer_timeout_s: f64,
+    /// The supervisor's watchdogs — the agent's one set: silent peer (TIL, default 50 ms; keep
+    /// the link's `LossPolicy::safe_after` equal), stale sensor, and the deadline rule
+    /// (5 missed periods in a row or more than 25 in a second, counted in robot time).
+    pub watchdog: lar_core::safety::WatchdogConfig,
 }
 
 /// M̄_s of the 2-DOF TOOL replay, chosen by the TDE stability condition on the *coupled*
@@ -167,7 +170,7 @@ impl AgentConfig {
             error_dynamics: Some(ERROR_DYNAMICS),
             envelope: Some(EnvelopeShare::DEFAULT),
             bounds: ImpedanceBounds::THESIS,
-            peer_timeout_s: lar_core::safety::WatchdogConfig::DEFAULT.peer_timeout_s,
+            watchdog: lar_core::safety::WatchdogConfig::DEFAULT,
         }
     }
 }
@@ -371,6 +374,7 @@ struct Snap {
     force: [f64; 2],
     cart: [f64; 2],
     peer_last_heard_s: Option<f64>,
+    missed_deadlines: u32,
     estop_local: bool,
     estop_remote: bool,
 }
@@ -387,7 +391,7 @@ impl Supervisor {
                     force_n: [s.force[0]],
                     cart_position_m: [s.cart[0]],
                     peer_last_heard_s: s.peer_last_heard_s,
-                    deadline_missed: false,
+                    missed_deadlines: s.missed_deadlines,
                     estop_local: s.estop_local,
                     estop_remote: s.estop_remote,
                 };
@@ -408,7 +412,7 @@ impl Supervisor {
                     force_n: s.force,
                     cart_position_m: s.cart,
                     peer_last_heard_s: s.peer_last_heard_s,
-                    deadline_missed: false,
+                    missed_deadlines: s.missed_deadlines,
                     estop_local: s.estop_local,
                     estop_remote: s.estop_remote,
                 };
@@ -531,6 +535,8 @@ pub struct AgentCycle<D: RobotDriver> {
     blend: CosineBlend,
     driving: bool,
     estop: Arc<AtomicBool>,
+    /// The server's e-stop level ([`Self::attach_remote_estop`]), read like the local button.
+    remote_estop: Option<Arc<AtomicBool>>,
     commands: CommandRx<ControlCommand>,
     reset_pending: bool,
     samples: TelemetryTx<Sample>,
@@ -587,16 +593,15 @@ impl<D: RobotDriver> AgentCycle<D> {
                 LarError::invalid("peer", "TIL needs a peer link (--peer, --bind)"),
             ));
         }
-        let peer_timeout_s = config.peer_timeout_s;
         let supervisor = match limits_for(config.role, n) {
             (Some(l), _) => {
                 let mut sc = SupervisorConfig::with_limits(l);
-                sc.watchdog.peer_timeout_s = peer_timeout_s;
+                sc.watchdog = config.watchdog;
                 SafetySupervisor::new(sc).map(Supervisor::One)
             }
             (_, Some(l)) => {
                 let mut sc = SupervisorConfig::with_limits(l);
-                sc.watchdog.peer_timeout_s = peer_timeout_s;
+                sc.watchdog = config.watchdog;
                 SafetySupervisor::new(sc).map(Supervisor::Two)
             }
             _ => Err(LarError::invalid("dof", "no limits")),
@@ -625,6 +630,7 @@ impl<D: RobotDriver> AgentCycle<D> {
             blend: CosineBlend::new(HANDOVER_S)?,
             driving: false,
             estop,
+            remote_estop: None,
             commands: crx,
             reset_pending: false,
             samples: stx,
@@ -711,6 +717,13 @@ impl<D: RobotDriver> AgentCycle<D> {
                 }
             }
         })
+    }
+
+    /// Read `level` every cycle as a second e-stop button of this side (the server's e-stop,
+    /// set by the link on arrival): pressed, the cycle trips in the same period and refuses a
+    /// reset until it is released.
+    pub fn attach_remote_estop(&mut self, level: Arc<AtomicBool>) {
+        self.remote_estop = Some(level);
     }
 
     pub fn driver(&self) -> &D {
@@ -839,7 +852,11 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
             },
             None => {}
         }
-        let estop_local = self.estop.load(Ordering::Relaxed);
+        let estop_local = self.estop.load(Ordering::Relaxed)
+            || self
+                .remote_estop
+                .as_ref()
+                .is_some_and(|l| l.load(Ordering::Relaxed));
 
         // 2. Driver.
         let mut driver_fault = false;
@@ -1000,6 +1017,8 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
             } else {
                 None
             },
+            missed_deadlines: u32::try_from(self.robot_misses(tick.period, tick.skipped))
+                .unwrap_or(u32::MAX),
             estop_local,
             estop_remote,
         };

@@ -247,7 +247,7 @@ fn with_driver<D: RobotDriver + 'static>(
     if o.printed_law {
         cfg.error_dynamics = None;
     }
-    cfg.peer_timeout_s = o.peer_timeout.as_secs_f64();
+    cfg.watchdog = o.supervisor_watchdog();
     // Under the simulated clock the loop outruns any writer: size the ring to the whole run.
     let capacity = match (o.clock, o.seconds) {
         (ClockKind::Sim, Some(s)) => (s * 1000.0) as usize + 16,
@@ -264,6 +264,7 @@ fn with_driver<D: RobotDriver + 'static>(
         max_cycles: o.seconds.map(|s| (s * 1000.0).round() as u64),
         realtime: o.realtime,
         watchdog: o.watchdog,
+        watchdog_action: rt::WatchdogAction::Delegate,
         thread_name: format!("tandem-rt-{}", o.role_name()),
         ..LoopConfig::default()
     };
@@ -417,7 +418,7 @@ fn run_pair(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
     };
     let side = |role: Role, sim: SimRole, link: TilEndpoint, cap: usize| {
         let mut cfg = AgentConfig::new(role, Mode::Til, o.n_dof);
-        cfg.peer_timeout_s = o.peer_timeout.as_secs_f64();
+        cfg.watchdog = o.supervisor_watchdog();
         let driver = SimDriver::new(o.person.sim_config(sim, o.n_dof, o.seed, seconds))?;
         AgentCycle::new(cfg, driver, Some(link), cap)
     };
@@ -433,6 +434,7 @@ fn run_pair(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
         max_cycles: Some((seconds * 1000.0).round() as u64),
         realtime: o.realtime,
         watchdog: o.watchdog,
+        watchdog_action: rt::WatchdogAction::Delegate,
         thread_name: "tandem-rt-pair".into(),
         ..LoopConfig::default()
     };
@@ -522,6 +524,17 @@ fn spawn_stdin(stop: Arc<AtomicBool>, handles: Vec<super::AgentHandle>) {
 }
 
 impl RunOptions {
+    /// The supervisor's watchdogs from the command line: the silent-peer limit and the deadline
+    /// rule (`--watchdog-*`: misses in a row, misses within a second), the agent's one set.
+    pub fn supervisor_watchdog(&self) -> lar_core::safety::WatchdogConfig {
+        lar_core::safety::WatchdogConfig {
+            peer_timeout_s: self.peer_timeout.as_secs_f64(),
+            max_consecutive_missed: self.watchdog.max_consecutive,
+            max_missed_per_s: self.watchdog.max_in_window,
+            ..lar_core::safety::WatchdogConfig::DEFAULT
+        }
+    }
+
     fn role_name(&self) -> &'static str {
         match self.role {
             Role::Master => "master",

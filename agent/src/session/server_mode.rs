@@ -62,15 +62,15 @@ use lar_core::protocol::til::{Role, SessionKey};
 use lar_core::safety::TripReason;
 
 use super::run::{ClockKind, DriverKind, RunOptions};
-use super::{AgentConfig, AgentCycle, AgentEvent, AgentHandle, AgentRings, Mode, Prescription};
+use super::{AgentConfig, AgentCycle, AgentEvent, AgentHandle, AgentRings, Mode};
 use crate::drivers::RobotDriver;
 use crate::drivers::sim::{SimConfig, SimDriver, SimRole};
 use crate::rt::buffers::{TelemetryTx, telemetry};
 use crate::rt::{self, LoopConfig, LoopHandle, MonotonicClock};
 use crate::server_link::spool::{DEFAULT_SPOOL_LIMIT_BYTES, Spool};
 use crate::server_link::{
-    BatchConfig, Control, LinkConfig, LinkHandle, TelemetrySample, ValidatedImpedance,
-    ValidatedPrescription, spawn_batcher, spawn_link, validate_prescription,
+    BatchConfig, Control, LinkConfig, LinkHandle, TelemetrySample, ValidatedPrescription,
+    spawn_batcher, spawn_link, validate_prescription,
 };
 use crate::teleop_link::{LossPolicy, TilConfig, TilEndpoint};
 
@@ -378,13 +378,6 @@ fn load_prescriptions(dir: &Path) -> BTreeMap<i64, ValidatedPrescription> {
     out
 }
 
-fn to_prescription(v: &ValidatedImpedance) -> Prescription {
-    match v {
-        ValidatedImpedance::One(z) => Prescription::One(*z),
-        ValidatedImpedance::Two(z) => Prescription::Two(*z),
-    }
-}
-
 /// Write `text` to `path` via a temporary file and a rename (no fsync: a lost update only
 /// costs a larger restart gap or a re-dispatch).
 fn write_atomic(path: &Path, text: &str) -> std::io::Result<()> {
@@ -496,6 +489,12 @@ impl<const N: usize> Ctx<'_, N> {
         }
     }
 
+    /// The server's e-stop is latched: its control message was handled, or (if the control
+    /// queue dropped it) the link's level says so.
+    fn estop_latched(&self) -> bool {
+        self.estop_latched || self.link.remote_estop.load(Ordering::SeqCst)
+    }
+
     fn local_estop(&mut self, pressed: bool) {
         self.emit(
             json!({"event": if pressed { "local_e_stop" } else { "local_reset" },
@@ -524,7 +523,7 @@ impl<const N: usize> Ctx<'_, N> {
         }
         self.emit(json!({"event": "prescription", "prescription_id": id,
             "version": p.dispatch.version, "accepted": true}));
-        let rx = to_prescription(&p.impedance);
+        let rx = p.impedance;
         self.prescriptions.insert(id, p);
         if let Some(r) = &self.running
             && r.mode == Mode::Tool
@@ -562,7 +561,7 @@ impl<const N: usize> Ctx<'_, N> {
             // The server is the authority on which session runs.
             self.end_session("superseded");
         }
-        if self.estop_latched {
+        if self.estop_latched() {
             self.refuse(session_id, "e-stop latched; reset first".into());
             return;
         }
@@ -641,7 +640,7 @@ impl<const N: usize> Ctx<'_, N> {
                         format!("prescription {id} was not received or not accepted"),
                     )
                 })?;
-                (Mode::Tool, None, Some(to_prescription(&p.impedance)))
+                (Mode::Tool, None, Some(p.impedance))
             }
         };
         let sim_role = match o.role {
@@ -653,12 +652,15 @@ impl<const N: usize> Ctx<'_, N> {
         let mut cfg = AgentConfig::new(o.role, mode, o.n_dof);
         cfg.prescription = prescription;
         cfg.estimation = o.estimation;
-        cfg.peer_timeout_s = o.peer_timeout.as_secs_f64();
-        let (cycle, handle, rings) = AgentCycle::new(cfg, driver, link, 1 << 16)?;
+        cfg.watchdog = o.supervisor_watchdog();
+        let (mut cycle, handle, rings) = AgentCycle::new(cfg, driver, link, 1 << 16)?;
+        // The server's e-stop reaches the loop through the link's level, never the queue.
+        cycle.attach_remote_estop(self.link.remote_estop.clone());
         let stop = Arc::new(AtomicBool::new(false));
         let loop_cfg = LoopConfig {
             realtime: o.realtime,
             watchdog: o.watchdog,
+            watchdog_action: rt::WatchdogAction::Delegate,
             thread_name: format!("tandem-rt-{}", role_name(o.role)),
             ..LoopConfig::default()
         };
@@ -738,7 +740,7 @@ impl<const N: usize> Ctx<'_, N> {
         }
         match e {
             AgentEvent::Trip { trip, .. } => {
-                let reason = if trip.reason == TripReason::EStopLocal && self.estop_latched {
+                let reason = if trip.reason == TripReason::EStopLocal && self.estop_latched() {
                     TripReason::EStopRemote
                 } else {
                     trip.reason

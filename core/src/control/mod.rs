@@ -5,6 +5,8 @@
 //!   delayed-estimate term of (3.22), and 2-DOF (4.39)–(4.43).
 //! - [`shaping`]: keeps the TOOL reference inside the joint envelope (soft acceleration clip,
 //!   speed-aware bound), so the controller, not the supervisor, keeps the robot in its limits.
+//! - [`prescription`]: the one prescription type (1- or 2-DOF desired impedance) that the
+//!   server validates before storing or approving and the agent again before replaying.
 //! - [`handover`]: cosine blends between controller outputs when a phase starts or the
 //!   prescription changes (no step in commanded torque).
 //! - [`impedance`]: the desired impedance (M_d, B_d, K_d) and the target-model simulator used to
@@ -31,6 +33,7 @@ pub mod dfr;
 pub mod differentiator;
 pub mod handover;
 pub mod impedance;
+pub mod prescription;
 pub mod shaping;
 pub mod tde;
 
@@ -38,6 +41,7 @@ pub use dfr::{Dfr1, Dfr2, DfrGains1, DfrGains2};
 pub use differentiator::{JointDifferentiator1, JointDifferentiator2};
 pub use handover::{CosineBlend, TdeSwitch1, TdeSwitch2};
 pub use impedance::{Impedance1, Impedance2, TargetModel1, TargetModel2};
+pub use prescription::Prescription;
 pub use shaping::{Envelope, ShapedReference};
 pub use tde::{
     ErrorDynamics, Estimation, TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeInput1,

@@ -17,8 +17,8 @@
 //! | hand force > 20 N | `force_persistence_cycles − 1` = 2 |
 //! | stale encoder/force sample (> 5 ms) | 5 (+1 for the strict `>`) |
 //! | silent peer (> 50 ms) | 50 (+1) |
-//! | consecutive missed deadlines (3) | 2 after the first miss |
-//! | > 20 misses in a rolling second | at the 21st miss |
+//! | consecutive missed deadlines (5) | 4 after the first miss; a stall of ≥ 5 periods at once |
+//! | > 25 misses in a rolling second | at the 26th miss |
 //! | joint speed > limit (20 °/s), accelerating at 0.8× the accel limit | ≤ 12 after the true speed crosses it (measured 11.3) |
 //! | joint acceleration > limit (375 °/s²), step to 2× the limit | ≤ 13 (measured 12) |
 //! | same, a 7 ms stall 3 ms after the onset | ≤ 20 ms after the onset (measured 14) |
@@ -91,8 +91,9 @@ pub struct SensorSnapshot<const N: usize> {
     pub cart_position_m: [f64; N],
     /// Last packet from the teleoperation peer; `None` when not teleoperating.
     pub peer_last_heard_s: Option<f64>,
-    /// Whether the previous cycle missed its deadline.
-    pub deadline_missed: bool,
+    /// Deadlines missed since the previous snapshot (periods the robot lived through on a stale
+    /// command; 0 when on time).
+    pub missed_deadlines: u32,
     pub estop_local: bool,
     pub estop_remote: bool,
 }
@@ -313,7 +314,7 @@ impl<const N: usize> SafetySupervisor<N> {
             s.encoder_time_s,
             s.force_time_s,
             s.peer_last_heard_s,
-            s.deadline_missed,
+            s.missed_deadlines,
         ) {
             return Some((r, None, v, l));
         }
@@ -433,7 +434,7 @@ mod tests {
             force_n: [2.0],
             cart_position_m: [0.0],
             peer_last_heard_s: Some(t),
-            deadline_missed: false,
+            missed_deadlines: 0,
             estop_local: false,
             estop_remote: false,
         }
@@ -535,9 +536,12 @@ mod tests {
         let (n, e) = cycles_to_safe(sup(), |_, s, _| s.peer_last_heard_s = Some(99.0 * DT));
         assert_eq!(e.reason, TripReason::PeerSilent);
         assert!((49..=50).contains(&n), "{n}");
-        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.deadline_missed = true);
-        assert_eq!((n, e.reason), (2, TripReason::DeadlineMissed));
-        let (n, e) = cycles_to_safe(sup(), |k, s, _| s.deadline_missed = k % 40 == 0);
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.missed_deadlines = 1);
+        assert_eq!((n, e.reason), (4, TripReason::DeadlineMissed));
+        // One stall of 30 periods is 30 misses at once.
+        let (n, e) = cycles_to_safe(sup(), |_, s, _| s.missed_deadlines = 30);
+        assert_eq!((n, e.reason), (0, TripReason::DeadlineMissed));
+        let (n, e) = cycles_to_safe(sup(), |k, s, _| s.missed_deadlines = u32::from(k % 30 == 0));
         assert_eq!(e.reason, TripReason::DeadlineMissRate);
         assert!(n <= 1000);
     }

@@ -1,13 +1,18 @@
 //! Time-based watchdogs with explicit time input (no clock reads): silent teleoperation peer,
-//! stale sensor samples, missed loop deadlines (consecutive and per rolling second).
+//! stale sensor samples, missed loop deadlines (consecutive and per rolling second). This is the
+//! agent's one deadline watchdog: the 1 kHz loop only measures (`Tick::skipped`), the cycle
+//! turns that into the periods the robot lived through and feeds them here through
+//! [`super::SensorSnapshot::missed_deadlines`].
 
 use serde::{Deserialize, Serialize};
 
 use super::trip::TripReason;
 use crate::error::{LarError, Result, positive};
 
-/// Capacity of the rolling miss-time ring; `max_missed_per_s` must be below it.
-pub const MISS_RING: usize = 64;
+/// The rolling second of the miss-rate rule is kept as this many buckets of 10 ms (fixed
+/// memory for any `max_missed_per_s`; a miss leaves the window within 10 ms of its second).
+pub const MISS_BUCKETS: usize = 100;
+const BUCKET_S: f64 = 1.0 / MISS_BUCKETS as f64;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct WatchdogConfig {
@@ -15,9 +20,10 @@ pub struct WatchdogConfig {
     pub peer_timeout_s: f64,
     /// Trip when an encoder or force sample is older than this (s). 5 ms = 5 cycles.
     pub sensor_timeout_s: f64,
-    /// Trip at this many consecutive missed deadlines.
+    /// Trip at this many consecutive missed deadlines (periods the robot lived through on a
+    /// stale command; default 5).
     pub max_consecutive_missed: u32,
-    /// Trip when more than this many deadlines were missed within the last second.
+    /// Trip when more than this many deadlines were missed within the last second (default 25).
     pub max_missed_per_s: u32,
 }
 
@@ -25,8 +31,8 @@ impl WatchdogConfig {
     pub const DEFAULT: Self = Self {
         peer_timeout_s: 0.05,
         sensor_timeout_s: 0.005,
-        max_consecutive_missed: 3,
-        max_missed_per_s: 20,
+        max_consecutive_missed: 5,
+        max_missed_per_s: 25,
     };
 
     /// Errors name `watchdog.<field>`.
@@ -39,10 +45,10 @@ impl WatchdogConfig {
                 "must be >= 1",
             ));
         }
-        if self.max_missed_per_s as usize >= MISS_RING || self.max_missed_per_s == 0 {
+        if self.max_missed_per_s == 0 {
             return Err(LarError::invalid(
                 "watchdog.max_missed_per_s",
-                format!("must be in 1..{MISS_RING}, got {}", self.max_missed_per_s),
+                "must be >= 1",
             ));
         }
         Ok(())
@@ -57,9 +63,9 @@ pub type WatchdogFault = (TripReason, f64, f64);
 pub struct Watchdog {
     pub config: WatchdogConfig,
     consecutive: u32,
-    miss_times_s: [f64; MISS_RING],
-    head: usize,
-    len: usize,
+    /// Per 10 ms bucket: its index `floor(t / 10 ms)` and the misses counted in it.
+    bucket_ids: [i64; MISS_BUCKETS],
+    bucket_counts: [u32; MISS_BUCKETS],
 }
 
 impl Watchdog {
@@ -68,25 +74,28 @@ impl Watchdog {
         Ok(Self {
             config,
             consecutive: 0,
-            miss_times_s: [0.0; MISS_RING],
-            head: 0,
-            len: 0,
+            bucket_ids: [i64::MIN; MISS_BUCKETS],
+            bucket_counts: [0; MISS_BUCKETS],
         })
     }
 
     pub fn reset(&mut self) {
         self.consecutive = 0;
-        self.len = 0;
-        self.head = 0;
+        self.bucket_ids = [i64::MIN; MISS_BUCKETS];
+        self.bucket_counts = [0; MISS_BUCKETS];
     }
 
-    /// Misses within `(now_s − 1, now_s]`.
+    fn bucket(now_s: f64) -> i64 {
+        (now_s / BUCKET_S).floor() as i64
+    }
+
+    /// Misses within the rolling second ending at `now_s` (10 ms buckets).
     pub fn misses_last_second(&self, now_s: f64) -> u32 {
-        let mut n = 0;
-        for i in 0..self.len {
-            let idx = (self.head + MISS_RING - 1 - i) % MISS_RING;
-            if self.miss_times_s[idx] > now_s - 1.0 {
-                n += 1;
+        let now = Self::bucket(now_s);
+        let mut n = 0u32;
+        for (id, count) in self.bucket_ids.iter().zip(&self.bucket_counts) {
+            if *id > now - MISS_BUCKETS as i64 && *id <= now {
+                n = n.saturating_add(*count);
             }
         }
         n
@@ -100,14 +109,18 @@ impl Watchdog {
         encoder_time_s: f64,
         force_time_s: f64,
         peer_last_heard_s: Option<f64>,
-        deadline_missed: bool,
+        missed_deadlines: u32,
     ) -> Option<WatchdogFault> {
         let c = self.config;
-        if deadline_missed {
-            self.consecutive += 1;
-            self.miss_times_s[self.head] = now_s;
-            self.head = (self.head + 1) % MISS_RING;
-            self.len = (self.len + 1).min(MISS_RING);
+        if missed_deadlines > 0 {
+            self.consecutive = self.consecutive.saturating_add(missed_deadlines);
+            let id = Self::bucket(now_s);
+            let slot = id.rem_euclid(MISS_BUCKETS as i64) as usize;
+            if self.bucket_ids[slot] != id {
+                self.bucket_ids[slot] = id;
+                self.bucket_counts[slot] = 0;
+            }
+            self.bucket_counts[slot] = self.bucket_counts[slot].saturating_add(missed_deadlines);
         } else {
             self.consecutive = 0;
         }
@@ -147,21 +160,38 @@ mod tests {
     #[test]
     fn miss_rate_counts_a_rolling_second() {
         let mut w = Watchdog::new(WatchdogConfig::DEFAULT).expect("valid");
-        // A miss every 40 ms: 25 per second > 20, never 3 in a row.
+        // A miss every 30 ms: 33 per second > 25, never 5 in a row.
         let mut tripped_at = None;
         for k in 0..2000 {
             let t = k as f64 * 1e-3;
-            if let Some((r, _, _)) = w.check(t, t, t, None, k % 40 == 0) {
+            if let Some((r, _, _)) = w.check(t, t, t, None, u32::from(k % 30 == 0)) {
                 assert_eq!(r, TripReason::DeadlineMissRate);
                 tripped_at = Some(k);
                 break;
             }
         }
-        // The 21st miss within a second is at k = 800.
-        assert_eq!(tripped_at, Some(800));
+        // The 26th miss within a second is at k = 750.
+        assert_eq!(tripped_at, Some(750));
+        // A miss every 50 ms (20 a second) never trips.
+        let mut w = Watchdog::new(WatchdogConfig::DEFAULT).expect("valid");
+        for k in 0..5000 {
+            let t = k as f64 * 1e-3;
+            assert!(
+                w.check(t, t, t, None, u32::from(k % 50 == 0)).is_none(),
+                "{k}"
+            );
+        }
+        // Any rate bound is representable (fixed memory).
         assert!(
             Watchdog::new(WatchdogConfig {
-                max_missed_per_s: 64,
+                max_missed_per_s: 100_000,
+                ..WatchdogConfig::DEFAULT
+            })
+            .is_ok()
+        );
+        assert!(
+            Watchdog::new(WatchdogConfig {
+                max_missed_per_s: 0,
                 ..WatchdogConfig::DEFAULT
             })
             .is_err()

@@ -2,17 +2,21 @@
 //! sessions. A new one is filed as `proposed` with the next version number; approving it
 //! supersedes the previously approved one for the same task.
 //!
-//! Validation uses `lar_core`: every coefficient finite and > 0 (`lar_core::error::positive`),
-//! positive realness per axis (`reduce::is_passive_msd`) and, for the 2-DOF task, Theorem 1
-//! (4.50)–(4.57) on the diagonal M, B, K (`reduce::passivity_2x2`); the damping ratio (4.49)
-//! ζ = b / (2√(mk)) (`reduce::damping_ratio`) must be ≥ [`ZETA_MIN`] on every axis. A submitted
-//! `z_d` is stored verbatim as provenance, not re-derived.
+//! Validation is the home agent's own rule set ([`validate_axes`]: core's
+//! `Prescription::validate` with `ImpedanceBounds::THESIS` — finite, 0 < m < 50, 0 ≤ b < 1000,
+//! 0 ≤ k < 10000, passive by Theorem 1 (4.50)–(4.57), ζ = b/(2√(mk)) ≥ 0.6 per axis), on
+//! filing and again on approval, so nothing is approved that the agent would refuse. A
+//! submitted `z_d` is stored verbatim as provenance, not re-derived.
 
 use axum::Json;
 use axum::extract::State;
 use axum::http::StatusCode;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
+
+use lar_core::LarError;
+use lar_core::control::Prescription;
+use lar_core::safety::ImpedanceBounds;
 
 use super::error::{ApiError, ErrorBody};
 use super::extract::{ApiJson, ApiPath};
@@ -22,8 +26,9 @@ use crate::AppState;
 use crate::auth::Caller;
 use crate::db;
 
-/// Smallest damping ratio a prescription may have (DESIGN: ζ ≥ ζ_min).
-pub const ZETA_MIN: f64 = 0.6;
+/// Smallest damping ratio a prescription may have: core's [`ImpedanceBounds::THESIS`], the
+/// bound the home agent applies.
+pub const ZETA_MIN: f64 = ImpedanceBounds::THESIS.zeta_min;
 
 /// Desired impedance of one Cartesian axis: M ẍ + B ẋ + K x = F.
 #[derive(Debug, Clone, Deserialize, Serialize, ToSchema)]
@@ -110,12 +115,15 @@ async fn prescription_out(
     })
 }
 
-/// Check the axes against the task and the limits; returns (passive, smallest ζ).
+/// Check the axes against the task, then with **the agent's own rule set**
+/// ([`lar_core::control::Prescription::validate`] with [`ImpedanceBounds::THESIS`]: finite,
+/// the (4.59) bounds, passive by Theorem 1, ζ ≥ ζ_min): what the server stores or approves,
+/// the home agent accepts. Returns (passive, smallest ζ). A rejection names the REST field
+/// (`axes[i].m|b|k`, [`rest_field`]) with the agent's reason and limit, word for word.
 pub fn validate_axes(
     task_axes: &[String],
     axes: &[AxisImpedance],
 ) -> Result<(bool, f64), ApiError> {
-    use lar_core::reduce::{damping_ratio, is_passive_msd, passivity_2x2};
     if axes.len() != task_axes.len() {
         return Err(ApiError::invalid(
             "axes",
@@ -127,7 +135,6 @@ pub fn validate_axes(
             ),
         ));
     }
-    let mut zeta_min = f64::INFINITY;
     for (i, (ax, want)) in axes.iter().zip(task_axes).enumerate() {
         if &ax.axis != want {
             return Err(ApiError::invalid(
@@ -135,37 +142,52 @@ pub fn validate_axes(
                 format!("expected {want:?}"),
             ));
         }
-        let m = lar_core::error::positive(&format!("axes[{i}].m"), ax.m)?;
-        let b = lar_core::error::positive(&format!("axes[{i}].b"), ax.b)?;
-        let k = lar_core::error::positive(&format!("axes[{i}].k"), ax.k)?;
-        if !is_passive_msd(m, b, k) {
-            return Err(ApiError::invalid(format!("axes[{i}]"), "not passive"));
-        }
-        let zeta = damping_ratio(m, b, k).unwrap_or(0.0);
-        if zeta < ZETA_MIN {
-            return Err(ApiError::invalid(
-                format!("axes[{i}].b"),
-                format!(
-                    "damping ratio b/(2*sqrt(m*k)) = {zeta:.4} is below the minimum {ZETA_MIN}"
-                ),
-            ));
-        }
-        zeta_min = zeta_min.min(zeta);
     }
-    let passive = match axes {
-        [x, y] => {
-            let diag = |a: f64, b: f64| nalgebra::Matrix2::new(a, 0.0, 0.0, b);
-            passivity_2x2(&diag(x.m, y.m), &diag(x.b, y.b), &diag(x.k, y.k)).passive
+    let triples: Vec<[f64; 3]> = axes.iter().map(|a| [a.m, a.b, a.k]).collect();
+    let to_api = |e: LarError| match e {
+        LarError::Invalid { field, reason } | LarError::Infeasible { field, reason } => {
+            ApiError::invalid(rest_field(&field), reason)
         }
-        _ => true,
+        LarError::Solver(reason) => ApiError::invalid("axes", reason),
     };
-    if !passive {
-        return Err(ApiError::invalid(
-            "axes",
-            "not passive (Theorem 1, (4.50)-(4.57))",
-        ));
+    let p = Prescription::from_axes(&triples).map_err(to_api)?;
+    p.validate(&ImpedanceBounds::THESIS).map_err(to_api)?;
+    Ok((true, p.zeta_min()))
+}
+
+/// The REST field of a core validation field: `impedance.stiffness_n_m` (1-DOF) and
+/// `impedance.stiffness_n_m[i][i]` (2-DOF) are `axes[i].k`, likewise `mass_kg` → `m`,
+/// `damping_n_s_m` → `b`; anything else (a whole-matrix condition) is `axes`.
+pub fn rest_field(core_field: &str) -> String {
+    let Some(rest) = core_field.strip_prefix("impedance.") else {
+        return "axes".to_owned();
+    };
+    let (name, index) = match rest.split_once('[') {
+        Some((n, idx)) => (n, Some(idx)),
+        None => (rest, None),
+    };
+    let short = match name {
+        "mass_kg" => "m",
+        "damping_n_s_m" => "b",
+        "stiffness_n_m" => "k",
+        _ => return "axes".to_owned(),
+    };
+    let axis = match index {
+        None => Some(0),
+        // `i][j]` of a diagonal entry.
+        Some(idx) => {
+            let mut it = idx.trim_end_matches(']').split("][");
+            match (it.next(), it.next()) {
+                (Some(i), Some(j)) if i == j => i.parse::<usize>().ok(),
+                _ => None,
+            }
+        }
+    };
+    match (axis, index) {
+        (Some(i), _) => format!("axes[{i}].{short}"),
+        // A 2-DOF matrix-wide condition on one coefficient (e.g. M_d not positive definite).
+        (None, None) | (None, Some(_)) => "axes".to_owned(),
     }
-    Ok((passive, zeta_min))
 }
 
 /// The patient's prescriptions, every version.
@@ -269,7 +291,8 @@ pub async fn create(
     security(("cookie" = []), ("bearer" = [])),
     responses((status = 200, body = PrescriptionOut), (status = 400, body = ErrorBody),
         (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
-        (status = 409, body = ErrorBody, description = "Not proposed")))]
+        (status = 409, body = ErrorBody, description = "Not proposed"),
+        (status = 422, body = ErrorBody, description = "Outside the agent's rule set (bounds, passivity, ζ)")))]
 pub async fn approve(
     State(state): State<AppState>,
     caller: Caller,
@@ -296,6 +319,15 @@ pub async fn approve(
             p.status
         )));
     }
+    // The rule set again: a prescription filed before a rule tightened is not approved.
+    let axes: Vec<AxisImpedance> = serde_json::from_str(&p.impedance).map_err(|e| {
+        ApiError::Internal(anyhow::anyhow!(
+            "stored impedance of prescription {}: {e}",
+            p.id
+        ))
+    })?;
+    let task_axes: Vec<String> = axes.iter().map(|a| a.axis.clone()).collect();
+    validate_axes(&task_axes, &axes)?;
     match db::prescriptions::approve(&state.db, id, caller.therapist_id, db::now_ms()).await {
         Ok(true) => {}
         Ok(false) => {

@@ -1,5 +1,6 @@
 //! Malformed requests are 400, out-of-range values 422 naming the field.
 
+use lar_core::LarError;
 use reqwest::header::CONTENT_TYPE;
 use reqwest::{Method, StatusCode};
 use serde_json::{Value, json};
@@ -157,6 +158,38 @@ async fn malformed_json_is_400_and_bad_values_are_422_with_the_field() {
         assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {err}");
         assert_eq!(field(&err), Some(want), "{body}: {err}");
     }
+    // One rule set with the home agent (core's `Prescription::validate`, the (4.59) bounds):
+    // m = 10, b = 900, k = 20 000 is passive with ζ ≈ 1.0, and the agent refuses it for k, so
+    // the server does too — same limit, same words.
+    let agent_says = lar_core::control::Prescription::from_axes(&[[10.0, 900.0, 20_000.0]])
+        .and_then(|p| p.validate(&lar_core::safety::ImpedanceBounds::THESIS))
+        .expect_err("the agent refuses k = 20000");
+    let peg = |k_y: f64| {
+        json!({"task": "peg_in_hole", "axes": [
+            {"axis": "x", "m": 10.35, "b": 226.0, "k": 3419.0},
+            {"axis": "y", "m": 2.98, "b": 49.05 * (k_y / 386.0f64).sqrt(), "k": k_y}]})
+    };
+    for (body, want) in [
+        (axis(10.0, 900.0, 20_000.0), "axes[0].k"),
+        (axis(60.0, 900.0, 2_000.0), "axes[0].m"),
+        (axis(3.0, 1_200.0, 5_000.0), "axes[0].b"),
+        (peg(20_000.0), "axes[1].k"),
+    ] {
+        let (status, err) = call(&c, Method::POST, &rx_url, Some(body.clone())).await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {err}");
+        assert_eq!(field(&err), Some(want), "{body}: {err}");
+    }
+    let (_, err) = call(&c, Method::POST, &rx_url, Some(axis(10.0, 900.0, 20_000.0))).await;
+    let LarError::Invalid { reason, .. } = &agent_says else {
+        panic!("{agent_says:?}")
+    };
+    assert_eq!(
+        err["error"]["message"].as_str(),
+        Some(reason.as_str()),
+        "{err}"
+    );
+    assert!(reason.contains("must be <= 10000"), "{reason}");
+
     let zeta_err = call(&c, Method::POST, &rx_url, Some(axis(1.2, 20.0, 900.0)))
         .await
         .1;
