@@ -6,14 +6,17 @@
 //! do happen here (counted as loop overruns in each summary) trip nothing. A real driver lives
 //! through every stalled period and still trips (`rt_loop.rs`). The limits are the defaults.
 //!
-//! The burners are bounded (`timeout 120`) and killed when the test ends, pass or fail.
+//! The burners are bounded (150 s by their own clock) and killed when the test ends, pass or
+//! fail.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 
 use serde_json::Value;
 
-/// Kills its children on drop (a failing assertion does not leave burners behind).
+/// Stops its burners on drop (a failing assertion does not leave them behind). Each burner is
+/// the shell's own busy loop (`:` is a builtin, no grandchildren), so killing the child stops
+/// it; `timeout` would not do here — killing `timeout` leaves its child running.
 struct Burners(Vec<Child>);
 
 impl Drop for Burners {
@@ -25,13 +28,19 @@ impl Drop for Burners {
     }
 }
 
+/// A CPU burner bounded twice: by the drop above and, should the test process itself be
+/// killed, by its own clock (bash ends the loop after 150 s; `$SECONDS` and `((…))` are
+/// builtins, so the loop spawns nothing).
 fn burner() -> Child {
-    Command::new("timeout")
-        .args(["120", "sh", "-c", "while :; do :; done"])
+    Command::new("bash")
+        .args([
+            "-c",
+            "end=$((SECONDS + 150)); while ((SECONDS < end)); do :; done",
+        ])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
-        .expect("spawn a CPU burner (coreutils timeout, sh)")
+        .expect("spawn a CPU burner (bash)")
 }
 
 #[test]
