@@ -14,6 +14,13 @@ use std::process::{Child, Command, Stdio};
 
 use serde_json::Value;
 
+mod common;
+
+use agent::drivers::sim::{SimConfig, SimDriver, SimRole};
+use agent::session::Prescription;
+use common::tool::tool_cycle;
+use lar_core::control::Impedance1;
+
 /// Stops its burners on drop (a failing assertion does not leave them behind). Each burner is
 /// the shell's own busy loop (`:` is a builtin, no grandchildren), so killing the child stops
 /// it; `timeout` would not do here — killing `timeout` leaves its child running.
@@ -132,23 +139,20 @@ fn five_real_clock_tool_replays_beside_two_cpu_burners_trip_nothing() {
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
+/// A 1-DOF replay of the thesis impedance on a sim world that freezes with its host for at
+/// most `gap` s (`None`: it runs on through a stall, as a real robot does).
+fn thesis_replay(seed: u64, gap: Option<f64>) -> agent::session::AgentCycle<SimDriver> {
+    let mut sim = SimConfig::new(SimRole::Home, 1, seed, 10.0);
+    sim.max_plant_gap_s = gap;
+    tool_cycle(sim, Prescription::One(Impedance1::THESIS), |_| {})
+}
+
 #[test]
 fn the_watchdog_counts_a_stall_in_robot_time() {
-    use agent::drivers::sim::{SimConfig, SimDriver, SimRole};
     use agent::rt::Cycle;
-    use agent::session::{AgentConfig, AgentCycle, Mode, Prescription};
-    use lar_core::control::Impedance1;
-    use lar_core::protocol::til::Role;
     use std::time::Duration;
 
-    let cycle = |gap: Option<f64>| {
-        let mut sim = SimConfig::new(SimRole::Home, 1, 1, 10.0);
-        sim.max_plant_gap_s = gap;
-        let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
-        cfg.prescription = Some(Prescription::One(Impedance1::THESIS));
-        let driver = SimDriver::new(sim).expect("sim");
-        AgentCycle::new(cfg, driver, None, 16).expect("cycle").0
-    };
+    let cycle = |gap: Option<f64>| thesis_replay(1, gap);
     let period = Duration::from_millis(1);
     // The simulated world frozen with its host lived through one period of a 30 ms stall.
     assert_eq!(cycle(Some(0.0012)).robot_misses(period, 30), 1);
@@ -159,22 +163,13 @@ fn the_watchdog_counts_a_stall_in_robot_time() {
 
 #[test]
 fn a_stall_the_robot_lived_through_trips_the_supervisor_in_the_next_cycle() {
-    use agent::drivers::sim::{SimConfig, SimDriver, SimRole};
     use agent::rt::{Cycle, Tick};
-    use agent::session::{AgentConfig, AgentCycle, Mode, Prescription};
-    use lar_core::control::Impedance1;
-    use lar_core::protocol::til::Role;
     use lar_core::safety::TripReason;
     use std::time::Duration;
 
     // One deadline rule: the loop only reports `skipped`; the supervisor decides.
     let run = |gap: Option<f64>| {
-        let mut sim = SimConfig::new(SimRole::Home, 1, 2, 10.0);
-        sim.max_plant_gap_s = gap;
-        let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
-        cfg.prescription = Some(Prescription::One(Impedance1::THESIS));
-        let driver = SimDriver::new(sim).expect("sim");
-        let (mut c, _h, _r) = AgentCycle::new(cfg, driver, None, 16).expect("cycle");
+        let mut c = thesis_replay(2, gap);
         let period = Duration::from_millis(1);
         let mut t = Duration::ZERO;
         for k in 0..200u64 {

@@ -2,13 +2,12 @@
 //! the 1 kHz loop on the simulated clock, TDE via `TdeSwitch`, the safety supervisor — the
 //! same patient pushes as `core/tests/tool_replay.rs` (raised cosines), so the figures compare.
 
-use std::sync::atomic::AtomicBool;
+mod common;
 
-use agent::drivers::sim::{SimConfig, SimDriver, SimRole};
-use agent::rt::{LoopConfig, SimClock, run_loop};
-use agent::session::{AgentConfig, AgentCycle, CycleStats, Mode, Prescription};
+use agent::drivers::sim::{SimConfig, SimRole};
+use agent::session::{AgentConfig, CycleStats, Prescription};
+use common::tool::{run_sim, tool_cycle};
 use lar_core::control::{Estimation, Impedance1, Impedance2};
-use lar_core::protocol::til::Role;
 use lar_core::sim::{Push, PushSchedule};
 
 /// Raised-cosine pushes `(start_s, duration_s, peak_n)` (rise = fall = duration/2), shifted by
@@ -51,25 +50,9 @@ fn tool(
     sim.pushes = Some(pushes);
     // The patient as a pure force source, as in core/tests/tool_replay.rs.
     sim.patient_damping_n_s_m = 0.0;
-    let driver = SimDriver::new(sim).expect("sim driver");
-    let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, n_dof);
-    cfg.prescription = Some(p);
-    cfg.estimation = estimation;
-    let (mut cycle, _handle, _rings) = AgentCycle::new(cfg, driver, None, 16).expect("cycle");
-    let cycles = (seconds * 1000.0) as u64;
-    let loop_cfg = LoopConfig {
-        max_cycles: Some(cycles),
-        ..LoopConfig::default()
-    };
-    let report = run_loop(
-        &SimClock::new(),
-        &mut cycle,
-        &loop_cfg,
-        &AtomicBool::new(false),
-    )
-    .expect("loop");
-    assert_eq!(report.cycles, cycles);
-    (cycle.stats(), cycle.is_tripped())
+    let cycle = tool_cycle(sim, p, |c| c.estimation = estimation);
+    let (stats, trip) = run_sim(cycle, seconds);
+    (stats, trip.is_some())
 }
 
 #[test]
@@ -145,24 +128,8 @@ fn peg_in_hole(
     seconds: f64,
     seed: u64,
 ) -> (CycleStats, Option<lar_core::safety::TripEvent>) {
-    let driver = SimDriver::new(SimConfig::new(SimRole::Home, 2, seed, seconds)).expect("sim");
-    let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 2);
-    cfg.prescription = Some(p);
-    configure(&mut cfg);
-    let (mut cycle, _handle, _rings) = AgentCycle::new(cfg, driver, None, 16).expect("cycle");
-    let cycles = (seconds * 1000.0) as u64;
-    let loop_cfg = LoopConfig {
-        max_cycles: Some(cycles),
-        ..LoopConfig::default()
-    };
-    run_loop(
-        &SimClock::new(),
-        &mut cycle,
-        &loop_cfg,
-        &AtomicBool::new(false),
-    )
-    .expect("loop");
-    (cycle.stats(), cycle.trip_event())
+    let sim = SimConfig::new(SimRole::Home, 2, seed, seconds);
+    run_sim(tool_cycle(sim, p, configure), seconds)
 }
 
 #[test]

@@ -9,13 +9,12 @@
 //! ≤ 0.25 mm on seeds 1–20 with the NOTES impedance. The model-only law (no TDE term) on the
 //! same sessions still misses by ≥ 2 mm: the plant's friction is there.
 
-use std::sync::atomic::AtomicBool;
+mod common;
 
-use agent::drivers::sim::{SimConfig, SimDriver, SimRole};
-use agent::rt::{LoopConfig, SimClock, run_loop};
-use agent::session::{AgentConfig, AgentCycle, CycleStats, Mode, Prescription};
+use agent::drivers::sim::{SimConfig, SimRole};
+use agent::session::{AgentConfig, CycleStats, Prescription};
+use common::tool::{run_sim, tool_cycle};
 use lar_core::control::{Estimation, Impedance1};
-use lar_core::protocol::til::Role;
 use lar_core::safety::TripEvent;
 
 const SECONDS: f64 = 60.0;
@@ -26,26 +25,7 @@ fn session(
     p: Prescription,
     configure: impl Fn(&mut AgentConfig),
 ) -> (CycleStats, Option<TripEvent>) {
-    let n = sim.n_dof;
-    let driver = SimDriver::new(sim).expect("sim driver");
-    let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, n);
-    cfg.prescription = Some(p);
-    configure(&mut cfg);
-    let (mut cycle, _handle, _rings) = AgentCycle::new(cfg, driver, None, 16).expect("cycle");
-    let cycles = (SECONDS * 1000.0) as u64;
-    let loop_cfg = LoopConfig {
-        max_cycles: Some(cycles),
-        ..LoopConfig::default()
-    };
-    let report = run_loop(
-        &SimClock::new(),
-        &mut cycle,
-        &loop_cfg,
-        &AtomicBool::new(false),
-    )
-    .expect("loop");
-    assert_eq!(report.cycles, cycles, "the whole session ran");
-    (cycle.stats(), cycle.trip_event())
+    run_sim(tool_cycle(sim, p, configure), SECONDS)
 }
 
 fn screwdriving(seed: u64) -> SimConfig {

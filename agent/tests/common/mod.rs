@@ -20,3 +20,4 @@ pub fn loopback() -> std::net::SocketAddr {
 }
 
 pub mod pair;
+pub mod tool;
