@@ -377,3 +377,44 @@ async fn a_server_estop_latches_the_replay_and_a_reset_releases_it() {
     home.command("stop");
     home.event("summary", WAIT);
 }
+
+/// CPU time the process has run, from `/proc/PID/schedstat` (ns on a CPU, all threads).
+fn cpu_time(pid: u32) -> Duration {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/schedstat")).expect("schedstat");
+    let ns: u64 = text
+        .split_whitespace()
+        .next()
+        .and_then(|f| f.parse().ok())
+        .expect("schedstat's first field");
+    Duration::from_nanos(ns)
+}
+
+/// An agent service whose stdin is closed (a service manager's `/dev/null`, the demo) idles
+/// on its link without spinning: its event loop once re-armed a closed channel, always ready,
+/// and burnt a whole core per agent (four debug agents starved the demo's browser).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_idle_agent_with_stdin_closed_does_not_spin() {
+    let _serial = SERIAL.lock().await;
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "idle@clinic.test").await;
+    let mut home = AgentProc::spawn(
+        &s.ws_url(),
+        &t.home_token,
+        &c.spool_dir.join("idle"),
+        "home",
+        None,
+    );
+    drop(home.child.stdin.take());
+    home.wait("server_link up", WAIT, |v| {
+        v["event"] == "server_link" && v["connected"] == true
+    });
+    let pid = home.child.id();
+    let (cpu0, t0) = (cpu_time(pid), std::time::Instant::now());
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let cores = (cpu_time(pid) - cpu0).as_secs_f64() / t0.elapsed().as_secs_f64();
+    println!("idle agent with stdin closed: {cores:.3} cores");
+    // A busy loop takes a core (or its share of one under load); an idle service a few %.
+    assert!(cores < 0.25, "idle agent used {cores:.3} cores");
+    home.kill9();
+}

@@ -3,8 +3,9 @@
 // transport answering with bodies in the server's documented shapes (captured from
 // `server serve`). Checks what the UI sends and what it shows.
 import { afterEach, describe, expect, it } from "vitest";
-import { Api, type FetchLike } from "../src/api";
+import { Api, LiveClient, type FetchLike } from "../src/api";
 import { startApp } from "../src/app";
+import { parseLiveMessage } from "../src/api/live";
 
 const therapist = { id: 1, email: "t@c.ex", name: "Dr T" };
 const ann = { id: 1, therapist_id: 1, name: "Ann", date_of_birth: "1950-02-03", notes: "", created_at: "2026-12-14T22:52:51.642Z" };
@@ -39,7 +40,7 @@ const safetyRecord = {
   detail: "|f| 41 N > 40 N", received_ms: Date.UTC(2026, 11, 15, 1, 0, 0), acknowledged: null,
 };
 
-function server(opts: { safety?: boolean } = {}) {
+function server(opts: { safety?: boolean; onEstop?: () => void } = {}) {
   const patients = [ann];
   const open = opts.safety ? [safetyRecord] : [];
   const calls: string[] = [];
@@ -67,6 +68,9 @@ function server(opts: { safety?: boolean } = {}) {
         open.splice(0);
         return json(200, { ...safetyRecord, acknowledged: { therapist_id: 1, acknowledged_ms: 2, note: null } });
       }
+      case "POST /api/v1/sessions/1/estop":
+        opts.onEstop?.();
+        return json(200, { session_id: 1, delivered_to: [1], offline: [] });
       case "POST /api/v1/sessions": {
         const b = JSON.parse(init?.body as string) as Record<string, unknown>;
         return json(201, { ...session, ...b, id: 2 });
@@ -93,6 +97,17 @@ async function until<T>(f: () => T | null | undefined | false, ms = 2000): Promi
   }
 }
 
+/** A live client fed by the test instead of a socket. */
+class ScriptedLive extends LiveClient {
+  constructor() { super(""); }
+  override start(): void {}
+  send(text: string): void {
+    const m = parseLiveMessage(text);
+    if (!m) throw new Error(`not a live message: ${text}`);
+    for (const f of (this as unknown as { listeners: Set<(m: unknown) => void> }).listeners) f(m);
+  }
+}
+
 afterEach(() => {
   document.body.innerHTML = "";
   sessionStorage.clear();
@@ -100,6 +115,29 @@ afterEach(() => {
 });
 
 describe("dashboard shell", () => {
+  it("shows the agent's safe state when its report arrives before the e-stop's REST reply", async () => {
+    // happy-dom has no 2-D canvas: the live plots draw into a context that ignores every call
+    const noop = new Proxy({}, { get: (_t, k) => (k === "measureText" ? () => ({ width: 0 }) : k === "canvas" ? undefined : () => undefined) });
+    HTMLCanvasElement.prototype.getContext = (() => noop) as unknown as typeof HTMLCanvasElement.prototype.getContext;
+    const live = new ScriptedLive();
+    const s = server({
+      // the agent answers on the live socket while the POST is still in flight
+      onEstop: () => live.send(JSON.stringify({ type: "agent_state", agent_id: 1, state: "safe_stop", session_id: 1 })),
+    });
+    sessionStorage.setItem("tandem.me", JSON.stringify(therapist));
+    location.hash = "#/sessions/1";
+    const mount = document.createElement("div");
+    document.body.append(mount);
+    startApp(mount, { api: new Api({ fetch: s.fetch }), live });
+    const button = await until(() => document.querySelector<HTMLButtonElement>("button.estop.big"));
+    button.click();
+    await until(() => s.calls.includes("POST /api/v1/sessions/1/estop"));
+    await new Promise((r) => setTimeout(r, 50)); // the REST reply handled after the live report
+    const status = await until(() => document.querySelector<HTMLElement>(".estop-status"));
+    expect(status.dataset.state).toBe("safe");
+    expect(status.textContent).toMatch(/Agent 1 reports safe_stop/);
+  });
+
   it("lists unacknowledged safety events; Alt+A focuses the ack button, which POSTs the ack and clears the alert", async () => {
     const s = server({ safety: true });
     sessionStorage.setItem("tandem.me", JSON.stringify(therapist));

@@ -292,20 +292,22 @@ async fn serve<const N: usize>(
         });
     let mut tick = tokio::time::interval(Duration::from_millis(10));
     let mut connected = false;
+    let mut stdin_open = true;
     loop {
         tokio::select! {
             c = cx.link.control.recv() => match c {
                 Some(c) => cx.on_control(c),
                 None => break,
             },
-            line = stdin_rx.recv() => match line.as_deref() {
+            line = stdin_rx.recv(), if stdin_open => match line.as_deref() {
                 Some("stop") => break,
                 // The local e-stop button: a level input of the running loop (`e_stop_local`).
                 Some("estop") => cx.local_estop(true),
                 Some("reset") => cx.local_estop(false),
                 Some(_) => {}
-                // EOF: keep serving (a service may run with stdin closed).
-                None => stdin_rx = tokio::sync::mpsc::unbounded_channel().1,
+                // EOF: keep serving (a service may run with stdin closed); the branch is
+                // disabled, not re-armed (a closed channel is always ready: a busy loop).
+                None => stdin_open = false,
             },
             _ = tick.tick() => cx.poll(),
             _ = status.changed() => {

@@ -68,6 +68,10 @@ export const sessionView: View = (ctx, root, params) => {
     const reason = prompt("Reason for aborting the session");
     if (reason) void act(() => ctx.api.stopSession(id, { outcome: "aborted", reason }), "Aborted.");
   });
+  const showSafe = (agent: number, state: string) => {
+    estopStatus.dataset.state = "safe";
+    estopStatus.textContent = `Agent ${agent} reports ${state}: the robot is in its safe state.`;
+  };
   let estopAgents: number[] = [];
   const reportedSinceEstop = new Set<number>();
   const doEstop = () => void (async () => {
@@ -77,6 +81,12 @@ export const sessionView: View = (ctx, root, params) => {
     try {
       const r = await ctx.api.estop(id);
       estopAgents = r.delivered_to;
+      // the agent's safe-state report can arrive on the live socket before this reply does
+      const answered = r.delivered_to.find((a) => reportedSinceEstop.has(a));
+      if (answered !== undefined) {
+        showSafe(answered, ctx.store.agents.get(answered)?.state ?? "safe_stop");
+        return;
+      }
       estopStatus.dataset.state = r.delivered_to.length ? "relayed" : "offline";
       estopStatus.textContent = r.delivered_to.length
         ? `E-stop sent to agent(s) ${r.delivered_to.join(", ")}; waiting for the safe state.`
@@ -94,10 +104,6 @@ export const sessionView: View = (ctx, root, params) => {
       estopStatus.textContent = `E-stop failed: ${errorText(e)}`;
     }
   })();
-  const showSafe = (agent: number, state: string) => {
-    estopStatus.dataset.state = "safe";
-    estopStatus.textContent = `Agent ${agent} reports ${state}: the robot is in its safe state.`;
-  };
   estop.addEventListener("click", doEstop);
   resetBtn.addEventListener("click", () => void (async () => {
     try {
