@@ -11,7 +11,6 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use lar_core::LarError;
 use lar_core::control::Estimation;
 use lar_core::protocol::til::Role;
 
@@ -19,6 +18,7 @@ use crate::session::run::{ClockKind, DriverKind, RunOptions, SimPerson};
 use crate::session::{self, Mode, Prescription};
 use lar_core::sim::ArmImpedance;
 
+use crate::error::AgentError;
 use crate::rt::RealtimeRequest;
 use crate::rt::bench::{BenchConfig, Pinning, format_table, run_bench};
 
@@ -98,7 +98,7 @@ pub struct PersonArgs {
 
 /// The simulated therapist the arguments describe. Errors name `therapist`, `voluntary`,
 /// `delay_ms`.
-fn person_options(a: &PersonArgs, n_dof: usize) -> Result<SimPerson, LarError> {
+fn person_options(a: &PersonArgs, n_dof: usize) -> Result<SimPerson, AgentError> {
     let therapist = match &a.therapist {
         None => None,
         Some(text) => {
@@ -106,9 +106,9 @@ fn person_options(a: &PersonArgs, n_dof: usize) -> Result<SimPerson, LarError> {
                 .split(',')
                 .map(|s| s.trim().parse::<f64>())
                 .collect::<Result<_, _>>()
-                .map_err(|e| LarError::invalid("therapist", format!("not a number list: {e}")))?;
+                .map_err(|e| AgentError::config("therapist", format!("not a number list: {e}")))?;
             if v.len() != 3 * n_dof {
-                return Err(LarError::invalid(
+                return Err(AgentError::config(
                     "therapist",
                     format!(
                         "expected {} values ({}), got {}",
@@ -123,9 +123,9 @@ fn person_options(a: &PersonArgs, n_dof: usize) -> Result<SimPerson, LarError> {
                 ));
             }
             let arm = |i: usize| ArmImpedance::new(v[3 * i], v[3 * i + 1], v[3 * i + 2]);
-            let x = arm(0).map_err(|e| LarError::invalid("therapist", e.to_string()))?;
+            let x = arm(0).map_err(|e| AgentError::config("therapist", e.to_string()))?;
             let y = if n_dof == 2 {
-                arm(1).map_err(|e| LarError::invalid("therapist", e.to_string()))?
+                arm(1).map_err(|e| AgentError::config("therapist", e.to_string()))?
             } else {
                 x
             };
@@ -317,18 +317,18 @@ pub fn run(cli: Cli) -> ExitCode {
     }
 }
 
-fn parse_nominal_inertia(text: Option<&str>) -> Result<Option<[f64; 2]>, LarError> {
+fn parse_nominal_inertia(text: Option<&str>) -> Result<Option<[f64; 2]>, AgentError> {
     let Some(text) = text else { return Ok(None) };
     let v: Vec<f64> = text
         .split(',')
         .map(|x| x.trim().parse::<f64>())
         .collect::<Result<_, _>>()
-        .map_err(|e| LarError::invalid("nominal_inertia", format!("`{text}`: {e}")))?;
+        .map_err(|e| AgentError::config("nominal_inertia", format!("`{text}`: {e}")))?;
     let m = match v.as_slice() {
         [a] => [*a, *a],
         [a, b] => [*a, *b],
         _ => {
-            return Err(LarError::invalid(
+            return Err(AgentError::config(
                 "nominal_inertia",
                 format!("expected M or M1,M2, got {} values", v.len()),
             ));
@@ -340,13 +340,12 @@ fn parse_nominal_inertia(text: Option<&str>) -> Result<Option<[f64; 2]>, LarErro
     Ok(Some(m))
 }
 
-fn simulate_options(a: &SimulateArgs) -> Result<RunOptions, LarError> {
+fn simulate_options(a: &SimulateArgs) -> Result<RunOptions, AgentError> {
     let prescription = match (&a.impedance, &a.impedance_file) {
         (Some(s), _) => Some(Prescription::parse_triplets(s)?),
         (None, Some(p)) => {
-            let text = std::fs::read_to_string(p).map_err(|e| {
-                LarError::invalid("impedance_file", format!("{}: {e}", p.display()))
-            })?;
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| AgentError::io_at("impedance_file", p.display(), e))?;
             Some(Prescription::parse_json(&text)?)
         }
         (None, None) => None,
@@ -358,7 +357,7 @@ fn simulate_options(a: &SimulateArgs) -> Result<RunOptions, LarError> {
     };
     let person = person_options(&a.person, n_dof)?;
     if tool && prescription.is_none() {
-        return Err(LarError::invalid(
+        return Err(AgentError::config(
             "impedance_file",
             "the TOOL phase needs --impedance-file or --impedance",
         ));
@@ -412,12 +411,12 @@ fn simulate_cmd(args: &SimulateArgs) -> ExitCode {
     }
 }
 
-fn run_options(a: &RunArgs) -> Result<RunOptions, LarError> {
+fn run_options(a: &RunArgs) -> Result<RunOptions, AgentError> {
     let prescription = match (&a.impedance, &a.prescription) {
         (Some(s), _) => Some(Prescription::parse_triplets(s)?),
         (None, Some(p)) => {
             let text = std::fs::read_to_string(p)
-                .map_err(|e| LarError::invalid("prescription", format!("{}: {e}", p.display())))?;
+                .map_err(|e| AgentError::io_at("prescription", p.display(), e))?;
             Some(Prescription::parse_json(&text)?)
         }
         (None, None) => None,
@@ -493,7 +492,7 @@ fn run_cmd(args: &RunArgs) -> ExitCode {
                 };
                 session::server_mode::run_server(&o, &s, &mut std::io::stdout())
             }
-            (Some(_), _, _) => Err(LarError::invalid(
+            (Some(_), _, _) => Err(AgentError::config(
                 "server",
                 "service mode needs --token and --spool-dir",
             )),

@@ -8,6 +8,7 @@
 
 pub mod cli;
 pub mod drivers;
+pub mod error;
 pub mod rt;
 pub mod server_link;
 pub mod session;

@@ -13,12 +13,12 @@ use std::io;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 
-use lar_core::LarError;
 use lar_core::protocol::rdt::{
     self, RECORD_LEN, RdtCommand, RdtRecord, RdtRequest, RdtScale, rdt_gap,
 };
 
 use super::{DriverFault, ReadStatus, RobotDriver, RobotState, TorqueCommand};
+use crate::error::AgentError;
 
 /// Datagrams drained per `read` at most.
 pub const MAX_DRAIN: usize = 64;
@@ -88,12 +88,12 @@ pub struct NetFtSensor {
 
 impl NetFtSensor {
     /// Bind `local`, connect to the sensor, go non-blocking (does not start streaming).
-    pub fn connect(config: NetFtConfig) -> Result<Self, LarError> {
+    pub fn connect(config: NetFtConfig) -> Result<Self, AgentError> {
         if config.stale_after.is_zero() {
-            return Err(LarError::invalid("stale_after", "must be > 0"));
+            return Err(AgentError::config("stale_after", "must be > 0"));
         }
-        let local = |e: io::Error| LarError::invalid("local", format!("{}: {e}", config.local));
-        let remote = |e: io::Error| LarError::invalid("sensor", format!("{}: {e}", config.sensor));
+        let local = |e: io::Error| AgentError::io_at("local", config.local, e);
+        let remote = |e: io::Error| AgentError::io_at("sensor", config.sensor, e);
         let socket = UdpSocket::bind(config.local).map_err(local)?;
         socket.connect(config.sensor).map_err(remote)?;
         socket.set_nonblocking(true).map_err(local)?;

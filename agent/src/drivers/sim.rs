@@ -34,7 +34,6 @@ use std::time::Duration;
 
 use nalgebra::{Matrix2, Vector2};
 
-use lar_core::LarError;
 use lar_core::dynamics::{MasterDynamics, OneDofJoint, SlaveDynamics};
 use lar_core::kinematics::{one_dof, planar};
 use lar_core::sim::robots::{
@@ -46,6 +45,7 @@ use lar_core::sim::{
 };
 
 use super::{DriverFault, MAX_JOINTS, ReadStatus, RobotDriver, RobotState, TorqueCommand};
+use crate::error::AgentError;
 
 /// Which side of the teleoperator this simulated robot is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -135,9 +135,9 @@ impl SimConfig {
         }
     }
 
-    fn validate(&self) -> Result<(), LarError> {
+    fn validate(&self) -> Result<(), AgentError> {
         if !(1..=2).contains(&self.n_dof) {
-            return Err(LarError::invalid(
+            return Err(AgentError::config(
                 "sim.n_dof",
                 format!("must be 1 or 2, got {}", self.n_dof),
             ));
@@ -146,7 +146,7 @@ impl SimConfig {
         if let Some(gap) = self.max_plant_gap_s
             && !(gap.is_finite() && gap >= 0.0011)
         {
-            return Err(LarError::invalid(
+            return Err(AgentError::config(
                 "sim.max_plant_gap_s",
                 format!(
                     "must be finite and at least the 1 ms period plus a sub-step (0.0011 s), got {gap}"
@@ -158,20 +158,20 @@ impl SimConfig {
         lar_core::error::non_negative("sim.push_amplitude_n.min", self.push_amplitude_n.0)?;
         lar_core::error::positive("sim.push_amplitude_n.max", self.push_amplitude_n.1)?;
         if self.push_amplitude_n.0 > self.push_amplitude_n.1 {
-            return Err(LarError::invalid(
+            return Err(AgentError::config(
                 "sim.push_amplitude_n",
                 "min exceeds max".to_string(),
             ));
         }
         if !(1000.0..=100_000.0).contains(&self.plant_rate_hz) {
-            return Err(LarError::invalid(
+            return Err(AgentError::config(
                 "sim.plant_rate_hz",
                 format!("must be in 1000..=100000, got {}", self.plant_rate_hz),
             ));
         }
         for (i, a) in self.therapist.iter().enumerate() {
             ArmImpedance::new(a.m_kg, a.b_n_s_m, a.k_n_m)
-                .map_err(|e| LarError::invalid(format!("sim.therapist[{i}]"), e.to_string()))?;
+                .map_err(|e| AgentError::config(format!("sim.therapist[{i}]"), e.to_string()))?;
         }
         Ok(())
     }
@@ -246,7 +246,7 @@ pub struct SimDriver {
 
 impl SimDriver {
     /// Build the plant and the simulated person. Errors name `sim.*`.
-    pub fn new(config: SimConfig) -> Result<Self, LarError> {
+    pub fn new(config: SimConfig) -> Result<Self, AgentError> {
         config.validate()?;
         let h_s = 1.0 / config.plant_rate_hz;
         let seed = config.seed;

@@ -12,7 +12,6 @@ use std::io;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 
-use lar_core::LarError;
 use lar_core::protocol::WireError;
 use lar_core::protocol::bridge::{
     self, BridgeCommand, BridgeMessage, BridgeState, COMMAND_LEN, CommandMode, MAX_DATAGRAM_LEN,
@@ -21,6 +20,7 @@ use lar_core::protocol::bridge::{
 use lar_core::protocol::seq::{SeqVerdict, SequenceStats, SequenceWindow};
 
 use super::{DriverFault, MAX_JOINTS, ReadStatus, RobotDriver, RobotState, TorqueCommand};
+use crate::error::AgentError;
 
 /// Consecutive too-old states after which the controller is assumed to have restarted.
 pub const RESYNC_AFTER: u32 = 32;
@@ -71,19 +71,18 @@ pub struct UdpBridgeDriver {
 
 impl UdpBridgeDriver {
     /// Bind `local`, connect to the controller, go non-blocking. Errors name the field.
-    pub fn connect(config: UdpBridgeConfig) -> Result<Self, LarError> {
+    pub fn connect(config: UdpBridgeConfig) -> Result<Self, AgentError> {
         if config.n_joints == 0 || config.n_joints > MAX_JOINTS {
-            return Err(LarError::invalid(
+            return Err(AgentError::config(
                 "n_joints",
                 format!("must be in 1..={MAX_JOINTS}, got {}", config.n_joints),
             ));
         }
         if config.stale_after.is_zero() {
-            return Err(LarError::invalid("stale_after", "must be > 0"));
+            return Err(AgentError::config("stale_after", "must be > 0"));
         }
-        let local = |e: io::Error| LarError::invalid("local", format!("{}: {e}", config.local));
-        let remote =
-            |e: io::Error| LarError::invalid("controller", format!("{}: {e}", config.controller));
+        let local = |e: io::Error| AgentError::io_at("local", config.local, e);
+        let remote = |e: io::Error| AgentError::io_at("controller", config.controller, e);
         let socket = UdpSocket::bind(config.local).map_err(local)?;
         socket.connect(config.controller).map_err(remote)?;
         socket.set_nonblocking(true).map_err(local)?;

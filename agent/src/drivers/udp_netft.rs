@@ -16,12 +16,12 @@
 use std::net::{SocketAddr, ToSocketAddrs};
 use std::time::Duration;
 
-use lar_core::LarError;
 use lar_core::protocol::rdt::{self, RdtScale};
 
 use super::ati_netft::{NetFtConfig, NetFtSensor, NetFtStats};
 use super::udp::{BridgeStats, UdpBridgeConfig, UdpBridgeDriver};
 use super::{DriverFault, ReadStatus, RobotDriver, RobotState, TorqueCommand};
+use crate::error::AgentError;
 
 /// A parsed `--ft` value: `ati:HOST[:PORT][,counts_per_force=X][,counts_per_torque=Y]`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,9 +33,9 @@ pub struct FtSpec {
 impl FtSpec {
     /// ATI's factory default calibration counts (1 000 000 per N and per N·m) unless given;
     /// read the real ones from the sensor's web page. Errors name `ft` or `ft.<key>`.
-    pub fn parse(text: &str) -> Result<Self, LarError> {
+    pub fn parse(text: &str) -> Result<Self, AgentError> {
         let Some(rest) = text.strip_prefix("ati:") else {
-            return Err(LarError::invalid(
+            return Err(AgentError::config(
                 "ft",
                 format!(
                     "expected `ati:HOST[:PORT][,counts_per_force=…,counts_per_torque=…]`, got `{text}`"
@@ -45,7 +45,7 @@ impl FtSpec {
         let mut parts = rest.split(',');
         let host = parts.next().unwrap_or_default().trim();
         if host.is_empty() {
-            return Err(LarError::invalid("ft", "missing sensor host"));
+            return Err(AgentError::config("ft", "missing sensor host"));
         }
         let with_port = if host.parse::<SocketAddr>().is_ok()
             || (host.contains(':') && !host.starts_with('['))
@@ -56,13 +56,15 @@ impl FtSpec {
         };
         let sensor = with_port
             .to_socket_addrs()
-            .map_err(|e| LarError::invalid("ft", format!("`{with_port}`: {e}")))?
+            .map_err(|e| AgentError::config("ft", format!("`{with_port}`: {e}")))?
             .next()
-            .ok_or_else(|| LarError::invalid("ft", format!("`{with_port}` resolves to nothing")))?;
+            .ok_or_else(|| {
+                AgentError::config("ft", format!("`{with_port}` resolves to nothing"))
+            })?;
         let (mut cpf, mut cpt) = (1_000_000.0, 1_000_000.0);
         for kv in parts {
             let Some((k, v)) = kv.split_once('=') else {
-                return Err(LarError::invalid(
+                return Err(AgentError::config(
                     "ft",
                     format!("expected key=value, got `{kv}`"),
                 ));
@@ -70,19 +72,19 @@ impl FtSpec {
             let (k, v) = (k.trim(), v.trim());
             let x: f64 = v
                 .parse()
-                .map_err(|e| LarError::invalid(format!("ft.{k}"), format!("`{v}`: {e}")))?;
+                .map_err(|e| AgentError::config(format!("ft.{k}"), format!("`{v}`: {e}")))?;
             match k {
                 "counts_per_force" => cpf = x,
                 "counts_per_torque" => cpt = x,
                 other => {
-                    return Err(LarError::invalid(
+                    return Err(AgentError::config(
                         "ft",
                         format!("unknown key `{other}` (counts_per_force, counts_per_torque)"),
                     ));
                 }
             }
         }
-        let scale = RdtScale::new(cpf, cpt).map_err(|e| LarError::invalid("ft", e.to_string()))?;
+        let scale = RdtScale::new(cpf, cpt).map_err(|e| AgentError::config("ft", e.to_string()))?;
         Ok(Self { sensor, scale })
     }
 }
@@ -96,11 +98,10 @@ pub struct UdpNetFtDriver {
 
 impl UdpNetFtDriver {
     /// Connect both sockets and start the sensor streaming. Errors name the field.
-    pub fn connect(robot: UdpBridgeConfig, ft: NetFtConfig) -> Result<Self, LarError> {
+    pub fn connect(robot: UdpBridgeConfig, ft: NetFtConfig) -> Result<Self, AgentError> {
         let robot = UdpBridgeDriver::connect(robot)?;
         let ft = NetFtSensor::connect(ft)?;
-        ft.start_streaming()
-            .map_err(|e| LarError::invalid("ft", format!("cannot start streaming: {e}")))?;
+        ft.start_streaming().map_err(|e| AgentError::io("ft", e))?;
         Ok(Self { robot, ft })
     }
 
@@ -109,7 +110,7 @@ impl UdpNetFtDriver {
         robot: UdpBridgeConfig,
         spec: FtSpec,
         stale_after: Duration,
-    ) -> Result<Self, LarError> {
+    ) -> Result<Self, AgentError> {
         let local = SocketAddr::new(robot.local.ip(), 0);
         let mut cfg = NetFtConfig::new(spec.sensor, local, spec.scale);
         cfg.stale_after = stale_after;

@@ -22,8 +22,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use lar_core::LarError;
-
 use super::buffers::{CommandRx, TelemetryTx, command_slot, telemetry};
 use super::os::{self, ThreadUsage};
 use super::{
@@ -31,6 +29,7 @@ use super::{
     RealtimeStatus, Summary, Tick, TripReason, WatchdogAction, apply_realtime, pin_current_thread,
     run_loop,
 };
+use crate::error::AgentError;
 
 /// Where the bench's threads run.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
@@ -302,15 +301,11 @@ fn setup_measuring_thread(realtime: RealtimeRequest, cpu: Option<usize>) -> Real
     status
 }
 
-fn spawn_err(e: std::io::Error) -> LarError {
-    LarError::invalid("bench", format!("cannot spawn a bench thread: {e}"))
-}
-
 fn run_bare_round(
     config: &BenchConfig,
     cycles: u64,
     start: Duration,
-) -> Result<(Histogram, PhaseReport, RealtimeStatus), LarError> {
+) -> Result<(Histogram, PhaseReport, RealtimeStatus), AgentError> {
     let (period, spin, realtime) = (config.period, config.spin, config.realtime);
     let cpu = config.pinning.rt_cpu;
     let t = std::thread::Builder::new()
@@ -326,9 +321,9 @@ fn run_bare_round(
             report.late_periods = log.relative_to(start);
             (h, report, status)
         })
-        .map_err(spawn_err)?;
+        .map_err(AgentError::spawn("bench"))?;
     t.join()
-        .map_err(|_| LarError::invalid("bench", "bare loop thread panicked"))
+        .map_err(|_| AgentError::Panicked("bare bench loop"))
 }
 
 struct LoopRound {
@@ -343,7 +338,7 @@ fn run_loop_round(
     config: &BenchConfig,
     cycles: u64,
     start: Duration,
-) -> Result<LoopRound, LarError> {
+) -> Result<LoopRound, AgentError> {
     let loop_config = LoopConfig {
         period: config.period,
         watchdog_action: WatchdogAction::CountAndRearm,
@@ -383,7 +378,7 @@ fn run_loop_round(
             std::hint::black_box(last);
             (received, rx.dropped())
         })
-        .map_err(spawn_err)?;
+        .map_err(AgentError::spawn("bench"))?;
     let (spin, realtime, cpu) = (config.spin, config.realtime, config.pinning.rt_cpu);
     let rt = std::thread::Builder::new()
         .name(loop_config.thread_name.clone())
@@ -401,15 +396,15 @@ fn run_loop_round(
             let counters = probe.finish();
             report.map(|r| (r, counters, status, cycle.late.relative_to(start)))
         })
-        .map_err(spawn_err)?;
+        .map_err(AgentError::spawn("bench"))?;
     let joined = rt.join();
     done.store(true, Ordering::Relaxed);
     let Ok(result) = joined else {
-        return Err(LarError::invalid("bench", "loop thread panicked"));
+        return Err(AgentError::Panicked("bench loop"));
     };
     let (report, counters, status, late_periods) = result?;
     let Ok((received, dropped)) = consumer.join() else {
-        return Err(LarError::invalid("bench", "consumer thread panicked"));
+        return Err(AgentError::Panicked("bench consumer"));
     };
     let mut p = phase(&report.period_error, report.skipped, counters);
     p.compute = Some(report.compute.summary());
@@ -434,10 +429,10 @@ fn add_counters(a: &mut ThreadCounters, b: ThreadCounters) {
 
 /// Run `rounds` alternating rounds of both phases (ABBA order), each phase on a fresh thread
 /// with the same real-time request, pin, clock and spin; totals merge the rounds.
-pub fn run_bench(config: BenchConfig) -> Result<BenchReport, LarError> {
+pub fn run_bench(config: BenchConfig) -> Result<BenchReport, AgentError> {
     lar_core::error::positive("seconds", config.seconds)?;
     if config.rounds == 0 || config.rounds > 1000 {
-        return Err(LarError::invalid(
+        return Err(AgentError::config(
             "rounds",
             format!("must be in 1..=1000, got {}", config.rounds),
         ));
@@ -500,7 +495,7 @@ pub fn run_bench(config: BenchConfig) -> Result<BenchReport, LarError> {
             }
         }
         let (Some(bare), Some(rt_loop)) = (bare, rt) else {
-            return Err(LarError::invalid(
+            return Err(AgentError::config(
                 "bench",
                 "a round did not run both phases",
             ));

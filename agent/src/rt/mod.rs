@@ -23,7 +23,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use lar_core::LarError;
+use crate::error::AgentError;
 
 pub use clock::{Clock, MonotonicClock, SimClock};
 pub use histogram::{Histogram, Summary};
@@ -143,9 +143,9 @@ impl Default for LoopConfig {
 }
 
 impl LoopConfig {
-    pub fn validate(&self) -> Result<(), LarError> {
+    pub fn validate(&self) -> Result<(), AgentError> {
         if self.period < Duration::from_micros(50) || self.period > Duration::from_secs(1) {
-            return Err(LarError::invalid(
+            return Err(AgentError::config(
                 "period",
                 format!("must be in 50 µs..=1 s, got {:?}", self.period),
             ));
@@ -153,7 +153,7 @@ impl LoopConfig {
         if let Some(p) = self.realtime.fifo_priority
             && !(1..=99).contains(&p)
         {
-            return Err(LarError::invalid(
+            return Err(AgentError::config(
                 "realtime.fifo_priority",
                 format!("must be in 1..=99, got {p}"),
             ));
@@ -200,7 +200,7 @@ pub fn run_loop<C, Y>(
     cycle: &mut Y,
     config: &LoopConfig,
     stop: &AtomicBool,
-) -> Result<LoopReport, LarError>
+) -> Result<LoopReport, AgentError>
 where
     C: Clock + ?Sized,
     Y: Cycle + ?Sized,
@@ -374,7 +374,7 @@ pub fn allowed_cpus() -> Vec<usize> {
 }
 
 /// The loop thread: joins to the cycle (final state) and the report.
-pub type LoopHandle<Y> = JoinHandle<Result<(Y, LoopReport), LarError>>;
+pub type LoopHandle<Y> = JoinHandle<Result<(Y, LoopReport), AgentError>>;
 
 /// Start the loop on its own named thread with the configured real-time request. The thread
 /// returns the cycle (to read its final state) and the report.
@@ -383,7 +383,7 @@ pub fn spawn<C, Y>(
     mut cycle: Y,
     config: LoopConfig,
     stop: Arc<AtomicBool>,
-) -> Result<LoopHandle<Y>, LarError>
+) -> Result<LoopHandle<Y>, AgentError>
 where
     C: Clock + 'static,
     Y: Cycle + 'static,
@@ -402,5 +402,5 @@ where
             report.realtime = realtime;
             Ok((cycle, report))
         })
-        .map_err(|e| LarError::invalid("thread_name", format!("cannot spawn loop thread: {e}")))
+        .map_err(AgentError::spawn("1 kHz loop"))
 }

@@ -6,7 +6,7 @@
 use std::fmt;
 use std::time::Duration;
 
-use lar_core::LarError;
+use crate::error::AgentError;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct WatchdogConfig {
@@ -29,21 +29,21 @@ impl Default for WatchdogConfig {
 }
 
 impl WatchdogConfig {
-    pub fn validate(&self) -> Result<(), LarError> {
+    pub fn validate(&self) -> Result<(), AgentError> {
         if self.max_consecutive == 0 {
-            return Err(LarError::invalid(
+            return Err(AgentError::config(
                 "watchdog.max_consecutive",
                 "must be >= 1",
             ));
         }
         if self.max_in_window == 0 || self.max_in_window > 100_000 {
-            return Err(LarError::invalid(
+            return Err(AgentError::config(
                 "watchdog.max_in_window",
                 format!("must be in 1..=100000, got {}", self.max_in_window),
             ));
         }
         if self.window.is_zero() {
-            return Err(LarError::invalid("watchdog.window", "must be > 0"));
+            return Err(AgentError::config("watchdog.window", "must be > 0"));
         }
         Ok(())
     }
@@ -86,7 +86,7 @@ pub struct DeadlineWatchdog {
 }
 
 impl DeadlineWatchdog {
-    pub fn new(config: WatchdogConfig) -> Result<Self, LarError> {
+    pub fn new(config: WatchdogConfig) -> Result<Self, AgentError> {
         config.validate()?;
         Ok(Self {
             config,

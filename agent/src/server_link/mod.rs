@@ -47,6 +47,7 @@ use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
 use tokio_tungstenite::tungstenite::{self, Message};
 
+use crate::error::AgentError;
 use crate::rt::buffers::TelemetryRx;
 use spool::{BatchKey, Spool, SpoolError};
 
@@ -625,15 +626,15 @@ pub fn spawn_batcher<const N: usize>(
     ring: TelemetryRx<TelemetrySample<N>>,
     config: BatchConfig,
     spool: Arc<Spool>,
-) -> Result<Batcher, LarError> {
+) -> Result<Batcher, AgentError> {
     if config.channels.len() != N {
-        return Err(LarError::invalid(
+        return Err(AgentError::config(
             "channels",
             format!("{} names for {N} values", config.channels.len()),
         ));
     }
     if config.batch_samples == 0 || config.batch_samples > lar_core::protocol::link::MAX_SAMPLES {
-        return Err(LarError::invalid(
+        return Err(AgentError::config(
             "batch_samples",
             format!("must be in 1..={}", lar_core::protocol::link::MAX_SAMPLES),
         ));

@@ -1,20 +1,24 @@
 //! `agent run`: the [`Cycle`] that drives one robot at 1 kHz, and everything that surrounds it
 //! off the hot path (construction, validation, event printing, recording).
 //!
-//! Per tick, [`AgentCycle::step`]:
-//! 1. read the driver (angles, task-space force) and the local e-stop input;
-//! 2. poll the TIL link (TIL mode): the peer's newest packet, its link state;
-//! 3. the controller: **master** — DFR force reflection `τ_m = J_mᵀ K_f f_s` (3.4/4.25) of the
-//!    slave force reconstructed from the peer's joint torques (`f_s = J_s⁻ᵀ τ_s`); **home, TIL**
-//!    — DFR PD tracking of the peer's master angles (3.5/4.26); **home, TOOL** — TDE impedance
+//! Per tick, [`AgentCycle::step`] runs its stages (`stages.rs`, each a method with plain-value
+//! inputs and outputs):
+//! 1. `take_command` — the newest reset or prescription from the async side;
+//! 2. `read` — the driver (angles, task-space force) and the e-stop levels (local button, the
+//!    server's e-stop);
+//! 3. `poll_peer` — the TIL link (TIL mode): the peer's newest packet, its link state;
+//! 4. `control` — **master**: DFR force reflection `τ_m = J_mᵀ K_f f_s` (3.4/4.25) of the
+//!    slave force reconstructed from the peer's joint torques (`f_s = J_s⁻ᵀ τ_s`); **home, TIL**:
+//!    DFR PD tracking of the peer's master angles (3.5/4.26); **home, TOOL**: TDE impedance
 //!    control (3.22/4.43) through a [`TdeSwitch1`]/[`TdeSwitch2`] (blended on parameter change);
 //!    at a phase start (first drive, or after a reset) the output is cosine-blended from zero
 //!    ([`CosineBlend`], 0.5 s);
-//! 4. the [`SafetySupervisor`] (last word: zero torque + brake, latched until reset);
-//! 5. write the torque (or command the driver's safe state);
-//! 6. send our state to the peer (flags: `SAFE_STATE` when *this* side tripped for a local
-//!    reason, `HOLDING` otherwise when not driving);
-//! 7. push a [`Sample`] into the telemetry ring and any [`AgentEvent`] into the event ring.
+//! 5. `supervise` — the [`SafetySupervisor`] (last word: zero torque + brake, latched until
+//!    reset), then a pending reset;
+//! 6. `command` — write the torque (or command the driver's safe state);
+//! 7. `tell_peer` — our state to the peer (flags: `SAFE_STATE` when *this* side tripped for a
+//!    local reason, `HOLDING` otherwise when not driving);
+//! 8. `record` — a [`Sample`] into the telemetry ring and the running figures.
 //!
 //! Nothing in `step` allocates, locks, logs or blocks. Deadline misses: the loop measures them
 //! (`Tick::skipped`, run with [`crate::rt::WatchdogAction::Delegate`]), the cycle counts the
@@ -34,6 +38,7 @@ pub mod prescription;
 pub mod recorder;
 pub mod run;
 pub mod server_mode;
+mod stages;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -44,8 +49,8 @@ use nalgebra::Vector2;
 use lar_core::LarError;
 use lar_core::control::{
     CosineBlend, Dfr1, Dfr2, Envelope, ErrorDynamics, Estimation, JointDifferentiator2,
-    TargetModel1, TargetModel2, TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeInput1,
-    TdeInput2, TdeSwitch1, TdeSwitch2,
+    TargetModel1, TargetModel2, TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeSwitch1,
+    TdeSwitch2,
 };
 use lar_core::kinematics::{one_dof, planar};
 use lar_core::protocol::til::{self, Role};
@@ -55,10 +60,11 @@ use lar_core::safety::{
 };
 
 use crate::drivers::sim::{MASTER_ZERO_RAD, slave_zero_rad};
-use crate::drivers::{RobotDriver, RobotState, TorqueCommand};
+use crate::drivers::{RobotDriver, RobotState};
+use crate::error::AgentError;
 use crate::rt::buffers::{CommandRx, CommandTx, TelemetryRx, TelemetryTx, command_slot, telemetry};
 use crate::rt::{Cycle, CycleOutcome, Tick};
-use crate::teleop_link::{LinkState, SafeReason, TilEndpoint, TilStats};
+use crate::teleop_link::{TilEndpoint, TilStats};
 
 pub use prescription::Prescription;
 
@@ -142,19 +148,19 @@ impl EnvelopeShare {
     pub fn envelope<const N: usize>(
         &self,
         limits: &SafetyLimits<N>,
-    ) -> Result<Envelope<N>, LarError> {
+    ) -> Result<Envelope<N>, AgentError> {
         for (name, v) in [("velocity", self.velocity), ("accel", self.accel)] {
             if !(v > 0.0 && v <= 1.0) {
-                return Err(LarError::invalid(
+                return Err(AgentError::config(
                     format!("envelope.{name}_share"),
                     format!("must be in (0, 1], got {v}"),
                 ));
             }
         }
-        Envelope::new(
+        Ok(Envelope::new(
             limits.joints.map(|j| self.velocity * j.velocity_rad_s),
             limits.joints.map(|j| self.accel * j.accel_rad_s2),
-        )
+        )?)
     }
 }
 
@@ -303,7 +309,7 @@ impl AgentHandle {
 
     /// Validate `p` again (bounds, Theorem 1, ζ) and hand it to the loop; a rejected one never
     /// reaches the loop and the error names the field.
-    pub fn set_prescription(&self, p: Prescription) -> Result<(), LarError> {
+    pub fn set_prescription(&self, p: Prescription) -> Result<(), AgentError> {
         check_prescription(&p, self.n_dof, &self.bounds)?;
         self.commands.publish(ControlCommand::Prescription(p));
         Ok(())
@@ -564,23 +570,23 @@ impl<D: RobotDriver> AgentCycle<D> {
         mut driver: D,
         link: Option<TilEndpoint>,
         sample_capacity: usize,
-    ) -> Result<(Self, AgentHandle, AgentRings), LarError> {
+    ) -> Result<(Self, AgentHandle, AgentRings), AgentError> {
         let n = config.n_dof;
-        let fail = |driver: &mut D, e: LarError| -> LarError {
+        let fail = |driver: &mut D, e: AgentError| -> AgentError {
             let _ = driver.safe_state(Duration::ZERO);
             e
         };
         if !(1..=2).contains(&n) {
             return Err(fail(
                 &mut driver,
-                LarError::invalid("dof", format!("must be 1 or 2, got {n}")),
+                AgentError::config("dof", format!("must be 1 or 2, got {n}")),
             ));
         }
         let joints = driver.n_joints();
         if joints != n {
             return Err(fail(
                 &mut driver,
-                LarError::invalid("dof", format!("driver has {joints} joints, config {n}")),
+                AgentError::config("dof", format!("driver has {joints} joints, config {n}")),
             ));
         }
         let law = match Self::build_law(&config) {
@@ -590,21 +596,25 @@ impl<D: RobotDriver> AgentCycle<D> {
         if config.mode == Mode::Til && link.is_none() {
             return Err(fail(
                 &mut driver,
-                LarError::invalid("peer", "TIL needs a peer link (--peer, --bind)"),
+                AgentError::config("peer", "TIL needs a peer link (--peer, --bind)"),
             ));
         }
         let supervisor = match limits_for(config.role, n) {
             (Some(l), _) => {
                 let mut sc = SupervisorConfig::with_limits(l);
                 sc.watchdog = config.watchdog;
-                SafetySupervisor::new(sc).map(Supervisor::One)
+                SafetySupervisor::new(sc)
+                    .map(Supervisor::One)
+                    .map_err(AgentError::from)
             }
             (_, Some(l)) => {
                 let mut sc = SupervisorConfig::with_limits(l);
                 sc.watchdog = config.watchdog;
-                SafetySupervisor::new(sc).map(Supervisor::Two)
+                SafetySupervisor::new(sc)
+                    .map(Supervisor::Two)
+                    .map_err(AgentError::from)
             }
-            _ => Err(LarError::invalid("dof", "no limits")),
+            _ => Err(AgentError::config("dof", "no limits")),
         };
         let supervisor = match supervisor {
             Ok(s) => s,
@@ -652,12 +662,12 @@ impl<D: RobotDriver> AgentCycle<D> {
         ))
     }
 
-    fn build_law(c: &AgentConfig) -> Result<Law, LarError> {
+    fn build_law(c: &AgentConfig) -> Result<Law, AgentError> {
         Ok(match (c.role, c.mode, c.n_dof) {
             (Role::Master, Mode::Til, 1) => Law::Master1(Dfr1::thesis()),
             (Role::Master, Mode::Til, _) => Law::Master2(Dfr2::thesis()),
             (Role::Master, Mode::Tool, _) => {
-                return Err(LarError::invalid(
+                return Err(AgentError::config(
                     "mode",
                     "TOOL replay runs on the home agent (role home)",
                 ));
@@ -666,7 +676,7 @@ impl<D: RobotDriver> AgentCycle<D> {
             (Role::Home, Mode::Til, _) => Law::Home2(Dfr2::thesis()),
             (Role::Home, Mode::Tool, n) => {
                 let Some(p) = c.prescription else {
-                    return Err(LarError::invalid(
+                    return Err(AgentError::config(
                         "impedance",
                         "TOOL needs a prescription (--impedance or --prescription)",
                     ));
@@ -821,341 +831,18 @@ impl<D: RobotDriver> AgentCycle<D> {
 }
 
 impl<D: RobotDriver> Cycle for AgentCycle<D> {
+    /// One period, stage by stage (`stages.rs`): each stage reads what the earlier ones
+    /// produced and nothing else.
     fn step(&mut self, tick: &Tick) -> CycleOutcome {
-        let now = tick.wake;
-        let now_s = now.as_secs_f64();
-        // The control laws are discrete-time designs at the nominal rate (TDE with L = 1
-        // sample, fixed-coefficient filters), so they step by the nominal period; the safety
-        // supervisor takes the measured dt (below). A late period is the deadline watchdog's
-        // business, and the simulated plant freezes with its host (`SimConfig::max_plant_gap_s`).
-        let dt = tick.period.as_secs_f64();
-        let n = self.config.n_dof;
-        let cycle = tick.index;
         self.stats.cycles += 1;
-
-        // 1. Commands and the local e-stop.
-        match self.commands.take() {
-            Some(ControlCommand::Reset) => self.reset_pending = true,
-            Some(ControlCommand::Prescription(p)) => match (&mut self.law, p) {
-                (Law::Tool1 { sw, target }, Prescription::One(z)) => {
-                    sw.request(z);
-                    target.impedance = z;
-                    self.emit(AgentEvent::PrescriptionApplied { cycle, t_s: now_s });
-                }
-                (Law::Tool2 { sw, target }, Prescription::Two(z)) => {
-                    let accepted = sw.request(z).is_ok() && target.set_impedance(z).is_ok();
-                    if accepted {
-                        self.emit(AgentEvent::PrescriptionApplied { cycle, t_s: now_s });
-                    }
-                }
-                _ => {}
-            },
-            None => {}
-        }
-        let estop_local = self.estop.load(Ordering::Relaxed)
-            || self
-                .remote_estop
-                .as_ref()
-                .is_some_and(|l| l.load(Ordering::Relaxed));
-
-        // 2. Driver.
-        let mut driver_fault = false;
-        if let Err(fault) = self.driver.read(now, &mut self.state) {
-            driver_fault = true;
-            self.stats.driver_faults += 1;
-            if let crate::drivers::DriverFault::SensorStatus { status } = fault
-                && !self.sensor_fault_reported
-            {
-                self.sensor_fault_reported = true;
-                self.stats.sensor_faults += 1;
-                self.emit(AgentEvent::SensorFault {
-                    cycle,
-                    t_s: now_s,
-                    status,
-                });
-            }
-        }
-        let s = self.state;
-        let q = [s.q_rad[0], if n == 2 { s.q_rad[1] } else { 0.0 }];
-        let force = if n == 1 {
-            [s.wrench[1], 0.0]
-        } else {
-            [s.wrench[0], s.wrench[1]]
-        };
-        let w = self.diff.step(dt, q);
-        let (rel, cart) = self.positions(q);
-
-        // 3. TIL link.
-        let mut peer = None;
-        let mut link_may_drive = self.config.mode == Mode::Tool;
-        let mut estop_remote = false;
-        if let Some(link) = self.link.as_mut() {
-            let view = link.poll(now);
-            if view.fresh {
-                self.last_heard_s = Some(now_s);
-                self.stats.peer_packets += 1;
-            }
-            link_may_drive = view.state.may_drive();
-            if let Some(p) = view.peer {
-                estop_remote = p.flags & til::flags::SAFE_STATE != 0;
-                peer = Some(p);
-            }
-            if let LinkState::SafeState {
-                reason: SafeReason::PeerSilent { .. },
-                ..
-            } = view.state
-            {
-                let e = self.supervisor.trip(TripReason::PeerSilent, now_s);
-                self.record_trip(cycle, e);
-            }
-        }
-        if driver_fault {
-            let e = self.supervisor.trip(TripReason::SensorStale, now_s);
-            self.record_trip(cycle, e);
-        }
-
-        // 4. Controller.
-        let wants_drive = link_may_drive && !self.supervisor.is_tripped();
-        if wants_drive && !self.driving {
-            self.driving = true;
-            self.blend.start();
-            // A fresh start: no stale delayed sample, the reference at the measured state.
-            match &mut self.law {
-                Law::Tool1 { sw, target } => {
-                    sw.restart();
-                    target.reset(rel[0], 0.0);
-                }
-                Law::Tool2 { sw, target } => {
-                    sw.restart();
-                    let p0 = target.setpoint_m;
-                    target.reset([rel[0] + p0[0], rel[1] + p0[1]], [0.0; 2]);
-                }
-                _ => {}
-            }
-            self.emit(AgentEvent::Driving { cycle, t_s: now_s });
-        }
-        let mut target = [0.0; 2];
-        let mut model = [0.0; 2];
-        let mut shaping = false;
-        let mut cmd = [0.0; 2];
-        if self.driving {
-            match &mut self.law {
-                Law::Master1(dfr) => {
-                    if let Some(p) = &peer {
-                        let f = Self::slave_force_from_packet(1, &p.q_rad, &p.tau_nm);
-                        cmd[0] = dfr.master_torque(q[0], f[0]);
-                    }
-                }
-                Law::Master2(dfr) => {
-                    if let Some(p) = &peer {
-                        let f = Self::slave_force_from_packet(2, &p.q_rad, &p.tau_nm);
-                        cmd = dfr.master_torque(q, f);
-                    }
-                }
-                Law::Home1(dfr) => {
-                    if let Some(p) = &peer {
-                        cmd[0] = dfr.slave_torque(p.q_rad[0], p.dq_rad_s[0], q[0], w[0]);
-                    }
-                }
-                Law::Home2(dfr) => {
-                    if let Some(p) = &peer {
-                        cmd = dfr.slave_torque(
-                            [p.q_rad[0], p.q_rad[1]],
-                            [p.dq_rad_s[0], p.dq_rad_s[1]],
-                            q,
-                            w,
-                        );
-                    }
-                }
-                Law::Tool1 { sw, target: tm } => {
-                    cmd[0] = sw.step(
-                        dt,
-                        TdeInput1 {
-                            theta_rad: q[0],
-                            theta_dot_rad_s: w[0],
-                            force_n: force[0],
-                        },
-                    );
-                    model[0] = tm.step(dt, sw.active().filtered_force_n());
-                    target[0] = sw.active().reference_position_m().unwrap_or(model[0]);
-                    shaping = sw.active().reference_shaped();
-                }
-                Law::Tool2 { sw, target: tm } => {
-                    cmd = sw.step(
-                        dt,
-                        TdeInput2 {
-                            theta_rad: q,
-                            theta_dot_rad_s: w,
-                            force_n: force,
-                        },
-                    );
-                    let pt = tm.step(dt, sw.active().filtered_force_n());
-                    let p0 = tm.setpoint_m;
-                    model = [pt[0] - p0[0], pt[1] - p0[1]];
-                    target = sw
-                        .active()
-                        .reference_position_m()
-                        .map_or(model, |r| [r[0] - p0[0], r[1] - p0[1]]);
-                    shaping = sw.active().reference_shaped();
-                }
-            }
-            if self.blend.is_active() {
-                cmd = self.blend.step2(dt, [0.0; 2], cmd);
-            }
-        }
-
-        // 5. Supervisor.
-        let snap = Snap {
-            now_s,
-            encoder_time_s: s.received_at.as_secs_f64(),
-            force_time_s: s.received_at.as_secs_f64(),
-            theta: q,
-            force,
-            cart,
-            peer_last_heard_s: if self.link.is_some() {
-                self.last_heard_s
-            } else {
-                None
-            },
-            missed_deadlines: u32::try_from(self.robot_misses(tick.period, tick.skipped))
-                .unwrap_or(u32::MAX),
-            estop_local,
-            estop_remote,
-        };
-        // The robot time the sample spans where the driver knows it (the simulated plant freezes
-        // with a stalled host), else the measured time since the previous wake (the driver
-        // samples at wake); not the nominal period.
-        let sample_dt_s = s
-            .sample_interval_s
-            .filter(|dt| dt.is_finite() && *dt > 0.0)
-            .unwrap_or(tick.dt_s);
-        let v = self.supervisor.step(&snap, cmd, sample_dt_s);
-        if let Some(t) = v.new_trip {
-            self.tripped_by_peer = t.reason == TripReason::EStopRemote;
-        }
-        self.record_trip(cycle, v.new_trip);
-        if self.reset_pending {
-            self.reset_pending = false;
-            match self.supervisor.reset() {
-                Ok(()) => {
-                    if let Some(link) = self.link.as_mut() {
-                        link.rearm();
-                    }
-                    self.tripped_by_peer = false;
-                    self.driving = false;
-                    // The operator's reset also re-arms latched sensor faults; one still
-                    // present latches (and trips) again on the next read.
-                    if self.driver.clear_faults().is_err() {
-                        self.stats.driver_faults += 1;
-                    }
-                    self.sensor_fault_reported = false;
-                    self.emit(AgentEvent::Reset { cycle, t_s: now_s });
-                }
-                Err(reason) => self.emit(AgentEvent::ResetRefused {
-                    cycle,
-                    t_s: now_s,
-                    reason,
-                }),
-            }
-        }
-
-        // 6. Actuate.
-        let hold = v.tripped || v.brake || !self.driving;
-        if v.tripped {
-            self.driving = false;
-        }
-        if hold {
-            self.applied = [0.0; 2];
-            let _ = self.driver.safe_state(now);
-        } else {
-            self.applied = v.torque;
-            let mut tc = TorqueCommand {
-                n_joints: n,
-                ..TorqueCommand::default()
-            };
-            tc.tau_nm[..n].copy_from_slice(&v.torque[..n]);
-            if self.driver.write(now, &tc).is_err() {
-                self.stats.driver_faults += 1;
-                let _ = self.driver.safe_state(now);
-            }
-        }
-        match &mut self.law {
-            Law::Tool1 { sw, .. } => sw.set_applied_torque(self.applied[0]),
-            Law::Tool2 { sw, .. } => sw.set_applied_torque(self.applied),
-            _ => {}
-        }
-
-        // 7. Tell the peer.
-        if let Some(link) = self.link.as_mut() {
-            let flags = if self.supervisor.is_tripped() && !self.tripped_by_peer {
-                til::flags::SAFE_STATE
-            } else if hold {
-                til::flags::HOLDING
-            } else {
-                0
-            };
-            // Master: its applied torque; home: the measured patient joint torque J_sᵀ f_p.
-            let tau = match self.config.role {
-                Role::Master => self.applied,
-                Role::Home => [s.tau_nm[0], s.tau_nm[1]],
-            };
-            let finite = |a: [f64; 2]| a.map(|x| if x.is_finite() { x } else { 0.0 });
-            let _ = link.send(
-                now,
-                &finite(q)[..n],
-                &finite(w)[..n],
-                &finite(tau)[..n],
-                flags,
-            );
-        }
-
-        // 8. Telemetry and figures.
-        let (peer_position_m, peer_force_n) = match (&peer, self.config.role) {
-            (Some(p), Role::Master) => (
-                Self::slave_position_from_packet(n, &p.q_rad),
-                Self::slave_force_from_packet(n, &p.q_rad, &p.tau_nm),
-            ),
-            _ => ([0.0; 2], [0.0; 2]),
-        };
-        if self.driving && !v.tripped {
-            self.stats.driving_cycles += 1;
-            let (vs, a_s) = self.supervisor.limit_shares();
-            if vs.is_finite() && a_s.is_finite() {
-                self.stats.peak_velocity_share = self.stats.peak_velocity_share.max(vs);
-                self.stats.peak_accel_share = self.stats.peak_accel_share.max(a_s);
-            }
-            if self.config.mode == Mode::Tool && !self.blend.is_active() {
-                let e = ((rel[0] - target[0]).powi(2) + (rel[1] - target[1]).powi(2)).sqrt();
-                self.stats.tracking_max_m = self.stats.tracking_max_m.max(e);
-                self.stats.tracking_sum_sq_m2 += e * e;
-                self.stats.tracking_samples += 1;
-                let d = (target[0].powi(2) + target[1].powi(2)).sqrt();
-                self.stats.target_max_m = self.stats.target_max_m.max(d);
-                if shaping {
-                    self.stats.shaping_cycles += 1;
-                }
-                let dev = ((model[0] - target[0]).powi(2) + (model[1] - target[1]).powi(2)).sqrt();
-                self.stats.shaping_deviation_max_m = self.stats.shaping_deviation_max_m.max(dev);
-            }
-        }
-        let fmag = (force[0].powi(2) + force[1].powi(2)).sqrt();
-        if fmag.is_finite() {
-            self.stats.max_force_n = self.stats.max_force_n.max(fmag);
-        }
-        self.samples.push(Sample {
-            cycle,
-            t_s: tick.deadline.as_secs_f64(),
-            q_rad: q,
-            position_m: rel,
-            force_n: force,
-            torque_n_m: self.applied,
-            target_m: target,
-            shaping,
-            peer_position_m,
-            peer_force_n,
-            tripped: v.tripped,
-            driving: self.driving,
-        });
+        self.take_command(tick);
+        let r = self.read(tick);
+        let p = self.poll_peer(tick);
+        let c = self.control(tick, &r, &p);
+        let v = self.supervise(tick, &r, &p, c.torque_n_m);
+        let hold = self.command(tick, &v);
+        self.tell_peer(tick, &r, hold);
+        self.record(tick, &r, &p, &c, &v);
         CycleOutcome::Continue
     }
 
@@ -1238,11 +925,11 @@ pub fn loopback_til_pair(
     session_id: u64,
     key: &til::SessionKey,
     loss: crate::teleop_link::LossPolicy,
-) -> Result<(TilEndpoint, TilEndpoint), LarError> {
+) -> Result<(TilEndpoint, TilEndpoint), AgentError> {
     use crate::teleop_link::TilConfig;
     let any: std::net::SocketAddr = "127.0.0.1:0"
         .parse()
-        .map_err(|_| LarError::invalid("bind", "bad loopback address"))?;
+        .map_err(|_| AgentError::config("bind", "bad loopback address"))?;
     let cfg = |role| TilConfig {
         role,
         local: any,
@@ -1254,10 +941,7 @@ pub fn loopback_til_pair(
     };
     let mut m = TilEndpoint::bind(cfg(Role::Master))?;
     let mut h = TilEndpoint::bind(cfg(Role::Home))?;
-    let addr = |e: &TilEndpoint| {
-        e.local_addr()
-            .map_err(|e| LarError::invalid("bind", e.to_string()))
-    };
+    let addr = |e: &TilEndpoint| e.local_addr().map_err(|e| AgentError::io("bind", e));
     let (ma, ha) = (addr(&m)?, addr(&h)?);
     m.set_peer(ha);
     h.set_peer(ma);

@@ -16,9 +16,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use lar_core::LarError;
-
 use super::Sample;
+use crate::error::AgentError;
 use crate::rt::buffers::TelemetryRx;
 
 /// What a finished recording wrote.
@@ -33,14 +32,14 @@ pub struct RecordSummary {
 #[derive(Debug)]
 pub struct Recorder {
     stop: Arc<AtomicBool>,
-    thread: JoinHandle<Result<u64, LarError>>,
+    thread: JoinHandle<Result<u64, AgentError>>,
     path: PathBuf,
     partial: PathBuf,
     samples: TelemetryRx<Sample>,
 }
 
-fn io_err(path: &Path, e: std::io::Error) -> LarError {
-    LarError::invalid("record", format!("{}: {e}", path.display()))
+fn io_err(path: &Path, e: std::io::Error) -> AgentError {
+    AgentError::io_at("record", path.display(), e)
 }
 
 fn write_row(out: &mut impl Write, n_dof: usize, t0: f64, s: &Sample) -> std::io::Result<()> {
@@ -62,7 +61,7 @@ impl Recorder {
         path: &Path,
         n_dof: usize,
         samples: TelemetryRx<Sample>,
-    ) -> Result<Self, LarError> {
+    ) -> Result<Self, AgentError> {
         let mut partial = path.as_os_str().to_owned();
         partial.push(".partial");
         let partial = PathBuf::from(partial);
@@ -71,7 +70,7 @@ impl Recorder {
         let (stop2, rx, p2) = (stop.clone(), samples.clone(), partial.clone());
         let thread = std::thread::Builder::new()
             .name("tandem-record".into())
-            .spawn(move || -> Result<u64, LarError> {
+            .spawn(move || -> Result<u64, AgentError> {
                 let mut out = BufWriter::with_capacity(1 << 16, file);
                 let header = if n_dof == 1 { "t,y,fy" } else { "t,x,y,fx,fy" };
                 writeln!(out, "{header}").map_err(|e| io_err(&p2, e))?;
@@ -95,7 +94,7 @@ impl Recorder {
                 file.sync_all().map_err(|e| io_err(&p2, e))?;
                 Ok(rows)
             })
-            .map_err(|e| LarError::invalid("record", format!("cannot spawn writer: {e}")))?;
+            .map_err(AgentError::spawn("record writer"))?;
         Ok(Self {
             stop,
             thread,
@@ -106,12 +105,12 @@ impl Recorder {
     }
 
     /// Call after the loop has ended: drain, flush, sync, rename.
-    pub fn finish(self) -> Result<RecordSummary, LarError> {
+    pub fn finish(self) -> Result<RecordSummary, AgentError> {
         self.stop.store(true, Ordering::SeqCst);
         let rows = self
             .thread
             .join()
-            .map_err(|_| LarError::invalid("record", "writer thread panicked"))??;
+            .map_err(|_| AgentError::Panicked("record writer"))??;
         std::fs::rename(&self.partial, &self.path).map_err(|e| io_err(&self.path, e))?;
         Ok(RecordSummary {
             path: self.path,

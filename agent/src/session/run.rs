@@ -22,7 +22,6 @@ use std::time::Duration;
 
 use serde_json::{Value, json};
 
-use lar_core::LarError;
 use lar_core::control::Estimation;
 use lar_core::protocol::til::{Role, SessionKey};
 
@@ -32,6 +31,7 @@ use crate::drivers::RobotDriver;
 use crate::drivers::sim::{SimConfig, SimDriver, SimRole};
 use crate::drivers::udp::{UdpBridgeConfig, UdpBridgeDriver};
 use crate::drivers::udp_netft::{FtSpec, UdpNetFtDriver};
+use crate::error::AgentError;
 use crate::rt::{self, Clock, LoopConfig, MonotonicClock, RealtimeRequest, SimClock};
 use crate::teleop_link::{LossPolicy, TilConfig, TilEndpoint};
 use lar_core::sim::{ArmImpedance, VoluntaryCorrection};
@@ -141,20 +141,20 @@ fn loss_policy(o: &RunOptions) -> LossPolicy {
     }
 }
 
-fn build_link(o: &RunOptions) -> Result<Option<TilEndpoint>, LarError> {
+fn build_link(o: &RunOptions) -> Result<Option<TilEndpoint>, AgentError> {
     if o.mode != Mode::Til {
         return Ok(None);
     }
     let peer = o
         .peer
-        .ok_or_else(|| LarError::invalid("peer", "TIL needs --peer ADDR"))?;
+        .ok_or_else(|| AgentError::config("peer", "TIL needs --peer ADDR"))?;
     let local = o
         .bind
-        .ok_or_else(|| LarError::invalid("bind", "TIL needs --bind ADDR"))?;
+        .ok_or_else(|| AgentError::config("bind", "TIL needs --bind ADDR"))?;
     let key_hex = o
         .key_hex
         .as_deref()
-        .ok_or_else(|| LarError::invalid("key_hex", "TIL needs --key-hex (64 hex digits)"))?;
+        .ok_or_else(|| AgentError::config("key_hex", "TIL needs --key-hex (64 hex digits)"))?;
     let key = SessionKey::from_hex(key_hex)?;
     TilEndpoint::bind(TilConfig {
         role: o.role,
@@ -170,18 +170,18 @@ fn build_link(o: &RunOptions) -> Result<Option<TilEndpoint>, LarError> {
 
 /// Run `agent run` to completion; `out` receives the JSON lines. Returns whether the run
 /// ended without a trip.
-pub fn run(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
+pub fn run(o: &RunOptions, out: &mut dyn Write) -> Result<bool, AgentError> {
     if o.pair {
         return run_pair(o, out);
     }
     if o.ft.is_some() && o.driver != DriverKind::Udp {
-        return Err(LarError::invalid(
+        return Err(AgentError::config(
             "ft",
             "--ft attaches a force sensor to the udp driver (--driver udp)",
         ));
     }
     if !(1..=2).contains(&o.n_dof) {
-        return Err(LarError::invalid(
+        return Err(AgentError::config(
             "dof",
             format!("must be 1 or 2, got {}", o.n_dof),
         ));
@@ -189,7 +189,7 @@ pub fn run(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
     if let Some(s) = o.seconds
         && !(s.is_finite() && s > 0.0 && s <= 24.0 * 3600.0)
     {
-        return Err(LarError::invalid(
+        return Err(AgentError::config(
             "seconds",
             format!("must be in (0, 86400], got {s}"),
         ));
@@ -206,7 +206,7 @@ pub fn run(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
         }
         DriverKind::Udp => {
             let controller = o.controller.ok_or_else(|| {
-                LarError::invalid("controller", "the udp driver needs --controller ADDR")
+                AgentError::config("controller", "the udp driver needs --controller ADDR")
             })?;
             let local = o
                 .controller_bind
@@ -232,7 +232,7 @@ fn with_driver<D: RobotDriver + 'static>(
     o: &RunOptions,
     mut driver: D,
     out: &mut dyn Write,
-) -> Result<bool, LarError> {
+) -> Result<bool, AgentError> {
     let link = match build_link(o) {
         Ok(l) => l,
         Err(e) => {
@@ -320,7 +320,7 @@ fn with_driver<D: RobotDriver + 'static>(
         "record": record,
         "telemetry_dropped": if o.record.is_some() { rings.samples.dropped() } else { 0 },
     });
-    writeln!(out, "{summary}").map_err(|e| LarError::invalid("stdout", e.to_string()))?;
+    writeln!(out, "{summary}").map_err(|e| AgentError::io("stdout", e))?;
     let _ = out.flush();
     Ok(trip.is_none())
 }
@@ -346,7 +346,7 @@ fn spawn_and_print<C: Clock + 'static, Y: rt::Cycle + 'static>(
     stop: Arc<AtomicBool>,
     events: &[(&str, &crate::rt::buffers::TelemetryRx<AgentEvent>)],
     out: &mut dyn Write,
-) -> Result<(Y, rt::LoopReport), LarError> {
+) -> Result<(Y, rt::LoopReport), AgentError> {
     let handle = rt::spawn(clock, cycle, cfg, stop)?;
     let print = |out: &mut dyn Write| {
         for (side, ring) in events {
@@ -370,7 +370,7 @@ fn spawn_and_print<C: Clock + 'static, Y: rt::Cycle + 'static>(
     }
     let joined = handle
         .join()
-        .map_err(|_| LarError::invalid("loop", "the loop thread panicked"))??;
+        .map_err(|_| AgentError::config("loop", "the loop thread panicked"))??;
     print(out);
     Ok(joined)
 }
@@ -397,15 +397,18 @@ fn teleop_json(link: Option<&TilEndpoint>) -> Value {
 
 /// `--role pair`: master and home in one process (sim drivers, loopback TIL link), for a
 /// whole simulated session faster than real time with `--clock sim`.
-fn run_pair(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
+fn run_pair(o: &RunOptions, out: &mut dyn Write) -> Result<bool, AgentError> {
     if o.mode != Mode::Til {
-        return Err(LarError::invalid("role", "pair runs TIL (--mode til)"));
+        return Err(AgentError::config("role", "pair runs TIL (--mode til)"));
     }
     if o.driver != DriverKind::Sim {
-        return Err(LarError::invalid("driver", "pair runs the sim driver only"));
+        return Err(AgentError::config(
+            "driver",
+            "pair runs the sim driver only",
+        ));
     }
     let Some(seconds) = o.seconds else {
-        return Err(LarError::invalid("seconds", "pair needs --seconds"));
+        return Err(AgentError::config("seconds", "pair needs --seconds"));
     };
     let key = match o.key_hex.as_deref() {
         Some(k) => SessionKey::from_hex(k)?,
@@ -481,7 +484,7 @@ fn run_pair(o: &RunOptions, out: &mut dyn Write) -> Result<bool, LarError> {
         "loop": loop_json(&report),
         "record": record,
     });
-    writeln!(out, "{summary}").map_err(|e| LarError::invalid("stdout", e.to_string()))?;
+    writeln!(out, "{summary}").map_err(|e| AgentError::io("stdout", e))?;
     let _ = out.flush();
     Ok(pair.master.trip_event().is_none() && pair.home.trip_event().is_none())
 }

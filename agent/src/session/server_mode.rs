@@ -53,7 +53,6 @@ use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
 
-use lar_core::LarError;
 use lar_core::cases::channels;
 use lar_core::protocol::link::{
     AgentMessage, AgentState, PrescriptionDispatch, SessionMode, TilPairing, TilRole,
@@ -65,6 +64,7 @@ use super::run::{ClockKind, DriverKind, RunOptions};
 use super::{AgentConfig, AgentCycle, AgentEvent, AgentHandle, AgentRings, Mode};
 use crate::drivers::RobotDriver;
 use crate::drivers::sim::{SimConfig, SimDriver, SimRole};
+use crate::error::AgentError;
 use crate::rt::buffers::{TelemetryTx, telemetry};
 use crate::rt::{self, LoopConfig, LoopHandle, MonotonicClock};
 use crate::server_link::spool::{DEFAULT_SPOOL_LIMIT_BYTES, Spool};
@@ -116,28 +116,31 @@ pub fn run_server(
     o: &RunOptions,
     s: &ServerOptions,
     out: &mut dyn Write,
-) -> Result<bool, LarError> {
+) -> Result<bool, AgentError> {
     if o.driver != DriverKind::Sim {
-        return Err(LarError::invalid(
+        return Err(AgentError::config(
             "driver",
             "server mode runs the sim driver so far (--driver sim)",
         ));
     }
     if o.clock != ClockKind::Real {
-        return Err(LarError::invalid(
+        return Err(AgentError::config(
             "clock",
             "server mode needs --clock real (the server and the TIL peer run in real time)",
         ));
     }
     if o.pair {
-        return Err(LarError::invalid("role", "server mode runs master or home"));
+        return Err(AgentError::config(
+            "role",
+            "server mode runs master or home",
+        ));
     }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .thread_name("tandem-link")
         .enable_all()
         .build()
-        .map_err(|e| LarError::invalid("runtime", e.to_string()))?;
+        .map_err(|e| AgentError::io("async runtime", e))?;
     match (o.role, o.n_dof) {
         (Role::Master, 1) => rt.block_on(serve::<5>(o, s, out, |x, t| {
             [
@@ -182,7 +185,10 @@ pub fn run_server(
                 f64::from(u8::from(x.shaping)),
             ]
         })),
-        (_, n) => Err(LarError::invalid("dof", format!("must be 1 or 2, got {n}"))),
+        (_, n) => Err(AgentError::config(
+            "dof",
+            format!("must be 1 or 2, got {n}"),
+        )),
     }
 }
 
@@ -224,8 +230,8 @@ struct Ctx<'a, const N: usize> {
     clean: bool,
 }
 
-fn io_err(what: &str, e: impl std::fmt::Display) -> LarError {
-    LarError::invalid(what, e.to_string())
+fn io_err(what: &str, e: std::io::Error) -> AgentError {
+    AgentError::io(what, e)
 }
 
 async fn serve<const N: usize>(
@@ -233,7 +239,7 @@ async fn serve<const N: usize>(
     s: &ServerOptions,
     out: &mut dyn Write,
     map: fn(&super::Sample, f64) -> [f64; N],
-) -> Result<bool, LarError> {
+) -> Result<bool, AgentError> {
     let spool = Arc::new(
         Spool::open(&s.spool_dir, DEFAULT_SPOOL_LIMIT_BYTES).map_err(|e| io_err("spool_dir", e))?,
     );
@@ -578,10 +584,10 @@ impl<const N: usize> Ctx<'_, N> {
         }
     }
 
-    fn start_loop(&mut self, a: &Assignment) -> Result<Running, LarError> {
+    fn start_loop(&mut self, a: &Assignment) -> Result<Running, AgentError> {
         let o = self.o;
         if usize::from(a.dof) != o.n_dof {
-            return Err(LarError::invalid(
+            return Err(AgentError::config(
                 "dof",
                 format!("session is {}-DOF, this robot runs {}-DOF", a.dof, o.n_dof),
             ));
@@ -589,14 +595,14 @@ impl<const N: usize> Ctx<'_, N> {
         let (mode, link, prescription) = match a.mode {
             SessionMode::Til => {
                 let Some(p) = &a.til else {
-                    return Err(LarError::invalid("til", "TIL session without pairing"));
+                    return Err(AgentError::config("til", "TIL session without pairing"));
                 };
                 let want = match o.role {
                     Role::Master => TilRole::Master,
                     Role::Home => TilRole::Home,
                 };
                 if p.role != want {
-                    return Err(LarError::invalid(
+                    return Err(AgentError::config(
                         "til.role",
                         format!("assigned {:?}, this agent is {}", p.role, role_name(o.role)),
                     ));
@@ -604,22 +610,22 @@ impl<const N: usize> Ctx<'_, N> {
                 let local = self
                     .s
                     .til_bind
-                    .ok_or_else(|| LarError::invalid("til_bind", "TIL needs --til-bind ADDR"))?;
+                    .ok_or_else(|| AgentError::config("til_bind", "TIL needs --til-bind ADDR"))?;
                 let peer: SocketAddr = p
                     .peer_endpoint
                     .as_deref()
                     .ok_or_else(|| {
-                        LarError::invalid("til.peer_endpoint", "the peer agent is not online")
+                        AgentError::config("til.peer_endpoint", "the peer agent is not online")
                     })?
                     .parse()
-                    .map_err(|e| LarError::invalid("til.peer_endpoint", format!("{e}")))?;
+                    .map_err(|e| AgentError::config("til.peer_endpoint", format!("{e}")))?;
                 let key = SessionKey::from_hex(&p.session_key_hex)?;
                 let ep = TilEndpoint::bind(TilConfig {
                     role: o.role,
                     local,
                     peer,
                     session_id: u64::try_from(a.session_id)
-                        .map_err(|_| LarError::invalid("session_id", "negative"))?,
+                        .map_err(|_| AgentError::config("session_id", "negative"))?,
                     key,
                     n_dof: o.n_dof,
                     loss: LossPolicy {
@@ -631,13 +637,13 @@ impl<const N: usize> Ctx<'_, N> {
             }
             SessionMode::Tool => {
                 if o.role != Role::Home {
-                    return Err(LarError::invalid("mode", "TOOL runs on a home agent"));
+                    return Err(AgentError::config("mode", "TOOL runs on a home agent"));
                 }
                 let id = a.prescription_id.ok_or_else(|| {
-                    LarError::invalid("prescription_id", "TOOL session without a prescription")
+                    AgentError::config("prescription_id", "TOOL session without a prescription")
                 })?;
                 let p = self.prescriptions.get(&id).ok_or_else(|| {
-                    LarError::invalid(
+                    AgentError::config(
                         "prescription_id",
                         format!("prescription {id} was not received or not accepted"),
                     )

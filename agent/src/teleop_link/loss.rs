@@ -13,7 +13,7 @@
 
 use std::time::Duration;
 
-use lar_core::LarError;
+use crate::error::AgentError;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct LossPolicy {
@@ -34,12 +34,12 @@ impl Default for LossPolicy {
 }
 
 impl LossPolicy {
-    pub fn validate(&self) -> Result<(), LarError> {
+    pub fn validate(&self) -> Result<(), AgentError> {
         if self.hold_after.is_zero() {
-            return Err(LarError::invalid("loss.hold_after", "must be > 0"));
+            return Err(AgentError::config("loss.hold_after", "must be > 0"));
         }
         if self.safe_after <= self.hold_after {
-            return Err(LarError::invalid(
+            return Err(AgentError::config(
                 "loss.safe_after",
                 format!(
                     "must be > hold_after ({} µs), got {} µs",
@@ -90,7 +90,7 @@ pub struct LossMonitor {
 }
 
 impl LossMonitor {
-    pub fn new(policy: LossPolicy) -> Result<Self, LarError> {
+    pub fn new(policy: LossPolicy) -> Result<Self, AgentError> {
         policy.validate()?;
         Ok(Self {
             policy,

@@ -18,12 +18,12 @@ use std::io;
 use std::net::{SocketAddr, UdpSocket};
 use std::time::Duration;
 
-use lar_core::LarError;
 use lar_core::protocol::seq::{SeqVerdict, SequenceStats, SequenceWindow};
 use lar_core::protocol::til::{self, PACKET_LEN, Role, SessionKey, TilCodec, TilPacket};
 use lar_core::protocol::{Problem, WireError};
 
 use crate::drivers::DriverFault;
+use crate::error::AgentError;
 use crate::rt::Histogram;
 
 pub use loss::{LinkState, LossMonitor, LossPolicy, SafeReason};
@@ -98,16 +98,16 @@ pub struct TilEndpoint {
 }
 
 impl TilEndpoint {
-    pub fn bind(config: TilConfig) -> Result<Self, LarError> {
+    pub fn bind(config: TilConfig) -> Result<Self, AgentError> {
         if config.n_dof == 0 || config.n_dof > til::MAX_DOF {
-            return Err(LarError::invalid(
+            return Err(AgentError::config(
                 "n_dof",
                 format!("must be in 1..={}, got {}", til::MAX_DOF, config.n_dof),
             ));
         }
         let monitor = LossMonitor::new(config.loss)?;
         let codec = TilCodec::new(config.role, config.session_id, &config.key)?;
-        let io_err = |e: io::Error| LarError::invalid("local", format!("{}: {e}", config.local));
+        let io_err = |e: io::Error| AgentError::io_at("local", config.local, e);
         let socket = UdpSocket::bind(config.local).map_err(io_err)?;
         socket.set_nonblocking(true).map_err(io_err)?;
         Ok(Self {
