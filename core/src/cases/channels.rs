@@ -23,6 +23,42 @@ pub fn force(axis: &str) -> String {
     format!("f{axis}_n")
 }
 
+/// The home agent's reference-shaping flag: 1 in a sample whose TOOL reference was shaped into
+/// the joint envelope, else 0.
+pub const SHAPING: &str = "shaping";
+
+/// The TOOL reference (the shaped target the slave tracks) along `axis`, m (`target_y_m`).
+pub fn target(axis: &str) -> String {
+    format!("target_{axis}_m")
+}
+
+/// The patient (slave) side's position along `axis` in a master's TIL upload (`slave_y_m`).
+pub fn slave_position(axis: &str) -> String {
+    format!("slave_{}", position(axis))
+}
+
+/// The patient (slave) side's force along `axis` in a master's TIL upload (`slave_fy_n`).
+pub fn slave_force(axis: &str) -> String {
+    format!("slave_{}", force(axis))
+}
+
+/// What a home agent uploads for `axes`: `t_s, <a>_m…, f<a>_n…, target_<a>_m…, shaping`.
+pub fn home_upload(axes: &[&str]) -> Vec<String> {
+    let mut out = master_til(axes);
+    out.extend(axes.iter().map(|a| target(a)));
+    out.push(SHAPING.to_owned());
+    out
+}
+
+/// What a master agent uploads for `axes`: the TIL recording plus the patient side,
+/// `t_s, <a>_m…, f<a>_n…, slave_<a>_m…, slave_f<a>_n…`.
+pub fn master_upload(axes: &[&str]) -> Vec<String> {
+    let mut out = master_til(axes);
+    out.extend(axes.iter().map(|a| slave_position(a)));
+    out.extend(axes.iter().map(|a| slave_force(a)));
+    out
+}
+
 /// The canonical channel list of a master-side TIL recording for `axes`:
 /// `t_s, <a>_m…, f<a>_n…`.
 pub fn master_til(axes: &[&str]) -> Vec<String> {

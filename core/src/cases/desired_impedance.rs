@@ -1,8 +1,9 @@
 //! The case of `lar desired-impedance` and `POST /api/v1/analysis/desired-impedance`: the
 //! therapist's identified impedance → the desired impedance Z_d the slave displayed in TIL
 //! ((3.23) 1-DOF, (4.46) 2-DOF) → a passive, well-damped mass-spring-damper for TOOL replay
-//! ((3.29) or (4.58)–(4.59)). Parsing, validation and the result JSON; every formula lives in
-//! `crate::{teleop, reduce, kinematics}`.
+//! ((3.29) or (4.58)–(4.59)). Parsing, validation and the typed result ([`OneDofDesired`],
+//! [`TwoDofDesired`], either as [`DesiredImpedance`]), whose serialisation is the result JSON;
+//! every formula lives in `crate::{teleop, reduce, kinematics}`.
 
 use super::{CaseError, parse_json};
 use crate::LarError;
@@ -20,7 +21,6 @@ use crate::teleop::{
 use nalgebra::{Matrix2, Vector2};
 use num_complex::Complex64;
 use serde::{Deserialize, Serialize};
-use serde_json::{Value, json};
 use std::f64::consts::PI;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -132,12 +132,170 @@ pub struct Controller2Dof {
     pub kp: [f64; 2],
 }
 
+/// A complex value as JSON `[re, im]`.
+pub type ComplexPair = [f64; 2];
+
+/// A reduced desired impedance `m·s + b + k/s` as reported: `{"m", "b", "k", "zeta", "cost",
+/// "meets_zeta_min"}`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ReducedMsd {
+    /// kg.
+    pub m: f64,
+    /// N·s/m.
+    pub b: f64,
+    /// N/m.
+    pub k: f64,
+    /// ζ (4.49); `None` (JSON `null`) when k·m = 0.
+    pub zeta: Option<f64>,
+    /// The minimised cost of the reduction.
+    pub cost: f64,
+    /// ζ ≥ `reduction.zeta_min` (to 1e-9).
+    pub meets_zeta_min: bool,
+}
+
+impl ReducedMsd {
+    fn new(d: &Desired, zeta_min: f64) -> Self {
+        Self {
+            m: d.m,
+            b: d.b,
+            k: d.k,
+            zeta: d.zeta,
+            cost: d.cost,
+            meets_zeta_min: d.zeta.is_some_and(|z| z >= zeta_min - 1e-9),
+        }
+    }
+
+    /// The mass, damping and stiffness.
+    pub fn msd(&self) -> Msd {
+        Msd {
+            m: self.m,
+            b: self.b,
+            k: self.k,
+        }
+    }
+}
+
+/// A rational function's descending coefficients, `{"num": [...], "den": [...]}`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RationalCoefficients {
+    pub num: Vec<f64>,
+    pub den: Vec<f64>,
+}
+
+/// The result of a 1-DOF case: `{"dof": 1, "report_hz", "response", "reduced_response", "zd",
+/// "desired", "passive"}`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct OneDofDesired {
+    /// Always 1.
+    pub dof: u8,
+    pub report_hz: Vec<f64>,
+    /// Z_d(j2πf) at each `report_hz`, `[re, im]`.
+    pub response: Vec<ComplexPair>,
+    /// The reduced MSD's impedance at each `report_hz`, `[re, im]`.
+    pub reduced_response: Vec<ComplexPair>,
+    /// Z_d (3.23).
+    pub zd: RationalCoefficients,
+    /// The reduced MSD.
+    pub desired: ReducedMsd,
+    /// m, b, k all ≥ 0 (and finite).
+    pub passive: bool,
+}
+
+/// The 2×2 Z_d(j2πf) at one report frequency, each entry `[re, im]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ResponseMatrix {
+    pub xx: ComplexPair,
+    pub xy: ComplexPair,
+    pub yx: ComplexPair,
+    pub yy: ComplexPair,
+}
+
+/// The diagonal reduced MSD of a 2-DOF case, one per task axis.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct DiagonalMsd {
+    pub x: ReducedMsd,
+    pub y: ReducedMsd,
+}
+
+/// Theorem 1's conditions by equation label; serialises as a JSON object label → holds, in
+/// the order of [`crate::reduce::PassivityReport::conditions`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct PassivityConditions(pub Vec<(&'static str, bool)>);
+
+impl Serialize for PassivityConditions {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_map(self.0.iter().map(|(name, ok)| (*name, *ok)))
+    }
+}
+
+/// The result of a 2-DOF case: `{"dof": 2, "report_hz", "response", "desired": {"x", "y"},
+/// "passive", "passivity_conditions"}`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct TwoDofDesired {
+    /// Always 2.
+    pub dof: u8,
+    pub report_hz: Vec<f64>,
+    /// Z_d (4.46) at each `report_hz`.
+    pub response: Vec<ResponseMatrix>,
+    /// The diagonal magnitude fit.
+    pub desired: DiagonalMsd,
+    /// Theorem 1 holds for the reduced MSD.
+    pub passive: bool,
+    pub passivity_conditions: PassivityConditions,
+}
+
+/// The result of [`evaluate`]: the 1-DOF or 2-DOF layout (serialised as the layout itself,
+/// untagged; its `dof` tells them apart). `Display` is the compact JSON.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum DesiredImpedance {
+    OneDof(OneDofDesired),
+    TwoDof(TwoDofDesired),
+}
+
+impl DesiredImpedance {
+    /// 1 or 2.
+    pub fn dof(&self) -> u8 {
+        match self {
+            Self::OneDof(r) => r.dof,
+            Self::TwoDof(r) => r.dof,
+        }
+    }
+
+    /// The reduced MSD per task axis, in axis order (`[desired]` for 1-DOF, `[x, y]` for 2-DOF).
+    pub fn reduced(&self) -> Vec<&ReducedMsd> {
+        match self {
+            Self::OneDof(r) => vec![&r.desired],
+            Self::TwoDof(r) => vec![&r.desired.x, &r.desired.y],
+        }
+    }
+}
+
+impl From<OneDofDesired> for DesiredImpedance {
+    fn from(r: OneDofDesired) -> Self {
+        Self::OneDof(r)
+    }
+}
+
+impl From<TwoDofDesired> for DesiredImpedance {
+    fn from(r: TwoDofDesired) -> Self {
+        Self::TwoDof(r)
+    }
+}
+
+impl std::fmt::Display for DesiredImpedance {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let text = serde_json::to_string(self).map_err(|_| std::fmt::Error)?;
+        f.write_str(&text)
+    }
+}
+
 /// Parse and evaluate a case (`"dof": 1 | 2` selects the layout).
-pub fn evaluate(text: &str) -> Result<Value, CaseError> {
+pub fn evaluate(text: &str) -> Result<DesiredImpedance, CaseError> {
     let head: Dof = parse_json(text)?;
     match head.dof {
-        1 => Ok(one_dof(&parse_json(text)?)?),
-        2 => Ok(two_dof(&parse_json(text)?)?),
+        1 => Ok(one_dof(&parse_json(text)?)?.into()),
+        2 => Ok(two_dof(&parse_json(text)?)?.into()),
         n => Err(LarError::invalid("dof", format!("must be 1 or 2, got {n}")).into()),
     }
 }
@@ -228,8 +386,8 @@ fn matrix(m: &Mat) -> Matrix2<f64> {
     Matrix2::new(m[0][0], m[0][1], m[1][0], m[1][1])
 }
 
-fn cplx(z: Complex64) -> Value {
-    json!([z.re, z.im])
+fn cplx(z: Complex64) -> ComplexPair {
+    [z.re, z.im]
 }
 
 /// Rename a library field (`bounds.m_max`, `grid.f_step_hz`) to the JSON path of this case.
@@ -286,15 +444,8 @@ fn report_freqs(report_hz: &[f64]) -> Result<(), LarError> {
     Ok(())
 }
 
-fn desired_json(d: &Desired, zeta_min: f64) -> Value {
-    json!({
-        "m": d.m, "b": d.b, "k": d.k, "zeta": d.zeta, "cost": d.cost,
-        "meets_zeta_min": d.zeta.is_some_and(|z| z >= zeta_min - 1e-9),
-    })
-}
-
 /// Evaluate a 1-DOF case: Z_d (3.23), its reduction, responses at `report_hz`.
-pub fn one_dof(case: &OneDofCase) -> Result<Value, LarError> {
+pub fn one_dof(case: &OneDofCase) -> Result<OneDofDesired, LarError> {
     report_freqs(&case.report_hz)?;
     let opts = options(&case.reduction)?;
     let tele = OneDofTeleoperator {
@@ -342,15 +493,18 @@ pub fn one_dof(case: &OneDofCase) -> Result<Value, LarError> {
     let response = frequency_response_hz(&zd, &case.report_hz)?;
     let reduced = Rational::msd_impedance(desired.m, desired.b, desired.k);
     let reduced_response = frequency_response_hz(&reduced, &case.report_hz)?;
-    Ok(json!({
-        "dof": 1,
-        "report_hz": case.report_hz,
-        "response": response.into_iter().map(cplx).collect::<Vec<_>>(),
-        "reduced_response": reduced_response.into_iter().map(cplx).collect::<Vec<_>>(),
-        "zd": { "num": zd.num.descending(), "den": zd.den.descending() },
-        "desired": desired_json(&desired, opts.zeta_min),
-        "passive": is_passive_msd(desired.m, desired.b, desired.k),
-    }))
+    Ok(OneDofDesired {
+        dof: 1,
+        report_hz: case.report_hz.clone(),
+        response: response.into_iter().map(cplx).collect(),
+        reduced_response: reduced_response.into_iter().map(cplx).collect(),
+        zd: RationalCoefficients {
+            num: zd.num.descending(),
+            den: zd.den.descending(),
+        },
+        desired: ReducedMsd::new(&desired, opts.zeta_min),
+        passive: is_passive_msd(desired.m, desired.b, desired.k),
+    })
 }
 
 fn robot(field: &str, r: &Robot2Dof) -> Result<([f64; 2], LinearImpedance), LarError> {
@@ -378,7 +532,7 @@ fn robot(field: &str, r: &Robot2Dof) -> Result<([f64; 2], LinearImpedance), LarE
 }
 
 /// Evaluate a 2-DOF case: Z_d (4.46) on the grid, the diagonal magnitude fit, Theorem 1.
-pub fn two_dof(case: &TwoDofCase) -> Result<Value, LarError> {
+pub fn two_dof(case: &TwoDofCase) -> Result<TwoDofDesired, LarError> {
     report_freqs(&case.report_hz)?;
     if case.reduction.method != ReductionMethod::MagnitudeFit {
         return Err(LarError::invalid(
@@ -434,26 +588,99 @@ pub fn two_dof(case: &TwoDofCase) -> Result<Value, LarError> {
         let z = tele
             .desired_impedance_at(&therapist, 2.0 * PI * f)
             .map_err(rename_controller)?;
-        response.push(json!({
-            "xx": cplx(z[(0, 0)]), "xy": cplx(z[(0, 1)]),
-            "yx": cplx(z[(1, 0)]), "yy": cplx(z[(1, 1)]),
-        }));
+        response.push(ResponseMatrix {
+            xx: cplx(z[(0, 0)]),
+            xy: cplx(z[(0, 1)]),
+            yx: cplx(z[(1, 0)]),
+            yy: cplx(z[(1, 1)]),
+        });
     }
     let reduced = fit.to_impedance();
     let passivity = passivity_2x2(&reduced.mass, &reduced.damping, &reduced.stiffness);
-    Ok(json!({
-        "dof": 2,
-        "report_hz": case.report_hz,
-        "response": response,
-        "desired": {
-            "x": desired_json(&fit.xx, opts.zeta_min),
-            "y": desired_json(&fit.yy, opts.zeta_min),
+    Ok(TwoDofDesired {
+        dof: 2,
+        report_hz: case.report_hz.clone(),
+        response,
+        desired: DiagonalMsd {
+            x: ReducedMsd::new(&fit.xx, opts.zeta_min),
+            y: ReducedMsd::new(&fit.yy, opts.zeta_min),
         },
-        "passive": passivity.passive,
-        "passivity_conditions": passivity
-            .conditions
-            .iter()
-            .map(|(name, ok)| ((*name).to_owned(), Value::Bool(*ok)))
-            .collect::<serde_json::Map<_, _>>(),
-    }))
+        passive: passivity.passive,
+        passivity_conditions: PassivityConditions(passivity.conditions),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn example(name: &str) -> String {
+        let path = format!("{}/../examples/{name}", env!("CARGO_MANIFEST_DIR"));
+        std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"))
+    }
+
+    fn keys(v: &serde_json::Value) -> Vec<&str> {
+        v.as_object()
+            .expect("object")
+            .keys()
+            .map(String::as_str)
+            .collect()
+    }
+
+    #[test]
+    fn one_dof_result_json_keeps_its_keys_and_order() {
+        let out = evaluate(&example("desired_impedance_1dof.json")).expect("evaluates");
+        let DesiredImpedance::OneDof(r) = &out else {
+            panic!("1-DOF case")
+        };
+        let v = serde_json::to_value(&out).expect("json");
+        assert_eq!(
+            keys(&v),
+            [
+                "dof",
+                "report_hz",
+                "response",
+                "reduced_response",
+                "zd",
+                "desired",
+                "passive"
+            ]
+        );
+        assert_eq!(v["dof"], 1);
+        assert_eq!(
+            keys(&v["desired"]),
+            ["m", "b", "k", "zeta", "cost", "meets_zeta_min"]
+        );
+        assert_eq!(v["response"][0].as_array().map(Vec::len), Some(2));
+        assert_eq!(out.reduced(), [&r.desired]);
+        assert_eq!(r.desired.msd().k, r.desired.k);
+        assert_eq!(out.to_string(), v.to_string());
+    }
+
+    #[test]
+    fn two_dof_result_json_keeps_its_keys_and_order() {
+        let out = evaluate(&example("desired_impedance_2dof.json")).expect("evaluates");
+        let DesiredImpedance::TwoDof(r) = &out else {
+            panic!("2-DOF case")
+        };
+        let v = serde_json::to_value(&out).expect("json");
+        assert_eq!(
+            keys(&v),
+            [
+                "dof",
+                "report_hz",
+                "response",
+                "desired",
+                "passive",
+                "passivity_conditions"
+            ]
+        );
+        assert_eq!(keys(&v["response"][0]), ["xx", "xy", "yx", "yy"]);
+        assert_eq!(keys(&v["desired"]), ["x", "y"]);
+        let labels: Vec<&str> = r.passivity_conditions.0.iter().map(|(l, _)| *l).collect();
+        assert_eq!(keys(&v["passivity_conditions"]), labels);
+        assert!(v["passivity_conditions"]["4.50"].is_boolean());
+        assert_eq!(out.reduced(), [&r.desired.x, &r.desired.y]);
+        assert_eq!(out.dof(), 2);
+    }
 }

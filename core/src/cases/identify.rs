@@ -1,12 +1,13 @@
 //! The session CSV of `lar identify` (`t,y,fy` 1-DOF or `t,x,y,fx,fy` 2-DOF; SI units; the
 //! force is the one applied by the therapist on the handle; uniform sampling), its parsing and
-//! validation, and the identification report (thesis 3.3, 4.3) the CLI prints and the server's
-//! `POST /api/v1/analysis/identify` answers. The identification itself is [`crate::identify`].
+//! validation, and the identification report ([`IdentifyReport`], thesis 3.3, 4.3) the CLI
+//! prints and the server's `POST /api/v1/analysis/identify` answers. The identification itself
+//! is [`crate::identify`].
 
 use super::CaseError;
 use crate::LarError;
 use crate::identify::{AxisIdentification, IdentifyConfig, Method, identify_axis};
-use serde_json::{Value, json};
+use serde::Serialize;
 use std::collections::BTreeMap;
 
 /// One axis's columns.
@@ -177,14 +178,29 @@ pub fn identify_session(
 }
 
 /// The report of `lar identify`: `{"axes": {name: AxisIdentification}, "method": "thesis" |
-/// "pooled", "elapsed_s"}`, where `elapsed_s` times the identification alone, after the CSV is
-/// parsed (so it compares with the scipy peer's `identify_seconds`).
-pub fn identify_report(text: &str, method: Method) -> Result<Value, CaseError> {
+/// "pooled", "elapsed_s"}`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct IdentifyReport {
+    /// Per axis, by name (`x`, `y`).
+    pub axes: BTreeMap<String, AxisIdentification>,
+    /// [`Method::name`].
+    pub method: &'static str,
+    /// The identification alone, after the CSV is parsed (so it compares with the scipy peer's
+    /// `identify_seconds`), s.
+    pub elapsed_s: f64,
+}
+
+/// Parse a session CSV and identify every axis with `method` (the default configuration).
+pub fn identify_report(text: &str, method: Method) -> Result<IdentifyReport, CaseError> {
     let session = parse_session_csv(text)?;
     let start = std::time::Instant::now();
     let axes = identify_session(&session, method, &IdentifyConfig::default())?;
     let elapsed_s = start.elapsed().as_secs_f64();
-    Ok(json!({ "axes": axes, "method": method.name(), "elapsed_s": elapsed_s }))
+    Ok(IdentifyReport {
+        axes,
+        method: method.name(),
+        elapsed_s,
+    })
 }
 
 /// Parse a `--method` / `?method=` value.

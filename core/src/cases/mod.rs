@@ -1,7 +1,7 @@
 //! The analysis *cases* shared by the `lar` CLI and the server's `/api/v1/analysis/*` routes:
 //! the input formats (the session CSV of `lar identify`, the JSON cases of
-//! `lar desired-impedance` and `lar stability`), their parsing and validation, and the result
-//! JSON. One implementation, so the CLI and the server answer the same numbers for the same
+//! `lar desired-impedance` and `lar stability`), their parsing and validation, and the typed
+//! results whose serialisation is the result JSON. One implementation, so the CLI and the server answer the same numbers for the same
 //! input.
 //!
 //! Owns: [`identify`] (session CSV → per-axis identification report), [`desired_impedance`]
@@ -88,8 +88,8 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, CaseE
     Ok(value)
 }
 
-/// Parse any JSON value (syntax only).
-pub fn parse_value(text: &str) -> Result<serde_json::Value, CaseError> {
+/// Parse any JSON value (syntax only): the edge of the cases that walk the JSON by hand.
+pub(crate) fn parse_value(text: &str) -> Result<serde_json::Value, CaseError> {
     serde_json::from_str(text).map_err(|e| CaseError::Malformed {
         format: "JSON",
         message: e.to_string(),

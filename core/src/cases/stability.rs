@@ -1,6 +1,8 @@
 //! The case of `lar stability --input CASE.json` and `POST /api/v1/analysis/stability`: absolute stability of a teleoperator with passive, active
-//! or strictly passive terminations (thesis chapter 5). Parses the case, calls
-//! [`crate::stability::analyze`], returns the JSON report.
+//! or strictly passive terminations (thesis chapter 5). Parses the case JSON into a
+//! [`StabilityCase`] (or build one in Rust, e.g. [`StabilityCase::dfr_1dof_passive`]),
+//! [`analyze_case`] calls [`crate::stability::analyze`] and returns the typed
+//! [`StabilityReport`], whose serialisation is the JSON report; [`evaluate`] does both from text.
 //!
 //! Input (`?` marks optional fields):
 //! ```text
@@ -24,8 +26,10 @@
 //! `closed_loop_terminations` (specific impedances, one per port) adds `"closed_loop":
 //! {poles, max_real_part, stable}`, the coupled system's poles.
 //!
-//! Each verdict (`llewellyn`, `series_shunt`, `series_shunt_consistent_branch`) has
-//! `stable, margin, worst_omega, failed_condition, conditions[]` and `"curve": {"omega_rad_s":
+//! The report is `{llewellyn, series_shunt, series_shunt_consistent_branch, terminations,
+//! closed_form, symmetrization, closed_loop, warnings}` (`null` where a part does not apply).
+//! Each verdict ([`VerdictReport`]: `llewellyn`, `series_shunt`,
+//! `series_shunt_consistent_branch`) has `stable, margin, worst_omega, failed_condition, conditions[]` and `"curve": {"omega_rad_s":
 //! [...], "conditions": {"<name>": [...]}}`: every condition's value (impedance units) on a log
 //! grid of at most 400 frequencies over `omega_rad_s`, for plotting. Its minimum is at least
 //! `margin` (which comes from the finer, refined sweep) and within the curve's grid step of it.
@@ -33,12 +37,107 @@
 use super::CaseError;
 use crate::LarError;
 use crate::poly::Rational;
+use crate::stability::criteria::{ConditionReport, Curve};
 use crate::stability::{
-    BilateralPebGains, FrequencyGrid, MassDamper, Network, NetworkSpec, Side, Termination,
-    TrilateralPebGains, Verdict, analyze, classify_transfer_function, closed_loop_poles,
-    energy_indices,
+    Analysis, BilateralPebGains, ClosedFormVerdict, ClosedLoop, FrequencyGrid, MassDamper, Network,
+    NetworkSpec, Side, Symmetrization, Termination, TrilateralPebGains, Verdict, analyze,
+    classify_transfer_function, closed_loop_poles, energy_indices,
 };
-use serde_json::{Map, Value, json};
+use crate::teleop::OneDofTeleoperator;
+use serde::Serialize;
+use serde_json::{Map, Value};
+
+/// A stability case: the network, one classified termination per port, the frequency grid and,
+/// optionally, specific termination impedances whose closed-loop poles are reported.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StabilityCase {
+    pub network: NetworkSpec,
+    /// One per port (a transfer function or record is already classified on `grid`).
+    pub terminations: Vec<Termination>,
+    pub grid: FrequencyGrid,
+    /// `closed_loop_terminations`: one impedance per port (adds the report's `closed_loop`).
+    pub closed_loop_terminations: Option<Vec<Rational>>,
+}
+
+impl StabilityCase {
+    /// A case without closed-loop terminations.
+    pub fn new(network: NetworkSpec, terminations: Vec<Termination>, grid: FrequencyGrid) -> Self {
+        Self {
+            network,
+            terminations,
+            grid,
+            closed_loop_terminations: None,
+        }
+    }
+
+    /// Chapter 3's DFR teleoperator at Table 3.2 with two merely passive terminations on the
+    /// default grid: the case `{"network": {"kind": "dfr-1dof"}, "terminations": [{"kind":
+    /// "passive"}, {"kind": "passive"}]}`.
+    pub fn dfr_1dof_passive() -> Self {
+        Self::new(
+            NetworkSpec::Dfr1Dof(OneDofTeleoperator::table_3_2()),
+            vec![Termination::Passive, Termination::Passive],
+            FrequencyGrid::wide(),
+        )
+    }
+
+    /// Parse the case JSON (the format of the module docs). Syntax errors are
+    /// [`CaseError::Malformed`]; a missing, mistyped or out-of-range value is
+    /// [`CaseError::Lar`] naming its JSON path (e.g. `network.gains.kvm`,
+    /// `terminations[1].value`). The network's own checks (e.g. a negative gain) are
+    /// [`analyze_case`]'s.
+    pub fn parse(text: &str) -> Result<Self, CaseError> {
+        let value = super::parse_value(text)?;
+        let (mut case, closed_loop) = parse_case(&value)?;
+        case.closed_loop_terminations = closed_loop.map(closed_loop_terminations).transpose()?;
+        Ok(case)
+    }
+}
+
+/// One criterion's verdict as reported: `{stable, margin, worst_omega, failed_condition,
+/// conditions, curve}` (a [`Verdict`] without its pole checks).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct VerdictReport {
+    pub stable: bool,
+    /// Smallest condition value over the grid (impedance units).
+    pub margin: f64,
+    /// rad/s.
+    pub worst_omega: f64,
+    pub failed_condition: Option<String>,
+    pub conditions: Vec<ConditionReport>,
+    pub curve: Curve,
+}
+
+impl From<Verdict> for VerdictReport {
+    fn from(v: Verdict) -> Self {
+        Self {
+            stable: v.stable,
+            margin: v.margin,
+            worst_omega: v.worst_omega_rad_s,
+            failed_condition: v.failed_condition,
+            conditions: v.conditions,
+            curve: v.curve,
+        }
+    }
+}
+
+/// The report of a case (see the module docs for its JSON).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct StabilityReport {
+    /// Every termination taken as merely passive.
+    pub llewellyn: VerdictReport,
+    /// The given termination classes absorbed into the network.
+    pub series_shunt: VerdictReport,
+    /// Three-port only.
+    pub series_shunt_consistent_branch: Option<VerdictReport>,
+    pub terminations: Vec<Termination>,
+    pub closed_form: Option<ClosedFormVerdict>,
+    /// Three-port only.
+    pub symmetrization: Option<Symmetrization>,
+    /// Only with `closed_loop_terminations`.
+    pub closed_loop: Option<ClosedLoop>,
+    pub warnings: Vec<String>,
+}
 
 fn obj<'a>(v: &'a Value, path: &str) -> Result<&'a Map<String, Value>, LarError> {
     v.as_object()
@@ -157,12 +256,12 @@ fn network(v: &Value) -> Result<NetworkSpec, LarError> {
                 })
         }
         "dfr-1dof" => {
-            let d = crate::teleop::OneDofTeleoperator::table_3_2();
+            let d = OneDofTeleoperator::table_3_2();
             let get = |k: &str, default: f64| -> Result<f64, LarError> {
                 m.get(k)
                     .map_or(Ok(default), |v| num(v, &format!("network.{k}")))
             };
-            Ok(NetworkSpec::Dfr1Dof(crate::teleop::OneDofTeleoperator {
+            Ok(NetworkSpec::Dfr1Dof(OneDofTeleoperator {
                 master_inertia_kg_m2: get("mm", d.master_inertia_kg_m2)?,
                 slave_inertia_kg_m2: get("ms", d.slave_inertia_kg_m2)?,
                 slave_damping_nms_rad: get("bs", d.slave_damping_nms_rad)?,
@@ -277,25 +376,8 @@ fn grid(v: Option<&Value>) -> Result<FrequencyGrid, LarError> {
     )
 }
 
-fn verdict_json(v: &Verdict) -> Value {
-    json!({
-        "stable": v.stable,
-        "margin": v.margin,
-        "worst_omega": v.worst_omega_rad_s,
-        "failed_condition": v.failed_condition,
-        "conditions": v.conditions,
-        "curve": v.curve,
-    })
-}
-
-/// Parse and evaluate a case.
-pub fn evaluate(text: &str) -> Result<Value, CaseError> {
-    let case = super::parse_value(text)?;
-    Ok(evaluate_value(&case)?)
-}
-
-/// Evaluate a parsed case.
-pub fn evaluate_value(case: &Value) -> Result<Value, LarError> {
+/// The case without its `closed_loop_terminations`, and their JSON if given.
+fn parse_case(case: &Value) -> Result<(StabilityCase, Option<&Value>), LarError> {
     let root = obj(case, "case")?;
     let spec = network(
         field(root, "network", "case").map_err(|_| LarError::invalid("network", "is required"))?,
@@ -306,43 +388,88 @@ pub fn evaluate_value(case: &Value) -> Result<Value, LarError> {
             .ok_or_else(|| LarError::invalid("terminations", "is required (one per port)"))?,
         &grid,
     )?;
+    Ok((
+        StabilityCase::new(spec, terms, grid),
+        root.get("closed_loop_terminations"),
+    ))
+}
+
+fn closed_loop_terminations(v: &Value) -> Result<Vec<Rational>, LarError> {
+    let p = "closed_loop_terminations";
+    let arr = v
+        .as_array()
+        .ok_or_else(|| LarError::invalid(p, "must be an array of {num, den}"))?;
+    let mut zt = Vec::with_capacity(arr.len());
+    for (i, e) in arr.iter().enumerate() {
+        let ep = format!("{p}[{i}]");
+        let o = obj(e, &ep)?;
+        let n = num_array(field(o, "num", &ep)?, &format!("{ep}.num"))?;
+        let d = num_array(field(o, "den", &ep)?, &format!("{ep}.den"))?;
+        zt.push(Rational::from_descending(&n, &d));
+    }
+    Ok(zt)
+}
+
+/// The criteria on the case's network and terminations (closed-loop poles aside).
+fn analysis(case: &StabilityCase) -> Result<Analysis, LarError> {
     // Build once here so that builder errors are reported under `network.…`.
-    spec.build().map_err(in_network)?;
-    let a = analyze(&spec, &terms, &grid)?;
-    let closed_loop = match root.get("closed_loop_terminations") {
+    case.network.build().map_err(in_network)?;
+    analyze(&case.network, &case.terminations, &case.grid)
+}
+
+fn closed_loop(spec: &NetworkSpec, zt: &[Rational]) -> Result<ClosedLoop, LarError> {
+    let net = spec.build()?;
+    closed_loop_poles(&net, zt).map_err(|e| match e {
+        LarError::Invalid { field, reason } => LarError::invalid(
+            field.replacen("terminations", "closed_loop_terminations", 1),
+            reason,
+        ),
+        other => other,
+    })
+}
+
+fn report(
+    terminations: Vec<Termination>,
+    a: Analysis,
+    closed_loop: Option<ClosedLoop>,
+) -> StabilityReport {
+    StabilityReport {
+        llewellyn: a.llewellyn.into(),
+        series_shunt: a.series_shunt.into(),
+        series_shunt_consistent_branch: a.series_shunt_consistent_branch.map(Into::into),
+        terminations,
+        closed_form: a.closed_form,
+        symmetrization: a.symmetrization,
+        closed_loop,
+        warnings: a.warnings,
+    }
+}
+
+/// Analyse a case: the criteria, and the closed-loop poles when the case gives specific
+/// terminations. Builder errors name `network.…`, closed-loop errors
+/// `closed_loop_terminations…`.
+pub fn analyze_case(case: &StabilityCase) -> Result<StabilityReport, LarError> {
+    let a = analysis(case)?;
+    let closed_loop = case
+        .closed_loop_terminations
+        .as_deref()
+        .map(|zt| closed_loop(&case.network, zt))
+        .transpose()?;
+    Ok(report(case.terminations.clone(), a, closed_loop))
+}
+
+/// Parse and analyse a case: [`StabilityCase::parse`] then [`analyze_case`], except that
+/// `closed_loop_terminations` is read after the criteria ran, so that of several errors the
+/// same one is reported first as always.
+pub fn evaluate(text: &str) -> Result<StabilityReport, CaseError> {
+    let value = super::parse_value(text)?;
+    let (case, closed_loop_value) = parse_case(&value)?;
+    let a = analysis(&case)?;
+    let closed_loop = match closed_loop_value {
         None => None,
-        Some(v) => {
-            let p = "closed_loop_terminations";
-            let arr = v
-                .as_array()
-                .ok_or_else(|| LarError::invalid(p, "must be an array of {num, den}"))?;
-            let mut zt = Vec::with_capacity(arr.len());
-            for (i, e) in arr.iter().enumerate() {
-                let ep = format!("{p}[{i}]");
-                let o = obj(e, &ep)?;
-                let n = num_array(field(o, "num", &ep)?, &format!("{ep}.num"))?;
-                let d = num_array(field(o, "den", &ep)?, &format!("{ep}.den"))?;
-                zt.push(Rational::from_descending(&n, &d));
-            }
-            let net = spec.build()?;
-            Some(closed_loop_poles(&net, &zt).map_err(|e| match e {
-                LarError::Invalid { field, reason } => {
-                    LarError::invalid(field.replacen("terminations", p, 1), reason)
-                }
-                other => other,
-            })?)
-        }
+        Some(v) => Some(closed_loop(&case.network, &closed_loop_terminations(v)?)?),
     };
-    Ok(json!({
-        "llewellyn": verdict_json(&a.llewellyn),
-        "series_shunt": verdict_json(&a.series_shunt),
-        "series_shunt_consistent_branch": a.series_shunt_consistent_branch.as_ref().map(verdict_json),
-        "terminations": terms,
-        "closed_form": a.closed_form,
-        "symmetrization": a.symmetrization,
-        "closed_loop": closed_loop,
-        "warnings": a.warnings,
-    }))
+    Ok(report(case.terminations, a, closed_loop))
 }
 
 #[cfg(test)]
@@ -417,7 +544,8 @@ mod tests {
             "bilateral_set2.json",
             "trilateral.json",
         ] {
-            let out = evaluate(&example(name)).expect("evaluates");
+            let out =
+                serde_json::to_value(evaluate(&example(name)).expect("evaluates")).expect("json");
             for key in [
                 "llewellyn",
                 "series_shunt",
@@ -432,10 +560,87 @@ mod tests {
     }
 
     #[test]
+    fn parsing_then_analysing_is_evaluating() {
+        for name in [
+            "bilateral_set1.json",
+            "bilateral_set2.json",
+            "trilateral.json",
+        ] {
+            let text = example(name);
+            let case = StabilityCase::parse(&text).expect("parses");
+            assert_eq!(
+                analyze_case(&case).expect("analyses"),
+                evaluate(&text).expect("evaluates"),
+                "{name}"
+            );
+        }
+        let text = r#"{"network": {"kind": "dfr-1dof"},
+            "terminations": [{"kind": "passive"}, {"kind": "passive"}],
+            "closed_loop_terminations": [{"num": [1, 0], "den": [1]}, {"num": [2], "den": [1]}]}"#;
+        let case = StabilityCase::parse(text).expect("parses");
+        assert_eq!(
+            case.closed_loop_terminations.as_ref().map(Vec::len),
+            Some(2)
+        );
+        let report = analyze_case(&case).expect("analyses");
+        assert!(report.closed_loop.is_some());
+        assert_eq!(report, evaluate(text).expect("evaluates"));
+    }
+
+    #[test]
+    fn the_dfr_passive_case_is_its_json() {
+        let text = r#"{"network": {"kind": "dfr-1dof"},
+            "terminations": [{"kind": "passive"}, {"kind": "passive"}]}"#;
+        assert_eq!(
+            StabilityCase::parse(text).expect("parses"),
+            StabilityCase::dfr_1dof_passive()
+        );
+        let report = analyze_case(&StabilityCase::dfr_1dof_passive()).expect("analyses");
+        let json = serde_json::to_value(&report).expect("json");
+        let keys: Vec<&str> = json
+            .as_object()
+            .expect("object")
+            .keys()
+            .map(String::as_str)
+            .collect();
+        assert_eq!(
+            keys,
+            [
+                "llewellyn",
+                "series_shunt",
+                "series_shunt_consistent_branch",
+                "terminations",
+                "closed_form",
+                "symmetrization",
+                "closed_loop",
+                "warnings"
+            ]
+        );
+        let verdict: Vec<&str> = json["llewellyn"]
+            .as_object()
+            .expect("object")
+            .keys()
+            .map(String::as_str)
+            .collect();
+        assert_eq!(
+            verdict,
+            [
+                "stable",
+                "margin",
+                "worst_omega",
+                "failed_condition",
+                "conditions",
+                "curve"
+            ]
+        );
+    }
+
+    #[test]
     fn a_coarse_grid_gives_a_curve_of_the_grid_itself() {
         let mut case: Value = serde_json::from_str(&example("bilateral_set1.json")).expect("json");
-        case["omega_rad_s"] = json!({"min": 0.1, "max": 100.0, "points": 50});
-        let out = evaluate_value(&case).expect("evaluates");
+        case["omega_rad_s"] = serde_json::json!({"min": 0.1, "max": 100.0, "points": 50});
+        let out =
+            serde_json::to_value(evaluate(&case.to_string()).expect("evaluates")).expect("json");
         let omegas = out["llewellyn"]["curve"]["omega_rad_s"]
             .as_array()
             .expect("omegas");

@@ -39,7 +39,7 @@ pub mod tde;
 
 pub use dfr::{Dfr1, Dfr2, DfrGains1, DfrGains2};
 pub use differentiator::{JointDifferentiator1, JointDifferentiator2};
-pub use handover::{CosineBlend, TdeSwitch1, TdeSwitch2};
+pub use handover::{CosineBlend, DEFAULT_BLEND_S as HANDOVER_S, TdeSwitch1, TdeSwitch2};
 pub use impedance::{Impedance1, Impedance2, TargetModel1, TargetModel2};
 pub use prescription::Prescription;
 pub use shaping::{Envelope, ShapedReference};

@@ -16,24 +16,72 @@ use serde::{Deserialize, Serialize};
 use crate::control::{Impedance1, Impedance2, TdeConfig1, TdeConfig2};
 use crate::error::{LarError, Result, finite, positive};
 
-/// Bounds on a prescription (4.59) and the minimum damping ratio.
+/// Bounds on a prescription: the maxima of (4.59), physically argued minima, and the minimum
+/// damping ratio.
+///
+/// The minima (not in the thesis, which states only positivity) keep a prescription inside
+/// what the home robot can display and a human arm can be:
+/// - **mass ≥ 0.5 kg**: below the end-point mass of any human arm (the thesis identifies
+///   1.9 kg; reduced prescriptions are 2.6–10 kg) and of the slave's own link inertia at the
+///   handle; a smaller display mass turns the hand's force noise into accelerations the joint
+///   limits trip on (m = 10⁻⁶ kg tripped `accel_limit` in 139 cycles);
+/// - **stiffness ≥ 1 N/m**: a spring back to the task zero (a pure damper is not an arm
+///   model, and its damping ratio is infinite);
+/// - **natural frequency √(k/m) ≤ 60 rad/s** per axis: the reference must stay well below the
+///   TDE error dynamics that track it (ω = 100 rad/s, `agent::session::ERROR_DYNAMICS`); the
+///   thesis's 1-DOF impedance is at 29.9 rad/s, the demo's learned ones at 37–38 rad/s.
+///
+/// Damping needs no minimum of its own: ζ ≥ ζ_min with k ≥ 1 N/m and m ≥ 0.5 kg implies
+/// b ≥ 2 ζ_min √(km) > 0.8 N·s/m.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ImpedanceBounds {
+    pub mass_min_kg: f64,
     pub mass_max_kg: f64,
     pub damping_max_n_s_m: f64,
+    pub stiffness_min_n_m: f64,
     pub stiffness_max_n_m: f64,
+    /// Largest √(k/m) per axis, rad/s.
+    pub natural_frequency_max_rad_s: f64,
     /// ζ_min of (4.59): 0.6.
     pub zeta_min: f64,
 }
 
 impl ImpedanceBounds {
-    /// (4.59): 0 < m < 50, 0 < b < 1000, 0 < k < 10000, ζ > 0.6.
+    /// (4.59): m < 50, b < 1000, k < 10000, ζ > 0.6; with the minima above: m ≥ 0.5 kg,
+    /// k ≥ 1 N/m, √(k/m) ≤ 60 rad/s.
     pub const THESIS: Self = Self {
+        mass_min_kg: 0.5,
         mass_max_kg: 50.0,
         damping_max_n_s_m: 1000.0,
+        stiffness_min_n_m: 1.0,
         stiffness_max_n_m: 10000.0,
+        natural_frequency_max_rad_s: 60.0,
         zeta_min: 0.6,
     };
+}
+
+fn check_min(field: &str, v: f64, min: f64, unit: &str) -> Result<()> {
+    if v < min {
+        return Err(LarError::invalid(
+            field,
+            format!("must be >= {min} {unit}, got {v}"),
+        ));
+    }
+    Ok(())
+}
+
+fn check_natural_frequency(field: &str, m: f64, k: f64, max_rad_s: f64) -> Result<()> {
+    let w = (k / m).sqrt();
+    if w > max_rad_s {
+        return Err(LarError::invalid(
+            field,
+            format!(
+                "natural frequency √(k/m) = {w:.2} rad/s is above {max_rad_s} rad/s (the TOOL \
+                 reference must stay slower than the tracking loop)"
+            ),
+        ));
+    }
+    Ok(())
 }
 
 fn check_entry(field: &str, v: f64, max: f64, strictly_positive: bool) -> Result<()> {
@@ -74,6 +122,7 @@ fn check_zeta(field: &str, m: f64, b: f64, k: f64, zeta_min: f64) -> Result<()> 
 /// Errors name `impedance.<field>`.
 pub fn validate_impedance1(z: &Impedance1, bounds: &ImpedanceBounds) -> Result<()> {
     check_entry("impedance.mass_kg", z.mass_kg, bounds.mass_max_kg, true)?;
+    check_min("impedance.mass_kg", z.mass_kg, bounds.mass_min_kg, "kg")?;
     check_entry(
         "impedance.damping_n_s_m",
         z.damping_n_s_m,
@@ -85,6 +134,18 @@ pub fn validate_impedance1(z: &Impedance1, bounds: &ImpedanceBounds) -> Result<(
         z.stiffness_n_m,
         bounds.stiffness_max_n_m,
         false,
+    )?;
+    check_min(
+        "impedance.stiffness_n_m",
+        z.stiffness_n_m,
+        bounds.stiffness_min_n_m,
+        "N/m",
+    )?;
+    check_natural_frequency(
+        "impedance.stiffness_n_m",
+        z.mass_kg,
+        z.stiffness_n_m,
+        bounds.natural_frequency_max_rad_s,
     )?;
     check_zeta(
         "impedance.damping_n_s_m",
@@ -236,6 +297,24 @@ pub fn validate_impedance2(z: &Impedance2, bounds: &ImpedanceBounds) -> Result<(
         ));
     }
     for i in 0..2 {
+        check_min(
+            &format!("impedance.mass_kg[{i}][{i}]"),
+            z.mass_kg[i][i],
+            bounds.mass_min_kg,
+            "kg",
+        )?;
+        check_min(
+            &format!("impedance.stiffness_n_m[{i}][{i}]"),
+            z.stiffness_n_m[i][i],
+            bounds.stiffness_min_n_m,
+            "N/m",
+        )?;
+        check_natural_frequency(
+            &format!("impedance.stiffness_n_m[{i}][{i}]"),
+            z.mass_kg[i][i],
+            z.stiffness_n_m[i][i],
+            bounds.natural_frequency_max_rad_s,
+        )?;
         check_zeta(
             &format!("impedance.damping_n_s_m[{i}][{i}]"),
             z.mass_kg[i][i],
@@ -262,6 +341,39 @@ pub fn validate_tde_config2(cfg: &TdeConfig2) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_minima_refuse_what_the_robot_cannot_display() {
+        let b = ImpedanceBounds::THESIS;
+        let one = |m, d, k| {
+            validate_impedance1(
+                &Impedance1 {
+                    mass_kg: m,
+                    damping_n_s_m: d,
+                    stiffness_n_m: k,
+                },
+                &b,
+            )
+        };
+        let field = |r: Result<()>| match r {
+            Err(LarError::Invalid { field, reason }) => format!("{field}: {reason}"),
+            other => format!("{other:?}"),
+        };
+        // The hardening probe's cases: a 1 µg display mass, a denormal mass and a huge damping.
+        assert!(field(one(1e-6, 1.0, 1e-6)).starts_with("impedance.mass_kg: must be >= 0.5 kg"));
+        assert!(field(one(5e-324, 1e308, 1.0)).starts_with("impedance.mass_kg"));
+        assert!(field(one(2.0, 1e308, 100.0)).starts_with("impedance.damping_n_s_m: must be <="));
+        // No spring: an infinite damping ratio is not a prescription.
+        assert!(field(one(2.0, 50.0, 0.0)).starts_with("impedance.stiffness_n_m: must be >= 1"));
+        // Too fast for the tracking loop: √(9000/2) = 67 rad/s.
+        assert!(field(one(2.0, 200.0, 9000.0)).contains("natural frequency"));
+        // The thesis's prescription (29.9 rad/s, ζ = 0.69) and NOTES's 2-DOF one pass.
+        assert!(one(3.89, 160.14, 3467.36).is_ok());
+        assert!(validate_impedance2(&Impedance2::notes_reduced(), &b).is_ok());
+        let mut z = Impedance2::notes_reduced();
+        z.mass_kg[1][1] = 0.1;
+        assert!(field(validate_impedance2(&z, &b)).starts_with("impedance.mass_kg[1][1]"));
+    }
 
     const B: ImpedanceBounds = ImpedanceBounds::THESIS;
 

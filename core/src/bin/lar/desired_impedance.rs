@@ -5,7 +5,7 @@
 //! Argument handling only: the case is `lar_core::cases::desired_impedance`.
 
 use crate::{CliError, read_input};
-use serde_json::Value;
+use lar_core::cases::desired_impedance::DesiredImpedance;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -14,7 +14,7 @@ pub struct Args {
     input: String,
 }
 
-pub fn run(args: &Args) -> Result<Value, CliError> {
+pub fn run(args: &Args) -> Result<DesiredImpedance, CliError> {
     let text = read_input(&args.input)?;
     lar_core::cases::desired_impedance::evaluate(&text).map_err(|e| crate::case(&args.input, e))
 }

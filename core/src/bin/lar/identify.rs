@@ -3,9 +3,8 @@
 
 use crate::CliError;
 use clap::{Args, ValueEnum};
-use lar_core::cases::identify::identify_report;
+use lar_core::cases::identify::{IdentifyReport, identify_report};
 use lar_core::identify::Method;
-use serde_json::Value;
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum MethodArg {
@@ -35,7 +34,7 @@ pub struct IdentifyArgs {
     pub method: MethodArg,
 }
 
-pub fn run(args: &IdentifyArgs) -> Result<Value, CliError> {
+pub fn run(args: &IdentifyArgs) -> Result<IdentifyReport, CliError> {
     let text = crate::read_input(&args.input)?;
     identify_report(&text, args.method.into()).map_err(|e| crate::case(&args.input, e))
 }

@@ -1,6 +1,7 @@
 //! `lar`: the learn-and-replay analysis CLI. JSON on stdout, errors on stderr, non-zero exit on
 //! failure. Each subcommand lives in its own module and only parses input, calls `lar_core`, and
-//! returns a JSON value; printing and exit codes are handled once, here.
+//! returns a serialisable result (the typed report of `lar_core::cases`, or a JSON value);
+//! serialising (pretty JSON), printing and exit codes are handled once, here.
 
 mod bench;
 mod desired_impedance;
@@ -99,21 +100,23 @@ impl From<CaseError> for CliError {
     }
 }
 
+/// A subcommand's result as pretty JSON.
+fn pretty<T: serde::Serialize>(result: Result<T, CliError>) -> Result<String, CliError> {
+    serde_json::to_string_pretty(&result?)
+        .map_err(|_| CliError::Other("cannot serialise the result".to_owned()))
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result: Result<serde_json::Value, CliError> = match cli.command {
-        Command::Identify(args) => identify::run(&args),
-        Command::Simulate(args) => simulate::run(&args),
-        Command::Bench(args) => bench::run(&args),
-        Command::DesiredImpedance(args) => desired_impedance::run(&args),
-        Command::Stability(args) => stability::run(&args),
+    let result: Result<String, CliError> = match cli.command {
+        Command::Identify(args) => pretty(identify::run(&args)),
+        Command::Simulate(args) => pretty(simulate::run(&args)),
+        Command::Bench(args) => pretty(bench::run(&args)),
+        Command::DesiredImpedance(args) => pretty(desired_impedance::run(&args)),
+        Command::Stability(args) => pretty(stability::run(&args)),
     };
     match result {
-        Ok(value) => {
-            let Ok(text) = serde_json::to_string_pretty(&value) else {
-                eprintln!("lar: cannot serialise the result");
-                return ExitCode::FAILURE;
-            };
+        Ok(text) => {
             // A closed pipe (`lar … | head`) is not an error worth a panic.
             use std::io::Write as _;
             match writeln!(std::io::stdout().lock(), "{text}") {

@@ -3,7 +3,7 @@
 //! and the report are `lar_core::cases::stability`.
 
 use crate::{CliError, read_input};
-use serde_json::Value;
+use lar_core::cases::stability::StabilityReport;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -12,7 +12,7 @@ pub struct Args {
     pub input: String,
 }
 
-pub fn run(args: &Args) -> Result<Value, CliError> {
+pub fn run(args: &Args) -> Result<StabilityReport, CliError> {
     let text = read_input(&args.input)?;
     lar_core::cases::stability::evaluate(&text).map_err(|e| crate::case(&args.input, e))
 }
