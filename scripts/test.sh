@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Runs every test of the project: the Rust workspace, the dashboard's unit tests and production
-# build, then the dashboard's browser test against a real `server demo` (headless Chromium,
+# build, then the dashboard's browser test against a real `tandem demo` (headless Chromium,
 # installed by scripts/install-browser.sh when /usr/bin/chromium is missing; apt, so root or
 # sudo). Installs the dashboard's npm packages from web/package-lock.json.
 # This is README.md's test command; CI (.ci/run) calls it after the format and lint checks.
@@ -18,12 +18,12 @@ echo "== web: npm ci, unit tests, build"
   npm run build
 )
 
-echo "== web: browser test against server demo (debug binaries)"
+echo "== web: browser test against tandem demo (debug binaries)"
 bash scripts/install-browser.sh
-# cargo test built both binaries already (integration tests need them); this is a no-op then.
-cargo build -p server -p agent --locked
+# cargo test built these binaries already (integration tests need them); this is a no-op then.
+cargo build -p server -p agent -p tools --locked
 (
   cd web
-  TANDEM_SERVER_BIN="$PWD/../target/debug/server" TANDEM_AGENT_BIN="$PWD/../target/debug/agent" \
+  TANDEM_DEMO_BIN="$PWD/../target/debug/tandem" TANDEM_AGENT_BIN="$PWD/../target/debug/agent" \
     node test/e2e/demo.e2e.mjs
 )

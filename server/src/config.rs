@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use clap::{ArgAction, Args, Parser, Subcommand};
 
-use crate::auth::password::HashParams;
+use crate::auth::password::{HashLimit, HashParams};
 
 #[derive(Debug, Parser)]
 #[command(name = "server", version, about = "Tandem hospital server")]
@@ -23,51 +23,6 @@ pub enum Command {
     /// Administrative tasks on the database.
     #[command(subcommand)]
     Admin(AdminCommand),
-    /// A self-contained demonstration: fresh database, demo therapist, three patients, real
-    /// `agent` processes on simulated robots, and the dashboard.
-    Demo(DemoArgs),
-    /// Load test of telemetry ingest: starts this binary as a `serve` child process on a
-    /// fresh database and drives simulated home agents (real link protocol, 1 kHz TOOL
-    /// telemetry) over loopback; prints throughput, ack latency, the server's CPU and memory,
-    /// and verifies in the database that every acknowledged sample is stored exactly once.
-    BenchIngest(BenchIngestArgs),
-}
-
-#[derive(Debug, Clone, Args)]
-pub struct BenchIngestArgs {
-    /// Simulated agent connections (one patient, home agent and running TOOL session each).
-    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=2000))]
-    pub agents: u32,
-    /// Measured duration, s (after the warm-up).
-    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..=3600))]
-    pub seconds: u64,
-    /// Warm-up before the measurement, s: streamed, acknowledged and verified, but excluded
-    /// from throughput, latency and CPU figures.
-    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(0..=600))]
-    pub warmup_s: u64,
-    /// Batch period, ms = samples per batch at 1 kHz (the agent's default is 100).
-    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..=10_000))]
-    pub batch_ms: u64,
-    /// Unacknowledged batches allowed per agent (the agent's default is 32).
-    #[arg(long, default_value_t = 32, value_parser = clap::value_parser!(u64).range(1..=10_000))]
-    pub max_in_flight: u64,
-    /// Time allowed after the measurement for outstanding acks, s; what is still unacked then
-    /// counts as lost.
-    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=600))]
-    pub drain_s: u64,
-    /// Print the summary as one JSON object instead of a table.
-    #[arg(long, default_value_t = false)]
-    pub json: bool,
-    /// Directory for the bench database (default: a fresh temporary directory, removed after).
-    #[arg(long)]
-    pub data_dir: Option<PathBuf>,
-    /// The `server` binary to start as the child (default: this executable).
-    #[arg(long)]
-    pub server_bin: Option<PathBuf>,
-    /// Extra argument for the child's `serve` (repeatable), e.g.
-    /// `--serve-arg=--ingest-max-group-batches=1`.
-    #[arg(long, allow_hyphen_values = true)]
-    pub serve_arg: Vec<String>,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -79,26 +34,6 @@ pub struct WebArgs {
     /// Serve the API only, no dashboard.
     #[arg(long, default_value_t = false)]
     pub no_web: bool,
-}
-
-#[derive(Debug, Clone, Args)]
-pub struct DemoArgs {
-    /// Address to listen on; port 0 picks a free port (the chosen address is printed as
-    /// `TANDEM_DEMO_URL=http://…` on standard output).
-    #[arg(long, env = "TANDEM_BIND", default_value = "127.0.0.1:8080")]
-    pub bind: SocketAddr,
-    /// Directory for the demo database and the agents' spools (default: `./data`); each run
-    /// creates `demo-<unix time>.db` and `demo-<unix time>-spool/` there.
-    #[arg(long, default_value = "data")]
-    pub data_dir: PathBuf,
-    /// The `agent` binary (default: next to this `server` binary).
-    #[arg(long, env = "TANDEM_AGENT_BIN")]
-    pub agent_bin: Option<PathBuf>,
-    /// Do not build `web/dist` when it is missing.
-    #[arg(long, default_value_t = false)]
-    pub no_build_web: bool,
-    #[command(flatten)]
-    pub web: WebArgs,
 }
 
 #[derive(Debug, Subcommand)]
@@ -155,6 +90,13 @@ pub struct ServeArgs {
     /// committed, ms (off the commit path; automatic checkpoints inside commits are off).
     #[arg(long, env = "TANDEM_INGEST_CHECKPOINT_MS", default_value_t = 5000, value_parser = clap::value_parser!(u64).range(10..=3_600_000))]
     pub ingest_checkpoint_ms: u64,
+    /// Most password hashes computed at once at sign-in (each holds ~19 MiB);
+    /// default: one per CPU.
+    #[arg(long, env = "TANDEM_PASSWORD_HASH_CONCURRENCY", value_parser = clap::value_parser!(u32).range(1..=1024))]
+    pub password_hash_concurrency: Option<u32>,
+    /// How long a sign-in waits for a free hashing slot before it is answered 503, ms.
+    #[arg(long, env = "TANDEM_PASSWORD_HASH_WAIT_MS", default_value_t = 5000, value_parser = clap::value_parser!(u64).range(1..=600_000))]
+    pub password_hash_wait_ms: u64,
     #[command(flatten)]
     pub web: WebArgs,
 }
@@ -165,7 +107,7 @@ impl WebArgs {
         if self.no_web {
             return None;
         }
-        Some(self.web_dir.clone().unwrap_or_else(crate::web::default_dir))
+        Some(self.web_dir.clone().unwrap_or_else(default_web_dir))
     }
 }
 
@@ -177,11 +119,18 @@ pub struct Settings {
     pub request_timeout: Duration,
     pub body_limit_bytes: usize,
     pub cookie_secure: bool,
-    /// Failed sign-ins allowed per account in any [`Settings::login_failure_window`].
+    /// Sign-in attempts allowed per (client address, email) in a
+    /// [`Settings::login_failure_window`] without a success; more are answered 429 until the
+    /// window ends. Other clients, and the same client with other emails, are unaffected.
     pub max_login_failures: i64,
+    /// Failed sign-ins allowed per client address over all emails in a window (credential
+    /// stuffing from one address); successes do not count.
+    pub max_client_login_failures: i64,
     pub login_failure_window: Duration,
     /// Parameters for new password hashes.
     pub password_hashing: HashParams,
+    /// Bound on concurrent sign-in hashes and on the wait for one (then 503).
+    pub password_hash_limit: HashLimit,
 }
 
 impl Settings {
@@ -193,9 +142,11 @@ impl Settings {
             request_timeout: Duration::from_secs(30),
             body_limit_bytes: 1 << 20,
             cookie_secure: true,
-            max_login_failures: 100,
-            login_failure_window: Duration::from_secs(3600),
+            max_login_failures: 10,
+            max_client_login_failures: 100,
+            login_failure_window: Duration::from_secs(15 * 60),
             password_hashing: HashParams::production(),
+            password_hash_limit: HashLimit::for_this_machine(),
         }
     }
 
@@ -206,7 +157,20 @@ impl Settings {
             request_timeout: Duration::from_secs(args.request_timeout_s),
             body_limit_bytes: args.body_limit_bytes,
             cookie_secure: args.cookie_secure,
+            password_hash_limit: HashLimit::new(
+                args.password_hash_concurrency
+                    .map_or_else(|| HashLimit::for_this_machine().permits(), |n| n as usize),
+                Duration::from_millis(args.password_hash_wait_ms),
+            ),
             ..Self::production()
         }
     }
+}
+
+/// The default dashboard directory: `<workspace>/web/dist`, relative to this crate's sources.
+pub fn default_web_dir() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("web")
+        .join("dist")
 }

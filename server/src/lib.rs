@@ -3,23 +3,29 @@
 //! prescriptions, behind a REST API under `/api/v1` with an OpenAPI document.
 //!
 //! Layout: [`config`] (command line and environment), [`db`] (the only module that talks SQL;
-//! every query is compile-checked by `sqlx::query!`), [`auth`] (passwords, sessions, tokens),
-//! [`http`] (one module per resource, one error type), [`recording`] (the telemetry block
-//! encoding), [`jobs`] (identification after a TIL session, off the runtime), [`metrics`], [`bench`] (load benchmarks run against a child server). `main.rs` only parses the command line and calls into here.
-//! This crate never imports `agent`; it shares only `lar-core` with it.
+//! every query is compile-checked by `sqlx::query!`), [`clinic`] (the domain: session and
+//! prescription state machines as enums, the prescribing rules, the domain events),
+//! [`auth`] (passwords, sessions, tokens), [`agents`] (the agent link: hub, protocol,
+//! group-committed ingest, the dispatcher subscribed to clinic events), [`live`] (dashboard
+//! fan-out, subscribed to clinic events), [`jobs`] (identification after a TIL session, off
+//! the runtime), [`http`] (thin adapters: one module per resource, one error type, the two
+//! websocket upgrades, the dashboard's static files), [`recording`] (the telemetry block
+//! encoding), [`metrics`]. Imports point one way — http → jobs, agents, live → clinic → db —
+//! and only `http` takes the whole [`AppState`] (`tests/layering.rs` fails on a new circle).
+//! `main.rs` only parses the command line (`serve`, `admin`) and calls into here; the demo
+//! launcher and the load benchmarks are the `tools` crate's (`tandem demo`, `tandem
+//! bench-ingest`). This crate never imports `agent`; it shares only `lar-core` with it.
 
 pub mod agents;
 pub mod auth;
-pub mod bench;
+pub mod clinic;
 pub mod config;
 pub mod db;
-pub mod demo;
 pub mod http;
 pub mod jobs;
 pub mod live;
 pub mod metrics;
 pub mod recording;
-pub mod web;
 
 use std::future::Future;
 use std::sync::Arc;
@@ -27,7 +33,7 @@ use std::sync::Arc;
 use tokio::net::TcpListener;
 
 pub use config::Settings;
-pub use http::app;
+pub use http::{app, web};
 
 /// Everything a request handler may reach.
 #[derive(Clone, Debug)]
@@ -39,6 +45,9 @@ pub struct AppState {
     pub agents: Arc<agents::AgentHub>,
     /// Dashboard fan-out (`/api/v1/live/ws`).
     pub live: Arc<live::LiveHub>,
+    /// The clinic's domain events ([`clinic::events`]), subscribed to by the agent
+    /// dispatcher, the live view and the identification job.
+    pub events: Arc<clinic::EventBus>,
 }
 
 impl AppState {
@@ -59,12 +68,47 @@ impl AppState {
         live_settings: live::LiveSettings,
     ) -> Self {
         let metrics = Arc::new(metrics::Metrics::new());
-        Self {
+        let state = Self {
             db,
             settings: Arc::new(settings),
             agents: Arc::new(agents::AgentHub::new(link, metrics.clone())),
             live: Arc::new(live::LiveHub::new(live_settings, metrics.clone())),
+            events: Arc::new(clinic::EventBus::new()),
             metrics,
+        };
+        // The clinic's subscribers, in the order they hear each event: the learn step first
+        // (a completed TIL is queued for identification), then the agents, then dashboards.
+        state
+            .events
+            .subscribe(Arc::new(jobs::identification::Trigger {
+                db: state.db.clone(),
+            }));
+        state.events.subscribe(Arc::new(agents::Dispatcher {
+            link: state.link_context(),
+        }));
+        state.events.subscribe(Arc::new(live::SessionFeed {
+            live: state.live.clone(),
+        }));
+        state
+    }
+
+    /// What a live-view connection is given.
+    pub fn live_context(&self) -> live::LiveContext {
+        live::LiveContext {
+            db: self.db.clone(),
+            live: self.live.clone(),
+            presence: self.agents.clone(),
+            shutdown: self.agents.shutdown_signal(),
+        }
+    }
+
+    /// What the agent link is given (not the whole state: the link knows nothing of HTTP).
+    pub fn link_context(&self) -> agents::LinkContext {
+        agents::LinkContext {
+            db: self.db.clone(),
+            agents: self.agents.clone(),
+            live: self.live.clone(),
+            metrics: self.metrics.clone(),
         }
     }
 }
@@ -86,7 +130,7 @@ pub async fn run_with_web(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
     let housekeeping = tokio::spawn(housekeeping(state.clone()));
-    jobs::resume_pending(&state).await;
+    jobs::resume_pending(&state.db).await;
     let agents = state.agents.clone();
     let router = http::app_with_web(state, web_dir.as_deref());
     // Websocket connections are detached from the HTTP server: end them explicitly.
@@ -101,9 +145,12 @@ pub async fn run_with_web(
             tracing::warn!(error = %e, "could not set TCP_NODELAY on an accepted connection");
         }
     });
-    let served = axum::serve(listener, router)
-        .with_graceful_shutdown(shutdown)
-        .await;
+    let served = axum::serve(
+        listener,
+        router.into_make_service_with_connect_info::<std::net::SocketAddr>(),
+    )
+    .with_graceful_shutdown(shutdown)
+    .await;
     housekeeping.abort();
     served
 }

@@ -32,8 +32,6 @@ fn main() -> ExitCode {
             Command::Admin(AdminCommand::CreateTherapist { email, name, db }) => {
                 create_therapist(&email, &name, &db.database_url).await
             }
-            Command::Demo(args) => server::demo::run(args, shutdown_signal()).await,
-            Command::BenchIngest(args) => bench_ingest(&args).await,
         }
     });
     match result {
@@ -68,19 +66,6 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     }
     server::run_with_web(listener, state, web_dir, shutdown_signal()).await?;
     tracing::info!("stopped");
-    Ok(())
-}
-
-async fn bench_ingest(args: &server::config::BenchIngestArgs) -> anyhow::Result<()> {
-    let report = server::bench::ingest::run(args).await?;
-    if args.json {
-        println!("{}", serde_json::to_string(&report)?);
-    } else {
-        print!("{}", report.table());
-    }
-    if !report.verified {
-        anyhow::bail!("verification failed: acknowledged samples lost, duplicated or not stored");
-    }
     Ok(())
 }
 

@@ -321,18 +321,32 @@ async fn estop_is_relayed_and_the_safety_event_is_stored_and_seen_live() {
     );
 }
 
-const CHANNELS: [&str; 3] = ["t_s", "x_m", "f_n"];
+/// A master's TIL upload of screwdriving (`lar_core::cases::channels::master_upload(["y"])`,
+/// the layout the server fixes for such a session).
+const CHANNELS: [&str; 5] = ["t_s", "y_m", "fy_n", "slave_y_m", "slave_fy_n"];
 
-fn sample(session_id: i64, index: u64) -> TelemetrySample<3> {
+fn sample(session_id: i64, index: u64) -> TelemetrySample<5> {
+    let y = (index as f64 * 0.01).sin() * 0.02;
     TelemetrySample {
         session_id,
         index,
         values: [
             index as f64 * 1e-3,
-            (index as f64 * 0.01).sin() * 0.02,
+            y,
             index as f64,
+            0.9 * y,
+            -(index as f64),
         ],
     }
+}
+
+/// A started screwdriving TIL session of `t`'s patient with a new master agent; the master's
+/// token, which owns the session's telemetry (docs/protocol.md, "Telemetry rules").
+async fn til_recording(t: &Therapist, s: &Server) -> (i64, i64, String) {
+    let (master_id, master_token) = register(&t.client, s, "master", None).await;
+    let sid = session(t, s, "TIL", Some(master_id)).await;
+    start(t, s, sid).await;
+    (sid, master_id, master_token)
 }
 
 fn uploader(
@@ -340,12 +354,12 @@ fn uploader(
     ws_url: &str,
     token: &str,
 ) -> (
-    TelemetryTx<TelemetrySample<3>>,
+    TelemetryTx<TelemetrySample<5>>,
     Batcher,
     LinkHandle,
     Arc<Spool>,
 ) {
-    let (tx, rx) = telemetry::<TelemetrySample<3>>(1 << 16);
+    let (tx, rx) = telemetry::<TelemetrySample<5>>(1 << 16);
     let spool = Arc::new(Spool::open(&c.spool_dir, 1 << 30).expect("spool"));
     let mut cfg = BatchConfig::new(CHANNELS.iter().map(|s| (*s).to_owned()).collect(), 1000.0);
     cfg.max_batch_age = Duration::from_millis(50);
@@ -384,9 +398,8 @@ async fn upload_is_lossless_across_a_server_restart() {
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let addr = s.addr;
     let t = therapist(&c, &s, "a@clinic.example").await;
-    let sid = session(&t, &s, "TIL", None).await;
-    start(&t, &s, sid).await;
-    let (tx, batcher, mut h, spool) = uploader(&c, &s.ws_url(), &t.home_token);
+    let (sid, _, master_token) = til_recording(&t, &s).await;
+    let (tx, batcher, mut h, spool) = uploader(&c, &s.ws_url(), &master_token);
     connected(&mut h).await;
     let total = 6000u64;
     let mut s = Some(s);
@@ -453,12 +466,11 @@ async fn a_restarted_agent_resends_its_spool() {
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let addr = s.addr;
     let t = therapist(&c, &s, "a@clinic.example").await;
-    let sid = session(&t, &s, "TIL", None).await;
-    start(&t, &s, sid).await;
+    let (sid, _, master_token) = til_recording(&t, &s).await;
     s.kill();
     // The agent records while the server is unreachable, then dies.
     let ws_url = format!("ws://{addr}/api/v1/agents/ws");
-    let (tx, batcher, h, _) = uploader(&c, &ws_url, &t.home_token);
+    let (tx, batcher, h, _) = uploader(&c, &ws_url, &master_token);
     for i in 0..1500 {
         assert!(tx.push(sample(sid, i)));
     }
@@ -470,7 +482,7 @@ async fn a_restarted_agent_resends_its_spool() {
     drop(spool);
     // Server back; a new agent process (new spool handle on the same directory) uploads.
     let s = Server::start(&c.db_url, Some(addr), LiveSettings::default());
-    let (tx, batcher, mut h, _) = uploader(&c, &s.ws_url(), &t.home_token);
+    let (tx, batcher, mut h, _) = uploader(&c, &s.ws_url(), &master_token);
     connected(&mut h).await;
     for i in 1500..2000 {
         assert!(tx.push(sample(sid, i)));
@@ -483,24 +495,50 @@ async fn a_restarted_agent_resends_its_spool() {
     h.shutdown().await;
 }
 
+/// A raw TIL frame of screwdriving in the master's layout: `n` samples from `first`.
+fn til_frame(session_id: i64, seq: u64, first: u64, n: u64) -> TelemetryFrame {
+    let idx: Vec<f64> = (first..first + n).map(|i| i as f64).collect();
+    TelemetryFrame {
+        session_id,
+        seq,
+        first_sample: first,
+        sample_rate_hz: 1000.0,
+        sample_type: SampleType::F32,
+        channels: CHANNELS.iter().map(|c| (*c).to_owned()).collect(),
+        columns: vec![idx.clone(), idx.clone(), idx.clone(), idx.clone(), idx],
+    }
+}
+
+/// Send `frame` and return the server's answer to it (ack or reject).
+async fn answer(ws: &mut Client2, frame: &TelemetryFrame) -> ServerMessage {
+    ws.send(Message::binary(frame.encode().expect("encodes")))
+        .await
+        .expect("send");
+    loop {
+        match next_server(ws).await {
+            ServerMessage::Stop { .. } => {}
+            m => return m,
+        }
+    }
+}
+
+/// The field a reject names, or a panic naming what came instead.
+fn rejected_field(m: ServerMessage) -> String {
+    match m {
+        ServerMessage::TelemetryReject { error, .. } => error.field,
+        m => panic!("expected a reject, got {m:?}"),
+    }
+}
+
 #[tokio::test]
 async fn duplicate_batches_are_acked_again_but_stored_once_and_bad_ones_are_rejected() {
     let c = clinic().await;
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "a@clinic.example").await;
-    let sid = session(&t, &s, "TIL", None).await;
-    let other = session(&t, &s, "TIL", None).await; // never started
-    start(&t, &s, sid).await;
-    let mut ws = raw_agent(&s, &t.home_token).await;
-    let frame = |session_id: i64, seq: u64| TelemetryFrame {
-        session_id,
-        seq,
-        first_sample: seq * 10,
-        sample_rate_hz: 1000.0,
-        sample_type: SampleType::F32,
-        channels: vec!["t_s".into()],
-        columns: vec![(0..10).map(|i| (seq * 10 + i) as f64).collect()],
-    };
+    let (sid, master_id, master_token) = til_recording(&t, &s).await;
+    let other = session(&t, &s, "TIL", Some(master_id)).await; // never started
+    let mut ws = raw_agent(&s, &master_token).await;
+    let frame = |session_id: i64, seq: u64| til_frame(session_id, seq, seq * 10, 10);
     let bytes = frame(sid, 0).encode().expect("encodes");
     for _ in 0..2 {
         ws.send(Message::binary(bytes.clone())).await.expect("send");
@@ -557,6 +595,130 @@ async fn duplicate_batches_are_acked_again_but_stored_once_and_bad_ones_are_reje
     );
 }
 
+/// Issue 12, finding 2: the patient-side agent uploaded forged forces into a TIL session and
+/// the master's real batch was then refused. Now the session's stream is the master's, with the
+/// layout the session fixes.
+#[tokio::test]
+async fn a_til_session_takes_telemetry_from_its_master_only_in_its_own_layout() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "a@clinic.example").await;
+    let (sid, _, master_token) = til_recording(&t, &s).await;
+    let mut home = raw_agent(&s, &t.home_token).await;
+    for seq in 0..3 {
+        let field = rejected_field(answer(&mut home, &til_frame(sid, seq, seq * 100, 100)).await);
+        assert_eq!(field, "session_id", "the home agent's forged batch {seq}");
+    }
+    assert!(
+        server::db::recordings::blocks(&c.pool, sid)
+            .await
+            .expect("db")
+            .is_empty(),
+        "nothing of the forged upload is stored"
+    );
+    let mut master = raw_agent(&s, &master_token).await;
+    // Another layout, even the master's own, is refused: the session fixes it.
+    let mut wrong = til_frame(sid, 0, 0, 100);
+    wrong.channels = vec![
+        "t_s".into(),
+        "y_m".into(),
+        "fy_n".into(),
+        "x".into(),
+        "z".into(),
+    ];
+    assert_eq!(
+        rejected_field(answer(&mut master, &wrong).await),
+        "channel_layout"
+    );
+    assert_eq!(
+        answer(&mut master, &til_frame(sid, 0, 0, 100)).await,
+        ServerMessage::TelemetryAck {
+            session_id: sid,
+            seq: 0
+        }
+    );
+    assert_eq!(stored_sample_count(&c.pool, sid).await, 100);
+}
+
+/// Issue 12, finding 3: seq 1, 5, 3, overlapping samples, a jump of `first_sample` to 10⁶, a
+/// sample rate of 1e-300 and batches after the stop were all accepted.
+#[tokio::test]
+async fn telemetry_that_breaks_the_continuity_rules_is_refused_naming_the_field() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "a@clinic.example").await;
+    let (sid, _, master_token) = til_recording(&t, &s).await;
+    let mut ws = raw_agent(&s, &master_token).await;
+    let ack = |seq| ServerMessage::TelemetryAck {
+        session_id: sid,
+        seq,
+    };
+    assert_eq!(answer(&mut ws, &til_frame(sid, 1, 0, 100)).await, ack(1));
+    // A gap in seq (a refused batch leaves one) and in the samples is allowed.
+    assert_eq!(answer(&mut ws, &til_frame(sid, 5, 200, 100)).await, ack(5));
+    let refusals = [
+        ("seq going back", til_frame(sid, 3, 300, 100), "seq"),
+        (
+            "overlapping samples",
+            til_frame(sid, 6, 250, 100),
+            "first_sample",
+        ),
+        (
+            "first_sample jump",
+            til_frame(sid, 7, 1_000_000, 100),
+            "first_sample",
+        ),
+        (
+            "rate 1e-300",
+            TelemetryFrame {
+                sample_rate_hz: 1e-300,
+                ..til_frame(sid, 8, 300, 100)
+            },
+            "sample_rate_hz",
+        ),
+        (
+            "rate 2 kHz",
+            TelemetryFrame {
+                sample_rate_hz: 2000.0,
+                ..til_frame(sid, 9, 300, 100)
+            },
+            "sample_rate_hz",
+        ),
+        (
+            "seq 5 again with other samples",
+            til_frame(sid, 5, 300, 100),
+            "seq",
+        ),
+    ];
+    for (what, frame, field) in refusals {
+        assert_eq!(
+            rejected_field(answer(&mut ws, &frame).await),
+            field,
+            "{what}"
+        );
+    }
+    // The same batch again is a resend: acked, stored once.
+    assert_eq!(answer(&mut ws, &til_frame(sid, 5, 200, 100)).await, ack(5));
+    stop_session(&t.client, &s, sid).await;
+    // The agent's last batch, recorded before the stop reached it, is still taken …
+    assert_eq!(
+        answer(&mut ws, &til_frame(sid, 10, 300, 100)).await,
+        ack(10)
+    );
+    // … samples from well after the stop are not.
+    assert_eq!(
+        rejected_field(answer(&mut ws, &til_frame(sid, 11, 30_000, 100)).await),
+        "first_sample"
+    );
+    let rows = block_rows(&c.pool, sid).await;
+    assert_eq!(
+        rows.iter().map(|r| r.0).collect::<Vec<_>>(),
+        vec![1, 5, 10],
+        "stored seqs: {rows:?}"
+    );
+    assert_eq!(stored_sample_count(&c.pool, sid).await, 300);
+}
+
 type Client2 =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
@@ -581,9 +743,8 @@ async fn live_view_shows_only_own_sessions_decimated() {
     let b = therapist(&c, &s, "b@clinic.example").await;
     let (mut live_a, _) = live_view(&s, &a.cookie).await;
     let (mut live_b, _) = live_view(&s, &b.cookie).await;
-    let sid = session(&a, &s, "TIL", None).await;
-    start(&a, &s, sid).await;
-    let (tx, batcher, mut h, _) = uploader(&c, &s.ws_url(), &a.home_token);
+    let (sid, _, master_token) = til_recording(&a, &s).await;
+    let (tx, batcher, mut h, _) = uploader(&c, &s.ws_url(), &master_token);
     connected(&mut h).await;
     for i in 0..1000 {
         assert!(tx.push(sample(sid, i)));
@@ -598,7 +759,7 @@ async fn live_view_shows_only_own_sessions_decimated() {
             assert!(v["rate_hz"].as_f64().expect("rate") <= 100.0);
             let first = v["first_sample"].as_u64().expect("first");
             assert_eq!(first % 10, 0);
-            let col = v["columns"][2].as_array().expect("f_n");
+            let col = v["columns"][2].as_array().expect("fy_n");
             for (k, x) in col.iter().enumerate() {
                 assert_eq!(x.as_f64(), Some((first + 10 * k as u64) as f64));
             }
@@ -631,7 +792,20 @@ async fn a_slow_live_client_gets_drops_not_growth() {
         },
     );
     let t = therapist(&c, &s, "a@clinic.example").await;
-    let sid = session(&t, &s, "TIL", None).await;
+    // 2-DOF: the widest layout a session has (9 channels of the master's upload).
+    let (master_id, master_token) = register(&t.client, &s, "master", None).await;
+    let (st, body) = create_task_session(
+        &t.client,
+        &s,
+        t.patient_id,
+        "peg_in_hole",
+        "TIL",
+        t.home_id,
+        Some(master_id),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CREATED, "{body}");
+    let sid = body["id"].as_i64().expect("id");
     start(&t, &s, sid).await;
     // A dashboard that connects and then never reads, through a tiny receive buffer.
     let sock = tokio::net::TcpSocket::new_v4().expect("socket");
@@ -645,15 +819,15 @@ async fn a_slow_live_client_gets_drops_not_growth() {
     let (_stalled, _) = tokio_tungstenite::client_async(req, stream)
         .await
         .expect("live connects");
-    // Wide 1 s batches, undecimated: each live frame is a few hundred kB of JSON.
-    let (tx, rx) = telemetry::<TelemetrySample<16>>(1 << 16);
+    // Wide 1 s batches, undecimated: each live frame is over a hundred kB of JSON.
+    let (tx, rx) = telemetry::<TelemetrySample<9>>(1 << 16);
     let spool = Arc::new(Spool::open(&c.spool_dir, 1 << 30).expect("spool"));
-    let names: Vec<String> = (0..16).map(|i| format!("c{i}_n")).collect();
+    let names = lar_core::cases::channels::master_upload(&["x", "y"]);
     let mut cfg = BatchConfig::new(names, 1000.0);
     cfg.batch_samples = 1000;
     cfg.sample_type = SampleType::F32;
     let batcher = spawn_batcher(rx, cfg, spool.clone()).expect("batcher");
-    let mut h = link(&s.ws_url(), &t.home_token, spool, batcher.notify.clone());
+    let mut h = link(&s.ws_url(), &master_token, spool, batcher.notify.clone());
     connected(&mut h).await;
     let seconds = 60u64;
     for i in 0..seconds * 1000 {
@@ -661,7 +835,7 @@ async fn a_slow_live_client_gets_drops_not_growth() {
         while !tx.push(TelemetrySample {
             session_id: sid,
             index: i,
-            values: [v; 16],
+            values: [v; 9],
         }) {
             tokio::time::sleep(Duration::from_millis(5)).await;
         }

@@ -54,7 +54,9 @@ async fn identify_matches_the_cli_on_the_example_session() {
         } else {
             IdMethod::Thesis
         };
-        let cli = cases::identify::identify_report(&csv, m).expect("CLI report");
+        let cli =
+            serde_json::to_value(cases::identify::identify_report(&csv, m).expect("CLI report"))
+                .expect("JSON");
         assert_eq!(body["axes"], cli["axes"], "{method}");
         let y = &body["axes"]["y"];
         // Table 3.1 average arm simulated in the example (pooled 5 %, thesis 15 %).
@@ -84,7 +86,9 @@ async fn desired_impedance_and_stability_match_the_cli_on_the_examples() {
         let text = example(name);
         let (status, body) = post_text(&c, &url, "application/json", text.clone()).await;
         assert_eq!(status, StatusCode::OK, "{name}: {body}");
-        let cli = cases::desired_impedance::evaluate(&text).expect("CLI result");
+        let cli =
+            serde_json::to_value(cases::desired_impedance::evaluate(&text).expect("CLI result"))
+                .expect("JSON");
         assert_eq!(body, cli, "{name}");
     }
     // NOTES.md: (3.29) on the printed (3.25) gives 3.891 / 160.13 / 3467.4.
@@ -112,7 +116,7 @@ async fn desired_impedance_and_stability_match_the_cli_on_the_examples() {
         assert_eq!(status, StatusCode::OK, "{name}: {body}");
         assert_eq!(
             body,
-            cases::stability::evaluate(&text).expect("CLI"),
+            serde_json::to_value(cases::stability::evaluate(&text).expect("CLI")).expect("JSON"),
             "{name}"
         );
         assert_eq!(body["llewellyn"]["stable"], llewellyn, "{name}");

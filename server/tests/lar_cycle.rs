@@ -146,17 +146,21 @@ async fn til_session_is_identified_prescribed_and_approved() {
     let derivation = &ident["derivation"];
     assert_eq!(derivation["z_d"]["dof"], 1);
     assert!(derivation["stability"]["llewellyn"]["stable"].is_boolean());
-    let expected = lar_core::cases::desired_impedance::one_dof(
-        &lar_core::cases::desired_impedance::OneDofCase::thesis_screwdriving(
-            Msd {
-                m: pooled["m"].as_f64().expect("m"),
-                b: pooled["b"].as_f64().expect("b"),
-                k: pooled["k"].as_f64().expect("k"),
-            },
-            0.6,
-        ),
+    // The typed result as the JSON the job filed.
+    let expected = serde_json::to_value(
+        lar_core::cases::desired_impedance::one_dof(
+            &lar_core::cases::desired_impedance::OneDofCase::thesis_screwdriving(
+                Msd {
+                    m: pooled["m"].as_f64().expect("m"),
+                    b: pooled["b"].as_f64().expect("b"),
+                    k: pooled["k"].as_f64().expect("k"),
+                },
+                0.6,
+            ),
+        )
+        .expect("derivation"),
     )
-    .expect("derivation");
+    .expect("JSON");
     assert_eq!(derivation["z_d"]["desired"], expected["desired"]);
 
     let pid = ident["prescription_id"]

@@ -22,6 +22,11 @@
 //! loop still needs its reset). The last-value slot [`LinkHandle::estop`] tells the rest of
 //! the agent the same. Only prescriptions that passed validation are forwarded.
 //!
+//! **Instrumentation.** [`LinkConfig::batch_events`] and [`BatchConfig::batch_events`] (off
+//! by default) report each batch's cut, every send and its ack or rejection as
+//! [`BatchEvent`]s, time-stamped where they happen (the ingest bench of the `tools` crate
+//! measures latencies of this client with them).
+//!
 //! Never runs on the 1 kHz thread; must not touch the robot: what to do on `Stop`, `EStop`
 //! or a lost link is the consumer's decision (see docs/protocol.md for the required one).
 
@@ -69,6 +74,9 @@ pub struct LinkConfig {
     /// Reconnect delay: doubles from `backoff_min` up to `backoff_max`.
     pub backoff_min: Duration,
     pub backoff_max: Duration,
+    /// Where to report [`BatchEvent::Sent`], [`BatchEvent::Acked`] and
+    /// [`BatchEvent::Rejected`] (instrumentation; `None` in the agent).
+    pub batch_events: Option<BatchEvents>,
 }
 
 impl LinkConfig {
@@ -84,7 +92,48 @@ impl LinkConfig {
             control_queue: 64,
             backoff_min: Duration::from_millis(100),
             backoff_max: Duration::from_secs(5),
+            batch_events: None,
         }
+    }
+}
+
+/// A telemetry batch's way through the client, for instrumentation ([`LinkConfig::batch_events`],
+/// [`BatchConfig::batch_events`]). `at` is when it happened: the cut (before the spool's
+/// fsync), just before the frame was handed to the socket, the arrival of the server's answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BatchEvent {
+    /// The batcher cut the batch and wrote it to the spool under `key`.
+    Spooled {
+        key: BatchKey,
+        first_sample: u64,
+        samples: u64,
+        at: std::time::Instant,
+    },
+    /// The link sent the batch (again after each reconnect until it is acknowledged).
+    Sent {
+        key: BatchKey,
+        at: std::time::Instant,
+    },
+    /// The server acknowledged the batch; `deleted` is false for a repeated ack (or an ack of
+    /// a batch this spool never held).
+    Acked {
+        key: BatchKey,
+        deleted: bool,
+        at: std::time::Instant,
+    },
+    /// The server refused the batch for good (moved to `spool/rejected`).
+    Rejected {
+        key: BatchKey,
+        at: std::time::Instant,
+    },
+}
+
+/// The receiving end of [`BatchEvent`]s is the consumer's; sending never blocks.
+pub type BatchEvents = mpsc::UnboundedSender<BatchEvent>;
+
+fn report_batch(events: Option<&BatchEvents>, event: BatchEvent) {
+    if let Some(tx) = events {
+        let _ = tx.send(event);
     }
 }
 
@@ -391,6 +440,13 @@ impl Link {
                         Ok(Err(e)) => return End::Lost(format!("spool read: {e}")),
                         Err(e) => return End::Lost(format!("spool read task: {e}")),
                     };
+                    report_batch(
+                        self.config.batch_events.as_ref(),
+                        BatchEvent::Sent {
+                            key,
+                            at: std::time::Instant::now(),
+                        },
+                    );
                     if let Err(e) = ws.send(Message::binary(bytes)).await {
                         return End::Lost(e.to_string());
                     }
@@ -460,6 +516,7 @@ impl Link {
         msg: ServerMessage,
         in_flight: &mut BTreeSet<BatchKey>,
     ) -> Result<(), String> {
+        let arrived = std::time::Instant::now();
         match msg {
             ServerMessage::TelemetryAck { session_id, seq } => {
                 let key = (session_id, seq);
@@ -469,6 +526,14 @@ impl Link {
                     .await
                     .map_err(|e| e.to_string())?
                     .map_err(|e| format!("spool delete: {e}"))?;
+                report_batch(
+                    self.config.batch_events.as_ref(),
+                    BatchEvent::Acked {
+                        key,
+                        deleted,
+                        at: arrived,
+                    },
+                );
                 if deleted {
                     self.status_tx.send_modify(|s| s.acked += 1);
                 }
@@ -487,6 +552,10 @@ impl Link {
                     .await
                     .map_err(|e| e.to_string())?
                     .map_err(|e| format!("spool reject: {e}"))?;
+                report_batch(
+                    self.config.batch_events.as_ref(),
+                    BatchEvent::Rejected { key, at: arrived },
+                );
                 self.status_tx.send_modify(|s| s.rejected += 1);
             }
             ServerMessage::PrescriptionDispatch(d) => {
@@ -580,6 +649,8 @@ pub struct BatchConfig {
     pub max_batch_age: Duration,
     /// How often the ring is drained.
     pub poll: Duration,
+    /// Where to report [`BatchEvent::Spooled`] (instrumentation; `None` in the agent).
+    pub batch_events: Option<BatchEvents>,
 }
 
 impl BatchConfig {
@@ -591,6 +662,7 @@ impl BatchConfig {
             batch_samples: 100,
             max_batch_age: Duration::from_millis(500),
             poll: Duration::from_millis(10),
+            batch_events: None,
         }
     }
 }
@@ -702,6 +774,8 @@ async fn flush(
     full: &watch::Sender<u64>,
 ) {
     let n = p.columns[0].len() as u64;
+    let cut = std::time::Instant::now();
+    let first_sample = p.first;
     let mut frame = TelemetryFrame {
         session_id: p.session_id,
         seq: 0,
@@ -714,7 +788,18 @@ async fn flush(
     let spool = spool.clone();
     let result = tokio::task::spawn_blocking(move || spool.append(&mut frame)).await;
     match result {
-        Ok(Ok(_)) => notify.notify_one(),
+        Ok(Ok(key)) => {
+            report_batch(
+                config.batch_events.as_ref(),
+                BatchEvent::Spooled {
+                    key,
+                    first_sample,
+                    samples: n,
+                    at: cut,
+                },
+            );
+            notify.notify_one();
+        }
         Ok(Err(SpoolError::Full { bytes, limit })) => {
             tracing::error!(
                 bytes,

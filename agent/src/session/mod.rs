@@ -76,8 +76,9 @@ pub enum Mode {
     Tool,
 }
 
-/// Phase-start / parameter-change handover duration (s).
-pub const HANDOVER_S: f64 = 0.5;
+/// Phase-start / parameter-change handover duration (s): core's, which the server's TOOL
+/// validation also leaves out.
+pub use lar_core::control::HANDOVER_S;
 
 /// What the agent does this run (everything but the driver and the link).
 #[derive(Debug, Clone, Copy)]

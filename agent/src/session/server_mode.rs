@@ -87,28 +87,14 @@ pub struct ServerOptions {
     pub til_bind: Option<SocketAddr>,
 }
 
-/// The home agent's reference-shaping channel: 1 in a sample whose TOOL reference was shaped
-/// into the joint envelope, else 0.
-pub const SHAPING_CHANNEL: &str = "shaping";
-
-/// The telemetry channel layout of `role` with `n_dof` axes (module doc).
+/// The telemetry channel layout of `role` with `n_dof` axes (module doc): core's
+/// [`channels::home_upload`] / [`channels::master_upload`], which the server reads by name.
 pub fn channel_layout(role: Role, n_dof: usize) -> Vec<String> {
     let axes: &[&str] = if n_dof == 1 { &["y"] } else { &["x", "y"] };
-    let mut c = channels::master_til(axes);
     match role {
-        Role::Home => {
-            c.extend(axes.iter().map(|a| format!("target_{a}_m")));
-            c.push(SHAPING_CHANNEL.to_owned());
-        }
-        Role::Master => {
-            c.extend(
-                axes.iter()
-                    .map(|a| format!("slave_{}", channels::position(a))),
-            );
-            c.extend(axes.iter().map(|a| format!("slave_{}", channels::force(a))));
-        }
+        Role::Home => channels::home_upload(axes),
+        Role::Master => channels::master_upload(axes),
     }
-    c
 }
 
 /// Run the service mode until `stop` on stdin. Returns whether no session ended tripped.

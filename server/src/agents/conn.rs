@@ -1,4 +1,4 @@
-//! One agent connection: authenticate (in [`agents_ws`], before the upgrade), wait for
+//! One agent connection (authenticated before the upgrade by `crate::http::agent_link`): wait for
 //! `hello`, send `welcome`, resynchronise (running sessions, undelivered prescriptions), then
 //! read messages until the socket closes, the agent is silent for `missed_heartbeats`
 //! intervals, or the server shuts down.
@@ -18,50 +18,21 @@
 use std::collections::{HashMap, VecDeque};
 use std::time::{Duration, Instant};
 
-use axum::extract::State;
-use axum::extract::ws::{CloseFrame, Message, WebSocket, WebSocketUpgrade};
-use axum::http::HeaderMap;
-use axum::http::header::AUTHORIZATION;
-use axum::response::Response;
+use axum::extract::ws::{CloseFrame, Message, WebSocket};
 use futures_util::stream::SplitSink;
 use futures_util::{SinkExt, StreamExt};
+use lar_core::cases::channels;
 use lar_core::protocol::link::{
     AgentMessage, FRAME_MAGIC, FieldError, LINK_VERSION, ServerMessage, TelemetryFrame,
 };
 use tokio::sync::mpsc;
 
-use super::{LinkQuality, Outbound, assignment, dispatch_message};
-use crate::AppState;
-use crate::auth::{AGENT_TOKEN_PREFIX, secret};
+use super::{LinkContext, LinkQuality, Outbound, assignment, dispatch_message};
+use crate::clinic::SessionKind;
 use crate::db;
 use crate::db::recordings::{BatchOutcome, NewBatch, Stored};
-use crate::http::error::ApiError;
 use crate::live::LiveEvent;
 use crate::recording::{Block, SampleType};
-
-/// `GET /api/v1/agents/ws` with `Authorization: Bearer tdm_agt_…`: 401 before any upgrade
-/// unless the token is a registered agent's.
-pub async fn agents_ws(
-    State(state): State<AppState>,
-    headers: HeaderMap,
-    ws: WebSocketUpgrade,
-) -> Result<Response, ApiError> {
-    let token = headers
-        .get(AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "))
-        .map(str::trim)
-        .filter(|t| t.starts_with(AGENT_TOKEN_PREFIX))
-        .ok_or(ApiError::Unauthenticated)?;
-    let agent = db::agents::by_token_hash(&state.db, &secret::hash(token))
-        .await?
-        .ok_or(ApiError::Unauthenticated)?;
-    let limit = state.agents.settings().max_message_bytes;
-    Ok(ws
-        .max_message_size(limit)
-        .max_frame_size(limit)
-        .on_upgrade(move |socket| serve(state, agent, socket)))
-}
 
 type Sink = SplitSink<WebSocket, Message>;
 
@@ -182,15 +153,30 @@ impl LinkProbe {
     }
 }
 
-/// What the connection knows about a session it received telemetry for.
-#[derive(Debug, Clone, Copy)]
+/// What the connection knows about a session it received telemetry for (the parts that do not
+/// change once the session started; its state and stored blocks are checked per batch, in the
+/// ingest transaction).
+#[derive(Debug, Clone)]
 enum SessionAccess {
-    Allowed { therapist_id: i64 },
+    /// This agent's role owns the session's stream (TIL: the master, TOOL: the home agent);
+    /// `channels` is the layout the session's task fixes for it.
+    Owner {
+        therapist_id: i64,
+        channels: Vec<String>,
+    },
+    /// A started session of this agent whose stream is the other agent's.
+    NotOwner {
+        owner: &'static str,
+    },
     Denied,
 }
 
+/// The sample rate every agent declares (its 1 kHz loop), and the tolerance around it.
+const SAMPLE_RATE_HZ: f64 = 1000.0;
+const SAMPLE_RATE_TOLERANCE: f64 = 0.01;
+
 struct Connection {
-    state: AppState,
+    state: LinkContext,
     agent: db::agents::Agent,
     tx: mpsc::Sender<Outbound>,
     sessions: HashMap<i64, SessionAccess>,
@@ -198,7 +184,9 @@ struct Connection {
     link: LinkQuality,
 }
 
-async fn serve(state: AppState, agent: db::agents::Agent, socket: WebSocket) {
+/// Serve one authenticated agent's upgraded websocket until it closes (the upgrade and the
+/// token check are the HTTP layer's, `crate::http::agent_link`).
+pub async fn serve(state: LinkContext, agent: db::agents::Agent, socket: WebSocket) {
     let settings = state.agents.settings();
     let (sink, mut stream) = socket.split();
     let (tx, rx) = mpsc::channel(settings.outbound_queue);
@@ -371,6 +359,7 @@ impl Connection {
             db::link::mark_dispatched(&self.state.db, p.id, self.agent.id, db::now_ms()).await?;
         }
         for s in db::link::running_sessions_of_agent(&self.state.db, self.agent.id).await? {
+            let s = crate::clinic::Session::try_from(s)?;
             self.send(assignment(&self.state, &s, self.agent.id).await?)
                 .await;
             self.send(ServerMessage::Start { session_id: s.id }).await;
@@ -491,7 +480,7 @@ impl Connection {
         // A session id that is not this agent's is stored as none (the event is still kept).
         let session_id = match session_id {
             Some(id) => match self.access(id).await? {
-                SessionAccess::Allowed { .. } => Some(id),
+                SessionAccess::Owner { .. } | SessionAccess::NotOwner { .. } => Some(id),
                 SessionAccess::Denied => None,
             },
             None => None,
@@ -518,21 +507,37 @@ impl Connection {
 
     async fn access(&mut self, session_id: i64) -> anyhow::Result<SessionAccess> {
         if let Some(a) = self.sessions.get(&session_id) {
-            return Ok(*a);
+            return Ok(a.clone());
         }
-        let a = match db::sessions::get(&self.state.db, session_id).await? {
+        let me = Some(self.agent.id);
+        let a = match crate::clinic::sessions::get(&self.state.db, session_id).await? {
             Some(s)
-                if s.started_ms.is_some()
-                    && (s.home_agent_id == Some(self.agent.id)
-                        || s.master_agent_id == Some(self.agent.id)) =>
+                if s.started_ms.is_some() && (s.home_agent_id == me || s.master_agent_id == me) =>
             {
-                SessionAccess::Allowed {
-                    therapist_id: s.therapist_id,
+                let (owner, owner_id) = match s.kind {
+                    SessionKind::Til => ("master", s.master_agent_id),
+                    SessionKind::Tool => ("home", s.home_agent_id),
+                };
+                if owner_id == me {
+                    let axes = db::tasks::by_id(&self.state.db, s.task_id)
+                        .await?
+                        .map(|t| t.axis_names())
+                        .unwrap_or_default();
+                    let axes: Vec<&str> = axes.iter().map(String::as_str).collect();
+                    SessionAccess::Owner {
+                        therapist_id: s.therapist_id,
+                        channels: match s.kind {
+                            SessionKind::Til => channels::master_upload(&axes),
+                            SessionKind::Tool => channels::home_upload(&axes),
+                        },
+                    }
+                } else {
+                    SessionAccess::NotOwner { owner }
                 }
             }
             _ => SessionAccess::Denied,
         };
-        self.sessions.insert(session_id, a);
+        self.sessions.insert(session_id, a.clone());
         Ok(a)
     }
 
@@ -575,8 +580,21 @@ impl Connection {
                 return self.protocol_error("malformed_frame", e.to_string()).await;
             }
         };
-        let therapist_id = match self.access(frame.session_id).await {
-            Ok(SessionAccess::Allowed { therapist_id }) => therapist_id,
+        let (therapist_id, expected) = match self.access(frame.session_id).await {
+            Ok(SessionAccess::Owner {
+                therapist_id,
+                channels,
+            }) => (therapist_id, channels),
+            Ok(SessionAccess::NotOwner { owner }) => {
+                return self
+                    .reject(
+                        frame.session_id,
+                        frame.seq,
+                        "session_id",
+                        format!("this session's telemetry is uploaded by its {owner} agent only"),
+                    )
+                    .await;
+            }
             Ok(SessionAccess::Denied) => {
                 return self
                     .reject(
@@ -592,6 +610,34 @@ impl Connection {
                 return false;
             }
         };
+        if frame.channels != expected {
+            return self
+                .reject(
+                    frame.session_id,
+                    frame.seq,
+                    "channel_layout",
+                    format!(
+                        "the session's task fixes the channels {}, got {}",
+                        expected.join(","),
+                        frame.channels.join(",")
+                    ),
+                )
+                .await;
+        }
+        let rate = frame.sample_rate_hz;
+        if (rate - SAMPLE_RATE_HZ).abs() > SAMPLE_RATE_HZ * SAMPLE_RATE_TOLERANCE {
+            return self
+                .reject(
+                    frame.session_id,
+                    frame.seq,
+                    "sample_rate_hz",
+                    format!(
+                        "{rate} Hz is outside {SAMPLE_RATE_HZ} Hz ± {} %",
+                        SAMPLE_RATE_TOLERANCE * 100.0
+                    ),
+                )
+                .await;
+        }
         let (Ok(seq), Ok(first), Ok(n)) = (
             i64::try_from(frame.seq),
             i64::try_from(frame.first_sample),
@@ -657,6 +703,10 @@ impl Connection {
                     seq: frame.seq,
                 })
                 .await
+            }
+            Ok(BatchOutcome::Refused { field, reason }) => {
+                self.reject(frame.session_id, frame.seq, field, reason)
+                    .await
             }
             Ok(BatchOutcome::LayoutMismatch) => {
                 self.reject(

@@ -1,6 +1,8 @@
-//! The agent link (`GET /api/v1/agents/ws`, `docs/protocol.md`): a hub of connected agents,
-//! the per-connection protocol ([`conn`]), and the relays the REST handlers call when a
-//! session starts or stops, a prescription is approved, or an e-stop is requested ([`http`]).
+//! The agent link (`GET /api/v1/agents/ws`, `docs/protocol.md`; the upgrade is
+//! `crate::http::agent_link`'s): a hub of connected agents, the per-connection protocol
+//! ([`conn`]), the group-committed telemetry ingest ([`ingest`]) and the [`Dispatcher`], which
+//! turns the clinic's events (a session started or stopped, a prescription approved) into
+//! link messages. The e-stop relays are REST handlers (`crate::http::estop`).
 //!
 //! Concurrency: the hub's maps sit behind `std::sync::Mutex`es held for one insert, remove or
 //! clone — never across `.await`. Each connection has a bounded outbound queue
@@ -11,11 +13,11 @@
 //! Link quality: each connection pings its agent every [`LinkSettings::ping_interval`] and
 //! keeps the measured [`LinkQuality`] in the hub (for the snapshot and `GET /agents`).
 //!
-//! Owns: connection lifecycle, presence, link quality, relays. Must not own: SQL (in `crate::db::link`),
-//! the wire format (`lar_core::protocol::link`), live fan-out (`crate::live`).
+//! Owns: connection lifecycle, presence, link quality, dispatch. Must not own: SQL (in
+//! `crate::db::link`), the wire format (`lar_core::protocol::link`), live fan-out
+//! (`crate::live`, which it publishes to), HTTP types (it never imports `crate::http`).
 
 pub mod conn;
-pub mod http;
 pub mod ingest;
 
 use std::collections::HashMap;
@@ -28,10 +30,21 @@ use lar_core::protocol::link::{
 };
 use tokio::sync::{mpsc, watch};
 
-use crate::AppState;
+use crate::clinic::events::BoxFuture;
+use crate::clinic::{ClinicEvent, Session, SessionKind, Subscriber};
 use crate::db;
-use crate::live::LiveEvent;
 use crate::metrics::Metrics;
+
+/// What the agent link needs from the server: the database, the hub of connected agents, the
+/// live view it publishes to and the metrics. Built by the crate root from its state; the link
+/// never sees the HTTP layer.
+#[derive(Clone, Debug)]
+pub struct LinkContext {
+    pub db: sqlx::SqlitePool,
+    pub agents: Arc<AgentHub>,
+    pub live: Arc<crate::live::LiveHub>,
+    pub metrics: Arc<Metrics>,
+}
 
 /// Link timing and limits.
 #[derive(Debug, Clone, Copy)]
@@ -288,17 +301,16 @@ impl AgentHub {
 
 /// The `session_assigned` message for `agent_id`'s part in session `s`.
 pub(crate) async fn assignment(
-    state: &AppState,
-    s: &db::sessions::Session,
+    state: &LinkContext,
+    s: &Session,
     agent_id: i64,
 ) -> anyhow::Result<ServerMessage> {
     let task = db::tasks::by_id(&state.db, s.task_id)
         .await?
         .ok_or_else(|| anyhow::anyhow!("task {} of session {} missing", s.task_id, s.id))?;
-    let mode = if s.kind == "TIL" {
-        SessionMode::Til
-    } else {
-        SessionMode::Tool
+    let mode = match s.kind {
+        SessionKind::Til => SessionMode::Til,
+        SessionKind::Tool => SessionMode::Tool,
     };
     let til = match (mode, s.home_agent_id, s.master_agent_id) {
         (SessionMode::Til, Some(home), Some(master)) => {
@@ -336,7 +348,7 @@ struct StoredAxis {
 
 /// The dispatch message of a stored prescription.
 pub(crate) async fn dispatch_message(
-    state: &AppState,
+    state: &LinkContext,
     p: &db::prescriptions::Prescription,
 ) -> anyhow::Result<ServerMessage> {
     let task = db::tasks::by_id(&state.db, p.task_id)
@@ -368,78 +380,72 @@ pub(crate) async fn dispatch_message(
     }))
 }
 
-fn agents_of(s: &db::sessions::Session) -> impl Iterator<Item = i64> {
-    s.home_agent_id.into_iter().chain(s.master_agent_id)
-}
+impl crate::live::AgentPresence for AgentHub {
+    fn is_online(&self, agent_id: i64) -> bool {
+        AgentHub::is_online(self, agent_id)
+    }
 
-/// After `POST /sessions/{id}/start` committed: tell its agents (assignment, then start) and
-/// the therapist's dashboards. Failures are logged; the agents resynchronise on reconnect.
-pub async fn on_session_started(state: &AppState, session_id: i64) {
-    if let Err(e) = session_started(state, session_id).await {
-        tracing::warn!(session_id, error = %e, "notifying agents of a session start failed");
+    fn link(&self, agent_id: i64) -> (Option<f64>, Option<f64>) {
+        let l = AgentHub::link(self, agent_id).unwrap_or_default();
+        (l.rtt_ms, l.loss_percent)
     }
 }
 
-async fn session_started(state: &AppState, session_id: i64) -> anyhow::Result<()> {
-    let Some(s) = db::sessions::get(&state.db, session_id).await? else {
-        return Ok(());
-    };
-    for agent_id in agents_of(&s) {
-        let msg = assignment(state, &s, agent_id).await?;
+/// The agent dispatcher: the clinic's events become link messages — a started session's
+/// assignment and start to each of its agents, a stop to each, an approved prescription to
+/// the patient's online home agents (offline ones get it when they connect). Failures are
+/// logged; an agent resynchronises from the database when it reconnects.
+#[derive(Debug)]
+pub struct Dispatcher {
+    pub link: LinkContext,
+}
+
+impl Subscriber for Dispatcher {
+    fn on_event<'a>(&'a self, event: &'a ClinicEvent) -> BoxFuture<'a> {
+        Box::pin(async move {
+            match event {
+                ClinicEvent::SessionStarted { session } => {
+                    if let Err(e) = session_started(&self.link, session).await {
+                        tracing::warn!(session_id = session.id, error = %e, "notifying agents of a session start failed");
+                    }
+                }
+                ClinicEvent::SessionStopped { session, .. } => {
+                    for agent_id in session.agents() {
+                        self.link.agents.send(
+                            agent_id,
+                            ServerMessage::Stop {
+                                session_id: session.id,
+                                outcome: session.state.as_str().to_owned(),
+                            },
+                        );
+                    }
+                    self.link.agents.forget_til_key(session.id);
+                }
+                ClinicEvent::PrescriptionApproved {
+                    prescription_id, ..
+                } => {
+                    if let Err(e) = prescription_approved(&self.link, *prescription_id).await {
+                        tracing::warn!(prescription_id, error = %e, "dispatching a prescription failed");
+                    }
+                }
+            }
+        })
+    }
+}
+
+async fn session_started(state: &LinkContext, s: &Session) -> anyhow::Result<()> {
+    for agent_id in s.agents() {
+        let msg = assignment(state, s, agent_id).await?;
         if state.agents.send(agent_id, msg) {
             state
                 .agents
-                .send(agent_id, ServerMessage::Start { session_id });
+                .send(agent_id, ServerMessage::Start { session_id: s.id });
         }
     }
-    state.live.publish(
-        s.therapist_id,
-        &LiveEvent::SessionState {
-            session_id,
-            state: &s.state,
-            detail: None,
-        },
-    );
     Ok(())
 }
 
-/// After `POST /sessions/{id}/stop` committed.
-pub async fn on_session_stopped(state: &AppState, session_id: i64) {
-    match db::sessions::get(&state.db, session_id).await {
-        Ok(Some(s)) => {
-            for agent_id in agents_of(&s) {
-                state.agents.send(
-                    agent_id,
-                    ServerMessage::Stop {
-                        session_id,
-                        outcome: s.state.clone(),
-                    },
-                );
-            }
-            state.agents.forget_til_key(session_id);
-            state.live.publish(
-                s.therapist_id,
-                &LiveEvent::SessionState {
-                    session_id,
-                    state: &s.state,
-                    detail: s.abort_reason.as_deref(),
-                },
-            );
-        }
-        Ok(None) => {}
-        Err(e) => tracing::warn!(session_id, error = %e, "notifying agents of a stop failed"),
-    }
-}
-
-/// After `POST /prescriptions/{id}/approve` committed: dispatch it to the patient's online
-/// home agents (offline ones get it when they connect) and note `dispatched_to`.
-pub async fn on_prescription_approved(state: &AppState, prescription_id: i64) {
-    if let Err(e) = prescription_approved(state, prescription_id).await {
-        tracing::warn!(prescription_id, error = %e, "dispatching a prescription failed");
-    }
-}
-
-async fn prescription_approved(state: &AppState, prescription_id: i64) -> anyhow::Result<()> {
+async fn prescription_approved(state: &LinkContext, prescription_id: i64) -> anyhow::Result<()> {
     let Some(p) = db::prescriptions::get(&state.db, prescription_id).await? else {
         return Ok(());
     };

@@ -1,19 +1,17 @@
 //! Who is calling: password hashing ([`password`]), random secrets and their hashes
-//! ([`secret`]), and the [`Caller`] extractor that accepts either a personal API token
-//! (`Authorization: Bearer`) or the browser session cookie. Owns expiry of browser sessions;
+//! ([`secret`]), and [`authenticate`], which accepts either a personal API token
+//! (`Authorization: Bearer`) or the browser session cookie (the HTTP layer's `Caller`
+//! extractor calls it). Owns expiry of browser sessions;
 //! knows nothing about patients.
 
 pub mod password;
 pub mod secret;
 
-use axum::extract::FromRequestParts;
+use axum::http::HeaderMap;
 use axum::http::header::AUTHORIZATION;
-use axum::http::request::Parts;
 use axum_extra::extract::CookieJar;
 
-use crate::AppState;
 use crate::db;
-use crate::http::error::ApiError;
 
 /// Name of the browser session cookie.
 pub const SESSION_COOKIE: &str = "tandem_session";
@@ -28,47 +26,53 @@ pub struct Caller {
     pub therapist_id: i64,
 }
 
-impl FromRequestParts<AppState> for Caller {
-    type Rejection = ApiError;
-
-    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
-        let now = db::now_ms();
-        // An Authorization header, when present, decides alone: a bad token never falls back
-        // to the cookie.
-        if let Some(value) = parts.headers.get(AUTHORIZATION) {
-            let token = value
-                .to_str()
-                .ok()
-                .and_then(|v| v.strip_prefix("Bearer "))
-                .map(str::trim)
-                .filter(|t| t.starts_with(API_TOKEN_PREFIX))
-                .ok_or(ApiError::Unauthenticated)?;
-            let hash = secret::hash(token);
-            let therapist_id = db::auth::use_api_token(&state.db, &hash, now)
-                .await?
-                .ok_or(ApiError::Unauthenticated)?;
-            return Ok(Self { therapist_id });
-        }
-        let jar = CookieJar::from_headers(&parts.headers);
-        let cookie = jar.get(SESSION_COOKIE).ok_or(ApiError::Unauthenticated)?;
-        let hash = secret::hash(cookie.value());
-        let session = db::auth::auth_session(&state.db, &hash)
+/// Who sent `headers`: an `Authorization: Bearer tdm_pat_…` token, else the browser session
+/// cookie (expired after `idle` without use or `absolute` since sign-in; refreshed at most
+/// once a second). `None`: no valid credentials. An Authorization header, when present,
+/// decides alone: a bad token never falls back to the cookie.
+pub async fn authenticate(
+    db: &sqlx::SqlitePool,
+    headers: &HeaderMap,
+    idle: std::time::Duration,
+    absolute: std::time::Duration,
+) -> sqlx::Result<Option<Caller>> {
+    let now = db::now_ms();
+    if let Some(value) = headers.get(AUTHORIZATION) {
+        let Some(token) = value
+            .to_str()
+            .ok()
+            .and_then(|v| v.strip_prefix("Bearer "))
+            .map(str::trim)
+            .filter(|t| t.starts_with(API_TOKEN_PREFIX))
+        else {
+            return Ok(None);
+        };
+        let hash = secret::hash(token);
+        return Ok(db::auth::use_api_token(db, &hash, now)
             .await?
-            .ok_or(ApiError::Unauthenticated)?;
-        let idle_ms = duration_ms(state.settings.session_idle);
-        let absolute_ms = duration_ms(state.settings.session_absolute);
-        if now - session.last_seen_ms > idle_ms || now - session.created_ms > absolute_ms {
-            db::auth::delete_auth_session(&state.db, &hash).await?;
-            return Err(ApiError::Unauthenticated);
-        }
-        // Refresh the idle clock at most once a second to keep writes down.
-        if now - session.last_seen_ms >= 1000 {
-            db::auth::touch_auth_session(&state.db, &hash, now).await?;
-        }
-        Ok(Self {
-            therapist_id: session.therapist_id,
-        })
+            .map(|therapist_id| Caller { therapist_id }));
     }
+    let jar = CookieJar::from_headers(headers);
+    let Some(cookie) = jar.get(SESSION_COOKIE) else {
+        return Ok(None);
+    };
+    let hash = secret::hash(cookie.value());
+    let Some(session) = db::auth::auth_session(db, &hash).await? else {
+        return Ok(None);
+    };
+    if now - session.last_seen_ms > duration_ms(idle)
+        || now - session.created_ms > duration_ms(absolute)
+    {
+        db::auth::delete_auth_session(db, &hash).await?;
+        return Ok(None);
+    }
+    // Refresh the idle clock at most once a second to keep writes down.
+    if now - session.last_seen_ms >= 1000 {
+        db::auth::touch_auth_session(db, &hash, now).await?;
+    }
+    Ok(Some(Caller {
+        therapist_id: session.therapist_id,
+    }))
 }
 
 pub fn duration_ms(d: std::time::Duration) -> i64 {

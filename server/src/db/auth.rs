@@ -1,4 +1,4 @@
-//! Therapists, failed sign-ins, browser sessions and personal API tokens.
+//! Therapists, sign-in attempts, browser sessions and personal API tokens.
 
 use sqlx::SqlitePool;
 
@@ -49,44 +49,87 @@ pub async fn therapist_by_id(db: &SqlitePool, id: i64) -> sqlx::Result<Option<Th
     .await
 }
 
-/// Failed sign-ins of `therapist_id` at or after `since_ms`.
-pub async fn count_login_failures(
+/// Count one sign-in attempt of `client` for `account_hash`, atomically, unless it already
+/// has `limit` attempts in the window that started after `window_cutoff_ms` (a window
+/// started at or before it is over and restarts at `now_ms`). `true`: counted, go ahead;
+/// `false`: throttled, nothing counted.
+pub async fn reserve_login_attempt(
     db: &SqlitePool,
-    therapist_id: i64,
-    since_ms: i64,
-) -> sqlx::Result<i64> {
-    sqlx::query_scalar!(
-        r#"SELECT COUNT(*) AS "n!: i64" FROM login_failures WHERE therapist_id = ? AND at_ms >= ?"#,
-        therapist_id,
-        since_ms
+    client: &str,
+    account_hash: &[u8],
+    now_ms: i64,
+    window_cutoff_ms: i64,
+    limit: i64,
+) -> sqlx::Result<bool> {
+    let counted: Option<i64> = sqlx::query_scalar(
+        "INSERT INTO login_throttle (client, account_hash, attempts, window_start_ms) \
+         VALUES (?1, ?2, 1, ?3) \
+         ON CONFLICT (client, account_hash) DO UPDATE SET \
+           attempts = CASE WHEN window_start_ms <= ?4 THEN 1 ELSE attempts + 1 END, \
+           window_start_ms = CASE WHEN window_start_ms <= ?4 THEN ?3 ELSE window_start_ms END \
+         WHERE attempts < ?5 OR window_start_ms <= ?4 \
+         RETURNING attempts",
     )
-    .fetch_one(db)
+    .bind(client)
+    .bind(account_hash)
+    .bind(now_ms)
+    .bind(window_cutoff_ms)
+    .bind(limit)
+    .fetch_optional(db)
+    .await?;
+    Ok(counted.is_some() && limit > 0)
+}
+
+/// When the current attempt window of `client` for `account_hash` started.
+pub async fn login_window_start(
+    db: &SqlitePool,
+    client: &str,
+    account_hash: &[u8],
+) -> sqlx::Result<Option<i64>> {
+    sqlx::query_scalar(
+        "SELECT window_start_ms FROM login_throttle WHERE client = ? AND account_hash = ?",
+    )
+    .bind(client)
+    .bind(account_hash)
+    .fetch_optional(db)
     .await
 }
 
-/// Record a failed sign-in and forget those older than `forget_before_ms`.
-pub async fn record_login_failure(
+/// Give back an attempt counted by [`reserve_login_attempt`] that was never checked.
+pub async fn release_login_attempt(
     db: &SqlitePool,
-    therapist_id: i64,
-    now_ms: i64,
-    forget_before_ms: i64,
+    client: &str,
+    account_hash: &[u8],
 ) -> sqlx::Result<()> {
-    let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
-    sqlx::query!(
-        "INSERT INTO login_failures (therapist_id, at_ms) VALUES (?, ?)",
-        therapist_id,
-        now_ms
+    sqlx::query(
+        "UPDATE login_throttle SET attempts = attempts - 1 \
+         WHERE client = ? AND account_hash = ? AND attempts > 0",
     )
-    .execute(&mut *tx)
+    .bind(client)
+    .bind(account_hash)
+    .execute(db)
     .await?;
-    sqlx::query!(
-        "DELETE FROM login_failures WHERE therapist_id = ? AND at_ms < ?",
-        therapist_id,
-        forget_before_ms
+    Ok(())
+}
+
+/// A successful sign-in: forget the attempts of `client` for `account_hash`, and any
+/// window that ended at or before `window_cutoff_ms` (of any client).
+pub async fn clear_login_attempts(
+    db: &SqlitePool,
+    client: &str,
+    account_hash: &[u8],
+    window_cutoff_ms: i64,
+) -> sqlx::Result<()> {
+    sqlx::query(
+        "DELETE FROM login_throttle \
+         WHERE (client = ? AND account_hash = ?) OR window_start_ms <= ?",
     )
-    .execute(&mut *tx)
+    .bind(client)
+    .bind(account_hash)
+    .bind(window_cutoff_ms)
+    .execute(db)
     .await?;
-    tx.commit().await
+    Ok(())
 }
 
 pub async fn create_auth_session(

@@ -73,11 +73,119 @@ pub async fn insert_block(
 }
 
 /// Outcome of one batch of [`store_batches`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub enum BatchOutcome {
     Stored(Stored),
     /// The session's recording has another sample rate or channel layout.
     LayoutMismatch,
+    /// The batch breaks the stream's continuity rules (docs/protocol.md, "Telemetry rules"):
+    /// `field` names the frame field, `reason` the limit. Nothing of it was stored.
+    Refused {
+        field: &'static str,
+        reason: String,
+    },
+}
+
+/// How far a block may end ahead of the session's clock: its samples may reach at most
+/// `(elapsed since start + this) × rate` (covers the agent's 2 s restart offset and clock
+/// skew; bounds a `first_sample` jump).
+pub const MAX_LEAD_S: f64 = 60.0;
+
+/// After the stop, a block is still taken when it *starts* at most this long after the stop on
+/// the session's clock (`first_sample / rate ≤ ended − started + this`): the agent's last
+/// partial batch and what its spool kept while it was offline were recorded before the stop
+/// reached it; samples recorded later are refused.
+pub const STOP_GRACE_S: f64 = 2.0;
+
+/// Continuity of one new block against the session and what is stored of it (inside the
+/// write transaction): the session has started; `seq` is above every stored seq;
+/// `first_sample` is at or after the end of the last stored block; the block ends within
+/// [`MAX_LEAD_S`] of the session's elapsed time at the block's rate; after the stop, it
+/// starts before the stop (within [`STOP_GRACE_S`]).
+async fn continuity(
+    tx: &mut SqliteConnection,
+    b: &NewBatch,
+    now_ms: i64,
+) -> sqlx::Result<Option<(&'static str, String)>> {
+    let session = sqlx::query_as::<_, (String, Option<i64>, Option<i64>)>(
+        "SELECT state, started_ms, ended_ms FROM sessions WHERE id = ?",
+    )
+    .bind(b.session_id)
+    .fetch_optional(&mut *tx)
+    .await?;
+    // A missing session fails at the insert (foreign key), as before.
+    let Some((state, started_ms, ended_ms)) = session else {
+        return Ok(None);
+    };
+    let Some(started_ms) = started_ms else {
+        return Ok(Some((
+            "session_id",
+            format!("the session is {state} and has not started: no telemetry yet"),
+        )));
+    };
+    if state != "running" {
+        let stop_s = (ended_ms.unwrap_or(now_ms) - started_ms).max(0) as f64 / 1000.0;
+        let first_s = b.first_sample as f64 / b.sample_rate_hz;
+        if first_s > stop_s + STOP_GRACE_S {
+            return Ok(Some((
+                "first_sample",
+                format!(
+                    "the session is {state}: it stopped {stop_s:.3} s after its start, this block starts at {first_s:.3} s (at most {STOP_GRACE_S} s after the stop)"
+                ),
+            )));
+        }
+    }
+    let last = sqlx::query_as::<_, (i64, i64)>(
+        "SELECT seq, first_sample + n_samples FROM recording_blocks WHERE session_id = ? ORDER BY seq DESC LIMIT 1",
+    )
+    .bind(b.session_id)
+    .fetch_optional(&mut *tx)
+    .await?;
+    if let Some((last_seq, end)) = last {
+        if b.seq <= last_seq {
+            return Ok(Some((
+                "seq",
+                format!(
+                    "seq {} is not after the last stored seq {last_seq} (seq must increase)",
+                    b.seq
+                ),
+            )));
+        }
+        if b.first_sample < end {
+            return Ok(Some((
+                "first_sample",
+                format!(
+                    "first_sample {} overlaps the stored samples (the previous block ends at {end}; first_sample must be >= {end})",
+                    b.first_sample
+                ),
+            )));
+        }
+    }
+    let elapsed_s = (now_ms - started_ms).max(0) as f64 / 1000.0;
+    let max_end = ((elapsed_s + MAX_LEAD_S) * b.sample_rate_hz).ceil();
+    let block_end = b.first_sample.saturating_add(b.n_samples);
+    if block_end as f64 > max_end {
+        return Ok(Some((
+            "first_sample",
+            format!(
+                "first_sample {} + n_samples {} = {block_end} is beyond the session's clock: at most {max_end} ({elapsed_s:.1} s since start + {MAX_LEAD_S} s at {} Hz)",
+                b.first_sample, b.n_samples, b.sample_rate_hz
+            ),
+        )));
+    }
+    Ok(None)
+}
+
+/// Whether an already stored block with this batch's (session, seq) is the same block.
+async fn stored_as(tx: &mut SqliteConnection, b: &NewBatch) -> sqlx::Result<Option<bool>> {
+    let row = sqlx::query_as::<_, (i64, i64, Vec<u8>)>(
+        "SELECT first_sample, n_samples, data FROM recording_blocks WHERE session_id = ? AND seq = ?",
+    )
+    .bind(b.session_id)
+    .bind(b.seq)
+    .fetch_optional(&mut *tx)
+    .await?;
+    Ok(row.map(|(first, n, data)| first == b.first_sample && n == b.n_samples && data == b.data))
 }
 
 /// One telemetry batch to store: the recording's layout (fixed by the session's first batch)
@@ -132,8 +240,10 @@ pub async fn checkpoint_wal(db: &SqlitePool) -> sqlx::Result<(i64, i64, i64)> {
 }
 
 /// Store `batches` in **one** `BEGIN IMMEDIATE` transaction: per batch, create the session's
-/// recording if needed, check the layout, insert the block (a (session, seq) already stored is
-/// a duplicate, not stored again; also within the group). When this returns `Ok`, every
+/// recording if needed, check the layout, recognise a resend (a (session, seq) already stored
+/// with the same block is a duplicate, not stored again; also within the group; with another
+/// block it is refused), check continuity (`continuity`: running session, increasing seq, no
+/// overlap, bounded lead), insert the block. When this returns `Ok`, every
 /// `Stored` outcome is committed (acks may follow); on `Err` nothing was stored. `known` is
 /// used and, after the commit, extended with the recordings seen.
 pub async fn store_batches(
@@ -150,6 +260,29 @@ pub async fn store_batches(
     let mut learned: Vec<(i64, f64, &str)> = Vec::new();
     for (index, b) in batches.iter().enumerate() {
         let fail = |source| GroupError::Batch { index, source };
+        // A resend of a stored block is acknowledged again (also after the stop); the same
+        // seq with other samples is refused.
+        match stored_as(&mut tx, b).await.map_err(fail)? {
+            Some(true) => {
+                outcomes.push(BatchOutcome::Stored(Stored::Duplicate));
+                continue;
+            }
+            Some(false) => {
+                outcomes.push(BatchOutcome::Refused {
+                    field: "seq",
+                    reason: format!(
+                        "seq {} is already stored with other samples (first_sample, n_samples or data differ)",
+                        b.seq
+                    ),
+                });
+                continue;
+            }
+            None => {}
+        }
+        if let Some((field, reason)) = continuity(&mut tx, b, now_ms).await.map_err(fail)? {
+            outcomes.push(BatchOutcome::Refused { field, reason });
+            continue;
+        }
         let layout = match known.get(&b.session_id) {
             Some((rate, channels)) => Some((*rate, channels.as_str())),
             None => learned

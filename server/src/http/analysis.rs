@@ -12,6 +12,9 @@ use axum::Json;
 use axum::body::Bytes;
 use axum::extract::State;
 use axum::http::StatusCode;
+use lar_core::cases::desired_impedance::DesiredImpedance;
+use lar_core::cases::identify::IdentifyReport;
+use lar_core::cases::stability::StabilityReport;
 use lar_core::cases::{self, CaseError};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -23,6 +26,7 @@ use super::rfc3339;
 use super::sessions::own_session;
 use crate::AppState;
 use crate::auth::Caller;
+use crate::clinic::{SessionKind, SessionState};
 use crate::db;
 
 /// Body limit of the analysis routes: a 60 s 2-DOF session at 1 kHz is about 3 MB of CSV.
@@ -46,9 +50,10 @@ fn case_error(e: CaseError) -> ApiError {
 }
 
 /// Run a case evaluation on the blocking pool.
-async fn blocking<F>(f: F) -> Result<Value, ApiError>
+async fn blocking<T, F>(f: F) -> Result<T, ApiError>
 where
-    F: FnOnce() -> Result<Value, CaseError> + Send + 'static,
+    T: Send + 'static,
+    F: FnOnce() -> Result<T, CaseError> + Send + 'static,
 {
     tokio::task::spawn_blocking(f)
         .await
@@ -75,15 +80,15 @@ pub async fn identify(
     _caller: Caller,
     ApiQuery(q): ApiQuery<IdentifyQuery>,
     body: Bytes,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<IdentifyReport>, ApiError> {
     let method = cases::identify::parse_method("method", q.method.as_deref().unwrap_or("pooled"))
         .map_err(case_error)?;
     let text = String::from_utf8(body.to_vec()).map_err(|_| ApiError::Malformed {
         message: "CSV: body is not UTF-8 text".to_owned(),
         field: None,
     })?;
-    let value = blocking(move || cases::identify::identify_report(&text, method)).await?;
-    Ok(Json(value))
+    let report = blocking(move || cases::identify::identify_report(&text, method)).await?;
+    Ok(Json(report))
 }
 
 /// Z_d and its reduced passive MSD from a `lar desired-impedance` case.
@@ -95,7 +100,7 @@ pub async fn identify(
 pub async fn desired_impedance(
     _caller: Caller,
     ApiJson(case): ApiJson<Value>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<DesiredImpedance>, ApiError> {
     let text = case.to_string();
     Ok(Json(
         blocking(move || cases::desired_impedance::evaluate(&text)).await?,
@@ -111,9 +116,10 @@ pub async fn desired_impedance(
 pub async fn stability(
     _caller: Caller,
     ApiJson(case): ApiJson<Value>,
-) -> Result<Json<Value>, ApiError> {
+) -> Result<Json<StabilityReport>, ApiError> {
+    let text = case.to_string();
     Ok(Json(
-        blocking(move || Ok(cases::stability::evaluate_value(&case)?)).await?,
+        blocking(move || cases::stability::evaluate(&text)).await?,
     ))
 }
 
@@ -290,13 +296,13 @@ pub async fn identify_session(
         "POST /api/v1/sessions/{id}/identify",
     )
     .await?;
-    if s.kind != "TIL" || s.state != "completed" {
+    if s.kind != SessionKind::Til || s.state != SessionState::Completed {
         return Err(ApiError::Conflict(format!(
             "only a completed TIL session is identified (this one is a {} session, {})",
             s.kind, s.state
         )));
     }
-    crate::jobs::identification::request(&state, id).await?;
+    crate::jobs::identification::request(&state.db, id).await?;
     let out = identification_out(&state, id)
         .await?
         .ok_or(ApiError::NotFound("identification"))?;

@@ -1,8 +1,12 @@
 //! Sign-in, sign-out and personal API tokens.
 
-use axum::Json;
-use axum::extract::State;
+use std::net::SocketAddr;
+
+use axum::extract::{ConnectInfo, State};
 use axum::http::StatusCode;
+use axum::http::header::RETRY_AFTER;
+use axum::response::{IntoResponse, Response};
+use axum::{Extension, Json};
 use axum_extra::extract::CookieJar;
 use axum_extra::extract::cookie::{Cookie, SameSite};
 use serde::{Deserialize, Serialize};
@@ -29,39 +33,82 @@ pub struct TherapistOut {
 }
 
 /// Sign in. Sets an HttpOnly, SameSite=Strict session cookie with a fresh session id (any
-/// session the request carried is ended). After 100 failed attempts within an hour the
-/// account refuses sign-ins (429) until older failures age out.
+/// session the request carried is ended). Each (client address, email) pair may make
+/// `max_login_failures` attempts per window without a success, and each client address
+/// `max_client_login_failures` failures over all emails; more are answered 429 with
+/// `Retry-After`, for known and unknown emails alike (other clients are unaffected, so nobody
+/// can lock a therapist out). Password checks are bounded in number; when no slot frees up
+/// within the queue wait the answer is 503 `busy` with `Retry-After`.
 #[utoipa::path(post, path = "/auth/login", tag = "auth", request_body = LoginRequest,
     responses(
         (status = 200, body = TherapistOut, description = "Signed in; `Set-Cookie: tandem_session`"),
         (status = 400, body = ErrorBody), (status = 401, body = ErrorBody),
-        (status = 422, body = ErrorBody), (status = 429, body = ErrorBody)))]
+        (status = 422, body = ErrorBody), (status = 429, body = ErrorBody),
+        (status = 503, body = ErrorBody)))]
 pub async fn login(
     State(state): State<AppState>,
+    peer: Option<Extension<ConnectInfo<SocketAddr>>>,
     jar: CookieJar,
     ApiJson(req): ApiJson<LoginRequest>,
-) -> Result<(CookieJar, Json<TherapistOut>), ApiError> {
+) -> Result<(CookieJar, Json<TherapistOut>), Refusal> {
     let settings = &state.settings;
     let now = db::now_ms();
     let email = req.email.trim();
-    let Some(therapist) = db::auth::therapist_by_email(&state.db, email).await? else {
-        // Same cost as a real verification, so response time does not reveal accounts.
-        password::hash(req.password, settings.password_hashing).await?;
-        return Err(ApiError::BadCredentials);
-    };
+    // Served without connection info (in-process `oneshot` tests): one shared client key.
+    let client = peer.map_or_else(
+        || "unknown".to_owned(),
+        |Extension(ConnectInfo(addr))| addr.ip().to_canonical().to_string(),
+    );
+    let account = secret::hash(&email.to_lowercase());
     let window_ms = duration_ms(settings.login_failure_window);
-    let failures = db::auth::count_login_failures(&state.db, therapist.id, now - window_ms).await?;
-    if failures >= settings.max_login_failures {
-        tracing::warn!(
-            therapist_id = therapist.id,
-            "sign-in refused: too many failures"
-        );
-        return Err(ApiError::TooManyAttempts);
+    let cutoff = now - window_ms;
+    // Counted before anything is looked up or hashed: known and unknown emails take one path.
+    // Two budgets: this (client, email) pair's, and the client's over all emails (its key is
+    // the hash of the empty string, which no trimmed email has).
+    let everyone = secret::hash("");
+    for (key, limit) in [
+        (&account, settings.max_login_failures),
+        (&everyone, settings.max_client_login_failures),
+    ] {
+        if db::auth::reserve_login_attempt(&state.db, &client, key, now, cutoff, limit).await? {
+            continue;
+        }
+        if key == &everyone {
+            db::auth::release_login_attempt(&state.db, &client, &account).await?;
+        }
+        let started = db::auth::login_window_start(&state.db, &client, key)
+            .await?
+            .unwrap_or(now);
+        let wait_ms = (started + window_ms - now).max(0);
+        tracing::warn!(client = %client, "sign-in throttled: too many attempts");
+        return Err(Refusal(
+            ApiError::TooManyAttempts,
+            Some(u64::try_from(wait_ms).unwrap_or(0).div_ceil(1000).max(1)),
+        ));
     }
-    if !password::verify(req.password, therapist.password_hash.clone()).await? {
-        db::auth::record_login_failure(&state.db, therapist.id, now, now - window_ms).await?;
-        return Err(ApiError::BadCredentials);
-    }
+    let therapist = db::auth::therapist_by_email(&state.db, email).await?;
+    // Unknown email: verify against a hash that matches nothing, at the same cost.
+    let phc = therapist.as_ref().map_or_else(
+        || password::dummy_phc(settings.password_hashing),
+        |t| t.password_hash.clone(),
+    );
+    let verified =
+        password::verify_limited(&settings.password_hash_limit, req.password, phc).await?;
+    let Some(matches) = verified else {
+        // Not checked: give both attempts back.
+        db::auth::release_login_attempt(&state.db, &client, &account).await?;
+        db::auth::release_login_attempt(&state.db, &client, &everyone).await?;
+        tracing::warn!("sign-in refused: every password hashing slot busy");
+        let wait_s = settings.password_hash_limit.queue_wait().as_secs().max(1);
+        return Err(Refusal(ApiError::Busy, Some(wait_s)));
+    };
+    let Some(therapist) = therapist.filter(|_| matches) else {
+        return Err(ApiError::BadCredentials.into());
+    };
+    // A success clears the pair and gives the client's attempt back (only failures use up the
+    // client's budget, and one account's success does not reset the others').
+    db::auth::clear_login_attempts(&state.db, &client, &account, cutoff).await?;
+    db::auth::release_login_attempt(&state.db, &client, &everyone).await?;
     if let Some(old) = jar.get(SESSION_COOKIE) {
         db::auth::delete_auth_session(&state.db, &secret::hash(old.value())).await?;
     }
@@ -84,6 +131,37 @@ pub async fn login(
             name: therapist.name,
         }),
     ))
+}
+
+/// A sign-in refusal: the error, with `Retry-After` (seconds) when waiting helps.
+#[derive(Debug)]
+pub struct Refusal(ApiError, Option<u64>);
+
+impl From<ApiError> for Refusal {
+    fn from(e: ApiError) -> Self {
+        Self(e, None)
+    }
+}
+
+impl From<sqlx::Error> for Refusal {
+    fn from(e: sqlx::Error) -> Self {
+        Self(e.into(), None)
+    }
+}
+
+impl From<anyhow::Error> for Refusal {
+    fn from(e: anyhow::Error) -> Self {
+        Self(e.into(), None)
+    }
+}
+
+impl IntoResponse for Refusal {
+    fn into_response(self) -> Response {
+        match self.1 {
+            Some(s) => ([(RETRY_AFTER, s.to_string())], self.0).into_response(),
+            None => self.0.into_response(),
+        }
+    }
 }
 
 /// Sign out: ends the browser session and clears its cookie.

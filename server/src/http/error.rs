@@ -47,6 +47,9 @@ pub enum ApiError {
     /// 429: too many failed sign-ins for this account.
     #[error("too many failed sign-ins; try again later")]
     TooManyAttempts,
+    /// 503: at capacity (e.g. every sign-in hashing slot busy); retry after `Retry-After`.
+    #[error("server busy; try again shortly")]
+    Busy,
     /// 500: logged, never shown.
     #[error(transparent)]
     Internal(#[from] anyhow::Error),
@@ -78,6 +81,7 @@ impl ApiError {
             Self::UnsupportedMediaType => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             Self::Invalid { .. } => StatusCode::UNPROCESSABLE_ENTITY,
             Self::TooManyAttempts => StatusCode::TOO_MANY_REQUESTS,
+            Self::Busy => StatusCode::SERVICE_UNAVAILABLE,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -95,7 +99,21 @@ impl ApiError {
             Self::UnsupportedMediaType => "unsupported_media_type",
             Self::Invalid { .. } => "invalid",
             Self::TooManyAttempts => "too_many_attempts",
+            Self::Busy => "busy",
             Self::Internal(_) => "internal",
+        }
+    }
+}
+
+impl From<crate::clinic::ClinicError> for ApiError {
+    fn from(e: crate::clinic::ClinicError) -> Self {
+        use crate::clinic::ClinicError as C;
+        match e {
+            C::NotFound(what) => Self::NotFound(what),
+            C::Conflict(m) => Self::Conflict(m),
+            C::Invalid { field, reason } => Self::invalid(field, reason),
+            C::Db(e) => e.into(),
+            e @ C::Corrupt { .. } => Self::Internal(anyhow::Error::new(e)),
         }
     }
 }
@@ -125,7 +143,7 @@ pub struct ErrorBody {
 pub struct ErrorDetail {
     /// Stable machine-readable code: malformed, unauthenticated, bad_credentials, not_found,
     /// conflict (or a specific conflict: already_acknowledged), timeout, payload_too_large,
-    /// unsupported_media_type, invalid, too_many_attempts, internal.
+    /// unsupported_media_type, invalid, too_many_attempts, busy, internal.
     pub code: String,
     pub message: String,
     /// The offending field (JSON path or parameter name), when there is one.

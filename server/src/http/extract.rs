@@ -10,6 +10,8 @@ use axum::http::request::Parts;
 use serde::de::DeserializeOwned;
 
 use super::error::ApiError;
+use crate::AppState;
+use crate::auth::Caller;
 
 /// A JSON request body.
 #[derive(Debug, Clone, Copy, Default)]
@@ -128,6 +130,21 @@ where
             .await
             .map(|q| ApiQuery(q.0))
             .map_err(|e: QueryRejection| ApiError::malformed(e.body_text()))
+    }
+}
+
+impl FromRequestParts<AppState> for Caller {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &AppState) -> Result<Self, ApiError> {
+        crate::auth::authenticate(
+            &state.db,
+            &parts.headers,
+            state.settings.session_idle,
+            state.settings.session_absolute,
+        )
+        .await?
+        .ok_or(ApiError::Unauthenticated)
     }
 }
 

@@ -4,11 +4,14 @@
 //! resource; all of them answer errors through [`error::ApiError`]. No SQL here: queries live
 //! in [`crate::db`].
 
+pub mod agent_link;
 pub mod agents;
 pub mod analysis;
 pub mod auth;
 pub mod error;
+pub mod estop;
 pub mod extract;
+pub mod live;
 pub mod ops;
 pub mod patients;
 pub mod prescriptions;
@@ -18,6 +21,7 @@ pub mod schedule;
 pub mod sessions;
 pub mod tasks;
 pub mod validation;
+pub mod web;
 
 use std::time::Instant;
 
@@ -90,8 +94,8 @@ pub fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(prescriptions::list, prescriptions::create))
         .routes(routes!(prescriptions::approve))
         .routes(routes!(schedule::get_schedule))
-        .routes(routes!(crate::agents::http::estop))
-        .routes(routes!(crate::agents::http::reset_estop))
+        .routes(routes!(estop::estop))
+        .routes(routes!(estop::reset_estop))
         .routes(routes!(safety::list))
         .routes(routes!(safety::ack))
         .routes(routes!(validation::series))
@@ -132,13 +136,13 @@ pub fn app_with_web(state: AppState, web_dir: Option<&std::path::Path>) -> Route
                 async move { axum::Json(doc.as_ref().clone()) }
             }),
         )
-        .route("/api/v1/agents/ws", get(crate::agents::conn::agents_ws))
-        .route("/api/v1/live/ws", get(crate::live::live_ws));
+        .route("/api/v1/agents/ws", get(agent_link::agents_ws))
+        .route("/api/v1/live/ws", get(live::live_ws));
     let router = match web_dir {
-        Some(dir) => crate::web::with_dashboard(router, dir),
-        None => crate::web::without_dashboard(router),
+        Some(dir) => web::with_dashboard(router, dir),
+        None => web::without_dashboard(router),
     };
-    let router = crate::web::security_headers(router);
+    let router = web::security_headers(router);
     router
         .layer(TimeoutLayer::with_status_code(
             StatusCode::REQUEST_TIMEOUT,

@@ -14,34 +14,15 @@ use axum::http::StatusCode;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use lar_core::LarError;
-use lar_core::control::Prescription;
-use lar_core::safety::ImpedanceBounds;
-
 use super::error::{ApiError, ErrorBody};
 use super::extract::{ApiJson, ApiPath};
 use super::patients::own_patient;
 use super::rfc3339;
 use crate::AppState;
 use crate::auth::Caller;
+use crate::clinic;
+pub use crate::clinic::prescriptions::{AxisImpedance, ZETA_MIN, rest_field, validate_axes};
 use crate::db;
-
-/// Smallest damping ratio a prescription may have: core's [`ImpedanceBounds::THESIS`], the
-/// bound the home agent applies.
-pub const ZETA_MIN: f64 = ImpedanceBounds::THESIS.zeta_min;
-
-/// Desired impedance of one Cartesian axis: M ẍ + B ẋ + K x = F.
-#[derive(Debug, Clone, Deserialize, Serialize, ToSchema)]
-pub struct AxisImpedance {
-    /// Axis name from the task ("y" for screwdriving, "x" and "y" for peg-in-hole).
-    pub axis: String,
-    /// Mass, kg.
-    pub m: f64,
-    /// Damping, N·s/m.
-    pub b: f64,
-    /// Stiffness, N/m.
-    pub k: f64,
-}
 
 #[derive(Debug, Deserialize, ToSchema)]
 pub struct NewPrescription {
@@ -115,81 +96,6 @@ async fn prescription_out(
     })
 }
 
-/// Check the axes against the task, then with **the agent's own rule set**
-/// ([`lar_core::control::Prescription::validate`] with [`ImpedanceBounds::THESIS`]: finite,
-/// the (4.59) bounds, passive by Theorem 1, ζ ≥ ζ_min): what the server stores or approves,
-/// the home agent accepts. Returns (passive, smallest ζ). A rejection names the REST field
-/// (`axes[i].m|b|k`, [`rest_field`]) with the agent's reason and limit, word for word.
-pub fn validate_axes(
-    task_axes: &[String],
-    axes: &[AxisImpedance],
-) -> Result<(bool, f64), ApiError> {
-    if axes.len() != task_axes.len() {
-        return Err(ApiError::invalid(
-            "axes",
-            format!(
-                "the task has {} axes ({}), got {}",
-                task_axes.len(),
-                task_axes.join(", "),
-                axes.len()
-            ),
-        ));
-    }
-    for (i, (ax, want)) in axes.iter().zip(task_axes).enumerate() {
-        if &ax.axis != want {
-            return Err(ApiError::invalid(
-                format!("axes[{i}].axis"),
-                format!("expected {want:?}"),
-            ));
-        }
-    }
-    let triples: Vec<[f64; 3]> = axes.iter().map(|a| [a.m, a.b, a.k]).collect();
-    let to_api = |e: LarError| match e {
-        LarError::Invalid { field, reason } | LarError::Infeasible { field, reason } => {
-            ApiError::invalid(rest_field(&field), reason)
-        }
-        LarError::Solver(reason) => ApiError::invalid("axes", reason),
-    };
-    let p = Prescription::from_axes(&triples).map_err(to_api)?;
-    p.validate(&ImpedanceBounds::THESIS).map_err(to_api)?;
-    Ok((true, p.zeta_min()))
-}
-
-/// The REST field of a core validation field: `impedance.stiffness_n_m` (1-DOF) and
-/// `impedance.stiffness_n_m[i][i]` (2-DOF) are `axes[i].k`, likewise `mass_kg` → `m`,
-/// `damping_n_s_m` → `b`; anything else (a whole-matrix condition) is `axes`.
-pub fn rest_field(core_field: &str) -> String {
-    let Some(rest) = core_field.strip_prefix("impedance.") else {
-        return "axes".to_owned();
-    };
-    let (name, index) = match rest.split_once('[') {
-        Some((n, idx)) => (n, Some(idx)),
-        None => (rest, None),
-    };
-    let short = match name {
-        "mass_kg" => "m",
-        "damping_n_s_m" => "b",
-        "stiffness_n_m" => "k",
-        _ => return "axes".to_owned(),
-    };
-    let axis = match index {
-        None => Some(0),
-        // `i][j]` of a diagonal entry.
-        Some(idx) => {
-            let mut it = idx.trim_end_matches(']').split("][");
-            match (it.next(), it.next()) {
-                (Some(i), Some(j)) if i == j => i.parse::<usize>().ok(),
-                _ => None,
-            }
-        }
-    };
-    match (axis, index) {
-        (Some(i), _) => format!("axes[{i}].{short}"),
-        // A 2-DOF matrix-wide condition on one coefficient (e.g. M_d not positive definite).
-        (None, None) | (None, Some(_)) => "axes".to_owned(),
-    }
-}
-
 /// The patient's prescriptions, every version.
 #[utoipa::path(get, path = "/patients/{id}/prescriptions", tag = "prescriptions",
     params(("id" = i64, Path, description = "Patient id")),
@@ -248,7 +154,9 @@ pub async fn create(
     let (passive, zeta_min) = validate_axes(&task.axis_names(), &req.axes)?;
     if let Some(sid) = req.source_session_id {
         let ok = db::sessions::get(&state.db, sid).await?.is_some_and(|s| {
-            s.therapist_id == caller.therapist_id && s.patient_id == patient.id && s.kind == "TIL"
+            s.therapist_id == caller.therapist_id
+                && s.patient_id == patient.id
+                && s.kind == clinic::SessionKind::Til.as_str()
         });
         if !ok {
             return Err(ApiError::invalid(
@@ -313,36 +221,7 @@ pub async fn approve(
         ApiError::NotFound(_) => ApiError::NotFound("prescription"),
         other => other,
     })?;
-    if p.status != "proposed" {
-        return Err(ApiError::Conflict(format!(
-            "prescription is {}, not proposed",
-            p.status
-        )));
-    }
-    // The rule set again: a prescription filed before a rule tightened is not approved.
-    let axes: Vec<AxisImpedance> = serde_json::from_str(&p.impedance).map_err(|e| {
-        ApiError::Internal(anyhow::anyhow!(
-            "stored impedance of prescription {}: {e}",
-            p.id
-        ))
-    })?;
-    let task_axes: Vec<String> = axes.iter().map(|a| a.axis.clone()).collect();
-    validate_axes(&task_axes, &axes)?;
-    match db::prescriptions::approve(&state.db, id, caller.therapist_id, db::now_ms()).await {
-        Ok(true) => {}
-        Ok(false) => {
-            return Err(ApiError::Conflict(
-                "prescription is no longer proposed".to_owned(),
-            ));
-        }
-        Err(e) if db::is_unique_violation(&e) => {
-            return Err(ApiError::Conflict("concurrent approval".to_owned()));
-        }
-        Err(e) => return Err(e.into()),
-    }
-    let p = db::prescriptions::get(&state.db, id)
-        .await?
-        .ok_or(ApiError::NotFound("prescription"))?;
-    crate::agents::on_prescription_approved(&state, id).await;
+    let p =
+        clinic::prescriptions::approve(&state.db, &state.events, &p, caller.therapist_id).await?;
     Ok(Json(prescription_out(&state, p).await?))
 }

@@ -11,7 +11,7 @@ use axum::body::Bytes;
 use axum::extract::State;
 use axum::http::HeaderMap;
 use axum::http::header::CONTENT_TYPE;
-use serde::{Deserialize, Serialize};
+use serde::Deserialize;
 use utoipa::{IntoParams, ToSchema};
 
 use super::error::{ApiError, ErrorBody};
@@ -20,6 +20,7 @@ use super::patients::own_patient;
 use super::sessions::own_session;
 use crate::AppState;
 use crate::auth::Caller;
+use crate::clinic::safety::SafetyEvent as SafetyEventOut;
 use crate::db;
 use crate::db::audit::Outcome;
 use crate::live::LiveEvent;
@@ -30,58 +31,6 @@ pub const DEFAULT_LIMIT: i64 = 100;
 pub const MAX_LIMIT: i64 = 1000;
 /// Longest acknowledgement note, characters.
 pub const MAX_NOTE_CHARS: usize = 1000;
-
-/// Who acknowledged an event, when, and why.
-#[derive(Debug, Clone, Serialize, ToSchema)]
-pub struct AckOut {
-    pub therapist_id: i64,
-    /// Milliseconds since the Unix epoch.
-    pub acknowledged_ms: i64,
-    pub note: Option<String>,
-}
-
-/// A safety event reported by an agent (a trip of its supervisor or an e-stop).
-#[derive(Debug, Clone, Serialize, ToSchema)]
-pub struct SafetyEventOut {
-    pub id: i64,
-    pub agent_id: i64,
-    pub session_id: Option<i64>,
-    /// The session's patient, else the home agent's; none for a master agent outside a session.
-    pub patient_id: Option<i64>,
-    /// `lar_core::safety::TripReason` code, e.g. "force_limit", "e_stop_remote".
-    pub reason: String,
-    /// Agent loop time of the trip, s (-1 if the agent sent none).
-    pub t_s: f64,
-    pub detail: String,
-    /// When the server received it, ms since the Unix epoch.
-    pub received_ms: i64,
-    /// Null until acknowledged.
-    pub acknowledged: Option<AckOut>,
-}
-
-impl From<db::safety::SafetyEvent> for SafetyEventOut {
-    fn from(e: db::safety::SafetyEvent) -> Self {
-        let acknowledged = match (e.ack_therapist_id, e.acknowledged_ms) {
-            (Some(therapist_id), Some(acknowledged_ms)) => Some(AckOut {
-                therapist_id,
-                acknowledged_ms,
-                note: e.note,
-            }),
-            _ => None,
-        };
-        Self {
-            id: e.id,
-            agent_id: e.agent_id,
-            session_id: e.session_id,
-            patient_id: e.patient_id,
-            reason: e.reason,
-            t_s: e.t_s,
-            detail: e.detail,
-            received_ms: e.received_ms,
-            acknowledged,
-        }
-    }
-}
 
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]

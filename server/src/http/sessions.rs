@@ -15,29 +15,11 @@ use super::patients::own_patient;
 use super::{parse_rfc3339, rfc3339, text_field};
 use crate::AppState;
 use crate::auth::Caller;
+use crate::clinic::{self, Outcome, Session, SessionKind, SessionState};
 use crate::db;
 
 /// Longest schedulable session.
 pub const MAX_SESSION_MS: i64 = 12 * 3600 * 1000;
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize, ToSchema)]
-pub enum SessionKind {
-    /// Therapist in the loop.
-    #[serde(rename = "TIL")]
-    Til,
-    /// Therapist out of the loop (replay).
-    #[serde(rename = "TOOL")]
-    Tool,
-}
-
-impl SessionKind {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Til => "TIL",
-            Self::Tool => "TOOL",
-        }
-    }
-}
 
 #[derive(Debug, Deserialize, ToSchema)]
 pub struct NewSession {
@@ -61,10 +43,8 @@ pub struct SessionOut {
     pub therapist_id: i64,
     pub patient_id: i64,
     pub task: String,
-    /// "TIL" or "TOOL".
-    pub kind: String,
-    /// "scheduled", "running", "completed" or "aborted".
-    pub state: String,
+    pub kind: SessionKind,
+    pub state: SessionState,
     pub scheduled_start: String,
     pub scheduled_end: String,
     pub home_agent_id: Option<i64>,
@@ -75,13 +55,6 @@ pub struct SessionOut {
     pub abort_reason: Option<String>,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, ToSchema)]
-#[serde(rename_all = "lowercase")]
-pub enum Outcome {
-    Completed,
-    Aborted,
-}
-
 #[derive(Debug, Deserialize, ToSchema)]
 pub struct StopRequest {
     pub outcome: Outcome,
@@ -89,7 +62,7 @@ pub struct StopRequest {
     pub reason: Option<String>,
 }
 
-async fn session_out(state: &AppState, s: db::sessions::Session) -> Result<SessionOut, ApiError> {
+async fn session_out(state: &AppState, s: Session) -> Result<SessionOut, ApiError> {
     let task = db::tasks::by_id(&state.db, s.task_id)
         .await?
         .map(|t| t.code)
@@ -119,8 +92,8 @@ pub(crate) async fn own_session(
     id: i64,
     action: &str,
     route: &str,
-) -> Result<db::sessions::Session, ApiError> {
-    match db::sessions::get(&state.db, id).await? {
+) -> Result<Session, ApiError> {
+    match clinic::sessions::get(&state.db, id).await? {
         Some(s) if s.therapist_id == caller.therapist_id => {
             own_patient(state, caller, s.patient_id, action, route).await?;
             Ok(s)
@@ -137,7 +110,7 @@ pub async fn list(
     State(state): State<AppState>,
     caller: Caller,
 ) -> Result<Json<Vec<SessionOut>>, ApiError> {
-    let sessions = db::sessions::list_for_therapist(&state.db, caller.therapist_id).await?;
+    let sessions = clinic::sessions::list_for_therapist(&state.db, caller.therapist_id).await?;
     db::audit::record(
         &state.db,
         caller.therapist_id,
@@ -235,7 +208,7 @@ pub async fn create(
         master_agent_id: req.master_agent_id,
     };
     let id = db::sessions::create(&state.db, &new, db::now_ms()).await?;
-    let Some(session) = db::sessions::get(&state.db, id).await? else {
+    let Some(session) = clinic::sessions::get(&state.db, id).await? else {
         return Err(ApiError::Internal(anyhow::anyhow!(
             "session {id} vanished after insert"
         )));
@@ -289,59 +262,7 @@ pub async fn start(
         "POST /api/v1/sessions/{id}/start",
     )
     .await?;
-    if s.state != "scheduled" {
-        return Err(ApiError::Conflict(format!(
-            "session is {}, not scheduled",
-            s.state
-        )));
-    }
-    let prescription_id = if s.kind == SessionKind::Tool.as_str() {
-        let Some(p) = db::prescriptions::approved_for(&state.db, s.patient_id, s.task_id).await?
-        else {
-            return Err(ApiError::Conflict(
-                "no approved prescription for this patient and task".to_owned(),
-            ));
-        };
-        Some(p)
-    } else {
-        None
-    };
-    match db::sessions::start(&state.db, id, prescription_id, db::now_ms()).await {
-        Ok(db::sessions::Started::Started) => {}
-        Ok(db::sessions::Started::NotScheduled) => {
-            return Err(ApiError::Conflict(
-                "session is no longer scheduled".to_owned(),
-            ));
-        }
-        Ok(db::sessions::Started::AgentBusy {
-            agent_id,
-            session_id,
-        }) => {
-            return Err(ApiError::Conflict(format!(
-                "agent {agent_id} is in running session {session_id}; stop that session first"
-            )));
-        }
-        Ok(db::sessions::Started::TilRunning) => {
-            return Err(ApiError::Conflict(
-                "you already have a running TIL session".to_owned(),
-            ));
-        }
-        Err(e) if db::is_unique_violation(&e) => {
-            return Err(ApiError::Conflict(
-                "you already have a running TIL session".to_owned(),
-            ));
-        }
-        Err(e) if db::is_trigger_abort(&e, "illegal session state transition") => {
-            return Err(ApiError::Conflict(
-                "illegal session state transition".to_owned(),
-            ));
-        }
-        Err(e) => return Err(e.into()),
-    }
-    let s = db::sessions::get(&state.db, id)
-        .await?
-        .ok_or(ApiError::NotFound("session"))?;
-    crate::agents::on_session_started(&state, id).await;
+    let s = clinic::sessions::start(&state.db, &state.events, &s).await?;
     Ok(Json(session_out(&state, s).await?))
 }
 
@@ -358,18 +279,10 @@ pub async fn stop(
     ApiPath(id): ApiPath<i64>,
     ApiJson(req): ApiJson<StopRequest>,
 ) -> Result<Json<SessionOut>, ApiError> {
-    let reason = match (req.outcome, req.reason.as_deref()) {
-        (Outcome::Completed, None) => None,
-        (Outcome::Completed, Some(_)) => {
-            return Err(ApiError::invalid(
-                "reason",
-                "only an aborted session has a reason",
-            ));
-        }
-        (Outcome::Aborted, Some(r)) => Some(text_field("reason", r, 2000)?),
-        (Outcome::Aborted, None) => {
-            return Err(ApiError::invalid("reason", "required when aborting"));
-        }
+    clinic::sessions::check_stop_reason(req.outcome, req.reason.as_deref())?;
+    let reason = match req.reason.as_deref() {
+        Some(r) => Some(text_field("reason", r, 2000)?),
+        None => None,
     };
     let s = own_session(
         &state,
@@ -379,37 +292,7 @@ pub async fn stop(
         "POST /api/v1/sessions/{id}/stop",
     )
     .await?;
-    if s.state != "running" {
-        return Err(ApiError::Conflict(format!(
-            "session is {}, not running",
-            s.state
-        )));
-    }
-    match db::sessions::stop(&state.db, id, reason.as_deref(), db::now_ms()).await {
-        Ok(true) => {}
-        Ok(false) => {
-            return Err(ApiError::Conflict(
-                "session is no longer running".to_owned(),
-            ));
-        }
-        Err(e) if db::is_trigger_abort(&e, "illegal session state transition") => {
-            return Err(ApiError::Conflict(
-                "illegal session state transition".to_owned(),
-            ));
-        }
-        Err(e) => return Err(e.into()),
-    }
-    // The learn step: a completed TIL session is identified in the background.
-    if s.kind == SessionKind::Til.as_str() && req.outcome == Outcome::Completed {
-        // The stop itself has happened; a job that cannot be queued now can be requested
-        // again with POST /sessions/{id}/identify.
-        if let Err(e) = crate::jobs::identification::request(&state, id).await {
-            tracing::error!(session_id = id, error = %e, "cannot queue the identification job");
-        }
-    }
-    let s = db::sessions::get(&state.db, id)
-        .await?
-        .ok_or(ApiError::NotFound("session"))?;
-    crate::agents::on_session_stopped(&state, id).await;
+    let s = clinic::sessions::stop(&state.db, &state.events, &s, req.outcome, reason.as_deref())
+        .await?;
     Ok(Json(session_out(&state, s).await?))
 }

@@ -29,11 +29,12 @@ use super::extract::{ApiPath, ApiQuery};
 use super::sessions::own_session;
 use crate::AppState;
 use crate::auth::Caller;
+use crate::clinic::SessionKind;
 use crate::db;
 use crate::recording::Block;
 
-/// The agent's handover ramp at a loop start (`agent::session::HANDOVER_S`), s.
-pub const HANDOVER_S: f64 = 0.5;
+/// The agent's handover ramp at a loop start, s (core's, which the agent uses).
+pub use lar_core::control::HANDOVER_S;
 /// Default and bounds of `max_points`.
 pub const DEFAULT_MAX_POINTS: usize = 2000;
 pub const MIN_MAX_POINTS: usize = 2;
@@ -117,7 +118,7 @@ pub async fn series(
         "GET /api/v1/sessions/{id}/validation",
     )
     .await?;
-    if s.kind != "TOOL" {
+    if s.kind != SessionKind::Tool {
         return Err(ApiError::Conflict(format!(
             "session {id} is {}; validation series exist for TOOL sessions",
             s.kind

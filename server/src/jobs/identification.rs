@@ -13,15 +13,22 @@
 
 use lar_core::LarError;
 use lar_core::cases::channels;
-use lar_core::cases::desired_impedance::{OneDofCase, TwoDofCase, one_dof, two_dof};
-use lar_core::identify::{IdentifyConfig, pooled_estimate, prepare_axis, thesis_method};
+use lar_core::cases::desired_impedance::{
+    DesiredImpedance, OneDofCase, ReducedMsd, TwoDofCase, one_dof, two_dof,
+};
+use lar_core::cases::stability::{StabilityCase, VerdictReport, analyze_case};
+use lar_core::identify::{
+    AxisIdentification, IdentifyConfig, SweepRow, pooled_estimate, prepare_axis, thesis_method,
+};
 use lar_core::teleop::Msd;
-use serde_json::{Value, json};
+use serde::Serialize;
 
-use crate::AppState;
+use crate::clinic::events::BoxFuture;
+use crate::clinic::prescriptions::{AxisImpedance, ZETA_MIN, validate_axes};
+use crate::clinic::{ClinicEvent, Outcome, SessionKind, Subscriber};
 use crate::db;
-use crate::http::prescriptions::{AxisImpedance, ZETA_MIN, validate_axes};
 use crate::recording::Block;
+use sqlx::SqlitePool;
 
 /// Blocks read from the database per query while loading a recording.
 const PAGE: i64 = 64;
@@ -59,23 +66,47 @@ impl From<sqlx::Error> for JobError {
     }
 }
 
+/// The learn step's subscription to the clinic: a completed TIL session is queued for
+/// identification when it stops. The stop itself has happened; a job that cannot be queued
+/// now can be requested again with `POST /sessions/{id}/identify`.
+#[derive(Debug)]
+pub struct Trigger {
+    pub db: SqlitePool,
+}
+
+impl Subscriber for Trigger {
+    fn on_event<'a>(&'a self, event: &'a ClinicEvent) -> BoxFuture<'a> {
+        Box::pin(async move {
+            if let ClinicEvent::SessionStopped {
+                session,
+                outcome: Outcome::Completed,
+            } = event
+                && session.kind == SessionKind::Til
+                && let Err(e) = request(&self.db, session.id).await
+            {
+                tracing::error!(session_id = session.id, error = %e, "cannot queue the identification job");
+            }
+        })
+    }
+}
+
 /// Claim the job of `session_id` and start it if it was not pending or done. Returns whether
 /// a run was started.
-pub async fn request(state: &AppState, session_id: i64) -> sqlx::Result<bool> {
-    let claimed = db::identification_jobs::claim(&state.db, session_id, db::now_ms()).await?;
+pub async fn request(db: &SqlitePool, session_id: i64) -> sqlx::Result<bool> {
+    let claimed = db::identification_jobs::claim(db, session_id, db::now_ms()).await?;
     if claimed {
-        spawn(state.clone(), session_id);
+        spawn(db.clone(), session_id);
     }
     Ok(claimed)
 }
 
 /// Run the (already claimed, pending) job of `session_id` in the background.
-pub fn spawn(state: AppState, session_id: i64) -> tokio::task::JoinHandle<()> {
+pub fn spawn(db: SqlitePool, session_id: i64) -> tokio::task::JoinHandle<()> {
     tokio::spawn(async move {
-        if let Err(e) = run(&state, session_id).await {
+        if let Err(e) = run(&db, session_id).await {
             tracing::warn!(session_id, code = e.code, message = %e.message, "identification job failed");
             if let Err(db_err) = db::identification_jobs::fail(
-                &state.db,
+                &db,
                 session_id,
                 e.code,
                 &e.message,
@@ -98,24 +129,89 @@ struct AxisData {
     force_n: Vec<f64>,
 }
 
+/// The `details` of a pooled identification row.
+#[derive(Debug, Serialize)]
+struct PooledDetails {
+    window_ms: u32,
+    n_positive: usize,
+    n_total: usize,
+    onsets_s: Vec<f64>,
+    correction_delay_s: Option<f64>,
+    correction_stiffness_n_m: Option<f64>,
+    condition: Option<f64>,
+}
+
+/// The `details` of a thesis-method identification row: with its Fig. 3.6 sweep table.
+#[derive(Debug, Serialize)]
+struct ThesisDetails {
+    window_ms: u32,
+    n_positive: usize,
+    n_total: usize,
+    onsets_s: Vec<f64>,
+    selected_window_ms: u32,
+    sweep: Vec<SweepRow>,
+}
+
+/// The `details` column of an identification row (JSON, by method).
+#[derive(Debug, Serialize)]
+#[serde(untagged)]
+enum Details {
+    Pooled(PooledDetails),
+    Thesis(ThesisDetails),
+}
+
+/// The stability verdict filed with the derivation.
+#[derive(Debug, Serialize)]
+#[serde(untagged)]
+enum StabilityVerdict {
+    /// 1-DOF: Llewellyn (5.5) and the series-shunt criterion on the Table 3.2 DFR teleoperator
+    /// with passive terminations.
+    Assessed {
+        network: &'static str,
+        terminations: &'static str,
+        llewellyn: Box<VerdictReport>,
+        series_shunt: Box<VerdictReport>,
+    },
+    /// 2-DOF: no network model (`network` is JSON `null`).
+    NotAssessed {
+        network: Option<&'static str>,
+        assessed: bool,
+        reason: &'static str,
+    },
+}
+
+/// The job's `derivation`: `{z_d, stability}`.
+#[derive(Debug, Serialize)]
+struct Derivation<'a> {
+    z_d: &'a DesiredImpedance,
+    stability: &'a StabilityVerdict,
+}
+
 /// What the blocking computation returns.
 #[derive(Debug)]
 struct Computed {
-    rows: Vec<(db::identifications::Identification, bool, Value)>,
+    rows: Vec<(db::identifications::Identification, bool, Details)>,
     reduced: Vec<AxisImpedance>,
-    z_d: Value,
-    stability: Value,
+    z_d: DesiredImpedance,
+    stability: StabilityVerdict,
 }
 
-async fn run(state: &AppState, session_id: i64) -> Result<(), JobError> {
-    let Some(session) = db::sessions::get(&state.db, session_id).await? else {
+fn to_json<T: Serialize>(value: &T) -> Result<String, JobError> {
+    serde_json::to_string(value).map_err(|e| {
+        tracing::error!(error = %e, "identification job: serialising");
+        JobError::new("internal", "internal error")
+    })
+}
+
+async fn run(db: &SqlitePool, session_id: i64) -> Result<(), JobError> {
+    let Some(session) = db::sessions::get(db, session_id).await? else {
         return Err(JobError::new("internal", "session vanished"));
     };
-    let Some(task) = db::tasks::by_id(&state.db, session.task_id).await? else {
+    let Some(task) = db::tasks::by_id(db, session.task_id).await? else {
         return Err(JobError::new("internal", "task vanished"));
     };
     let axes = task.axis_names();
-    let (rate_hz, data) = load(state, session_id, &axes).await?;
+    let (rate_hz, data) = load(db, session_id, &axes).await?;
     let task_code = task.code.clone();
     let computed =
         tokio::task::spawn_blocking(move || compute(session_id, rate_hz, &data, &task_code))
@@ -126,19 +222,20 @@ async fn run(state: &AppState, session_id: i64) -> Result<(), JobError> {
             })??;
     let now = db::now_ms();
     for (row, reliable, details) in &computed.rows {
-        let id = db::identifications::upsert(&state.db, row, now).await?;
-        db::identification_jobs::set_details(&state.db, id, *reliable, &details.to_string())
-            .await?;
+        let id = db::identifications::upsert(db, row, now).await?;
+        db::identification_jobs::set_details(db, id, *reliable, &to_json(details)?).await?;
     }
     let (passive, zeta_min) = validate_axes(&axes, &computed.reduced).map_err(|e| JobError {
         code: "prescription_rejected",
         message: format!("the reduced impedance is not prescribable: {e}"),
         field: None,
     })?;
-    let impedance = serde_json::to_string(&computed.reduced)
-        .map_err(|_| JobError::new("internal", "internal error"))?;
-    let z_d = computed.z_d.to_string();
-    let derivation = json!({ "z_d": computed.z_d, "stability": computed.stability }).to_string();
+    let impedance = to_json(&computed.reduced)?;
+    let z_d = to_json(&computed.z_d)?;
+    let derivation = to_json(&Derivation {
+        z_d: &computed.z_d,
+        stability: &computed.stability,
+    })?;
     let new = db::prescriptions::NewPrescription {
         patient_id: session.patient_id,
         task_id: task.id,
@@ -149,24 +246,18 @@ async fn run(state: &AppState, session_id: i64) -> Result<(), JobError> {
         zeta_min,
         created_by: session.therapist_id,
     };
-    db::identification_jobs::finish_with_prescription(
-        &state.db,
-        session_id,
-        &new,
-        &derivation,
-        now,
-    )
-    .await?;
+    db::identification_jobs::finish_with_prescription(db, session_id, &new, &derivation, now)
+        .await?;
     Ok(())
 }
 
 /// Read the whole recording, checking its layout and that the blocks are contiguous.
 async fn load(
-    state: &AppState,
+    db: &SqlitePool,
     session_id: i64,
     axes: &[String],
 ) -> Result<(f64, Vec<AxisData>), JobError> {
-    let Some(layout) = db::recording_export::layout(&state.db, session_id).await? else {
+    let Some(layout) = db::recording_export::layout(db, session_id).await? else {
         return Err(JobError::new(
             "no_recording",
             "the session has no recording",
@@ -198,7 +289,7 @@ async fn load(
     let mut after = -1;
     let mut next_sample: Option<u64> = None;
     loop {
-        let page = db::recording_export::blocks_after(&state.db, session_id, after, PAGE).await?;
+        let page = db::recording_export::blocks_after(db, session_id, after, PAGE).await?;
         let Some(last) = page.last() else { break };
         after = last.seq;
         for row in &page {
@@ -264,7 +355,7 @@ fn compute(
         let pooled = pooled_estimate(&axis.name, &kin, &onsets, &cfg.pooled)
             .map_err(|e| JobError::lar("identification_failed", &e))?;
         let r = &pooled.result;
-        let row = |method: &str, r: &lar_core::identify::AxisIdentification| {
+        let row = |method: &str, r: &AxisIdentification| {
             let first = r.onsets_s.first().copied().unwrap_or(0.0);
             let last = r.onsets_s.last().copied().unwrap_or(0.0);
             db::identifications::Identification {
@@ -288,28 +379,29 @@ fn compute(
                 created_ms: 0,
             }
         };
-        let details = json!({
-            "window_ms": r.window_ms,
-            "n_positive": r.n_positive,
-            "n_total": r.n_total,
-            "onsets_s": r.onsets_s,
-            "correction_delay_s": pooled.correction_delay_s,
-            "correction_stiffness_n_m": pooled.correction_stiffness_n_m,
-            "condition": finite_or_none(pooled.condition),
+        let details = Details::Pooled(PooledDetails {
+            window_ms: r.window_ms,
+            n_positive: r.n_positive,
+            n_total: r.n_total,
+            onsets_s: r.onsets_s.clone(),
+            correction_delay_s: pooled.correction_delay_s,
+            correction_stiffness_n_m: pooled.correction_stiffness_n_m,
+            condition: finite_or_none(pooled.condition),
         });
         rows.push((row("pooled", r), r.reliable, details));
         // The thesis method, for its Fig. 3.6 sweep table; it may find no admissible window.
         match thesis_method(&axis.name, &kin, &onsets, &cfg) {
             Ok(t) => {
-                let details = json!({
-                    "window_ms": t.result.window_ms,
-                    "n_positive": t.result.n_positive,
-                    "n_total": t.result.n_total,
-                    "onsets_s": t.result.onsets_s,
-                    "selected_window_ms": t.sweep.table[t.selected].window_ms,
-                    "sweep": t.sweep.table,
+                let filed = row("thesis", &t.result);
+                let details = Details::Thesis(ThesisDetails {
+                    window_ms: t.result.window_ms,
+                    n_positive: t.result.n_positive,
+                    n_total: t.result.n_total,
+                    selected_window_ms: t.sweep.table[t.selected].window_ms,
+                    onsets_s: t.result.onsets_s,
+                    sweep: t.sweep.table,
                 });
-                rows.push((row("thesis", &t.result), t.result.reliable, details));
+                rows.push((filed, t.result.reliable, details));
             }
             Err(e) => {
                 tracing::info!(session_id, axis = %axis.name, error = %e, "thesis method found no window")
@@ -326,33 +418,30 @@ fn compute(
         (_, [arm]) => {
             let z = one_dof(&OneDofCase::thesis_screwdriving(*arm, ZETA_MIN))
                 .map_err(derivation_err)?;
-            let reduced = vec![axis_from(&data[0].name, &z["desired"])?];
-            let verdict = lar_core::cases::stability::evaluate_value(&json!({
-                "network": {"kind": "dfr-1dof"},
-                "terminations": [{"kind": "passive"}, {"kind": "passive"}],
-            }))
-            .map_err(derivation_err)?;
-            let stability = json!({
-                "network": "dfr-1dof (Table 3.2)",
-                "terminations": "passive",
-                "llewellyn": verdict["llewellyn"],
-                "series_shunt": verdict["series_shunt"],
-            });
-            (z, reduced, stability)
+            let reduced = vec![axis_from(&data[0].name, &z.desired)?];
+            let verdict =
+                analyze_case(&StabilityCase::dfr_1dof_passive()).map_err(derivation_err)?;
+            let stability = StabilityVerdict::Assessed {
+                network: "dfr-1dof (Table 3.2)",
+                terminations: "passive",
+                llewellyn: Box::new(verdict.llewellyn),
+                series_shunt: Box::new(verdict.series_shunt),
+            };
+            (DesiredImpedance::OneDof(z), reduced, stability)
         }
         (_, [x, y]) => {
             let z = two_dof(&TwoDofCase::thesis_peg_in_hole(*x, *y, ZETA_MIN))
                 .map_err(derivation_err)?;
             let reduced = vec![
-                axis_from(&data[0].name, &z["desired"]["x"])?,
-                axis_from(&data[1].name, &z["desired"]["y"])?,
+                axis_from(&data[0].name, &z.desired.x)?,
+                axis_from(&data[1].name, &z.desired.y)?,
             ];
-            let stability = json!({
-                "network": null,
-                "assessed": false,
-                "reason": "no 2-DOF teleoperator network model for chapter 5's criteria",
-            });
-            (z, reduced, stability)
+            let stability = StabilityVerdict::NotAssessed {
+                network: None,
+                assessed: false,
+                reason: "no 2-DOF teleoperator network model for chapter 5's criteria",
+            };
+            (DesiredImpedance::TwoDof(z), reduced, stability)
         }
         _ => return Err(JobError::new("internal", "task with no axes")),
     };
@@ -364,16 +453,85 @@ fn compute(
     })
 }
 
-fn axis_from(axis: &str, desired: &Value) -> Result<AxisImpedance, JobError> {
-    let get = |k: &str| {
-        desired[k]
-            .as_f64()
-            .ok_or_else(|| JobError::new("derivation_failed", format!("reduction gave no `{k}`")))
-    };
+/// The reduced MSD of one axis as a prescription axis (a non-finite value is a failed
+/// derivation).
+fn axis_from(axis: &str, desired: &ReducedMsd) -> Result<AxisImpedance, JobError> {
+    let Msd { m, b, k } = desired.msd();
+    if let Some((name, _)) = [("m", m), ("b", b), ("k", k)]
+        .into_iter()
+        .find(|(_, v)| !v.is_finite())
+    {
+        return Err(JobError::new(
+            "derivation_failed",
+            format!("reduction gave no `{name}`"),
+        ));
+    }
     Ok(AxisImpedance {
         axis: axis.to_owned(),
-        m: get("m")?,
-        b: get("b")?,
-        k: get("k")?,
+        m,
+        b,
+        k,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn keys(text: &str) -> Vec<String> {
+        let v: serde_json::Value = serde_json::from_str(text).expect("JSON");
+        v.as_object().expect("object").keys().cloned().collect()
+    }
+
+    #[test]
+    fn the_filed_json_keeps_its_keys_and_order() {
+        let verdict = analyze_case(&StabilityCase::dfr_1dof_passive()).expect("analyses");
+        let assessed = StabilityVerdict::Assessed {
+            network: "dfr-1dof (Table 3.2)",
+            terminations: "passive",
+            llewellyn: Box::new(verdict.llewellyn.clone()),
+            series_shunt: Box::new(verdict.series_shunt.clone()),
+        };
+        let text = to_json(&assessed).expect("JSON");
+        assert_eq!(
+            keys(&text),
+            ["network", "terminations", "llewellyn", "series_shunt"]
+        );
+        let llewellyn = serde_json::to_string(&verdict.llewellyn).expect("JSON");
+        assert!(text.contains(&format!(r#""llewellyn":{llewellyn}"#)));
+        let not = StabilityVerdict::NotAssessed {
+            network: None,
+            assessed: false,
+            reason: "why",
+        };
+        assert_eq!(
+            to_json(&not).expect("JSON"),
+            r#"{"network":null,"assessed":false,"reason":"why"}"#
+        );
+        let pooled = Details::Pooled(PooledDetails {
+            window_ms: 300,
+            n_positive: 2,
+            n_total: 3,
+            onsets_s: vec![1.5],
+            correction_delay_s: None,
+            correction_stiffness_n_m: Some(10.0),
+            condition: None,
+        });
+        assert_eq!(
+            to_json(&pooled).expect("JSON"),
+            r#"{"window_ms":300,"n_positive":2,"n_total":3,"onsets_s":[1.5],"correction_delay_s":null,"correction_stiffness_n_m":10.0,"condition":null}"#
+        );
+        let thesis = Details::Thesis(ThesisDetails {
+            window_ms: 300,
+            n_positive: 2,
+            n_total: 3,
+            onsets_s: vec![],
+            selected_window_ms: 300,
+            sweep: vec![],
+        });
+        assert_eq!(
+            to_json(&thesis).expect("JSON"),
+            r#"{"window_ms":300,"n_positive":2,"n_total":3,"onsets_s":[],"selected_window_ms":300,"sweep":[]}"#
+        );
+    }
 }

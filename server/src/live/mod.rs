@@ -20,27 +20,73 @@
 //! lost; such an event may appear both in the snapshot and in a following frame (clients
 //! deduplicate safety events by `id`).
 //!
-//! Owns: fan-out and the snapshot. Must not touch: writes to storage (callers pass what
-//! happened), the agent protocol.
+//! Owns: fan-out, the snapshot, and the [`SessionFeed`] subscribed to the clinic's events.
+//! Must not touch: writes to storage (callers pass what happened), the agent protocol or the
+//! agent hub (presence comes through [`AgentPresence`]), HTTP types (the upgrade is
+//! `crate::http::live`'s).
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
-use axum::extract::State;
-use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
-use axum::response::Response;
+use axum::extract::ws::{Message, WebSocket};
 use futures_util::{SinkExt, StreamExt};
 use lar_core::protocol::link::TelemetryFrame;
 use serde::Serialize;
 use tokio::sync::Notify;
 
-use crate::AppState;
-use crate::auth::Caller;
+use crate::clinic::events::BoxFuture;
+use crate::clinic::safety::SafetyEvent as SafetyEventOut;
+use crate::clinic::{ClinicEvent, Session, SessionKind, SessionState, Subscriber};
 use crate::db;
-use crate::http::error::ApiError;
-use crate::http::safety::SafetyEventOut;
 use crate::metrics::Metrics;
+
+/// Whether an agent is connected and how its link measures (RTT ms, loss %; `None` until
+/// measured): what the snapshot needs of the agent link, which implements it
+/// (`crate::agents::AgentHub`) — the live view does not import the link.
+pub trait AgentPresence: Send + Sync + std::fmt::Debug {
+    fn is_online(&self, agent_id: i64) -> bool;
+    fn link(&self, agent_id: i64) -> (Option<f64>, Option<f64>);
+}
+
+/// What a live connection needs: the database (snapshot), the hub, the agents' presence and
+/// the server's shutdown signal.
+#[derive(Clone, Debug)]
+pub struct LiveContext {
+    pub db: sqlx::SqlitePool,
+    pub live: Arc<LiveHub>,
+    pub presence: Arc<dyn AgentPresence>,
+    pub shutdown: tokio::sync::watch::Receiver<bool>,
+}
+
+/// The live view's subscription to the clinic: a session's state change goes to its
+/// therapist's dashboards as a `session_state` frame.
+#[derive(Debug)]
+pub struct SessionFeed {
+    pub live: Arc<LiveHub>,
+}
+
+impl Subscriber for SessionFeed {
+    fn on_event<'a>(&'a self, event: &'a ClinicEvent) -> BoxFuture<'a> {
+        Box::pin(async move {
+            let (session, detail) = match event {
+                ClinicEvent::SessionStarted { session } => (session, None),
+                ClinicEvent::SessionStopped { session, .. } => {
+                    (session, session.abort_reason.as_deref())
+                }
+                ClinicEvent::PrescriptionApproved { .. } => return,
+            };
+            self.live.publish(
+                session.therapist_id,
+                &LiveEvent::SessionState {
+                    session_id: session.id,
+                    state: session.state.as_str(),
+                    detail,
+                },
+            );
+        })
+    }
+}
 
 /// Most unacknowledged safety events in a snapshot (the newest; older ones via REST).
 pub const SNAPSHOT_MAX_SAFETY_EVENTS: i64 = 200;
@@ -162,10 +208,9 @@ pub struct AgentSnapshot {
 pub struct SessionSnapshot {
     pub session_id: i64,
     pub patient_id: i64,
-    /// "TIL" or "TOOL".
-    pub kind: String,
-    /// "running".
-    pub state: String,
+    pub kind: SessionKind,
+    /// Always running.
+    pub state: SessionState,
     pub started_ms: Option<i64>,
     pub home_agent_id: Option<i64>,
     pub master_agent_id: Option<i64>,
@@ -386,31 +431,20 @@ impl LiveHub {
     }
 }
 
-/// `GET /api/v1/live/ws`: the caller's live view.
-pub async fn live_ws(
-    State(state): State<AppState>,
-    caller: Caller,
-    ws: WebSocketUpgrade,
-) -> Result<Response, ApiError> {
-    Ok(ws
-        .max_message_size(64 << 10)
-        .on_upgrade(move |socket| serve_client(state, caller.therapist_id, socket)))
-}
-
 /// The current state of `therapist_id`'s agents, running sessions and unacknowledged safety
 /// events (the `snapshot` frame).
-pub async fn snapshot(state: &AppState, therapist_id: i64) -> sqlx::Result<LiveEvent<'static>> {
+pub async fn snapshot(state: &LiveContext, therapist_id: i64) -> sqlx::Result<LiveEvent<'static>> {
     let agents = db::agents::list_for_therapist(&state.db, therapist_id)
         .await?
         .into_iter()
         .map(|a| {
             let last = state.live.last_agent_state(a.id);
-            let link = state.agents.link(a.id).unwrap_or_default();
+            let (rtt_ms, loss_percent) = state.presence.link(a.id);
             AgentSnapshot {
-                rtt_ms: link.rtt_ms,
-                loss_percent: link.loss_percent,
+                rtt_ms,
+                loss_percent,
                 agent_id: a.id,
-                online: state.agents.is_online(a.id),
+                online: state.presence.is_online(a.id),
                 name: a.name,
                 role: a.role,
                 patient_id: a.patient_id,
@@ -424,7 +458,14 @@ pub async fn snapshot(state: &AppState, therapist_id: i64) -> sqlx::Result<LiveE
     let sessions = db::sessions::list_for_therapist(&state.db, therapist_id)
         .await?
         .into_iter()
-        .filter(|s| s.state == "running")
+        .filter_map(|s| match Session::try_from(s) {
+            Ok(s) => Some(s),
+            Err(e) => {
+                tracing::error!(error = %e, "snapshot skips a session it cannot read");
+                None
+            }
+        })
+        .filter(|s| s.state == SessionState::Running)
         .map(|s| SessionSnapshot {
             session_id: s.id,
             patient_id: s.patient_id,
@@ -455,7 +496,9 @@ pub async fn snapshot(state: &AppState, therapist_id: i64) -> sqlx::Result<LiveE
     })
 }
 
-async fn serve_client(state: AppState, therapist_id: i64, socket: WebSocket) {
+/// Serve one dashboard's upgraded websocket (authenticated by `crate::http::live`) until it
+/// closes, it is too slow, or the server shuts down.
+pub async fn serve_client(state: LiveContext, therapist_id: i64, socket: WebSocket) {
     let hub = state.live.clone();
     let (id, q) = hub.register(therapist_id);
     let (mut sink, mut stream) = socket.split();
@@ -486,7 +529,7 @@ async fn serve_client(state: AppState, therapist_id: i64, socket: WebSocket) {
             }
         };
     }
-    let mut shutdown = state.agents.shutdown_signal();
+    let mut shutdown = state.shutdown.clone();
     while ok {
         if q.closed.load(Ordering::Relaxed) {
             let _ = sink

@@ -195,42 +195,179 @@ async fn api_tokens_authenticate_scripts_and_are_stored_hashed() {
     assert_eq!(hashed, 1);
 }
 
+/// A client bound to `ip` on loopback (127.0.0.0/8 is all loopback on Linux): another client
+/// address as far as the server can tell.
+fn client_from(ip: [u8; 4]) -> reqwest::Client {
+    reqwest::Client::builder()
+        .local_address(std::net::IpAddr::from(ip))
+        .build()
+        .expect("client")
+}
+
+async fn login_from(
+    client: &reqwest::Client,
+    s: &TestServer,
+    email: &str,
+    password: &str,
+) -> reqwest::Response {
+    client
+        .post(s.url("/api/v1/auth/login"))
+        .json(&json!({"email": email, "password": password}))
+        .send()
+        .await
+        .expect("sent")
+}
+
+/// Issue 12, finding 5: after 100 failures the account refused even the right password (a
+/// lockout anyone could cause), a 429 proved the account existed, and concurrent attempts
+/// overran the limit. Now each (client address, email) has `max_login_failures` attempts per
+/// window, for known and unknown emails alike, counted atomically.
 #[tokio::test]
-async fn a_hundred_failed_sign_ins_lock_the_account_for_the_hour() {
+async fn sign_in_attempts_are_limited_per_client_and_email_and_never_lock_others_out() {
     let s = TestServer::spawn().await;
     s.therapist("a@clinic.test").await;
-    s.therapist("b@clinic.test").await;
-    for _ in 0..100 {
-        assert_eq!(
-            raw_login(&s, "a@clinic.test", "not the password")
-                .await
-                .status(),
-            StatusCode::UNAUTHORIZED
-        );
+    let limit = s.settings.max_login_failures;
+    let attacker = client_from([127, 0, 0, 2]);
+    for email in ["a@clinic.test", "nobody@clinic.test"] {
+        for _ in 0..limit {
+            let r = login_from(&attacker, &s, email, "not the password").await;
+            assert_eq!(r.status(), StatusCode::UNAUTHORIZED, "{email}");
+        }
+        // Throttled: the same answer for a known and an unknown email, right password or not.
+        let r = login_from(&attacker, &s, email, PASSWORD).await;
+        assert_eq!(r.status(), StatusCode::TOO_MANY_REQUESTS, "{email}");
+        let retry: u64 = r
+            .headers()
+            .get("retry-after")
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.parse().ok())
+            .expect("Retry-After in seconds");
+        assert!(retry >= 1 && retry <= s.settings.login_failure_window.as_secs());
+        let body: serde_json::Value = r.json().await.expect("json");
+        assert_eq!(body["error"]["code"], "too_many_attempts");
     }
-    let locked = raw_login(&s, "a@clinic.test", PASSWORD).await;
-    assert_eq!(locked.status(), StatusCode::TOO_MANY_REQUESTS);
-    let body: serde_json::Value = locked.json().await.expect("json");
-    assert_eq!(body["error"]["code"], "too_many_attempts");
-    // Persisted, per account.
-    let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM login_failures")
-        .fetch_one(&s.pool)
-        .await
-        .expect("count");
-    assert_eq!(n, 100);
+    // The therapist, from their own address, is not locked out by the attacker.
+    let own = client_from([127, 0, 0, 3]);
     assert_eq!(
-        raw_login(&s, "b@clinic.test", PASSWORD).await.status(),
+        login_from(&own, &s, "a@clinic.test", PASSWORD)
+            .await
+            .status(),
         StatusCode::OK
     );
-    // Failures older than the window no longer count.
-    sqlx::query("UPDATE login_failures SET at_ms = at_ms - 3600 * 1000 - 1000")
+    // A success clears that client's attempts: failing again starts from zero.
+    for _ in 0..limit - 1 {
+        let r = login_from(&own, &s, "a@clinic.test", "typo").await;
+        assert_eq!(r.status(), StatusCode::UNAUTHORIZED);
+    }
+    assert_eq!(
+        login_from(&own, &s, "a@clinic.test", PASSWORD)
+            .await
+            .status(),
+        StatusCode::OK
+    );
+    // Over all emails, the attacker's address has `max_client_login_failures` failures.
+    let client_limit = s.settings.max_client_login_failures;
+    let mut failed = 2 * limit;
+    for i in 0.. {
+        let r = login_from(&attacker, &s, &format!("guess{i}@clinic.test"), "x").await;
+        if r.status() == StatusCode::TOO_MANY_REQUESTS {
+            break;
+        }
+        assert_eq!(r.status(), StatusCode::UNAUTHORIZED);
+        failed += 1;
+        assert!(
+            failed <= client_limit,
+            "more than {client_limit} failures checked"
+        );
+    }
+    assert_eq!(failed, client_limit);
+    // Once the window is over, the attacker's address may try again.
+    sqlx::query("UPDATE login_throttle SET window_start_ms = window_start_ms - ?")
+        .bind(i64::try_from(s.settings.login_failure_window.as_millis()).expect("ms") + 1000)
         .execute(&s.pool)
         .await
         .expect("age");
     assert_eq!(
-        raw_login(&s, "a@clinic.test", PASSWORD).await.status(),
+        login_from(&attacker, &s, "a@clinic.test", PASSWORD)
+            .await
+            .status(),
         StatusCode::OK
     );
+}
+
+#[tokio::test]
+async fn concurrent_attempts_are_counted_atomically() {
+    let s = TestServer::spawn().await;
+    s.therapist("a@clinic.test").await;
+    let limit = s.settings.max_login_failures;
+    let attacker = client_from([127, 0, 0, 4]);
+    let tries = 5 * limit;
+    let answers = futures_util::future::join_all(
+        (0..tries).map(|_| login_from(&attacker, &s, "a@clinic.test", "not the password")),
+    )
+    .await;
+    let unauthorized = answers
+        .iter()
+        .filter(|r| r.status() == StatusCode::UNAUTHORIZED)
+        .count();
+    let throttled = answers
+        .iter()
+        .filter(|r| r.status() == StatusCode::TOO_MANY_REQUESTS)
+        .count();
+    assert_eq!(
+        (unauthorized, throttled),
+        (
+            usize::try_from(limit).expect("limit"),
+            usize::try_from(tries - limit).expect("n")
+        ),
+        "exactly the limit is checked"
+    );
+}
+
+/// The resident set of this process, kB (`/proc/self/status` `VmRSS`).
+fn rss_kb() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .expect("status")
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .expect("VmRSS")
+}
+
+/// Issue 12, finding 1: 64 concurrent sign-ins with unknown emails took the server from 14 MB
+/// to 2.79 GB (a 19 MiB argon2id hash each, unbounded). Now at most the hash limit's slots
+/// hash at once; the rest wait up to its queue wait and are answered 503 `busy`.
+#[tokio::test]
+async fn sixty_four_concurrent_unknown_email_sign_ins_are_bounded_in_memory() {
+    use server::auth::password::HashLimit;
+    let s = TestServer::spawn_with(Settings {
+        cookie_secure: false,
+        password_hash_limit: HashLimit::new(2, std::time::Duration::from_millis(300)),
+        ..Settings::production()
+    })
+    .await;
+    let before_kb = rss_kb();
+    let client = plain_client();
+    let answers = futures_util::future::join_all((0..64).map(|i| {
+        let email = format!("unknown{i}@clinic.test");
+        let client = &client;
+        let s = &s;
+        async move { login_from(client, s, &email, "guess").await.status() }
+    }))
+    .await;
+    let grown_mb = rss_kb().saturating_sub(before_kb) / 1024;
+    let checked = answers
+        .iter()
+        .filter(|s| **s == StatusCode::UNAUTHORIZED)
+        .count();
+    let busy = answers
+        .iter()
+        .filter(|s| **s == StatusCode::SERVICE_UNAVAILABLE)
+        .count();
+    println!("64 unknown-email sign-ins: {checked} checked, {busy} busy (503), RSS +{grown_mb} MB");
+    assert_eq!(checked + busy, 64, "{answers:?}");
+    assert!(checked >= 2, "the slots were used: {answers:?}");
+    assert!(grown_mb < 200, "resident set grew {grown_mb} MB");
 }
 
 #[tokio::test]

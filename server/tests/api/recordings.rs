@@ -154,13 +154,14 @@ fn batch(session_id: i64, seq: i64, rate_hz: f64) -> recordings::NewBatch {
 
 async fn started_session(s: &TestServer, c: &reqwest::Client, p: i64) -> i64 {
     let sid = session(s, c, p, "TIL").await;
-    call(
+    let (status, body) = call(
         c,
         Method::POST,
         &s.url(&format!("/api/v1/sessions/{sid}/start")),
         None,
     )
     .await;
+    assert_eq!(status, reqwest::StatusCode::OK, "{body}");
     sid
 }
 
@@ -171,8 +172,10 @@ async fn a_group_commit_stores_many_sessions_batches_once_or_nothing() {
     let c = s.signed_in("a@clinic.test").await;
     let p = patient(&s, &c, "P").await;
     let a = started_session(&s, &c, p).await;
-    let q = patient(&s, &c, "Q").await;
-    let b = started_session(&s, &c, q).await;
+    // One running TIL per therapist: the second session is another therapist's.
+    let c2 = s.signed_in("b@clinic.test").await;
+    let q = patient(&s, &c2, "Q").await;
+    let b = started_session(&s, &c2, q).await;
     let mut known = KnownLayouts::new();
     let mut conn = recordings::ingest_connection(&s.pool)
         .await

@@ -174,6 +174,14 @@ async fn malformed_json_is_400_and_bad_values_are_422_with_the_field() {
         (axis(60.0, 900.0, 2_000.0), "axes[0].m"),
         (axis(3.0, 1_200.0, 5_000.0), "axes[0].b"),
         (peg(20_000.0), "axes[1].k"),
+        // Issue 12, finding 4: no lower bounds — these were stored (ζ = ∞ as null) or accepted
+        // by both sides and tripped the agent's acceleration limit within 139 cycles.
+        (axis(5e-324, 60.0, 900.0), "axes[0].m"),
+        (axis(1.2, 1e308, 900.0), "axes[0].b"),
+        (axis(1e-6, 1.0, 1e-6), "axes[0].m"),
+        (axis(1.2, 60.0, 1e-6), "axes[0].k"),
+        // √(k/m) = √(9000/0.5) ≈ 134 rad/s > 60: stiffer than the robot can display.
+        (axis(0.5, 200.0, 9_000.0), "axes[0].k"),
     ] {
         let (status, err) = call(&c, Method::POST, &rx_url, Some(body.clone())).await;
         assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {err}");

@@ -1,12 +1,13 @@
-// Browser test of the dashboard against a real `server demo` (real agent processes, real
-// database), in headless Debian Chromium driven by playwright-core.
+// Browser test of the dashboard against a real `tandem demo` (the server in-process, real agent
+// processes, real database), in headless Debian Chromium driven by playwright-core.
 //
 //   npm run e2e      (builds web/dist, then runs this file)
 //
-// Environment: TANDEM_SERVER_BIN (default ../target/debug/server, else ../target/release/server),
-// TANDEM_AGENT_BIN (default: next to the server), CHROMIUM (default /usr/bin/chromium),
-// TANDEM_E2E_HEAP_S (seconds of heap sampling on the board, default 120), TANDEM_E2E_TIL_S (TIL
-// session length, default 70 s: the identification wants about a minute of perturbations).
+// Environment: TANDEM_DEMO_BIN (the `tandem` tool; default ../target/debug/tandem, else
+// ../target/release/tandem), TANDEM_AGENT_BIN (default: next to `tandem`), CHROMIUM (default
+// /usr/bin/chromium), TANDEM_E2E_HEAP_S (seconds of heap sampling on the board, default 120),
+// TANDEM_E2E_TIL_S (TIL session length, default 70 s: the identification wants about a minute
+// of perturbations).
 //
 // Every check is asserted (PASS or FAIL, exit 1 on any FAIL); nothing is faked or skipped.
 
@@ -32,17 +33,17 @@ const pass = (name, detail = "") => { results.push(["PASS", name, detail]); cons
 const fail = (name, why) => { failed = true; results.push(["FAIL", name, why]); console.log(`FAIL    ${name} — ${why}`); };
 const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 
-function serverBin() {
-  if (process.env.TANDEM_SERVER_BIN) return process.env.TANDEM_SERVER_BIN;
-  for (const p of ["target/debug/server", "target/release/server"]) if (existsSync(join(repo, p))) return join(repo, p);
-  throw new Error("no server binary: cargo build -p server -p agent (or set TANDEM_SERVER_BIN)");
+function demoBin() {
+  if (process.env.TANDEM_DEMO_BIN) return process.env.TANDEM_DEMO_BIN;
+  for (const p of ["target/debug/tandem", "target/release/tandem"]) if (existsSync(join(repo, p))) return join(repo, p);
+  throw new Error("no tandem binary: cargo build -p tools -p agent (or set TANDEM_DEMO_BIN)");
 }
 
-/** Start `server demo` on a free port; resolves with its URL once it prints it. */
+/** Start `tandem demo` on a free port; resolves with its URL once it prints it. */
 function startDemo(dataDir) {
   const args = ["demo", "--bind", "127.0.0.1:0", "--data-dir", dataDir, "--web-dir", join(webDir, "dist"), "--no-build-web"];
   if (process.env.TANDEM_AGENT_BIN) args.push("--agent-bin", process.env.TANDEM_AGENT_BIN);
-  const child = spawn(serverBin(), args, { stdio: ["ignore", "pipe", "pipe"], env: { ...process.env, RUST_LOG: process.env.RUST_LOG ?? "warn" } });
+  const child = spawn(demoBin(), args, { stdio: ["ignore", "pipe", "pipe"], env: { ...process.env, RUST_LOG: process.env.RUST_LOG ?? "warn" } });
   let stderr = "";
   child.stderr.on("data", (d) => { stderr += d; });
   const url = new Promise((res, rej) => {
@@ -52,8 +53,8 @@ function startDemo(dataDir) {
       const m = /TANDEM_DEMO_URL=(\S+)/.exec(out);
       if (m) res(m[1]);
     });
-    child.on("exit", (code) => rej(new Error(`server demo exited (${code}) before serving:\n${stderr.slice(-2000)}`)));
-    setTimeout(() => rej(new Error(`server demo printed no URL in 120 s:\n${stderr.slice(-2000)}`)), 120_000);
+    child.on("exit", (code) => rej(new Error(`tandem demo exited (${code}) before serving:\n${stderr.slice(-2000)}`)));
+    setTimeout(() => rej(new Error(`tandem demo printed no URL in 120 s:\n${stderr.slice(-2000)}`)), 120_000);
   });
   return { child, url, stderr: () => stderr };
 }
@@ -62,7 +63,7 @@ async function main() {
   const tmp = mkdtempSync(join(tmpdir(), "tandem-e2e-"));
   const demo = startDemo(join(tmp, "data"));
   const base = await demo.url;
-  console.log(`server demo at ${base}`);
+  console.log(`tandem demo at ${base}`);
 
   const context = await chromium.launchPersistentContext(join(tmp, "profile"), {
     executablePath: process.env.CHROMIUM ?? "/usr/bin/chromium",
@@ -103,8 +104,8 @@ async function main() {
   const exited = new Promise((r) => demo.child.on("exit", (code, sig) => r({ code, sig })));
   demo.child.kill("SIGINT");
   const ex = await Promise.race([exited, sleep(20_000).then(() => null)]);
-  if (ex && ex.code === 0) pass("Ctrl-C stops server demo and its agents", "exit 0");
-  else { fail("Ctrl-C stops server demo and its agents", JSON.stringify(ex)); demo.child.kill("SIGKILL"); }
+  if (ex && ex.code === 0) pass("Ctrl-C stops tandem demo and its agents", "exit 0");
+  else { fail("Ctrl-C stops tandem demo and its agents", JSON.stringify(ex)); demo.child.kill("SIGKILL"); }
   if (failed) {
     // keep the demo's database and agent logs for the post-mortem; print the logs' tails
     const { readdirSync, readFileSync } = await import("node:fs");

@@ -1,4 +1,4 @@
-//! `server demo`: a self-contained demonstration clinic. Builds the dashboard if it is missing,
+//! `tandem demo`: a self-contained demonstration clinic. Builds the dashboard if it is missing,
 //! creates a fresh database, seeds it **through the server's own REST handlers** (sign-in,
 //! patients, agents, a prescription derived by the real Z_d derivation and reduction, sessions,
 //! approval, start), serves API and dashboard, and runs one real `agent` process per registered
@@ -23,9 +23,11 @@ use serde_json::{Value, json};
 use tokio::sync::watch;
 use tower::ServiceExt;
 
-use crate::config::DemoArgs;
-use crate::http::prescriptions::ZETA_MIN;
-use crate::{AppState, Settings, db};
+use server::http::prescriptions::ZETA_MIN;
+use server::{AppState, Settings, db};
+
+use crate::cli::DemoArgs;
+use crate::workspace::{build_with_cargo, sibling_bin};
 
 /// The demo therapist's sign-in.
 pub const DEMO_EMAIL: &str = "therapist@demo.tandem";
@@ -65,7 +67,7 @@ pub async fn run(
 ) -> anyhow::Result<()> {
     let web_dir = args.web.dir();
     if let Some(dir) = &web_dir
-        && !crate::web::is_built(dir)
+        && !server::web::is_built(dir)
     {
         if args.no_build_web {
             eprintln!(
@@ -78,10 +80,13 @@ pub async fn run(
     }
     let agent_bin = match &args.agent_bin {
         Some(p) => p.clone(),
-        None => default_agent_bin()?,
+        // `agent` next to this `tandem` binary (both land in the same cargo target directory).
+        None => sibling_bin("agent")?,
     };
     if !agent_bin.is_file() && args.agent_bin.is_none() {
-        build_agent(&agent_bin).await;
+        // Under `cargo run`, build the agent of the same profile, so `cargo run --release -p
+        // tools -- demo` sets everything up.
+        build_with_cargo("demo", "agent", &agent_bin).await;
     }
     if !agent_bin.is_file() {
         eprintln!(
@@ -107,7 +112,7 @@ pub async fn run(
         ..Settings::production()
     };
     let hashing = settings.password_hashing;
-    crate::auth::create_therapist(
+    server::auth::create_therapist(
         &pool,
         DEMO_EMAIL,
         "Demo Therapist",
@@ -129,7 +134,7 @@ pub async fn run(
             let _ = rx.wait_for(|s| *s).await;
         }
     };
-    let server = tokio::spawn(crate::run_with_web(
+    let serving = tokio::spawn(server::run_with_web(
         listener,
         state,
         web_dir.clone(),
@@ -173,7 +178,7 @@ pub async fn run(
         seeded.til_session_id,
         seeded.later_session_id
     );
-    if web_dir.as_deref().is_none_or(|d| !crate::web::is_built(d)) {
+    if web_dir.as_deref().is_none_or(|d| !server::web::is_built(d)) {
         println!("  (no dashboard build: API only)");
     }
     println!("Ctrl-C stops the server and the agents.");
@@ -185,7 +190,7 @@ pub async fn run(
     for s in supervisors {
         let _ = s.await;
     }
-    match server.await {
+    match serving.await {
         Ok(r) => r?,
         Err(e) => bail!("server task failed: {e}"),
     }
@@ -197,42 +202,6 @@ pub async fn run(
 fn free_udp_addr() -> anyhow::Result<SocketAddr> {
     let s = std::net::UdpSocket::bind("127.0.0.1:0").context("cannot bind a loopback UDP port")?;
     Ok(s.local_addr()?)
-}
-
-/// `agent` next to the running `server` binary (both land in the same cargo target directory).
-fn default_agent_bin() -> anyhow::Result<PathBuf> {
-    let exe = std::env::current_exe().context("cannot locate the server binary")?;
-    let Some(dir) = exe.parent() else {
-        bail!("server binary has no parent directory");
-    };
-    Ok(dir.join(format!("agent{}", std::env::consts::EXE_SUFFIX)))
-}
-
-/// Under `cargo run`, build the `agent` binary that belongs next to this one (same profile), so
-/// `cargo run --release -p server -- demo` sets everything up. Failures are reported, not fatal.
-async fn build_agent(agent_bin: &Path) {
-    let Ok(cargo) = std::env::var("CARGO") else {
-        return;
-    };
-    let release = agent_bin
-        .parent()
-        .and_then(Path::file_name)
-        .is_some_and(|d| d == "release");
-    let mut args = vec!["build", "-p", "agent"];
-    if release {
-        args.push("--release");
-    }
-    eprintln!("demo: building the agent: cargo {}", args.join(" "));
-    match tokio::process::Command::new(cargo)
-        .args(&args)
-        .stdin(Stdio::null())
-        .status()
-        .await
-    {
-        Ok(s) if s.success() => {}
-        Ok(s) => eprintln!("demo: cargo {} failed ({s})", args.join(" ")),
-        Err(e) => eprintln!("demo: cannot run cargo: {e}"),
-    }
 }
 
 /// `npm ci` (when `node_modules` is missing) and `npm run build` in the `web/` directory that
@@ -385,7 +354,7 @@ async fn terminate(child: &mut tokio::process::Child, name: &str) {
 
 /// Seed the demo clinic through the REST handlers, signed in as the demo therapist.
 pub async fn seed(state: &AppState) -> anyhow::Result<Seeded> {
-    let app = crate::http::app(state.clone());
+    let app = server::http::app(state.clone());
     let mut api = InProcess { app, cookie: None };
     api.login().await?;
 
@@ -512,7 +481,7 @@ pub async fn seed(state: &AppState) -> anyhow::Result<Seeded> {
 
     let now = db::now_ms();
     let min = 60_000;
-    let at = crate::http::rfc3339;
+    let at = server::http::rfc3339;
     let session =
         |patient: i64, kind: &str, start: i64, end: i64, home: i64, master: Option<i64>| {
             json!({
@@ -625,7 +594,7 @@ impl InProcess {
             .get_all(header::SET_COOKIE)
             .iter()
             .filter_map(|v| v.to_str().ok())
-            .find(|v| v.starts_with(crate::auth::SESSION_COOKIE))
+            .find(|v| v.starts_with(server::auth::SESSION_COOKIE))
             .and_then(|v| v.split(';').next())
             .context("sign-in set no session cookie")?;
         self.cookie = Some(cookie.to_owned());

@@ -15,7 +15,7 @@ use tower::ServiceExt;
 use tower_http::services::{ServeDir, ServeFile};
 use tower_http::set_header::SetResponseHeaderLayer;
 
-use crate::http::error::ApiError;
+use super::error::ApiError;
 
 /// Content-Security-Policy of every response: only this origin's scripts, styles, images and
 /// connections (REST and the live websocket); never framed.
@@ -23,12 +23,9 @@ pub const CSP: &str = "default-src 'self'; script-src 'self'; style-src 'self'; 
                        img-src 'self' data:; connect-src 'self'; object-src 'none'; \
                        base-uri 'none'; form-action 'self'; frame-ancestors 'none'";
 
-/// The default dashboard directory: `<workspace>/web/dist`, relative to this crate's sources.
+/// The default dashboard directory: `<workspace>/web/dist` ([`crate::config::default_web_dir`]).
 pub fn default_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("..")
-        .join("web")
-        .join("dist")
+    crate::config::default_web_dir()
 }
 
 /// Whether `dir` holds a built dashboard (an `index.html`).

@@ -9,12 +9,12 @@ use lar_core::protocol::link::ServerMessage;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
+use super::error::{ApiError, ErrorBody};
+use super::extract::{ApiJson, ApiPath};
+use super::text_field;
 use crate::AppState;
 use crate::auth::Caller;
 use crate::db;
-use crate::http::error::{ApiError, ErrorBody};
-use crate::http::extract::{ApiJson, ApiPath};
-use crate::http::text_field;
 
 #[derive(Debug, Deserialize, ToSchema)]
 pub struct EStopRequest {

@@ -1,6 +1,9 @@
-//! `server bench-ingest` end to end: the real binary starts the real server as a child, drives
-//! a few simulated agents over loopback and verifies the database. Asserts the bookkeeping
-//! (nothing lost, nothing duplicated, every acknowledged sample stored), never timings.
+//! `tandem bench-ingest` end to end: the real binary starts the real server as a child, drives
+//! a few in-process agent link clients over loopback and verifies the database. Asserts the
+//! bookkeeping (nothing lost, nothing duplicated, every acknowledged sample stored), never
+//! timings.
+
+mod common;
 
 use std::process::Command;
 
@@ -9,9 +12,11 @@ use serde_json::Value;
 #[test]
 fn a_short_run_stores_every_acknowledged_sample_exactly_once() {
     let dir = tempfile::tempdir().expect("temp dir");
-    let out = Command::new(env!("CARGO_BIN_EXE_server"))
+    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
         .args([
             "bench-ingest",
+            "--server-bin",
+            common::server_exe().to_str().expect("utf-8 path"),
             "--agents",
             "3",
             "--seconds",
@@ -61,7 +66,7 @@ fn a_short_run_stores_every_acknowledged_sample_exactly_once() {
 
 #[test]
 fn bad_arguments_are_refused_naming_the_flag() {
-    let out = Command::new(env!("CARGO_BIN_EXE_server"))
+    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
         .args(["bench-ingest", "--agents", "0"])
         .output()
         .expect("runs");

@@ -1,4 +1,4 @@
-//! `server demo`'s seeding goes through the REST handlers and leaves the clinic the demo
+//! `tandem demo`'s seeding goes through the REST handlers and leaves the clinic the demo
 //! promises: three patients with home agents, one master agent, a running TOOL session on an
 //! approved, passive prescription, a second running TOOL session (the thesis's reduction), a TIL
 //! session ready to start and that patient's TOOL session after it.
@@ -16,21 +16,21 @@ async fn seed_creates_the_demo_clinic() {
     };
     server::auth::create_therapist(
         &pool,
-        server::demo::DEMO_EMAIL,
+        tools::demo::DEMO_EMAIL,
         "Demo Therapist",
-        server::demo::DEMO_PASSWORD.to_owned(),
+        tools::demo::DEMO_PASSWORD.to_owned(),
         settings.password_hashing,
     )
     .await
     .expect("therapist");
     let state = AppState::new(pool.clone(), settings);
-    let seeded = server::demo::seed(&state).await.expect("seed");
+    let seeded = tools::demo::seed(&state).await.expect("seed");
 
     let roles: Vec<&str> = seeded.agents.iter().map(|a| a.role).collect();
     assert_eq!(roles, ["home", "home", "home", "master"]);
     assert!(seeded.agents.iter().all(|a| a.token.len() > 20));
 
-    let therapist = db::auth::therapist_by_email(&pool, server::demo::DEMO_EMAIL)
+    let therapist = db::auth::therapist_by_email(&pool, tools::demo::DEMO_EMAIL)
         .await
         .expect("query")
         .expect("therapist");

@@ -1,27 +1,38 @@
-//! `server bench-ingest`: sustained telemetry ingest of N simulated home agents at 1 kHz.
+//! `tandem bench-ingest`: sustained telemetry ingest of N home agents at 1 kHz, each the
+//! agent's **own link client**.
 //!
 //! 1. A fresh database (the bench's own directory); one therapist created there (the admin
 //!    path), then the real server started as a child: `<server> serve --bind 127.0.0.1:0
 //!    --database … --no-web`. Its address is read from its `serving addr=…` log line.
 //! 2. Through the REST API: per agent a patient, a home agent (token), an approved
 //!    screwdriving prescription and a TOOL session.
-//! 3. Each simulated agent connects to `/api/v1/agents/ws` with its token and speaks the real
-//!    protocol (`lar_core::protocol::link`): `hello`, answers the prescription dispatch,
-//!    heartbeats; when the session is started (`session_assigned` + `start`) it reports
-//!    `state_change{running}` and cuts a [`TelemetryFrame`] of `batch_ms` samples every
-//!    `batch_ms` (channels of a 1-DOF TOOL home agent: `t_s, y_m, fy_n, target_y_m`, f64), with at
-//!    most `max_in_flight` unacknowledged like the real agent's window. Each ack's latency is
-//!    measured from the send (and from the cut, which adds any wait for the window).
+//! 3. Per agent, in this process and on this runtime, what `agent run --server` runs
+//!    (`agent::session::server_mode`): a [`Spool`] in a temporary directory of its own (under
+//!    `--spool-dir`, by default in memory: `/dev/shm`), the batcher ([`spawn_batcher`], fed
+//!    through the telemetry ring every 10 ms as the agent's service loop feeds it) and the
+//!    link ([`spawn_link`]: hello with a home agent's capabilities, heartbeats, its own
+//!    prescription validation, at most `max_in_flight` unacknowledged batches, spool deletion
+//!    on ack, resend after a reconnect). The bench plays the rest of the agent: on
+//!    `session_assigned` it reports `ready`, on `start` `running`, then stands in for the
+//!    1 kHz loop with a signal generator (sample `i` due `i` ms after the start, in the
+//!    channels of a 1-DOF TOOL home agent, [`channel_layout`]`(Home, 1)`, f64), so batches of
+//!    `batch_ms` samples are cut, fsynced into the spool and uploaded exactly as by an agent.
+//!    The client reports each batch's cut, sends and ack ([`BatchEvent`]): ack latency is
+//!    measured from the (last) send, batch age from the cut (it adds the spool's fsync and
+//!    any wait for the window).
 //! 4. After the warm-up (excluded from every figure) the run is measured for `seconds`; then
-//!    generation stops and outstanding acks are awaited for up to `drain_s`.
+//!    generation stops at the next whole batch and the spools are drained for up to
+//!    `drain_s`; what is unacknowledged then is lost.
 //! 5. The database is checked: per session, stored blocks = acknowledged batches, stored
 //!    samples = acknowledged samples, no (session, seq) twice.
 //!
 //! Server CPU is `utime + stime` from `/proc/<pid>/stat` over the measured window, memory the
-//! peak resident set (`VmHWM` of `/proc/<pid>/status`). Linux only.
+//! peak resident set (`VmHWM` of `/proc/<pid>/status`); the generator's CPU (this process:
+//! the link clients, their spools' file I/O, the signal generation) likewise. Linux only.
 //!
 //! Owns the load generator and the report. Must not touch server internals: it talks to the
-//! child over HTTP and websockets only, and reads the database only through `crate::db`.
+//! child over HTTP and websockets only, and reads the database only through `server::db`.
+//! The link protocol is the agent's (`agent::server_link`), not reimplemented here.
 
 use std::collections::{HashMap, VecDeque};
 use std::path::{Path, PathBuf};
@@ -29,22 +40,25 @@ use std::process::Stdio;
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, anyhow, bail};
-use futures_util::{SinkExt, StreamExt};
-use lar_core::protocol::link::{
-    AgentMessage, AgentState, LINK_VERSION, MAX_MESSAGE_BYTES, SampleType, ServerMessage,
-    TelemetryFrame,
+use agent::rt::buffers::{TelemetryTx, telemetry};
+use agent::server_link::spool::{DEFAULT_SPOOL_LIMIT_BYTES, Spool};
+use agent::server_link::{
+    BatchConfig, BatchEvent, Batcher, Control, LinkConfig, LinkHandle, TelemetrySample,
+    spawn_batcher, spawn_link,
 };
+use agent::session::server_mode::channel_layout;
+use anyhow::{Context, anyhow, bail};
+use lar_core::protocol::link::{AgentMessage, AgentState};
+use lar_core::protocol::til::Role;
 use serde::Serialize;
 use serde_json::{Value, json};
+use server::auth::password::HashParams;
+use server::db;
 use tokio::io::{AsyncBufReadExt, BufReader};
-use tokio_tungstenite::tungstenite::Message;
-use tokio_tungstenite::tungstenite::client::IntoClientRequest;
-use tokio_tungstenite::tungstenite::protocol::WebSocketConfig;
+use tokio::sync::{mpsc, oneshot, watch};
 
-use crate::auth::password::HashParams;
-use crate::config::BenchIngestArgs;
-use crate::db;
+use crate::cli::BenchIngestArgs;
+use crate::workspace::{build_with_cargo, sibling_bin};
 
 /// Sample rate of the simulated agents, Hz (the agent's loop rate).
 pub const SAMPLE_RATE_HZ: f64 = 1000.0;
@@ -53,8 +67,12 @@ pub const SAMPLE_RATE_HZ: f64 = 1000.0;
 const USER_HZ: f64 = 100.0;
 const EMAIL: &str = "bench@tandem.example";
 const PASSWORD: &str = "bench-ingest password";
-/// The channels of a 1-DOF TOOL home agent (`docs/protocol.md`, telemetry channels).
-const CHANNELS: [&str; 4] = ["t_s", "y_m", "fy_n", "target_y_m"];
+/// Channels of a 1-DOF TOOL home agent: `t_s, y_m, fy_n, target_y_m, shaping`
+/// ([`channel_layout`]; `docs/protocol.md`, telemetry channels).
+const N_CHANNELS: usize = 5;
+/// How often the generator pushes the samples due into the telemetry ring (the agent's
+/// service loop drains its 1 kHz loop's rings every 10 ms).
+const GENERATOR_POLL: Duration = Duration::from_millis(10);
 
 /// Latency percentiles, ms.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
@@ -115,6 +133,8 @@ pub struct ServerUsage {
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
     pub agents: u32,
+    /// Parent directory of the agents' spools (`--spool-dir`).
+    pub spool_dir: String,
     pub seconds: u64,
     pub warmup_s: u64,
     pub batch_ms: u64,
@@ -177,6 +197,7 @@ impl Report {
             self.seconds,
             self.warmup_s
         );
+        out += &format!("{:<24} {}\n", "agent spools in", self.spool_dir);
         out += &format!(
             "{:<24} {:.0} samples/s sustained (offered {:.0})\n",
             "throughput", self.sustained_samples_per_s, self.offered_samples_per_s
@@ -265,7 +286,7 @@ pub async fn run(args: &BenchIngestArgs) -> anyhow::Result<Report> {
     let db_url = format!("sqlite://{}", db_path.display());
     {
         let pool = db::connect(&db_url).await?;
-        crate::auth::create_therapist(
+        server::auth::create_therapist(
             &pool,
             EMAIL,
             "Bench therapist",
@@ -278,14 +299,25 @@ pub async fn run(args: &BenchIngestArgs) -> anyhow::Result<Report> {
 
     let bin = match &args.server_bin {
         Some(b) => b.clone(),
-        None => std::env::current_exe().context("cannot find the server executable")?,
+        None => {
+            // `server` next to this `tandem` binary; under `cargo run`, built when missing.
+            let b = sibling_bin("server")?;
+            if !b.is_file() {
+                build_with_cargo("bench-ingest", "server", &b).await;
+            }
+            b
+        }
     };
-    let mut child = Child::start(&bin, &db_url, &args.serve_arg).await?;
-    let result = drive(args, batch_samples, &mut child, &db_url).await;
-    let usage_tail = child.stop().await;
-    let mut report = result?;
-    report.server.warn_lines = usage_tail.0;
-    report.server.log_tail = usage_tail.1;
+    if !bin.is_file() {
+        bail!(
+            "no server binary at {} (build it: cargo build --release -p server, or pass --server-bin)",
+            bin.display()
+        );
+    }
+    let child = Child::start(&bin, &db_url, &args.serve_arg).await?;
+    // The child is stopped inside, before the verification; on an early error it is killed
+    // when dropped.
+    let mut report = drive(args, batch_samples, child, &db_url).await?;
     report.loadavg_before = loadavg_before;
     Ok(report)
 }
@@ -419,19 +451,51 @@ struct Acked {
 
 #[derive(Debug, Default)]
 struct AgentOutcome {
+    /// Samples the generator pushed into the telemetry ring.
     generated_samples: u64,
     acked: Vec<Acked>,
     duplicate_acks: u64,
     rejected: u64,
+    /// What went wrong, `; `-separated (a failed agent).
     error: Option<String>,
+}
+
+impl AgentOutcome {
+    fn problem(&mut self, p: String) {
+        match &mut self.error {
+            Some(e) => {
+                e.push_str("; ");
+                e.push_str(&p);
+            }
+            None => self.error = Some(p),
+        }
+    }
+}
+
+/// The agents' tasks, aborted if the driver returns early (before their spools are removed).
+struct Tasks(Vec<tokio::task::JoinHandle<AgentOutcome>>);
+
+impl Drop for Tasks {
+    fn drop(&mut self) {
+        for t in &self.0 {
+            t.abort();
+        }
+    }
 }
 
 async fn drive(
     args: &BenchIngestArgs,
     batch_samples: usize,
-    child: &mut Child,
+    child: Child,
     db_url: &str,
 ) -> anyhow::Result<Report> {
+    let spool_parent = match &args.spool_dir {
+        Some(d) => d.clone(),
+        None if Path::new("/dev/shm").is_dir() => PathBuf::from("/dev/shm"),
+        None => std::env::temp_dir(),
+    };
+    std::fs::create_dir_all(&spool_parent)
+        .with_context(|| format!("cannot create {}", spool_parent.display()))?;
     let base = format!("http://{}", child.addr);
     let ws_url = format!("ws://{}/api/v1/agents/ws", child.addr);
     let api = Api::login(&base).await?;
@@ -440,25 +504,38 @@ async fn drive(
         setups.push(api.agent_with_session(i).await?);
     }
 
-    // Connect every agent; each reports when welcomed, then waits for its session's start.
+    // Start every agent's link client; each reports when welcomed, then waits for its
+    // session's start. Each has a spool of its own, removed after the run.
     let phases = Arc::new(Phases::default());
     let mut welcomed = Vec::new();
     let mut started = Vec::new();
-    let mut tasks = Vec::new();
+    let mut spools = Vec::new();
+    let mut tasks = Tasks(Vec::new());
     for s in &setups {
-        let (w_tx, w_rx) = tokio::sync::oneshot::channel();
-        let (s_tx, s_rx) = tokio::sync::oneshot::channel();
+        let (w_tx, w_rx) = oneshot::channel();
+        let (s_tx, s_rx) = oneshot::channel();
         welcomed.push(w_rx);
         started.push(s_rx);
-        let sim = SimAgent {
+        let spool_dir = tempfile::Builder::new()
+            .prefix("tandem-bench-spool-")
+            .tempdir_in(&spool_parent)
+            .with_context(|| {
+                format!(
+                    "cannot create a spool directory in {}",
+                    spool_parent.display()
+                )
+            })?;
+        let agent = LinkAgent {
             ws_url: ws_url.clone(),
             setup: s.clone(),
             batch_samples,
             batch_period: Duration::from_millis(args.batch_ms),
             max_in_flight: usize::try_from(args.max_in_flight).unwrap_or(usize::MAX),
+            spool_dir: spool_dir.path().to_owned(),
             phases: phases.clone(),
         };
-        tasks.push(tokio::spawn(sim.run(w_tx, s_tx)));
+        spools.push(spool_dir);
+        tasks.0.push(tokio::spawn(agent.run(w_tx, s_tx)));
     }
     for w in welcomed {
         tokio::time::timeout(Duration::from_secs(60), w)
@@ -490,16 +567,20 @@ async fn drive(
     let (rss_peak_mib, rss_end_mib) = proc_rss_mib(child.pid)?;
 
     let mut outcomes = Vec::new();
-    for t in tasks {
+    for t in std::mem::take(&mut tasks.0) {
         outcomes.push(t.await.unwrap_or_else(|e| AgentOutcome {
             error: Some(format!("agent task failed: {e}")),
             ..AgentOutcome::default()
         }));
     }
+    drop(spools);
     let (batches_by_outcome, ingest_commits) = api.batch_outcomes().await.unwrap_or_default();
     let committed_batches = batches_by_outcome.get("stored").copied().unwrap_or(0)
         + batches_by_outcome.get("duplicate").copied().unwrap_or(0);
     let loadavg_after = loadavg();
+    let child_pid = child.pid;
+    // Verify on a quiescent database: the server is stopped (graceful shutdown) first.
+    let (warn_lines, log_tail) = child.stop().await;
 
     // Figures of the measured window.
     let mut ack_ms = Vec::new();
@@ -563,6 +644,7 @@ async fn drive(
     let ack_latency = Latency::of(ack_ms);
     Ok(Report {
         agents: args.agents,
+        spool_dir: spool_parent.display().to_string(),
         seconds: args.seconds,
         warmup_s: args.warmup_s,
         batch_ms: args.batch_ms,
@@ -574,7 +656,7 @@ async fn drive(
         ack_latency,
         batch_age_at_ack: Latency::of(age_ms),
         server: ServerUsage {
-            pid: child.pid,
+            pid: child_pid,
             cpu_s: cpu1 - cpu0,
             cpu_percent: (cpu1 - cpu0) / window_s * 100.0,
             rss_peak_mib,
@@ -583,8 +665,8 @@ async fn drive(
             ingest_commits,
             batches_per_commit: committed_batches as f64 / ingest_commits.max(1) as f64,
             serve_args: args.serve_arg.clone(),
-            warn_lines: 0,
-            log_tail: Vec::new(),
+            warn_lines,
+            log_tail,
         },
         generator_cpu_percent: (gen1 - gen0) / window_s * 100.0,
         loadavg_before: String::new(),
@@ -752,227 +834,313 @@ impl Api {
     }
 }
 
-/// One simulated home agent: the link protocol of `agent::server_link` (hello, heartbeats,
-/// validation answers, a bounded in-flight window, ack bookkeeping) without the robot.
-struct SimAgent {
+/// One home agent: the agent's own link client, batcher and spool (`agent::server_link`), and
+/// the part of `agent run --server` around them (`agent::session::server_mode`): state reports
+/// on `session_assigned` and `start`, and the telemetry ring fed every 10 ms, here by a signal
+/// generator in place of the robot's 1 kHz loop.
+struct LinkAgent {
     ws_url: String,
     setup: AgentSetup,
     batch_samples: usize,
     batch_period: Duration,
     max_in_flight: usize,
+    spool_dir: PathBuf,
     phases: Arc<Phases>,
 }
 
-/// A cut batch waiting for the window or for its ack.
-struct Pending {
-    n: u64,
-    cut: Instant,
+/// What the client reported of one batch of the agent's session (by seq).
+#[derive(Debug, Default)]
+struct BatchTrace {
+    samples: Option<u64>,
+    cut: Option<Instant>,
+    /// The last send before the ack (a reconnect resends).
     sent: Option<Instant>,
-    bytes: Option<Vec<u8>>,
+    sends: u32,
+    acked: Option<Instant>,
 }
 
-impl SimAgent {
+/// The stand-in for the 1 kHz loop: sample `i` is due `i` ms after `start`.
+#[derive(Debug)]
+struct Generator {
+    start: Instant,
+    /// Index of the next sample to push.
+    next: u64,
+    /// Generation ends at this index: the first whole batch at or after the end of the
+    /// measurement, so every batch is full.
+    stop_at: Option<u64>,
+}
+
+impl Generator {
+    /// Samples due by `now` (one per ms), capped at [`Generator::stop_at`], which is fixed at
+    /// the first call at or after `end`.
+    fn due(&mut self, now: Instant, end: Option<Instant>, batch: u64) -> u64 {
+        let ms = |t: Instant| u64::try_from(t.saturating_duration_since(self.start).as_millis());
+        let due = ms(now).unwrap_or(u64::MAX);
+        if self.stop_at.is_none()
+            && let Some(end) = end
+            && now >= end
+        {
+            let at_end = ms(end).unwrap_or(u64::MAX);
+            self.stop_at = Some(at_end.div_ceil(batch.max(1)) * batch.max(1));
+        }
+        self.stop_at.map_or(due, |s| due.min(s))
+    }
+
+    fn done(&self) -> bool {
+        self.stop_at == Some(self.next)
+    }
+}
+
+impl LinkAgent {
     async fn run(
         self,
-        welcomed: tokio::sync::oneshot::Sender<()>,
-        started: tokio::sync::oneshot::Sender<()>,
+        welcomed: oneshot::Sender<()>,
+        started: oneshot::Sender<()>,
     ) -> AgentOutcome {
         let mut out = AgentOutcome::default();
         if let Err(e) = self.session(&mut out, welcomed, started).await {
-            out.error = Some(format!("{e:#}"));
+            out.problem(format!("{e:#}"));
         }
         out
     }
 
+    /// Set up spool, batcher and link as the agent's service does, run until the spool is
+    /// drained after the measurement (or the drain time is over), then shut them down and
+    /// collect what the client reported.
     async fn session(
         &self,
         out: &mut AgentOutcome,
-        welcomed: tokio::sync::oneshot::Sender<()>,
-        started: tokio::sync::oneshot::Sender<()>,
+        welcomed: oneshot::Sender<()>,
+        started: oneshot::Sender<()>,
     ) -> anyhow::Result<()> {
-        let mut req = self.ws_url.as_str().into_client_request()?;
-        req.headers_mut().insert(
-            "authorization",
-            format!("Bearer {}", self.setup.token).parse()?,
+        let spool = Arc::new(
+            Spool::open(&self.spool_dir, DEFAULT_SPOOL_LIMIT_BYTES)
+                .with_context(|| format!("cannot open the spool {}", self.spool_dir.display()))?,
         );
-        let config = WebSocketConfig::default()
-            .max_message_size(Some(MAX_MESSAGE_BYTES))
-            .max_frame_size(Some(MAX_MESSAGE_BYTES));
-        let (ws, _) = tokio::time::timeout(
-            Duration::from_secs(30),
-            tokio_tungstenite::connect_async_with_config(req, Some(config), true),
-        )
-        .await
-        .map_err(|_| anyhow!("connect timed out"))??;
-        let (mut sink, mut stream) = ws.split();
-        let send_json = |m: &AgentMessage| -> anyhow::Result<Message> {
-            Ok(Message::text(serde_json::to_string(m)?))
-        };
-        sink.send(send_json(&AgentMessage::Hello {
-            protocol_version: LINK_VERSION,
-            agent_version: format!("bench-ingest {}", env!("CARGO_PKG_VERSION")),
-            capabilities: ["telemetry_v1", "role:home", "dof:1", "tool_v1"]
-                .map(str::to_owned)
-                .to_vec(),
-            agent_id: None,
-            til_endpoint: None,
-        })?)
-        .await?;
+        let (events_tx, mut events) = mpsc::unbounded_channel();
+        let (ring, ring_rx) = telemetry::<TelemetrySample<N_CHANNELS>>(1 << 16);
+        let mut bc = BatchConfig::new(channel_layout(Role::Home, 1), SAMPLE_RATE_HZ);
+        bc.batch_samples = self.batch_samples;
+        // Full batches are cut when full; a partial one only after this age (a gap, the end).
+        bc.max_batch_age = bc.max_batch_age.max(self.batch_period * 2);
+        bc.batch_events = Some(events_tx.clone());
+        let batcher = spawn_batcher(ring_rx, bc, spool.clone())?;
+        let mut lc = LinkConfig::new(self.ws_url.clone(), self.setup.token.clone());
+        lc.agent_version = format!("tandem bench-ingest {}", env!("CARGO_PKG_VERSION"));
+        lc.capabilities
+            .extend(["role:home", "dof:1", "til_v1", "tool_v1"].map(str::to_owned));
+        lc.max_in_flight = self.max_in_flight;
+        lc.batch_events = Some(events_tx);
+        let mut link = spawn_link(lc, spool.clone(), batcher.notify.clone());
+        let spool_full = batcher.spool_full_samples.clone();
+        let mut batcher = Some(batcher);
+        let mut traces: HashMap<u64, BatchTrace> = HashMap::new();
 
+        let result = self
+            .serve(
+                out,
+                &mut link,
+                &spool,
+                &mut batcher,
+                &ring,
+                &mut events,
+                &mut traces,
+                welcomed,
+                started,
+            )
+            .await;
+
+        // Flush and stop the batcher, close the link; then every event is in the channel.
+        if let Some(b) = batcher.take() {
+            b.finish().await;
+        }
+        let status = link.status.borrow().clone();
+        link.shutdown().await;
+        while let Some(e) = events.recv().await {
+            self.on_event(e, &mut traces, out);
+        }
+        result?;
+
+        if status.connections > 1 {
+            out.problem(format!(
+                "the link reconnected {} times (last error: {})",
+                status.connections - 1,
+                status.last_error.as_deref().unwrap_or("none")
+            ));
+        }
+        let full = *spool_full.borrow();
+        if full > 0 {
+            out.problem(format!(
+                "{full} samples not spooled (spool full or failing)"
+            ));
+        }
+        let mut seqs: Vec<_> = traces.keys().copied().collect();
+        seqs.sort_unstable();
+        for seq in seqs {
+            let t = &traces[&seq];
+            let Some(acked) = t.acked else { continue };
+            match (t.samples, t.cut, t.sent) {
+                (Some(n), Some(cut), Some(sent)) => out.acked.push(Acked {
+                    n,
+                    cut,
+                    sent,
+                    acked,
+                }),
+                _ => out.problem(format!("batch {seq} acked without a reported cut and send")),
+            }
+        }
+        Ok(())
+    }
+
+    /// The agent's service loop, reduced to what a TOOL home agent without a robot does.
+    async fn serve(
+        &self,
+        out: &mut AgentOutcome,
+        link: &mut LinkHandle,
+        spool: &Spool,
+        batcher: &mut Option<Batcher>,
+        ring: &TelemetryTx<TelemetrySample<N_CHANNELS>>,
+        events: &mut mpsc::UnboundedReceiver<BatchEvent>,
+        traces: &mut HashMap<u64, BatchTrace>,
+        welcomed: oneshot::Sender<()>,
+        started: oneshot::Sender<()>,
+    ) -> anyhow::Result<()> {
+        let sid = self.setup.session_id;
+        let batch = self.batch_samples as u64;
         let mut welcomed = Some(welcomed);
         let mut started = Some(started);
-        let mut heartbeat: Option<tokio::time::Interval> = None;
-        let mut cutter: Option<tokio::time::Interval> = None;
-        let mut generating = false;
-        let mut next_sample = 0u64;
-        let mut next_seq = 0u64;
-        // seq → batch, in seq order; `sent_upto` = number of leading batches sent.
-        let mut pending: VecDeque<(u64, Pending)> = VecDeque::new();
-        let mut in_flight: HashMap<u64, Pending> = HashMap::new();
-        let mut acked_seqs = std::collections::HashSet::new();
-        let channels: Vec<String> = CHANNELS.map(str::to_owned).to_vec();
+        let mut status: watch::Receiver<_> = link.status.clone();
+        let mut generator: Option<Generator> = None;
+        let mut poll = tokio::time::interval(GENERATOR_POLL);
+        poll.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        let report = |link: &LinkHandle, state: AgentState| {
+            if link
+                .report(AgentMessage::StateChange {
+                    session_id: Some(sid),
+                    state,
+                    detail: None,
+                })
+                .is_err()
+            {
+                tracing::warn!(session_id = sid, "report queue full; state change dropped");
+            }
+        };
         loop {
             let give_up = self.phases.give_up.get().copied();
+            let generating = generator.as_ref().is_some_and(|g| !g.done());
             tokio::select! {
-                msg = stream.next() => {
-                    let Some(msg) = msg else { bail!("the server closed the connection") };
-                    let text = match msg? {
-                        Message::Text(t) => t,
-                        Message::Close(c) => bail!("the server closed the connection: {c:?}"),
-                        _ => continue,
-                    };
-                    match serde_json::from_str::<ServerMessage>(&text)? {
-                        ServerMessage::Welcome { heartbeat_interval_ms, .. } => {
-                            let mut hb = tokio::time::interval(Duration::from_millis(heartbeat_interval_ms.max(100)));
-                            hb.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-                            heartbeat = Some(hb);
-                            if let Some(w) = welcomed.take() {
-                                let _ = w.send(());
-                            }
+                c = link.control.recv() => match c {
+                    None => bail!("the link ended"),
+                    Some(Control::SessionAssigned { session_id, .. }) if session_id == sid => {
+                        report(link, AgentState::Ready);
+                    }
+                    Some(Control::Start { session_id }) if session_id == sid && started.is_some() => {
+                        report(link, AgentState::Running);
+                        generator = Some(Generator { start: Instant::now(), next: 0, stop_at: None });
+                        if let Some(s) = started.take() {
+                            let _ = s.send(());
                         }
-                        ServerMessage::PrescriptionDispatch(p) => {
-                            sink.send(send_json(&AgentMessage::PrescriptionValidation {
-                                prescription_id: p.prescription_id,
-                                version: p.version,
-                                accepted: true,
-                                error: None,
-                            })?).await?;
+                    }
+                    Some(Control::Stop { session_id, outcome }) if session_id == sid => {
+                        out.problem(format!("the server stopped the session ({outcome})"));
+                        if let Some(g) = generator.as_mut() {
+                            g.stop_at = Some(g.next);
                         }
-                        ServerMessage::Start { session_id } if session_id == self.setup.session_id && !generating && started.is_some() => {
-                            sink.send(send_json(&AgentMessage::StateChange {
-                                session_id: Some(session_id),
-                                state: AgentState::Running,
-                                detail: None,
-                            })?).await?;
-                            let mut c = tokio::time::interval(self.batch_period);
-                            // The loop keeps its 1 kHz: after a stall, batches are cut back to back.
-                            c.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
-                            c.tick().await;
-                            cutter = Some(c);
-                            generating = true;
-                            if let Some(s) = started.take() {
-                                let _ = s.send(());
-                            }
-                        }
-                        ServerMessage::TelemetryAck { session_id, seq } if session_id == self.setup.session_id => {
-                            let now = Instant::now();
-                            if let Some(p) = in_flight.remove(&seq) {
-                                acked_seqs.insert(seq);
-                                out.acked.push(Acked { n: p.n, cut: p.cut, sent: p.sent.unwrap_or(p.cut), acked: now });
-                            } else if acked_seqs.contains(&seq) {
-                                out.duplicate_acks += 1;
-                            } else {
-                                bail!("ack for batch {seq}, which was never sent");
-                            }
-                        }
-                        ServerMessage::TelemetryReject { seq, error, .. } => {
-                            out.rejected += 1;
-                            in_flight.remove(&seq);
-                            bail!("batch {seq} rejected: {}: {}", error.field, error.reason);
-                        }
-                        ServerMessage::Error { code, message } => bail!("server error {code}: {message}"),
-                        _ => {}
+                    }
+                    Some(Control::EStop { reason, .. }) => {
+                        out.problem(format!("e-stop from the server: {reason}"));
+                    }
+                    Some(_) => {}
+                },
+                Some(e) = events.recv() => self.on_event(e, traces, out),
+                Ok(()) = status.changed() => {
+                    if status.borrow_and_update().connected
+                        && let Some(w) = welcomed.take()
+                    {
+                        let _ = w.send(());
                     }
                 }
-                _ = async { heartbeat.as_mut().expect("guarded").tick().await }, if heartbeat.is_some() => {
-                    sink.send(send_json(&AgentMessage::Heartbeat { t_ms: db::now_ms() })?).await?;
-                }
-                _ = async { cutter.as_mut().expect("guarded").tick().await }, if generating => {
-                    let cut = Instant::now();
-                    if self.phases.end.get().is_some_and(|end| cut >= *end) {
-                        generating = false;
-                        cutter = None;
-                    } else {
-                        let frame = signal_frame(self.setup.session_id, next_seq, next_sample, self.batch_samples, &channels);
-                        let bytes = frame.encode().map_err(|e| anyhow!("encoding a frame: {e}"))?;
-                        let n = self.batch_samples as u64;
-                        pending.push_back((next_seq, Pending { n, cut, sent: None, bytes: Some(bytes) }));
-                        out.generated_samples += n;
-                        next_seq += 1;
-                        next_sample += n;
+                _ = poll.tick(), if generating => {
+                    if let Some(g) = generator.as_mut() {
+                        let due = g.due(Instant::now(), self.phases.end.get().copied(), batch);
+                        while g.next < due {
+                            let index = g.next;
+                            if !ring.push(TelemetrySample { session_id: sid, index, values: sample(index) }) {
+                                out.problem(format!("telemetry ring full at sample {index}"));
+                            }
+                            out.generated_samples += 1;
+                            g.next += 1;
+                        }
                     }
                 }
                 () = async { tokio::time::sleep_until(give_up.expect("guarded").into()).await }, if give_up.is_some() => {
                     // Drain time is over: whatever is unacked now is lost.
-                    break;
+                    return Ok(());
                 }
             }
-            // Fill the window in seq order.
-            while in_flight.len() < self.max_in_flight {
-                let Some((seq, mut p)) = pending.pop_front() else {
-                    break;
-                };
-                let Some(bytes) = p.bytes.take() else {
-                    continue;
-                };
-                p.sent = Some(Instant::now());
-                in_flight.insert(seq, p);
-                sink.send(Message::binary(bytes)).await?;
-            }
-            if started.is_none() && !generating && pending.is_empty() && in_flight.is_empty() {
-                break;
+            if generator.as_ref().is_some_and(Generator::done) {
+                // The batcher's flush of a partial batch (none expected) before the last check.
+                if let Some(b) = batcher.take() {
+                    b.finish().await;
+                }
+                if spool.is_empty() {
+                    return Ok(());
+                }
             }
         }
-        let _ = sink.send(Message::Close(None)).await;
-        Ok(())
+    }
+
+    fn on_event(
+        &self,
+        e: BatchEvent,
+        traces: &mut HashMap<u64, BatchTrace>,
+        out: &mut AgentOutcome,
+    ) {
+        let sid = self.setup.session_id;
+        match e {
+            BatchEvent::Spooled {
+                key, samples, at, ..
+            } if key.0 == sid => {
+                let t = traces.entry(key.1).or_default();
+                t.samples = Some(samples);
+                t.cut = Some(at);
+            }
+            BatchEvent::Sent { key, at } if key.0 == sid => {
+                let t = traces.entry(key.1).or_default();
+                t.sends += 1;
+                if t.acked.is_none() {
+                    t.sent = Some(at);
+                }
+            }
+            BatchEvent::Acked { key, at, .. } if key.0 == sid => match traces.get_mut(&key.1) {
+                Some(t) if t.acked.is_some() => out.duplicate_acks += 1,
+                Some(t) if t.sends > 0 => t.acked = Some(at),
+                _ => out.problem(format!("ack for batch {}, which was never sent", key.1)),
+            },
+            BatchEvent::Rejected { key, .. } => {
+                out.rejected += 1;
+                out.problem(format!(
+                    "batch {:?} rejected by the server (reason in the log)",
+                    key
+                ));
+            }
+            other => out.problem(format!("event for another session: {other:?}")),
+        }
     }
 }
 
-/// One batch of the simulated replay: a 0.5 Hz, 5 cm target motion tracked with a small lag,
-/// and the patient force the impedance would need (cheap closed forms, so generation stays a
-/// small part of the generator's CPU).
-fn signal_frame(
-    session_id: i64,
-    seq: u64,
-    first_sample: u64,
-    n: usize,
-    channels: &[String],
-) -> TelemetryFrame {
-    let mut t = Vec::with_capacity(n);
-    let mut y = Vec::with_capacity(n);
-    let mut fy = Vec::with_capacity(n);
-    let mut target = Vec::with_capacity(n);
+/// Sample `index` of the simulated replay (`t_s, y_m, fy_n, target_y_m, shaping`): a 0.5 Hz,
+/// 5 cm target motion tracked with a small lag, and the patient force the impedance would
+/// need (cheap closed forms, so generation stays a small part of the generator's CPU).
+fn sample(index: u64) -> [f64; N_CHANNELS] {
     let w = std::f64::consts::TAU * 0.5;
-    for k in 0..n as u64 {
-        let t_s = (first_sample + k) as f64 / SAMPLE_RATE_HZ;
-        let (s, c) = (w * t_s).sin_cos();
-        let target_y_m = 0.05 * s;
-        let y_m = target_y_m - 0.002 * c;
-        t.push(t_s);
-        y.push(y_m);
-        target.push(target_y_m);
-        // m·ÿ + b·ẏ + k·y with the thesis' (3.29) impedance.
-        fy.push(-3.89 * w * w * target_y_m + 160.14 * 0.05 * w * c + 3467.36 * y_m);
-    }
-    TelemetryFrame {
-        session_id,
-        seq,
-        first_sample,
-        sample_rate_hz: SAMPLE_RATE_HZ,
-        sample_type: SampleType::F64,
-        channels: channels.to_vec(),
-        columns: vec![t, y, fy, target],
-    }
+    let t_s = index as f64 / SAMPLE_RATE_HZ;
+    let (s, c) = (w * t_s).sin_cos();
+    let target_y_m = 0.05 * s;
+    let y_m = target_y_m - 0.002 * c;
+    // m·ÿ + b·ẏ + k·y with the thesis' (3.29) impedance.
+    let fy_n = -3.89 * w * w * target_y_m + 160.14 * 0.05 * w * c + 3467.36 * y_m;
+    [t_s, y_m, fy_n, target_y_m, 0.0]
 }
 
 /// User + system CPU time of `/proc/<pid>`, s (`pid` may be `self`).
@@ -1030,13 +1198,31 @@ mod tests {
     }
 
     #[test]
-    fn the_simulated_frame_is_valid_and_continues_the_sample_index() {
-        let ch: Vec<String> = CHANNELS.map(str::to_owned).to_vec();
-        let f = signal_frame(7, 3, 300, 100, &ch);
-        let decoded = TelemetryFrame::decode(&f.encode().expect("encodes")).expect("decodes");
-        assert_eq!(decoded.n_samples(), 100);
-        assert!((decoded.columns[0][0] - 0.3).abs() < 1e-12);
-        assert!(decoded.columns.iter().flatten().all(|v| v.is_finite()));
+    fn the_generated_samples_fit_the_home_agents_layout_and_time_base() {
+        assert_eq!(channel_layout(Role::Home, 1).len(), N_CHANNELS);
+        let s = sample(300);
+        assert!((s[0] - 0.3).abs() < 1e-12, "t_s is the sample index in ms");
+        assert!(s.iter().all(|v| v.is_finite()));
+        assert_eq!(s[4], 0.0, "no shaping");
+    }
+
+    #[test]
+    fn generation_ends_on_a_whole_batch() {
+        let start = Instant::now();
+        let mut g = Generator {
+            start,
+            next: 0,
+            stop_at: None,
+        };
+        let end = start + Duration::from_millis(1234);
+        let at = |ms| start + Duration::from_millis(ms);
+        assert_eq!(g.due(at(500), Some(end), 100), 500);
+        assert_eq!(g.stop_at, None);
+        assert_eq!(g.due(at(1235), Some(end), 100), 1235);
+        assert_eq!(g.stop_at, Some(1300));
+        assert_eq!(g.due(at(6000), Some(end), 100), 1300);
+        g.next = 1300;
+        assert!(g.done());
     }
 
     #[test]

@@ -1,0 +1,134 @@
+//! Starting and stopping a session: the state machine's transitions checked against the
+//! stored session, committed through `crate::db::sessions` (whose conditional updates make a
+//! lost race an ordinary "not changed", and whose schema trigger refuses illegal transitions),
+//! then told to the subscribers ([`ClinicEvent`]). Who may do it is the caller's business
+//! (`crate::http::sessions` checks ownership and audits the access).
+
+use sqlx::SqlitePool;
+
+use super::ClinicError;
+use super::events::{ClinicEvent, EventBus};
+use super::model::{Outcome, Session, SessionKind};
+use crate::db;
+
+/// Session `id`, in the model's types.
+pub async fn get(db: &SqlitePool, id: i64) -> Result<Option<Session>, ClinicError> {
+    db::sessions::get(db, id)
+        .await?
+        .map(Session::try_from)
+        .transpose()
+}
+
+/// The therapist's sessions.
+pub async fn list_for_therapist(
+    db: &SqlitePool,
+    therapist_id: i64,
+) -> Result<Vec<Session>, ClinicError> {
+    db::sessions::list_for_therapist(db, therapist_id)
+        .await?
+        .into_iter()
+        .map(Session::try_from)
+        .collect()
+}
+
+/// scheduled → running. A TOOL session fixes the patient's approved prescription for its task
+/// (a conflict if there is none); a TIL session is refused while its therapist runs another,
+/// and either while one of its agents is in another running session.
+pub async fn start(db: &SqlitePool, bus: &EventBus, s: &Session) -> Result<Session, ClinicError> {
+    s.state.start()?;
+    let prescription_id = match s.kind {
+        SessionKind::Tool => Some(
+            db::prescriptions::approved_for(db, s.patient_id, s.task_id)
+                .await?
+                .ok_or_else(|| {
+                    ClinicError::Conflict(
+                        "no approved prescription for this patient and task".to_owned(),
+                    )
+                })?,
+        ),
+        SessionKind::Til => None,
+    };
+    let conflict = |m: &str| Err(ClinicError::Conflict(m.to_owned()));
+    match db::sessions::start(db, s.id, prescription_id, db::now_ms()).await {
+        Ok(db::sessions::Started::Started) => {}
+        Ok(db::sessions::Started::NotScheduled) => {
+            return conflict("session is no longer scheduled");
+        }
+        Ok(db::sessions::Started::AgentBusy {
+            agent_id,
+            session_id,
+        }) => {
+            return Err(ClinicError::Conflict(format!(
+                "agent {agent_id} is in running session {session_id}; stop that session first"
+            )));
+        }
+        Ok(db::sessions::Started::TilRunning) => {
+            return conflict("you already have a running TIL session");
+        }
+        Err(e) if db::is_unique_violation(&e) => {
+            return conflict("you already have a running TIL session");
+        }
+        Err(e) if db::is_trigger_abort(&e, "illegal session state transition") => {
+            return conflict("illegal session state transition");
+        }
+        Err(e) => return Err(e.into()),
+    }
+    let started = get(db, s.id)
+        .await?
+        .ok_or(ClinicError::NotFound("session"))?;
+    bus.publish(ClinicEvent::SessionStarted {
+        session: started.clone(),
+    })
+    .await;
+    Ok(started)
+}
+
+/// An aborted session has a reason, a completed one none.
+pub fn check_stop_reason(outcome: Outcome, reason: Option<&str>) -> Result<(), ClinicError> {
+    let invalid = |why: &str| {
+        Err(ClinicError::Invalid {
+            field: "reason".to_owned(),
+            reason: why.to_owned(),
+        })
+    };
+    match (outcome, reason) {
+        (Outcome::Completed, Some(_)) => invalid("only an aborted session has a reason"),
+        (Outcome::Aborted, None) => invalid("required when aborting"),
+        _ => Ok(()),
+    }
+}
+
+/// running → completed, or running → aborted with `reason`.
+pub async fn stop(
+    db: &SqlitePool,
+    bus: &EventBus,
+    s: &Session,
+    outcome: Outcome,
+    reason: Option<&str>,
+) -> Result<Session, ClinicError> {
+    check_stop_reason(outcome, reason)?;
+    s.state.stop(outcome)?;
+    match db::sessions::stop(db, s.id, reason, db::now_ms()).await {
+        Ok(true) => {}
+        Ok(false) => {
+            return Err(ClinicError::Conflict(
+                "session is no longer running".to_owned(),
+            ));
+        }
+        Err(e) if db::is_trigger_abort(&e, "illegal session state transition") => {
+            return Err(ClinicError::Conflict(
+                "illegal session state transition".to_owned(),
+            ));
+        }
+        Err(e) => return Err(e.into()),
+    }
+    let stopped = get(db, s.id)
+        .await?
+        .ok_or(ClinicError::NotFound("session"))?;
+    bus.publish(ClinicEvent::SessionStopped {
+        session: stopped.clone(),
+        outcome,
+    })
+    .await;
+    Ok(stopped)
+}
