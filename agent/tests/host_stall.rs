@@ -154,9 +154,14 @@ fn the_watchdog_counts_a_stall_in_robot_time() {
 
     let cycle = |gap: Option<f64>| thesis_replay(1, gap);
     let period = Duration::from_millis(1);
-    // The simulated world frozen with its host lived through one period of a 30 ms stall.
-    assert_eq!(cycle(Some(0.0012)).robot_misses(period, 30), 1);
+    // The simulated world frozen with its host lived through 1.2 ms of a 30 ms stall: one
+    // period on the last command plus 0.2 ms, no missed deadline in its time.
+    assert_eq!(cycle(Some(0.0012)).robot_misses(period, 30), 0);
     assert_eq!(cycle(Some(0.0012)).robot_misses(period, 0), 0);
+    // A world that may live through 3.5 ms of it missed two deadlines (as the host counts:
+    // 3 periods on one command, the first its own).
+    assert_eq!(cycle(Some(0.0035)).robot_misses(period, 30), 2);
+    assert_eq!(cycle(Some(0.0035)).robot_misses(period, 1), 1);
     // A world that runs on (like a real robot) lived through all of it: the watchdog trips.
     assert_eq!(cycle(None).robot_misses(period, 30), 30);
 }

@@ -860,7 +860,12 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
     /// A simulated world frozen with its stalled host lived through at most its plant gap.
     fn robot_misses(&self, period: Duration, host_misses: u64) -> u64 {
         match self.driver.max_stall_exposure() {
-            Some(gap) => host_misses.min((gap.as_nanos() / period.as_nanos().max(1)) as u64),
+            // As the host counts them: of `n` periods lived through on one command, the first
+            // is the command's own, the other `n - 1` are missed deadlines. A world that lives
+            // through at most `gap` has `floor(gap / period) - 1` at most.
+            Some(gap) => host_misses.min(
+                ((gap.as_nanos() / period.as_nanos().max(1)) as u64).saturating_sub(1),
+            ),
             None => host_misses,
         }
     }
