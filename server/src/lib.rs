@@ -109,6 +109,7 @@ impl AppState {
             agents: self.agents.clone(),
             live: self.live.clone(),
             metrics: self.metrics.clone(),
+            events: Arc::downgrade(&self.events),
         }
     }
 }

@@ -233,6 +233,86 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
     );
 }
 
+/// Issue 12, finding 4: a TOOL session whose agent refused its prescription showed as
+/// `running`. Now the refusal aborts it (state, reason, the agent told to stop) and a new
+/// TOOL session on that prescription is refused with the agent's reason.
+#[tokio::test]
+async fn a_prescription_the_home_agent_refuses_aborts_its_running_tool_session() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "a@clinic.example").await;
+    // Approved with ζ ≈ 0.05, behind the API's back (an older server's row).
+    let therapist_id: i64 = sqlx::query_scalar("SELECT therapist_id FROM patients WHERE id = ?")
+        .bind(t.patient_id)
+        .fetch_one(&c.pool)
+        .await
+        .expect("patient");
+    let now = server::db::now_ms();
+    let low = sqlx::query(
+        "INSERT INTO prescriptions (patient_id, task_id, version, status, impedance, passive, zeta_min, created_by, created_ms, approved_by, approved_ms) \
+         VALUES (?, 1, 1, 'approved', '[{\"axis\":\"y\",\"m\":4.0,\"b\":10.0,\"k\":3000.0}]', 1, 0.046, ?, ?, ?, ?)",
+    )
+    .bind(t.patient_id)
+    .bind(therapist_id)
+    .bind(now)
+    .bind(therapist_id)
+    .bind(now)
+    .execute(&c.pool)
+    .await
+    .expect("insert")
+    .last_insert_rowid();
+    // Started while the home agent is offline: nothing has refused it yet.
+    let sid = session(&t, &s, "TOOL", None).await;
+    start(&t, &s, sid).await;
+    let (mut live, _) = live_view(&s, &t.cookie).await;
+    let mut h = control_link(&c, &s, &t.home_token, "home");
+    connected(&mut h).await;
+    let stopped = loop {
+        match next_control(&mut h).await {
+            Control::Stop {
+                session_id,
+                outcome,
+            } if session_id == sid => break outcome,
+            _ => {}
+        }
+    };
+    assert_eq!(stopped, "aborted");
+    let (st, body) = call(
+        &t.client,
+        Method::GET,
+        &s.url(&format!("/api/v1/sessions/{sid}")),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    assert_eq!(body["state"], "aborted", "{body}");
+    let reason = body["abort_reason"].as_str().expect("abort_reason");
+    assert!(
+        reason.contains(&format!("refused prescription {low}"))
+            && reason.contains("impedance.damping_n_s_m"),
+        "{reason}"
+    );
+    // The board hears it as a session state.
+    loop {
+        let v = next_json(&mut live).await;
+        if v["type"] == "session_state" && v["session_id"] == json!(sid) {
+            assert_eq!(v["state"], "aborted", "{v}");
+            break;
+        }
+    }
+    // Another TOOL session on the refused prescription does not start.
+    let again = session(&t, &s, "TOOL", None).await;
+    let (st, err) = start_session(&t.client, &s, again).await;
+    assert_eq!(st, StatusCode::CONFLICT, "{err}");
+    assert!(
+        err["error"]["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("refused prescription")),
+        "{err}"
+    );
+    h.shutdown().await;
+}
+
 #[tokio::test]
 async fn estop_is_relayed_and_the_safety_event_is_stored_and_seen_live() {
     let c = clinic().await;

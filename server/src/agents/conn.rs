@@ -171,6 +171,17 @@ enum SessionAccess {
     Denied,
 }
 
+/// Longest agent-supplied detail relayed to dashboards, characters (longer is cut, marked `…`).
+const MAX_DETAIL_CHARS: usize = 1000;
+
+/// `text` cut to at most `max` characters (at a character boundary), `…` appended when cut.
+fn clip(text: &str, max: usize) -> String {
+    match text.char_indices().nth(max) {
+        Some((end, _)) => format!("{}…", &text[..end]),
+        None => text.to_owned(),
+    }
+}
+
 /// The sample rate every agent declares (its 1 kHz loop), and the tolerance around it.
 const SAMPLE_RATE_HZ: f64 = 1000.0;
 const SAMPLE_RATE_TOLERANCE: f64 = 0.01;
@@ -409,6 +420,8 @@ impl Connection {
                     .ok()
                     .and_then(|v| v.as_str().map(str::to_owned))
                     .unwrap_or_default();
+                // Relayed to every dashboard of the therapist: at most MAX_DETAIL_CHARS.
+                let detail = detail.map(|d| clip(&d, MAX_DETAIL_CHARS));
                 self.state.live.publish(
                     self.agent.therapist_id,
                     &LiveEvent::AgentState {
@@ -454,6 +467,13 @@ impl Connection {
             (false, Some(e)) => (Some(e.field), Some(e.reason)),
             (false, None) => (None, Some("refused without a reason".to_owned())),
         };
+        let refusal = (!accepted).then(|| {
+            crate::clinic::sessions::refusal_reason(
+                prescription_id,
+                field.as_deref(),
+                reason.as_deref(),
+            )
+        });
         db::link::insert_validation(
             &self.state.db,
             &db::link::ValidationRow {
@@ -467,6 +487,21 @@ impl Connection {
             },
         )
         .await?;
+        // A TOOL session running on a prescription its agent refused replays nothing: it
+        // must not show as running.
+        if let (Some(why), Some(bus)) = (refusal, self.state.events.upgrade()) {
+            let aborted = crate::clinic::sessions::abort_refused(
+                &self.state.db,
+                &bus,
+                self.agent.id,
+                prescription_id,
+                &why,
+            )
+            .await?;
+            for s in aborted {
+                tracing::warn!(session_id = s.id, reason = %why, "TOOL session aborted");
+            }
+        }
         Ok(())
     }
 
@@ -732,6 +767,16 @@ impl Connection {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn clip_cuts_at_a_character_boundary() {
+        assert_eq!(super::clip("abc", 3), "abc");
+        assert_eq!(super::clip("ζζζζ", 2), "ζζ…");
+        assert_eq!(
+            super::clip(&"x".repeat(3_000_000), 1000).chars().count(),
+            1001
+        );
+    }
+
     use super::*;
 
     const S: Duration = Duration::from_secs(1);

@@ -44,6 +44,10 @@ pub struct LinkContext {
     pub agents: Arc<AgentHub>,
     pub live: Arc<crate::live::LiveHub>,
     pub metrics: Arc<Metrics>,
+    /// The clinic's event bus, for what an agent's message changes in the clinic (a refused
+    /// prescription aborts its running TOOL sessions). Weak: the bus's subscribers hold link
+    /// contexts themselves.
+    pub events: std::sync::Weak<crate::clinic::EventBus>,
 }
 
 /// Link timing and limits.

@@ -48,6 +48,9 @@ pub async fn start(db: &SqlitePool, bus: &EventBus, s: &Session) -> Result<Sessi
         ),
         SessionKind::Til => None,
     };
+    if let (Some(prescription_id), Some(home)) = (prescription_id, s.home_agent_id) {
+        refuse_if_refused(db, prescription_id, home).await?;
+    }
     let conflict = |m: &str| Err(ClinicError::Conflict(m.to_owned()));
     match db::sessions::start(db, s.id, prescription_id, db::now_ms()).await {
         Ok(db::sessions::Started::Started) => {}
@@ -81,6 +84,64 @@ pub async fn start(db: &SqlitePool, bus: &EventBus, s: &Session) -> Result<Sessi
     })
     .await;
     Ok(started)
+}
+
+/// A conflict when `agent_id`'s latest answer to `prescription_id` is a refusal: the home
+/// agent would not replay it, so the session must not show as running.
+async fn refuse_if_refused(
+    db: &SqlitePool,
+    prescription_id: i64,
+    agent_id: i64,
+) -> Result<(), ClinicError> {
+    let latest = db::link::validations_of(db, prescription_id)
+        .await?
+        .into_iter()
+        .rfind(|v| v.agent_id == agent_id);
+    match latest {
+        Some(v) if v.accepted == 0 => Err(ClinicError::Conflict(refusal_reason(
+            prescription_id,
+            v.field.as_deref(),
+            v.reason.as_deref(),
+        ))),
+        _ => Ok(()),
+    }
+}
+
+/// How a home agent's refusal of a prescription reads as a session's stop reason or conflict.
+pub fn refusal_reason(prescription_id: i64, field: Option<&str>, reason: Option<&str>) -> String {
+    format!(
+        "the home agent refused prescription {prescription_id}: {}{}",
+        field.map(|f| format!("{f}: ")).unwrap_or_default(),
+        reason.unwrap_or("no reason given")
+    )
+}
+
+/// The TOOL sessions running on `agent_id` with `prescription_id` are aborted with the agent's
+/// refusal as their reason (the dispatcher then tells the agent to stop). Returns them.
+pub async fn abort_refused(
+    db: &SqlitePool,
+    bus: &EventBus,
+    agent_id: i64,
+    prescription_id: i64,
+    reason: &str,
+) -> Result<Vec<Session>, ClinicError> {
+    let mut aborted = Vec::new();
+    for row in db::link::running_sessions_of_agent(db, agent_id).await? {
+        let s = Session::try_from(row)?;
+        if s.kind != SessionKind::Tool
+            || s.home_agent_id != Some(agent_id)
+            || s.prescription_id != Some(prescription_id)
+        {
+            continue;
+        }
+        match stop(db, bus, &s, Outcome::Aborted, Some(reason)).await {
+            Ok(stopped) => aborted.push(stopped),
+            // Stopped meanwhile by someone else: nothing left to do.
+            Err(ClinicError::Conflict(_)) => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(aborted)
 }
 
 /// An aborted session has a reason, a completed one none.

@@ -560,3 +560,98 @@ pub async fn serve_client(state: LiveContext, therapist_id: i64, socket: WebSock
     }
     hub.unregister(id);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn kinds(q: &ClientQueue) -> Vec<String> {
+        let frames = q.frames.lock().expect("queue");
+        frames
+            .iter()
+            .map(|f| {
+                let v: serde_json::Value = serde_json::from_str(&f.text).expect("json");
+                v["type"].as_str().expect("type").to_owned()
+            })
+            .collect()
+    }
+
+    /// Issue 12, finding 8: state, safety and e-stop frames are never dropped by a client's
+    /// bounded queue, only telemetry and link figures (oldest first); a queue full of events
+    /// disconnects the client instead of losing one.
+    #[test]
+    fn a_full_queue_drops_the_oldest_telemetry_and_never_an_event() {
+        let metrics = Arc::new(Metrics::new());
+        let hub = LiveHub::new(
+            LiveSettings {
+                queue_capacity: 3,
+                max_rate_hz: 100.0,
+            },
+            metrics.clone(),
+        );
+        let (_, q) = hub.register(7);
+        let channels = vec!["t_s".to_owned()];
+        let telemetry = |i: u64| LiveEvent::Telemetry {
+            session_id: 1,
+            first_sample: i,
+            decimation: 1,
+            rate_hz: 1000.0,
+            channels: &channels,
+            columns: vec![vec![i as f64]],
+        };
+        hub.publish(7, &telemetry(0));
+        hub.publish(7, &telemetry(1));
+        hub.publish(
+            7,
+            &LiveEvent::SessionState {
+                session_id: 1,
+                state: "running",
+                detail: None,
+            },
+        );
+        // Full: each event pushes out the oldest telemetry frame.
+        hub.publish(
+            7,
+            &LiveEvent::SafetyEvent {
+                id: 1,
+                agent_id: 2,
+                session_id: Some(1),
+                patient_id: Some(3),
+                reason: "e_stop_remote",
+                t_s: 1.0,
+                detail: "",
+                received_ms: 0,
+            },
+        );
+        hub.publish(
+            7,
+            &LiveEvent::AgentState {
+                agent_id: 2,
+                session_id: Some(1),
+                state: "safe_stop",
+                detail: None,
+            },
+        );
+        assert_eq!(kinds(&q), ["session_state", "safety_event", "agent_state"]);
+        // Only events queued: new telemetry is the one dropped.
+        hub.publish(7, &telemetry(2));
+        assert_eq!(kinds(&q), ["session_state", "safety_event", "agent_state"]);
+        assert_eq!(metrics.link.live_dropped.get(), 3);
+        assert!(!q.closed.load(Ordering::Relaxed));
+        // One more event has nothing to displace: the client is disconnected, nothing dropped.
+        hub.publish(
+            7,
+            &LiveEvent::AgentPresence {
+                agent_id: 2,
+                online: false,
+            },
+        );
+        assert!(q.closed.load(Ordering::Relaxed));
+        assert_eq!(kinds(&q), ["session_state", "safety_event", "agent_state"]);
+        assert_eq!(metrics.link.live_slow_disconnects.get(), 1);
+        // Another therapist's client hears none of it.
+        let (_, other) = hub.register(8);
+        hub.publish(7, &telemetry(3));
+        assert!(kinds(&other).is_empty());
+    }
+}
