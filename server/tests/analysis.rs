@@ -150,6 +150,13 @@ async fn malformed_and_invalid_input_is_named() {
     let mut negative_link: Value =
         serde_json::from_str(&example("desired_impedance_1dof.json")).expect("json");
     negative_link["slave"]["link"] = json!(-0.2);
+    // Issue 12, finding 7: a 500 when clarabel found no solution (therapist.m = 9.2e18).
+    let absurd_mass = {
+        let mut v: Value =
+            serde_json::from_str(&example("desired_impedance_1dof.json")).expect("json");
+        v["therapist"]["m"] = json!(9.2e18);
+        v.to_string()
+    };
     let cases: Vec<BadInput<'_>> = vec![
         ("ragged CSV row", identify.clone(), "text/csv", "t,y,fy\n0,0,1\n0.001,0\n".into(), StatusCode::BAD_REQUEST, Some("row 2")),
         ("non-numeric CSV value", identify.clone(), "text/csv", "t,y,fy\n0,0,1\n0.001,abc,2\n".into(), StatusCode::UNPROCESSABLE_ENTITY, Some("row 2, column y")),
@@ -160,6 +167,7 @@ async fn malformed_and_invalid_input_is_named() {
         ("JSON syntax", desired.clone(), "application/json", "{\"dof\": 1, ".into(), StatusCode::BAD_REQUEST, None),
         ("missing field", desired.clone(), "application/json", missing_m.to_string(), StatusCode::UNPROCESSABLE_ENTITY, Some("therapist.m")),
         ("negative link", desired.clone(), "application/json", negative_link.to_string(), StatusCode::UNPROCESSABLE_ENTITY, Some("teleoperator.slave_link_m")),
+        ("absurd therapist mass", desired.clone(), "application/json", absurd_mass, StatusCode::UNPROCESSABLE_ENTITY, Some("reduction")),
         ("bad dof", desired.clone(), "application/json", r#"{"dof": 3}"#.into(), StatusCode::UNPROCESSABLE_ENTITY, Some("dof")),
         ("JSON syntax", stability.clone(), "application/json", "{\"network\": ".into(), StatusCode::BAD_REQUEST, None),
         ("missing gain", stability.clone(), "application/json",

@@ -863,9 +863,8 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
             // As the host counts them: of `n` periods lived through on one command, the first
             // is the command's own, the other `n - 1` are missed deadlines. A world that lives
             // through at most `gap` has `floor(gap / period) - 1` at most.
-            Some(gap) => host_misses.min(
-                ((gap.as_nanos() / period.as_nanos().max(1)) as u64).saturating_sub(1),
-            ),
+            Some(gap) => host_misses
+                .min(((gap.as_nanos() / period.as_nanos().max(1)) as u64).saturating_sub(1)),
             None => host_misses,
         }
     }

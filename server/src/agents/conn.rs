@@ -171,6 +171,34 @@ enum SessionAccess {
     Denied,
 }
 
+/// The TIL endpoint a home agent announces is handed to its master, which sends datagrams to
+/// it: it must be an `IP:port` literal (no name to resolve) of a unicast address a peer can
+/// reach — not unspecified, multicast, broadcast or link-local (169.254.0.0/16 holds cloud
+/// metadata services; fe80::/10) — with a port other than 0.
+fn check_til_endpoint(endpoint: Option<String>) -> Result<Option<String>, String> {
+    let Some(text) = endpoint else {
+        return Ok(None);
+    };
+    let refuse = |why: &str| Err(format!("til_endpoint {text:?}: {why}"));
+    let Ok(addr) = text.parse::<std::net::SocketAddr>() else {
+        return refuse("must be an IP:port literal, e.g. 192.168.1.20:40000");
+    };
+    let ip = addr.ip().to_canonical();
+    let link_local = match ip {
+        std::net::IpAddr::V4(v4) => v4.is_link_local() || v4.is_broadcast(),
+        std::net::IpAddr::V6(v6) => v6.is_unicast_link_local(),
+    };
+    if ip.is_unspecified() || ip.is_multicast() || link_local {
+        return refuse(
+            "not a unicast address a peer can reach (unspecified, multicast, broadcast or link-local)",
+        );
+    }
+    if addr.port() == 0 {
+        return refuse("port 0");
+    }
+    Ok(Some(addr.to_string()))
+}
+
 /// Longest agent-supplied detail relayed to dashboards, characters (longer is cut, marked `…`).
 const MAX_DETAIL_CHARS: usize = 1000;
 
@@ -212,7 +240,14 @@ pub async fn serve(state: LinkContext, agent: db::agents::Agent, socket: WebSock
                 protocol_version,
                 til_endpoint,
                 ..
-            }) if protocol_version == LINK_VERSION => til_endpoint,
+            }) if protocol_version == LINK_VERSION => match check_til_endpoint(til_endpoint) {
+                Ok(endpoint) => endpoint,
+                Err(why) => {
+                    refuse(&tx, "invalid_til_endpoint", &why).await;
+                    let _ = writer.await;
+                    return;
+                }
+            },
             Ok(AgentMessage::Hello { .. }) => {
                 refuse(&tx, "unsupported_version", "protocol version not spoken").await;
                 let _ = writer.await;
@@ -767,6 +802,33 @@ impl Connection {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn til_endpoints_a_master_must_not_be_pointed_at_are_refused() {
+        use super::check_til_endpoint as check;
+        for good in [
+            "127.0.0.1:40000",
+            "192.168.1.20:40000",
+            "[::1]:40000",
+            "10.0.0.7:9",
+        ] {
+            assert_eq!(check(Some(good.into())), Ok(Some(good.into())), "{good}");
+        }
+        assert_eq!(check(None), Ok(None));
+        for bad in [
+            "169.254.169.254:80",
+            "[fe80::1]:40000",
+            "0.0.0.0:40000",
+            "224.0.0.1:40000",
+            "255.255.255.255:40000",
+            "127.0.0.1:0",
+            "metadata.google.internal:80",
+            "",
+        ] {
+            let err = check(Some(bad.into())).expect_err(bad);
+            assert!(err.starts_with("til_endpoint"), "{err}");
+        }
+    }
+
     #[test]
     fn clip_cuts_at_a_character_boundary() {
         assert_eq!(super::clip("abc", 3), "abc");

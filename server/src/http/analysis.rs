@@ -42,9 +42,15 @@ fn case_error(e: CaseError) -> ApiError {
             message: format!("{format}: {message}"),
             field,
         },
-        CaseError::Lar(lar) => match lar.field() {
-            Some(field) => ApiError::invalid(field, lar.to_string()),
-            None => ApiError::Internal(anyhow::Error::new(lar)),
+        CaseError::Lar(lar) => match (lar.field(), &lar) {
+            (Some(field), _) => ApiError::invalid(field, lar.to_string()),
+            // The case is the client's: a fit that finds no solution is about its numbers
+            // (e.g. a therapist mass of 9.2e18 kg), not a server fault.
+            (None, lar_core::LarError::Solver(why)) => ApiError::invalid(
+                "reduction",
+                format!("no solution for this case's numbers (check their magnitudes): {why}"),
+            ),
+            (None, _) => ApiError::Internal(anyhow::Error::new(lar)),
         },
     }
 }

@@ -41,6 +41,12 @@ pub enum ApiError {
     /// 415.
     #[error("expected Content-Type: application/json")]
     UnsupportedMediaType,
+    /// 405: the route exists, not with this method.
+    #[error("method not allowed on this route")]
+    MethodNotAllowed,
+    /// 403: a state-changing request with the session cookie from another origin.
+    #[error("cross-origin request refused: {0}")]
+    CrossOrigin(String),
     /// 422: well-formed but a value is out of range or inconsistent.
     #[error("invalid `{field}`: {message}")]
     Invalid { field: String, message: String },
@@ -79,6 +85,8 @@ impl ApiError {
             Self::Timeout => StatusCode::REQUEST_TIMEOUT,
             Self::PayloadTooLarge => StatusCode::PAYLOAD_TOO_LARGE,
             Self::UnsupportedMediaType => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            Self::MethodNotAllowed => StatusCode::METHOD_NOT_ALLOWED,
+            Self::CrossOrigin(_) => StatusCode::FORBIDDEN,
             Self::Invalid { .. } => StatusCode::UNPROCESSABLE_ENTITY,
             Self::TooManyAttempts => StatusCode::TOO_MANY_REQUESTS,
             Self::Busy => StatusCode::SERVICE_UNAVAILABLE,
@@ -97,6 +105,8 @@ impl ApiError {
             Self::Timeout => "timeout",
             Self::PayloadTooLarge => "payload_too_large",
             Self::UnsupportedMediaType => "unsupported_media_type",
+            Self::MethodNotAllowed => "method_not_allowed",
+            Self::CrossOrigin(_) => "cross_origin",
             Self::Invalid { .. } => "invalid",
             Self::TooManyAttempts => "too_many_attempts",
             Self::Busy => "busy",

@@ -157,6 +157,8 @@ pub fn app_with_web(state: AppState, web_dir: Option<&std::path::Path>) -> Route
                 .max(analysis::ANALYSIS_BODY_LIMIT_BYTES),
         ))
         .layer(middleware::map_response(json_for_bare_errors))
+        .layer(middleware::from_fn(same_origin_writes))
+        .layer(middleware::from_fn(no_store_for_api))
         .layer(middleware::from_fn_with_state(state.clone(), track_metrics))
         .layer(TraceLayer::new_for_http())
         .with_state(state)
@@ -172,10 +174,67 @@ async fn json_for_bare_errors(response: Response) -> Response {
         return response;
     }
     match response.status() {
+        StatusCode::METHOD_NOT_ALLOWED => {
+            let mut answer = ApiError::MethodNotAllowed.into_response();
+            // Keep the `Allow` header the router set.
+            if let Some(allow) = response.headers().get(axum::http::header::ALLOW) {
+                answer
+                    .headers_mut()
+                    .insert(axum::http::header::ALLOW, allow.clone());
+            }
+            answer
+        }
         StatusCode::REQUEST_TIMEOUT => ApiError::Timeout.into_response(),
         StatusCode::PAYLOAD_TOO_LARGE => ApiError::PayloadTooLarge.into_response(),
         _ => response,
     }
+}
+
+/// API answers carry patient data: `Cache-Control: no-store` unless the handler set one.
+async fn no_store_for_api(req: Request, next: Next) -> Response {
+    let api = req.uri().path().starts_with("/api/");
+    let mut response = next.run(req).await;
+    if api {
+        response
+            .headers_mut()
+            .entry(axum::http::header::CACHE_CONTROL)
+            .or_insert(axum::http::HeaderValue::from_static("no-store"));
+    }
+    response
+}
+
+/// A state-changing request (not GET, HEAD or OPTIONS) that carries a cookie must come from
+/// this server's own origin: refused (403 `cross_origin`) when its `Origin` names another
+/// host than `Host`, or the browser marks it `Sec-Fetch-Site: cross-site`. SameSite=Strict
+/// already keeps the session cookie off such requests in current browsers; this is the
+/// second line for older ones. Requests without a cookie (bearer tokens, agents) are not
+/// affected: a browser attaches no bearer token on its own.
+async fn same_origin_writes(req: Request, next: Next) -> Response {
+    use axum::http::{Method, header};
+    let safe = matches!(*req.method(), Method::GET | Method::HEAD | Method::OPTIONS);
+    if safe || !req.headers().contains_key(header::COOKIE) {
+        return next.run(req).await;
+    }
+    if let Some(refusal) = cross_origin(req.headers()) {
+        return refusal.into_response();
+    }
+    next.run(req).await
+}
+
+/// Why a cookie-carrying write with these headers is cross-origin, if it is.
+fn cross_origin(headers: &axum::http::HeaderMap) -> Option<ApiError> {
+    use axum::http::header;
+    let text = |name: &str| headers.get(name).and_then(|v| v.to_str().ok());
+    if text("sec-fetch-site") == Some("cross-site") {
+        return Some(ApiError::CrossOrigin(
+            "Sec-Fetch-Site: cross-site".to_owned(),
+        ));
+    }
+    let origin = text(header::ORIGIN.as_str())?;
+    let origin_host = origin.split_once("://").map_or(origin, |(_, rest)| rest);
+    let host = text(header::HOST.as_str()).unwrap_or_default();
+    (!origin_host.eq_ignore_ascii_case(host))
+        .then(|| ApiError::CrossOrigin(format!("Origin {origin} is not this server ({host})")))
 }
 
 async fn track_metrics(State(state): State<AppState>, req: Request, next: Next) -> Response {
@@ -217,11 +276,36 @@ pub fn parse_rfc3339(field: &str, text: &str) -> Result<i64, ApiError> {
         .map_err(|_| ApiError::invalid(field, "timestamp out of range"))
 }
 
-/// Trimmed non-empty text of at most `max_chars` characters.
+/// Trimmed non-empty text of at most `max_chars` characters, without control characters
+/// (line breaks and tabs allowed) or bidirectional overrides, embeddings and isolates
+/// (U+202A–U+202E, U+2066–U+2069: they make a name display as another), and not made only of
+/// invisible characters (zero-width spaces and joiners, word joiner, BOM, soft hyphen).
 pub fn text_field(field: &str, text: &str, max_chars: usize) -> Result<String, ApiError> {
     let t = text.trim();
-    if t.is_empty() {
-        return Err(ApiError::invalid(field, "must not be empty"));
+    if let Some(c) = t.chars().find(|c| {
+        (c.is_control() && !matches!(c, '\n' | '\r' | '\t'))
+            || matches!(c, '\u{202A}'..='\u{202E}' | '\u{2066}'..='\u{2069}')
+    }) {
+        return Err(ApiError::invalid(
+            field,
+            format!(
+                "must not contain control or bidirectional-override characters (found U+{:04X})",
+                u32::from(c)
+            ),
+        ));
+    }
+    let invisible = |c: char| {
+        c.is_whitespace()
+            || matches!(
+                c,
+                '\u{200B}'..='\u{200D}' | '\u{2060}' | '\u{FEFF}' | '\u{00AD}'
+            )
+    };
+    if t.chars().all(invisible) {
+        return Err(ApiError::invalid(
+            field,
+            "must not be empty (or only invisible characters)",
+        ));
     }
     if t.chars().count() > max_chars {
         return Err(ApiError::invalid(

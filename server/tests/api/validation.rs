@@ -345,3 +345,80 @@ async fn slow_requests_time_out_with_a_json_408() {
     assert_eq!(status, StatusCode::REQUEST_TIMEOUT);
     assert_eq!(body["error"]["code"], "timeout");
 }
+
+/// Issue 12, finding 7 (the smaller ones): names with NUL, a right-to-left override or only a
+/// zero-width space; a 405 with an empty body; no `Cache-Control: no-store` on patient data; a
+/// cross-origin POST with the session cookie accepted.
+#[tokio::test]
+async fn hostile_names_bare_405s_caching_and_cross_origin_writes_are_refused() {
+    let s = TestServer::spawn().await;
+    let c = s.signed_in("a@clinic.test").await;
+    for name in [
+        "Ada\u{0}Lovelace",
+        "Ada \u{202E}ecalevoL",
+        "\u{200B}",
+        " \u{FEFF} ",
+    ] {
+        let (status, err) = call(
+            &c,
+            Method::POST,
+            &s.url("/api/v1/patients"),
+            Some(json!({"name": name, "date_of_birth": "1950-03-04", "notes": ""})),
+        )
+        .await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{name:?}: {err}");
+        assert_eq!(err["error"]["field"], "name", "{name:?}: {err}");
+    }
+    // A real name with a non-Latin script and a line-break-free apostrophe is fine.
+    let p = patient(&s, &c, "Zoë O’Brien-Łukasiewicz").await;
+
+    let resp = c
+        .delete(s.url("/api/v1/patients"))
+        .send()
+        .await
+        .expect("sent");
+    assert_eq!(resp.status(), StatusCode::METHOD_NOT_ALLOWED);
+    assert!(resp.headers().contains_key("allow"));
+    let body: Value = resp.json().await.expect("a JSON body");
+    assert_eq!(body["error"]["code"], "method_not_allowed");
+
+    let resp = c
+        .get(s.url(&format!("/api/v1/patients/{p}")))
+        .send()
+        .await
+        .expect("sent");
+    assert_eq!(resp.status(), StatusCode::OK);
+    assert_eq!(
+        resp.headers()
+            .get("cache-control")
+            .and_then(|v| v.to_str().ok()),
+        Some("no-store")
+    );
+
+    let create = json!({"name": "Q", "date_of_birth": "1950-03-04", "notes": ""});
+    for (header, value) in [
+        ("origin", "http://evil.example"),
+        ("sec-fetch-site", "cross-site"),
+    ] {
+        let resp = c
+            .post(s.url("/api/v1/patients"))
+            .header(header, value)
+            .json(&create)
+            .send()
+            .await
+            .expect("sent");
+        assert_eq!(resp.status(), StatusCode::FORBIDDEN, "{header}: {value}");
+        let body: Value = resp.json().await.expect("json");
+        assert_eq!(body["error"]["code"], "cross_origin");
+    }
+    // The dashboard's own origin writes as before.
+    let resp = c
+        .post(s.url("/api/v1/patients"))
+        .header("origin", format!("http://{}", s.addr))
+        .header("sec-fetch-site", "same-origin")
+        .json(&create)
+        .send()
+        .await
+        .expect("sent");
+    assert_eq!(resp.status(), StatusCode::CREATED);
+}
