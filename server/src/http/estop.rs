@@ -32,15 +32,57 @@ pub struct Relayed {
     pub offline: Vec<i64>,
 }
 
+/// The caller's session for a safety action: a denial is audited before the 404; a granted
+/// action is audited by [`audited`] *after* the relay (the robots first).
 async fn own_session(
     state: &AppState,
     caller: Caller,
     id: i64,
+    action: &str,
+    route: &str,
 ) -> Result<db::sessions::Session, ApiError> {
     match db::sessions::get(&state.db, id).await? {
         Some(s) if s.therapist_id == caller.therapist_id => Ok(s),
-        _ => Err(ApiError::NotFound("session")),
+        other => {
+            db::audit::record(
+                &state.db,
+                caller.therapist_id,
+                other.map(|s| s.patient_id),
+                action,
+                db::audit::Outcome::Denied,
+                route,
+                db::now_ms(),
+            )
+            .await?;
+            Err(ApiError::NotFound("session"))
+        }
     }
+}
+
+/// Audit a relayed safety action. The relay has happened: a failed audit write is logged, not
+/// answered as a failure of the e-stop.
+async fn audited(
+    state: &AppState,
+    caller: Caller,
+    s: &db::sessions::Session,
+    action: &str,
+    route: &str,
+    relayed: Relayed,
+) -> Json<Relayed> {
+    let written = db::audit::record(
+        &state.db,
+        caller.therapist_id,
+        Some(s.patient_id),
+        action,
+        db::audit::Outcome::Granted,
+        route,
+        db::now_ms(),
+    )
+    .await;
+    if let Err(e) = written {
+        tracing::error!(session_id = s.id, action, error = %e, "safety action relayed but not audited");
+    }
+    Json(relayed)
 }
 
 fn relay(state: &AppState, s: &db::sessions::Session, msg: &ServerMessage) -> Relayed {
@@ -72,13 +114,16 @@ pub async fn estop(
     ApiPath(id): ApiPath<i64>,
     ApiJson(req): ApiJson<EStopRequest>,
 ) -> Result<Json<Relayed>, ApiError> {
+    const ACTION: &str = "session.estop";
+    const ROUTE: &str = "POST /api/v1/sessions/{id}/estop";
     let reason = text_field("reason", &req.reason, 500)?;
-    let s = own_session(&state, caller, id).await?;
+    let s = own_session(&state, caller, id, ACTION, ROUTE).await?;
     let msg = ServerMessage::EStop {
         session_id: Some(s.id),
         reason,
     };
-    Ok(Json(relay(&state, &s, &msg)))
+    let relayed = relay(&state, &s, &msg);
+    Ok(audited(&state, caller, &s, ACTION, ROUTE, relayed).await)
 }
 
 /// Release a latched e-stop on a session's robots.
@@ -92,9 +137,12 @@ pub async fn reset_estop(
     caller: Caller,
     ApiPath(id): ApiPath<i64>,
 ) -> Result<Json<Relayed>, ApiError> {
-    let s = own_session(&state, caller, id).await?;
+    const ACTION: &str = "session.reset_estop";
+    const ROUTE: &str = "POST /api/v1/sessions/{id}/reset-estop";
+    let s = own_session(&state, caller, id, ACTION, ROUTE).await?;
     let msg = ServerMessage::ResetEStop {
         session_id: Some(s.id),
     };
-    Ok(Json(relay(&state, &s, &msg)))
+    let relayed = relay(&state, &s, &msg);
+    Ok(audited(&state, caller, &s, ACTION, ROUTE, relayed).await)
 }

@@ -85,7 +85,8 @@ async fn session_out(state: &AppState, s: Session) -> Result<SessionOut, ApiErro
     })
 }
 
-/// The caller's session `id` (audited as access to its patient's data).
+/// The caller's session `id` (audited as access to its patient's data; a denial — unknown or
+/// another therapist's session — is audited too, with the session's patient when it exists).
 pub(crate) async fn own_session(
     state: &AppState,
     caller: Caller,
@@ -98,7 +99,19 @@ pub(crate) async fn own_session(
             own_patient(state, caller, s.patient_id, action, route).await?;
             Ok(s)
         }
-        _ => Err(ApiError::NotFound("session")),
+        other => {
+            db::audit::record(
+                &state.db,
+                caller.therapist_id,
+                other.map(|s| s.patient_id),
+                action,
+                db::audit::Outcome::Denied,
+                route,
+                db::now_ms(),
+            )
+            .await?;
+            Err(ApiError::NotFound("session"))
+        }
     }
 }
 

@@ -178,3 +178,105 @@ async fn health_and_metrics_report_requests_by_route_and_status() {
     );
     let _ = json!(null);
 }
+
+/// Issue 12, finding 6: denied session accesses (read, start, stop, e-stop, recording,
+/// validation) left no audit row, and e-stop and its reset were never audited.
+#[tokio::test]
+async fn denied_session_accesses_and_every_safety_action_are_audited() {
+    let s = TestServer::spawn().await;
+    let a = s.signed_in("a@clinic.test").await;
+    let b = s.signed_in("b@clinic.test").await;
+    let id_of = |email: &'static str| {
+        let pool = s.pool.clone();
+        async move {
+            sqlx::query_scalar::<_, i64>("SELECT id FROM therapists WHERE email = ?")
+                .bind(email)
+                .fetch_one(&pool)
+                .await
+                .expect("therapist")
+        }
+    };
+    let (a_id, b_id) = (id_of("a@clinic.test").await, id_of("b@clinic.test").await);
+    let p = patient(&s, &a, "P").await;
+    let sid = session(&s, &a, p, "TIL").await;
+    let probes: [(Method, String, Option<serde_json::Value>, &str); 7] = [
+        (
+            Method::GET,
+            format!("/api/v1/sessions/{sid}"),
+            None,
+            "session.read",
+        ),
+        (
+            Method::POST,
+            format!("/api/v1/sessions/{sid}/start"),
+            None,
+            "session.start",
+        ),
+        (
+            Method::POST,
+            format!("/api/v1/sessions/{sid}/stop"),
+            Some(json!({"outcome": "completed"})),
+            "session.stop",
+        ),
+        (
+            Method::POST,
+            format!("/api/v1/sessions/{sid}/estop"),
+            Some(json!({"reason": "probe"})),
+            "session.estop",
+        ),
+        (
+            Method::POST,
+            format!("/api/v1/sessions/{sid}/reset-estop"),
+            None,
+            "session.reset_estop",
+        ),
+        (
+            Method::GET,
+            format!("/api/v1/sessions/{sid}/recording?format=csv"),
+            None,
+            "recording.export",
+        ),
+        (
+            Method::GET,
+            format!("/api/v1/sessions/{sid}/validation"),
+            None,
+            "session.validation",
+        ),
+    ];
+    for (method, path, body, _) in &probes {
+        let (status, answer) = call(&b, method.clone(), &s.url(path), body.clone()).await;
+        assert_eq!(status, StatusCode::NOT_FOUND, "{method} {path}: {answer}");
+    }
+    let rows = server::db::audit::all(&s.pool).await.expect("audit rows");
+    let denied: Vec<_> = rows
+        .iter()
+        .filter(|r| r.therapist_id == b_id && r.outcome == "denied" && r.patient_id == Some(p))
+        .collect();
+    for (method, path, _, action) in &probes {
+        assert!(
+            denied.iter().any(|r| r.action == *action),
+            "no denied audit row for {method} {path} ({action}): {denied:?}"
+        );
+    }
+    // The owner's e-stop and its reset are audited as granted.
+    for (path, body) in [
+        (
+            format!("/api/v1/sessions/{sid}/estop"),
+            Some(json!({"reason": "patient distressed"})),
+        ),
+        (format!("/api/v1/sessions/{sid}/reset-estop"), None),
+    ] {
+        let (status, answer) = call(&a, Method::POST, &s.url(&path), body).await;
+        assert_eq!(status, StatusCode::OK, "{path}: {answer}");
+    }
+    let rows = server::db::audit::all(&s.pool).await.expect("audit rows");
+    for action in ["session.estop", "session.reset_estop"] {
+        assert!(
+            rows.iter().any(|r| r.therapist_id == a_id
+                && r.action == action
+                && r.outcome == "granted"
+                && r.patient_id == Some(p)),
+            "{action} not audited"
+        );
+    }
+}
