@@ -47,6 +47,14 @@ pub enum AdminCommand {
         #[command(flatten)]
         db: DatabaseArgs,
     },
+    /// Set a therapist's password, read from standard input (one line); ends their browser
+    /// sessions and revokes their personal API tokens.
+    SetPassword {
+        #[arg(long)]
+        email: String,
+        #[command(flatten)]
+        db: DatabaseArgs,
+    },
 }
 
 #[derive(Debug, Clone, Args)]

@@ -32,6 +32,9 @@ fn main() -> ExitCode {
             Command::Admin(AdminCommand::CreateTherapist { email, name, db }) => {
                 create_therapist(&email, &name, &db.database_url).await
             }
+            Command::Admin(AdminCommand::SetPassword { email, db }) => {
+                set_password(&email, &db.database_url).await
+            }
         }
     });
     match result {
@@ -92,14 +95,35 @@ async fn shutdown_signal() {
     }
 }
 
-async fn create_therapist(email: &str, name: &str, database_url: &str) -> anyhow::Result<()> {
+/// One line of standard input, without its line break.
+fn read_password(email: &str) -> anyhow::Result<String> {
     eprintln!("password for {email} (one line on standard input):");
     let mut password = String::new();
     std::io::stdin()
         .lock()
         .read_line(&mut password)
         .context("cannot read the password from standard input")?;
-    let password = password.trim_end_matches(['\r', '\n']).to_owned();
+    Ok(password.trim_end_matches(['\r', '\n']).to_owned())
+}
+
+async fn set_password(email: &str, database_url: &str) -> anyhow::Result<()> {
+    let password = read_password(email)?;
+    let (id, revoked) = server::auth::set_password(
+        &db::connect(database_url).await?,
+        email,
+        password,
+        Settings::production().password_hashing,
+    )
+    .await?;
+    println!(
+        "password of therapist {id} <{}> set; browser sessions ended, {revoked} API token(s) revoked",
+        email.trim()
+    );
+    Ok(())
+}
+
+async fn create_therapist(email: &str, name: &str, database_url: &str) -> anyhow::Result<()> {
+    let password = read_password(email)?;
     let id = server::auth::create_therapist(
         &db::connect(database_url).await?,
         email,

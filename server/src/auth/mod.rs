@@ -111,3 +111,24 @@ pub async fn create_therapist(
         Err(e) => Err(e.into()),
     }
 }
+
+/// Set a therapist's password (at least [`MIN_PASSWORD_CHARS`] characters), ending every
+/// browser session and revoking every personal API token of theirs. Returns (therapist id,
+/// tokens revoked).
+pub async fn set_password(
+    pool: &sqlx::SqlitePool,
+    email: &str,
+    password: String,
+    params: password::HashParams,
+) -> anyhow::Result<(i64, u64)> {
+    let email = email.trim();
+    let Some(t) = db::auth::therapist_by_email(pool, email).await? else {
+        anyhow::bail!("no therapist with email {email}");
+    };
+    if password.chars().count() < MIN_PASSWORD_CHARS {
+        anyhow::bail!("the password must have at least {MIN_PASSWORD_CHARS} characters");
+    }
+    let phc = password::hash(password, params).await?;
+    let revoked = db::auth::set_password(pool, t.id, &phc, db::now_ms()).await?;
+    Ok((t.id, revoked))
+}

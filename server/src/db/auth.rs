@@ -211,30 +211,122 @@ pub async fn create_api_token(
     name: &str,
     token_hash: &[u8],
     now_ms: i64,
+    expires_ms: i64,
 ) -> sqlx::Result<i64> {
-    let done = sqlx::query!(
-        "INSERT INTO api_tokens (therapist_id, name, token_hash, created_ms) VALUES (?, ?, ?, ?)",
-        therapist_id,
-        name,
-        token_hash,
-        now_ms
+    let done = sqlx::query(
+        "INSERT INTO api_tokens (therapist_id, name, token_hash, created_ms, expires_ms) VALUES (?, ?, ?, ?, ?)",
     )
+    .bind(therapist_id)
+    .bind(name)
+    .bind(token_hash)
+    .bind(now_ms)
+    .bind(expires_ms)
     .execute(db)
     .await?;
     Ok(done.last_insert_rowid())
 }
 
-/// The therapist owning the API token with this hash, marking it used.
+/// The therapist owning the API token with this hash, if it is neither revoked nor expired at
+/// `now_ms`, marking it used.
 pub async fn use_api_token(
     db: &SqlitePool,
     token_hash: &[u8],
     now_ms: i64,
 ) -> sqlx::Result<Option<i64>> {
-    sqlx::query_scalar!(
-        "UPDATE api_tokens SET last_used_ms = ? WHERE token_hash = ? RETURNING therapist_id",
-        now_ms,
-        token_hash
+    sqlx::query_scalar(
+        "UPDATE api_tokens SET last_used_ms = ?1 WHERE token_hash = ?2 \
+         AND revoked_ms IS NULL AND (expires_ms IS NULL OR expires_ms > ?1) RETURNING therapist_id",
     )
+    .bind(now_ms)
+    .bind(token_hash)
     .fetch_optional(db)
     .await
+}
+
+/// A personal API token as listed to its owner (never the token or its hash).
+#[derive(Debug, Clone, sqlx::FromRow)]
+pub struct ApiToken {
+    pub id: i64,
+    pub name: String,
+    pub created_ms: i64,
+    pub last_used_ms: Option<i64>,
+    pub expires_ms: Option<i64>,
+    pub revoked_ms: Option<i64>,
+}
+
+/// The therapist's tokens, newest first.
+pub async fn api_tokens_of(db: &SqlitePool, therapist_id: i64) -> sqlx::Result<Vec<ApiToken>> {
+    sqlx::query_as(
+        "SELECT id, name, created_ms, last_used_ms, expires_ms, revoked_ms FROM api_tokens \
+         WHERE therapist_id = ? ORDER BY id DESC",
+    )
+    .bind(therapist_id)
+    .fetch_all(db)
+    .await
+}
+
+/// Revoke the therapist's token `id` (idempotent); `false` when it is not theirs.
+pub async fn revoke_api_token(
+    db: &SqlitePool,
+    therapist_id: i64,
+    id: i64,
+    now_ms: i64,
+) -> sqlx::Result<bool> {
+    let done = sqlx::query(
+        "UPDATE api_tokens SET revoked_ms = COALESCE(revoked_ms, ?) WHERE id = ? AND therapist_id = ?",
+    )
+    .bind(now_ms)
+    .bind(id)
+    .bind(therapist_id)
+    .execute(db)
+    .await?;
+    Ok(done.rows_affected() == 1)
+}
+
+/// Revoke every token of the therapist (a password change, a deactivation); how many were
+/// live.
+pub async fn revoke_all_api_tokens(
+    db: &SqlitePool,
+    therapist_id: i64,
+    now_ms: i64,
+) -> sqlx::Result<u64> {
+    let done = sqlx::query(
+        "UPDATE api_tokens SET revoked_ms = ? WHERE therapist_id = ? AND revoked_ms IS NULL",
+    )
+    .bind(now_ms)
+    .bind(therapist_id)
+    .execute(db)
+    .await?;
+    Ok(done.rows_affected())
+}
+
+/// A new password for `therapist_id`, in one transaction with what it ends: every browser
+/// session and every personal API token of the therapist (whoever knew the old password may
+/// hold either). Returns the tokens revoked.
+pub async fn set_password(
+    db: &SqlitePool,
+    therapist_id: i64,
+    password_hash: &str,
+    now_ms: i64,
+) -> sqlx::Result<u64> {
+    let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
+    sqlx::query("UPDATE therapists SET password_hash = ? WHERE id = ?")
+        .bind(password_hash)
+        .bind(therapist_id)
+        .execute(&mut *tx)
+        .await?;
+    sqlx::query("DELETE FROM auth_sessions WHERE therapist_id = ?")
+        .bind(therapist_id)
+        .execute(&mut *tx)
+        .await?;
+    let revoked = sqlx::query(
+        "UPDATE api_tokens SET revoked_ms = ? WHERE therapist_id = ? AND revoked_ms IS NULL",
+    )
+    .bind(now_ms)
+    .bind(therapist_id)
+    .execute(&mut *tx)
+    .await?
+    .rows_affected();
+    tx.commit().await?;
+    Ok(revoked)
 }

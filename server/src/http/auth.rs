@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::error::{ApiError, ErrorBody};
-use super::extract::ApiJson;
+use super::extract::{ApiJson, ApiPath};
 use super::{rfc3339, text_field};
 use crate::AppState;
 use crate::auth::{API_TOKEN_PREFIX, Caller, SESSION_COOKIE, duration_ms, password, secret};
@@ -184,7 +184,15 @@ pub async fn logout(
 pub struct CreateTokenRequest {
     /// What the token is for (e.g. "analysis script").
     pub name: String,
+    /// Lifetime in days, 1–365 (default 90); the token stops authenticating then.
+    #[schema(minimum = 1, maximum = 365)]
+    pub expires_in_days: Option<i64>,
 }
+
+/// Default lifetime of a personal API token, days.
+pub const TOKEN_DEFAULT_DAYS: i64 = 90;
+/// Longest lifetime of a personal API token, days.
+pub const TOKEN_MAX_DAYS: i64 = 365;
 
 #[derive(Debug, Serialize, ToSchema)]
 pub struct CreatedToken {
@@ -193,6 +201,20 @@ pub struct CreatedToken {
     /// Shown once; send as `Authorization: Bearer <token>`. Only its hash is stored.
     pub token: String,
     pub created_at: String,
+    pub expires_at: String,
+}
+
+/// A personal API token as its owner sees it listed (never the token itself).
+#[derive(Debug, Serialize, ToSchema)]
+pub struct TokenOut {
+    pub id: i64,
+    pub name: String,
+    pub created_at: String,
+    pub last_used_at: Option<String>,
+    pub expires_at: Option<String>,
+    pub revoked_at: Option<String>,
+    /// Authenticates now: not revoked, not expired.
+    pub active: bool,
 }
 
 /// Create a personal API token for scripts.
@@ -206,14 +228,23 @@ pub async fn create_token(
     ApiJson(req): ApiJson<CreateTokenRequest>,
 ) -> Result<(StatusCode, Json<CreatedToken>), ApiError> {
     let name = text_field("name", &req.name, 200)?;
+    let days = req.expires_in_days.unwrap_or(TOKEN_DEFAULT_DAYS);
+    if !(1..=TOKEN_MAX_DAYS).contains(&days) {
+        return Err(ApiError::invalid(
+            "expires_in_days",
+            format!("must be in 1..={TOKEN_MAX_DAYS}, got {days}"),
+        ));
+    }
     let token = secret::generate(API_TOKEN_PREFIX)?;
     let now = db::now_ms();
+    let expires_ms = now + days * 86_400_000;
     let id = db::auth::create_api_token(
         &state.db,
         caller.therapist_id,
         &name,
         &secret::hash(&token),
         now,
+        expires_ms,
     )
     .await?;
     Ok((
@@ -223,6 +254,52 @@ pub async fn create_token(
             name,
             token,
             created_at: rfc3339(now),
+            expires_at: rfc3339(expires_ms),
         }),
     ))
+}
+
+/// The caller's personal API tokens, newest first (revoked and expired ones included).
+#[utoipa::path(get, path = "/auth/tokens", tag = "auth",
+    security(("cookie" = []), ("bearer" = [])),
+    responses((status = 200, body = Vec<TokenOut>), (status = 401, body = ErrorBody)))]
+pub async fn list_tokens(
+    State(state): State<AppState>,
+    caller: Caller,
+) -> Result<Json<Vec<TokenOut>>, ApiError> {
+    let now = db::now_ms();
+    let tokens = db::auth::api_tokens_of(&state.db, caller.therapist_id).await?;
+    Ok(Json(
+        tokens
+            .into_iter()
+            .map(|t| TokenOut {
+                id: t.id,
+                name: t.name,
+                created_at: rfc3339(t.created_ms),
+                last_used_at: t.last_used_ms.map(rfc3339),
+                expires_at: t.expires_ms.map(rfc3339),
+                revoked_at: t.revoked_ms.map(rfc3339),
+                active: t.revoked_ms.is_none() && t.expires_ms.is_none_or(|e| e > now),
+            })
+            .collect(),
+    ))
+}
+
+/// Revoke one of the caller's personal API tokens (idempotent); it stops authenticating at
+/// once.
+#[utoipa::path(delete, path = "/auth/tokens/{id}", tag = "auth",
+    params(("id" = i64, Path, description = "Token id")),
+    security(("cookie" = []), ("bearer" = [])),
+    responses((status = 204, description = "Revoked"), (status = 400, body = ErrorBody),
+        (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn revoke_token(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<StatusCode, ApiError> {
+    if db::auth::revoke_api_token(&state.db, caller.therapist_id, id, db::now_ms()).await? {
+        Ok(StatusCode::NO_CONTENT)
+    } else {
+        Err(ApiError::NotFound("token"))
+    }
 }

@@ -41,6 +41,8 @@ struct World {
     a_prescription: i64,
     /// A safety event of A's patient (reported by A's master agent in A's session).
     a_safety_event: i64,
+    /// One of A's personal API tokens.
+    a_token: i64,
 }
 
 fn routes(w: &World) -> Vec<Route> {
@@ -48,6 +50,7 @@ fn routes(w: &World) -> Vec<Route> {
     let sid = w.a_session;
     let rx = w.a_prescription;
     let ev = w.a_safety_event;
+    let tok = w.a_token;
     let r = |method: Method,
              template: &'static str,
              path: String,
@@ -74,6 +77,20 @@ fn routes(w: &World) -> Vec<Route> {
             "/api/v1/auth/tokens".into(),
             Some(json!({"name": "t"})),
             OwnData,
+        ),
+        r(
+            Method::GET,
+            "/api/v1/auth/tokens",
+            "/api/v1/auth/tokens".into(),
+            None,
+            OwnData,
+        ),
+        r(
+            Method::DELETE,
+            "/api/v1/auth/tokens/{id}",
+            format!("/api/v1/auth/tokens/{tok}"),
+            None,
+            NotFound,
         ),
         r(
             Method::GET,
@@ -332,6 +349,15 @@ async fn world(s: &TestServer) -> (World, String) {
     )
     .await
     .expect("safety event");
+    let (status, body) = call(
+        &a,
+        Method::POST,
+        &s.url("/api/v1/auth/tokens"),
+        Some(json!({"name": "a script"})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::CREATED, "{body}");
+    let a_token = body["id"].as_i64().expect("token id");
     s.therapist("b@clinic.test").await;
     let b = cookie_client();
     let (status, _) = call(
@@ -357,6 +383,7 @@ async fn world(s: &TestServer) -> (World, String) {
             a_session,
             a_prescription,
             a_safety_event,
+            a_token,
         },
         b_token,
     )
@@ -386,6 +413,7 @@ async fn the_table_covers_every_authenticated_route_in_the_openapi_document() {
         a_session: 1,
         a_prescription: 1,
         a_safety_event: 1,
+        a_token: 1,
     };
     let mut tabled: BTreeSet<(String, String)> = routes(&w)
         .iter()

@@ -370,6 +370,129 @@ async fn sixty_four_concurrent_unknown_email_sign_ins_are_bounded_in_memory() {
     assert!(grown_mb < 200, "resident set grew {grown_mb} MB");
 }
 
+/// Issue 12, finding 6: personal API tokens could not be listed, expired or revoked.
+#[tokio::test]
+async fn api_tokens_expire_and_are_listed_and_revoked_and_a_password_change_revokes_all() {
+    let s = TestServer::spawn().await;
+    let c = s.signed_in("a@clinic.test").await;
+    let make = |name: &'static str, days: Option<i64>| {
+        let (c, s) = (&c, &s);
+        async move {
+            let mut body = json!({"name": name});
+            if let Some(d) = days {
+                body["expires_in_days"] = json!(d);
+            }
+            let (status, body) =
+                call(c, Method::POST, &s.url("/api/v1/auth/tokens"), Some(body)).await;
+            assert_eq!(status, StatusCode::CREATED, "{body}");
+            (
+                body["id"].as_i64().expect("id"),
+                body["token"].as_str().expect("token").to_owned(),
+            )
+        }
+    };
+    let works = |token: String| {
+        let s = &s;
+        async move {
+            plain_client()
+                .get(s.url("/api/v1/patients"))
+                .header(AUTHORIZATION, format!("Bearer {token}"))
+                .send()
+                .await
+                .expect("sent")
+                .status()
+        }
+    };
+    for days in [0, 366, -1] {
+        let (status, err) = call(
+            &c,
+            Method::POST,
+            &s.url("/api/v1/auth/tokens"),
+            Some(json!({"name": "x", "expires_in_days": days})),
+        )
+        .await;
+        assert_eq!(status, StatusCode::UNPROCESSABLE_ENTITY, "{days}: {err}");
+        assert_eq!(err["error"]["field"], "expires_in_days");
+    }
+    let (nightly, nightly_token) = make("nightly export", None).await;
+    let (old, old_token) = make("old script", Some(1)).await;
+    let (spare, spare_token) = make("spare", Some(365)).await;
+    assert_eq!(works(nightly_token.clone()).await, StatusCode::OK);
+    // Revoked: at once, idempotent; listed as such.
+    for _ in 0..2 {
+        let (status, _) = call(
+            &c,
+            Method::DELETE,
+            &s.url(&format!("/api/v1/auth/tokens/{nightly}")),
+            None,
+        )
+        .await;
+        assert_eq!(status, StatusCode::NO_CONTENT);
+    }
+    assert_eq!(works(nightly_token).await, StatusCode::UNAUTHORIZED);
+    // Expired: a day later (moved back in the database).
+    sqlx::query("UPDATE api_tokens SET expires_ms = ? WHERE id = ?")
+        .bind(server::db::now_ms() - 1)
+        .bind(old)
+        .execute(&s.pool)
+        .await
+        .expect("age");
+    assert_eq!(works(old_token).await, StatusCode::UNAUTHORIZED);
+    let (status, list) = call(&c, Method::GET, &s.url("/api/v1/auth/tokens"), None).await;
+    assert_eq!(status, StatusCode::OK, "{list}");
+    let listed: Vec<(i64, bool, bool)> = list
+        .as_array()
+        .expect("array")
+        .iter()
+        .map(|t| {
+            (
+                t["id"].as_i64().expect("id"),
+                t["active"] == true,
+                t["revoked_at"].is_string(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        listed,
+        [
+            (spare, true, false),
+            (old, false, false),
+            (nightly, false, true)
+        ]
+    );
+    assert!(
+        !list.to_string().contains("tdm_pat_"),
+        "never the token itself: {list}"
+    );
+    // A password change (by the administrator) ends the browser session and revokes the rest.
+    let (id, revoked) = server::auth::set_password(
+        &s.pool,
+        "a@clinic.test",
+        "another long password".to_owned(),
+        HashParams::insecure_fast_for_tests(),
+    )
+    .await
+    .expect("set");
+    assert!(id > 0);
+    assert_eq!(
+        revoked, 2,
+        "the spare and the expired one were not yet revoked"
+    );
+    assert_eq!(works(spare_token).await, StatusCode::UNAUTHORIZED);
+    let (status, _) = call(&c, Method::GET, &s.url("/api/v1/patients"), None).await;
+    assert_eq!(
+        status,
+        StatusCode::UNAUTHORIZED,
+        "the browser session ended too"
+    );
+    assert_eq!(
+        raw_login(&s, "a@clinic.test", "another long password")
+            .await
+            .status(),
+        StatusCode::OK
+    );
+}
+
 #[tokio::test]
 async fn production_settings_hash_at_required_strength() {
     let s = TestServer::spawn_with(Settings {
@@ -390,3 +513,4 @@ async fn production_settings_hash_at_required_strength() {
 }
 
 use server::Settings;
+use server::auth::password::HashParams;

@@ -20,6 +20,8 @@ async fn openapi_lists_every_route_with_its_methods() {
         ("post", "/api/v1/auth/login"),
         ("post", "/api/v1/auth/logout"),
         ("post", "/api/v1/auth/tokens"),
+        ("get", "/api/v1/auth/tokens"),
+        ("delete", "/api/v1/auth/tokens/{id}"),
         ("get", "/api/v1/patients"),
         ("post", "/api/v1/patients"),
         ("get", "/api/v1/patients/{id}"),
