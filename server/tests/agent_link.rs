@@ -950,6 +950,50 @@ async fn a_slow_live_client_gets_drops_not_growth() {
     h.shutdown().await;
 }
 
+/// Issue 12, finding 7: a trip reason the server does not know closed the link and the
+/// safety event was lost. Now it is stored as `unknown` with the agent's reason, and the link
+/// stays up.
+#[tokio::test]
+async fn a_safety_event_with_an_unknown_reason_is_kept_and_the_link_stays_up() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "a@clinic.example").await;
+    let (mut live, _) = live_view(&s, &t.cookie).await;
+    let mut ws = raw_agent(&s, &t.home_token).await;
+    let event = json!({"type": "safety_event", "session_id": null, "reason": "laser_curtain",
+        "t_s": 3.25, "detail": "beam 2 broken"});
+    ws.send(Message::text(event.to_string()))
+        .await
+        .expect("send");
+    let v = loop {
+        let v = next_json(&mut live).await;
+        if v["type"] == "safety_event" {
+            break v;
+        }
+    };
+    assert_eq!(v["reason"], "unknown", "{v}");
+    let detail = v["detail"].as_str().expect("detail");
+    assert!(
+        detail.contains("laser_curtain") && detail.contains("beam 2 broken"),
+        "{detail}"
+    );
+    let rows = server::db::link::safety_events_of_agent(&c.pool, t.home_id)
+        .await
+        .expect("db");
+    assert_eq!((rows.len(), rows[0].t_s), (1, 3.25));
+    // Still connected: a heartbeat is answered by the server's own heartbeats, no error.
+    ws.send(Message::text(
+        json!({"type": "heartbeat", "t_ms": 1}).to_string(),
+    ))
+    .await
+    .expect("send");
+    let answer = tokio::time::timeout(Duration::from_millis(300), next_server(&mut ws)).await;
+    assert!(
+        !matches!(answer, Ok(ServerMessage::Error { .. })),
+        "the link was not closed: {answer:?}"
+    );
+}
+
 /// A bare agent's `hello` (no id, no TIL endpoint, no capabilities).
 async fn send_hello(ws: &mut Client2) {
     let hello = AgentMessage::Hello {

@@ -199,6 +199,17 @@ fn check_til_endpoint(endpoint: Option<String>) -> Result<Option<String>, String
     Ok(Some(addr.to_string()))
 }
 
+/// A `safety_event` read loosely: any reason text (see `on_text`).
+#[derive(Debug, serde::Deserialize)]
+struct ForeignSafetyEvent {
+    #[serde(rename = "type")]
+    kind: String,
+    session_id: Option<i64>,
+    reason: String,
+    t_s: Option<f64>,
+    detail: Option<String>,
+}
+
 /// Longest agent-supplied detail relayed to dashboards, characters (longer is cut, marked `…`).
 const MAX_DETAIL_CHARS: usize = 1000;
 
@@ -422,7 +433,28 @@ impl Connection {
     async fn on_text(&mut self, text: &str) -> bool {
         let msg = match serde_json::from_str::<AgentMessage>(text) {
             Ok(m) => m,
-            Err(e) => return self.protocol_error("malformed", e.to_string()).await,
+            Err(e) => {
+                // A safety event is never lost: one with a trip reason this server does not
+                // know (a newer agent) is stored as `unknown`, the agent's reason in its detail.
+                if let Ok(ev) = serde_json::from_str::<ForeignSafetyEvent>(text)
+                    && ev.kind == "safety_event"
+                {
+                    let detail = format!(
+                        "trip reason {:?} unknown to this server: {}",
+                        clip(&ev.reason, 64),
+                        ev.detail.unwrap_or_default()
+                    );
+                    let t_s = ev.t_s.unwrap_or(-1.0);
+                    return match self.on_safety(ev.session_id, "unknown", t_s, detail).await {
+                        Ok(()) => true,
+                        Err(e) => {
+                            tracing::error!(agent_id = self.agent.id, error = ?e, "agent message failed");
+                            false
+                        }
+                    };
+                }
+                return self.protocol_error("malformed", e.to_string()).await;
+            }
         };
         let result = match msg {
             AgentMessage::Hello { .. } => {
@@ -445,7 +477,10 @@ impl Connection {
                 reason,
                 t_s,
                 detail,
-            } => self.on_safety(session_id, reason, t_s, detail).await,
+            } => {
+                self.on_safety(session_id, reason.as_str(), t_s, detail)
+                    .await
+            }
             AgentMessage::StateChange {
                 session_id,
                 state,
@@ -543,7 +578,7 @@ impl Connection {
     async fn on_safety(
         &mut self,
         session_id: Option<i64>,
-        reason: lar_core::safety::TripReason,
+        reason: &str,
         t_s: f64,
         detail: String,
     ) -> anyhow::Result<()> {
@@ -561,13 +596,13 @@ impl Connection {
             &self.state.db,
             self.agent.id,
             session_id,
-            reason.as_str(),
+            reason,
             t_s,
             &detail,
             db::now_ms(),
         )
         .await?;
-        tracing::warn!(agent_id = self.agent.id, ?session_id, reason = reason.as_str(), %detail, "safety event");
+        tracing::warn!(agent_id = self.agent.id, ?session_id, reason, %detail, "safety event");
         // As stored (with its id and patient), so a dashboard can acknowledge it.
         if let Some(e) = db::safety::get(&self.state.db, id).await? {
             self.state.live.safety_event(&e);
