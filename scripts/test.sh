@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Runs every test of the project: the Rust workspace, the dashboard's unit tests and production
-# build, then the dashboard's browser test against a real `tandem demo` (headless Chromium,
+# build, Schemathesis against a real `server serve` (scripts/schemathesis.sh; Python packages
+# pinned in scripts/schemathesis-requirements.txt), then the dashboard's browser test against a real `tandem demo` (headless Chromium,
 # installed by scripts/install-browser.sh when /usr/bin/chromium is missing; apt, so root or
 # sudo). Installs the dashboard's npm packages from web/package-lock.json.
 # This is README.md's test command; CI (.ci/run) calls it after the format and lint checks.
@@ -9,6 +10,11 @@ cd "$(dirname "$0")/.."
 
 echo "== cargo test"
 cargo test --workspace --locked
+
+echo "== schemathesis against server serve (OpenAPI conformance, no server errors)"
+# cargo test built target/debug/server already (the integration tests run it).
+cargo build -p server --locked
+bash scripts/schemathesis.sh
 
 echo "== web: npm ci, unit tests, build"
 (

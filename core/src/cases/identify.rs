@@ -71,9 +71,19 @@ pub fn parse_session_csv(text: &str) -> Result<Session, CaseError> {
             ));
         }
     }
-    if let Some(extra) = headers.iter().find(|h| !required.contains(h)) {
+    if let Some((k, extra)) = headers
+        .iter()
+        .enumerate()
+        .find(|(_, h)| !required.contains(h))
+    {
+        // A blank name (`t,y,fy,`) has no name to report: name its position instead.
+        let field = if extra.is_empty() {
+            format!("header, column {}", k + 1)
+        } else {
+            extra.clone()
+        };
         return Err(invalid(
-            extra.as_str(),
+            field,
             "unknown column (header must be `t,y,fy` or `t,x,y,fx,fy`)",
         ));
     }
@@ -131,6 +141,17 @@ pub fn parse_session_csv(text: &str) -> Result<Session, CaseError> {
         }
     }
     let dt = (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64;
+    // Finite times can still span more than f64 (`-1e308 … 1e308`: an infinite step, which the
+    // uniformity test below cannot judge) or step so finely that the rate overflows.
+    if !(dt.is_finite() && dt > 0.0 && (1.0 / dt).is_finite()) {
+        return Err(invalid(
+            "t",
+            format!(
+                "time step {dt} s out of range (sample rate {} Hz)",
+                1.0 / dt
+            ),
+        ));
+    }
     for i in 1..t.len() {
         let step = t[i] - t[i - 1];
         if (step - dt).abs() > 0.01 * dt {
@@ -290,6 +311,8 @@ mod tests {
         let bad = [
             ("t,y\n0,1\n0.001,2\n", "fy"),
             ("t,y,fy,z\n0,1,2,3\n", "z"),
+            (",t,\"y\",fy\n", "header, column 1"),
+            ("t,y,fy,\n0,1,2,\n", "header, column 4"),
             ("t,y,fy\n0,0,1\n0.001,NaN,2\n", "row 2, column y"),
             ("t,y,fy\n0,0,1\n0.001,abc,2\n", "row 2, column y"),
             ("t,y,fy\n0,0,1\n0.001,0,2\n0.001,0,2\n", "row 3, column t"),
@@ -298,6 +321,8 @@ mod tests {
                 "row 3, column t",
             ),
             ("t,y,fy\n0,0,1\n", "t"),
+            ("t,y,fy\n-1e308,0,1\n1e308,0,1\n", "t"),
+            ("t,y,fy\n0,0,1\n5e-324,0,1\n", "t"),
         ];
         for (csv, field) in bad {
             let e = parse_session_csv(csv).expect_err(csv);

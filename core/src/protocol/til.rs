@@ -71,7 +71,7 @@ impl SessionKey {
         Self(bytes)
     }
 
-    /// Parse 64 hexadecimal digits.
+    /// Parse 64 hexadecimal digits (surrounding whitespace ignored).
     pub fn from_hex(hex: &str) -> Result<Self, LarError> {
         let hex = hex.trim();
         if hex.len() != 2 * KEY_LEN {
@@ -80,15 +80,16 @@ impl SessionKey {
                 format!("must be {} hex digits, got {}", 2 * KEY_LEN, hex.len()),
             ));
         }
+        // Byte-wise: slicing the text could split a multi-byte character (a panic), and
+        // `u8::from_str_radix` would accept a sign (`"+f"`).
+        let digit = |i: usize| {
+            char::from(hex.as_bytes()[i]).to_digit(16).ok_or_else(|| {
+                LarError::invalid("session_key", format!("not hexadecimal at digit {i}"))
+            })
+        };
         let mut out = [0u8; KEY_LEN];
         for (i, b) in out.iter_mut().enumerate() {
-            let Ok(v) = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16) else {
-                return Err(LarError::invalid(
-                    "session_key",
-                    format!("not hexadecimal at digit {}", 2 * i),
-                ));
-            };
-            *b = v;
+            *b = ((digit(2 * i)? << 4) | digit(2 * i + 1)?) as u8;
         }
         Ok(Self(out))
     }
@@ -526,5 +527,8 @@ mod tests {
         assert_eq!(format!("{k:?}"), "SessionKey(<redacted>)");
         assert!(SessionKey::from_hex("abc").is_err());
         assert!(SessionKey::from_hex(&"zz".repeat(32)).is_err());
+        // 64 bytes, but a multi-byte character straddles a digit pair; and a sign is no digit.
+        assert!(SessionKey::from_hex(&format!("a{}a", "é".repeat(31))).is_err());
+        assert!(SessionKey::from_hex(&"+f".repeat(32)).is_err());
     }
 }

@@ -115,7 +115,54 @@ pub fn api_router() -> OpenApiRouter<AppState> {
 
 /// The OpenAPI document.
 pub fn openapi() -> utoipa::openapi::OpenApi {
-    api_router().split_for_parts().1
+    let mut doc = api_router().split_for_parts().1;
+    document_common_errors(&mut doc);
+    doc
+}
+
+/// The answers every operation of a kind can give, added to each so the document is as strict
+/// as the server (schemathesis checks every status against it): 415 on each operation with a
+/// JSON body (`ApiJson` refuses another `Content-Type`), 403 `cross_origin` on each
+/// authenticated write (cookie from another origin).
+fn document_common_errors(doc: &mut utoipa::openapi::OpenApi) {
+    use utoipa::openapi::{ContentBuilder, Ref, ResponseBuilder};
+    let error = |description: &str| {
+        ResponseBuilder::new()
+            .description(description)
+            .content(
+                "application/json",
+                ContentBuilder::new()
+                    .schema(Some(Ref::from_schema_name("ErrorBody")))
+                    .build(),
+            )
+            .build()
+    };
+    for item in doc.paths.paths.values_mut() {
+        let writes = [
+            &mut item.post,
+            &mut item.put,
+            &mut item.patch,
+            &mut item.delete,
+        ];
+        for op in writes.into_iter().flatten() {
+            if op.request_body.is_some() {
+                op.responses
+                    .responses
+                    .entry("415".to_owned())
+                    .or_insert_with(|| {
+                        error("unsupported_media_type: the body is not application/json").into()
+                    });
+            }
+            if op.security.is_some() {
+                op.responses
+                    .responses
+                    .entry("403".to_owned())
+                    .or_insert_with(|| {
+                        error("cross_origin: a cookie-carrying write from another origin").into()
+                    });
+            }
+        }
+    }
 }
 
 /// The whole HTTP application, API only (unmatched paths answer the JSON 404).
@@ -126,7 +173,8 @@ pub fn app(state: AppState) -> Router {
 /// The whole HTTP application; with `web_dir`, unmatched paths outside `/api/` serve the
 /// dashboard from that directory (see [`crate::web`]).
 pub fn app_with_web(state: AppState, web_dir: Option<&std::path::Path>) -> Router {
-    let (router, doc) = api_router().split_for_parts();
+    let (router, mut doc) = api_router().split_for_parts();
+    document_common_errors(&mut doc);
     let doc = std::sync::Arc::new(doc);
     let settings = state.settings.clone();
     let router = router
