@@ -330,7 +330,9 @@ async fn estop_is_relayed_and_the_safety_event_is_stored_and_seen_live() {
         (presence["type"].as_str(), presence["online"].as_bool()),
         (Some("agent_presence"), Some(true))
     );
-    let sid = session(&t, &s, "TIL", None).await;
+    // The master stays offline: the e-stop reaches the home agent and names the master offline.
+    let (master_id, _) = register(&t.client, &s, "master", None).await;
+    let sid = session(&t, &s, "TIL", Some(master_id)).await;
     start(&t, &s, sid).await;
     let _assigned = next_control(&mut h).await;
     let _start = next_control(&mut h).await;

@@ -314,6 +314,8 @@ async fn peg_in_hole_session_is_identified_per_axis_and_prescribed() {
     let p = patient(&s, &c, "P").await;
     let mut body = session_body(p, "TIL");
     body["task"] = "peg_in_hole".into();
+    body["home_agent_id"] = agent(&s, &c, "home", Some(p)).await.into();
+    body["master_agent_id"] = agent(&s, &c, "master", None).await.into();
     let (status, created) = call(&c, Method::POST, &s.url("/api/v1/sessions"), Some(body)).await;
     assert_eq!(status, StatusCode::CREATED, "{created}");
     let sid = created["id"].as_i64().expect("id");

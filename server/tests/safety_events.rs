@@ -16,7 +16,8 @@ mod common;
 use common::*;
 
 async fn running_session(t: &Therapist, s: &Server) -> i64 {
-    let sid = session(t, s, "TIL", None).await;
+    let (master_id, _) = register(&t.client, s, "master", None).await;
+    let sid = session(t, s, "TIL", Some(master_id)).await;
     start(t, s, sid).await;
     sid
 }
@@ -185,9 +186,12 @@ async fn safety_events_are_listed_acknowledged_once_and_seen_live() {
     assert_eq!(pending[0]["acknowledged"], Value::Null);
     assert_eq!(pending[0]["patient_id"], json!(a.patient_id));
     let agents = snap["agents"].as_array().expect("agents");
-    assert_eq!(agents.len(), 1, "only A's agents: {snap}");
+    // A's home agent (online) and the master of A's session (offline); nothing of B's.
+    assert_eq!(agents.len(), 2, "only A's agents: {snap}");
     assert_eq!(agents[0]["agent_id"], json!(a.home_id));
     assert_eq!(agents[0]["online"], true);
+    assert_eq!(agents[1]["role"], "master");
+    assert_eq!(agents[1]["online"], false);
     assert_eq!(snap["sessions"][0]["session_id"], json!(sid));
 
     // An empty body acknowledges without a note.

@@ -261,8 +261,8 @@ async fn a_second_til_is_refused_while_the_tool_replay_runs_on() {
 
 /// The guard on its own (no agent processes, the server in-process): an agent runs one session
 /// at a time — a second session on a busy agent is refused with 409 naming the agent and the
-/// session that holds it, and starts once that one has stopped; sessions without agents do not
-/// collide; a second TIL is refused for the TIL rule first.
+/// session that holds it, and starts once that one has stopped; a session without its robots
+/// does not start; a second TIL is refused for the TIL rule first.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn an_agent_runs_one_session_at_a_time() {
     let c = clinic().await;
@@ -299,13 +299,28 @@ async fn an_agent_runs_one_session_at_a_time() {
         json!({"error": {"code": "conflict", "field": null, "message": format!(
             "agent {} is in running session {first}; stop that session first", t.home_id)}})
     );
-    // Sessions without agents hold none.
-    for _ in 0..2 {
-        let free = new("TOOL", None, None).await;
-        assert_eq!(start_session(&t.client, &s, free).await.0, StatusCode::OK);
-    }
+    // A session without its robots does not start (issue 12: it used to run with none).
+    let free = new("TOOL", None, None).await;
+    let (st, body) = start_session(&t.client, &s, free).await;
+    assert_eq!(st, StatusCode::CONFLICT, "{body}");
+    assert!(
+        body["error"]["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("no home agent")),
+        "{body}"
+    );
+    let (other_home, _) = register(&t.client, &s, "home", Some(t.patient_id)).await;
+    let no_master = new("TIL", Some(other_home), None).await;
+    let (st, body) = start_session(&t.client, &s, no_master).await;
+    assert_eq!(st, StatusCode::CONFLICT, "{body}");
+    assert!(
+        body["error"]["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("master agent")),
+        "{body}"
+    );
     // A TIL whose agents are busy too is refused for the TIL rule first.
-    let til = new("TIL", None, Some(master_id)).await;
+    let til = new("TIL", Some(other_home), Some(master_id)).await;
     assert_eq!(start_session(&t.client, &s, til).await.0, StatusCode::OK);
     let til2 = new("TIL", Some(t.home_id), Some(master_id)).await;
     let (st, body) = start_session(&t.client, &s, til2).await;

@@ -31,11 +31,25 @@ pub async fn list_for_therapist(
         .collect()
 }
 
-/// scheduled → running. A TOOL session fixes the patient's approved prescription for its task
+/// scheduled → running, for a session with its robots (a home agent; a TIL also a master).
+/// A TOOL session fixes the patient's approved prescription for its task
 /// (a conflict if there is none); a TIL session is refused while its therapist runs another,
 /// and either while one of its agents is in another running session.
 pub async fn start(db: &SqlitePool, bus: &EventBus, s: &Session) -> Result<Session, ClinicError> {
     s.state.start()?;
+    // A running session drives robots: it needs them.
+    if s.home_agent_id.is_none() {
+        return Err(ClinicError::Conflict(
+            "the session has no home agent: it cannot start (create it with the patient's home_agent_id)"
+                .to_owned(),
+        ));
+    }
+    if s.kind == SessionKind::Til && s.master_agent_id.is_none() {
+        return Err(ClinicError::Conflict(
+            "a TIL session needs a master agent (the therapist's robot): it cannot start without one"
+                .to_owned(),
+        ));
+    }
     let prescription_id = match s.kind {
         SessionKind::Tool => Some(
             db::prescriptions::approved_for(db, s.patient_id, s.task_id)

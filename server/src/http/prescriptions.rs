@@ -123,6 +123,38 @@ pub async fn list(
     Ok(Json(out))
 }
 
+/// Largest `z_d` kept as provenance, bytes of JSON (a 2-DOF `lar desired-impedance` result with
+/// its responses is about 3 kB).
+pub const Z_D_MAX_BYTES: usize = 64 * 1024;
+
+/// `z_d` is what `lar desired-impedance` prints: a JSON object whose `dof` is the task's, of at
+/// most [`Z_D_MAX_BYTES`]. It is stored verbatim, not re-derived, so only its shape is checked.
+fn check_z_d(z: &serde_json::Value, task_dof: i64) -> Result<(), ApiError> {
+    let Some(object) = z.as_object() else {
+        return Err(ApiError::invalid(
+            "z_d",
+            "must be the JSON object `lar desired-impedance` prints",
+        ));
+    };
+    match object.get("dof").and_then(serde_json::Value::as_i64) {
+        Some(dof) if dof == task_dof => {}
+        _ => {
+            return Err(ApiError::invalid(
+                "z_d.dof",
+                format!("must be {task_dof}, the task's degrees of freedom"),
+            ));
+        }
+    }
+    let bytes = z.to_string().len();
+    if bytes > Z_D_MAX_BYTES {
+        return Err(ApiError::invalid(
+            "z_d",
+            format!("must be at most {Z_D_MAX_BYTES} bytes of JSON, got {bytes}"),
+        ));
+    }
+    Ok(())
+}
+
 /// File a proposed prescription (the patient's next version).
 #[utoipa::path(post, path = "/patients/{id}/prescriptions", tag = "prescriptions",
     request_body = NewPrescription,
@@ -152,6 +184,9 @@ pub async fn create(
         ));
     };
     let (passive, zeta_min) = validate_axes(&task.axis_names(), &req.axes)?;
+    if let Some(z) = &req.z_d {
+        check_z_d(z, task.dof)?;
+    }
     if let Some(sid) = req.source_session_id {
         let ok = db::sessions::get(&state.db, sid).await?.is_some_and(|s| {
             s.therapist_id == caller.therapist_id

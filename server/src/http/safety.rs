@@ -43,6 +43,7 @@ pub struct ListQuery {
     #[serde(default)]
     pub unacknowledged: bool,
     /// At most this many events, 1 … 1000 (default 100).
+    #[param(minimum = 1, maximum = 1000)]
     pub limit: Option<i64>,
 }
 

@@ -19,9 +19,11 @@ pub const MAX_WINDOW_MS: i64 = 31 * 24 * 3600 * 1000;
 #[derive(Debug, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct ScheduleQuery {
-    /// RFC 3339 start of the window (inclusive).
+    /// RFC 3339 start of the window (inclusive). Required (a missing one is 422 naming it).
+    #[param(required = true, format = DateTime)]
     pub from: Option<String>,
-    /// RFC 3339 end of the window (exclusive), at most 31 days after `from`.
+    /// RFC 3339 end of the window (exclusive), at most 31 days after `from`. Required.
+    #[param(required = true, format = DateTime)]
     pub to: Option<String>,
 }
 

@@ -46,6 +46,7 @@ const PAGE: i64 = 32;
 #[into_params(parameter_in = Query)]
 pub struct ValidationQuery {
     /// Most points per series, 2 … 100000 (default 2000).
+    #[param(minimum = 2, maximum = 100000)]
     pub max_points: Option<usize>,
 }
 

@@ -532,7 +532,7 @@ async fn another_therapists_data_is_404_and_left_untouched() {
         .fetch_one(&s.pool)
         .await
         .expect("count");
-    assert_eq!(n, 0);
+    assert_eq!(n, 1, "only the home agent A registered for A's session");
     let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM sessions WHERE patient_id = ?")
         .bind(w.a_patient)
         .fetch_one(&s.pool)

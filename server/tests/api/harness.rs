@@ -154,14 +154,15 @@ pub fn session_body(patient_id: i64, kind: &str) -> Value {
     })
 }
 
+/// A scheduled session of `kind` for the patient, with a new home agent of the patient (and a
+/// new master agent for TIL), so that it can start.
 pub async fn session(s: &TestServer, c: &Client, patient_id: i64, kind: &str) -> i64 {
-    let (status, body) = call(
-        c,
-        Method::POST,
-        &s.url("/api/v1/sessions"),
-        Some(session_body(patient_id, kind)),
-    )
-    .await;
+    let mut body = session_body(patient_id, kind);
+    body["home_agent_id"] = json!(agent(s, c, "home", Some(patient_id)).await);
+    if kind == "TIL" {
+        body["master_agent_id"] = json!(agent(s, c, "master", None).await);
+    }
+    let (status, body) = call(c, Method::POST, &s.url("/api/v1/sessions"), Some(body)).await;
     assert_eq!(status, StatusCode::CREATED, "{body}");
     assert_eq!(body["state"], "scheduled");
     body["id"].as_i64().expect("id")
@@ -182,4 +183,17 @@ pub async fn prescription(s: &TestServer, c: &Client, patient_id: i64) -> i64 {
     .await;
     assert_eq!(status, StatusCode::CREATED, "{body}");
     body["id"].as_i64().expect("id")
+}
+
+/// Register an agent of `role` (for `patient` when home); its id.
+pub async fn agent(s: &TestServer, c: &Client, role: &str, patient: Option<i64>) -> i64 {
+    let (status, body) = call(
+        c,
+        Method::POST,
+        &s.url("/api/v1/agents"),
+        Some(json!({"name": role, "role": role, "patient_id": patient})),
+    )
+    .await;
+    assert_eq!(status, StatusCode::CREATED, "{body}");
+    body["agent"]["id"].as_i64().expect("agent id")
 }

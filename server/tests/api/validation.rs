@@ -152,6 +152,19 @@ async fn malformed_json_is_400_and_bad_values_are_422_with_the_field() {
             json!({"task": "screwdriving", "axes": [{"axis": "y", "b": 60.0, "k": 900.0}]}),
             "axes[0].m",
         ),
+        // Issue 12, finding 7: `z_d` accepted any JSON.
+        (
+            json!({"task": "screwdriving", "axes": [{"axis": "y", "m": 1.2, "b": 60.0, "k": 900.0}], "z_d": "anything"}),
+            "z_d",
+        ),
+        (
+            json!({"task": "screwdriving", "axes": [{"axis": "y", "m": 1.2, "b": 60.0, "k": 900.0}], "z_d": {"dof": 2}}),
+            "z_d.dof",
+        ),
+        (
+            json!({"task": "screwdriving", "axes": [{"axis": "y", "m": 1.2, "b": 60.0, "k": 900.0}], "z_d": {"dof": 1, "pad": "x".repeat(70_000)}}),
+            "z_d",
+        ),
     ];
     for (body, want) in prescriptions {
         let (status, err) = call(&c, Method::POST, &rx_url, Some(body.clone())).await;
