@@ -9,6 +9,7 @@ pub mod auth;
 pub mod identification_jobs;
 pub mod identifications;
 pub mod link;
+pub mod notes;
 pub mod patients;
 pub mod prescriptions;
 pub mod recording_export;

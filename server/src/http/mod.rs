@@ -12,6 +12,7 @@ pub mod error;
 pub mod estop;
 pub mod extract;
 pub mod live;
+pub mod notes;
 pub mod ops;
 pub mod patients;
 pub mod prescriptions;
@@ -83,6 +84,8 @@ pub fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(auth::revoke_token))
         .routes(routes!(patients::list, patients::create))
         .routes(routes!(patients::get_one))
+        .routes(routes!(notes::of_patient, notes::add_to_patient))
+        .routes(routes!(notes::of_session, notes::add_to_session))
         .routes(routes!(agents::list, agents::create))
         .routes(routes!(tasks::list))
         .routes(routes!(sessions::list, sessions::create))

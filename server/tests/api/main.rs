@@ -6,6 +6,7 @@ mod harness;
 mod access;
 mod audit;
 mod auth;
+mod notes;
 mod openapi;
 mod recordings;
 mod sessions;
