@@ -67,32 +67,9 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     {
         tracing::warn!(dir = %dir.display(), "no dashboard build there (npm ci && npm run build in web/); serving the API only at its routes");
     }
-    server::run_with_web(listener, state, web_dir, shutdown_signal()).await?;
+    server::run_with_web(listener, state, web_dir, server::shutdown_signal()).await?;
     tracing::info!("stopped");
     Ok(())
-}
-
-async fn shutdown_signal() {
-    let ctrl_c = async {
-        if tokio::signal::ctrl_c().await.is_err() {
-            std::future::pending::<()>().await;
-        }
-    };
-    #[cfg(unix)]
-    let terminate = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
-            }
-            Err(_) => std::future::pending::<()>().await,
-        }
-    };
-    #[cfg(not(unix))]
-    let terminate = std::future::pending::<()>();
-    tokio::select! {
-        () = ctrl_c => {}
-        () = terminate => {}
-    }
 }
 
 /// One line of standard input, without its line break.

@@ -25,7 +25,7 @@ fn main() -> ExitCode {
     };
     let result = runtime.block_on(async {
         match cli.command {
-            Command::Demo(args) => tools::demo::run(args, shutdown_signal()).await,
+            Command::Demo(args) => tools::demo::run(args, server::shutdown_signal()).await,
             Command::BenchIngest(args) => bench_ingest(&args).await,
         }
     });
@@ -49,28 +49,4 @@ async fn bench_ingest(args: &BenchIngestArgs) -> anyhow::Result<()> {
         anyhow::bail!("verification failed: acknowledged samples lost, duplicated or not stored");
     }
     Ok(())
-}
-
-/// Ctrl-C or SIGTERM.
-async fn shutdown_signal() {
-    let ctrl_c = async {
-        if tokio::signal::ctrl_c().await.is_err() {
-            std::future::pending::<()>().await;
-        }
-    };
-    #[cfg(unix)]
-    let terminate = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
-            }
-            Err(_) => std::future::pending::<()>().await,
-        }
-    };
-    #[cfg(not(unix))]
-    let terminate = std::future::pending::<()>();
-    tokio::select! {
-        () = ctrl_c => {}
-        () = terminate => {}
-    }
 }

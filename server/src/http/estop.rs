@@ -43,19 +43,14 @@ async fn own_session(
 ) -> Result<db::sessions::Session, ApiError> {
     match db::sessions::get(&state.db, id).await? {
         Some(s) if s.therapist_id == caller.therapist_id => Ok(s),
-        other => {
-            db::audit::record(
-                &state.db,
-                caller.therapist_id,
-                other.map(|s| s.patient_id),
-                action,
-                db::audit::Outcome::Denied,
-                route,
-                db::now_ms(),
-            )
-            .await?;
-            Err(ApiError::NotFound("session"))
-        }
+        other => Err(super::sessions::denied_session(
+            state,
+            caller,
+            other.map(|s| s.patient_id),
+            action,
+            route,
+        )
+        .await),
     }
 }
 

@@ -100,18 +100,33 @@ pub(crate) async fn own_session(
             Ok(s)
         }
         other => {
-            db::audit::record(
-                &state.db,
-                caller.therapist_id,
-                other.map(|s| s.patient_id),
-                action,
-                db::audit::Outcome::Denied,
-                route,
-                db::now_ms(),
-            )
-            .await?;
-            Err(ApiError::NotFound("session"))
+            Err(denied_session(state, caller, other.map(|s| s.patient_id), action, route).await)
         }
+    }
+}
+
+/// Audit a refused access to a session (unknown, or another therapist's: `patient_id` of the
+/// session when it exists) and return the 404 to answer.
+pub(crate) async fn denied_session(
+    state: &AppState,
+    caller: Caller,
+    patient_id: Option<i64>,
+    action: &str,
+    route: &str,
+) -> ApiError {
+    let written = db::audit::record(
+        &state.db,
+        caller.therapist_id,
+        patient_id,
+        action,
+        db::audit::Outcome::Denied,
+        route,
+        db::now_ms(),
+    )
+    .await;
+    match written {
+        Ok(()) => ApiError::NotFound("session"),
+        Err(e) => e.into(),
     }
 }
 
