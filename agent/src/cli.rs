@@ -16,7 +16,7 @@ use lar_core::protocol::til::Role;
 
 use crate::session::run::{ClockKind, DriverKind, RunOptions, SimPerson};
 use crate::session::{self, Mode, Prescription};
-use lar_core::sim::ArmImpedance;
+use lar_core::sim::Msd;
 
 use crate::error::AgentError;
 use crate::rt::RealtimeRequest;
@@ -122,7 +122,7 @@ fn person_options(a: &PersonArgs, n_dof: usize) -> Result<SimPerson, AgentError>
                     ),
                 ));
             }
-            let arm = |i: usize| ArmImpedance::new(v[3 * i], v[3 * i + 1], v[3 * i + 2]);
+            let arm = |i: usize| Msd::arm(v[3 * i], v[3 * i + 1], v[3 * i + 2]);
             let x = arm(0).map_err(|e| AgentError::config("therapist", e.to_string()))?;
             let y = if n_dof == 2 {
                 arm(1).map_err(|e| AgentError::config("therapist", e.to_string()))?

@@ -12,7 +12,6 @@ use std::sync::atomic::AtomicBool;
 use agent::drivers::sim::{SimConfig, SimDriver, SimRole};
 use agent::rt::{Cycle, CycleOutcome, LoopConfig, SimClock, Tick, TripReason, run_loop};
 use agent::session::{AgentConfig, AgentCycle, AgentHandle, Mode, Prescription};
-use lar_core::control::Impedance1;
 use lar_core::protocol::til::Role;
 
 /// Arms the counter around the inner cycle's `step` only; the test's own actions (pressing the
@@ -50,17 +49,13 @@ fn agent_cycles_never_allocate() {
     assert_eq!(counting_alloc::allocations(), 0, "TIL pair");
 
     let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
-    cfg.prescription = Some(Prescription::One(Impedance1::THESIS));
+    cfg.prescription = Some(Prescription::from_axes(&[[3.89, 160.14, 3467.36]]).expect("thesis"));
     let sim = SimDriver::new(SimConfig::new(SimRole::Home, 1, 2, 5.0)).expect("sim");
     let (c, h, _rings): (_, AgentHandle, _) = AgentCycle::new(cfg, sim, None, 64).expect("cycle");
     let mut tool = Armed(c);
     run(&mut tool, &clock, 1000);
-    h.set_prescription(Prescription::One(Impedance1 {
-        mass_kg: 2.0,
-        damping_n_s_m: 120.0,
-        stiffness_n_m: 2000.0,
-    }))
-    .expect("valid");
+    h.set_prescription(Prescription::from_axes(&[[2.0, 120.0, 2000.0]]).expect("one axis"))
+        .expect("valid");
     run(&mut tool, &clock, 1000);
     h.press_estop();
     run(&mut tool, &clock, 10);

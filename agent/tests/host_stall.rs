@@ -19,7 +19,6 @@ mod common;
 use agent::drivers::sim::{SimConfig, SimDriver, SimRole};
 use agent::session::Prescription;
 use common::tool::tool_cycle;
-use lar_core::control::Impedance1;
 
 /// Stops its burners on drop (a failing assertion does not leave them behind). Each burner is
 /// the shell's own busy loop (`:` is a builtin, no grandchildren), so killing the child stops
@@ -144,7 +143,11 @@ fn five_real_clock_tool_replays_beside_two_cpu_burners_trip_nothing() {
 fn thesis_replay(seed: u64, gap: Option<f64>) -> agent::session::AgentCycle<SimDriver> {
     let mut sim = SimConfig::new(SimRole::Home, 1, seed, 10.0);
     sim.max_plant_gap_s = gap;
-    tool_cycle(sim, Prescription::One(Impedance1::THESIS), |_| {})
+    tool_cycle(
+        sim,
+        Prescription::from_axes(&[[3.89, 160.14, 3467.36]]).expect("thesis"),
+        |_| {},
+    )
 }
 
 #[test]

@@ -11,7 +11,6 @@ use agent::rt::{Cycle, LoopConfig, SimClock, run_loop};
 use agent::session::{
     AgentConfig, AgentCycle, AgentEvent, Mode, Prescription, collect_events, session_key_from_seed,
 };
-use lar_core::control::{Impedance1, Impedance2};
 use lar_core::protocol::til::{Role, TilCodec, TilPacket};
 use lar_core::safety::TripReason;
 
@@ -33,7 +32,7 @@ fn tool_with_fault(kind: SimFaultKind) -> (TripReason, i64, u64) {
         until: Duration::from_secs(10),
     });
     let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
-    cfg.prescription = Some(Prescription::One(Impedance1::THESIS));
+    cfg.prescription = Some(Prescription::from_axes(&[[3.89, 160.14, 3467.36]]).expect("thesis"));
     let (mut c, _h, rings) =
         AgentCycle::new(cfg, SimDriver::new(sim).expect("sim"), None, 16).expect("cycle");
     run(&mut c, &SimClock::new(), 3000);
@@ -171,22 +170,15 @@ fn bad_prescriptions_are_rejected_before_use_naming_the_field() {
         let sim = SimDriver::new(SimConfig::new(SimRole::Home, n, 1, 2.0)).expect("sim");
         AgentCycle::new(cfg, sim, None, 16).map(|_| ())
     };
-    let low_zeta = Impedance1 {
-        damping_n_s_m: 50.0,
-        ..Impedance1::THESIS
-    };
-    let e = build(Prescription::One(low_zeta), 1).expect_err("ζ = 0.22 < 0.6");
+    let low_zeta = Prescription::from_axes(&[[3.89, 50.0, 3467.36]]).expect("one axis");
+    let e = build(low_zeta, 1).expect_err("ζ = 0.22 < 0.6");
     assert_eq!(e.field(), Some("impedance.damping_n_s_m"));
-    let negative_k = Impedance1 {
-        stiffness_n_m: -100.0,
-        ..Impedance1::THESIS
-    };
-    let e = build(Prescription::One(negative_k), 1).expect_err("non-passive");
+    let negative_k = Prescription::from_axes(&[[3.89, 160.14, -100.0]]).expect("one axis");
+    let e = build(negative_k, 1).expect_err("non-passive");
     assert_eq!(e.field(), Some("impedance.stiffness_n_m"));
-    let mut z = Impedance2::diagonal([9.77, 1.23], [180.56, 60.82], [2316.2, 360.2]);
-    z.damping_n_s_m[0][1] = 400.0;
-    z.damping_n_s_m[1][0] = 400.0;
-    let e = build(Prescription::Two(z), 2).expect_err("Theorem 1 fails");
+    let z = Prescription::from_axes(&[[9.77, 180.56, 2316.2], [1.23, -60.82, 360.2]])
+        .expect("two axes");
+    let e = build(z, 2).expect_err("Theorem 1 fails");
     assert!(
         e.field()
             .is_some_and(|f| f.starts_with("impedance.damping")),
@@ -195,14 +187,12 @@ fn bad_prescriptions_are_rejected_before_use_naming_the_field() {
 
     // At run time: a rejected update never reaches the loop; the running impedance stays.
     let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
-    cfg.prescription = Some(Prescription::One(Impedance1::THESIS));
+    cfg.prescription = Some(Prescription::from_axes(&[[3.89, 160.14, 3467.36]]).expect("thesis"));
     let sim = SimDriver::new(SimConfig::new(SimRole::Home, 1, 1, 3.0)).expect("sim");
     let (mut c, h, rings) = AgentCycle::new(cfg, sim, None, 16).expect("cycle");
     let clock = SimClock::new();
     run(&mut c, &clock, 500);
-    let e = h
-        .set_prescription(Prescription::One(low_zeta))
-        .expect_err("rejected");
+    let e = h.set_prescription(low_zeta).expect_err("rejected");
     assert_eq!(e.field(), Some("impedance.damping_n_s_m"));
     run(&mut c, &clock, 500);
     let ev = collect_events(&rings.events);
@@ -212,12 +202,8 @@ fn bad_prescriptions_are_rejected_before_use_naming_the_field() {
     );
     assert!(!c.is_tripped());
     // A valid one blends in.
-    let soft = Impedance1 {
-        mass_kg: 2.0,
-        damping_n_s_m: 120.0,
-        stiffness_n_m: 2000.0,
-    };
-    h.set_prescription(Prescription::One(soft)).expect("valid");
+    let soft = Prescription::from_axes(&[[2.0, 120.0, 2000.0]]).expect("one axis");
+    h.set_prescription(soft).expect("valid");
     run(&mut c, &clock, 1000);
     let ev = collect_events(&rings.events);
     assert!(

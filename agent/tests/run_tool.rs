@@ -7,7 +7,7 @@ mod common;
 use agent::drivers::sim::{SimConfig, SimRole};
 use agent::session::{AgentConfig, CycleStats, Prescription};
 use common::tool::{run_sim, tool_cycle};
-use lar_core::control::{Estimation, Impedance1, Impedance2};
+use lar_core::control::Estimation;
 use lar_core::sim::{Push, PushSchedule};
 
 /// Raised-cosine pushes `(start_s, duration_s, peak_n)` (rise = fall = duration/2), shifted by
@@ -57,7 +57,7 @@ fn tool(
 
 #[test]
 fn tool_1dof_thesis_impedance_tracks_within_0_2_mm_and_beats_model_only() {
-    let p = Prescription::One(Impedance1::THESIS);
+    let p = Prescription::from_axes(&[[3.89, 160.14, 3467.36]]).expect("thesis");
     let pushes = || [schedule(&PUSHES_1DOF), PushSchedule::default()];
     let (tde, trip) = tool(1, p, Estimation::Tde, pushes(), 10.0, 11);
     let (mo, trip_mo) = tool(1, p, Estimation::ModelOnly, pushes(), 10.0, 11);
@@ -80,8 +80,8 @@ fn tool_1dof_thesis_impedance_tracks_within_0_2_mm_and_beats_model_only() {
 
 #[test]
 fn tool_2dof_printed_impedance_tracks_within_0_5_mm_and_beats_model_only() {
-    let z = Impedance2::diagonal([9.77, 1.23], [180.56, 60.82], [2316.2, 360.2]);
-    let p = Prescription::Two(z);
+    let p =
+        Prescription::from_axes(&[[9.77, 180.56, 2316.2], [1.23, 60.82, 360.2]]).expect("two axes");
     let pushes = || [schedule(&PUSHES_X), schedule(&PUSHES_Y)];
     let (tde, trip) = tool(2, p, Estimation::Tde, pushes(), 6.0, 5);
     let (mo, trip_mo) = tool(2, p, Estimation::ModelOnly, pushes(), 6.0, 5);
@@ -113,10 +113,9 @@ fn notes_2dof() -> Prescription {
     let text = std::fs::read_to_string(path).expect("bundled case");
     let out = lar_core::cases::desired_impedance::evaluate(&text).expect("case evaluates");
     let p = Prescription::parse_json(&out.to_string()).expect("prescription");
-    let Prescription::Two(z) = p else {
-        panic!("2-DOF case")
-    };
-    assert!((z.mass_kg[1][1] - 2.98).abs() < 0.01 && (z.stiffness_n_m[0][0] - 3419.0).abs() < 1.0);
+    let z = p.axes();
+    assert!(z.len() == 2, "2-DOF case");
+    assert!((z[1].m_kg - 2.98).abs() < 0.01 && (z[0].k_n_m - 3419.0).abs() < 1.0);
     p
 }
 

@@ -22,7 +22,6 @@ use agent::rt::{Cycle, Tick};
 use agent::server_link::spool::Spool;
 use agent::server_link::{LinkConfig, spawn_link};
 use agent::session::{AgentConfig, AgentCycle, Mode, Prescription};
-use lar_core::control::Impedance1;
 use lar_core::protocol::link::{LINK_VERSION, MAX_MESSAGE_BYTES, ServerMessage};
 use lar_core::protocol::til::Role;
 use lar_core::safety::TripReason;
@@ -82,7 +81,7 @@ async fn server_estop_latches_the_robot_within_one_cycle_with_the_control_queue_
     // The home robot replaying TOOL, its loop stepped here period by period.
     let driver = SimDriver::new(SimConfig::new(SimRole::Home, 1, 3, 60.0)).expect("sim");
     let mut acfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
-    acfg.prescription = Some(Prescription::One(Impedance1::THESIS));
+    acfg.prescription = Some(Prescription::from_axes(&[[3.89, 160.14, 3467.36]]).expect("thesis"));
     let (mut cycle, _h, _rings) = AgentCycle::new(acfg, driver, None, 16).expect("cycle");
     cycle.attach_remote_estop(level.clone());
     let stepped = tokio::task::spawn_blocking(move || {

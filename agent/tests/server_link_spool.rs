@@ -3,7 +3,6 @@
 
 use agent::server_link::spool::Spool;
 use agent::server_link::validate_prescription;
-use lar_core::control::Prescription;
 use lar_core::protocol::link::{
     AxisImpedance, AxisName, PrescriptionDispatch, SampleType, TelemetryFrame,
 };
@@ -123,7 +122,7 @@ fn the_agent_validates_prescriptions_itself_naming_the_field() {
     // (3.29) and the NOTES 2-DOF reduction are accepted.
     assert!(matches!(
         validate_prescription(&dispatch(vec![(AxisName::Y, 3.89, 160.14, 3467.36)]), &b),
-        Ok(Prescription::One(_))
+        Ok(p) if p.n_dof() == 1
     ));
     assert!(matches!(
         validate_prescription(
@@ -133,7 +132,7 @@ fn the_agent_validates_prescriptions_itself_naming_the_field() {
             ]),
             &b
         ),
-        Ok(Prescription::Two(_))
+        Ok(p) if p.n_dof() == 2
     ));
     // ζ = 10 / (2 √(4·3000)) ≈ 0.046 < 0.6.
     let e = validate_prescription(&dispatch(vec![(AxisName::Y, 4.0, 10.0, 3000.0)]), &b)

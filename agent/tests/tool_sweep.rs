@@ -14,7 +14,7 @@ mod common;
 use agent::drivers::sim::{SimConfig, SimRole};
 use agent::session::{AgentConfig, CycleStats, Prescription};
 use common::tool::{run_sim, tool_cycle};
-use lar_core::control::{Estimation, Impedance1};
+use lar_core::control::Estimation;
 use lar_core::safety::TripEvent;
 
 const SECONDS: f64 = 60.0;
@@ -33,11 +33,7 @@ fn screwdriving(seed: u64) -> SimConfig {
 }
 
 fn one(m: f64, b: f64, k: f64) -> Prescription {
-    Prescription::One(Impedance1 {
-        mass_kg: m,
-        damping_n_s_m: b,
-        stiffness_n_m: k,
-    })
+    Prescription::from_axes(&[[m, b, k]]).expect("one axis")
 }
 
 #[derive(Debug, Default)]

@@ -16,7 +16,6 @@ use agent::drivers::{MAX_JOINTS, RobotDriver};
 use agent::rt::{Cycle, Tick};
 use agent::session::{AgentConfig, AgentCycle, AgentEvent, Mode, Prescription, collect_events};
 use common::{eventually, loopback};
-use lar_core::control::Impedance1;
 use lar_core::protocol::bridge::{self, BridgeMessage, BridgeState, CommandMode, STATE_LEN};
 use lar_core::protocol::rdt::{RdtCommand, RdtRecord, RdtRequest, RdtScale};
 use lar_core::protocol::til::Role;
@@ -156,7 +155,7 @@ fn tool_replay_takes_its_force_from_the_netft_and_a_status_fault_trips_until_res
     );
     rdt.set_nonblocking(true).expect("nonblocking");
     let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
-    cfg.prescription = Some(Prescription::One(Impedance1::THESIS));
+    cfg.prescription = Some(Prescription::from_axes(&[[3.89, 160.14, 3467.36]]).expect("thesis"));
     let (mut cycle, handle, rings) = AgentCycle::new(cfg, driver, None, 16).expect("cycle");
     let mut rig = Rig {
         controller,

@@ -2,6 +2,7 @@
 //! (University of Alberta, 2014), shared by the Tandem server, the home agent and the `lar` CLI.
 //!
 //! Where to find things:
+//! - [`model`]: the M/B/K triple every impedance is made of.
 //! - [`kinematics`], [`dynamics`]: robot models (master Quanser 2-DOF, slave Motoman SIA5F).
 //! - [`signal`]: Savitzky-Golay and Butterworth filters, derivatives.
 //! - [`identify`]: the therapist's arm impedance from a recorded session.
@@ -25,6 +26,7 @@ pub mod dynamics;
 pub mod error;
 pub mod identify;
 pub mod kinematics;
+pub mod model;
 pub mod poly;
 pub mod protocol;
 pub mod reduce;
@@ -35,3 +37,4 @@ pub mod stability;
 pub mod teleop;
 
 pub use error::{LarError, Result};
+pub use model::Msd;

@@ -2,10 +2,10 @@
 //! `lar_core::sim::robots` (stiction-heavy Motoman slave, sensor quantisation and noise).
 //! Deterministic (seeded); a few seconds of 1 kHz loop with 10 kHz plant integration each.
 
+use lar_core::Msd;
 use lar_core::control::{
-    CosineBlend, Dfr1, Dfr2, Estimation, Impedance1, Impedance2, JointDifferentiator1,
-    JointDifferentiator2, TargetModel1, TargetModel2, TdeConfig1, TdeConfig2, TdeImpedance1,
-    TdeImpedance2, TdeInput1, TdeInput2, TdeSwitch1,
+    CosineBlend, Dfr, Estimation, Impedance, JointDifferentiator, TargetModel, TdeConfig,
+    TdeImpedance, TdeInput, TdeSwitch,
 };
 use lar_core::kinematics::planar;
 use lar_core::safety::{
@@ -45,17 +45,17 @@ struct Run1 {
 /// TOOL replay, 1-DOF: the slave under (3.22) with the thesis impedance, pushed by the patient;
 /// the target model is driven by the force the controller used (5 Hz low-passed measurement).
 fn tool_1dof(estimation: Estimation, mbar: f64, seed: u64) -> Run1 {
-    let cfg = TdeConfig1 {
-        nominal_inertia_kg_m2: mbar,
+    let cfg = TdeConfig {
+        nominal_inertia_kg_m2: [mbar],
         estimation,
-        ..TdeConfig1::THESIS
+        ..TdeConfig::<1>::THESIS
     };
-    let mut ctrl = TdeImpedance1::new(cfg, Impedance1::THESIS).expect("valid");
-    let mut target = TargetModel1::new(Impedance1::THESIS, 0.0).expect("valid");
+    let mut ctrl = TdeImpedance::new(cfg, Impedance::THESIS).expect("valid");
+    let mut target = TargetModel::new(Impedance::THESIS, [0.0]).expect("valid");
     let mut slave = OneDofRobot::thesis_slave();
     let enc = JointEncoder::MOTOMAN;
     let mut fts = ForceSensor::ati_gamma(seed);
-    let mut diff = JointDifferentiator1::new();
+    let mut diff = JointDifferentiator::new();
     let mut safety =
         SafetySupervisor::new(SupervisorConfig::with_limits(SafetyLimits::motoman_1dof()))
             .expect("valid");
@@ -64,18 +64,18 @@ fn tool_1dof(estimation: Estimation, mbar: f64, seed: u64) -> Run1 {
         let t = k as f64 * DT;
         let f = push_n(&PUSHES_1DOF, t);
         let theta = enc.read(slave.state().theta_rad);
-        let input = TdeInput1 {
-            theta_rad: theta,
-            theta_dot_rad_s: diff.step(DT, theta),
-            force_n: fts.read(f),
+        let input = TdeInput {
+            theta_rad: [theta],
+            theta_dot_rad_s: diff.step(DT, [theta]),
+            force_n: [fts.read(f)],
         };
-        let cmd = ctrl.step(DT, input);
+        let cmd = ctrl.step(DT, input)[0];
         let snapshot = SensorSnapshot {
             now_s: t,
             encoder_time_s: t,
             theta_rad: [theta],
             force_time_s: t,
-            force_n: [input.force_n],
+            force_n: input.force_n,
             cart_position_m: [lar_core::kinematics::one_dof::position_m(0.267, theta)],
             peer_last_heard_s: None,
             missed_deadlines: 0,
@@ -83,8 +83,8 @@ fn tool_1dof(estimation: Estimation, mbar: f64, seed: u64) -> Run1 {
             estop_remote: false,
         };
         let tau = safety.step(&snapshot, [cmd], DT).torque_n_m[0];
-        ctrl.set_applied_torque(tau);
-        let y_target = target.step(DT, ctrl.filtered_force_n());
+        ctrl.set_applied_torque([tau]);
+        let y_target = target.step(DT, ctrl.filtered_force_n())[0];
         let ext = slave.jacobian_m() * f;
         slave.step(DT, tau, ext);
         max_err = max_err.max((slave.position_m() - y_target).abs());
@@ -140,25 +140,25 @@ fn tool_1dof_smaller_nominal_inertia_is_smooth_but_slower_through_stiction() {
 #[test]
 fn tde_with_thesis_nominal_inertia_diverges_without_stiction() {
     // M̄ = 0.3 > 2 M_s: with the dry friction removed the delayed-estimate loop is unstable.
-    let cfg = TdeConfig1::THESIS;
-    let mut ctrl = TdeImpedance1::new(cfg, Impedance1::THESIS).expect("valid");
+    let cfg = TdeConfig::<1>::THESIS;
+    let mut ctrl = TdeImpedance::new(cfg, Impedance::THESIS).expect("valid");
     let mut slave = OneDofRobot::thesis_slave();
     slave.friction = lar_core::sim::robots::StribeckFriction::NONE;
-    let mut diff = JointDifferentiator1::new();
+    let mut diff = JointDifferentiator::new();
     let mut max_tau = 0.0f64;
     for k in 0..500 {
         let f = if k > 10 { 5.0 } else { 0.0 };
         let th = slave.state().theta_rad;
         let tau = ctrl.step(
             DT,
-            TdeInput1 {
-                theta_rad: th,
-                theta_dot_rad_s: diff.step(DT, th),
-                force_n: f,
+            TdeInput {
+                theta_rad: [th],
+                theta_dot_rad_s: diff.step(DT, [th]),
+                force_n: [f],
             },
-        );
+        )[0];
         let tau = tau.clamp(-100.0, 100.0);
-        ctrl.set_applied_torque(tau);
+        ctrl.set_applied_torque([tau]);
         max_tau = max_tau.max(tau.abs());
         let ext = slave.jacobian_m() * f;
         slave.step(DT, tau, ext);
@@ -169,42 +169,38 @@ fn tde_with_thesis_nominal_inertia_diverges_without_stiction() {
 #[test]
 fn impedance_switch_is_bumpless() {
     // Frictionless plant and M̄ = 0.05 < 2 M_s: every torque change comes from the switch.
-    let soft = Impedance1 {
-        mass_kg: 1.5,
-        damping_n_s_m: 80.0,
-        stiffness_n_m: 1200.0,
-    };
+    let soft = Impedance::diagonal([Msd::new(1.5, 80.0, 1200.0)]);
     let run = |blend: bool| -> (f64, f64) {
-        let cfg = TdeConfig1 {
-            nominal_inertia_kg_m2: 0.05,
-            ..TdeConfig1::THESIS
+        let cfg = TdeConfig {
+            nominal_inertia_kg_m2: [0.05],
+            ..TdeConfig::<1>::THESIS
         };
-        let ctrl = TdeImpedance1::new(cfg, Impedance1::THESIS).expect("valid");
-        let mut sw = TdeSwitch1::new(ctrl, 0.5).expect("valid");
+        let ctrl = TdeImpedance::new(cfg, Impedance::THESIS).expect("valid");
+        let mut sw = TdeSwitch::new(ctrl, 0.5).expect("valid");
         let mut slave = OneDofRobot::thesis_slave();
         slave.friction = lar_core::sim::robots::StribeckFriction::NONE;
-        let mut diff = JointDifferentiator1::new();
+        let mut diff = JointDifferentiator::new();
         let (mut before, mut across, mut last) = (0.0f64, 0.0f64, 0.0);
         for k in 0..3000 {
             let f = 10.0 * (1.0 - (-(k as f64) * DT / 0.2).exp());
             if k == 1500 {
                 if blend {
-                    sw.request(soft);
+                    sw.request(soft).expect("invertible");
                 } else {
                     let mut c = sw.active().clone();
-                    c.set_impedance(soft);
-                    sw = TdeSwitch1::new(c, 0.5).expect("valid");
+                    c.set_impedance(soft).expect("invertible");
+                    sw = TdeSwitch::new(c, 0.5).expect("valid");
                 }
             }
             let th = slave.state().theta_rad;
             let tau = sw.step(
                 DT,
-                TdeInput1 {
-                    theta_rad: th,
-                    theta_dot_rad_s: diff.step(DT, th),
-                    force_n: f,
+                TdeInput {
+                    theta_rad: [th],
+                    theta_dot_rad_s: diff.step(DT, [th]),
+                    force_n: [f],
                 },
-            );
+            )[0];
             let d = (tau - last).abs();
             if (1000..1500).contains(&k) {
                 before = before.max(d);
@@ -244,25 +240,25 @@ const PUSHES_Y: [(f64, f64, f64); 3] = [(0.9, 0.8, 3.0), (2.4, 1.0, -2.5), (3.6,
 
 /// TOOL replay, 2-DOF: (4.43) with the NOTES.md-reduced impedance about the task zero.
 fn tool_2dof(
-    z: Impedance2,
+    z: Impedance<2>,
     estimation: Estimation,
     mbar: [f64; 2],
     seed: u64,
 ) -> (f64, f64, Option<TripEvent>) {
     let th0 = [-9f64.to_radians(), 9f64.to_radians()];
     let p0: [f64; 2] = planar::slave_position_m(planar::THESIS_LINKS_M, th0).into();
-    let cfg = TdeConfig2 {
+    let cfg = TdeConfig {
         setpoint_m: p0,
         nominal_inertia_kg_m2: mbar,
         estimation,
-        ..TdeConfig2::THESIS
+        ..TdeConfig::<2>::THESIS
     };
-    let mut ctrl = TdeImpedance2::new(cfg, z).expect("valid");
-    let mut target = TargetModel2::new(z, p0).expect("valid");
+    let mut ctrl = TdeImpedance::new(cfg, z).expect("valid");
+    let mut target = TargetModel::new(z, p0).expect("valid");
     let mut slave = PlanarSlave::thesis(th0);
     let enc = JointEncoder::MOTOMAN;
     let mut fts = ForceSensor::ati_gamma(seed);
-    let mut diff = JointDifferentiator2::new();
+    let mut diff = JointDifferentiator::new();
     let mut safety = SafetySupervisor::new(SupervisorConfig::with_limits(
         SafetyLimits::motoman_2dof(p0),
     ))
@@ -275,7 +271,7 @@ fn tool_2dof(
         let f_meas = fts.read2(f);
         let cmd = ctrl.step(
             DT,
-            TdeInput2 {
+            TdeInput {
                 theta_rad: th,
                 theta_dot_rad_s: diff.step(DT, th),
                 force_n: f_meas,
@@ -311,8 +307,8 @@ fn tool_2dof(
 const MBAR_2DOF: [f64; 2] = [2.5, 0.2];
 
 /// The printed 2-DOF desired impedance (4.67)–(4.69), diagonal.
-fn printed_2dof() -> Impedance2 {
-    Impedance2::diagonal([9.77, 1.23], [180.56, 60.82], [2316.2, 360.2])
+fn printed_2dof() -> Impedance<2> {
+    Impedance::diagonal([Msd::new(9.77, 180.56, 2316.2), Msd::new(1.23, 60.82, 360.2)])
 }
 
 #[test]
@@ -335,7 +331,7 @@ fn tool_2dof_tde_tracks_printed_impedance_within_0_5_mm() {
 fn tool_2dof_tde_tracks_notes_reduced_impedance_within_1_mm() {
     // The soft Y axis (K/M = 130 s⁻²) builds the joint-6 breakaway torque slowly, so slow
     // returns creep behind the target: ~0.73 mm, not the 0.5 mm of the stiffer printed Z_d.
-    let z = Impedance2::notes_reduced();
+    let z = Impedance::notes_reduced();
     let (err, disp, trip) = tool_2dof(z, Estimation::Tde, MBAR_2DOF, 5);
     let (err_mo, _, trip_mo) = tool_2dof(z, Estimation::ModelOnly, MBAR_2DOF, 5);
     assert!(trip.is_none() && trip_mo.is_none(), "{trip:?} {trip_mo:?}");
@@ -354,12 +350,12 @@ fn tool_2dof_tde_tracks_notes_reduced_impedance_within_1_mm() {
 fn dfr_1dof_slave_tracks_master_and_master_reflects_k_f_times_slave_force() {
     // Therapist: hand spring-damper (Table 3.1 averages B = 55.54, K = 1454.52) to a slow
     // reference; patient: pushes plus a compliant arm (K = 300 N/m, B = 20 N·s/m) on the slave.
-    let dfr = Dfr1::thesis();
+    let dfr = Dfr::<1>::thesis();
     let mut master = OneDofRobot::thesis_master();
     let mut slave = OneDofRobot::thesis_slave();
     let (enc_m, enc_s) = (JointEncoder::QUANSER, JointEncoder::MOTOMAN);
     let mut fts = ForceSensor::ati_gamma(21);
-    let (mut dm, mut ds) = (JointDifferentiator1::new(), JointDifferentiator1::new());
+    let (mut dm, mut ds) = (JointDifferentiator::new(), JointDifferentiator::new());
     let pushes = [(1.0, 1.2, 10.0), (3.0, 1.2, -8.0)];
     let (mut max_e, mut max_w) = (0.0f64, 0.0f64);
     let mut quasi_static = Vec::new();
@@ -381,9 +377,9 @@ fn dfr_1dof_slave_tracks_master_and_master_reflects_k_f_times_slave_force() {
             enc_m.read(master.state().theta_rad),
             enc_s.read(slave.state().theta_rad),
         );
-        let (wm, ws) = (dm.step(DT, tm), ds.step(DT, ts));
-        let tau_s = dfr.slave_torque(tm, wm, ts, ws);
-        let tau_m = dfr.master_torque(tm, f_meas);
+        let (wm, ws) = (dm.step(DT, [tm])[0], ds.step(DT, [ts])[0]);
+        let tau_s = dfr.slave_torque([tm], [wm], [ts], [ws])[0];
+        let tau_m = dfr.master_torque([tm], [f_meas])[0];
         // (3.4): the master displays K_f × the measured slave force through J_m = L cos θ_m.
         assert!((tau_m - 0.5 * 0.267 * tm.cos() * f_meas).abs() < 1e-12);
         master.step(DT, tau_m, master.jacobian_m() * f_th);
@@ -418,14 +414,14 @@ fn dfr_1dof_slave_tracks_master_and_master_reflects_k_f_times_slave_force() {
 #[test]
 fn dfr_2dof_slave_tracks_q_theta_m_and_reflects_jt_kf_f() {
     let th_m0 = [-9f64.to_radians(), 0.0];
-    let dfr = Dfr2::thesis();
+    let dfr = Dfr::<2>::thesis();
     let mut master = PlanarMaster::thesis(th_m0);
     let th_s0 = planar::slave_angles_from_master_angles(th_m0);
     let mut slave = PlanarSlave::thesis(th_s0);
     let p_m0 = master.position_m();
     let (enc_m, enc_s) = (JointEncoder::QUANSER, JointEncoder::MOTOMAN);
     let mut fts = ForceSensor::ati_gamma(8);
-    let (mut dm, mut ds) = (JointDifferentiator2::new(), JointDifferentiator2::new());
+    let (mut dm, mut ds) = (JointDifferentiator::new(), JointDifferentiator::new());
     let mut max_e = [0.0f64; 2];
     for k in 0..4000 {
         let t = k as f64 * DT;
@@ -478,30 +474,30 @@ fn phase_start_dfr_to_tde_is_bumpless() {
     // The slave is held by DFR (master fixed at 0) against a 5 N push, then TOOL starts: the
     // torque is cosine-blended from the DFR output to the TDE output over 0.5 s.
     let run = |blend_s: Option<f64>| -> (f64, f64) {
-        let dfr = Dfr1::thesis();
-        let cfg = TdeConfig1 {
-            nominal_inertia_kg_m2: 0.05,
-            ..TdeConfig1::THESIS
+        let dfr = Dfr::<1>::thesis();
+        let cfg = TdeConfig {
+            nominal_inertia_kg_m2: [0.05],
+            ..TdeConfig::<1>::THESIS
         };
-        let mut tde = TdeImpedance1::new(cfg, Impedance1::THESIS).expect("valid");
+        let mut tde = TdeImpedance::new(cfg, Impedance::THESIS).expect("valid");
         let mut blend = CosineBlend::new(blend_s.unwrap_or(1e-3)).expect("valid");
         let mut slave = OneDofRobot::thesis_slave();
         slave.friction = lar_core::sim::robots::StribeckFriction::NONE;
-        let mut diff = JointDifferentiator1::new();
+        let mut diff = JointDifferentiator::new();
         let (mut before, mut across, mut last) = (0.0f64, 0.0f64, 0.0);
         for k in 0..2500 {
             let f = 5.0;
             let th = slave.state().theta_rad;
-            let w = diff.step(DT, th);
-            let tau_dfr = dfr.slave_torque(0.0, 0.0, th, w);
+            let w = diff.step(DT, [th]);
+            let tau_dfr = dfr.slave_torque([0.0], [0.0], [th], w)[0];
             let tau_tde = tde.step(
                 DT,
-                TdeInput1 {
-                    theta_rad: th,
+                TdeInput {
+                    theta_rad: [th],
                     theta_dot_rad_s: w,
-                    force_n: f,
+                    force_n: [f],
                 },
-            );
+            )[0];
             if k == 1000 {
                 blend.start();
             }
@@ -510,7 +506,7 @@ fn phase_start_dfr_to_tde_is_bumpless() {
             } else {
                 blend.step(DT, tau_dfr, tau_tde)
             };
-            tde.set_applied_torque(tau);
+            tde.set_applied_torque([tau]);
             let d = (tau - last).abs();
             if (500..1000).contains(&k) {
                 before = before.max(d);

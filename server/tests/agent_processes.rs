@@ -282,7 +282,7 @@ async fn full_lar_cycle_with_real_agents() {
         .find(|a| a["method"] == "pooled" && a["axis"] == "y")
         .expect("pooled")
         .clone();
-    let truth = lar_core::sim::ArmImpedance::table_3_1_average();
+    let truth = lar_core::sim::Msd::table_3_1_average();
     for (key, want) in [("m", truth.m_kg), ("b", truth.b_n_s_m), ("k", truth.k_n_m)] {
         let got = pooled[key].as_f64().expect("number");
         let rel = (got / want - 1.0).abs();

@@ -117,7 +117,7 @@ async fn til_session_is_identified_prescribed_and_approved() {
     start(&s, &c, sid).await;
 
     // A therapist unlike Table 3.1's average, so nothing can come from defaults.
-    let arm = lar_core::sim::ArmImpedance::new(1.6, 48.0, 1250.0).expect("arm");
+    let arm = lar_core::sim::Msd::arm(1.6, 48.0, 1250.0).expect("arm");
     let sim = simulate_screwdriving(
         &SessionConfig::new(60.0, 11),
         &AxisConfig::screwdriving(arm, None),
@@ -151,9 +151,9 @@ async fn til_session_is_identified_prescribed_and_approved() {
         lar_core::cases::desired_impedance::one_dof(
             &lar_core::cases::desired_impedance::OneDofCase::thesis_screwdriving(
                 Msd {
-                    m: pooled["m"].as_f64().expect("m"),
-                    b: pooled["b"].as_f64().expect("b"),
-                    k: pooled["k"].as_f64().expect("k"),
+                    m_kg: pooled["m"].as_f64().expect("m"),
+                    b_n_s_m: pooled["b"].as_f64().expect("b"),
+                    k_n_m: pooled["k"].as_f64().expect("k"),
                 },
                 0.6,
             ),
@@ -321,8 +321,8 @@ async fn peg_in_hole_session_is_identified_per_axis_and_prescribed() {
     let sid = created["id"].as_i64().expect("id");
     start(&s, &c, sid).await;
     // The 2-DOF arm of (4.60), as `lar simulate --dof 2`.
-    let x = lar_core::sim::ArmImpedance::new(3.379, 25.15, 980.552).expect("arm");
-    let y = lar_core::sim::ArmImpedance::new(0.518, 12.96, 112.617).expect("arm");
+    let x = lar_core::sim::Msd::arm(3.379, 25.15, 980.552).expect("arm");
+    let y = lar_core::sim::Msd::arm(0.518, 12.96, 112.617).expect("arm");
     let sim = lar_core::sim::simulate_peg_in_hole(
         &SessionConfig::new(60.0, 4),
         &AxisConfig::peg_in_hole_x(x, None),
@@ -370,7 +370,7 @@ async fn a_job_pending_at_shutdown_runs_when_the_server_starts_again() {
     start(&s, &c, sid).await;
     let sim = simulate_screwdriving(
         &SessionConfig::new(40.0, 21),
-        &AxisConfig::screwdriving(lar_core::sim::ArmImpedance::table_3_1_average(), None),
+        &AxisConfig::screwdriving(lar_core::sim::Msd::table_3_1_average(), None),
         (3.0, 15.0),
     )
     .expect("simulated");

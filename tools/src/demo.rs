@@ -16,9 +16,8 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use axum::body::Body;
 use axum::http::{Request, StatusCode, header};
+use lar_core::Msd;
 use lar_core::cases::desired_impedance::OneDofCase;
-use lar_core::sim::people::ArmImpedance;
-use lar_core::teleop::Msd;
 use serde_json::{Value, json};
 use tokio::sync::watch;
 use tower::ServiceExt;
@@ -420,15 +419,8 @@ pub async fn seed(state: &AppState) -> anyhow::Result<Seeded> {
     // Patient 1's prescription: Z_d (3.20) of the simulated therapist's arm (Table 3.1 average)
     // on the Table 3.2 teleoperator, reduced to a passive MSD with ζ ≥ ζ_min, by the same
     // `/analysis/desired-impedance` computation the identification job runs.
-    let arm = ArmImpedance::table_3_1_average();
-    let case = OneDofCase::thesis_screwdriving(
-        Msd {
-            m: arm.m_kg,
-            b: arm.b_n_s_m,
-            k: arm.k_n_m,
-        },
-        ZETA_MIN,
-    );
+    let arm = Msd::table_3_1_average();
+    let case = OneDofCase::thesis_screwdriving(arm, ZETA_MIN);
     let z_d = api
         .post(
             "/api/v1/analysis/desired-impedance",

@@ -40,8 +40,7 @@ use lar_core::sim::robots::{
     ForceSensor, JointEncoder, OneDofRobot, PlanarMaster, PlanarSlave, StribeckFriction,
 };
 use lar_core::sim::{
-    ArmImpedance, PatientAxis, PosturalSway, PushSchedule, Therapist, VoluntaryCorrection,
-    component_rng,
+    Msd, PatientAxis, PosturalSway, PushSchedule, Therapist, VoluntaryCorrection, component_rng,
 };
 
 use super::{DriverFault, MAX_JOINTS, ReadStatus, RobotDriver, RobotState, TorqueCommand};
@@ -83,7 +82,7 @@ pub struct SimConfig {
     pub n_dof: usize,
     pub seed: u64,
     /// Therapist arm per task axis (1-DOF: `[0]` is the Y axis; 2-DOF: X, Y).
-    pub therapist: [ArmImpedance; 2],
+    pub therapist: [Msd; 2],
     /// The therapist's voluntary correction per task axis (1-DOF: `[0]`).
     pub voluntary: [Option<VoluntaryCorrection>; 2],
     pub sway: PosturalSway,
@@ -118,7 +117,7 @@ impl SimConfig {
             role,
             n_dof,
             seed,
-            therapist: [ArmImpedance::table_3_1_average(); 2],
+            therapist: [Msd::table_3_1_average(); 2],
             voluntary: [None; 2],
             sway: PosturalSway {
                 rms_n: 0.1,
@@ -170,7 +169,7 @@ impl SimConfig {
             ));
         }
         for (i, a) in self.therapist.iter().enumerate() {
-            ArmImpedance::new(a.m_kg, a.b_n_s_m, a.k_n_m)
+            Msd::arm(a.m_kg, a.b_n_s_m, a.k_n_m)
                 .map_err(|e| AgentError::config(format!("sim.therapist[{i}]"), e.to_string()))?;
         }
         Ok(())
@@ -838,7 +837,7 @@ mod tests {
         // Static balance: τ + J f = 0 and f = −K y, so y = τ / (J K) and f = −τ / J.
         let mut d = SimDriver::new(quiet(SimRole::Master, 1)).expect("sim");
         let s = settle(&mut d, [0.5, 0.0], 3.0);
-        let k = ArmImpedance::table_3_1_average().k_n_m;
+        let k = Msd::table_3_1_average().k_n_m;
         let j = one_dof::THESIS_LINK_M;
         let y = d.true_position_m()[0];
         assert!((y - 0.5 / (j * k)).abs() < 0.02 * y, "y = {y}");

@@ -42,8 +42,8 @@ use futures_util::{SinkExt, StreamExt};
 use lar_core::LarError;
 use lar_core::control::Prescription;
 use lar_core::protocol::link::{
-    AgentMessage, FieldError, LINK_VERSION, MAX_MESSAGE_BYTES, PrescriptionDispatch, SampleType,
-    ServerMessage, SessionMode, TelemetryFrame, TilPairing,
+    AgentMessage, AxisImpedance, FieldError, LINK_VERSION, MAX_MESSAGE_BYTES, PrescriptionDispatch,
+    SampleType, ServerMessage, SessionMode, TelemetryFrame, TilPairing,
 };
 use lar_core::safety::ImpedanceBounds;
 use tokio::sync::{Notify, mpsc, watch};
@@ -247,12 +247,8 @@ pub fn validate_prescription(
             reason,
         },
     };
-    let triples: Vec<[f64; 3]> = d
-        .axes
-        .iter()
-        .map(|a| [a.mass_kg, a.damping_n_s_m, a.stiffness_n_m])
-        .collect();
-    let p = Prescription::from_axes(&triples).map_err(to_field)?;
+    let axes: Vec<lar_core::Msd> = d.axes.iter().map(AxisImpedance::msd).collect();
+    let p = Prescription::new(&axes).map_err(to_field)?;
     p.validate(bounds).map_err(to_field)?;
     Ok(p)
 }

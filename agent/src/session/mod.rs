@@ -10,7 +10,7 @@
 //! 4. `control` — **master**: DFR force reflection `τ_m = J_mᵀ K_f f_s` (3.4/4.25) of the
 //!    slave force reconstructed from the peer's joint torques (`f_s = J_s⁻ᵀ τ_s`); **home, TIL**:
 //!    DFR PD tracking of the peer's master angles (3.5/4.26); **home, TOOL**: TDE impedance
-//!    control (3.22/4.43) through a [`TdeSwitch1`]/[`TdeSwitch2`] (blended on parameter change);
+//!    control (3.22/4.43) through a [`TdeSwitch`] (blended on parameter change);
 //!    at a phase start (first drive, or after a reset) the output is cosine-blended from zero
 //!    ([`CosineBlend`], 0.5 s);
 //! 5. `supervise` — the [`SafetySupervisor`] (last word: zero torque + brake, latched until
@@ -44,19 +44,18 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use nalgebra::Vector2;
+use nalgebra::SVector;
 
 use lar_core::LarError;
 use lar_core::control::{
-    CosineBlend, Dfr1, Dfr2, Envelope, ErrorDynamics, Estimation, JointDifferentiator2,
-    TargetModel1, TargetModel2, TdeConfig1, TdeConfig2, TdeImpedance1, TdeImpedance2, TdeSwitch1,
-    TdeSwitch2,
+    CosineBlend, Dfr, DfrGains, Envelope, ErrorDynamics, Estimation, JointDifferentiator,
+    TargetModel, TdeConfig, TdeImpedance, TdeSwitch,
 };
-use lar_core::kinematics::{one_dof, planar};
+use lar_core::kinematics::{Dof, TaskArm, planar};
 use lar_core::protocol::til::{self, Role};
 use lar_core::safety::{
-    ImpedanceBounds, JointLimit, SafetyLimits, SafetySupervisor, SensorSnapshot, SupervisorConfig,
-    TripEvent, TripReason,
+    ImpedanceBounds, JointLimit, SafetyLimits, SafetySupervisor, SupervisorConfig, TripEvent,
+    TripReason,
 };
 
 use crate::drivers::sim::{MASTER_ZERO_RAD, slave_zero_rad};
@@ -90,7 +89,8 @@ pub struct AgentConfig {
     pub prescription: Option<Prescription>,
     /// TOOL: `Tde` (3.22/4.43) or `ModelOnly` (no TDE term, for comparison).
     pub estimation: Estimation,
-    /// TOOL: nominal inertia M̄_s; `None` → [`MBAR_1DOF`] / [`MBAR_2DOF`].
+    /// TOOL: nominal inertia M̄_s (first `n_dof` entries); `None` → [`MBAR_1DOF`] /
+    /// [`MBAR_2DOF`].
     pub nominal_inertia: Option<[f64; 2]>,
     /// TOOL: the model-following error dynamics of the TDE law ([`ErrorDynamics`]); `None`
     /// runs (3.22)/(4.43) exactly as printed. Default [`ERROR_DYNAMICS`].
@@ -192,35 +192,71 @@ pub const QUANSER_JOINT: JointLimit = JointLimit {
     max_rad: 0.8,
 };
 
-/// Limits of this agent's robot: Motoman (Appendix E) at home, Quanser at the master; 20 N;
-/// workspace ±40 mm (1-DOF) / ±60 mm (2-DOF) about the task zero.
-pub fn limits_for(role: Role, n_dof: usize) -> (Option<SafetyLimits<1>>, Option<SafetyLimits<2>>) {
-    match (role, n_dof) {
-        (Role::Home, 1) => (Some(SafetyLimits::motoman_1dof()), None),
-        (Role::Home, _) => {
-            let p0: [f64; 2] =
-                planar::slave_position_m(planar::THESIS_LINKS_M, slave_zero_rad()).into();
-            (None, Some(SafetyLimits::motoman_2dof(p0)))
-        }
-        (Role::Master, 1) => (
-            Some(SafetyLimits {
+/// What the agent needs to know of the robots of an `N`-axis task (the thesis's two, for
+/// [`Dof<1>`] and [`Dof<2>`]): their limits, joint zeros and the laws' default parameters. The
+/// cycle ([`TaskCycle`]) is one generic body over this trait.
+pub trait TaskRobots<const N: usize>: TaskArm<N> {
+    /// Limits of this agent's robot: Motoman (Appendix E) at home, Quanser at the master; 20 N;
+    /// workspace ±40 mm (1-DOF) / ±60 mm (2-DOF) about the task zero.
+    fn limits(role: Role) -> SafetyLimits<N>;
+    /// The joint angles of the task zero of `role`'s robot.
+    fn task_zero_rad(role: Role) -> [f64; N];
+    /// The TIL law's thesis gains.
+    const DFR_GAINS: DfrGains<N>;
+    /// The TOOL law's thesis configuration (M̄_s replaced by [`TaskRobots::MBAR`]).
+    const TDE: TdeConfig<N>;
+    /// The agent's M̄_s ([`MBAR_1DOF`], [`MBAR_2DOF`]).
+    const MBAR: [f64; N];
+}
+
+impl TaskRobots<1> for Dof<1> {
+    fn limits(role: Role) -> SafetyLimits<1> {
+        match role {
+            Role::Home => SafetyLimits::motoman_1dof(),
+            Role::Master => SafetyLimits {
                 joints: [QUANSER_JOINT],
                 ..SafetyLimits::motoman_1dof()
-            }),
-            None,
-        ),
-        (Role::Master, _) => {
-            let p0: [f64; 2] =
-                planar::master_position_m(planar::THESIS_LINKS_M, MASTER_ZERO_RAD).into();
-            let mut l = SafetyLimits::motoman_2dof(p0);
-            let mut j = QUANSER_JOINT;
-            l.joints = [j, j];
-            j.min_rad = MASTER_ZERO_RAD[0] - 0.8;
-            j.max_rad = MASTER_ZERO_RAD[0] + 0.8;
-            l.joints[0] = j;
-            (None, Some(l))
+            },
         }
     }
+    fn task_zero_rad(_role: Role) -> [f64; 1] {
+        [0.0]
+    }
+    const DFR_GAINS: DfrGains<1> = DfrGains::<1>::THESIS;
+    const TDE: TdeConfig<1> = TdeConfig::<1>::THESIS;
+    const MBAR: [f64; 1] = [MBAR_1DOF];
+}
+
+impl TaskRobots<2> for Dof<2> {
+    fn limits(role: Role) -> SafetyLimits<2> {
+        match role {
+            Role::Home => {
+                let p0: [f64; 2] =
+                    planar::slave_position_m(planar::THESIS_LINKS_M, slave_zero_rad()).into();
+                SafetyLimits::motoman_2dof(p0)
+            }
+            Role::Master => {
+                let p0: [f64; 2] =
+                    planar::master_position_m(planar::THESIS_LINKS_M, MASTER_ZERO_RAD).into();
+                let mut l = SafetyLimits::motoman_2dof(p0);
+                let mut j = QUANSER_JOINT;
+                l.joints = [j, j];
+                j.min_rad = MASTER_ZERO_RAD[0] - 0.8;
+                j.max_rad = MASTER_ZERO_RAD[0] + 0.8;
+                l.joints[0] = j;
+                l
+            }
+        }
+    }
+    fn task_zero_rad(role: Role) -> [f64; 2] {
+        match role {
+            Role::Master => MASTER_ZERO_RAD,
+            Role::Home => slave_zero_rad(),
+        }
+    }
+    const DFR_GAINS: DfrGains<2> = DfrGains::<2>::THESIS;
+    const TDE: TdeConfig<2> = TdeConfig::<2>::THESIS;
+    const MBAR: [f64; 2] = MBAR_2DOF;
 }
 
 /// One telemetry sample per cycle (`Copy`, fixed size).
@@ -338,148 +374,17 @@ pub struct AgentRings {
     pub events: TelemetryRx<AgentEvent>,
 }
 
+/// The control law of one side: DFR force reflection (master), DFR position tracking (home,
+/// TIL) or TDE impedance replay through a switch (home, TOOL) with the target model it is
+/// measured against.
 #[derive(Debug)]
-enum Law {
-    Master1(Dfr1),
-    Master2(Dfr2),
-    Home1(Dfr1),
-    Home2(Dfr2),
-    Tool1 {
-        sw: Box<TdeSwitch1>,
-        target: TargetModel1,
+enum Law<const N: usize> {
+    Master(Dfr<N>),
+    Home(Dfr<N>),
+    Tool {
+        sw: Box<TdeSwitch<N>>,
+        target: TargetModel<N>,
     },
-    Tool2 {
-        sw: Box<TdeSwitch2>,
-        target: TargetModel2,
-    },
-}
-
-// Built once and never moved on the hot path; boxing would only add an indirection.
-#[allow(clippy::large_enum_variant)]
-#[derive(Debug)]
-enum Supervisor {
-    One(SafetySupervisor<1>),
-    Two(SafetySupervisor<2>),
-}
-
-/// The supervisor's verdict, as 2-arrays.
-#[derive(Debug, Clone, Copy)]
-struct Verdict {
-    torque: [f64; 2],
-    brake: bool,
-    tripped: bool,
-    new_trip: Option<TripEvent>,
-}
-
-/// Snapshot fields as 2-arrays (1-DOF uses index 0).
-#[derive(Debug, Clone, Copy)]
-struct Snap {
-    now_s: f64,
-    encoder_time_s: f64,
-    force_time_s: f64,
-    theta: [f64; 2],
-    force: [f64; 2],
-    cart: [f64; 2],
-    peer_last_heard_s: Option<f64>,
-    missed_deadlines: u32,
-    estop_local: bool,
-    estop_remote: bool,
-}
-
-impl Supervisor {
-    fn step(&mut self, s: &Snap, torque: [f64; 2], dt_s: f64) -> Verdict {
-        match self {
-            Self::One(sup) => {
-                let snap = SensorSnapshot {
-                    now_s: s.now_s,
-                    encoder_time_s: s.encoder_time_s,
-                    theta_rad: [s.theta[0]],
-                    force_time_s: s.force_time_s,
-                    force_n: [s.force[0]],
-                    cart_position_m: [s.cart[0]],
-                    peer_last_heard_s: s.peer_last_heard_s,
-                    missed_deadlines: s.missed_deadlines,
-                    estop_local: s.estop_local,
-                    estop_remote: s.estop_remote,
-                };
-                let c = sup.step(&snap, [torque[0]], dt_s);
-                Verdict {
-                    torque: [c.torque_n_m[0], 0.0],
-                    brake: c.brake,
-                    tripped: c.tripped,
-                    new_trip: c.new_trip,
-                }
-            }
-            Self::Two(sup) => {
-                let snap = SensorSnapshot {
-                    now_s: s.now_s,
-                    encoder_time_s: s.encoder_time_s,
-                    theta_rad: s.theta,
-                    force_time_s: s.force_time_s,
-                    force_n: s.force,
-                    cart_position_m: s.cart,
-                    peer_last_heard_s: s.peer_last_heard_s,
-                    missed_deadlines: s.missed_deadlines,
-                    estop_local: s.estop_local,
-                    estop_remote: s.estop_remote,
-                };
-                let c = sup.step(&snap, torque, dt_s);
-                Verdict {
-                    torque: c.torque_n_m,
-                    brake: c.brake,
-                    tripped: c.tripped,
-                    new_trip: c.new_trip,
-                }
-            }
-        }
-    }
-
-    fn trip(&mut self, reason: TripReason, now_s: f64) -> Option<TripEvent> {
-        match self {
-            Self::One(s) => s.trip(reason, now_s),
-            Self::Two(s) => s.trip(reason, now_s),
-        }
-    }
-
-    fn reset(&mut self) -> Result<(), TripReason> {
-        match self {
-            Self::One(s) => s.reset(),
-            Self::Two(s) => s.reset(),
-        }
-    }
-
-    /// The largest share of its limit that the estimated joint speed and acceleration reach
-    /// on any joint this cycle.
-    fn limit_shares(&self) -> (f64, f64) {
-        fn shares<const N: usize>(s: &SafetySupervisor<N>) -> (f64, f64) {
-            let lim = s.config().limits.joints;
-            let (v, a) = (s.velocity_rad_s(), s.accel_rad_s2());
-            (0..N).fold((0.0f64, 0.0f64), |(mv, ma), i| {
-                (
-                    mv.max(v[i].abs() / lim[i].velocity_rad_s),
-                    ma.max(a[i].abs() / lim[i].accel_rad_s2),
-                )
-            })
-        }
-        match self {
-            Self::One(s) => shares(s),
-            Self::Two(s) => shares(s),
-        }
-    }
-
-    fn is_tripped(&self) -> bool {
-        match self {
-            Self::One(s) => s.is_tripped(),
-            Self::Two(s) => s.is_tripped(),
-        }
-    }
-
-    fn trip_event(&self) -> Option<TripEvent> {
-        match self {
-            Self::One(s) => s.trip_event(),
-            Self::Two(s) => s.trip_event(),
-        }
-    }
 }
 
 /// Running figures of a cycle (read after the loop ends).
@@ -530,15 +435,16 @@ impl CycleStats {
     }
 }
 
-/// The 1 kHz cycle of one agent.
+/// The 1 kHz cycle of one agent on an `N`-axis task: one generic body for screwdriving
+/// (`N = 1`) and peg-in-hole (`N = 2`). [`AgentCycle`] picks `N` from the configuration.
 #[derive(Debug)]
-pub struct AgentCycle<D: RobotDriver> {
+pub struct TaskCycle<D: RobotDriver, const N: usize> {
     config: AgentConfig,
     driver: D,
     link: Option<TilEndpoint>,
-    law: Law,
-    supervisor: Supervisor,
-    diff: JointDifferentiator2,
+    law: Law<N>,
+    supervisor: SafetySupervisor<N>,
+    diff: JointDifferentiator<N>,
     blend: CosineBlend,
     driving: bool,
     estop: Arc<AtomicBool>,
@@ -554,14 +460,48 @@ pub struct AgentCycle<D: RobotDriver> {
     tripped_by_peer: bool,
     /// A latched sensor status fault has been reported (until the next accepted reset).
     sensor_fault_reported: bool,
-    applied: [f64; 2],
+    applied: [f64; N],
+    /// The task-zero end point of this side's robot (m).
+    zero_m: SVector<f64, N>,
     stats: CycleStats,
 }
 
 /// Capacity of the event ring.
 pub const EVENT_CAPACITY: usize = 256;
 
-impl<D: RobotDriver> AgentCycle<D> {
+/// The channels of a new cycle, built before its law (so a refused law still commands the
+/// driver's safe state and nothing else exists).
+type Channels = (
+    AgentHandle,
+    CommandRx<ControlCommand>,
+    TelemetryTx<Sample>,
+    TelemetryTx<AgentEvent>,
+    AgentRings,
+    Arc<AtomicBool>,
+);
+
+fn channels(config: &AgentConfig, sample_capacity: usize) -> Channels {
+    let estop = Arc::new(AtomicBool::new(false));
+    let (ctx, crx) = command_slot();
+    let (stx, srx) = telemetry(sample_capacity);
+    let (etx, erx) = telemetry(EVENT_CAPACITY);
+    let handle = AgentHandle {
+        estop: estop.clone(),
+        commands: ctx,
+        n_dof: config.n_dof,
+        bounds: config.bounds,
+    };
+    let rings = AgentRings {
+        samples: srx,
+        events: erx,
+    };
+    (handle, crx, stx, etx, rings, estop)
+}
+
+impl<D: RobotDriver, const N: usize> TaskCycle<D, N>
+where
+    Dof<N>: TaskRobots<N>,
+{
     /// Build the cycle. TOOL needs a prescription, validated again here (bounds, Theorem 1,
     /// ζ ≥ 0.6): on rejection the driver is commanded to its safe state and the error names the
     /// field. TIL needs `link`. `sample_capacity` sizes the telemetry ring (drop-newest when
@@ -572,159 +512,120 @@ impl<D: RobotDriver> AgentCycle<D> {
         link: Option<TilEndpoint>,
         sample_capacity: usize,
     ) -> Result<(Self, AgentHandle, AgentRings), AgentError> {
-        let n = config.n_dof;
-        let fail = |driver: &mut D, e: AgentError| -> AgentError {
-            let _ = driver.safe_state(Duration::ZERO);
-            e
-        };
-        if !(1..=2).contains(&n) {
-            return Err(fail(
-                &mut driver,
-                AgentError::config("dof", format!("must be 1 or 2, got {n}")),
+        match Self::parts(&config, &driver, link.is_some()) {
+            Ok((law, supervisor)) => {
+                let (handle, commands, samples, events, rings, estop) =
+                    channels(&config, sample_capacity);
+                let zero = Dof::<N>::task_zero_rad(config.role);
+                let zero_m = match config.role {
+                    Role::Master => Dof::<N>::master_position_m(Dof::<N>::THESIS_LINKS_M, zero),
+                    Role::Home => Dof::<N>::slave_position_m(Dof::<N>::THESIS_LINKS_M, zero),
+                };
+                let cycle = Self {
+                    config,
+                    driver,
+                    link,
+                    law,
+                    supervisor,
+                    diff: JointDifferentiator::new(),
+                    blend: CosineBlend::new(HANDOVER_S)?,
+                    driving: false,
+                    estop,
+                    remote_estop: None,
+                    commands,
+                    reset_pending: false,
+                    samples,
+                    events,
+                    state: RobotState::default(),
+                    last_heard_s: None,
+                    tripped_by_peer: false,
+                    sensor_fault_reported: false,
+                    applied: [0.0; N],
+                    zero_m,
+                    stats: CycleStats::default(),
+                };
+                Ok((cycle, handle, rings))
+            }
+            Err(e) => {
+                let _ = driver.safe_state(Duration::ZERO);
+                Err(e)
+            }
+        }
+    }
+
+    /// The law and the supervisor for `c`, or why not.
+    fn parts(
+        c: &AgentConfig,
+        driver: &D,
+        has_link: bool,
+    ) -> Result<(Law<N>, SafetySupervisor<N>), AgentError> {
+        if c.n_dof != N {
+            return Err(AgentError::config(
+                "dof",
+                format!("config is {}-DOF, the cycle {N}-DOF", c.n_dof),
             ));
         }
         let joints = driver.n_joints();
-        if joints != n {
-            return Err(fail(
-                &mut driver,
-                AgentError::config("dof", format!("driver has {joints} joints, config {n}")),
+        if joints != N {
+            return Err(AgentError::config(
+                "dof",
+                format!("driver has {joints} joints, config {N}"),
             ));
         }
-        let law = match Self::build_law(&config) {
-            Ok(l) => l,
-            Err(e) => return Err(fail(&mut driver, e)),
-        };
-        if config.mode == Mode::Til && link.is_none() {
-            return Err(fail(
-                &mut driver,
-                AgentError::config("peer", "TIL needs a peer link (--peer, --bind)"),
+        let law = Self::build_law(c)?;
+        if c.mode == Mode::Til && !has_link {
+            return Err(AgentError::config(
+                "peer",
+                "TIL needs a peer link (--peer, --bind)",
             ));
         }
-        let supervisor = match limits_for(config.role, n) {
-            (Some(l), _) => {
-                let mut sc = SupervisorConfig::with_limits(l);
-                sc.watchdog = config.watchdog;
-                SafetySupervisor::new(sc)
-                    .map(Supervisor::One)
-                    .map_err(AgentError::from)
-            }
-            (_, Some(l)) => {
-                let mut sc = SupervisorConfig::with_limits(l);
-                sc.watchdog = config.watchdog;
-                SafetySupervisor::new(sc)
-                    .map(Supervisor::Two)
-                    .map_err(AgentError::from)
-            }
-            _ => Err(AgentError::config("dof", "no limits")),
-        };
-        let supervisor = match supervisor {
-            Ok(s) => s,
-            Err(e) => return Err(fail(&mut driver, e)),
-        };
-        let estop = Arc::new(AtomicBool::new(false));
-        let (ctx, crx) = command_slot();
-        let (stx, srx) = telemetry(sample_capacity);
-        let (etx, erx) = telemetry(EVENT_CAPACITY);
-        let handle = AgentHandle {
-            estop: estop.clone(),
-            commands: ctx,
-            n_dof: n,
-            bounds: config.bounds,
-        };
-        let cycle = Self {
-            config,
-            driver,
-            link,
-            law,
-            supervisor,
-            diff: JointDifferentiator2::new(),
-            blend: CosineBlend::new(HANDOVER_S)?,
-            driving: false,
-            estop,
-            remote_estop: None,
-            commands: crx,
-            reset_pending: false,
-            samples: stx,
-            events: etx,
-            state: RobotState::default(),
-            last_heard_s: None,
-            tripped_by_peer: false,
-            sensor_fault_reported: false,
-            applied: [0.0; 2],
-            stats: CycleStats::default(),
-        };
-        Ok((
-            cycle,
-            handle,
-            AgentRings {
-                samples: srx,
-                events: erx,
-            },
-        ))
+        let mut sc = SupervisorConfig::with_limits(Dof::<N>::limits(c.role));
+        sc.watchdog = c.watchdog;
+        Ok((law, SafetySupervisor::new(sc)?))
     }
 
-    fn build_law(c: &AgentConfig) -> Result<Law, AgentError> {
-        Ok(match (c.role, c.mode, c.n_dof) {
-            (Role::Master, Mode::Til, 1) => Law::Master1(Dfr1::thesis()),
-            (Role::Master, Mode::Til, _) => Law::Master2(Dfr2::thesis()),
-            (Role::Master, Mode::Tool, _) => {
+    fn build_law(c: &AgentConfig) -> Result<Law<N>, AgentError> {
+        let dfr = || Dfr::new(Dof::<N>::DFR_GAINS, Dof::<N>::THESIS_LINKS_M);
+        Ok(match (c.role, c.mode) {
+            (Role::Master, Mode::Til) => Law::Master(dfr()?),
+            (Role::Master, Mode::Tool) => {
                 return Err(AgentError::config(
                     "mode",
                     "TOOL replay runs on the home agent (role home)",
                 ));
             }
-            (Role::Home, Mode::Til, 1) => Law::Home1(Dfr1::thesis()),
-            (Role::Home, Mode::Til, _) => Law::Home2(Dfr2::thesis()),
-            (Role::Home, Mode::Tool, n) => {
+            (Role::Home, Mode::Til) => Law::Home(dfr()?),
+            (Role::Home, Mode::Tool) => {
                 let Some(p) = c.prescription else {
                     return Err(AgentError::config(
                         "impedance",
                         "TOOL needs a prescription (--impedance or --prescription)",
                     ));
                 };
-                check_prescription(&p, n, &c.bounds)?;
-                match p {
-                    Prescription::One(z) => {
-                        let envelope = match (c.envelope, limits_for(c.role, 1).0) {
-                            (Some(share), Some(l)) => Some(share.envelope(&l)?),
-                            _ => None,
-                        };
-                        let cfg = TdeConfig1 {
-                            nominal_inertia_kg_m2: c.nominal_inertia.map_or(MBAR_1DOF, |m| m[0]),
-                            estimation: c.estimation,
-                            error_dynamics: c.error_dynamics,
-                            envelope,
-                            ..TdeConfig1::THESIS
-                        };
-                        lar_core::safety::validate::validate_tde_config1(&cfg)?;
-                        let ctrl = TdeImpedance1::new(cfg, z)?;
-                        Law::Tool1 {
-                            sw: Box::new(TdeSwitch1::new(ctrl, HANDOVER_S)?),
-                            target: TargetModel1::new(z, 0.0)?,
-                        }
-                    }
-                    Prescription::Two(z) => {
-                        let p0: [f64; 2] =
-                            planar::slave_position_m(planar::THESIS_LINKS_M, slave_zero_rad())
-                                .into();
-                        let cfg = TdeConfig2 {
-                            setpoint_m: p0,
-                            nominal_inertia_kg_m2: c.nominal_inertia.unwrap_or(MBAR_2DOF),
-                            estimation: c.estimation,
-                            error_dynamics: c.error_dynamics,
-                            envelope: match (c.envelope, limits_for(c.role, 2).1) {
-                                (Some(share), Some(l)) => Some(share.envelope(&l)?),
-                                _ => None,
-                            },
-                            ..TdeConfig2::THESIS
-                        };
-                        lar_core::safety::validate::validate_tde_config2(&cfg)?;
-                        let ctrl = TdeImpedance2::new(cfg, z)?;
-                        Law::Tool2 {
-                            sw: Box::new(TdeSwitch2::new(ctrl, HANDOVER_S)?),
-                            target: TargetModel2::new(z, p0)?,
-                        }
-                    }
+                check_prescription(&p, N, &c.bounds)?;
+                let z = p.impedance::<N>()?;
+                let envelope = match c.envelope {
+                    Some(share) => Some(share.envelope(&Dof::<N>::limits(c.role))?),
+                    None => None,
+                };
+                let zero = Dof::<N>::task_zero_rad(Role::Home);
+                let p0: [f64; N] =
+                    Dof::<N>::slave_position_m(Dof::<N>::THESIS_LINKS_M, zero).into();
+                let cfg = TdeConfig {
+                    setpoint_m: p0,
+                    nominal_inertia_kg_m2: c
+                        .nominal_inertia
+                        .map_or(Dof::<N>::MBAR, |m| std::array::from_fn(|i| m[i])),
+                    estimation: c.estimation,
+                    error_dynamics: c.error_dynamics,
+                    envelope,
+                    ..Dof::<N>::TDE
+                };
+                lar_core::safety::validate::validate_tde_config(&cfg)?;
+                let ctrl = TdeImpedance::new(cfg, z)?;
+                Law::Tool {
+                    sw: Box::new(TdeSwitch::new(ctrl, HANDOVER_S)?),
+                    target: TargetModel::new(z, p0)?,
                 }
             }
         })
@@ -752,10 +653,6 @@ impl<D: RobotDriver> AgentCycle<D> {
 
     pub fn link_mut(&mut self) -> Option<&mut TilEndpoint> {
         self.link.as_mut()
-    }
-
-    pub fn link_stats(&self) -> Option<TilStats> {
-        self.link.as_ref().map(TilEndpoint::stats)
     }
 
     pub fn stats(&self) -> CycleStats {
@@ -786,52 +683,65 @@ impl<D: RobotDriver> AgentCycle<D> {
         }
     }
 
-    /// Position relative to the task zero (and the absolute one, for the workspace check).
-    fn positions(&self, q: [f64; 2]) -> ([f64; 2], [f64; 2]) {
-        if self.config.n_dof == 1 {
-            let y = one_dof::position_m(one_dof::THESIS_LINK_M, q[0]);
-            return ([y, 0.0], [y, 0.0]);
-        }
-        let (p, p0): (Vector2<f64>, Vector2<f64>) = match self.config.role {
-            Role::Master => (
-                planar::master_position_m(planar::THESIS_LINKS_M, q),
-                planar::master_position_m(planar::THESIS_LINKS_M, MASTER_ZERO_RAD),
-            ),
-            Role::Home => (
-                planar::slave_position_m(planar::THESIS_LINKS_M, q),
-                planar::slave_position_m(planar::THESIS_LINKS_M, slave_zero_rad()),
-            ),
+    /// The end point relative to the task zero and the absolute one (the workspace check).
+    fn positions(&self, q: [f64; N]) -> ([f64; N], [f64; N]) {
+        let links = Dof::<N>::THESIS_LINKS_M;
+        let p = match self.config.role {
+            Role::Master => Dof::<N>::master_position_m(links, q),
+            Role::Home => Dof::<N>::slave_position_m(links, q),
         };
-        ([p[0] - p0[0], p[1] - p0[1]], [p[0], p[1]])
+        ((p - self.zero_m).into(), p.into())
     }
 
     /// The slave's end-point position relative to its task zero from the home packet's joints.
-    fn slave_position_from_packet(n: usize, q_s: &[f64]) -> [f64; 2] {
-        if n == 1 {
-            return [one_dof::position_m(one_dof::THESIS_LINK_M, q_s[0]), 0.0];
-        }
-        let p = planar::slave_position_m(planar::THESIS_LINKS_M, [q_s[0], q_s[1]]);
-        let p0 = planar::slave_position_m(planar::THESIS_LINKS_M, slave_zero_rad());
-        [p[0] - p0[0], p[1] - p0[1]]
+    fn slave_position_from_packet(q_s: &[f64]) -> [f64; N] {
+        let links = Dof::<N>::THESIS_LINKS_M;
+        let zero = Dof::<N>::slave_position_m(links, Dof::<N>::task_zero_rad(Role::Home));
+        (Dof::<N>::slave_position_m(links, first::<N>(q_s)) - zero).into()
     }
 
-    /// The slave's task-space force from the home packet's joint torques `τ_s = J_sᵀ f_s`.
-    fn slave_force_from_packet(n: usize, q_s: &[f64], tau_s: &[f64]) -> [f64; 2] {
-        if n == 1 {
-            let j = one_dof::jacobian(one_dof::THESIS_LINK_M, q_s[0]);
-            return if j.abs() > 1e-6 {
-                [tau_s[0] / j, 0.0]
-            } else {
-                [0.0; 2]
-            };
+    /// The slave's task-space force from the home packet's joint torques `τ_s = J_sᵀ f_s`
+    /// (zero at a singular pose).
+    fn slave_force_from_packet(q_s: &[f64], tau_s: &[f64]) -> [f64; N] {
+        let links = Dof::<N>::THESIS_LINKS_M;
+        let js = Dof::<N>::slave_jacobian(links, first::<N>(q_s));
+        if Dof::<N>::singular(links, &js) {
+            return [0.0; N];
         }
-        let js = planar::slave_jacobian(planar::THESIS_LINKS_M, [q_s[0], q_s[1]]);
-        planar::cart_force_from_joint_torque(&js, Vector2::new(tau_s[0], tau_s[1]))
-            .map_or([0.0; 2], Into::into)
+        js.transpose().try_inverse().map_or([0.0; N], |jt_inv| {
+            (jt_inv * SVector::from(first::<N>(tau_s))).into()
+        })
+    }
+
+    /// The largest share of its limit that the estimated joint speed and acceleration reach
+    /// on any joint this cycle.
+    fn limit_shares(&self) -> (f64, f64) {
+        let s = &self.supervisor;
+        let lim = s.config().limits.joints;
+        let (v, a) = (s.velocity_rad_s(), s.accel_rad_s2());
+        (0..N).fold((0.0f64, 0.0f64), |(mv, ma), i| {
+            (
+                mv.max(v[i].abs() / lim[i].velocity_rad_s),
+                ma.max(a[i].abs() / lim[i].accel_rad_s2),
+            )
+        })
     }
 }
 
-impl<D: RobotDriver> Cycle for AgentCycle<D> {
+/// The first `N` entries of a packet field (zeros where it is shorter).
+fn first<const N: usize>(v: &[f64]) -> [f64; N] {
+    std::array::from_fn(|i| v.get(i).copied().unwrap_or(0.0))
+}
+
+/// Widen an `N`-vector into the 2-wide [`Sample`] layout (1-DOF uses index 0).
+fn wide<const N: usize>(v: [f64; N]) -> [f64; 2] {
+    std::array::from_fn(|i| v.get(i).copied().unwrap_or(0.0))
+}
+
+impl<D: RobotDriver, const N: usize> Cycle for TaskCycle<D, N>
+where
+    Dof<N>: TaskRobots<N>,
+{
     /// One period, stage by stage (`stages.rs`): each stage reads what the earlier ones
     /// produced and nothing else.
     fn step(&mut self, tick: &Tick) -> CycleOutcome {
@@ -867,6 +777,95 @@ impl<D: RobotDriver> Cycle for AgentCycle<D> {
                 .min(((gap.as_nanos() / period.as_nanos().max(1)) as u64).saturating_sub(1)),
             None => host_misses,
         }
+    }
+}
+
+/// The 1 kHz cycle of one agent, for a task whose axis count is known only at run time (the
+/// CLI's `--task`, the server's session): a [`TaskCycle`] of 1 or 2 axes behind one match per
+/// call. Code that knows `N` can use [`TaskCycle`] directly.
+// Built once and never moved on the hot path; boxing would only add an indirection.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug)]
+pub enum AgentCycle<D: RobotDriver> {
+    One(TaskCycle<D, 1>),
+    Two(TaskCycle<D, 2>),
+}
+
+/// `$body` on the [`TaskCycle`] inside an [`AgentCycle`].
+macro_rules! each {
+    ($self:expr, $c:ident => $body:expr) => {
+        match $self {
+            AgentCycle::One($c) => $body,
+            AgentCycle::Two($c) => $body,
+        }
+    };
+}
+
+impl<D: RobotDriver> AgentCycle<D> {
+    /// [`TaskCycle::new`] for `config.n_dof` axes (1 or 2; otherwise the driver is commanded
+    /// to its safe state and the error names `dof`).
+    pub fn new(
+        config: AgentConfig,
+        mut driver: D,
+        link: Option<TilEndpoint>,
+        sample_capacity: usize,
+    ) -> Result<(Self, AgentHandle, AgentRings), AgentError> {
+        match config.n_dof {
+            1 => TaskCycle::new(config, driver, link, sample_capacity)
+                .map(|(c, h, r)| (Self::One(c), h, r)),
+            2 => TaskCycle::new(config, driver, link, sample_capacity)
+                .map(|(c, h, r)| (Self::Two(c), h, r)),
+            n => {
+                let _ = driver.safe_state(Duration::ZERO);
+                Err(AgentError::config(
+                    "dof",
+                    format!("must be 1 or 2, got {n}"),
+                ))
+            }
+        }
+    }
+
+    pub fn attach_remote_estop(&mut self, level: Arc<AtomicBool>) {
+        each!(self, c => c.attach_remote_estop(level))
+    }
+    pub fn driver(&self) -> &D {
+        each!(self, c => c.driver())
+    }
+    pub fn driver_mut(&mut self) -> &mut D {
+        each!(self, c => c.driver_mut())
+    }
+    pub fn link(&self) -> Option<&TilEndpoint> {
+        each!(self, c => c.link())
+    }
+    pub fn link_mut(&mut self) -> Option<&mut TilEndpoint> {
+        each!(self, c => c.link_mut())
+    }
+    pub fn link_stats(&self) -> Option<TilStats> {
+        self.link().map(TilEndpoint::stats)
+    }
+    pub fn stats(&self) -> CycleStats {
+        each!(self, c => c.stats())
+    }
+    pub fn is_tripped(&self) -> bool {
+        each!(self, c => c.is_tripped())
+    }
+    pub fn trip_event(&self) -> Option<TripEvent> {
+        each!(self, c => c.trip_event())
+    }
+    pub fn config(&self) -> &AgentConfig {
+        each!(self, c => c.config())
+    }
+}
+
+impl<D: RobotDriver> Cycle for AgentCycle<D> {
+    fn step(&mut self, tick: &Tick) -> CycleOutcome {
+        each!(self, c => c.step(tick))
+    }
+    fn on_trip(&mut self, tick: &Tick, reason: crate::rt::TripReason) {
+        each!(self, c => c.on_trip(tick, reason))
+    }
+    fn robot_misses(&self, period: Duration, host_misses: u64) -> u64 {
+        each!(self, c => c.robot_misses(period, host_misses))
     }
 }
 

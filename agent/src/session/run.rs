@@ -34,7 +34,7 @@ use crate::drivers::udp_netft::{FtSpec, UdpNetFtDriver};
 use crate::error::AgentError;
 use crate::rt::{self, Clock, LoopConfig, MonotonicClock, RealtimeRequest, SimClock};
 use crate::teleop_link::{LossPolicy, TilConfig, TilEndpoint};
-use lar_core::sim::{ArmImpedance, VoluntaryCorrection};
+use lar_core::sim::{Msd, VoluntaryCorrection};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DriverKind {
@@ -91,7 +91,7 @@ pub struct RunOptions {
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SimPerson {
     /// Per task axis (1-DOF: `[0]`); `None`: Table 3.1's average arm on every axis.
-    pub therapist: Option<[ArmImpedance; 2]>,
+    pub therapist: Option<[Msd; 2]>,
     /// Voluntary corrective stiffness as a share of each axis's K (0: none).
     pub voluntary_share: f64,
     /// Reflex delay of the voluntary correction, s.

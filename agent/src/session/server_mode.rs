@@ -127,55 +127,52 @@ pub fn run_server(
         .enable_all()
         .build()
         .map_err(|e| AgentError::io("async runtime", e))?;
+    // The row width is the layout's (`channel_layout`), fixed per task and role so the
+    // telemetry ring holds plain arrays; `upload_row` fills it in the layout's order.
     match (o.role, o.n_dof) {
-        (Role::Master, 1) => rt.block_on(serve::<5>(o, s, out, |x, t| {
-            [
-                t,
-                x.position_m[0],
-                x.force_n[0],
-                x.peer_position_m[0],
-                x.peer_force_n[0],
-            ]
-        })),
-        (Role::Master, 2) => rt.block_on(serve::<9>(o, s, out, |x, t| {
-            [
-                t,
-                x.position_m[0],
-                x.position_m[1],
-                x.force_n[0],
-                x.force_n[1],
-                x.peer_position_m[0],
-                x.peer_position_m[1],
-                x.peer_force_n[0],
-                x.peer_force_n[1],
-            ]
-        })),
-        (Role::Home, 1) => rt.block_on(serve::<5>(o, s, out, |x, t| {
-            [
-                t,
-                x.position_m[0],
-                x.force_n[0],
-                x.target_m[0],
-                f64::from(u8::from(x.shaping)),
-            ]
-        })),
-        (Role::Home, 2) => rt.block_on(serve::<8>(o, s, out, |x, t| {
-            [
-                t,
-                x.position_m[0],
-                x.position_m[1],
-                x.force_n[0],
-                x.force_n[1],
-                x.target_m[0],
-                x.target_m[1],
-                f64::from(u8::from(x.shaping)),
-            ]
-        })),
+        (Role::Master, 1) => rt.block_on(serve::<5>(o, s, out)),
+        (Role::Master, 2) => rt.block_on(serve::<9>(o, s, out)),
+        (Role::Home, 1) => rt.block_on(serve::<5>(o, s, out)),
+        (Role::Home, 2) => rt.block_on(serve::<8>(o, s, out)),
         (_, n) => Err(AgentError::config(
             "dof",
             format!("must be 1 or 2, got {n}"),
         )),
     }
+}
+
+/// One telemetry row of `x` at time `t_s` in the order of [`channel_layout`]`(role, n_dof)`:
+/// `t_s`, the positions and forces of the task's axes, then the master's view of the patient
+/// side (`slave_*`) or the home agent's reference (`target_*`, `shaping`).
+pub fn upload_row<const W: usize>(
+    role: Role,
+    n_dof: usize,
+    x: &super::Sample,
+    t_s: f64,
+) -> [f64; W] {
+    let mut row = [0.0; W];
+    let mut cols = row.iter_mut();
+    let mut put = |v: f64| {
+        if let Some(c) = cols.next() {
+            *c = v;
+        }
+    };
+    put(t_s);
+    let side: [&[f64; 2]; 2] = match role {
+        Role::Master => [&x.peer_position_m, &x.peer_force_n],
+        Role::Home => [&x.target_m, &[f64::NAN; 2]],
+    };
+    let n_groups = if role == Role::Master { 4 } else { 3 };
+    for group in [&x.position_m, &x.force_n, side[0], side[1]]
+        .into_iter()
+        .take(n_groups)
+    {
+        group[..n_dof].iter().for_each(|v| put(*v));
+    }
+    if role == Role::Home {
+        put(f64::from(u8::from(x.shaping)));
+    }
+    row
 }
 
 /// A session the server assigned and has not stopped.
@@ -208,7 +205,6 @@ struct Ctx<'a, const N: usize> {
     link: LinkHandle,
     spool: Arc<Spool>,
     ring: TelemetryTx<TelemetrySample<N>>,
-    map: fn(&super::Sample, f64) -> [f64; N],
     prescriptions: BTreeMap<i64, ValidatedPrescription>,
     assigned: Option<Assignment>,
     running: Option<Running>,
@@ -224,8 +220,13 @@ async fn serve<const N: usize>(
     o: &RunOptions,
     s: &ServerOptions,
     out: &mut dyn Write,
-    map: fn(&super::Sample, f64) -> [f64; N],
 ) -> Result<bool, AgentError> {
+    if channel_layout(o.role, o.n_dof).len() != N {
+        return Err(AgentError::config(
+            "dof",
+            "row width differs from the channel layout",
+        ));
+    }
     let spool = Arc::new(
         Spool::open(&s.spool_dir, DEFAULT_SPOOL_LIMIT_BYTES).map_err(|e| io_err("spool_dir", e))?,
     );
@@ -258,7 +259,6 @@ async fn serve<const N: usize>(
         link,
         spool,
         ring,
-        map,
         prescriptions,
         assigned: None,
         running: None,
@@ -693,7 +693,7 @@ impl<const N: usize> Ctx<'_, N> {
             let index = r.offset + x.cycle;
             r.next_index = index + 1;
             if r.upload {
-                let values = (self.map)(&x, index as f64 * 1e-3);
+                let values = upload_row(self.o.role, self.o.n_dof, &x, index as f64 * 1e-3);
                 if !self.ring.push(TelemetrySample {
                     session_id: r.session_id,
                     index,
@@ -766,7 +766,7 @@ impl<const N: usize> Ctx<'_, N> {
             let index = r.offset + x.cycle;
             next_index = index + 1;
             if r.upload {
-                let values = (self.map)(&x, index as f64 * 1e-3);
+                let values = upload_row(self.o.role, self.o.n_dof, &x, index as f64 * 1e-3);
                 let _ = self.ring.push(TelemetrySample {
                     session_id: r.session_id,
                     index,
@@ -813,5 +813,41 @@ impl<const N: usize> Ctx<'_, N> {
         };
         self.emit(v);
         self.state(Some(sid), AgentState::Stopped, Some(outcome.to_owned()));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn upload_rows_follow_the_channel_layout() {
+        let x = super::super::Sample {
+            position_m: [1.0, 2.0],
+            force_n: [3.0, 4.0],
+            target_m: [5.0, 6.0],
+            peer_position_m: [7.0, 8.0],
+            peer_force_n: [9.0, 10.0],
+            shaping: true,
+            ..Default::default()
+        };
+        assert_eq!(
+            upload_row::<5>(Role::Home, 1, &x, 0.5),
+            [0.5, 1.0, 3.0, 5.0, 1.0]
+        );
+        assert_eq!(
+            upload_row::<8>(Role::Home, 2, &x, 0.5),
+            [0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 1.0]
+        );
+        assert_eq!(
+            upload_row::<5>(Role::Master, 1, &x, 0.5),
+            [0.5, 1.0, 3.0, 7.0, 9.0]
+        );
+        assert_eq!(
+            upload_row::<9>(Role::Master, 2, &x, 0.5),
+            [0.5, 1.0, 2.0, 3.0, 4.0, 7.0, 8.0, 9.0, 10.0]
+        );
+        assert_eq!(channel_layout(Role::Master, 2).len(), 9);
+        assert_eq!(channel_layout(Role::Home, 1).len(), 5);
     }
 }

@@ -11,28 +11,28 @@
 
 use std::sync::atomic::Ordering;
 
-use lar_core::control::{TdeInput1, TdeInput2};
+use lar_core::control::TdeInput;
+use lar_core::kinematics::Dof;
 use lar_core::protocol::til::{self, Role, TilPacket};
-use lar_core::safety::TripReason;
+use lar_core::safety::{Command as Verdict, SensorSnapshot, TripReason};
 
-use super::{
-    AgentCycle, AgentEvent, ControlCommand, Law, Mode, Prescription, Sample, Snap, Verdict,
-};
+use super::{AgentEvent, ControlCommand, Law, Mode, Sample, TaskCycle, TaskRobots, first, wide};
 use crate::drivers::{DriverFault, RobotDriver, RobotState, TorqueCommand};
 use crate::rt::{Cycle, Tick};
 use crate::teleop_link::{LinkState, SafeReason};
 
-/// Stage 2: what the robot and the e-stop inputs said this period (2-arrays; 1-DOF uses 0).
+/// Stage 2: what the robot and the e-stop inputs said this period.
 #[derive(Debug, Clone, Copy)]
-pub(super) struct Reading {
+pub(super) struct Reading<const N: usize> {
     pub state: RobotState,
-    pub q_rad: [f64; 2],
-    pub w_rad_s: [f64; 2],
-    pub force_n: [f64; 2],
+    pub q_rad: [f64; N],
+    pub w_rad_s: [f64; N],
+    /// Task-space force (1-DOF: the Y component of the wrench).
+    pub force_n: [f64; N],
     /// End-point position relative to the task zero.
-    pub rel_m: [f64; 2],
+    pub rel_m: [f64; N],
     /// Absolute end-point position (the workspace check).
-    pub cart_m: [f64; 2],
+    pub cart_m: [f64; N],
     /// The local button or the server's e-stop level.
     pub estop_local: bool,
     pub driver_fault: bool,
@@ -48,45 +48,61 @@ pub(super) struct PeerView {
 }
 
 /// Stage 4: the control law's torque request and, in TOOL, its reference.
-#[derive(Debug, Clone, Copy, Default)]
-pub(super) struct ControlOutput {
-    pub torque_n_m: [f64; 2],
+#[derive(Debug, Clone, Copy)]
+pub(super) struct ControlOutput<const N: usize> {
+    pub torque_n_m: [f64; N],
     /// The (shaped) reference the slave tracks, relative to the task zero.
-    pub target_m: [f64; 2],
-    /// The unshaped target model's position.
-    pub model_m: [f64; 2],
+    pub target_m: [f64; N],
+    /// The unshaped target model's position, relative to the task zero.
+    pub model_m: [f64; N],
     pub shaping: bool,
 }
 
-impl<D: RobotDriver> AgentCycle<D> {
+impl<const N: usize> Default for ControlOutput<N> {
+    fn default() -> Self {
+        Self {
+            torque_n_m: [0.0; N],
+            target_m: [0.0; N],
+            model_m: [0.0; N],
+            shaping: false,
+        }
+    }
+}
+
+fn minus<const N: usize>(a: [f64; N], b: [f64; N]) -> [f64; N] {
+    std::array::from_fn(|i| a[i] - b[i])
+}
+
+fn norm<const N: usize>(a: [f64; N]) -> f64 {
+    a.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+impl<D: RobotDriver, const N: usize> TaskCycle<D, N>
+where
+    Dof<N>: TaskRobots<N>,
+{
     /// Stage 1: the newest command from the async side (reset, new prescription).
     pub(super) fn take_command(&mut self, tick: &Tick) {
         let (cycle, t_s) = (tick.index, tick.wake.as_secs_f64());
         match self.commands.take() {
             Some(ControlCommand::Reset) => self.reset_pending = true,
-            Some(ControlCommand::Prescription(p)) => match (&mut self.law, p) {
-                (Law::Tool1 { sw, target }, Prescription::One(z)) => {
-                    sw.request(z);
-                    target.impedance = z;
-                    self.emit(AgentEvent::PrescriptionApplied { cycle, t_s });
-                }
-                (Law::Tool2 { sw, target }, Prescription::Two(z)) => {
+            Some(ControlCommand::Prescription(p)) => {
+                // Validated for this robot's axis count by `AgentHandle::set_prescription`.
+                if let (Law::Tool { sw, target }, Ok(z)) = (&mut self.law, p.impedance::<N>()) {
                     let accepted = sw.request(z).is_ok() && target.set_impedance(z).is_ok();
                     if accepted {
                         self.emit(AgentEvent::PrescriptionApplied { cycle, t_s });
                     }
                 }
-                _ => {}
-            },
+            }
             None => {}
         }
     }
 
     /// Stage 2: read the driver (a fault is counted, a status fault reported once) and the
     /// e-stop levels; joint velocity by differences at the nominal period.
-    pub(super) fn read(&mut self, tick: &Tick) -> Reading {
+    pub(super) fn read(&mut self, tick: &Tick) -> Reading<N> {
         let now = tick.wake;
-        let n = self.config.n_dof;
         let estop_local = self.estop.load(Ordering::Relaxed)
             || self
                 .remote_estop
@@ -109,12 +125,9 @@ impl<D: RobotDriver> AgentCycle<D> {
             }
         }
         let s = self.state;
-        let q = [s.q_rad[0], if n == 2 { s.q_rad[1] } else { 0.0 }];
-        let force = if n == 1 {
-            [s.wrench[1], 0.0]
-        } else {
-            [s.wrench[0], s.wrench[1]]
-        };
+        let q: [f64; N] = first(&s.q_rad);
+        // The task's axes of the wrench: Y for screwdriving, X and Y for peg-in-hole.
+        let force: [f64; N] = std::array::from_fn(|i| s.wrench[2 - N + i]);
         // The control laws are discrete-time designs at the nominal rate (TDE with L = 1
         // sample, fixed-coefficient filters), so they step by the nominal period; the
         // supervisor takes the measured dt (`supervise`). A late period is the deadline
@@ -168,7 +181,12 @@ impl<D: RobotDriver> AgentCycle<D> {
     /// Stage 4: latch a sensor fault of this period, start driving when allowed (a fresh
     /// phase: the law restarted, the reference at the measured state, the output blended in
     /// from zero) and run the control law.
-    pub(super) fn control(&mut self, tick: &Tick, r: &Reading, p: &PeerView) -> ControlOutput {
+    pub(super) fn control(
+        &mut self,
+        tick: &Tick,
+        r: &Reading<N>,
+        p: &PeerView,
+    ) -> ControlOutput<N> {
         let (cycle, now_s) = (tick.index, tick.wake.as_secs_f64());
         let dt = tick.period.as_secs_f64();
         if r.driver_fault {
@@ -179,17 +197,10 @@ impl<D: RobotDriver> AgentCycle<D> {
         if wants_drive && !self.driving {
             self.driving = true;
             self.blend.start();
-            match &mut self.law {
-                Law::Tool1 { sw, target } => {
-                    sw.restart();
-                    target.reset(r.rel_m[0], 0.0);
-                }
-                Law::Tool2 { sw, target } => {
-                    sw.restart();
-                    let p0 = target.setpoint_m;
-                    target.reset([r.rel_m[0] + p0[0], r.rel_m[1] + p0[1]], [0.0; 2]);
-                }
-                _ => {}
+            if let Law::Tool { sw, target } = &mut self.law {
+                sw.restart();
+                let p0 = target.setpoint_m;
+                target.reset(std::array::from_fn(|i| r.rel_m[i] + p0[i]), [0.0; N]);
             }
             self.emit(AgentEvent::Driving { cycle, t_s: now_s });
         }
@@ -198,69 +209,38 @@ impl<D: RobotDriver> AgentCycle<D> {
             return out;
         }
         let (q, w, force) = (r.q_rad, r.w_rad_s, r.force_n);
-        let cmd = &mut out.torque_n_m;
         match &mut self.law {
-            Law::Master1(dfr) => {
+            Law::Master(dfr) => {
                 if let Some(pk) = &p.packet {
-                    let f = Self::slave_force_from_packet(1, &pk.q_rad, &pk.tau_nm);
-                    cmd[0] = dfr.master_torque(q[0], f[0]);
+                    let f = Self::slave_force_from_packet(&pk.q_rad, &pk.tau_nm);
+                    out.torque_n_m = dfr.master_torque(q, f);
                 }
             }
-            Law::Master2(dfr) => {
+            Law::Home(dfr) => {
                 if let Some(pk) = &p.packet {
-                    let f = Self::slave_force_from_packet(2, &pk.q_rad, &pk.tau_nm);
-                    *cmd = dfr.master_torque(q, f);
+                    out.torque_n_m = dfr.slave_torque(first(&pk.q_rad), first(&pk.dq_rad_s), q, w);
                 }
             }
-            Law::Home1(dfr) => {
-                if let Some(pk) = &p.packet {
-                    cmd[0] = dfr.slave_torque(pk.q_rad[0], pk.dq_rad_s[0], q[0], w[0]);
-                }
-            }
-            Law::Home2(dfr) => {
-                if let Some(pk) = &p.packet {
-                    *cmd = dfr.slave_torque(
-                        [pk.q_rad[0], pk.q_rad[1]],
-                        [pk.dq_rad_s[0], pk.dq_rad_s[1]],
-                        q,
-                        w,
-                    );
-                }
-            }
-            Law::Tool1 { sw, target: tm } => {
-                cmd[0] = sw.step(
+            Law::Tool { sw, target: tm } => {
+                out.torque_n_m = sw.step(
                     dt,
-                    TdeInput1 {
-                        theta_rad: q[0],
-                        theta_dot_rad_s: w[0],
-                        force_n: force[0],
-                    },
-                );
-                out.model_m[0] = tm.step(dt, sw.active().filtered_force_n());
-                out.target_m[0] = sw.active().reference_position_m().unwrap_or(out.model_m[0]);
-                out.shaping = sw.active().reference_shaped();
-            }
-            Law::Tool2 { sw, target: tm } => {
-                *cmd = sw.step(
-                    dt,
-                    TdeInput2 {
+                    TdeInput {
                         theta_rad: q,
                         theta_dot_rad_s: w,
                         force_n: force,
                     },
                 );
-                let pt = tm.step(dt, sw.active().filtered_force_n());
                 let p0 = tm.setpoint_m;
-                out.model_m = [pt[0] - p0[0], pt[1] - p0[1]];
+                out.model_m = minus(tm.step(dt, sw.active().filtered_force_n()), p0);
                 out.target_m = sw
                     .active()
                     .reference_position_m()
-                    .map_or(out.model_m, |r| [r[0] - p0[0], r[1] - p0[1]]);
+                    .map_or(out.model_m, |r| minus(r, p0));
                 out.shaping = sw.active().reference_shaped();
             }
         }
         if self.blend.is_active() {
-            out.torque_n_m = self.blend.step2(dt, [0.0; 2], out.torque_n_m);
+            out.torque_n_m = self.blend.step_joints(dt, [0.0; N], out.torque_n_m);
         }
         out
     }
@@ -270,18 +250,18 @@ impl<D: RobotDriver> AgentCycle<D> {
     pub(super) fn supervise(
         &mut self,
         tick: &Tick,
-        r: &Reading,
+        r: &Reading<N>,
         p: &PeerView,
-        torque_n_m: [f64; 2],
-    ) -> Verdict {
+        torque_n_m: [f64; N],
+    ) -> Verdict<N> {
         let (cycle, now_s) = (tick.index, tick.wake.as_secs_f64());
-        let snap = Snap {
+        let snap = SensorSnapshot {
             now_s,
             encoder_time_s: r.state.received_at.as_secs_f64(),
             force_time_s: r.state.received_at.as_secs_f64(),
-            theta: r.q_rad,
-            force: r.force_n,
-            cart: r.cart_m,
+            theta_rad: r.q_rad,
+            force_n: r.force_n,
+            cart_position_m: r.cart_m,
             peer_last_heard_s: if self.link.is_some() {
                 self.last_heard_s
             } else {
@@ -335,40 +315,36 @@ impl<D: RobotDriver> AgentCycle<D> {
     /// Stage 6: write the supervised torque, or command the driver's safe state (tripped,
     /// braking or not driving); the TDE law learns the torque actually applied. Returns
     /// whether the robot is held.
-    pub(super) fn command(&mut self, tick: &Tick, v: &Verdict) -> bool {
+    pub(super) fn command(&mut self, tick: &Tick, v: &Verdict<N>) -> bool {
         let now = tick.wake;
-        let n = self.config.n_dof;
         let hold = v.tripped || v.brake || !self.driving;
         if v.tripped {
             self.driving = false;
         }
         if hold {
-            self.applied = [0.0; 2];
+            self.applied = [0.0; N];
             let _ = self.driver.safe_state(now);
         } else {
-            self.applied = v.torque;
+            self.applied = v.torque_n_m;
             let mut tc = TorqueCommand {
-                n_joints: n,
+                n_joints: N,
                 ..TorqueCommand::default()
             };
-            tc.tau_nm[..n].copy_from_slice(&v.torque[..n]);
+            tc.tau_nm[..N].copy_from_slice(&v.torque_n_m);
             if self.driver.write(now, &tc).is_err() {
                 self.stats.driver_faults += 1;
                 let _ = self.driver.safe_state(now);
             }
         }
-        match &mut self.law {
-            Law::Tool1 { sw, .. } => sw.set_applied_torque(self.applied[0]),
-            Law::Tool2 { sw, .. } => sw.set_applied_torque(self.applied),
-            _ => {}
+        if let Law::Tool { sw, .. } = &mut self.law {
+            sw.set_applied_torque(self.applied);
         }
         hold
     }
 
     /// Stage 7: send this side's state to the TIL peer (flags: `SAFE_STATE` when this side
     /// tripped for a reason of its own, `HOLDING` when held otherwise).
-    pub(super) fn tell_peer(&mut self, tick: &Tick, r: &Reading, hold: bool) {
-        let n = self.config.n_dof;
+    pub(super) fn tell_peer(&mut self, tick: &Tick, r: &Reading<N>, hold: bool) {
         let Some(link) = self.link.as_mut() else {
             return;
         };
@@ -382,14 +358,14 @@ impl<D: RobotDriver> AgentCycle<D> {
         // Master: its applied torque; home: the measured patient joint torque J_sᵀ f_p.
         let tau = match self.config.role {
             Role::Master => self.applied,
-            Role::Home => [r.state.tau_nm[0], r.state.tau_nm[1]],
+            Role::Home => first(&r.state.tau_nm),
         };
-        let finite = |a: [f64; 2]| a.map(|x| if x.is_finite() { x } else { 0.0 });
+        let finite = |a: [f64; N]| a.map(|x| if x.is_finite() { x } else { 0.0 });
         let _ = link.send(
             tick.wake,
-            &finite(r.q_rad)[..n],
-            &finite(r.w_rad_s)[..n],
-            &finite(tau)[..n],
+            &finite(r.q_rad),
+            &finite(r.w_rad_s),
+            &finite(tau),
             flags,
         );
     }
@@ -398,53 +374,52 @@ impl<D: RobotDriver> AgentCycle<D> {
     pub(super) fn record(
         &mut self,
         tick: &Tick,
-        r: &Reading,
+        r: &Reading<N>,
         p: &PeerView,
-        c: &ControlOutput,
-        v: &Verdict,
+        c: &ControlOutput<N>,
+        v: &Verdict<N>,
     ) {
-        let n = self.config.n_dof;
         let (rel, target, model, force) = (r.rel_m, c.target_m, c.model_m, r.force_n);
         let (peer_position_m, peer_force_n) = match (&p.packet, self.config.role) {
             (Some(pk), Role::Master) => (
-                Self::slave_position_from_packet(n, &pk.q_rad),
-                Self::slave_force_from_packet(n, &pk.q_rad, &pk.tau_nm),
+                wide(Self::slave_position_from_packet(&pk.q_rad)),
+                wide(Self::slave_force_from_packet(&pk.q_rad, &pk.tau_nm)),
             ),
             _ => ([0.0; 2], [0.0; 2]),
         };
         if self.driving && !v.tripped {
             self.stats.driving_cycles += 1;
-            let (vs, a_s) = self.supervisor.limit_shares();
+            let (vs, a_s) = self.limit_shares();
             if vs.is_finite() && a_s.is_finite() {
                 self.stats.peak_velocity_share = self.stats.peak_velocity_share.max(vs);
                 self.stats.peak_accel_share = self.stats.peak_accel_share.max(a_s);
             }
             if self.config.mode == Mode::Tool && !self.blend.is_active() {
-                let e = ((rel[0] - target[0]).powi(2) + (rel[1] - target[1]).powi(2)).sqrt();
+                let e = norm(minus(rel, target));
                 self.stats.tracking_max_m = self.stats.tracking_max_m.max(e);
                 self.stats.tracking_sum_sq_m2 += e * e;
                 self.stats.tracking_samples += 1;
-                let d = (target[0].powi(2) + target[1].powi(2)).sqrt();
+                let d = norm(target);
                 self.stats.target_max_m = self.stats.target_max_m.max(d);
                 if c.shaping {
                     self.stats.shaping_cycles += 1;
                 }
-                let dev = ((model[0] - target[0]).powi(2) + (model[1] - target[1]).powi(2)).sqrt();
+                let dev = norm(minus(model, target));
                 self.stats.shaping_deviation_max_m = self.stats.shaping_deviation_max_m.max(dev);
             }
         }
-        let fmag = (force[0].powi(2) + force[1].powi(2)).sqrt();
+        let fmag = norm(force);
         if fmag.is_finite() {
             self.stats.max_force_n = self.stats.max_force_n.max(fmag);
         }
         self.samples.push(Sample {
             cycle: tick.index,
             t_s: tick.deadline.as_secs_f64(),
-            q_rad: r.q_rad,
-            position_m: rel,
-            force_n: force,
-            torque_n_m: self.applied,
-            target_m: target,
+            q_rad: wide(r.q_rad),
+            position_m: wide(rel),
+            force_n: wide(force),
+            torque_n_m: wide(self.applied),
+            target_m: wide(target),
             shaping: c.shaping,
             peer_position_m,
             peer_force_n,
@@ -462,15 +437,15 @@ mod tests {
 
     use super::*;
     use crate::drivers::sim::{SimConfig, SimDriver, SimRole};
-    use crate::session::{AgentConfig, AgentHandle, AgentRings};
+    use crate::session::{AgentConfig, AgentHandle, AgentRings, Prescription};
 
     /// The thesis's 1-DOF TOOL replay on the simulated home robot, before its first period.
-    fn tool_cycle() -> (AgentCycle<SimDriver>, AgentHandle, AgentRings) {
+    fn tool_cycle() -> (TaskCycle<SimDriver, 1>, AgentHandle, AgentRings) {
         let driver = SimDriver::new(SimConfig::new(SimRole::Home, 1, 1, 10.0)).expect("sim");
         let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
         cfg.prescription =
             Some(Prescription::from_axes(&[[3.89, 160.14, 3467.36]]).expect("thesis Z_d"));
-        AgentCycle::new(cfg, driver, None, 16).expect("cycle")
+        TaskCycle::new(cfg, driver, None, 16).expect("cycle")
     }
 
     fn tick(index: u64) -> Tick {
@@ -516,7 +491,7 @@ mod tests {
             ..NO_PEER
         };
         let out = c.control(&tick(0), &r, &held);
-        assert_eq!(out.torque_n_m, [0.0; 2]);
+        assert_eq!(out.torque_n_m, [0.0]);
         assert!(!c.driving);
         let out = c.control(&tick(1), &r, &NO_PEER);
         assert!(
@@ -538,11 +513,11 @@ mod tests {
         let t = tick(0);
         let r = c.read(&t);
         let ctl = c.control(&t, &r, &NO_PEER);
-        let v = c.supervise(&t, &r, &NO_PEER, [1.0, 0.0]);
+        let v = c.supervise(&t, &r, &NO_PEER, [1.0]);
         assert!(v.tripped, "{v:?}");
         assert_eq!(v.new_trip.map(|e| e.reason), Some(TripReason::EStopLocal));
         assert!(c.command(&t, &v), "held");
-        assert_eq!(c.applied, [0.0; 2]);
+        assert_eq!(c.applied, [0.0]);
         assert!(!c.driving);
         c.record(&t, &r, &NO_PEER, &ctl, &v);
         assert_eq!(c.stats.driving_cycles, 0);

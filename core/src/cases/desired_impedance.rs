@@ -23,6 +23,7 @@ use num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Reduction {
@@ -36,6 +37,7 @@ pub struct Reduction {
     pub k_max: f64,
 }
 
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
 #[serde(rename_all = "kebab-case")]
 pub enum ReductionMethod {
@@ -43,6 +45,7 @@ pub enum ReductionMethod {
     CoefficientsL1,
 }
 
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Coefficients {
@@ -55,6 +58,7 @@ struct Dof {
     dof: u8,
 }
 
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OneDofCase {
@@ -69,6 +73,7 @@ pub struct OneDofCase {
     pub coefficients: Option<Coefficients>,
 }
 
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Master1Dof {
@@ -76,6 +81,7 @@ pub struct Master1Dof {
     pub link: f64,
 }
 
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Slave1Dof {
@@ -84,6 +90,7 @@ pub struct Slave1Dof {
     pub link: f64,
 }
 
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Controller1Dof {
@@ -94,6 +101,7 @@ pub struct Controller1Dof {
 
 pub type Mat = [[f64; 2]; 2];
 
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TwoDofCase {
@@ -107,29 +115,47 @@ pub struct TwoDofCase {
     pub report_hz: Vec<f64>,
 }
 
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Therapist2Dof {
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<Vec<f64>>))]
     pub m: Mat,
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<Vec<f64>>))]
     pub b: Mat,
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<Vec<f64>>))]
     pub k: Mat,
 }
 
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Robot2Dof {
     pub links: [f64; 2],
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<Vec<f64>>))]
     pub mass_matrix: Mat,
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<Vec<f64>>))]
     pub damping: Mat,
     pub joint_angles_deg: [f64; 2],
 }
 
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Controller2Dof {
     pub kf: [f64; 2],
     pub kv: [f64; 2],
     pub kp: [f64; 2],
+}
+
+/// The body of a `lar desired-impedance` case, for the REST document: a 1-DOF or a 2-DOF case,
+/// told apart by `dof` (the parser, [`evaluate`], reads `dof` first and then the whole case).
+#[cfg(feature = "openapi")]
+#[derive(Debug, Deserialize, utoipa::ToSchema)]
+#[serde(untagged)]
+pub enum DesiredImpedanceCase {
+    One(OneDofCase),
+    Two(TwoDofCase),
 }
 
 /// A complex value as JSON `[re, im]`.
@@ -168,9 +194,9 @@ impl ReducedMsd {
     /// The mass, damping and stiffness.
     pub fn msd(&self) -> Msd {
         Msd {
-            m: self.m,
-            b: self.b,
-            k: self.k,
+            m_kg: self.m,
+            b_n_s_m: self.b,
+            k_n_m: self.k,
         }
     }
 }
@@ -339,9 +365,9 @@ impl TwoDofCase {
         Self {
             dof: 2,
             therapist: Therapist2Dof {
-                m: diag(therapist_x.m, therapist_y.m),
-                b: diag(therapist_x.b, therapist_y.b),
-                k: diag(therapist_x.k, therapist_y.k),
+                m: diag(therapist_x.m_kg, therapist_y.m_kg),
+                b: diag(therapist_x.b_n_s_m, therapist_y.b_n_s_m),
+                k: diag(therapist_x.k_n_m, therapist_y.k_n_m),
             },
             master: Robot2Dof {
                 links: [0.254, 0.2667],
@@ -653,7 +679,7 @@ mod tests {
         );
         assert_eq!(v["response"][0].as_array().map(Vec::len), Some(2));
         assert_eq!(out.reduced(), [&r.desired]);
-        assert_eq!(r.desired.msd().k, r.desired.k);
+        assert_eq!(r.desired.msd().k_n_m, r.desired.k);
         assert_eq!(out.to_string(), v.to_string());
     }
 

@@ -8,9 +8,10 @@
 //! Blending *outputs* rather than *parameters* keeps every torque a convex combination of two
 //! validated controllers (a parameter blend of two ζ ≥ 0.6 impedances can dip below 0.6).
 
-use super::impedance::{Impedance1, Impedance2};
-use super::tde::{TdeImpedance1, TdeImpedance2, TdeInput1, TdeInput2};
+use super::impedance::Impedance;
+use super::tde::{TdeImpedance, TdeInput};
 use crate::error::{LarError, Result};
+use crate::kinematics::task::{Dof, TaskArm};
 
 /// Default handover duration (s).
 pub const DEFAULT_BLEND_S: f64 = 0.5;
@@ -83,30 +84,35 @@ impl CosineBlend {
         old + w * (new - old)
     }
 
-    /// Two-joint [`Self::step`].
-    pub fn step2(&mut self, dt_s: f64, old: [f64; 2], new: [f64; 2]) -> [f64; 2] {
+    /// [`Self::step`] on every joint.
+    pub fn step_joints<const N: usize>(
+        &mut self,
+        dt_s: f64,
+        old: [f64; N],
+        new: [f64; N],
+    ) -> [f64; N] {
         let w = self.advance(dt_s);
-        [
-            old[0] + w * (new[0] - old[0]),
-            old[1] + w * (new[1] - old[1]),
-        ]
+        std::array::from_fn(|i| old[i] + w * (new[i] - old[i]))
     }
 }
 
-/// A 1-DOF TDE controller whose impedance can be changed without a torque step: the incoming
+/// A TDE controller whose impedance can be changed without a torque step: the incoming
 /// controller is a clone of the running one (same filter state and history) with the new
 /// impedance, and the outputs are cosine-blended. A request during a blend is queued and starts
 /// when the running blend ends.
 #[derive(Debug, Clone, PartialEq)]
-pub struct TdeSwitch1 {
-    active: TdeImpedance1,
-    incoming: Option<TdeImpedance1>,
-    pending: Option<Impedance1>,
+pub struct TdeSwitch<const N: usize> {
+    active: TdeImpedance<N>,
+    incoming: Option<TdeImpedance<N>>,
+    pending: Option<Impedance<N>>,
     blend: CosineBlend,
 }
 
-impl TdeSwitch1 {
-    pub fn new(controller: TdeImpedance1, blend_s: f64) -> Result<Self> {
+impl<const N: usize> TdeSwitch<N>
+where
+    Dof<N>: TaskArm<N>,
+{
+    pub fn new(controller: TdeImpedance<N>, blend_s: f64) -> Result<Self> {
         Ok(Self {
             active: controller,
             incoming: None,
@@ -115,104 +121,11 @@ impl TdeSwitch1 {
         })
     }
 
-    /// Ask for a new impedance (validate it first with [`crate::safety::validate`]).
-    pub fn request(&mut self, impedance: Impedance1) {
+    /// Ask for a new impedance (validate it first with [`crate::safety::validate`]); fails
+    /// (nothing changes) if `M_d` is singular.
+    pub fn request(&mut self, impedance: Impedance<N>) -> Result<()> {
         if self.incoming.is_some() {
-            self.pending = Some(impedance);
-        } else {
-            let mut next = self.active.clone();
-            next.set_impedance(impedance);
-            self.incoming = Some(next);
-            self.blend.start();
-        }
-    }
-
-    pub fn is_blending(&self) -> bool {
-        self.incoming.is_some()
-    }
-    /// The impedance in force (the running one; during a blend, the outgoing one).
-    pub fn active(&self) -> &TdeImpedance1 {
-        &self.active
-    }
-
-    pub fn reset(&mut self) {
-        self.active.reset();
-        self.incoming = None;
-        self.pending = None;
-        self.blend.reset();
-    }
-
-    /// A phase start (first drive, or after a reset): the newest requested impedance takes
-    /// over at once — the caller ramps the output up from zero, so there is nothing to blend
-    /// from — and the controller forgets its history and reference.
-    pub fn restart(&mut self) {
-        if let Some(inc) = self.incoming.take() {
-            self.active = inc;
-        }
-        if let Some(p) = self.pending.take() {
-            self.active.set_impedance(p);
-        }
-        self.blend.reset();
-        self.active.reset();
-    }
-
-    /// Forward the torque actually applied (after safety) to every running controller.
-    pub fn set_applied_torque(&mut self, torque_n_m: f64) {
-        self.active.set_applied_torque(torque_n_m);
-        if let Some(c) = self.incoming.as_mut() {
-            c.set_applied_torque(torque_n_m);
-        }
-    }
-
-    /// One cycle: the blended torque (N·m). No allocation.
-    pub fn step(&mut self, dt_s: f64, input: TdeInput1) -> f64 {
-        let old = self.active.step(dt_s, input);
-        let Some(inc) = self.incoming.as_mut() else {
-            return old;
-        };
-        let new = inc.step(dt_s, input);
-        let w = self.blend.advance(dt_s);
-        let out = old + w * (new - old);
-        self.active.set_applied_torque(out);
-        inc.set_applied_torque(out);
-        if !self.blend.is_active() {
-            if let Some(done) = self.incoming.take() {
-                self.active = done;
-            }
-            if let Some(p) = self.pending.take() {
-                self.request(p);
-            }
-        }
-        out
-    }
-}
-
-/// The 2-DOF counterpart of [`TdeSwitch1`].
-#[derive(Debug, Clone, PartialEq)]
-pub struct TdeSwitch2 {
-    active: TdeImpedance2,
-    incoming: Option<TdeImpedance2>,
-    pending: Option<Impedance2>,
-    blend: CosineBlend,
-}
-
-impl TdeSwitch2 {
-    pub fn new(controller: TdeImpedance2, blend_s: f64) -> Result<Self> {
-        Ok(Self {
-            active: controller,
-            incoming: None,
-            pending: None,
-            blend: CosineBlend::new(blend_s)?,
-        })
-    }
-
-    /// Ask for a new impedance; fails (nothing changes) if `M_d` is singular.
-    pub fn request(&mut self, impedance: Impedance2) -> Result<()> {
-        if self.incoming.is_some() {
-            impedance
-                .mass()
-                .try_inverse()
-                .ok_or_else(|| LarError::invalid("impedance.mass_kg", "must be invertible"))?;
+            impedance.mass_inverse()?;
             self.pending = Some(impedance);
         } else {
             let mut next = self.active.clone();
@@ -226,7 +139,8 @@ impl TdeSwitch2 {
     pub fn is_blending(&self) -> bool {
         self.incoming.is_some()
     }
-    pub fn active(&self) -> &TdeImpedance2 {
+    /// The impedance in force (the running one; during a blend, the outgoing one).
+    pub fn active(&self) -> &TdeImpedance<N> {
         &self.active
     }
 
@@ -252,24 +166,23 @@ impl TdeSwitch2 {
         self.active.reset();
     }
 
-    pub fn set_applied_torque(&mut self, torque_n_m: [f64; 2]) {
+    /// Forward the torque actually applied (after safety) to every running controller.
+    pub fn set_applied_torque(&mut self, torque_n_m: [f64; N]) {
         self.active.set_applied_torque(torque_n_m);
         if let Some(c) = self.incoming.as_mut() {
             c.set_applied_torque(torque_n_m);
         }
     }
 
-    pub fn step(&mut self, dt_s: f64, input: TdeInput2) -> [f64; 2] {
+    /// One cycle: the blended torque (N·m). No allocation.
+    pub fn step(&mut self, dt_s: f64, input: TdeInput<N>) -> [f64; N] {
         let old = self.active.step(dt_s, input);
         let Some(inc) = self.incoming.as_mut() else {
             return old;
         };
         let new = inc.step(dt_s, input);
         let w = self.blend.advance(dt_s);
-        let out = [
-            old[0] + w * (new[0] - old[0]),
-            old[1] + w * (new[1] - old[1]),
-        ];
+        let out: [f64; N] = std::array::from_fn(|i| old[i] + w * (new[i] - old[i]));
         self.active.set_applied_torque(out);
         inc.set_applied_torque(out);
         if !self.blend.is_active() {

@@ -92,7 +92,7 @@ impl<const N: usize> Envelope<N> {
 /// The reference the model-following TDE law tracks: the target impedance
 /// `M_d p̈_r + B_d ṗ_r + K_d (p_r − p_sd) = f_p` integrated from the filtered force (RK4, force
 /// held over `dt`), its joint acceleration shaped by an optional [`Envelope`]. Without an
-/// envelope it is exactly [`super::TargetModel1`]/[`super::TargetModel2`]. `N` task axes on an
+/// envelope it is exactly [`super::TargetModel`]. `N` task axes on an
 /// `N`-joint arm; the kinematics come in with each step (Jacobian at the measured pose).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ShapedReference<const N: usize> {

@@ -15,14 +15,13 @@
 //!   force is used everywhere in the law, current and delayed.
 //! - `θ̈̃_s` is the backward difference of the supplied velocities, `(θ̇_k − θ̇_{k−1})/dt`: the
 //!   acceleration produced by the previous torque, which is what `N(t − L)` needs.
-//! - `τ̃_s` is the torque **actually applied** last cycle: call [`TdeImpedance1::set_applied_torque`]
+//! - `τ̃_s` is the torque **actually applied** last cycle: call [`TdeImpedance::set_applied_torque`]
 //!   when a blend or the safety layer changed it (otherwise the controller's own output is used).
 //! - The set-point is constant (`ẏ_sd = ÿ_sd = 0`), as in both thesis tasks.
 //! - [`Estimation::ModelOnly`] drops `N̂` (plain model-based impedance control with only `M̄_s`),
 //!   the baseline the thesis's TDE is compared against.
 //!
-//! **Model-following form (the replay law the agent runs).** With [`TdeConfig1::error_dynamics`]
-//! / [`TdeConfig2::error_dynamics`] the target impedance is integrated inside the controller as
+//! **Model-following form (the replay law the agent runs).** With [`TdeConfig::error_dynamics`] the target impedance is integrated inside the controller as
 //! a reference `y_r` ([`super::shaping::ShapedReference`], from the same filtered force) and the
 //! commanded task acceleration is `ÿ_r + 2ζω (ẏ_r − ẏ) + ω² (y_r − y)`: the time-delay control
 //! of Youcef-Toumi and Ito (reference model plus desired error dynamics, TDE cancelling the
@@ -63,14 +62,13 @@
 //! 2.7 and (2.5, 0.2) gives 1.8 (held only by stick–slip, torque chatter while sliding);
 //! (1.35, 0.12) gives 0.66.
 
-use nalgebra::{Matrix2, Vector2};
+use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
 use serde::{Deserialize, Serialize};
 
-use nalgebra::{SMatrix, SVector};
-
-use super::impedance::{Impedance1, Impedance2};
+use super::impedance::Impedance;
 use super::shaping::{Envelope, PoseJacobian, ShapedReference};
 use crate::error::{LarError, Result, finite, positive};
+use crate::kinematics::task::{Dof, TaskArm, indexed};
 use crate::kinematics::{one_dof, planar};
 use crate::signal::{Butterworth, ButterworthState};
 
@@ -104,35 +102,33 @@ pub enum Estimation {
     ModelOnly,
 }
 
-/// 1-DOF TDE configuration.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct TdeConfig1 {
-    /// `M̄_s` (kg·m²); 0.3 in section 3.5.2.
-    pub nominal_inertia_kg_m2: f64,
-    /// `L_s` (m).
-    pub link_m: f64,
-    /// Constant set-point `y_sd` (m); 0 in the thesis.
-    pub setpoint_m: f64,
+/// TDE configuration of the `N`-axis task.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TdeConfig<const N: usize> {
+    /// Diagonal of `M̄_s` (kg·m²); 0.3 in section 3.5.2, (2.5, 0.3) in (4.70).
+    pub nominal_inertia_kg_m2: [f64; N],
+    /// The slave's link lengths `L_s` (m).
+    pub links_m: [f64; N],
+    /// Constant set-point `y_sd` / `p_sd` (m, relative to the slave's joint zero).
+    pub setpoint_m: [f64; N],
     pub force_filter_order: usize,
     pub force_cutoff_hz: f64,
     /// Loop rate the force filter is designed for; `step`'s `dt_s` must be `1/sample_rate_hz`.
     pub sample_rate_hz: f64,
     pub estimation: Estimation,
-    /// `None`: (3.22) as printed. `Some`: the model-following form ([`ErrorDynamics`]).
-    #[serde(default)]
+    /// `None`: (3.22)/(4.43) as printed. `Some`: the model-following form ([`ErrorDynamics`]).
     pub error_dynamics: Option<ErrorDynamics>,
     /// Reference shaping (model-following form only): keeps the reference inside the joint
-    /// envelope ([`super::shaping`]). Not serialised (built by the agent from its limits).
-    #[serde(skip)]
-    pub envelope: Option<Envelope<1>>,
+    /// envelope ([`super::shaping`]); built by the agent from its limits.
+    pub envelope: Option<Envelope<N>>,
 }
 
-impl TdeConfig1 {
+impl TdeConfig<1> {
     /// Section 3.5.2: M̄_s = 0.3, L_s = 0.267 m, y_sd = 0, 5 Hz order-2 force filter at 1 kHz.
     pub const THESIS: Self = Self {
-        nominal_inertia_kg_m2: 0.3,
-        link_m: one_dof::THESIS_LINK_M,
-        setpoint_m: 0.0,
+        nominal_inertia_kg_m2: [0.3],
+        links_m: [one_dof::THESIS_LINK_M],
+        setpoint_m: [0.0],
         force_filter_order: 2,
         force_cutoff_hz: 5.0,
         sample_rate_hz: 1000.0,
@@ -142,211 +138,23 @@ impl TdeConfig1 {
     };
 }
 
-/// One loop sample for the 1-DOF controller.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct TdeInput1 {
-    pub theta_rad: f64,
-    pub theta_dot_rad_s: f64,
-    /// Measured end-point force `f_p` (N, raw; filtered inside).
-    pub force_n: f64,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct History1 {
-    torque_n_m: f64,
-    theta_rad: f64,
-    theta_dot_rad_s: f64,
-    force_n: f64,
-}
-
-/// 1-DOF TDE impedance controller (3.22).
-#[derive(Debug, Clone, PartialEq)]
-pub struct TdeImpedance1 {
-    config: TdeConfig1,
-    impedance: Impedance1,
-    filter: ButterworthState,
-    history: Option<History1>,
-    filtered_force_n: f64,
-    estimate_n_m: f64,
-    /// Model-following reference (with [`TdeConfig1::error_dynamics`]), relative to the
-    /// set-point; started at the measured state on the first step after construction or reset.
-    reference: Option<ShapedReference<1>>,
-    reference_started: bool,
-}
-
-fn reference1(z: &Impedance1, envelope: Option<Envelope<1>>) -> ShapedReference<1> {
-    ShapedReference::new(
-        SMatrix::from_element(1.0 / z.mass_kg),
-        SMatrix::from_element(z.damping_n_s_m),
-        SMatrix::from_element(z.stiffness_n_m),
-        envelope,
-    )
-}
-
-impl TdeImpedance1 {
-    /// Errors name `tde.<field>` or `impedance.mass_kg` (must be > 0; the full prescription
-    /// check is [`crate::safety::validate::validate_impedance1`]).
-    pub fn new(config: TdeConfig1, impedance: Impedance1) -> Result<Self> {
-        positive("tde.nominal_inertia_kg_m2", config.nominal_inertia_kg_m2)?;
-        positive("tde.link_m", config.link_m)?;
-        finite("tde.setpoint_m", config.setpoint_m)?;
-        positive("impedance.mass_kg", impedance.mass_kg)?;
-        if let Some(e) = config.error_dynamics {
-            e.validate()?;
-        }
-        let filter = Butterworth::lowpass(
-            config.force_filter_order,
-            config.force_cutoff_hz,
-            config.sample_rate_hz,
-        )
-        .map_err(|e| LarError::invalid("tde.force_filter", e.to_string()))?
-        .state();
-        let reference = config
-            .error_dynamics
-            .map(|_| reference1(&impedance, config.envelope));
-        Ok(Self {
-            config,
-            impedance,
-            filter,
-            history: None,
-            filtered_force_n: 0.0,
-            estimate_n_m: 0.0,
-            reference,
-            reference_started: false,
-        })
-    }
-
-    pub fn config(&self) -> &TdeConfig1 {
-        &self.config
-    }
-    pub fn impedance(&self) -> &Impedance1 {
-        &self.impedance
-    }
-    /// Replace the impedance immediately (use [`super::TdeSwitch1`] for a smooth change).
-    pub fn set_impedance(&mut self, impedance: Impedance1) {
-        self.impedance = impedance;
-        if let Some(r) = self.reference.as_mut() {
-            r.set_impedance(
-                SMatrix::from_element(1.0 / impedance.mass_kg),
-                SMatrix::from_element(impedance.damping_n_s_m),
-                SMatrix::from_element(impedance.stiffness_n_m),
-            );
-        }
-    }
-    /// The low-passed force of the last step (N): the input to feed a
-    /// [`super::TargetModel1`] when validating the implemented impedance.
-    pub fn filtered_force_n(&self) -> f64 {
-        self.filtered_force_n
-    }
-    /// The last `N̂` (N·m).
-    pub fn estimate_n_m(&self) -> f64 {
-        self.estimate_n_m
-    }
-
-    /// Forget history and filter state (next step starts with `N̂ = 0`, the reference at the
-    /// measured state).
-    pub fn reset(&mut self) {
-        self.filter.reset();
-        self.history = None;
-        self.filtered_force_n = 0.0;
-        self.estimate_n_m = 0.0;
-        self.reference_started = false;
-    }
-
-    /// The model-following reference position relative to the set-point (m), if
-    /// [`TdeConfig1::error_dynamics`] is set: what the slave tracks (the target model, shaped
-    /// by the envelope where it would leave it).
-    pub fn reference_position_m(&self) -> Option<f64> {
-        self.reference.as_ref().map(|r| r.position_m()[0])
-    }
-
-    /// Whether the last step shaped the reference ([`super::shaping`]).
-    pub fn reference_shaped(&self) -> bool {
-        self.reference.as_ref().is_some_and(ShapedReference::shaped)
-    }
-
-    /// Overwrite the remembered `τ̃_s` with the torque actually applied this cycle.
-    pub fn set_applied_torque(&mut self, torque_n_m: f64) {
-        if let Some(h) = self.history.as_mut() {
-            h.torque_n_m = torque_n_m;
-        }
-    }
-
-    /// One control cycle: the joint torque (N·m) per (3.22). At a singular pose
-    /// (|cos θ| < 1e-6) the previous torque is held. No allocation.
-    pub fn step(&mut self, dt_s: f64, input: TdeInput1) -> f64 {
-        let cfg = &self.config;
-        let z = &self.impedance;
-        let l = cfg.link_m;
-        let mbar = cfg.nominal_inertia_kg_m2;
-        let f = self.filter.step(input.force_n);
-        self.filtered_force_n = f;
-        let (s, c) = input.theta_rad.sin_cos();
-        let j = l * c;
-        let w = input.theta_dot_rad_s;
-
-        let estimate = match (cfg.estimation, self.history) {
-            (Estimation::Tde, Some(h)) if dt_s > 0.0 => {
-                let acc_prev = (w - h.theta_dot_rad_s) / dt_s;
-                h.torque_n_m + l * h.theta_rad.cos() * h.force_n - mbar * acc_prev
-            }
-            _ => 0.0,
-        };
-        let torque = if j.abs() < 1e-6 * l {
-            self.history.map_or(0.0, |h| h.torque_n_m)
-        } else {
-            let y = l * s - cfg.setpoint_m;
-            let ydot = j * w;
-            let a_y = match (self.reference.as_mut(), cfg.error_dynamics) {
-                (Some(r), Some(e)) => {
-                    if !self.reference_started {
-                        r.reset(SVector::from([y]), SVector::from([ydot]));
-                        self.reference_started = true;
-                    }
-                    let kin = PoseJacobian {
-                        j: SMatrix::from_element(j),
-                        j_inv: SMatrix::from_element(1.0 / j),
-                        j_dot: SMatrix::from_element(-l * s * w),
-                    };
-                    r.step(dt_s, &SVector::from([f]), &kin);
-                    let (kv, kp) = e.gains();
-                    let (pr, vr, ar) = (r.position_m()[0], r.velocity_m_s()[0], r.accel_m_s2()[0]);
-                    ar + kv * (vr - ydot) + kp * (pr - y)
-                }
-                _ => -(z.damping_n_s_m * ydot + z.stiffness_n_m * y - f) / z.mass_kg,
-            };
-            mbar / j * (a_y + l * s * w * w) + estimate - j * f
-        };
-        self.estimate_n_m = estimate;
-        self.history = Some(History1 {
-            torque_n_m: torque,
-            theta_rad: input.theta_rad,
-            theta_dot_rad_s: w,
-            force_n: f,
-        });
-        torque
-    }
-}
-
-/// 2-DOF TDE configuration.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct TdeConfig2 {
-    /// Diagonal of `M̄_s` (kg·m²); (2.5, 0.3) in (4.70).
-    pub nominal_inertia_kg_m2: [f64; 2],
-    pub links_m: [f64; 2],
-    /// Constant set-point `p_sd` (m, relative to the effective home).
-    pub setpoint_m: [f64; 2],
-    pub force_filter_order: usize,
-    pub force_cutoff_hz: f64,
-    pub sample_rate_hz: f64,
-    pub estimation: Estimation,
-    /// `None`: (4.43) as printed. `Some`: the same law in model-following form (see
-    /// [`ErrorDynamics`]) with a faster error decay than the impedance's own.
-    #[serde(default)]
-    pub error_dynamics: Option<ErrorDynamics>,
-    /// Reference shaping (model-following form only; [`super::shaping`]). Not serialised.
-    #[serde(skip)]
-    pub envelope: Option<Envelope<2>>,
+impl TdeConfig<2> {
+    /// (4.70) M̄_s = diag(2.5, 0.3), thesis links, p_sd = 0, 5 Hz order-2 filter at 1 kHz,
+    /// (4.43) as printed (no [`ErrorDynamics`]). On the simulated slave
+    /// ([`crate::sim::robots::PlanarSlave::thesis`], M_s22 = 0.086) the 0.3 on joint 2 diverges
+    /// (the safety layer trips on acceleration); (2.5, 0.2) survives on stick–slip only
+    /// ([`tde_contraction`] 1.8); the agent uses (1.35, 0.12) (contraction 0.66).
+    pub const THESIS: Self = Self {
+        nominal_inertia_kg_m2: [2.5, 0.3],
+        links_m: planar::THESIS_LINKS_M,
+        setpoint_m: [0.0, 0.0],
+        force_filter_order: 2,
+        force_cutoff_hz: 5.0,
+        sample_rate_hz: 1000.0,
+        estimation: Estimation::Tde,
+        error_dynamics: None,
+        envelope: None,
+    };
 }
 
 /// Model-following form of (4.43). With the target model `M_d p̈_r + B_d ṗ_r + K_d (p_r − p_sd)
@@ -380,80 +188,74 @@ impl ErrorDynamics {
     }
 }
 
-impl TdeConfig2 {
-    /// (4.70) M̄_s = diag(2.5, 0.3), thesis links, p_sd = 0, 5 Hz order-2 filter at 1 kHz,
-    /// (4.43) as printed (no [`ErrorDynamics`]). On the simulated slave
-    /// ([`crate::sim::robots::PlanarSlave::thesis`], M_s22 = 0.086) the 0.3 on joint 2 diverges
-    /// (the safety layer trips on acceleration); (2.5, 0.2) survives on stick–slip only
-    /// ([`tde_contraction`] 1.8); the agent uses (1.35, 0.12) (contraction 0.66).
-    pub const THESIS: Self = Self {
-        nominal_inertia_kg_m2: [2.5, 0.3],
-        links_m: planar::THESIS_LINKS_M,
-        setpoint_m: [0.0, 0.0],
-        force_filter_order: 2,
-        force_cutoff_hz: 5.0,
-        sample_rate_hz: 1000.0,
-        estimation: Estimation::Tde,
-        error_dynamics: None,
-        envelope: None,
-    };
+/// One loop sample for the controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TdeInput<const N: usize> {
+    pub theta_rad: [f64; N],
+    pub theta_dot_rad_s: [f64; N],
+    /// Measured Cartesian end-point force `f_p` (N, raw; filtered inside).
+    pub force_n: [f64; N],
 }
 
-/// One loop sample for the 2-DOF controller.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct TdeInput2 {
-    pub theta_rad: [f64; 2],
-    pub theta_dot_rad_s: [f64; 2],
-    /// Measured Cartesian end-point force `f_p` (N, raw).
-    pub force_n: [f64; 2],
+impl<const N: usize> Default for TdeInput<N> {
+    fn default() -> Self {
+        Self {
+            theta_rad: [0.0; N],
+            theta_dot_rad_s: [0.0; N],
+            force_n: [0.0; N],
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct History2 {
-    torque_n_m: Vector2<f64>,
-    theta_rad: [f64; 2],
-    theta_dot_rad_s: Vector2<f64>,
-    force_n: Vector2<f64>,
+struct History<const N: usize> {
+    torque_n_m: SVector<f64, N>,
+    theta_rad: [f64; N],
+    theta_dot_rad_s: SVector<f64, N>,
+    force_n: SVector<f64, N>,
 }
 
-/// 2-DOF TDE impedance controller (4.43).
+/// TDE impedance controller (3.22)/(4.43) of the `N`-axis task.
 #[derive(Debug, Clone, PartialEq)]
-pub struct TdeImpedance2 {
-    config: TdeConfig2,
-    impedance: Impedance2,
-    mass_inv: Matrix2<f64>,
-    filters: [ButterworthState; 2],
-    history: Option<History2>,
-    filtered_force_n: [f64; 2],
-    estimate_n_m: [f64; 2],
-    /// Model-following reference (with [`TdeConfig2::error_dynamics`]), relative to the
+pub struct TdeImpedance<const N: usize> {
+    config: TdeConfig<N>,
+    impedance: Impedance<N>,
+    mass_inv: SMatrix<f64, N, N>,
+    filters: [ButterworthState; N],
+    history: Option<History<N>>,
+    filtered_force_n: [f64; N],
+    estimate_n_m: [f64; N],
+    /// Model-following reference (with [`TdeConfig::error_dynamics`]), relative to the
     /// set-point; started at the measured state on the first step after construction or reset.
-    reference: Option<ShapedReference<2>>,
+    reference: Option<ShapedReference<N>>,
     reference_started: bool,
 }
 
-impl TdeImpedance2 {
-    /// Errors name `tde.<field>` or `impedance.mass_kg` (must be invertible).
-    pub fn new(config: TdeConfig2, impedance: Impedance2) -> Result<Self> {
-        for i in 0..2 {
+impl<const N: usize> TdeImpedance<N>
+where
+    Dof<N>: TaskArm<N>,
+{
+    /// Errors name `tde.<field>` (`tde.<field>[i]` in 2-DOF) or `impedance.mass_kg` (must be
+    /// invertible with a positive diagonal; the full prescription check is
+    /// [`crate::safety::validate::validate_impedance`]).
+    pub fn new(config: TdeConfig<N>, impedance: Impedance<N>) -> Result<Self> {
+        for i in 0..N {
             positive(
-                &format!("tde.nominal_inertia_kg_m2[{i}]"),
+                &indexed::<N>("tde.nominal_inertia_kg_m2", i),
                 config.nominal_inertia_kg_m2[i],
             )?;
-            finite(&format!("tde.setpoint_m[{i}]"), config.setpoint_m[i])?;
+            finite(&indexed::<N>("tde.setpoint_m", i), config.setpoint_m[i])?;
         }
-        planar::validate_links("tde.links_m", config.links_m)?;
+        Dof::<N>::validate_links("tde.links_m", config.links_m)?;
         if let Some(e) = config.error_dynamics {
             e.validate()?;
         }
-        let Some(mass_inv) = impedance.mass().try_inverse() else {
-            return Err(LarError::invalid("impedance.mass_kg", "must be invertible"));
-        };
+        let mass_inv = impedance.mass_inverse()?;
         let reference = config.error_dynamics.map(|_| {
             ShapedReference::new(
                 mass_inv,
-                impedance.damping(),
-                impedance.stiffness(),
+                impedance.damping_n_s_m,
+                impedance.stiffness_n_m,
                 config.envelope,
             )
         });
@@ -468,52 +270,57 @@ impl TdeImpedance2 {
             config,
             impedance,
             mass_inv,
-            filters: [filter.clone(), filter],
+            filters: std::array::from_fn(|_| filter.clone()),
             history: None,
-            filtered_force_n: [0.0; 2],
-            estimate_n_m: [0.0; 2],
+            filtered_force_n: [0.0; N],
+            estimate_n_m: [0.0; N],
             reference,
             reference_started: false,
         })
     }
 
-    pub fn config(&self) -> &TdeConfig2 {
+    pub fn config(&self) -> &TdeConfig<N> {
         &self.config
     }
-    pub fn impedance(&self) -> &Impedance2 {
+    pub fn impedance(&self) -> &Impedance<N> {
         &self.impedance
     }
-    /// Replace the impedance immediately. Fails (and keeps the old one) if `M_d` is singular.
-    pub fn set_impedance(&mut self, impedance: Impedance2) -> Result<()> {
-        let Some(inv) = impedance.mass().try_inverse() else {
-            return Err(LarError::invalid("impedance.mass_kg", "must be invertible"));
-        };
+    /// Replace the impedance immediately (use [`super::TdeSwitch`] for a smooth change).
+    /// Fails (and keeps the old one) if `M_d` is singular.
+    pub fn set_impedance(&mut self, impedance: Impedance<N>) -> Result<()> {
+        let inv = impedance.mass_inverse()?;
         self.impedance = impedance;
         self.mass_inv = inv;
         if let Some(r) = self.reference.as_mut() {
-            r.set_impedance(inv, impedance.damping(), impedance.stiffness());
+            r.set_impedance(inv, impedance.damping_n_s_m, impedance.stiffness_n_m);
         }
         Ok(())
     }
-    pub fn filtered_force_n(&self) -> [f64; 2] {
+    /// The low-passed force of the last step (N): the input to feed a
+    /// [`super::TargetModel`] when validating the implemented impedance.
+    pub fn filtered_force_n(&self) -> [f64; N] {
         self.filtered_force_n
     }
-    pub fn estimate_n_m(&self) -> [f64; 2] {
+    /// The last `N̂` (N·m).
+    pub fn estimate_n_m(&self) -> [f64; N] {
         self.estimate_n_m
     }
 
+    /// Forget history and filter state (next step starts with `N̂ = 0`, the reference at the
+    /// measured state).
     pub fn reset(&mut self) {
         self.filters.iter_mut().for_each(ButterworthState::reset);
         self.history = None;
-        self.filtered_force_n = [0.0; 2];
-        self.estimate_n_m = [0.0; 2];
+        self.filtered_force_n = [0.0; N];
+        self.estimate_n_m = [0.0; N];
         self.reference_started = false;
     }
 
     /// The model-following reference position (m, absolute like the set-point), if
-    /// [`TdeConfig2::error_dynamics`] is set.
-    pub fn reference_position_m(&self) -> Option<[f64; 2]> {
-        let sp = Vector2::from(self.config.setpoint_m);
+    /// [`TdeConfig::error_dynamics`] is set: what the slave tracks (the target model, shaped
+    /// by the envelope where it would leave it).
+    pub fn reference_position_m(&self) -> Option<[f64; N]> {
+        let sp = SVector::from(self.config.setpoint_m);
         self.reference
             .as_ref()
             .map(|r| (r.position_m() + sp).into())
@@ -525,44 +332,45 @@ impl TdeImpedance2 {
     }
 
     /// Overwrite the remembered `τ̃_s` with the torque actually applied this cycle.
-    pub fn set_applied_torque(&mut self, torque_n_m: [f64; 2]) {
+    pub fn set_applied_torque(&mut self, torque_n_m: [f64; N]) {
         if let Some(h) = self.history.as_mut() {
-            h.torque_n_m = Vector2::from(torque_n_m);
+            h.torque_n_m = SVector::from(torque_n_m);
         }
     }
 
-    /// One control cycle (4.43). At a singular pose (|det J_s| < [`planar::MIN_JACOBIAN_DET_M2`])
-    /// the previous torque is held. No allocation.
-    pub fn step(&mut self, dt_s: f64, input: TdeInput2) -> [f64; 2] {
+    /// One control cycle (3.22)/(4.43). At a singular pose ([`TaskArm::singular`]) the
+    /// previous torque is held. No allocation.
+    pub fn step(&mut self, dt_s: f64, input: TdeInput<N>) -> [f64; N] {
         let cfg = &self.config;
         let z = &self.impedance;
-        let f = Vector2::new(
-            self.filters[0].step(input.force_n[0]),
-            self.filters[1].step(input.force_n[1]),
-        );
+        let filters = &mut self.filters;
+        let f = SVector::<f64, N>::from_fn(|i, _| filters[i].step(input.force_n[i]));
         self.filtered_force_n = f.into();
-        let mbar = Matrix2::from_diagonal(&Vector2::from(cfg.nominal_inertia_kg_m2));
-        let w = Vector2::from(input.theta_dot_rad_s);
-        let j = planar::slave_jacobian(cfg.links_m, input.theta_rad);
+        let mbar = SMatrix::from_diagonal(&SVector::from(cfg.nominal_inertia_kg_m2));
+        let w = SVector::from(input.theta_dot_rad_s);
+        let j = Dof::<N>::slave_jacobian(cfg.links_m, input.theta_rad);
 
         let estimate = match (cfg.estimation, self.history) {
             (Estimation::Tde, Some(h)) if dt_s > 0.0 => {
                 let acc_prev = (w - h.theta_dot_rad_s) / dt_s;
-                let j_prev = planar::slave_jacobian(cfg.links_m, h.theta_rad);
+                let j_prev = Dof::<N>::slave_jacobian(cfg.links_m, h.theta_rad);
                 h.torque_n_m + j_prev.transpose() * h.force_n - mbar * acc_prev
             }
-            _ => Vector2::zeros(),
+            _ => SVector::zeros(),
         };
-        let torque = match (j.determinant().abs() >= planar::MIN_JACOBIAN_DET_M2)
+        let j_inv = (!Dof::<N>::singular(cfg.links_m, &j))
             .then(|| j.try_inverse())
-            .flatten()
-        {
+            .flatten();
+        let torque = match j_inv {
             Some(j_inv) => {
-                let p = planar::slave_position_m(cfg.links_m, input.theta_rad)
-                    - Vector2::from(cfg.setpoint_m);
+                let p = Dof::<N>::slave_position_m(cfg.links_m, input.theta_rad)
+                    - SVector::from(cfg.setpoint_m);
                 let pdot = j * w;
-                let jdot =
-                    planar::slave_jacobian_dot(cfg.links_m, input.theta_rad, input.theta_dot_rad_s);
+                let jdot = Dof::<N>::slave_jacobian_dot(
+                    cfg.links_m,
+                    input.theta_rad,
+                    input.theta_dot_rad_s,
+                );
                 let a_p = match (self.reference.as_mut(), cfg.error_dynamics) {
                     (Some(r), Some(e)) => {
                         if !self.reference_started {
@@ -579,14 +387,14 @@ impl TdeImpedance2 {
                         let (pr, vr, ar) = (r.position_m(), r.velocity_m_s(), r.accel_m_s2());
                         ar + (vr - pdot) * kv + (pr - p) * kp
                     }
-                    _ => -self.mass_inv * (z.damping() * pdot + z.stiffness() * p - f),
+                    _ => -self.mass_inv * (z.damping_n_s_m * pdot + z.stiffness_n_m * p - f),
                 };
                 mbar * j_inv * (a_p - jdot * w) + estimate - j.transpose() * f
             }
-            None => self.history.map_or(Vector2::zeros(), |h| h.torque_n_m),
+            None => self.history.map_or(SVector::zeros(), |h| h.torque_n_m),
         };
         self.estimate_n_m = estimate.into();
-        self.history = Some(History2 {
+        self.history = Some(History {
             torque_n_m: torque,
             theta_rad: input.theta_rad,
             theta_dot_rad_s: w,
@@ -603,21 +411,21 @@ mod tests {
     #[test]
     fn model_only_at_rest_is_minus_jf_plus_spring_term() {
         // θ = 0, θ̇ = 0: τ = M̄/L · f/M_d − L f (after the filter has settled on f).
-        let cfg = TdeConfig1 {
+        let cfg = TdeConfig {
             estimation: Estimation::ModelOnly,
-            ..TdeConfig1::THESIS
+            ..TdeConfig::<1>::THESIS
         };
-        let mut c = TdeImpedance1::new(cfg, Impedance1::THESIS).expect("valid");
+        let mut c = TdeImpedance::new(cfg, Impedance::THESIS).expect("valid");
         let mut t = 0.0;
         for _ in 0..3000 {
             t = c.step(
                 1e-3,
-                TdeInput1 {
-                    theta_rad: 0.0,
-                    theta_dot_rad_s: 0.0,
-                    force_n: 10.0,
+                TdeInput {
+                    theta_rad: [0.0],
+                    theta_dot_rad_s: [0.0],
+                    force_n: [10.0],
                 },
-            );
+            )[0];
         }
         let expect = 0.3 / 0.267 * (10.0 / 3.89) - 0.267 * 10.0;
         assert!((t - expect).abs() < 1e-6, "{t} vs {expect}");
@@ -626,16 +434,12 @@ mod tests {
     #[test]
     fn tde_estimate_recovers_a_constant_disturbance() {
         // A stuck joint (θ̈ = 0): N̂ = τ̃ + L f̃ is exactly the torque that was holding it.
-        let mut c = TdeImpedance1::new(TdeConfig1::THESIS, Impedance1::THESIS).expect("valid");
-        let i = TdeInput1 {
-            theta_rad: 0.0,
-            theta_dot_rad_s: 0.0,
-            force_n: 0.0,
-        };
+        let mut c = TdeImpedance::new(TdeConfig::<1>::THESIS, Impedance::THESIS).expect("valid");
+        let i = TdeInput::default();
         c.step(1e-3, i);
-        c.set_applied_torque(4.0);
+        c.set_applied_torque([4.0]);
         c.step(1e-3, i);
-        assert!((c.estimate_n_m() - 4.0).abs() < 1e-12);
+        assert!((c.estimate_n_m()[0] - 4.0).abs() < 1e-12);
     }
 
     #[test]
@@ -659,24 +463,24 @@ mod tests {
     #[test]
     fn model_following_with_thesis_gains_equals_the_printed_law() {
         // a = p̈_r − M_d⁻¹[B_d ė + K_d e] with ω² = K/M, 2ζω = B/M on every axis is (4.43).
-        let z = Impedance2::notes_reduced();
+        let z = Impedance::notes_reduced();
         let (m, b, k) = (z.mass_kg, z.damping_n_s_m, z.stiffness_n_m);
-        let wn = (k[0][0] / m[0][0]).sqrt();
-        let zeta = b[0][0] / (2.0 * m[0][0] * wn);
+        let wn = (k[(0, 0)] / m[(0, 0)]).sqrt();
+        let zeta = b[(0, 0)] / (2.0 * m[(0, 0)] * wn);
         // Same ω and ζ on both axes only if K/M and B/M agree; scale y's K and B to make it so.
         let mut z2 = z;
-        z2.stiffness_n_m[1][1] = wn * wn * m[1][1];
-        z2.damping_n_s_m[1][1] = zeta * 2.0 * m[1][1] * wn;
+        z2.stiffness_n_m[(1, 1)] = wn * wn * m[(1, 1)];
+        z2.damping_n_s_m[(1, 1)] = zeta * 2.0 * m[(1, 1)] * wn;
         let th0 = [-0.157, 0.157];
         let p0: [f64; 2] = planar::slave_position_m(planar::THESIS_LINKS_M, th0).into();
-        let base = TdeConfig2 {
+        let base = TdeConfig {
             setpoint_m: p0,
             nominal_inertia_kg_m2: [1.35, 0.12],
-            ..TdeConfig2::THESIS
+            ..TdeConfig::<2>::THESIS
         };
-        let mut printed = TdeImpedance2::new(base, z2).expect("valid");
-        let mut follow = TdeImpedance2::new(
-            TdeConfig2 {
+        let mut printed = TdeImpedance::new(base, z2).expect("valid");
+        let mut follow = TdeImpedance::new(
+            TdeConfig {
                 error_dynamics: Some(ErrorDynamics {
                     natural_frequency_rad_s: wn,
                     damping_ratio: zeta,
@@ -690,7 +494,7 @@ mod tests {
         // measured state): the reference terms cancel exactly, whatever its state.
         for k in 0..2000 {
             let t = k as f64 * 1e-3;
-            let input = TdeInput2 {
+            let input = TdeInput {
                 theta_rad: [
                     th0[0] + 0.01 * (3.0 * t).sin(),
                     th0[1] - 0.02 * (2.0 * t).sin(),
@@ -710,43 +514,43 @@ mod tests {
 
     #[test]
     fn error_dynamics_are_validated() {
-        let cfg = TdeConfig2 {
+        let cfg = TdeConfig {
             error_dynamics: Some(ErrorDynamics {
                 natural_frequency_rad_s: 0.0,
                 damping_ratio: 1.0,
             }),
-            ..TdeConfig2::THESIS
+            ..TdeConfig::<2>::THESIS
         };
-        let e = TdeImpedance2::new(cfg, Impedance2::notes_reduced()).expect_err("ω = 0");
+        let e = TdeImpedance::new(cfg, Impedance::notes_reduced()).expect_err("ω = 0");
         assert_eq!(
             e.field(),
             Some("tde.error_dynamics.natural_frequency_rad_s")
         );
-        let cfg1 = TdeConfig1 {
+        let cfg1 = TdeConfig {
             error_dynamics: Some(ErrorDynamics {
                 natural_frequency_rad_s: 60.0,
                 damping_ratio: f64::NAN,
             }),
-            ..TdeConfig1::THESIS
+            ..TdeConfig::<1>::THESIS
         };
-        let e = TdeImpedance1::new(cfg1, Impedance1::THESIS).expect_err("NaN ζ");
+        let e = TdeImpedance::new(cfg1, Impedance::THESIS).expect_err("NaN ζ");
         assert_eq!(e.field(), Some("tde.error_dynamics.damping_ratio"));
     }
 
     #[test]
     fn two_dof_reduces_to_jacobian_terms_at_rest() {
-        let cfg = TdeConfig2 {
+        let cfg = TdeConfig {
             estimation: Estimation::ModelOnly,
-            ..TdeConfig2::THESIS
+            ..TdeConfig::<2>::THESIS
         };
-        let z = Impedance2::notes_reduced();
-        let mut c = TdeImpedance2::new(cfg, z).expect("valid");
+        let z = Impedance::notes_reduced();
+        let mut c = TdeImpedance::new(cfg, z).expect("valid");
         let th = [-0.15, 0.15];
         let mut t = [0.0; 2];
         for _ in 0..3000 {
             t = c.step(
                 1e-3,
-                TdeInput2 {
+                TdeInput {
                     theta_rad: th,
                     theta_dot_rad_s: [0.0; 2],
                     force_n: [2.0, -1.0],
@@ -756,7 +560,7 @@ mod tests {
         let j = planar::slave_jacobian(planar::THESIS_LINKS_M, th);
         let p = planar::slave_position_m(planar::THESIS_LINKS_M, th);
         let f = Vector2::new(2.0, -1.0);
-        let a = -z.mass().try_inverse().expect("inv") * (z.stiffness() * p - f);
+        let a = -z.mass_kg.try_inverse().expect("inv") * (z.stiffness_n_m * p - f);
         let mbar = Matrix2::new(2.5, 0.0, 0.0, 0.3);
         let e = mbar * j.try_inverse().expect("inv") * a - j.transpose() * f;
         assert!((t[0] - e[0]).abs() < 1e-6 && (t[1] - e[1]).abs() < 1e-6);

@@ -2,14 +2,14 @@
 
 use super::*;
 use crate::sim::{
-    ArmImpedance, AxisConfig, SessionConfig, VoluntaryCorrection, simulate_peg_in_hole,
+    AxisConfig, Msd, SessionConfig, VoluntaryCorrection, simulate_peg_in_hole,
     simulate_screwdriving,
 };
 
 /// A simulated 1-DOF session: (position, force) at 1 kHz. `voluntary_ratio` is the corrective
 /// stiffness as a fraction of K, acting after a 180 ms reflex delay.
 fn session(
-    arm: ArmImpedance,
+    arm: Msd,
     voluntary_ratio: f64,
     seed: u64,
     seconds: f64,
@@ -26,7 +26,7 @@ fn session(
     (a.position_m.clone(), a.force_n.clone())
 }
 
-fn assert_within(est: &AxisIdentification, arm: ArmImpedance, tol: f64, what: &str) {
+fn assert_within(est: &AxisIdentification, arm: Msd, tol: f64, what: &str) {
     for (name, e, t) in [
         ("M", est.m, arm.m_kg),
         ("B", est.b, arm.b_n_s_m),
@@ -43,13 +43,13 @@ fn assert_within(est: &AxisIdentification, arm: ArmImpedance, tol: f64, what: &s
 
 const SESSION_3: (f64, f64, f64) = (2.61, 53.23, 1543.95);
 
-fn arm(p: (f64, f64, f64)) -> ArmImpedance {
-    ArmImpedance::new(p.0, p.1, p.2).expect("valid arm")
+fn arm(p: (f64, f64, f64)) -> Msd {
+    Msd::arm(p.0, p.1, p.2).expect("valid arm")
 }
 
 #[test]
 fn thesis_method_recovers_the_table_3_1_arm_within_15_percent() {
-    let truth = ArmImpedance::table_3_1_average();
+    let truth = Msd::table_3_1_average();
     let cfg = IdentifyConfig::default();
     for seed in 1..=3 {
         let (p, f) = session(truth, 0.0, seed, 60.0, (3.0, 15.0));
@@ -68,9 +68,9 @@ fn thesis_method_recovers_the_table_3_1_arm_within_15_percent() {
 fn pooled_recovers_arms_within_5_percent_with_voluntary_correction() {
     let cfg = IdentifyConfig::default();
     for (truth, seed) in [
-        (ArmImpedance::table_3_1_average(), 1),
-        (ArmImpedance::table_3_1_average(), 2),
-        (ArmImpedance::table_3_1_average(), 3),
+        (Msd::table_3_1_average(), 1),
+        (Msd::table_3_1_average(), 2),
+        (Msd::table_3_1_average(), 3),
         (arm(SESSION_3), 1),
         (arm(SESSION_3), 2),
     ] {
@@ -94,7 +94,7 @@ fn pooled_recovers_arms_within_5_percent_with_voluntary_correction() {
 #[test]
 fn pooled_is_accurate_without_voluntary_correction_and_drops_the_term() {
     let cfg = IdentifyConfig::default();
-    let truth = ArmImpedance::table_3_1_average();
+    let truth = Msd::table_3_1_average();
     for seed in 1..=2 {
         let (p, f) = session(truth, 0.0, seed, 60.0, (3.0, 15.0));
         let (kin, onsets) = prepare_axis("y", &p, &f, 1000.0, &cfg).expect("prepares");
@@ -113,7 +113,7 @@ fn pooled_is_accurate_without_voluntary_correction_and_drops_the_term() {
 #[test]
 fn no_usable_perturbations_is_not_reliable() {
     let cfg = IdentifyConfig::default();
-    let truth = ArmImpedance::table_3_1_average();
+    let truth = Msd::table_3_1_average();
     // No pushes at all: nothing but sensor noise and sway — no onset, an Infeasible error.
     let (p, f) = session(truth, 0.0, 5, 20.0, (0.0, 1e-9));
     let err = identify_axis("y", &p, &f, 1000.0, Method::Pooled, &cfg).expect_err("no onsets");
@@ -167,7 +167,7 @@ fn two_dof_axes_are_identified_independently() {
 
 #[test]
 fn onsets_follow_the_pushes() {
-    let truth = ArmImpedance::table_3_1_average();
+    let truth = Msd::table_3_1_average();
     let axis = AxisConfig::screwdriving(truth, None);
     let s =
         simulate_screwdriving(&SessionConfig::new(30.0, 2), &axis, (3.0, 15.0)).expect("simulates");
@@ -192,7 +192,7 @@ fn onsets_follow_the_pushes() {
 #[ignore = "exploration table; run with --release --ignored --nocapture"]
 fn explore() {
     let arms = [
-        ArmImpedance::table_3_1_average(),
+        Msd::table_3_1_average(),
         arm((1.48, 60.87, 1085.8)),
         arm(SESSION_3),
     ];
@@ -243,7 +243,7 @@ fn explore() {
 #[test]
 #[ignore = "diagnostics; run with --release --ignored --nocapture"]
 fn diag() {
-    let truth = ArmImpedance::table_3_1_average();
+    let truth = Msd::table_3_1_average();
     let mut cfg = IdentifyConfig::default();
     let env = |k: &str| std::env::var(k).ok();
     if let Some(v) = env("POOL_DRIFT") {
@@ -321,7 +321,7 @@ fn diag() {
 }
 
 /// Relative errors (M, B, K) of an estimate against the truth.
-fn rel_errors(est: &AxisIdentification, truth: ArmImpedance) -> [f64; 3] {
+fn rel_errors(est: &AxisIdentification, truth: Msd) -> [f64; 3] {
     [
         est.m / truth.m_kg - 1.0,
         est.b / truth.b_n_s_m - 1.0,
@@ -333,7 +333,7 @@ fn rel_errors(est: &AxisIdentification, truth: ArmImpedance) -> [f64; 3] {
 fn pooled_is_within_5_percent_over_six_seeds_with_voluntary_correction() {
     // Postural sway (0.1 N rms) is on in every session; it is what made the 600 ms, 10 ms-grid
     // estimator miss M by up to 11 % on some seeds.
-    let truth = ArmImpedance::table_3_1_average();
+    let truth = Msd::table_3_1_average();
     let cfg = IdentifyConfig::default();
     for seed in 1..=6 {
         let (p, f) = session(truth, 0.25, seed, 60.0, (3.0, 15.0));
@@ -350,7 +350,7 @@ fn pooled_is_within_5_percent_over_six_seeds_with_voluntary_correction() {
 #[test]
 #[ignore = "many-seed sweep (18 sessions); run with --release --ignored --nocapture"]
 fn many_seed_sweep() {
-    let truth = ArmImpedance::table_3_1_average();
+    let truth = Msd::table_3_1_average();
     let cfg = IdentifyConfig::default();
     let pct = |e: [f64; 3]| {
         format!(

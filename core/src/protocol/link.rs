@@ -70,6 +70,22 @@ pub struct AxisImpedance {
     pub stiffness_n_m: f64,
 }
 
+impl AxisImpedance {
+    /// One axis of core's [`crate::Msd`] (the wire keeps its own unit-named keys).
+    pub fn new(axis: AxisName, z: crate::Msd) -> Self {
+        Self {
+            axis,
+            mass_kg: z.m_kg,
+            damping_n_s_m: z.b_n_s_m,
+            stiffness_n_m: z.k_n_m,
+        }
+    }
+
+    pub fn msd(&self) -> crate::Msd {
+        crate::Msd::new(self.mass_kg, self.damping_n_s_m, self.stiffness_n_m)
+    }
+}
+
 /// A Cartesian axis name.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

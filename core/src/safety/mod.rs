@@ -23,5 +23,5 @@ pub mod watchdog;
 pub use limits::{JointLimit, SafetyLimits};
 pub use supervisor::{Command, SafetySupervisor, SensorSnapshot, SupervisorConfig};
 pub use trip::{TripEvent, TripReason};
-pub use validate::{ImpedanceBounds, passivity_theorem1, validate_impedance1, validate_impedance2};
+pub use validate::{ImpedanceBounds, passivity_theorem1, validate_impedance};
 pub use watchdog::{Watchdog, WatchdogConfig};

@@ -13,8 +13,12 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::control::{Impedance1, Impedance2, TdeConfig1, TdeConfig2};
+use nalgebra::SMatrix;
+
+use crate::control::{Impedance, TdeConfig, TdeImpedance};
 use crate::error::{LarError, Result, finite, positive};
+use crate::kinematics::task::{Dof, TaskArm, entry};
+use crate::model::Msd;
 
 /// Bounds on a prescription: the maxima of (4.59), physically argued minima, and the minimum
 /// damping ratio.
@@ -102,13 +106,8 @@ fn check_entry(field: &str, v: f64, max: f64, strictly_positive: bool) -> Result
     Ok(())
 }
 
-fn check_zeta(field: &str, m: f64, b: f64, k: f64, zeta_min: f64) -> Result<()> {
-    let z = Impedance1 {
-        mass_kg: m,
-        damping_n_s_m: b,
-        stiffness_n_m: k,
-    }
-    .damping_ratio();
+fn check_zeta(field: &str, axis: Msd, zeta_min: f64) -> Result<()> {
+    let z = axis.damping_ratio();
     if z < zeta_min {
         return Err(LarError::invalid(
             field,
@@ -118,224 +117,159 @@ fn check_zeta(field: &str, m: f64, b: f64, k: f64, zeta_min: f64) -> Result<()> 
     Ok(())
 }
 
-/// 1-DOF prescription: M_d > 0, B_d ≥ 0, K_d ≥ 0 (passive), within `bounds`, ζ ≥ ζ_min.
-/// Errors name `impedance.<field>`.
-pub fn validate_impedance1(z: &Impedance1, bounds: &ImpedanceBounds) -> Result<()> {
-    check_entry("impedance.mass_kg", z.mass_kg, bounds.mass_max_kg, true)?;
-    check_min("impedance.mass_kg", z.mass_kg, bounds.mass_min_kg, "kg")?;
-    check_entry(
-        "impedance.damping_n_s_m",
-        z.damping_n_s_m,
-        bounds.damping_max_n_s_m,
-        false,
-    )?;
-    check_entry(
-        "impedance.stiffness_n_m",
-        z.stiffness_n_m,
-        bounds.stiffness_max_n_m,
-        false,
-    )?;
-    check_min(
-        "impedance.stiffness_n_m",
-        z.stiffness_n_m,
-        bounds.stiffness_min_n_m,
-        "N/m",
-    )?;
-    check_natural_frequency(
-        "impedance.stiffness_n_m",
-        z.mass_kg,
-        z.stiffness_n_m,
-        bounds.natural_frequency_max_rad_s,
-    )?;
-    check_zeta(
-        "impedance.damping_n_s_m",
-        z.mass_kg,
-        z.damping_n_s_m,
-        z.stiffness_n_m,
-        bounds.zeta_min,
-    )
-}
-
 fn equal(a: f64, b: f64) -> bool {
     (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1.0)
 }
 
-/// Theorem 1 (4.50)–(4.57), with (4.54) read as `4 b_xx b_yy ≥ (b_xy + b_yx)²` (module docs).
-/// All entries must be finite. Errors name the entry and the condition.
-pub fn passivity_theorem1(z: &Impedance2) -> Result<()> {
-    let names = [
-        ("impedance.mass_kg", &z.mass_kg),
-        ("impedance.damping_n_s_m", &z.damping_n_s_m),
-        ("impedance.stiffness_n_m", &z.stiffness_n_m),
-    ];
-    for (n, a) in names {
-        for i in 0..2 {
-            for j in 0..2 {
-                finite(&format!("{n}[{i}][{j}]"), a[i][j])?;
+/// Passivity by Theorem 1 (4.50)–(4.57), with (4.54) read as `4 b_xx b_yy ≥ (b_xy + b_yx)²`
+/// (module docs): M_d and K_d symmetric positive semi-definite, the symmetric part of B_d
+/// positive semi-definite. For `N ≤ 2` the pairwise conditions are exactly the theorem (for
+/// `N = 1`: m, b, k ≥ 0); for larger `N` the smallest eigenvalue of each symmetric part is
+/// checked as well. All entries must be finite. Errors name the entry and the condition.
+pub fn passivity_theorem1<const N: usize>(z: &Impedance<N>) -> Result<()> {
+    const M: &str = "impedance.mass_kg";
+    const B: &str = "impedance.damping_n_s_m";
+    const K: &str = "impedance.stiffness_n_m";
+    for (n, a) in [
+        (M, &z.mass_kg),
+        (B, &z.damping_n_s_m),
+        (K, &z.stiffness_n_m),
+    ] {
+        for i in 0..N {
+            for j in 0..N {
+                finite(&entry::<N>(n, i, j), a[(i, j)])?;
             }
         }
     }
+    let fail = |field: String, why: String| Err(LarError::invalid(field, why));
     let (m, b, k) = (&z.mass_kg, &z.damping_n_s_m, &z.stiffness_n_m);
-    let fail = |field: &str, why: String| Err(LarError::invalid(field, why));
-    if !equal(m[0][1], m[1][0]) {
-        return fail(
-            "impedance.mass_kg[0][1]",
-            format!(
-                "(4.50) m_xy = m_yx required, got {} vs {}",
-                m[0][1], m[1][0]
-            ),
-        );
+    // (4.50), (4.55): symmetric M and K.
+    for (n, a, eq, sym) in [(M, m, "4.50", "m"), (K, k, "4.55", "k")] {
+        for i in 0..N {
+            for j in i + 1..N {
+                if !equal(a[(i, j)], a[(j, i)]) {
+                    return fail(
+                        entry::<N>(n, i, j),
+                        format!(
+                            "({eq}) {sym}[{i}][{j}] = {sym}[{j}][{i}] required, got {} vs {}",
+                            a[(i, j)],
+                            a[(j, i)]
+                        ),
+                    );
+                }
+            }
+        }
     }
-    if m[0][0] < 0.0 {
-        return fail(
-            "impedance.mass_kg[0][0]",
-            format!("(4.51) m_xx >= 0, got {}", m[0][0]),
-        );
-    }
-    if m[1][1] < 0.0 {
-        return fail(
-            "impedance.mass_kg[1][1]",
-            format!("m_yy >= 0, got {}", m[1][1]),
-        );
-    }
-    if m[0][0] * m[1][1] < m[0][1] * m[1][0] {
-        return fail(
-            "impedance.mass_kg[0][1]",
-            "(4.52) m_xx m_yy >= m_xy m_yx violated".to_string(),
-        );
-    }
-    if b[0][0] < 0.0 {
-        return fail(
-            "impedance.damping_n_s_m[0][0]",
-            format!("(4.53) b_xx >= 0, got {}", b[0][0]),
-        );
-    }
-    if b[1][1] < 0.0 {
-        return fail(
-            "impedance.damping_n_s_m[1][1]",
-            format!("b_yy >= 0, got {}", b[1][1]),
-        );
-    }
-    let s = b[0][1] + b[1][0];
-    if 4.0 * b[0][0] * b[1][1] < s * s {
-        return fail(
-            "impedance.damping_n_s_m[0][1]",
-            format!(
-                "(4.54, corrected) 4 b_xx b_yy >= (b_xy + b_yx)² violated: {} < {}",
-                4.0 * b[0][0] * b[1][1],
-                s * s
-            ),
-        );
-    }
-    if !equal(k[0][1], k[1][0]) {
-        return fail(
-            "impedance.stiffness_n_m[0][1]",
-            format!(
-                "(4.55) k_xy = k_yx required, got {} vs {}",
-                k[0][1], k[1][0]
-            ),
-        );
-    }
-    if k[0][0] < 0.0 {
-        return fail(
-            "impedance.stiffness_n_m[0][0]",
-            format!("(4.56) k_xx >= 0, got {}", k[0][0]),
-        );
-    }
-    if k[1][1] < 0.0 {
-        return fail(
-            "impedance.stiffness_n_m[1][1]",
-            format!("k_yy >= 0, got {}", k[1][1]),
-        );
-    }
-    if k[0][0] * k[1][1] < k[0][1] * k[1][0] {
-        return fail(
-            "impedance.stiffness_n_m[0][1]",
-            "(4.57) k_xx k_yy >= k_xy k_yx violated".to_string(),
-        );
+    // (4.51)/(4.53)/(4.56) per diagonal entry, then (4.52)/(4.54)/(4.57) per pair of axes.
+    for (n, a, sym, diag_eq, pair_eq) in [
+        (M, m, "m", "4.51", "4.52"),
+        (B, b, "b", "4.53", "4.54, corrected"),
+        (K, k, "k", "4.56", "4.57"),
+    ] {
+        for i in 0..N {
+            if a[(i, i)] < 0.0 {
+                return fail(
+                    entry::<N>(n, i, i),
+                    format!("({diag_eq}) {sym}[{i}][{i}] >= 0, got {}", a[(i, i)]),
+                );
+            }
+        }
+        for i in 0..N {
+            for j in i + 1..N {
+                let (lhs, rhs) = if sym == "b" {
+                    let s = a[(i, j)] + a[(j, i)];
+                    (4.0 * a[(i, i)] * a[(j, j)], s * s)
+                } else {
+                    (a[(i, i)] * a[(j, j)], a[(i, j)] * a[(j, i)])
+                };
+                if lhs < rhs {
+                    return fail(
+                        entry::<N>(n, i, j),
+                        format!("({pair_eq}) positive semi-definite violated: {lhs} < {rhs}"),
+                    );
+                }
+            }
+        }
+        if N > 2 {
+            // Positive semi-definite up to rounding: Cholesky of the symmetric part nudged by
+            // a relative 1e-9 on the diagonal.
+            let sym_part: SMatrix<f64, N, N> = (a + a.transpose()) * 0.5;
+            let nudge = SMatrix::<f64, N, N>::identity() * (1e-9 * sym_part.abs().max().max(1.0));
+            if (sym_part + nudge).cholesky().is_none() {
+                return fail(
+                    n.to_owned(),
+                    "symmetric part not positive semi-definite".to_owned(),
+                );
+            }
+        }
     }
     Ok(())
 }
 
-/// 2-DOF prescription: Theorem 1, M_d invertible (det > 0), diagonal entries within `bounds`
-/// (m > 0), |off-diagonal| within the same bounds, ζ ≥ ζ_min per axis.
-pub fn validate_impedance2(z: &Impedance2, bounds: &ImpedanceBounds) -> Result<()> {
+/// A prescription over `N` axes: Theorem 1, every diagonal entry within `bounds` (m > 0),
+/// |off-diagonal| within the same bounds, M_d positive definite, and per axis the natural
+/// frequency bound and ζ ≥ ζ_min. Errors name `impedance.<field>` (`impedance.<field>[i][j]`
+/// for `N > 1`) and the limit.
+pub fn validate_impedance<const N: usize>(
+    z: &Impedance<N>,
+    bounds: &ImpedanceBounds,
+) -> Result<()> {
     passivity_theorem1(z)?;
-    let maxes = [
-        ("impedance.mass_kg", &z.mass_kg, bounds.mass_max_kg),
-        (
-            "impedance.damping_n_s_m",
-            &z.damping_n_s_m,
-            bounds.damping_max_n_s_m,
-        ),
-        (
-            "impedance.stiffness_n_m",
-            &z.stiffness_n_m,
-            bounds.stiffness_max_n_m,
-        ),
-    ];
-    for (n, a, max) in maxes {
-        for i in 0..2 {
-            for j in 0..2 {
-                let f = format!("{n}[{i}][{j}]");
-                if i == j {
-                    check_entry(&f, a[i][i], max, n == "impedance.mass_kg")?;
-                } else if a[i][j].abs() > max {
+    const M: &str = "impedance.mass_kg";
+    const B: &str = "impedance.damping_n_s_m";
+    const K: &str = "impedance.stiffness_n_m";
+    for i in 0..N {
+        let f = entry::<N>(M, i, i);
+        check_entry(&f, z.mass_kg[(i, i)], bounds.mass_max_kg, true)?;
+        check_min(&f, z.mass_kg[(i, i)], bounds.mass_min_kg, "kg")?;
+    }
+    for i in 0..N {
+        let f = entry::<N>(B, i, i);
+        check_entry(&f, z.damping_n_s_m[(i, i)], bounds.damping_max_n_s_m, false)?;
+        let f = entry::<N>(K, i, i);
+        check_entry(&f, z.stiffness_n_m[(i, i)], bounds.stiffness_max_n_m, false)?;
+        check_min(&f, z.stiffness_n_m[(i, i)], bounds.stiffness_min_n_m, "N/m")?;
+    }
+    for (n, a, max) in [
+        (M, &z.mass_kg, bounds.mass_max_kg),
+        (B, &z.damping_n_s_m, bounds.damping_max_n_s_m),
+        (K, &z.stiffness_n_m, bounds.stiffness_max_n_m),
+    ] {
+        for i in 0..N {
+            for j in 0..N {
+                if i != j && a[(i, j)].abs() > max {
                     return Err(LarError::invalid(
-                        f,
-                        format!("|·| must be <= {max}, got {}", a[i][j]),
+                        entry::<N>(n, i, j),
+                        format!("|·| must be <= {max}, got {}", a[(i, j)]),
                     ));
                 }
             }
         }
     }
-    let det = z.mass().determinant();
-    if det <= 0.0 {
-        return Err(LarError::invalid(
-            "impedance.mass_kg",
-            format!("must be positive definite (det = {det})"),
-        ));
+    if N > 1 && z.mass_kg.cholesky().is_none() {
+        return Err(LarError::invalid(M, "must be positive definite"));
     }
-    for i in 0..2 {
-        check_min(
-            &format!("impedance.mass_kg[{i}][{i}]"),
-            z.mass_kg[i][i],
-            bounds.mass_min_kg,
-            "kg",
-        )?;
-        check_min(
-            &format!("impedance.stiffness_n_m[{i}][{i}]"),
-            z.stiffness_n_m[i][i],
-            bounds.stiffness_min_n_m,
-            "N/m",
-        )?;
+    for (i, axis) in z.axes().into_iter().enumerate() {
         check_natural_frequency(
-            &format!("impedance.stiffness_n_m[{i}][{i}]"),
-            z.mass_kg[i][i],
-            z.stiffness_n_m[i][i],
+            &entry::<N>(K, i, i),
+            axis.m_kg,
+            axis.k_n_m,
             bounds.natural_frequency_max_rad_s,
         )?;
-        check_zeta(
-            &format!("impedance.damping_n_s_m[{i}][{i}]"),
-            z.mass_kg[i][i],
-            z.damping_n_s_m[i][i],
-            z.stiffness_n_m[i][i],
-            bounds.zeta_min,
-        )?;
+        check_zeta(&entry::<N>(B, i, i), axis, bounds.zeta_min)?;
     }
     Ok(())
 }
 
-/// TDE configuration checks (M̄_s > 0, link > 0, finite set-point, filter design). Errors name
-/// `tde.<field>`. The controller constructor runs the same checks; this lets the agent reject
-/// a configuration before building anything.
-pub fn validate_tde_config1(cfg: &TdeConfig1) -> Result<()> {
-    crate::control::TdeImpedance1::new(*cfg, Impedance1::THESIS).map(|_| ())
-}
-
-/// 2-DOF counterpart of [`validate_tde_config1`].
-pub fn validate_tde_config2(cfg: &TdeConfig2) -> Result<()> {
-    crate::control::TdeImpedance2::new(*cfg, Impedance2::notes_reduced()).map(|_| ())
+/// TDE configuration checks (M̄_s > 0, links > 0, finite set-point, filter design). Errors
+/// name `tde.<field>`. The controller constructor runs the same checks; this lets the agent
+/// reject a configuration before building anything.
+pub fn validate_tde_config<const N: usize>(cfg: &TdeConfig<N>) -> Result<()>
+where
+    Dof<N>: TaskArm<N>,
+{
+    let unit = Impedance::diagonal([Msd::new(1.0, 1.0, 1.0); N]);
+    TdeImpedance::new(*cfg, unit).map(|_| ())
 }
 
 #[cfg(test)]
@@ -345,16 +279,7 @@ mod tests {
     #[test]
     fn the_minima_refuse_what_the_robot_cannot_display() {
         let b = ImpedanceBounds::THESIS;
-        let one = |m, d, k| {
-            validate_impedance1(
-                &Impedance1 {
-                    mass_kg: m,
-                    damping_n_s_m: d,
-                    stiffness_n_m: k,
-                },
-                &b,
-            )
-        };
+        let one = |m, d, k| validate_impedance(&Impedance::diagonal([Msd::new(m, d, k)]), &b);
         let field = |r: Result<()>| match r {
             Err(LarError::Invalid { field, reason }) => format!("{field}: {reason}"),
             other => format!("{other:?}"),
@@ -369,71 +294,65 @@ mod tests {
         assert!(field(one(2.0, 200.0, 9000.0)).contains("natural frequency"));
         // The thesis's prescription (29.9 rad/s, ζ = 0.69) and NOTES's 2-DOF one pass.
         assert!(one(3.89, 160.14, 3467.36).is_ok());
-        assert!(validate_impedance2(&Impedance2::notes_reduced(), &b).is_ok());
-        let mut z = Impedance2::notes_reduced();
-        z.mass_kg[1][1] = 0.1;
-        assert!(field(validate_impedance2(&z, &b)).starts_with("impedance.mass_kg[1][1]"));
+        assert!(validate_impedance(&Impedance::notes_reduced(), &b).is_ok());
+        let mut z = Impedance::notes_reduced();
+        z.mass_kg[(1, 1)] = 0.1;
+        assert!(field(validate_impedance(&z, &b)).starts_with("impedance.mass_kg[1][1]"));
     }
 
     const B: ImpedanceBounds = ImpedanceBounds::THESIS;
 
     #[test]
     fn thesis_prescriptions_pass() {
-        validate_impedance1(&Impedance1::THESIS, &B).expect("3.29 is valid");
-        validate_impedance2(&Impedance2::notes_reduced(), &B).expect("notes valid");
-        validate_tde_config1(&TdeConfig1::THESIS).expect("ok");
-        validate_tde_config2(&TdeConfig2::THESIS).expect("ok");
+        validate_impedance(&Impedance::THESIS, &B).expect("3.29 is valid");
+        validate_impedance(&Impedance::notes_reduced(), &B).expect("notes valid");
+        validate_tde_config(&TdeConfig::<1>::THESIS).expect("ok");
+        validate_tde_config(&TdeConfig::<2>::THESIS).expect("ok");
     }
 
     #[test]
     fn low_damping_ratio_is_rejected_naming_the_field() {
-        let z = Impedance1 {
-            damping_n_s_m: 50.0,
-            ..Impedance1::THESIS
-        }; // ζ ≈ 0.21
-        let e = validate_impedance1(&z, &B).expect_err("ζ < 0.6");
+        let z = Impedance::diagonal([Msd::new(3.89, 50.0, 3467.36)]); // ζ ≈ 0.21
+        let e = validate_impedance(&z, &B).expect_err("ζ < 0.6");
         assert_eq!(e.field(), Some("impedance.damping_n_s_m"));
         assert!(e.to_string().contains("ζ_min = 0.6"), "{e}");
-        let mut z2 = Impedance2::notes_reduced();
-        z2.damping_n_s_m[1][1] = 10.0; // ζ_y = 10/(2√(390·3)) = 0.146
-        let e = validate_impedance2(&z2, &B).expect_err("ζ_y < 0.6");
+        let mut z2 = Impedance::notes_reduced();
+        z2.damping_n_s_m[(1, 1)] = 10.0; // ζ_y = 10/(2√(390·3)) = 0.146
+        let e = validate_impedance(&z2, &B).expect_err("ζ_y < 0.6");
         assert_eq!(e.field(), Some("impedance.damping_n_s_m[1][1]"));
     }
 
     #[test]
     fn non_passive_prescriptions_are_rejected_naming_the_field() {
-        let neg = Impedance1 {
-            stiffness_n_m: -10.0,
-            ..Impedance1::THESIS
-        };
+        let neg = Impedance::diagonal([Msd::new(3.89, 160.14, -10.0)]);
         assert_eq!(
-            validate_impedance1(&neg, &B).expect_err("active").field(),
+            validate_impedance(&neg, &B).expect_err("active").field(),
             Some("impedance.stiffness_n_m")
         );
-        let mut z = Impedance2::notes_reduced();
-        z.mass_kg[0][1] = 1.0; // asymmetric M (4.50)
-        let e = validate_impedance2(&z, &B).expect_err("4.50");
+        let mut z = Impedance::notes_reduced();
+        z.mass_kg[(0, 1)] = 1.0; // asymmetric M (4.50)
+        let e = validate_impedance(&z, &B).expect_err("4.50");
         assert_eq!(e.field(), Some("impedance.mass_kg[0][1]"));
         assert!(e.to_string().contains("4.50"));
-        let mut z = Impedance2::notes_reduced();
-        z.damping_n_s_m[0][1] = 150.0;
-        z.damping_n_s_m[1][0] = 150.0; // (b_xy+b_yx)² = 90000 > 4·226·49 = 44296
-        let e = validate_impedance2(&z, &B).expect_err("4.54");
+        let mut z = Impedance::notes_reduced();
+        z.damping_n_s_m[(0, 1)] = 150.0;
+        z.damping_n_s_m[(1, 0)] = 150.0; // (b_xy+b_yx)² = 90000 > 4·226·49 = 44296
+        let e = validate_impedance(&z, &B).expect_err("4.54");
         assert_eq!(e.field(), Some("impedance.damping_n_s_m[0][1]"));
         // Skew damping is passive (it does no work): (4.54) corrected accepts it.
-        let mut z = Impedance2::notes_reduced();
-        z.damping_n_s_m[0][1] = 150.0;
-        z.damping_n_s_m[1][0] = -150.0;
+        let mut z = Impedance::notes_reduced();
+        z.damping_n_s_m[(0, 1)] = 150.0;
+        z.damping_n_s_m[(1, 0)] = -150.0;
         passivity_theorem1(&z).expect("skew part is lossless");
-        let mut z = Impedance2::notes_reduced();
-        z.stiffness_n_m[0][1] = 2000.0;
-        z.stiffness_n_m[1][0] = 2000.0; // 3400·390 < 4e6 (4.57)
+        let mut z = Impedance::notes_reduced();
+        z.stiffness_n_m[(0, 1)] = 2000.0;
+        z.stiffness_n_m[(1, 0)] = 2000.0; // 3400·390 < 4e6 (4.57)
         assert_eq!(
-            validate_impedance2(&z, &B).expect_err("4.57").field(),
+            validate_impedance(&z, &B).expect_err("4.57").field(),
             Some("impedance.stiffness_n_m[0][1]")
         );
-        let mut z = Impedance2::notes_reduced();
-        z.damping_n_s_m[1][1] = -1.0;
+        let mut z = Impedance::notes_reduced();
+        z.damping_n_s_m[(1, 1)] = -1.0;
         assert_eq!(
             passivity_theorem1(&z).expect_err("b_yy").field(),
             Some("impedance.damping_n_s_m[1][1]")
@@ -442,34 +361,27 @@ mod tests {
 
     #[test]
     fn out_of_bounds_and_non_finite_are_rejected() {
-        let z = Impedance1 {
-            mass_kg: 60.0,
-            damping_n_s_m: 5000.0,
-            ..Impedance1::THESIS
-        };
-        let e = validate_impedance1(&z, &B).expect_err("bounds");
+        let z = Impedance::diagonal([Msd::new(60.0, 5000.0, 3467.36)]);
+        let e = validate_impedance(&z, &B).expect_err("bounds");
         assert_eq!(e.field(), Some("impedance.mass_kg"));
         assert!(e.to_string().contains("<= 50"));
-        let z = Impedance1 {
-            stiffness_n_m: f64::NAN,
-            ..Impedance1::THESIS
-        };
+        let z = Impedance::diagonal([Msd::new(3.89, 160.14, f64::NAN)]);
         assert_eq!(
-            validate_impedance1(&z, &B).expect_err("nan").field(),
+            validate_impedance(&z, &B).expect_err("nan").field(),
             Some("impedance.stiffness_n_m")
         );
-        let mut z2 = Impedance2::notes_reduced();
-        z2.stiffness_n_m[0][0] = f64::INFINITY;
+        let mut z2 = Impedance::notes_reduced();
+        z2.stiffness_n_m[(0, 0)] = f64::INFINITY;
         assert_eq!(
-            validate_impedance2(&z2, &B).expect_err("inf").field(),
+            validate_impedance(&z2, &B).expect_err("inf").field(),
             Some("impedance.stiffness_n_m[0][0]")
         );
-        let cfg = TdeConfig1 {
-            nominal_inertia_kg_m2: 0.0,
-            ..TdeConfig1::THESIS
+        let cfg = TdeConfig {
+            nominal_inertia_kg_m2: [0.0],
+            ..TdeConfig::<1>::THESIS
         };
         assert_eq!(
-            validate_tde_config1(&cfg).expect_err("M̄").field(),
+            validate_tde_config(&cfg).expect_err("M̄").field(),
             Some("tde.nominal_inertia_kg_m2")
         );
     }

@@ -27,7 +27,7 @@ pub mod sensors;
 pub mod session;
 
 pub use people::{
-    ArmImpedance, PatientAxis, PosturalSway, Push, PushSchedule, Therapist, VoluntaryCorrection,
+    Msd, PatientAxis, PosturalSway, Push, PushSchedule, Therapist, VoluntaryCorrection,
 };
 pub use plant::{HandOnHandle, SlaveJoint, SlaveParams};
 pub use sensors::{AxisEncoder, ForceSensor, JointEncoder, TorqueSaturation};

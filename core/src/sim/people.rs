@@ -8,32 +8,7 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
-/// A second-order arm impedance `Z = M s + B + K/s` (3.9) about the zero position.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ArmImpedance {
-    pub m_kg: f64,
-    pub b_n_s_m: f64,
-    pub k_n_m: f64,
-}
-
-impl ArmImpedance {
-    pub fn new(m_kg: f64, b_n_s_m: f64, k_n_m: f64) -> Result<Self> {
-        Ok(Self {
-            m_kg: positive("arm.m_kg", m_kg)?,
-            b_n_s_m: non_negative("arm.b_n_s_m", b_n_s_m)?,
-            k_n_m: non_negative("arm.k_n_m", k_n_m)?,
-        })
-    }
-
-    /// The average therapist arm of Table 3.1 (M=1.92 kg, B=55.54 N·s/m, K=1454.52 N/m).
-    pub fn table_3_1_average() -> Self {
-        Self {
-            m_kg: 1.92,
-            b_n_s_m: 55.54,
-            k_n_m: 1454.52,
-        }
-    }
-}
+pub use crate::model::Msd;
 
 /// A voluntary correction: after a reflex delay the therapist pushes back towards the zero
 /// position with a corrective stiffness acting on the *delayed* position error,
@@ -57,7 +32,7 @@ pub struct PosturalSway {
 /// the hand moves rigidly with the handle.
 #[derive(Debug, Clone)]
 pub struct Therapist {
-    pub arm: ArmImpedance,
+    pub arm: Msd,
     pub voluntary: Option<VoluntaryCorrection>,
     pub sway: PosturalSway,
     dt_s: f64,
@@ -70,7 +45,7 @@ pub struct Therapist {
 impl Therapist {
     /// `dt_s` is the step at which [`Therapist::step`] will be called (the delay line needs it).
     pub fn new(
-        arm: ArmImpedance,
+        arm: Msd,
         voluntary: Option<VoluntaryCorrection>,
         sway: PosturalSway,
         dt_s: f64,
@@ -322,7 +297,7 @@ mod tests {
             corner_hz: 1.0,
         };
         let mut th = Therapist::new(
-            ArmImpedance::table_3_1_average(),
+            Msd::table_3_1_average(),
             Some(v),
             sway,
             0.001,

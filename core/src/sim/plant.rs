@@ -2,7 +2,7 @@
 //! rigidly on it, and one slave joint under the PD position controller `C_s = K_v + K_p/s`.
 //! Each integrates its own continuous dynamics with RK4 over `dt`, inputs held (zero-order hold).
 
-use super::people::ArmImpedance;
+use super::people::Msd;
 use crate::error::{Result, non_negative, positive};
 use serde::{Deserialize, Serialize};
 
@@ -30,14 +30,14 @@ fn rk4(x: f64, v: f64, dt: f64, accel: impl Fn(f64, f64) -> f64) -> (f64, f64) {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HandOnHandle {
     pub handle_mass_kg: f64,
-    pub arm: ArmImpedance,
+    pub arm: Msd,
     /// Position relative to the zero position, m.
     pub y_m: f64,
     pub v_m_s: f64,
 }
 
 impl HandOnHandle {
-    pub fn new(handle_mass_kg: f64, arm: ArmImpedance) -> Result<Self> {
+    pub fn new(handle_mass_kg: f64, arm: Msd) -> Result<Self> {
         Ok(Self {
             handle_mass_kg: positive("master.handle_mass_kg", handle_mass_kg)?,
             arm,
@@ -164,7 +164,7 @@ mod tests {
 
     #[test]
     fn hand_on_handle_settles_at_the_static_deflection() {
-        let arm = ArmImpedance::table_3_1_average();
+        let arm = Msd::table_3_1_average();
         let mut h = HandOnHandle::new(HandOnHandle::table_3_2_mass_kg(), arm).expect("valid");
         for _ in 0..50_000 {
             h.step(1e-4, 5.0, 0.0);
@@ -176,7 +176,7 @@ mod tests {
 
     #[test]
     fn hand_force_satisfies_the_arm_equation() {
-        let arm = ArmImpedance::table_3_1_average();
+        let arm = Msd::table_3_1_average();
         let mut h = HandOnHandle::new(0.73, arm).expect("valid");
         for _ in 0..300 {
             h.step(1e-4, 8.0, 0.5);

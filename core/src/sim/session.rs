@@ -17,7 +17,7 @@
 
 use super::component_rng;
 use super::people::VoluntaryCorrection;
-use super::people::{ArmImpedance, PatientAxis, PosturalSway, PushSchedule, Therapist};
+use super::people::{Msd, PatientAxis, PosturalSway, PushSchedule, Therapist};
 use super::plant::{HandOnHandle, SlaveJoint, SlaveParams};
 use super::sensors::{AxisEncoder, ForceSensor};
 use crate::error::{LarError, Result, non_negative, positive};
@@ -104,7 +104,7 @@ impl SessionConfig {
 pub struct AxisConfig {
     /// Column name of the position (`y`, `x`); the force column is `f` + name.
     pub name: String,
-    pub arm: ArmImpedance,
+    pub arm: Msd,
     pub voluntary: Option<VoluntaryCorrection>,
     pub sway: PosturalSway,
     /// Cartesian mass of the master handle, kg.
@@ -124,7 +124,7 @@ pub struct AxisConfig {
 
 impl AxisConfig {
     /// The 1-DOF screwdriving axis of chapter 3: Table 3.2 master and slave, K_f = 0.5.
-    pub fn screwdriving(arm: ArmImpedance, voluntary: Option<VoluntaryCorrection>) -> Self {
+    pub fn screwdriving(arm: Msd, voluntary: Option<VoluntaryCorrection>) -> Self {
         Self {
             name: "y".into(),
             arm,
@@ -146,7 +146,7 @@ impl AxisConfig {
     /// The X axis of the 2-DOF peg-in-hole task (4.5.1): K_f = 0.3, slave joint-1 gains
     /// K_p = 4629.50, K_v = 57.87, zero at x_m = 0.04 m. Handle mass α1/L² (4.61, diagonal
     /// only, an approximation).
-    pub fn peg_in_hole_x(arm: ArmImpedance, voluntary: Option<VoluntaryCorrection>) -> Self {
+    pub fn peg_in_hole_x(arm: Msd, voluntary: Option<VoluntaryCorrection>) -> Self {
         Self {
             name: "x".into(),
             handle_mass_kg: 0.0556 / (0.267 * 0.267),
@@ -163,7 +163,7 @@ impl AxisConfig {
 
     /// The Y axis of the 2-DOF peg-in-hole task: K_f = 0.3, K_p = 1468.61, K_v = 18.36, handle
     /// mass α3/L².
-    pub fn peg_in_hole_y(arm: ArmImpedance, voluntary: Option<VoluntaryCorrection>) -> Self {
+    pub fn peg_in_hole_y(arm: Msd, voluntary: Option<VoluntaryCorrection>) -> Self {
         Self {
             name: "y".into(),
             handle_mass_kg: 0.0687 / (0.267 * 0.267),
@@ -192,7 +192,7 @@ pub struct AxisRecord {
     pub voluntary_force_n: Vec<f64>,
     /// Force applied by the patient on the slave, N.
     pub patient_force_n: Vec<f64>,
-    pub arm: ArmImpedance,
+    pub arm: Msd,
     pub voluntary: Option<VoluntaryCorrection>,
     pub push_onsets_s: Vec<f64>,
 }
@@ -403,7 +403,7 @@ mod tests {
     #[test]
     fn session_is_deterministic_under_a_seed() {
         let cfg = SessionConfig::new(5.0, 7);
-        let axis = AxisConfig::screwdriving(ArmImpedance::table_3_1_average(), None);
+        let axis = AxisConfig::screwdriving(Msd::table_3_1_average(), None);
         let a = simulate_screwdriving(&cfg, &axis, (3.0, 15.0)).expect("simulates");
         let b = simulate_screwdriving(&cfg, &axis, (3.0, 15.0)).expect("simulates");
         assert_eq!(a, b);
@@ -419,7 +419,7 @@ mod tests {
         let mut cfg = SessionConfig::new(12.0, 3);
         cfg.sensors.force_noise_rms_n = 0.0;
         cfg.sensors.force_resolution_n = 0.0;
-        let arm = ArmImpedance::table_3_1_average();
+        let arm = Msd::table_3_1_average();
         let mut axis = AxisConfig::screwdriving(arm, None);
         axis.sway.rms_n = 0.0;
         let s = simulate_screwdriving(&cfg, &axis, (3.0, 15.0)).expect("simulates");
@@ -446,10 +446,8 @@ mod tests {
     #[test]
     fn csv_has_the_documented_header_and_rows() {
         let cfg = SessionConfig::new(8.0, 1);
-        let x =
-            AxisConfig::peg_in_hole_x(ArmImpedance::new(3.379, 25.15, 980.552).expect("ok"), None);
-        let y =
-            AxisConfig::peg_in_hole_y(ArmImpedance::new(0.518, 12.96, 112.617).expect("ok"), None);
+        let x = AxisConfig::peg_in_hole_x(Msd::arm(3.379, 25.15, 980.552).expect("ok"), None);
+        let y = AxisConfig::peg_in_hole_y(Msd::arm(0.518, 12.96, 112.617).expect("ok"), None);
         let s = simulate_peg_in_hole(&cfg, &x, &y, (5.0, 15.0)).expect("simulates");
         let csv = s.to_csv();
         let mut lines = csv.lines();

@@ -8,42 +8,7 @@ use num_complex::Complex64;
 use serde::{Deserialize, Serialize};
 use std::f64::consts::PI;
 
-/// A mass-spring-damper impedance `Z(s) = m·s + b + k/s` (3.9), (3.24), velocity → force.
-///
-/// Cartesian units: `m` in kg, `b` in N·s/m, `k` in N/m (the names match the JSON vocabulary
-/// `{"m","b","k"}` shared with [`crate::reduce::Desired`]).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Msd {
-    pub m: f64,
-    pub b: f64,
-    pub k: f64,
-}
-
-impl Msd {
-    /// The averaged therapist arm of Table 3.1 (M=1.92 kg, B=55.54 N·s/m, K=1454.52 N/m).
-    pub fn table_3_1_average() -> Self {
-        Self {
-            m: 1.92,
-            b: 55.54,
-            k: 1454.52,
-        }
-    }
-
-    /// Check every parameter is finite and non-negative (a passive arm), naming
-    /// `{prefix}.m` etc. on failure.
-    pub fn validate(&self, prefix: &str) -> Result<()> {
-        non_negative(&format!("{prefix}.m"), self.m)?;
-        non_negative(&format!("{prefix}.b"), self.b)?;
-        non_negative(&format!("{prefix}.k"), self.k)?;
-        Ok(())
-    }
-
-    /// `m·s + b + k/s` as a rational function (denominator `s`).
-    pub fn impedance(&self) -> Rational {
-        Rational::msd_impedance(self.m, self.b, self.k)
-    }
-}
+pub use crate::model::Msd;
 
 /// Parameters of the 1-DOF DFR teleoperator of Fig. 3.3 / Table 3.2.
 ///
@@ -147,9 +112,9 @@ pub fn desired_impedance_1dof(therapist: Msd, tele: &OneDofTeleoperator) -> Resu
     let lm2 = tele.master_link_m * tele.master_link_m;
     let ls2 = tele.slave_link_m * tele.slave_link_m;
     let n_x = Poly::new(vec![
-        therapist.k,
-        therapist.b,
-        therapist.m - tele.master_inertia_kg_m2 / lm2,
+        therapist.k_n_m,
+        therapist.b_n_s_m,
+        therapist.m_kg - tele.master_inertia_kg_m2 / lm2,
     ]);
     let reflected = Poly::new(vec![tele.kf * tele.kp, tele.kf * tele.kv]);
     let den_quadratic = &reflected - &n_x.scale(ls2);
@@ -259,9 +224,9 @@ mod tests {
     #[test]
     fn closed_form_equals_3_23_pointwise() {
         let th = Msd {
-            m: 2.5,
-            b: 31.0,
-            k: 800.0,
+            m_kg: 2.5,
+            b_n_s_m: 31.0,
+            k_n_m: 800.0,
         };
         let t = OneDofTeleoperator {
             kf: 0.8,
@@ -323,7 +288,7 @@ mod tests {
         let err = desired_impedance_1dof(Msd::table_3_1_average(), &t).expect_err("negative link");
         assert_eq!(err.field(), Some("teleoperator.slave_link_m"));
         let th = Msd {
-            k: f64::NAN,
+            k_n_m: f64::NAN,
             ..Msd::table_3_1_average()
         };
         let err = desired_impedance_1dof(th, &OneDofTeleoperator::table_3_2()).expect_err("NaN");

@@ -252,7 +252,10 @@ mod tests {
         };
         let th = Msd::table_3_1_average();
         let zd1: Rational = desired_impedance_1dof(th, &one).expect("valid");
-        let th2 = LinearImpedance::diagonal([th.m, th.b, th.k], [th.m, th.b, th.k]);
+        let th2 = LinearImpedance::diagonal(
+            [th.m_kg, th.b_n_s_m, th.k_n_m],
+            [th.m_kg, th.b_n_s_m, th.k_n_m],
+        );
         for w in [0.05, 1.0, 30.0, 300.0] {
             let z2 = two.desired_impedance_at(&th2, w).expect("valid");
             let z1 = zd1.eval_jw(w);

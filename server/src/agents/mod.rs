@@ -342,14 +342,6 @@ pub(crate) async fn assignment(
     })
 }
 
-#[derive(Debug, serde::Deserialize)]
-struct StoredAxis {
-    axis: String,
-    m: f64,
-    b: f64,
-    k: f64,
-}
-
 /// The dispatch message of a stored prescription.
 pub(crate) async fn dispatch_message(
     state: &LinkContext,
@@ -359,7 +351,7 @@ pub(crate) async fn dispatch_message(
         .await?
         .map(|t| t.code)
         .unwrap_or_default();
-    let axes: Vec<StoredAxis> = serde_json::from_str(&p.impedance)?;
+    let axes = crate::clinic::prescriptions::AxisImpedance::parse_stored(&p.impedance)?;
     let axes = axes
         .into_iter()
         .map(|a| {
@@ -368,12 +360,7 @@ pub(crate) async fn dispatch_message(
                 "y" => AxisName::Y,
                 other => anyhow::bail!("prescription {}: unknown axis {other:?}", p.id),
             };
-            Ok(AxisImpedance {
-                axis,
-                mass_kg: a.m,
-                damping_n_s_m: a.b,
-                stiffness_n_m: a.k,
-            })
+            Ok(AxisImpedance::new(axis, a.msd()))
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
     Ok(ServerMessage::PrescriptionDispatch(PrescriptionDispatch {

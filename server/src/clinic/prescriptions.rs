@@ -5,6 +5,7 @@
 //! tells the subscribers ([`ClinicEvent::PrescriptionApproved`]: the agent dispatcher sends it
 //! to the patient's home agents).
 
+use lar_core::Msd;
 use serde::{Deserialize, Serialize};
 use sqlx::SqlitePool;
 use utoipa::ToSchema;
@@ -69,7 +70,9 @@ impl PrescriptionStatus {
 /// bound the home agent applies.
 pub const ZETA_MIN: f64 = ImpedanceBounds::THESIS.zeta_min;
 
-/// Desired impedance of one Cartesian axis: M ẍ + B ẋ + K x = F.
+/// Desired impedance of one Cartesian axis: M ẍ + B ẋ + K x = F — core's [`Msd`] with the
+/// task's axis name, as the REST API and the `prescriptions.impedance` column carry it. The
+/// server's one form of a prescription axis (REST, storage, dispatch, validation).
 #[derive(Debug, Clone, Deserialize, Serialize, ToSchema)]
 pub struct AxisImpedance {
     /// Axis name from the task ("y" for screwdriving, "x" and "y" for peg-in-hole).
@@ -80,6 +83,26 @@ pub struct AxisImpedance {
     pub b: f64,
     /// Stiffness, N/m.
     pub k: f64,
+}
+
+impl AxisImpedance {
+    pub fn new(axis: &str, z: Msd) -> Self {
+        Self {
+            axis: axis.to_owned(),
+            m: z.m_kg,
+            b: z.b_n_s_m,
+            k: z.k_n_m,
+        }
+    }
+
+    pub fn msd(&self) -> Msd {
+        Msd::new(self.m, self.b, self.k)
+    }
+
+    /// The axes stored in a prescription's `impedance` column.
+    pub fn parse_stored(json: &str) -> Result<Vec<Self>, serde_json::Error> {
+        serde_json::from_str(json)
+    }
 }
 
 /// Check the axes against the task, then with **the agent's own rule set**
@@ -110,14 +133,14 @@ pub fn validate_axes(
             ));
         }
     }
-    let triples: Vec<[f64; 3]> = axes.iter().map(|a| [a.m, a.b, a.k]).collect();
+    let msd: Vec<Msd> = axes.iter().map(AxisImpedance::msd).collect();
     let to_api = |e: LarError| match e {
         LarError::Invalid { field, reason } | LarError::Infeasible { field, reason } => {
             invalid(rest_field(&field), reason)
         }
         LarError::Solver(reason) => invalid("axes", reason),
     };
-    let p = Prescription::from_axes(&triples).map_err(to_api)?;
+    let p = Prescription::new(&msd).map_err(to_api)?;
     p.validate(&ImpedanceBounds::THESIS).map_err(to_api)?;
     Ok((true, p.zeta_min()))
 }

@@ -99,7 +99,8 @@ pub async fn identify(
 
 /// Z_d and its reduced passive MSD from a `lar desired-impedance` case.
 #[utoipa::path(post, path = "/analysis/desired-impedance", tag = "analysis",
-    request_body(content = Object, description = "The `lar desired-impedance` case (dof 1 or 2)"),
+    request_body(content = lar_core::cases::desired_impedance::DesiredImpedanceCase,
+        description = "The `lar desired-impedance` case (dof 1 or 2; `examples/desired_impedance_*.json`)"),
     security(("cookie" = []), ("bearer" = [])),
     responses((status = 200, body = Object), (status = 400, body = ErrorBody),
         (status = 401, body = ErrorBody), (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)))]

@@ -2,10 +2,10 @@
 //! 4.12 — the slave's measured position next to the position the prescription's target
 //! impedance model `M_d ÿ + B_d ẏ + K_d y = f_p` predicts from the measured force.
 //!
-//! The model is the agent's own ([`lar_core::control::TargetModel1`], one per axis: the
+//! The model is the agent's own ([`lar_core::control::TargetModel`], one 1-axis model per axis: the
 //! prescriptions are diagonal, so the 2-DOF model (4.42) decouples into per-axis models in
 //! task-relative coordinates), driven like the agent drives it: the force low-passed by the TDE
-//! controller's filter (Butterworth, order and cutoff of `TdeConfig1/2::THESIS`, at the
+//! controller's filter (Butterworth, order and cutoff of `TdeConfig::THESIS`, at the
 //! recording's rate), the model starting at rest at the task zero when the loop starts, RK4
 //! over one sample period. It runs over the stored recording at full rate; a gap in the sample
 //! indices (an agent restart) starts a new loop and so a fresh model. The error figures
@@ -16,10 +16,11 @@
 //!
 //! Owns: this route and its computation. Must not touch: how recordings are stored.
 
+use crate::clinic::prescriptions::AxisImpedance;
 use axum::Json;
 use axum::extract::State;
 use lar_core::cases::channels;
-use lar_core::control::{Impedance1, TargetModel1, TdeConfig1, TdeConfig2};
+use lar_core::control::{Impedance, TargetModel, TdeConfig};
 use lar_core::signal::{Butterworth, ButterworthState};
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
@@ -50,18 +51,6 @@ pub struct ValidationQuery {
     pub max_points: Option<usize>,
 }
 
-/// One axis of the prescription.
-#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-pub struct AxisImpedanceOut {
-    pub axis: String,
-    /// kg.
-    pub m: f64,
-    /// N·s/m.
-    pub b: f64,
-    /// N/m.
-    pub k: f64,
-}
-
 /// Error of the measured position against the model, full rate, m.
 #[derive(Debug, Clone, Copy, Serialize, ToSchema)]
 pub struct ErrorStats {
@@ -84,7 +73,7 @@ pub struct ValidationOut {
     pub session_id: i64,
     pub dof: i64,
     pub prescription_id: i64,
-    pub impedance: Vec<AxisImpedanceOut>,
+    pub impedance: Vec<AxisImpedance>,
     /// Sample index / sample rate, s (decimated; same length as every series).
     pub t_s: Vec<f64>,
     pub axes: Vec<AxisSeries>,
@@ -141,7 +130,7 @@ pub async fn series(
             "prescription {prescription_id} of session {id} missing"
         )));
     };
-    let impedance: Vec<AxisImpedanceOut> = serde_json::from_str(&p.impedance)
+    let impedance = AxisImpedance::parse_stored(&p.impedance)
         .map_err(|e| ApiError::Internal(anyhow::anyhow!("prescription {prescription_id}: {e}")))?;
     let task = db::tasks::by_id(&state.db, s.task_id)
         .await?
@@ -163,13 +152,13 @@ pub async fn series(
     })?;
     let (order, cutoff_hz) = if task.dof == 1 {
         (
-            TdeConfig1::THESIS.force_filter_order,
-            TdeConfig1::THESIS.force_cutoff_hz,
+            TdeConfig::<1>::THESIS.force_filter_order,
+            TdeConfig::<1>::THESIS.force_cutoff_hz,
         )
     } else {
         (
-            TdeConfig2::THESIS.force_filter_order,
-            TdeConfig2::THESIS.force_cutoff_hz,
+            TdeConfig::<2>::THESIS.force_filter_order,
+            TdeConfig::<2>::THESIS.force_cutoff_hz,
         )
     };
     let filter = Butterworth::lowpass(order, cutoff_hz, layout.sample_rate_hz)
@@ -181,11 +170,7 @@ pub async fn series(
             .iter()
             .zip(&columns)
             .map(|((_, z), &(pos, force))| AxisPlan {
-                impedance: Impedance1 {
-                    mass_kg: z.m,
-                    damping_n_s_m: z.b,
-                    stiffness_n_m: z.k,
-                },
+                impedance: Impedance::diagonal([z.msd()]),
                 position_col: pos,
                 force_col: force,
             })
@@ -246,7 +231,8 @@ pub struct Plan {
 
 #[derive(Debug, Clone, Copy)]
 pub struct AxisPlan {
-    pub impedance: Impedance1,
+    /// This axis's diagonal entry (the prescriptions are diagonal).
+    pub impedance: Impedance<1>,
     pub position_col: usize,
     pub force_col: usize,
 }
@@ -271,7 +257,7 @@ pub struct ComputedAxis {
 struct AxisState {
     plan: AxisPlan,
     filter: ButterworthState,
-    model: TargetModel1,
+    model: TargetModel<1>,
     actual: Vec<f64>,
     model_kept: Vec<f64>,
     sum_sq: f64,
@@ -305,7 +291,7 @@ impl Validation {
                 Ok(AxisState {
                     plan: *a,
                     filter: plan.filter.state(),
-                    model: TargetModel1::new(a.impedance, 0.0)?,
+                    model: TargetModel::new(a.impedance, [0.0])?,
                     actual: Vec::new(),
                     model_kept: Vec::new(),
                     sum_sq: 0.0,
@@ -343,7 +329,7 @@ impl Validation {
             self.segment_start = block.first_sample;
             for a in &mut self.axes {
                 a.filter.reset();
-                a.model.reset(0.0, 0.0);
+                a.model.reset([0.0], [0.0]);
             }
         }
         let dt = 1.0 / self.rate_hz;
@@ -353,7 +339,7 @@ impl Validation {
             let keep = index.is_multiple_of(self.stride);
             for a in &mut self.axes {
                 let f = a.filter.step(block.columns[a.plan.force_col][i]);
-                let model = a.model.step(dt, f);
+                let model = a.model.step(dt, [f])[0];
                 let actual = block.columns[a.plan.position_col][i];
                 if counted {
                     let e = actual - model;
@@ -436,7 +422,7 @@ mod tests {
             rate_hz: 1000.0,
             n_channels: 3,
             axes: vec![AxisPlan {
-                impedance: Impedance1::THESIS,
+                impedance: Impedance::THESIS,
                 position_col: 1,
                 force_col: 2,
             }],
@@ -451,12 +437,12 @@ mod tests {
         let mut filter = Butterworth::lowpass(2, 5.0, 1000.0)
             .expect("filter")
             .state();
-        let mut model = TargetModel1::new(Impedance1::THESIS, 0.0).expect("model");
+        let mut model = TargetModel::new(Impedance::THESIS, [0.0]).expect("model");
         let (mut t, mut y, mut f) = (Vec::new(), Vec::new(), Vec::new());
         for i in 0..n {
             let force = 10.0 * (i as f64 * 1e-3 * 3.0).sin();
             t.push((first + i as u64) as f64 * 1e-3);
-            y.push(model.step(1e-3, filter.step(force)));
+            y.push(model.step(1e-3, [filter.step(force)])[0]);
             f.push(force);
         }
         (0..n)

@@ -407,11 +407,7 @@ fn compute(
                 tracing::info!(session_id, axis = %axis.name, error = %e, "thesis method found no window")
             }
         }
-        arms.push(Msd {
-            m: r.m,
-            b: r.b,
-            k: r.k,
-        });
+        arms.push(Msd::new(r.m, r.b, r.k));
     }
     let derivation_err = |e: LarError| JobError::lar("derivation_failed", &e);
     let (z_d, reduced, stability) = match (task_code, arms.as_slice()) {
@@ -456,8 +452,8 @@ fn compute(
 /// The reduced MSD of one axis as a prescription axis (a non-finite value is a failed
 /// derivation).
 fn axis_from(axis: &str, desired: &ReducedMsd) -> Result<AxisImpedance, JobError> {
-    let Msd { m, b, k } = desired.msd();
-    if let Some((name, _)) = [("m", m), ("b", b), ("k", k)]
+    let z = desired.msd();
+    if let Some((name, _)) = [("m", z.m_kg), ("b", z.b_n_s_m), ("k", z.k_n_m)]
         .into_iter()
         .find(|(_, v)| !v.is_finite())
     {
@@ -466,12 +462,7 @@ fn axis_from(axis: &str, desired: &ReducedMsd) -> Result<AxisImpedance, JobError
             format!("reduction gave no `{name}`"),
         ));
     }
-    Ok(AxisImpedance {
-        axis: axis.to_owned(),
-        m,
-        b,
-        k,
-    })
+    Ok(AxisImpedance::new(axis, z))
 }
 
 #[cfg(test)]

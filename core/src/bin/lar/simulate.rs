@@ -4,8 +4,8 @@ use crate::CliError;
 use clap::Args;
 use lar_core::LarError;
 use lar_core::sim::{
-    ArmImpedance, AxisConfig, SessionConfig, SimulatedSession, VoluntaryCorrection,
-    simulate_peg_in_hole, simulate_screwdriving,
+    AxisConfig, Msd, SessionConfig, SimulatedSession, VoluntaryCorrection, simulate_peg_in_hole,
+    simulate_screwdriving,
 };
 use serde_json::{Value, json};
 
@@ -33,7 +33,7 @@ pub struct SimulateArgs {
 pub fn simulate(args: &SimulateArgs) -> Result<SimulatedSession, CliError> {
     lar_core::error::non_negative("voluntary", args.voluntary)?;
     lar_core::error::non_negative("delay_ms", args.delay_ms)?;
-    let corr = |arm: ArmImpedance| {
+    let corr = |arm: Msd| {
         (args.voluntary > 0.0).then_some(VoluntaryCorrection {
             stiffness_n_m: args.voluntary * arm.k_n_m,
             delay_s: args.delay_ms / 1000.0,
@@ -42,12 +42,12 @@ pub fn simulate(args: &SimulateArgs) -> Result<SimulatedSession, CliError> {
     let cfg = SessionConfig::new(args.seconds, args.seed);
     let session = match args.dof {
         1 => {
-            let arm = ArmImpedance::table_3_1_average();
+            let arm = Msd::table_3_1_average();
             simulate_screwdriving(&cfg, &AxisConfig::screwdriving(arm, corr(arm)), (3.0, 15.0))?
         }
         2 => {
-            let x = ArmImpedance::new(3.379, 25.15, 980.552)?;
-            let y = ArmImpedance::new(0.518, 12.96, 112.617)?;
+            let x = Msd::arm(3.379, 25.15, 980.552)?;
+            let y = Msd::arm(0.518, 12.96, 112.617)?;
             simulate_peg_in_hole(
                 &cfg,
                 &AxisConfig::peg_in_hole_x(x, corr(x)),
