@@ -18,10 +18,13 @@ use crate::poly::Rational;
 #[serde(deny_unknown_fields)]
 pub struct Msd {
     #[serde(rename = "m")]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0.0))]
     pub m_kg: f64,
     #[serde(rename = "b")]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0.0))]
     pub b_n_s_m: f64,
     #[serde(rename = "k")]
+    #[cfg_attr(feature = "openapi", schema(minimum = 0.0))]
     pub k_n_m: f64,
 }
 

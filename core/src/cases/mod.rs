@@ -19,6 +19,8 @@ pub mod channels;
 pub mod desired_impedance;
 pub mod identify;
 pub mod stability;
+#[cfg(feature = "openapi")]
+pub mod stability_schema;
 
 use crate::LarError;
 

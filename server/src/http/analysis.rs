@@ -116,7 +116,8 @@ pub async fn desired_impedance(
 
 /// Absolute stability (thesis chapter 5) from a `lar stability` case.
 #[utoipa::path(post, path = "/analysis/stability", tag = "analysis",
-    request_body(content = Object, description = "The `lar stability` case"),
+    request_body(content = lar_core::cases::stability_schema::StabilityCaseBody,
+        description = "The `lar stability` case (`examples/stability/*.json`)"),
     security(("cookie" = []), ("bearer" = [])),
     responses((status = 200, body = Object), (status = 400, body = ErrorBody),
         (status = 401, body = ErrorBody), (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)))]
