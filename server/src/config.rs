@@ -105,6 +105,10 @@ pub struct ServeArgs {
     /// How long a sign-in waits for a free hashing slot before it is answered 503, ms.
     #[arg(long, env = "TANDEM_PASSWORD_HASH_WAIT_MS", default_value_t = 5000, value_parser = clap::value_parser!(u64).range(1..=600_000))]
     pub password_hash_wait_ms: u64,
+    /// How often the scheduler looks at automatic TOOL sessions (starts them at their time,
+    /// completes them at their end, marks them missed), ms.
+    #[arg(long, env = "TANDEM_SCHEDULER_INTERVAL_MS", default_value_t = 1000, value_parser = clap::value_parser!(u64).range(10..=3_600_000))]
+    pub scheduler_interval_ms: u64,
     #[command(flatten)]
     pub web: WebArgs,
 }
@@ -139,6 +143,8 @@ pub struct Settings {
     pub password_hashing: HashParams,
     /// Bound on concurrent sign-in hashes and on the wait for one (then 503).
     pub password_hash_limit: HashLimit,
+    /// The scheduler's period ([`crate::jobs::scheduler`]).
+    pub scheduler_interval: Duration,
 }
 
 impl Settings {
@@ -155,6 +161,7 @@ impl Settings {
             login_failure_window: Duration::from_secs(15 * 60),
             password_hashing: HashParams::production(),
             password_hash_limit: HashLimit::for_this_machine(),
+            scheduler_interval: Duration::from_secs(1),
         }
     }
 
@@ -170,6 +177,7 @@ impl Settings {
                     .map_or_else(|| HashLimit::for_this_machine().permits(), |n| n as usize),
                 Duration::from_millis(args.password_hash_wait_ms),
             ),
+            scheduler_interval: Duration::from_millis(args.scheduler_interval_ms),
             ..Self::production()
         }
     }

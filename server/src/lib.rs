@@ -131,6 +131,14 @@ pub async fn run_with_web(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
     let housekeeping = tokio::spawn(housekeeping(state.clone()));
+    let scheduler = tokio::spawn(
+        jobs::scheduler::Scheduler {
+            db: state.db.clone(),
+            events: state.events.clone(),
+            presence: state.agents.clone(),
+        }
+        .run(state.settings.scheduler_interval),
+    );
     jobs::resume_pending(&state.db).await;
     let agents = state.agents.clone();
     let router = http::app_with_web(state, web_dir.as_deref());
@@ -153,6 +161,7 @@ pub async fn run_with_web(
     .with_graceful_shutdown(shutdown)
     .await;
     housekeeping.abort();
+    scheduler.abort();
     served
 }
 

@@ -371,6 +371,12 @@ pub(crate) async fn dispatch_message(
     }))
 }
 
+impl crate::clinic::Presence for AgentHub {
+    fn is_online(&self, agent_id: i64) -> bool {
+        AgentHub::is_online(self, agent_id)
+    }
+}
+
 impl crate::live::AgentPresence for AgentHub {
     fn is_online(&self, agent_id: i64) -> bool {
         AgentHub::is_online(self, agent_id)
@@ -412,6 +418,7 @@ impl Subscriber for Dispatcher {
                     }
                     self.link.agents.forget_til_key(session.id);
                 }
+                ClinicEvent::SessionChanged { .. } => {}
                 ClinicEvent::PrescriptionApproved {
                     prescription_id, ..
                 } => {

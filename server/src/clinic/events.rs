@@ -23,6 +23,9 @@ pub enum ClinicEvent {
     SessionStarted { session: Session },
     /// A running session ended (committed); `session` is the stored row after the stop.
     SessionStopped { session: Session, outcome: Outcome },
+    /// A scheduled session was cancelled, marked missed or rescheduled (committed): no robot
+    /// is involved, the dashboards are told.
+    SessionChanged { session: Session },
     /// A prescription was approved (committed) for `patient_id`.
     PrescriptionApproved {
         prescription_id: i64,

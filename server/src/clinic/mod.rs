@@ -15,7 +15,13 @@ pub mod safety;
 pub mod sessions;
 
 pub use events::{ClinicEvent, EventBus, Subscriber};
-pub use model::{Outcome, Session, SessionKind, SessionState};
+pub use model::{Actor, Outcome, Session, SessionKind, SessionState};
+
+/// Whether an agent is connected now: what the scheduler asks before it starts a session
+/// (implemented by the agent hub, `crate::agents::AgentHub`).
+pub trait Presence: Send + Sync + std::fmt::Debug {
+    fn is_online(&self, agent_id: i64) -> bool;
+}
 
 /// What a clinic operation can refuse, or fail with.
 #[derive(Debug, thiserror::Error)]

@@ -1,5 +1,6 @@
 //! Sessions as the clinic sees them: [`SessionKind`] (TIL, TOOL), the state machine
-//! [`SessionState`] (scheduled → running → completed | aborted) with its transitions, and
+//! [`SessionState`] (scheduled → running → completed | aborted; scheduled → cancelled | missed)
+//! with its transitions, [`Actor`] (who made a step: a therapist, the scheduler, an agent), and
 //! [`Session`], a stored row read into these types (an unknown string is
 //! [`ClinicError::Corrupt`], not a silent default).
 
@@ -67,6 +68,10 @@ pub enum SessionState {
     Running,
     Completed,
     Aborted,
+    /// Its end passed before it could start (its agent offline, no approved prescription).
+    Missed,
+    /// Called off before it started, with a reason.
+    Cancelled,
 }
 
 impl SessionState {
@@ -77,6 +82,8 @@ impl SessionState {
             Self::Running => "running",
             Self::Completed => "completed",
             Self::Aborted => "aborted",
+            Self::Missed => "missed",
+            Self::Cancelled => "cancelled",
         }
     }
 
@@ -86,6 +93,8 @@ impl SessionState {
             "running" => Ok(Self::Running),
             "completed" => Ok(Self::Completed),
             "aborted" => Ok(Self::Aborted),
+            "missed" => Ok(Self::Missed),
+            "cancelled" => Ok(Self::Cancelled),
             other => Err(ClinicError::Corrupt {
                 what: "session state",
                 detail: format!("{other:?}"),
@@ -116,8 +125,48 @@ impl SessionState {
         }
     }
 
+    /// scheduled → cancelled (also the check before a reschedule: only a scheduled session
+    /// changes its plan).
+    pub fn cancel(self) -> Result<Self, ClinicError> {
+        match self {
+            Self::Scheduled => Ok(Self::Cancelled),
+            other => Err(ClinicError::Conflict(format!(
+                "session is {}, not scheduled",
+                other.as_str()
+            ))),
+        }
+    }
+
+    /// scheduled → missed.
+    pub fn miss(self) -> Result<Self, ClinicError> {
+        self.cancel().map(|_| Self::Missed)
+    }
+
     pub fn is_ended(self) -> bool {
-        matches!(self, Self::Completed | Self::Aborted)
+        matches!(
+            self,
+            Self::Completed | Self::Aborted | Self::Missed | Self::Cancelled
+        )
+    }
+}
+
+/// Who made a step of a session's life (its timeline's `actor`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Actor {
+    Therapist(i64),
+    /// The server's scheduler (automatic start, stop, missed).
+    Scheduler,
+    Agent(i64),
+}
+
+impl Actor {
+    /// The stored `(actor, actor_id)`.
+    pub fn stored(self) -> (&'static str, Option<i64>) {
+        match self {
+            Self::Therapist(id) => ("therapist", Some(id)),
+            Self::Scheduler => ("scheduler", None),
+            Self::Agent(id) => ("agent", Some(id)),
+        }
     }
 }
 
@@ -182,13 +231,18 @@ mod tests {
         assert_eq!(Scheduled.start().ok(), Some(Running));
         assert_eq!(Running.stop(Outcome::Completed).ok(), Some(Completed));
         assert_eq!(Running.stop(Outcome::Aborted).ok(), Some(Aborted));
-        for s in [Running, Completed, Aborted] {
+        assert_eq!(Scheduled.cancel().ok(), Some(Cancelled));
+        assert_eq!(Scheduled.miss().ok(), Some(Missed));
+        for s in [Running, Completed, Aborted, Missed, Cancelled] {
+            assert!(s.cancel().is_err() && s.miss().is_err(), "{s:?} cancelled");
+        }
+        for s in [Running, Completed, Aborted, Missed, Cancelled] {
             let Err(ClinicError::Conflict(m)) = s.start() else {
                 panic!("{s:?} started")
             };
             assert!(m.contains("not scheduled"), "{m}");
         }
-        for s in [Scheduled, Completed, Aborted] {
+        for s in [Scheduled, Completed, Aborted, Missed, Cancelled] {
             assert!(s.stop(Outcome::Completed).is_err(), "{s:?} stopped");
         }
     }
@@ -200,6 +254,8 @@ mod tests {
             SessionState::Running,
             SessionState::Completed,
             SessionState::Aborted,
+            SessionState::Missed,
+            SessionState::Cancelled,
         ] {
             assert_eq!(SessionState::parse(s.as_str()).ok(), Some(s));
         }

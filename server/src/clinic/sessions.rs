@@ -8,7 +8,7 @@ use sqlx::SqlitePool;
 
 use super::ClinicError;
 use super::events::{ClinicEvent, EventBus};
-use super::model::{Outcome, Session, SessionKind};
+use super::model::{Actor, Outcome, Session, SessionKind};
 use crate::db;
 
 /// Session `id`, in the model's types.
@@ -35,7 +35,12 @@ pub async fn list_for_therapist(
 /// A TOOL session fixes the patient's approved prescription for its task
 /// (a conflict if there is none); a TIL session is refused while its therapist runs another,
 /// and either while one of its agents is in another running session.
-pub async fn start(db: &SqlitePool, bus: &EventBus, s: &Session) -> Result<Session, ClinicError> {
+pub async fn start(
+    db: &SqlitePool,
+    bus: &EventBus,
+    s: &Session,
+    actor: Actor,
+) -> Result<Session, ClinicError> {
     s.state.start()?;
     // A running session drives robots: it needs them.
     if s.home_agent_id.is_none() {
@@ -93,6 +98,7 @@ pub async fn start(db: &SqlitePool, bus: &EventBus, s: &Session) -> Result<Sessi
     let started = get(db, s.id)
         .await?
         .ok_or(ClinicError::NotFound("session"))?;
+    record(db, s.id, "started", actor, None).await?;
     bus.publish(ClinicEvent::SessionStarted {
         session: started.clone(),
     })
@@ -148,7 +154,16 @@ pub async fn abort_refused(
         {
             continue;
         }
-        match stop(db, bus, &s, Outcome::Aborted, Some(reason)).await {
+        match stop(
+            db,
+            bus,
+            &s,
+            Outcome::Aborted,
+            Some(reason),
+            Actor::Agent(agent_id),
+        )
+        .await
+        {
             Ok(stopped) => aborted.push(stopped),
             // Stopped meanwhile by someone else: nothing left to do.
             Err(ClinicError::Conflict(_)) => {}
@@ -180,6 +195,7 @@ pub async fn stop(
     s: &Session,
     outcome: Outcome,
     reason: Option<&str>,
+    actor: Actor,
 ) -> Result<Session, ClinicError> {
     check_stop_reason(outcome, reason)?;
     s.state.stop(outcome)?;
@@ -200,10 +216,110 @@ pub async fn stop(
     let stopped = get(db, s.id)
         .await?
         .ok_or(ClinicError::NotFound("session"))?;
+    let event = match outcome {
+        Outcome::Completed => "completed",
+        Outcome::Aborted => "aborted",
+    };
+    record(db, s.id, event, actor, reason).await?;
     bus.publish(ClinicEvent::SessionStopped {
         session: stopped.clone(),
         outcome,
     })
     .await;
     Ok(stopped)
+}
+
+/// Append a step to the session's timeline.
+pub async fn record(
+    db: &SqlitePool,
+    session_id: i64,
+    event: &str,
+    actor: Actor,
+    detail: Option<&str>,
+) -> Result<(), ClinicError> {
+    let (who, id) = actor.stored();
+    let detail: Option<String> = detail.map(|d| d.chars().take(2000).collect());
+    db::sessions::add_event(
+        db,
+        session_id,
+        db::now_ms(),
+        event,
+        who,
+        id,
+        detail.as_deref(),
+    )
+    .await?;
+    Ok(())
+}
+
+/// The stored session after a change, told to the dashboards.
+async fn changed(db: &SqlitePool, bus: &EventBus, id: i64) -> Result<Session, ClinicError> {
+    let s = get(db, id).await?.ok_or(ClinicError::NotFound("session"))?;
+    bus.publish(ClinicEvent::SessionChanged { session: s.clone() })
+        .await;
+    Ok(s)
+}
+
+/// scheduled → cancelled with `reason` (no robot is involved).
+pub async fn cancel(
+    db: &SqlitePool,
+    bus: &EventBus,
+    s: &Session,
+    reason: &str,
+    actor: Actor,
+) -> Result<Session, ClinicError> {
+    s.state.cancel()?;
+    if !db::sessions::cancel(db, s.id, reason, db::now_ms()).await? {
+        return Err(ClinicError::Conflict(
+            "session is no longer scheduled".to_owned(),
+        ));
+    }
+    record(db, s.id, "cancelled", actor, Some(reason)).await?;
+    changed(db, bus, s.id).await
+}
+
+/// scheduled → missed: its end passed and it never started (`why`: what kept it).
+pub async fn miss(
+    db: &SqlitePool,
+    bus: &EventBus,
+    s: &Session,
+    why: &str,
+) -> Result<Session, ClinicError> {
+    s.state.miss()?;
+    if !db::sessions::mark_missed(db, s.id, db::now_ms()).await? {
+        return Err(ClinicError::Conflict(
+            "session is no longer scheduled".to_owned(),
+        ));
+    }
+    record(db, s.id, "missed", Actor::Scheduler, Some(why)).await?;
+    changed(db, bus, s.id).await
+}
+
+/// A scheduled session's new interval (`end > start`, at most `max_ms` long).
+pub async fn reschedule(
+    db: &SqlitePool,
+    bus: &EventBus,
+    s: &Session,
+    start_ms: i64,
+    end_ms: i64,
+    actor: Actor,
+) -> Result<Session, ClinicError> {
+    s.state.cancel()?;
+    if end_ms <= start_ms {
+        return Err(ClinicError::Invalid {
+            field: "scheduled_end".to_owned(),
+            reason: "must be after scheduled_start".to_owned(),
+        });
+    }
+    if !db::sessions::reschedule(db, s.id, start_ms, end_ms).await? {
+        return Err(ClinicError::Conflict(
+            "session is no longer scheduled".to_owned(),
+        ));
+    }
+    let detail = format!(
+        "from {}–{} to {start_ms}–{end_ms} (ms since the epoch)",
+        s.scheduled_start_ms, s.scheduled_end_ms
+    );
+    record(db, s.id, "rescheduled", actor, Some(&detail)).await?;
+    changed(db, bus, s.id).await
 }

@@ -1,4 +1,5 @@
-//! Therapy sessions and their state machine (scheduled → running → completed | aborted).
+//! Therapy sessions and their state machine (scheduled → running → completed | aborted;
+//! scheduled → cancelled | missed), and their timeline (`session_events`).
 //! The schema enforces the transitions (trigger) and one running TIL per therapist (partial
 //! unique index); the conditional updates here make a lost race an ordinary "not changed".
 
@@ -33,21 +34,24 @@ pub struct NewSession<'a> {
     pub scheduled_end_ms: i64,
     pub home_agent_id: Option<i64>,
     pub master_agent_id: Option<i64>,
+    /// An automatic TOOL session (the scheduler starts and completes it).
+    pub auto_start: bool,
 }
 
 pub async fn create(db: &SqlitePool, s: &NewSession<'_>, now_ms: i64) -> sqlx::Result<i64> {
-    let done = sqlx::query!(
-        "INSERT INTO sessions (therapist_id, patient_id, task_id, kind, scheduled_start_ms, scheduled_end_ms, home_agent_id, master_agent_id, created_ms) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-        s.therapist_id,
-        s.patient_id,
-        s.task_id,
-        s.kind,
-        s.scheduled_start_ms,
-        s.scheduled_end_ms,
-        s.home_agent_id,
-        s.master_agent_id,
-        now_ms
+    let done = sqlx::query(
+        "INSERT INTO sessions (therapist_id, patient_id, task_id, kind, scheduled_start_ms, scheduled_end_ms, home_agent_id, master_agent_id, auto_start, created_ms) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
     )
+    .bind(s.therapist_id)
+    .bind(s.patient_id)
+    .bind(s.task_id)
+    .bind(s.kind)
+    .bind(s.scheduled_start_ms)
+    .bind(s.scheduled_end_ms)
+    .bind(s.home_agent_id)
+    .bind(s.master_agent_id)
+    .bind(i64::from(s.auto_start))
+    .bind(now_ms)
     .execute(db)
     .await?;
     Ok(done.last_insert_rowid())
@@ -215,4 +219,170 @@ pub async fn schedule(
     )
     .fetch_all(db)
     .await
+}
+
+/// The columns of [`Session`], for the runtime-checked queries below.
+const SESSION_COLUMNS: &str = "id, therapist_id, patient_id, task_id, kind, state, scheduled_start_ms, scheduled_end_ms, home_agent_id, master_agent_id, prescription_id, started_ms, ended_ms, abort_reason, created_ms";
+
+fn session_from_row(r: &sqlx::sqlite::SqliteRow) -> sqlx::Result<Session> {
+    use sqlx::Row;
+    Ok(Session {
+        id: r.try_get("id")?,
+        therapist_id: r.try_get("therapist_id")?,
+        patient_id: r.try_get("patient_id")?,
+        task_id: r.try_get("task_id")?,
+        kind: r.try_get("kind")?,
+        state: r.try_get("state")?,
+        scheduled_start_ms: r.try_get("scheduled_start_ms")?,
+        scheduled_end_ms: r.try_get("scheduled_end_ms")?,
+        home_agent_id: r.try_get("home_agent_id")?,
+        master_agent_id: r.try_get("master_agent_id")?,
+        prescription_id: r.try_get("prescription_id")?,
+        started_ms: r.try_get("started_ms")?,
+        ended_ms: r.try_get("ended_ms")?,
+        abort_reason: r.try_get("abort_reason")?,
+        created_ms: r.try_get("created_ms")?,
+    })
+}
+
+/// Scheduled automatic (TOOL) sessions whose start has come (`scheduled_start_ms <= now_ms`), oldest
+/// first: the scheduler starts them, or marks them missed once their end has passed.
+pub async fn due_tool_sessions(db: &SqlitePool, now_ms: i64) -> sqlx::Result<Vec<Session>> {
+    let sql = format!(
+        "SELECT {SESSION_COLUMNS} FROM sessions WHERE state = 'scheduled' AND auto_start = 1 AND scheduled_start_ms <= ? ORDER BY scheduled_start_ms, id"
+    );
+    let rows = sqlx::query(&sql).bind(now_ms).fetch_all(db).await?;
+    rows.iter().map(session_from_row).collect()
+}
+
+/// Running automatic sessions whose scheduled end has passed: the scheduler completes them.
+pub async fn overdue_tool_sessions(db: &SqlitePool, now_ms: i64) -> sqlx::Result<Vec<Session>> {
+    let sql = format!(
+        "SELECT {SESSION_COLUMNS} FROM sessions WHERE state = 'running' AND auto_start = 1 AND scheduled_end_ms <= ? ORDER BY scheduled_end_ms, id"
+    );
+    let rows = sqlx::query(&sql).bind(now_ms).fetch_all(db).await?;
+    rows.iter().map(session_from_row).collect()
+}
+
+/// scheduled → cancelled with `reason`. `Ok(false)` if not scheduled.
+pub async fn cancel(db: &SqlitePool, id: i64, reason: &str, now_ms: i64) -> sqlx::Result<bool> {
+    let done = sqlx::query(
+        "UPDATE sessions SET state = 'cancelled', cancel_reason = ?1, ended_ms = ?2 WHERE id = ?3 AND state = 'scheduled'",
+    )
+    .bind(reason)
+    .bind(now_ms)
+    .bind(id)
+    .execute(db)
+    .await?;
+    Ok(done.rows_affected() == 1)
+}
+
+/// scheduled → missed (its end passed unstarted). `Ok(false)` if not scheduled.
+pub async fn mark_missed(db: &SqlitePool, id: i64, now_ms: i64) -> sqlx::Result<bool> {
+    let done = sqlx::query(
+        "UPDATE sessions SET state = 'missed', ended_ms = ?1 WHERE id = ?2 AND state = 'scheduled'",
+    )
+    .bind(now_ms)
+    .bind(id)
+    .execute(db)
+    .await?;
+    Ok(done.rows_affected() == 1)
+}
+
+/// A scheduled session's new interval. `Ok(false)` if not scheduled.
+pub async fn reschedule(
+    db: &SqlitePool,
+    id: i64,
+    start_ms: i64,
+    end_ms: i64,
+) -> sqlx::Result<bool> {
+    let done = sqlx::query(
+        "UPDATE sessions SET scheduled_start_ms = ?1, scheduled_end_ms = ?2 WHERE id = ?3 AND state = 'scheduled'",
+    )
+    .bind(start_ms)
+    .bind(end_ms)
+    .bind(id)
+    .execute(db)
+    .await?;
+    Ok(done.rows_affected() == 1)
+}
+
+/// A cancelled session's reason.
+pub async fn cancel_reason(db: &SqlitePool, id: i64) -> sqlx::Result<Option<String>> {
+    use sqlx::Row;
+    let row = sqlx::query("SELECT cancel_reason FROM sessions WHERE id = ?")
+        .bind(id)
+        .fetch_optional(db)
+        .await?;
+    Ok(row.and_then(|r| r.try_get("cancel_reason").ok().flatten()))
+}
+
+/// One step of a session's timeline (`session_events`).
+#[derive(Debug, Clone)]
+pub struct SessionEvent {
+    pub id: i64,
+    pub session_id: i64,
+    pub at_ms: i64,
+    pub event: String,
+    pub actor: String,
+    pub actor_id: Option<i64>,
+    pub detail: Option<String>,
+}
+
+/// Append a step to session `session_id`'s timeline.
+pub async fn add_event(
+    db: &SqlitePool,
+    session_id: i64,
+    at_ms: i64,
+    event: &str,
+    actor: &str,
+    actor_id: Option<i64>,
+    detail: Option<&str>,
+) -> sqlx::Result<()> {
+    sqlx::query(
+        "INSERT INTO session_events (session_id, at_ms, event, actor, actor_id, detail) VALUES (?, ?, ?, ?, ?, ?)",
+    )
+    .bind(session_id)
+    .bind(at_ms)
+    .bind(event)
+    .bind(actor)
+    .bind(actor_id)
+    .bind(detail)
+    .execute(db)
+    .await?;
+    Ok(())
+}
+
+/// Session `session_id`'s timeline, oldest first.
+pub async fn events(db: &SqlitePool, session_id: i64) -> sqlx::Result<Vec<SessionEvent>> {
+    use sqlx::Row;
+    let rows = sqlx::query(
+        "SELECT id, session_id, at_ms, event, actor, actor_id, detail FROM session_events WHERE session_id = ? ORDER BY at_ms, id",
+    )
+    .bind(session_id)
+    .fetch_all(db)
+    .await?;
+    rows.iter()
+        .map(|r| {
+            Ok(SessionEvent {
+                id: r.try_get("id")?,
+                session_id: r.try_get("session_id")?,
+                at_ms: r.try_get("at_ms")?,
+                event: r.try_get("event")?,
+                actor: r.try_get("actor")?,
+                actor_id: r.try_get("actor_id")?,
+                detail: r.try_get("detail")?,
+            })
+        })
+        .collect()
+}
+
+/// Whether session `id` is automatic.
+pub async fn auto_start(db: &SqlitePool, id: i64) -> sqlx::Result<bool> {
+    use sqlx::Row;
+    let row = sqlx::query("SELECT auto_start FROM sessions WHERE id = ?")
+        .bind(id)
+        .fetch_optional(db)
+        .await?;
+    Ok(row.is_some_and(|r| r.try_get::<i64, _>("auto_start").unwrap_or(0) == 1))
 }

@@ -1,7 +1,9 @@
 //! Therapy sessions: TIL (therapist in the loop: master and home agent) and TOOL (therapist
 //! out of the loop: the home agent replays the approved prescription). State machine
-//! scheduled → running → completed | aborted; anything else is 409, and so is a second
-//! running TIL of the same therapist.
+//! scheduled → running → completed | aborted, scheduled → cancelled | missed; anything else is
+//! 409, and so is a second running TIL of the same therapist. A scheduled session can be
+//! rescheduled (`PATCH`) or cancelled with a reason; every step is in its timeline
+//! (`GET /sessions/{id}/events`), with who made it (a therapist, the scheduler, an agent).
 
 use axum::Json;
 use axum::extract::State;
@@ -35,6 +37,11 @@ pub struct NewSession {
     pub home_agent_id: Option<i64>,
     /// The caller's master agent (TIL only).
     pub master_agent_id: Option<i64>,
+    /// TOOL only: the scheduler starts the session at its start (when the home agent is
+    /// online and the prescription approved), completes it at its end, and marks it missed if
+    /// it could not start in time. Default false: the therapist starts and stops it.
+    #[serde(default)]
+    pub auto_start: bool,
 }
 
 #[derive(Debug, Serialize, ToSchema)]
@@ -53,6 +60,10 @@ pub struct SessionOut {
     pub started_at: Option<String>,
     pub ended_at: Option<String>,
     pub abort_reason: Option<String>,
+    /// Why a cancelled session was called off.
+    pub cancel_reason: Option<String>,
+    /// Started and completed by the scheduler.
+    pub auto_start: bool,
 }
 
 #[derive(Debug, Deserialize, ToSchema)]
@@ -67,6 +78,11 @@ async fn session_out(state: &AppState, s: Session) -> Result<SessionOut, ApiErro
         .await?
         .map(|t| t.code)
         .unwrap_or_default();
+    let cancel_reason = if s.state == SessionState::Cancelled {
+        db::sessions::cancel_reason(&state.db, s.id).await?
+    } else {
+        None
+    };
     Ok(SessionOut {
         id: s.id,
         therapist_id: s.therapist_id,
@@ -82,6 +98,8 @@ async fn session_out(state: &AppState, s: Session) -> Result<SessionOut, ApiErro
         started_at: s.started_ms.map(rfc3339),
         ended_at: s.ended_ms.map(rfc3339),
         abort_reason: s.abort_reason,
+        cancel_reason,
+        auto_start: db::sessions::auto_start(&state.db, s.id).await?,
     })
 }
 
@@ -208,6 +226,12 @@ pub async fn create(
             ));
         }
     }
+    if req.auto_start && req.kind != SessionKind::Tool {
+        return Err(ApiError::invalid(
+            "auto_start",
+            "only TOOL sessions run without the therapist",
+        ));
+    }
     if let Some(id) = req.master_agent_id {
         if req.kind != SessionKind::Til {
             return Err(ApiError::invalid(
@@ -234,8 +258,17 @@ pub async fn create(
         scheduled_end_ms: end_ms,
         home_agent_id: req.home_agent_id,
         master_agent_id: req.master_agent_id,
+        auto_start: req.auto_start,
     };
     let id = db::sessions::create(&state.db, &new, db::now_ms()).await?;
+    clinic::sessions::record(
+        &state.db,
+        id,
+        "created",
+        clinic::Actor::Therapist(caller.therapist_id),
+        None,
+    )
+    .await?;
     let Some(session) = clinic::sessions::get(&state.db, id).await? else {
         return Err(ApiError::Internal(anyhow::anyhow!(
             "session {id} vanished after insert"
@@ -290,7 +323,13 @@ pub async fn start(
         "POST /api/v1/sessions/{id}/start",
     )
     .await?;
-    let s = clinic::sessions::start(&state.db, &state.events, &s).await?;
+    let s = clinic::sessions::start(
+        &state.db,
+        &state.events,
+        &s,
+        clinic::Actor::Therapist(caller.therapist_id),
+    )
+    .await?;
     Ok(Json(session_out(&state, s).await?))
 }
 
@@ -320,7 +359,189 @@ pub async fn stop(
         "POST /api/v1/sessions/{id}/stop",
     )
     .await?;
-    let s = clinic::sessions::stop(&state.db, &state.events, &s, req.outcome, reason.as_deref())
-        .await?;
+    let s = clinic::sessions::stop(
+        &state.db,
+        &state.events,
+        &s,
+        req.outcome,
+        reason.as_deref(),
+        clinic::Actor::Therapist(caller.therapist_id),
+    )
+    .await?;
     Ok(Json(session_out(&state, s).await?))
+}
+
+/// A new interval for a scheduled session.
+#[derive(Debug, Deserialize, ToSchema)]
+pub struct Reschedule {
+    /// RFC 3339.
+    pub scheduled_start: String,
+    /// RFC 3339, after the start and at most 12 h later.
+    pub scheduled_end: String,
+}
+
+/// Reschedule a scheduled session (409 once it has started or ended).
+#[utoipa::path(patch, path = "/sessions/{id}", tag = "sessions", request_body = Reschedule,
+    params(("id" = i64, Path, description = "Session id")),
+    security(("cookie" = []), ("bearer" = [])),
+    responses((status = 200, body = SessionOut), (status = 400, body = ErrorBody),
+        (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
+        (status = 409, body = ErrorBody, description = "Not scheduled"), (status = 415, body = ErrorBody),
+        (status = 422, body = ErrorBody)))]
+pub async fn reschedule(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(id): ApiPath<i64>,
+    ApiJson(req): ApiJson<Reschedule>,
+) -> Result<Json<SessionOut>, ApiError> {
+    let start_ms = parse_rfc3339("scheduled_start", &req.scheduled_start)?;
+    let end_ms = parse_rfc3339("scheduled_end", &req.scheduled_end)?;
+    if end_ms <= start_ms {
+        return Err(ApiError::invalid(
+            "scheduled_end",
+            "must be after scheduled_start",
+        ));
+    }
+    if end_ms - start_ms > MAX_SESSION_MS {
+        return Err(ApiError::invalid(
+            "scheduled_end",
+            "a session lasts at most 12 h",
+        ));
+    }
+    let s = own_session(
+        &state,
+        caller,
+        id,
+        "session.reschedule",
+        "PATCH /api/v1/sessions/{id}",
+    )
+    .await?;
+    let s = clinic::sessions::reschedule(
+        &state.db,
+        &state.events,
+        &s,
+        start_ms,
+        end_ms,
+        clinic::Actor::Therapist(caller.therapist_id),
+    )
+    .await?;
+    Ok(Json(session_out(&state, s).await?))
+}
+
+#[derive(Debug, Deserialize, ToSchema)]
+pub struct CancelRequest {
+    /// Why (1–2000 characters).
+    pub reason: String,
+}
+
+/// scheduled → cancelled, with a reason (409 once it has started or ended).
+#[utoipa::path(post, path = "/sessions/{id}/cancel", tag = "sessions", request_body = CancelRequest,
+    params(("id" = i64, Path, description = "Session id")),
+    security(("cookie" = []), ("bearer" = [])),
+    responses((status = 200, body = SessionOut), (status = 400, body = ErrorBody),
+        (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
+        (status = 409, body = ErrorBody, description = "Not scheduled"), (status = 415, body = ErrorBody),
+        (status = 422, body = ErrorBody)))]
+pub async fn cancel(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(id): ApiPath<i64>,
+    ApiJson(req): ApiJson<CancelRequest>,
+) -> Result<Json<SessionOut>, ApiError> {
+    let reason = text_field("reason", &req.reason, 2000)?;
+    let s = own_session(
+        &state,
+        caller,
+        id,
+        "session.cancel",
+        "POST /api/v1/sessions/{id}/cancel",
+    )
+    .await?;
+    let s = clinic::sessions::cancel(
+        &state.db,
+        &state.events,
+        &s,
+        &reason,
+        clinic::Actor::Therapist(caller.therapist_id),
+    )
+    .await?;
+    Ok(Json(session_out(&state, s).await?))
+}
+
+/// One step of a session's timeline.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct SessionEventOut {
+    /// RFC 3339.
+    pub at: String,
+    /// created, rescheduled, started, completed, aborted, cancelled, missed; and from the
+    /// safety log: trip, e_stop (`detail` names the reason).
+    pub event: String,
+    /// therapist, scheduler or agent.
+    pub actor: String,
+    /// The therapist's or agent's id (none for the scheduler).
+    pub actor_id: Option<i64>,
+    pub detail: Option<String>,
+}
+
+/// A session's timeline, oldest first: its lifecycle steps (who created, rescheduled, started,
+/// stopped, cancelled it, or the scheduler's automatic start, stop and missed) merged with the
+/// safety events its agents reported (trips and e-stops).
+#[utoipa::path(get, path = "/sessions/{id}/events", tag = "sessions",
+    params(("id" = i64, Path, description = "Session id")),
+    security(("cookie" = []), ("bearer" = [])),
+    responses((status = 200, body = Vec<SessionEventOut>), (status = 400, body = ErrorBody),
+        (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn events(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<Vec<SessionEventOut>>, ApiError> {
+    let s = own_session(
+        &state,
+        caller,
+        id,
+        "session.events",
+        "GET /api/v1/sessions/{id}/events",
+    )
+    .await?;
+    let mut out: Vec<(i64, SessionEventOut)> = db::sessions::events(&state.db, id)
+        .await?
+        .into_iter()
+        .map(|e| {
+            (
+                e.at_ms,
+                SessionEventOut {
+                    at: rfc3339(e.at_ms),
+                    event: e.event,
+                    actor: e.actor,
+                    actor_id: e.actor_id,
+                    detail: e.detail,
+                },
+            )
+        })
+        .collect();
+    let filter = db::safety::Filter {
+        session_id: Some(id),
+        limit: 10_000,
+        ..Default::default()
+    };
+    for e in db::safety::list(&state.db, s.therapist_id, filter).await? {
+        let event = if e.reason.starts_with("e_stop") {
+            "e_stop"
+        } else {
+            "trip"
+        };
+        out.push((
+            e.received_ms,
+            SessionEventOut {
+                at: rfc3339(e.received_ms),
+                event: event.to_owned(),
+                actor: "agent".to_owned(),
+                actor_id: Some(e.agent_id),
+                detail: Some(e.reason),
+            },
+        ));
+    }
+    out.sort_by_key(|(at, _)| *at);
+    Ok(Json(out.into_iter().map(|(_, e)| e).collect()))
 }

@@ -74,6 +74,7 @@ impl Subscriber for SessionFeed {
                 ClinicEvent::SessionStopped { session, .. } => {
                     (session, session.abort_reason.as_deref())
                 }
+                ClinicEvent::SessionChanged { session } => (session, None),
                 ClinicEvent::PrescriptionApproved { .. } => return,
             };
             self.live.publish(

@@ -198,6 +198,29 @@ fn routes(w: &World) -> Vec<Route> {
             NotFound,
         ),
         r(
+            Method::PATCH,
+            "/api/v1/sessions/{id}",
+            format!("/api/v1/sessions/{sid}"),
+            Some(
+                json!({"scheduled_start": "2026-12-21T09:00:00Z", "scheduled_end": "2026-12-21T09:30:00Z"}),
+            ),
+            NotFound,
+        ),
+        r(
+            Method::POST,
+            "/api/v1/sessions/{id}/cancel",
+            format!("/api/v1/sessions/{sid}/cancel"),
+            Some(json!({"reason": "test"})),
+            NotFound,
+        ),
+        r(
+            Method::GET,
+            "/api/v1/sessions/{id}/events",
+            format!("/api/v1/sessions/{sid}/events"),
+            None,
+            NotFound,
+        ),
+        r(
             Method::POST,
             "/api/v1/sessions/{id}/estop",
             format!("/api/v1/sessions/{sid}/estop"),

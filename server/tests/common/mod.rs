@@ -39,6 +39,7 @@ pub fn settings() -> Settings {
     Settings {
         password_hashing: HashParams::insecure_fast_for_tests(),
         cookie_secure: false,
+        scheduler_interval: Duration::from_millis(100),
         ..Settings::production()
     }
 }

@@ -22,16 +22,19 @@ export interface Task {
 }
 
 export type SessionKind = "TIL" | "TOOL";
-export type SessionState = "scheduled" | "running" | "completed" | "aborted";
+export type SessionState = "scheduled" | "running" | "completed" | "aborted" | "missed" | "cancelled";
 export interface Session {
   id: number; therapist_id: number; patient_id: number; task: string; kind: SessionKind;
   state: SessionState; scheduled_start: string; scheduled_end: string;
   home_agent_id: number | null; master_agent_id: number | null; prescription_id: number | null;
   started_at: string | null; ended_at: string | null; abort_reason: string | null;
+  cancel_reason: string | null; auto_start: boolean;
 }
 export interface NewSession {
   patient_id: number; task: string; kind: SessionKind; scheduled_start: string; scheduled_end: string;
   home_agent_id?: number; master_agent_id?: number;
+  /** TOOL only: the server's scheduler starts it at its time and completes it at its end. */
+  auto_start?: boolean;
 }
 export interface StopRequest { outcome: "completed" | "aborted"; reason?: string }
 

@@ -1,0 +1,288 @@
+//! The session lifecycle (issue 13, items 2 and 5) against the real server and the real agent
+//! link client: an automatic TOOL session is started by the scheduler at its time (its home
+//! agent gets the assignment and the start), completed at its end, and its timeline names who
+//! did each step; one whose home agent stays offline is marked missed with that reason; a
+//! scheduled session is rescheduled and cancelled through REST, and every later change is 409;
+//! manual sessions are never touched by the scheduler.
+
+use std::time::{Duration, Instant};
+
+use agent::server_link::Control;
+use reqwest::{Method, StatusCode};
+use serde_json::{Value, json};
+
+mod common;
+
+use common::*;
+
+const THESIS_ZD: [f64; 3] = [3.89, 160.14, 3467.36];
+
+fn at(ms: i64) -> String {
+    server::http::rfc3339(ms)
+}
+
+async fn get_session(t: &Therapist, s: &Server, sid: i64) -> Value {
+    let (st, body) = call(
+        &t.client,
+        Method::GET,
+        &s.url(&format!("/api/v1/sessions/{sid}")),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    body
+}
+
+async fn wait_state(t: &Therapist, s: &Server, sid: i64, state: &str) -> Value {
+    let end = Instant::now() + WAIT;
+    loop {
+        let body = get_session(t, s, sid).await;
+        if body["state"] == state {
+            return body;
+        }
+        assert!(
+            Instant::now() < end,
+            "session {sid} never became {state}: {body}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+async fn events(t: &Therapist, s: &Server, sid: i64) -> Vec<Value> {
+    let (st, body) = call(
+        &t.client,
+        Method::GET,
+        &s.url(&format!("/api/v1/sessions/{sid}/events")),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    body.as_array().expect("array").clone()
+}
+
+fn steps(ev: &[Value]) -> Vec<(String, String)> {
+    ev.iter()
+        .map(|e| {
+            (
+                e["event"].as_str().unwrap_or("").to_owned(),
+                e["actor"].as_str().unwrap_or("").to_owned(),
+            )
+        })
+        .collect()
+}
+
+async fn auto_session(t: &Therapist, s: &Server, start_ms: i64, end_ms: i64) -> i64 {
+    let (st, body) = call(
+        &t.client,
+        Method::POST,
+        &s.url("/api/v1/sessions"),
+        Some(json!({
+            "patient_id": t.patient_id, "task": "screwdriving", "kind": "TOOL",
+            "scheduled_start": at(start_ms), "scheduled_end": at(end_ms),
+            "home_agent_id": t.home_id, "auto_start": true
+        })),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CREATED, "{body}");
+    assert_eq!(body["auto_start"], true, "{body}");
+    body["id"].as_i64().expect("id")
+}
+
+#[tokio::test]
+async fn the_scheduler_starts_an_automatic_session_at_its_time_and_completes_it_at_its_end() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, Default::default());
+    let t = therapist(&c, &s, "auto@clinic.test").await;
+    prescribe(&t.client, &s, t.patient_id, THESIS_ZD).await;
+    let mut h = control_link(&c, &s, &t.home_token, "home");
+    connected(&mut h).await;
+    let now = server::db::now_ms();
+    let sid = auto_session(&t, &s, now + 700, now + 2_500).await;
+    assert_eq!(get_session(&t, &s, sid).await["state"], "scheduled");
+    // The home agent hears the scheduler's start, then its stop at the end.
+    let mut started = false;
+    let stop = loop {
+        let c = tokio::time::timeout(WAIT, h.control.recv())
+            .await
+            .expect("a control message in time")
+            .expect("link alive");
+        match c {
+            Control::Start { session_id } if session_id == sid => {
+                started = true;
+                // Not before its time.
+                assert!(server::db::now_ms() >= now + 700);
+            }
+            Control::Stop {
+                session_id,
+                outcome,
+            } if session_id == sid => break outcome,
+            _ => {}
+        }
+    };
+    assert!(started, "the agent was told to start");
+    assert_eq!(stop, "completed");
+    let body = wait_state(&t, &s, sid, "completed").await;
+    assert!(body["prescription_id"].is_i64(), "{body}");
+    let ev = events(&t, &s, sid).await;
+    assert_eq!(
+        steps(&ev),
+        [
+            ("created".to_owned(), "therapist".to_owned()),
+            ("started".to_owned(), "scheduler".to_owned()),
+            ("completed".to_owned(), "scheduler".to_owned())
+        ],
+        "{ev:?}"
+    );
+    let audited: Vec<String> = sqlx::query_scalar(
+        "SELECT action FROM audit_log WHERE action LIKE 'session.auto_%' ORDER BY id",
+    )
+    .fetch_all(&c.pool)
+    .await
+    .expect("audit");
+    assert_eq!(audited, ["session.auto_start", "session.auto_stop"]);
+    h.shutdown().await;
+}
+
+#[tokio::test]
+async fn an_automatic_session_whose_agent_stays_offline_is_missed_and_manual_ones_are_left_alone() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, Default::default());
+    let t = therapist(&c, &s, "missed@clinic.test").await;
+    prescribe(&t.client, &s, t.patient_id, THESIS_ZD).await;
+    let now = server::db::now_ms();
+    let sid = auto_session(&t, &s, now - 1_000, now + 800).await;
+    // A manual session whose time passed long ago: the therapist's to start or cancel.
+    let manual = session(&t, &s, "TOOL", None).await;
+    let body = wait_state(&t, &s, sid, "missed").await;
+    assert!(body["ended_at"].is_string(), "{body}");
+    let ev = events(&t, &s, sid).await;
+    let last = ev.last().expect("events");
+    assert_eq!(last["event"], "missed");
+    assert_eq!(last["actor"], "scheduler");
+    assert_eq!(last["detail"], "the home agent was offline", "{ev:?}");
+    assert_eq!(get_session(&t, &s, manual).await["state"], "scheduled");
+    // A missed session cannot be started, cancelled or rescheduled.
+    let (st, _) = start_session(&t.client, &s, sid).await;
+    assert_eq!(st, StatusCode::CONFLICT);
+    // TIL sessions need the therapist: never automatic.
+    let (st, err) = call(
+        &t.client,
+        Method::POST,
+        &s.url("/api/v1/sessions"),
+        Some(json!({
+            "patient_id": t.patient_id, "task": "screwdriving", "kind": "TIL",
+            "scheduled_start": at(now), "scheduled_end": at(now + 60_000),
+            "home_agent_id": t.home_id, "auto_start": true
+        })),
+    )
+    .await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{err}");
+    assert_eq!(err["error"]["field"], "auto_start", "{err}");
+}
+
+#[tokio::test]
+async fn a_scheduled_session_is_rescheduled_and_cancelled_and_then_refuses_every_change() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, Default::default());
+    let t = therapist(&c, &s, "plan@clinic.test").await;
+    let other = therapist(&c, &s, "other@clinic.test").await;
+    let sid = session(&t, &s, "TOOL", None).await;
+    let url = s.url(&format!("/api/v1/sessions/{sid}"));
+    let new =
+        json!({"scheduled_start": "2026-12-21T09:00:00Z", "scheduled_end": "2026-12-21T09:30:00Z"});
+    let (st, body) = call(&t.client, Method::PATCH, &url, Some(new.clone())).await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    assert_eq!(body["scheduled_start"], "2026-12-21T09:00:00Z", "{body}");
+    assert_eq!(body["scheduled_end"], "2026-12-21T09:30:00Z", "{body}");
+    // Backwards or longer than 12 h: 422 naming the field.
+    for (bad, field) in [
+        (
+            json!({"scheduled_start": "2026-12-21T10:00:00Z", "scheduled_end": "2026-12-21T09:00:00Z"}),
+            "scheduled_end",
+        ),
+        (
+            json!({"scheduled_start": "2026-12-21T10:00:00Z", "scheduled_end": "2026-12-22T10:00:00Z"}),
+            "scheduled_end",
+        ),
+        (
+            json!({"scheduled_start": "monday", "scheduled_end": "2026-12-22T10:00:00Z"}),
+            "scheduled_start",
+        ),
+    ] {
+        let (st, err) = call(&t.client, Method::PATCH, &url, Some(bad)).await;
+        assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{err}");
+        assert_eq!(err["error"]["field"], field, "{err}");
+    }
+    // Another therapist's session does not exist for them.
+    let (st, _) = call(&other.client, Method::PATCH, &url, Some(new.clone())).await;
+    assert_eq!(st, StatusCode::NOT_FOUND);
+    let cancel = s.url(&format!("/api/v1/sessions/{sid}/cancel"));
+    let (st, _) = call(
+        &other.client,
+        Method::POST,
+        &cancel,
+        Some(json!({"reason": "x"})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::NOT_FOUND);
+    let (st, err) = call(
+        &t.client,
+        Method::POST,
+        &cancel,
+        Some(json!({"reason": ""})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{err}");
+    assert_eq!(err["error"]["field"], "reason", "{err}");
+    let (st, body) = call(
+        &t.client,
+        Method::POST,
+        &cancel,
+        Some(json!({"reason": "patient in hospital this week"})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    assert_eq!(body["state"], "cancelled");
+    assert_eq!(body["cancel_reason"], "patient in hospital this week");
+    // Nothing changes a cancelled session.
+    let (st, _) = call(&t.client, Method::PATCH, &url, Some(new)).await;
+    assert_eq!(st, StatusCode::CONFLICT);
+    let (st, _) = call(
+        &t.client,
+        Method::POST,
+        &cancel,
+        Some(json!({"reason": "again"})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CONFLICT);
+    let (st, _) = start_session(&t.client, &s, sid).await;
+    assert_eq!(st, StatusCode::CONFLICT);
+    // The schema refuses an illegal transition even behind the API's back.
+    let e = sqlx::query("UPDATE sessions SET state = 'running' WHERE id = ?")
+        .bind(sid)
+        .execute(&c.pool)
+        .await
+        .expect_err("cancelled → running");
+    assert!(
+        e.to_string().contains("illegal session state transition"),
+        "{e}"
+    );
+    let ev = events(&t, &s, sid).await;
+    assert_eq!(
+        steps(&ev),
+        [
+            ("created".to_owned(), "therapist".to_owned()),
+            ("rescheduled".to_owned(), "therapist".to_owned()),
+            ("cancelled".to_owned(), "therapist".to_owned())
+        ],
+        "{ev:?}"
+    );
+    assert_eq!(ev[2]["detail"], "patient in hospital this week");
+    // The timeline is append-only.
+    let e = sqlx::query("DELETE FROM session_events WHERE session_id = ?")
+        .bind(sid)
+        .execute(&c.pool)
+        .await
+        .expect_err("append-only");
+    assert!(e.to_string().contains("append-only"), "{e}");
+}
