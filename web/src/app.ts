@@ -32,6 +32,7 @@ const routes: Route[] = [
   { pattern: /^\/schedule$/, view: async () => (await import("./views/schedule")).scheduleView, title: "Schedule", nav: "schedule" },
   { pattern: /^\/sessions\/(\d+)$/, view: async () => (await import("./views/session")).sessionView, title: "Live session" },
   { pattern: /^\/sessions\/(\d+)\/report$/, view: async () => (await import("./views/report")).reportView, title: "Identification report" },
+  { pattern: /^\/patients\/(\d+)$/, view: async () => (await import("./views/patient")).patientView, title: "Patient" },
   { pattern: /^\/patients\/(\d+)\/prescriptions$/, view: async () => (await import("./views/prescription")).prescriptionView, title: "Prescription" },
   { pattern: /^\/workbench$/, view: async () => (await import("./views/workbench")).workbenchView, title: "Stability workbench", nav: "workbench" },
 ];

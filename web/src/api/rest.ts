@@ -5,8 +5,8 @@ import { Http, type HttpOptions } from "./http";
 import type { EStopRelayed } from "./pending";
 import { safetyEventFromServer } from "./live";
 import type {
-  Agent, AgentRole, AxisIdentification, NewPatient, NewPrescription, NewSession, Patient,
-  Prescription, RationalJson, ScheduleEntry, Session, StopRequest, Task, Therapist,
+  Agent, AgentRole, AxisIdentification, NewPatient, NewPrescription, NewSession, Note, Patient,
+  Prescription, RationalJson, ScheduleEntry, Session, SessionEvent, StopRequest, Task, Therapist,
 } from "./types";
 import type {
   Desired, IdentificationExtra, SafetyEvent, StabilityCase, StabilityReport, Validation,
@@ -32,6 +32,10 @@ export class Api {
   // patients, agents, tasks
   patients(): Promise<Patient[]> { return this.http.request("GET", "/patients"); }
   patient(id: number): Promise<Patient> { return this.http.request("GET", `/patients/${id}`); }
+  /** The patient's timeline: notes on the patient and on its sessions, oldest first. */
+  patientNotes(id: number): Promise<Note[]> { return this.http.request("GET", `/patients/${id}/notes`); }
+  addPatientNote(id: number, text: string): Promise<Note> { return this.http.request("POST", `/patients/${id}/notes`, { text }); }
+  addSessionNote(id: number, text: string): Promise<Note> { return this.http.request("POST", `/sessions/${id}/notes`, { text }); }
   createPatient(p: NewPatient): Promise<Patient> { return this.http.request("POST", "/patients", p); }
   agents(): Promise<Agent[]> { return this.http.request("GET", "/agents"); }
   createAgent(name: string, role: AgentRole, patient_id?: number): Promise<{ agent: Agent; token: string }> {
@@ -44,6 +48,11 @@ export class Api {
   session(id: number): Promise<Session> { return this.http.request("GET", `/sessions/${id}`); }
   createSession(s: NewSession): Promise<Session> { return this.http.request("POST", "/sessions", s); }
   startSession(id: number): Promise<Session> { return this.http.request("POST", `/sessions/${id}/start`); }
+  cancelSession(id: number, reason: string): Promise<Session> { return this.http.request("POST", `/sessions/${id}/cancel`, { reason }); }
+  rescheduleSession(id: number, scheduled_start: string, scheduled_end: string): Promise<Session> {
+    return this.http.request("PATCH", `/sessions/${id}`, { scheduled_start, scheduled_end });
+  }
+  sessionEvents(id: number): Promise<SessionEvent[]> { return this.http.request("GET", `/sessions/${id}/events`); }
   stopSession(id: number, req: StopRequest): Promise<Session> {
     return this.http.request("POST", `/sessions/${id}/stop`, req);
   }

@@ -36,6 +36,14 @@ export interface NewSession {
   /** TOOL only: the server's scheduler starts it at its time and completes it at its end. */
   auto_start?: boolean;
 }
+/** A therapist's note on a patient or one of its sessions (append-only). */
+export interface Note {
+  id: number; patient_id: number; session_id: number | null; author_id: number; author: string; text: string; created_at: string;
+}
+/** One step of a session's timeline (`GET /sessions/{id}/events`). */
+export interface SessionEvent {
+  at: string; event: string; actor: "therapist" | "scheduler" | "agent"; actor_id: number | null; detail: string | null;
+}
 export interface StopRequest { outcome: "completed" | "aborted"; reason?: string }
 
 export interface ScheduleEntry {

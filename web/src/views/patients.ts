@@ -26,7 +26,7 @@ export const patientsView: View = (ctx, root) => {
     for (const p of patients) {
       const home = agents.filter((a) => a.role === "home" && a.patient_id === p.id);
       tbody.append(h("tr", {},
-        h("td", {}, p.name), h("td", {}, p.date_of_birth),
+        h("td", {}, h("a", { href: `#/patients/${p.id}` }, p.name)), h("td", {}, p.date_of_birth),
         h("td", {}, home.map((a) => a.name).join(", ") || "—"),
         h("td", { class: "notes" }, p.notes),
         h("td", {}, h("a", { href: `#/patients/${p.id}/prescriptions` }, "open"))));

@@ -24,6 +24,7 @@ export const scheduleView: View = (ctx, root) => {
   const start = h("input", { id: "s-start", type: "datetime-local", required: true });
   const minutes = h("input", { id: "s-min", type: "number", min: 5, max: 720, value: 30, required: true });
   const master = h("select", { id: "s-master" });
+  const auto = h("input", { id: "s-auto", type: "checkbox", title: "TOOL only: the server starts it at its time and stops it at its end" });
   const create = h("button", { type: "submit" }, "Schedule");
   const form = h("form", { class: "card inline-form", "aria-labelledby": "new-session" },
     h("h2", { id: "new-session" }, "New session"),
@@ -32,7 +33,8 @@ export const scheduleView: View = (ctx, root) => {
     h("label", { for: "s-kind" }, "Kind"), kind,
     h("label", { for: "s-start" }, "Start"), start,
     h("label", { for: "s-min" }, "Minutes"), minutes,
-    h("label", { for: "s-master" }, "Master agent (TIL)"), master, create);
+    h("label", { for: "s-master" }, "Master agent (TIL)"), master,
+    h("label", { for: "s-auto" }, "Automatic (TOOL: runs without you)"), auto, create);
   root.append(h("h1", {}, "Schedule"), h("div", { class: "toolbar" }, prev, today, next, title), status, cal, list, form);
   let agents: Agent[] = [];
   let patients: Patient[] = [];
@@ -96,6 +98,7 @@ export const scheduleView: View = (ctx, root) => {
         scheduled_start: s.toISOString(), scheduled_end: e.toISOString(),
         ...(home ? { home_agent_id: home.id } : {}),
         ...(k === "TIL" && master.value ? { master_agent_id: Number(master.value) } : {}),
+        ...(k === "TOOL" && auto.checked ? { auto_start: true } : {}),
       });
       ctx.sessions.set(created.id, created);
       status.show(`Scheduled session ${created.id}.`, "ok");

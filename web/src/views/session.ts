@@ -27,6 +27,9 @@ export const sessionView: View = (ctx, root, params) => {
   const startBtn = h("button", { type: "button" }, "Start");
   const stopBtn = h("button", { type: "button", class: "secondary" }, "Stop (completed)");
   const abortBtn = h("button", { type: "button", class: "secondary" }, "Abort…");
+  const cancelBtn = h("button", { type: "button", class: "secondary" }, "Cancel session…");
+  const timeline = h("ol", { class: "timeline", "aria-label": "Session timeline" });
+  const timelineBox = h("section", { class: "session-timeline" }, h("h2", {}, "Timeline"), timeline);
   const estop = h("button", { type: "button", class: "estop big", "aria-keyshortcuts": "Alt+S", title: "E-stop this session (Alt+S)" }, "E-STOP SESSION");
   const resetBtn = h("button", { type: "button", class: "secondary reset-estop", title: "Release the e-stop latched on this session's agents" }, "Reset e-stop");
   const reportLink = h("a", { href: `#/sessions/${id}/report`, hidden: true }, "Identification report");
@@ -40,7 +43,13 @@ export const sessionView: View = (ctx, root, params) => {
   validation.append(h("h2", {}, "TOOL validation: actual vs model-predicted position (cf. Fig. 3.8)"), validationBtn, validationBody);
   validationBtn.addEventListener("click", () => void renderValidationOf(ctx, validationBody, id));
   root.append(h("div", { class: "sticky-bar" }, head, estop), meta,
-    h("div", { class: "toolbar" }, startBtn, stopBtn, abortBtn, resetBtn, reportLink), status, estopStatus, readout, plots, validation);
+    h("div", { class: "toolbar" }, startBtn, stopBtn, abortBtn, cancelBtn, resetBtn, reportLink), status, estopStatus, readout, plots, validation, timelineBox);
+
+  const loadTimeline = () => void ctx.api.sessionEvents(id).then((events) => {
+    timeline.replaceChildren(...events.map((e) => h("li", { "data-event": e.event },
+      `${fmtTime(e.at)} · ${e.event.replace(/_/g, " ")} · ${e.actor}${e.actor_id !== null ? ` ${e.actor_id}` : ""}` +
+      (e.detail ? ` — ${e.detail}` : ""))));
+  }).catch((e) => status.show(errorText(e)));
 
   let session: Session | undefined;
   const show = (s: Session) => {
@@ -48,8 +57,10 @@ export const sessionView: View = (ctx, root, params) => {
     ctx.sessions.set(s.id, s);
     meta.textContent = `${s.kind} · ${s.task.replace(/_/g, " ")} · ${s.state}` +
       (s.started_at ? ` · started ${fmtTime(s.started_at)}` : ` · scheduled ${fmtTime(s.scheduled_start)}`) +
-      (s.abort_reason ? ` · aborted: ${s.abort_reason}` : "");
-    startBtn.disabled = s.state !== "scheduled";
+      (s.abort_reason ? ` · aborted: ${s.abort_reason}` : "") +
+      (s.cancel_reason ? ` · cancelled: ${s.cancel_reason}` : "") +
+      (s.auto_start ? " · automatic (started and stopped by the scheduler)" : "");
+    startBtn.disabled = cancelBtn.disabled = s.state !== "scheduled";
     stopBtn.disabled = abortBtn.disabled = s.state !== "running";
     reportLink.hidden = !(s.kind === "TIL" && s.state === "completed");
   };
@@ -58,6 +69,7 @@ export const sessionView: View = (ctx, root, params) => {
     try {
       show(await f());
       status.show(done, "ok");
+      loadTimeline();
     } catch (e) {
       status.show(errorText(e));
     }
@@ -67,6 +79,10 @@ export const sessionView: View = (ctx, root, params) => {
   abortBtn.addEventListener("click", () => {
     const reason = prompt("Reason for aborting the session");
     if (reason) void act(() => ctx.api.stopSession(id, { outcome: "aborted", reason }), "Aborted.");
+  });
+  cancelBtn.addEventListener("click", () => {
+    const reason = prompt("Reason for cancelling the session");
+    if (reason) void act(() => ctx.api.cancelSession(id, reason), "Cancelled.");
   });
   const showSafe = (agent: number, state: string) => {
     estopStatus.dataset.state = "safe";
@@ -157,7 +173,10 @@ export const sessionView: View = (ctx, root, params) => {
 
   let stream: ReturnType<typeof buildPlots> | undefined;
   const unsub = ctx.store.subscribe((m) => {
-    if (m.type === "session" && m.session.id === id) show(m.session);
+    if (m.type === "session" && m.session.id === id) {
+      show(m.session);
+      loadTimeline();
+    }
     if (m.type === "safety" && m.event.session_id === id) status.show(`Safety: ${m.event.kind} — ${m.event.message}`);
     if (m.type === "agent" && session && (m.agent_id === session.home_agent_id || m.agent_id === session.master_agent_id) && m.state) {
       status.show(`Agent ${m.agent_id}: ${m.online ? "online" : "offline"}, ${m.state}`, isSafeState(m.state) ? "ok" : "error");
@@ -179,6 +198,7 @@ export const sessionView: View = (ctx, root, params) => {
 
   void ctx.api.session(id).then((s) => {
     show(s);
+    loadTimeline();
     stream = buildPlots();
     if (s.kind === "TOOL" && s.state !== "scheduled") {
       validation.hidden = false;
