@@ -37,8 +37,11 @@ CREATE TABLE sessions (
     -- 1: a TOOL session the scheduler starts at its time and completes at its end (and marks
     -- missed if it cannot start before its end); 0: the therapist starts and stops it.
     auto_start         INTEGER NOT NULL DEFAULT 0 CHECK (auto_start IN (0, 1)),
+    -- 1: made from the patient's plan (`plans`), replaced when the plan changes.
+    from_plan          INTEGER NOT NULL DEFAULT 0 CHECK (from_plan IN (0, 1)),
     CHECK (scheduled_end_ms > scheduled_start_ms),
     CHECK (auto_start = 0 OR kind = 'TOOL'),
+    CHECK (from_plan = 0 OR auto_start = 1),
     CHECK ((state = 'aborted') = (abort_reason IS NOT NULL)),
     CHECK ((state = 'cancelled') = (cancel_reason IS NOT NULL)),
     CHECK (kind = 'TIL' OR master_agent_id IS NULL)
@@ -97,3 +100,19 @@ CREATE TRIGGER session_events_no_delete BEFORE DELETE ON session_events
 BEGIN
     SELECT RAISE(ABORT, 'session_events is append-only');
 END;
+
+-- A patient's prescribed dose of home practice (issue 13, item 1): TOOL sessions of `task_id`,
+-- `minutes_per_session` long, at the weekly `slots` (JSON `[{"weekday":1..7,"time":"HH:MM"}]`,
+-- UTC; their count is the sessions per week), from `valid_from` to `valid_until` (dates,
+-- inclusive). One plan per patient; replacing it replaces its future sessions.
+CREATE TABLE plans (
+    patient_id          INTEGER PRIMARY KEY REFERENCES patients (id),
+    task_id             INTEGER NOT NULL REFERENCES tasks (id),
+    sessions_per_week   INTEGER NOT NULL CHECK (sessions_per_week BETWEEN 1 AND 28),
+    minutes_per_session INTEGER NOT NULL CHECK (minutes_per_session BETWEEN 5 AND 120),
+    slots               TEXT    NOT NULL,
+    valid_from          TEXT    NOT NULL,
+    valid_until         TEXT    NOT NULL CHECK (valid_until >= valid_from),
+    updated_by          INTEGER NOT NULL REFERENCES therapists (id),
+    updated_ms          INTEGER NOT NULL
+) STRICT;

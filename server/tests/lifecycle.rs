@@ -286,3 +286,109 @@ async fn a_scheduled_session_is_rescheduled_and_cancelled_and_then_refuses_every
         .expect_err("append-only");
     assert!(e.to_string().contains("append-only"), "{e}");
 }
+
+#[tokio::test]
+async fn a_plan_makes_the_weeks_automatic_sessions_and_a_new_plan_replaces_the_future_ones() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, Default::default());
+    let t = therapist(&c, &s, "dose@clinic.test").await;
+    let url = s.url(&format!("/api/v1/patients/{}/plan", t.patient_id));
+    let (st, _) = call(&t.client, Method::GET, &url, None).await;
+    assert_eq!(st, StatusCode::NOT_FOUND, "no plan yet");
+    // Mondays 09:00 and Thursdays 17:30, 20 minutes, over two weeks in the future.
+    let plan = json!({
+        "task": "screwdriving", "minutes_per_session": 20,
+        "slots": [{"weekday": 1, "time": "09:00"}, {"weekday": 4, "time": "17:30"}],
+        "valid_from": "2027-01-04", "valid_until": "2027-01-17"
+    });
+    let (st, body) = call(&t.client, Method::PUT, &url, Some(plan)).await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    assert_eq!(body["sessions_per_week"], 2);
+    let created: Vec<i64> = body["created_sessions"]
+        .as_array()
+        .expect("created")
+        .iter()
+        .filter_map(Value::as_i64)
+        .collect();
+    assert_eq!(created.len(), 4, "{body}");
+    let first = get_session(&t, &s, created[0]).await;
+    assert_eq!(first["scheduled_start"], "2027-01-04T09:00:00Z", "{first}");
+    assert_eq!(first["scheduled_end"], "2027-01-04T09:20:00Z", "{first}");
+    assert_eq!(first["kind"], "TOOL");
+    assert_eq!(first["auto_start"], true);
+    assert_eq!(first["home_agent_id"], t.home_id);
+    // A new plan: the old future sessions are cancelled, the new ones made.
+    let plan2 = json!({
+        "task": "screwdriving", "minutes_per_session": 30,
+        "slots": [{"weekday": 3, "time": "10:00"}],
+        "valid_from": "2027-01-04", "valid_until": "2027-01-17"
+    });
+    let (st, body) = call(&t.client, Method::PUT, &url, Some(plan2)).await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    let cancelled: Vec<i64> = body["cancelled_sessions"]
+        .as_array()
+        .expect("cancelled")
+        .iter()
+        .filter_map(Value::as_i64)
+        .collect();
+    assert_eq!(cancelled, created);
+    assert_eq!(body["created_sessions"].as_array().map(Vec::len), Some(2));
+    let old = get_session(&t, &s, created[0]).await;
+    assert_eq!(old["state"], "cancelled");
+    assert_eq!(old["cancel_reason"], "replaced by a new plan");
+    let (st, body) = call(&t.client, Method::GET, &url, None).await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    assert_eq!(body["minutes_per_session"], 30);
+    assert_eq!(body["slots"], json!([{"weekday": 3, "time": "10:00"}]));
+    assert_eq!(body["this_week"]["done"], 0);
+    // Outside the rules: 422 naming the field, and nothing changes.
+    for (bad, field) in [
+        (
+            json!({"task": "screwdriving", "minutes_per_session": 2, "slots": [{"weekday": 1, "time": "09:00"}], "valid_from": "2027-01-04", "valid_until": "2027-01-10"}),
+            "minutes_per_session",
+        ),
+        (
+            json!({"task": "screwdriving", "minutes_per_session": 20, "slots": [{"weekday": 9, "time": "09:00"}], "valid_from": "2027-01-04", "valid_until": "2027-01-10"}),
+            "slots[0].weekday",
+        ),
+        (
+            json!({"task": "screwdriving", "minutes_per_session": 20, "slots": [{"weekday": 1, "time": "9h"}], "valid_from": "2027-01-04", "valid_until": "2027-01-10"}),
+            "slots[0].time",
+        ),
+        (
+            json!({"task": "screwdriving", "minutes_per_session": 20, "slots": [], "valid_from": "2027-01-04", "valid_until": "2027-01-10"}),
+            "slots",
+        ),
+        (
+            json!({"task": "screwdriving", "minutes_per_session": 20, "slots": [{"weekday": 1, "time": "09:00"}], "valid_from": "2027-01-04", "valid_until": "2027-12-31"}),
+            "valid_until",
+        ),
+        (
+            json!({"task": "juggling", "minutes_per_session": 20, "slots": [{"weekday": 1, "time": "09:00"}], "valid_from": "2027-01-04", "valid_until": "2027-01-10"}),
+            "task",
+        ),
+    ] {
+        let (st, err) = call(&t.client, Method::PUT, &url, Some(bad)).await;
+        assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{err}");
+        assert_eq!(err["error"]["field"], field, "{err}");
+    }
+    let (_, body) = call(&t.client, Method::GET, &url, None).await;
+    assert_eq!(body["minutes_per_session"], 30, "unchanged: {body}");
+    // A patient without a home agent cannot be planned for.
+    let (st, p) = call(
+        &t.client,
+        Method::POST,
+        &s.url("/api/v1/patients"),
+        Some(json!({"name": "Q", "date_of_birth": "1950-01-01", "notes": ""})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CREATED, "{p}");
+    let (st, err) = call(
+        &t.client,
+        Method::PUT,
+        &s.url(&format!("/api/v1/patients/{}/plan", p["id"])),
+        Some(json!({"task": "screwdriving", "minutes_per_session": 20, "slots": [{"weekday": 1, "time": "09:00"}], "valid_from": "2027-01-04", "valid_until": "2027-01-10"})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CONFLICT, "{err}");
+}

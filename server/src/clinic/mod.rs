@@ -10,6 +10,7 @@
 
 pub mod events;
 pub mod model;
+pub mod plans;
 pub mod prescriptions;
 pub mod safety;
 pub mod sessions;

@@ -11,6 +11,7 @@ pub mod identifications;
 pub mod link;
 pub mod notes;
 pub mod patients;
+pub mod plans;
 pub mod prescriptions;
 pub mod recording_export;
 pub mod recordings;

@@ -15,6 +15,7 @@ pub mod live;
 pub mod notes;
 pub mod ops;
 pub mod patients;
+pub mod plans;
 pub mod prescriptions;
 pub mod recordings;
 pub mod safety;
@@ -85,6 +86,7 @@ pub fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(patients::list, patients::create))
         .routes(routes!(patients::get_one))
         .routes(routes!(notes::of_patient, notes::add_to_patient))
+        .routes(routes!(plans::get_plan, plans::put_plan))
         .routes(routes!(notes::of_session, notes::add_to_session))
         .routes(routes!(agents::list, agents::create))
         .routes(routes!(tasks::list))

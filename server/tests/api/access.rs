@@ -198,6 +198,22 @@ fn routes(w: &World) -> Vec<Route> {
             NotFound,
         ),
         r(
+            Method::GET,
+            "/api/v1/patients/{id}/plan",
+            format!("/api/v1/patients/{p}/plan"),
+            None,
+            NotFound,
+        ),
+        r(
+            Method::PUT,
+            "/api/v1/patients/{id}/plan",
+            format!("/api/v1/patients/{p}/plan"),
+            Some(
+                json!({"task": "screwdriving", "minutes_per_session": 20, "slots": [{"weekday": 1, "time": "09:00"}], "valid_from": "2027-01-04", "valid_until": "2027-01-10"}),
+            ),
+            NotFound,
+        ),
+        r(
             Method::PATCH,
             "/api/v1/sessions/{id}",
             format!("/api/v1/sessions/{sid}"),

@@ -36,6 +36,8 @@ async fn openapi_lists_every_route_with_its_methods() {
         ("post", "/api/v1/sessions"),
         ("get", "/api/v1/sessions/{id}"),
         ("patch", "/api/v1/sessions/{id}"),
+        ("get", "/api/v1/patients/{id}/plan"),
+        ("put", "/api/v1/patients/{id}/plan"),
         ("post", "/api/v1/sessions/{id}/cancel"),
         ("get", "/api/v1/sessions/{id}/events"),
         ("post", "/api/v1/sessions/{id}/start"),
