@@ -392,3 +392,109 @@ async fn a_plan_makes_the_weeks_automatic_sessions_and_a_new_plan_replaces_the_f
     .await;
     assert_eq!(st, StatusCode::CONFLICT, "{err}");
 }
+
+/// The next practice answer on the link (other controls skipped).
+async fn practice_answer(
+    h: &mut agent::server_link::LinkHandle,
+) -> (bool, Option<i64>, Option<String>) {
+    loop {
+        let c = tokio::time::timeout(WAIT, h.control.recv())
+            .await
+            .expect("an answer in time")
+            .expect("link alive");
+        if let Control::PracticeAnswer {
+            accepted,
+            session_id,
+            reason,
+            ..
+        } = c
+        {
+            return (accepted, session_id, reason);
+        }
+    }
+}
+
+#[tokio::test]
+async fn the_patient_starts_and_stops_practice_from_home_within_the_plans_dose() {
+    use lar_core::protocol::link::{AgentMessage, PracticeAction};
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, Default::default());
+    let t = therapist(&c, &s, "home@clinic.test").await;
+    let mut h = control_link(&c, &s, &t.home_token, "home");
+    connected(&mut h).await;
+    let ask = |h: &agent::server_link::LinkHandle, action| {
+        h.report(AgentMessage::PracticeRequest { action })
+            .expect("queued");
+    };
+    ask(&h, PracticeAction::Start);
+    let (ok, _, why) = practice_answer(&mut h).await;
+    assert!(!ok);
+    assert!(
+        why.as_deref().is_some_and(|w| w.contains("no plan")),
+        "{why:?}"
+    );
+    // A plan in force today, one session a week; no prescription yet.
+    let today = server::http::rfc3339(server::db::now_ms())[..10].to_owned();
+    let (st, body) = call(
+        &t.client,
+        Method::PUT,
+        &s.url(&format!("/api/v1/patients/{}/plan", t.patient_id)),
+        Some(json!({"task": "screwdriving", "minutes_per_session": 10,
+            "slots": [{"weekday": 7, "time": "23:30"}], "valid_from": today, "valid_until": today})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    ask(&h, PracticeAction::Start);
+    let (ok, _, why) = practice_answer(&mut h).await;
+    assert!(!ok);
+    assert!(
+        why.as_deref()
+            .is_some_and(|w| w.contains("no approved prescription")),
+        "{why:?}"
+    );
+    prescribe(&t.client, &s, t.patient_id, THESIS_ZD).await;
+    ask(&h, PracticeAction::Start);
+    let (ok, sid, why) = practice_answer(&mut h).await;
+    assert!(ok, "{why:?}");
+    let sid = sid.expect("session");
+    let body = wait_state(&t, &s, sid, "running").await;
+    assert_eq!(body["kind"], "TOOL");
+    assert_eq!(
+        body["auto_start"], true,
+        "the scheduler ends it at the dose's length"
+    );
+    // The week's dose (one session) is taken by the running one.
+    ask(&h, PracticeAction::Start);
+    let (ok, _, why) = practice_answer(&mut h).await;
+    assert!(!ok);
+    assert!(
+        why.as_deref()
+            .is_some_and(|w| w.contains("dose is done (1 of 1")),
+        "{why:?}"
+    );
+    ask(&h, PracticeAction::Stop);
+    let (ok, stopped, why) = practice_answer(&mut h).await;
+    assert!(ok, "{why:?}");
+    assert_eq!(stopped, Some(sid));
+    wait_state(&t, &s, sid, "completed").await;
+    ask(&h, PracticeAction::Stop);
+    let (ok, _, why) = practice_answer(&mut h).await;
+    assert!(!ok);
+    assert!(
+        why.as_deref()
+            .is_some_and(|w| w.contains("no practice session")),
+        "{why:?}"
+    );
+    let ev = events(&t, &s, sid).await;
+    assert_eq!(
+        steps(&ev),
+        [
+            ("created".to_owned(), "agent".to_owned()),
+            ("started".to_owned(), "agent".to_owned()),
+            ("completed".to_owned(), "agent".to_owned())
+        ],
+        "{ev:?}"
+    );
+    assert_eq!(ev[0]["actor_id"], t.home_id);
+    h.shutdown().await;
+}

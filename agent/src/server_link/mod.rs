@@ -42,8 +42,8 @@ use futures_util::{SinkExt, StreamExt};
 use lar_core::LarError;
 use lar_core::control::Prescription;
 use lar_core::protocol::link::{
-    AgentMessage, AxisImpedance, FieldError, LINK_VERSION, MAX_MESSAGE_BYTES, PrescriptionDispatch,
-    SampleType, ServerMessage, SessionMode, TelemetryFrame, TilPairing,
+    AgentMessage, AxisImpedance, FieldError, LINK_VERSION, MAX_MESSAGE_BYTES, PracticeAction,
+    PrescriptionDispatch, SampleType, ServerMessage, SessionMode, TelemetryFrame, TilPairing,
 };
 use lar_core::safety::ImpedanceBounds;
 use tokio::sync::{Notify, mpsc, watch};
@@ -169,6 +169,13 @@ pub enum Control {
     },
     ResetEStop {
         session_id: Option<i64>,
+    },
+    /// The server's answer to the patient's practice request.
+    PracticeAnswer {
+        action: PracticeAction,
+        accepted: bool,
+        session_id: Option<i64>,
+        reason: Option<String>,
     },
 }
 
@@ -614,6 +621,17 @@ impl Link {
                 });
                 self.forward(Control::ResetEStop { session_id });
             }
+            ServerMessage::PracticeAnswer {
+                action,
+                accepted,
+                session_id,
+                reason,
+            } => self.forward(Control::PracticeAnswer {
+                action,
+                accepted,
+                session_id,
+                reason,
+            }),
             ServerMessage::Heartbeat { .. } | ServerMessage::Welcome { .. } => {}
             ServerMessage::Error { code, message } => {
                 tracing::warn!(%code, %message, "server reported an error");

@@ -37,8 +37,11 @@
 //! uploaded after reconnecting. An e-stop latched while idle refuses `start` until reset.
 //!
 //! Stdout: one JSON line per event (`server_link`, `session_start`, `trip`, `reset`,
-//! `session_end` with tracking figures, `refused`, …) and a final `summary`. Stdin: `stop`
-//! (end the process after draining the spool for up to 5 s), `estop`, `reset`.
+//! `session_end` with tracking figures, `refused`, `practice`, …) and a final `summary`. Stdin:
+//! `stop` (end the process after draining the spool for up to 5 s), `estop`, `reset`, and for
+//! the patient at a home agent `practice start` / `practice stop`: asks the server, which
+//! starts (or stops) a TOOL session within the plan's dose or refuses with a reason, printed
+//! as `{"event":"practice","action":…,"accepted":…,"session_id":…,"reason":…}`.
 //!
 //! Owns: the server-mode session state machine. Must not own: control laws, the link protocol
 //! (`server_link`), the loop timing (`rt`).
@@ -55,7 +58,8 @@ use serde_json::{Value, json};
 
 use lar_core::cases::channels;
 use lar_core::protocol::link::{
-    AgentMessage, AgentState, PrescriptionDispatch, SessionMode, TilPairing, TilRole,
+    AgentMessage, AgentState, PracticeAction, PrescriptionDispatch, SessionMode, TilPairing,
+    TilRole,
 };
 use lar_core::protocol::til::{Role, SessionKey};
 use lar_core::safety::TripReason;
@@ -296,7 +300,11 @@ async fn serve<const N: usize>(
                 // The local e-stop button: a level input of the running loop (`e_stop_local`).
                 Some("estop") => cx.local_estop(true),
                 Some("reset") => cx.local_estop(false),
-                Some(_) => {}
+                Some("practice start") => cx.practice(PracticeAction::Start),
+                Some("practice stop") => cx.practice(PracticeAction::Stop),
+                Some("") => {}
+                Some(other) => cx.emit(json!({"event": "unknown_command", "command": other,
+                    "commands": ["stop", "estop", "reset", "practice start", "practice stop"]})),
                 // EOF: keep serving (a service may run with stdin closed); the branch is
                 // disabled, not re-armed (a closed channel is always ready: a busy loop).
                 None => stdin_open = false,
@@ -386,6 +394,18 @@ impl<const N: usize> Ctx<'_, N> {
         let _ = self.out.flush();
     }
 
+    /// The patient's practice request, to the server (home agents only).
+    fn practice(&mut self, action: PracticeAction) {
+        if self.o.role != Role::Home {
+            self.emit(
+                json!({"event": "practice", "action": action, "accepted": false,
+                "reason": "practice runs on the patient's home agent"}),
+            );
+            return;
+        }
+        self.report(AgentMessage::PracticeRequest { action });
+    }
+
     fn report(&mut self, msg: AgentMessage) {
         if self.link.report(msg).is_err() {
             tracing::warn!("report queue full; report dropped");
@@ -408,6 +428,15 @@ impl<const N: usize> Ctx<'_, N> {
 
     fn on_control(&mut self, c: Control) {
         match c {
+            Control::PracticeAnswer {
+                action,
+                accepted,
+                session_id,
+                reason,
+            } => self.emit(
+                json!({"event": "practice", "action": action, "accepted": accepted,
+                "session_id": session_id, "reason": reason}),
+            ),
             Control::SessionAssigned {
                 session_id,
                 mode,

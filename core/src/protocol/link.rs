@@ -158,6 +158,20 @@ pub enum AgentMessage {
         state: AgentState,
         detail: Option<String>,
     },
+    /// The patient asks, at the home robot, to start or stop practice (a TOOL session of the
+    /// approved prescription, within the plan's dose). Home agents only; answered by
+    /// [`ServerMessage::PracticeAnswer`].
+    PracticeRequest {
+        action: PracticeAction,
+    },
+}
+
+/// What the patient asks for at home.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PracticeAction {
+    Start,
+    Stop,
 }
 
 /// Messages from the server (websocket text, JSON).
@@ -212,6 +226,15 @@ pub enum ServerMessage {
         session_id: i64,
         seq: u64,
         error: FieldError,
+    },
+    /// The answer to a [`AgentMessage::PracticeRequest`]: accepted with its session (which
+    /// then arrives as `session_assigned` + `start`, or `stop`), or refused with the reason the
+    /// agent prints (no plan, the week's dose done, no approved prescription, …).
+    PracticeAnswer {
+        action: PracticeAction,
+        accepted: bool,
+        session_id: Option<i64>,
+        reason: Option<String>,
     },
     /// The connection is about to be closed by the server for this reason.
     Error {

@@ -23,7 +23,8 @@ use futures_util::stream::SplitSink;
 use futures_util::{SinkExt, StreamExt};
 use lar_core::cases::channels;
 use lar_core::protocol::link::{
-    AgentMessage, FRAME_MAGIC, FieldError, LINK_VERSION, ServerMessage, TelemetryFrame,
+    AgentMessage, FRAME_MAGIC, FieldError, LINK_VERSION, PracticeAction, ServerMessage,
+    TelemetryFrame,
 };
 use tokio::sync::mpsc;
 
@@ -481,6 +482,7 @@ impl Connection {
                 self.on_safety(session_id, reason.as_str(), t_s, detail)
                     .await
             }
+            AgentMessage::PracticeRequest { action } => self.on_practice(action).await,
             AgentMessage::StateChange {
                 session_id,
                 state,
@@ -511,6 +513,44 @@ impl Connection {
                 false
             }
         }
+    }
+
+    /// The patient's practice request: decided by the clinic, answered on this connection
+    /// (an accepted start reaches the agent as `session_assigned` + `start` through the
+    /// dispatcher first).
+    async fn on_practice(&self, action: PracticeAction) -> anyhow::Result<()> {
+        use crate::clinic::practice::{self, Refusal};
+        let Some(bus) = self.state.events.upgrade() else {
+            anyhow::bail!("the clinic's event bus is gone (shutting down)");
+        };
+        let result = match action {
+            PracticeAction::Start => {
+                practice::start(&self.state.db, &bus, &self.agent, db::now_ms()).await
+            }
+            PracticeAction::Stop => practice::stop(&self.state.db, &bus, &self.agent).await,
+        };
+        let answer = match result {
+            Ok(s) => ServerMessage::PracticeAnswer {
+                action,
+                accepted: true,
+                session_id: Some(s.id),
+                reason: None,
+            },
+            Err(Refusal::Refused(why)) => {
+                tracing::info!(agent_id = self.agent.id, ?action, reason = %why, "practice request refused");
+                ServerMessage::PracticeAnswer {
+                    action,
+                    accepted: false,
+                    session_id: None,
+                    reason: Some(why),
+                }
+            }
+            Err(Refusal::Failed(e)) => return Err(anyhow::anyhow!("practice request: {e:?}")),
+        };
+        self.tx
+            .send(Outbound::Msg(answer))
+            .await
+            .map_err(|_| anyhow::anyhow!("connection closed"))
     }
 
     async fn on_validation(

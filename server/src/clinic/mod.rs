@@ -11,6 +11,7 @@
 pub mod events;
 pub mod model;
 pub mod plans;
+pub mod practice;
 pub mod prescriptions;
 pub mod safety;
 pub mod sessions;
