@@ -13,6 +13,7 @@ pub mod model;
 pub mod plans;
 pub mod practice;
 pub mod prescriptions;
+pub mod progress;
 pub mod safety;
 pub mod sessions;
 

@@ -157,3 +157,13 @@ pub async fn week_counts(
     .await?;
     Ok((done, planned))
 }
+
+/// The earliest start of the patient's plan sessions (not cancelled).
+pub async fn first_session_start(db: &SqlitePool, patient_id: i64) -> sqlx::Result<Option<i64>> {
+    sqlx::query_scalar(
+        "SELECT MIN(scheduled_start_ms) FROM sessions WHERE patient_id = ? AND from_plan = 1 AND state <> 'cancelled'",
+    )
+    .bind(patient_id)
+    .fetch_one(db)
+    .await
+}

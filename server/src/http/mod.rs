@@ -17,6 +17,7 @@ pub mod ops;
 pub mod patients;
 pub mod plans;
 pub mod prescriptions;
+pub mod progress;
 pub mod recordings;
 pub mod safety;
 pub mod schedule;
@@ -87,6 +88,7 @@ pub fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(patients::get_one))
         .routes(routes!(notes::of_patient, notes::add_to_patient))
         .routes(routes!(plans::get_plan, plans::put_plan))
+        .routes(routes!(progress::get_progress))
         .routes(routes!(notes::of_session, notes::add_to_session))
         .routes(routes!(agents::list, agents::create))
         .routes(routes!(tasks::list))

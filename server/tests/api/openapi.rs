@@ -37,6 +37,7 @@ async fn openapi_lists_every_route_with_its_methods() {
         ("get", "/api/v1/sessions/{id}"),
         ("patch", "/api/v1/sessions/{id}"),
         ("get", "/api/v1/patients/{id}/plan"),
+        ("get", "/api/v1/patients/{id}/progress"),
         ("put", "/api/v1/patients/{id}/plan"),
         ("post", "/api/v1/sessions/{id}/cancel"),
         ("get", "/api/v1/sessions/{id}/events"),
