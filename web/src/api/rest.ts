@@ -5,7 +5,7 @@ import { Http, type HttpOptions } from "./http";
 import type { EStopRelayed } from "./pending";
 import { safetyEventFromServer } from "./live";
 import type {
-  Agent, AgentRole, AxisIdentification, NewPatient, NewPrescription, NewSession, Note, Patient,
+  Agent, AgentRole, AxisIdentification, NewPatient, NewPrescription, NewSession, Note, Patient, Plan, PlanIn, Progress,
   Prescription, RationalJson, ScheduleEntry, Session, SessionEvent, StopRequest, Task, Therapist,
 } from "./types";
 import type {
@@ -32,6 +32,10 @@ export class Api {
   // patients, agents, tasks
   patients(): Promise<Patient[]> { return this.http.request("GET", "/patients"); }
   patient(id: number): Promise<Patient> { return this.http.request("GET", `/patients/${id}`); }
+  plan(id: number): Promise<Plan> { return this.http.request("GET", `/patients/${id}/plan`); }
+  putPlan(id: number, plan: PlanIn): Promise<Plan> { return this.http.request("PUT", `/patients/${id}/plan`, plan); }
+  progress(id: number): Promise<Progress> { return this.http.request("GET", `/patients/${id}/progress`); }
+  progressCsvUrl(id: number): string { return `${this.http.base}/patients/${id}/progress?format=csv`; }
   /** The patient's timeline: notes on the patient and on its sessions, oldest first. */
   patientNotes(id: number): Promise<Note[]> { return this.http.request("GET", `/patients/${id}/notes`); }
   addPatientNote(id: number, text: string): Promise<Note> { return this.http.request("POST", `/patients/${id}/notes`, { text }); }

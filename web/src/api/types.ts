@@ -36,6 +36,21 @@ export interface NewSession {
   /** TOOL only: the server's scheduler starts it at its time and completes it at its end. */
   auto_start?: boolean;
 }
+export interface PlanSlot { weekday: number; time: string }
+export interface PlanIn { task: string; minutes_per_session: number; slots: PlanSlot[]; valid_from: string; valid_until: string }
+export interface Plan extends PlanIn {
+  patient_id: number; sessions_per_week: number; updated_at: string;
+  this_week: { week_start: string; prescribed: number; done: number };
+  cancelled_sessions: number[] | null; created_sessions: number[] | null;
+}
+export interface Ci { lo: number; hi: number }
+export interface Progress {
+  patient_id: number;
+  til: { session_id: number; started_at: string; axes: { axis: string; m: number; b: number; k: number; m_ci: Ci | null; b_ci: Ci | null; k_ci: Ci | null }[] }[];
+  tool: { session_id: number; started_at: string; state: SessionState; minutes: number; pushes: number | null;
+    tracking_rms_m: number | null; tracking_max_m: number | null; peak_force_n: number | null; safety_events: number }[];
+  weeks: { week_start: string; prescribed: number; done: number; adherence: number | null }[];
+}
 /** A therapist's note on a patient or one of its sessions (append-only). */
 export interface Note {
   id: number; patient_id: number; session_id: number | null; author_id: number; author: string; text: string; created_at: string;

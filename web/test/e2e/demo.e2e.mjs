@@ -433,6 +433,24 @@ async function run(page, context, base) {
   if (val?.plots) pass("TOOL validation plot (actual vs model-predicted)", val.text.slice(0, 160));
   else fail("TOOL validation plot (actual vs model-predicted)", `${val?.text?.slice(0, 200) ?? "nothing shown"} (needs GET /sessions/{id}/validation)`);
 
+  // ---------------------------------------------------------------- patient page: progress plots, table, CSV
+  {
+    const bramId = pid("Bram Stoker");
+    await page.goto(`${base}#/patients/${bramId}`);
+    const prog = await until(() => page.evaluate(() => {
+      const plots = document.querySelectorAll(".progress-plots canvas").length;
+      const rows = document.querySelectorAll(".progress-table tbody tr").length;
+      return plots >= 3 && rows >= 2 ? { plots, rows } : null;
+    }), 15_000);
+    const csv = await page.evaluate(async (id) => {
+      const r = await fetch(`/api/v1/patients/${id}/progress?format=csv`);
+      return { status: r.status, type: r.headers.get("content-type"), lines: (await r.text()).trim().split("\n").length };
+    }, bramId);
+    await page.screenshot({ path: join(artifacts, "patient.png"), fullPage: true });
+    if (prog && csv.status === 200 && csv.type?.startsWith("text/csv") && csv.lines >= 3) pass("patient page shows progress plots and table; CSV downloads", `${prog.plots} plots, ${prog.rows} rows; CSV ${csv.lines} lines`);
+    else fail("patient page shows progress plots and table; CSV downloads", `${JSON.stringify(prog)} ${JSON.stringify(csv)}`);
+  }
+
   // ---------------------------------------------------------------- no safety event the test did not cause
   // The only trip this test causes is its e-stop; any other event (an acceleration limit on a
   // replay, a deadline miss, a silent peer when the TIL session stopped) is a defect.
