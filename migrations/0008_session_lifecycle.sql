@@ -84,7 +84,8 @@ CREATE TABLE session_events (
     session_id INTEGER NOT NULL REFERENCES sessions (id),
     at_ms      INTEGER NOT NULL,
     event      TEXT    NOT NULL CHECK (event IN ('created', 'rescheduled', 'started', 'completed',
-                                                 'aborted', 'cancelled', 'missed')),
+                                                 'aborted', 'cancelled', 'missed',
+                                                 'agent_connected', 'agent_disconnected')),
     -- therapist (actor_id = therapist id), scheduler, agent (actor_id = agent id).
     actor      TEXT    NOT NULL CHECK (actor IN ('therapist', 'scheduler', 'agent')),
     actor_id   INTEGER,

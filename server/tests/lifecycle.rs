@@ -498,3 +498,43 @@ async fn the_patient_starts_and_stops_practice_from_home_within_the_plans_dose()
     assert_eq!(ev[0]["actor_id"], t.home_id);
     h.shutdown().await;
 }
+
+#[tokio::test]
+async fn a_running_sessions_timeline_shows_its_agent_going_offline_and_back() {
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, Default::default());
+    let t = therapist(&c, &s, "presence@clinic.test").await;
+    prescribe(&t.client, &s, t.patient_id, THESIS_ZD).await;
+    let sid = session(&t, &s, "TOOL", None).await;
+    let mut h = control_link(&c, &s, &t.home_token, "home");
+    connected(&mut h).await;
+    start(&t, &s, sid).await;
+    h.shutdown().await;
+    let has = |ev: &[Value], what: &str| ev.iter().any(|e| e["event"] == what);
+    let end = Instant::now() + WAIT;
+    while !has(&events(&t, &s, sid).await, "agent_disconnected") {
+        assert!(
+            Instant::now() < end,
+            "no agent_disconnected in the timeline"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let mut h = control_link(&c, &s, &t.home_token, "home2");
+    connected(&mut h).await;
+    let end = Instant::now() + WAIT;
+    loop {
+        let ev = events(&t, &s, sid).await;
+        if has(&ev, "agent_connected") {
+            let last = ev.last().expect("events");
+            assert_eq!(last["actor"], "agent");
+            assert_eq!(last["actor_id"], t.home_id);
+            break;
+        }
+        assert!(
+            Instant::now() < end,
+            "no agent_connected in the timeline: {ev:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    h.shutdown().await;
+}

@@ -381,6 +381,28 @@ impl Connection {
         if let Err(e) = db::link::touch_agent(&self.state.db, self.agent.id, db::now_ms()).await {
             tracing::warn!(agent_id = self.agent.id, error = %e, "cannot record last_seen");
         }
+        // In the timeline of every session it is running.
+        let event = if online {
+            "agent_connected"
+        } else {
+            "agent_disconnected"
+        };
+        match db::link::running_sessions_of_agent(&self.state.db, self.agent.id).await {
+            Ok(running) => {
+                for s in running {
+                    let actor = crate::clinic::Actor::Agent(self.agent.id);
+                    if let Err(e) =
+                        crate::clinic::sessions::record(&self.state.db, s.id, event, actor, None)
+                            .await
+                    {
+                        tracing::warn!(session_id = s.id, error = ?e, "cannot record the agent's presence in the timeline");
+                    }
+                }
+            }
+            Err(e) => {
+                tracing::warn!(agent_id = self.agent.id, error = %e, "cannot list the agent's sessions")
+            }
+        }
         self.state.live.publish(
             self.agent.therapist_id,
             &LiveEvent::AgentPresence {

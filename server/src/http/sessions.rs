@@ -473,8 +473,9 @@ pub async fn cancel(
 pub struct SessionEventOut {
     /// RFC 3339.
     pub at: String,
-    /// created, rescheduled, started, completed, aborted, cancelled, missed; and from the
-    /// safety log: trip, e_stop (`detail` names the reason).
+    /// created, rescheduled, started, completed, aborted, cancelled, missed,
+    /// agent_connected, agent_disconnected (while it runs); and from the safety log: trip,
+    /// e_stop (`detail` names the reason).
     pub event: String,
     /// therapist, scheduler or agent.
     pub actor: String,
