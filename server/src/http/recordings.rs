@@ -6,8 +6,13 @@
 //!   construction). Values are written in Rust's shortest round-trip form, so parsing the CSV
 //!   gives back exactly the stored samples.
 //! - `mcap`: every recorded channel as its own MCAP channel (topic `/<channel name>`, `json`
-//!   messages `{"value": x}` with a JSON schema), log time = session start + index / rate, so
-//!   Foxglove and Lichtblick open and plot it.
+//!   messages `{"value": x}`, each channel with its JSON Schema), log time = session start +
+//!   index / rate in nanoseconds (the uploading agent's loop clock: the master's in TIL, whose
+//!   upload holds both sides, `slave_*` for the patient's; the home agent's in TOOL), zstd
+//!   chunks with CRCs, and one `Metadata` record `tandem.session` (session, kind, task, patient
+//!   pseudonym, prescription and its version, agents, software version), so Foxglove and
+//!   Lichtblick open and plot it and the field's readers check it
+//!   (`server/tests/mcap_conformance.rs` with the Python `mcap` reader).
 //!
 //! A blocking producer reads the blocks a page at a time and writes the file through a bounded
 //! channel into the response body, so a long session is never held in memory.
@@ -116,6 +121,7 @@ pub async fn export(
         Format::Mcap => Plan::Mcap {
             channels: names.clone(),
             start_ns,
+            metadata: mcap_metadata(&state, &session).await?,
         },
     };
     let (tx, mut rx) = mpsc::channel::<std::io::Result<Bytes>>(4);
@@ -160,7 +166,46 @@ enum Plan {
     Mcap {
         channels: Vec<String>,
         start_ns: u64,
+        metadata: BTreeMap<String, String>,
     },
+}
+
+/// The `tandem.session` metadata of an MCAP export. The patient is named by a pseudonym
+/// (`patient-<id>`), never by name.
+async fn mcap_metadata(
+    state: &AppState,
+    s: &crate::clinic::Session,
+) -> Result<BTreeMap<String, String>, ApiError> {
+    let task = db::tasks::by_id(&state.db, s.task_id)
+        .await?
+        .map(|t| t.code)
+        .unwrap_or_default();
+    let mut m = BTreeMap::new();
+    m.insert("session_id".to_owned(), s.id.to_string());
+    m.insert("kind".to_owned(), s.kind.as_str().to_owned());
+    m.insert("task".to_owned(), task);
+    m.insert("patient".to_owned(), format!("patient-{}", s.patient_id));
+    if let Some(pid) = s.prescription_id {
+        m.insert("prescription_id".to_owned(), pid.to_string());
+        if let Some(p) = db::prescriptions::get(&state.db, pid).await? {
+            m.insert("prescription_version".to_owned(), p.version.to_string());
+        }
+    }
+    if let Some(a) = s.home_agent_id {
+        m.insert("home_agent_id".to_owned(), a.to_string());
+    }
+    if let Some(a) = s.master_agent_id {
+        m.insert("master_agent_id".to_owned(), a.to_string());
+    }
+    m.insert(
+        "clock".to_owned(),
+        "the uploading agent's loop: session start + sample index / sample rate".to_owned(),
+    );
+    m.insert(
+        "software".to_owned(),
+        format!("tandem-server {}", env!("CARGO_PKG_VERSION")),
+    );
+    Ok(m)
 }
 
 /// A `Write` that hands the body out in chunks of about [`CHUNK`] bytes; it blocks while the
@@ -255,9 +300,13 @@ fn produce(
                 Ok(())
             })
         }
-        Plan::Mcap { channels, start_ns } => {
+        Plan::Mcap {
+            channels,
+            start_ns,
+            metadata,
+        } => {
             let mut writer = mcap::WriteOptions::new()
-                .compression(None)
+                .compression(Some(mcap::Compression::Zstd))
                 .disable_seeking(true)
                 .library("tandem-server")
                 .create(mcap::write::NoSeek::new(&mut *sink))
@@ -278,6 +327,12 @@ fn produce(
                     .map_err(io_err)?;
                 ids.push(id);
             }
+            writer
+                .write_metadata(&mcap::records::Metadata {
+                    name: "tandem.session".to_owned(),
+                    metadata: metadata.clone(),
+                })
+                .map_err(io_err)?;
             let period_ns = 1e9 / rate_hz;
             let mut msg = String::with_capacity(48);
             for_each_block(handle, db, session_id, n_channels, |block| {
