@@ -2,8 +2,8 @@
 //! agent link client is exported by the real server and read back by the Python `mcap` package
 //! (`scripts/mcap_check.py`: CRCs validated, every message against its channel's JSON Schema,
 //! counts per topic against the stored samples, the `tandem.session` metadata); a truncated
-//! copy is reported as such. The reader's venv comes from `scripts/mcap-venv.sh` (pinned in
-//! `scripts/mcap-requirements.txt`, installed from PyPI on first use).
+//! copy is reported as such. The reader's venv comes from `scripts/checkers-venv.sh` (pinned in
+//! `scripts/checkers-requirements.txt`, installed from PyPI on first use).
 
 use std::path::Path;
 use std::process::Command;
@@ -24,12 +24,12 @@ const N: u64 = 2500;
 fn reader_python() -> String {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let out = Command::new("bash")
-        .arg(root.join("scripts/mcap-venv.sh"))
+        .arg(root.join("scripts/checkers-venv.sh"))
         .output()
-        .expect("scripts/mcap-venv.sh runs");
+        .expect("scripts/checkers-venv.sh runs");
     assert!(
         out.status.success(),
-        "scripts/mcap-venv.sh failed: {}",
+        "scripts/checkers-venv.sh failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
     String::from_utf8_lossy(&out.stdout).trim().to_owned()

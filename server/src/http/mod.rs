@@ -11,6 +11,7 @@ pub mod auth;
 pub mod error;
 pub mod estop;
 pub mod extract;
+pub mod fhir;
 pub mod live;
 pub mod notes;
 pub mod ops;
@@ -89,6 +90,7 @@ pub fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(notes::of_patient, notes::add_to_patient))
         .routes(routes!(plans::get_plan, plans::put_plan))
         .routes(routes!(progress::get_progress))
+        .routes(routes!(fhir::export))
         .routes(routes!(notes::of_session, notes::add_to_session))
         .routes(routes!(agents::list, agents::create))
         .routes(routes!(tasks::list))

@@ -139,7 +139,7 @@ async fn figures(
     Ok(Some(f))
 }
 
-async fn progress(
+pub(crate) async fn progress(
     state: &AppState,
     patient_id: i64,
     therapist_id: i64,

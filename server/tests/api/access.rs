@@ -199,6 +199,13 @@ fn routes(w: &World) -> Vec<Route> {
         ),
         r(
             Method::GET,
+            "/api/v1/patients/{id}/fhir",
+            format!("/api/v1/patients/{p}/fhir"),
+            None,
+            NotFound,
+        ),
+        r(
+            Method::GET,
             "/api/v1/patients/{id}/progress",
             format!("/api/v1/patients/{p}/progress"),
             None,

@@ -38,6 +38,7 @@ async fn openapi_lists_every_route_with_its_methods() {
         ("patch", "/api/v1/sessions/{id}"),
         ("get", "/api/v1/patients/{id}/plan"),
         ("get", "/api/v1/patients/{id}/progress"),
+        ("get", "/api/v1/patients/{id}/fhir"),
         ("put", "/api/v1/patients/{id}/plan"),
         ("post", "/api/v1/sessions/{id}/cancel"),
         ("get", "/api/v1/sessions/{id}/events"),
