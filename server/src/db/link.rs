@@ -167,3 +167,16 @@ pub async fn undelivered_prescriptions(
     .fetch_all(db)
     .await
 }
+
+/// The ids of `therapist_id`'s running sessions.
+pub async fn running_sessions_of_therapist(
+    db: &SqlitePool,
+    therapist_id: i64,
+) -> sqlx::Result<Vec<i64>> {
+    sqlx::query_scalar(
+        "SELECT id FROM sessions WHERE therapist_id = ? AND state = 'running' ORDER BY id",
+    )
+    .bind(therapist_id)
+    .fetch_all(db)
+    .await
+}

@@ -197,7 +197,8 @@ pub fn app_with_web(state: AppState, web_dir: Option<&std::path::Path>) -> Route
             }),
         )
         .route("/api/v1/agents/ws", get(agent_link::agents_ws))
-        .route("/api/v1/live/ws", get(live::live_ws));
+        .route("/api/v1/live/ws", get(live::live_ws))
+        .route("/api/v1/live/foxglove", get(live::foxglove_ws));
     let router = match web_dir {
         Some(dir) => web::with_dashboard(router, dir),
         None => web::without_dashboard(router),
