@@ -180,9 +180,11 @@ fn now_ns() -> u64 {
         .saturating_mul(1_000_000)
 }
 
-/// The messages a live frame becomes: `(session, kind, payload)`, and whether the session
-/// started or ended.
-fn translate(frame: &Value) -> (Vec<(i64, Kind, Value)>, Option<(i64, bool)>) {
+/// One message for a channel: `(session, kind, payload)`.
+type Outgoing = (i64, Kind, Value);
+
+/// The messages a live frame becomes, and whether a session started (`(id, true)`) or ended.
+fn translate(frame: &Value) -> (Vec<Outgoing>, Option<(i64, bool)>) {
     let mut out = Vec::new();
     let mut change = None;
     match frame["type"].as_str() {
