@@ -11,6 +11,7 @@
 //
 // Every check is asserted (PASS or FAIL, exit 1 on any FAIL); nothing is faked or skipped.
 
+import { foxgloveCheck, wrongOpcodeIsRefused } from "../foxglove/foxglove.check.mjs";
 import { spawn } from "node:child_process";
 import { existsSync, mkdirSync, mkdtempSync, rmSync } from "node:fs";
 import { tmpdir } from "node:os";
@@ -449,6 +450,23 @@ async function run(page, context, base) {
     await page.screenshot({ path: join(artifacts, "patient.png"), fullPage: true });
     if (prog && csv.status === 200 && csv.type?.startsWith("text/csv") && csv.lines >= 3) pass("patient page shows progress plots and table; CSV downloads", `${prog.plots} plots, ${prog.rows} rows; CSV ${csv.lines} lines`);
     else fail("patient page shows progress plots and table; CSV downloads", `${JSON.stringify(prog)} ${JSON.stringify(csv)}`);
+  }
+
+  // ---------------------------------------------------------------- Foxglove WebSocket, checked by @foxglove/ws-protocol
+  {
+    const tok = await page.evaluate(async () => {
+      const r = await fetch("/api/v1/auth/tokens", { method: "POST", headers: { "content-type": "application/json" }, body: JSON.stringify({ name: "foxglove check", expires_in_days: 1 }) });
+      return r.ok ? (await r.json()).token : null;
+    });
+    if (!tok) fail("Foxglove client (@foxglove/ws-protocol) receives schema-valid messages", "could not make a token");
+    else {
+      const r = await foxgloveCheck(base, tok);
+      if (r.ok) pass("Foxglove client (@foxglove/ws-protocol) receives schema-valid messages", r.detail);
+      else fail("Foxglove client (@foxglove/ws-protocol) receives schema-valid messages", r.detail);
+    }
+    const w = await wrongOpcodeIsRefused();
+    if (w.ok) pass("Foxglove client refuses a frame with a wrong opcode", w.detail);
+    else fail("Foxglove client refuses a frame with a wrong opcode", w.detail);
   }
 
   // ---------------------------------------------------------------- no safety event the test did not cause
