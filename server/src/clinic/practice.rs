@@ -1,9 +1,10 @@
 //! Practice the patient starts at home (issue 13, item 2): a home agent asks to start or stop
 //! a TOOL session (`practice_request` on the agent link, from the agent's stdin). The server
 //! decides within the plan's dose: a plan in force today, the week's sessions not yet done, an
-//! approved prescription of the plan's task, the robot free. An accepted start is an automatic
-//! TOOL session of the plan's length from now (the scheduler completes it at its end; the
-//! patient may stop it earlier); a refusal carries the reason the agent prints.
+//! approved prescription of the plan's task, the robot free. An accepted start is a TOOL
+//! session of the plan's length from now, made automatic once it runs (so the scheduler
+//! completes it at its end, and never races the patient's start); the patient may stop it
+//! earlier. A refusal carries the reason the agent prints.
 //!
 //! Owns: those rules. Must not touch: the link's wire (`crate::agents`), HTTP.
 
@@ -96,7 +97,9 @@ pub async fn start(
         scheduled_end_ms: now_ms + plan.minutes_per_session * 60_000,
         home_agent_id: Some(agent.id),
         master_agent_id: None,
-        auto_start: true,
+        // Made automatic once it runs (below): the scheduler must not start it meanwhile,
+        // only complete it at its end.
+        auto_start: false,
     };
     let id = db::sessions::create(db, &new, now_ms).await?;
     let actor = Actor::Agent(agent.id);
@@ -112,11 +115,16 @@ pub async fn start(
         return Err(Refusal::Failed(ClinicError::NotFound("session")));
     };
     match sessions::start(db, bus, &s, actor).await {
-        Ok(started) => Ok(started),
+        Ok(started) => {
+            db::sessions::make_automatic(db, id).await?;
+            Ok(started)
+        }
         Err(ClinicError::Conflict(why)) => {
             // The attempt stays on record, called off with the reason.
-            sessions::cancel(db, bus, &s, &why, actor).await?;
-            refuse(why)
+            match sessions::cancel(db, bus, &s, &why, actor).await {
+                Ok(_) | Err(ClinicError::Conflict(_)) => refuse(why),
+                Err(e) => Err(Refusal::Failed(e)),
+            }
         }
         Err(e) => Err(Refusal::Failed(e)),
     }

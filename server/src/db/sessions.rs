@@ -386,3 +386,14 @@ pub async fn auto_start(db: &SqlitePool, id: i64) -> sqlx::Result<bool> {
         .await?;
     Ok(row.is_some_and(|r| r.try_get::<i64, _>("auto_start").unwrap_or(0) == 1))
 }
+
+/// Make running TOOL session `id` automatic: the scheduler completes it at its end.
+pub async fn make_automatic(db: &SqlitePool, id: i64) -> sqlx::Result<()> {
+    sqlx::query(
+        "UPDATE sessions SET auto_start = 1 WHERE id = ? AND kind = 'TOOL' AND state = 'running'",
+    )
+    .bind(id)
+    .execute(db)
+    .await?;
+    Ok(())
+}
