@@ -4,53 +4,18 @@
 //! resolves inside it (`scripts/fhir_check.py`); the record is pseudonymous unless
 //! `?identified=true` (audit-logged); an Observation without `status` is refused by the checker.
 
-use std::path::Path;
-use std::process::Command;
-use std::sync::Arc;
-use std::time::{Duration, Instant};
-
-use agent::rt::buffers::telemetry;
-use agent::server_link::spool::Spool;
-use agent::server_link::{BatchConfig, TelemetrySample, spawn_batcher};
 use reqwest::{Method, StatusCode};
 use serde_json::Value;
 
 mod common;
+use common::checkers::{checkers_python, run_check};
 use common::*;
-
-const HOME: [&str; 5] = ["t_s", "y_m", "fy_n", "target_y_m", "shaping"];
-
-fn python() -> String {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let out = Command::new("bash")
-        .arg(root.join("scripts/checkers-venv.sh"))
-        .output()
-        .expect("scripts/checkers-venv.sh runs");
-    assert!(
-        out.status.success(),
-        "scripts/checkers-venv.sh failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).trim().to_owned()
-}
 
 fn fhir_check(python: &str, bundle: &Value) -> Value {
     let dir = tempfile::tempdir().expect("temp dir");
     let file = dir.path().join("bundle.json");
     std::fs::write(&file, bundle.to_string()).expect("write");
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let out = Command::new(python)
-        .arg(root.join("scripts/fhir_check.py"))
-        .arg(&file)
-        .output()
-        .expect("fhir_check.py runs");
-    let text = String::from_utf8_lossy(&out.stdout);
-    serde_json::from_str(text.trim()).unwrap_or_else(|e| {
-        panic!(
-            "fhir_check.py printed no JSON ({e}): {text} {}",
-            String::from_utf8_lossy(&out.stderr)
-        )
-    })
+    run_check(python, "fhir_check.py", &[file.as_os_str()])
 }
 
 fn resources<'a>(b: &'a Value, ty: &str) -> Vec<&'a Value> {
@@ -67,7 +32,7 @@ fn resources<'a>(b: &'a Value, ty: &str) -> Vec<&'a Value> {
 
 #[tokio::test]
 async fn the_fhir_bundle_validates_with_fhir_resources_and_its_references_resolve() {
-    let py = python();
+    let py = checkers_python();
     let c = clinic().await;
     let s = Server::start(&c.db_url, None, Default::default());
     let t = therapist(&c, &s, "fhir@clinic.test").await;
@@ -75,59 +40,19 @@ async fn the_fhir_bundle_validates_with_fhir_resources_and_its_references_resolv
     // TOOL session with a recording.
     let tool = session(&t, &s, "TOOL", None).await;
     start(&t, &s, tool).await;
-    let (tx, rx) = telemetry::<TelemetrySample<5>>(1 << 16);
-    let spool = Arc::new(Spool::open(c.spool_dir.join("home"), 1 << 30).expect("spool"));
-    let mut cfg = BatchConfig::new(HOME.iter().map(|s| (*s).to_owned()).collect(), 1000.0);
-    cfg.max_batch_age = Duration::from_millis(50);
-    let batcher = spawn_batcher(rx, cfg, spool.clone()).expect("batcher");
-    let h = link(&s.ws_url(), &t.home_token, spool, batcher.notify.clone());
-    for i in 0..2000u64 {
+    let home = home_uploader(&c, &s, &t.home_token);
+    home.upload(&c.pool, tool, 2000, |i| {
         let f = if (i / 300) % 2 == 1 { 7.0 } else { 0.3 };
-        assert!(tx.push(TelemetrySample {
-            session_id: tool,
-            index: i,
-            values: [i as f64 * 1e-3, 0.0011, f, 0.001, 0.0],
-        }));
-    }
-    let end = Instant::now() + WAIT;
-    while stored_sample_count(&c.pool, tool).await < 2000 {
-        assert!(Instant::now() < end, "stored in time");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+        [i as f64 * 1e-3, 0.0011, f, 0.001, 0.0]
+    })
+    .await;
     stop_session(&t.client, &s, tool).await;
     // TIL session with a stored identification.
     let (master_id, _) = register(&t.client, &s, "master", None).await;
     let til = session(&t, &s, "TIL", Some(master_id)).await;
     start(&t, &s, til).await;
     stop_session(&t.client, &s, til).await;
-    sqlx::query("INSERT INTO recordings (session_id, sample_rate_hz, channels, created_ms) VALUES (?, 1000.0, '[\"t_s\",\"y_m\",\"fy_n\"]', 0)")
-        .bind(til)
-        .execute(&c.pool)
-        .await
-        .expect("recording");
-    let row = server::db::identifications::Identification {
-        id: 0,
-        session_id: til,
-        axis: "y".into(),
-        method: "pooled".into(),
-        m: 1.9,
-        b: 55.0,
-        k: 1450.0,
-        m_ci_lo: Some(1.8),
-        m_ci_hi: Some(2.0),
-        b_ci_lo: Some(50.0),
-        b_ci_hi: Some(60.0),
-        k_ci_lo: Some(1400.0),
-        k_ci_hi: Some(1500.0),
-        ci_level: Some(0.95),
-        window_start_s: 1.0,
-        window_end_s: 50.0,
-        vaf_percent: 97.0,
-        created_ms: 0,
-    };
-    server::db::identifications::upsert(&c.pool, &row, server::db::now_ms())
-        .await
-        .expect("identification");
+    store_til_identification(&c.pool, til).await;
     // A planned session too (an Encounter in status planned).
     session(&t, &s, "TOOL", None).await;
 
@@ -214,6 +139,5 @@ async fn the_fhir_bundle_validates_with_fhir_resources_and_its_references_resolv
             .is_some_and(|e| e.contains("Patient/nobody")),
         "{bad}"
     );
-    h.shutdown().await;
-    drop(batcher);
+    home.shutdown().await;
 }

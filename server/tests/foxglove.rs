@@ -5,12 +5,8 @@
 //! subscription id, receive time, JSON payload that fits the schema), and `unadvertise` when
 //! the session ends. A frame with a wrong opcode is refused by the test's decoder.
 
-use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
-use agent::rt::buffers::telemetry;
-use agent::server_link::spool::Spool;
-use agent::server_link::{BatchConfig, TelemetrySample, spawn_batcher};
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{Value, json};
 use tokio_tungstenite::tungstenite::Message;
@@ -18,8 +14,6 @@ use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
 mod common;
 use common::*;
-
-const HOME: [&str; 5] = ["t_s", "y_m", "fy_n", "target_y_m", "shaping"];
 
 /// `(subscription id, receive time ns, payload)` of a `MessageData` frame.
 fn decode(frame: &[u8]) -> Result<(u32, u64, Value), String> {
@@ -158,14 +152,9 @@ async fn foxglove_clients_get_the_handshake_the_channels_and_message_data() {
     let st = next_text(&mut ws).await;
     assert_eq!(st["op"], "status", "{st}");
     // The home agent streams; the client gets MessageData on its telemetry subscription.
-    let (tx, rx) = telemetry::<TelemetrySample<5>>(1 << 16);
-    let spool = Arc::new(Spool::open(c.spool_dir.join("home"), 1 << 30).expect("spool"));
-    let mut cfg = BatchConfig::new(HOME.iter().map(|s| (*s).to_owned()).collect(), 1000.0);
-    cfg.max_batch_age = Duration::from_millis(50);
-    let batcher = spawn_batcher(rx, cfg, spool.clone()).expect("batcher");
-    let h = link(&s.ws_url(), &t.home_token, spool, batcher.notify.clone());
+    let home = home_uploader(&c, &s, &t.home_token);
     for i in 0..1000u64 {
-        assert!(tx.push(TelemetrySample {
+        assert!(home.tx.push(agent::server_link::TelemetrySample {
             session_id: sid,
             index: i,
             values: [i as f64 * 1e-3, 0.001, 2.0, 0.001, 0.0],
@@ -231,6 +220,5 @@ async fn foxglove_clients_get_the_handshake_the_channels_and_message_data() {
     bad.extend_from_slice(&[0; 12]);
     bad.extend_from_slice(b"{}");
     assert!(decode(&bad).expect_err("opcode").contains("opcode 0x02"));
-    h.shutdown().await;
-    drop(batcher);
+    home.shutdown().await;
 }

@@ -3,24 +3,15 @@
 //! a TIL session with a stored identification come back as the figures they were built from,
 //! in JSON and in the CSV download; another therapist gets 404.
 
-use std::sync::Arc;
-use std::time::Duration;
-
-use agent::rt::buffers::telemetry;
-use agent::server_link::spool::Spool;
-use agent::server_link::{BatchConfig, TelemetrySample, spawn_batcher};
 use reqwest::{Method, StatusCode};
 use serde_json::Value;
 
 mod common;
 use common::*;
 
-/// The home agent's screwdriving upload (`lar_core::cases::channels::home_upload(["y"])`).
-const HOME: [&str; 5] = ["t_s", "y_m", "fy_n", "target_y_m", "shaping"];
-
 /// 3 s at 1 kHz: three 8 N pushes (0.3–0.6 s of each second), 0.5 N otherwise; the position
 /// lags the 1 mm reference by 0.1 mm after the first 0.5 s (the handover, 0.5 mm before).
-fn home_sample(session_id: i64, index: u64) -> TelemetrySample<5> {
+fn home_sample(index: u64) -> [f64; 5] {
     let t = index as f64 * 1e-3;
     let f = if (0.3..0.6).contains(&(t % 1.0)) {
         8.0
@@ -28,11 +19,7 @@ fn home_sample(session_id: i64, index: u64) -> TelemetrySample<5> {
         0.5
     };
     let y = if index < 500 { 0.0015 } else { 0.0011 };
-    TelemetrySample {
-        session_id,
-        index,
-        values: [t, y, f, 0.001, 0.0],
-    }
+    [t, y, f, 0.001, 0.0]
 }
 
 #[tokio::test]
@@ -45,58 +32,15 @@ async fn progress_reports_the_figures_the_sessions_were_built_from() {
     // A TOOL session, uploaded by the home agent's link.
     let tool = session(&t, &s, "TOOL", None).await;
     start(&t, &s, tool).await;
-    let (tx, rx) = telemetry::<TelemetrySample<5>>(1 << 16);
-    let spool = Arc::new(Spool::open(c.spool_dir.join("home"), 1 << 30).expect("spool"));
-    let mut cfg = BatchConfig::new(HOME.iter().map(|s| (*s).to_owned()).collect(), 1000.0);
-    cfg.max_batch_age = Duration::from_millis(50);
-    let batcher = spawn_batcher(rx, cfg, spool.clone()).expect("batcher");
-    let h = link(&s.ws_url(), &t.home_token, spool, batcher.notify.clone());
-    for i in 0..3000 {
-        assert!(tx.push(home_sample(tool, i)), "ring has room");
-    }
-    let end = std::time::Instant::now() + WAIT;
-    while stored_sample_count(&c.pool, tool).await < 3000 {
-        assert!(
-            std::time::Instant::now() < end,
-            "the upload is stored in time"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    let home = home_uploader(&c, &s, &t.home_token);
+    home.upload(&c.pool, tool, 3000, home_sample).await;
     stop_session(&t.client, &s, tool).await;
     // A TIL session with a stored (pooled) identification of the Y axis.
     let (master_id, _) = register(&t.client, &s, "master", None).await;
     let til = session(&t, &s, "TIL", Some(master_id)).await;
     start(&t, &s, til).await;
     stop_session(&t.client, &s, til).await;
-    // The identification belongs to the session's recording (its master's upload).
-    sqlx::query("INSERT INTO recordings (session_id, sample_rate_hz, channels, created_ms) VALUES (?, 1000.0, '[\"t_s\",\"y_m\",\"fy_n\"]', 0)")
-        .bind(til)
-        .execute(&c.pool)
-        .await
-        .expect("recording");
-    let row = server::db::identifications::Identification {
-        id: 0,
-        session_id: til,
-        axis: "y".into(),
-        method: "pooled".into(),
-        m: 1.9,
-        b: 55.0,
-        k: 1450.0,
-        m_ci_lo: Some(1.8),
-        m_ci_hi: Some(2.0),
-        b_ci_lo: Some(50.0),
-        b_ci_hi: Some(60.0),
-        k_ci_lo: Some(1400.0),
-        k_ci_hi: Some(1500.0),
-        ci_level: Some(0.95),
-        window_start_s: 1.0,
-        window_end_s: 50.0,
-        vaf_percent: 97.0,
-        created_ms: 0,
-    };
-    server::db::identifications::upsert(&c.pool, &row, server::db::now_ms())
-        .await
-        .expect("identification");
+    store_til_identification(&c.pool, til).await;
     let url = s.url(&format!("/api/v1/patients/{}/progress", t.patient_id));
     let (st, p) = call(&t.client, Method::GET, &url, None).await;
     assert_eq!(st, StatusCode::OK, "{p}");
@@ -158,6 +102,5 @@ async fn progress_reports_the_figures_the_sessions_were_built_from() {
     assert_eq!(err["error"]["field"], "format");
     let (st, _): (StatusCode, Value) = call(&other.client, Method::GET, &url, None).await;
     assert_eq!(st, StatusCode::NOT_FOUND);
-    h.shutdown().await;
-    drop(batcher);
+    home.shutdown().await;
 }

@@ -295,7 +295,28 @@ pub async fn miss(
     changed(db, bus, s.id).await
 }
 
-/// A scheduled session's new interval (`end > start`, at most `max_ms` long).
+/// Longest schedulable session.
+pub const MAX_SESSION_MS: i64 = 12 * 3600 * 1000;
+
+/// A session's scheduled interval: `end_ms` after `start_ms`, at most [`MAX_SESSION_MS`] later.
+/// Errors name `scheduled_end`.
+pub fn check_interval(start_ms: i64, end_ms: i64) -> Result<(), ClinicError> {
+    let invalid = |why: &str| {
+        Err(ClinicError::Invalid {
+            field: "scheduled_end".to_owned(),
+            reason: why.to_owned(),
+        })
+    };
+    if end_ms <= start_ms {
+        return invalid("must be after scheduled_start");
+    }
+    if end_ms - start_ms > MAX_SESSION_MS {
+        return invalid("a session lasts at most 12 h");
+    }
+    Ok(())
+}
+
+/// A scheduled session's new interval ([`check_interval`]).
 pub async fn reschedule(
     db: &SqlitePool,
     bus: &EventBus,
@@ -304,13 +325,8 @@ pub async fn reschedule(
     end_ms: i64,
     actor: Actor,
 ) -> Result<Session, ClinicError> {
+    check_interval(start_ms, end_ms)?;
     s.state.cancel()?;
-    if end_ms <= start_ms {
-        return Err(ClinicError::Invalid {
-            field: "scheduled_end".to_owned(),
-            reason: "must be after scheduled_start".to_owned(),
-        });
-    }
     if !db::sessions::reschedule(db, s.id, start_ms, end_ms).await? {
         return Err(ClinicError::Conflict(
             "session is no longer scheduled".to_owned(),

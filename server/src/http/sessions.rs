@@ -20,9 +20,6 @@ use crate::auth::Caller;
 use crate::clinic::{self, Outcome, Session, SessionKind, SessionState};
 use crate::db;
 
-/// Longest schedulable session.
-pub const MAX_SESSION_MS: i64 = 12 * 3600 * 1000;
-
 #[derive(Debug, Deserialize, ToSchema)]
 pub struct NewSession {
     pub patient_id: i64,
@@ -187,18 +184,7 @@ pub async fn create(
 ) -> Result<(StatusCode, Json<SessionOut>), ApiError> {
     let start_ms = parse_rfc3339("scheduled_start", &req.scheduled_start)?;
     let end_ms = parse_rfc3339("scheduled_end", &req.scheduled_end)?;
-    if end_ms <= start_ms {
-        return Err(ApiError::invalid(
-            "scheduled_end",
-            "must be after scheduled_start",
-        ));
-    }
-    if end_ms - start_ms > MAX_SESSION_MS {
-        return Err(ApiError::invalid(
-            "scheduled_end",
-            "a session lasts at most 12 h",
-        ));
-    }
+    clinic::sessions::check_interval(start_ms, end_ms)?;
     let Some(task) = db::tasks::by_code(&state.db, req.task.trim()).await? else {
         return Err(ApiError::invalid(
             "task",
@@ -396,18 +382,6 @@ pub async fn reschedule(
 ) -> Result<Json<SessionOut>, ApiError> {
     let start_ms = parse_rfc3339("scheduled_start", &req.scheduled_start)?;
     let end_ms = parse_rfc3339("scheduled_end", &req.scheduled_end)?;
-    if end_ms <= start_ms {
-        return Err(ApiError::invalid(
-            "scheduled_end",
-            "must be after scheduled_start",
-        ));
-    }
-    if end_ms - start_ms > MAX_SESSION_MS {
-        return Err(ApiError::invalid(
-            "scheduled_end",
-            "a session lasts at most 12 h",
-        ));
-    }
     let s = own_session(
         &state,
         caller,

@@ -43,3 +43,63 @@ pub async fn connected(h: &mut LinkHandle) -> i64 {
         .clone();
     st.agent_id.expect("welcome carries the agent id")
 }
+
+/// The home agent's screwdriving upload (`lar_core::cases::channels::home_upload(["y"])`).
+pub const HOME_1DOF: [&str; 5] = ["t_s", "y_m", "fy_n", "target_y_m", "shaping"];
+
+/// A home agent's telemetry path into `s`: the agent's real ring, batcher and link on the spool
+/// `c.spool_dir/home`, in the [`HOME_1DOF`] layout.
+pub struct HomeUploader {
+    pub tx: agent::rt::buffers::TelemetryTx<agent::server_link::TelemetrySample<5>>,
+    pub batcher: agent::server_link::Batcher,
+    pub link: LinkHandle,
+}
+
+pub fn home_uploader(c: &Clinic, s: &Server, token: &str) -> HomeUploader {
+    use agent::server_link::{BatchConfig, TelemetrySample, spawn_batcher};
+    let (tx, rx) = agent::rt::buffers::telemetry::<TelemetrySample<5>>(1 << 16);
+    let spool = Arc::new(Spool::open(c.spool_dir.join("home"), 1 << 30).expect("spool"));
+    let mut cfg = BatchConfig::new(HOME_1DOF.iter().map(|s| (*s).to_owned()).collect(), 1000.0);
+    cfg.max_batch_age = Duration::from_millis(50);
+    let batcher = spawn_batcher(rx, cfg, spool.clone()).expect("batcher");
+    let link = link(&s.ws_url(), token, spool, batcher.notify.clone());
+    HomeUploader { tx, batcher, link }
+}
+
+impl HomeUploader {
+    /// Push samples `0..n` of `session_id` with `values(index)`, and wait (within [`WAIT`])
+    /// until the server has stored them all.
+    pub async fn upload(
+        &self,
+        pool: &sqlx::SqlitePool,
+        session_id: i64,
+        n: u64,
+        values: impl Fn(u64) -> [f64; 5],
+    ) {
+        for index in 0..n {
+            assert!(
+                self.tx.push(agent::server_link::TelemetrySample {
+                    session_id,
+                    index,
+                    values: values(index),
+                }),
+                "ring has room"
+            );
+        }
+        let end = std::time::Instant::now() + WAIT;
+        while super::stored_sample_count(pool, session_id).await
+            < i64::try_from(n).unwrap_or(i64::MAX)
+        {
+            assert!(
+                std::time::Instant::now() < end,
+                "the upload is stored in time"
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+
+    pub async fn shutdown(self) {
+        self.link.shutdown().await;
+        drop(self.batcher);
+    }
+}

@@ -2,11 +2,12 @@
 //! 127.0.0.1 (`server::run` on its own tokio runtime and thread, so a test can kill it and start
 //! another on the same database and port), a signed-in therapist with a patient and a
 //! registered home agent, and a JSON request helper. Its parts, all but `procs` re-exported
-//! here: `rest` (prescriptions and sessions over the REST API), `store` (the recording as
+//! here: `checkers` (the field's readers of our exports), `rest` (prescriptions and sessions over the REST API), `store` (the recording as
 //! stored), `live` (a dashboard on the live view), `link` (in-process agent links) and `procs`
 //! (`server serve` and `agent run` child processes).
 #![allow(dead_code)] // each test crate uses a different subset
 
+pub mod checkers;
 mod link;
 mod live;
 pub mod procs;

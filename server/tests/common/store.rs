@@ -89,3 +89,36 @@ pub async fn stored_channel(pool: &sqlx::SqlitePool, sid: i64, name: &str) -> BT
     let k = channels.iter().position(|c| c == name).expect(name);
     samples.into_iter().map(|(i, v)| (i, v[k])).collect()
 }
+
+/// File a pooled Y-axis identification (M 1.9, B 55, K 1450 with 95 % intervals 1.8–2.0,
+/// 50–60, 1400–1500) for TIL session `til`, with the minimal recording it belongs to.
+pub async fn store_til_identification(pool: &sqlx::SqlitePool, til: i64) {
+    sqlx::query("INSERT INTO recordings (session_id, sample_rate_hz, channels, created_ms) VALUES (?, 1000.0, '[\"t_s\",\"y_m\",\"fy_n\"]', 0)")
+        .bind(til)
+        .execute(pool)
+        .await
+        .expect("recording");
+    let row = server::db::identifications::Identification {
+        id: 0,
+        session_id: til,
+        axis: "y".into(),
+        method: "pooled".into(),
+        m: 1.9,
+        b: 55.0,
+        k: 1450.0,
+        m_ci_lo: Some(1.8),
+        m_ci_hi: Some(2.0),
+        b_ci_lo: Some(50.0),
+        b_ci_hi: Some(60.0),
+        k_ci_lo: Some(1400.0),
+        k_ci_hi: Some(1500.0),
+        ci_level: Some(0.95),
+        window_start_s: 1.0,
+        window_end_s: 50.0,
+        vaf_percent: 97.0,
+        created_ms: 0,
+    };
+    server::db::identifications::upsert(pool, &row, server::db::now_ms())
+        .await
+        .expect("identification");
+}
