@@ -27,17 +27,17 @@
 //! at least the refractory time and are treated as independent; the autocorrelation inside a
 //! window is kept), re-select `τ` in each replicate, and report the 2.5/97.5 % percentiles,
 //! widened about the estimate by the small-sample factor `√(n/(n−1))·t₀.₉₇₅(n−1)/z₀.₉₇₅`.
-//! Each window's sums are precomputed, so a replicate is a weighted sum of them (one matrix
-//! product for all replicates) plus a few 4×4 solves.
+//! Each window's sums are precomputed, so a replicate is a weighted sum of them plus a few
+//! small solves; the replicates run in parallel (rayon), each deterministic on its own.
 
 use super::stats::{quantile_sorted, t_975};
 use super::window::{WindowGrid, solve_scaled3};
 use super::{AxisIdentification, Ci95, Kinematics, MIN_RELIABLE_PERTURBATIONS, ci_narrow};
 use crate::error::{LarError, Result, positive};
-use crate::signal::gradient;
 use nalgebra::{DMatrix, Matrix3, Matrix4, SymmetricEigen, Vector3, Vector4};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Settings of the pooled estimator.
@@ -314,110 +314,215 @@ fn detrend(row: &mut [f64], n_delay: usize) {
 
 /// Per-window sums for every window of `T` samples after an onset, one row per usable onset.
 /// The signals the pooled regression is built from (acceleration, velocity, position, force),
-/// after any pre-whitening.
-struct Series {
-    a: Vec<f64>,
-    v: Vec<f64>,
-    p: Vec<f64>,
-    f: Vec<f64>,
+/// after any pre-whitening: a view of the prepared data that computes them only over the
+/// samples a window needs, so the whole record is never copied.
+struct Series<'a> {
+    kin: &'a Kinematics,
+    /// `2π f_c` of the whitening, `None`: the signals as they are.
+    w0: Option<f64>,
+    inv_dt: f64,
+    inv_2dt: f64,
 }
 
-impl Series {
-    fn len(&self) -> usize {
-        self.p.len()
+#[derive(Debug, Clone, Copy)]
+enum Signal {
+    A,
+    V,
+    P,
+    F,
+}
+
+impl<'a> Series<'a> {
+    fn new(kin: &'a Kinematics, corner_hz: Option<f64>) -> Self {
+        let dt_s = 1.0 / kin.sample_rate_hz;
+        Self {
+            kin,
+            w0: corner_hz.map(|fc| std::f64::consts::TAU * fc),
+            inv_dt: 1.0 / dt_s,
+            inv_2dt: 0.5 / dt_s,
+        }
     }
 
-    /// `w0 · q + q̇` for every signal (`None`: the signals as they are).
-    fn whitened(kin: &Kinematics, corner_hz: Option<f64>) -> Self {
-        let Some(fc) = corner_hz else {
-            return Self {
-                a: kin.a_m_s2.clone(),
-                v: kin.v_m_s.clone(),
-                p: kin.p_m.clone(),
-                f: kin.f_n.clone(),
-            };
+    fn len(&self) -> usize {
+        self.kin.len()
+    }
+
+    /// `numpy.gradient(x)[i]` (as [`crate::signal::gradient`]), for `x.len() >= 2`.
+    fn gradient_at(&self, x: &[f64], i: usize) -> f64 {
+        let n = x.len();
+        if i == 0 {
+            (x[1] - x[0]) * self.inv_dt
+        } else if i == n - 1 {
+            (x[n - 1] - x[n - 2]) * self.inv_dt
+        } else {
+            (x[i + 1] - x[i - 1]) * self.inv_2dt
+        }
+    }
+
+    /// `signal` over `range` into `out` (cleared first): `w0 · q + q̇` when whitened, where q̇ of
+    /// the position and velocity are the prepared velocity and acceleration.
+    fn fill(&self, signal: Signal, range: std::ops::Range<usize>, out: &mut Vec<f64>) {
+        let k = self.kin;
+        let raw = match signal {
+            Signal::A => &k.a_m_s2,
+            Signal::V => &k.v_m_s,
+            Signal::P => &k.p_m,
+            Signal::F => &k.f_n,
         };
-        let w0 = std::f64::consts::TAU * fc;
-        let dt_s = 1.0 / kin.sample_rate_hz;
-        let jerk = gradient(&kin.a_m_s2, dt_s);
-        let df = gradient(&kin.f_n, dt_s);
-        let mix = |q: &[f64], dq: &[f64]| -> Vec<f64> {
-            q.iter().zip(dq).map(|(q, dq)| w0 * q + dq).collect()
+        out.clear();
+        let Some(w0) = self.w0 else {
+            out.extend_from_slice(&raw[range]);
+            return;
         };
-        Self {
-            a: mix(&kin.a_m_s2, &jerk),
-            v: mix(&kin.v_m_s, &kin.a_m_s2),
-            p: mix(&kin.p_m, &kin.v_m_s),
-            f: mix(&kin.f_n, &df),
+        match signal {
+            Signal::A | Signal::F => {
+                out.extend(range.map(|i| w0 * raw[i] + self.gradient_at(raw, i)));
+            }
+            Signal::V => out.extend(range.map(|i| w0 * raw[i] + k.a_m_s2[i])),
+            Signal::P => out.extend(range.map(|i| w0 * raw[i] + k.v_m_s[i])),
         }
     }
 }
 
+/// `Σ aᵢ bᵢ` with four independent accumulators (vectorised and pipelined; a single serial sum
+/// can be neither).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+fn sum(a: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let c = a.chunks_exact(4);
+    let tail: f64 = c.remainder().iter().sum();
+    for x in c {
+        for k in 0..4 {
+            acc[k] += x[k];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+/// One window's sums (the layout of [`BASE`] and [`PER_DELAY`]): the window's changes from its
+/// onset sample as contiguous vectors, then one dot product per pair, so every sum is a
+/// vectorised pass over `len` samples.
+fn window_row(
+    kin: &Series<'_>,
+    i0: usize,
+    len: usize,
+    delays: &[usize],
+    intercept: bool,
+    trend: bool,
+) -> Vec<f64> {
+    let mut row = vec![0.0; BASE + PER_DELAY * delays.len()];
+    let change = |signal: Signal, sign: f64| -> Vec<f64> {
+        let mut q = Vec::with_capacity(len);
+        kin.fill(signal, i0..i0 + len, &mut q);
+        let q0 = q[0];
+        q.iter_mut().for_each(|v| *v = sign * (*v - q0));
+        q
+    };
+    let (xa, xv, xp, z) = (
+        change(Signal::A, 1.0),
+        change(Signal::V, 1.0),
+        change(Signal::P, 1.0),
+        change(Signal::F, -1.0),
+    );
+    let centre = 0.5 * (len as f64 - 1.0);
+    let tc: Vec<f64> = (0..len).map(|k| k as f64 - centre).collect();
+    let x = [&xa, &xv, &xp];
+    row[0] = dot(&xa, &xa);
+    row[1] = dot(&xa, &xv);
+    row[2] = dot(&xa, &xp);
+    row[3] = dot(&xv, &xv);
+    row[4] = dot(&xv, &xp);
+    row[5] = dot(&xp, &xp);
+    for i in 0..3 {
+        row[6 + i] = dot(x[i], &z);
+        row[10 + i] = sum(x[i]);
+        row[15 + i] = dot(x[i], &tc);
+    }
+    row[9] = dot(&z, &z);
+    row[13] = sum(&z);
+    row[14] = len as f64;
+    row[18] = dot(&z, &tc);
+    row[19] = dot(&tc, &tc);
+    // The (whitened) position from the longest delay before the window to its end: `p[j]` is
+    // `pw[j - lo]`.
+    let lo = i0.saturating_sub(delays.iter().copied().max().unwrap_or(0));
+    let mut pw = Vec::with_capacity(i0 + len - lo);
+    kin.fill(Signal::P, lo..i0 + len, &mut pw);
+    let mut x4 = vec![0.0; len];
+    for (k, &d) in delays.iter().enumerate() {
+        // Before the record starts the position is taken as its first sample.
+        let c = pw[i0.saturating_sub(d) - lo];
+        if i0 >= d {
+            let from = i0 - d - lo;
+            for (out, v) in x4.iter_mut().zip(&pw[from..from + len]) {
+                *out = v - c;
+            }
+        } else {
+            for (j, out) in x4.iter_mut().enumerate() {
+                *out = pw[(i0 + j).saturating_sub(d) - lo] - c;
+            }
+        }
+        let e = &mut row[BASE + PER_DELAY * k..BASE + PER_DELAY * (k + 1)];
+        e[0] = dot(&xa, &x4);
+        e[1] = dot(&xv, &x4);
+        e[2] = dot(&xp, &x4);
+        e[3] = dot(&x4, &x4);
+        e[4] = dot(&x4, &z);
+        e[5] = sum(&x4);
+        e[6] = dot(&x4, &tc);
+    }
+    if intercept {
+        center(&mut row, delays.len());
+        if trend {
+            detrend(&mut row, delays.len());
+        }
+    }
+    row
+}
+
+/// Per-window sums for every window of `len` samples after a usable onset, one row per window
+/// (the windows in parallel; each row is summed in the same order whatever the thread count).
 fn window_stats(
-    kin: &Series,
+    kin: &Series<'_>,
     onsets: &[usize],
     len: usize,
     delays: &[usize],
     intercept: bool,
     trend: bool,
-) -> (Vec<usize>, DMatrix<f64>) {
+) -> (Vec<usize>, Vec<Vec<f64>>) {
     let usable: Vec<usize> = onsets
         .iter()
         .copied()
         .filter(|&i0| i0 + len <= kin.len())
         .collect();
-    let cols = BASE + PER_DELAY * delays.len();
-    let mut stats = DMatrix::zeros(usable.len(), cols);
-    let p = &kin.p;
-    for (r, &i0) in usable.iter().enumerate() {
-        let mut row = vec![0.0; cols];
-        let (a0, v0, p0, f0) = (kin.a[i0], kin.v[i0], p[i0], kin.f[i0]);
-        for j in i0..i0 + len {
-            let x = [kin.a[j] - a0, kin.v[j] - v0, p[j] - p0];
-            let z = -(kin.f[j] - f0);
-            row[0] += x[0] * x[0];
-            row[1] += x[0] * x[1];
-            row[2] += x[0] * x[2];
-            row[3] += x[1] * x[1];
-            row[4] += x[1] * x[2];
-            row[5] += x[2] * x[2];
-            row[6] += x[0] * z;
-            row[7] += x[1] * z;
-            row[8] += x[2] * z;
-            row[9] += z * z;
-            row[10] += x[0];
-            row[11] += x[1];
-            row[12] += x[2];
-            row[13] += z;
-            row[14] += 1.0;
-            let tc = j as f64 - (i0 as f64 + 0.5 * (len as f64 - 1.0));
-            row[15] += x[0] * tc;
-            row[16] += x[1] * tc;
-            row[17] += x[2] * tc;
-            row[18] += z * tc;
-            row[19] += tc * tc;
-            for (k, &d) in delays.iter().enumerate() {
-                // Before the record starts the position is taken as its first sample.
-                let x4 = p[j.saturating_sub(d)] - p[i0.saturating_sub(d)];
-                let e = &mut row[BASE + PER_DELAY * k..BASE + PER_DELAY * (k + 1)];
-                e[0] += x[0] * x4;
-                e[1] += x[1] * x4;
-                e[2] += x[2] * x4;
-                e[3] += x4 * x4;
-                e[4] += x4 * z;
-                e[5] += x4;
-                e[6] += x4 * tc;
-            }
+    let rows = usable
+        .par_iter()
+        .map(|&i0| window_row(kin, i0, len, delays, intercept, trend))
+        .collect();
+    (usable, rows)
+}
+
+/// The column sums of `rows`.
+fn total(rows: &[Vec<f64>]) -> Vec<f64> {
+    let mut out = vec![0.0; rows.first().map_or(0, Vec::len)];
+    for r in rows {
+        for (o, v) in out.iter_mut().zip(r) {
+            *o += v;
         }
-        if intercept {
-            center(&mut row, delays.len());
-            if trend {
-                detrend(&mut row, delays.len());
-            }
-        }
-        stats.row_mut(r).copy_from_slice(&row);
     }
-    (usable, stats)
+    out
 }
 
 /// The pooled estimator on prepared data (see the module docs).
@@ -449,7 +554,7 @@ pub fn pooled_estimate(
             .map(|&d| WindowGrid::samples(d, fs).max(1))
             .collect()
     };
-    let series = Series::whitened(kin, cfg.drift_corner_hz);
+    let series = Series::new(kin, cfg.drift_corner_hz);
     let stats_for = |ms: &[u32]| {
         window_stats(
             &series,
@@ -476,7 +581,7 @@ pub fn pooled_estimate(
     // re-selects among coarse and fine delays alike.
     let refine = cfg.delay_refine_step_ms;
     if cfg.delayed_correction && refine > 0 && refine < cfg.delay_step_ms {
-        let total: Vec<f64> = stats.row_sum().iter().copied().collect();
+        let total = total(&stats);
         let coarse_best = solve(&total, None)
             .and_then(|base| {
                 let theta3 = Vector3::new(base.theta[0], base.theta[1], base.theta[2]);
@@ -494,19 +599,15 @@ pub fn pooled_estimate(
                 .collect();
             if !fine.is_empty() {
                 let (_, extra) = stats_for(&fine);
-                let cols = stats.ncols();
-                let added = extra.ncols() - BASE;
-                let mut joined = stats.resize_horizontally(cols + added, 0.0);
-                joined
-                    .columns_mut(cols, added)
-                    .copy_from(&extra.columns(BASE, added));
-                stats = joined;
+                for (row, more) in stats.iter_mut().zip(extra) {
+                    row.extend_from_slice(&more[BASE..]);
+                }
                 delays_ms.extend(fine);
             }
         }
     }
     let delays = to_samples(&delays_ms);
-    let total: Vec<f64> = stats.row_sum().iter().copied().collect();
+    let total = total(&stats);
     let Some((delay, sol, gain)) = best_model(&total, delays.len(), cfg) else {
         return Err(LarError::infeasible(
             axis,
@@ -517,20 +618,33 @@ pub fn pooled_estimate(
     // Cluster bootstrap: replicate weights (multiplicities) times per-window sums.
     let reps = cfg.bootstrap_replicates;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.bootstrap_seed);
-    let mut weights = DMatrix::<f64>::zeros(reps, n_w);
-    for r in 0..reps {
+    let mut weights = vec![vec![0.0f64; n_w]; reps];
+    for w in &mut weights {
         for _ in 0..n_w {
-            weights[(r, rng.random_range(0..n_w))] += 1.0;
+            w[rng.random_range(0..n_w)] += 1.0;
         }
     }
-    let sums = &weights * &stats;
-    let mut draws: [Vec<f64>; 3] = [Vec::new(), Vec::new(), Vec::new()];
-    for r in 0..reps {
-        let row: Vec<f64> = sums.row(r).iter().copied().collect();
-        if let Some((_, s, _)) = best_model(&row, delays.len(), cfg) {
-            for (k, d) in draws.iter_mut().enumerate() {
-                d.push(s.theta[k]);
+    // The replicates in parallel, each its own weighted sum of the window rows and its own
+    // model selection (deterministic: no replicate depends on another or on the thread count).
+    let replicates: Vec<Option<Vector4<f64>>> = (0..reps)
+        .into_par_iter()
+        .map(|r| {
+            let mut row = vec![0.0; total.len()];
+            for (w, window) in stats.iter().enumerate() {
+                let times = weights[r][w];
+                if times != 0.0 {
+                    for (acc, v) in row.iter_mut().zip(window) {
+                        *acc += times * v;
+                    }
+                }
             }
+            best_model(&row, delays.len(), cfg).map(|(_, s, _)| s.theta)
+        })
+        .collect();
+    let mut draws: [Vec<f64>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+    for theta in replicates.into_iter().flatten() {
+        for (k, d) in draws.iter_mut().enumerate() {
+            d.push(theta[k]);
         }
     }
     // With n clusters the bootstrap spread underestimates the sampling spread by √((n−1)/n)

@@ -1,36 +1,42 @@
-//! `lar bench`: time our identification against the scipy peer (`identify_scipy.py`) on the same
-//! session CSV, in one command. Peak memory is the process's VmHWM (peak RSS) over our runs,
-//! after resetting it through `/proc/self/clear_refs` (Linux); `null` where unavailable.
+//! `lar bench`: time both our identification methods against the scipy peer
+//! (`identify_scipy.py`) on the same session CSVs, in one command, at several session lengths
+//! (simulated in a child process). Peak memory is a child process's VmHWM (peak RSS) over one
+//! identification, after resetting it through `/proc/self/clear_refs` once the CSV is parsed
+//! (Linux; `null` where unavailable).
 
 use crate::CliError;
-use crate::identify::MethodArg;
-use crate::simulate::{SimulateArgs, simulate};
 use clap::Args;
-use lar_core::cases::identify::{identify_session, parse_session_csv};
+use lar_core::cases::identify::{Session, identify_session, parse_session_csv};
 use lar_core::identify::{IdentifyConfig, Method};
 use serde_json::{Value, json};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-/// Benchmark `lar identify` against the scipy peer on a 60 s 1-DOF session.
+/// Benchmark both identification methods against the scipy peer in one run, on simulated 1-DOF
+/// sessions of several lengths (or on `--input`).
 #[derive(Debug, Args)]
 pub struct BenchArgs {
-    /// Session CSV; default: simulate a 60 s 1-DOF session (seed 1) into a temporary file.
+    /// Session CSV; default: simulated 1-DOF sessions (seed 1) of each of `--minutes`.
     #[arg(long)]
     pub input: Option<String>,
-    /// Repetitions of the identification (ours and the peer's).
+    /// Session lengths to simulate, minutes (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "1,2,5,10")]
+    pub minutes: Vec<f64>,
+    /// Repetitions of each identification on a 1-minute session (ours and the peer's); a
+    /// session of m minutes gets `max(3, repeat / m)`.
     #[arg(long, default_value_t = 20)]
     pub repeat: usize,
-    /// Our method to time; `thesis` is the same algorithm as the peer.
-    #[arg(long, value_enum, default_value = "thesis")]
-    pub method: MethodArg,
     /// Peer script; default `../shared/peer/identify_scipy.py` relative to the workspace root
     /// (searched upwards from the workspace root and the current directory).
     #[arg(long)]
     pub peer: Option<String>,
+    /// The peer's python (with numpy and scipy: `scripts/peer-venv.sh` prints one).
     #[arg(long, default_value = "python3")]
     pub python: String,
+    /// Internal: print the peak RSS of one identification of this CSV per method, and exit.
+    #[arg(long, hide = true)]
+    pub memory_probe: Option<String>,
 }
 
 fn vm_hwm_kib() -> Option<u64> {
@@ -72,61 +78,53 @@ fn find_peer(explicit: Option<&str>) -> Result<PathBuf, CliError> {
     ))
 }
 
-pub fn run(args: &BenchArgs) -> Result<Value, CliError> {
-    if args.repeat == 0 {
-        return Err(lar_core::LarError::invalid("repeat", "must be >= 1").into());
+fn median(sorted: &[f64]) -> f64 {
+    let n = sorted.len();
+    if n % 2 == 1 {
+        sorted[n / 2]
+    } else {
+        0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
     }
-    let peer = find_peer(args.peer.as_deref())?;
-    let (input, generated) = match &args.input {
-        Some(p) => (PathBuf::from(p), false),
-        None => {
-            let path = std::env::temp_dir().join(format!("lar-bench-{}.csv", std::process::id()));
-            let sim = SimulateArgs {
-                seconds: 60.0,
-                seed: 1,
-                dof: 1,
-                voluntary: 0.0,
-                delay_ms: 180.0,
-                out: path.display().to_string(),
-            };
-            std::fs::write(&path, simulate(&sim)?.to_csv())
-                .map_err(|e| CliError::Other(format!("cannot write `{}`: {e}", path.display())))?;
-            (path, true)
-        }
-    };
-    let input_str = input.display().to_string();
-    let text = crate::read_input(&input_str)?;
-    let session = parse_session_csv(&text)?;
-    let method: Method = args.method.into();
-    let cfg = IdentifyConfig::default();
+}
 
-    let peak_reset = reset_peak_rss();
-    let mut times = Vec::with_capacity(args.repeat);
+/// Our identification of `session` with `method`, `repeat` times: median, min and mean wall
+/// time.
+fn time_ours(session: &Session, method: Method, repeat: usize) -> Result<(Value, Value), CliError> {
+    let cfg = IdentifyConfig::default();
+    let mut times = Vec::with_capacity(repeat);
     let mut result = None;
-    for _ in 0..args.repeat {
+    for _ in 0..repeat {
         let start = Instant::now();
-        let r = identify_session(&session, method, &cfg)?;
+        let r = identify_session(session, method, &cfg)?;
         times.push(start.elapsed().as_secs_f64());
         result = Some(r);
     }
-    let peak_kib = if peak_reset { vm_hwm_kib() } else { None };
+    let mean = times.iter().sum::<f64>() / times.len() as f64;
     times.sort_by(f64::total_cmp);
-    let median = if times.len() % 2 == 1 {
-        times[times.len() / 2]
-    } else {
-        0.5 * (times[times.len() / 2 - 1] + times[times.len() / 2])
-    };
+    Ok((
+        json!({
+            "median_s": median(&times),
+            "min_s": times[0],
+            "mean_s": mean,
+        }),
+        serde_json::to_value(result).unwrap_or(Value::Null),
+    ))
+}
 
+/// The peer on `input`, `repeat` times: its mean time per identification and its axes.
+fn time_peer(
+    args: &BenchArgs,
+    peer: &Path,
+    input: &Path,
+    repeat: usize,
+) -> Result<(f64, Value), CliError> {
     let output = Command::new(&args.python)
-        .arg(&peer)
-        .arg(&input)
+        .arg(peer)
+        .arg(input)
         .arg("--repeat")
-        .arg(args.repeat.to_string())
+        .arg(repeat.to_string())
         .output()
         .map_err(|e| CliError::Other(format!("cannot run `{}`: {e}", args.python)))?;
-    if generated {
-        let _ = std::fs::remove_file(&input);
-    }
     if !output.status.success() {
         return Err(CliError::Other(format!(
             "peer `{}` failed ({}): {}",
@@ -145,6 +143,183 @@ pub fn run(args: &BenchArgs) -> Result<Value, CliError> {
             "peer output has no `identify_seconds`".into(),
         ));
     };
+    Ok((
+        peer_s,
+        peer_json.get("axes").cloned().unwrap_or(Value::Null),
+    ))
+}
+
+/// One session: both our methods and the peer, with the speed-ups (peer mean / our mean, the
+/// peer reporting its mean).
+fn bench_one(
+    args: &BenchArgs,
+    peer: &Path,
+    input: &Path,
+    label: String,
+    repeat: usize,
+) -> Result<Value, CliError> {
+    let text = crate::read_input(&input.display().to_string())?;
+    let session = parse_session_csv(&text)?;
+    drop(text);
+    let samples = session.axes.first().map_or(0, |a| a.position_m.len());
+    let (thesis, thesis_axes) = time_ours(&session, Method::Thesis, repeat)?;
+    let (pooled, pooled_axes) = time_ours(&session, Method::Pooled, repeat)?;
+    let (peer_s, peer_axes) = time_peer(args, peer, input, repeat)?;
+    let peak = peak_rss_in_child(input)?;
+    let with_peak = |mut ours: Value, method: Method| {
+        if let Some(o) = ours.as_object_mut() {
+            o.insert(
+                "peak_rss_kib".into(),
+                peak.get(method.name()).cloned().unwrap_or(Value::Null),
+            );
+        }
+        ours
+    };
+    let (thesis, pooled) = (
+        with_peak(thesis, Method::Thesis),
+        with_peak(pooled, Method::Pooled),
+    );
+    let speedup = |ours: &Value| {
+        ours.get("mean_s")
+            .and_then(Value::as_f64)
+            .map(|t| peer_s / t)
+    };
+    Ok(json!({
+        "input": label,
+        "samples": samples,
+        "repeat": repeat,
+        "thesis": thesis,
+        "pooled": pooled,
+        "peer_mean_s": peer_s,
+        "speedup": {"thesis": speedup(&thesis), "pooled": speedup(&pooled)},
+        "axes": {"thesis": thesis_axes, "pooled": pooled_axes, "peer": peer_axes},
+    }))
+}
+
+/// `lar simulate` in a child process, so the simulation's memory is never part of this
+/// process's peak RSS.
+fn simulate_in_child(seconds: f64, out: &Path) -> Result<(), CliError> {
+    let exe = std::env::current_exe()
+        .map_err(|e| CliError::Other(format!("cannot find the lar executable: {e}")))?;
+    let output = Command::new(exe)
+        .args(["simulate", "--seed", "1", "--dof", "1", "--seconds"])
+        .arg(seconds.to_string())
+        .arg("--out")
+        .arg(out)
+        .output()
+        .map_err(|e| CliError::Other(format!("cannot run `lar simulate`: {e}")))?;
+    if output.status.success() {
+        Ok(())
+    } else {
+        Err(CliError::Other(format!(
+            "`lar simulate` failed ({}): {}",
+            output.status,
+            String::from_utf8_lossy(&output.stderr).trim()
+        )))
+    }
+}
+
+/// glibc raises its mmap threshold to the size of the largest buffer freed so far, after which
+/// freed buffers stay in the heap and count in VmHWM: peak memory is measured in a child process
+/// with the threshold fixed at its 128 KiB default, so the peak is the identification's own (the
+/// times are measured here, with the allocator as it runs in production).
+const TUNABLES: &str = "glibc.malloc.mmap_threshold=131072";
+
+/// Child mode (`--memory-probe CSV`): the peak RSS of one identification with each method,
+/// after the CSV is parsed.
+fn memory_probe(path: &str) -> Result<Value, CliError> {
+    let session = parse_session_csv(&crate::read_input(path)?)?;
+    let cfg = IdentifyConfig::default();
+    let mut out = serde_json::Map::new();
+    for method in [Method::Thesis, Method::Pooled] {
+        let reset = reset_peak_rss();
+        identify_session(&session, method, &cfg)?;
+        out.insert(
+            method.name().to_owned(),
+            json!(if reset { vm_hwm_kib() } else { None }),
+        );
+    }
+    Ok(Value::Object(out))
+}
+
+/// [`memory_probe`] of `input` in a child process with [`TUNABLES`].
+fn peak_rss_in_child(input: &Path) -> Result<Value, CliError> {
+    let exe = std::env::current_exe()
+        .map_err(|e| CliError::Other(format!("cannot find the lar executable: {e}")))?;
+    let out = Command::new(exe)
+        .args(["bench", "--memory-probe"])
+        .arg(input)
+        .env("GLIBC_TUNABLES", TUNABLES)
+        .output()
+        .map_err(|e| CliError::Other(format!("cannot run the memory probe: {e}")))?;
+    if !out.status.success() {
+        return Err(CliError::Other(format!(
+            "the memory probe failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr).trim()
+        )));
+    }
+    serde_json::from_slice(&out.stdout).map_err(|source| CliError::Json {
+        path: "memory probe stdout".into(),
+        source,
+    })
+}
+
+pub fn run(args: &BenchArgs) -> Result<Value, CliError> {
+    if let Some(path) = &args.memory_probe {
+        return memory_probe(path);
+    }
+    if args.repeat == 0 {
+        return Err(lar_core::LarError::invalid("repeat", "must be >= 1").into());
+    }
+    if let Some(m) = args
+        .minutes
+        .iter()
+        .find(|m| !(m.is_finite() && **m > 0.0 && **m <= 60.0))
+    {
+        return Err(lar_core::LarError::invalid(
+            "minutes",
+            format!("each length must be in (0, 60] minutes, got {m}"),
+        )
+        .into());
+    }
+    let peer = find_peer(args.peer.as_deref())?;
+    let mut runs = Vec::new();
+    if let Some(p) = &args.input {
+        runs.push(bench_one(
+            args,
+            &peer,
+            Path::new(p),
+            p.clone(),
+            args.repeat,
+        )?);
+    } else {
+        for &minutes in &args.minutes {
+            let path = std::env::temp_dir()
+                .join(format!("lar-bench-{}-{minutes}min.csv", std::process::id()));
+            simulate_in_child(60.0 * minutes, &path)?;
+            let repeat = ((args.repeat as f64 / minutes).round() as usize).max(3);
+            let run = bench_one(
+                args,
+                &peer,
+                &path,
+                format!("simulated {minutes} min 1-DOF session (seed 1)"),
+                repeat,
+            );
+            let _ = std::fs::remove_file(&path);
+            runs.push(run?);
+        }
+    }
+    // How the time grows with the data: our mean time per million samples at each length.
+    let per_msample = |method: &str| -> Vec<Value> {
+        runs.iter()
+            .filter_map(|r| {
+                let t = r.get(method)?.get("mean_s")?.as_f64()?;
+                let n = r.get("samples")?.as_f64()?;
+                Some(json!(t / n * 1e6))
+            })
+            .collect()
+    };
     let load_average = std::fs::read_to_string("/proc/loadavg").ok().and_then(|l| {
         l.split_whitespace()
             .next()
@@ -152,23 +327,14 @@ pub fn run(args: &BenchArgs) -> Result<Value, CliError> {
     });
     Ok(json!({
         "cpus": std::thread::available_parallelism().map_or(1, |n| n.get()),
+        "threads": rayon::current_num_threads(),
+        "peak_rss_glibc_tunables": TUNABLES,
         "load_average_1min": load_average,
-        "input": if generated { "simulated 60 s 1-DOF session (seed 1)".to_owned() } else { input_str },
-        "samples": session.axes.first().map_or(0, |a| a.position_m.len()),
-        "repeat": args.repeat,
-        "ours": {
-            "method": method.name(),
-            "median_s": median,
-            "min_s": times[0],
-            "peak_rss_kib": peak_kib,
-            "axes": result,
+        "peer": peer.display().to_string(),
+        "runs": runs,
+        "seconds_per_million_samples": {
+            "thesis": per_msample("thesis"),
+            "pooled": per_msample("pooled"),
         },
-        "peer": {
-            "script": peer.display().to_string(),
-            "identify_seconds": peer_s,
-            "axes": peer_json.get("axes"),
-        },
-        "speedup_vs_median": peer_s / median,
-        "speedup_vs_min": peer_s / times[0],
     }))
 }

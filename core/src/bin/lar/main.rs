@@ -8,6 +8,7 @@ mod desired_impedance;
 mod identify;
 mod simulate;
 mod stability;
+mod sweep;
 
 use clap::{Parser, Subcommand};
 use lar_core::LarError;
@@ -28,6 +29,8 @@ enum Command {
     Identify(identify::IdentifyArgs),
     /// Write a simulated TIL session CSV with a known arm impedance.
     Simulate(simulate::SimulateArgs),
+    /// Identification accuracy over many simulated seeds (median and worst error).
+    Sweep(sweep::SweepArgs),
     /// Time our identification against the scipy peer on the same CSV.
     Bench(bench::BenchArgs),
     /// Desired impedance Z_d from an identified therapist arm, reduced to a passive MSD.
@@ -112,6 +115,7 @@ fn main() -> ExitCode {
         Command::Identify(args) => pretty(identify::run(&args)),
         Command::Simulate(args) => pretty(simulate::run(&args)),
         Command::Bench(args) => pretty(bench::run(&args)),
+        Command::Sweep(args) => pretty(sweep::run(&args)),
         Command::DesiredImpedance(args) => pretty(desired_impedance::run(&args)),
         Command::Stability(args) => pretty(stability::run(&args)),
     };

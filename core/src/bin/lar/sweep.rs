@@ -1,0 +1,119 @@
+//! `lar sweep`: identification accuracy over many seeds — each seed is `lar simulate` then
+//! `lar identify` of the written CSV (the same 6-digit rounding), in one process; per seed the
+//! signed relative error of M, B, K against the simulated arm, then median and worst of |error|.
+
+use crate::CliError;
+use crate::identify::MethodArg;
+use crate::simulate::{SimulateArgs, simulate};
+use clap::Args;
+use lar_core::LarError;
+use lar_core::cases::identify::{identify_session, parse_session_csv};
+use lar_core::identify::{IdentifyConfig, Method};
+use serde_json::{Value, json};
+
+/// Identification accuracy over simulated sessions with seeds `--first..=--last`.
+#[derive(Debug, Args)]
+pub struct SweepArgs {
+    #[arg(long, default_value_t = 1)]
+    pub first: u64,
+    #[arg(long, default_value_t = 20)]
+    pub last: u64,
+    #[arg(long, default_value_t = 60.0)]
+    pub seconds: f64,
+    /// 1 (screwdriving) or 2 (peg-in-hole).
+    #[arg(long, default_value_t = 1)]
+    pub dof: u8,
+    /// Voluntary corrective stiffness as a fraction of K (0 = none).
+    #[arg(long, default_value_t = 0.0)]
+    pub voluntary: f64,
+    #[arg(long, default_value_t = 180.0)]
+    pub delay_ms: f64,
+    #[arg(long, value_enum, default_value = "pooled")]
+    pub method: MethodArg,
+}
+
+fn median_worst(errors: &mut [f64]) -> (f64, f64) {
+    errors.sort_by(|a, b| a.abs().total_cmp(&b.abs()));
+    let n = errors.len();
+    let mid = if n % 2 == 1 {
+        errors[n / 2].abs()
+    } else {
+        0.5 * (errors[n / 2 - 1].abs() + errors[n / 2].abs())
+    };
+    (mid, errors[n - 1])
+}
+
+pub fn run(args: &SweepArgs) -> Result<Value, CliError> {
+    if args.last < args.first {
+        return Err(LarError::invalid("last", format!("must be >= first ({})", args.first)).into());
+    }
+    let method: Method = args.method.into();
+    let cfg = IdentifyConfig::default();
+    let mut per_seed = Vec::new();
+    // axis name → [M, B, K] signed relative errors over the seeds.
+    let mut errors: std::collections::BTreeMap<String, [Vec<f64>; 3]> = Default::default();
+    let mut failures = Vec::new();
+    for seed in args.first..=args.last {
+        let sim = simulate(&SimulateArgs {
+            seconds: args.seconds,
+            seed,
+            dof: args.dof,
+            voluntary: args.voluntary,
+            delay_ms: args.delay_ms,
+            out: String::new(),
+        })?;
+        let session = parse_session_csv(&sim.to_csv())?;
+        match identify_session(&session, method, &cfg) {
+            Ok(axes) => {
+                let mut row = serde_json::Map::new();
+                for (name, est) in &axes {
+                    let Some(truth) = sim.axis(name) else {
+                        continue;
+                    };
+                    let rel = [
+                        est.m / truth.arm.m_kg - 1.0,
+                        est.b / truth.arm.b_n_s_m - 1.0,
+                        est.k / truth.arm.k_n_m - 1.0,
+                    ];
+                    let e = errors.entry(name.clone()).or_default();
+                    for (v, r) in e.iter_mut().zip(rel) {
+                        v.push(r);
+                    }
+                    row.insert(
+                        name.clone(),
+                        json!({"m": rel[0], "b": rel[1], "k": rel[2], "reliable": est.reliable}),
+                    );
+                }
+                per_seed.push(json!({"seed": seed, "relative_error": row}));
+            }
+            Err(e) => failures.push(json!({"seed": seed, "error": e.to_string()})),
+        }
+    }
+    let summary: serde_json::Map<String, Value> = errors
+        .into_iter()
+        .map(|(name, mut e)| {
+            let [m, b, k] = &mut e;
+            let (mm, mw) = median_worst(m);
+            let (bm, bw) = median_worst(b);
+            let (km, kw) = median_worst(k);
+            (
+                name,
+                json!({
+                    "median_abs": {"m": mm, "b": bm, "k": km},
+                    "worst": {"m": mw, "b": bw, "k": kw},
+                }),
+            )
+        })
+        .collect();
+    Ok(json!({
+        "method": method.name(),
+        "seeds": [args.first, args.last],
+        "seconds": args.seconds,
+        "dof": args.dof,
+        "voluntary": args.voluntary,
+        "delay_ms": args.delay_ms,
+        "summary": summary,
+        "failures": failures,
+        "per_seed": per_seed,
+    }))
+}

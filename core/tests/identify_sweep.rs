@@ -1,0 +1,86 @@
+//! `lar sweep` end to end: the pooled estimator's accuracy on every seed 1–20 of simulated
+//! 60 s screwdriving sessions (Table 3.1's average arm; `lar simulate` then `lar identify` of the
+//! written CSV), with and without a delayed voluntary correction (K/4 after 180 ms). The floors
+//! are the README's worst cases, so a regression on any seed fails.
+
+use serde_json::Value;
+use std::process::Command;
+
+fn sweep(voluntary: &str, method: &str) -> Value {
+    let out = Command::new(env!("CARGO_BIN_EXE_lar"))
+        .args([
+            "sweep",
+            "--first",
+            "1",
+            "--last",
+            "20",
+            "--voluntary",
+            voluntary,
+        ])
+        .args(["--method", method])
+        .output()
+        .expect("the lar binary runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("stdout is JSON")
+}
+
+/// Every seed identified, reliable, and within `floor` (relative) on M, B and K.
+fn assert_every_seed_within(v: &Value, floor: [f64; 3], what: &str) {
+    assert_eq!(
+        v["failures"].as_array().map(Vec::len),
+        Some(0),
+        "{what}: {}",
+        v["failures"]
+    );
+    let seeds = v["per_seed"].as_array().expect("per_seed");
+    assert_eq!(seeds.len(), 20, "{what}");
+    for s in seeds {
+        let e = &s["relative_error"]["y"];
+        for (k, f) in ["m", "b", "k"].iter().zip(floor) {
+            let rel = e[k].as_f64().expect("an error");
+            assert!(
+                rel.abs() <= f,
+                "{what}, seed {}: {k} off by {:.2} % (floor {:.1} %)",
+                s["seed"],
+                100.0 * rel,
+                100.0 * f
+            );
+        }
+        assert_eq!(
+            e["reliable"],
+            Value::Bool(true),
+            "{what}, seed {}",
+            s["seed"]
+        );
+    }
+}
+
+#[test]
+fn pooled_is_within_its_floors_on_every_seed_without_voluntary_correction() {
+    let v = sweep("0", "pooled");
+    assert_every_seed_within(&v, [0.06, 0.03, 0.02], "pooled, no correction");
+    // The median is well inside the worst case.
+    let med = &v["summary"]["y"]["median_abs"];
+    assert!(med["m"].as_f64().expect("median") < 0.03, "{med}");
+}
+
+#[test]
+fn pooled_is_within_its_floors_on_every_seed_with_a_delayed_voluntary_correction() {
+    let v = sweep("0.25", "pooled");
+    assert_every_seed_within(&v, [0.095, 0.04, 0.02], "pooled, K/4 after 180 ms");
+}
+
+#[test]
+fn sweep_rejects_an_empty_seed_range_naming_the_field() {
+    let out = Command::new(env!("CARGO_BIN_EXE_lar"))
+        .args(["sweep", "--first", "5", "--last", "4"])
+        .output()
+        .expect("the lar binary runs");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("last"), "{err}");
+}
