@@ -39,6 +39,7 @@ use lar_core::kinematics::{one_dof, planar};
 use lar_core::sim::robots::{
     ForceSensor, JointEncoder, OneDofRobot, PlanarMaster, PlanarSlave, StribeckFriction,
 };
+use lar_core::sim::replay::{RecordedForce, force_sensor_seed};
 use lar_core::sim::{
     Msd, PatientAxis, PosturalSway, PushSchedule, Therapist, VoluntaryCorrection, component_rng,
 };
@@ -97,6 +98,10 @@ pub struct SimConfig {
     pub faults: Vec<SimFault>,
     /// Explicit patient pushes per axis (home role), replacing the drawn task schedule.
     pub pushes: Option<[PushSchedule; 2]>,
+    /// A recorded hand force (home role), one sequence per task axis, replacing the pushes:
+    /// the patient's force is `f_rec(t) − B_p ẏ` (the prescription preview's drive,
+    /// [`lar_core::sim::replay`]).
+    pub recorded_force: Option<std::sync::Arc<RecordedForce>>,
     /// The longest stretch of plant time one `read` integrates, s; `None` integrates every gap.
     /// The simulated robot and person run on the agent's host, so a hypervisor preemption of
     /// that host (on this class of VM, 5–50 ms every so often) freezes them too: the plant
@@ -130,6 +135,7 @@ impl SimConfig {
             plant_rate_hz: 10_000.0,
             faults: Vec::new(),
             pushes: None,
+            recorded_force: None,
             max_plant_gap_s: Some(0.0012),
         }
     }
@@ -142,6 +148,14 @@ impl SimConfig {
             ));
         }
         lar_core::error::positive("sim.session_s", self.session_s)?;
+        if let Some(r) = &self.recorded_force
+            && r.n_axes() != self.n_dof
+        {
+            return Err(AgentError::config(
+                "sim.recorded_force",
+                format!("has {} axes, the robot {}", r.n_axes(), self.n_dof),
+            ));
+        }
         if let Some(gap) = self.max_plant_gap_s
             && !(gap.is_finite() && gap >= 0.0011)
         {
@@ -176,13 +190,9 @@ impl SimConfig {
     }
 }
 
-/// The 2-DOF master's task zero (4.3): θ_m = (−9°, 0).
-pub const MASTER_ZERO_RAD: [f64; 2] = planar::TASK_ZERO_MASTER_NOMINAL_RAD;
-
-/// The 2-DOF slave's task zero, `Q θ_m0`.
-pub fn slave_zero_rad() -> [f64; 2] {
-    planar::slave_angles_from_master_angles(MASTER_ZERO_RAD)
-}
+/// The 2-DOF master's task zero (4.3) and the slave's, `Q θ_m0`: core's (the TOOL law's and the
+/// preview's).
+pub use lar_core::control::tool::{MASTER_ZERO_RAD, slave_zero_rad};
 
 // One plant per driver, built once; boxing would only add an indirection per sub-step.
 #[allow(clippy::large_enum_variant)]
@@ -350,7 +360,7 @@ impl SimDriver {
                 )
             }
         };
-        let force_sensor = ForceSensor::ati_gamma(seed.wrapping_mul(31).wrapping_add(7));
+        let force_sensor = ForceSensor::ati_gamma(force_sensor_seed(seed));
         Ok(Self {
             h_s,
             plant,
@@ -526,7 +536,10 @@ impl SimDriver {
             Plant::Home1 { robot, patient } => {
                 let st = robot.state();
                 let v = robot.jacobian_m() * st.theta_dot_rad_s;
-                let fp = patient.force_on_slave_n(t, v);
+                let fp = match &self.config.recorded_force {
+                    Some(r) => r.force_at(0, t) - patient.damping_n_s_m * v,
+                    None => patient.force_on_slave_n(t, v),
+                };
                 let ext = robot.jacobian_m() * fp;
                 robot.step(h, tau[0], ext);
                 [fp, 0.0]
@@ -535,10 +548,16 @@ impl SimDriver {
                 let st = robot.state();
                 let js = robot.jacobian();
                 let v = js * Vector2::from(st.theta_dot_rad_s);
-                let fp = [
-                    patients[0].force_on_slave_n(t, v[0]),
-                    patients[1].force_on_slave_n(t, v[1]),
-                ];
+                let fp = match &self.config.recorded_force {
+                    Some(r) => [
+                        r.force_at(0, t) - patients[0].damping_n_s_m * v[0],
+                        r.force_at(1, t) - patients[1].damping_n_s_m * v[1],
+                    ],
+                    None => [
+                        patients[0].force_on_slave_n(t, v[0]),
+                        patients[1].force_on_slave_n(t, v[1]),
+                    ],
+                };
                 let ext: [f64; 2] = (js.transpose() * Vector2::from(fp)).into();
                 robot.step(h, tau, ext);
                 fp
@@ -635,9 +654,11 @@ impl RobotDriver for SimDriver {
         }
         if !stepped {
             // No plant time elapsed: the person's force at the current state.
-            f_true = match &self.plant {
-                Plant::Home1 { patient, .. } => [patient.schedule.force_n(now_s), 0.0],
-                Plant::Home2 { patients, .. } => [
+            f_true = match (&self.plant, &self.config.recorded_force) {
+                (Plant::Home1 { .. }, Some(r)) => [r.force_at(0, now_s), 0.0],
+                (Plant::Home2 { .. }, Some(r)) => [r.force_at(0, now_s), r.force_at(1, now_s)],
+                (Plant::Home1 { patient, .. }, None) => [patient.schedule.force_n(now_s), 0.0],
+                (Plant::Home2 { patients, .. }, None) => [
                     patients[0].schedule.force_n(now_s),
                     patients[1].schedule.force_n(now_s),
                 ],

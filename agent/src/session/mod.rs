@@ -47,9 +47,10 @@ use std::time::Duration;
 use nalgebra::SVector;
 
 use lar_core::LarError;
+use lar_core::control::tool::{ToolLawConfig, ToolRobot, tool_law};
 use lar_core::control::{
-    CosineBlend, Dfr, DfrGains, Envelope, ErrorDynamics, Estimation, JointDifferentiator,
-    TargetModel, TdeConfig, TdeImpedance, TdeSwitch,
+    CosineBlend, Dfr, DfrGains, ErrorDynamics, Estimation, JointDifferentiator, TargetModel,
+    TdeSwitch,
 };
 use lar_core::kinematics::{Dof, TaskArm, planar};
 use lar_core::protocol::til::{self, Role};
@@ -105,65 +106,9 @@ pub struct AgentConfig {
     pub watchdog: lar_core::safety::WatchdogConfig,
 }
 
-/// M̄_s of the 2-DOF TOOL replay, chosen by the TDE stability condition on the *coupled*
-/// slave inertia (4.65) at the task zero, `ρ(I − M_s⁻¹ M̄_s) < 1`
-/// ([`lar_core::control::tde::tde_contraction`] = 0.66 here): joint 1 at M_s11 = 1.35, joint 2
-/// at 1.4 × M_s22. The thesis's (2.5, 0.3) (4.70) was tuned on the real arm "until jerky"; on
-/// the simulated slave it diverges, and (2.5, 0.2) (contraction 1.8) only survives on stick–
-/// slip with torque chatter (see `core/tests/tool_replay.rs`).
-pub const MBAR_2DOF: [f64; 2] = [1.35, 0.12];
-
-/// M̄_s of the 1-DOF TOOL replay: 1.4 × the joint-6 inertia M_s = 0.072 kg·m² (Table 3.2),
-/// contraction |1 − M̄/M_s| = 0.39, the same rule as joint 2 of [`MBAR_2DOF`]. The thesis's
-/// 0.3 (section 3.5.2) is outside the TDE bound 0 < M̄ < 2 M_s and survives only on stick–slip:
-/// on the simulated joint it overshoots every breakaway (1.3–2.0 mm on seeds 1–7) and, with
-/// the model-following form below, trips the acceleration limit.
-pub const MBAR_1DOF: f64 = 0.1;
-
-/// Error dynamics of the TOOL law ([`ErrorDynamics`], the model-following form of
-/// time-delay control): ω = 100 rad/s, ζ = 1 on every axis (the thesis impedance's own error
-/// poles are 30 rad/s in 1-DOF, 18 and 11 rad/s for the NOTES 2-DOF one). Measured over seeds
-/// 1–20 of 60 s sessions (`agent/tests/tool_sweep.rs`, README "TOOL replay").
-pub const ERROR_DYNAMICS: ErrorDynamics = ErrorDynamics {
-    natural_frequency_rad_s: 100.0,
-    damping_ratio: 1.0,
-};
-
-/// The share of the robot's joint limits the TOOL reference is kept in (see
-/// [`lar_core::control::shaping`]). The rest is the tracking loop's room: breaking stiction,
-/// the slave accelerates ahead of its reference for a few milliseconds.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct EnvelopeShare {
-    pub velocity: f64,
-    pub accel: f64,
-}
-
-impl EnvelopeShare {
-    /// 70 % of the speed limit, 50 % of the acceleration limit.
-    pub const DEFAULT: Self = Self {
-        velocity: 0.7,
-        accel: 0.5,
-    };
-
-    /// The envelope for `limits`. Errors name `envelope.*` (shares in (0, 1]).
-    pub fn envelope<const N: usize>(
-        &self,
-        limits: &SafetyLimits<N>,
-    ) -> Result<Envelope<N>, AgentError> {
-        for (name, v) in [("velocity", self.velocity), ("accel", self.accel)] {
-            if !(v > 0.0 && v <= 1.0) {
-                return Err(AgentError::config(
-                    format!("envelope.{name}_share"),
-                    format!("must be in (0, 1], got {v}"),
-                ));
-            }
-        }
-        Ok(Envelope::new(
-            limits.joints.map(|j| self.velocity * j.velocity_rad_s),
-            limits.joints.map(|j| self.accel * j.accel_rad_s2),
-        )?)
-    }
-}
+/// The TOOL law's constants and the reference envelope share: core's one definition
+/// ([`lar_core::control::tool`]), which the prescription preview replays with too.
+pub use lar_core::control::tool::{ERROR_DYNAMICS, EnvelopeShare, MBAR_1DOF, MBAR_2DOF};
 
 impl AgentConfig {
     pub fn new(role: Role, mode: Mode, n_dof: usize) -> Self {
@@ -195,7 +140,7 @@ pub const QUANSER_JOINT: JointLimit = JointLimit {
 /// What the agent needs to know of the robots of an `N`-axis task (the thesis's two, for
 /// [`Dof<1>`] and [`Dof<2>`]): their limits, joint zeros and the laws' default parameters. The
 /// cycle ([`TaskCycle`]) is one generic body over this trait.
-pub trait TaskRobots<const N: usize>: TaskArm<N> {
+pub trait TaskRobots<const N: usize>: ToolRobot<N> {
     /// Limits of this agent's robot: Motoman (Appendix E) at home, Quanser at the master; 20 N;
     /// workspace ±40 mm (1-DOF) / ±60 mm (2-DOF) about the task zero.
     fn limits(role: Role) -> SafetyLimits<N>;
@@ -203,16 +148,12 @@ pub trait TaskRobots<const N: usize>: TaskArm<N> {
     fn task_zero_rad(role: Role) -> [f64; N];
     /// The TIL law's thesis gains.
     const DFR_GAINS: DfrGains<N>;
-    /// The TOOL law's thesis configuration (M̄_s replaced by [`TaskRobots::MBAR`]).
-    const TDE: TdeConfig<N>;
-    /// The agent's M̄_s ([`MBAR_1DOF`], [`MBAR_2DOF`]).
-    const MBAR: [f64; N];
 }
 
 impl TaskRobots<1> for Dof<1> {
     fn limits(role: Role) -> SafetyLimits<1> {
         match role {
-            Role::Home => SafetyLimits::motoman_1dof(),
+            Role::Home => Dof::<1>::home_limits(),
             Role::Master => SafetyLimits {
                 joints: [QUANSER_JOINT],
                 ..SafetyLimits::motoman_1dof()
@@ -223,18 +164,12 @@ impl TaskRobots<1> for Dof<1> {
         [0.0]
     }
     const DFR_GAINS: DfrGains<1> = DfrGains::<1>::THESIS;
-    const TDE: TdeConfig<1> = TdeConfig::<1>::THESIS;
-    const MBAR: [f64; 1] = [MBAR_1DOF];
 }
 
 impl TaskRobots<2> for Dof<2> {
     fn limits(role: Role) -> SafetyLimits<2> {
         match role {
-            Role::Home => {
-                let p0: [f64; 2] =
-                    planar::slave_position_m(planar::THESIS_LINKS_M, slave_zero_rad()).into();
-                SafetyLimits::motoman_2dof(p0)
-            }
+            Role::Home => Dof::<2>::home_limits(),
             Role::Master => {
                 let p0: [f64; 2] =
                     planar::master_position_m(planar::THESIS_LINKS_M, MASTER_ZERO_RAD).into();
@@ -255,8 +190,6 @@ impl TaskRobots<2> for Dof<2> {
         }
     }
     const DFR_GAINS: DfrGains<2> = DfrGains::<2>::THESIS;
-    const TDE: TdeConfig<2> = TdeConfig::<2>::THESIS;
-    const MBAR: [f64; 2] = MBAR_2DOF;
 }
 
 /// One telemetry sample per cycle (`Copy`, fixed size).
@@ -604,28 +537,19 @@ where
                 };
                 check_prescription(&p, N, &c.bounds)?;
                 let z = p.impedance::<N>()?;
-                let envelope = match c.envelope {
-                    Some(share) => Some(share.envelope(&Dof::<N>::limits(c.role))?),
-                    None => None,
-                };
-                let zero = Dof::<N>::task_zero_rad(Role::Home);
-                let p0: [f64; N] =
-                    Dof::<N>::slave_position_m(Dof::<N>::THESIS_LINKS_M, zero).into();
-                let cfg = TdeConfig {
-                    setpoint_m: p0,
-                    nominal_inertia_kg_m2: c
-                        .nominal_inertia
-                        .map_or(Dof::<N>::MBAR, |m| std::array::from_fn(|i| m[i])),
-                    estimation: c.estimation,
-                    error_dynamics: c.error_dynamics,
-                    envelope,
-                    ..Dof::<N>::TDE
-                };
-                lar_core::safety::validate::validate_tde_config(&cfg)?;
-                let ctrl = TdeImpedance::new(cfg, z)?;
+                // Core's one construction of the TOOL law (the preview's too).
+                let (sw, target) = tool_law::<N>(
+                    z,
+                    &ToolLawConfig {
+                        estimation: c.estimation,
+                        nominal_inertia: c.nominal_inertia,
+                        error_dynamics: c.error_dynamics,
+                        envelope: c.envelope,
+                    },
+                )?;
                 Law::Tool {
-                    sw: Box::new(TdeSwitch::new(ctrl, HANDOVER_S)?),
-                    target: TargetModel::new(z, p0)?,
+                    sw: Box::new(sw),
+                    target,
                 }
             }
         })

@@ -17,6 +17,8 @@
 //! - [`impedance`]: the desired impedance (M_d, B_d, K_d) and the target-model simulator used to
 //!   validate TOOL (Figs. 3.8, 4.12).
 //! - [`differentiator`]: backward-difference joint velocity/acceleration from encoder angles.
+//! - [`tool`]: the TOOL law as the home agent builds it (M̄_s, error dynamics, envelope share,
+//!   the home robot's limits), shared by the agent and the prescription preview.
 //!
 //! One TOOL cycle in the agent (1 kHz; see `core/tests/tool_replay.rs` for complete loops):
 //! 1. read encoder angle(s) and the F/T force; `θ̇ = JointDifferentiator::step(dt, θ)`;
@@ -41,6 +43,7 @@ pub mod impedance;
 pub mod prescription;
 pub mod shaping;
 pub mod tde;
+pub mod tool;
 
 pub use dfr::{Dfr, DfrGains};
 pub use differentiator::JointDifferentiator;

@@ -7,6 +7,8 @@
 //! under PD control), the simulated people ([`people`]: therapist arm, screwdriving and
 //! peg-in-hole patients), the sensors ([`sensors`]: F/T transducer, joint and axis encoders, torque saturation) and the session
 //! generators ([`session`]) that wire them into the DFR loop of Fig. 3.3 / eq. (3.4)–(3.5).
+//! [`replay`] replays a prescription on the simulated home robot under a recorded hand force
+//! (the counterfactual preview before approval).
 //! [`robots`] holds the full robot plants the agent's simulated drivers run (1-DOF and 2-DOF
 //! master and slave with Stribeck/Karnopp joint friction, encoders, F/T sensor).
 //! Every piece is a plain struct with an explicit `dt` and a `step`, so the agent can reuse them in
@@ -22,6 +24,7 @@
 
 pub mod people;
 pub mod plant;
+pub mod replay;
 pub mod robots;
 pub mod sensors;
 pub mod session;
