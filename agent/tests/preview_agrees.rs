@@ -103,10 +103,17 @@ fn assert_agree(name: &str, p: Prescription, record: &RecordedForce) -> ReplayRe
     let a = agent_run(p, record);
     let c = core_run(p, record);
     assert_eq!(c.trace.stride, 1);
-    assert_eq!(c.trace.t_s.len(), a.t_s.len(), "{name}: same number of periods");
+    assert_eq!(
+        c.trace.t_s.len(),
+        a.t_s.len(),
+        "{name}: same number of periods"
+    );
     let mut worst = 0.0f64;
     for k in 0..a.t_s.len() {
-        assert!((a.t_s[k] - c.trace.t_s[k]).abs() < 1e-12, "{name}: time at {k}");
+        assert!(
+            (a.t_s[k] - c.trace.t_s[k]).abs() < 1e-12,
+            "{name}: time at {k}"
+        );
         for (ax, trace) in c.trace.axes.iter().enumerate() {
             for (x, y) in [
                 (a.position_m[k][ax], trace.position_m[k]),
@@ -153,8 +160,8 @@ fn the_preview_is_the_agents_replay_1dof() {
 
 #[test]
 fn the_preview_is_the_agents_replay_2dof() {
-    let p = Prescription::from_axes(&[[10.35, 226.0, 3419.0], [2.98, 49.05, 386.0]])
-        .expect("two axes");
+    let p =
+        Prescription::from_axes(&[[10.35, 226.0, 3419.0], [2.98, 49.05, 386.0]]).expect("two axes");
     let r = assert_agree("NOTES 2-DOF, 5 N", p, &pushes(2, 5.0));
     assert!(r.trip.is_none(), "{:?}", r.trip);
 }

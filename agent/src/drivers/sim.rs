@@ -36,10 +36,10 @@ use nalgebra::{Matrix2, Vector2};
 
 use lar_core::dynamics::{MasterDynamics, OneDofJoint, SlaveDynamics};
 use lar_core::kinematics::{one_dof, planar};
+use lar_core::sim::replay::{RecordedForce, force_sensor_seed};
 use lar_core::sim::robots::{
     ForceSensor, JointEncoder, OneDofRobot, PlanarMaster, PlanarSlave, StribeckFriction,
 };
-use lar_core::sim::replay::{RecordedForce, force_sensor_seed};
 use lar_core::sim::{
     Msd, PatientAxis, PosturalSway, PushSchedule, Therapist, VoluntaryCorrection, component_rng,
 };

@@ -112,7 +112,8 @@ impl ToolRobot<1> for Dof<1> {
 
 impl ToolRobot<2> for Dof<2> {
     fn home_limits() -> SafetyLimits<2> {
-        let p0: [f64; 2] = planar::slave_position_m(planar::THESIS_LINKS_M, slave_zero_rad()).into();
+        let p0: [f64; 2] =
+            planar::slave_position_m(planar::THESIS_LINKS_M, slave_zero_rad()).into();
         SafetyLimits::motoman_2dof(p0)
     }
     fn home_zero_rad() -> [f64; 2] {
@@ -180,8 +181,5 @@ where
     };
     crate::safety::validate::validate_tde_config(&cfg)?;
     let ctrl = TdeImpedance::new(cfg, z)?;
-    Ok((
-        TdeSwitch::new(ctrl, HANDOVER_S)?,
-        TargetModel::new(z, p0)?,
-    ))
+    Ok((TdeSwitch::new(ctrl, HANDOVER_S)?, TargetModel::new(z, p0)?))
 }

@@ -531,13 +531,7 @@ where
         let mut stepped = false;
         while t_plant_s + 0.5 * h_s <= now_s {
             let tau = if braked { [0.0; N] } else { torque };
-            f_true = plant.substep(
-                h_s,
-                t_plant_s,
-                tau,
-                record,
-                config.patient_damping_n_s_m,
-            );
+            f_true = plant.substep(h_s, t_plant_s, tau, record, config.patient_damping_n_s_m);
             if braked {
                 plant.hold_braked();
             }
@@ -623,9 +617,7 @@ where
         // Record.
         if !was_tripped {
             for a in 0..N {
-                peaks
-                    .displacement_m
-                    .see(rel[a], half_width[a], a, now_s);
+                peaks.displacement_m.see(rel[a], half_width[a], a, now_s);
             }
             peaks
                 .hand_force_n
@@ -746,8 +738,12 @@ mod tests {
     #[test]
     fn a_soft_prescription_leaves_the_workspace_and_trips() {
         // 10 N on K = 200 N/m asks for 50 mm: the ±40 mm workspace trips.
-        let r = replay(&one(1.0, 30.0, 200.0), &pushes(10.0), &ReplayConfig::default())
-            .expect("replays");
+        let r = replay(
+            &one(1.0, 30.0, 200.0),
+            &pushes(10.0),
+            &ReplayConfig::default(),
+        )
+        .expect("replays");
         let trip = r.trip.expect("trips");
         assert_eq!(trip.reason, TripReason::Workspace, "{trip:?}");
         assert!(trip.time_s > 2.0 && trip.time_s < 4.0, "{trip:?}");

@@ -53,6 +53,48 @@ pub async fn record(
     Ok(())
 }
 
+/// [`record`] with a detail (JSON text), e.g. an approval override's reason and trip. Runtime
+/// query (the `detail` column is newer than the offline query data).
+pub async fn record_with_detail(
+    db: &SqlitePool,
+    therapist_id: i64,
+    patient_id: Option<i64>,
+    action: &str,
+    outcome: Outcome,
+    route: &str,
+    detail: &str,
+    now_ms: i64,
+) -> sqlx::Result<()> {
+    sqlx::query(
+        "INSERT INTO audit_log (at_ms, therapist_id, patient_id, action, outcome, route, detail) VALUES (?, ?, ?, ?, ?, ?, ?)",
+    )
+    .bind(now_ms)
+    .bind(therapist_id)
+    .bind(patient_id)
+    .bind(action)
+    .bind(outcome.as_str())
+    .bind(route)
+    .bind(detail)
+    .execute(db)
+    .await?;
+    Ok(())
+}
+
+/// The details of the audit rows with `action` about `patient_id`, oldest first.
+pub async fn details(
+    db: &SqlitePool,
+    patient_id: i64,
+    action: &str,
+) -> sqlx::Result<Vec<Option<String>>> {
+    sqlx::query_scalar(
+        "SELECT detail FROM audit_log WHERE patient_id = ? AND action = ? ORDER BY id",
+    )
+    .bind(patient_id)
+    .bind(action)
+    .fetch_all(db)
+    .await
+}
+
 /// Every audit row, oldest first (for administrators and tests).
 pub async fn all(db: &SqlitePool) -> sqlx::Result<Vec<AuditRow>> {
     sqlx::query_as!(

@@ -32,6 +32,14 @@ pub enum ApiError {
     /// handles specifically.
     #[error("{1}")]
     ConflictCode(&'static str, String),
+    /// 409 with its own stable code and the request field it concerns (e.g. `preview_trips`
+    /// on `override_reason`, `no_recording` on `source`).
+    #[error("{message}")]
+    ConflictField {
+        code: &'static str,
+        field: String,
+        message: String,
+    },
     /// 408: the request took longer than the configured timeout.
     #[error("request timed out")]
     Timeout,
@@ -81,7 +89,9 @@ impl ApiError {
             Self::Malformed { .. } => StatusCode::BAD_REQUEST,
             Self::Unauthenticated | Self::BadCredentials => StatusCode::UNAUTHORIZED,
             Self::NotFound(_) => StatusCode::NOT_FOUND,
-            Self::Conflict(_) | Self::ConflictCode(..) => StatusCode::CONFLICT,
+            Self::Conflict(_) | Self::ConflictCode(..) | Self::ConflictField { .. } => {
+                StatusCode::CONFLICT
+            }
             Self::Timeout => StatusCode::REQUEST_TIMEOUT,
             Self::PayloadTooLarge => StatusCode::PAYLOAD_TOO_LARGE,
             Self::UnsupportedMediaType => StatusCode::UNSUPPORTED_MEDIA_TYPE,
@@ -102,6 +112,7 @@ impl ApiError {
             Self::NotFound(_) => "not_found",
             Self::Conflict(_) => "conflict",
             Self::ConflictCode(code, _) => code,
+            Self::ConflictField { code, .. } => code,
             Self::Timeout => "timeout",
             Self::PayloadTooLarge => "payload_too_large",
             Self::UnsupportedMediaType => "unsupported_media_type",
@@ -152,7 +163,8 @@ pub struct ErrorBody {
 #[derive(Debug, Serialize, ToSchema)]
 pub struct ErrorDetail {
     /// Stable machine-readable code: malformed, unauthenticated, bad_credentials, not_found,
-    /// conflict (or a specific conflict: already_acknowledged), timeout, payload_too_large,
+    /// conflict (or a specific conflict: already_acknowledged, no_recording,
+    /// unusable_recording, preview_trips), timeout, payload_too_large,
     /// unsupported_media_type, invalid, too_many_attempts, busy, internal.
     pub code: String,
     pub message: String,
@@ -172,6 +184,7 @@ impl IntoResponse for ApiError {
                 (format!("malformed request: {message}"), field.clone())
             }
             Self::Invalid { field, message } => (message.clone(), Some(field.clone())),
+            Self::ConflictField { field, message, .. } => (message.clone(), Some(field.clone())),
             other => (other.to_string(), None),
         };
         let body = ErrorBody {

@@ -18,6 +18,7 @@ pub mod ops;
 pub mod patients;
 pub mod plans;
 pub mod prescriptions;
+pub mod preview;
 pub mod progress;
 pub mod recordings;
 pub mod safety;
@@ -105,6 +106,7 @@ pub fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(recordings::export))
         .routes(routes!(prescriptions::list, prescriptions::create))
         .routes(routes!(prescriptions::approve))
+        .routes(routes!(preview::preview))
         .routes(routes!(schedule::get_schedule))
         .routes(routes!(estop::estop))
         .routes(routes!(estop::reset_estop))

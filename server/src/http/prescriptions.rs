@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use super::error::{ApiError, ErrorBody};
-use super::extract::{ApiJson, ApiPath};
+use super::extract::{ApiJson, ApiJsonOrEmpty, ApiPath};
 use super::patients::own_patient;
 use super::rfc3339;
 use crate::AppState;
@@ -227,20 +227,52 @@ pub async fn create(
     ))
 }
 
+/// The approval's optional body.
+#[derive(Debug, Default, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ApproveRequest {
+    /// Why the prescription is approved although its preview trips (required then; at most
+    /// [`OVERRIDE_REASON_MAX_CHARS`] characters). Audit-logged as
+    /// `prescription.approve.override` with the trip.
+    pub override_reason: Option<String>,
+}
+
+/// Longest override reason, characters.
+pub const OVERRIDE_REASON_MAX_CHARS: usize = 2000;
+
 /// proposed → approved by the caller (the patient's therapist), superseding the previously
-/// approved prescription for the same task.
+/// approved prescription for the same task. First the counterfactual preview runs on the
+/// default recording (`POST /prescriptions/{id}/preview` without a body): if it trips, the
+/// approval is refused (409 `preview_trips`, field `override_reason`) unless the body carries
+/// a non-empty `override_reason`, which is audit-logged with the trip. Without a usable
+/// recording the approval proceeds without a preview.
 #[utoipa::path(post, path = "/prescriptions/{id}/approve", tag = "prescriptions",
+    request_body(content = ApproveRequest, description = "Optional; `override_reason` when the preview trips"),
     params(("id" = i64, Path, description = "Prescription id")),
     security(("cookie" = []), ("bearer" = [])),
     responses((status = 200, body = PrescriptionOut), (status = 400, body = ErrorBody),
         (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
-        (status = 409, body = ErrorBody, description = "Not proposed"),
-        (status = 422, body = ErrorBody, description = "Outside the agent's rule set (bounds, passivity, ζ)")))]
+        (status = 409, body = ErrorBody, description = "Not proposed, or its preview trips (code preview_trips) and no override_reason"),
+        (status = 422, body = ErrorBody, description = "Outside the agent's rule set (bounds, passivity, ζ), or override_reason too long")))]
 pub async fn approve(
     State(state): State<AppState>,
     caller: Caller,
     ApiPath(id): ApiPath<i64>,
+    ApiJsonOrEmpty(req): ApiJsonOrEmpty<ApproveRequest>,
 ) -> Result<Json<PrescriptionOut>, ApiError> {
+    let reason = req
+        .override_reason
+        .as_deref()
+        .map(str::trim)
+        .filter(|r| !r.is_empty());
+    if let Some(r) = reason
+        && r.chars().count() > OVERRIDE_REASON_MAX_CHARS
+    {
+        return Err(ApiError::invalid(
+            "override_reason",
+            format!("must be at most {OVERRIDE_REASON_MAX_CHARS} characters"),
+        ));
+    }
     let Some(p) = db::prescriptions::get(&state.db, id).await? else {
         return Err(ApiError::NotFound("prescription"));
     };
@@ -256,6 +288,51 @@ pub async fn approve(
         ApiError::NotFound(_) => ApiError::NotFound("prescription"),
         other => other,
     })?;
+    // Not proposed is the answer before any preview.
+    clinic::prescriptions::PrescriptionStatus::parse(&p.status)?.approve()?;
+    if let Some((source, report)) = super::preview::approval_preview(&state, &p).await?
+        && let Some(trip) = &report.trip
+    {
+        let what = format!(
+            "its preview on {} session {} trips: {} at {:.3} s ({})",
+            if source.kind == super::preview::SourceKind::Til {
+                "TIL"
+            } else {
+                "TOOL"
+            },
+            source.session_id,
+            trip.reason.as_str(),
+            trip.time_s,
+            trip.detail
+        );
+        let Some(reason) = reason else {
+            return Err(ApiError::ConflictField {
+                code: "preview_trips",
+                field: "override_reason".to_owned(),
+                message: format!(
+                    "prescription {id} is not approved: {what}; approve with an override_reason to override"
+                ),
+            });
+        };
+        let detail = serde_json::json!({
+            "prescription_id": id,
+            "reason": reason,
+            "trip": trip,
+            "source": source,
+        });
+        db::audit::record_with_detail(
+            &state.db,
+            caller.therapist_id,
+            Some(p.patient_id),
+            "prescription.approve.override",
+            db::audit::Outcome::Granted,
+            "POST /api/v1/prescriptions/{id}/approve",
+            &detail.to_string(),
+            db::now_ms(),
+        )
+        .await?;
+        tracing::warn!(prescription = id, %what, "approval overrides a tripping preview");
+    }
     let p =
         clinic::prescriptions::approve(&state.db, &state.events, &p, caller.therapist_id).await?;
     Ok(Json(prescription_out(&state, p).await?))

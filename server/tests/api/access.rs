@@ -329,6 +329,13 @@ fn routes(w: &World) -> Vec<Route> {
             NotFound,
         ),
         r(
+            Method::POST,
+            "/api/v1/prescriptions/{id}/preview",
+            format!("/api/v1/prescriptions/{rx}/preview"),
+            None,
+            NotFound,
+        ),
+        r(
             Method::GET,
             "/api/v1/sessions/{id}/validation",
             format!("/api/v1/sessions/{sid}/validation?max_points=100"),

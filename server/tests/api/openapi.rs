@@ -58,6 +58,7 @@ async fn openapi_lists_every_route_with_its_methods() {
         ("get", "/api/v1/patients/{id}/prescriptions"),
         ("post", "/api/v1/patients/{id}/prescriptions"),
         ("post", "/api/v1/prescriptions/{id}/approve"),
+        ("post", "/api/v1/prescriptions/{id}/preview"),
         ("get", "/api/v1/schedule"),
         ("get", "/healthz"),
         ("get", "/metrics"),
