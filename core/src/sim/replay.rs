@@ -128,7 +128,7 @@ impl RecordedForce {
     pub fn force_at(&self, axis: usize, t_s: f64) -> f64 {
         let f = &self.force_n[axis];
         let x = t_s * self.sample_rate_hz;
-        if !(x > 0.0) {
+        if x.is_nan() || x <= 0.0 {
             return f[0];
         }
         let i = x.floor() as usize;

@@ -6,7 +6,7 @@ import type { EStopRelayed } from "./pending";
 import { safetyEventFromServer } from "./live";
 import type {
   Agent, AgentRole, AxisIdentification, NewPatient, NewPrescription, NewSession, Note, Patient, Plan, PlanIn, Progress,
-  Prescription, RationalJson, ScheduleEntry, Session, SessionEvent, StopRequest, Task, Therapist,
+  Prescription, Preview, PreviewRequest, RationalJson, ScheduleEntry, Session, SessionEvent, StopRequest, Task, Therapist,
 } from "./types";
 import type {
   Desired, IdentificationExtra, SafetyEvent, StabilityCase, StabilityReport, Validation,
@@ -77,8 +77,14 @@ export class Api {
   createPrescription(patientId: number, p: NewPrescription): Promise<Prescription> {
     return this.http.request("POST", `/patients/${patientId}/prescriptions`, p);
   }
-  approvePrescription(id: number): Promise<Prescription> {
-    return this.http.request("POST", `/prescriptions/${id}/approve`);
+  /** Approve; `overrideReason` is required (409 `preview_trips`) when the preview trips. */
+  approvePrescription(id: number, overrideReason?: string): Promise<Prescription> {
+    return this.http.request("POST", `/prescriptions/${id}/approve`, overrideReason ? { override_reason: overrideReason } : undefined);
+  }
+  /** The counterfactual preview: replayed on the patient's recorded hand force (409
+   *  `no_recording` when there is none). */
+  previewPrescription(id: number, req: PreviewRequest = {}): Promise<Preview> {
+    return this.http.request("POST", `/prescriptions/${id}/preview`, req);
   }
 
   // assumed (not on main yet)

@@ -92,3 +92,29 @@ export interface Prescription {
 export interface NewPrescription {
   task: string; axes: AxisImpedance[]; z_d?: unknown; source_session_id?: number;
 }
+
+/** `POST /prescriptions/{id}/preview` (docs/api.md): the prescription replayed on the simulated
+ *  home robot under the patient's recorded hand force. */
+export type PreviewSourceKind = "til" | "last_tool";
+export interface PreviewRequest { source?: PreviewSourceKind; compare_with?: number; max_points?: number }
+export interface PreviewPeak { value: number; limit: number; share: number; index: number; time_s: number }
+export interface PreviewTrip { reason: string; time_s: number; index: number | null; value: number | null; limit: number | null; detail: string }
+export interface PreviewAxisTrace { axis: string; position_m: number[]; reference_m: number[]; force_n: number[] }
+export interface PreviewReport {
+  n_dof: number; duration_s: number; cycles: number; truncated: boolean;
+  trace: { stride: number; t_s: number[]; axes: PreviewAxisTrace[] };
+  peaks: { displacement_m: PreviewPeak; velocity_rad_s: PreviewPeak; accel_rad_s2: PreviewPeak; hand_force_n: PreviewPeak };
+  tracking_error_m: { rms: number; max: number };
+  shaping_share: number;
+  trip: PreviewTrip | null;
+}
+export interface PreviewCandidate {
+  prescription_id: number; version: number; status: PrescriptionStatus; axes: AxisImpedance[]; zeta_min: number; report: PreviewReport;
+}
+export interface Preview {
+  prescription_id: number;
+  source: { kind: PreviewSourceKind; session_id: number; channels: string[]; sample_rate_hz: number; samples: number; duration_s: number };
+  candidates: PreviewCandidate[];
+  trips: boolean;
+  compute_ms: number;
+}

@@ -1,8 +1,12 @@
 // Prescription: Bode magnitude and phase of Z_d against the reduced M s + B + K/s
-// (Fig. 3.7 / 4.11), passivity, ζ, stability verdicts, approve; TOOL validation (Fig. 3.8).
+// (Fig. 3.7 / 4.11) next to the counterfactual preview (the prescription replayed on the
+// patient's recorded hand force: predicted motion, peaks against the limits, the trip; a second
+// prescription side by side), passivity, ζ, stability verdicts, approve (with an override reason
+// when the preview trips); TOOL validation (Fig. 3.8).
 
 import type { View, Ctx } from "../app";
-import type { Prescription, StabilityReport, Verdict } from "../api";
+import { ApiError } from "../api";
+import type { Preview, PreviewCandidate, PreviewPeak, PreviewSourceKind, Prescription, StabilityReport, Verdict } from "../api";
 import { bodeCurves, dampingRatio, zdSource } from "../model/bode";
 import { fmtTime, toSig } from "../model/format";
 import { clear, errorText, h, statusLine } from "../ui/dom";
@@ -37,21 +41,37 @@ export const prescriptionView: View = (ctx, root, params) => {
       detail.append(h("p", {}, "No prescription yet. One is proposed automatically when a TIL session of this patient has been identified."));
       return;
     }
-    renderDetail(ctx, detail, current, status, () => void load(current.id).catch((e) => status.show(errorText(e))));
+    renderDetail(ctx, detail, current, sorted, status, () => void load(current.id).catch((e) => status.show(errorText(e))));
   };
   void load().catch((e) => status.show(errorText(e)));
   void renderValidation(ctx, validation, pid).catch((e) => validation.append(h("p", { class: "status error" }, errorText(e))));
 };
 
-function renderDetail(ctx: Ctx, root: HTMLElement, p: Prescription, status: ReturnType<typeof statusLine>, reload: () => void): void {
+function renderDetail(ctx: Ctx, root: HTMLElement, p: Prescription, all: Prescription[], status: ReturnType<typeof statusLine>, reload: () => void): void {
   const approve = h("button", { type: "button", disabled: p.status !== "proposed" }, "Approve and dispatch");
+  // Shown when the preview trips: the approval then needs the therapist's reason (audit-logged).
+  const reason = h("textarea", { class: "override-reason", rows: 2, cols: 50, "aria-label": "override reason",
+    placeholder: "The preview trips: why approve it anyway? (audit-logged)" });
+  const overrideBox = h("p", { class: "override", hidden: true }, h("span", { class: "badge bad" }, "preview trips"), " ", reason);
+  const needOverride = (why: string) => {
+    overrideBox.hidden = false;
+    const note = overrideBox.querySelector(".override-why") ?? overrideBox.appendChild(h("span", { class: "override-why meta" }));
+    note.textContent = ` ${why}`;
+  };
   approve.addEventListener("click", async () => {
+    const text = reason.value.trim();
+    if (!overrideBox.hidden && !text) {
+      status.show("The preview of this prescription trips: give an override reason to approve it anyway.");
+      reason.focus();
+      return;
+    }
     approve.disabled = true;
     try {
-      await ctx.api.approvePrescription(p.id);
-      status.show(`Version ${p.version} approved; the patient's TOOL sessions will replay it.`, "ok");
+      await ctx.api.approvePrescription(p.id, overrideBox.hidden ? undefined : text);
+      status.show(`Version ${p.version} approved${text && !overrideBox.hidden ? " over its tripping preview (reason logged)" : ""}; the patient's TOOL sessions will replay it.`, "ok");
       reload();
     } catch (e) {
+      if (e instanceof ApiError && e.code === "preview_trips") needOverride(e.message);
       status.show(errorText(e));
       approve.disabled = false;
     }
@@ -71,6 +91,7 @@ function renderDetail(ctx: Ctx, root: HTMLElement, p: Prescription, status: Retu
       h("tbody", {}, rows)),
     h("p", {}, h("span", { class: p.passive ? "badge ok" : "badge bad" }, p.passive ? "passive" : "NOT passive"), " ",
       h("span", { class: p.zeta_min >= 0.6 ? "badge ok" : "badge bad" }, `ζ_min ${toSig(p.zeta_min, 3)} (≥ 0.6)`), " ", approve),
+    overrideBox,
   );
   if (p.status === "approved") root.append(toolStarter(ctx, p, status));
   const stab = (p.z_d as { stability?: StabilityReport } | null)?.stability;
@@ -78,12 +99,21 @@ function renderDetail(ctx: Ctx, root: HTMLElement, p: Prescription, status: Retu
   if (stab) root.append(verdictTable(stab));
   else root.append(h("p", { class: "meta" }, "No stability report filed with this prescription. ", h("a", { href: "#/workbench" }, "Check it in the workbench")));
 
-  root.append(h("h2", {}, "Frequency response (cf. Fig. 3.7 / 4.11)"));
+  const bode = h("div", { class: "rx-col rx-bode" });
+  const preview = h("section", { class: "rx-col rx-preview", "aria-label": "preview" });
+  root.append(h("div", { class: "rx-side" }, bode, preview));
+  renderPreview(ctx, preview, p, all, (pv) => {
+    if (p.status === "proposed" && pv.trips) {
+      const t = pv.candidates[0]?.report.trip;
+      needOverride(t ? `${t.reason} at ${t.time_s.toFixed(3)} s (${t.detail})` : "");
+    }
+  });
+  bode.append(h("h2", {}, "Frequency response (cf. Fig. 3.7 / 4.11)"));
   for (const a of p.axes) {
     const src = zdSource(p.z_d, a.axis);
     const c = bodeCurves(src, a);
     const grid = h("div", { class: "plot-grid" });
-    root.append(h("h3", {}, `Axis ${a.axis}` + (src ? "" : " (no Z_d filed: reduced model only)")), grid);
+    bode.append(h("h3", {}, `Axis ${a.axis}` + (src ? "" : " (no Z_d filed: reduced model only)")), grid);
     for (const [t, unit, zd, red] of [["Magnitude", "dB", c.zdMagDb, c.redMagDb], ["Phase", "deg", c.zdPhaseDeg, c.redPhaseDeg]] as const) {
       const box = h("figure", { class: "plot-box", style: `width:${BW}px;height:${BH + 60}px` });
       grid.append(box);
@@ -93,6 +123,82 @@ function renderDetail(ctx: Ctx, root: HTMLElement, p: Prescription, status: Retu
       }, [c.hz, zd.slice(), red.slice()]);
     }
   }
+}
+
+const PW = 460;
+const PH = 180;
+
+/** The preview panel: source and comparison selectors, then one column per candidate (plot of
+ *  predicted position vs reference and the hand force, peaks against the limits, the trip). */
+function renderPreview(ctx: Ctx, root: HTMLElement, p: Prescription, all: Prescription[], onResult: (pv: Preview) => void): void {
+  const source = h("select", { "aria-label": "preview source" },
+    h("option", { value: "" }, "default recording"), h("option", { value: "til" }, "TIL session it was learned in"),
+    h("option", { value: "last_tool" }, "last TOOL session"));
+  const others = all.filter((q) => q.id !== p.id && q.task === p.task);
+  const compare = h("select", { "aria-label": "compare with" }, h("option", { value: "" }, "no comparison"),
+    others.map((q) => h("option", { value: String(q.id) }, `v${q.version} (${q.status}) ${q.axes.map((a) => `${a.axis}: ${toSig(a.m, 3)}/${toSig(a.b, 3)}/${toSig(a.k, 3)}`).join(", ")}`)));
+  const run = h("button", { type: "button" }, "Run preview");
+  const out = h("div", { class: "preview-out" });
+  root.append(h("h2", {}, "Preview: replay on the recorded hand force"),
+    h("p", { class: "toolbar" }, source, " ", compare, " ", run), out);
+  const go = async () => {
+    run.disabled = true;
+    clear(out);
+    out.append(h("p", { class: "meta" }, "Replaying on the simulated home robot…"));
+    try {
+      const kind = source.value as PreviewSourceKind | "";
+      const pv = await ctx.api.previewPrescription(p.id, {
+        ...(kind ? { source: kind } : {}), ...(compare.value ? { compare_with: Number(compare.value) } : {}),
+      });
+      clear(out);
+      const s = pv.source;
+      out.append(h("p", { class: "meta" }, `${s.kind === "til" ? "TIL" : "TOOL"} session ${s.session_id}, ${s.channels.join(", ")}, ` +
+        `${toSig(s.duration_s, 3)} s at ${toSig(s.sample_rate_hz, 4)} Hz · replayed in ${toSig(pv.compute_ms, 3)} ms`));
+      const cols = h("div", { class: "preview-cols" });
+      for (const c of pv.candidates) cols.append(candidateColumn(c));
+      out.append(cols);
+      onResult(pv);
+    } catch (e) {
+      clear(out);
+      const none = e instanceof ApiError && (e.code === "no_recording" || e.code === "unusable_recording");
+      out.append(h("p", { class: none ? "meta" : "status error" }, none ? `No preview: ${e.message}` : errorText(e)));
+    } finally {
+      run.disabled = false;
+    }
+  };
+  run.addEventListener("click", () => void go());
+  void go();
+}
+
+function candidateColumn(c: PreviewCandidate): HTMLElement {
+  const r = c.report;
+  const t = r.trip;
+  const col = h("div", { class: "preview-candidate", "data-prescription-id": c.prescription_id },
+    h("h3", {}, `v${c.version} · ${c.status} `, h("span", { class: t ? "badge bad" : "badge ok" }, t ? `trips: ${t.reason}` : "no trip")));
+  for (const a of r.trace.axes) {
+    const box = h("figure", { class: "plot-box", style: `width:${PW}px;height:${PH + 60}px` });
+    col.append(box);
+    makePlot(box, {
+      width: PW, height: PH, title: `Axis ${a.axis}: predicted motion and hand force`, xLabel: "t (s)", yLabel: "mm",
+      scales: { f: { label: "N", side: 1 } },
+      series: [{ label: "position", unit: "mm" }, { label: "reference", unit: "mm", dash: [6, 3] }, { label: "hand force", unit: "N", scale: "f" }],
+    }, [r.trace.t_s, a.position_m.map((x) => x * 1e3), a.reference_m.map((x) => x * 1e3), a.force_n]);
+  }
+  const pk = r.peaks;
+  const row = (name: string, q: PreviewPeak, unit: string, scale = 1) => h("tr", {},
+    h("th", { scope: "row" }, name), h("td", {}, `${toSig(q.value * scale, 3)} ${unit}`), h("td", {}, `${toSig(q.limit * scale, 3)} ${unit}`),
+    h("td", { class: q.share >= 1 ? "bad" : q.share >= 0.8 ? "warn" : "ok" }, `${(q.share * 100).toFixed(0)} %`));
+  col.append(
+    h("table", { class: "data preview-peaks" }, h("caption", {}, "Peaks against the home robot's limits"),
+      h("thead", {}, h("tr", {}, ...["Quantity", "Peak", "Limit", "Share"].map((x) => h("th", { scope: "col" }, x)))),
+      h("tbody", {}, row("Displacement", pk.displacement_m, "mm", 1e3), row("Joint speed", pk.velocity_rad_s, "°/s", 180 / Math.PI),
+        row("Joint acceleration", pk.accel_rad_s2, "°/s²", 180 / Math.PI), row("Hand force", pk.hand_force_n, "N"))),
+    h("p", {}, `Tracking error rms ${toSig(r.tracking_error_m.rms * 1e3, 3)} mm, max ${toSig(r.tracking_error_m.max * 1e3, 3)} mm · ` +
+      `reference shaped in ${(r.shaping_share * 100).toFixed(2)} % of the periods` + (r.truncated ? " · recording cut" : "")),
+    h("p", { class: t ? "status error preview-trip" : "status ok preview-trip" },
+      t ? `Would trip at ${t.time_s.toFixed(3)} s: ${t.reason} (${t.detail}); the robot would stop and hold.` : `No trip over ${toSig(r.duration_s, 3)} s.`),
+  );
+  return col;
 }
 
 /** Buttons to start the patient's scheduled TOOL sessions of this task (they replay the approved
