@@ -65,14 +65,23 @@ impl Preprocess {
                 other => other,
             }
         };
-        let one = |x: &[f64], field: &'static str| -> Result<Vec<f64>> {
-            let smoothed = sg.apply(x).map_err(rename(field))?;
-            bw.filtfilt(&smoothed).map_err(rename(field))
-        };
-        // The two channels are independent: filtered in parallel on rayon's pool (bit-identical
-        // to one after the other; the position's error is reported first either way).
-        let (p, f) = rayon::join(|| one(p_m, "position"), || one(f_n, "force"));
-        let (p, f) = (p?, f?);
+        // The two channels' smoothing is independent: in parallel on rayon's pool. The
+        // Butterworth recursions are latency-bound, so both channels are stepped in lockstep on
+        // one thread instead, which overlaps their dependency chains (faster than one channel
+        // per thread). Both bit-identical to one channel after the other; the position's error
+        // is reported first either way.
+        let (p_sg, f_sg) = rayon::join(
+            || sg.apply(p_m).map_err(rename("position")),
+            || sg.apply(f_n).map_err(rename("force")),
+        );
+        let (p_sg, f_sg) = (p_sg?, f_sg?);
+        let [p, f] = bw
+            .filtfilt_many([&p_sg, &f_sg])
+            .map_err(|e| match e.field() {
+                Some("x[1]") => rename("force")(e),
+                _ => rename("position")(e),
+            })?;
+        drop((p_sg, f_sg));
         let dt_s = 1.0 / sample_rate_hz;
         let v = gradient(&p, dt_s);
         let a = gradient(&v, dt_s);
