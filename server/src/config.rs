@@ -8,6 +8,7 @@ use std::time::Duration;
 use clap::{ArgAction, Args, Parser, Subcommand};
 
 use crate::auth::password::{HashLimit, HashParams};
+use crate::clinic::estimates::EstimateSettings;
 
 #[derive(Debug, Parser)]
 #[command(name = "server", version, about = "Tandem hospital server")]
@@ -109,6 +110,14 @@ pub struct ServeArgs {
     /// completes them at their end, marks them missed), ms.
     #[arg(long, env = "TANDEM_SCHEDULER_INTERVAL_MS", default_value_t = 1000, value_parser = clap::value_parser!(u64).range(10..=3_600_000))]
     pub scheduler_interval_ms: u64,
+    /// Time between two live estimates of a running TIL session's therapist impedance, ms
+    /// (at most 2 Hz; stretched to 4× an estimate's computing time when that is longer).
+    #[arg(long, env = "TANDEM_LIVE_IDENTIFICATION_INTERVAL_MS", default_value_t = 500, value_parser = clap::value_parser!(u64).range(500..=60_000))]
+    pub live_identification_interval_ms: u64,
+    /// The live view says a TIL session has enough data when every 95 % interval of M, B and
+    /// K is within ± this share of its estimate (0.1 = ±10 %).
+    #[arg(long, env = "TANDEM_LIVE_IDENTIFICATION_HALF_WIDTH", default_value_t = 0.10, value_parser = half_width)]
+    pub live_identification_half_width: f64,
     #[command(flatten)]
     pub web: WebArgs,
 }
@@ -145,6 +154,9 @@ pub struct Settings {
     pub password_hash_limit: HashLimit,
     /// The scheduler's period ([`crate::jobs::scheduler`]).
     pub scheduler_interval: Duration,
+    /// The live identification's rate and "enough data" rule
+    /// ([`crate::jobs::live_identification`]).
+    pub live_identification: EstimateSettings,
 }
 
 impl Settings {
@@ -162,6 +174,7 @@ impl Settings {
             password_hashing: HashParams::production(),
             password_hash_limit: HashLimit::for_this_machine(),
             scheduler_interval: Duration::from_secs(1),
+            live_identification: EstimateSettings::default(),
         }
     }
 
@@ -178,8 +191,24 @@ impl Settings {
                 Duration::from_millis(args.password_hash_wait_ms),
             ),
             scheduler_interval: Duration::from_millis(args.scheduler_interval_ms),
+            live_identification: EstimateSettings {
+                interval_ms: args.live_identification_interval_ms,
+                half_width: args.live_identification_half_width,
+            },
             ..Self::production()
         }
+    }
+}
+
+/// `--live-identification-half-width`: a share in (0, 1].
+fn half_width(text: &str) -> Result<f64, String> {
+    let v: f64 = text
+        .parse()
+        .map_err(|_| format!("`{text}` is not a number"))?;
+    if v > 0.0 && v <= 1.0 {
+        Ok(v)
+    } else {
+        Err(format!("must be in (0, 1], got {v}"))
     }
 }
 

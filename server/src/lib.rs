@@ -46,8 +46,10 @@ pub struct AppState {
     /// Dashboard fan-out (`/api/v1/live/ws`).
     pub live: Arc<live::LiveHub>,
     /// The clinic's domain events ([`clinic::events`]), subscribed to by the agent
-    /// dispatcher, the live view and the identification job.
+    /// dispatcher, the live view and the identification jobs.
     pub events: Arc<clinic::EventBus>,
+    /// Running estimates of TIL sessions ([`jobs::live_identification`]).
+    pub estimates: Arc<jobs::live_identification::LiveIdentifier>,
 }
 
 impl AppState {
@@ -68,21 +70,30 @@ impl AppState {
         live_settings: live::LiveSettings,
     ) -> Self {
         let metrics = Arc::new(metrics::Metrics::new());
+        let live = Arc::new(live::LiveHub::new(live_settings, metrics.clone()));
+        let estimates = Arc::new(jobs::live_identification::LiveIdentifier::new(
+            db.clone(),
+            live.clone(),
+            settings.live_identification,
+        ));
         let state = Self {
             db,
             settings: Arc::new(settings),
             agents: Arc::new(agents::AgentHub::new(link, metrics.clone())),
-            live: Arc::new(live::LiveHub::new(live_settings, metrics.clone())),
+            live,
             events: Arc::new(clinic::EventBus::new()),
+            estimates,
             metrics,
         };
         // The clinic's subscribers, in the order they hear each event: the learn step first
-        // (a completed TIL is queued for identification), then the agents, then dashboards.
+        // (a completed TIL is queued for identification; a running one is estimated live),
+        // then the agents, then dashboards.
         state
             .events
             .subscribe(Arc::new(jobs::identification::Trigger {
                 db: state.db.clone(),
             }));
+        state.events.subscribe(Arc::new(state.estimates.clone()));
         state.events.subscribe(Arc::new(agents::Dispatcher {
             link: state.link_context(),
         }));

@@ -8,6 +8,7 @@
 //! HTTP types (`crate::http`), the agent protocol or the live fan-out — and must not import
 //! them: the subscribers import the clinic, never the other way round (`tests/layering.rs`).
 
+pub mod estimates;
 pub mod events;
 pub mod model;
 pub mod plans;

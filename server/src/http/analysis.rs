@@ -316,3 +316,46 @@ pub async fn identify_session(
         .ok_or(ApiError::NotFound("identification"))?;
     Ok((StatusCode::ACCEPTED, Json(out)))
 }
+
+/// A TIL session's live identification so far: the running estimates, oldest first.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct LiveIdentificationOut {
+    pub session_id: i64,
+    /// The "enough data" rule: every 95 % interval within ± this share of its estimate.
+    pub half_width: f64,
+    /// Shortest time between two estimates, ms.
+    pub interval_ms: u64,
+    /// Oldest first; the last has `final: true` once the session stopped and the whole
+    /// recording was identified. Empty for a TOOL session, a session not yet started, or one
+    /// that ran before the server last started.
+    pub estimates: Vec<crate::clinic::estimates::LiveEstimate>,
+}
+
+/// The live identification of a TIL session (the estimates the live view streamed as
+/// `identification` frames, for a dashboard that opens mid-session).
+#[utoipa::path(get, path = "/sessions/{id}/identification/live", tag = "sessions",
+    params(("id" = i64, Path, description = "Session id")),
+    security(("cookie" = []), ("bearer" = [])),
+    responses((status = 200, body = LiveIdentificationOut), (status = 400, body = ErrorBody),
+        (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn live_identification(
+    State(state): State<AppState>,
+    caller: Caller,
+    ApiPath(id): ApiPath<i64>,
+) -> Result<Json<LiveIdentificationOut>, ApiError> {
+    own_session(
+        &state,
+        caller,
+        id,
+        "identification.live.read",
+        "GET /api/v1/sessions/{id}/identification/live",
+    )
+    .await?;
+    let settings = state.estimates.settings();
+    Ok(Json(LiveIdentificationOut {
+        session_id: id,
+        half_width: settings.half_width,
+        interval_ms: settings.interval_ms,
+        estimates: state.estimates.history(id),
+    }))
+}

@@ -103,6 +103,7 @@ pub fn api_router() -> OpenApiRouter<AppState> {
         .routes(routes!(sessions::stop))
         .routes(routes!(analysis::identification))
         .routes(routes!(analysis::identify_session))
+        .routes(routes!(analysis::live_identification))
         .routes(routes!(recordings::export))
         .routes(routes!(prescriptions::list, prescriptions::create))
         .routes(routes!(prescriptions::approve))

@@ -123,10 +123,10 @@ pub fn spawn(db: SqlitePool, session_id: i64) -> tokio::task::JoinHandle<()> {
 
 /// One axis's recorded signals.
 #[derive(Debug, Clone)]
-struct AxisData {
-    name: String,
-    position_m: Vec<f64>,
-    force_n: Vec<f64>,
+pub(crate) struct AxisData {
+    pub name: String,
+    pub position_m: Vec<f64>,
+    pub force_n: Vec<f64>,
 }
 
 /// The `details` of a pooled identification row.
@@ -257,81 +257,131 @@ async fn load(
     session_id: i64,
     axes: &[String],
 ) -> Result<(f64, Vec<AxisData>), JobError> {
-    let Some(layout) = db::recording_export::layout(db, session_id).await? else {
+    let Some(mut reader) = RecordingReader::open(db, session_id, axes).await? else {
         return Err(JobError::new(
             "no_recording",
             "the session has no recording",
         ));
     };
-    let names: Vec<String> = serde_json::from_str(&layout.channels).map_err(|_| {
-        JobError::new(
-            "recording_layout",
-            "the channel list is not a JSON array of names",
-        )
-    })?;
-    let axis_refs: Vec<&str> = axes.iter().map(String::as_str).collect();
-    let cols = channels::axis_columns(&names, &axis_refs).map_err(|missing| JobError {
-        code: "recording_layout",
-        message: format!(
-            "the recording has no channel `{missing}` (channels: {})",
-            names.join(", ")
-        ),
-        field: Some(missing),
-    })?;
-    let mut data: Vec<AxisData> = axes
-        .iter()
-        .map(|a| AxisData {
-            name: a.clone(),
-            position_m: Vec::new(),
-            force_n: Vec::new(),
-        })
-        .collect();
-    let mut after = -1;
-    let mut next_sample: Option<u64> = None;
-    loop {
-        let page = db::recording_export::blocks_after(db, session_id, after, PAGE).await?;
-        let Some(last) = page.last() else { break };
-        after = last.seq;
-        for row in &page {
-            let block = Block::decode(&row.data).map_err(|e| {
-                JobError::new("recording_layout", format!("block {}: {e}", row.seq))
-            })?;
-            if block.columns.len() != names.len() {
-                return Err(JobError::new(
-                    "recording_layout",
-                    format!(
-                        "block {} has {} channels, the recording {}",
-                        row.seq,
-                        block.columns.len(),
-                        names.len()
-                    ),
-                ));
-            }
-            if let Some(expected) = next_sample
-                && block.first_sample != expected
-            {
-                return Err(JobError::new(
-                    "recording_gap",
-                    format!(
-                        "block {} starts at sample {}, expected {expected}",
-                        row.seq, block.first_sample
-                    ),
-                ));
-            }
-            next_sample = Some(block.first_sample + block.n_samples() as u64);
-            for (axis, &(p, f)) in data.iter_mut().zip(&cols) {
-                axis.position_m.extend_from_slice(&block.columns[p]);
-                axis.force_n.extend_from_slice(&block.columns[f]);
-            }
-        }
-    }
-    if next_sample.is_none() {
+    reader.pull(db).await?;
+    if reader.samples() == 0 {
         return Err(JobError::new(
             "no_recording",
             "the recording has no samples",
         ));
     }
-    Ok((layout.sample_rate_hz, data))
+    Ok((reader.rate_hz, reader.data))
+}
+
+/// A session's recording, read block by block in order, its layout and contiguity checked:
+/// [`Self::pull`] appends what has been committed since the last call (the job reads the
+/// recording once, the live identification as it grows).
+#[derive(Debug)]
+pub(crate) struct RecordingReader {
+    session_id: i64,
+    n_channels: usize,
+    /// (position, force) column of each axis.
+    cols: Vec<(usize, usize)>,
+    pub rate_hz: f64,
+    pub data: Vec<AxisData>,
+    after_seq: i64,
+    next_sample: Option<u64>,
+}
+
+impl RecordingReader {
+    /// `None` while the session has no recording; an error when its layout lacks an axis.
+    pub async fn open(
+        db: &SqlitePool,
+        session_id: i64,
+        axes: &[String],
+    ) -> Result<Option<Self>, JobError> {
+        let Some(layout) = db::recording_export::layout(db, session_id).await? else {
+            return Ok(None);
+        };
+        let names: Vec<String> = serde_json::from_str(&layout.channels).map_err(|_| {
+            JobError::new(
+                "recording_layout",
+                "the channel list is not a JSON array of names",
+            )
+        })?;
+        let axis_refs: Vec<&str> = axes.iter().map(String::as_str).collect();
+        let cols = channels::axis_columns(&names, &axis_refs).map_err(|missing| JobError {
+            code: "recording_layout",
+            message: format!(
+                "the recording has no channel `{missing}` (channels: {})",
+                names.join(", ")
+            ),
+            field: Some(missing),
+        })?;
+        Ok(Some(Self {
+            session_id,
+            n_channels: names.len(),
+            cols,
+            rate_hz: layout.sample_rate_hz,
+            data: axes
+                .iter()
+                .map(|a| AxisData {
+                    name: a.clone(),
+                    position_m: Vec::new(),
+                    force_n: Vec::new(),
+                })
+                .collect(),
+            after_seq: -1,
+            next_sample: None,
+        }))
+    }
+
+    /// Samples read so far.
+    pub fn samples(&self) -> u64 {
+        self.data.first().map_or(0, |a| a.position_m.len() as u64)
+    }
+
+    /// Append every block committed after the last one read; returns how many were read.
+    pub async fn pull(&mut self, db: &SqlitePool) -> Result<usize, JobError> {
+        let mut read = 0;
+        loop {
+            let page =
+                db::recording_export::blocks_after(db, self.session_id, self.after_seq, PAGE)
+                    .await?;
+            let Some(last) = page.last() else {
+                return Ok(read);
+            };
+            self.after_seq = last.seq;
+            read += page.len();
+            for row in &page {
+                let block = Block::decode(&row.data).map_err(|e| {
+                    JobError::new("recording_layout", format!("block {}: {e}", row.seq))
+                })?;
+                if block.columns.len() != self.n_channels {
+                    return Err(JobError::new(
+                        "recording_layout",
+                        format!(
+                            "block {} has {} channels, the recording {}",
+                            row.seq,
+                            block.columns.len(),
+                            self.n_channels
+                        ),
+                    ));
+                }
+                if let Some(expected) = self.next_sample
+                    && block.first_sample != expected
+                {
+                    return Err(JobError::new(
+                        "recording_gap",
+                        format!(
+                            "block {} starts at sample {}, expected {expected}",
+                            row.seq, block.first_sample
+                        ),
+                    ));
+                }
+                self.next_sample = Some(block.first_sample + block.n_samples() as u64);
+                for (axis, &(p, f)) in self.data.iter_mut().zip(&self.cols) {
+                    axis.position_m.extend_from_slice(&block.columns[p]);
+                    axis.force_n.extend_from_slice(&block.columns[f]);
+                }
+            }
+        }
+    }
 }
 
 fn finite_or_none(x: f64) -> Option<f64> {

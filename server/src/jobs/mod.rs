@@ -1,10 +1,12 @@
 //! Work that runs off the request path: the identification job of a finished TIL session
-//! ([`identification`]) and the scheduler of automatic TOOL sessions ([`scheduler`]). Long computations run on tokio's blocking pool
+//! ([`identification`]), the live identification of a running one ([`live_identification`])
+//! and the scheduler of automatic TOOL sessions ([`scheduler`]). Long computations run on tokio's blocking pool
 //! (`spawn_blocking`), never on the async runtime's workers. Owns no SQL (that is
 //! [`crate::db`]) and no HTTP types; the job is queued by the clinic's `SessionStopped` event
 //! ([`identification::Trigger`]) or by `POST /sessions/{id}/identify`.
 
 pub mod identification;
+pub mod live_identification;
 pub mod scheduler;
 
 use sqlx::SqlitePool;

@@ -1,6 +1,7 @@
 //! Live view for dashboards (`GET /api/v1/live/ws`, cookie or bearer authenticated like the
 //! REST API): decimated telemetry (≤ [`LiveSettings::max_rate_hz`] per signal), session state
-//! changes, agent state, safety events, agent online/offline and agent link quality (RTT, loss) — each client sees only its
+//! changes, agent state, safety events, agent online/offline, agent link quality (RTT, loss) and
+//! the live identification's running estimates of TIL sessions — each client sees only its
 //! therapist's sessions and agents.
 //!
 //! **Slow-consumer policy.** Every client has a bounded queue of
@@ -37,6 +38,7 @@ use lar_core::protocol::link::TelemetryFrame;
 use serde::Serialize;
 use tokio::sync::Notify;
 
+use crate::clinic::estimates::{EstimateSink, LiveEstimate};
 use crate::clinic::events::BoxFuture;
 use crate::clinic::safety::SafetyEvent as SafetyEventOut;
 use crate::clinic::{ClinicEvent, Session, SessionKind, SessionState, Subscriber};
@@ -88,6 +90,12 @@ impl Subscriber for SessionFeed {
                 },
             );
         })
+    }
+}
+
+impl EstimateSink for LiveHub {
+    fn publish_estimate(&self, therapist_id: i64, estimate: &LiveEstimate) {
+        self.publish(therapist_id, &LiveEvent::Identification(estimate));
     }
 }
 
@@ -173,6 +181,9 @@ pub enum LiveEvent<'a> {
         rtt_ms: Option<f64>,
         loss_percent: Option<f64>,
     },
+    /// A running estimate of a TIL session's therapist impedance
+    /// (`crate::jobs::live_identification`), at most 2 Hz; the last has `final: true`.
+    Identification(&'a LiveEstimate),
     /// Sent once, right after `hello`: the current state (module docs).
     Snapshot {
         agents: Vec<AgentSnapshot>,
@@ -327,10 +338,12 @@ impl LiveHub {
         let frame = Arc::new(Frame {
             text: text.into(),
             // Stale telemetry and link figures are superseded by the next ones.
-            droppable: matches!(
-                event,
-                LiveEvent::Telemetry { .. } | LiveEvent::AgentLink { .. }
-            ),
+            // A running estimate is superseded by the next; the final one is kept.
+            droppable: match event {
+                LiveEvent::Telemetry { .. } | LiveEvent::AgentLink { .. } => true,
+                LiveEvent::Identification(e) => !e.is_final,
+                _ => false,
+            },
         });
         for q in targets {
             self.push(&q, frame.clone());

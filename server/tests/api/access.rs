@@ -272,6 +272,13 @@ fn routes(w: &World) -> Vec<Route> {
             NotFound,
         ),
         r(
+            Method::GET,
+            "/api/v1/sessions/{id}/identification/live",
+            format!("/api/v1/sessions/{sid}/identification/live"),
+            None,
+            NotFound,
+        ),
+        r(
             Method::POST,
             "/api/v1/sessions/{id}/identify",
             format!("/api/v1/sessions/{sid}/identify"),

@@ -47,6 +47,7 @@ async fn openapi_lists_every_route_with_its_methods() {
         ("post", "/api/v1/sessions/{id}/estop"),
         ("post", "/api/v1/sessions/{id}/reset-estop"),
         ("get", "/api/v1/sessions/{id}/identification"),
+        ("get", "/api/v1/sessions/{id}/identification/live"),
         ("post", "/api/v1/sessions/{id}/identify"),
         ("get", "/api/v1/sessions/{id}/recording"),
         ("get", "/api/v1/sessions/{id}/validation"),
