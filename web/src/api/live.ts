@@ -3,12 +3,12 @@
 // counted and dropped (never thrown into the views).
 //
 // The server's shapes (docs/protocol.md "Live view": hello, telemetry with channels/columns,
-// session_state, agent_state, safety_event, agent_presence, agent_link) are translated here into the
+// session_state, agent_state, safety_event, agent_presence, agent_link, identification) are translated here into the
 // dashboard's internal messages (src/api/pending.ts), so the store and views do not depend on
 // the wire format. Velocity channels the agent does not send (`v{a}_m_s`) are derived from the
 // position by differences inside the batch.
 
-import type { AgentStatus, LiveMessage, SafetyEvent } from "./pending";
+import type { AgentStatus, LiveEstimate, LiveMessage, SafetyEvent } from "./pending";
 
 /** Parse one text frame. Returns null for anything that is not a known, well-formed message. */
 export function parseLiveMessage(text: string): LiveMessage | null {
@@ -76,6 +76,10 @@ export function parseLiveMessage(text: string): LiveMessage | null {
       return typeof m.agent_id === "number" && typeof m.online === "boolean" ? (m as unknown as LiveMessage) : null;
     case "onset":
       return typeof m.session_id === "number" && typeof m.t_s === "number" ? (m as unknown as LiveMessage) : null;
+    case "identification":
+      return typeof m.session_id === "number" && typeof m.data_s === "number" && Array.isArray(m.axes)
+        && typeof m.final === "boolean" && typeof m.enough === "boolean"
+        ? { type: "identification", estimate: m as unknown as LiveEstimate } : null;
     case "snapshot":
       return snapshotFrom(m);
     default:

@@ -54,8 +54,25 @@ export interface LiveOnset { type: "onset"; session_id: number; t_s: number }
 /** Sent once on connect: the current state so the board needs no extra round trips. */
 export interface LiveSnapshot { type: "snapshot"; agents: AgentStatus[]; safety: SafetyEvent[]; running_session_ids?: number[] }
 
+/** One axis of a running TIL estimate (server `clinic::estimates::AxisEstimate`). */
+export interface AxisEstimate {
+  axis: string; m: number | null; b: number | null; k: number | null;
+  ci95: { m: [number | null, number | null]; b: [number | null, number | null]; k: [number | null, number | null] } | null;
+  relative_half_width: { m: number | null; b: number | null; k: number | null } | null;
+  usable_perturbations: number; onsets: number; reliable: boolean; waiting: string | null;
+}
+/** A running estimate of a TIL session's therapist impedance (live `identification` frame,
+ *  GET /sessions/{id}/identification/live). `final`: on the whole recording after the stop. */
+export interface LiveEstimate {
+  session_id: number; samples: number; data_s: number; final: boolean; enough: boolean;
+  half_width: number; axes: AxisEstimate[]; compute_ms: number;
+}
+export interface LiveIdentification { type: "identification"; estimate: LiveEstimate }
+/** GET /sessions/{id}/identification/live. */
+export interface LiveIdentificationHistory { session_id: number; half_width: number; interval_ms: number; estimates: LiveEstimate[] }
+
 export type LiveMessage = LiveTelemetry | LiveSessionChange | LiveSafety | LiveAgent | LiveOnset | LiveSnapshot
-  | LiveSessionState | LiveHello;
+  | LiveSessionState | LiveHello | LiveIdentification;
 
 export type SignalKind = "position" | "velocity" | "force";
 /** Telemetry signal names: `x_m`, `vx_m_s`, `fx_n` (hand force) per axis; `energy_j` for the

@@ -2,7 +2,7 @@
 // main yet; see pending.ts.
 
 import { Http, type HttpOptions } from "./http";
-import type { EStopRelayed } from "./pending";
+import type { EStopRelayed, LiveIdentificationHistory } from "./pending";
 import { safetyEventFromServer } from "./live";
 import type {
   Agent, AgentRole, AxisIdentification, NewPatient, NewPrescription, NewSession, Note, Patient, Plan, PlanIn, Progress,
@@ -57,6 +57,9 @@ export class Api {
     return this.http.request("PATCH", `/sessions/${id}`, { scheduled_start, scheduled_end });
   }
   sessionEvents(id: number): Promise<SessionEvent[]> { return this.http.request("GET", `/sessions/${id}/events`); }
+  liveIdentification(id: number): Promise<LiveIdentificationHistory> {
+    return this.http.request("GET", `/sessions/${id}/identification/live`);
+  }
   stopSession(id: number, req: StopRequest): Promise<Session> {
     return this.http.request("POST", `/sessions/${id}/stop`, req);
   }

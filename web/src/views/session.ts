@@ -1,6 +1,6 @@
 import { isSafeState } from "../api/pending";
 // Live session: position, velocity and force per axis (a TIL session's patient side next to the
-// therapist's), absorbed energy with detected onsets;
+// therapist's), absorbed energy with detected onsets; a TIL session's live identification;
 // start / stop; an e-stop that is always visible (sticky) and reachable with Alt+S.
 
 import type uPlot from "uplot";
@@ -11,6 +11,7 @@ import { channelCount, channelIndex } from "../model/livestore";
 import { errorText, h, statusLine } from "../ui/dom";
 import { attachLive, COLORS, makePlot, type SeriesSpec } from "../ui/plot";
 import { renderValidationOf } from "./validation";
+import { liveIdentificationPanel, type LiveIdentificationPanel } from "./liveident";
 
 /** The patient (slave) side of a TIL session, per axis: colours apart from the therapist's. */
 const SLAVE_COLORS = COLORS.slice(2);
@@ -172,7 +173,15 @@ export const sessionView: View = (ctx, root, params) => {
   };
 
   let stream: ReturnType<typeof buildPlots> | undefined;
+  let ident: LiveIdentificationPanel | undefined;
   const unsub = ctx.store.subscribe((m) => {
+    if (m.type === "identification" && m.estimate.session_id === id) {
+      if (!ident) {
+        ident = liveIdentificationPanel();
+        plots.before(ident.root);
+      }
+      ident.add(m.estimate);
+    }
     if (m.type === "session" && m.session.id === id) {
       show(m.session);
       loadTimeline();
@@ -200,6 +209,17 @@ export const sessionView: View = (ctx, root, params) => {
     show(s);
     loadTimeline();
     stream = buildPlots();
+    if (s.kind === "TIL" && s.state !== "scheduled") {
+      // A page opened mid-session (or after it) gets the estimates so far.
+      void ctx.api.liveIdentification(id).then((hist) => {
+        if (!hist.estimates.length) return;
+        if (!ident) {
+          ident = liveIdentificationPanel();
+          plots.before(ident.root);
+        }
+        for (const e of hist.estimates) ident.add(e);
+      }).catch(() => undefined);
+    }
     if (s.kind === "TOOL" && s.state !== "scheduled") {
       validation.hidden = false;
       void renderValidationOf(ctx, validationBody, id);

@@ -7,13 +7,13 @@
 // ../target/release/tandem), TANDEM_AGENT_BIN (default: next to `tandem`), CHROMIUM (default
 // /usr/bin/chromium), TANDEM_E2E_HEAP_S (seconds of heap sampling on the board, default 120),
 // TANDEM_E2E_TIL_S (TIL session length, default 70 s: the identification wants about a minute
-// of perturbations).
+// of perturbations), TANDEM_LAR_BIN (the `lar` CLI; default ../target/debug/lar).
 //
 // Every check is asserted (PASS or FAIL, exit 1 on any FAIL); nothing is faked or skipped.
 
 import { foxgloveCheck, wrongOpcodeIsRefused } from "../foxglove/foxglove.check.mjs";
-import { spawn } from "node:child_process";
-import { existsSync, mkdirSync, mkdtempSync, rmSync } from "node:fs";
+import { execFileSync, spawn } from "node:child_process";
+import { existsSync, mkdirSync, mkdtempSync, rmSync, writeFileSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { dirname, join, resolve } from "node:path";
 import { fileURLToPath } from "node:url";
@@ -38,6 +38,13 @@ function demoBin() {
   if (process.env.TANDEM_DEMO_BIN) return process.env.TANDEM_DEMO_BIN;
   for (const p of ["target/debug/tandem", "target/release/tandem"]) if (existsSync(join(repo, p))) return join(repo, p);
   throw new Error("no tandem binary: cargo build -p tools -p agent (or set TANDEM_DEMO_BIN)");
+}
+
+/** The `lar` CLI the cargo tests built (target/debug/lar, else target/release/lar). */
+function larBin() {
+  if (process.env.TANDEM_LAR_BIN) return process.env.TANDEM_LAR_BIN;
+  for (const p of ["target/debug/lar", "target/release/lar"]) if (existsSync(join(repo, p))) return join(repo, p);
+  throw new Error("no lar binary: cargo build -p lar-core (or set TANDEM_LAR_BIN)");
 }
 
 /** Start `tandem demo` on a free port; resolves with its URL once it prints it. */
@@ -280,6 +287,15 @@ async function run(page, context, base) {
   if (forces) pass("TIL forces stream", `${forces.redraws} redraws; readout "${forces.text.slice(0, 90)}"`);
   else fail("TIL forces stream", "no TIL telemetry reached the live view in 20 s");
   await page.screenshot({ path: join(artifacts, "session-til.png"), fullPage: true });
+  // The live identification: running estimates of M, B, K plotted as the perturbations come.
+  const liveIdent = await until(() => page.evaluate(() => {
+    const sec = document.querySelector(".live-identification");
+    const n = Number(sec?.dataset.estimates ?? 0);
+    const plots = sec?.querySelectorAll("canvas").length ?? 0;
+    return n >= 3 && plots >= 3 ? { n, plots, text: sec?.querySelector(".live-ident-verdict")?.textContent ?? "" } : null;
+  }), 30_000);
+  if (liveIdent) pass("TIL view plots the live identification as it runs", `${liveIdent.n} estimates, ${liveIdent.plots} plots; "${liveIdent.text.slice(0, 140)}"`);
+  else fail("TIL view plots the live identification as it runs", "no running estimates on the session page in 30 s");
 
   // ---------------------------------------------------------------- board with three live sessions: fps
   await gotoBoard(page, base);
@@ -323,6 +339,37 @@ async function run(page, context, base) {
   }, 10_000);
   if (afterStop) pass("stop the TIL session", `after ${((Date.now() - tilStart) / 1000).toFixed(0)} s`);
   else fail("stop the TIL session", JSON.stringify((await api(page, "GET", `/sessions/${til.id}`)).json));
+  // The final live estimate: on the page, with enough data, and equal to `lar identify` of the
+  // exported recording.
+  {
+    const shown = await until(() => page.evaluate(() => {
+      const sec = document.querySelector(".live-identification");
+      return sec?.dataset.final === "true" ? { enough: sec.dataset.enough, n: Number(sec.dataset.estimates), text: sec.querySelector(".live-ident-verdict")?.textContent ?? "" } : null;
+    }), 30_000);
+    await page.screenshot({ path: join(artifacts, "session-til-identification.png"), fullPage: true });
+    const hist = (await api(page, "GET", `/sessions/${til.id}/identification/live`)).json;
+    const fin = hist?.estimates?.at(-1);
+    const csv = await page.evaluate(async (id) => (await fetch(`/api/v1/sessions/${id}/recording?format=csv`)).text(), til.id);
+    const dir = mkdtempSync(join(tmpdir(), "tandem-e2e-csv-"));
+    const path = join(dir, "til.csv");
+    writeFileSync(path, csv);
+    let offline = null;
+    try {
+      offline = JSON.parse(execFileSync(larBin(), ["identify", "--input", path], { encoding: "utf8" }));
+    } catch (e) {
+      offline = { error: String(e).slice(0, 300) };
+    }
+    rmSync(dir, { recursive: true, force: true });
+    const axesEqual = fin?.final && offline?.axes && fin.axes.every((a) => {
+      const o = offline.axes[a.axis];
+      return o && o.m === a.m && o.b === a.b && o.k === a.k;
+    });
+    const detail = fin?.axes?.map((a) => `${a.axis}: M ${a.m?.toFixed(3)} B ${a.b?.toFixed(2)} K ${a.k?.toFixed(1)}, ${a.usable_perturbations} perturbations`).join("; ");
+    if (shown && axesEqual) pass("final live estimate equals `lar identify` of the exported recording", `${hist.estimates.length} estimates over ${fin.data_s.toFixed(1)} s; ${detail}`);
+    else fail("final live estimate equals `lar identify` of the exported recording", `shown ${JSON.stringify(shown)}; final ${JSON.stringify(fin).slice(0, 300)}; lar ${JSON.stringify(offline).slice(0, 300)}`);
+    if (shown?.enough === "true" && fin?.enough) pass("the TIL view says the session has enough data", shown.text.slice(0, 200));
+    else fail("the TIL view says the session has enough data", `${JSON.stringify(shown)}`);
+  }
 
   await page.goto(`${base}#/sessions/${til.id}/report`);
   const identT0 = Date.now();
