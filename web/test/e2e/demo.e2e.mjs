@@ -367,6 +367,12 @@ async function run(page, context, base) {
     const detail = fin?.axes?.map((a) => `${a.axis}: M ${a.m?.toFixed(3)} B ${a.b?.toFixed(2)} K ${a.k?.toFixed(1)}, ${a.usable_perturbations} perturbations`).join("; ");
     if (shown && axesEqual) pass("final live estimate equals `lar identify` of the exported recording", `${hist.estimates.length} estimates over ${fin.data_s.toFixed(1)} s; ${detail}`);
     else fail("final live estimate equals `lar identify` of the exported recording", `shown ${JSON.stringify(shown)}; final ${JSON.stringify(fin).slice(0, 300)}; lar ${JSON.stringify(offline).slice(0, 300)}`);
+    // Converging: many identified estimates, the M interval narrowing from the first to the last.
+    const identified = (hist?.estimates ?? []).filter((e) => e.axes.every((a) => a.m !== null));
+    const w = (e) => Math.max(...e.axes.map((a) => a.relative_half_width?.m ?? Infinity));
+    const [w0, w1] = identified.length ? [w(identified[0]), w(identified.at(-1))] : [NaN, NaN];
+    if (identified.length >= 10 && w1 < w0) pass("the live estimate converges", `${identified.length} identified estimates; M interval ±${(100 * w0).toFixed(1)} % at ${identified[0].data_s.toFixed(1)} s → ±${(100 * w1).toFixed(1)} % at ${identified.at(-1).data_s.toFixed(1)} s`);
+    else fail("the live estimate converges", `${identified.length} identified estimates, M half-width ${w0} → ${w1}`);
     if (shown?.enough === "true" && fin?.enough) pass("the TIL view says the session has enough data", shown.text.slice(0, 200));
     else fail("the TIL view says the session has enough data", `${JSON.stringify(shown)}`);
   }
