@@ -5,8 +5,8 @@
 //! therapist's sessions and agents.
 //!
 //! **Slow-consumer policy.** Every client has a bounded queue of
-//! [`LiveSettings::queue_capacity`] frames. When it is full, the oldest *telemetry* or
-//! `agent_link` frame in it is dropped (stale figures are worthless) and counted in
+//! [`LiveSettings::queue_capacity`] frames. When it is full, the oldest *telemetry*,
+//! `agent_link` or running `identification` frame in it is dropped (stale figures are worthless) and counted in
 //! `tandem_live_dropped_frames_total`; events (state, safety, presence) are never dropped: a
 //! client whose full queue holds only events is disconnected and counted in
 //! `tandem_live_slow_disconnects_total` (it reconnects and reloads state over REST).
