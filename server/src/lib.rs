@@ -151,6 +151,7 @@ pub async fn run_with_web(
         .run(state.settings.scheduler_interval),
     );
     jobs::resume_pending(&state.db).await;
+    jobs::live_identification::resume(&state.estimates).await;
     let agents = state.agents.clone();
     let router = http::app_with_web(state, web_dir.as_deref());
     // Websocket connections are detached from the HTTP server: end them explicitly.

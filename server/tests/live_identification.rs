@@ -5,7 +5,8 @@
 //! the usable perturbations, over more and more data; after the stop the `final` estimate is
 //! exactly the offline identification of the recording — of the exported CSV as `lar identify`
 //! reads it, and the identification job's pooled result — and it says the session had enough
-//! data. The REST history holds the same estimates.
+//! data. The REST history holds the same estimates; a server restarted during the session
+//! resumes the estimate from the stored recording.
 
 use lar_core::cases::channels;
 use lar_core::cases::identify::{identify_session, parse_session_csv};
@@ -187,4 +188,79 @@ async fn a_til_session_is_identified_live_and_ends_on_the_offline_identification
     assert_eq!(est.len(), running.len() + 1);
     assert_eq!(est.last().map(|e| &e["final"]), Some(&Value::Bool(true)));
     assert_eq!(hist["interval_ms"], 500);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restarted_server_resumes_the_live_identification_of_a_running_til_session() {
+    let c = clinic().await;
+    let mut s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "live-id-restart@clinic.test").await;
+    let (master_id, _) = register(&t.client, &s, "master", None).await;
+    let sid = session(&t, &s, "TIL", Some(master_id)).await;
+    start(&t, &s, sid).await;
+    let arm = Msd::table_3_1_average();
+    let sim = simulate_screwdriving(
+        &SessionConfig::new(30.0, 4),
+        &AxisConfig::screwdriving(arm, None),
+        (3.0, 15.0),
+    )
+    .expect("simulates");
+    record_live(&c.pool, sid, &sim, std::time::Duration::ZERO).await;
+    s.stop();
+
+    // A new server on the same database: the running session is estimated from its recording
+    // without any new sample, and its stop still gives the final estimate.
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let owner = {
+        let client = reqwest::Client::builder()
+            .cookie_store(true)
+            .build()
+            .expect("client");
+        let (st, _) = call(
+            &client,
+            Method::POST,
+            &s.url("/api/v1/auth/login"),
+            Some(serde_json::json!({"email": "live-id-restart@clinic.test", "password": PASSWORD})),
+        )
+        .await;
+        assert_eq!(st, reqwest::StatusCode::OK);
+        client
+    };
+    let url = s.url(&format!("/api/v1/sessions/{sid}/identification/live"));
+    let mut hist = Value::Null;
+    for _ in 0..100 {
+        hist = call(&owner, Method::GET, &url, None).await.1;
+        if hist["estimates"].as_array().is_some_and(|e| !e.is_empty()) {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+    let first = &hist["estimates"][0];
+    assert_eq!(first["samples"], 30_000, "{hist}");
+    assert_eq!(first["final"], false);
+    stop_session(&owner, &s, sid).await;
+    let mut last = Value::Null;
+    for _ in 0..200 {
+        hist = call(&owner, Method::GET, &url, None).await.1;
+        last = hist["estimates"]
+            .as_array()
+            .and_then(|e| e.last())
+            .cloned()
+            .unwrap_or(Value::Null);
+        if last["final"] == true {
+            break;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+    assert_eq!(last["final"], true, "{hist}");
+    let offline = lar_core::identify::identify_axis(
+        "y",
+        &sim.axes[0].position_m,
+        &sim.axes[0].force_n,
+        1000.0,
+        IdMethod::Pooled,
+        &IdentifyConfig::default(),
+    )
+    .expect("identifies");
+    assert_eq!(num(&last["axes"][0]["b"]), offline.b);
 }

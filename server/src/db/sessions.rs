@@ -67,6 +67,15 @@ pub async fn get(db: &SqlitePool, id: i64) -> sqlx::Result<Option<Session>> {
     .await
 }
 
+/// The ids of the running TIL sessions (after a restart: the live identification resumes them).
+pub async fn running_til_ids(db: &SqlitePool) -> sqlx::Result<Vec<i64>> {
+    sqlx::query_scalar::<_, i64>(
+        "SELECT id FROM sessions WHERE kind = 'TIL' AND state = 'running' ORDER BY id",
+    )
+    .fetch_all(db)
+    .await
+}
+
 pub async fn list_for_therapist(db: &SqlitePool, therapist_id: i64) -> sqlx::Result<Vec<Session>> {
     sqlx::query_as!(
         Session,

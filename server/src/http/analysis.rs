@@ -327,7 +327,8 @@ pub struct LiveIdentificationOut {
     pub interval_ms: u64,
     /// Oldest first; the last has `final: true` once the session stopped and the whole
     /// recording was identified. Empty for a TOOL session, a session not yet started, or one
-    /// that ran before the server last started.
+    /// that ended before the server last started (a TIL session still running at a restart is
+    /// estimated again from its stored recording).
     pub estimates: Vec<crate::clinic::estimates::LiveEstimate>,
 }
 

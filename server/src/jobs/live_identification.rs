@@ -19,8 +19,8 @@
 //! blocking pool; the recording moves into the computation and back, never copied.
 //!
 //! Owns: the per-session trackers and their histories. Must not touch: the estimator, HTTP,
-//! the live fan-out (only [`EstimateSink`]). A server restarted during a TIL session does not
-//! resume its live estimate (the identification job still runs at the stop).
+//! the live fan-out (only [`EstimateSink`]). A server restarted during a TIL session resumes
+//! its live identification from the stored recording ([`resume`]).
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -250,6 +250,38 @@ impl LiveIdentifier {
                 tracing::error!(session_id = sid, error = %e, "live identification panicked");
                 (None, None, took)
             }
+        }
+    }
+}
+
+/// Resume the live identification of every TIL session still running when the server
+/// (re)starts: each tracker reads the recording from its start, so the history is rebuilt from
+/// the data, not lost with the process.
+pub async fn resume(identifier: &Arc<LiveIdentifier>) {
+    let ids = match db::sessions::running_til_ids(&identifier.db).await {
+        Ok(ids) => ids,
+        Err(e) => {
+            tracing::warn!(error = %e, "cannot list running TIL sessions");
+            return;
+        }
+    };
+    for id in ids {
+        let session = match db::sessions::get(&identifier.db, id).await {
+            Ok(Some(row)) => match Session::try_from(row) {
+                Ok(s) => s,
+                Err(e) => {
+                    tracing::warn!(session_id = id, error = %e, "cannot resume its live identification");
+                    continue;
+                }
+            },
+            Ok(None) => continue,
+            Err(e) => {
+                tracing::warn!(session_id = id, error = %e, "cannot resume its live identification");
+                continue;
+            }
+        };
+        if let Some(stop) = identifier.register(id) {
+            tokio::spawn(identifier.clone().track(session, stop));
         }
     }
 }
