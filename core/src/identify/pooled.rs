@@ -626,23 +626,15 @@ pub fn pooled_estimate(
     }
     // The replicates in parallel, each its own weighted sum of the window rows and its own
     // model selection (deterministic: no replicate depends on another or on the thread count).
-    let needed: Vec<(usize, usize)> = std::iter::once((0, 15))
-        .chain((0..delays.len()).map(|d| (BASE + PER_DELAY * d, BASE + PER_DELAY * d + 5)))
-        .collect();
     let replicates: Vec<Option<Vector4<f64>>> = (0..reps)
         .into_par_iter()
         .map(|r| {
-            // Only the sums a replicate's θ depends on (the base model's normal equations,
-            // zᵀz, sums and count; the first five of each delay's): the trend sums and each
-            // delay's last two stay 0, which changes no θ (checked bit-for-bit on the CIs).
             let mut row = vec![0.0; total.len()];
             for (w, window) in stats.iter().enumerate() {
                 let times = weights[r][w];
                 if times != 0.0 {
-                    for &(from, to) in &needed {
-                        for (acc, v) in row[from..to].iter_mut().zip(&window[from..to]) {
-                            *acc += times * v;
-                        }
+                    for (acc, v) in row.iter_mut().zip(window) {
+                        *acc += times * v;
                     }
                 }
             }
