@@ -13,6 +13,8 @@ use utoipa::ToSchema;
 
 /// Default of [`EstimateSettings::half_width`]: ±10 % on each of M, B, K.
 pub const DEFAULT_HALF_WIDTH: f64 = 0.10;
+/// Fewest perturbation windows behind an estimate that may say "enough data".
+pub const MIN_ENOUGH_PERTURBATIONS: usize = 8;
 /// Shortest time between two estimates of a session (at most 2 Hz).
 pub const MIN_INTERVAL_MS: u64 = 500;
 
@@ -121,8 +123,13 @@ impl AxisEstimate {
         }
     }
 
-    /// Every interval bounded and within ±`half_width` of positive estimates.
+    /// Every interval bounded and within ±`half_width` of positive estimates, from at least
+    /// [`MIN_ENOUGH_PERTURBATIONS`] windows, and the estimator's own verdict `reliable` (a
+    /// cluster bootstrap over two or three windows can come out narrow by accident).
     pub fn narrow_enough(&self, half_width: f64) -> bool {
+        if !self.reliable || self.usable_perturbations < MIN_ENOUGH_PERTURBATIONS {
+            return false;
+        }
         let positive = [self.m, self.b, self.k]
             .iter()
             .all(|v| v.is_some_and(|v| v > 0.0));
@@ -226,6 +233,12 @@ mod tests {
         let e = LiveEstimate::new(1, 30_000, 1000.0, false, 0.10, vec![narrow, wide], 1.0);
         assert!(!e.enough);
         assert!((e.data_s - 30.0).abs() < 1e-12);
+        let mut few = axis([1.95, 2.05]);
+        few.usable_perturbations = MIN_ENOUGH_PERTURBATIONS - 1;
+        assert!(!few.narrow_enough(0.10));
+        let mut unreliable = axis([1.95, 2.05]);
+        unreliable.reliable = false;
+        assert!(!unreliable.narrow_enough(0.10));
         let waiting = AxisEstimate::waiting("y", "fewer than two perturbations".into());
         assert!(!LiveEstimate::new(1, 10, 1000.0, false, 0.1, vec![waiting], 0.1).enough);
         assert!(!LiveEstimate::new(1, 10, 1000.0, false, 0.1, Vec::new(), 0.1).enough);

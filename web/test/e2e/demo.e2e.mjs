@@ -360,19 +360,30 @@ async function run(page, context, base) {
       offline = { error: String(e).slice(0, 300) };
     }
     rmSync(dir, { recursive: true, force: true });
+    // Equal to rounding: `lar identify` takes the sample rate from the CSV's `t` column (the
+    // master's loop clock), the server the recording's nominal rate, so the filters' designs may
+    // differ in the last digits (exact equality on the same samples and rate is asserted in
+    // server/tests/live_identification.rs).
+    const same = (x, y) => Math.abs(x - y) <= 1e-9 * Math.abs(y);
     const axesEqual = fin?.final && offline?.axes && fin.axes.every((a) => {
       const o = offline.axes[a.axis];
-      return o && o.m === a.m && o.b === a.b && o.k === a.k;
+      return o && same(a.m, o.m) && same(a.b, o.b) && same(a.k, o.k);
     });
     const detail = fin?.axes?.map((a) => `${a.axis}: M ${a.m?.toFixed(3)} B ${a.b?.toFixed(2)} K ${a.k?.toFixed(1)}, ${a.usable_perturbations} perturbations`).join("; ");
     if (shown && axesEqual) pass("final live estimate equals `lar identify` of the exported recording", `${hist.estimates.length} estimates over ${fin.data_s.toFixed(1)} s; ${detail}`);
     else fail("final live estimate equals `lar identify` of the exported recording", `shown ${JSON.stringify(shown)}; final ${JSON.stringify(fin).slice(0, 300)}; lar ${JSON.stringify(offline).slice(0, 300)}`);
-    // Converging: many identified estimates, the M interval narrowing from the first to the last.
+    // Converging: many identified estimates; the M interval over the first half of the data
+    // (median: a bootstrap over two or three windows can be narrow by accident) is wider than
+    // the final one, and the estimate ends closer to its final value than it started.
     const identified = (hist?.estimates ?? []).filter((e) => e.axes.every((a) => a.m !== null));
     const w = (e) => Math.max(...e.axes.map((a) => a.relative_half_width?.m ?? Infinity));
-    const [w0, w1] = identified.length ? [w(identified[0]), w(identified.at(-1))] : [NaN, NaN];
-    if (identified.length >= 10 && w1 < w0) pass("the live estimate converges", `${identified.length} identified estimates; M interval ±${(100 * w0).toFixed(1)} % at ${identified[0].data_s.toFixed(1)} s → ±${(100 * w1).toFixed(1)} % at ${identified.at(-1).data_s.toFixed(1)} s`);
-    else fail("the live estimate converges", `${identified.length} identified estimates, M half-width ${w0} → ${w1}`);
+    const median = (v) => { const s = [...v].sort((x, y) => x - y); return s.length ? s[Math.floor(s.length / 2)] : NaN; };
+    const half = identified.filter((e) => e.data_s <= (fin?.data_s ?? 0) / 2);
+    const [w0, w1] = [median(half.map(w)), fin ? w(fin) : NaN];
+    const dev = (e) => Math.max(...e.axes.map((a, i) => Math.abs(a.m / fin.axes[i].m - 1)));
+    const [d0, d1] = identified.length >= 2 && fin ? [dev(identified[0]), dev(identified.at(-2))] : [NaN, NaN];
+    if (identified.length >= 10 && w1 < w0 && d1 < d0) pass("the live estimate converges", `${identified.length} identified estimates; M interval median ±${(100 * w0).toFixed(1)} % over the first half → ±${(100 * w1).toFixed(1)} % final; M off its final value by ${(100 * d0).toFixed(1)} % first, ${(100 * d1).toFixed(2)} % last`);
+    else fail("the live estimate converges", `${identified.length} identified estimates, M half-width median ${w0} → ${w1}, deviation ${d0} → ${d1}`);
     if (shown?.enough === "true" && fin?.enough) pass("the TIL view says the session has enough data", shown.text.slice(0, 200));
     else fail("the TIL view says the session has enough data", `${JSON.stringify(shown)}`);
   }
@@ -407,6 +418,18 @@ async function run(page, context, base) {
   if (!proposed) fail("approve the proposed prescription", `no prescription proposed from session ${til.id}: ${JSON.stringify(rx).slice(0, 300)}`);
   else {
     await page.goto(`${base}#/patients/${bram}/prescriptions`);
+    // The counterfactual preview next to the Bode plot: the proposed prescription replayed on the
+    // simulated home robot under the TIL session's recorded patient force.
+    const pv = await until(() => page.evaluate(() => {
+      const col = document.querySelector(".rx-preview .preview-candidate");
+      const plots = col?.querySelectorAll("canvas").length ?? 0;
+      const peaks = col?.querySelectorAll(".preview-peaks tbody tr").length ?? 0;
+      const trip = col?.querySelector(".preview-trip")?.textContent ?? "";
+      const meta = document.querySelector(".rx-preview .preview-out .meta")?.textContent ?? "";
+      return plots > 0 && peaks >= 3 && trip ? { plots, peaks, trip, meta } : null;
+    }), 20_000);
+    if (pv) pass("prescription page shows the preview on the recorded hand force", `${pv.meta.slice(0, 120)}; ${pv.plots} plot(s), ${pv.peaks} peaks; "${pv.trip.slice(0, 100)}"`);
+    else fail("prescription page shows the preview on the recorded hand force", (await page.$eval("main", (m) => m.textContent ?? "")).slice(0, 300));
     await page.click("button:has-text('Approve and dispatch')");
     const approved = await until(async () => ((await api(page, "GET", `/patients/${bram}/prescriptions`)).json ?? [])
       .find((p) => p.id === proposed.id && p.status === "approved"), 10_000);
