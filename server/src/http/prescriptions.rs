@@ -227,6 +227,27 @@ pub async fn create(
     ))
 }
 
+/// Prescription `id` if it belongs to one of the caller's patients (the access audit-logged as
+/// for the patient); another therapist's prescription is 404, as a missing one.
+pub async fn own_prescription(
+    state: &AppState,
+    caller: Caller,
+    id: i64,
+    action: &str,
+    route: &str,
+) -> Result<db::prescriptions::Prescription, ApiError> {
+    let Some(p) = db::prescriptions::get(&state.db, id).await? else {
+        return Err(ApiError::NotFound("prescription"));
+    };
+    own_patient(state, caller, p.patient_id, action, route)
+        .await
+        .map_err(|e| match e {
+            ApiError::NotFound(_) => ApiError::NotFound("prescription"),
+            other => other,
+        })?;
+    Ok(p)
+}
+
 /// The approval's optional body.
 #[derive(Debug, Default, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -273,21 +294,14 @@ pub async fn approve(
             format!("must be at most {OVERRIDE_REASON_MAX_CHARS} characters"),
         ));
     }
-    let Some(p) = db::prescriptions::get(&state.db, id).await? else {
-        return Err(ApiError::NotFound("prescription"));
-    };
-    own_patient(
+    let p = own_prescription(
         &state,
         caller,
-        p.patient_id,
+        id,
         "prescription.approve",
         "POST /api/v1/prescriptions/{id}/approve",
     )
-    .await
-    .map_err(|e| match e {
-        ApiError::NotFound(_) => ApiError::NotFound("prescription"),
-        other => other,
-    })?;
+    .await?;
     // Not proposed is the answer before any preview.
     clinic::prescriptions::PrescriptionStatus::parse(&p.status)?.approve()?;
     if let Some((source, report)) = super::preview::approval_preview(&state, &p).await?

@@ -24,7 +24,6 @@ use utoipa::ToSchema;
 
 use super::error::{ApiError, ErrorBody};
 use super::extract::{ApiJsonOrEmpty, ApiPath};
-use super::patients::own_patient;
 use crate::AppState;
 use crate::auth::Caller;
 use crate::clinic::prescriptions::{AxisImpedance, rest_field};
@@ -378,21 +377,14 @@ pub async fn preview(
             format!("must be in [2, 100000], got {max_points}"),
         ));
     }
-    let Some(p) = db::prescriptions::get(&state.db, id).await? else {
-        return Err(ApiError::NotFound("prescription"));
-    };
-    own_patient(
+    let p = super::prescriptions::own_prescription(
         &state,
         caller,
-        p.patient_id,
+        id,
         "prescription.preview",
         "POST /api/v1/prescriptions/{id}/preview",
     )
-    .await
-    .map_err(|e| match e {
-        ApiError::NotFound(_) => ApiError::NotFound("prescription"),
-        other => other,
-    })?;
+    .await?;
     let mut rows = vec![p.clone()];
     if let Some(other) = req.compare_with {
         let q = db::prescriptions::get(&state.db, other)
