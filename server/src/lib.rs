@@ -38,7 +38,7 @@ pub use http::{app, web};
 /// Everything a request handler may reach.
 #[derive(Clone, Debug)]
 pub struct AppState {
-    pub db: sqlx::SqlitePool,
+    pub db: crate::db::Db,
     pub settings: Arc<Settings>,
     pub metrics: Arc<metrics::Metrics>,
     /// Connected agents (`/api/v1/agents/ws`).
@@ -53,7 +53,7 @@ pub struct AppState {
 }
 
 impl AppState {
-    pub fn new(db: sqlx::SqlitePool, settings: Settings) -> Self {
+    pub fn new(db: crate::db::Db, settings: Settings) -> Self {
         Self::with_link(
             db,
             settings,
@@ -64,7 +64,7 @@ impl AppState {
 
     /// With explicit agent-link and live-view settings.
     pub fn with_link(
-        db: sqlx::SqlitePool,
+        db: crate::db::Db,
         settings: Settings,
         link: agents::LinkSettings,
         live_settings: live::LiveSettings,

@@ -140,7 +140,7 @@ async fn til_start_assigns_both_agents_with_one_key_then_stop_reaches_them() {
 }
 
 /// The agents' validations of prescription `id`, once the first is stored.
-async fn validations(pool: &sqlx::SqlitePool, id: i64) -> Vec<server::db::link::ValidationRow> {
+async fn validations(pool: &server::db::Db, id: i64) -> Vec<server::db::link::ValidationRow> {
     until(|| async move {
         !server::db::link::validations_of(pool, id)
             .await
@@ -200,12 +200,12 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
     let now = server::db::now_ms();
     sqlx::query("UPDATE prescriptions SET status = 'superseded', superseded_by = ?1 WHERE id = ?1")
         .bind(stiff)
-        .execute(&c.pool)
+        .execute(c.pool.write_pool())
         .await
         .expect("supersede");
     let therapist_id: i64 = sqlx::query_scalar("SELECT therapist_id FROM patients WHERE id = ?")
         .bind(t.patient_id)
-        .fetch_one(&c.pool)
+        .fetch_one(&*c.pool)
         .await
         .expect("patient");
     let low = sqlx::query(
@@ -217,7 +217,7 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
     .bind(now)
     .bind(therapist_id)
     .bind(now)
-    .execute(&c.pool)
+    .execute(c.pool.write_pool())
     .await
     .expect("insert")
     .last_insert_rowid();
@@ -244,7 +244,7 @@ async fn a_prescription_the_home_agent_refuses_aborts_its_running_tool_session()
     // Approved with ζ ≈ 0.05, behind the API's back (an older server's row).
     let therapist_id: i64 = sqlx::query_scalar("SELECT therapist_id FROM patients WHERE id = ?")
         .bind(t.patient_id)
-        .fetch_one(&c.pool)
+        .fetch_one(&*c.pool)
         .await
         .expect("patient");
     let now = server::db::now_ms();
@@ -257,7 +257,7 @@ async fn a_prescription_the_home_agent_refuses_aborts_its_running_tool_session()
     .bind(now)
     .bind(therapist_id)
     .bind(now)
-    .execute(&c.pool)
+    .execute(c.pool.write_pool())
     .await
     .expect("insert")
     .last_insert_rowid();
@@ -451,7 +451,7 @@ fn uploader(
 }
 
 /// Every stored sample of the session: exactly indices 0..n, once, with the pushed values.
-async fn assert_recording_exact(pool: &sqlx::SqlitePool, session_id: i64, n: u64) {
+async fn assert_recording_exact(pool: &server::db::Db, session_id: i64, n: u64) {
     let blocks = server::db::recordings::blocks(pool, session_id)
         .await
         .expect("db");
@@ -504,7 +504,9 @@ async fn upload_is_lossless_across_a_server_restart() {
                     tokio::time::Instant::now() < deadline,
                     "batches are spooled until acked"
                 );
-                tokio::time::sleep(Duration::from_millis(1)).await;
+                // A batch is in the spool only from its cut to its ack, a few ms on an idle
+                // server: poll without sleeping so the window is not missed.
+                tokio::task::yield_now().await;
             }
             if let Some(s) = s.take() {
                 s.kill();

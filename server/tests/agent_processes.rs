@@ -351,7 +351,7 @@ async fn a_server_estop_latches_the_replay_and_a_reset_releases_it() {
         stored =
             sqlx::query_as::<_, (String,)>("SELECT reason FROM safety_events WHERE session_id = ?")
                 .bind(sid)
-                .fetch_all(&c.pool)
+                .fetch_all(&*c.pool)
                 .await
                 .expect("safety events");
         if !stored.is_empty() {

@@ -105,7 +105,7 @@ async fn the_fhir_bundle_validates_with_fhir_resources_and_its_references_resolv
     let audited: i64 = sqlx::query_scalar(
         "SELECT COUNT(*) FROM audit_log WHERE action = 'patient.fhir.identified'",
     )
-    .fetch_one(&c.pool)
+    .fetch_one(&*c.pool)
     .await
     .expect("audit");
     assert_eq!(audited, 1);

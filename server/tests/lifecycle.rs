@@ -136,7 +136,7 @@ async fn the_scheduler_starts_an_automatic_session_at_its_time_and_completes_it_
     let audited: Vec<String> = sqlx::query_scalar(
         "SELECT action FROM audit_log WHERE action LIKE 'session.auto_%' ORDER BY id",
     )
-    .fetch_all(&c.pool)
+    .fetch_all(&*c.pool)
     .await
     .expect("audit");
     assert_eq!(audited, ["session.auto_start", "session.auto_stop"]);
@@ -260,7 +260,7 @@ async fn a_scheduled_session_is_rescheduled_and_cancelled_and_then_refuses_every
     // The schema refuses an illegal transition even behind the API's back.
     let e = sqlx::query("UPDATE sessions SET state = 'running' WHERE id = ?")
         .bind(sid)
-        .execute(&c.pool)
+        .execute(c.pool.write_pool())
         .await
         .expect_err("cancelled → running");
     assert!(
@@ -281,7 +281,7 @@ async fn a_scheduled_session_is_rescheduled_and_cancelled_and_then_refuses_every
     // The timeline is append-only.
     let e = sqlx::query("DELETE FROM session_events WHERE session_id = ?")
         .bind(sid)
-        .execute(&c.pool)
+        .execute(c.pool.write_pool())
         .await
         .expect_err("append-only");
     assert!(e.to_string().contains("append-only"), "{e}");

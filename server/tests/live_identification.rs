@@ -23,7 +23,7 @@ use common::*;
 
 /// Commit `sim` as one-second blocks in the master-side layout, one every `pause`.
 async fn record_live(
-    pool: &sqlx::SqlitePool,
+    pool: &server::db::Db,
     sid: i64,
     sim: &lar_core::sim::SimulatedSession,
     pause: std::time::Duration,

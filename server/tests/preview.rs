@@ -34,7 +34,7 @@ fn push_force(t: f64) -> f64 {
 /// Store a recording of `seconds` at 1 kHz for session `sid` with `channels`, each channel's
 /// value from `value(channel name, t)`, in 1 s blocks.
 async fn store_recording(
-    pool: &sqlx::SqlitePool,
+    pool: &server::db::Db,
     sid: i64,
     channels: &[String],
     seconds: u64,
@@ -240,7 +240,7 @@ async fn preview_predicts_the_trip_and_approval_needs_an_override() {
     }
     let status: String = sqlx::query_scalar("SELECT status FROM prescriptions WHERE id = ?")
         .bind(soft)
-        .fetch_one(&c.pool)
+        .fetch_one(&*c.pool)
         .await
         .expect("status");
     assert_eq!(status, "proposed", "refused approvals change nothing");

@@ -205,7 +205,7 @@ async fn safety_events_are_listed_acknowledged_once_and_seen_live() {
         "DELETE FROM safety_event_acks",
     ] {
         let err = sqlx::query(sql)
-            .execute(&c.pool)
+            .execute(c.pool.write_pool())
             .await
             .expect_err("append-only");
         assert!(err.to_string().contains("append-only"), "{err}");

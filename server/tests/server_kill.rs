@@ -23,7 +23,7 @@ const THESIS_ZD: [f64; 3] = [3.89, 160.14, 3467.36];
 const SLOW: Duration = Duration::from_secs(60);
 
 /// Poll until the stored seqs of `sid` include every seq below `n`.
-async fn wait_all_below(pool: &sqlx::SqlitePool, sid: i64, n: u64) -> Vec<(i64, i64, i64)> {
+async fn wait_all_below(pool: &server::db::Db, sid: i64, n: u64) -> Vec<(i64, i64, i64)> {
     let end = Instant::now() + SLOW;
     loop {
         let rows = block_rows(pool, sid).await;

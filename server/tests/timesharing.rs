@@ -23,7 +23,7 @@ const THESIS_ZD: [f64; 3] = [3.89, 160.14, 3467.36];
 const SLOW: Duration = Duration::from_secs(60);
 
 /// Poll until `sid` has stored more than `than` samples; returns the count.
-async fn wait_growth(pool: &sqlx::SqlitePool, sid: i64, than: i64) -> i64 {
+async fn wait_growth(pool: &server::db::Db, sid: i64, than: i64) -> i64 {
     let end = Instant::now() + SLOW;
     loop {
         let n = stored_sample_count(pool, sid).await;

@@ -54,6 +54,11 @@ pub struct BenchIngestArgs {
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=600))]
     pub drain_s: u64,
     /// Print the summary as one JSON object instead of a table.
+    /// Clinic writes under ingest load: this many extra TOOL sessions (of patients whose agents
+    /// stay offline) are started and stopped through the REST API, spread over the measured
+    /// window; every call's status and latency is reported.
+    #[arg(long, default_value_t = 0, value_parser = clap::value_parser!(u32).range(0..=10_000))]
+    pub rest_sessions: u32,
     #[arg(long, default_value_t = false)]
     pub json: bool,
     /// Directory for the bench database (default: a fresh temporary directory, removed after).

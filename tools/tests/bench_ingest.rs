@@ -73,3 +73,44 @@ fn bad_arguments_are_refused_naming_the_flag() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--agents"));
 }
+
+/// The clinic's own writes while agents stream: every session start and stop is answered 2xx
+/// (they queue with the telemetry group commits instead of racing them for SQLite's lock).
+/// Asserts the outcome, never the latency.
+#[test]
+fn rest_writes_succeed_while_agents_stream() {
+    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args([
+            "bench-ingest",
+            "--server-bin",
+            common::server_exe().to_str().expect("utf-8 path"),
+            "--agents",
+            "40",
+            "--seconds",
+            "4",
+            "--warmup-s",
+            "1",
+            "--drain-s",
+            "60",
+            "--rest-sessions",
+            "30",
+            "--json",
+        ])
+        .output()
+        .expect("bench runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "bench failed: {stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    assert_eq!(r["verified"], true, "{r}");
+    assert_eq!(r["rest"]["sessions"], 30, "{r}");
+    assert_eq!(
+        r["rest"]["calls"], 60,
+        "every session started and stopped: {r}"
+    );
+    assert_eq!(r["rest"]["failed"], 0, "{r}");
+    assert_eq!(r["rest"]["latency"]["n"], 60, "{r}");
+}

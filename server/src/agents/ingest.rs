@@ -10,6 +10,10 @@
 //! per batch exactly as before. No timer: a group is whatever arrived while the previous
 //! commit ran, so an idle server commits a lone batch at once.
 //!
+//! Each group is one turn among the database's writers ([`crate::db::Db::writing`]): REST
+//! writes queue with the groups, first come first served, instead of losing SQLite's
+//! busy-wait race to back-to-back group commits.
+//!
 //! The writer has a connection of its own with automatic WAL checkpoints off; a checkpointer
 //! task copies the WAL into the database file (`PRAGMA wal_checkpoint(PASSIVE)`, which blocks
 //! no writer) every [`IngestSettings::checkpoint_interval`] after commits, so no group of acks
@@ -26,7 +30,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
-use sqlx::{SqliteConnection, SqlitePool};
+use crate::db::Db;
+use sqlx::SqliteConnection;
 use tokio::sync::{mpsc, oneshot};
 
 use crate::db;
@@ -75,7 +80,7 @@ pub struct Ingest {
 
 impl Ingest {
     /// Start the writer on the current tokio runtime.
-    pub fn spawn(db: SqlitePool, settings: IngestSettings, metrics: Arc<Metrics>) -> Self {
+    pub fn spawn(db: Db, settings: IngestSettings, metrics: Arc<Metrics>) -> Self {
         let (tx, rx) = mpsc::channel(settings.queue.max(1));
         let commits = Arc::new(AtomicU64::new(0));
         tokio::spawn(checkpointer(
@@ -103,7 +108,7 @@ impl Ingest {
 
 /// Checkpoint the WAL after commits, until the writer's queue is gone.
 async fn checkpointer(
-    db: SqlitePool,
+    db: Db,
     interval: Duration,
     commits: Arc<AtomicU64>,
     alive: mpsc::WeakSender<(NewBatch, Reply)>,
@@ -116,14 +121,14 @@ async fn checkpointer(
         let now = commits.load(Ordering::Relaxed);
         if now != done {
             done = now;
-            if let Err(e) = db::recordings::checkpoint_wal(&db).await {
+            if let Err(e) = db::recordings::checkpoint_wal(db.write_pool()).await {
                 tracing::warn!(error = %e, "WAL checkpoint failed");
             }
         }
         if alive.upgrade().is_none() {
             // Last one, so that nothing committed stays only in the WAL.
             if commits.load(Ordering::Relaxed) != done {
-                let _ = db::recordings::checkpoint_wal(&db).await;
+                let _ = db::recordings::checkpoint_wal(db.write_pool()).await;
             }
             return;
         }
@@ -131,7 +136,7 @@ async fn checkpointer(
 }
 
 async fn writer(
-    db: SqlitePool,
+    db: Db,
     settings: IngestSettings,
     metrics: Arc<Metrics>,
     commits: Arc<AtomicU64>,
@@ -141,6 +146,9 @@ async fn writer(
     let mut conn: Option<SqliteConnection> = None;
     let mut group: Vec<(NewBatch, Reply)> = Vec::new();
     while let Some(first) = rx.recv().await {
+        // Our turn among the database's writers (REST writes queue with us, first come first
+        // served); what arrives while we wait joins this group.
+        let turn = db.writing().await;
         let mut bytes = first.0.data.len();
         group.push(first);
         while group.len() < settings.max_group_batches && bytes < settings.max_group_bytes {
@@ -175,6 +183,7 @@ async fn writer(
             // A fresh connection for the next group.
             Committed::TransactionFailed => conn = None,
         }
+        drop(turn);
     }
 }
 

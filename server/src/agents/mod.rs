@@ -40,7 +40,7 @@ use crate::metrics::Metrics;
 /// never sees the HTTP layer.
 #[derive(Clone, Debug)]
 pub struct LinkContext {
-    pub db: sqlx::SqlitePool,
+    pub db: crate::db::Db,
     pub agents: Arc<AgentHub>,
     pub live: Arc<crate::live::LiveHub>,
     pub metrics: Arc<Metrics>,
@@ -147,7 +147,7 @@ impl AgentHub {
 
     /// The group-commit writer of telemetry batches on `db`, started on first use (must be
     /// called on a tokio runtime).
-    pub fn ingest(&self, db: &sqlx::SqlitePool) -> &ingest::Ingest {
+    pub fn ingest(&self, db: &crate::db::Db) -> &ingest::Ingest {
         self.ingest.get_or_init(|| {
             ingest::Ingest::spawn(db.clone(), self.settings.ingest, self.metrics.clone())
         })

@@ -31,7 +31,7 @@ pub struct Caller {
 /// once a second). `None`: no valid credentials. An Authorization header, when present,
 /// decides alone: a bad token never falls back to the cookie.
 pub async fn authenticate(
-    db: &sqlx::SqlitePool,
+    db: &crate::db::Db,
     headers: &HeaderMap,
     idle: std::time::Duration,
     absolute: std::time::Duration,
@@ -85,7 +85,7 @@ pub const MIN_PASSWORD_CHARS: usize = 10;
 /// Create a therapist account (admin CLI and tests): validates the fields and hashes the
 /// password on the blocking pool.
 pub async fn create_therapist(
-    pool: &sqlx::SqlitePool,
+    pool: &crate::db::Db,
     email: &str,
     name: &str,
     password: String,
@@ -116,7 +116,7 @@ pub async fn create_therapist(
 /// browser session and revoking every personal API token of theirs. Returns (therapist id,
 /// tokens revoked).
 pub async fn set_password(
-    pool: &sqlx::SqlitePool,
+    pool: &crate::db::Db,
     email: &str,
     password: String,
     params: password::HashParams,

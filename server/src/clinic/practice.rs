@@ -8,7 +8,7 @@
 //!
 //! Owns: those rules. Must not touch: the link's wire (`crate::agents`), HTTP.
 
-use sqlx::SqlitePool;
+use crate::db::Db;
 use time::OffsetDateTime;
 
 use super::events::EventBus;
@@ -50,7 +50,7 @@ fn today(now_ms: i64) -> String {
 
 /// The patient at `agent` starts practice now: the started session.
 pub async fn start(
-    db: &SqlitePool,
+    db: &Db,
     bus: &EventBus,
     agent: &db::agents::Agent,
     now_ms: i64,
@@ -131,11 +131,7 @@ pub async fn start(
 }
 
 /// The patient at `agent` stops the running practice: the stopped session.
-pub async fn stop(
-    db: &SqlitePool,
-    bus: &EventBus,
-    agent: &db::agents::Agent,
-) -> Result<Session, Refusal> {
+pub async fn stop(db: &Db, bus: &EventBus, agent: &db::agents::Agent) -> Result<Session, Refusal> {
     let running = db::link::running_sessions_of_agent(db, agent.id).await?;
     let Some(row) = running.into_iter().find(|s| s.kind == "TOOL") else {
         return refuse("no practice session is running on this robot");

@@ -5,9 +5,9 @@
 //! tells the subscribers ([`ClinicEvent::PrescriptionApproved`]: the agent dispatcher sends it
 //! to the patient's home agents).
 
+use crate::db::Db;
 use lar_core::Msd;
 use serde::{Deserialize, Serialize};
-use sqlx::SqlitePool;
 use utoipa::ToSchema;
 
 use lar_core::LarError;
@@ -185,7 +185,7 @@ pub fn rest_field(core_field: &str) -> String {
 /// tightened is not approved), the previously approved one for its task is superseded, and
 /// the subscribers hear of it. Returns the stored row after the approval.
 pub async fn approve(
-    db: &SqlitePool,
+    db: &Db,
     bus: &EventBus,
     p: &db::prescriptions::Prescription,
     therapist_id: i64,

@@ -4,7 +4,7 @@
 //! then told to the subscribers ([`ClinicEvent`]). Who may do it is the caller's business
 //! (`crate::http::sessions` checks ownership and audits the access).
 
-use sqlx::SqlitePool;
+use crate::db::Db;
 
 use super::ClinicError;
 use super::events::{ClinicEvent, EventBus};
@@ -12,7 +12,7 @@ use super::model::{Actor, Outcome, Session, SessionKind};
 use crate::db;
 
 /// Session `id`, in the model's types.
-pub async fn get(db: &SqlitePool, id: i64) -> Result<Option<Session>, ClinicError> {
+pub async fn get(db: &Db, id: i64) -> Result<Option<Session>, ClinicError> {
     db::sessions::get(db, id)
         .await?
         .map(Session::try_from)
@@ -20,10 +20,7 @@ pub async fn get(db: &SqlitePool, id: i64) -> Result<Option<Session>, ClinicErro
 }
 
 /// The therapist's sessions.
-pub async fn list_for_therapist(
-    db: &SqlitePool,
-    therapist_id: i64,
-) -> Result<Vec<Session>, ClinicError> {
+pub async fn list_for_therapist(db: &Db, therapist_id: i64) -> Result<Vec<Session>, ClinicError> {
     db::sessions::list_for_therapist(db, therapist_id)
         .await?
         .into_iter()
@@ -36,7 +33,7 @@ pub async fn list_for_therapist(
 /// (a conflict if there is none); a TIL session is refused while its therapist runs another,
 /// and either while one of its agents is in another running session.
 pub async fn start(
-    db: &SqlitePool,
+    db: &Db,
     bus: &EventBus,
     s: &Session,
     actor: Actor,
@@ -109,7 +106,7 @@ pub async fn start(
 /// A conflict when `agent_id`'s latest answer to `prescription_id` is a refusal: the home
 /// agent would not replay it, so the session must not show as running.
 async fn refuse_if_refused(
-    db: &SqlitePool,
+    db: &Db,
     prescription_id: i64,
     agent_id: i64,
 ) -> Result<(), ClinicError> {
@@ -139,7 +136,7 @@ pub fn refusal_reason(prescription_id: i64, field: Option<&str>, reason: Option<
 /// The TOOL sessions running on `agent_id` with `prescription_id` are aborted with the agent's
 /// refusal as their reason (the dispatcher then tells the agent to stop). Returns them.
 pub async fn abort_refused(
-    db: &SqlitePool,
+    db: &Db,
     bus: &EventBus,
     agent_id: i64,
     prescription_id: i64,
@@ -190,7 +187,7 @@ pub fn check_stop_reason(outcome: Outcome, reason: Option<&str>) -> Result<(), C
 
 /// running → completed, or running → aborted with `reason`.
 pub async fn stop(
-    db: &SqlitePool,
+    db: &Db,
     bus: &EventBus,
     s: &Session,
     outcome: Outcome,
@@ -231,7 +228,7 @@ pub async fn stop(
 
 /// Append a step to the session's timeline.
 pub async fn record(
-    db: &SqlitePool,
+    db: &Db,
     session_id: i64,
     event: &str,
     actor: Actor,
@@ -253,7 +250,7 @@ pub async fn record(
 }
 
 /// The stored session after a change, told to the dashboards.
-async fn changed(db: &SqlitePool, bus: &EventBus, id: i64) -> Result<Session, ClinicError> {
+async fn changed(db: &Db, bus: &EventBus, id: i64) -> Result<Session, ClinicError> {
     let s = get(db, id).await?.ok_or(ClinicError::NotFound("session"))?;
     bus.publish(ClinicEvent::SessionChanged { session: s.clone() })
         .await;
@@ -262,7 +259,7 @@ async fn changed(db: &SqlitePool, bus: &EventBus, id: i64) -> Result<Session, Cl
 
 /// scheduled → cancelled with `reason` (no robot is involved).
 pub async fn cancel(
-    db: &SqlitePool,
+    db: &Db,
     bus: &EventBus,
     s: &Session,
     reason: &str,
@@ -279,12 +276,7 @@ pub async fn cancel(
 }
 
 /// scheduled → missed: its end passed and it never started (`why`: what kept it).
-pub async fn miss(
-    db: &SqlitePool,
-    bus: &EventBus,
-    s: &Session,
-    why: &str,
-) -> Result<Session, ClinicError> {
+pub async fn miss(db: &Db, bus: &EventBus, s: &Session, why: &str) -> Result<Session, ClinicError> {
     s.state.miss()?;
     if !db::sessions::mark_missed(db, s.id, db::now_ms()).await? {
         return Err(ClinicError::Conflict(
@@ -318,7 +310,7 @@ pub fn check_interval(start_ms: i64, end_ms: i64) -> Result<(), ClinicError> {
 
 /// A scheduled session's new interval ([`check_interval`]).
 pub async fn reschedule(
-    db: &SqlitePool,
+    db: &Db,
     bus: &EventBus,
     s: &Session,
     start_ms: i64,

@@ -1,5 +1,6 @@
 //! Registered devices (home and master agents). Tokens are stored as SHA-256 only.
 
+use super::Db;
 use sqlx::SqlitePool;
 
 #[derive(Debug, Clone)]
@@ -14,7 +15,7 @@ pub struct Agent {
 }
 
 pub async fn create(
-    db: &SqlitePool,
+    db: &Db,
     therapist_id: i64,
     patient_id: Option<i64>,
     name: &str,
@@ -22,6 +23,8 @@ pub async fn create(
     token_hash: &[u8],
     now_ms: i64,
 ) -> sqlx::Result<Agent> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query!(
         "INSERT INTO agents (therapist_id, patient_id, name, role, token_hash, created_ms) VALUES (?, ?, ?, ?, ?, ?)",
         therapist_id,

@@ -1,6 +1,7 @@
 //! The append-only audit log of access to patient data (UPDATE and DELETE are refused by
 //! triggers in the schema).
 
+use super::Db;
 use sqlx::SqlitePool;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -30,7 +31,7 @@ pub struct AuditRow {
 }
 
 pub async fn record(
-    db: &SqlitePool,
+    db: &Db,
     therapist_id: i64,
     patient_id: Option<i64>,
     action: &str,
@@ -38,6 +39,8 @@ pub async fn record(
     route: &str,
     now_ms: i64,
 ) -> sqlx::Result<()> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let outcome = outcome.as_str();
     sqlx::query!(
         "INSERT INTO audit_log (at_ms, therapist_id, patient_id, action, outcome, route) VALUES (?, ?, ?, ?, ?, ?)",
@@ -56,7 +59,7 @@ pub async fn record(
 /// [`record`] with a detail (JSON text), e.g. an approval override's reason and trip. Runtime
 /// query (the `detail` column is newer than the offline query data).
 pub async fn record_with_detail(
-    db: &SqlitePool,
+    db: &Db,
     therapist_id: i64,
     patient_id: Option<i64>,
     action: &str,
@@ -65,6 +68,8 @@ pub async fn record_with_detail(
     detail: &str,
     now_ms: i64,
 ) -> sqlx::Result<()> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     sqlx::query(
         "INSERT INTO audit_log (at_ms, therapist_id, patient_id, action, outcome, route, detail) VALUES (?, ?, ?, ?, ?, ?, ?)",
     )

@@ -1,5 +1,6 @@
 //! Therapists, sign-in attempts, browser sessions and personal API tokens.
 
+use super::Db;
 use sqlx::SqlitePool;
 
 #[derive(Debug, Clone)]
@@ -11,12 +12,14 @@ pub struct Therapist {
 }
 
 pub async fn create_therapist(
-    db: &SqlitePool,
+    db: &Db,
     email: &str,
     name: &str,
     password_hash: &str,
     now_ms: i64,
 ) -> sqlx::Result<i64> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query!(
         "INSERT INTO therapists (email, name, password_hash, created_ms) VALUES (?, ?, ?, ?)",
         email,
@@ -54,13 +57,15 @@ pub async fn therapist_by_id(db: &SqlitePool, id: i64) -> sqlx::Result<Option<Th
 /// started at or before it is over and restarts at `now_ms`). `true`: counted, go ahead;
 /// `false`: throttled, nothing counted.
 pub async fn reserve_login_attempt(
-    db: &SqlitePool,
+    db: &Db,
     client: &str,
     account_hash: &[u8],
     now_ms: i64,
     window_cutoff_ms: i64,
     limit: i64,
 ) -> sqlx::Result<bool> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let counted: Option<i64> = sqlx::query_scalar(
         "INSERT INTO login_throttle (client, account_hash, attempts, window_start_ms) \
          VALUES (?1, ?2, 1, ?3) \
@@ -96,11 +101,9 @@ pub async fn login_window_start(
 }
 
 /// Give back an attempt counted by [`reserve_login_attempt`] that was never checked.
-pub async fn release_login_attempt(
-    db: &SqlitePool,
-    client: &str,
-    account_hash: &[u8],
-) -> sqlx::Result<()> {
+pub async fn release_login_attempt(db: &Db, client: &str, account_hash: &[u8]) -> sqlx::Result<()> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     sqlx::query(
         "UPDATE login_throttle SET attempts = attempts - 1 \
          WHERE client = ? AND account_hash = ? AND attempts > 0",
@@ -115,11 +118,13 @@ pub async fn release_login_attempt(
 /// A successful sign-in: forget the attempts of `client` for `account_hash`, and any
 /// window that ended at or before `window_cutoff_ms` (of any client).
 pub async fn clear_login_attempts(
-    db: &SqlitePool,
+    db: &Db,
     client: &str,
     account_hash: &[u8],
     window_cutoff_ms: i64,
 ) -> sqlx::Result<()> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     sqlx::query(
         "DELETE FROM login_throttle \
          WHERE (client = ? AND account_hash = ?) OR window_start_ms <= ?",
@@ -133,11 +138,13 @@ pub async fn clear_login_attempts(
 }
 
 pub async fn create_auth_session(
-    db: &SqlitePool,
+    db: &Db,
     token_hash: &[u8],
     therapist_id: i64,
     now_ms: i64,
 ) -> sqlx::Result<()> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     sqlx::query!(
         "INSERT INTO auth_sessions (token_hash, therapist_id, created_ms, last_seen_ms) VALUES (?, ?, ?, ?)",
         token_hash,
@@ -167,11 +174,9 @@ pub async fn auth_session(db: &SqlitePool, token_hash: &[u8]) -> sqlx::Result<Op
     .await
 }
 
-pub async fn touch_auth_session(
-    db: &SqlitePool,
-    token_hash: &[u8],
-    now_ms: i64,
-) -> sqlx::Result<()> {
+pub async fn touch_auth_session(db: &Db, token_hash: &[u8], now_ms: i64) -> sqlx::Result<()> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     sqlx::query!(
         "UPDATE auth_sessions SET last_seen_ms = ? WHERE token_hash = ?",
         now_ms,
@@ -182,7 +187,9 @@ pub async fn touch_auth_session(
     Ok(())
 }
 
-pub async fn delete_auth_session(db: &SqlitePool, token_hash: &[u8]) -> sqlx::Result<()> {
+pub async fn delete_auth_session(db: &Db, token_hash: &[u8]) -> sqlx::Result<()> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     sqlx::query!("DELETE FROM auth_sessions WHERE token_hash = ?", token_hash)
         .execute(db)
         .await?;
@@ -191,10 +198,12 @@ pub async fn delete_auth_session(db: &SqlitePool, token_hash: &[u8]) -> sqlx::Re
 
 /// Drop every session of any therapist that is past its idle or absolute limit.
 pub async fn purge_expired_sessions(
-    db: &SqlitePool,
+    db: &Db,
     idle_before_ms: i64,
     created_before_ms: i64,
 ) -> sqlx::Result<u64> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query!(
         "DELETE FROM auth_sessions WHERE last_seen_ms < ? OR created_ms < ?",
         idle_before_ms,
@@ -206,13 +215,15 @@ pub async fn purge_expired_sessions(
 }
 
 pub async fn create_api_token(
-    db: &SqlitePool,
+    db: &Db,
     therapist_id: i64,
     name: &str,
     token_hash: &[u8],
     now_ms: i64,
     expires_ms: i64,
 ) -> sqlx::Result<i64> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query(
         "INSERT INTO api_tokens (therapist_id, name, token_hash, created_ms, expires_ms) VALUES (?, ?, ?, ?, ?)",
     )
@@ -228,11 +239,9 @@ pub async fn create_api_token(
 
 /// The therapist owning the API token with this hash, if it is neither revoked nor expired at
 /// `now_ms`, marking it used.
-pub async fn use_api_token(
-    db: &SqlitePool,
-    token_hash: &[u8],
-    now_ms: i64,
-) -> sqlx::Result<Option<i64>> {
+pub async fn use_api_token(db: &Db, token_hash: &[u8], now_ms: i64) -> sqlx::Result<Option<i64>> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     sqlx::query_scalar(
         "UPDATE api_tokens SET last_used_ms = ?1 WHERE token_hash = ?2 \
          AND revoked_ms IS NULL AND (expires_ms IS NULL OR expires_ms > ?1) RETURNING therapist_id",
@@ -267,11 +276,13 @@ pub async fn api_tokens_of(db: &SqlitePool, therapist_id: i64) -> sqlx::Result<V
 
 /// Revoke the therapist's token `id` (idempotent); `false` when it is not theirs.
 pub async fn revoke_api_token(
-    db: &SqlitePool,
+    db: &Db,
     therapist_id: i64,
     id: i64,
     now_ms: i64,
 ) -> sqlx::Result<bool> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query(
         "UPDATE api_tokens SET revoked_ms = COALESCE(revoked_ms, ?) WHERE id = ? AND therapist_id = ?",
     )
@@ -285,11 +296,9 @@ pub async fn revoke_api_token(
 
 /// Revoke every token of the therapist (a password change, a deactivation); how many were
 /// live.
-pub async fn revoke_all_api_tokens(
-    db: &SqlitePool,
-    therapist_id: i64,
-    now_ms: i64,
-) -> sqlx::Result<u64> {
+pub async fn revoke_all_api_tokens(db: &Db, therapist_id: i64, now_ms: i64) -> sqlx::Result<u64> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query(
         "UPDATE api_tokens SET revoked_ms = ? WHERE therapist_id = ? AND revoked_ms IS NULL",
     )
@@ -304,11 +313,13 @@ pub async fn revoke_all_api_tokens(
 /// session and every personal API token of the therapist (whoever knew the old password may
 /// hold either). Returns the tokens revoked.
 pub async fn set_password(
-    db: &SqlitePool,
+    db: &Db,
     therapist_id: i64,
     password_hash: &str,
     now_ms: i64,
 ) -> sqlx::Result<u64> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
     sqlx::query("UPDATE therapists SET password_hash = ? WHERE id = ?")
         .bind(password_hash)

@@ -2,6 +2,7 @@
 //! identifications they file (`identifications.reliable`, `identifications.details`).
 //! Written by [`crate::jobs`], read by the API.
 
+use super::Db;
 use sqlx::SqlitePool;
 
 #[derive(Debug, Clone, PartialEq)]
@@ -20,7 +21,9 @@ pub struct Job {
 /// Claim the job of `session_id`: creates it as pending, or turns a failed one pending again.
 /// `true` if the caller now owns a pending job and must run it; `false` if it is already
 /// pending or done (nothing to do: re-requests never duplicate work).
-pub async fn claim(db: &SqlitePool, session_id: i64, now_ms: i64) -> sqlx::Result<bool> {
+pub async fn claim(db: &Db, session_id: i64, now_ms: i64) -> sqlx::Result<bool> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let claimed = sqlx::query_scalar!(
         r#"INSERT INTO identification_jobs (session_id, status, requested_ms) VALUES (?1, 'pending', ?2)
            ON CONFLICT (session_id) DO UPDATE SET status = 'pending', error_code = NULL,
@@ -56,13 +59,15 @@ pub async fn pending(db: &SqlitePool) -> sqlx::Result<Vec<i64>> {
 }
 
 pub async fn fail(
-    db: &SqlitePool,
+    db: &Db,
     session_id: i64,
     code: &str,
     message: &str,
     field: Option<&str>,
     now_ms: i64,
 ) -> sqlx::Result<()> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     sqlx::query!(
         "UPDATE identification_jobs SET status = 'failed', error_code = ?, error_message = ?, error_field = ?, finished_ms = ? WHERE session_id = ? AND status = 'pending'",
         code,
@@ -78,11 +83,13 @@ pub async fn fail(
 
 /// The details of one stored identification (after [`super::identifications::upsert`]).
 pub async fn set_details(
-    db: &SqlitePool,
+    db: &Db,
     identification_id: i64,
     reliable: bool,
     details_json: &str,
 ) -> sqlx::Result<()> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let reliable = i64::from(reliable);
     sqlx::query!(
         "UPDATE identifications SET reliable = ?, details = ? WHERE id = ?",
@@ -116,12 +123,14 @@ pub async fn details_for_session(db: &SqlitePool, session_id: i64) -> sqlx::Resu
 /// in one transaction. Returns the prescription id, or `None` (nothing written) when the job
 /// is no longer pending (another run finished first).
 pub async fn finish_with_prescription(
-    db: &SqlitePool,
+    db: &Db,
     session_id: i64,
     p: &super::prescriptions::NewPrescription<'_>,
     derivation_json: &str,
     now_ms: i64,
 ) -> sqlx::Result<Option<i64>> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
     let still_pending = sqlx::query_scalar!(
         r#"SELECT session_id AS "session_id!" FROM identification_jobs WHERE session_id = ? AND status = 'pending'"#,

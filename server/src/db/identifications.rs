@@ -1,6 +1,7 @@
 //! Identified arm impedance per axis and method, linked to the recording it came from. Rows
 //! are written by the identification job (thesis 3.3) and read by the API.
 
+use super::Db;
 use sqlx::SqlitePool;
 
 #[derive(Debug, Clone, PartialEq)]
@@ -27,7 +28,9 @@ pub struct Identification {
 
 /// Store one axis's result (`id` and `created_ms` of `row` are ignored). A result for the same
 /// (session, axis, method) replaces the earlier one.
-pub async fn upsert(db: &SqlitePool, row: &Identification, now_ms: i64) -> sqlx::Result<i64> {
+pub async fn upsert(db: &Db, row: &Identification, now_ms: i64) -> sqlx::Result<i64> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     sqlx::query_scalar!(
         r#"INSERT INTO identifications (session_id, axis, method, m, b, k, m_ci_lo, m_ci_hi, b_ci_lo, b_ci_hi, k_ci_lo, k_ci_hi, ci_level, window_start_s, window_end_s, vaf_percent, created_ms)
            VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)

@@ -1,13 +1,16 @@
 //! Queries of the agent link (`crate::agents`): safety events, the agent's validation of
 //! dispatched prescriptions, presence, and what to (re)send an agent when it connects.
 
+use super::Db;
 use sqlx::SqlitePool;
 
 use super::prescriptions::Prescription;
 use super::sessions::Session;
 
 /// Record that the agent was heard from now.
-pub async fn touch_agent(db: &SqlitePool, agent_id: i64, now_ms: i64) -> sqlx::Result<()> {
+pub async fn touch_agent(db: &Db, agent_id: i64, now_ms: i64) -> sqlx::Result<()> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     sqlx::query!(
         "UPDATE agents SET last_seen_ms = ? WHERE id = ?",
         now_ms,
@@ -31,7 +34,7 @@ pub struct SafetyEventRow {
 }
 
 pub async fn insert_safety_event(
-    db: &SqlitePool,
+    db: &Db,
     agent_id: i64,
     session_id: Option<i64>,
     reason: &str,
@@ -39,6 +42,8 @@ pub async fn insert_safety_event(
     detail: &str,
     now_ms: i64,
 ) -> sqlx::Result<i64> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query!(
         "INSERT INTO safety_events (agent_id, session_id, reason, t_s, detail, received_ms) VALUES (?, ?, ?, ?, ?, ?)",
         agent_id,
@@ -79,7 +84,9 @@ pub struct ValidationRow {
     pub received_ms: i64,
 }
 
-pub async fn insert_validation(db: &SqlitePool, v: &ValidationRow) -> sqlx::Result<()> {
+pub async fn insert_validation(db: &Db, v: &ValidationRow) -> sqlx::Result<()> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     sqlx::query!(
         "INSERT INTO prescription_validations (prescription_id, agent_id, version, accepted, field, reason, received_ms) VALUES (?, ?, ?, ?, ?, ?, ?)",
         v.prescription_id,
@@ -110,11 +117,13 @@ pub async fn validations_of(
 
 /// Note that the prescription was sent to `agent_id`.
 pub async fn mark_dispatched(
-    db: &SqlitePool,
+    db: &Db,
     prescription_id: i64,
     agent_id: i64,
     now_ms: i64,
 ) -> sqlx::Result<()> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     sqlx::query!(
         "UPDATE prescriptions SET dispatched_to = ?, dispatched_ms = ? WHERE id = ?",
         agent_id,

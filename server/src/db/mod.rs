@@ -2,6 +2,15 @@
 //! every query the server runs, one submodule per table group. All SQL lives here and is
 //! compile-checked (`sqlx::query!`; offline data in the workspace `.sqlx/`). No module outside
 //! `db` builds SQL, and nothing here formats SQL from values.
+//!
+//! Writers take turns ([`Db::writing`]): SQLite has one writer at a time and its busy handler
+//! polls with growing sleeps, so a REST write competing with the telemetry group commits,
+//! which hold the write lock almost back to back at 500 agents, lost the race for seconds and
+//! failed at the busy timeout. Every write function here, and the ingest writer for each
+//! group, first waits in one FIFO queue (a fair `tokio::sync::Mutex`), so a write waits at most
+//! for the writes queued before it, each a short transaction. Reads go to a read-only pool
+//! ([`Db`] derefs to it) and never wait for writers (WAL): a write that bypassed the queue
+//! would fail there at once instead of racing.
 
 pub mod agents;
 pub mod audit;
@@ -19,7 +28,9 @@ pub mod safety;
 pub mod sessions;
 pub mod tasks;
 
+use std::ops::Deref;
 use std::str::FromStr;
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, bail};
@@ -67,10 +78,72 @@ pub fn check_pragmas(p: &Pragmas) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The database: a read-only pool for queries (what `Db` derefs to), a pool for writes and
+/// the writers' FIFO queue. Cheap to clone.
+#[derive(Debug, Clone)]
+pub struct Db {
+    read: SqlitePool,
+    write: SqlitePool,
+    writers: Arc<tokio::sync::Mutex<()>>,
+}
+
+/// One writer's turn: the write pool, for as long as this lives. Hold it for one short
+/// transaction or statement, never across anything slow.
+#[derive(Debug)]
+pub struct WriteTurn<'a> {
+    pool: &'a SqlitePool,
+    _turn: tokio::sync::MutexGuard<'a, ()>,
+}
+
+impl WriteTurn<'_> {
+    pub fn pool(&self) -> &SqlitePool {
+        self.pool
+    }
+}
+
+impl Deref for Db {
+    type Target = SqlitePool;
+    fn deref(&self) -> &SqlitePool {
+        &self.read
+    }
+}
+
+impl Db {
+    /// Wait for this writer's turn (first come, first served).
+    pub async fn writing(&self) -> WriteTurn<'_> {
+        WriteTurn {
+            _turn: self.writers.lock().await,
+            pool: &self.write,
+        }
+    }
+
+    /// The write pool, for a connection of its own (the ingest writer, which takes its turn
+    /// per group through [`Db::writing`] all the same).
+    pub fn write_pool(&self) -> &SqlitePool {
+        &self.write
+    }
+
+    /// Close both pools (graceful shutdown).
+    pub async fn close(&self) {
+        self.read.close().await;
+        self.write.close().await;
+    }
+}
+
+fn check_each_connection(options: SqlitePoolOptions) -> SqlitePoolOptions {
+    options.after_connect(|conn, _meta| {
+        Box::pin(async move {
+            let pragmas = read_pragmas(conn).await?;
+            check_pragmas(&pragmas).map_err(|e| sqlx::Error::Configuration(e.into()))?;
+            Ok(())
+        })
+    })
+}
+
 /// Open (creating the file and its directory if needed) and migrate the database at `url`.
 /// Every pooled connection gets WAL, `synchronous=FULL` and foreign keys, and is refused if it
-/// does not report them back.
-pub async fn connect(url: &str) -> anyhow::Result<SqlitePool> {
+/// does not report them back; the read pool's connections are read-only.
+pub async fn connect(url: &str) -> anyhow::Result<Db> {
     let options = SqliteConnectOptions::from_str(url)
         .with_context(|| format!("bad database URL {url:?}"))?
         .create_if_missing(true)
@@ -85,28 +158,37 @@ pub async fn connect(url: &str) -> anyhow::Result<SqlitePool> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("cannot create database directory {}", dir.display()))?;
     }
-    let pool = SqlitePoolOptions::new()
-        .max_connections(8)
-        .after_connect(|conn, _meta| {
-            Box::pin(async move {
-                let pragmas = read_pragmas(conn).await?;
-                check_pragmas(&pragmas).map_err(|e| sqlx::Error::Configuration(e.into()))?;
-                Ok(())
-            })
-        })
-        .connect_with(options)
-        .await
-        .with_context(|| format!("cannot open database {url:?}"))?;
+    // Writes are one at a time anyway; two connections let the ingest writer detach one of
+    // its own while a REST write still has one. One stays open so the WAL index exists for
+    // the read-only connections.
+    let write = check_each_connection(
+        SqlitePoolOptions::new()
+            .max_connections(2)
+            .min_connections(1),
+    )
+    .connect_with(options.clone())
+    .await
+    .with_context(|| format!("cannot open database {url:?}"))?;
     sqlx::migrate!("../migrations")
-        .run(&pool)
+        .run(&write)
         .await
         .context("database migration failed")?;
-    // Loud start-up check on a pooled connection as well.
-    let mut conn = pool.acquire().await?;
-    let pragmas = read_pragmas(&mut conn).await?;
-    check_pragmas(&pragmas)?;
-    conn.execute("PRAGMA optimize").await?;
-    Ok(pool)
+    let read = check_each_connection(SqlitePoolOptions::new().max_connections(8))
+        .connect_with(options.read_only(true).create_if_missing(false))
+        .await
+        .with_context(|| format!("cannot open database {url:?} for reading"))?;
+    // Loud start-up check on a pooled connection of each pool as well.
+    for pool in [&write, &read] {
+        let mut conn = pool.acquire().await?;
+        let pragmas = read_pragmas(&mut conn).await?;
+        check_pragmas(&pragmas)?;
+    }
+    write.acquire().await?.execute("PRAGMA optimize").await?;
+    Ok(Db {
+        read,
+        write,
+        writers: Arc::new(tokio::sync::Mutex::new(())),
+    })
 }
 
 /// Milliseconds since the Unix epoch, now.

@@ -1,5 +1,6 @@
 //! Clinical notes: append-only text a therapist adds to a patient or one of its sessions.
 
+use super::Db;
 use sqlx::SqlitePool;
 
 /// A stored note.
@@ -16,13 +17,15 @@ pub struct Note {
 }
 
 pub async fn insert(
-    db: &SqlitePool,
+    db: &Db,
     patient_id: i64,
     session_id: Option<i64>,
     therapist_id: i64,
     text: &str,
     now_ms: i64,
 ) -> sqlx::Result<i64> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query(
         "INSERT INTO clinical_notes (patient_id, session_id, therapist_id, text, created_ms) \
          VALUES (?, ?, ?, ?, ?)",

@@ -1,5 +1,6 @@
 //! Patients, each assigned to one therapist.
 
+use super::Db;
 use sqlx::SqlitePool;
 
 #[derive(Debug, Clone)]
@@ -13,13 +14,15 @@ pub struct Patient {
 }
 
 pub async fn create(
-    db: &SqlitePool,
+    db: &Db,
     therapist_id: i64,
     name: &str,
     date_of_birth: &str,
     notes: &str,
     now_ms: i64,
 ) -> sqlx::Result<Patient> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query!(
         "INSERT INTO patients (therapist_id, name, date_of_birth, notes, created_ms) VALUES (?, ?, ?, ?, ?)",
         therapist_id,

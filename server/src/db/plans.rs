@@ -2,6 +2,7 @@
 //! is one transaction: the plan row, the cancellation of its future scheduled sessions and the
 //! new sessions with their timeline entries — all or nothing.
 
+use super::Db;
 use sqlx::{Row, SqlitePool};
 
 #[derive(Debug, Clone)]
@@ -53,13 +54,15 @@ pub struct Replaced {
 /// `home_agent_id` — with `created`/`cancelled` timeline entries by `therapist_id` — in one
 /// transaction.
 pub async fn replace(
-    db: &SqlitePool,
+    db: &Db,
     plan: &StoredPlan,
     therapist_id: i64,
     home_agent_id: i64,
     occurrences: &[(i64, i64)],
     now_ms: i64,
 ) -> sqlx::Result<Replaced> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let mut tx = db.begin().await?;
     sqlx::query(
         "INSERT INTO plans (patient_id, task_id, sessions_per_week, minutes_per_session, slots, valid_from, valid_until, updated_by, updated_ms) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) \

@@ -1,5 +1,6 @@
 //! Versioned prescriptions (desired impedance for a patient's robot).
 
+use super::Db;
 use sqlx::SqlitePool;
 
 #[derive(Debug, Clone)]
@@ -36,7 +37,9 @@ pub struct NewPrescription<'a> {
 }
 
 /// File a proposed prescription as the patient's next version.
-pub async fn create(db: &SqlitePool, p: &NewPrescription<'_>, now_ms: i64) -> sqlx::Result<i64> {
+pub async fn create(db: &Db, p: &NewPrescription<'_>, now_ms: i64) -> sqlx::Result<i64> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
     let version = sqlx::query_scalar!(
         r#"SELECT COALESCE(MAX(version), 0) + 1 AS "v!: i64" FROM prescriptions WHERE patient_id = ?"#,
@@ -101,12 +104,9 @@ pub async fn approved_for(
 
 /// proposed → approved, superseding the previously approved one of the same patient and task,
 /// in one transaction. `Ok(false)` if it was not proposed.
-pub async fn approve(
-    db: &SqlitePool,
-    id: i64,
-    approved_by: i64,
-    now_ms: i64,
-) -> sqlx::Result<bool> {
+pub async fn approve(db: &Db, id: i64, approved_by: i64, now_ms: i64) -> sqlx::Result<bool> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
     let Some(row) = sqlx::query!(
         "SELECT patient_id, task_id FROM prescriptions WHERE id = ? AND status = 'proposed'",

@@ -9,15 +9,19 @@ use std::collections::HashMap;
 
 use sqlx::{Connection, SqliteConnection, SqlitePool};
 
+use super::Db;
+
 /// Create the recording of `session_id` if it does not exist yet; an existing one must have
 /// the same layout. Returns whether the layouts agree.
 pub async fn ensure(
-    db: &SqlitePool,
+    db: &Db,
     session_id: i64,
     sample_rate_hz: f64,
     channels_json: &str,
     now_ms: i64,
 ) -> sqlx::Result<bool> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     sqlx::query!(
         "INSERT INTO recordings (session_id, sample_rate_hz, channels, created_ms) VALUES (?, ?, ?, ?) ON CONFLICT (session_id) DO NOTHING",
         session_id,
@@ -46,7 +50,7 @@ pub enum Stored {
 /// Store one encoded block; a block whose (session, seq) is already stored is dropped.
 /// Committed before it returns, so an acknowledgement may follow.
 pub async fn insert_block(
-    db: &SqlitePool,
+    db: &Db,
     session_id: i64,
     seq: i64,
     first_sample: i64,
@@ -54,6 +58,8 @@ pub async fn insert_block(
     data: &[u8],
     now_ms: i64,
 ) -> sqlx::Result<Stored> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query!(
         "INSERT INTO recording_blocks (session_id, seq, first_sample, n_samples, data, received_ms) VALUES (?, ?, ?, ?, ?, ?) ON CONFLICT (session_id, seq) DO NOTHING",
         session_id,
@@ -97,83 +103,118 @@ pub const MAX_LEAD_S: f64 = 60.0;
 /// reached it; samples recorded later are refused.
 pub const STOP_GRACE_S: f64 = 2.0;
 
-/// Continuity of one new block against the session and what is stored of it (inside the
-/// write transaction): the session has started; `seq` is above every stored seq;
-/// `first_sample` is at or after the end of the last stored block; the block ends within
-/// [`MAX_LEAD_S`] of the session's elapsed time at the block's rate; after the stop, it
-/// starts before the stop (within [`STOP_GRACE_S`]).
-async fn continuity(
+/// What the continuity rules need of one session, read once per group for every session in
+/// it (two statements per group instead of three per batch: the writer's statements are
+/// serial round trips to SQLite's thread, and at 500 agents they were its whole budget), then
+/// advanced in memory by each block the group stores.
+#[derive(Debug, Clone)]
+struct Stream {
+    state: String,
+    started_ms: Option<i64>,
+    ended_ms: Option<i64>,
+    /// `(seq, first_sample + n_samples)` of the last stored block (in this transaction).
+    last: Option<(i64, i64)>,
+}
+
+/// The [`Stream`] of each of `session_ids` that exists, inside the write transaction.
+async fn streams(
     tx: &mut SqliteConnection,
-    b: &NewBatch,
-    now_ms: i64,
-) -> sqlx::Result<Option<(&'static str, String)>> {
-    let session = sqlx::query_as::<_, (String, Option<i64>, Option<i64>)>(
-        "SELECT state, started_ms, ended_ms FROM sessions WHERE id = ?",
+    session_ids: &[i64],
+) -> sqlx::Result<HashMap<i64, Stream>> {
+    let ids = serde_json::Value::from(session_ids.to_vec()).to_string();
+    let rows = sqlx::query_as::<_, (i64, String, Option<i64>, Option<i64>)>(
+        "SELECT id, state, started_ms, ended_ms FROM sessions WHERE id IN (SELECT value FROM json_each(?))",
     )
-    .bind(b.session_id)
-    .fetch_optional(&mut *tx)
+    .bind(&ids)
+    .fetch_all(&mut *tx)
     .await?;
-    // A missing session fails at the insert (foreign key), as before.
-    let Some((state, started_ms, ended_ms)) = session else {
-        return Ok(None);
-    };
-    let Some(started_ms) = started_ms else {
-        return Ok(Some((
+    let mut out: HashMap<i64, Stream> = rows
+        .into_iter()
+        .map(|(id, state, started_ms, ended_ms)| {
+            (
+                id,
+                Stream {
+                    state,
+                    started_ms,
+                    ended_ms,
+                    last: None,
+                },
+            )
+        })
+        .collect();
+    let last = sqlx::query_as::<_, (i64, i64, i64)>(
+        "SELECT s.value, b.seq, b.first_sample + b.n_samples FROM json_each(?) s \
+         JOIN recording_blocks b ON b.session_id = s.value \
+         AND b.seq = (SELECT MAX(seq) FROM recording_blocks WHERE session_id = s.value)",
+    )
+    .bind(&ids)
+    .fetch_all(&mut *tx)
+    .await?;
+    for (id, seq, end) in last {
+        if let Some(st) = out.get_mut(&id) {
+            st.last = Some((seq, end));
+        }
+    }
+    Ok(out)
+}
+
+/// Continuity of one new block against its session's [`Stream`]: the session has started;
+/// `seq` is above every stored seq; `first_sample` is at or after the end of the last stored
+/// block; the block ends within [`MAX_LEAD_S`] of the session's elapsed time at the block's
+/// rate; after the stop, it starts before the stop (within [`STOP_GRACE_S`]).
+fn continuity(st: &Stream, b: &NewBatch, now_ms: i64) -> Option<(&'static str, String)> {
+    let state = &st.state;
+    let Some(started_ms) = st.started_ms else {
+        return Some((
             "session_id",
             format!("the session is {state} and has not started: no telemetry yet"),
-        )));
+        ));
     };
     if state != "running" {
-        let stop_s = (ended_ms.unwrap_or(now_ms) - started_ms).max(0) as f64 / 1000.0;
+        let stop_s = (st.ended_ms.unwrap_or(now_ms) - started_ms).max(0) as f64 / 1000.0;
         let first_s = b.first_sample as f64 / b.sample_rate_hz;
         if first_s > stop_s + STOP_GRACE_S {
-            return Ok(Some((
+            return Some((
                 "first_sample",
                 format!(
                     "the session is {state}: it stopped {stop_s:.3} s after its start, this block starts at {first_s:.3} s (at most {STOP_GRACE_S} s after the stop)"
                 ),
-            )));
+            ));
         }
     }
-    let last = sqlx::query_as::<_, (i64, i64)>(
-        "SELECT seq, first_sample + n_samples FROM recording_blocks WHERE session_id = ? ORDER BY seq DESC LIMIT 1",
-    )
-    .bind(b.session_id)
-    .fetch_optional(&mut *tx)
-    .await?;
-    if let Some((last_seq, end)) = last {
+    if let Some((last_seq, end)) = st.last {
         if b.seq <= last_seq {
-            return Ok(Some((
+            return Some((
                 "seq",
                 format!(
                     "seq {} is not after the last stored seq {last_seq} (seq must increase)",
                     b.seq
                 ),
-            )));
+            ));
         }
         if b.first_sample < end {
-            return Ok(Some((
+            return Some((
                 "first_sample",
                 format!(
                     "first_sample {} overlaps the stored samples (the previous block ends at {end}; first_sample must be >= {end})",
                     b.first_sample
                 ),
-            )));
+            ));
         }
     }
     let elapsed_s = (now_ms - started_ms).max(0) as f64 / 1000.0;
     let max_end = ((elapsed_s + MAX_LEAD_S) * b.sample_rate_hz).ceil();
     let block_end = b.first_sample.saturating_add(b.n_samples);
     if block_end as f64 > max_end {
-        return Ok(Some((
+        return Some((
             "first_sample",
             format!(
                 "first_sample {} + n_samples {} = {block_end} is beyond the session's clock: at most {max_end} ({elapsed_s:.1} s since start + {MAX_LEAD_S} s at {} Hz)",
                 b.first_sample, b.n_samples, b.sample_rate_hz
             ),
-        )));
+        ));
     }
-    Ok(None)
+    None
 }
 
 /// Whether an already stored block with this batch's (session, seq) is the same block.
@@ -223,8 +264,8 @@ pub enum GroupError {
 /// copies the WAL into the database file and syncs it inside whichever commit crosses the
 /// threshold, which would stall a whole group of acks. [`checkpoint_wal`] does it off the
 /// commit path instead.
-pub async fn ingest_connection(db: &SqlitePool) -> sqlx::Result<SqliteConnection> {
-    let mut conn = db.acquire().await?.detach();
+pub async fn ingest_connection(db: &Db) -> sqlx::Result<SqliteConnection> {
+    let mut conn = db.write_pool().acquire().await?.detach();
     sqlx::query("PRAGMA wal_autocheckpoint = 0")
         .execute(&mut conn)
         .await?;
@@ -258,11 +299,27 @@ pub async fn store_batches(
         .map_err(GroupError::Transaction)?;
     let mut outcomes = Vec::with_capacity(batches.len());
     let mut learned: Vec<(i64, f64, &str)> = Vec::new();
+    let mut ids: Vec<i64> = batches.iter().map(|b| b.session_id).collect();
+    ids.sort_unstable();
+    ids.dedup();
+    let mut streams = streams(&mut tx, &ids)
+        .await
+        .map_err(GroupError::Transaction)?;
     for (index, b) in batches.iter().enumerate() {
         let fail = |source| GroupError::Batch { index, source };
         // A resend of a stored block is acknowledged again (also after the stop); the same
-        // seq with other samples is refused.
-        match stored_as(&mut tx, b).await.map_err(fail)? {
+        // seq with other samples is refused. Only a seq at or below the last stored one can
+        // be stored already.
+        let maybe_stored = streams
+            .get(&b.session_id)
+            .and_then(|st| st.last)
+            .is_some_and(|(last_seq, _)| b.seq <= last_seq);
+        let stored = if maybe_stored {
+            stored_as(&mut tx, b).await.map_err(fail)?
+        } else {
+            None
+        };
+        match stored {
             Some(true) => {
                 outcomes.push(BatchOutcome::Stored(Stored::Duplicate));
                 continue;
@@ -279,7 +336,10 @@ pub async fn store_batches(
             }
             None => {}
         }
-        if let Some((field, reason)) = continuity(&mut tx, b, now_ms).await.map_err(fail)? {
+        // A missing session fails at the insert (foreign key), as before.
+        if let Some(st) = streams.get(&b.session_id)
+            && let Some((field, reason)) = continuity(st, b, now_ms)
+        {
             outcomes.push(BatchOutcome::Refused { field, reason });
             continue;
         }
@@ -334,6 +394,9 @@ pub async fn store_batches(
         .execute(&mut *tx)
         .await
         .map_err(fail)?;
+        if let Some(st) = streams.get_mut(&b.session_id) {
+            st.last = Some((b.seq, b.first_sample.saturating_add(b.n_samples)));
+        }
         outcomes.push(BatchOutcome::Stored(if done.rows_affected() == 1 {
             Stored::New
         } else {

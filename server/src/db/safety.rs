@@ -7,6 +7,7 @@
 //! therapist of its patient, or — when it has no patient — to the therapist of its agent.
 //! Owns: these queries. Must not touch: how events are received (`crate::agents`).
 
+use super::Db;
 use sqlx::SqlitePool;
 
 /// One event with its patient and acknowledgement (if any).
@@ -100,12 +101,14 @@ pub enum AckOutcome {
 /// Store the acknowledgement of event `id` (the caller checked it is `therapist_id`'s). The
 /// primary key makes a second acknowledgement — also a concurrent one — `AlreadyAcknowledged`.
 pub async fn acknowledge(
-    db: &SqlitePool,
+    db: &Db,
     id: i64,
     therapist_id: i64,
     note: Option<&str>,
     now_ms: i64,
 ) -> sqlx::Result<AckOutcome> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query!(
         "INSERT INTO safety_event_acks (event_id, therapist_id, acknowledged_ms, note) VALUES (?, ?, ?, ?) ON CONFLICT (event_id) DO NOTHING",
         id,

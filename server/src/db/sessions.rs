@@ -3,6 +3,7 @@
 //! The schema enforces the transitions (trigger) and one running TIL per therapist (partial
 //! unique index); the conditional updates here make a lost race an ordinary "not changed".
 
+use super::Db;
 use sqlx::SqlitePool;
 
 #[derive(Debug, Clone)]
@@ -38,7 +39,9 @@ pub struct NewSession<'a> {
     pub auto_start: bool,
 }
 
-pub async fn create(db: &SqlitePool, s: &NewSession<'_>, now_ms: i64) -> sqlx::Result<i64> {
+pub async fn create(db: &Db, s: &NewSession<'_>, now_ms: i64) -> sqlx::Result<i64> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query(
         "INSERT INTO sessions (therapist_id, patient_id, task_id, kind, scheduled_start_ms, scheduled_end_ms, home_agent_id, master_agent_id, auto_start, created_ms) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
     )
@@ -110,11 +113,13 @@ pub enum Started {
 /// `sqlx::query` (checked at run time by the tests) rather than `query!`, to add the guard
 /// without regenerating the offline data.
 pub async fn start(
-    db: &SqlitePool,
+    db: &Db,
     id: i64,
     prescription_id: Option<i64>,
     now_ms: i64,
 ) -> sqlx::Result<Started> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     // A blocking session that ends between the `UPDATE` and the look-up leaves no reason:
     // try again (twice; a third miss is reported as not scheduled, the safe answer).
     for _ in 0..3 {
@@ -171,12 +176,9 @@ pub async fn start(
 }
 
 /// running → completed (no reason) or aborted (with reason). `Ok(false)` if not running.
-pub async fn stop(
-    db: &SqlitePool,
-    id: i64,
-    abort_reason: Option<&str>,
-    now_ms: i64,
-) -> sqlx::Result<bool> {
+pub async fn stop(db: &Db, id: i64, abort_reason: Option<&str>, now_ms: i64) -> sqlx::Result<bool> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query!(
         "UPDATE sessions SET state = CASE WHEN ?1 IS NULL THEN 'completed' ELSE 'aborted' END, abort_reason = ?1, ended_ms = ?2 WHERE id = ?3 AND state = 'running'",
         abort_reason,
@@ -274,7 +276,9 @@ pub async fn overdue_tool_sessions(db: &SqlitePool, now_ms: i64) -> sqlx::Result
 }
 
 /// scheduled → cancelled with `reason`. `Ok(false)` if not scheduled.
-pub async fn cancel(db: &SqlitePool, id: i64, reason: &str, now_ms: i64) -> sqlx::Result<bool> {
+pub async fn cancel(db: &Db, id: i64, reason: &str, now_ms: i64) -> sqlx::Result<bool> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query(
         "UPDATE sessions SET state = 'cancelled', cancel_reason = ?1, ended_ms = ?2 WHERE id = ?3 AND state = 'scheduled'",
     )
@@ -287,7 +291,9 @@ pub async fn cancel(db: &SqlitePool, id: i64, reason: &str, now_ms: i64) -> sqlx
 }
 
 /// scheduled → missed (its end passed unstarted). `Ok(false)` if not scheduled.
-pub async fn mark_missed(db: &SqlitePool, id: i64, now_ms: i64) -> sqlx::Result<bool> {
+pub async fn mark_missed(db: &Db, id: i64, now_ms: i64) -> sqlx::Result<bool> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query(
         "UPDATE sessions SET state = 'missed', ended_ms = ?1 WHERE id = ?2 AND state = 'scheduled'",
     )
@@ -299,12 +305,9 @@ pub async fn mark_missed(db: &SqlitePool, id: i64, now_ms: i64) -> sqlx::Result<
 }
 
 /// A scheduled session's new interval. `Ok(false)` if not scheduled.
-pub async fn reschedule(
-    db: &SqlitePool,
-    id: i64,
-    start_ms: i64,
-    end_ms: i64,
-) -> sqlx::Result<bool> {
+pub async fn reschedule(db: &Db, id: i64, start_ms: i64, end_ms: i64) -> sqlx::Result<bool> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     let done = sqlx::query(
         "UPDATE sessions SET scheduled_start_ms = ?1, scheduled_end_ms = ?2 WHERE id = ?3 AND state = 'scheduled'",
     )
@@ -340,7 +343,7 @@ pub struct SessionEvent {
 
 /// Append a step to session `session_id`'s timeline.
 pub async fn add_event(
-    db: &SqlitePool,
+    db: &Db,
     session_id: i64,
     at_ms: i64,
     event: &str,
@@ -348,6 +351,8 @@ pub async fn add_event(
     actor_id: Option<i64>,
     detail: Option<&str>,
 ) -> sqlx::Result<()> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     sqlx::query(
         "INSERT INTO session_events (session_id, at_ms, event, actor, actor_id, detail) VALUES (?, ?, ?, ?, ?, ?)",
     )
@@ -397,7 +402,9 @@ pub async fn auto_start(db: &SqlitePool, id: i64) -> sqlx::Result<bool> {
 }
 
 /// Make running TOOL session `id` automatic: the scheduler completes it at its end.
-pub async fn make_automatic(db: &SqlitePool, id: i64) -> sqlx::Result<()> {
+pub async fn make_automatic(db: &Db, id: i64) -> sqlx::Result<()> {
+    let turn = db.writing().await;
+    let db = turn.pool();
     sqlx::query(
         "UPDATE sessions SET auto_start = 1 WHERE id = ? AND kind = 'TOOL' AND state = 'running'",
     )

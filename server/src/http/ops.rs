@@ -22,7 +22,7 @@ pub struct Health {
     responses((status = 200, body = Health), (status = 503, body = Health)))]
 pub async fn healthz(State(state): State<AppState>) -> impl IntoResponse {
     let database = sqlx::query_scalar::<_, i64>("SELECT 1")
-        .fetch_one(&state.db)
+        .fetch_one(&*state.db)
         .await
         .is_ok();
     let status = if database {

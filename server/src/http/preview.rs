@@ -164,7 +164,7 @@ async fn has_blocks(state: &AppState, session_id: i64) -> Result<bool, ApiError>
     let n: i64 =
         sqlx::query_scalar("SELECT COUNT(*) FROM recording_blocks WHERE session_id = ? LIMIT 1")
             .bind(session_id)
-            .fetch_one(&state.db)
+            .fetch_one(&*state.db)
             .await?;
     Ok(n > 0)
 }
@@ -206,7 +206,7 @@ async fn tool_sessions(
     )
     .bind(patient_id)
     .bind(task_id)
-    .fetch_all(&state.db)
+    .fetch_all(&*state.db)
     .await?)
 }
 

@@ -242,7 +242,7 @@ fn io_err(e: impl std::fmt::Display) -> std::io::Error {
 /// Visit every block of the recording in sequence order, a page at a time.
 fn for_each_block(
     handle: &tokio::runtime::Handle,
-    db: &sqlx::SqlitePool,
+    db: &crate::db::Db,
     session_id: i64,
     n_channels: usize,
     mut visit: impl FnMut(&Block) -> std::io::Result<()>,
@@ -274,7 +274,7 @@ fn for_each_block(
 
 fn produce(
     handle: &tokio::runtime::Handle,
-    db: &sqlx::SqlitePool,
+    db: &crate::db::Db,
     session_id: i64,
     rate_hz: f64,
     n_channels: usize,

@@ -27,8 +27,8 @@ use crate::clinic::events::BoxFuture;
 use crate::clinic::prescriptions::{AxisImpedance, ZETA_MIN, validate_axes};
 use crate::clinic::{ClinicEvent, Outcome, SessionKind, Subscriber};
 use crate::db;
+use crate::db::Db;
 use crate::recording::Block;
-use sqlx::SqlitePool;
 
 /// Blocks read from the database per query while loading a recording.
 const PAGE: i64 = 64;
@@ -71,7 +71,7 @@ impl From<sqlx::Error> for JobError {
 /// now can be requested again with `POST /sessions/{id}/identify`.
 #[derive(Debug)]
 pub struct Trigger {
-    pub db: SqlitePool,
+    pub db: Db,
 }
 
 impl Subscriber for Trigger {
@@ -92,7 +92,7 @@ impl Subscriber for Trigger {
 
 /// Claim the job of `session_id` and start it if it was not pending or done. Returns whether
 /// a run was started.
-pub async fn request(db: &SqlitePool, session_id: i64) -> sqlx::Result<bool> {
+pub async fn request(db: &Db, session_id: i64) -> sqlx::Result<bool> {
     let claimed = db::identification_jobs::claim(db, session_id, db::now_ms()).await?;
     if claimed {
         spawn(db.clone(), session_id);
@@ -101,7 +101,7 @@ pub async fn request(db: &SqlitePool, session_id: i64) -> sqlx::Result<bool> {
 }
 
 /// Run the (already claimed, pending) job of `session_id` in the background.
-pub fn spawn(db: SqlitePool, session_id: i64) -> tokio::task::JoinHandle<()> {
+pub fn spawn(db: Db, session_id: i64) -> tokio::task::JoinHandle<()> {
     tokio::spawn(async move {
         if let Err(e) = run(&db, session_id).await {
             tracing::warn!(session_id, code = e.code, message = %e.message, "identification job failed");
@@ -203,7 +203,7 @@ fn to_json<T: Serialize>(value: &T) -> Result<String, JobError> {
     })
 }
 
-async fn run(db: &SqlitePool, session_id: i64) -> Result<(), JobError> {
+async fn run(db: &Db, session_id: i64) -> Result<(), JobError> {
     let Some(session) = db::sessions::get(db, session_id).await? else {
         return Err(JobError::new("internal", "session vanished"));
     };
@@ -252,11 +252,7 @@ async fn run(db: &SqlitePool, session_id: i64) -> Result<(), JobError> {
 }
 
 /// Read the whole recording, checking its layout and that the blocks are contiguous.
-async fn load(
-    db: &SqlitePool,
-    session_id: i64,
-    axes: &[String],
-) -> Result<(f64, Vec<AxisData>), JobError> {
+async fn load(db: &Db, session_id: i64, axes: &[String]) -> Result<(f64, Vec<AxisData>), JobError> {
     let Some(mut reader) = RecordingReader::open(db, session_id, axes).await? else {
         return Err(JobError::new(
             "no_recording",
@@ -290,11 +286,7 @@ pub(crate) struct RecordingReader {
 
 impl RecordingReader {
     /// `None` while the session has no recording; an error when its layout lacks an axis.
-    pub async fn open(
-        db: &SqlitePool,
-        session_id: i64,
-        axes: &[String],
-    ) -> Result<Option<Self>, JobError> {
+    pub async fn open(db: &Db, session_id: i64, axes: &[String]) -> Result<Option<Self>, JobError> {
         let Some(layout) = db::recording_export::layout(db, session_id).await? else {
             return Ok(None);
         };
@@ -337,7 +329,7 @@ impl RecordingReader {
     }
 
     /// Append every block committed after the last one read; returns how many were read.
-    pub async fn pull(&mut self, db: &SqlitePool) -> Result<usize, JobError> {
+    pub async fn pull(&mut self, db: &Db) -> Result<usize, JobError> {
         let mut read = 0;
         loop {
             let page =

@@ -26,8 +26,8 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use crate::db::Db;
 use lar_core::identify::{IdentifyConfig, Method, identify_axis};
-use sqlx::SqlitePool;
 use tokio::sync::Notify;
 
 use super::identification::{AxisData, RecordingReader};
@@ -58,7 +58,7 @@ struct Track {
 /// The live identification of every running TIL session: subscribed to the clinic's events.
 #[derive(Debug)]
 pub struct LiveIdentifier {
-    db: SqlitePool,
+    db: Db,
     sink: Arc<dyn EstimateSink>,
     settings: EstimateSettings,
     tracks: Mutex<HashMap<i64, Track>>,
@@ -66,7 +66,7 @@ pub struct LiveIdentifier {
 }
 
 impl LiveIdentifier {
-    pub fn new(db: SqlitePool, sink: Arc<dyn EstimateSink>, settings: EstimateSettings) -> Self {
+    pub fn new(db: Db, sink: Arc<dyn EstimateSink>, settings: EstimateSettings) -> Self {
         Self {
             db,
             sink,

@@ -9,10 +9,10 @@ pub mod identification;
 pub mod live_identification;
 pub mod scheduler;
 
-use sqlx::SqlitePool;
+use crate::db::Db;
 
 /// Restart the jobs that were pending when the server last stopped.
-pub async fn resume_pending(db: &SqlitePool) {
+pub async fn resume_pending(db: &Db) {
     match crate::db::identification_jobs::pending(db).await {
         Ok(ids) => {
             for id in ids {

@@ -17,7 +17,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Duration;
 
-use sqlx::SqlitePool;
+use crate::db::Db;
 
 use crate::clinic::{self, Actor, ClinicError, EventBus, Outcome, Presence, Session};
 use crate::db;
@@ -25,7 +25,7 @@ use crate::db;
 /// What the scheduler works with.
 #[derive(Debug, Clone)]
 pub struct Scheduler {
-    pub db: SqlitePool,
+    pub db: Db,
     pub events: Arc<EventBus>,
     pub presence: Arc<dyn Presence>,
 }

@@ -57,7 +57,7 @@ pub trait AgentPresence: Send + Sync + std::fmt::Debug {
 /// the server's shutdown signal.
 #[derive(Clone, Debug)]
 pub struct LiveContext {
-    pub db: sqlx::SqlitePool,
+    pub db: crate::db::Db,
     pub live: Arc<LiveHub>,
     pub presence: Arc<dyn AgentPresence>,
     pub shutdown: tokio::sync::watch::Receiver<bool>,

@@ -15,11 +15,11 @@ async fn patient_data_access_is_audited_granted_or_denied() {
     let a = s.signed_in("a@clinic.test").await;
     let b = s.signed_in("b@clinic.test").await;
     let a_id: i64 = sqlx::query_scalar("SELECT id FROM therapists WHERE email = 'a@clinic.test'")
-        .fetch_one(&s.pool)
+        .fetch_one(&*s.pool)
         .await
         .expect("a");
     let b_id: i64 = sqlx::query_scalar("SELECT id FROM therapists WHERE email = 'b@clinic.test'")
-        .fetch_one(&s.pool)
+        .fetch_one(&*s.pool)
         .await
         .expect("b");
     let p = patient(&s, &a, "P").await;
@@ -78,12 +78,12 @@ async fn the_audit_log_refuses_update_and_delete() {
     let before = server::db::audit::all(&s.pool).await.expect("rows");
     assert!(!before.is_empty());
     let err = sqlx::query("UPDATE audit_log SET outcome = 'denied'")
-        .execute(&s.pool)
+        .execute(s.pool.write_pool())
         .await
         .expect_err("update refused");
     assert!(err.to_string().contains("append-only"), "{err}");
     let err = sqlx::query("DELETE FROM audit_log")
-        .execute(&s.pool)
+        .execute(s.pool.write_pool())
         .await
         .expect_err("delete refused");
     assert!(err.to_string().contains("append-only"), "{err}");
@@ -107,7 +107,7 @@ async fn every_connection_has_wal_full_sync_and_foreign_keys() {
     }
     // Foreign keys are enforced.
     let err = sqlx::query("INSERT INTO patients (therapist_id, name, date_of_birth, created_ms) VALUES (999, 'x', '1950-01-01', 0)")
-        .execute(&s.pool)
+        .execute(s.pool.write_pool())
         .await
         .expect_err("dangling therapist refused");
     assert!(err.to_string().contains("FOREIGN KEY"), "{err}");
@@ -191,7 +191,7 @@ async fn denied_session_accesses_and_every_safety_action_are_audited() {
         async move {
             sqlx::query_scalar::<_, i64>("SELECT id FROM therapists WHERE email = ?")
                 .bind(email)
-                .fetch_one(&pool)
+                .fetch_one(&*pool)
                 .await
                 .expect("therapist")
         }

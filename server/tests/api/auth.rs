@@ -83,7 +83,7 @@ async fn login_sets_a_strict_http_only_cookie_and_logout_ends_the_session() {
     )
     .bind(value.as_bytes())
     .bind(value)
-    .fetch_one(&s.pool)
+    .fetch_one(&*s.pool)
     .await
     .expect("query");
     assert_eq!(stored, 0);
@@ -125,7 +125,7 @@ async fn sessions_expire_when_idle_and_absolutely() {
     assert_eq!(with_cookie(&s, &cookie).await, StatusCode::OK);
     sqlx::query("UPDATE auth_sessions SET last_seen_ms = last_seen_ms - ? - 1000")
         .bind(idle_ms)
-        .execute(&s.pool)
+        .execute(s.pool.write_pool())
         .await
         .expect("age");
     assert_eq!(with_cookie(&s, &cookie).await, StatusCode::UNAUTHORIZED);
@@ -136,12 +136,12 @@ async fn sessions_expire_when_idle_and_absolutely() {
     ));
     sqlx::query("UPDATE auth_sessions SET created_ms = created_ms - ? - 1000")
         .bind(absolute_ms)
-        .execute(&s.pool)
+        .execute(s.pool.write_pool())
         .await
         .expect("age");
     assert_eq!(with_cookie(&s, &cookie).await, StatusCode::UNAUTHORIZED);
     let left: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM auth_sessions")
-        .fetch_one(&s.pool)
+        .fetch_one(&*s.pool)
         .await
         .expect("count");
     assert_eq!(left, 0, "expired sessions are deleted on use");
@@ -183,13 +183,13 @@ async fn api_tokens_authenticate_scripts_and_are_stored_hashed() {
     )
     .bind(&token)
     .bind(&token)
-    .fetch_one(&s.pool)
+    .fetch_one(&*s.pool)
     .await
     .expect("query");
     assert_eq!(plain, 0);
     let hashed: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM api_tokens WHERE token_hash = ?")
         .bind(server::auth::secret::hash(&token))
-        .fetch_one(&s.pool)
+        .fetch_one(&*s.pool)
         .await
         .expect("query");
     assert_eq!(hashed, 1);
@@ -284,7 +284,7 @@ async fn sign_in_attempts_are_limited_per_client_and_email_and_never_lock_others
     // Once the window is over, the attacker's address may try again.
     sqlx::query("UPDATE login_throttle SET window_start_ms = window_start_ms - ?")
         .bind(i64::try_from(s.settings.login_failure_window.as_millis()).expect("ms") + 1000)
-        .execute(&s.pool)
+        .execute(s.pool.write_pool())
         .await
         .expect("age");
     assert_eq!(
@@ -434,7 +434,7 @@ async fn api_tokens_expire_and_are_listed_and_revoked_and_a_password_change_revo
     sqlx::query("UPDATE api_tokens SET expires_ms = ? WHERE id = ?")
         .bind(server::db::now_ms() - 1)
         .bind(old)
-        .execute(&s.pool)
+        .execute(s.pool.write_pool())
         .await
         .expect("age");
     assert_eq!(works(old_token).await, StatusCode::UNAUTHORIZED);
@@ -502,7 +502,7 @@ async fn production_settings_hash_at_required_strength() {
     .await;
     s.therapist("strong@clinic.test").await;
     let phc: String = sqlx::query_scalar("SELECT password_hash FROM therapists")
-        .fetch_one(&s.pool)
+        .fetch_one(&*s.pool)
         .await
         .expect("hash");
     assert!(phc.starts_with("$argon2id$v=19$m=19456,t=2,p=1$"), "{phc}");

@@ -12,7 +12,7 @@ pub const PASSWORD: &str = "correct horse battery";
 
 pub struct TestServer {
     pub addr: SocketAddr,
-    pub pool: sqlx::SqlitePool,
+    pub pool: server::db::Db,
     pub settings: Settings,
     _dir: tempfile::TempDir,
     _stop: oneshot::Sender<()>,

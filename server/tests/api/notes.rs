@@ -96,7 +96,10 @@ async fn notes_are_appended_with_author_and_time_and_listed_in_the_patients_time
         "UPDATE clinical_notes SET text = 'edited'",
         "DELETE FROM clinical_notes",
     ] {
-        let err = sqlx::query(sql).execute(&s.pool).await.expect_err(sql);
+        let err = sqlx::query(sql)
+            .execute(s.pool.write_pool())
+            .await
+            .expect_err(sql);
         assert!(err.to_string().contains("append-only"), "{err}");
     }
     // Another therapist sees none of it and cannot add to it.
@@ -118,7 +121,7 @@ async fn notes_are_appended_with_author_and_time_and_listed_in_the_patients_time
     .await;
     assert_eq!(status, StatusCode::NOT_FOUND);
     let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM clinical_notes")
-        .fetch_one(&s.pool)
+        .fetch_one(&*s.pool)
         .await
         .expect("count");
     assert_eq!(n, 2);

@@ -220,6 +220,43 @@ async fn a_group_commit_stores_many_sessions_batches_once_or_nothing() {
         ]
     );
 
+    // The continuity rules see the blocks stored earlier in the same group: an overlap with
+    // the block just stored, a seq below it and the same seq with other samples are refused,
+    // and the group goes on.
+    let mut overlapping = batch(b, 4, 1000.0);
+    overlapping.first_sample = 3500;
+    let mut other_samples = batch(b, 3, 1000.0);
+    other_samples.data = second(7).encode().expect("encode");
+    let mut behind = batch(b, 1, 1000.0);
+    behind.first_sample = 5000;
+    let rules = [
+        batch(b, 3, 1000.0),
+        overlapping,
+        other_samples,
+        batch(b, 5, 1000.0),
+    ];
+    let refs: Vec<_> = rules.iter().collect();
+    let out = recordings::store_batches(&mut conn, &refs, &mut known, 0)
+        .await
+        .expect("committed");
+    let fields: Vec<_> = out
+        .iter()
+        .map(|o| match o {
+            BatchOutcome::Refused { field, .. } => *field,
+            BatchOutcome::Stored(Stored::New) => "new",
+            _ => "other",
+        })
+        .collect();
+    assert_eq!(fields, ["new", "first_sample", "seq", "new"], "{out:?}");
+    let refs = [&behind];
+    let out = recordings::store_batches(&mut conn, &refs, &mut known, 0)
+        .await
+        .expect("committed");
+    assert!(
+        matches!(&out[0], BatchOutcome::Refused { field: "seq", reason } if reason.contains("not after the last stored seq 5")),
+        "{out:?}"
+    );
+
     // A batch that cannot be stored (no such session) rolls the whole group back.
     let bad = [batch(a, 2, 1000.0), batch(9999, 0, 1000.0)];
     let refs: Vec<_> = bad.iter().collect();
@@ -246,7 +283,7 @@ async fn a_group_commit_stores_many_sessions_batches_once_or_nothing() {
         [0, 1],
         "a's seq 2 was rolled back with the group"
     );
-    assert_eq!(seqs(b).await, [0, 2]);
+    assert_eq!(seqs(b).await, [0, 2, 3, 5]);
 }
 
 #[tokio::test]

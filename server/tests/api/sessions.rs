@@ -80,7 +80,7 @@ async fn state_machine_allows_only_scheduled_running_completed_or_aborted() {
     // The schema refuses illegal transitions even outside the API.
     let err = sqlx::query("UPDATE sessions SET state = 'running' WHERE id = ?")
         .bind(sid)
-        .execute(&s.pool)
+        .execute(s.pool.write_pool())
         .await
         .expect_err("completed -> running refused");
     assert!(
@@ -318,7 +318,7 @@ async fn concurrent_til_starts_admit_exactly_one() {
         .count();
     assert_eq!((ok, conflict), (1, ids.len() - 1), "{statuses:?}");
     let running: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM sessions WHERE state = 'running'")
-        .fetch_one(&s.pool)
+        .fetch_one(&*s.pool)
         .await
         .expect("count");
     assert_eq!(running, 1);

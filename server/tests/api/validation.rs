@@ -296,7 +296,7 @@ async fn unknown_routes_and_internal_details_stay_json_and_generic() {
     // Break the database under the server: errors become a fixed message.
     let c = s.signed_in("a@clinic.test").await;
     sqlx::query("DROP TABLE api_tokens")
-        .execute(&s.pool)
+        .execute(s.pool.write_pool())
         .await
         .expect("drop");
     let (status, body) = call(

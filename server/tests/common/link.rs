@@ -71,7 +71,7 @@ impl HomeUploader {
     /// until the server has stored them all.
     pub async fn upload(
         &self,
-        pool: &sqlx::SqlitePool,
+        pool: &server::db::Db,
         session_id: i64,
         n: u64,
         values: impl Fn(u64) -> [f64; 5],

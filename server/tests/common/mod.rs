@@ -137,7 +137,7 @@ pub struct Clinic {
     pub _dir: tempfile::TempDir,
     pub db_url: String,
     /// The test's own pool on the same file (for assertions).
-    pub pool: sqlx::SqlitePool,
+    pub pool: server::db::Db,
     pub spool_dir: std::path::PathBuf,
 }
 

@@ -6,30 +6,30 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 /// `(seq, first_sample, n_samples)` of a session's stored blocks, in seq order.
-pub async fn block_rows(pool: &sqlx::SqlitePool, sid: i64) -> Vec<(i64, i64, i64)> {
+pub async fn block_rows(pool: &server::db::Db, sid: i64) -> Vec<(i64, i64, i64)> {
     sqlx::query_as::<_, (i64, i64, i64)>(
         "SELECT seq, first_sample, n_samples FROM recording_blocks WHERE session_id = ? ORDER BY seq",
     )
     .bind(sid)
-    .fetch_all(pool)
+    .fetch_all(&**pool)
     .await
     .expect("blocks")
 }
 
 /// How many samples of a session are stored (the sum over its blocks; 0 before the first).
-pub async fn stored_sample_count(pool: &sqlx::SqlitePool, sid: i64) -> i64 {
+pub async fn stored_sample_count(pool: &server::db::Db, sid: i64) -> i64 {
     sqlx::query_scalar::<_, i64>(
         "SELECT COALESCE(SUM(n_samples), 0) FROM recording_blocks WHERE session_id = ?",
     )
     .bind(sid)
-    .fetch_one(pool)
+    .fetch_one(&**pool)
     .await
     .expect("db")
 }
 
 /// Poll until the session has at least `n` stored blocks; returns them.
 pub async fn wait_blocks(
-    pool: &sqlx::SqlitePool,
+    pool: &server::db::Db,
     sid: i64,
     n: usize,
     timeout: Duration,
@@ -52,13 +52,13 @@ pub async fn wait_blocks(
 /// A session's recording decoded from the database: its channel names and, per sample in
 /// block order, `(sample index, values)`.
 pub async fn stored_samples(
-    pool: &sqlx::SqlitePool,
+    pool: &server::db::Db,
     sid: i64,
 ) -> (Vec<String>, Vec<(u64, Vec<f64>)>) {
     let (channels,) =
         sqlx::query_as::<_, (String,)>("SELECT channels FROM recordings WHERE session_id = ?")
             .bind(sid)
-            .fetch_one(pool)
+            .fetch_one(&**pool)
             .await
             .expect("recording");
     let channels: Vec<String> = serde_json::from_str(&channels).expect("channel list");
@@ -66,7 +66,7 @@ pub async fn stored_samples(
         "SELECT data FROM recording_blocks WHERE session_id = ? ORDER BY seq",
     )
     .bind(sid)
-    .fetch_all(pool)
+    .fetch_all(&**pool)
     .await
     .expect("blocks");
     let mut out = Vec::new();
@@ -84,7 +84,7 @@ pub async fn stored_samples(
 }
 
 /// The stored channel `name` of a session's recording at full rate, by sample index.
-pub async fn stored_channel(pool: &sqlx::SqlitePool, sid: i64, name: &str) -> BTreeMap<u64, f64> {
+pub async fn stored_channel(pool: &server::db::Db, sid: i64, name: &str) -> BTreeMap<u64, f64> {
     let (channels, samples) = stored_samples(pool, sid).await;
     let k = channels.iter().position(|c| c == name).expect(name);
     samples.into_iter().map(|(i, v)| (i, v[k])).collect()
@@ -92,10 +92,10 @@ pub async fn stored_channel(pool: &sqlx::SqlitePool, sid: i64, name: &str) -> BT
 
 /// File a pooled Y-axis identification (M 1.9, B 55, K 1450 with 95 % intervals 1.8–2.0,
 /// 50–60, 1400–1500) for TIL session `til`, with the minimal recording it belongs to.
-pub async fn store_til_identification(pool: &sqlx::SqlitePool, til: i64) {
+pub async fn store_til_identification(pool: &server::db::Db, til: i64) {
     sqlx::query("INSERT INTO recordings (session_id, sample_rate_hz, channels, created_ms) VALUES (?, 1000.0, '[\"t_s\",\"y_m\",\"fy_n\"]', 0)")
         .bind(til)
-        .execute(pool)
+        .execute(pool.write_pool())
         .await
         .expect("recording");
     let row = server::db::identifications::Identification {

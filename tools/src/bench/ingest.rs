@@ -173,8 +173,24 @@ pub struct Report {
     pub problems: Vec<String>,
     /// Every acknowledged sample stored exactly once, nothing lost, no agent failed.
     pub verified: bool,
-    /// `verified` and ack p99 ≤ 50 ms.
+    /// The clinic's REST writes during the measured window (`--rest-sessions`).
+    pub rest: RestUnderLoad,
+    /// `verified` and ack p99 ≤ 50 ms, and with `--rest-sessions` every REST call 2xx with
+    /// p99 ≤ 100 ms.
     pub target_met: bool,
+}
+
+/// `POST /sessions/{id}/start` and `/stop` calls made while the agents stream.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RestUnderLoad {
+    pub sessions: u32,
+    pub calls: usize,
+    /// Calls answered with anything but 2xx, or not answered.
+    pub failed: usize,
+    /// `METHOD path: status` of the failed calls (at most 10).
+    pub failures: Vec<String>,
+    /// Request → complete response, every call.
+    pub latency: Latency,
 }
 
 impl Report {
@@ -243,11 +259,27 @@ impl Report {
             self.rejected_batches,
             self.failed_agents
         );
+        if self.rest.sessions > 0 {
+            out += &l("REST start/stop", &self.rest.latency);
+            out += &format!(
+                "{:<24} {} sessions started and stopped, {} calls, {} not 2xx {:?}\n",
+                "REST under load",
+                self.rest.sessions,
+                self.rest.calls,
+                self.rest.failed,
+                self.rest.failures
+            );
+        }
         for p in &self.problems {
             out += &format!("problem: {p}\n");
         }
+        let rest_target = if self.rest.sessions > 0 {
+            ", every REST call 2xx with p99 ≤ 100 ms"
+        } else {
+            ""
+        };
         out += &format!(
-            "verified (every acked sample stored exactly once, none lost): {}\ntarget (verified and ack p99 ≤ 50 ms): {}\n",
+            "verified (every acked sample stored exactly once, none lost): {}\ntarget (verified and ack p99 ≤ 50 ms{rest_target}): {}\n",
             self.verified, self.target_met
         );
         out
@@ -317,7 +349,21 @@ pub async fn run(args: &BenchIngestArgs) -> anyhow::Result<Report> {
     let child = Child::start(&bin, &db_url, &args.serve_arg).await?;
     // The child is stopped inside, before the verification; on an early error it is killed
     // when dropped.
-    let mut report = drive(args, batch_samples, child, &db_url).await?;
+    let log = child.log.clone();
+    let mut report = drive(args, batch_samples, child, &db_url)
+        .await
+        .map_err(|e| {
+            // The server's own account of a failure is in its log: show its last warnings.
+            let tail = log
+                .lock()
+                .map(|l| l.1.iter().cloned().collect::<Vec<_>>().join("\n"))
+                .unwrap_or_default();
+            if tail.is_empty() {
+                e
+            } else {
+                e.context(format!("the server's last warnings:\n{tail}"))
+            }
+        })?;
     report.loadavg_before = loadavg_before;
     Ok(report)
 }
@@ -503,6 +549,10 @@ async fn drive(
     for i in 0..args.agents {
         setups.push(api.agent_with_session(i).await?);
     }
+    let mut rest_sessions = Vec::new();
+    for i in 0..args.rest_sessions {
+        rest_sessions.push(api.agent_with_session(args.agents + i).await?.session_id);
+    }
 
     // Start every agent's link client; each reports when welcomed, then waits for its
     // session's start. Each has a spool of its own, removed after the run.
@@ -560,7 +610,15 @@ async fn drive(
     tokio::time::sleep_until(warmup_end.into()).await;
     let cpu0 = proc_cpu_s(&child.pid.to_string())?;
     let gen0 = proc_cpu_s("self")?;
+    let rest = tokio::spawn(rest_under_load(
+        api.clone(),
+        rest_sessions,
+        Duration::from_secs(args.seconds),
+    ));
     tokio::time::sleep_until(end.into()).await;
+    let rest = rest
+        .await
+        .map_err(|e| anyhow!("the REST load task failed: {e}"))?;
     let cpu1 = proc_cpu_s(&child.pid.to_string())?;
     let gen1 = proc_cpu_s("self")?;
     let window_s = end.duration_since(warmup_end).as_secs_f64();
@@ -652,7 +710,11 @@ async fn drive(
         max_in_flight: args.max_in_flight,
         offered_samples_per_s: f64::from(args.agents) * SAMPLE_RATE_HZ,
         sustained_samples_per_s: window_samples as f64 / window_s,
-        target_met: verified && ack_latency.n > 0 && ack_latency.p99_ms <= 50.0,
+        target_met: verified
+            && ack_latency.n > 0
+            && ack_latency.p99_ms <= 50.0
+            && (rest.sessions == 0 || (rest.failed == 0 && rest.latency.p99_ms <= 100.0)),
+        rest,
         ack_latency,
         batch_age_at_ack: Latency::of(age_ms),
         server: ServerUsage {
@@ -685,7 +747,44 @@ async fn drive(
     })
 }
 
+/// Start and stop each of `sessions` through the REST API, one session after another, the
+/// starts spread evenly over `window` (a clinic's writes while the agents stream).
+async fn rest_under_load(api: Api, sessions: Vec<i64>, window: Duration) -> RestUnderLoad {
+    let mut out = RestUnderLoad {
+        sessions: u32::try_from(sessions.len()).unwrap_or(u32::MAX),
+        ..RestUnderLoad::default()
+    };
+    let mut latency_ms = Vec::new();
+    let t0 = Instant::now();
+    let n = sessions.len().max(1) as f64;
+    for (k, id) in sessions.iter().enumerate() {
+        tokio::time::sleep_until((t0 + window.mul_f64(k as f64 / n)).into()).await;
+        let calls = [
+            (format!("/api/v1/sessions/{id}/start"), None),
+            (
+                format!("/api/v1/sessions/{id}/stop"),
+                Some(json!({"outcome": "completed"})),
+            ),
+        ];
+        for (path, body) in calls {
+            let sent = Instant::now();
+            let result = api.call(reqwest::Method::POST, &path, body).await;
+            latency_ms.push(sent.elapsed().as_secs_f64() * 1e3);
+            out.calls += 1;
+            if let Err(e) = result {
+                out.failed += 1;
+                if out.failures.len() < 10 {
+                    out.failures.push(format!("{e:#}"));
+                }
+            }
+        }
+    }
+    out.latency = Latency::of(latency_ms);
+    out
+}
+
 /// The REST calls of the set-up, as the signed-in bench therapist.
+#[derive(Clone)]
 struct Api {
     client: reqwest::Client,
     base: String,
