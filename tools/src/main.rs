@@ -39,7 +39,12 @@ fn main() -> ExitCode {
 }
 
 async fn bench_ingest(args: &BenchIngestArgs) -> anyhow::Result<()> {
-    let report = tools::bench::ingest::run(args).await?;
+    // Interrupted (Ctrl-C, SIGTERM): dropping the run kills the server child (kill_on_drop)
+    // and removes the spools and the temporary database, as on every other exit path.
+    let report = tokio::select! {
+        r = tools::bench::ingest::run(args) => r?,
+        () = server::shutdown_signal() => anyhow::bail!("interrupted; the server child was stopped"),
+    };
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {

@@ -114,3 +114,68 @@ fn rest_writes_succeed_while_agents_stream() {
     assert_eq!(r["rest"]["failed"], 0, "{r}");
     assert_eq!(r["rest"]["latency"]["n"], 60, "{r}");
 }
+
+/// Pids of running processes whose command line contains `needle`.
+fn processes_with(needle: &str) -> Vec<u32> {
+    let Ok(dir) = std::fs::read_dir("/proc") else {
+        return Vec::new();
+    };
+    dir.filter_map(|e| {
+        let e = e.ok()?;
+        let pid: u32 = e.file_name().to_str()?.parse().ok()?;
+        let cmd = std::fs::read(e.path().join("cmdline")).ok()?;
+        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+        (cmd.contains(needle) && cmd.contains(" serve ")).then_some(pid)
+    })
+    .collect()
+}
+
+/// An interrupted bench stops its server child instead of leaving it running.
+#[test]
+fn an_interrupted_bench_stops_its_server_child() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let mut bench = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args([
+            "bench-ingest",
+            "--server-bin",
+            common::server_exe().to_str().expect("utf-8 path"),
+            "--agents",
+            "2",
+            "--seconds",
+            "600",
+            "--data-dir",
+        ])
+        .arg(dir.path())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("bench starts");
+    let needle = dir.path().join("bench.db").display().to_string();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while processes_with(&needle).is_empty() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the server child did not start"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let status = Command::new("kill")
+        .args(["-TERM", &bench.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(status.success());
+    let exit = bench.wait().expect("bench exits");
+    assert!(!exit.success(), "an interrupted bench reports failure");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    loop {
+        let left = processes_with(&needle);
+        if left.is_empty() {
+            break;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "server child still running after the bench exited: {left:?}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
