@@ -1,4 +1,5 @@
-//! The `tandem` command line (`clap`): `tandem demo` and `tandem bench-ingest`. Owns the
+//! The `tandem` command line (`clap`): `tandem demo`, `tandem bench-ingest` and
+//! `tandem bench-codec`. Owns the
 //! flags and their defaults and limits; the work is in [`crate::demo`] and [`crate::bench`].
 
 use std::net::SocketAddr;
@@ -29,6 +30,22 @@ pub enum Command {
     /// latency, the server's CPU and memory, and verifies in the database that every
     /// acknowledged sample is stored exactly once.
     BenchIngest(BenchIngestArgs),
+    /// The stored block codec on a real recording: re-encodes every block of a database (e.g.
+    /// the demo's `data/demo-*.db`) raw (`TDB1`) and compact (`TDB2`), checks that each
+    /// decodes to the same bits, and prints bytes per sample and encode and decode speed.
+    BenchCodec(BenchCodecArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BenchCodecArgs {
+    /// The database whose recordings to use (`sqlite://…`); only read.
+    #[arg(long)]
+    pub database: String,
+    /// Timed passes over all blocks (the median pass is reported).
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub repeat: u32,
+    #[arg(long, default_value_t = false)]
+    pub json: bool,
 }
 
 #[derive(Debug, Clone, Args)]

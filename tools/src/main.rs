@@ -27,6 +27,7 @@ fn main() -> ExitCode {
         match cli.command {
             Command::Demo(args) => tools::demo::run(args, server::shutdown_signal()).await,
             Command::BenchIngest(args) => bench_ingest(&args).await,
+            Command::BenchCodec(args) => bench_codec(&args).await,
         }
     });
     match result {
@@ -36,6 +37,16 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+async fn bench_codec(args: &tools::cli::BenchCodecArgs) -> anyhow::Result<()> {
+    let report = tools::bench::codec::run(args).await?;
+    if args.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        print!("{}", report.table());
+    }
+    Ok(())
 }
 
 async fn bench_ingest(args: &BenchIngestArgs) -> anyhow::Result<()> {

@@ -822,7 +822,7 @@ impl Connection {
             first_sample: frame.first_sample,
             columns: std::mem::take(&mut frame.columns),
         };
-        let encoded = block.encode();
+        let encoded = block.encode_compact();
         frame.columns = block.columns;
         let Ok(data) = encoded else {
             return self

@@ -469,3 +469,19 @@ pub async fn block_summary(db: &SqlitePool, session_id: i64) -> sqlx::Result<Blo
         end_sample,
     })
 }
+
+/// Stored telemetry over every recording: (blocks, samples, bytes of block data).
+pub async fn storage(db: &SqlitePool) -> sqlx::Result<(i64, i64, i64)> {
+    sqlx::query_as::<_, (i64, i64, i64)>(
+        "SELECT COUNT(*), COALESCE(SUM(n_samples), 0), COALESCE(SUM(LENGTH(data)), 0) FROM recording_blocks",
+    )
+    .fetch_one(db)
+    .await
+}
+
+/// Every stored block's data, by session and sequence (benchmarks of the block codec).
+pub async fn all_block_data(db: &SqlitePool) -> sqlx::Result<Vec<Vec<u8>>> {
+    sqlx::query_scalar::<_, Vec<u8>>("SELECT data FROM recording_blocks ORDER BY session_id, seq")
+        .fetch_all(db)
+        .await
+}

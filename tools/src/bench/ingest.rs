@@ -175,6 +175,10 @@ pub struct Report {
     pub verified: bool,
     /// The clinic's REST writes during the measured window (`--rest-sessions`).
     pub rest: RestUnderLoad,
+    /// What the database holds of the telemetry: block bytes per sample stored, and what the
+    /// same blocks take raw (`TDB1`: 24-byte header + 8 bytes per value).
+    pub stored_bytes_per_sample: f64,
+    pub raw_bytes_per_sample: f64,
     /// `verified` and ack p99 ≤ 50 ms, and with `--rest-sessions` every REST call 2xx with
     /// p99 ≤ 100 ms.
     pub target_met: bool,
@@ -270,6 +274,13 @@ impl Report {
                 self.rest.failures
             );
         }
+        out += &format!(
+            "{:<24} {:.2} bytes/sample stored ({:.2} raw, {:.2}× smaller)\n",
+            "storage",
+            self.stored_bytes_per_sample,
+            self.raw_bytes_per_sample,
+            self.raw_bytes_per_sample / self.stored_bytes_per_sample.max(f64::MIN_POSITIVE)
+        );
         for p in &self.problems {
             out += &format!("problem: {p}\n");
         }
@@ -696,6 +707,11 @@ async fn drive(
             ));
         }
     }
+    let (blocks, samples, bytes) = db::recordings::storage(&pool).await?;
+    let per_sample = |b: f64| if samples > 0 { b / samples as f64 } else { 0.0 };
+    let stored_bytes_per_sample = per_sample(bytes as f64);
+    let raw_bytes_per_sample =
+        per_sample((blocks * 24) as f64 + (samples as f64) * (8 * N_CHANNELS) as f64);
     pool.close().await;
     let lost = generated.saturating_sub(acked_samples);
     let verified = problems.is_empty() && lost == 0 && duplicate_blocks == 0;
@@ -715,6 +731,8 @@ async fn drive(
             && ack_latency.p99_ms <= 50.0
             && (rest.sessions == 0 || (rest.failed == 0 && rest.latency.p99_ms <= 100.0)),
         rest,
+        stored_bytes_per_sample,
+        raw_bytes_per_sample,
         ack_latency,
         batch_age_at_ack: Latency::of(age_ms),
         server: ServerUsage {
@@ -1228,17 +1246,38 @@ impl LinkAgent {
     }
 }
 
+/// Encoder resolution of the simulated robot's joint, rad (`lar_core::sim::sensors`).
+const ENCODER_RAD: f64 = std::f64::consts::TAU / 1_048_576.0;
+/// Its link, m: the handle's y is `LINK_M · sin θ` of the quantised angle.
+const LINK_M: f64 = 0.27;
+/// Force sensor quantum, N (ATI Gamma-like, 1/40 N) and its noise, N rms.
+const FORCE_QUANTUM_N: f64 = 1.0 / 40.0;
+const FORCE_NOISE_N: f64 = 0.05;
+
 /// Sample `index` of the simulated replay (`t_s, y_m, fy_n, target_y_m, shaping`): a 0.5 Hz,
-/// 5 cm target motion tracked with a small lag, and the patient force the impedance would
-/// need (cheap closed forms, so generation stays a small part of the generator's CPU).
+/// 5 cm target motion tracked with a small lag, read like the sim driver's sensors (the
+/// position through a quantised joint encoder, the force with noise and the sensor's
+/// quantum), and the patient force the impedance would need (cheap closed forms, so
+/// generation stays a small part of the generator's CPU). The stored bytes per sample depend
+/// on these statistics, so they are a robot's, not a smooth function's.
 fn sample(index: u64) -> [f64; N_CHANNELS] {
     let w = std::f64::consts::TAU * 0.5;
     let t_s = index as f64 / SAMPLE_RATE_HZ;
     let (s, c) = (w * t_s).sin_cos();
     let target_y_m = 0.05 * s;
-    let y_m = target_y_m - 0.002 * c;
+    let y_true_m = target_y_m - 0.002 * c;
+    let theta = ((y_true_m / LINK_M).asin() / ENCODER_RAD).round() * ENCODER_RAD;
+    let y_m = LINK_M * theta.sin();
     // m·ÿ + b·ẏ + k·y with the thesis' (3.29) impedance.
-    let fy_n = -3.89 * w * w * target_y_m + 160.14 * 0.05 * w * c + 3467.36 * y_m;
+    let fy_n = -3.89 * w * w * target_y_m + 160.14 * 0.05 * w * c + 3467.36 * y_true_m;
+    // Deterministic noise: a splitmix64 hash of the index, uniform with the sensor's rms.
+    let mut h = index.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    h = (h ^ (h >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    h = (h ^ (h >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    h ^= h >> 31;
+    let uniform = (h >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+    let noisy_n = fy_n + uniform * FORCE_NOISE_N * 12f64.sqrt();
+    let fy_n = (noisy_n / FORCE_QUANTUM_N).round() * FORCE_QUANTUM_N;
     [t_s, y_m, fy_n, target_y_m, 0.0]
 }
 

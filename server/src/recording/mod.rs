@@ -16,6 +16,12 @@
 //!
 //! Columns are stored one after another (column-major) so a channel decodes as one contiguous
 //! slice; the channel names and the sample rate live in the `recordings` row of the session.
+//!
+//! That is `TDB1`, the raw layout. The server stores `TDB2` ([`codec`], [`Block::encode_compact`]):
+//! the same header with magic `TDB2`, then the columns losslessly compressed. [`Block::decode`]
+//! reads both, so recordings stored before the codec stay readable.
+
+pub mod codec;
 
 use thiserror::Error;
 
@@ -61,10 +67,32 @@ pub enum BlockError {
     TooLarge(usize, usize),
     #[error("block is truncated or has trailing bytes (expected {expected} bytes, got {got})")]
     Length { expected: usize, got: usize },
-    #[error("not a TDB1 block")]
+    #[error("not a TDB1 or TDB2 block")]
     Magic,
     #[error("unknown sample type {0}")]
     SampleType(u8),
+    #[error("corrupt TDB2 block: {0}")]
+    Corrupt(&'static str),
+    #[error("the block codec (zstd) failed")]
+    Codec,
+}
+
+/// Write the 24-byte header.
+fn write_header(
+    out: &mut Vec<u8>,
+    magic: &[u8; 4],
+    sample_type: SampleType,
+    n_channels: u16,
+    n_samples: u32,
+    first_sample: u64,
+) {
+    out.extend_from_slice(magic);
+    out.push(sample_type as u8);
+    out.push(0);
+    out.extend_from_slice(&n_channels.to_le_bytes());
+    out.extend_from_slice(&n_samples.to_le_bytes());
+    out.extend_from_slice(&0u32.to_le_bytes());
+    out.extend_from_slice(&first_sample.to_le_bytes());
 }
 
 impl Block {
@@ -72,8 +100,9 @@ impl Block {
         self.columns.first().map_or(0, Vec::len)
     }
 
-    /// Encode; f32 blocks round each value to the nearest f32.
-    pub fn encode(&self) -> Result<Vec<u8>, BlockError> {
+    /// The shape as stored in the header, checked: at least one channel and one sample, every
+    /// column as long as the first.
+    fn checked_shape(&self) -> Result<(u16, u32), BlockError> {
         let n_channels = self.columns.len();
         let n_samples = self.n_samples();
         if n_channels == 0 || n_samples == 0 {
@@ -91,15 +120,21 @@ impl Block {
         let (Ok(nc), Ok(ns)) = (u16::try_from(n_channels), u32::try_from(n_samples)) else {
             return Err(BlockError::TooLarge(n_channels, n_samples));
         };
+        Ok((nc, ns))
+    }
+
+    /// Encode as `TDB2`, the compact lossless encoding the server stores ([`codec`]).
+    pub fn encode_compact(&self) -> Result<Vec<u8>, BlockError> {
+        codec::encode(self)
+    }
+
+    /// Encode as `TDB1` (raw); f32 blocks round each value to the nearest f32.
+    pub fn encode(&self) -> Result<Vec<u8>, BlockError> {
+        let (nc, ns) = self.checked_shape()?;
+        let (n_channels, n_samples) = (usize::from(nc), ns as usize);
         let width = self.sample_type.width();
         let mut out = Vec::with_capacity(HEADER_LEN + n_channels * n_samples * width);
-        out.extend_from_slice(MAGIC);
-        out.push(self.sample_type as u8);
-        out.push(0);
-        out.extend_from_slice(&nc.to_le_bytes());
-        out.extend_from_slice(&ns.to_le_bytes());
-        out.extend_from_slice(&0u32.to_le_bytes());
-        out.extend_from_slice(&self.first_sample.to_le_bytes());
+        write_header(&mut out, MAGIC, self.sample_type, nc, ns, self.first_sample);
         for col in &self.columns {
             for &v in col {
                 match self.sample_type {
@@ -119,9 +154,11 @@ impl Block {
                 got: bytes.len(),
             });
         };
-        if &header[..4] != MAGIC {
-            return Err(BlockError::Magic);
-        }
+        let compact = match &header[..4] {
+            m if m == MAGIC => false,
+            m if m == codec::MAGIC => true,
+            _ => return Err(BlockError::Magic),
+        };
         let sample_type = match header[4] {
             1 => SampleType::F32,
             2 => SampleType::F64,
@@ -134,6 +171,13 @@ impl Block {
         let first_sample = u64::from_le_bytes(first);
         if n_channels == 0 || n_samples == 0 {
             return Err(BlockError::Empty);
+        }
+        if compact {
+            return Ok(Self {
+                sample_type,
+                first_sample,
+                columns: codec::decode_body(&bytes[HEADER_LEN..], n_channels, n_samples)?,
+            });
         }
         let width = sample_type.width();
         let expected = HEADER_LEN + n_channels * n_samples * width;
