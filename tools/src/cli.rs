@@ -38,7 +38,8 @@ pub enum Command {
 
 #[derive(Debug, Clone, Args)]
 pub struct BenchCodecArgs {
-    /// The database whose recordings to use (`sqlite://…`); only read.
+    /// The database whose recordings to use (`sqlite://…`), opened as the server opens it
+    /// (migrated if older); its blocks are only read.
     #[arg(long)]
     pub database: String,
     /// Timed passes over all blocks (the median pass is reported).

@@ -179,3 +179,63 @@ fn an_interrupted_bench_stops_its_server_child() {
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
 }
+
+/// `bench-codec` on the database a short ingest run left: every stored block round-trips bit
+/// for bit, and the compact encoding is what the database holds.
+#[test]
+fn bench_codec_measures_the_blocks_a_run_stored() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args([
+            "bench-ingest",
+            "--server-bin",
+            common::server_exe().to_str().expect("utf-8 path"),
+            "--agents",
+            "2",
+            "--seconds",
+            "2",
+            "--warmup-s",
+            "1",
+            "--json",
+            "--data-dir",
+        ])
+        .arg(dir.path())
+        .output()
+        .expect("bench runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let ingest: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let url = format!("sqlite://{}", dir.path().join("bench.db").display());
+    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args(["bench-codec", "--repeat", "1", "--json", "--database", &url])
+        .output()
+        .expect("bench-codec runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    assert_eq!(r["bit_exact"], true, "{r}");
+    assert_eq!(r["samples"], ingest["stored_samples"], "{r}");
+    let stored = r["stored_bytes_per_sample"].as_f64().expect("stored");
+    let compact = r["compact_bytes_per_sample"].as_f64().expect("compact");
+    let raw = r["raw_bytes_per_sample"].as_f64().expect("raw");
+    assert!(
+        (stored - compact).abs() < 1e-9,
+        "the server stores TDB2: {r}"
+    );
+    assert!(compact < raw, "{r}");
+    assert!(
+        (ingest["stored_bytes_per_sample"]
+            .as_f64()
+            .expect("ingest figure")
+            - stored)
+            .abs()
+            < 1e-9,
+        "bench-ingest reports the same bytes/sample: {r} {ingest}"
+    );
+}
