@@ -270,6 +270,10 @@ pub struct RunArgs {
     /// Service mode: our UDP address for TIL teleoperation, announced to the server.
     #[arg(long)]
     pub til_bind: Option<SocketAddr>,
+    /// Service mode, `wss://` server: a PEM file of CA certificates to trust besides the
+    /// public web roots (a clinic's own CA).
+    #[arg(long, env = "TANDEM_SERVER_CA")]
+    pub server_ca: Option<PathBuf>,
     #[command(flatten)]
     pub person: PersonArgs,
 }
@@ -489,6 +493,7 @@ fn run_cmd(args: &RunArgs) -> ExitCode {
                     token: token.clone(),
                     spool_dir: dir.clone(),
                     til_bind: args.til_bind,
+                    server_ca: args.server_ca.clone(),
                 };
                 session::server_mode::run_server(&o, &s, &mut std::io::stdout())
             }

@@ -77,6 +77,43 @@ pub struct LinkConfig {
     /// Where to report [`BatchEvent::Sent`], [`BatchEvent::Acked`] and
     /// [`BatchEvent::Rejected`] (instrumentation; `None` in the agent).
     pub batch_events: Option<BatchEvents>,
+    /// TLS for `wss://` URLs ([`tls_config`]); `None`: the public web roots.
+    pub tls: Option<Arc<rustls::ClientConfig>>,
+}
+
+/// The TLS client configuration of the server link: the public web PKI roots (Mozilla's, via
+/// `webpki-roots`) plus, when given, every certificate of the PEM file `extra_ca` (a clinic's
+/// own CA). Errors name the file and what is wrong with it.
+pub fn tls_config(extra_ca: Option<&std::path::Path>) -> Result<Arc<rustls::ClientConfig>, String> {
+    use rustls_pki_types::CertificateDer;
+    use rustls_pki_types::pem::PemObject;
+    let mut roots = rustls::RootCertStore::empty();
+    roots.extend(webpki_roots::TLS_SERVER_ROOTS.iter().cloned());
+    if let Some(path) = extra_ca {
+        let certs = CertificateDer::pem_file_iter(path)
+            .map_err(|e| format!("{}: {e}", path.display()))?
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        if certs.is_empty() {
+            return Err(format!("{}: no PEM certificate in it", path.display()));
+        }
+        for cert in certs {
+            roots
+                .add(cert)
+                .map_err(|e| format!("{}: not a usable CA certificate: {e}", path.display()))?;
+        }
+    }
+    // ring, the provider the workspace compiles in (as for the tools' HTTP client; aws-lc-rs
+    // would need cmake and nasm to build). rustls deprecates it only for its lack of
+    // post-quantum key exchange.
+    #[allow(deprecated)]
+    let provider = Arc::new(rustls::crypto::ring::default_provider());
+    let config = rustls::ClientConfig::builder_with_provider(provider)
+        .with_safe_default_protocol_versions()
+        .map_err(|e| format!("TLS set-up: {e}"))?
+        .with_root_certificates(roots)
+        .with_no_client_auth();
+    Ok(Arc::new(config))
 }
 
 impl LinkConfig {
@@ -93,6 +130,7 @@ impl LinkConfig {
             backoff_min: Duration::from_millis(100),
             backoff_max: Duration::from_secs(5),
             batch_events: None,
+            tls: None,
         }
     }
 }
@@ -370,7 +408,15 @@ impl Link {
             .max_frame_size(Some(MAX_MESSAGE_BYTES));
         let (ws, _) = tokio::time::timeout(
             Duration::from_secs(10),
-            tokio_tungstenite::connect_async_with_config(req, Some(config), true),
+            tokio_tungstenite::connect_async_tls_with_config(
+                req,
+                Some(config),
+                true,
+                self.config
+                    .tls
+                    .clone()
+                    .map(tokio_tungstenite::Connector::Rustls),
+            ),
         )
         .await
         .map_err(|_| "connect timed out".to_owned())?

@@ -89,6 +89,8 @@ pub struct ServerOptions {
     pub spool_dir: PathBuf,
     /// Our UDP address for TIL (announced to the server in `hello`).
     pub til_bind: Option<SocketAddr>,
+    /// A PEM file of CA certificates to trust for a `wss://` server besides the public roots.
+    pub server_ca: Option<PathBuf>,
 }
 
 /// The telemetry channel layout of `role` with `n_dof` axes (module doc): core's
@@ -245,6 +247,10 @@ async fn serve<const N: usize>(
     )?;
     let mut lc = LinkConfig::new(s.url.clone(), s.token.clone());
     lc.til_endpoint = s.til_bind.map(|a| a.to_string());
+    lc.tls = Some(
+        crate::server_link::tls_config(s.server_ca.as_deref())
+            .map_err(|e| AgentError::config("server-ca", e))?,
+    );
     lc.capabilities.extend([
         format!("role:{}", role_name(o.role)),
         format!("dof:{}", o.n_dof),
