@@ -9,26 +9,17 @@ use std::process::Command;
 
 use serde_json::Value;
 
-#[test]
-fn a_short_run_stores_every_acknowledged_sample_exactly_once() {
-    let dir = tempfile::tempdir().expect("temp dir");
+/// Run `tandem bench-ingest --json` against the test server binary with `args`; its report.
+/// Fails the test, with both outputs, unless the bench succeeds.
+fn bench_ingest(args: &[&str]) -> Value {
     let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
         .args([
             "bench-ingest",
+            "--json",
             "--server-bin",
             common::server_exe().to_str().expect("utf-8 path"),
-            "--agents",
-            "3",
-            "--seconds",
-            "2",
-            "--warmup-s",
-            "1",
-            "--drain-s",
-            "30",
-            "--json",
-            "--data-dir",
         ])
-        .arg(dir.path())
+        .args(args)
         .output()
         .expect("bench runs");
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -37,7 +28,25 @@ fn a_short_run_stores_every_acknowledged_sample_exactly_once() {
         "bench failed: {stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let r: Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    serde_json::from_str(stdout.trim()).expect("one JSON object")
+}
+
+#[test]
+fn a_short_run_stores_every_acknowledged_sample_exactly_once() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let data_dir = dir.path().to_str().expect("utf-8 path");
+    let r = bench_ingest(&[
+        "--agents",
+        "3",
+        "--seconds",
+        "2",
+        "--warmup-s",
+        "1",
+        "--drain-s",
+        "30",
+        "--data-dir",
+        data_dir,
+    ]);
     assert_eq!(r["agents"], 3);
     assert_eq!(r["verified"], true, "{r}");
     assert_eq!(r["lost_samples"], 0, "{r}");
@@ -79,32 +88,18 @@ fn bad_arguments_are_refused_naming_the_flag() {
 /// Asserts the outcome, never the latency.
 #[test]
 fn rest_writes_succeed_while_agents_stream() {
-    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
-        .args([
-            "bench-ingest",
-            "--server-bin",
-            common::server_exe().to_str().expect("utf-8 path"),
-            "--agents",
-            "40",
-            "--seconds",
-            "4",
-            "--warmup-s",
-            "1",
-            "--drain-s",
-            "60",
-            "--rest-sessions",
-            "30",
-            "--json",
-        ])
-        .output()
-        .expect("bench runs");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "bench failed: {stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    let r = bench_ingest(&[
+        "--agents",
+        "40",
+        "--seconds",
+        "4",
+        "--warmup-s",
+        "1",
+        "--drain-s",
+        "60",
+        "--rest-sessions",
+        "30",
+    ]);
     assert_eq!(r["verified"], true, "{r}");
     assert_eq!(r["rest"]["sessions"], 30, "{r}");
     assert_eq!(
@@ -185,29 +180,17 @@ fn an_interrupted_bench_stops_its_server_child() {
 #[test]
 fn bench_codec_measures_the_blocks_a_run_stored() {
     let dir = tempfile::tempdir().expect("temp dir");
-    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
-        .args([
-            "bench-ingest",
-            "--server-bin",
-            common::server_exe().to_str().expect("utf-8 path"),
-            "--agents",
-            "2",
-            "--seconds",
-            "2",
-            "--warmup-s",
-            "1",
-            "--json",
-            "--data-dir",
-        ])
-        .arg(dir.path())
-        .output()
-        .expect("bench runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let ingest: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let data_dir = dir.path().to_str().expect("utf-8 path");
+    let ingest = bench_ingest(&[
+        "--agents",
+        "2",
+        "--seconds",
+        "2",
+        "--warmup-s",
+        "1",
+        "--data-dir",
+        data_dir,
+    ]);
     let url = format!("sqlite://{}", dir.path().join("bench.db").display());
     let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
         .args(["bench-codec", "--repeat", "1", "--json", "--database", &url])
@@ -238,4 +221,18 @@ fn bench_codec_measures_the_blocks_a_run_stored() {
             < 1e-9,
         "bench-ingest reports the same bytes/sample: {r} {ingest}"
     );
+}
+
+#[test]
+fn bench_codec_refuses_a_missing_database_without_creating_it() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("missing.db");
+    let url = format!("sqlite://{}", path.display());
+    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args(["bench-codec", "--database", &url])
+        .output()
+        .expect("bench-codec runs");
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--database"));
+    assert!(!path.exists(), "no empty database left behind");
 }

@@ -65,6 +65,22 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 pub async fn run(args: &BenchCodecArgs) -> anyhow::Result<CodecReport> {
+    // `db::connect` creates a missing database: refuse one that is not there instead of
+    // leaving an empty file behind.
+    let file = args
+        .database
+        .strip_prefix("sqlite://")
+        .or_else(|| args.database.strip_prefix("sqlite:"))
+        .map(|rest| rest.split('?').next().unwrap_or(rest))
+        .ok_or_else(|| {
+            anyhow::anyhow!(
+                "--database must be a sqlite:// URL, got {:?}",
+                args.database
+            )
+        })?;
+    if !std::path::Path::new(file).is_file() {
+        bail!("--database {}: no such database file", args.database);
+    }
     let pool = db::connect(&args.database).await?;
     let stored = db::recordings::all_block_data(&pool)
         .await
