@@ -60,7 +60,8 @@ pub enum AdminCommand {
 
 #[derive(Debug, Clone, Args)]
 pub struct DatabaseArgs {
-    /// SQLite database URL; the file is created and migrated at start.
+    /// Database URL: `sqlite://FILE` (the file is created if missing) or
+    /// `postgres://USER:PASSWORD@HOST/DATABASE` (the database must exist); migrated at start.
     #[arg(
         long = "database",
         env = "TANDEM_DATABASE_URL",

@@ -51,7 +51,7 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     let listener = tokio::net::TcpListener::bind(args.bind)
         .await
         .with_context(|| format!("cannot listen on {}", args.bind))?;
-    tracing::info!(addr = %listener.local_addr()?, database = %args.db.database_url, "serving");
+    tracing::info!(addr = %listener.local_addr()?, database = %db::redact_url(&args.db.database_url), backend = pool.backend_name(), "serving");
     let mut link = server::agents::LinkSettings::default();
     link.ingest.max_group_batches = args.ingest_max_group_batches as usize;
     link.ingest.checkpoint_interval = std::time::Duration::from_millis(args.ingest_checkpoint_ms);

@@ -198,29 +198,33 @@ async fn prescriptions_are_dispatched_and_the_agents_validation_is_stored() {
     // agent next connects, and refused naming the damping.
     h.shutdown().await;
     let now = server::db::now_ms();
-    sqlx::query("UPDATE prescriptions SET status = 'superseded', superseded_by = ?1 WHERE id = ?1")
-        .bind(stiff)
-        .execute(c.pool.write_pool())
-        .await
-        .expect("supersede");
-    let therapist_id: i64 = sqlx::query_scalar("SELECT therapist_id FROM patients WHERE id = ?")
-        .bind(t.patient_id)
-        .fetch_one(&*c.pool)
-        .await
-        .expect("patient");
-    let low = sqlx::query(
+    server::on_pool!(c.pool.write_pool(), |db| sqlx::query(
+        "UPDATE prescriptions SET status = 'superseded', superseded_by = $1 WHERE id = $1"
+    )
+    .bind(stiff)
+    .execute(db)
+    .await
+    .map(|r| r.rows_affected()))
+    .expect("supersede");
+    let therapist_id: i64 = server::on_pool!(c.pool.read(), |db| sqlx::query_scalar(
+        "SELECT therapist_id FROM patients WHERE id = $1"
+    )
+    .bind(t.patient_id)
+    .fetch_one(db)
+    .await)
+    .expect("patient");
+    let low = server::on_pool!(c.pool.write_pool(), |db| sqlx::query_scalar::<_, i64>(
         "INSERT INTO prescriptions (patient_id, task_id, version, status, impedance, passive, zeta_min, created_by, created_ms, approved_by, approved_ms) \
-         VALUES (?, 1, 3, 'approved', '[{\"axis\":\"y\",\"m\":4.0,\"b\":10.0,\"k\":3000.0}]', 1, 0.046, ?, ?, ?, ?)",
+         VALUES ($1, 1, 3, 'approved', '[{\"axis\":\"y\",\"m\":4.0,\"b\":10.0,\"k\":3000.0}]', 1, 0.046, $2, $3, $4, $5) RETURNING id",
     )
     .bind(t.patient_id)
     .bind(therapist_id)
     .bind(now)
     .bind(therapist_id)
     .bind(now)
-    .execute(c.pool.write_pool())
-    .await
-    .expect("insert")
-    .last_insert_rowid();
+    .fetch_one(db)
+    .await)
+    .expect("insert");
     let mut h = control_link(&c, &s, &t.home_token, "home");
     connected(&mut h).await;
     let v = validations(pool, low).await;
@@ -242,25 +246,26 @@ async fn a_prescription_the_home_agent_refuses_aborts_its_running_tool_session()
     let s = Server::start(&c.db_url, None, LiveSettings::default());
     let t = therapist(&c, &s, "a@clinic.example").await;
     // Approved with ζ ≈ 0.05, behind the API's back (an older server's row).
-    let therapist_id: i64 = sqlx::query_scalar("SELECT therapist_id FROM patients WHERE id = ?")
-        .bind(t.patient_id)
-        .fetch_one(&*c.pool)
-        .await
-        .expect("patient");
+    let therapist_id: i64 = server::on_pool!(c.pool.read(), |db| sqlx::query_scalar(
+        "SELECT therapist_id FROM patients WHERE id = $1"
+    )
+    .bind(t.patient_id)
+    .fetch_one(db)
+    .await)
+    .expect("patient");
     let now = server::db::now_ms();
-    let low = sqlx::query(
+    let low = server::on_pool!(c.pool.write_pool(), |db| sqlx::query_scalar::<_, i64>(
         "INSERT INTO prescriptions (patient_id, task_id, version, status, impedance, passive, zeta_min, created_by, created_ms, approved_by, approved_ms) \
-         VALUES (?, 1, 1, 'approved', '[{\"axis\":\"y\",\"m\":4.0,\"b\":10.0,\"k\":3000.0}]', 1, 0.046, ?, ?, ?, ?)",
+         VALUES ($1, 1, 1, 'approved', '[{\"axis\":\"y\",\"m\":4.0,\"b\":10.0,\"k\":3000.0}]', 1, 0.046, $2, $3, $4, $5) RETURNING id",
     )
     .bind(t.patient_id)
     .bind(therapist_id)
     .bind(now)
     .bind(therapist_id)
     .bind(now)
-    .execute(c.pool.write_pool())
-    .await
-    .expect("insert")
-    .last_insert_rowid();
+    .fetch_one(db)
+    .await)
+    .expect("insert");
     // Started while the home agent is offline: nothing has refused it yet.
     let sid = session(&t, &s, "TOOL", None).await;
     start(&t, &s, sid).await;

@@ -348,12 +348,13 @@ async fn a_server_estop_latches_the_replay_and_a_reset_releases_it() {
     assert_eq!(trip["trip"]["reason"], "e_stop_local", "{trip}");
     let mut stored = Vec::new();
     for _ in 0..100 {
-        stored =
-            sqlx::query_as::<_, (String,)>("SELECT reason FROM safety_events WHERE session_id = ?")
-                .bind(sid)
-                .fetch_all(&*c.pool)
-                .await
-                .expect("safety events");
+        stored = server::on_pool!(c.pool.read(), |db| sqlx::query_as::<_, (String,)>(
+            "SELECT reason FROM safety_events WHERE session_id = $1"
+        )
+        .bind(sid)
+        .fetch_all(db)
+        .await)
+        .expect("safety events");
         if !stored.is_empty() {
             break;
         }

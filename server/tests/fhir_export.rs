@@ -102,11 +102,11 @@ async fn the_fhir_bundle_validates_with_fhir_resources_and_its_references_resolv
     assert_eq!(st, StatusCode::OK, "{full}");
     assert_eq!(resources(&full, "Patient")[0]["name"][0]["text"], "P");
     assert_eq!(resources(&full, "Patient")[0]["birthDate"], "1950-01-01");
-    let audited: i64 = sqlx::query_scalar(
+    let audited: i64 = server::on_pool!(c.pool.read(), |db| sqlx::query_scalar(
         "SELECT COUNT(*) FROM audit_log WHERE action = 'patient.fhir.identified'",
     )
-    .fetch_one(&*c.pool)
-    .await
+    .fetch_one(db)
+    .await)
     .expect("audit");
     assert_eq!(audited, 1);
     // Broken on purpose: an Observation without status, and a dangling reference.

@@ -133,11 +133,11 @@ async fn the_scheduler_starts_an_automatic_session_at_its_time_and_completes_it_
         ],
         "{ev:?}"
     );
-    let audited: Vec<String> = sqlx::query_scalar(
+    let audited: Vec<String> = server::on_pool!(c.pool.read(), |db| sqlx::query_scalar(
         "SELECT action FROM audit_log WHERE action LIKE 'session.auto_%' ORDER BY id",
     )
-    .fetch_all(&*c.pool)
-    .await
+    .fetch_all(db)
+    .await)
     .expect("audit");
     assert_eq!(audited, ["session.auto_start", "session.auto_stop"]);
     h.shutdown().await;
@@ -258,11 +258,14 @@ async fn a_scheduled_session_is_rescheduled_and_cancelled_and_then_refuses_every
     let (st, _) = start_session(&t.client, &s, sid).await;
     assert_eq!(st, StatusCode::CONFLICT);
     // The schema refuses an illegal transition even behind the API's back.
-    let e = sqlx::query("UPDATE sessions SET state = 'running' WHERE id = ?")
-        .bind(sid)
-        .execute(c.pool.write_pool())
-        .await
-        .expect_err("cancelled → running");
+    let e = server::on_pool!(c.pool.write_pool(), |db| sqlx::query(
+        "UPDATE sessions SET state = 'running' WHERE id = $1"
+    )
+    .bind(sid)
+    .execute(db)
+    .await
+    .map(|r| r.rows_affected()))
+    .expect_err("cancelled → running");
     assert!(
         e.to_string().contains("illegal session state transition"),
         "{e}"
@@ -279,11 +282,14 @@ async fn a_scheduled_session_is_rescheduled_and_cancelled_and_then_refuses_every
     );
     assert_eq!(ev[2]["detail"], "patient in hospital this week");
     // The timeline is append-only.
-    let e = sqlx::query("DELETE FROM session_events WHERE session_id = ?")
-        .bind(sid)
-        .execute(c.pool.write_pool())
-        .await
-        .expect_err("append-only");
+    let e = server::on_pool!(c.pool.write_pool(), |db| sqlx::query(
+        "DELETE FROM session_events WHERE session_id = $1"
+    )
+    .bind(sid)
+    .execute(db)
+    .await
+    .map(|r| r.rows_affected()))
+    .expect_err("append-only");
     assert!(e.to_string().contains("append-only"), "{e}");
 }
 

@@ -238,11 +238,13 @@ async fn preview_predicts_the_trip_and_approval_needs_an_override() {
             "{m}"
         );
     }
-    let status: String = sqlx::query_scalar("SELECT status FROM prescriptions WHERE id = ?")
-        .bind(soft)
-        .fetch_one(&*c.pool)
-        .await
-        .expect("status");
+    let status: String = server::on_pool!(c.pool.read(), |db| sqlx::query_scalar(
+        "SELECT status FROM prescriptions WHERE id = $1"
+    )
+    .bind(soft)
+    .fetch_one(db)
+    .await)
+    .expect("status");
     assert_eq!(status, "proposed", "refused approvals change nothing");
     let reason = "patient holds the tool lightly; supervised first session";
     let (st, v) = post(&t, &s, &approve, Some(json!({"override_reason": reason}))).await;

@@ -204,10 +204,11 @@ async fn safety_events_are_listed_acknowledged_once_and_seen_live() {
         "UPDATE safety_event_acks SET note = 'changed'",
         "DELETE FROM safety_event_acks",
     ] {
-        let err = sqlx::query(sql)
-            .execute(c.pool.write_pool())
+        let err = server::on_pool!(c.pool.write_pool(), |db| sqlx::query(sql)
+            .execute(db)
             .await
-            .expect_err("append-only");
+            .map(|r| r.rows_affected()))
+        .expect_err("append-only");
         assert!(err.to_string().contains("append-only"), "{err}");
     }
     let audit = server::db::audit::all(&c.pool).await.expect("audit");

@@ -31,7 +31,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 use crate::db::Db;
-use sqlx::SqliteConnection;
+use crate::db::recordings::IngestConnection;
 use tokio::sync::{mpsc, oneshot};
 
 use crate::db;
@@ -121,14 +121,14 @@ async fn checkpointer(
         let now = commits.load(Ordering::Relaxed);
         if now != done {
             done = now;
-            if let Err(e) = db::recordings::checkpoint_wal(db.write_pool()).await {
+            if let Err(e) = db::recordings::checkpoint_wal(&db).await {
                 tracing::warn!(error = %e, "WAL checkpoint failed");
             }
         }
         if alive.upgrade().is_none() {
             // Last one, so that nothing committed stays only in the WAL.
             if commits.load(Ordering::Relaxed) != done {
-                let _ = db::recordings::checkpoint_wal(db.write_pool()).await;
+                let _ = db::recordings::checkpoint_wal(&db).await;
             }
             return;
         }
@@ -143,7 +143,7 @@ async fn writer(
     mut rx: mpsc::Receiver<(NewBatch, Reply)>,
 ) {
     let mut known = KnownLayouts::new();
-    let mut conn: Option<SqliteConnection> = None;
+    let mut conn: Option<IngestConnection> = None;
     let mut group: Vec<(NewBatch, Reply)> = Vec::new();
     while let Some(first) = rx.recv().await {
         // Our turn among the database's writers (REST writes queue with us, first come first
@@ -195,7 +195,7 @@ enum Committed {
 
 /// Store `group` (emptied on return), answering every batch.
 async fn commit_group(
-    conn: &mut SqliteConnection,
+    conn: &mut IngestConnection,
     known: &mut KnownLayouts,
     group: &mut Vec<(NewBatch, Reply)>,
 ) -> Committed {

@@ -1,8 +1,7 @@
 //! The append-only audit log of access to patient data (UPDATE and DELETE are refused by
 //! triggers in the schema).
 
-use super::Db;
-use sqlx::SqlitePool;
+use super::{Db, Pool, on_pool};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Outcome {
@@ -19,7 +18,7 @@ impl Outcome {
     }
 }
 
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, sqlx::FromRow)]
 pub struct AuditRow {
     pub id: i64,
     pub at_ms: i64,
@@ -40,20 +39,33 @@ pub async fn record(
     now_ms: i64,
 ) -> sqlx::Result<()> {
     let turn = db.writing().await;
-    let db = turn.pool();
     let outcome = outcome.as_str();
-    sqlx::query!(
-        "INSERT INTO audit_log (at_ms, therapist_id, patient_id, action, outcome, route) VALUES (?, ?, ?, ?, ?, ?)",
-        now_ms,
-        therapist_id,
-        patient_id,
-        action,
-        outcome,
-        route
-    )
-    .execute(db)
-    .await?;
-    Ok(())
+    match turn.pool() {
+        Pool::Sqlite(db) => sqlx::query!(
+            "INSERT INTO audit_log (at_ms, therapist_id, patient_id, action, outcome, route) VALUES (?, ?, ?, ?, ?, ?)",
+            now_ms,
+            therapist_id,
+            patient_id,
+            action,
+            outcome,
+            route
+        )
+        .execute(db)
+        .await
+        .map(drop),
+        Pool::Postgres(db) => sqlx::query(
+            "INSERT INTO audit_log (at_ms, therapist_id, patient_id, action, outcome, route) VALUES ($1, $2, $3, $4, $5, $6)",
+        )
+        .bind(now_ms)
+        .bind(therapist_id)
+        .bind(patient_id)
+        .bind(action)
+        .bind(outcome)
+        .bind(route)
+        .execute(db)
+        .await
+        .map(drop),
+    }
 }
 
 /// [`record`] with a detail (JSON text), e.g. an approval override's reason and trip. Runtime
@@ -69,9 +81,9 @@ pub async fn record_with_detail(
     now_ms: i64,
 ) -> sqlx::Result<()> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    sqlx::query(
-        "INSERT INTO audit_log (at_ms, therapist_id, patient_id, action, outcome, route, detail) VALUES (?, ?, ?, ?, ?, ?, ?)",
+    on_pool!(turn.pool(), |db| {
+        sqlx::query(
+        "INSERT INTO audit_log (at_ms, therapist_id, patient_id, action, outcome, route, detail) VALUES ($1, $2, $3, $4, $5, $6, $7)",
     )
     .bind(now_ms)
     .bind(therapist_id)
@@ -81,31 +93,35 @@ pub async fn record_with_detail(
     .bind(route)
     .bind(detail)
     .execute(db)
-    .await?;
-    Ok(())
+    .await
+    .map(drop)
+    })
 }
 
 /// The details of the audit rows with `action` about `patient_id`, oldest first.
-pub async fn details(
-    db: &SqlitePool,
-    patient_id: i64,
-    action: &str,
-) -> sqlx::Result<Vec<Option<String>>> {
-    sqlx::query_scalar(
-        "SELECT detail FROM audit_log WHERE patient_id = ? AND action = ? ORDER BY id",
+pub async fn details(db: &Db, patient_id: i64, action: &str) -> sqlx::Result<Vec<Option<String>>> {
+    on_pool!(db.read(), |db| sqlx::query_scalar(
+        "SELECT detail FROM audit_log WHERE patient_id = $1 AND action = $2 ORDER BY id",
     )
     .bind(patient_id)
     .bind(action)
     .fetch_all(db)
-    .await
+    .await)
 }
 
 /// Every audit row, oldest first (for administrators and tests).
-pub async fn all(db: &SqlitePool) -> sqlx::Result<Vec<AuditRow>> {
-    sqlx::query_as!(
-        AuditRow,
-        "SELECT id, at_ms, therapist_id, patient_id, action, outcome, route FROM audit_log ORDER BY id"
-    )
-    .fetch_all(db)
-    .await
+pub async fn all(db: &Db) -> sqlx::Result<Vec<AuditRow>> {
+    match db.read() {
+        Pool::Sqlite(db) => sqlx::query_as!(
+            AuditRow,
+            "SELECT id, at_ms, therapist_id, patient_id, action, outcome, route FROM audit_log ORDER BY id"
+        )
+        .fetch_all(db)
+        .await,
+        Pool::Postgres(db) => sqlx::query_as::<_, AuditRow>(
+            "SELECT id, at_ms, therapist_id, patient_id, action, outcome, route FROM audit_log ORDER BY id",
+        )
+        .fetch_all(db)
+        .await,
+    }
 }

@@ -1,9 +1,8 @@
 //! Therapists, sign-in attempts, browser sessions and personal API tokens.
 
-use super::Db;
-use sqlx::SqlitePool;
+use super::{BeginWrite, Db, Pool, on_pool};
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, sqlx::FromRow)]
 pub struct Therapist {
     pub id: i64,
     pub email: String,
@@ -19,37 +18,70 @@ pub async fn create_therapist(
     now_ms: i64,
 ) -> sqlx::Result<i64> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    let done = sqlx::query!(
-        "INSERT INTO therapists (email, name, password_hash, created_ms) VALUES (?, ?, ?, ?)",
-        email,
-        name,
-        password_hash,
-        now_ms
-    )
-    .execute(db)
-    .await?;
-    Ok(done.last_insert_rowid())
+    match turn.pool() {
+        Pool::Sqlite(db) => Ok(sqlx::query!(
+            "INSERT INTO therapists (email, name, password_hash, created_ms) VALUES (?, ?, ?, ?)",
+            email,
+            name,
+            password_hash,
+            now_ms
+        )
+        .execute(db)
+        .await?
+        .last_insert_rowid()),
+        Pool::Postgres(db) => sqlx::query_scalar(
+            "INSERT INTO therapists (email, name, password_hash, created_ms) VALUES ($1, $2, $3, $4) RETURNING id",
+        )
+        .bind(email)
+        .bind(name)
+        .bind(password_hash)
+        .bind(now_ms)
+        .fetch_one(db)
+        .await,
+    }
 }
 
-pub async fn therapist_by_email(db: &SqlitePool, email: &str) -> sqlx::Result<Option<Therapist>> {
-    sqlx::query_as!(
-        Therapist,
-        r#"SELECT id AS "id!", email, name, password_hash FROM therapists WHERE email = ?"#,
-        email
-    )
-    .fetch_optional(db)
-    .await
+pub async fn therapist_by_email(db: &Db, email: &str) -> sqlx::Result<Option<Therapist>> {
+    match db.read() {
+        Pool::Sqlite(db) => {
+            sqlx::query_as!(
+                Therapist,
+                r#"SELECT id AS "id!", email, name, password_hash FROM therapists WHERE email = ?"#,
+                email
+            )
+            .fetch_optional(db)
+            .await
+        }
+        // COLLATE NOCASE on SQLite; the unique index is on lower(email) here.
+        Pool::Postgres(db) => sqlx::query_as::<_, Therapist>(
+            "SELECT id, email, name, password_hash FROM therapists WHERE lower(email) = lower($1)",
+        )
+        .bind(email)
+        .fetch_optional(db)
+        .await,
+    }
 }
 
-pub async fn therapist_by_id(db: &SqlitePool, id: i64) -> sqlx::Result<Option<Therapist>> {
-    sqlx::query_as!(
-        Therapist,
-        r#"SELECT id AS "id!", email, name, password_hash FROM therapists WHERE id = ?"#,
-        id
-    )
-    .fetch_optional(db)
-    .await
+pub async fn therapist_by_id(db: &Db, id: i64) -> sqlx::Result<Option<Therapist>> {
+    match db.read() {
+        Pool::Sqlite(db) => {
+            sqlx::query_as!(
+                Therapist,
+                r#"SELECT id AS "id!", email, name, password_hash FROM therapists WHERE id = ?"#,
+                id
+            )
+            .fetch_optional(db)
+            .await
+        }
+        Pool::Postgres(db) => {
+            sqlx::query_as::<_, Therapist>(
+                "SELECT id, email, name, password_hash FROM therapists WHERE id = $1",
+            )
+            .bind(id)
+            .fetch_optional(db)
+            .await
+        }
+    }
 }
 
 /// Count one sign-in attempt of `client` for `account_hash`, atomically, unless it already
@@ -65,14 +97,15 @@ pub async fn reserve_login_attempt(
     limit: i64,
 ) -> sqlx::Result<bool> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    let counted: Option<i64> = sqlx::query_scalar(
-        "INSERT INTO login_throttle (client, account_hash, attempts, window_start_ms) \
-         VALUES (?1, ?2, 1, ?3) \
+    // The bare column names of the DO UPDATE refer to the existing row (qualified for
+    // PostgreSQL, which would find them ambiguous with `excluded`).
+    let counted: Option<i64> = on_pool!(turn.pool(), |db| sqlx::query_scalar(
+        "INSERT INTO login_throttle AS t (client, account_hash, attempts, window_start_ms) \
+         VALUES ($1, $2, 1, $3) \
          ON CONFLICT (client, account_hash) DO UPDATE SET \
-           attempts = CASE WHEN window_start_ms <= ?4 THEN 1 ELSE attempts + 1 END, \
-           window_start_ms = CASE WHEN window_start_ms <= ?4 THEN ?3 ELSE window_start_ms END \
-         WHERE attempts < ?5 OR window_start_ms <= ?4 \
+           attempts = CASE WHEN t.window_start_ms <= $4 THEN 1 ELSE t.attempts + 1 END, \
+           window_start_ms = CASE WHEN t.window_start_ms <= $4 THEN $3 ELSE t.window_start_ms END \
+         WHERE t.attempts < $5 OR t.window_start_ms <= $4 \
          RETURNING attempts",
     )
     .bind(client)
@@ -81,37 +114,37 @@ pub async fn reserve_login_attempt(
     .bind(window_cutoff_ms)
     .bind(limit)
     .fetch_optional(db)
-    .await?;
+    .await)?;
     Ok(counted.is_some() && limit > 0)
 }
 
 /// When the current attempt window of `client` for `account_hash` started.
 pub async fn login_window_start(
-    db: &SqlitePool,
+    db: &Db,
     client: &str,
     account_hash: &[u8],
 ) -> sqlx::Result<Option<i64>> {
-    sqlx::query_scalar(
-        "SELECT window_start_ms FROM login_throttle WHERE client = ? AND account_hash = ?",
+    on_pool!(db.read(), |db| sqlx::query_scalar(
+        "SELECT window_start_ms FROM login_throttle WHERE client = $1 AND account_hash = $2",
     )
     .bind(client)
     .bind(account_hash)
     .fetch_optional(db)
-    .await
+    .await)
 }
 
 /// Give back an attempt counted by [`reserve_login_attempt`] that was never checked.
 pub async fn release_login_attempt(db: &Db, client: &str, account_hash: &[u8]) -> sqlx::Result<()> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    sqlx::query(
+    on_pool!(turn.pool(), |db| sqlx::query(
         "UPDATE login_throttle SET attempts = attempts - 1 \
-         WHERE client = ? AND account_hash = ? AND attempts > 0",
+         WHERE client = $1 AND account_hash = $2 AND attempts > 0",
     )
     .bind(client)
     .bind(account_hash)
     .execute(db)
-    .await?;
+    .await
+    .map(|r| r.rows_affected()))?;
     Ok(())
 }
 
@@ -124,16 +157,16 @@ pub async fn clear_login_attempts(
     window_cutoff_ms: i64,
 ) -> sqlx::Result<()> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    sqlx::query(
+    on_pool!(turn.pool(), |db| sqlx::query(
         "DELETE FROM login_throttle \
-         WHERE (client = ? AND account_hash = ?) OR window_start_ms <= ?",
+         WHERE (client = $1 AND account_hash = $2) OR window_start_ms <= $3",
     )
     .bind(client)
     .bind(account_hash)
     .bind(window_cutoff_ms)
     .execute(db)
-    .await?;
+    .await
+    .map(|r| r.rows_affected()))?;
     Ok(())
 }
 
@@ -144,8 +177,8 @@ pub async fn create_auth_session(
     now_ms: i64,
 ) -> sqlx::Result<()> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    sqlx::query!(
+    match turn.pool() {
+        Pool::Sqlite(db) => sqlx::query!(
         "INSERT INTO auth_sessions (token_hash, therapist_id, created_ms, last_seen_ms) VALUES (?, ?, ?, ?)",
         token_hash,
         therapist_id,
@@ -153,46 +186,83 @@ pub async fn create_auth_session(
         now_ms
     )
     .execute(db)
-    .await?;
+    .await.map(|r| r.rows_affected()),
+        Pool::Postgres(db) => sqlx::query(
+        "INSERT INTO auth_sessions (token_hash, therapist_id, created_ms, last_seen_ms) VALUES ($1, $2, $3, $4)",
+    )
+    .bind(token_hash)
+    .bind(therapist_id)
+    .bind(now_ms)
+    .bind(now_ms)
+    .execute(db)
+    .await.map(|r| r.rows_affected()),
+    }?;
     Ok(())
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, sqlx::FromRow)]
 pub struct AuthSession {
     pub therapist_id: i64,
     pub created_ms: i64,
     pub last_seen_ms: i64,
 }
 
-pub async fn auth_session(db: &SqlitePool, token_hash: &[u8]) -> sqlx::Result<Option<AuthSession>> {
-    sqlx::query_as!(
+pub async fn auth_session(db: &Db, token_hash: &[u8]) -> sqlx::Result<Option<AuthSession>> {
+    match db.read() {
+        Pool::Sqlite(db) => sqlx::query_as!(
         AuthSession,
         "SELECT therapist_id, created_ms, last_seen_ms FROM auth_sessions WHERE token_hash = ?",
         token_hash
     )
     .fetch_optional(db)
-    .await
+    .await,
+        Pool::Postgres(db) => sqlx::query_as::<_, AuthSession>(
+        "SELECT therapist_id, created_ms, last_seen_ms FROM auth_sessions WHERE token_hash = $1",
+    )
+    .bind(token_hash)
+    .fetch_optional(db)
+    .await,
+    }
 }
 
 pub async fn touch_auth_session(db: &Db, token_hash: &[u8], now_ms: i64) -> sqlx::Result<()> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    sqlx::query!(
-        "UPDATE auth_sessions SET last_seen_ms = ? WHERE token_hash = ?",
-        now_ms,
-        token_hash
-    )
-    .execute(db)
-    .await?;
+    match turn.pool() {
+        Pool::Sqlite(db) => sqlx::query!(
+            "UPDATE auth_sessions SET last_seen_ms = ? WHERE token_hash = ?",
+            now_ms,
+            token_hash
+        )
+        .execute(db)
+        .await
+        .map(|r| r.rows_affected()),
+        Pool::Postgres(db) => {
+            sqlx::query("UPDATE auth_sessions SET last_seen_ms = $1 WHERE token_hash = $2")
+                .bind(now_ms)
+                .bind(token_hash)
+                .execute(db)
+                .await
+                .map(|r| r.rows_affected())
+        }
+    }?;
     Ok(())
 }
 
 pub async fn delete_auth_session(db: &Db, token_hash: &[u8]) -> sqlx::Result<()> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    sqlx::query!("DELETE FROM auth_sessions WHERE token_hash = ?", token_hash)
-        .execute(db)
-        .await?;
+    match turn.pool() {
+        Pool::Sqlite(db) => {
+            sqlx::query!("DELETE FROM auth_sessions WHERE token_hash = ?", token_hash)
+                .execute(db)
+                .await
+                .map(|r| r.rows_affected())
+        }
+        Pool::Postgres(db) => sqlx::query("DELETE FROM auth_sessions WHERE token_hash = $1")
+            .bind(token_hash)
+            .execute(db)
+            .await
+            .map(|r| r.rows_affected()),
+    }?;
     Ok(())
 }
 
@@ -203,15 +273,25 @@ pub async fn purge_expired_sessions(
     created_before_ms: i64,
 ) -> sqlx::Result<u64> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    let done = sqlx::query!(
-        "DELETE FROM auth_sessions WHERE last_seen_ms < ? OR created_ms < ?",
-        idle_before_ms,
-        created_before_ms
-    )
-    .execute(db)
-    .await?;
-    Ok(done.rows_affected())
+    let done = match turn.pool() {
+        Pool::Sqlite(db) => sqlx::query!(
+            "DELETE FROM auth_sessions WHERE last_seen_ms < ? OR created_ms < ?",
+            idle_before_ms,
+            created_before_ms
+        )
+        .execute(db)
+        .await
+        .map(|r| r.rows_affected()),
+        Pool::Postgres(db) => {
+            sqlx::query("DELETE FROM auth_sessions WHERE last_seen_ms < $1 OR created_ms < $2")
+                .bind(idle_before_ms)
+                .bind(created_before_ms)
+                .execute(db)
+                .await
+                .map(|r| r.rows_affected())
+        }
+    }?;
+    Ok(done)
 }
 
 pub async fn create_api_token(
@@ -223,33 +303,33 @@ pub async fn create_api_token(
     expires_ms: i64,
 ) -> sqlx::Result<i64> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    let done = sqlx::query(
-        "INSERT INTO api_tokens (therapist_id, name, token_hash, created_ms, expires_ms) VALUES (?, ?, ?, ?, ?)",
+    let id: i64 = on_pool!(turn.pool(), |db| {
+        sqlx::query_scalar(
+        "INSERT INTO api_tokens (therapist_id, name, token_hash, created_ms, expires_ms) VALUES ($1, $2, $3, $4, $5) RETURNING id",
     )
     .bind(therapist_id)
     .bind(name)
     .bind(token_hash)
     .bind(now_ms)
     .bind(expires_ms)
-    .execute(db)
-    .await?;
-    Ok(done.last_insert_rowid())
+    .fetch_one(db)
+    .await
+    })?;
+    Ok(id)
 }
 
 /// The therapist owning the API token with this hash, if it is neither revoked nor expired at
 /// `now_ms`, marking it used.
 pub async fn use_api_token(db: &Db, token_hash: &[u8], now_ms: i64) -> sqlx::Result<Option<i64>> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    sqlx::query_scalar(
-        "UPDATE api_tokens SET last_used_ms = ?1 WHERE token_hash = ?2 \
-         AND revoked_ms IS NULL AND (expires_ms IS NULL OR expires_ms > ?1) RETURNING therapist_id",
+    on_pool!(turn.pool(), |db| sqlx::query_scalar(
+        "UPDATE api_tokens SET last_used_ms = $1 WHERE token_hash = $2 \
+         AND revoked_ms IS NULL AND (expires_ms IS NULL OR expires_ms > $1) RETURNING therapist_id",
     )
     .bind(now_ms)
     .bind(token_hash)
     .fetch_optional(db)
-    .await
+    .await)
 }
 
 /// A personal API token as listed to its owner (never the token or its hash).
@@ -264,14 +344,14 @@ pub struct ApiToken {
 }
 
 /// The therapist's tokens, newest first.
-pub async fn api_tokens_of(db: &SqlitePool, therapist_id: i64) -> sqlx::Result<Vec<ApiToken>> {
-    sqlx::query_as(
+pub async fn api_tokens_of(db: &Db, therapist_id: i64) -> sqlx::Result<Vec<ApiToken>> {
+    on_pool!(db.read(), |db| sqlx::query_as(
         "SELECT id, name, created_ms, last_used_ms, expires_ms, revoked_ms FROM api_tokens \
-         WHERE therapist_id = ? ORDER BY id DESC",
+         WHERE therapist_id = $1 ORDER BY id DESC",
     )
     .bind(therapist_id)
     .fetch_all(db)
-    .await
+    .await)
 }
 
 /// Revoke the therapist's token `id` (idempotent); `false` when it is not theirs.
@@ -282,31 +362,32 @@ pub async fn revoke_api_token(
     now_ms: i64,
 ) -> sqlx::Result<bool> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    let done = sqlx::query(
-        "UPDATE api_tokens SET revoked_ms = COALESCE(revoked_ms, ?) WHERE id = ? AND therapist_id = ?",
+    let done = on_pool!(turn.pool(), |db| {
+        sqlx::query(
+        "UPDATE api_tokens SET revoked_ms = COALESCE(revoked_ms, $1) WHERE id = $2 AND therapist_id = $3",
     )
     .bind(now_ms)
     .bind(id)
     .bind(therapist_id)
     .execute(db)
-    .await?;
-    Ok(done.rows_affected() == 1)
+    .await.map(|r| r.rows_affected())
+    })?;
+    Ok(done == 1)
 }
 
 /// Revoke every token of the therapist (a password change, a deactivation); how many were
 /// live.
 pub async fn revoke_all_api_tokens(db: &Db, therapist_id: i64, now_ms: i64) -> sqlx::Result<u64> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    let done = sqlx::query(
-        "UPDATE api_tokens SET revoked_ms = ? WHERE therapist_id = ? AND revoked_ms IS NULL",
+    let done = on_pool!(turn.pool(), |db| sqlx::query(
+        "UPDATE api_tokens SET revoked_ms = $1 WHERE therapist_id = $2 AND revoked_ms IS NULL",
     )
     .bind(now_ms)
     .bind(therapist_id)
     .execute(db)
-    .await?;
-    Ok(done.rows_affected())
+    .await
+    .map(|r| r.rows_affected()))?;
+    Ok(done)
 }
 
 /// A new password for `therapist_id`, in one transaction with what it ends: every browser
@@ -319,25 +400,26 @@ pub async fn set_password(
     now_ms: i64,
 ) -> sqlx::Result<u64> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
-    sqlx::query("UPDATE therapists SET password_hash = ? WHERE id = ?")
-        .bind(password_hash)
+    on_pool!(turn.pool(), |db| {
+        let mut tx = db.begin_write().await?;
+        sqlx::query("UPDATE therapists SET password_hash = $1 WHERE id = $2")
+            .bind(password_hash)
+            .bind(therapist_id)
+            .execute(&mut *tx)
+            .await?;
+        sqlx::query("DELETE FROM auth_sessions WHERE therapist_id = $1")
+            .bind(therapist_id)
+            .execute(&mut *tx)
+            .await?;
+        let revoked = sqlx::query(
+            "UPDATE api_tokens SET revoked_ms = $1 WHERE therapist_id = $2 AND revoked_ms IS NULL",
+        )
+        .bind(now_ms)
         .bind(therapist_id)
         .execute(&mut *tx)
-        .await?;
-    sqlx::query("DELETE FROM auth_sessions WHERE therapist_id = ?")
-        .bind(therapist_id)
-        .execute(&mut *tx)
-        .await?;
-    let revoked = sqlx::query(
-        "UPDATE api_tokens SET revoked_ms = ? WHERE therapist_id = ? AND revoked_ms IS NULL",
-    )
-    .bind(now_ms)
-    .bind(therapist_id)
-    .execute(&mut *tx)
-    .await?
-    .rows_affected();
-    tx.commit().await?;
-    Ok(revoked)
+        .await?
+        .rows_affected();
+        tx.commit().await?;
+        Ok(revoked)
+    })
 }

@@ -2,10 +2,9 @@
 //! identifications they file (`identifications.reliable`, `identifications.details`).
 //! Written by [`crate::jobs`], read by the API.
 
-use super::Db;
-use sqlx::SqlitePool;
+use super::{BeginWrite, Db, Pool, on_pool};
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
 pub struct Job {
     pub session_id: i64,
     pub status: String,
@@ -23,8 +22,8 @@ pub struct Job {
 /// pending or done (nothing to do: re-requests never duplicate work).
 pub async fn claim(db: &Db, session_id: i64, now_ms: i64) -> sqlx::Result<bool> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    let claimed = sqlx::query_scalar!(
+    let claimed = match turn.pool() {
+        Pool::Sqlite(db) => sqlx::query_scalar!(
         r#"INSERT INTO identification_jobs (session_id, status, requested_ms) VALUES (?1, 'pending', ?2)
            ON CONFLICT (session_id) DO UPDATE SET status = 'pending', error_code = NULL,
              error_message = NULL, error_field = NULL, requested_ms = ?2, finished_ms = NULL
@@ -34,28 +33,56 @@ pub async fn claim(db: &Db, session_id: i64, now_ms: i64) -> sqlx::Result<bool> 
         now_ms
     )
     .fetch_optional(db)
-    .await?;
+    .await,
+        Pool::Postgres(db) => sqlx::query_scalar(
+        "INSERT INTO identification_jobs (session_id, status, requested_ms) VALUES ($1, 'pending', $2)
+           ON CONFLICT (session_id) DO UPDATE SET status = 'pending', error_code = NULL,
+             error_message = NULL, error_field = NULL, requested_ms = $2, finished_ms = NULL
+           WHERE identification_jobs.status = 'failed'
+           RETURNING session_id AS session_id",
+    )
+    .bind(session_id)
+    .bind(now_ms)
+    .fetch_optional(db)
+    .await,
+    }?;
     Ok(claimed.is_some())
 }
 
-pub async fn get(db: &SqlitePool, session_id: i64) -> sqlx::Result<Option<Job>> {
-    sqlx::query_as!(
+pub async fn get(db: &Db, session_id: i64) -> sqlx::Result<Option<Job>> {
+    match db.read() {
+        Pool::Sqlite(db) => sqlx::query_as!(
         Job,
         r#"SELECT session_id AS "session_id!", status, error_code, error_message, error_field, prescription_id, derivation, requested_ms, finished_ms
            FROM identification_jobs WHERE session_id = ?"#,
         session_id
     )
     .fetch_optional(db)
-    .await
+    .await,
+        Pool::Postgres(db) => sqlx::query_as::<_, Job>(
+        "SELECT session_id AS session_id, status, error_code, error_message, error_field, prescription_id, derivation, requested_ms, finished_ms
+           FROM identification_jobs WHERE session_id = $1",
+    )
+    .bind(session_id)
+    .fetch_optional(db)
+    .await,
+    }
 }
 
 /// Sessions whose job is pending (to resume after a restart).
-pub async fn pending(db: &SqlitePool) -> sqlx::Result<Vec<i64>> {
-    sqlx::query_scalar!(
+pub async fn pending(db: &Db) -> sqlx::Result<Vec<i64>> {
+    match db.read() {
+        Pool::Sqlite(db) => sqlx::query_scalar!(
         r#"SELECT session_id AS "session_id!" FROM identification_jobs WHERE status = 'pending' ORDER BY requested_ms"#
     )
     .fetch_all(db)
-    .await
+    .await,
+        Pool::Postgres(db) => sqlx::query_scalar(
+        "SELECT session_id AS session_id FROM identification_jobs WHERE status = 'pending' ORDER BY requested_ms",
+    )
+    .fetch_all(db)
+    .await,
+    }
 }
 
 pub async fn fail(
@@ -67,8 +94,8 @@ pub async fn fail(
     now_ms: i64,
 ) -> sqlx::Result<()> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    sqlx::query!(
+    match turn.pool() {
+        Pool::Sqlite(db) => sqlx::query!(
         "UPDATE identification_jobs SET status = 'failed', error_code = ?, error_message = ?, error_field = ?, finished_ms = ? WHERE session_id = ? AND status = 'pending'",
         code,
         message,
@@ -77,7 +104,18 @@ pub async fn fail(
         session_id
     )
     .execute(db)
-    .await?;
+    .await.map(|r| r.rows_affected()),
+        Pool::Postgres(db) => sqlx::query(
+        "UPDATE identification_jobs SET status = 'failed', error_code = $1, error_message = $2, error_field = $3, finished_ms = $4 WHERE session_id = $5 AND status = 'pending'",
+    )
+    .bind(code)
+    .bind(message)
+    .bind(field)
+    .bind(now_ms)
+    .bind(session_id)
+    .execute(db)
+    .await.map(|r| r.rows_affected()),
+    }?;
     Ok(())
 }
 
@@ -89,34 +127,53 @@ pub async fn set_details(
     details_json: &str,
 ) -> sqlx::Result<()> {
     let turn = db.writing().await;
-    let db = turn.pool();
     let reliable = i64::from(reliable);
-    sqlx::query!(
-        "UPDATE identifications SET reliable = ?, details = ? WHERE id = ?",
-        reliable,
-        details_json,
-        identification_id
-    )
-    .execute(db)
-    .await?;
+    match turn.pool() {
+        Pool::Sqlite(db) => sqlx::query!(
+            "UPDATE identifications SET reliable = ?, details = ? WHERE id = ?",
+            reliable,
+            details_json,
+            identification_id
+        )
+        .execute(db)
+        .await
+        .map(|r| r.rows_affected()),
+        Pool::Postgres(db) => {
+            sqlx::query("UPDATE identifications SET reliable = $1, details = $2 WHERE id = $3")
+                .bind(reliable)
+                .bind(details_json)
+                .bind(identification_id)
+                .execute(db)
+                .await
+                .map(|r| r.rows_affected())
+        }
+    }?;
     Ok(())
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, sqlx::FromRow)]
 pub struct Details {
     pub id: i64,
     pub reliable: Option<i64>,
     pub details: Option<String>,
 }
 
-pub async fn details_for_session(db: &SqlitePool, session_id: i64) -> sqlx::Result<Vec<Details>> {
-    sqlx::query_as!(
+pub async fn details_for_session(db: &Db, session_id: i64) -> sqlx::Result<Vec<Details>> {
+    match db.read() {
+        Pool::Sqlite(db) => sqlx::query_as!(
         Details,
         r#"SELECT id AS "id!", reliable, details FROM identifications WHERE session_id = ? ORDER BY axis, method"#,
         session_id
     )
     .fetch_all(db)
-    .await
+    .await,
+        Pool::Postgres(db) => sqlx::query_as::<_, Details>(
+        "SELECT id AS id, reliable, details FROM identifications WHERE session_id = $1 ORDER BY axis, method",
+    )
+    .bind(session_id)
+    .fetch_all(db)
+    .await,
+    }
 }
 
 /// File the job's proposed prescription as the patient's next version and mark the job done,
@@ -130,49 +187,49 @@ pub async fn finish_with_prescription(
     now_ms: i64,
 ) -> sqlx::Result<Option<i64>> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
-    let still_pending = sqlx::query_scalar!(
-        r#"SELECT session_id AS "session_id!" FROM identification_jobs WHERE session_id = ? AND status = 'pending'"#,
-        session_id
+    on_pool!(turn.pool(), |db| {
+        let mut tx = db.begin_write().await?;
+        let still_pending: Option<i64> = sqlx::query_scalar(
+        "SELECT session_id AS session_id FROM identification_jobs WHERE session_id = $1 AND status = 'pending'",
     )
-    .fetch_optional(&mut *tx)
-    .await?;
-    if still_pending.is_none() {
-        return Ok(None);
-    }
-    let version = sqlx::query_scalar!(
-        r#"SELECT COALESCE(MAX(version), 0) + 1 AS "v!: i64" FROM prescriptions WHERE patient_id = ?"#,
-        p.patient_id
+    .bind(session_id)
+        .fetch_optional(&mut *tx)
+        .await?;
+        if still_pending.is_none() {
+            return Ok(None);
+        }
+        let version: i64 = sqlx::query_scalar(
+            "SELECT COALESCE(MAX(version), 0) + 1 AS v FROM prescriptions WHERE patient_id = $1",
+        )
+        .bind(p.patient_id)
+        .fetch_one(&mut *tx)
+        .await?;
+        let passive = i64::from(p.passive);
+        let prescription_id: i64 = sqlx::query_scalar(
+        "INSERT INTO prescriptions (patient_id, task_id, version, status, impedance, z_d, source_session_id, passive, zeta_min, created_by, created_ms) VALUES ($1, $2, $3, 'proposed', $4, $5, $6, $7, $8, $9, $10) RETURNING id",
     )
-    .fetch_one(&mut *tx)
-    .await?;
-    let passive = i64::from(p.passive);
-    let done = sqlx::query!(
-        "INSERT INTO prescriptions (patient_id, task_id, version, status, impedance, z_d, source_session_id, passive, zeta_min, created_by, created_ms) VALUES (?, ?, ?, 'proposed', ?, ?, ?, ?, ?, ?, ?)",
-        p.patient_id,
-        p.task_id,
-        version,
-        p.impedance,
-        p.z_d,
-        p.source_session_id,
-        passive,
-        p.zeta_min,
-        p.created_by,
-        now_ms
+    .bind(p.patient_id)
+    .bind(p.task_id)
+    .bind(version)
+    .bind(p.impedance)
+    .bind(p.z_d)
+    .bind(p.source_session_id)
+    .bind(passive)
+    .bind(p.zeta_min)
+    .bind(p.created_by)
+    .bind(now_ms)
+        .fetch_one(&mut *tx)
+        .await?;
+        sqlx::query(
+        "UPDATE identification_jobs SET status = 'done', prescription_id = $1, derivation = $2, finished_ms = $3 WHERE session_id = $4 AND status = 'pending'",
     )
-    .execute(&mut *tx)
-    .await?;
-    let prescription_id = done.last_insert_rowid();
-    sqlx::query!(
-        "UPDATE identification_jobs SET status = 'done', prescription_id = ?, derivation = ?, finished_ms = ? WHERE session_id = ? AND status = 'pending'",
-        prescription_id,
-        derivation_json,
-        now_ms,
-        session_id
-    )
-    .execute(&mut *tx)
-    .await?;
-    tx.commit().await?;
-    Ok(Some(prescription_id))
+    .bind(prescription_id)
+    .bind(derivation_json)
+    .bind(now_ms)
+    .bind(session_id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(Some(prescription_id))
+    })
 }

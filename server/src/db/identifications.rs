@@ -1,10 +1,9 @@
 //! Identified arm impedance per axis and method, linked to the recording it came from. Rows
 //! are written by the identification job (thesis 3.3) and read by the API.
 
-use super::Db;
-use sqlx::SqlitePool;
+use super::{Db, Pool};
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
 pub struct Identification {
     pub id: i64,
     pub session_id: i64,
@@ -30,8 +29,8 @@ pub struct Identification {
 /// (session, axis, method) replaces the earlier one.
 pub async fn upsert(db: &Db, row: &Identification, now_ms: i64) -> sqlx::Result<i64> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    sqlx::query_scalar!(
+    match turn.pool() {
+        Pool::Sqlite(db) => sqlx::query_scalar!(
         r#"INSERT INTO identifications (session_id, axis, method, m, b, k, m_ci_lo, m_ci_hi, b_ci_lo, b_ci_hi, k_ci_lo, k_ci_hi, ci_level, window_start_s, window_end_s, vaf_percent, created_ms)
            VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
            ON CONFLICT (session_id, axis, method) DO UPDATE SET
@@ -62,16 +61,58 @@ pub async fn upsert(db: &Db, row: &Identification, now_ms: i64) -> sqlx::Result<
         now_ms
     )
     .fetch_one(db)
-    .await
+    .await,
+        Pool::Postgres(db) => sqlx::query_scalar(
+        "INSERT INTO identifications (session_id, axis, method, m, b, k, m_ci_lo, m_ci_hi, b_ci_lo, b_ci_hi, k_ci_lo, k_ci_hi, ci_level, window_start_s, window_end_s, vaf_percent, created_ms)
+           VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10, $11, $12, $13, $14, $15, $16, $17)
+           ON CONFLICT (session_id, axis, method) DO UPDATE SET
+             m = excluded.m, b = excluded.b, k = excluded.k,
+             m_ci_lo = excluded.m_ci_lo, m_ci_hi = excluded.m_ci_hi,
+             b_ci_lo = excluded.b_ci_lo, b_ci_hi = excluded.b_ci_hi,
+             k_ci_lo = excluded.k_ci_lo, k_ci_hi = excluded.k_ci_hi,
+             ci_level = excluded.ci_level, window_start_s = excluded.window_start_s,
+             window_end_s = excluded.window_end_s, vaf_percent = excluded.vaf_percent,
+             created_ms = excluded.created_ms
+           RETURNING id AS id",
+    )
+    .bind(row.session_id)
+    .bind(&row.axis)
+    .bind(&row.method)
+    .bind(row.m)
+    .bind(row.b)
+    .bind(row.k)
+    .bind(row.m_ci_lo)
+    .bind(row.m_ci_hi)
+    .bind(row.b_ci_lo)
+    .bind(row.b_ci_hi)
+    .bind(row.k_ci_lo)
+    .bind(row.k_ci_hi)
+    .bind(row.ci_level)
+    .bind(row.window_start_s)
+    .bind(row.window_end_s)
+    .bind(row.vaf_percent)
+    .bind(now_ms)
+    .fetch_one(db)
+    .await,
+    }
 }
 
-pub async fn for_session(db: &SqlitePool, session_id: i64) -> sqlx::Result<Vec<Identification>> {
-    sqlx::query_as!(
+pub async fn for_session(db: &Db, session_id: i64) -> sqlx::Result<Vec<Identification>> {
+    match db.read() {
+        Pool::Sqlite(db) => sqlx::query_as!(
         Identification,
         r#"SELECT id AS "id!", session_id, axis, method, m, b, k, m_ci_lo, m_ci_hi, b_ci_lo, b_ci_hi, k_ci_lo, k_ci_hi, ci_level, window_start_s, window_end_s, vaf_percent, created_ms
            FROM identifications WHERE session_id = ? ORDER BY axis, method"#,
         session_id
     )
     .fetch_all(db)
-    .await
+    .await,
+        Pool::Postgres(db) => sqlx::query_as::<_, Identification>(
+        "SELECT id AS id, session_id, axis, method, m, b, k, m_ci_lo, m_ci_hi, b_ci_lo, b_ci_hi, k_ci_lo, k_ci_hi, ci_level, window_start_s, window_end_s, vaf_percent, created_ms
+           FROM identifications WHERE session_id = $1 ORDER BY axis, method",
+    )
+    .bind(session_id)
+    .fetch_all(db)
+    .await,
+    }
 }

@@ -28,14 +28,14 @@ pub mod safety;
 pub mod sessions;
 pub mod tasks;
 
-use std::ops::Deref;
 use std::str::FromStr;
 use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, bail};
+use sqlx::postgres::{PgConnectOptions, PgPoolOptions};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
-use sqlx::{Executor, SqliteConnection, SqlitePool};
+use sqlx::{Executor, PgPool, SqliteConnection, SqlitePool};
 
 /// The pragmas every connection must have, read back and checked on each new connection.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -78,55 +78,150 @@ pub fn check_pragmas(p: &Pragmas) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The database: a read-only pool for queries (what `Db` derefs to), a pool for writes and
-/// the writers' FIFO queue. Cheap to clone.
+/// The database, SQLite or PostgreSQL (chosen by the URL's scheme at start), cheap to clone.
+///
+/// SQLite: a read-only pool for queries, a pool for writes and the writers' FIFO queue.
+/// PostgreSQL: one pool; writers do not queue (row locks and MVCC; several replicas share the
+/// database), and the multi-statement write transactions serialise on one transaction-level
+/// advisory lock instead ([`BeginWrite`]), which is what SQLite's `BEGIN IMMEDIATE` gives them.
 #[derive(Debug, Clone)]
 pub struct Db {
-    read: SqlitePool,
-    write: SqlitePool,
-    writers: Arc<tokio::sync::Mutex<()>>,
+    backend: Backend,
 }
+
+#[derive(Debug, Clone)]
+enum Backend {
+    Sqlite {
+        read: SqlitePool,
+        write: SqlitePool,
+        writers: Arc<tokio::sync::Mutex<()>>,
+    },
+    Postgres(PgPool),
+}
+
+/// One backend's pool, for one query. Functions here match on it, with the two dialects side
+/// by side, or run the same `$N`-placeholder SQL on either through [`on_pool!`].
+#[derive(Debug, Clone, Copy)]
+pub enum Pool<'a> {
+    Sqlite(&'a SqlitePool),
+    Postgres(&'a PgPool),
+}
+
+/// Run `$body` with `$p` bound to whichever pool `$pool` ([`Pool`]) holds: for SQL both
+/// backends accept as written (`$1`, `$2`, … placeholders, which SQLite reads as `?1`, `?2`).
+#[macro_export]
+macro_rules! on_pool {
+    ($pool:expr, |$p:ident| $body:expr) => {
+        match $pool {
+            $crate::db::Pool::Sqlite($p) => $body,
+            $crate::db::Pool::Postgres($p) => $body,
+        }
+    };
+}
+pub use crate::on_pool;
 
 /// One writer's turn: the write pool, for as long as this lives. Hold it for one short
 /// transaction or statement, never across anything slow.
 #[derive(Debug)]
 pub struct WriteTurn<'a> {
-    pool: &'a SqlitePool,
-    _turn: tokio::sync::MutexGuard<'a, ()>,
+    pool: Pool<'a>,
+    _turn: Option<tokio::sync::MutexGuard<'a, ()>>,
 }
 
 impl WriteTurn<'_> {
-    pub fn pool(&self) -> &SqlitePool {
+    pub fn pool(&self) -> Pool<'_> {
         self.pool
     }
 }
 
-impl Deref for Db {
-    type Target = SqlitePool;
-    fn deref(&self) -> &SqlitePool {
-        &self.read
+/// Key of the PostgreSQL advisory lock the multi-statement write transactions take.
+const PG_WRITE_LOCK: i64 = 0x7461_6e64_656d_0001;
+
+/// A write transaction with the write lock taken up front: SQLite's `BEGIN IMMEDIATE` (the
+/// database's one write lock, so concurrent writers wait instead of failing to upgrade a read
+/// lock); on PostgreSQL a transaction holding [`PG_WRITE_LOCK`], so read-then-write
+/// transactions exclude each other across replicas as they do on SQLite.
+pub(crate) trait BeginWrite {
+    type Database: sqlx::Database;
+    async fn begin_write(&self) -> sqlx::Result<sqlx::Transaction<'static, Self::Database>>;
+}
+
+impl BeginWrite for SqlitePool {
+    type Database = sqlx::Sqlite;
+    async fn begin_write(&self) -> sqlx::Result<sqlx::Transaction<'static, sqlx::Sqlite>> {
+        self.begin_with(BEGIN_WRITE).await
+    }
+}
+
+impl BeginWrite for PgPool {
+    type Database = sqlx::Postgres;
+    async fn begin_write(&self) -> sqlx::Result<sqlx::Transaction<'static, sqlx::Postgres>> {
+        let mut tx = self.begin().await?;
+        sqlx::query("SELECT pg_advisory_xact_lock($1)")
+            .bind(PG_WRITE_LOCK)
+            .execute(&mut *tx)
+            .await?;
+        Ok(tx)
     }
 }
 
 impl Db {
-    /// Wait for this writer's turn (first come, first served).
+    /// The pool for reads.
+    pub fn read(&self) -> Pool<'_> {
+        match &self.backend {
+            Backend::Sqlite { read, .. } => Pool::Sqlite(read),
+            Backend::Postgres(p) => Pool::Postgres(p),
+        }
+    }
+
+    /// Wait for this writer's turn (first come, first served; immediate on PostgreSQL).
     pub async fn writing(&self) -> WriteTurn<'_> {
-        WriteTurn {
-            _turn: self.writers.lock().await,
-            pool: &self.write,
+        match &self.backend {
+            Backend::Sqlite { write, writers, .. } => WriteTurn {
+                _turn: Some(writers.lock().await),
+                pool: Pool::Sqlite(write),
+            },
+            Backend::Postgres(p) => WriteTurn {
+                _turn: None,
+                pool: Pool::Postgres(p),
+            },
         }
     }
 
     /// The write pool, for a connection of its own (the ingest writer, which takes its turn
     /// per group through [`Db::writing`] all the same).
-    pub fn write_pool(&self) -> &SqlitePool {
-        &self.write
+    pub fn write_pool(&self) -> Pool<'_> {
+        match &self.backend {
+            Backend::Sqlite { write, .. } => Pool::Sqlite(write),
+            Backend::Postgres(p) => Pool::Postgres(p),
+        }
     }
 
-    /// Close both pools (graceful shutdown).
+    /// `"sqlite"` or `"postgres"`.
+    pub fn backend_name(&self) -> &'static str {
+        match &self.backend {
+            Backend::Sqlite { .. } => "sqlite",
+            Backend::Postgres(_) => "postgres",
+        }
+    }
+
+    /// Close the pools (graceful shutdown).
     pub async fn close(&self) {
-        self.read.close().await;
-        self.write.close().await;
+        match &self.backend {
+            Backend::Sqlite { read, write, .. } => {
+                read.close().await;
+                write.close().await;
+            }
+            Backend::Postgres(p) => p.close().await,
+        }
+    }
+
+    /// A trivial query: the database answers.
+    pub async fn ping(&self) -> sqlx::Result<()> {
+        on_pool!(self.read(), |p| sqlx::query("SELECT 1")
+            .execute(p)
+            .await
+            .map(drop))
     }
 }
 
@@ -140,10 +235,53 @@ fn check_each_connection(options: SqlitePoolOptions) -> SqlitePoolOptions {
     })
 }
 
-/// Open (creating the file and its directory if needed) and migrate the database at `url`.
+/// Open and migrate the database at `url`: `sqlite://…` (the file and its directory are
+/// created if needed) or `postgres://…` / `postgresql://…` (the database must exist).
+pub async fn connect(url: &str) -> anyhow::Result<Db> {
+    if url.starts_with("postgres://") || url.starts_with("postgresql://") {
+        connect_postgres(url).await
+    } else if url.starts_with("sqlite:") {
+        connect_sqlite(url).await
+    } else {
+        bail!("database URL {url:?} is neither sqlite://… nor postgres://…")
+    }
+}
+
+async fn connect_postgres(url: &str) -> anyhow::Result<Db> {
+    let options = PgConnectOptions::from_str(url)
+        .with_context(|| format!("bad database URL {:?}", redact_url(url)))?;
+    let pool = PgPoolOptions::new()
+        .max_connections(16)
+        .acquire_timeout(Duration::from_secs(10))
+        .connect_with(options)
+        .await
+        .with_context(|| format!("cannot open database {:?}", redact_url(url)))?;
+    sqlx::migrate!("../migrations/postgres")
+        .run(&pool)
+        .await
+        .context("database migration failed")?;
+    Ok(Db {
+        backend: Backend::Postgres(pool),
+    })
+}
+
+/// `url` with any password replaced by `***`, for messages.
+pub fn redact_url(url: &str) -> String {
+    let Some((scheme, rest)) = url.split_once("://") else {
+        return url.to_owned();
+    };
+    let Some((userinfo, host)) = rest.split_once('@') else {
+        return url.to_owned();
+    };
+    match userinfo.split_once(':') {
+        Some((user, _)) => format!("{scheme}://{user}:***@{host}"),
+        None => url.to_owned(),
+    }
+}
+
 /// Every pooled connection gets WAL, `synchronous=FULL` and foreign keys, and is refused if it
 /// does not report them back; the read pool's connections are read-only.
-pub async fn connect(url: &str) -> anyhow::Result<Db> {
+async fn connect_sqlite(url: &str) -> anyhow::Result<Db> {
     let options = SqliteConnectOptions::from_str(url)
         .with_context(|| format!("bad database URL {url:?}"))?
         .create_if_missing(true)
@@ -169,7 +307,7 @@ pub async fn connect(url: &str) -> anyhow::Result<Db> {
     .connect_with(options.clone())
     .await
     .with_context(|| format!("cannot open database {url:?}"))?;
-    sqlx::migrate!("../migrations")
+    sqlx::migrate!("../migrations/sqlite")
         .run(&write)
         .await
         .context("database migration failed")?;
@@ -185,10 +323,69 @@ pub async fn connect(url: &str) -> anyhow::Result<Db> {
     }
     write.acquire().await?.execute("PRAGMA optimize").await?;
     Ok(Db {
-        read,
-        write,
-        writers: Arc::new(tokio::sync::Mutex::new(())),
+        backend: Backend::Sqlite {
+            read,
+            write,
+            writers: Arc::new(tokio::sync::Mutex::new(())),
+        },
     })
+}
+
+/// Create an empty PostgreSQL database `name` (lower-case letters, digits and `_` only; it
+/// is an identifier, not a value, so it is checked and quoted rather than bound) on the server
+/// that `base_url` (a `postgres://` URL of any database there) points to, and return its URL.
+/// For tests and benches, each with a database of its own.
+pub async fn create_postgres_database(base_url: &str, name: &str) -> anyhow::Result<String> {
+    use sqlx::Connection;
+    if name.is_empty()
+        || !name
+            .bytes()
+            .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == b'_')
+    {
+        bail!("database name {name:?}: only a-z, 0-9 and _ allowed");
+    }
+    let options = PgConnectOptions::from_str(base_url)
+        .with_context(|| format!("bad database URL {:?}", redact_url(base_url)))?;
+    let mut conn = sqlx::PgConnection::connect_with(&options)
+        .await
+        .with_context(|| format!("cannot reach {:?}", redact_url(base_url)))?;
+    conn.execute(format!("CREATE DATABASE \"{name}\"").as_str())
+        .await
+        .with_context(|| format!("cannot create database {name}"))?;
+    conn.close().await?;
+    let mut url = url_without_database(base_url);
+    url.push('/');
+    url.push_str(name);
+    Ok(url)
+}
+
+/// `postgres://user:pw@host:port/db?opts` → `postgres://user:pw@host:port` (query dropped).
+fn url_without_database(url: &str) -> String {
+    let (scheme, rest) = url.split_once("://").unwrap_or(("postgres", url));
+    let rest = rest.split(['?']).next().unwrap_or(rest);
+    let authority = rest.split('/').next().unwrap_or(rest);
+    format!("{scheme}://{authority}")
+}
+
+/// The database URL a test should use, in `dir` for SQLite: a fresh PostgreSQL database on
+/// the server of `TANDEM_TEST_POSTGRES_URL` when that is set (the test matrix of
+/// `scripts/test.sh`), else `sqlite://DIR/data/tandem.db`.
+pub async fn test_database_url(dir: &std::path::Path) -> String {
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    match std::env::var("TANDEM_TEST_POSTGRES_URL") {
+        Ok(base) if !base.is_empty() => {
+            let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let nanos = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.subsec_nanos());
+            let name = format!("tandem_test_{}_{n}_{nanos}", std::process::id());
+            match create_postgres_database(&base, &name).await {
+                Ok(url) => url,
+                Err(e) => panic!("TANDEM_TEST_POSTGRES_URL is set but {e:#}"),
+            }
+        }
+        _ => format!("sqlite://{}/data/tandem.db", dir.display()),
+    }
 }
 
 /// Milliseconds since the Unix epoch, now.

@@ -1,7 +1,6 @@
 //! Clinical notes: append-only text a therapist adds to a patient or one of its sessions.
 
-use super::Db;
-use sqlx::SqlitePool;
+use super::{Db, on_pool};
 
 /// A stored note.
 #[derive(Debug, Clone, sqlx::FromRow)]
@@ -25,19 +24,18 @@ pub async fn insert(
     now_ms: i64,
 ) -> sqlx::Result<i64> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    let done = sqlx::query(
+    let id: i64 = on_pool!(turn.pool(), |db| sqlx::query_scalar(
         "INSERT INTO clinical_notes (patient_id, session_id, therapist_id, text, created_ms) \
-         VALUES (?, ?, ?, ?, ?)",
+         VALUES ($1, $2, $3, $4, $5) RETURNING id",
     )
     .bind(patient_id)
     .bind(session_id)
     .bind(therapist_id)
     .bind(text)
     .bind(now_ms)
-    .execute(db)
-    .await?;
-    Ok(done.last_insert_rowid())
+    .fetch_one(db)
+    .await)?;
+    Ok(id)
 }
 
 /// The note query with its author, completed by a constant `WHERE …` (no values in the text).
@@ -52,24 +50,30 @@ macro_rules! select_notes {
 }
 
 /// The patient's notes (of the patient and of its sessions), oldest first.
-pub async fn of_patient(db: &SqlitePool, patient_id: i64) -> sqlx::Result<Vec<Note>> {
-    sqlx::query_as(select_notes!("WHERE n.patient_id = ? ORDER BY n.id"))
-        .bind(patient_id)
-        .fetch_all(db)
-        .await
+pub async fn of_patient(db: &Db, patient_id: i64) -> sqlx::Result<Vec<Note>> {
+    on_pool!(db.read(), |db| sqlx::query_as(select_notes!(
+        "WHERE n.patient_id = $1 ORDER BY n.id"
+    ))
+    .bind(patient_id)
+    .fetch_all(db)
+    .await)
 }
 
 /// The session's notes, oldest first.
-pub async fn of_session(db: &SqlitePool, session_id: i64) -> sqlx::Result<Vec<Note>> {
-    sqlx::query_as(select_notes!("WHERE n.session_id = ? ORDER BY n.id"))
-        .bind(session_id)
-        .fetch_all(db)
-        .await
+pub async fn of_session(db: &Db, session_id: i64) -> sqlx::Result<Vec<Note>> {
+    on_pool!(db.read(), |db| sqlx::query_as(select_notes!(
+        "WHERE n.session_id = $1 ORDER BY n.id"
+    ))
+    .bind(session_id)
+    .fetch_all(db)
+    .await)
 }
 
-pub async fn get(db: &SqlitePool, id: i64) -> sqlx::Result<Option<Note>> {
-    sqlx::query_as(select_notes!("WHERE n.id = ?"))
-        .bind(id)
-        .fetch_optional(db)
-        .await
+pub async fn get(db: &Db, id: i64) -> sqlx::Result<Option<Note>> {
+    on_pool!(db.read(), |db| sqlx::query_as(select_notes!(
+        "WHERE n.id = $1"
+    ))
+    .bind(id)
+    .fetch_optional(db)
+    .await)
 }

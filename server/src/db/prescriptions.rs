@@ -1,9 +1,8 @@
 //! Versioned prescriptions (desired impedance for a patient's robot).
 
-use super::Db;
-use sqlx::SqlitePool;
+use super::{BeginWrite, Db, Pool, on_pool};
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, sqlx::FromRow)]
 pub struct Prescription {
     pub id: i64,
     pub patient_id: i64,
@@ -39,100 +38,123 @@ pub struct NewPrescription<'a> {
 /// File a proposed prescription as the patient's next version.
 pub async fn create(db: &Db, p: &NewPrescription<'_>, now_ms: i64) -> sqlx::Result<i64> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
-    let version = sqlx::query_scalar!(
-        r#"SELECT COALESCE(MAX(version), 0) + 1 AS "v!: i64" FROM prescriptions WHERE patient_id = ?"#,
-        p.patient_id
+    on_pool!(turn.pool(), |db| {
+        let mut tx = db.begin_write().await?;
+        let version: i64 = sqlx::query_scalar(
+            "SELECT COALESCE(MAX(version), 0) + 1 AS v FROM prescriptions WHERE patient_id = $1",
+        )
+        .bind(p.patient_id)
+        .fetch_one(&mut *tx)
+        .await?;
+        let passive = i64::from(p.passive);
+        let id: i64 = sqlx::query_scalar(
+        "INSERT INTO prescriptions (patient_id, task_id, version, status, impedance, z_d, source_session_id, passive, zeta_min, created_by, created_ms) VALUES ($1, $2, $3, 'proposed', $4, $5, $6, $7, $8, $9, $10) RETURNING id",
     )
-    .fetch_one(&mut *tx)
-    .await?;
-    let passive = i64::from(p.passive);
-    let done = sqlx::query!(
-        "INSERT INTO prescriptions (patient_id, task_id, version, status, impedance, z_d, source_session_id, passive, zeta_min, created_by, created_ms) VALUES (?, ?, ?, 'proposed', ?, ?, ?, ?, ?, ?, ?)",
-        p.patient_id,
-        p.task_id,
-        version,
-        p.impedance,
-        p.z_d,
-        p.source_session_id,
-        passive,
-        p.zeta_min,
-        p.created_by,
-        now_ms
-    )
-    .execute(&mut *tx)
-    .await?;
-    tx.commit().await?;
-    Ok(done.last_insert_rowid())
+    .bind(p.patient_id)
+    .bind(p.task_id)
+    .bind(version)
+    .bind(p.impedance)
+    .bind(p.z_d)
+    .bind(p.source_session_id)
+    .bind(passive)
+    .bind(p.zeta_min)
+    .bind(p.created_by)
+    .bind(now_ms)
+        .fetch_one(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(id)
+    })
 }
 
-pub async fn get(db: &SqlitePool, id: i64) -> sqlx::Result<Option<Prescription>> {
-    sqlx::query_as!(
+pub async fn get(db: &Db, id: i64) -> sqlx::Result<Option<Prescription>> {
+    match db.read() {
+        Pool::Sqlite(db) => sqlx::query_as!(
         Prescription,
         r#"SELECT id AS "id!", patient_id, task_id, version, status, impedance, z_d, source_session_id, passive, zeta_min, created_by, created_ms, approved_by, approved_ms, dispatched_to, dispatched_ms, superseded_by FROM prescriptions WHERE id = ?"#,
         id
     )
     .fetch_optional(db)
-    .await
+    .await,
+        Pool::Postgres(db) => sqlx::query_as::<_, Prescription>(
+        "SELECT id AS id, patient_id, task_id, version, status, impedance, z_d, source_session_id, passive, zeta_min, created_by, created_ms, approved_by, approved_ms, dispatched_to, dispatched_ms, superseded_by FROM prescriptions WHERE id = $1",
+    )
+    .bind(id)
+    .fetch_optional(db)
+    .await,
+    }
 }
 
-pub async fn list_for_patient(db: &SqlitePool, patient_id: i64) -> sqlx::Result<Vec<Prescription>> {
-    sqlx::query_as!(
+pub async fn list_for_patient(db: &Db, patient_id: i64) -> sqlx::Result<Vec<Prescription>> {
+    match db.read() {
+        Pool::Sqlite(db) => sqlx::query_as!(
         Prescription,
         r#"SELECT id AS "id!", patient_id, task_id, version, status, impedance, z_d, source_session_id, passive, zeta_min, created_by, created_ms, approved_by, approved_ms, dispatched_to, dispatched_ms, superseded_by FROM prescriptions WHERE patient_id = ? ORDER BY version"#,
         patient_id
     )
     .fetch_all(db)
-    .await
+    .await,
+        Pool::Postgres(db) => sqlx::query_as::<_, Prescription>(
+        "SELECT id AS id, patient_id, task_id, version, status, impedance, z_d, source_session_id, passive, zeta_min, created_by, created_ms, approved_by, approved_ms, dispatched_to, dispatched_ms, superseded_by FROM prescriptions WHERE patient_id = $1 ORDER BY version",
+    )
+    .bind(patient_id)
+    .fetch_all(db)
+    .await,
+    }
 }
 
 /// The approved prescription for this patient and task, if any.
-pub async fn approved_for(
-    db: &SqlitePool,
-    patient_id: i64,
-    task_id: i64,
-) -> sqlx::Result<Option<i64>> {
-    sqlx::query_scalar!(
+pub async fn approved_for(db: &Db, patient_id: i64, task_id: i64) -> sqlx::Result<Option<i64>> {
+    match db.read() {
+        Pool::Sqlite(db) => sqlx::query_scalar!(
         r#"SELECT id AS "id!" FROM prescriptions WHERE patient_id = ? AND task_id = ? AND status = 'approved'"#,
         patient_id,
         task_id
     )
     .fetch_optional(db)
-    .await
+    .await,
+        Pool::Postgres(db) => sqlx::query_scalar(
+        "SELECT id AS id FROM prescriptions WHERE patient_id = $1 AND task_id = $2 AND status = 'approved'",
+    )
+    .bind(patient_id)
+    .bind(task_id)
+    .fetch_optional(db)
+    .await,
+    }
 }
 
 /// proposed → approved, superseding the previously approved one of the same patient and task,
 /// in one transaction. `Ok(false)` if it was not proposed.
 pub async fn approve(db: &Db, id: i64, approved_by: i64, now_ms: i64) -> sqlx::Result<bool> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    let mut tx = db.begin_with(super::BEGIN_WRITE).await?;
-    let Some(row) = sqlx::query!(
-        "SELECT patient_id, task_id FROM prescriptions WHERE id = ? AND status = 'proposed'",
-        id
+    on_pool!(turn.pool(), |db| {
+        let mut tx = db.begin_write().await?;
+        let Some((patient_id, task_id)) = sqlx::query_as::<_, (i64, i64)>(
+            "SELECT patient_id, task_id FROM prescriptions WHERE id = $1 AND status = 'proposed'",
+        )
+        .bind(id)
+        .fetch_optional(&mut *tx)
+        .await?
+        else {
+            return Ok(false);
+        };
+        sqlx::query(
+        "UPDATE prescriptions SET status = 'superseded', superseded_by = $1 WHERE patient_id = $2 AND task_id = $3 AND status = 'approved'",
     )
-    .fetch_optional(&mut *tx)
-    .await?
-    else {
-        return Ok(false);
-    };
-    sqlx::query!(
-        "UPDATE prescriptions SET status = 'superseded', superseded_by = ? WHERE patient_id = ? AND task_id = ? AND status = 'approved'",
-        id,
-        row.patient_id,
-        row.task_id
+    .bind(id)
+    .bind(patient_id)
+    .bind(task_id)
+        .execute(&mut *tx)
+        .await?;
+        sqlx::query(
+        "UPDATE prescriptions SET status = 'approved', approved_by = $1, approved_ms = $2 WHERE id = $3 AND status = 'proposed'",
     )
-    .execute(&mut *tx)
-    .await?;
-    sqlx::query!(
-        "UPDATE prescriptions SET status = 'approved', approved_by = ?, approved_ms = ? WHERE id = ? AND status = 'proposed'",
-        approved_by,
-        now_ms,
-        id
-    )
-    .execute(&mut *tx)
-    .await?;
-    tx.commit().await?;
-    Ok(true)
+    .bind(approved_by)
+    .bind(now_ms)
+    .bind(id)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(true)
+    })
 }

@@ -7,9 +7,9 @@
 
 use std::collections::HashMap;
 
-use sqlx::{Connection, SqliteConnection, SqlitePool};
+use sqlx::{Connection, PgConnection, PgPool, SqliteConnection};
 
-use super::Db;
+use super::{BeginWrite, Db, Pool, on_pool};
 
 /// Create the recording of `session_id` if it does not exist yet; an existing one must have
 /// the same layout. Returns whether the layouts agree.
@@ -21,8 +21,8 @@ pub async fn ensure(
     now_ms: i64,
 ) -> sqlx::Result<bool> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    sqlx::query!(
+    match turn.pool() {
+        Pool::Sqlite(db) => sqlx::query!(
         "INSERT INTO recordings (session_id, sample_rate_hz, channels, created_ms) VALUES (?, ?, ?, ?) ON CONFLICT (session_id) DO NOTHING",
         session_id,
         sample_rate_hz,
@@ -30,14 +30,24 @@ pub async fn ensure(
         now_ms
     )
     .execute(db)
-    .await?;
-    let row = sqlx::query!(
-        "SELECT sample_rate_hz, channels FROM recordings WHERE session_id = ?",
-        session_id
+    .await.map(|r| r.rows_affected()),
+        Pool::Postgres(db) => sqlx::query(
+        "INSERT INTO recordings (session_id, sample_rate_hz, channels, created_ms) VALUES ($1, $2, $3, $4) ON CONFLICT (session_id) DO NOTHING",
     )
+    .bind(session_id)
+    .bind(sample_rate_hz)
+    .bind(channels_json)
+    .bind(now_ms)
+    .execute(db)
+    .await.map(|r| r.rows_affected()),
+    }?;
+    let (rate, channels): (f64, String) = on_pool!(turn.pool(), |db| sqlx::query_as(
+        "SELECT sample_rate_hz, channels FROM recordings WHERE session_id = $1"
+    )
+    .bind(session_id)
     .fetch_one(db)
-    .await?;
-    Ok(row.sample_rate_hz == sample_rate_hz && row.channels == channels_json)
+    .await)?;
+    Ok(rate == sample_rate_hz && channels == channels_json)
 }
 
 /// Whether a block was stored or was a duplicate of one already stored.
@@ -59,8 +69,8 @@ pub async fn insert_block(
     now_ms: i64,
 ) -> sqlx::Result<Stored> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    let done = sqlx::query!(
+    let done = match turn.pool() {
+        Pool::Sqlite(db) => sqlx::query!(
         "INSERT INTO recording_blocks (session_id, seq, first_sample, n_samples, data, received_ms) VALUES (?, ?, ?, ?, ?, ?) ON CONFLICT (session_id, seq) DO NOTHING",
         session_id,
         seq,
@@ -70,8 +80,20 @@ pub async fn insert_block(
         now_ms
     )
     .execute(db)
-    .await?;
-    Ok(if done.rows_affected() == 1 {
+    .await.map(|r| r.rows_affected()),
+        Pool::Postgres(db) => sqlx::query(
+        "INSERT INTO recording_blocks (session_id, seq, first_sample, n_samples, data, received_ms) VALUES ($1, $2, $3, $4, $5, $6) ON CONFLICT (session_id, seq) DO NOTHING",
+    )
+    .bind(session_id)
+    .bind(seq)
+    .bind(first_sample)
+    .bind(n_samples)
+    .bind(data)
+    .bind(now_ms)
+    .execute(db)
+    .await.map(|r| r.rows_affected()),
+    }?;
+    Ok(if done == 1 {
         Stored::New
     } else {
         Stored::Duplicate
@@ -116,19 +138,60 @@ struct Stream {
     last: Option<(i64, i64)>,
 }
 
-/// The [`Stream`] of each of `session_ids` that exists, inside the write transaction.
-async fn streams(
+/// Rows of [`streams`]: `(id, state, started_ms, ended_ms)` of each session, and
+/// `(session_id, seq, end)` of its last stored block.
+type StreamRows = (
+    Vec<(i64, String, Option<i64>, Option<i64>)>,
+    Vec<(i64, i64, i64)>,
+);
+
+/// [`StreamRows`] on SQLite: the ids as one JSON array (`json_each`), one statement each.
+async fn stream_rows_sqlite(
     tx: &mut SqliteConnection,
     session_ids: &[i64],
-) -> sqlx::Result<HashMap<i64, Stream>> {
+) -> sqlx::Result<StreamRows> {
     let ids = serde_json::Value::from(session_ids.to_vec()).to_string();
-    let rows = sqlx::query_as::<_, (i64, String, Option<i64>, Option<i64>)>(
-        "SELECT id, state, started_ms, ended_ms FROM sessions WHERE id IN (SELECT value FROM json_each(?))",
+    let sessions = sqlx::query_as(
+        "SELECT id, state, started_ms, ended_ms FROM sessions WHERE id IN (SELECT value FROM json_each($1))",
     )
     .bind(&ids)
     .fetch_all(&mut *tx)
     .await?;
-    let mut out: HashMap<i64, Stream> = rows
+    let last = sqlx::query_as(
+        "SELECT s.value, b.seq, b.first_sample + b.n_samples FROM json_each($1) s \
+         JOIN recording_blocks b ON b.session_id = s.value \
+         AND b.seq = (SELECT MAX(seq) FROM recording_blocks WHERE session_id = s.value)",
+    )
+    .bind(&ids)
+    .fetch_all(&mut *tx)
+    .await?;
+    Ok((sessions, last))
+}
+
+/// [`StreamRows`] on PostgreSQL: the ids as one `BIGINT[]`.
+async fn stream_rows_postgres(
+    tx: &mut PgConnection,
+    session_ids: &[i64],
+) -> sqlx::Result<StreamRows> {
+    let sessions =
+        sqlx::query_as("SELECT id, state, started_ms, ended_ms FROM sessions WHERE id = ANY($1)")
+            .bind(session_ids)
+            .fetch_all(&mut *tx)
+            .await?;
+    let last = sqlx::query_as(
+        "SELECT s.id, b.seq, b.first_sample + b.n_samples FROM unnest($1::BIGINT[]) AS s (id) \
+         JOIN recording_blocks b ON b.session_id = s.id \
+         AND b.seq = (SELECT MAX(seq) FROM recording_blocks WHERE session_id = s.id)",
+    )
+    .bind(session_ids)
+    .fetch_all(&mut *tx)
+    .await?;
+    Ok((sessions, last))
+}
+
+/// The [`Stream`] of each session of `rows` ([`StreamRows`]).
+fn streams((sessions, last): StreamRows) -> HashMap<i64, Stream> {
+    let mut out: HashMap<i64, Stream> = sessions
         .into_iter()
         .map(|(id, state, started_ms, ended_ms)| {
             (
@@ -142,20 +205,12 @@ async fn streams(
             )
         })
         .collect();
-    let last = sqlx::query_as::<_, (i64, i64, i64)>(
-        "SELECT s.value, b.seq, b.first_sample + b.n_samples FROM json_each(?) s \
-         JOIN recording_blocks b ON b.session_id = s.value \
-         AND b.seq = (SELECT MAX(seq) FROM recording_blocks WHERE session_id = s.value)",
-    )
-    .bind(&ids)
-    .fetch_all(&mut *tx)
-    .await?;
     for (id, seq, end) in last {
         if let Some(st) = out.get_mut(&id) {
             st.last = Some((seq, end));
         }
     }
-    Ok(out)
+    out
 }
 
 /// Continuity of one new block against its session's [`Stream`]: the session has started;
@@ -217,18 +272,6 @@ fn continuity(st: &Stream, b: &NewBatch, now_ms: i64) -> Option<(&'static str, S
     None
 }
 
-/// Whether an already stored block with this batch's (session, seq) is the same block.
-async fn stored_as(tx: &mut SqliteConnection, b: &NewBatch) -> sqlx::Result<Option<bool>> {
-    let row = sqlx::query_as::<_, (i64, i64, Vec<u8>)>(
-        "SELECT first_sample, n_samples, data FROM recording_blocks WHERE session_id = ? AND seq = ?",
-    )
-    .bind(b.session_id)
-    .bind(b.seq)
-    .fetch_optional(&mut *tx)
-    .await?;
-    Ok(row.map(|(first, n, data)| first == b.first_sample && n == b.n_samples && data == b.data))
-}
-
 /// One telemetry batch to store: the recording's layout (fixed by the session's first batch)
 /// and one encoded block.
 #[derive(Debug, Clone)]
@@ -259,25 +302,174 @@ pub enum GroupError {
     Transaction(sqlx::Error),
 }
 
-/// A connection of its own for the ingest writer, detached from the pool (so the pool keeps
-/// all its connections for requests), with automatic WAL checkpoints **off**: a checkpoint
-/// copies the WAL into the database file and syncs it inside whichever commit crosses the
-/// threshold, which would stall a whole group of acks. [`checkpoint_wal`] does it off the
-/// commit path instead.
-pub async fn ingest_connection(db: &Db) -> sqlx::Result<SqliteConnection> {
-    let mut conn = db.write_pool().acquire().await?.detach();
-    sqlx::query("PRAGMA wal_autocheckpoint = 0")
-        .execute(&mut conn)
-        .await?;
-    Ok(conn)
+/// The ingest writer's connection. SQLite: a connection of its own, detached from the pool
+/// (so the pool keeps all its connections for requests), with automatic WAL checkpoints
+/// **off**: a checkpoint copies the WAL into the database file and syncs it inside whichever
+/// commit crosses the threshold, which would stall a whole group of acks; [`checkpoint_wal`]
+/// does it off the commit path instead. PostgreSQL: a pooled connection per group.
+#[derive(Debug)]
+pub enum IngestConnection {
+    Sqlite(SqliteConnection),
+    Postgres(PgPool),
+}
+
+pub async fn ingest_connection(db: &Db) -> sqlx::Result<IngestConnection> {
+    match db.write_pool() {
+        Pool::Sqlite(pool) => {
+            let mut conn = pool.acquire().await?.detach();
+            sqlx::query("PRAGMA wal_autocheckpoint = 0")
+                .execute(&mut conn)
+                .await?;
+            Ok(IngestConnection::Sqlite(conn))
+        }
+        Pool::Postgres(pool) => Ok(IngestConnection::Postgres(pool.clone())),
+    }
 }
 
 /// Copy committed WAL content into the database file without blocking writers or readers
-/// (`PRAGMA wal_checkpoint(PASSIVE)`). Returns (busy, WAL frames, frames checkpointed).
-pub async fn checkpoint_wal(db: &SqlitePool) -> sqlx::Result<(i64, i64, i64)> {
-    sqlx::query_as::<_, (i64, i64, i64)>("PRAGMA wal_checkpoint(PASSIVE)")
-        .fetch_one(db)
-        .await
+/// (`PRAGMA wal_checkpoint(PASSIVE)`). Returns (busy, WAL frames, frames checkpointed); on
+/// PostgreSQL, which checkpoints by itself, `None`.
+pub async fn checkpoint_wal(db: &Db) -> sqlx::Result<Option<(i64, i64, i64)>> {
+    match db.write_pool() {
+        Pool::Sqlite(pool) => {
+            sqlx::query_as::<_, (i64, i64, i64)>("PRAGMA wal_checkpoint(PASSIVE)")
+                .fetch_one(pool)
+                .await
+                .map(Some)
+        }
+        Pool::Postgres(_) => Ok(None),
+    }
+}
+
+/// The body of [`store_batches`] in transaction `$tx`, once per backend (the statements are
+/// the same `$N` SQL on both; `$stream_rows` reads the group's [`StreamRows`]).
+macro_rules! store_batches_in {
+    ($tx:ident, $stream_rows:ident, $batches:ident, $known:ident, $now_ms:ident) => {{
+        let mut $tx = $tx;
+        let (batches, known, now_ms) = ($batches, $known, $now_ms);
+            let mut outcomes = Vec::with_capacity(batches.len());
+            let mut learned: Vec<(i64, f64, &str)> = Vec::new();
+            let mut ids: Vec<i64> = batches.iter().map(|b| b.session_id).collect();
+            ids.sort_unstable();
+            ids.dedup();
+            let mut streams = streams(
+                $stream_rows(&mut $tx, &ids)
+                    .await
+                    .map_err(GroupError::Transaction)?,
+            );
+            for (index, b) in batches.iter().enumerate() {
+                let fail = |source| GroupError::Batch { index, source };
+                // A resend of a stored block is acknowledged again (also after the stop); the same
+                // seq with other samples is refused. Only a seq at or below the last stored one can
+                // be stored already.
+                let maybe_stored = streams
+                    .get(&b.session_id)
+                    .and_then(|st| st.last)
+                    .is_some_and(|(last_seq, _)| b.seq <= last_seq);
+                let stored = if maybe_stored {
+                    // Whether the stored block with this (session, seq) is the same block.
+                    let row: Option<(i64, i64, Vec<u8>)> = sqlx::query_as(
+                        "SELECT first_sample, n_samples, data FROM recording_blocks WHERE session_id = $1 AND seq = $2",
+                    )
+                    .bind(b.session_id)
+                    .bind(b.seq)
+                    .fetch_optional(&mut *$tx)
+                    .await
+                    .map_err(fail)?;
+                    row.map(|(first, n, data)| first == b.first_sample && n == b.n_samples && data == b.data)
+                } else {
+                    None
+                };
+                match stored {
+                    Some(true) => {
+                        outcomes.push(BatchOutcome::Stored(Stored::Duplicate));
+                        continue;
+                    }
+                    Some(false) => {
+                        outcomes.push(BatchOutcome::Refused {
+                            field: "seq",
+                            reason: format!(
+                                "seq {} is already stored with other samples (first_sample, n_samples or data differ)",
+                                b.seq
+                            ),
+                        });
+                        continue;
+                    }
+                    None => {}
+                }
+                // A missing session fails at the insert (foreign key), as before.
+                if let Some(st) = streams.get(&b.session_id)
+                    && let Some((field, reason)) = continuity(st, b, now_ms)
+                {
+                    outcomes.push(BatchOutcome::Refused { field, reason });
+                    continue;
+                }
+                let layout = match known.get(&b.session_id) {
+                    Some((rate, channels)) => Some((*rate, channels.as_str())),
+                    None => learned
+                        .iter()
+                        .find(|(s, _, _)| *s == b.session_id)
+                        .map(|(_, rate, channels)| (*rate, *channels)),
+                };
+                let same = match layout {
+                    Some((rate, channels)) => rate == b.sample_rate_hz && channels == b.channels_json,
+                    None => {
+                        sqlx::query(
+                            "INSERT INTO recordings (session_id, sample_rate_hz, channels, created_ms) VALUES ($1, $2, $3, $4) ON CONFLICT (session_id) DO NOTHING",
+                        )
+                        .bind(b.session_id)
+                        .bind(b.sample_rate_hz)
+                        .bind(&b.channels_json)
+                        .bind(now_ms)
+                        .execute(&mut *$tx)
+                        .await
+                        .map_err(fail)?;
+                        let (rate, channels): (f64, String) = sqlx::query_as(
+                            "SELECT sample_rate_hz, channels FROM recordings WHERE session_id = $1",
+                        )
+                        .bind(b.session_id)
+                        .fetch_one(&mut *$tx)
+                        .await
+                        .map_err(fail)?;
+                        let same = rate == b.sample_rate_hz && channels == b.channels_json;
+                        if same {
+                            learned.push((b.session_id, b.sample_rate_hz, b.channels_json.as_str()));
+                        }
+                        same
+                    }
+                };
+                if !same {
+                    outcomes.push(BatchOutcome::LayoutMismatch);
+                    continue;
+                }
+                let done = sqlx::query(
+                    "INSERT INTO recording_blocks (session_id, seq, first_sample, n_samples, data, received_ms) VALUES ($1, $2, $3, $4, $5, $6) ON CONFLICT (session_id, seq) DO NOTHING",
+                )
+                .bind(b.session_id)
+                .bind(b.seq)
+                .bind(b.first_sample)
+                .bind(b.n_samples)
+                .bind(&b.data)
+                .bind(now_ms)
+                .execute(&mut *$tx)
+                .await
+                .map_err(fail)?
+                .rows_affected();
+                if let Some(st) = streams.get_mut(&b.session_id) {
+                    st.last = Some((b.seq, b.first_sample.saturating_add(b.n_samples)));
+                }
+                outcomes.push(BatchOutcome::Stored(if done == 1 {
+                    Stored::New
+                } else {
+                    Stored::Duplicate
+                }));
+            }
+            $tx.commit().await.map_err(GroupError::Transaction)?;
+            for (session_id, rate, channels) in learned {
+                known.insert(session_id, (rate, channels.to_owned()));
+            }
+            Ok(outcomes)
+    }};
 }
 
 /// Store `batches` in **one** `BEGIN IMMEDIATE` transaction: per batch, create the session's
@@ -288,129 +480,27 @@ pub async fn checkpoint_wal(db: &SqlitePool) -> sqlx::Result<(i64, i64, i64)> {
 /// `Stored` outcome is committed (acks may follow); on `Err` nothing was stored. `known` is
 /// used and, after the commit, extended with the recordings seen.
 pub async fn store_batches(
-    conn: &mut SqliteConnection,
+    conn: &mut IngestConnection,
     batches: &[&NewBatch],
     known: &mut KnownLayouts,
     now_ms: i64,
 ) -> Result<Vec<BatchOutcome>, GroupError> {
-    let mut tx = conn
-        .begin_with(super::BEGIN_WRITE)
-        .await
-        .map_err(GroupError::Transaction)?;
-    let mut outcomes = Vec::with_capacity(batches.len());
-    let mut learned: Vec<(i64, f64, &str)> = Vec::new();
-    let mut ids: Vec<i64> = batches.iter().map(|b| b.session_id).collect();
-    ids.sort_unstable();
-    ids.dedup();
-    let mut streams = streams(&mut tx, &ids)
-        .await
-        .map_err(GroupError::Transaction)?;
-    for (index, b) in batches.iter().enumerate() {
-        let fail = |source| GroupError::Batch { index, source };
-        // A resend of a stored block is acknowledged again (also after the stop); the same
-        // seq with other samples is refused. Only a seq at or below the last stored one can
-        // be stored already.
-        let maybe_stored = streams
-            .get(&b.session_id)
-            .and_then(|st| st.last)
-            .is_some_and(|(last_seq, _)| b.seq <= last_seq);
-        let stored = if maybe_stored {
-            stored_as(&mut tx, b).await.map_err(fail)?
-        } else {
-            None
-        };
-        match stored {
-            Some(true) => {
-                outcomes.push(BatchOutcome::Stored(Stored::Duplicate));
-                continue;
-            }
-            Some(false) => {
-                outcomes.push(BatchOutcome::Refused {
-                    field: "seq",
-                    reason: format!(
-                        "seq {} is already stored with other samples (first_sample, n_samples or data differ)",
-                        b.seq
-                    ),
-                });
-                continue;
-            }
-            None => {}
-        }
-        // A missing session fails at the insert (foreign key), as before.
-        if let Some(st) = streams.get(&b.session_id)
-            && let Some((field, reason)) = continuity(st, b, now_ms)
-        {
-            outcomes.push(BatchOutcome::Refused { field, reason });
-            continue;
-        }
-        let layout = match known.get(&b.session_id) {
-            Some((rate, channels)) => Some((*rate, channels.as_str())),
-            None => learned
-                .iter()
-                .find(|(s, _, _)| *s == b.session_id)
-                .map(|(_, rate, channels)| (*rate, *channels)),
-        };
-        let same = match layout {
-            Some((rate, channels)) => rate == b.sample_rate_hz && channels == b.channels_json,
-            None => {
-                sqlx::query!(
-                    "INSERT INTO recordings (session_id, sample_rate_hz, channels, created_ms) VALUES (?, ?, ?, ?) ON CONFLICT (session_id) DO NOTHING",
-                    b.session_id,
-                    b.sample_rate_hz,
-                    b.channels_json,
-                    now_ms
-                )
-                .execute(&mut *tx)
+    match conn {
+        IngestConnection::Sqlite(conn) => {
+            let tx = conn
+                .begin_with(super::BEGIN_WRITE)
                 .await
-                .map_err(fail)?;
-                let row = sqlx::query!(
-                    "SELECT sample_rate_hz, channels FROM recordings WHERE session_id = ?",
-                    b.session_id
-                )
-                .fetch_one(&mut *tx)
-                .await
-                .map_err(fail)?;
-                let same =
-                    row.sample_rate_hz == b.sample_rate_hz && row.channels == b.channels_json;
-                if same {
-                    learned.push((b.session_id, b.sample_rate_hz, b.channels_json.as_str()));
-                }
-                same
-            }
-        };
-        if !same {
-            outcomes.push(BatchOutcome::LayoutMismatch);
-            continue;
+                .map_err(GroupError::Transaction)?;
+            store_batches_in!(tx, stream_rows_sqlite, batches, known, now_ms)
         }
-        let done = sqlx::query!(
-            "INSERT INTO recording_blocks (session_id, seq, first_sample, n_samples, data, received_ms) VALUES (?, ?, ?, ?, ?, ?) ON CONFLICT (session_id, seq) DO NOTHING",
-            b.session_id,
-            b.seq,
-            b.first_sample,
-            b.n_samples,
-            b.data,
-            now_ms
-        )
-        .execute(&mut *tx)
-        .await
-        .map_err(fail)?;
-        if let Some(st) = streams.get_mut(&b.session_id) {
-            st.last = Some((b.seq, b.first_sample.saturating_add(b.n_samples)));
+        IngestConnection::Postgres(pool) => {
+            let tx = pool.begin_write().await.map_err(GroupError::Transaction)?;
+            store_batches_in!(tx, stream_rows_postgres, batches, known, now_ms)
         }
-        outcomes.push(BatchOutcome::Stored(if done.rows_affected() == 1 {
-            Stored::New
-        } else {
-            Stored::Duplicate
-        }));
     }
-    tx.commit().await.map_err(GroupError::Transaction)?;
-    for (session_id, rate, channels) in learned {
-        known.insert(session_id, (rate, channels.to_owned()));
-    }
-    Ok(outcomes)
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, sqlx::FromRow)]
 pub struct BlockRow {
     pub seq: i64,
     pub first_sample: i64,
@@ -419,24 +509,42 @@ pub struct BlockRow {
 }
 
 /// The session's blocks in sequence order.
-pub async fn blocks(db: &SqlitePool, session_id: i64) -> sqlx::Result<Vec<BlockRow>> {
-    sqlx::query_as!(
+pub async fn blocks(db: &Db, session_id: i64) -> sqlx::Result<Vec<BlockRow>> {
+    match db.read() {
+        Pool::Sqlite(db) => sqlx::query_as!(
         BlockRow,
         "SELECT seq, first_sample, n_samples, data FROM recording_blocks WHERE session_id = ? ORDER BY seq",
         session_id
     )
     .fetch_all(db)
-    .await
+    .await,
+        Pool::Postgres(db) => sqlx::query_as::<_, BlockRow>(
+        "SELECT seq, first_sample, n_samples, data FROM recording_blocks WHERE session_id = $1 ORDER BY seq",
+    )
+    .bind(session_id)
+    .fetch_all(db)
+    .await,
+    }
 }
 
 /// The highest stored sequence number, for resuming after a restart.
-pub async fn last_seq(db: &SqlitePool, session_id: i64) -> sqlx::Result<Option<i64>> {
-    sqlx::query_scalar!(
-        r#"SELECT MAX(seq) AS "seq: i64" FROM recording_blocks WHERE session_id = ?"#,
-        session_id
-    )
-    .fetch_one(db)
-    .await
+pub async fn last_seq(db: &Db, session_id: i64) -> sqlx::Result<Option<i64>> {
+    match db.read() {
+        Pool::Sqlite(db) => {
+            sqlx::query_scalar!(
+                r#"SELECT MAX(seq) AS "seq: i64" FROM recording_blocks WHERE session_id = ?"#,
+                session_id
+            )
+            .fetch_one(db)
+            .await
+        }
+        Pool::Postgres(db) => {
+            sqlx::query_scalar("SELECT MAX(seq) AS seq FROM recording_blocks WHERE session_id = $1")
+                .bind(session_id)
+                .fetch_one(db)
+                .await
+        }
+    }
 }
 
 /// What is stored of a session's recording, for checking an upload against what was sent.
@@ -453,14 +561,18 @@ pub struct BlockSummary {
 }
 
 /// Counts of the session's stored blocks (all zero when none).
-pub async fn block_summary(db: &SqlitePool, session_id: i64) -> sqlx::Result<BlockSummary> {
-    let (blocks, distinct_seqs, samples, min_first_sample, end_sample) =
-        sqlx::query_as::<_, (i64, i64, i64, i64, i64)>(
-            "SELECT COUNT(*), COUNT(DISTINCT seq), COALESCE(SUM(n_samples), 0), COALESCE(MIN(first_sample), 0), COALESCE(MAX(first_sample + n_samples), 0) FROM recording_blocks WHERE session_id = ?",
+pub async fn block_summary(db: &Db, session_id: i64) -> sqlx::Result<BlockSummary> {
+    let (blocks, distinct_seqs, samples, min_first_sample, end_sample) = on_pool!(
+        db.read(),
+        |db| {
+            sqlx::query_as::<_, (i64, i64, i64, i64, i64)>(
+            "SELECT COUNT(*), COUNT(DISTINCT seq), CAST(COALESCE(SUM(n_samples), 0) AS BIGINT), COALESCE(MIN(first_sample), 0), COALESCE(MAX(first_sample + n_samples), 0) FROM recording_blocks WHERE session_id = $1",
         )
         .bind(session_id)
         .fetch_one(db)
-        .await?;
+        .await
+        }
+    )?;
     Ok(BlockSummary {
         blocks,
         distinct_seqs,
@@ -471,17 +583,41 @@ pub async fn block_summary(db: &SqlitePool, session_id: i64) -> sqlx::Result<Blo
 }
 
 /// Stored telemetry over every recording: (blocks, samples, bytes of block data).
-pub async fn storage(db: &SqlitePool) -> sqlx::Result<(i64, i64, i64)> {
-    sqlx::query_as::<_, (i64, i64, i64)>(
-        "SELECT COUNT(*), COALESCE(SUM(n_samples), 0), COALESCE(SUM(LENGTH(data)), 0) FROM recording_blocks",
+pub async fn storage(db: &Db) -> sqlx::Result<(i64, i64, i64)> {
+    on_pool!(db.read(), |db| {
+        sqlx::query_as::<_, (i64, i64, i64)>(
+        "SELECT COUNT(*), CAST(COALESCE(SUM(n_samples), 0) AS BIGINT), CAST(COALESCE(SUM(LENGTH(data)), 0) AS BIGINT) FROM recording_blocks",
     )
     .fetch_one(db)
     .await
+    })
 }
 
 /// Every stored block's data, by session and sequence (benchmarks of the block codec).
-pub async fn all_block_data(db: &SqlitePool) -> sqlx::Result<Vec<Vec<u8>>> {
-    sqlx::query_scalar::<_, Vec<u8>>("SELECT data FROM recording_blocks ORDER BY session_id, seq")
-        .fetch_all(db)
-        .await
+pub async fn all_block_data(db: &Db) -> sqlx::Result<Vec<Vec<u8>>> {
+    on_pool!(db.read(), |db| sqlx::query_scalar::<_, Vec<u8>>(
+        "SELECT data FROM recording_blocks ORDER BY session_id, seq"
+    )
+    .fetch_all(db)
+    .await)
+}
+
+/// The patient's TOOL sessions of the task that have a recording, newest first, at most
+/// `limit`.
+pub async fn recorded_tool_sessions(
+    db: &Db,
+    patient_id: i64,
+    task_id: i64,
+    limit: i64,
+) -> sqlx::Result<Vec<i64>> {
+    on_pool!(db.read(), |db| sqlx::query_scalar(
+        "SELECT s.id FROM sessions s JOIN recordings r ON r.session_id = s.id \
+         WHERE s.patient_id = $1 AND s.task_id = $2 AND s.kind = 'TOOL' \
+         ORDER BY COALESCE(s.started_ms, s.scheduled_start_ms) DESC, s.id DESC LIMIT $3",
+    )
+    .bind(patient_id)
+    .bind(task_id)
+    .bind(limit)
+    .fetch_all(db)
+    .await)
 }

@@ -7,11 +7,10 @@
 //! therapist of its patient, or — when it has no patient — to the therapist of its agent.
 //! Owns: these queries. Must not touch: how events are received (`crate::agents`).
 
-use super::Db;
-use sqlx::SqlitePool;
+use super::{Db, Pool};
 
 /// One event with its patient and acknowledgement (if any).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, sqlx::FromRow)]
 pub struct SafetyEvent {
     pub id: i64,
     pub agent_id: i64,
@@ -38,11 +37,13 @@ pub struct Filter {
 }
 
 /// The events of `therapist_id` matching `f`, newest first.
-pub async fn list(db: &SqlitePool, therapist_id: i64, f: Filter) -> sqlx::Result<Vec<SafetyEvent>> {
+pub async fn list(db: &Db, therapist_id: i64, f: Filter) -> sqlx::Result<Vec<SafetyEvent>> {
     let unacked = i64::from(f.unacknowledged_only);
-    sqlx::query_as!(
-        SafetyEvent,
-        r#"SELECT e.id AS "id!", e.agent_id, e.session_id,
+    match db.read() {
+        Pool::Sqlite(db) => {
+            sqlx::query_as!(
+                SafetyEvent,
+                r#"SELECT e.id AS "id!", e.agent_id, e.session_id,
                   COALESCE(s.patient_id, a.patient_id) AS "patient_id?: i64",
                   COALESCE(p.therapist_id, a.therapist_id) AS "therapist_id!: i64",
                   e.reason, e.t_s, e.detail, e.received_ms,
@@ -59,21 +60,53 @@ pub async fn list(db: &SqlitePool, therapist_id: i64, f: Filter) -> sqlx::Result
              AND (?4 = 0 OR k.event_id IS NULL)
            ORDER BY e.received_ms DESC, e.id DESC
            LIMIT ?5"#,
-        therapist_id,
-        f.session_id,
-        f.patient_id,
-        unacked,
-        f.limit
-    )
-    .fetch_all(db)
-    .await
+                therapist_id,
+                f.session_id,
+                f.patient_id,
+                unacked,
+                f.limit
+            )
+            .fetch_all(db)
+            .await
+        }
+        Pool::Postgres(db) => {
+            sqlx::query_as::<_, SafetyEvent>(
+                "SELECT e.id AS id, e.agent_id, e.session_id,
+                  COALESCE(s.patient_id, a.patient_id) AS patient_id,
+                  COALESCE(p.therapist_id, a.therapist_id) AS therapist_id,
+                  e.reason, e.t_s, e.detail, e.received_ms,
+                  k.therapist_id AS ack_therapist_id, k.acknowledged_ms AS acknowledged_ms,
+                  k.note AS note
+           FROM safety_events e
+           JOIN agents a ON a.id = e.agent_id
+           LEFT JOIN sessions s ON s.id = e.session_id
+           LEFT JOIN patients p ON p.id = COALESCE(s.patient_id, a.patient_id)
+           LEFT JOIN safety_event_acks k ON k.event_id = e.id
+           WHERE COALESCE(p.therapist_id, a.therapist_id) = $1
+             AND ($2 IS NULL OR e.session_id = $2)
+             AND ($3 IS NULL OR COALESCE(s.patient_id, a.patient_id) = $3)
+             AND ($4 = 0 OR k.event_id IS NULL)
+           ORDER BY e.received_ms DESC, e.id DESC
+           LIMIT $5",
+            )
+            .bind(therapist_id)
+            .bind(f.session_id)
+            .bind(f.patient_id)
+            .bind(unacked)
+            .bind(f.limit)
+            .fetch_all(db)
+            .await
+        }
+    }
 }
 
 /// One event, whoever it belongs to (callers check [`SafetyEvent::therapist_id`]).
-pub async fn get(db: &SqlitePool, id: i64) -> sqlx::Result<Option<SafetyEvent>> {
-    sqlx::query_as!(
-        SafetyEvent,
-        r#"SELECT e.id AS "id!", e.agent_id, e.session_id,
+pub async fn get(db: &Db, id: i64) -> sqlx::Result<Option<SafetyEvent>> {
+    match db.read() {
+        Pool::Sqlite(db) => {
+            sqlx::query_as!(
+                SafetyEvent,
+                r#"SELECT e.id AS "id!", e.agent_id, e.session_id,
                   COALESCE(s.patient_id, a.patient_id) AS "patient_id?: i64",
                   COALESCE(p.therapist_id, a.therapist_id) AS "therapist_id!: i64",
                   e.reason, e.t_s, e.detail, e.received_ms,
@@ -85,10 +118,31 @@ pub async fn get(db: &SqlitePool, id: i64) -> sqlx::Result<Option<SafetyEvent>> 
            LEFT JOIN patients p ON p.id = COALESCE(s.patient_id, a.patient_id)
            LEFT JOIN safety_event_acks k ON k.event_id = e.id
            WHERE e.id = ?1"#,
-        id
-    )
-    .fetch_optional(db)
-    .await
+                id
+            )
+            .fetch_optional(db)
+            .await
+        }
+        Pool::Postgres(db) => {
+            sqlx::query_as::<_, SafetyEvent>(
+                "SELECT e.id AS id, e.agent_id, e.session_id,
+                  COALESCE(s.patient_id, a.patient_id) AS patient_id,
+                  COALESCE(p.therapist_id, a.therapist_id) AS therapist_id,
+                  e.reason, e.t_s, e.detail, e.received_ms,
+                  k.therapist_id AS ack_therapist_id, k.acknowledged_ms AS acknowledged_ms,
+                  k.note AS note
+           FROM safety_events e
+           JOIN agents a ON a.id = e.agent_id
+           LEFT JOIN sessions s ON s.id = e.session_id
+           LEFT JOIN patients p ON p.id = COALESCE(s.patient_id, a.patient_id)
+           LEFT JOIN safety_event_acks k ON k.event_id = e.id
+           WHERE e.id = $1",
+            )
+            .bind(id)
+            .fetch_optional(db)
+            .await
+        }
+    }
 }
 
 /// Outcome of [`acknowledge`].
@@ -108,8 +162,8 @@ pub async fn acknowledge(
     now_ms: i64,
 ) -> sqlx::Result<AckOutcome> {
     let turn = db.writing().await;
-    let db = turn.pool();
-    let done = sqlx::query!(
+    let done = match turn.pool() {
+        Pool::Sqlite(db) => sqlx::query!(
         "INSERT INTO safety_event_acks (event_id, therapist_id, acknowledged_ms, note) VALUES (?, ?, ?, ?) ON CONFLICT (event_id) DO NOTHING",
         id,
         therapist_id,
@@ -117,8 +171,18 @@ pub async fn acknowledge(
         note
     )
     .execute(db)
-    .await?;
-    Ok(if done.rows_affected() == 1 {
+    .await.map(|r| r.rows_affected()),
+        Pool::Postgres(db) => sqlx::query(
+        "INSERT INTO safety_event_acks (event_id, therapist_id, acknowledged_ms, note) VALUES ($1, $2, $3, $4) ON CONFLICT (event_id) DO NOTHING",
+    )
+    .bind(id)
+    .bind(therapist_id)
+    .bind(now_ms)
+    .bind(note)
+    .execute(db)
+    .await.map(|r| r.rows_affected()),
+    }?;
+    Ok(if done == 1 {
         AckOutcome::Acknowledged
     } else {
         AckOutcome::AlreadyAcknowledged

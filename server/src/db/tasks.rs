@@ -1,8 +1,8 @@
-//! The seeded therapy tasks (see `migrations/0001_clinic.sql`).
+//! The seeded therapy tasks (see `migrations/sqlite/0001_clinic.sql`).
 
-use sqlx::SqlitePool;
+use super::{Db, Pool};
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, sqlx::FromRow)]
 pub struct Task {
     pub id: i64,
     pub code: String,
@@ -25,31 +25,54 @@ impl Task {
     }
 }
 
-pub async fn by_code(db: &SqlitePool, code: &str) -> sqlx::Result<Option<Task>> {
-    sqlx::query_as!(
+pub async fn by_code(db: &Db, code: &str) -> sqlx::Result<Option<Task>> {
+    match db.read() {
+        Pool::Sqlite(db) => sqlx::query_as!(
         Task,
         r#"SELECT id AS "id!", code, name, dof, axes, zero_master_joint_rad, zero_slave_joint_rad, max_joint_speed_rad_s, max_joint_accel_rad_s2, max_hand_force_n, max_excursion_m FROM tasks WHERE code = ?"#,
         code
     )
     .fetch_optional(db)
-    .await
+    .await,
+        Pool::Postgres(db) => sqlx::query_as::<_, Task>(
+        "SELECT id AS id, code, name, dof, axes, zero_master_joint_rad, zero_slave_joint_rad, max_joint_speed_rad_s, max_joint_accel_rad_s2, max_hand_force_n, max_excursion_m FROM tasks WHERE code = $1",
+    )
+    .bind(code)
+    .fetch_optional(db)
+    .await,
+    }
 }
 
-pub async fn by_id(db: &SqlitePool, id: i64) -> sqlx::Result<Option<Task>> {
-    sqlx::query_as!(
+pub async fn by_id(db: &Db, id: i64) -> sqlx::Result<Option<Task>> {
+    match db.read() {
+        Pool::Sqlite(db) => sqlx::query_as!(
         Task,
         r#"SELECT id AS "id!", code, name, dof, axes, zero_master_joint_rad, zero_slave_joint_rad, max_joint_speed_rad_s, max_joint_accel_rad_s2, max_hand_force_n, max_excursion_m FROM tasks WHERE id = ?"#,
         id
     )
     .fetch_optional(db)
-    .await
+    .await,
+        Pool::Postgres(db) => sqlx::query_as::<_, Task>(
+        "SELECT id AS id, code, name, dof, axes, zero_master_joint_rad, zero_slave_joint_rad, max_joint_speed_rad_s, max_joint_accel_rad_s2, max_hand_force_n, max_excursion_m FROM tasks WHERE id = $1",
+    )
+    .bind(id)
+    .fetch_optional(db)
+    .await,
+    }
 }
 
-pub async fn all(db: &SqlitePool) -> sqlx::Result<Vec<Task>> {
-    sqlx::query_as!(
+pub async fn all(db: &Db) -> sqlx::Result<Vec<Task>> {
+    match db.read() {
+        Pool::Sqlite(db) => sqlx::query_as!(
         Task,
         r#"SELECT id AS "id!", code, name, dof, axes, zero_master_joint_rad, zero_slave_joint_rad, max_joint_speed_rad_s, max_joint_accel_rad_s2, max_hand_force_n, max_excursion_m FROM tasks ORDER BY id"#
     )
     .fetch_all(db)
-    .await
+    .await,
+        Pool::Postgres(db) => sqlx::query_as::<_, Task>(
+        "SELECT id AS id, code, name, dof, axes, zero_master_joint_rad, zero_slave_joint_rad, max_joint_speed_rad_s, max_joint_accel_rad_s2, max_hand_force_n, max_excursion_m FROM tasks ORDER BY id",
+    )
+    .fetch_all(db)
+    .await,
+    }
 }

@@ -21,10 +21,7 @@ pub struct Health {
 #[utoipa::path(get, path = "/healthz", tag = "ops",
     responses((status = 200, body = Health), (status = 503, body = Health)))]
 pub async fn healthz(State(state): State<AppState>) -> impl IntoResponse {
-    let database = sqlx::query_scalar::<_, i64>("SELECT 1")
-        .fetch_one(&*state.db)
-        .await
-        .is_ok();
+    let database = state.db.ping().await.is_ok();
     let status = if database {
         StatusCode::OK
     } else {

@@ -161,12 +161,9 @@ fn force_columns(
 }
 
 async fn has_blocks(state: &AppState, session_id: i64) -> Result<bool, ApiError> {
-    let n: i64 =
-        sqlx::query_scalar("SELECT COUNT(*) FROM recording_blocks WHERE session_id = ? LIMIT 1")
-            .bind(session_id)
-            .fetch_one(&*state.db)
-            .await?;
-    Ok(n > 0)
+    Ok(db::recordings::last_seq(&state.db, session_id)
+        .await?
+        .is_some())
 }
 
 /// The recording of `session_id` if it has blocks and the force channels of `kind`: its
@@ -199,15 +196,7 @@ async fn tool_sessions(
     patient_id: i64,
     task_id: i64,
 ) -> Result<Vec<i64>, ApiError> {
-    Ok(sqlx::query_scalar(
-        "SELECT s.id FROM sessions s JOIN recordings r ON r.session_id = s.id \
-         WHERE s.patient_id = ? AND s.task_id = ? AND s.kind = 'TOOL' \
-         ORDER BY COALESCE(s.started_ms, s.scheduled_start_ms) DESC, s.id DESC LIMIT 50",
-    )
-    .bind(patient_id)
-    .bind(task_id)
-    .fetch_all(&*state.db)
-    .await?)
+    Ok(db::recordings::recorded_tool_sessions(&state.db, patient_id, task_id, 50).await?)
 }
 
 /// Find the recording for `p` from `kind` (or the default order) and read its force

@@ -599,39 +599,51 @@ async fn another_therapists_data_is_404_and_left_untouched() {
         }
     }
     // A's resources are as they were.
-    let state: String = sqlx::query_scalar("SELECT state FROM sessions WHERE id = ?")
-        .bind(w.a_session)
-        .fetch_one(&*s.pool)
-        .await
-        .expect("session");
+    let state: String = server::on_pool!(s.pool.read(), |db| sqlx::query_scalar(
+        "SELECT state FROM sessions WHERE id = $1"
+    )
+    .bind(w.a_session)
+    .fetch_one(db)
+    .await)
+    .expect("session");
     assert_eq!(state, "scheduled");
-    let status: String = sqlx::query_scalar("SELECT status FROM prescriptions WHERE id = ?")
-        .bind(w.a_prescription)
-        .fetch_one(&*s.pool)
-        .await
-        .expect("prescription");
+    let status: String = server::on_pool!(s.pool.read(), |db| sqlx::query_scalar(
+        "SELECT status FROM prescriptions WHERE id = $1"
+    )
+    .bind(w.a_prescription)
+    .fetch_one(db)
+    .await)
+    .expect("prescription");
     assert_eq!(status, "proposed");
-    let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM safety_event_acks")
-        .fetch_one(&*s.pool)
-        .await
-        .expect("count");
+    let n: i64 = server::on_pool!(s.pool.read(), |db| sqlx::query_scalar(
+        "SELECT COUNT(*) FROM safety_event_acks"
+    )
+    .fetch_one(db)
+    .await)
+    .expect("count");
     assert_eq!(n, 0, "A's safety event is not acknowledged by B");
-    let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM prescriptions WHERE patient_id = ?")
-        .bind(w.a_patient)
-        .fetch_one(&*s.pool)
-        .await
-        .expect("count");
+    let n: i64 = server::on_pool!(s.pool.read(), |db| sqlx::query_scalar(
+        "SELECT COUNT(*) FROM prescriptions WHERE patient_id = $1"
+    )
+    .bind(w.a_patient)
+    .fetch_one(db)
+    .await)
+    .expect("count");
     assert_eq!(n, 1);
-    let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM agents WHERE patient_id = ?")
-        .bind(w.a_patient)
-        .fetch_one(&*s.pool)
-        .await
-        .expect("count");
+    let n: i64 = server::on_pool!(s.pool.read(), |db| sqlx::query_scalar(
+        "SELECT COUNT(*) FROM agents WHERE patient_id = $1"
+    )
+    .bind(w.a_patient)
+    .fetch_one(db)
+    .await)
+    .expect("count");
     assert_eq!(n, 1, "only the home agent A registered for A's session");
-    let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM sessions WHERE patient_id = ?")
-        .bind(w.a_patient)
-        .fetch_one(&*s.pool)
-        .await
-        .expect("count");
+    let n: i64 = server::on_pool!(s.pool.read(), |db| sqlx::query_scalar(
+        "SELECT COUNT(*) FROM sessions WHERE patient_id = $1"
+    )
+    .bind(w.a_patient)
+    .fetch_one(db)
+    .await)
+    .expect("count");
     assert_eq!(n, 1);
 }

@@ -14,14 +14,18 @@ async fn patient_data_access_is_audited_granted_or_denied() {
     let s = TestServer::spawn().await;
     let a = s.signed_in("a@clinic.test").await;
     let b = s.signed_in("b@clinic.test").await;
-    let a_id: i64 = sqlx::query_scalar("SELECT id FROM therapists WHERE email = 'a@clinic.test'")
-        .fetch_one(&*s.pool)
-        .await
-        .expect("a");
-    let b_id: i64 = sqlx::query_scalar("SELECT id FROM therapists WHERE email = 'b@clinic.test'")
-        .fetch_one(&*s.pool)
-        .await
-        .expect("b");
+    let a_id: i64 = server::on_pool!(s.pool.read(), |db| sqlx::query_scalar(
+        "SELECT id FROM therapists WHERE email = 'a@clinic.test'"
+    )
+    .fetch_one(db)
+    .await)
+    .expect("a");
+    let b_id: i64 = server::on_pool!(s.pool.read(), |db| sqlx::query_scalar(
+        "SELECT id FROM therapists WHERE email = 'b@clinic.test'"
+    )
+    .fetch_one(db)
+    .await)
+    .expect("b");
     let p = patient(&s, &a, "P").await;
     let (status, body) = call(
         &a,
@@ -77,15 +81,21 @@ async fn the_audit_log_refuses_update_and_delete() {
     patient(&s, &a, "P").await;
     let before = server::db::audit::all(&s.pool).await.expect("rows");
     assert!(!before.is_empty());
-    let err = sqlx::query("UPDATE audit_log SET outcome = 'denied'")
-        .execute(s.pool.write_pool())
-        .await
-        .expect_err("update refused");
+    let err = server::on_pool!(s.pool.write_pool(), |db| sqlx::query(
+        "UPDATE audit_log SET outcome = 'denied'"
+    )
+    .execute(db)
+    .await
+    .map(|r| r.rows_affected()))
+    .expect_err("update refused");
     assert!(err.to_string().contains("append-only"), "{err}");
-    let err = sqlx::query("DELETE FROM audit_log")
-        .execute(s.pool.write_pool())
-        .await
-        .expect_err("delete refused");
+    let err = server::on_pool!(s.pool.write_pool(), |db| sqlx::query(
+        "DELETE FROM audit_log"
+    )
+    .execute(db)
+    .await
+    .map(|r| r.rows_affected()))
+    .expect_err("delete refused");
     assert!(err.to_string().contains("append-only"), "{err}");
     assert_eq!(server::db::audit::all(&s.pool).await.expect("rows"), before);
 }
@@ -95,8 +105,11 @@ async fn every_connection_has_wal_full_sync_and_foreign_keys() {
     let s = TestServer::spawn().await;
     // Several connections at once, so the check is not about one lucky connection.
     let mut conns = Vec::new();
+    let server::db::Pool::Sqlite(pool) = s.pool.read() else {
+        return; // Pragmas are SQLite's; PostgreSQL is always durable and enforces keys.
+    };
     for _ in 0..3 {
-        conns.push(s.pool.acquire().await.expect("conn"));
+        conns.push(pool.acquire().await.expect("conn"));
     }
     for conn in &mut conns {
         let p = server::db::read_pragmas(conn).await.expect("pragmas");
@@ -106,11 +119,14 @@ async fn every_connection_has_wal_full_sync_and_foreign_keys() {
         server::db::check_pragmas(&p).expect("accepted");
     }
     // Foreign keys are enforced.
-    let err = sqlx::query("INSERT INTO patients (therapist_id, name, date_of_birth, created_ms) VALUES (999, 'x', '1950-01-01', 0)")
-        .execute(s.pool.write_pool())
-        .await
+    let err = server::on_pool!(s.pool.write_pool(), |db| sqlx::query("INSERT INTO patients (therapist_id, name, date_of_birth, created_ms) VALUES (999, 'x', '1950-01-01', 0)")
+        .execute(db)
+        .await.map(|r| r.rows_affected()))
         .expect_err("dangling therapist refused");
-    assert!(err.to_string().contains("FOREIGN KEY"), "{err}");
+    assert!(
+        err.to_string().to_lowercase().contains("foreign key"),
+        "{err}"
+    );
 
     // A connection without them is refused by the check.
     let dir = tempfile::tempdir().expect("dir");
@@ -189,11 +205,13 @@ async fn denied_session_accesses_and_every_safety_action_are_audited() {
     let id_of = |email: &'static str| {
         let pool = s.pool.clone();
         async move {
-            sqlx::query_scalar::<_, i64>("SELECT id FROM therapists WHERE email = ?")
-                .bind(email)
-                .fetch_one(&*pool)
-                .await
-                .expect("therapist")
+            server::on_pool!(pool.read(), |db| sqlx::query_scalar::<_, i64>(
+                "SELECT id FROM therapists WHERE email = $1"
+            )
+            .bind(email)
+            .fetch_one(db)
+            .await)
+            .expect("therapist")
         }
     };
     let (a_id, b_id) = (id_of("a@clinic.test").await, id_of("b@clinic.test").await);

@@ -78,13 +78,15 @@ async fn login_sets_a_strict_http_only_cookie_and_logout_ends_the_session() {
 
     // Only hashes are stored.
     let value = cookie2.trim_start_matches("tandem_session=");
-    let stored: i64 = sqlx::query_scalar(
-        "SELECT COUNT(*) FROM auth_sessions WHERE token_hash = ? OR CAST(token_hash AS TEXT) = ?",
+    let stored: i64 = server::on_pool!(s.pool.read(), |db| {
+        sqlx::query_scalar(
+        "SELECT COUNT(*) FROM auth_sessions WHERE token_hash = $1 OR CAST(token_hash AS TEXT) = $2",
     )
     .bind(value.as_bytes())
     .bind(value)
-    .fetch_one(&*s.pool)
+    .fetch_one(db)
     .await
+    })
     .expect("query");
     assert_eq!(stored, 0);
 
@@ -123,27 +125,35 @@ async fn sessions_expire_when_idle_and_absolutely() {
         &raw_login(&s, "a@clinic.test", PASSWORD).await,
     ));
     assert_eq!(with_cookie(&s, &cookie).await, StatusCode::OK);
-    sqlx::query("UPDATE auth_sessions SET last_seen_ms = last_seen_ms - ? - 1000")
-        .bind(idle_ms)
-        .execute(s.pool.write_pool())
-        .await
-        .expect("age");
+    server::on_pool!(s.pool.write_pool(), |db| sqlx::query(
+        "UPDATE auth_sessions SET last_seen_ms = last_seen_ms - $1 - 1000"
+    )
+    .bind(idle_ms)
+    .execute(db)
+    .await
+    .map(|r| r.rows_affected()))
+    .expect("age");
     assert_eq!(with_cookie(&s, &cookie).await, StatusCode::UNAUTHORIZED);
 
     // Absolute: in use a moment ago, but signed in longer ago than the absolute limit.
     let cookie = cookie_pair(&session_cookie(
         &raw_login(&s, "a@clinic.test", PASSWORD).await,
     ));
-    sqlx::query("UPDATE auth_sessions SET created_ms = created_ms - ? - 1000")
-        .bind(absolute_ms)
-        .execute(s.pool.write_pool())
-        .await
-        .expect("age");
+    server::on_pool!(s.pool.write_pool(), |db| sqlx::query(
+        "UPDATE auth_sessions SET created_ms = created_ms - $1 - 1000"
+    )
+    .bind(absolute_ms)
+    .execute(db)
+    .await
+    .map(|r| r.rows_affected()))
+    .expect("age");
     assert_eq!(with_cookie(&s, &cookie).await, StatusCode::UNAUTHORIZED);
-    let left: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM auth_sessions")
-        .fetch_one(&*s.pool)
-        .await
-        .expect("count");
+    let left: i64 = server::on_pool!(s.pool.read(), |db| sqlx::query_scalar(
+        "SELECT COUNT(*) FROM auth_sessions"
+    )
+    .fetch_one(db)
+    .await)
+    .expect("count");
     assert_eq!(left, 0, "expired sessions are deleted on use");
 }
 
@@ -178,20 +188,22 @@ async fn api_tokens_authenticate_scripts_and_are_stored_hashed() {
         .expect("sent");
     assert_eq!(resp.status(), StatusCode::UNAUTHORIZED);
 
-    let plain: i64 = sqlx::query_scalar(
-        "SELECT COUNT(*) FROM api_tokens WHERE CAST(token_hash AS TEXT) = ? OR name = ?",
+    let plain: i64 = server::on_pool!(s.pool.read(), |db| sqlx::query_scalar(
+        "SELECT COUNT(*) FROM api_tokens WHERE CAST(token_hash AS TEXT) = $1 OR name = $2",
     )
     .bind(&token)
     .bind(&token)
-    .fetch_one(&*s.pool)
-    .await
+    .fetch_one(db)
+    .await)
     .expect("query");
     assert_eq!(plain, 0);
-    let hashed: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM api_tokens WHERE token_hash = ?")
-        .bind(server::auth::secret::hash(&token))
-        .fetch_one(&*s.pool)
-        .await
-        .expect("query");
+    let hashed: i64 = server::on_pool!(s.pool.read(), |db| sqlx::query_scalar(
+        "SELECT COUNT(*) FROM api_tokens WHERE token_hash = $1"
+    )
+    .bind(server::auth::secret::hash(&token))
+    .fetch_one(db)
+    .await)
+    .expect("query");
     assert_eq!(hashed, 1);
 }
 
@@ -282,11 +294,14 @@ async fn sign_in_attempts_are_limited_per_client_and_email_and_never_lock_others
     }
     assert_eq!(failed, client_limit);
     // Once the window is over, the attacker's address may try again.
-    sqlx::query("UPDATE login_throttle SET window_start_ms = window_start_ms - ?")
-        .bind(i64::try_from(s.settings.login_failure_window.as_millis()).expect("ms") + 1000)
-        .execute(s.pool.write_pool())
-        .await
-        .expect("age");
+    server::on_pool!(s.pool.write_pool(), |db| sqlx::query(
+        "UPDATE login_throttle SET window_start_ms = window_start_ms - $1"
+    )
+    .bind(i64::try_from(s.settings.login_failure_window.as_millis()).expect("ms") + 1000)
+    .execute(db)
+    .await
+    .map(|r| r.rows_affected()))
+    .expect("age");
     assert_eq!(
         login_from(&attacker, &s, "a@clinic.test", PASSWORD)
             .await
@@ -431,12 +446,15 @@ async fn api_tokens_expire_and_are_listed_and_revoked_and_a_password_change_revo
     }
     assert_eq!(works(nightly_token).await, StatusCode::UNAUTHORIZED);
     // Expired: a day later (moved back in the database).
-    sqlx::query("UPDATE api_tokens SET expires_ms = ? WHERE id = ?")
-        .bind(server::db::now_ms() - 1)
-        .bind(old)
-        .execute(s.pool.write_pool())
-        .await
-        .expect("age");
+    server::on_pool!(s.pool.write_pool(), |db| sqlx::query(
+        "UPDATE api_tokens SET expires_ms = $1 WHERE id = $2"
+    )
+    .bind(server::db::now_ms() - 1)
+    .bind(old)
+    .execute(db)
+    .await
+    .map(|r| r.rows_affected()))
+    .expect("age");
     assert_eq!(works(old_token).await, StatusCode::UNAUTHORIZED);
     let (status, list) = call(&c, Method::GET, &s.url("/api/v1/auth/tokens"), None).await;
     assert_eq!(status, StatusCode::OK, "{list}");
@@ -501,10 +519,12 @@ async fn production_settings_hash_at_required_strength() {
     })
     .await;
     s.therapist("strong@clinic.test").await;
-    let phc: String = sqlx::query_scalar("SELECT password_hash FROM therapists")
-        .fetch_one(&*s.pool)
-        .await
-        .expect("hash");
+    let phc: String = server::on_pool!(s.pool.read(), |db| sqlx::query_scalar(
+        "SELECT password_hash FROM therapists"
+    )
+    .fetch_one(db)
+    .await)
+    .expect("hash");
     assert!(phc.starts_with("$argon2id$v=19$m=19456,t=2,p=1$"), "{phc}");
     assert_eq!(
         raw_login(&s, "strong@clinic.test", PASSWORD).await.status(),

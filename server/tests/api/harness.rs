@@ -35,7 +35,7 @@ impl TestServer {
 
     pub async fn spawn_with(settings: Settings) -> Self {
         let dir = tempfile::tempdir().expect("temp dir");
-        let url = format!("sqlite://{}/data/tandem.db", dir.path().display());
+        let url = server::db::test_database_url(dir.path()).await;
         let pool = server::db::connect(&url)
             .await
             .expect("database opens and migrates");

@@ -96,10 +96,11 @@ async fn notes_are_appended_with_author_and_time_and_listed_in_the_patients_time
         "UPDATE clinical_notes SET text = 'edited'",
         "DELETE FROM clinical_notes",
     ] {
-        let err = sqlx::query(sql)
-            .execute(s.pool.write_pool())
+        let err = server::on_pool!(s.pool.write_pool(), |db| sqlx::query(sql)
+            .execute(db)
             .await
-            .expect_err(sql);
+            .map(|r| r.rows_affected()))
+        .expect_err(sql);
         assert!(err.to_string().contains("append-only"), "{err}");
     }
     // Another therapist sees none of it and cannot add to it.
@@ -120,9 +121,11 @@ async fn notes_are_appended_with_author_and_time_and_listed_in_the_patients_time
     )
     .await;
     assert_eq!(status, StatusCode::NOT_FOUND);
-    let n: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM clinical_notes")
-        .fetch_one(&*s.pool)
-        .await
-        .expect("count");
+    let n: i64 = server::on_pool!(s.pool.read(), |db| sqlx::query_scalar(
+        "SELECT COUNT(*) FROM clinical_notes"
+    )
+    .fetch_one(db)
+    .await)
+    .expect("count");
     assert_eq!(n, 2);
 }

@@ -80,7 +80,10 @@ async fn blocks_are_keyed_by_session_and_sequence_and_decode_back() {
     let err = recordings::insert_block(&s.pool, 9999, 0, 0, 1000, &again, 0)
         .await
         .expect_err("no recording");
-    assert!(err.to_string().contains("FOREIGN KEY"), "{err}");
+    assert!(
+        err.to_string().to_lowercase().contains("foreign key"),
+        "{err}"
+    );
 }
 
 #[tokio::test]
@@ -262,7 +265,10 @@ async fn a_group_commit_stores_many_sessions_batches_once_or_nothing() {
     let refs: Vec<_> = bad.iter().collect();
     match recordings::store_batches(&mut conn, &refs, &mut known, 0).await {
         Err(GroupError::Batch { index: 1, source }) => {
-            assert!(source.to_string().contains("FOREIGN KEY"), "{source}");
+            assert!(
+                source.to_string().to_lowercase().contains("foreign key"),
+                "{source}"
+            );
         }
         other => panic!("expected batch 1 to fail, got {other:?}"),
     }
@@ -305,7 +311,10 @@ async fn the_ingest_writer_answers_each_batch_and_isolates_a_failing_one() {
     );
     assert_eq!(x.expect("stored"), BatchOutcome::Stored(Stored::New));
     let err = y.expect_err("no such session");
-    assert!(err.to_string().contains("FOREIGN KEY"), "{err}");
+    assert!(
+        err.to_string().to_lowercase().contains("foreign key"),
+        "{err}"
+    );
     assert_eq!(z.expect("stored"), BatchOutcome::Stored(Stored::New));
     assert_eq!(
         w.expect("answered"),

@@ -78,11 +78,14 @@ async fn state_machine_allows_only_scheduled_running_completed_or_aborted() {
     assert_eq!(body["abort_reason"], "patient reported shoulder pain");
 
     // The schema refuses illegal transitions even outside the API.
-    let err = sqlx::query("UPDATE sessions SET state = 'running' WHERE id = ?")
-        .bind(sid)
-        .execute(s.pool.write_pool())
-        .await
-        .expect_err("completed -> running refused");
+    let err = server::on_pool!(s.pool.write_pool(), |db| sqlx::query(
+        "UPDATE sessions SET state = 'running' WHERE id = $1"
+    )
+    .bind(sid)
+    .execute(db)
+    .await
+    .map(|r| r.rows_affected()))
+    .expect_err("completed -> running refused");
     assert!(
         err.to_string().contains("illegal session state transition"),
         "{err}"
@@ -317,10 +320,12 @@ async fn concurrent_til_starts_admit_exactly_one() {
         .filter(|s| **s == StatusCode::CONFLICT)
         .count();
     assert_eq!((ok, conflict), (1, ids.len() - 1), "{statuses:?}");
-    let running: i64 = sqlx::query_scalar("SELECT COUNT(*) FROM sessions WHERE state = 'running'")
-        .fetch_one(&*s.pool)
-        .await
-        .expect("count");
+    let running: i64 = server::on_pool!(s.pool.read(), |db| sqlx::query_scalar(
+        "SELECT COUNT(*) FROM sessions WHERE state = 'running'"
+    )
+    .fetch_one(db)
+    .await)
+    .expect("count");
     assert_eq!(running, 1);
 }
 

@@ -295,10 +295,13 @@ async fn unknown_routes_and_internal_details_stay_json_and_generic() {
     assert_eq!(body["error"]["code"], "not_found");
     // Break the database under the server: errors become a fixed message.
     let c = s.signed_in("a@clinic.test").await;
-    sqlx::query("DROP TABLE api_tokens")
-        .execute(s.pool.write_pool())
-        .await
-        .expect("drop");
+    server::on_pool!(s.pool.write_pool(), |db| sqlx::query(
+        "DROP TABLE api_tokens"
+    )
+    .execute(db)
+    .await
+    .map(|r| r.rows_affected()))
+    .expect("drop");
     let (status, body) = call(
         &c,
         Method::POST,

@@ -143,7 +143,7 @@ pub struct Clinic {
 
 pub async fn clinic() -> Clinic {
     let dir = tempfile::tempdir().expect("temp dir");
-    let db_url = format!("sqlite://{}/data/tandem.db", dir.path().display());
+    let db_url = server::db::test_database_url(dir.path()).await;
     let pool = server::db::connect(&db_url).await.expect("db");
     let spool_dir = dir.path().join("spool");
     Clinic {

@@ -7,23 +7,23 @@ use std::time::{Duration, Instant};
 
 /// `(seq, first_sample, n_samples)` of a session's stored blocks, in seq order.
 pub async fn block_rows(pool: &server::db::Db, sid: i64) -> Vec<(i64, i64, i64)> {
-    sqlx::query_as::<_, (i64, i64, i64)>(
-        "SELECT seq, first_sample, n_samples FROM recording_blocks WHERE session_id = ? ORDER BY seq",
+    server::on_pool!(pool.read(), |db| sqlx::query_as::<_, (i64, i64, i64)>(
+        "SELECT seq, first_sample, n_samples FROM recording_blocks WHERE session_id = $1 ORDER BY seq",
     )
     .bind(sid)
-    .fetch_all(&**pool)
-    .await
+    .fetch_all(db)
+    .await)
     .expect("blocks")
 }
 
 /// How many samples of a session are stored (the sum over its blocks; 0 before the first).
 pub async fn stored_sample_count(pool: &server::db::Db, sid: i64) -> i64 {
-    sqlx::query_scalar::<_, i64>(
-        "SELECT COALESCE(SUM(n_samples), 0) FROM recording_blocks WHERE session_id = ?",
+    server::on_pool!(pool.read(), |db| sqlx::query_scalar::<_, i64>(
+        "SELECT CAST(COALESCE(SUM(n_samples), 0) AS BIGINT) FROM recording_blocks WHERE session_id = $1",
     )
     .bind(sid)
-    .fetch_one(&**pool)
-    .await
+    .fetch_one(db)
+    .await)
     .expect("db")
 }
 
@@ -55,19 +55,20 @@ pub async fn stored_samples(
     pool: &server::db::Db,
     sid: i64,
 ) -> (Vec<String>, Vec<(u64, Vec<f64>)>) {
-    let (channels,) =
-        sqlx::query_as::<_, (String,)>("SELECT channels FROM recordings WHERE session_id = ?")
-            .bind(sid)
-            .fetch_one(&**pool)
-            .await
-            .expect("recording");
-    let channels: Vec<String> = serde_json::from_str(&channels).expect("channel list");
-    let rows = sqlx::query_as::<_, (Vec<u8>,)>(
-        "SELECT data FROM recording_blocks WHERE session_id = ? ORDER BY seq",
+    let (channels,) = server::on_pool!(pool.read(), |db| sqlx::query_as::<_, (String,)>(
+        "SELECT channels FROM recordings WHERE session_id = $1"
     )
     .bind(sid)
-    .fetch_all(&**pool)
-    .await
+    .fetch_one(db)
+    .await)
+    .expect("recording");
+    let channels: Vec<String> = serde_json::from_str(&channels).expect("channel list");
+    let rows = server::on_pool!(pool.read(), |db| sqlx::query_as::<_, (Vec<u8>,)>(
+        "SELECT data FROM recording_blocks WHERE session_id = $1 ORDER BY seq",
+    )
+    .bind(sid)
+    .fetch_all(db)
+    .await)
     .expect("blocks");
     let mut out = Vec::new();
     for (data,) in rows {
@@ -93,10 +94,10 @@ pub async fn stored_channel(pool: &server::db::Db, sid: i64, name: &str) -> BTre
 /// File a pooled Y-axis identification (M 1.9, B 55, K 1450 with 95 % intervals 1.8–2.0,
 /// 50–60, 1400–1500) for TIL session `til`, with the minimal recording it belongs to.
 pub async fn store_til_identification(pool: &server::db::Db, til: i64) {
-    sqlx::query("INSERT INTO recordings (session_id, sample_rate_hz, channels, created_ms) VALUES (?, 1000.0, '[\"t_s\",\"y_m\",\"fy_n\"]', 0)")
+    server::on_pool!(pool.write_pool(), |db| sqlx::query("INSERT INTO recordings (session_id, sample_rate_hz, channels, created_ms) VALUES ($1, 1000.0, '[\"t_s\",\"y_m\",\"fy_n\"]', 0)")
         .bind(til)
-        .execute(pool.write_pool())
-        .await
+        .execute(db)
+        .await.map(|r| r.rows_affected()))
         .expect("recording");
     let row = server::db::identifications::Identification {
         id: 0,
