@@ -2,8 +2,8 @@
 //! session schedule and its state machine, recordings, identifications and versioned
 //! prescriptions, behind a REST API under `/api/v1` with an OpenAPI document.
 //!
-//! Layout: [`config`] (command line and environment), [`db`] (the only module that talks SQL;
-//! every query is compile-checked by `sqlx::query!`), [`clinic`] (the domain: session and
+//! Layout: [`config`] (command line and environment), [`db`] (the only module that talks SQL,
+//! to SQLite or PostgreSQL), [`clinic`] (the domain: session and
 //! prescription state machines as enums, the prescribing rules, the domain events),
 //! [`auth`] (passwords, sessions, tokens), [`agents`] (the agent link: hub, protocol,
 //! group-committed ingest, the dispatcher subscribed to clinic events), [`live`] (dashboard

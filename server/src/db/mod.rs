@@ -1,16 +1,25 @@
-//! Storage: the SQLite pool, its pragmas, the embedded migrations (top-level `migrations/`) and
-//! every query the server runs, one submodule per table group. All SQL lives here and is
-//! compile-checked (`sqlx::query!`; offline data in the workspace `.sqlx/`). No module outside
-//! `db` builds SQL, and nothing here formats SQL from values.
+//! Storage: the database (SQLite or PostgreSQL, chosen by the URL at start), its pools, the
+//! embedded migrations (top-level `migrations/sqlite/` and `migrations/postgres/`, one history
+//! per backend reaching the same schema) and every query the server runs, one submodule per
+//! table group. No module outside `db` builds SQL, and nothing here formats SQL from values.
 //!
-//! Writers take turns ([`Db::writing`]): SQLite has one writer at a time and its busy handler
-//! polls with growing sleeps, so a REST write competing with the telemetry group commits,
-//! which hold the write lock almost back to back at 500 agents, lost the race for seconds and
-//! failed at the busy timeout. Every write function here, and the ingest writer for each
-//! group, first waits in one FIFO queue (a fair `tokio::sync::Mutex`), so a write waits at most
-//! for the writes queued before it, each a short transaction. Reads go to a read-only pool
-//! ([`Db`] derefs to it) and never wait for writers (WAL): a write that bypassed the queue
-//! would fail there at once instead of racing.
+//! Two dialects, one set of functions: each function matches on [`Pool`]. Where both backends
+//! accept the same SQL (`$1`, `$2`, … placeholders, which SQLite reads as `?1`, `?2`), it is
+//! written once and run on either through [`on_pool!`]; where they differ, the two arms sit
+//! side by side. The SQLite arms that were compile-checked (`sqlx::query!`, offline data in
+//! the workspace `.sqlx/`) stay so; the PostgreSQL arms are runtime queries, checked by running
+//! the server's test suite on PostgreSQL (`scripts/with-postgres.sh`). One enum rather than a
+//! trait object: the set of backends is closed, and a match keeps both dialects of a query in
+//! one place for review.
+//!
+//! SQLite writers take turns ([`Db::writing`]): SQLite has one writer at a time and its busy
+//! handler polls with growing sleeps, so a REST write competing with the telemetry group
+//! commits, which hold the write lock almost back to back at 500 agents, lost the race for
+//! seconds and failed at the busy timeout. Every write function here, and the ingest writer for
+//! each group, first waits in one FIFO queue (a fair `tokio::sync::Mutex`), so a write waits at
+//! most for the writes queued before it, each a short transaction. Reads go to a read-only pool
+//! ([`Db::read`]) and never wait for writers (WAL): a write that bypassed the queue would fail
+//! there at once instead of racing. On PostgreSQL the queue is not needed ([`Db`]).
 
 pub mod agents;
 pub mod audit;
@@ -243,7 +252,10 @@ pub async fn connect(url: &str) -> anyhow::Result<Db> {
     } else if url.starts_with("sqlite:") {
         connect_sqlite(url).await
     } else {
-        bail!("database URL {url:?} is neither sqlite://… nor postgres://…")
+        bail!(
+            "database URL {:?} is neither sqlite://… nor postgres://…",
+            redact_url(url)
+        )
     }
 }
 
@@ -407,3 +419,41 @@ pub fn is_trigger_abort(err: &sqlx::Error, message: &str) -> bool {
 /// Start read-then-write transactions with the write lock taken up front, so concurrent
 /// writers wait (busy timeout) instead of failing to upgrade a read lock.
 pub const BEGIN_WRITE: &str = "BEGIN IMMEDIATE";
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn passwords_are_redacted_from_database_urls() {
+        assert_eq!(
+            redact_url("postgres://tandem:s3cret@db.lan:5432/tandem"),
+            "postgres://tandem:***@db.lan:5432/tandem"
+        );
+        assert_eq!(
+            redact_url("postgres://tandem@db.lan/tandem"),
+            "postgres://tandem@db.lan/tandem"
+        );
+        assert_eq!(redact_url("sqlite://data/x.db"), "sqlite://data/x.db");
+    }
+
+    #[test]
+    fn the_database_part_of_a_postgres_url_is_replaced() {
+        assert_eq!(
+            url_without_database("postgres://u:p@h:5433/postgres?sslmode=disable"),
+            "postgres://u:p@h:5433"
+        );
+        assert_eq!(url_without_database("postgres://h"), "postgres://h");
+    }
+
+    #[tokio::test]
+    async fn an_unknown_database_scheme_is_refused_naming_the_url() {
+        let err = connect("mysql://u:pw@h/db").await.expect_err("refused");
+        let text = format!("{err:#}");
+        assert!(text.contains("neither sqlite"), "{text}");
+        let err = create_postgres_database("postgres://h/x", "Bad-Name")
+            .await
+            .expect_err("bad name");
+        assert!(format!("{err:#}").contains("only a-z"), "{err:#}");
+    }
+}
