@@ -17,7 +17,7 @@ if ! command -v pg_virtualenv >/dev/null 2>&1; then
 fi
 
 version="$(ls /usr/lib/postgresql | sort -V | tail -n 1)"
-exec pg_virtualenv -v "$version" bash -c '
+exec pg_virtualenv -t -v "$version" bash -c '
   export TANDEM_TEST_POSTGRES_URL="postgres://$PGUSER:$PGPASSWORD@$PGHOST:$PGPORT/postgres"
   echo "with-postgres: PostgreSQL $PGVERSION at $PGHOST:$PGPORT" >&2
   exec "$@"

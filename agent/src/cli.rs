@@ -254,7 +254,9 @@ pub struct RunArgs {
     /// Loop watchdog: missed deadlines within a second before the safe state.
     #[arg(long, default_value_t = 25)]
     pub max_misses_per_s: u32,
-    /// Service mode: the hospital server's agent link, `ws://HOST:PORT/api/v1/agents/ws`.
+    /// Service mode: the hospital server's agent link, `ws://HOST:PORT/api/v1/agents/ws`; a
+    /// comma-separated list names replicas of the same clinic, tried in turn when one cannot
+    /// be reached.
     /// The agent then waits for the server's session assignments (see
     /// `agent::session::server_mode`); `--mode`, `--peer`, `--bind`, `--key-hex`,
     /// `--impedance` and `--seconds` do not apply.
@@ -489,7 +491,12 @@ fn run_cmd(args: &RunArgs) -> ExitCode {
         run_options(args).and_then(|o| match (&args.server, &args.token, &args.spool_dir) {
             (Some(url), Some(token), Some(dir)) => {
                 let s = session::server_mode::ServerOptions {
-                    url: url.clone(),
+                    urls: url
+                        .split(',')
+                        .map(str::trim)
+                        .filter(|u| !u.is_empty())
+                        .map(str::to_owned)
+                        .collect(),
                     token: token.clone(),
                     spool_dir: dir.clone(),
                     til_bind: args.til_bind,

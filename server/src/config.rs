@@ -100,6 +100,14 @@ pub struct ServeArgs {
     /// committed, ms (off the commit path; automatic checkpoints inside commits are off).
     #[arg(long, env = "TANDEM_INGEST_CHECKPOINT_MS", default_value_t = 5000, value_parser = clap::value_parser!(u64).range(10..=3_600_000))]
     pub ingest_checkpoint_ms: u64,
+    /// NATS server of the clinic's replicas (`nats://host:4222`): live frames, agent control
+    /// messages and agent presence travel between the `server serve` processes that share one
+    /// PostgreSQL database (`server::cluster`). Without it this is the only replica.
+    #[arg(long, env = "TANDEM_NATS_URL")]
+    pub nats_url: Option<String>,
+    /// This replica's name among the replicas (default: host name and process id).
+    #[arg(long, env = "TANDEM_REPLICA_ID", requires = "nats_url")]
+    pub replica_id: Option<String>,
     /// Most password hashes computed at once at sign-in (each holds ~19 MiB);
     /// default: one per CPU.
     #[arg(long, env = "TANDEM_PASSWORD_HASH_CONCURRENCY", value_parser = clap::value_parser!(u32).range(1..=1024))]

@@ -19,6 +19,7 @@
 pub mod agents;
 pub mod auth;
 pub mod clinic;
+pub mod cluster;
 pub mod config;
 pub mod db;
 pub mod http;

@@ -48,10 +48,11 @@ fn main() -> ExitCode {
 
 async fn serve(args: ServeArgs) -> anyhow::Result<()> {
     let pool = db::connect(&args.db.database_url).await?;
+    let backend = pool.backend_name();
     let listener = tokio::net::TcpListener::bind(args.bind)
         .await
         .with_context(|| format!("cannot listen on {}", args.bind))?;
-    tracing::info!(addr = %listener.local_addr()?, database = %db::redact_url(&args.db.database_url), backend = pool.backend_name(), "serving");
+    tracing::info!(addr = %listener.local_addr()?, database = %db::redact_url(&args.db.database_url), backend, "serving");
     let mut link = server::agents::LinkSettings::default();
     link.ingest.max_group_batches = args.ingest_max_group_batches as usize;
     link.ingest.checkpoint_interval = std::time::Duration::from_millis(args.ingest_checkpoint_ms);
@@ -61,6 +62,22 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
         link,
         server::live::LiveSettings::default(),
     );
+    if let Some(url) = &args.nats_url {
+        if backend == "sqlite" {
+            tracing::warn!(
+                "--nats-url with a SQLite database: replicas need a shared PostgreSQL database"
+            );
+        }
+        let replica = args.replica_id.clone().unwrap_or_else(|| {
+            let host = std::env::var("HOSTNAME").unwrap_or_else(|_| "server".to_owned());
+            format!("{host}-{}", std::process::id())
+        });
+        let cluster = server::cluster::Cluster::connect(url, &replica, &state.metrics).await?;
+        cluster
+            .attach(&state.agents, &state.live, state.agents.shutdown_signal())
+            .await?;
+        tracing::info!(nats = %url, replica = %replica, "replica of a cluster");
+    }
     let web_dir = args.web.dir();
     if let Some(dir) = &web_dir
         && !server::web::is_built(dir)

@@ -60,6 +60,9 @@ pub struct LinkMetrics {
     pub live_slow_disconnects: Counter,
     /// Frames queued over all live clients now.
     pub live_queued: Gauge,
+    /// Frames for the other replicas dropped because the NATS outbox was full
+    /// (`crate::cluster`).
+    pub cluster_dropped: Counter,
 }
 
 impl LinkMetrics {
@@ -121,6 +124,11 @@ impl Metrics {
             "live_dropped_frames",
             "Stale live telemetry frames dropped for slow clients",
             link.live_dropped.clone(),
+        );
+        registry.register(
+            "cluster_dropped",
+            "Frames for the other replicas dropped because the NATS outbox was full",
+            link.cluster_dropped.clone(),
         );
         registry.register(
             "live_slow_disconnects",

@@ -61,6 +61,10 @@ use spool::{BatchKey, Spool, SpoolError};
 pub struct LinkConfig {
     /// `ws://host:port/api/v1/agents/ws` (or `wss://`).
     pub url: String,
+    /// More servers (replicas of the same clinic) to try, in order, when `url` cannot be
+    /// reached: a connect that fails moves to the next URL at once; after a lost connection
+    /// the same URL is tried first. The backoff grows only after a whole round has failed.
+    pub fallback_urls: Vec<String>,
     /// The agent token from `POST /api/v1/agents` (`tdm_agt_…`).
     pub token: String,
     pub agent_version: String,
@@ -120,6 +124,7 @@ impl LinkConfig {
     pub fn new(url: impl Into<String>, token: impl Into<String>) -> Self {
         Self {
             url: url.into(),
+            fallback_urls: Vec::new(),
             token: token.into(),
             agent_version: env!("CARGO_PKG_VERSION").to_owned(),
             capabilities: vec!["telemetry_v1".to_owned()],
@@ -354,13 +359,21 @@ type Ws =
 impl Link {
     async fn run(mut self) {
         let mut backoff = self.config.backoff_min;
+        let urls: Vec<String> = std::iter::once(self.config.url.clone())
+            .chain(self.config.fallback_urls.iter().cloned())
+            .collect();
+        let mut current = 0;
+        let mut failed_in_round = 0;
         loop {
             if *self.stop_rx.borrow() {
                 return;
             }
-            match self.connect().await {
+            let url = &urls[current % urls.len()];
+            match self.connect(url).await {
                 Ok(ws) => {
                     backoff = self.config.backoff_min;
+                    failed_in_round = 0;
+                    tracing::info!(%url, "server link connected");
                     let end = self.session(ws).await;
                     self.status_tx.send_modify(|s| s.connected = false);
                     match end {
@@ -372,8 +385,14 @@ impl Link {
                     }
                 }
                 Err(why) => {
-                    tracing::info!(%why, ?backoff, "server link: connect failed");
+                    tracing::info!(%url, %why, ?backoff, "server link: connect failed");
                     self.status_tx.send_modify(|s| s.last_error = Some(why));
+                    current = (current + 1) % urls.len();
+                    failed_in_round += 1;
+                    if failed_in_round < urls.len() {
+                        continue; // the next server at once
+                    }
+                    failed_in_round = 0;
                 }
             }
             // Backoff with a little jitter (sub-millisecond clock bits), interruptible by stop.
@@ -391,11 +410,8 @@ impl Link {
         }
     }
 
-    async fn connect(&self) -> Result<Ws, String> {
-        let mut req = self
-            .config
-            .url
-            .as_str()
+    async fn connect(&self, url: &str) -> Result<Ws, String> {
+        let mut req = url
             .into_client_request()
             .map_err(|e| format!("bad server URL: {e}"))?;
         let value = format!("Bearer {}", self.config.token)

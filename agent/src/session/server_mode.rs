@@ -84,7 +84,8 @@ pub const RESTART_MARGIN: u64 = 2000;
 /// Where the server is and where to spool.
 #[derive(Debug, Clone)]
 pub struct ServerOptions {
-    pub url: String,
+    /// The server's agent link, then other replicas of the same clinic to fall back on.
+    pub urls: Vec<String>,
     pub token: String,
     pub spool_dir: PathBuf,
     /// Our UDP address for TIL (announced to the server in `hello`).
@@ -245,7 +246,11 @@ async fn serve<const N: usize>(
         BatchConfig::new(channel_layout(o.role, o.n_dof), 1000.0),
         spool.clone(),
     )?;
-    let mut lc = LinkConfig::new(s.url.clone(), s.token.clone());
+    let Some((first, more)) = s.urls.split_first() else {
+        return Err(AgentError::config("server", "no server URL".to_owned()));
+    };
+    let mut lc = LinkConfig::new(first.clone(), s.token.clone());
+    lc.fallback_urls = more.to_vec();
     lc.til_endpoint = s.til_bind.map(|a| a.to_string());
     lc.tls = Some(
         crate::server_link::tls_config(s.server_ca.as_deref())

@@ -114,6 +114,26 @@ struct Conn {
     link: LinkQuality,
 }
 
+/// The agents connected to the other replicas of the clinic (`crate::cluster`, over NATS):
+/// what this replica's hub asks when an agent is not connected here. Must not block.
+pub trait RemoteAgents: Send + Sync + std::fmt::Debug {
+    /// Whether another replica reports the agent connected (recently).
+    fn is_online(&self, agent_id: i64) -> bool;
+    fn link(&self, agent_id: i64) -> Option<LinkQuality>;
+    fn til_endpoint(&self, agent_id: i64) -> Option<String>;
+    /// Forward `msg` to the replica holding the agent; `false` when none reports holding it.
+    fn send(&self, agent_id: i64, msg: &ServerMessage) -> bool;
+}
+
+/// One locally connected agent, as announced to the other replicas.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LocalAgent {
+    pub agent_id: i64,
+    pub til_endpoint: Option<String>,
+    pub rtt_ms: Option<f64>,
+    pub loss_percent: Option<f64>,
+}
+
 /// Connected agents.
 #[derive(Debug)]
 pub struct AgentHub {
@@ -126,6 +146,10 @@ pub struct AgentHub {
     shutdown: watch::Sender<bool>,
     /// The telemetry writer, started by the first batch (on the serving runtime).
     ingest: OnceLock<ingest::Ingest>,
+    /// The other replicas' agents, when there are replicas ([`RemoteAgents`]).
+    remote: OnceLock<Arc<dyn RemoteAgents>>,
+    /// Notified when an agent connects or disconnects here (the replicas announce it at once).
+    presence_changed: tokio::sync::Notify,
 }
 
 impl AgentHub {
@@ -138,7 +162,45 @@ impl AgentHub {
             next_conn: AtomicU64::new(1),
             shutdown: watch::channel(false).0,
             ingest: OnceLock::new(),
+            remote: OnceLock::new(),
+            presence_changed: tokio::sync::Notify::new(),
         }
+    }
+
+    /// Resolves after the next agent connects or disconnects here (a permit is kept when
+    /// nobody waits, so a change between two waits is not missed).
+    pub async fn presence_changed(&self) {
+        self.presence_changed.notified().await;
+    }
+
+    /// Ask `remote` about agents not connected here (set once, at start).
+    pub fn set_remote(&self, remote: Arc<dyn RemoteAgents>) {
+        let _ = self.remote.set(remote);
+    }
+
+    /// The agents connected to this replica, for the other replicas.
+    pub fn local_agents(&self) -> Vec<LocalAgent> {
+        let mut out: Vec<LocalAgent> = self
+            .conns
+            .lock()
+            .map(|c| {
+                c.iter()
+                    .map(|(&agent_id, x)| LocalAgent {
+                        agent_id,
+                        til_endpoint: x.til_endpoint.clone(),
+                        rtt_ms: x.link.rtt_ms,
+                        loss_percent: x.link.loss_percent,
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        out.sort_by_key(|a| a.agent_id);
+        out
+    }
+
+    /// Whether the agent is connected to this replica.
+    pub fn is_local(&self, agent_id: i64) -> bool {
+        self.conns.lock().is_ok_and(|c| c.contains_key(&agent_id))
     }
 
     pub fn settings(&self) -> LinkSettings {
@@ -163,9 +225,9 @@ impl AgentHub {
         self.shutdown.send_replace(true);
     }
 
-    /// Whether the agent has a live connection.
+    /// Whether the agent has a live connection, here or (with replicas) to another replica.
     pub fn is_online(&self, agent_id: i64) -> bool {
-        self.conns.lock().is_ok_and(|c| c.contains_key(&agent_id))
+        self.is_local(agent_id) || self.remote.get().is_some_and(|r| r.is_online(agent_id))
     }
 
     /// Agents connected now.
@@ -208,6 +270,7 @@ impl AgentHub {
                 self.metrics.link.agents_online.inc();
             }
         }
+        self.presence_changed.notify_one();
         conn_id
     }
 
@@ -217,6 +280,7 @@ impl AgentHub {
             .lock()
             .ok()
             .and_then(|c| c.get(&agent_id).map(|x| x.link))
+            .or_else(|| self.remote.get().and_then(|r| r.link(agent_id)))
     }
 
     /// Record a connection's measured link quality (ignored once it was replaced).
@@ -241,13 +305,25 @@ impl AgentHub {
         });
         if removed {
             self.metrics.link.agents_online.dec();
+            self.presence_changed.notify_one();
         }
         removed
     }
 
-    /// Queue `msg` for the agent. `false` if it is offline or its queue was full (then the
-    /// connection is closed so it resynchronises on reconnect).
+    /// Queue `msg` for the agent, here or (with replicas) through the replica it is connected
+    /// to. `false` if it is offline or its queue was full (then the connection is closed so it
+    /// resynchronises on reconnect).
     pub fn send(&self, agent_id: i64, msg: ServerMessage) -> bool {
+        if !self.is_local(agent_id)
+            && let Some(remote) = self.remote.get()
+        {
+            return remote.send(agent_id, &msg);
+        }
+        self.send_local(agent_id, msg)
+    }
+
+    /// [`AgentHub::send`] to an agent connected to this replica only.
+    pub fn send_local(&self, agent_id: i64, msg: ServerMessage) -> bool {
         let Some(conn) = self
             .conns
             .lock()
@@ -271,10 +347,14 @@ impl AgentHub {
     }
 
     fn til_endpoint(&self, agent_id: i64) -> Option<String> {
-        self.conns
-            .lock()
-            .ok()
-            .and_then(|c| c.get(&agent_id).and_then(|x| x.til_endpoint.clone()))
+        if self.is_local(agent_id) {
+            return self
+                .conns
+                .lock()
+                .ok()
+                .and_then(|c| c.get(&agent_id).and_then(|x| x.til_endpoint.clone()));
+        }
+        self.remote.get().and_then(|r| r.til_endpoint(agent_id))
     }
 
     fn til_key(&self, session_id: i64) -> anyhow::Result<String> {

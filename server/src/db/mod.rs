@@ -343,6 +343,61 @@ async fn connect_sqlite(url: &str) -> anyhow::Result<Db> {
     })
 }
 
+/// A job that must run on one replica at a time (the scheduler; an identification job):
+/// its lease, held while this lives. On SQLite there is one server per database, so the lease
+/// is always granted; on PostgreSQL it is a session-level advisory lock
+/// (`pg_try_advisory_lock`) on a connection of its own, detached from the pool, so the lock
+/// goes with the connection: released when the lease is dropped, or by PostgreSQL when the
+/// replica holding it dies.
+#[derive(Debug)]
+pub enum Lease {
+    Local,
+    Postgres(sqlx::PgConnection),
+}
+
+/// The scheduler's lease key.
+pub const SCHEDULER_LEASE: i64 = 0x7461_6e64_656d_0002;
+
+/// The lease key of session `session_id`'s identification job.
+pub fn identification_lease(session_id: i64) -> i64 {
+    (0x7461_6e64_i64 << 32) ^ session_id
+}
+
+impl Db {
+    /// The lease of `key` if no other replica holds it (see [`Lease`]).
+    pub async fn try_lease(&self, key: i64) -> sqlx::Result<Option<Lease>> {
+        match &self.backend {
+            Backend::Sqlite { .. } => Ok(Some(Lease::Local)),
+            Backend::Postgres(pool) => {
+                let mut conn = pool.acquire().await?.detach();
+                let got: bool = sqlx::query_scalar("SELECT pg_try_advisory_lock($1)")
+                    .bind(key)
+                    .fetch_one(&mut conn)
+                    .await?;
+                Ok(got.then_some(Lease::Postgres(conn)))
+            }
+        }
+    }
+}
+
+impl Lease {
+    /// Whether the lease still holds (its connection answers).
+    pub async fn is_held(&mut self) -> bool {
+        match self {
+            Self::Local => true,
+            Self::Postgres(conn) => sqlx::query("SELECT 1").execute(&mut *conn).await.is_ok(),
+        }
+    }
+
+    /// Give the lease back now.
+    pub async fn release(self) {
+        if let Self::Postgres(conn) = self {
+            use sqlx::Connection;
+            let _ = conn.close().await;
+        }
+    }
+}
+
 /// Create an empty PostgreSQL database `name` (lower-case letters, digits and `_` only; it
 /// is an identifier, not a value, so it is checked and quoted rather than bound) on the server
 /// that `base_url` (a `postgres://` URL of any database there) points to, and return its URL.

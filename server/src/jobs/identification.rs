@@ -100,10 +100,25 @@ pub async fn request(db: &Db, session_id: i64) -> sqlx::Result<bool> {
     Ok(claimed)
 }
 
-/// Run the (already claimed, pending) job of `session_id` in the background.
+/// Run the (already claimed, pending) job of `session_id` in the background, on one replica:
+/// a replica that cannot take the job's lease leaves it to the one that holds it (which
+/// finishes it, or dies and releases it; the job stays pending and the next replica to start
+/// resumes it).
 pub fn spawn(db: Db, session_id: i64) -> tokio::task::JoinHandle<()> {
     tokio::spawn(async move {
-        if let Err(e) = run(&db, session_id).await {
+        let lease = match db.try_lease(db::identification_lease(session_id)).await {
+            Ok(Some(lease)) => lease,
+            Ok(None) => {
+                tracing::info!(session_id, "identification job runs on another replica");
+                return;
+            }
+            Err(e) => {
+                tracing::warn!(session_id, error = %e, "cannot take the identification job's lease");
+                return;
+            }
+        };
+        let result = run(&db, session_id).await;
+        if let Err(e) = result {
             tracing::warn!(session_id, code = e.code, message = %e.message, "identification job failed");
             if let Err(db_err) = db::identification_jobs::fail(
                 &db,
@@ -118,6 +133,7 @@ pub fn spawn(db: Db, session_id: i64) -> tokio::task::JoinHandle<()> {
                 tracing::error!(session_id, error = %db_err, "cannot record the job failure");
             }
         }
+        lease.release().await;
     })
 }
 

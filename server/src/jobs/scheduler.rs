@@ -39,14 +39,33 @@ pub struct TickReport {
 }
 
 impl Scheduler {
-    /// Tick every `every` until the task is aborted.
+    /// Tick every `every` until the task is aborted, on one replica: only the holder of the
+    /// scheduler's lease ([`db::SCHEDULER_LEASE`]) ticks; the others try to take it on every
+    /// tick, so one takes over within a tick of the holder's death.
     pub async fn run(self, every: Duration) {
         let mut tick = tokio::time::interval(every);
         tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
         // Why each pending session could not start yet (for its `missed` detail).
         let mut waiting: HashMap<i64, String> = HashMap::new();
+        let mut lease: Option<db::Lease> = None;
         loop {
             tick.tick().await;
+            if let Some(l) = lease.as_mut()
+                && !l.is_held().await
+            {
+                tracing::warn!("scheduler lease lost");
+                lease = None;
+            }
+            if lease.is_none() {
+                match self.db.try_lease(db::SCHEDULER_LEASE).await {
+                    Ok(Some(l)) => lease = Some(l),
+                    Ok(None) => continue, // another replica schedules
+                    Err(e) => {
+                        tracing::warn!(error = %e, "cannot take the scheduler lease");
+                        continue;
+                    }
+                }
+            }
             if let Err(e) = self.tick(db::now_ms(), &mut waiting).await {
                 tracing::warn!(error = %e, "scheduler tick failed; retrying on the next");
             }

@@ -53,6 +53,13 @@ pub trait AgentPresence: Send + Sync + std::fmt::Debug {
     fn link(&self, agent_id: i64) -> (Option<f64>, Option<f64>);
 }
 
+/// Where the hub also sends every frame it publishes, for the dashboards of the other replicas
+/// of the clinic (`crate::cluster`, over NATS). Called on the publishing thread: it must not
+/// block (queue and return).
+pub trait LiveRelay: Send + Sync + std::fmt::Debug {
+    fn relay(&self, therapist_id: i64, frame: &str, droppable: bool);
+}
+
 /// What a live connection needs: the database (snapshot), the hub, the agents' presence and
 /// the server's shutdown signal.
 #[derive(Clone, Debug)]
@@ -261,6 +268,8 @@ pub struct LiveHub {
     next_id: AtomicU64,
     /// Last `agent_state` per agent (in memory; for the snapshot).
     agent_states: Mutex<HashMap<i64, LastAgentState>>,
+    /// The other replicas' dashboards, when there are replicas ([`LiveRelay`]).
+    relay: std::sync::OnceLock<Arc<dyn LiveRelay>>,
 }
 
 impl LiveHub {
@@ -271,6 +280,60 @@ impl LiveHub {
             clients: Mutex::new(HashMap::new()),
             next_id: AtomicU64::new(1),
             agent_states: Mutex::new(HashMap::new()),
+            relay: std::sync::OnceLock::new(),
+        }
+    }
+
+    /// Also send every published frame to `relay` (set once, at start).
+    pub fn set_relay(&self, relay: Arc<dyn LiveRelay>) {
+        let _ = self.relay.set(relay);
+    }
+
+    /// A frame another replica published (already serialised): to this replica's clients of
+    /// `therapist_id` only, never relayed again. An `agent_state` frame also updates the
+    /// snapshot's last state of its agent.
+    pub fn publish_relayed(&self, therapist_id: i64, text: &str, droppable: bool) {
+        #[derive(serde::Deserialize)]
+        struct AgentStateFrame {
+            #[serde(rename = "type")]
+            kind: String,
+            agent_id: Option<i64>,
+            session_id: Option<i64>,
+            state: Option<String>,
+            detail: Option<String>,
+        }
+        if text.contains("\"agent_state\"")
+            && let Ok(f) = serde_json::from_str::<AgentStateFrame>(text)
+            && f.kind == "agent_state"
+            && let (Some(agent_id), Some(state)) = (f.agent_id, f.state)
+            && let Ok(mut states) = self.agent_states.lock()
+        {
+            states.insert(
+                agent_id,
+                LastAgentState {
+                    session_id: f.session_id,
+                    state,
+                    detail: f.detail,
+                },
+            );
+        }
+        let frame = Arc::new(Frame {
+            text: text.into(),
+            droppable,
+        });
+        for q in self.targets(therapist_id) {
+            self.push(&q, frame.clone());
+        }
+    }
+
+    fn targets(&self, therapist_id: i64) -> Vec<Arc<ClientQueue>> {
+        match self.clients.lock() {
+            Ok(c) => c
+                .values()
+                .filter(|q| q.therapist_id == therapist_id)
+                .cloned()
+                .collect(),
+            Err(_) => Vec::new(),
         }
     }
 
@@ -321,29 +384,27 @@ impl LiveHub {
                 },
             );
         }
-        let targets: Vec<Arc<ClientQueue>> = match self.clients.lock() {
-            Ok(c) => c
-                .values()
-                .filter(|q| q.therapist_id == therapist_id)
-                .cloned()
-                .collect(),
-            Err(_) => return,
-        };
-        if targets.is_empty() {
+        let targets = self.targets(therapist_id);
+        let relay = self.relay.get();
+        if targets.is_empty() && relay.is_none() {
             return;
         }
         let Ok(text) = serde_json::to_string(event) else {
             return;
         };
+        // Stale telemetry and link figures are superseded by the next ones.
+        // A running estimate is superseded by the next; the final one is kept.
+        let droppable = match event {
+            LiveEvent::Telemetry { .. } | LiveEvent::AgentLink { .. } => true,
+            LiveEvent::Identification(e) => !e.is_final,
+            _ => false,
+        };
+        if let Some(relay) = relay {
+            relay.relay(therapist_id, &text, droppable);
+        }
         let frame = Arc::new(Frame {
             text: text.into(),
-            // Stale telemetry and link figures are superseded by the next ones.
-            // A running estimate is superseded by the next; the final one is kept.
-            droppable: match event {
-                LiveEvent::Telemetry { .. } | LiveEvent::AgentLink { .. } => true,
-                LiveEvent::Identification(e) => !e.is_final,
-                _ => false,
-            },
+            droppable,
         });
         for q in targets {
             self.push(&q, frame.clone());
@@ -411,7 +472,7 @@ impl LiveHub {
 
     /// Publish the decimated samples of a stored batch.
     pub fn telemetry(&self, therapist_id: i64, frame: &TelemetryFrame) {
-        if !self.has_clients(therapist_id) {
+        if !self.has_clients(therapist_id) && self.relay.get().is_none() {
             return;
         }
         let decimation = (frame.sample_rate_hz / self.settings.max_rate_hz)

@@ -55,6 +55,11 @@ impl ServerProc {
     /// Start `server serve` on `addr` and `db_url` and wait until `/healthz` answers. A
     /// start that fails (the port not yet released by a killed predecessor) is retried.
     pub async fn start(db_url: &str, addr: SocketAddr, log: &Path) -> Self {
+        Self::start_with(db_url, addr, log, &[]).await
+    }
+
+    /// [`ServerProc::start`] with more `server serve` arguments (`--nats-url …`).
+    pub async fn start_with(db_url: &str, addr: SocketAddr, log: &Path, extra: &[&str]) -> Self {
         let client = reqwest::Client::new();
         let end = Instant::now() + Duration::from_secs(60);
         loop {
@@ -66,6 +71,7 @@ impl ServerProc {
             let mut child = Command::new(env!("CARGO_BIN_EXE_server"))
                 .args(["serve", "--bind", &addr.to_string(), "--database", db_url])
                 .args(["--cookie-secure", "false", "--no-web"])
+                .args(extra)
                 .env("RUST_LOG", "info")
                 .stdin(Stdio::null())
                 .stdout(Stdio::null())
