@@ -41,8 +41,15 @@ fn services() -> Option<String> {
 /// Replica `name` of the clinic on `db_url`, on a free port.
 async fn replica(c: &Clinic, nats: &str, name: &str) -> ServerProc {
     // The replica's log: beside the test's spools, or in TANDEM_TEST_LOG_DIR to keep it.
-    let dir = std::env::var_os("TANDEM_TEST_LOG_DIR")
-        .map_or_else(|| c.spool_dir.clone(), std::path::PathBuf::from);
+    let dir = std::env::var_os("TANDEM_TEST_LOG_DIR").map_or_else(
+        || {
+            c.spool_dir
+                .parent()
+                .expect("the clinic's directory")
+                .to_owned()
+        },
+        std::path::PathBuf::from,
+    );
     let log = dir.join(format!("server-{name}.log"));
     ServerProc::start_with(
         &c.db_url,

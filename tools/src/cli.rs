@@ -96,6 +96,21 @@ pub struct BenchIngestArgs {
     /// `--serve-arg=--ingest-max-group-batches=1`.
     #[arg(long, allow_hyphen_values = true)]
     pub serve_arg: Vec<String>,
+    /// A PostgreSQL server to bench on (`postgres://USER:PASSWORD@HOST:PORT/DB`, any database
+    /// there): the bench creates a fresh database on it, runs the same load on one SQLite
+    /// server first for comparison (unless `--no-sqlite-baseline`), and prints both reports.
+    #[arg(long)]
+    pub database: Option<String>,
+    /// `server serve` replicas sharing the PostgreSQL database, the agents spread evenly over
+    /// them (needs `--database postgres://…` and `--nats-url` beyond 1).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=16))]
+    pub replicas: u32,
+    /// The replicas' NATS server (`nats://HOST:PORT`).
+    #[arg(long)]
+    pub nats_url: Option<String>,
+    /// With `--database postgres://…`: skip the SQLite run of the same load.
+    #[arg(long, default_value_t = false)]
+    pub no_sqlite_baseline: bool,
 }
 
 #[derive(Debug, Clone, Args)]

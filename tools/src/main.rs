@@ -50,18 +50,42 @@ async fn bench_codec(args: &tools::cli::BenchCodecArgs) -> anyhow::Result<()> {
 }
 
 async fn bench_ingest(args: &BenchIngestArgs) -> anyhow::Result<()> {
-    // Interrupted (Ctrl-C, SIGTERM): dropping the run kills the server child (kill_on_drop)
+    // Interrupted (Ctrl-C, SIGTERM): dropping the run kills the server children (kill_on_drop)
     // and removes the spools and the temporary database, as on every other exit path.
-    let report = tokio::select! {
-        r = tools::bench::ingest::run(args) => r?,
-        () = server::shutdown_signal() => anyhow::bail!("interrupted; the server child was stopped"),
+    let reports = match args.database.as_deref() {
+        None | Some("") => {
+            let report = tokio::select! {
+                r = tools::bench::ingest::run(args) => r?,
+                () = server::shutdown_signal() => anyhow::bail!("interrupted; the server child was stopped"),
+            };
+            if args.json {
+                println!("{}", serde_json::to_string(&report)?);
+            } else {
+                print!("{}", report.table());
+            }
+            vec![report]
+        }
+        Some(url) if url.starts_with("postgres://") || url.starts_with("postgresql://") => {
+            let both = tokio::select! {
+                r = tools::bench::ingest::compare(args, url) => r?,
+                () = server::shutdown_signal() => anyhow::bail!("interrupted; the server children were stopped"),
+            };
+            if args.json {
+                println!("{}", serde_json::to_string(&both)?);
+            } else {
+                if let Some(s) = &both.sqlite {
+                    print!("{}\n", s.table());
+                }
+                print!("{}", both.postgres.table());
+            }
+            both.sqlite.into_iter().chain([both.postgres]).collect()
+        }
+        Some(other) => anyhow::bail!(
+            "--database must be a postgres:// URL (the default is a fresh SQLite file), got {:?}",
+            server::db::redact_url(other)
+        ),
     };
-    if args.json {
-        println!("{}", serde_json::to_string(&report)?);
-    } else {
-        print!("{}", report.table());
-    }
-    if !report.verified {
+    if reports.iter().any(|r| !r.verified) {
         anyhow::bail!("verification failed: acknowledged samples lost, duplicated or not stored");
     }
     Ok(())

@@ -236,3 +236,32 @@ fn bench_codec_refuses_a_missing_database_without_creating_it() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("--database"));
     assert!(!path.exists(), "no empty database left behind");
 }
+
+#[test]
+fn replicas_without_a_shared_postgres_database_are_refused_naming_the_flags() {
+    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args(["bench-ingest", "--agents", "1", "--replicas", "2"])
+        .args([
+            "--server-bin",
+            common::server_exe().to_str().expect("utf-8"),
+        ])
+        .output()
+        .expect("bench runs");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--replicas 2 needs --database postgres://… and --nats-url"),
+        "{err}"
+    );
+    let out = Command::new(env!("CARGO_BIN_EXE_tandem"))
+        .args(["bench-ingest", "--database", "mysql://u:secret@h/db"])
+        .output()
+        .expect("bench runs");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--database must be a postgres:// URL"),
+        "{err}"
+    );
+    assert!(!err.contains("secret"), "the password is not echoed: {err}");
+}

@@ -373,7 +373,7 @@ impl Link {
                 Ok(ws) => {
                     backoff = self.config.backoff_min;
                     failed_in_round = 0;
-                    tracing::info!(%url, "server link connected");
+                    tracing::debug!(%url, "server link connected");
                     let end = self.session(ws).await;
                     self.status_tx.send_modify(|s| s.connected = false);
                     match end {

@@ -148,7 +148,12 @@ pub struct Report {
     pub ack_latency: Latency,
     /// Cut → ack (adds any wait for the in-flight window) of the same batches.
     pub batch_age_at_ack: Latency,
+    /// The (first) server's use; every replica's is in `replicas`.
     pub server: ServerUsage,
+    /// Each `server serve` replica's use (one entry without `--replicas`).
+    pub replicas: Vec<ServerUsage>,
+    /// `sqlite` or `postgres`.
+    pub database: String,
     /// CPU of this load generator over the measured window, percent of one core.
     pub generator_cpu_percent: f64,
     /// `/proc/loadavg` (1, 5, 15 min) before set-up and after the measurement.
@@ -208,7 +213,10 @@ impl Report {
         };
         let mut out = String::new();
         out += &format!(
-            "bench-ingest: {} agents × {} Hz, batches of {} samples every {} ms, window {}, {} s measured after {} s warm-up\n",
+            "bench-ingest ({}, {} replica{}): {} agents × {} Hz, batches of {} samples every {} ms, window {}, {} s measured after {} s warm-up\n",
+            self.database,
+            self.replicas.len(),
+            if self.replicas.len() == 1 { "" } else { "s" },
             self.agents,
             SAMPLE_RATE_HZ,
             self.batch_samples,
@@ -233,6 +241,17 @@ impl Report {
             self.server.rss_peak_mib,
             self.server.rss_end_mib
         );
+        for (i, r) in self.replicas.iter().enumerate().skip(1) {
+            out += &format!(
+                "{:<24} pid {}  cpu {:.1} s = {:.1} % of one core  rss peak {:.1} MiB  rss end {:.1} MiB\n",
+                format!("replica {i}"),
+                r.pid,
+                r.cpu_s,
+                r.cpu_percent,
+                r.rss_peak_mib,
+                r.rss_end_mib
+            );
+        }
         let mut outcomes: Vec<_> = self.server.batches_by_outcome.iter().collect();
         outcomes.sort();
         out += &format!(
@@ -297,9 +316,51 @@ impl Report {
     }
 }
 
-/// Run the benchmark.
+/// Where a run's database is.
+#[derive(Debug, Clone)]
+pub enum Backend {
+    /// A fresh SQLite file (in `--data-dir` or a temporary directory).
+    Sqlite,
+    /// A fresh database on the PostgreSQL server of this URL.
+    Postgres(String),
+}
+
+/// Run the benchmark on a fresh SQLite database (one server).
 pub async fn run(args: &BenchIngestArgs) -> anyhow::Result<Report> {
+    run_on(args, &Backend::Sqlite).await
+}
+
+/// Both runs of `--database postgres://…`: the SQLite baseline (unless
+/// `--no-sqlite-baseline`) and the PostgreSQL run with `--replicas`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Comparison {
+    pub sqlite: Option<Report>,
+    pub postgres: Report,
+}
+
+/// `--database postgres://…`: the same load on one SQLite server, then on `--replicas`
+/// servers sharing a fresh PostgreSQL database.
+pub async fn compare(args: &BenchIngestArgs, postgres: &str) -> anyhow::Result<Comparison> {
+    let sqlite = if args.no_sqlite_baseline {
+        None
+    } else {
+        let mut one = args.clone();
+        one.replicas = 1;
+        Some(run_on(&one, &Backend::Sqlite).await?)
+    };
+    let postgres = run_on(args, &Backend::Postgres(postgres.to_owned())).await?;
+    Ok(Comparison { sqlite, postgres })
+}
+
+/// Run the benchmark on `backend`.
+pub async fn run_on(args: &BenchIngestArgs, backend: &Backend) -> anyhow::Result<Report> {
     let loadavg_before = loadavg();
+    if args.replicas > 1 && (matches!(backend, Backend::Sqlite) || args.nats_url.is_none()) {
+        bail!(
+            "--replicas {} needs --database postgres://… and --nats-url (replicas share one PostgreSQL database)",
+            args.replicas
+        );
+    }
     let batch_samples = usize::try_from(args.batch_ms).context("batch_ms")?;
     if batch_samples > lar_core::protocol::link::MAX_SAMPLES {
         bail!(
@@ -319,14 +380,27 @@ pub async fn run(args: &BenchIngestArgs) -> anyhow::Result<Report> {
             tmp.path().to_owned()
         }
     };
-    let db_path = dir.join("bench.db");
-    if db_path.exists() {
-        bail!(
-            "{} exists; the bench needs a fresh database",
-            db_path.display()
-        );
-    }
-    let db_url = format!("sqlite://{}", db_path.display());
+    let db_url = match backend {
+        Backend::Sqlite => {
+            let db_path = dir.join("bench.db");
+            if db_path.exists() {
+                bail!(
+                    "{} exists; the bench needs a fresh database",
+                    db_path.display()
+                );
+            }
+            format!("sqlite://{}", db_path.display())
+        }
+        Backend::Postgres(base) => {
+            let stamp = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_millis());
+            let name = format!("tandem_bench_{}_{stamp}", std::process::id());
+            db::create_postgres_database(base, &name)
+                .await
+                .context("--database")?
+        }
+    };
     {
         let pool = db::connect(&db_url).await?;
         server::auth::create_therapist(
@@ -357,18 +431,36 @@ pub async fn run(args: &BenchIngestArgs) -> anyhow::Result<Report> {
             bin.display()
         );
     }
-    let child = Child::start(&bin, &db_url, &args.serve_arg).await?;
-    // The child is stopped inside, before the verification; on an early error it is killed
-    // when dropped.
-    let log = child.log.clone();
-    let mut report = drive(args, batch_samples, child, &db_url)
+    let mut children = Vec::new();
+    for i in 0..args.replicas {
+        let mut extra = args.serve_arg.clone();
+        if let Some(nats) = &args.nats_url {
+            extra.extend([
+                "--nats-url".to_owned(),
+                nats.clone(),
+                "--replica-id".to_owned(),
+                format!("bench-{i}"),
+            ]);
+        }
+        children.push(Child::start(&bin, &db_url, &extra).await?);
+    }
+    // The children are stopped inside, before the verification; on an early error they are
+    // killed when dropped.
+    let logs: Vec<_> = children.iter().map(|c| c.log.clone()).collect();
+    let mut report = drive(args, batch_samples, children, &db_url)
         .await
         .map_err(|e| {
-            // The server's own account of a failure is in its log: show its last warnings.
-            let tail = log
-                .lock()
-                .map(|l| l.1.iter().cloned().collect::<Vec<_>>().join("\n"))
-                .unwrap_or_default();
+            // The servers' own account of a failure is in their logs: show their last warnings.
+            let tail = logs
+                .iter()
+                .filter_map(|log| {
+                    log.lock()
+                        .map(|l| l.1.iter().cloned().collect::<Vec<_>>().join("\n"))
+                        .ok()
+                })
+                .filter(|t| !t.is_empty())
+                .collect::<Vec<_>>()
+                .join("\n");
             if tail.is_empty() {
                 e
             } else {
@@ -376,6 +468,10 @@ pub async fn run(args: &BenchIngestArgs) -> anyhow::Result<Report> {
             }
         })?;
     report.loadavg_before = loadavg_before;
+    report.database = match backend {
+        Backend::Sqlite => "sqlite".to_owned(),
+        Backend::Postgres(_) => "postgres".to_owned(),
+    };
     Ok(report)
 }
 
@@ -543,9 +639,12 @@ impl Drop for Tasks {
 async fn drive(
     args: &BenchIngestArgs,
     batch_samples: usize,
-    child: Child,
+    children: Vec<Child>,
     db_url: &str,
 ) -> anyhow::Result<Report> {
+    let Some(child) = children.first() else {
+        bail!("no server to bench");
+    };
     let spool_parent = match &args.spool_dir {
         Some(d) => d.clone(),
         None if Path::new("/dev/shm").is_dir() => PathBuf::from("/dev/shm"),
@@ -554,7 +653,10 @@ async fn drive(
     std::fs::create_dir_all(&spool_parent)
         .with_context(|| format!("cannot create {}", spool_parent.display()))?;
     let base = format!("http://{}", child.addr);
-    let ws_url = format!("ws://{}/api/v1/agents/ws", child.addr);
+    let ws_urls: Vec<String> = children
+        .iter()
+        .map(|c| format!("ws://{}/api/v1/agents/ws", c.addr))
+        .collect();
     let api = Api::login(&base).await?;
     let mut setups = Vec::new();
     for i in 0..args.agents {
@@ -572,7 +674,7 @@ async fn drive(
     let mut started = Vec::new();
     let mut spools = Vec::new();
     let mut tasks = Tasks(Vec::new());
-    for s in &setups {
+    for (i, s) in setups.iter().enumerate() {
         let (w_tx, w_rx) = oneshot::channel();
         let (s_tx, s_rx) = oneshot::channel();
         welcomed.push(w_rx);
@@ -587,7 +689,7 @@ async fn drive(
                 )
             })?;
         let agent = LinkAgent {
-            ws_url: ws_url.clone(),
+            ws_url: ws_urls[i % ws_urls.len()].clone(),
             setup: s.clone(),
             batch_samples,
             batch_period: Duration::from_millis(args.batch_ms),
@@ -619,7 +721,10 @@ async fn drive(
     let _ = phases.end.set(end);
     let _ = phases.give_up.set(end + Duration::from_secs(args.drain_s));
     tokio::time::sleep_until(warmup_end.into()).await;
-    let cpu0 = proc_cpu_s(&child.pid.to_string())?;
+    let cpu0 = children
+        .iter()
+        .map(|c| proc_cpu_s(&c.pid.to_string()))
+        .collect::<anyhow::Result<Vec<f64>>>()?;
     let gen0 = proc_cpu_s("self")?;
     let rest = tokio::spawn(rest_under_load(
         api.clone(),
@@ -630,10 +735,16 @@ async fn drive(
     let rest = rest
         .await
         .map_err(|e| anyhow!("the REST load task failed: {e}"))?;
-    let cpu1 = proc_cpu_s(&child.pid.to_string())?;
+    let cpu1 = children
+        .iter()
+        .map(|c| proc_cpu_s(&c.pid.to_string()))
+        .collect::<anyhow::Result<Vec<f64>>>()?;
     let gen1 = proc_cpu_s("self")?;
     let window_s = end.duration_since(warmup_end).as_secs_f64();
-    let (rss_peak_mib, rss_end_mib) = proc_rss_mib(child.pid)?;
+    let rss = children
+        .iter()
+        .map(|c| proc_rss_mib(c.pid))
+        .collect::<anyhow::Result<Vec<(f64, f64)>>>()?;
 
     let mut outcomes = Vec::new();
     for t in std::mem::take(&mut tasks.0) {
@@ -643,13 +754,35 @@ async fn drive(
         }));
     }
     drop(spools);
-    let (batches_by_outcome, ingest_commits) = api.batch_outcomes().await.unwrap_or_default();
-    let committed_batches = batches_by_outcome.get("stored").copied().unwrap_or(0)
-        + batches_by_outcome.get("duplicate").copied().unwrap_or(0);
+    let mut replicas = Vec::new();
+    for (i, c) in children.iter().enumerate() {
+        let (batches_by_outcome, ingest_commits) = api
+            .batch_outcomes(&format!("http://{}", c.addr))
+            .await
+            .unwrap_or_default();
+        let committed_batches = batches_by_outcome.get("stored").copied().unwrap_or(0)
+            + batches_by_outcome.get("duplicate").copied().unwrap_or(0);
+        replicas.push(ServerUsage {
+            pid: c.pid,
+            cpu_s: cpu1[i] - cpu0[i],
+            cpu_percent: (cpu1[i] - cpu0[i]) / window_s * 100.0,
+            rss_peak_mib: rss[i].0,
+            rss_end_mib: rss[i].1,
+            batches_by_outcome,
+            ingest_commits,
+            batches_per_commit: committed_batches as f64 / ingest_commits.max(1) as f64,
+            serve_args: args.serve_arg.clone(),
+            warn_lines: 0,
+            log_tail: Vec::new(),
+        });
+    }
     let loadavg_after = loadavg();
-    let child_pid = child.pid;
-    // Verify on a quiescent database: the server is stopped (graceful shutdown) first.
-    let (warn_lines, log_tail) = child.stop().await;
+    // Verify on a quiescent database: the servers are stopped (graceful shutdown) first.
+    for (c, usage) in children.into_iter().zip(replicas.iter_mut()) {
+        let (warn_lines, log_tail) = c.stop().await;
+        usage.warn_lines = warn_lines;
+        usage.log_tail = log_tail;
+    }
 
     // Figures of the measured window.
     let mut ack_ms = Vec::new();
@@ -735,19 +868,9 @@ async fn drive(
         raw_bytes_per_sample,
         ack_latency,
         batch_age_at_ack: Latency::of(age_ms),
-        server: ServerUsage {
-            pid: child_pid,
-            cpu_s: cpu1 - cpu0,
-            cpu_percent: (cpu1 - cpu0) / window_s * 100.0,
-            rss_peak_mib,
-            rss_end_mib,
-            batches_by_outcome,
-            ingest_commits,
-            batches_per_commit: committed_batches as f64 / ingest_commits.max(1) as f64,
-            serve_args: args.serve_arg.clone(),
-            warn_lines,
-            log_tail,
-        },
+        server: replicas.first().cloned().unwrap_or_default(),
+        replicas,
+        database: String::new(),
         generator_cpu_percent: (gen1 - gen0) / window_s * 100.0,
         loadavg_before: String::new(),
         loadavg_after,
@@ -917,11 +1040,12 @@ impl Api {
         .map(drop)
     }
 
-    /// `tandem_agent_batches_total` by outcome, and `tandem_agent_ingest_commits_total`.
-    async fn batch_outcomes(&self) -> anyhow::Result<(HashMap<String, u64>, u64)> {
+    /// `tandem_agent_batches_total` by outcome, and `tandem_agent_ingest_commits_total`, of
+    /// the server at `base`.
+    async fn batch_outcomes(&self, base: &str) -> anyhow::Result<(HashMap<String, u64>, u64)> {
         let text = self
             .client
-            .get(format!("{}/metrics", self.base))
+            .get(format!("{base}/metrics"))
             .send()
             .await?
             .text()
