@@ -15,16 +15,26 @@
 //! (`lfilter_zi` = steady state for a constant input, scaled by the first sample of each pass),
 //! so it reproduces scipy `filtfilt(b, a, x)` — not `sosfiltfilt`, whose default pad length
 //! differs — to rounding (checked to 1e-6 relative in `core/tests/signal_scipy.rs`).
+//!
+//! `filtfilt` runs each pass block-parallel ([`super::lanes`]): the record is cut into up to
+//! four chunks whose recursions run side by side in SIMD lanes, each chunk after the first
+//! starting from the state of a warm-up over the samples before it. The result equals the
+//! one-sample-at-a-time filter to rounding (within 1e-12 of the largest sample in the tests;
+//! ~1.4e-13 on the thesis filter, which is what its own rounding amounts to: the sequential
+//! filter is ~1e-13 from exact arithmetic).
 
 use num_complex::Complex64;
 
 use super::check_finite_samples;
+use super::lanes::{self, Plan};
 use crate::error::positive;
 use crate::{LarError, Result};
 
 /// Highest supported order (6 second-order sections).
 pub const MAX_ORDER: usize = 12;
-const MAX_SECTIONS: usize = MAX_ORDER.div_ceil(2);
+pub(super) const MAX_SECTIONS: usize = MAX_ORDER.div_ceil(2);
+/// One section's `[b0, b1, b2, a1, a2]`.
+pub(super) type SectionCoeffs = [f64; 5];
 
 /// A digital Butterworth low-pass filter, designed like `scipy.signal.butter(order, Wn)` with
 /// `Wn = cutoff_hz / (sample_rate_hz / 2)`.
@@ -38,6 +48,8 @@ pub struct Butterworth {
     /// Second-order sections `[b0, b1, b2, 1, a1, a2]`, each with unit DC gain; a first-order
     /// section (odd order) has `b2 = a2 = 0`.
     sos: Vec<[f64; 6]>,
+    /// Warm-up length of the block-parallel passes (see [`lanes`]).
+    warmup: usize,
 }
 
 impl Butterworth {
@@ -98,6 +110,9 @@ impl Butterworth {
             sos.push([g, 2.0 * g, g, 1.0, a1, a2]);
         }
 
+        let coeffs: Vec<SectionCoeffs> =
+            sos.iter().map(|s| [s[0], s[1], s[2], s[4], s[5]]).collect();
+        let warmup = lanes::warmup_len(&coeffs);
         Ok(Self {
             order,
             cutoff_hz,
@@ -105,6 +120,7 @@ impl Butterworth {
             b,
             a,
             sos,
+            warmup,
         })
     }
 
@@ -196,14 +212,36 @@ impl Butterworth {
         }
         check_finite_samples("x", x)?;
 
-        // Odd extension: 2·x[0] - x[pad..0], x, 2·x[n-1] - x[n-2..n-2-pad].
-        let ext = out;
-        ext.clear();
-        ext.reserve(n + 2 * pad);
-        ext.extend((1..=pad).rev().map(|i| 2.0 * x[0] - x[i]));
-        ext.extend_from_slice(x);
-        ext.extend((1..=pad).map(|i| 2.0 * x[n - 1] - x[n - 1 - i]));
+        odd_extension(x, pad, out);
+        self.filtfilt_extended(&mut [&mut out[..]]);
+        out.drain(..pad);
+        out.truncate(n);
+        Ok(())
+    }
 
+    /// Both passes of `filtfilt` over odd-extended signals (equal lengths) in place.
+    fn filtfilt_extended(&self, exts: &mut [&mut [f64]]) {
+        let st = self.state();
+        let coeffs = &st.coeffs[..st.sections];
+        let plan = Plan::new(exts[0].len(), self.warmup);
+        let steady = |x0: f64| {
+            let mut s = st.clone();
+            s.reset_steady(x0);
+            s.z
+        };
+        let init: Vec<_> = exts.iter().map(|e| steady(e[0])).collect();
+        lanes::pass(coeffs, plan, exts, &init, false);
+        let init: Vec<_> = exts.iter().map(|e| steady(e[e.len() - 1])).collect();
+        lanes::pass(coeffs, plan, exts, &init, true);
+    }
+
+    /// [`Self::filtfilt`] one sample after the other (the reference for the block-parallel
+    /// passes).
+    #[cfg(test)]
+    fn filtfilt_sequential(&self, x: &[f64]) -> Vec<f64> {
+        let (n, pad) = (x.len(), self.padlen());
+        let mut ext = Vec::new();
+        odd_extension(x, pad, &mut ext);
         let mut state = self.state();
         state.reset_steady(ext[0]);
         for v in ext.iter_mut() {
@@ -215,15 +253,25 @@ impl Butterworth {
         }
         ext.drain(..pad);
         ext.truncate(n);
-        Ok(())
+        ext
     }
+}
+
+/// scipy's odd extension into `ext` (cleared first): `2·x[0] - x[pad..0]`, `x`,
+/// `2·x[n-1] - x[n-2..n-2-pad]`.
+fn odd_extension(x: &[f64], pad: usize, ext: &mut Vec<f64>) {
+    let n = x.len();
+    ext.clear();
+    ext.reserve(n + 2 * pad);
+    ext.extend((1..=pad).rev().map(|i| 2.0 * x[0] - x[i]));
+    ext.extend_from_slice(x);
+    ext.extend((1..=pad).map(|i| 2.0 * x[n - 1] - x[n - 1 - i]));
 }
 
 impl Butterworth {
     /// [`Self::filtfilt`] of several equally long channels at once, bit-identical to filtering
-    /// each alone. The channels' recursions are independent, so stepping them in lockstep lets
-    /// the CPU overlap their dependency chains (about 2× faster for two channels, the
-    /// identification's position and force). Errors name `x[i]` for the offending channel.
+    /// each alone (the chunks of all channels share the SIMD lanes of the block-parallel
+    /// passes). Errors name `x[i]` for the offending channel.
     pub fn filtfilt_many<const N: usize>(&self, xs: [&[f64]; N]) -> Result<[Vec<f64>; N]> {
         let pad = self.padlen();
         let n = xs.first().map_or(0, |x| x.len());
@@ -244,31 +292,13 @@ impl Butterworth {
             check_finite_samples(&field, x)?;
         }
         let mut ext: [Vec<f64>; N] = std::array::from_fn(|c| {
-            let x = xs[c];
-            let mut e = Vec::with_capacity(n + 2 * pad);
-            e.extend((1..=pad).rev().map(|i| 2.0 * x[0] - x[i]));
-            e.extend_from_slice(x);
-            e.extend((1..=pad).map(|i| 2.0 * x[n - 1] - x[n - 1 - i]));
+            let mut e = Vec::new();
+            odd_extension(xs[c], pad, &mut e);
             e
         });
-        let len = n + 2 * pad;
-        let mut states: [ButterworthState; N] = std::array::from_fn(|c| {
-            let mut st = self.state();
-            st.reset_steady(ext[c][0]);
-            st
-        });
-        for i in 0..len {
-            for c in 0..N {
-                ext[c][i] = states[c].step(ext[c][i]);
-            }
-        }
-        for c in 0..N {
-            states[c].reset_steady(ext[c][len - 1]);
-        }
-        for i in (0..len).rev() {
-            for c in 0..N {
-                ext[c][i] = states[c].step(ext[c][i]);
-            }
+        let mut views: Vec<&mut [f64]> = ext.iter_mut().map(|e| &mut e[..]).collect();
+        if !views.is_empty() {
+            self.filtfilt_extended(&mut views);
         }
         for e in &mut ext {
             e.drain(..pad);
@@ -488,6 +518,40 @@ mod tests {
             .filtfilt_many([&a, &b[..10]])
             .expect_err("length mismatch");
         assert_eq!(err.field(), Some("x[1]"));
+    }
+
+    #[test]
+    fn block_parallel_passes_equal_the_sequential_filter_to_rounding() {
+        // Lengths with and without a head (n mod chunks), short enough for one chunk and long
+        // enough for four; orders with a first-order section and without.
+        for &(order, fc) in &[(5, 5.0), (2, 20.0), (4, 50.0), (12, 100.0), (1, 5.0)] {
+            let f = Butterworth::lowpass(order, fc, 1000.0).expect("valid design");
+            for &n in &[19usize, 500, 9_001, 40_000, 60_003, 123_457] {
+                if n <= f.padlen() {
+                    continue;
+                }
+                let x: Vec<f64> = (0..n)
+                    .map(|i| {
+                        let t = i as f64 * 1e-3;
+                        0.3 + (7.0 * t).sin()
+                            + 0.2 * (91.0 * t).cos()
+                            + ((i * 7919) % 13) as f64 * 0.01
+                    })
+                    .collect();
+                let ours = f.filtfilt(&x).expect("long enough");
+                let reference = f.filtfilt_sequential(&x);
+                let scale = reference.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                let worst = ours
+                    .iter()
+                    .zip(&reference)
+                    .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+                // Both are rounding: a chunk's start state differs from the sequential one in
+                // the last bits, which this 5 Hz filter amplifies about as much as its own
+                // rounding (the sequential filter is ~1e-13 from exact arithmetic on the
+                // scipy fixture).
+                assert!(worst <= 1e-12 * scale, "order {order} n {n}: {worst:e}");
+            }
+        }
     }
 
     #[test]

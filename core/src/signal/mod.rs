@@ -34,6 +34,7 @@
 
 mod butterworth;
 mod gradient;
+mod lanes;
 mod savgol;
 
 pub use butterworth::{Butterworth, ButterworthState, MAX_ORDER};
