@@ -125,9 +125,32 @@ impl SavitzkyGolay {
 /// pipelined). 16 measured fastest of 8/16/32 on x86-64 baseline (SSE2).
 const BLOCK: usize = 16;
 
+/// [`convolve_even_kernel`] with AVX when the CPU has it (twice the lanes of baseline SSE2;
+/// the same operations in the same order, so the same result).
+fn convolve_even(c: &[f64], x: &[f64], out: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx") {
+        // SAFETY: `convolve_even_avx` only needs AVX, which the running CPU has (checked just
+        // above).
+        #[allow(unsafe_code)]
+        unsafe {
+            convolve_even_avx(c, x, out);
+        }
+        return;
+    }
+    convolve_even_kernel(c, x, out);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+fn convolve_even_avx(c: &[f64], x: &[f64], out: &mut [f64]) {
+    convolve_even_kernel(c, x, out);
+}
+
 /// `out[k] = c[0]·x[k] + Σ_{j=1..h} c[j]·(x[k-j] + x[k+j])` for `k` in `h..n-h`, where
 /// `h = c.len() - 1` (an even kernel given by its right half). Other `out` entries untouched.
-fn convolve_even(c: &[f64], x: &[f64], out: &mut [f64]) {
+#[inline(always)]
+fn convolve_even_kernel(c: &[f64], x: &[f64], out: &mut [f64]) {
     let (half, n) = (c.len() - 1, x.len());
     let mut k0 = half;
     while k0 + BLOCK <= n - half {
