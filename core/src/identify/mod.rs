@@ -15,6 +15,7 @@
 pub mod onsets;
 pub mod pooled;
 pub mod preprocess;
+mod scratch;
 pub mod stats;
 pub mod window;
 
@@ -120,8 +121,11 @@ pub fn prepare_axis(
     cfg: &IdentifyConfig,
 ) -> Result<(Kinematics, Vec<usize>)> {
     let kin = cfg.preprocess.apply(position_m, force_n, sample_rate_hz)?;
-    let power = absorbed_power_w(&kin.f_n, &kin.v_m_s);
-    let onsets = cfg.onsets.detect(&power, sample_rate_hz)?;
+    let mut power = scratch::take(kin.len());
+    onsets::absorbed_power_into(&kin.f_n, &kin.v_m_s, &mut power);
+    let onsets = cfg.onsets.detect(&power, sample_rate_hz);
+    scratch::give(power);
+    let onsets = onsets?;
     if onsets.len() < 2 {
         return Err(LarError::infeasible(
             axis,
@@ -216,10 +220,12 @@ pub fn identify_axis(
     cfg: &IdentifyConfig,
 ) -> Result<AxisIdentification> {
     let (kin, onsets) = prepare_axis(axis, position_m, force_n, sample_rate_hz, cfg)?;
-    match method {
-        Method::Thesis => Ok(thesis_method(axis, &kin, &onsets, cfg)?.result),
-        Method::Pooled => Ok(pooled_estimate(axis, &kin, &onsets, &cfg.pooled)?.result),
-    }
+    let result = match method {
+        Method::Thesis => thesis_method(axis, &kin, &onsets, cfg).map(|t| t.result),
+        Method::Pooled => pooled_estimate(axis, &kin, &onsets, &cfg.pooled).map(|p| p.result),
+    };
+    kin.recycle();
+    result
 }
 
 #[cfg(test)]

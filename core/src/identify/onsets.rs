@@ -6,20 +6,31 @@ use serde::{Deserialize, Serialize};
 /// Power absorbed by the therapist's arm, `−f ẏ` (the integrand of 3.7), W. `f_n` is the force
 /// applied by the therapist on the handle, `v_m_s` the handle velocity.
 pub fn absorbed_power_w(f_n: &[f64], v_m_s: &[f64]) -> Vec<f64> {
-    f_n.iter().zip(v_m_s).map(|(f, v)| -f * v).collect()
+    let mut out = Vec::new();
+    absorbed_power_into(f_n, v_m_s, &mut out);
+    out
+}
+
+/// [`absorbed_power_w`] appended to `out`.
+pub(crate) fn absorbed_power_into(f_n: &[f64], v_m_s: &[f64], out: &mut Vec<f64>) {
+    out.extend(f_n.iter().zip(v_m_s).map(|(f, v)| -f * v));
 }
 
 /// Absorbed energy `E(t_i) = Σ_{j≤i} −f_j ẏ_j / f_s` (3.7 as a running rectangle sum, the
 /// same discretisation as the peer's `cumsum(power) / fs`), J.
 pub fn absorbed_energy_j(power_w: &[f64], sample_rate_hz: f64) -> Vec<f64> {
+    let mut out = Vec::new();
+    absorbed_energy_into(power_w, sample_rate_hz, &mut out);
+    out
+}
+
+/// [`absorbed_energy_j`] appended to `out`.
+fn absorbed_energy_into(power_w: &[f64], sample_rate_hz: f64, out: &mut Vec<f64>) {
     let mut acc = 0.0;
-    power_w
-        .iter()
-        .map(|p| {
-            acc += p / sample_rate_hz;
-            acc
-        })
-        .collect()
+    out.extend(power_w.iter().map(|p| {
+        acc += p / sample_rate_hz;
+        acc
+    }));
 }
 
 /// The onset rule. An onset is a sample `i` (of the *filtered* signals) where
@@ -65,7 +76,8 @@ impl OnsetRule {
     pub fn detect(&self, power_w: &[f64], sample_rate_hz: f64) -> Result<Vec<usize>> {
         self.validate()?;
         positive("sample_rate_hz", sample_rate_hz)?;
-        let energy = absorbed_energy_j(power_w, sample_rate_hz);
+        let mut energy = super::scratch::take(power_w.len());
+        absorbed_energy_into(power_w, sample_rate_hz, &mut energy);
         let n = energy.len();
         let look = (self.look_ahead_s * sample_rate_hz) as usize;
         let settle = (self.settle_s * sample_rate_hz) as usize;
@@ -84,6 +96,7 @@ impl OnsetRule {
             }
             i += 1;
         }
+        super::scratch::give(energy);
         Ok(out)
     }
 }

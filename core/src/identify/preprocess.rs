@@ -1,8 +1,9 @@
 //! Preprocessing of 3.3 / 4.3: Savitzky-Golay smoothing (order 6, 101 samples), zero-phase
 //! Butterworth low-pass (order 5, 5 Hz), then central differences for velocity and acceleration.
 
+use super::scratch;
 use crate::error::{LarError, Result};
-use crate::signal::{Butterworth, SavitzkyGolay, gradient};
+use crate::signal::{Butterworth, SavitzkyGolay, gradient_into};
 use serde::{Deserialize, Serialize};
 
 /// The filter settings; [`Default`] is the thesis's (3.3).
@@ -44,6 +45,13 @@ impl Kinematics {
     pub fn is_empty(&self) -> bool {
         self.p_m.is_empty()
     }
+
+    /// Keep the buffers for the next identification on this thread (see [`scratch`]).
+    pub(crate) fn recycle(self) {
+        for v in [self.p_m, self.v_m_s, self.a_m_s2, self.f_n] {
+            scratch::give(v);
+        }
+    }
 }
 
 impl Preprocess {
@@ -65,26 +73,36 @@ impl Preprocess {
                 other => other,
             }
         };
-        // The two channels' smoothing is independent: in parallel on rayon's pool. The
-        // Butterworth recursions are latency-bound, so both channels are stepped in lockstep on
-        // one thread instead, which overlaps their dependency chains (faster than one channel
-        // per thread). Both bit-identical to one channel after the other; the position's error
-        // is reported first either way.
-        let (p_sg, f_sg) = rayon::join(
-            || sg.apply(p_m).map_err(rename("position")),
-            || sg.apply(f_n).map_err(rename("force")),
+        // The two channels are independent: each smoothed and low-passed on its own thread of
+        // rayon's pool (the Butterworth passes of one channel already fill the SIMD lanes).
+        // The buffers are taken here, on the calling thread, so that they return to its
+        // scratch whichever thread filled them. The position's error is reported first.
+        let n = p_m.len();
+        let padded = n + 2 * bw.padlen();
+        let channel = |x: &[f64], mut smooth: Vec<f64>, mut out: Vec<f64>, field| {
+            smooth.resize(n, 0.0);
+            let filtered = sg
+                .apply_into(x, &mut smooth)
+                .and_then(|()| bw.filtfilt_into(&smooth, &mut out))
+                .map_err(rename(field));
+            scratch::give(smooth);
+            filtered.map(|()| out)
+        };
+        let (p_bufs, f_bufs) = (
+            (scratch::take(n), scratch::take(padded)),
+            (scratch::take(n), scratch::take(padded)),
         );
-        let (p_sg, f_sg) = (p_sg?, f_sg?);
-        let [p, f] = bw
-            .filtfilt_many([&p_sg, &f_sg])
-            .map_err(|e| match e.field() {
-                Some("x[1]") => rename("force")(e),
-                _ => rename("position")(e),
-            })?;
-        drop((p_sg, f_sg));
+        let (p, f) = rayon::join(
+            || channel(p_m, p_bufs.0, p_bufs.1, "position"),
+            || channel(f_n, f_bufs.0, f_bufs.1, "force"),
+        );
+        let (p, f) = (p?, f?);
         let dt_s = 1.0 / sample_rate_hz;
-        let v = gradient(&p, dt_s);
-        let a = gradient(&v, dt_s);
+        let (mut v, mut a) = (scratch::take(n), scratch::take(n));
+        v.resize(n, 0.0);
+        gradient_into(&p, dt_s, &mut v);
+        a.resize(n, 0.0);
+        gradient_into(&v, dt_s, &mut a);
         Ok(Kinematics {
             sample_rate_hz,
             p_m: p,
