@@ -17,6 +17,7 @@ pub mod pooled;
 pub mod preprocess;
 mod scratch;
 pub mod stats;
+mod sums;
 pub mod window;
 
 pub use onsets::{OnsetRule, absorbed_energy_j, absorbed_power_w};

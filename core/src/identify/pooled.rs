@@ -32,7 +32,7 @@
 
 use super::stats::{quantile_sorted, t_975};
 use super::window::{WindowGrid, solve_scaled3};
-use super::{AxisIdentification, Ci95, Kinematics, MIN_RELIABLE_PERTURBATIONS, ci_narrow};
+use super::{AxisIdentification, Ci95, Kinematics, MIN_RELIABLE_PERTURBATIONS, ci_narrow, sums};
 use crate::error::{LarError, Result, positive};
 use nalgebra::{DMatrix, Matrix3, Matrix4, SymmetricEigen, Vector3, Vector4};
 use rand::{Rng, SeedableRng};
@@ -464,24 +464,23 @@ fn window_row(
     for (k, &d) in delays.iter().enumerate() {
         // Before the record starts the position is taken as its first sample.
         let c = pw[i0.saturating_sub(d) - lo];
-        if i0 >= d {
+        // x4 = the delayed position minus c: a slice of `pw` (less c, in the sums) once the
+        // delay lies inside the record, else built here.
+        let (x4_source, x4_offset) = if i0 >= d {
             let from = i0 - d - lo;
-            for (out, v) in x4.iter_mut().zip(&pw[from..from + len]) {
-                *out = v - c;
-            }
+            (&pw[from..from + len], c)
         } else {
             for (j, out) in x4.iter_mut().enumerate() {
                 *out = pw[(i0 + j).saturating_sub(d) - lo] - c;
             }
-        }
+            (&x4[..], 0.0)
+        };
         let e = &mut row[BASE + PER_DELAY * k..BASE + PER_DELAY * (k + 1)];
-        e[0] = dot(&xa, &x4);
-        e[1] = dot(&xv, &x4);
-        e[2] = dot(&xp, &x4);
-        e[3] = dot(&x4, &x4);
-        e[4] = dot(&x4, &z);
-        e[5] = sum(&x4);
-        e[6] = dot(&x4, &tc);
+        e.copy_from_slice(&sums::delay_sums(
+            [&xa, &xv, &xp, &z, &tc],
+            x4_source,
+            x4_offset,
+        ));
     }
     if intercept {
         center(&mut row, delays.len());
@@ -626,20 +625,17 @@ pub fn pooled_estimate(
     }
     // The replicates in parallel, each its own weighted sum of the window rows and its own
     // model selection (deterministic: no replicate depends on another or on the thread count).
+    let cols = total.len();
+    let rows = stats.concat();
     let replicates: Vec<Option<Vector4<f64>>> = (0..reps)
         .into_par_iter()
-        .map(|r| {
-            let mut row = vec![0.0; total.len()];
-            for (w, window) in stats.iter().enumerate() {
-                let times = weights[r][w];
-                if times != 0.0 {
-                    for (acc, v) in row.iter_mut().zip(window) {
-                        *acc += times * v;
-                    }
-                }
-            }
-            best_model(&row, delays.len(), cfg).map(|(_, s, _)| s.theta)
-        })
+        .map_init(
+            || vec![0.0; cols],
+            |row, r| {
+                sums::weighted_rows(&rows, cols, &weights[r], row);
+                best_model(row, delays.len(), cfg).map(|(_, s, _)| s.theta)
+            },
+        )
         .collect();
     let mut draws: [Vec<f64>; 3] = [Vec::new(), Vec::new(), Vec::new()];
     for theta in replicates.into_iter().flatten() {
