@@ -204,12 +204,20 @@ fn best_delay(s: &[f64], n_delay: usize, theta3: &Vector3<f64>) -> Option<usize>
     }
     let sc = diag.map(|v| 1.0 / v.sqrt());
     let chol = Matrix3::from_fn(|i, j| a3[(i, j)] * sc[i] * sc[j]).cholesky()?;
+    // a₄ᵀ A₃⁻¹ a₄ = ‖L⁻¹ S a₄‖² for the scaled factor S A₃ S = L Lᵀ: one forward substitution
+    // per candidate, written out for the 3×3 factor (this runs for every delay of every
+    // bootstrap replicate).
+    let l = chol.l();
+    let inv = [1.0 / l[(0, 0)], 1.0 / l[(1, 1)], 1.0 / l[(2, 2)]];
+    let (l10, l20, l21) = (l[(1, 0)], l[(2, 0)], l[(2, 1)]);
     (0..n_delay)
         .filter_map(|d| {
             let e = &s[BASE + PER_DELAY * d..BASE + PER_DELAY * (d + 1)];
             let a4 = Vector3::new(e[0], e[1], e[2]);
-            let u = chol.solve(&a4.component_mul(&sc)).component_mul(&sc);
-            let schur = e[3] - a4.dot(&u);
+            let w0 = e[0] * sc[0] * inv[0];
+            let w1 = (e[1] * sc[1] - l10 * w0) * inv[1];
+            let w2 = (e[2] * sc[2] - l20 * w0 - l21 * w1) * inv[2];
+            let schur = e[3] - (w0 * w0 + w1 * w1 + w2 * w2);
             // A candidate (numerically) collinear with the passive regressors explains nothing.
             if schur.is_nan() || schur <= 1e-10 * e[3] {
                 return None;

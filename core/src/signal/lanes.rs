@@ -434,3 +434,48 @@ fn run_batch(
         go::<8>(coeffs, tasks, starts, reverse)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn avx_lanes_equal_the_portable_lanes_bit_for_bit() {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            let c: Vec<SectionCoeffs> = vec![
+                [0.1, 0.1, 0.0, -0.8, 0.0],
+                [0.01, 0.02, 0.01, -1.9, 0.91],
+                [0.02, 0.04, 0.02, -1.7, 0.78],
+            ];
+            let data: Vec<Vec<f64>> = (0..4)
+                .map(|l| {
+                    (0..1001)
+                        .map(|i| ((i * (l + 3)) % 17) as f64 - 8.0)
+                        .collect()
+                })
+                .collect();
+            for reverse in [false, true] {
+                let (mut a, mut b) = (data.clone(), data.clone());
+                let (mut za, mut zb) =
+                    ([[[0.5; 4]; 2]; MAX_SECTIONS], [[[0.5; 4]; 2]; MAX_SECTIONS]);
+                let mut la: [&mut [f64]; 4] = {
+                    let mut it = a.iter_mut();
+                    std::array::from_fn(|_| it.next().map(|v| &mut v[..]).unwrap_or_default())
+                };
+                let mut lb: [&mut [f64]; 4] = {
+                    let mut it = b.iter_mut();
+                    std::array::from_fn(|_| it.next().map(|v| &mut v[..]).unwrap_or_default())
+                };
+                kernel::<3, 4>(&c, &mut za, Work::Run(&mut la), reverse);
+                // SAFETY: AVX is present (checked above).
+                #[allow(unsafe_code)]
+                unsafe {
+                    kernel_avx::<3, 4>(&c, &mut zb, Work::Run(&mut lb), reverse);
+                }
+                assert_eq!(a, b);
+                assert_eq!(za, zb);
+            }
+        }
+    }
+}

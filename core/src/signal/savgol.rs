@@ -277,6 +277,23 @@ mod tests {
     }
 
     #[test]
+    fn avx_convolution_equals_the_portable_one_bit_for_bit() {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            let sg = SavitzkyGolay::new(101, 6).expect("valid settings");
+            let x: Vec<f64> = (0..1037).map(|i| ((i * 31) % 23) as f64 * 0.1).collect();
+            let (mut a, mut b) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+            convolve_even_kernel(&sg.coeffs()[50..], &x, &mut a);
+            // SAFETY: AVX is present (checked above).
+            #[allow(unsafe_code)]
+            unsafe {
+                convolve_even_avx(&sg.coeffs()[50..], &x, &mut b);
+            }
+            assert_eq!(a, b);
+        }
+    }
+
+    #[test]
     fn rejects_bad_input_naming_the_field() {
         let x = vec![0.0; 200];
         let field = |r: Result<Vec<f64>>| r.expect_err("must fail").field().map(str::to_owned);
