@@ -5,6 +5,7 @@
 
 use super::preprocess::Kinematics;
 use nalgebra::{Matrix3, Vector3};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Running least-squares sums of `z ≈ X θ` with rows `x = [Δÿ, Δẏ, Δy]`, `z = −Δf` (3.8).
@@ -189,24 +190,28 @@ pub fn sweep(kin: &Kinematics, onsets: &[usize], grid: &WindowGrid) -> Sweep {
         .map(|&w| WindowGrid::samples(w, kin.sample_rate_hz))
         .collect();
     let n = kin.len();
-    let mut fits = Vec::with_capacity(onsets.len());
-    for &i0 in onsets {
-        let mut sums = NormalSums::default();
-        let mut per_window = vec![None; lens.len()];
-        let mut j = i0;
-        for (slot, &len) in per_window.iter_mut().zip(&lens) {
-            if i0 + len > n {
-                break;
+    // The onsets' fits are independent: in parallel on rayon's pool (each the same whatever the
+    // thread count).
+    let fits: Vec<Vec<Option<WindowFit>>> = onsets
+        .par_iter()
+        .map(|&i0| {
+            let mut sums = NormalSums::default();
+            let mut per_window = vec![None; lens.len()];
+            let mut j = i0;
+            for (slot, &len) in per_window.iter_mut().zip(&lens) {
+                if i0 + len > n {
+                    break;
+                }
+                while j < i0 + len {
+                    let (x, z) = row(kin, i0, j);
+                    sums.push(x, z);
+                    j += 1;
+                }
+                *slot = sums.fit();
             }
-            while j < i0 + len {
-                let (x, z) = row(kin, i0, j);
-                sums.push(x, z);
-                j += 1;
-            }
-            *slot = sums.fit();
-        }
-        fits.push(per_window);
-    }
+            per_window
+        })
+        .collect();
     let table = windows_ms
         .iter()
         .enumerate()
