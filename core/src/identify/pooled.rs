@@ -633,14 +633,34 @@ pub fn pooled_estimate(
     }
     // The replicates in parallel, each its own weighted sum of the window rows and its own
     // model selection (deterministic: no replicate depends on another or on the thread count).
+    // A replicate sums only the columns the model selection reads ([`solve`], [`best_delay`]:
+    // not the trend sums) and that are not zero in every window (the per-window intercept zeroes
+    // the plain sums): about 30 % fewer. The others stay 0, so the row is the same as summing
+    // every column.
     let cols = total.len();
-    let rows = stats.concat();
+    let live: Vec<usize> = (0..cols)
+        .filter(|&j| {
+            let read = if j < BASE {
+                j < 15
+            } else {
+                (j - BASE) % PER_DELAY < 6
+            };
+            read && stats.iter().any(|row| row[j] != 0.0)
+        })
+        .collect();
+    let rows: Vec<f64> = stats
+        .iter()
+        .flat_map(|row| live.iter().map(|&j| row[j]))
+        .collect();
     let replicates: Vec<Option<Vector4<f64>>> = (0..reps)
         .into_par_iter()
         .map_init(
-            || vec![0.0; cols],
-            |row, r| {
-                sums::weighted_rows(&rows, cols, &weights[r], row);
+            || (vec![0.0; live.len()], vec![0.0; cols]),
+            |(sums, row), r| {
+                sums::weighted_rows(&rows, live.len(), &weights[r], sums);
+                for (&j, &v) in live.iter().zip(sums.iter()) {
+                    row[j] = v;
+                }
                 best_model(row, delays.len(), cfg).map(|(_, s, _)| s.theta)
             },
         )
