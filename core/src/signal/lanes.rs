@@ -21,9 +21,6 @@ use super::butterworth::{MAX_SECTIONS, SectionCoeffs};
 /// State of the cascade in `W` lanes: per section, `[z0, z1]` of every lane.
 type LaneState<const W: usize> = [[[f64; W]; 2]; MAX_SECTIONS];
 
-/// Samples per block of the main run (one small transpose of `B × W` values per block).
-const B: usize = 4;
-
 /// Lanes stepped together. Four (one AVX register) already hide most of the recursion's
 /// latency; eight measured no faster (the state no longer fits the 16 AVX registers).
 const LANES: usize = 4;
@@ -151,32 +148,8 @@ fn run_kernel<const S: usize, const W: usize>(
     let (c, mut zl) = (*c, *zs);
     let (c, z) = (&c, &mut zl);
     let len = lanes[0].len();
-    let blocks = len / B;
-    for b in 0..blocks {
-        let k0 = if reverse { len - (b + 1) * B } else { b * B };
-        let mut blk = [[0.0; B]; W];
-        for l in 0..W {
-            blk[l].copy_from_slice(&lanes[l][k0..k0 + B]);
-        }
-        for t in 0..B {
-            let t = if reverse { B - 1 - t } else { t };
-            let mut u: [f64; W] = std::array::from_fn(|l| blk[l][t]);
-            step(c, z, &mut u);
-            for l in 0..W {
-                blk[l][t] = u[l];
-            }
-        }
-        for l in 0..W {
-            lanes[l][k0..k0 + B].copy_from_slice(&blk[l]);
-        }
-    }
-    let rest = len - blocks * B;
-    for i in 0..rest {
-        let k = if reverse {
-            rest - 1 - i
-        } else {
-            blocks * B + i
-        };
+    for i in 0..len {
+        let k = if reverse { len - 1 - i } else { i };
         let mut u: [f64; W] = std::array::from_fn(|l| lanes[l][k]);
         step(c, z, &mut u);
         for l in 0..W {
