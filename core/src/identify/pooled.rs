@@ -648,6 +648,18 @@ pub fn pooled_estimate(
             read && stats.iter().any(|row| row[j] != 0.0)
         })
         .collect();
+    // Each replicate's drawn windows and multiplicities, in window order (the zero weights
+    // skipped without a branch per window in the sums).
+    let drawn: Vec<Vec<(usize, f64)>> = weights
+        .iter()
+        .map(|w| {
+            w.iter()
+                .enumerate()
+                .filter(|&(_, &t)| t != 0.0)
+                .map(|(i, &t)| (i, t))
+                .collect()
+        })
+        .collect();
     let rows: Vec<f64> = stats
         .iter()
         .flat_map(|row| live.iter().map(|&j| row[j]))
@@ -657,7 +669,7 @@ pub fn pooled_estimate(
         .map_init(
             || (vec![0.0; live.len()], vec![0.0; cols]),
             |(sums, row), r| {
-                sums::weighted_rows(&rows, live.len(), &weights[r], sums);
+                sums::weighted_rows(&rows, live.len(), &drawn[r], sums);
                 for (&j, &v) in live.iter().zip(sums.iter()) {
                     row[j] = v;
                 }

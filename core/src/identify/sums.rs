@@ -123,25 +123,24 @@ fn delay_quads_avx(x: [&[f64]; 5], p: &[f64], c: f64, quads: usize) -> [[f64; 4]
 /// Columns summed per block, in registers.
 const BLOCK: usize = 32;
 
-/// `out[j] = Σ_w weights[w] · rows[w · cols + j]` over the windows `w` in order, skipping zero
-/// weights (`rows` is `weights.len()` rows of `cols` values; `out` has `cols`).
-pub(super) fn weighted_rows(rows: &[f64], cols: usize, weights: &[f64], out: &mut [f64]) {
-    with_avx!(weighted_rows_avx, weighted_rows_kernel(rows: &[f64], cols: usize, weights: &[f64], out: &mut [f64]) -> ())
+/// `out[j] = Σ_w t_w · rows[w · cols + j]` over the `(w, t_w)` of `drawn` in order (the
+/// windows a bootstrap replicate drew, with their multiplicities; `rows` holds one row of
+/// `cols` values per window, `out` has `cols`).
+pub(super) fn weighted_rows(rows: &[f64], cols: usize, drawn: &[(usize, f64)], out: &mut [f64]) {
+    with_avx!(weighted_rows_avx, weighted_rows_kernel(rows: &[f64], cols: usize, drawn: &[(usize, f64)], out: &mut [f64]) -> ())
 }
 
 #[inline(always)]
-fn weighted_rows_kernel(rows: &[f64], cols: usize, weights: &[f64], out: &mut [f64]) {
+fn weighted_rows_kernel(rows: &[f64], cols: usize, drawn: &[(usize, f64)], out: &mut [f64]) {
     let out = &mut out[..cols];
     let full = cols / BLOCK;
     for b in 0..full {
         let j0 = b * BLOCK;
         let mut acc = [0.0f64; BLOCK];
-        for (w, &t) in weights.iter().enumerate() {
-            if t != 0.0 {
-                let row = &rows[w * cols + j0..w * cols + j0 + BLOCK];
-                for k in 0..BLOCK {
-                    acc[k] += t * row[k];
-                }
+        for &(w, t) in drawn {
+            let row = &rows[w * cols + j0..w * cols + j0 + BLOCK];
+            for k in 0..BLOCK {
+                acc[k] += t * row[k];
             }
         }
         out[j0..j0 + BLOCK].copy_from_slice(&acc);
@@ -149,12 +148,10 @@ fn weighted_rows_kernel(rows: &[f64], cols: usize, weights: &[f64], out: &mut [f
     let j0 = full * BLOCK;
     let tail = &mut out[j0..];
     tail.fill(0.0);
-    for (w, &t) in weights.iter().enumerate() {
-        if t != 0.0 {
-            let row = &rows[w * cols + j0..(w + 1) * cols];
-            for (acc, v) in tail.iter_mut().zip(row) {
-                *acc += t * v;
-            }
+    for &(w, t) in drawn {
+        let row = &rows[w * cols + j0..(w + 1) * cols];
+        for (acc, v) in tail.iter_mut().zip(row) {
+            *acc += t * v;
         }
     }
 }
@@ -224,10 +221,16 @@ mod tests {
                 }
             }
         }
+        let drawn: Vec<(usize, f64)> = weights
+            .iter()
+            .enumerate()
+            .filter(|&(_, &t)| t != 0.0)
+            .map(|(w, &t)| (w, t))
+            .collect();
         let mut out = vec![f64::NAN; cols];
-        weighted_rows(&rows, cols, &weights, &mut out);
+        weighted_rows(&rows, cols, &drawn, &mut out);
         assert_eq!(out, expected);
-        weighted_rows_kernel(&rows, cols, &weights, &mut out);
+        weighted_rows_kernel(&rows, cols, &drawn, &mut out);
         assert_eq!(out, expected);
     }
 }
