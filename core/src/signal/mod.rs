@@ -22,8 +22,10 @@
 //! recursion is ill-conditioned at Wn = 0.01); against exact references (rational SG weights,
 //! 40-digit filtfilt) this module is within ~1e-13.
 //!
-//! Cost on 60 000 samples (release, x86-64 baseline): SG 101/6 ≈ 0.65 ms (blocked even-kernel
-//! convolution, O(n·w)), `filtfilt` ≈ 0.55 ms, [`ButterworthState::step`] ≈ 5 ns.
+//! Cost on 60 000 samples (release build for baseline x86-64, running with AVX, which is
+//! detected at run time and gives the same results as without): SG 101/6 ≈ 0.27 ms (blocked
+//! even-kernel convolution, O(n·w); 0.42 ms with SSE2 only), `filtfilt` ≈ 0.14 ms
+//! (block-parallel passes, see `lanes`), [`ButterworthState::step`] ≈ 5 ns.
 //!
 //! Hand-written, not `sci-rs`: its `savgol_filter_dyn` pads with the nearest edge value instead
 //! of scipy's default `mode='interp'`, it has no ba-form `filtfilt` padding, and it panics on bad
