@@ -77,24 +77,19 @@ impl Preprocess {
         // rayon's pool (the Butterworth passes of one channel already fill the SIMD lanes).
         // The buffers are taken here, on the calling thread, so that they return to its
         // scratch whichever thread filled them. The position's error is reported first.
-        let n = p_m.len();
-        let padded = n + 2 * bw.padlen();
-        let channel = |x: &[f64], mut smooth: Vec<f64>, mut out: Vec<f64>, field| {
-            smooth.resize(n, 0.0);
-            let filtered = sg
-                .apply_into(x, &mut smooth)
-                .and_then(|()| bw.filtfilt_into(&smooth, &mut out))
-                .map_err(rename(field));
-            scratch::give(smooth);
-            filtered.map(|()| out)
+        // The smoothing writes between the low-pass's margins, which filters in place.
+        let (n, pad) = (p_m.len(), bw.padlen());
+        let channel = |x: &[f64], mut buf: Vec<f64>, field| {
+            buf.resize(n + 2 * pad, 0.0);
+            sg.apply_into(x, &mut buf[pad..pad + n])
+                .and_then(|()| bw.filtfilt_between_margins(&mut buf))
+                .map_err(rename(field))
+                .map(|()| buf)
         };
-        let (p_bufs, f_bufs) = (
-            (scratch::take(n), scratch::take(padded)),
-            (scratch::take(n), scratch::take(padded)),
-        );
+        let (p_buf, f_buf) = (scratch::take(n + 2 * pad), scratch::take(n + 2 * pad));
         let (p, f) = rayon::join(
-            || channel(p_m, p_bufs.0, p_bufs.1, "position"),
-            || channel(f_n, f_bufs.0, f_bufs.1, "force"),
+            || channel(p_m, p_buf, "position"),
+            || channel(f_n, f_buf, "force"),
         );
         let (p, f) = (p?, f?);
         let dt_s = 1.0 / sample_rate_hz;

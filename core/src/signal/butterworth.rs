@@ -219,6 +219,33 @@ impl Butterworth {
         Ok(())
     }
 
+    /// [`Self::filtfilt`] in place of a signal written between two margins: `buf` holds
+    /// `padlen` samples (ignored), the signal `x`, and `padlen` samples (ignored); on return it
+    /// holds `filtfilt(x)`. For a caller that produces `x` itself (the identification's
+    /// smoothing writes straight into the margins' middle), this saves copying it. Errors
+    /// (name `x`) as [`Self::filtfilt`], or when `buf` is shorter than the two margins.
+    pub fn filtfilt_between_margins(&self, buf: &mut Vec<f64>) -> Result<()> {
+        let pad = self.padlen();
+        let n = buf.len().saturating_sub(2 * pad);
+        if n <= pad {
+            return Err(LarError::invalid(
+                "x",
+                format!("needs more than padlen = {pad} samples for filtfilt, got {n}"),
+            ));
+        }
+        check_finite_samples("x", &buf[pad..pad + n])?;
+        // The odd extension, in place (as `odd_extension`).
+        let (first, last) = (buf[pad], buf[pad + n - 1]);
+        for i in 1..=pad {
+            buf[pad - i] = 2.0 * first - buf[pad + i];
+            buf[pad + n - 1 + i] = 2.0 * last - buf[pad + n - 1 - i];
+        }
+        self.filtfilt_extended(&mut [&mut buf[..]]);
+        buf.drain(..pad);
+        buf.truncate(n);
+        Ok(())
+    }
+
     /// Both passes of `filtfilt` over odd-extended signals (equal lengths) in place.
     fn filtfilt_extended(&self, exts: &mut [&mut [f64]]) {
         let st = self.state();
@@ -552,6 +579,23 @@ mod tests {
                 assert!(worst <= 1e-12 * scale, "order {order} n {n}: {worst:e}");
             }
         }
+    }
+
+    #[test]
+    fn filtfilt_between_margins_equals_filtfilt() {
+        let f = thesis_filter();
+        let pad = f.padlen();
+        let x: Vec<f64> = (0..20_000).map(|i| (i as f64 * 0.01).sin() + 0.5).collect();
+        let mut buf = vec![f64::NAN; pad];
+        buf.extend_from_slice(&x);
+        buf.extend(std::iter::repeat_n(f64::NAN, pad));
+        f.filtfilt_between_margins(&mut buf).expect("long enough");
+        assert_eq!(buf, f.filtfilt(&x).expect("long enough"));
+        let mut short = vec![0.0; 2 * pad + pad];
+        let e = f
+            .filtfilt_between_margins(&mut short)
+            .expect_err("too short");
+        assert_eq!(e.field(), Some("x"));
     }
 
     #[test]
