@@ -32,7 +32,7 @@
 
 use super::stats::{quantile_sorted, t_975};
 use super::window::{WindowGrid, solve_scaled3};
-use super::{AxisIdentification, Ci95, Kinematics, MIN_RELIABLE_PERTURBATIONS, ci_narrow};
+use super::{AxisIdentification, Ci95, Kinematics, MIN_RELIABLE_PERTURBATIONS, ci_narrow, sums};
 use crate::error::{LarError, Result, positive};
 use nalgebra::{DMatrix, Matrix3, Matrix4, SymmetricEigen, Vector3, Vector4};
 use rand::{Rng, SeedableRng};
@@ -204,12 +204,20 @@ fn best_delay(s: &[f64], n_delay: usize, theta3: &Vector3<f64>) -> Option<usize>
     }
     let sc = diag.map(|v| 1.0 / v.sqrt());
     let chol = Matrix3::from_fn(|i, j| a3[(i, j)] * sc[i] * sc[j]).cholesky()?;
+    // a₄ᵀ A₃⁻¹ a₄ = ‖L⁻¹ S a₄‖² for the scaled factor S A₃ S = L Lᵀ: one forward substitution
+    // per candidate, written out for the 3×3 factor (this runs for every delay of every
+    // bootstrap replicate).
+    let l = chol.l();
+    let inv = [1.0 / l[(0, 0)], 1.0 / l[(1, 1)], 1.0 / l[(2, 2)]];
+    let (l10, l20, l21) = (l[(1, 0)], l[(2, 0)], l[(2, 1)]);
     (0..n_delay)
         .filter_map(|d| {
             let e = &s[BASE + PER_DELAY * d..BASE + PER_DELAY * (d + 1)];
             let a4 = Vector3::new(e[0], e[1], e[2]);
-            let u = chol.solve(&a4.component_mul(&sc)).component_mul(&sc);
-            let schur = e[3] - a4.dot(&u);
+            let w0 = e[0] * sc[0] * inv[0];
+            let w1 = (e[1] * sc[1] - l10 * w0) * inv[1];
+            let w2 = (e[2] * sc[2] - l20 * w0 - l21 * w1) * inv[2];
+            let schur = e[3] - (w0 * w0 + w1 * w1 + w2 * w2);
             // A candidate (numerically) collinear with the passive regressors explains nothing.
             if schur.is_nan() || schur <= 1e-10 * e[3] {
                 return None;
@@ -464,24 +472,23 @@ fn window_row(
     for (k, &d) in delays.iter().enumerate() {
         // Before the record starts the position is taken as its first sample.
         let c = pw[i0.saturating_sub(d) - lo];
-        if i0 >= d {
+        // x4 = the delayed position minus c: a slice of `pw` (less c, in the sums) once the
+        // delay lies inside the record, else built here.
+        let (x4_source, x4_offset) = if i0 >= d {
             let from = i0 - d - lo;
-            for (out, v) in x4.iter_mut().zip(&pw[from..from + len]) {
-                *out = v - c;
-            }
+            (&pw[from..from + len], c)
         } else {
             for (j, out) in x4.iter_mut().enumerate() {
                 *out = pw[(i0 + j).saturating_sub(d) - lo] - c;
             }
-        }
+            (&x4[..], 0.0)
+        };
         let e = &mut row[BASE + PER_DELAY * k..BASE + PER_DELAY * (k + 1)];
-        e[0] = dot(&xa, &x4);
-        e[1] = dot(&xv, &x4);
-        e[2] = dot(&xp, &x4);
-        e[3] = dot(&x4, &x4);
-        e[4] = dot(&x4, &z);
-        e[5] = sum(&x4);
-        e[6] = dot(&x4, &tc);
+        e.copy_from_slice(&sums::delay_sums(
+            [&xa, &xv, &xp, &z, &tc],
+            x4_source,
+            x4_offset,
+        ));
     }
     if intercept {
         center(&mut row, delays.len());
@@ -626,20 +633,49 @@ pub fn pooled_estimate(
     }
     // The replicates in parallel, each its own weighted sum of the window rows and its own
     // model selection (deterministic: no replicate depends on another or on the thread count).
+    // A replicate sums only the columns the model selection reads ([`solve`], [`best_delay`]:
+    // not the trend sums) and that are not zero in every window (the per-window intercept zeroes
+    // the plain sums): about 30 % fewer. The others stay 0, so the row is the same as summing
+    // every column.
+    let cols = total.len();
+    let live: Vec<usize> = (0..cols)
+        .filter(|&j| {
+            let read = if j < BASE {
+                j < 15
+            } else {
+                (j - BASE) % PER_DELAY < 6
+            };
+            read && stats.iter().any(|row| row[j] != 0.0)
+        })
+        .collect();
+    // Each replicate's drawn windows and multiplicities, in window order (the zero weights
+    // skipped without a branch per window in the sums).
+    let drawn: Vec<Vec<(usize, f64)>> = weights
+        .iter()
+        .map(|w| {
+            w.iter()
+                .enumerate()
+                .filter(|&(_, &t)| t != 0.0)
+                .map(|(i, &t)| (i, t))
+                .collect()
+        })
+        .collect();
+    let rows: Vec<f64> = stats
+        .iter()
+        .flat_map(|row| live.iter().map(|&j| row[j]))
+        .collect();
     let replicates: Vec<Option<Vector4<f64>>> = (0..reps)
         .into_par_iter()
-        .map(|r| {
-            let mut row = vec![0.0; total.len()];
-            for (w, window) in stats.iter().enumerate() {
-                let times = weights[r][w];
-                if times != 0.0 {
-                    for (acc, v) in row.iter_mut().zip(window) {
-                        *acc += times * v;
-                    }
+        .map_init(
+            || (vec![0.0; live.len()], vec![0.0; cols]),
+            |(sums, row), r| {
+                sums::weighted_rows(&rows, live.len(), &drawn[r], sums);
+                for (&j, &v) in live.iter().zip(sums.iter()) {
+                    row[j] = v;
                 }
-            }
-            best_model(&row, delays.len(), cfg).map(|(_, s, _)| s.theta)
-        })
+                best_model(row, delays.len(), cfg).map(|(_, s, _)| s.theta)
+            },
+        )
         .collect();
     let mut draws: [Vec<f64>; 3] = [Vec::new(), Vec::new(), Vec::new()];
     for theta in replicates.into_iter().flatten() {
