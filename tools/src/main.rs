@@ -74,7 +74,7 @@ async fn bench_ingest(args: &BenchIngestArgs) -> anyhow::Result<()> {
                 println!("{}", serde_json::to_string(&both)?);
             } else {
                 if let Some(s) = &both.sqlite {
-                    print!("{}\n", s.table());
+                    println!("{}", s.table());
                 }
                 print!("{}", both.postgres.table());
             }
