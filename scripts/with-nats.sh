@@ -21,12 +21,19 @@ dir="$(mktemp -d)"
 "$NATS" --addr 127.0.0.1 --port "$port" --log "$dir/nats.log" &
 pid=$!
 trap 'kill "$pid" 2>/dev/null || true; wait "$pid" 2>/dev/null || true; rm -rf "$dir"' EXIT
+up=""
 for _ in $(seq 1 100); do
   if python3 -c "import socket,sys; socket.create_connection(('127.0.0.1', $port), 0.2)" 2>/dev/null; then
+    up=1
     break
   fi
   sleep 0.1
 done
+if [ -z "$up" ]; then
+  echo "with-nats: nats-server did not listen on 127.0.0.1:$port within 10 s; its log:" >&2
+  cat "$dir/nats.log" >&2 || true
+  exit 1
+fi
 export TANDEM_TEST_NATS_URL="nats://127.0.0.1:$port"
 echo "with-nats: nats-server at $TANDEM_TEST_NATS_URL" >&2
 "$@"

@@ -11,7 +11,9 @@
 //! - `tandem.agent.<id>.control`: a link message ([`ServerMessage`]) for agent `<id>`, sent
 //!   by a replica that does not hold the agent's connection (an e-stop pressed on B for an
 //!   agent connected to A, a session assignment, a prescription dispatch); the replica holding
-//!   it queues it on the agent's link. The agent's answer (its `e_stop_remote` safety event, a
+//!   it queues it on the agent's link. Safety messages (e-stop, reset) are NATS requests: the
+//!   holding replica answers whether it queued the message, and the REST answer lists the
+//!   agent as delivered only then. The agent's own answer (its `e_stop_remote` safety event, a
 //!   validation) comes back as stored data and live frames.
 //! - `tandem.replicas.presence`: each replica's connected agents (id, TIL endpoint, link
 //!   quality), at once when one connects or disconnects and every [`PRESENCE_INTERVAL`].
@@ -47,6 +49,8 @@ use crate::metrics::Metrics;
 pub const PRESENCE_INTERVAL: Duration = Duration::from_millis(500);
 /// How long an announcement counts: an agent whose replica died is offline after this.
 pub const PRESENCE_TTL: Duration = Duration::from_millis(2000);
+/// How long a confirmed control message (an e-stop) waits for the holding replica's answer.
+pub const CONTROL_TIMEOUT: Duration = Duration::from_secs(2);
 /// Messages queued for NATS before the policy of the module docs applies.
 pub const OUTBOX: usize = 8192;
 
@@ -193,6 +197,7 @@ impl Cluster {
 
         // Control messages for the agents connected here.
         let hub = agents.clone();
+        let client = self.client.clone();
         let mut stop = shutdown.clone();
         tokio::spawn(async move {
             loop {
@@ -207,13 +212,26 @@ impl Cluster {
                 if !hub.is_local(agent_id) {
                     continue;
                 }
-                match serde_json::from_slice::<ServerMessage>(&msg.payload) {
+                let queued = match serde_json::from_slice::<ServerMessage>(&msg.payload) {
                     Ok(m) => {
-                        if !hub.send_local(agent_id, m) {
+                        let queued = hub.send_local(agent_id, m);
+                        if !queued {
                             tracing::warn!(agent_id, "relayed control message not queued");
                         }
+                        queued
                     }
-                    Err(e) => tracing::warn!(agent_id, error = %e, "bad relayed control message"),
+                    Err(e) => {
+                        tracing::warn!(agent_id, error = %e, "bad relayed control message");
+                        false
+                    }
+                };
+                // A confirmed send (an e-stop) waits for this answer.
+                if let Some(reply) = msg.reply
+                    && let Err(e) = client
+                        .publish(reply, if queued { "1" } else { "0" }.into())
+                        .await
+                {
+                    tracing::warn!(agent_id, error = %e, "NATS reply failed");
                 }
             }
         });
@@ -234,11 +252,21 @@ impl Cluster {
                             && p.replica != me.replica
                             && let Ok(mut remote) = me.remote.lock()
                         {
+                            // Replicas gone for long (restarts take new names) are forgotten.
+                            remote.retain(|_, (at, _)| at.elapsed() < 4 * PRESENCE_TTL);
                             remote.insert(p.replica, (Instant::now(), p.agents));
                         }
                         false
                     }
-                    _ = shutdown.changed() => return,
+                    _ = shutdown.changed() => {
+                        // Going away: our agents are no longer here, at once.
+                        let p = Presence { replica: me.replica.clone(), agents: Vec::new() };
+                        if let Ok(body) = serde_json::to_vec(&p) {
+                            let _ = me.client.publish(PRESENCE_SUBJECT, body.into()).await;
+                            let _ = me.client.flush().await;
+                        }
+                        return;
+                    }
                 };
                 if announce {
                     let p = Presence {
@@ -317,19 +345,49 @@ impl RemoteAgents for Cluster {
         self.remote_agent(agent_id).and_then(|a| a.til_endpoint)
     }
 
-    /// Published whether or not another replica has announced the agent yet: an agent that
-    /// connected to another replica less than [`PRESENCE_INTERVAL`] ago is not announced, and
-    /// a message nobody holds the agent for is simply not delivered (that agent resynchronises
-    /// from the database when it connects). The answer is whether it is known online.
+    /// Published whether or not another replica has announced the agent yet (one that
+    /// connected elsewhere a moment ago may not be announced); a message nobody holds the
+    /// agent for is simply not delivered, and that agent resynchronises from the database
+    /// when it connects. The answer is whether it was handed to the outbox.
     fn send(&self, agent_id: i64, msg: &ServerMessage) -> bool {
         let Ok(msg) = serde_json::to_string(msg) else {
             return false;
         };
-        let queued = self
-            .outbox
+        self.outbox
             .try_send(Outgoing::Control { agent_id, msg })
-            .is_ok();
-        queued && self.is_online(agent_id)
+            .is_ok()
+    }
+
+    /// NATS request/reply on the control subject: the replica holding the agent answers
+    /// whether it queued `msg` ([`CONTROL_TIMEOUT`]; no answer is `false`). Not attempted when
+    /// no replica announces the agent.
+    fn send_confirmed<'a>(
+        &'a self,
+        agent_id: i64,
+        msg: &'a ServerMessage,
+    ) -> std::pin::Pin<Box<dyn std::future::Future<Output = bool> + Send + 'a>> {
+        Box::pin(async move {
+            if !self.is_online(agent_id) {
+                return false;
+            }
+            let Ok(body) = serde_json::to_vec(msg) else {
+                return false;
+            };
+            let request = self
+                .client
+                .request(format!("tandem.agent.{agent_id}.control"), body.into());
+            match tokio::time::timeout(CONTROL_TIMEOUT, request).await {
+                Ok(Ok(reply)) => reply.payload.as_ref() == b"1",
+                Ok(Err(e)) => {
+                    tracing::warn!(agent_id, error = %e, "confirmed control message failed");
+                    false
+                }
+                Err(_) => {
+                    tracing::warn!(agent_id, "no replica confirmed the control message in time");
+                    false
+                }
+            }
+        })
     }
 }
 

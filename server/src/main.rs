@@ -69,8 +69,11 @@ async fn serve(args: ServeArgs) -> anyhow::Result<()> {
             );
         }
         let replica = args.replica_id.clone().unwrap_or_else(|| {
+            // Unique without configuration: host, pid (repeats across containers) and a
+            // random suffix.
             let host = std::env::var("HOSTNAME").unwrap_or_else(|_| "server".to_owned());
-            format!("{host}-{}", std::process::id())
+            let suffix: u32 = rand::random();
+            format!("{host}-{}-{suffix:08x}", std::process::id())
         });
         let cluster = server::cluster::Cluster::connect(url, &replica, &state.metrics).await?;
         cluster

@@ -419,3 +419,24 @@ async fn an_idle_agent_with_stdin_closed_does_not_spin() {
     assert!(cores < 0.25, "idle agent used {cores:.3} cores");
     home.kill9();
 }
+
+/// An agent given a dead server first and a live one second (`--server DEAD,LIVE`, the URL
+/// list of a clinic's replicas) moves on from the dead one at once and is welcomed by the
+/// live one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_agent_moves_on_from_an_unreachable_server_to_the_next_url() {
+    let _serial = SERIAL.lock().await;
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "failover-url@clinic.test").await;
+    let dead = format!("ws://{}/api/v1/agents/ws", free_tcp());
+    let urls = format!("{dead},{}", s.ws_url());
+    let spool = c.spool_dir.join("home");
+    let mut home = AgentProc::spawn(&urls, &t.home_token, &spool, "home", None);
+    let up = home.wait("server_link connected", WAIT, |v| {
+        v["event"] == "server_link" && v["connected"] == true
+    });
+    assert_eq!(up["agent_id"], t.home_id, "{up}");
+    home.command("stop");
+    home.event("summary", WAIT);
+}

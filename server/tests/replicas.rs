@@ -85,11 +85,13 @@ async fn the_live_view_and_the_e_stop_work_across_replicas() {
     let (sa, sb) = (a.handle(), b.handle());
     // Everything of the therapist through B except the agent's link.
     let t = therapist(&c, &sb, "replicas@clinic.test").await;
-    let pid = prescribe(&t.client, &sb, t.patient_id, THESIS_ZD).await;
     let spool = c.spool_dir.join("home");
     let mut home = AgentProc::spawn(&sa.ws_url(), &t.home_token, &spool, "home", None);
-    // The approval on B reaches the agent on A (it was connected to A when it connected, or
-    // gets it through the relay).
+    home.wait("server_link connected", WAIT, |v| {
+        v["event"] == "server_link" && v["connected"] == true
+    });
+    // Approved on B after the agent connected to A: the dispatch reaches it over NATS.
+    let pid = prescribe(&t.client, &sb, t.patient_id, THESIS_ZD).await;
     home.wait("prescription", WAIT, |v| {
         v["event"] == "prescription" && v["prescription_id"] == pid
     });

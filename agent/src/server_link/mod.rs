@@ -371,10 +371,13 @@ impl Link {
             let url = &urls[current % urls.len()];
             match self.connect(url).await {
                 Ok(ws) => {
-                    backoff = self.config.backoff_min;
-                    failed_in_round = 0;
                     tracing::debug!(%url, "server link connected");
+                    let welcomed_before = self.status_tx.borrow().connections;
                     let end = self.session(ws).await;
+                    // Only a welcome counts as reaching the server: one that accepts the
+                    // socket and then closes it or never welcomes (its database hung) is a
+                    // failed connect, so the agent moves on and the backoff grows.
+                    let welcomed = self.status_tx.borrow().connections > welcomed_before;
                     self.status_tx.send_modify(|s| s.connected = false);
                     match end {
                         End::Stop => return,
@@ -382,6 +385,18 @@ impl Link {
                             tracing::warn!(%why, "server link lost; reconnecting");
                             self.status_tx.send_modify(|s| s.last_error = Some(why));
                         }
+                    }
+                    if welcomed {
+                        // Back to the same server first, at once after a short pause.
+                        backoff = self.config.backoff_min;
+                        failed_in_round = 0;
+                    } else {
+                        current = (current + 1) % urls.len();
+                        failed_in_round += 1;
+                        if failed_in_round < urls.len() {
+                            continue; // the next server at once
+                        }
+                        failed_in_round = 0;
                     }
                 }
                 Err(why) => {

@@ -121,8 +121,16 @@ pub trait RemoteAgents: Send + Sync + std::fmt::Debug {
     fn is_online(&self, agent_id: i64) -> bool;
     fn link(&self, agent_id: i64) -> Option<LinkQuality>;
     fn til_endpoint(&self, agent_id: i64) -> Option<String>;
-    /// Forward `msg` to the replica holding the agent; `false` when none reports holding it.
+    /// Forward `msg` to the replica holding the agent, without waiting; `true` when it was
+    /// handed to the cluster (a replica holding the agent delivers it).
     fn send(&self, agent_id: i64, msg: &ServerMessage) -> bool;
+    /// Forward `msg` and wait for the holding replica's answer: whether it queued `msg` on
+    /// the agent's link (`false` also when no replica holds the agent or none answered).
+    fn send_confirmed<'a>(
+        &'a self,
+        agent_id: i64,
+        msg: &'a ServerMessage,
+    ) -> std::pin::Pin<Box<dyn std::future::Future<Output = bool> + Send + 'a>>;
 }
 
 /// One locally connected agent, as announced to the other replicas.
@@ -318,6 +326,17 @@ impl AgentHub {
             && let Some(remote) = self.remote.get()
         {
             return remote.send(agent_id, &msg);
+        }
+        self.send_local(agent_id, msg)
+    }
+
+    /// [`AgentHub::send`], and when the agent is on another replica, wait for that replica to
+    /// confirm it queued `msg` (safety messages: the answer says who got it).
+    pub async fn send_confirmed(&self, agent_id: i64, msg: ServerMessage) -> bool {
+        if !self.is_local(agent_id)
+            && let Some(remote) = self.remote.get()
+        {
+            return remote.send_confirmed(agent_id, &msg).await;
         }
         self.send_local(agent_id, msg)
     }

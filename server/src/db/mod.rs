@@ -358,9 +358,16 @@ pub enum Lease {
 /// The scheduler's lease key.
 pub const SCHEDULER_LEASE: i64 = 0x7461_6e64_656d_0002;
 
-/// The lease key of session `session_id`'s identification job.
+/// The lease key of session `session_id`'s identification job: `2⁴⁰ + id`, a range of its
+/// own (session and transaction advisory locks share one key space; [`PG_WRITE_LOCK`] and
+/// [`SCHEDULER_LEASE`] are far above it).
 pub fn identification_lease(session_id: i64) -> i64 {
-    (0x7461_6e64_i64 << 32) ^ session_id
+    (1_i64 << 40) + session_id.rem_euclid(1_i64 << 40)
+}
+
+/// The lease key of session `session_id`'s live identification: `2⁴¹ + id`.
+pub fn live_identification_lease(session_id: i64) -> i64 {
+    (1_i64 << 41) + session_id.rem_euclid(1_i64 << 40)
 }
 
 impl Db {
@@ -369,12 +376,14 @@ impl Db {
         match &self.backend {
             Backend::Sqlite { .. } => Ok(Some(Lease::Local)),
             Backend::Postgres(pool) => {
-                let mut conn = pool.acquire().await?.detach();
+                let mut conn = pool.acquire().await?;
                 let got: bool = sqlx::query_scalar("SELECT pg_try_advisory_lock($1)")
                     .bind(key)
-                    .fetch_one(&mut conn)
+                    .fetch_one(&mut *conn)
                     .await?;
-                Ok(got.then_some(Lease::Postgres(conn)))
+                // Detached only when the lock is ours (it then lives and dies with this
+                // connection); a refused try hands the connection back to the pool.
+                Ok(got.then(|| Lease::Postgres(conn.detach())))
             }
         }
     }

@@ -3,7 +3,7 @@
 //! The schema enforces the transitions (trigger) and one running TIL per therapist (partial
 //! unique index); the conditional updates here make a lost race an ordinary "not changed".
 
-use super::{Db, Pool, on_pool};
+use super::{BeginWrite, Db, Pool, on_pool};
 
 #[derive(Debug, Clone, sqlx::FromRow)]
 pub struct Session {
@@ -138,19 +138,27 @@ pub async fn start(
     // A blocking session that ends between the `UPDATE` and the look-up leaves no reason:
     // try again (twice; a third miss is reported as not scheduled, the safe answer).
     for _ in 0..3 {
-        let done = on_pool!(turn.pool(), |db| sqlx::query(
-            "UPDATE sessions SET state = 'running', started_ms = $1, prescription_id = $2 \
-             WHERE id = $3 AND state = 'scheduled' AND NOT EXISTS (SELECT 1 FROM sessions o \
-               WHERE o.state = 'running' AND o.id <> sessions.id \
-               AND (o.home_agent_id IN (sessions.home_agent_id, sessions.master_agent_id) \
-                 OR o.master_agent_id IN (sessions.home_agent_id, sessions.master_agent_id)))",
-        )
-        .bind(now_ms)
-        .bind(prescription_id)
-        .bind(id)
-        .execute(db)
-        .await
-        .map(|r| r.rows_affected()))?;
+        // In a write transaction: on PostgreSQL (READ COMMITTED) two starts of different
+        // sessions sharing an agent would otherwise both pass the guard; the transaction's
+        // advisory lock orders them, as SQLite's single writer does.
+        let done = on_pool!(turn.pool(), |db| {
+            let mut tx = db.begin_write().await?;
+            let n = sqlx::query(
+                "UPDATE sessions SET state = 'running', started_ms = $1, prescription_id = $2 \
+                 WHERE id = $3 AND state = 'scheduled' AND NOT EXISTS (SELECT 1 FROM sessions o \
+                   WHERE o.state = 'running' AND o.id <> sessions.id \
+                   AND (o.home_agent_id IN (sessions.home_agent_id, sessions.master_agent_id) \
+                     OR o.master_agent_id IN (sessions.home_agent_id, sessions.master_agent_id)))",
+            )
+            .bind(now_ms)
+            .bind(prescription_id)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?
+            .rows_affected();
+            tx.commit().await?;
+            Ok::<u64, sqlx::Error>(n)
+        })?;
         if done == 1 {
             return Ok(Started::Started);
         }

@@ -80,14 +80,15 @@ async fn audited(
     Json(relayed)
 }
 
-fn relay(state: &AppState, s: &db::sessions::Session, msg: &ServerMessage) -> Relayed {
+async fn relay(state: &AppState, s: &db::sessions::Session, msg: &ServerMessage) -> Relayed {
     let mut out = Relayed {
         session_id: s.id,
         delivered_to: Vec::new(),
         offline: Vec::new(),
     };
     for agent_id in s.home_agent_id.into_iter().chain(s.master_agent_id) {
-        if state.agents.send(agent_id, msg.clone()) {
+        // Confirmed by the replica holding the agent when it is not connected here.
+        if state.agents.send_confirmed(agent_id, msg.clone()).await {
             out.delivered_to.push(agent_id);
         } else {
             out.offline.push(agent_id);
@@ -117,7 +118,7 @@ pub async fn estop(
         session_id: Some(s.id),
         reason,
     };
-    let relayed = relay(&state, &s, &msg);
+    let relayed = relay(&state, &s, &msg).await;
     Ok(audited(&state, caller, &s, ACTION, ROUTE, relayed).await)
 }
 
@@ -138,6 +139,6 @@ pub async fn reset_estop(
     let msg = ServerMessage::ResetEStop {
         session_id: Some(s.id),
     };
-    let relayed = relay(&state, &s, &msg);
+    let relayed = relay(&state, &s, &msg).await;
     Ok(audited(&state, caller, &s, ACTION, ROUTE, relayed).await)
 }

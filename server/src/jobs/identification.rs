@@ -100,22 +100,35 @@ pub async fn request(db: &Db, session_id: i64) -> sqlx::Result<bool> {
     Ok(claimed)
 }
 
+/// Tries, [`LEASE_RETRY`] apart, to take a job's lease before leaving it to its holder.
+const LEASE_TRIES: u32 = 20;
+const LEASE_RETRY: std::time::Duration = std::time::Duration::from_millis(250);
+
 /// Run the (already claimed, pending) job of `session_id` in the background, on one replica:
 /// a replica that cannot take the job's lease leaves it to the one that holds it (which
 /// finishes it, or dies and releases it; the job stays pending and the next replica to start
 /// resumes it).
 pub fn spawn(db: Db, session_id: i64) -> tokio::task::JoinHandle<()> {
     tokio::spawn(async move {
-        let lease = match db.try_lease(db::identification_lease(session_id)).await {
-            Ok(Some(lease)) => lease,
-            Ok(None) => {
-                tracing::info!(session_id, "identification job runs on another replica");
-                return;
+        // The holder may be just finishing an earlier run of this job (a re-request right
+        // after it failed): wait a little for its lease before leaving the job to it.
+        let mut lease = None;
+        for _ in 0..LEASE_TRIES {
+            match db.try_lease(db::identification_lease(session_id)).await {
+                Ok(Some(l)) => {
+                    lease = Some(l);
+                    break;
+                }
+                Ok(None) => tokio::time::sleep(LEASE_RETRY).await,
+                Err(e) => {
+                    tracing::warn!(session_id, error = %e, "cannot take the identification job's lease");
+                    return;
+                }
             }
-            Err(e) => {
-                tracing::warn!(session_id, error = %e, "cannot take the identification job's lease");
-                return;
-            }
+        }
+        let Some(lease) = lease else {
+            tracing::info!(session_id, "identification job runs on another replica");
+            return;
         };
         let result = run(&db, session_id).await;
         if let Err(e) = result {

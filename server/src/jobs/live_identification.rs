@@ -146,6 +146,22 @@ impl LiveIdentifier {
     /// Follow `session` until it stops (module docs).
     async fn track(self: Arc<Self>, session: Session, stop: Arc<Notify>) {
         let sid = session.id;
+        // One replica estimates a session (the lease holder); the others' dashboards get its
+        // frames over the cluster.
+        let lease = match self.db.try_lease(db::live_identification_lease(sid)).await {
+            Ok(Some(lease)) => lease,
+            Ok(None) => return self.finish(sid),
+            Err(e) => {
+                tracing::warn!(session_id = sid, error = %e, "live identification: no lease");
+                return self.finish(sid);
+            }
+        };
+        self.track_leased(session, stop).await;
+        lease.release().await;
+    }
+
+    async fn track_leased(self: &Arc<Self>, session: Session, stop: Arc<Notify>) {
+        let sid = session.id;
         let axes = match db::tasks::by_id(&self.db, session.task_id).await {
             Ok(Some(task)) => task.axis_names(),
             Ok(None) => return self.finish(sid),
@@ -163,6 +179,12 @@ impl LiveIdentifier {
                 () = stop.notified() => true,
             };
             if stopped {
+                break;
+            }
+            // Stopped on another replica (whose stop event this one does not hear).
+            if let Ok(Some(s)) = db::sessions::get(&self.db, sid).await
+                && s.state != "running"
+            {
                 break;
             }
             if let Err(e) = self.read(&mut reader, sid, &axes).await {

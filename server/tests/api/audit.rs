@@ -103,6 +103,16 @@ async fn the_audit_log_refuses_update_and_delete() {
 #[tokio::test]
 async fn every_connection_has_wal_full_sync_and_foreign_keys() {
     let s = TestServer::spawn().await;
+    // Foreign keys are enforced (on both backends).
+    let err = server::on_pool!(s.pool.write_pool(), |db| sqlx::query("INSERT INTO patients (therapist_id, name, date_of_birth, created_ms) VALUES (999, 'x', '1950-01-01', 0)")
+        .execute(db)
+        .await.map(|r| r.rows_affected()))
+        .expect_err("dangling therapist refused");
+    assert!(
+        err.to_string().to_lowercase().contains("foreign key"),
+        "{err}"
+    );
+
     // Several connections at once, so the check is not about one lucky connection.
     let mut conns = Vec::new();
     let server::db::Pool::Sqlite(pool) = s.pool.read() else {
@@ -118,16 +128,6 @@ async fn every_connection_has_wal_full_sync_and_foreign_keys() {
         assert_eq!(p.foreign_keys, 1);
         server::db::check_pragmas(&p).expect("accepted");
     }
-    // Foreign keys are enforced.
-    let err = server::on_pool!(s.pool.write_pool(), |db| sqlx::query("INSERT INTO patients (therapist_id, name, date_of_birth, created_ms) VALUES (999, 'x', '1950-01-01', 0)")
-        .execute(db)
-        .await.map(|r| r.rows_affected()))
-        .expect_err("dangling therapist refused");
-    assert!(
-        err.to_string().to_lowercase().contains("foreign key"),
-        "{err}"
-    );
-
     // A connection without them is refused by the check.
     let dir = tempfile::tempdir().expect("dir");
     let mut weak = SqliteConnectOptions::new()

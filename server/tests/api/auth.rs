@@ -79,13 +79,10 @@ async fn login_sets_a_strict_http_only_cookie_and_logout_ends_the_session() {
     // Only hashes are stored.
     let value = cookie2.trim_start_matches("tandem_session=");
     let stored: i64 = server::on_pool!(s.pool.read(), |db| {
-        sqlx::query_scalar(
-        "SELECT COUNT(*) FROM auth_sessions WHERE token_hash = $1 OR CAST(token_hash AS TEXT) = $2",
-    )
-    .bind(value.as_bytes())
-    .bind(value)
-    .fetch_one(db)
-    .await
+        sqlx::query_scalar("SELECT COUNT(*) FROM auth_sessions WHERE token_hash = $1")
+            .bind(value.as_bytes())
+            .fetch_one(db)
+            .await
     })
     .expect("query");
     assert_eq!(stored, 0);
@@ -189,9 +186,9 @@ async fn api_tokens_authenticate_scripts_and_are_stored_hashed() {
     assert_eq!(resp.status(), StatusCode::UNAUTHORIZED);
 
     let plain: i64 = server::on_pool!(s.pool.read(), |db| sqlx::query_scalar(
-        "SELECT COUNT(*) FROM api_tokens WHERE CAST(token_hash AS TEXT) = $1 OR name = $2",
+        "SELECT COUNT(*) FROM api_tokens WHERE token_hash = $1 OR name = $2",
     )
-    .bind(&token)
+    .bind(token.as_bytes())
     .bind(&token)
     .fetch_one(db)
     .await)

@@ -252,15 +252,21 @@ impl Report {
                 r.rss_end_mib
             );
         }
-        let mut outcomes: Vec<_> = self.server.batches_by_outcome.iter().collect();
-        outcomes.sort();
-        out += &format!(
-            "{:<24} {outcomes:?} in {} commits ({:.1} batches per commit) {:?}\n",
-            "server batches",
-            self.server.ingest_commits,
-            self.server.batches_per_commit,
-            self.server.serve_args
-        );
+        for (i, r) in self.replicas.iter().enumerate() {
+            let mut outcomes: Vec<_> = r.batches_by_outcome.iter().collect();
+            outcomes.sort();
+            out += &format!(
+                "{:<24} {outcomes:?} in {} commits ({:.1} batches per commit) {:?}\n",
+                if i == 0 {
+                    "server batches".to_owned()
+                } else {
+                    format!("replica {i} batches")
+                },
+                r.ingest_commits,
+                r.batches_per_commit,
+                r.serve_args
+            );
+        }
         out += &format!(
             "{:<24} {:.1} % of one core\n",
             "generator cpu", self.generator_cpu_percent
@@ -346,6 +352,7 @@ pub async fn compare(args: &BenchIngestArgs, postgres: &str) -> anyhow::Result<C
     } else {
         let mut one = args.clone();
         one.replicas = 1;
+        one.nats_url = None; // the baseline is one plain server, not a cluster member
         Some(run_on(&one, &Backend::Sqlite).await?)
     };
     let postgres = run_on(args, &Backend::Postgres(postgres.to_owned())).await?;
