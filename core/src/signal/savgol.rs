@@ -1,7 +1,12 @@
 //! Savitzky-Golay smoothing with scipy's default `mode='interp'` edges (thesis 3.3: order 6,
 //! window 101).
 
+use std::cell::RefCell;
+use std::sync::Arc;
+
 use nalgebra::DMatrix;
+use realfft::num_complex::Complex;
+use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
 
 use super::check_finite_samples;
 use crate::{LarError, Result};
@@ -110,13 +115,135 @@ impl SavitzkyGolay {
         }
         check_finite_samples("x", x)?;
 
-        convolve_even(&self.coeffs()[half..], x, out);
+        if w >= FFT_MIN_WINDOW {
+            self.convolve_fft(x, out);
+        } else {
+            convolve_even(&self.coeffs()[half..], x, out);
+        }
         let (head, tail) = (&x[..w], &x[n - w..]);
         for j in 0..half {
             out[j] = dot(self.row(j), head);
             out[n - half + j] = dot(self.row(w - half + j), tail);
         }
         Ok(())
+    }
+}
+
+/// Windows from which the interior convolution goes by FFT ([`SavitzkyGolay::convolve_fft`]):
+/// below, the direct [`convolve_even`] does fewer operations.
+const FFT_MIN_WINDOW: usize = 32;
+
+/// FFT length of the overlap-save blocks for long signals (each block gives
+/// `FFT_LEN - window + 1` outputs). Measured for window 101 on 60 000 samples (AVX2, best of
+/// 200): 512: 154 µs, 1024: 147–158 µs, 2048: 156 µs, 4096: 161 µs, 8192: 177 µs, 16384:
+/// 195 µs, against 292 µs for the direct [`convolve_even`]; on 600 000 samples 1024: 1.49 ms,
+/// 4096: 1.60 ms, direct 2.91 ms. (A longer block does fewer operations per output but leaves
+/// the L1 cache.)
+const FFT_LEN: usize = 1024;
+
+/// A real FFT pair of one length with the spectrum of one Savitzky-Golay kernel and the
+/// buffers of one block, cached per thread ([`FFT_CACHE`]).
+struct FftBlock {
+    window: usize,
+    polyorder: usize,
+    len: usize,
+    forward: Arc<dyn RealToComplex<f64>>,
+    inverse: Arc<dyn ComplexToReal<f64>>,
+    /// Spectrum of the kernel zero-padded to `len`, divided by `len` (the inverse transform is
+    /// unnormalised).
+    kernel: Vec<Complex<f64>>,
+    time: Vec<f64>,
+    spectrum: Vec<Complex<f64>>,
+    scratch: Vec<Complex<f64>>,
+}
+
+thread_local! {
+    /// Plans, kernel spectra and block buffers, by (window, polyorder, FFT length): built on a
+    /// thread's first smoothing with those settings and reused afterwards.
+    static FFT_CACHE: RefCell<(RealFftPlanner<f64>, Vec<FftBlock>)> =
+        RefCell::new((RealFftPlanner::new(), Vec::new()));
+}
+
+impl SavitzkyGolay {
+    /// The FFT length for `n` samples: [`FFT_LEN`], or for a shorter signal the least power of
+    /// two holding it (one block).
+    fn fft_len(&self, n: usize) -> usize {
+        n.next_power_of_two()
+            .min(FFT_LEN.max((2 * self.window).next_power_of_two()))
+    }
+
+    /// The interior outputs `out[half..n-half]` of [`convolve_even`] by overlap-save FFT
+    /// convolution: the same sums up to rounding (≈1e-16 of the signal's scale per
+    /// output, against the direct sum's own rounding of the same size).
+    fn convolve_fft(&self, x: &[f64], out: &mut [f64]) {
+        let (w, half, n) = (self.window, self.window / 2, x.len());
+        let len = self.fft_len(n);
+        FFT_CACHE.with(|cache| {
+            let (planner, blocks) = &mut *cache.borrow_mut();
+            let i = match blocks
+                .iter()
+                .position(|b| (b.window, b.polyorder, b.len) == (w, self.polyorder, len))
+            {
+                Some(i) => i,
+                None => {
+                    blocks.push(self.fft_block(planner, len));
+                    blocks.len() - 1
+                }
+            };
+            let b = &mut blocks[i];
+            // Block at `s` convolves x[s..s+len] (zero beyond n); its circular convolution is
+            // the linear one at t >= w - 1, i.e. outputs out[s+half..s+len-half].
+            let step = len - (w - 1);
+            let mut s = 0;
+            while s + w <= n {
+                let m = (n - s).min(len);
+                b.time[..m].copy_from_slice(&x[s..s + m]);
+                b.time[m..].fill(0.0);
+                b.forward
+                    .process_with_scratch(&mut b.time, &mut b.spectrum, &mut b.scratch)
+                    .expect("buffer lengths from the plan");
+                for (y, h) in b.spectrum.iter_mut().zip(&b.kernel) {
+                    *y *= h;
+                }
+                b.inverse
+                    .process_with_scratch(&mut b.spectrum, &mut b.time, &mut b.scratch)
+                    .expect("buffer lengths from the plan; real ends of a real spectrum");
+                let outs = m - (w - 1);
+                out[s + half..s + half + outs].copy_from_slice(&b.time[w - 1..w - 1 + outs]);
+                s += step;
+            }
+        });
+    }
+
+    fn fft_block(&self, planner: &mut RealFftPlanner<f64>, len: usize) -> FftBlock {
+        let forward = planner.plan_fft_forward(len);
+        let inverse = planner.plan_fft_inverse(len);
+        let mut time = forward.make_input_vec();
+        let mut kernel = forward.make_output_vec();
+        let mut scratch = forward.make_scratch_vec();
+        if scratch.len() < inverse.get_scratch_len() {
+            scratch = inverse.make_scratch_vec();
+        }
+        time[..self.window].copy_from_slice(self.coeffs());
+        forward
+            .process_with_scratch(&mut time, &mut kernel, &mut scratch)
+            .expect("buffer lengths from the plan");
+        let scale = 1.0 / len as f64;
+        for k in &mut kernel {
+            *k *= scale;
+        }
+        let spectrum = forward.make_output_vec();
+        FftBlock {
+            window: self.window,
+            polyorder: self.polyorder,
+            len,
+            forward,
+            inverse,
+            kernel,
+            time,
+            spectrum,
+            scratch,
+        }
     }
 }
 
@@ -291,6 +418,68 @@ mod tests {
             }
             assert_eq!(a, b);
         }
+    }
+
+    /// Interior outputs of the FFT path and of the direct FIR, and their largest difference
+    /// relative to the signal's scale.
+    fn fft_vs_direct(sg: &SavitzkyGolay, x: &[f64]) -> f64 {
+        let half = sg.window() / 2;
+        let (mut a, mut b) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+        sg.convolve_fft(x, &mut a);
+        convolve_even(&sg.coeffs()[half..], x, &mut b);
+        let scale = x.iter().map(|v| v.abs()).fold(0.0, f64::max);
+        a[half..x.len() - half]
+            .iter()
+            .zip(&b[half..x.len() - half])
+            .map(|(p, q)| (p - q).abs() / scale)
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn fft_convolution_equals_the_direct_fir_up_to_rounding() {
+        use rand::{Rng, SeedableRng};
+        use rand_distr::{Distribution, StandardNormal};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut worst = 0.0f64;
+        for &(w, p) in &[(101usize, 6usize), (33, 4), (201, 3)] {
+            let sg = SavitzkyGolay::new(w, p).expect("valid settings");
+            let len = sg.fft_len(1 << 40);
+            let step = len - (w - 1);
+            // Exactly the window, one more, around powers of two, exactly one, two and a bit
+            // blocks, and long signals.
+            let mut lengths = vec![w, w + 1, w + 2, 127, 128, 129, 255, 256, 257, 1000];
+            for k in [1, 2, 3] {
+                lengths.extend([
+                    k * step + w - 2,
+                    k * step + w - 1,
+                    k * step + w,
+                    k * len + 1,
+                ]);
+            }
+            lengths.extend([60_000, 60_001 + rng.random_range(0..len)]);
+            for &n in lengths.iter().filter(|&&n| n >= w) {
+                let noise: Vec<f64> = (0..n).map(|_| StandardNormal.sample(&mut rng)).collect();
+                // White noise, and a slow signal on a large offset with a little noise.
+                let offset: Vec<f64> = noise
+                    .iter()
+                    .enumerate()
+                    .map(|(i, e)| 250.0 + (i as f64 * 0.003).sin() + 1e-3 * e)
+                    .collect();
+                for x in [&noise, &offset] {
+                    let err = fft_vs_direct(&sg, x);
+                    assert!(err < 1e-13, "w={w} p={p} n={n}: {err:.2e}");
+                    worst = worst.max(err);
+                    // Through the public path too (edges included), equal to the direct one.
+                    let y = sg.apply(x).expect("long enough");
+                    let half = w / 2;
+                    let mut z = y.clone();
+                    convolve_even(&sg.coeffs()[half..], x, &mut z);
+                    assert_eq!(y[..half], z[..half]);
+                    assert_eq!(y[n - half..], z[n - half..]);
+                }
+            }
+        }
+        eprintln!("savgol FFT vs direct FIR: max difference {worst:.2e} of the signal's scale");
     }
 
     #[test]
