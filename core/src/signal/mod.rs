@@ -48,11 +48,48 @@ use crate::{LarError, Result};
 
 /// Reject the first non-finite sample of `x`, naming `field[index]`.
 pub(crate) fn check_finite_samples(field: &str, x: &[f64]) -> Result<()> {
+    // A branch-free test per chunk (all exponent bits set: infinite or NaN), which vectorises,
+    // unlike the early-exit search below (only run when some sample is not finite).
+    const EXPONENT: u64 = 0x7ff0_0000_0000_0000;
+    let all_finite = |c: &[f64]| {
+        c.iter().fold(0u64, |acc, v| {
+            acc | u64::from(v.to_bits() & EXPONENT == EXPONENT)
+        }) == 0
+    };
+    if x.chunks(1024).all(all_finite) {
+        return Ok(());
+    }
     match x.iter().position(|v| !v.is_finite()) {
         None => Ok(()),
         Some(i) => Err(LarError::invalid(
             field,
             format!("sample {i} must be finite, got {}", x[i]),
         )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::check_finite_samples;
+
+    #[test]
+    fn check_finite_samples_names_the_first_non_finite_sample() {
+        let mut x = vec![1.5; 3000];
+        assert!(check_finite_samples("x", &x).is_ok());
+        assert!(check_finite_samples("x", &[]).is_ok());
+        for (i, bad) in [
+            (0, f64::NAN),
+            (1023, f64::INFINITY),
+            (2999, f64::NEG_INFINITY),
+        ] {
+            // A later non-finite sample too: the first is named.
+            let later = (i + 7).min(x.len() - 1);
+            x[later] = f64::NAN;
+            x[i] = bad;
+            let e = check_finite_samples("x", &x).expect_err("not finite");
+            assert!(e.to_string().contains(&format!("sample {i} ")), "{e}");
+            x[later] = f64::MAX;
+            x[i] = f64::MIN_POSITIVE;
+        }
     }
 }
