@@ -23,9 +23,10 @@
 //! 40-digit filtfilt) this module is within ~1e-13.
 //!
 //! Cost on 60 000 samples (release build for baseline x86-64, running with AVX, which is
-//! detected at run time and gives the same results as without): SG 101/6 ≈ 0.15 ms (overlap-save
-//! FFT convolution, `realfft`, blocks of 1024; the direct blocked even-kernel FIR it replaced
-//! for windows ≥ 32 took 0.29 ms, and agrees with it to ~2e-15 of the signal's scale), `filtfilt` ≈ 0.14 ms
+//! detected at run time and gives the same results as without): SG 101/6 ≈ 0.13 ms
+//! (overlap-save FFT convolution, `rustfft`, blocks of 1024, two per complex transform; the
+//! direct blocked even-kernel FIR it replaced for windows ≥ 32 took 0.29 ms, and agrees with it
+//! to ~2e-15 of the signal's scale), `filtfilt` ≈ 0.14 ms
 //! (block-parallel passes, see `lanes`), [`ButterworthState::step`] ≈ 5 ns.
 //!
 //! Hand-written, not `sci-rs`: its `savgol_filter_dyn` pads with the nearest edge value instead

@@ -5,8 +5,8 @@ use std::cell::RefCell;
 use std::sync::Arc;
 
 use nalgebra::DMatrix;
-use realfft::num_complex::Complex;
-use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
+use rustfft::num_complex::Complex;
+use rustfft::{Fft, FftPlanner};
 
 use super::check_finite_samples;
 use crate::{LarError, Result};
@@ -134,34 +134,35 @@ impl SavitzkyGolay {
 const FFT_MIN_WINDOW: usize = 32;
 
 /// FFT length of the overlap-save blocks for long signals (each block gives
-/// `FFT_LEN - window + 1` outputs). Measured for window 101 on 60 000 samples (AVX2, best of
-/// 200): 512: 154 µs, 1024: 147–158 µs, 2048: 156 µs, 4096: 161 µs, 8192: 177 µs, 16384:
-/// 195 µs, against 292 µs for the direct [`convolve_even`]; on 600 000 samples 1024: 1.49 ms,
-/// 4096: 1.60 ms, direct 2.91 ms. (A longer block does fewer operations per output but leaves
-/// the L1 cache.)
+/// `FFT_LEN - window + 1` outputs, two blocks per complex transform). Measured for window 101
+/// (AVX2, best of 200) on 60 000 samples: 256: 144 µs, 512: 124 µs, 1024: 126 µs, 2048:
+/// 131 µs, 4096: 160 µs, 8192: 159 µs; on 600 000 samples 512: 1.21 ms, 1024: 1.23 ms, 2048:
+/// 1.25 ms. The direct [`convolve_even`] takes 292 µs and 2.91 ms, a real FFT (`realfft`,
+/// one block per transform) 147 µs and 1.49 ms at 1024 (its pre- and post-processing cost
+/// more than the larger complex transform). A longer block does fewer operations per output
+/// but leaves the L1 cache.
 const FFT_LEN: usize = 1024;
 
-/// A real FFT pair of one length with the spectrum of one Savitzky-Golay kernel and the
+/// A complex FFT pair of one length with the spectrum of one Savitzky-Golay kernel and the
 /// buffers of one block, cached per thread ([`FFT_CACHE`]).
 struct FftBlock {
     window: usize,
     polyorder: usize,
     len: usize,
-    forward: Arc<dyn RealToComplex<f64>>,
-    inverse: Arc<dyn ComplexToReal<f64>>,
+    forward: Arc<dyn Fft<f64>>,
+    inverse: Arc<dyn Fft<f64>>,
     /// Spectrum of the kernel zero-padded to `len`, divided by `len` (the inverse transform is
     /// unnormalised).
     kernel: Vec<Complex<f64>>,
-    time: Vec<f64>,
-    spectrum: Vec<Complex<f64>>,
+    buf: Vec<Complex<f64>>,
     scratch: Vec<Complex<f64>>,
 }
 
 thread_local! {
     /// Plans, kernel spectra and block buffers, by (window, polyorder, FFT length): built on a
     /// thread's first smoothing with those settings and reused afterwards.
-    static FFT_CACHE: RefCell<(RealFftPlanner<f64>, Vec<FftBlock>)> =
-        RefCell::new((RealFftPlanner::new(), Vec::new()));
+    static FFT_CACHE: RefCell<(FftPlanner<f64>, Vec<FftBlock>)> =
+        RefCell::new((FftPlanner::new(), Vec::new()));
 }
 
 impl SavitzkyGolay {
@@ -173,8 +174,11 @@ impl SavitzkyGolay {
     }
 
     /// The interior outputs `out[half..n-half]` of [`convolve_even`] by overlap-save FFT
-    /// convolution: the same sums up to rounding (≈1e-16 of the signal's scale per
-    /// output, against the direct sum's own rounding of the same size).
+    /// convolution: the same sums up to rounding (≈1e-15 of the signal's scale per output).
+    ///
+    /// Two blocks go through one complex transform, one as the real part and one as the
+    /// imaginary part: the kernel is real, so the two convolutions stay apart (and no
+    /// real-FFT pre- and post-processing is needed).
     fn convolve_fft(&self, x: &[f64], out: &mut [f64]) {
         let (w, half, n) = (self.window, self.window / 2, x.len());
         let len = self.fft_len(n);
@@ -191,48 +195,54 @@ impl SavitzkyGolay {
                 }
             };
             let b = &mut blocks[i];
-            // Block at `s` convolves x[s..s+len] (zero beyond n); its circular convolution is
-            // the linear one at t >= w - 1, i.e. outputs out[s+half..s+len-half].
+            // The block at `s` convolves x[s..s+len] (zero beyond n); its circular convolution
+            // is the linear one at t >= w - 1, i.e. outputs out[s+half..s+len-half].
             let step = len - (w - 1);
+            let samples = |s: usize| if s + w <= n { (n - s).min(len) } else { 0 };
             let mut s = 0;
             while s + w <= n {
-                let m = (n - s).min(len);
-                b.time[..m].copy_from_slice(&x[s..s + m]);
-                b.time[m..].fill(0.0);
-                b.forward
-                    .process_with_scratch(&mut b.time, &mut b.spectrum, &mut b.scratch)
-                    .expect("buffer lengths from the plan");
-                for (y, h) in b.spectrum.iter_mut().zip(&b.kernel) {
+                let (s2, m1) = (s + step, samples(s));
+                let m2 = samples(s2);
+                for (t, z) in b.buf.iter_mut().enumerate() {
+                    let re = if t < m1 { x[s + t] } else { 0.0 };
+                    let im = if t < m2 { x[s2 + t] } else { 0.0 };
+                    *z = Complex::new(re, im);
+                }
+                b.forward.process_with_scratch(&mut b.buf, &mut b.scratch);
+                for (y, h) in b.buf.iter_mut().zip(&b.kernel) {
                     *y *= h;
                 }
-                b.inverse
-                    .process_with_scratch(&mut b.spectrum, &mut b.time, &mut b.scratch)
-                    .expect("buffer lengths from the plan; real ends of a real spectrum");
-                let outs = m - (w - 1);
-                out[s + half..s + half + outs].copy_from_slice(&b.time[w - 1..w - 1 + outs]);
-                s += step;
+                b.inverse.process_with_scratch(&mut b.buf, &mut b.scratch);
+                let valid = &b.buf[w - 1..];
+                for (o, z) in out[s + half..s + half + m1 + 1 - w].iter_mut().zip(valid) {
+                    *o = z.re;
+                }
+                if m2 > 0 {
+                    for (o, z) in out[s2 + half..s2 + half + m2 + 1 - w].iter_mut().zip(valid) {
+                        *o = z.im;
+                    }
+                }
+                s = s2 + step;
             }
         });
     }
 
-    fn fft_block(&self, planner: &mut RealFftPlanner<f64>, len: usize) -> FftBlock {
+    fn fft_block(&self, planner: &mut FftPlanner<f64>, len: usize) -> FftBlock {
         let forward = planner.plan_fft_forward(len);
         let inverse = planner.plan_fft_inverse(len);
-        let mut time = forward.make_input_vec();
-        let mut kernel = forward.make_output_vec();
-        let mut scratch = forward.make_scratch_vec();
-        if scratch.len() < inverse.get_scratch_len() {
-            scratch = inverse.make_scratch_vec();
-        }
-        time[..self.window].copy_from_slice(self.coeffs());
-        forward
-            .process_with_scratch(&mut time, &mut kernel, &mut scratch)
-            .expect("buffer lengths from the plan");
+        let scratch_len = forward
+            .get_inplace_scratch_len()
+            .max(inverse.get_inplace_scratch_len());
+        let mut scratch = vec![Complex::new(0.0, 0.0); scratch_len];
         let scale = 1.0 / len as f64;
+        let mut kernel = vec![Complex::new(0.0, 0.0); len];
+        for (k, &c) in kernel.iter_mut().zip(self.coeffs()) {
+            k.re = c;
+        }
+        forward.process_with_scratch(&mut kernel, &mut scratch);
         for k in &mut kernel {
             *k *= scale;
         }
-        let spectrum = forward.make_output_vec();
         FftBlock {
             window: self.window,
             polyorder: self.polyorder,
@@ -240,8 +250,7 @@ impl SavitzkyGolay {
             forward,
             inverse,
             kernel,
-            time,
-            spectrum,
+            buf: vec![Complex::new(0.0, 0.0); len],
             scratch,
         }
     }
