@@ -35,14 +35,24 @@ pub fn take(capacity: usize) -> Vec<f64> {
     kept.unwrap_or_else(|| Vec::with_capacity(capacity))
 }
 
-/// Keep `buffer` for a later [`take`] on this thread (or free it, past the limits).
+/// Keep `buffer` for a later [`take`] on this thread. Past the limits the smallest kept
+/// buffers are freed first (and `buffer` itself if it alone is over [`MAX_KEPT_BYTES`]): after
+/// short records, those of a longer one must still be kept, or each of its identifications
+/// would page-fault all its buffers in again.
 pub fn give(mut buffer: Vec<f64>) {
     buffer.clear();
+    if buffer.capacity() * 8 > MAX_KEPT_BYTES {
+        return;
+    }
     FREE.with(|free| {
         let mut free = free.borrow_mut();
-        let bytes: usize = free.iter().map(|v| v.capacity() * 8).sum();
-        if free.len() < MAX_KEPT && bytes + buffer.capacity() * 8 <= MAX_KEPT_BYTES {
-            free.push(buffer);
+        free.push(buffer);
+        let mut bytes: usize = free.iter().map(|v| v.capacity() * 8).sum();
+        while free.len() > MAX_KEPT || bytes > MAX_KEPT_BYTES {
+            let smallest = (0..free.len())
+                .min_by_key(|&i| free[i].capacity())
+                .expect("over the limits, so not empty");
+            bytes -= free.swap_remove(smallest).capacity() * 8;
         }
     });
 }
@@ -69,5 +79,30 @@ mod tests {
             let bytes: usize = f.borrow().iter().map(|v| v.capacity() * 8).sum();
             assert!(bytes <= MAX_KEPT_BYTES);
         });
+    }
+
+    #[test]
+    fn past_the_limits_the_smallest_buffers_go_first() {
+        for _ in 0..MAX_KEPT {
+            give(Vec::with_capacity(16));
+        }
+        give(Vec::with_capacity(4096));
+        FREE.with(|f| {
+            let f = f.borrow();
+            assert_eq!(f.len(), MAX_KEPT);
+            assert!(f.iter().any(|v| v.capacity() >= 4096));
+        });
+        // Bytes: two buffers of 3/8 of the limit are kept, a third evicts the smallest.
+        let big = MAX_KEPT_BYTES * 3 / 8 / 8;
+        for _ in 0..3 {
+            give(Vec::with_capacity(big));
+        }
+        FREE.with(|f| {
+            let f = f.borrow();
+            let bytes: usize = f.iter().map(|v| v.capacity() * 8).sum();
+            assert!(bytes <= MAX_KEPT_BYTES && f.len() <= MAX_KEPT);
+            assert_eq!(f.iter().filter(|v| v.capacity() >= big).count(), 2);
+        });
+        assert!(take(big).capacity() >= big);
     }
 }
