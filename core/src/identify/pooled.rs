@@ -625,12 +625,6 @@ pub fn pooled_estimate(
     // Cluster bootstrap: replicate weights (multiplicities) times per-window sums.
     let reps = cfg.bootstrap_replicates;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.bootstrap_seed);
-    let mut weights = vec![vec![0.0f64; n_w]; reps];
-    for w in &mut weights {
-        for _ in 0..n_w {
-            w[rng.random_range(0..n_w)] += 1.0;
-        }
-    }
     // The replicates in parallel, each its own weighted sum of the window rows and its own
     // model selection (deterministic: no replicate depends on another or on the thread count).
     // A replicate sums only the columns the model selection reads ([`solve`], [`best_delay`]:
@@ -649,17 +643,26 @@ pub fn pooled_estimate(
         })
         .collect();
     // Each replicate's drawn windows and multiplicities, in window order (the zero weights
-    // skipped without a branch per window in the sums).
-    let drawn: Vec<Vec<(usize, f64)>> = weights
-        .iter()
-        .map(|w| {
-            w.iter()
-                .enumerate()
-                .filter(|&(_, &t)| t != 0.0)
-                .map(|(i, &t)| (i, t))
-                .collect()
-        })
-        .collect();
+    // skipped without a branch per window in the sums), all replicates in one flat list of
+    // 8-byte pairs: replicate r is `drawn[starts[r]..starts[r + 1]]` (a 10-minute session's
+    // 1000 replicates of ~250 windows would take 2 MB as dense weights).
+    let mut counts = vec![0u32; n_w];
+    let mut drawn: Vec<(u32, u32)> = Vec::with_capacity(reps * n_w * 2 / 3);
+    let mut starts = Vec::with_capacity(reps + 1);
+    starts.push(0);
+    for _ in 0..reps {
+        counts.fill(0);
+        for _ in 0..n_w {
+            counts[rng.random_range(0..n_w)] += 1;
+        }
+        drawn.extend(
+            (0u32..)
+                .zip(&counts)
+                .filter(|&(_, &t)| t != 0)
+                .map(|(i, &t)| (i, t)),
+        );
+        starts.push(drawn.len());
+    }
     let rows: Vec<f64> = stats
         .iter()
         .flat_map(|row| live.iter().map(|&j| row[j]))
@@ -669,7 +672,7 @@ pub fn pooled_estimate(
         .map_init(
             || (vec![0.0; live.len()], vec![0.0; cols]),
             |(sums, row), r| {
-                sums::weighted_rows(&rows, live.len(), &drawn[r], sums);
+                sums::weighted_rows(&rows, live.len(), &drawn[starts[r]..starts[r + 1]], sums);
                 for (&j, &v) in live.iter().zip(sums.iter()) {
                     row[j] = v;
                 }

@@ -126,18 +126,19 @@ const BLOCK: usize = 32;
 /// `out[j] = Σ_w t_w · rows[w · cols + j]` over the `(w, t_w)` of `drawn` in order (the
 /// windows a bootstrap replicate drew, with their multiplicities; `rows` holds one row of
 /// `cols` values per window, `out` has `cols`).
-pub(super) fn weighted_rows(rows: &[f64], cols: usize, drawn: &[(usize, f64)], out: &mut [f64]) {
-    with_avx!(weighted_rows_avx, weighted_rows_kernel(rows: &[f64], cols: usize, drawn: &[(usize, f64)], out: &mut [f64]) -> ())
+pub(super) fn weighted_rows(rows: &[f64], cols: usize, drawn: &[(u32, u32)], out: &mut [f64]) {
+    with_avx!(weighted_rows_avx, weighted_rows_kernel(rows: &[f64], cols: usize, drawn: &[(u32, u32)], out: &mut [f64]) -> ())
 }
 
 #[inline(always)]
-fn weighted_rows_kernel(rows: &[f64], cols: usize, drawn: &[(usize, f64)], out: &mut [f64]) {
+fn weighted_rows_kernel(rows: &[f64], cols: usize, drawn: &[(u32, u32)], out: &mut [f64]) {
     let out = &mut out[..cols];
     let full = cols / BLOCK;
     for b in 0..full {
         let j0 = b * BLOCK;
         let mut acc = [0.0f64; BLOCK];
         for &(w, t) in drawn {
+            let (w, t) = (w as usize, f64::from(t));
             let row = &rows[w * cols + j0..w * cols + j0 + BLOCK];
             for k in 0..BLOCK {
                 acc[k] += t * row[k];
@@ -149,6 +150,7 @@ fn weighted_rows_kernel(rows: &[f64], cols: usize, drawn: &[(usize, f64)], out: 
     let tail = &mut out[j0..];
     tail.fill(0.0);
     for &(w, t) in drawn {
+        let (w, t) = (w as usize, f64::from(t));
         let row = &rows[w * cols + j0..(w + 1) * cols];
         for (acc, v) in tail.iter_mut().zip(row) {
             *acc += t * v;
@@ -221,11 +223,10 @@ mod tests {
                 }
             }
         }
-        let drawn: Vec<(usize, f64)> = weights
-            .iter()
-            .enumerate()
-            .filter(|&(_, &t)| t != 0.0)
-            .map(|(w, &t)| (w, t))
+        let drawn: Vec<(u32, u32)> = (0u32..)
+            .zip(weights)
+            .filter(|&(_, t)| t != 0.0)
+            .map(|(w, t)| (w, t as u32))
             .collect();
         let mut out = vec![f64::NAN; cols];
         weighted_rows(&rows, cols, &drawn, &mut out);

@@ -87,22 +87,25 @@ fn median(sorted: &[f64]) -> f64 {
     }
 }
 
-/// Our identification of `session` with `method`, `repeat` times: median, min and mean wall
-/// time.
+/// Our identification of `session` with `method`: one untimed warm-up call (its time reported
+/// as `first_s`: the thread's scratch buffers, FFT plans and rayon's pool are set up there),
+/// then `repeat` timed calls: their median, min and mean wall time.
 fn time_ours(session: &Session, method: Method, repeat: usize) -> Result<(Value, Value), CliError> {
     let cfg = IdentifyConfig::default();
+    let start = Instant::now();
+    let mut result = identify_session(session, method, &cfg)?;
+    let first_s = start.elapsed().as_secs_f64();
     let mut times = Vec::with_capacity(repeat);
-    let mut result = None;
     for _ in 0..repeat {
         let start = Instant::now();
-        let r = identify_session(session, method, &cfg)?;
+        result = identify_session(session, method, &cfg)?;
         times.push(start.elapsed().as_secs_f64());
-        result = Some(r);
     }
     let mean = times.iter().sum::<f64>() / times.len() as f64;
     times.sort_by(f64::total_cmp);
     Ok((
         json!({
+            "first_s": first_s,
             "median_s": median(&times),
             "min_s": times[0],
             "mean_s": mean,
@@ -111,8 +114,9 @@ fn time_ours(session: &Session, method: Method, repeat: usize) -> Result<(Value,
     ))
 }
 
-/// The peer on `input`, `repeat` times: its mean time per identification and its axes.
-fn time_peer(
+/// One run of the peer on `input` with `--repeat repeat`: its mean time per identification and
+/// its axes.
+fn run_peer(
     args: &BenchArgs,
     peer: &Path,
     input: &Path,
@@ -149,8 +153,28 @@ fn time_peer(
     ))
 }
 
-/// One session: both our methods and the peer, with the speed-ups (peer mean / our mean, the
-/// peer reporting its mean).
+/// The peer timed as ours is: its mean over `repeat` calls after a first one. The script
+/// reports only the mean over all its calls, so it runs twice, with `--repeat 1` (the first
+/// call, `first_s`) and with `--repeat repeat + 1`; the calls after the first took
+/// `(repeat + 1)·mean − first` together.
+fn time_peer(
+    args: &BenchArgs,
+    peer: &Path,
+    input: &Path,
+    repeat: usize,
+) -> Result<(Value, Value), CliError> {
+    let (first_s, _) = run_peer(args, peer, input, 1)?;
+    let (all_mean_s, axes) = run_peer(args, peer, input, repeat + 1)?;
+    let mean_s = (((repeat + 1) as f64) * all_mean_s - first_s) / repeat as f64;
+    Ok((
+        json!({"first_s": first_s, "mean_s": mean_s, "mean_with_first_s": all_mean_s}),
+        axes,
+    ))
+}
+
+/// One session: both our methods and the peer, with the speed-ups: the peer's mean over the
+/// calls after its first / our mean over the calls after our first (both sides warmed up the
+/// same way; the first calls are reported beside them).
 fn bench_one(
     args: &BenchArgs,
     peer: &Path,
@@ -164,7 +188,11 @@ fn bench_one(
     let samples = session.axes.first().map_or(0, |a| a.position_m.len());
     let (thesis, thesis_axes) = time_ours(&session, Method::Thesis, repeat)?;
     let (pooled, pooled_axes) = time_ours(&session, Method::Pooled, repeat)?;
-    let (peer_s, peer_axes) = time_peer(args, peer, input, repeat)?;
+    let (peer_times, peer_axes) = time_peer(args, peer, input, repeat)?;
+    let peer_s = peer_times
+        .get("mean_s")
+        .and_then(Value::as_f64)
+        .unwrap_or(f64::NAN);
     let peak = peak_rss_in_child(input)?;
     let with_peak = |mut ours: Value, method: Method| {
         if let Some(o) = ours.as_object_mut() {
@@ -184,6 +212,11 @@ fn bench_one(
             .and_then(Value::as_f64)
             .map(|t| peer_s / t)
     };
+    let peer_first_s = peer_times.get("first_s").and_then(Value::as_f64);
+    let first_speedup = |ours: &Value| {
+        let t = ours.get("first_s").and_then(Value::as_f64)?;
+        Some(peer_first_s? / t)
+    };
     Ok(json!({
         "input": label,
         "samples": samples,
@@ -191,7 +224,12 @@ fn bench_one(
         "thesis": thesis,
         "pooled": pooled,
         "peer_mean_s": peer_s,
+        "peer": peer_times,
         "speedup": {"thesis": speedup(&thesis), "pooled": speedup(&pooled)},
+        "speedup_first_call": {
+            "thesis": first_speedup(&thesis),
+            "pooled": first_speedup(&pooled),
+        },
         "axes": {"thesis": thesis_axes, "pooled": pooled_axes, "peer": peer_axes},
     }))
 }
