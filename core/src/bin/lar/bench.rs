@@ -23,8 +23,8 @@ pub struct BenchArgs {
     /// Session lengths to simulate, minutes (comma-separated).
     #[arg(long, value_delimiter = ',', default_value = "1,2,5,10")]
     pub minutes: Vec<f64>,
-    /// Repetitions of each identification on a 1-minute session (ours and the peer's); a
-    /// session of m minutes gets `max(3, repeat / m)`.
+    /// Timed repetitions of each identification on a 1-minute session (ours and the peer's,
+    /// after one untimed call each); a session of m minutes gets `max(8, repeat / m)`.
     #[arg(long, default_value_t = 20)]
     pub repeat: usize,
     /// Peer script; default `../shared/peer/identify_scipy.py` relative to the workspace root
@@ -336,7 +336,7 @@ pub fn run(args: &BenchArgs) -> Result<Value, CliError> {
             let path = std::env::temp_dir()
                 .join(format!("lar-bench-{}-{minutes}min.csv", std::process::id()));
             simulate_in_child(60.0 * minutes, &path)?;
-            let repeat = ((args.repeat as f64 / minutes).round() as usize).max(3);
+            let repeat = ((args.repeat as f64 / minutes).round() as usize).max(8.min(args.repeat));
             let run = bench_one(
                 args,
                 &peer,
