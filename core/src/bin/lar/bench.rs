@@ -24,7 +24,7 @@ pub struct BenchArgs {
     #[arg(long, value_delimiter = ',', default_value = "1,2,5,10")]
     pub minutes: Vec<f64>,
     /// Timed repetitions of each identification on a 1-minute session (ours and the peer's,
-    /// after one untimed call each); a session of m minutes gets `max(8, repeat / m)`.
+    /// after one untimed call each); a session of m minutes gets `max(min(8, repeat), repeat / m)`.
     #[arg(long, default_value_t = 20)]
     pub repeat: usize,
     /// Peer script; default `../shared/peer/identify_scipy.py` relative to the workspace root
@@ -165,7 +165,14 @@ fn time_peer(
 ) -> Result<(Value, Value), CliError> {
     let (first_s, _) = run_peer(args, peer, input, 1)?;
     let (all_mean_s, axes) = run_peer(args, peer, input, repeat + 1)?;
-    let mean_s = (((repeat + 1) as f64) * all_mean_s - first_s) / repeat as f64;
+    let after_first_s = (((repeat + 1) as f64) * all_mean_s - first_s) / repeat as f64;
+    // Two separate runs: a first call slower in the first run than in the second could make
+    // the difference meaningless; then the plain mean stands.
+    let mean_s = if after_first_s > 0.0 {
+        after_first_s
+    } else {
+        all_mean_s
+    };
     Ok((
         json!({"first_s": first_s, "mean_s": mean_s, "mean_with_first_s": all_mean_s}),
         axes,
