@@ -198,28 +198,7 @@ pub async fn finish_with_prescription(
         if still_pending.is_none() {
             return Ok(None);
         }
-        let version: i64 = sqlx::query_scalar(
-            "SELECT COALESCE(MAX(version), 0) + 1 AS v FROM prescriptions WHERE patient_id = $1",
-        )
-        .bind(p.patient_id)
-        .fetch_one(&mut *tx)
-        .await?;
-        let passive = i64::from(p.passive);
-        let prescription_id: i64 = sqlx::query_scalar(
-        "INSERT INTO prescriptions (patient_id, task_id, version, status, impedance, z_d, source_session_id, passive, zeta_min, created_by, created_ms) VALUES ($1, $2, $3, 'proposed', $4, $5, $6, $7, $8, $9, $10) RETURNING id",
-    )
-    .bind(p.patient_id)
-    .bind(p.task_id)
-    .bind(version)
-    .bind(p.impedance)
-    .bind(p.z_d)
-    .bind(p.source_session_id)
-    .bind(passive)
-    .bind(p.zeta_min)
-    .bind(p.created_by)
-    .bind(now_ms)
-        .fetch_one(&mut *tx)
-        .await?;
+        let prescription_id = super::prescriptions::insert_proposed!(tx, p, now_ms);
         sqlx::query(
         "UPDATE identification_jobs SET status = 'done', prescription_id = $1, derivation = $2, finished_ms = $3 WHERE session_id = $4 AND status = 'pending'",
     )

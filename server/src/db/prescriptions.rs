@@ -35,33 +35,46 @@ pub struct NewPrescription<'a> {
     pub created_by: i64,
 }
 
+/// Inside a write transaction `$tx` (either backend, in an [`on_pool!`] arm): file the proposed
+/// prescription `$p` as its patient's next version, evaluating to its id. `?` propagates the
+/// errors. Shared by [`create`] and the identification job's result
+/// (`identification_jobs::finish_with_prescription`), which must file it in the same
+/// transaction as the job's state.
+macro_rules! insert_proposed {
+    ($tx:ident, $p:expr, $now_ms:expr) => {{
+        let p: &$crate::db::prescriptions::NewPrescription<'_> = $p;
+        let version: i64 = sqlx::query_scalar(
+            "SELECT COALESCE(MAX(version), 0) + 1 AS v FROM prescriptions WHERE patient_id = $1",
+        )
+        .bind(p.patient_id)
+        .fetch_one(&mut *$tx)
+        .await?;
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO prescriptions (patient_id, task_id, version, status, impedance, z_d, source_session_id, passive, zeta_min, created_by, created_ms) VALUES ($1, $2, $3, 'proposed', $4, $5, $6, $7, $8, $9, $10) RETURNING id",
+        )
+        .bind(p.patient_id)
+        .bind(p.task_id)
+        .bind(version)
+        .bind(p.impedance)
+        .bind(p.z_d)
+        .bind(p.source_session_id)
+        .bind(i64::from(p.passive))
+        .bind(p.zeta_min)
+        .bind(p.created_by)
+        .bind($now_ms)
+        .fetch_one(&mut *$tx)
+        .await?;
+        id
+    }};
+}
+pub(crate) use insert_proposed;
+
 /// File a proposed prescription as the patient's next version.
 pub async fn create(db: &Db, p: &NewPrescription<'_>, now_ms: i64) -> sqlx::Result<i64> {
     let turn = db.writing().await;
     on_pool!(turn.pool(), |db| {
         let mut tx = db.begin_write().await?;
-        let version: i64 = sqlx::query_scalar(
-            "SELECT COALESCE(MAX(version), 0) + 1 AS v FROM prescriptions WHERE patient_id = $1",
-        )
-        .bind(p.patient_id)
-        .fetch_one(&mut *tx)
-        .await?;
-        let passive = i64::from(p.passive);
-        let id: i64 = sqlx::query_scalar(
-        "INSERT INTO prescriptions (patient_id, task_id, version, status, impedance, z_d, source_session_id, passive, zeta_min, created_by, created_ms) VALUES ($1, $2, $3, 'proposed', $4, $5, $6, $7, $8, $9, $10) RETURNING id",
-    )
-    .bind(p.patient_id)
-    .bind(p.task_id)
-    .bind(version)
-    .bind(p.impedance)
-    .bind(p.z_d)
-    .bind(p.source_session_id)
-    .bind(passive)
-    .bind(p.zeta_min)
-    .bind(p.created_by)
-    .bind(now_ms)
-        .fetch_one(&mut *tx)
-        .await?;
+        let id = insert_proposed!(tx, p, now_ms);
         tx.commit().await?;
         Ok(id)
     })
