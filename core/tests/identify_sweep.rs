@@ -84,3 +84,77 @@ fn sweep_rejects_an_empty_seed_range_naming_the_field() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("last"), "{err}");
 }
+
+fn sweep_with(extra: &[&str]) -> (bool, Value, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_lar"))
+        .args(["sweep", "--first", "1", "--last", "3"])
+        .args(extra)
+        .output()
+        .expect("the lar binary runs");
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    let v = if out.status.success() {
+        serde_json::from_slice(&out.stdout).expect("stdout is JSON")
+    } else {
+        Value::Null
+    };
+    (out.status.success(), v, stderr)
+}
+
+#[test]
+fn sweep_options_reach_the_estimator_and_are_reported() {
+    let (ok, v, err) = sweep_with(&[
+        "--voluntary",
+        "0.25",
+        "--window-ms",
+        "1200",
+        "--trend",
+        "--cutoff-hz",
+        "6",
+        "--fixed-delay-ms",
+        "180",
+    ]);
+    assert!(ok, "{err}");
+    let pooled = &v["pooled"];
+    assert_eq!(pooled["window_ms"], 1200);
+    assert_eq!(pooled["per_window_trend"], true);
+    assert_eq!(
+        (
+            pooled["delay_min_ms"].clone(),
+            pooled["delay_max_ms"].clone()
+        ),
+        (180.into(), 180.into())
+    );
+    assert_eq!(v["preprocess"]["cutoff_hz"], 6.0);
+    // The options change the estimate: the errors differ from the defaults' on the same seeds.
+    let (_, defaults, _) = sweep_with(&["--voluntary", "0.25"]);
+    assert_ne!(v["per_seed"], defaults["per_seed"]);
+    let rms = v["summary"]["y"]["rms_abs"]["m"].as_f64().expect("rms");
+    let worst = v["summary"]["y"]["worst"]["m"]
+        .as_f64()
+        .expect("worst")
+        .abs();
+    assert!(rms > 0.0 && rms <= worst, "{}", v["summary"]);
+    let (_, none, _) = sweep_with(&["--no-whitening"]);
+    assert!(none["pooled"]["drift_corner_hz"].is_null());
+}
+
+#[test]
+fn sweep_rejects_bad_options_naming_the_option_and_its_limit() {
+    for (args, field, limit) in [
+        (
+            &["--fixed-delay-ms", "900"][..],
+            "fixed_delay_ms",
+            "[1, 799]",
+        ),
+        (&["--window-ms", "1"][..], "window_ms", ">= 2"),
+        (&["--cutoff-hz", "0"][..], "cutoff_hz", "> 0"),
+        (&["--drift-corner-hz=-1"][..], "drift_corner_hz", ">= 0"),
+    ] {
+        let (ok, _, err) = sweep_with(args);
+        assert!(!ok, "{args:?} accepted");
+        assert!(
+            err.contains(field) && err.contains(limit),
+            "{args:?}: {err}"
+        );
+    }
+}

@@ -30,6 +30,72 @@ pub struct SweepArgs {
     pub delay_ms: f64,
     #[arg(long, value_enum, default_value = "pooled")]
     pub method: MethodArg,
+    /// Pooled estimator: window after each onset, ms (default 800).
+    #[arg(long)]
+    pub window_ms: Option<u32>,
+    /// Pooled estimator: give every window its own linear trend too.
+    #[arg(long)]
+    pub trend: bool,
+    /// Low-pass corner of the preprocessing (both methods), Hz (default the thesis's 5).
+    #[arg(long)]
+    pub cutoff_hz: Option<f64>,
+    /// Pooled estimator: corner of the drift whitening, Hz (0 = random-walk drift, the
+    /// default).
+    #[arg(long, conflicts_with = "no_whitening")]
+    pub drift_corner_hz: Option<f64>,
+    /// Pooled estimator: no drift whitening at all.
+    #[arg(long)]
+    pub no_whitening: bool,
+    /// Pooled estimator: take the correction's delay as known (ms) instead of searching it.
+    #[arg(long)]
+    pub fixed_delay_ms: Option<u32>,
+}
+
+/// The identification settings the sweep's options describe (defaults where not given); errors
+/// name the option and its limit.
+fn config(args: &SweepArgs) -> Result<IdentifyConfig, LarError> {
+    let mut cfg = IdentifyConfig::default();
+    if let Some(w) = args.window_ms {
+        if w < 2 {
+            return Err(LarError::invalid(
+                "window_ms",
+                format!("must be >= 2 ms, got {w}"),
+            ));
+        }
+        cfg.pooled.window_ms = w;
+    }
+    cfg.pooled.per_window_trend |= args.trend;
+    if let Some(fc) = args.cutoff_hz {
+        lar_core::error::positive("cutoff_hz", fc)?;
+        cfg.preprocess.cutoff_hz = fc;
+    }
+    if let Some(corner) = args.drift_corner_hz {
+        lar_core::error::non_negative("drift_corner_hz", corner)?;
+        cfg.pooled.drift_corner_hz = Some(corner);
+    }
+    if args.no_whitening {
+        cfg.pooled.drift_corner_hz = None;
+    }
+    if let Some(d) = args.fixed_delay_ms {
+        let window = cfg.pooled.window_ms;
+        if !(1..window).contains(&d) {
+            return Err(LarError::invalid(
+                "fixed_delay_ms",
+                format!(
+                    "must be in [1, {}] ms (inside the window), got {d}",
+                    window - 1
+                ),
+            ));
+        }
+        cfg.pooled.delay_min_ms = d;
+        cfg.pooled.delay_max_ms = d;
+    }
+    Ok(cfg)
+}
+
+/// Root mean square of `errors`.
+fn rms(errors: &[f64]) -> f64 {
+    (errors.iter().map(|e| e * e).sum::<f64>() / errors.len().max(1) as f64).sqrt()
 }
 
 fn median_worst(errors: &mut [f64]) -> (f64, f64) {
@@ -48,7 +114,7 @@ pub fn run(args: &SweepArgs) -> Result<Value, CliError> {
         return Err(LarError::invalid("last", format!("must be >= first ({})", args.first)).into());
     }
     let method: Method = args.method.into();
-    let cfg = IdentifyConfig::default();
+    let cfg = config(args)?;
     let mut per_seed = Vec::new();
     // axis name → [M, B, K] signed relative errors over the seeds.
     let mut errors: std::collections::BTreeMap<String, [Vec<f64>; 3]> = Default::default();
@@ -93,6 +159,7 @@ pub fn run(args: &SweepArgs) -> Result<Value, CliError> {
         .into_iter()
         .map(|(name, mut e)| {
             let [m, b, k] = &mut e;
+            let rms_abs = json!({"m": rms(m), "b": rms(b), "k": rms(k)});
             let (mm, mw) = median_worst(m);
             let (bm, bw) = median_worst(b);
             let (km, kw) = median_worst(k);
@@ -100,6 +167,7 @@ pub fn run(args: &SweepArgs) -> Result<Value, CliError> {
                 name,
                 json!({
                     "median_abs": {"m": mm, "b": bm, "k": km},
+                    "rms_abs": rms_abs,
                     "worst": {"m": mw, "b": bw, "k": kw},
                 }),
             )
@@ -112,6 +180,8 @@ pub fn run(args: &SweepArgs) -> Result<Value, CliError> {
         "dof": args.dof,
         "voluntary": args.voluntary,
         "delay_ms": args.delay_ms,
+        "preprocess": cfg.preprocess,
+        "pooled": cfg.pooled,
         "summary": summary,
         "failures": failures,
         "per_seed": per_seed,
