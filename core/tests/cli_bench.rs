@@ -23,18 +23,16 @@ fn scratch_dir(name: &str) -> PathBuf {
 /// otherwise, and appends its arguments to `calls.log` beside it.
 fn stand_in_peer(dir: &Path, first: f64, later: f64) -> PathBuf {
     let script = dir.join("peer.py");
-    let log = dir.join("calls.log");
     std::fs::write(
         &script,
         format!(
-            r#"import json, sys
-with open({log:?}, "a") as f:
+            r#"import json, os, sys
+with open(os.path.join(os.path.dirname(os.path.abspath(__file__)), "calls.log"), "a") as f:
     f.write(" ".join(sys.argv[1:]) + "\n")
 repeat = int(sys.argv[sys.argv.index("--repeat") + 1])
 print(json.dumps({{"identify_seconds": {first} if repeat == 1 else {later},
                   "axes": {{"y": {{"m": 1.0, "b": 2.0, "k": 3.0}}}}}}))
 "#,
-            log = log.display().to_string()
         ),
     )
     .expect("write the stand-in peer");
@@ -110,6 +108,7 @@ fn the_peer_is_timed_after_its_first_call_and_the_speedups_divide_its_times_by_o
     assert_eq!(f(run, &["peer", "mean_with_first_s"]), 0.3);
     let after_first = (5.0 * 0.3 - 0.5) / 4.0;
     assert!((f(run, &["peer", "mean_s"]) - after_first).abs() < 1e-15);
+    assert_eq!(run["peer"]["mean_is_after_first"], true);
     assert_eq!(f(run, &["peer_mean_s"]), f(run, &["peer", "mean_s"]));
     for method in ["thesis", "pooled"] {
         let (mean, first) = (f(run, &[method, "mean_s"]), f(run, &[method, "first_s"]));
@@ -126,9 +125,17 @@ fn the_peer_is_timed_after_its_first_call_and_the_speedups_divide_its_times_by_o
         let first_speedup = f(run, &["speedup_first_call", method]);
         assert!((first_speedup - 0.5 / first).abs() <= 1e-12 * first_speedup);
         assert!(run["axes"][method]["y"]["m"].as_f64().is_some(), "{run}");
-        if cfg!(target_os = "linux") {
-            assert!(f(run, &[method, "peak_rss_kib"]) > 0.0, "{run}");
-        }
+        // Peak RSS where the kernel lets a process reset it, `null` elsewhere.
+        let peak = &run[method]["peak_rss_kib"];
+        let resettable = std::fs::write("/proc/self/clear_refs", "5").is_ok();
+        assert!(
+            if resettable {
+                peak.as_f64().is_some_and(|k| k > 0.0)
+            } else {
+                peak.is_null()
+            },
+            "{run}"
+        );
     }
     assert_eq!(run["axes"]["peer"]["y"]["k"], 3.0);
     let _ = std::fs::remove_dir_all(&dir);
@@ -144,6 +151,7 @@ fn when_the_two_peer_runs_disagree_its_plain_mean_stands() {
     let v = bench(&dir, &csv, &peer, 3);
     let run = &v["runs"][0];
     assert_eq!(f(run, &["peer", "mean_s"]), 0.1);
+    assert_eq!(run["peer"]["mean_is_after_first"], false);
     assert!(f(run, &["speedup", "thesis"]) > 0.0);
     let _ = std::fs::remove_dir_all(&dir);
 }

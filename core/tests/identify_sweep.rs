@@ -87,7 +87,7 @@ fn sweep_rejects_an_empty_seed_range_naming_the_field() {
 
 fn sweep_with(extra: &[&str]) -> (bool, Value, String) {
     let out = Command::new(env!("CARGO_BIN_EXE_lar"))
-        .args(["sweep", "--first", "1", "--last", "3"])
+        .args(["sweep", "--first", "1", "--last", "2"])
         .args(extra)
         .output()
         .expect("the lar binary runs");
@@ -100,42 +100,64 @@ fn sweep_with(extra: &[&str]) -> (bool, Value, String) {
     (out.status.success(), v, stderr)
 }
 
+/// A successful sweep of seeds 1–2 with `extra`.
+fn sweep_ok(extra: &[&str]) -> Value {
+    let (ok, v, err) = sweep_with(extra);
+    assert!(ok, "{extra:?}: {err}");
+    v
+}
+
 #[test]
-fn sweep_options_reach_the_estimator_and_are_reported() {
-    let (ok, v, err) = sweep_with(&[
-        "--voluntary",
-        "0.25",
-        "--window-ms",
-        "1200",
-        "--trend",
-        "--cutoff-hz",
-        "6",
-        "--fixed-delay-ms",
-        "180",
-    ]);
-    assert!(ok, "{err}");
-    let pooled = &v["pooled"];
-    assert_eq!(pooled["window_ms"], 1200);
-    assert_eq!(pooled["per_window_trend"], true);
-    assert_eq!(
+fn each_sweep_option_reaches_the_estimator_and_is_reported() {
+    let with = |voluntary: &str, option: &[&str]| {
+        let mut args = vec!["--voluntary", voluntary];
+        args.extend_from_slice(option);
+        sweep_ok(&args)
+    };
+    let (plain, corrected) = (with("0", &[]), with("0.25", &[]));
+    // Each option alone changes the estimates on the same seeds (the errors differ from the
+    // defaults'), and the run reports the setting it used.
+    for (voluntary, option, key, value) in [
         (
-            pooled["delay_min_ms"].clone(),
-            pooled["delay_max_ms"].clone()
+            "0",
+            &["--window-ms", "1200"][..],
+            "window_ms",
+            Value::from(1200),
         ),
-        (180.into(), 180.into())
-    );
+        ("0", &["--trend"][..], "per_window_trend", Value::Bool(true)),
+        ("0", &["--no-whitening"][..], "drift_corner_hz", Value::Null),
+        (
+            "0",
+            &["--drift-corner-hz", "0.5"][..],
+            "drift_corner_hz",
+            Value::from(0.5),
+        ),
+        (
+            "0.25",
+            &["--fixed-delay-ms", "180"][..],
+            "delay_max_ms",
+            Value::from(180),
+        ),
+    ] {
+        let v = with(voluntary, option);
+        assert_eq!(v["pooled"][key], value, "{option:?}: {}", v["pooled"]);
+        let defaults = if voluntary == "0" { &plain } else { &corrected };
+        assert_ne!(
+            v["per_seed"], defaults["per_seed"],
+            "{option:?} changed nothing"
+        );
+    }
+    let v = with("0", &["--cutoff-hz", "6"]);
     assert_eq!(v["preprocess"]["cutoff_hz"], 6.0);
-    // The options change the estimate: the errors differ from the defaults' on the same seeds.
-    let (_, defaults, _) = sweep_with(&["--voluntary", "0.25"]);
-    assert_ne!(v["per_seed"], defaults["per_seed"]);
-    let rms = v["summary"]["y"]["rms_abs"]["m"].as_f64().expect("rms");
-    let worst = v["summary"]["y"]["worst"]["m"]
+    assert_ne!(v["per_seed"], plain["per_seed"]);
+    let fixed = with("0.25", &["--fixed-delay-ms", "180"]);
+    assert_eq!(fixed["pooled"]["delay_min_ms"], 180);
+    let rms = plain["summary"]["y"]["rms_abs"]["m"].as_f64().expect("rms");
+    let worst = plain["summary"]["y"]["worst"]["m"]
         .as_f64()
         .expect("worst")
         .abs();
-    assert!(rms > 0.0 && rms <= worst, "{}", v["summary"]);
-    let (_, none, _) = sweep_with(&["--no-whitening"]);
-    assert!(none["pooled"]["drift_corner_hz"].is_null());
+    assert!(rms > 0.0 && rms <= worst, "{}", plain["summary"]);
 }
 
 #[test]
@@ -147,7 +169,9 @@ fn sweep_rejects_bad_options_naming_the_option_and_its_limit() {
             "[1, 799]",
         ),
         (&["--window-ms", "1"][..], "window_ms", ">= 2"),
-        (&["--cutoff-hz", "0"][..], "cutoff_hz", "> 0"),
+        (&["--cutoff-hz", "0"][..], "cutoff_hz", "(0, 500)"),
+        (&["--cutoff-hz", "500"][..], "cutoff_hz", "Nyquist"),
+        (&["--method", "thesis", "--trend"][..], "trend", "pooled"),
         (&["--drift-corner-hz=-1"][..], "drift_corner_hz", ">= 0"),
     ] {
         let (ok, _, err) = sweep_with(args);

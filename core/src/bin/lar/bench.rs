@@ -2,7 +2,8 @@
 //! (`identify_scipy.py`) on the same session CSVs, in one command, at several session lengths
 //! (simulated in a child process). Peak memory is a child process's VmHWM (peak RSS) over one
 //! identification, after resetting it through `/proc/self/clear_refs` once the CSV is parsed
-//! (Linux; `null` where unavailable).
+//! (Linux; `null` where unavailable). Each method's cold first call is timed in a fresh child
+//! process too; the speed-ups compare warm calls (one untimed call first on each side).
 
 use crate::CliError;
 use clap::Args;
@@ -37,6 +38,12 @@ pub struct BenchArgs {
     /// Internal: print the peak RSS of one identification of this CSV per method, and exit.
     #[arg(long, hide = true)]
     pub memory_probe: Option<String>,
+    /// Internal: print the time of one identification of this CSV with `--probe-method` in this
+    /// fresh process (after parsing), and exit.
+    #[arg(long, hide = true)]
+    pub first_call_probe: Option<String>,
+    #[arg(long, hide = true, default_value = "thesis")]
+    pub probe_method: String,
 }
 
 fn vm_hwm_kib() -> Option<u64> {
@@ -88,13 +95,15 @@ fn median(sorted: &[f64]) -> f64 {
 }
 
 /// Our identification of `session` with `method`: one untimed warm-up call (its time reported
-/// as `first_s`: the thread's scratch buffers, FFT plans and rayon's pool are set up there),
-/// then `repeat` timed calls: their median, min and mean wall time.
+/// as `warmup_s`; the thread's scratch buffers and FFT plans for this length are set up there,
+/// though an earlier method or length in this process may have set up some of them), then
+/// `repeat` timed calls: their median, min and mean wall time. The cold first call is timed in
+/// a fresh process ([`first_call_in_child`]).
 fn time_ours(session: &Session, method: Method, repeat: usize) -> Result<(Value, Value), CliError> {
     let cfg = IdentifyConfig::default();
     let start = Instant::now();
     let mut result = identify_session(session, method, &cfg)?;
-    let first_s = start.elapsed().as_secs_f64();
+    let warmup_s = start.elapsed().as_secs_f64();
     let mut times = Vec::with_capacity(repeat);
     for _ in 0..repeat {
         let start = Instant::now();
@@ -105,7 +114,7 @@ fn time_ours(session: &Session, method: Method, repeat: usize) -> Result<(Value,
     times.sort_by(f64::total_cmp);
     Ok((
         json!({
-            "first_s": first_s,
+            "warmup_s": warmup_s,
             "median_s": median(&times),
             "min_s": times[0],
             "mean_s": mean,
@@ -156,7 +165,9 @@ fn run_peer(
 /// The peer timed as ours is: its mean over `repeat` calls after a first one. The script
 /// reports only the mean over all its calls, so it runs twice, with `--repeat 1` (the first
 /// call, `first_s`) and with `--repeat repeat + 1`; the calls after the first took
-/// `(repeat + 1)·mean − first` together.
+/// `(repeat + 1)·mean − first` together. Should that come out at no time at all (the two runs'
+/// first calls differed by more than the rest took), the plain mean stands and
+/// `mean_is_after_first` is false.
 fn time_peer(
     args: &BenchArgs,
     peer: &Path,
@@ -168,20 +179,26 @@ fn time_peer(
     let after_first_s = (((repeat + 1) as f64) * all_mean_s - first_s) / repeat as f64;
     // Two separate runs: a first call slower in the first run than in the second could make
     // the difference meaningless; then the plain mean stands.
-    let mean_s = if after_first_s > 0.0 {
+    let after_first = after_first_s > 0.0;
+    let mean_s = if after_first {
         after_first_s
     } else {
         all_mean_s
     };
     Ok((
-        json!({"first_s": first_s, "mean_s": mean_s, "mean_with_first_s": all_mean_s}),
+        json!({
+            "first_s": first_s,
+            "mean_s": mean_s,
+            "mean_is_after_first": after_first,
+            "mean_with_first_s": all_mean_s,
+        }),
         axes,
     ))
 }
 
 /// One session: both our methods and the peer, with the speed-ups: the peer's mean over the
-/// calls after its first / our mean over the calls after our first (both sides warmed up the
-/// same way; the first calls are reported beside them).
+/// calls after its first / our mean over the calls after our warm-up call; and the first
+/// calls', each side's in a fresh process (`speedup_first_call`).
 fn bench_one(
     args: &BenchArgs,
     peer: &Path,
@@ -201,18 +218,21 @@ fn bench_one(
         .and_then(Value::as_f64)
         .unwrap_or(f64::NAN);
     let peak = peak_rss_in_child(input)?;
-    let with_peak = |mut ours: Value, method: Method| {
+    let first_thesis = first_call_in_child(input, Method::Thesis)?;
+    let first_pooled = first_call_in_child(input, Method::Pooled)?;
+    let with_peak = |mut ours: Value, method: Method, first_s: f64| {
         if let Some(o) = ours.as_object_mut() {
             o.insert(
                 "peak_rss_kib".into(),
                 peak.get(method.name()).cloned().unwrap_or(Value::Null),
             );
+            o.insert("first_s".into(), json!(first_s));
         }
         ours
     };
     let (thesis, pooled) = (
-        with_peak(thesis, Method::Thesis),
-        with_peak(pooled, Method::Pooled),
+        with_peak(thesis, Method::Thesis, first_thesis),
+        with_peak(pooled, Method::Pooled, first_pooled),
     );
     let speedup = |ours: &Value| {
         ours.get("mean_s")
@@ -264,6 +284,57 @@ fn simulate_in_child(seconds: f64, out: &Path) -> Result<(), CliError> {
     }
 }
 
+/// One identification of `input` with `method` in a fresh child process (`--first-call-probe`):
+/// the cold first call, with rayon's pool, the FFT plans and every buffer set up in it, as the
+/// peer's first call is in its fresh Python process.
+fn first_call_in_child(input: &Path, method: Method) -> Result<f64, CliError> {
+    let exe = std::env::current_exe()
+        .map_err(|e| CliError::Other(format!("cannot find the lar executable: {e}")))?;
+    let out = Command::new(exe)
+        .args([
+            "bench",
+            "--probe-method",
+            method.name(),
+            "--first-call-probe",
+        ])
+        .arg(input)
+        .output()
+        .map_err(|e| CliError::Other(format!("cannot run the first-call probe: {e}")))?;
+    if !out.status.success() {
+        return Err(CliError::Other(format!(
+            "the first-call probe failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr).trim()
+        )));
+    }
+    let v: Value = serde_json::from_slice(&out.stdout).map_err(|source| CliError::Json {
+        path: "first-call probe stdout".into(),
+        source,
+    })?;
+    v.get("first_s")
+        .and_then(Value::as_f64)
+        .ok_or_else(|| CliError::Other("the first-call probe printed no `first_s`".into()))
+}
+
+/// Child mode (`--first-call-probe CSV`): the time of one identification in this process.
+fn first_call_probe(path: &str, method: &str) -> Result<Value, CliError> {
+    let method = match method {
+        "thesis" => Method::Thesis,
+        "pooled" => Method::Pooled,
+        other => {
+            return Err(lar_core::LarError::invalid(
+                "probe_method",
+                format!("must be `thesis` or `pooled`, got `{other}`"),
+            )
+            .into());
+        }
+    };
+    let session = parse_session_csv(&crate::read_input(path)?)?;
+    let start = Instant::now();
+    identify_session(&session, method, &IdentifyConfig::default())?;
+    Ok(json!({"first_s": start.elapsed().as_secs_f64()}))
+}
+
 /// glibc raises its mmap threshold to the size of the largest buffer freed so far, after which
 /// freed buffers stay in the heap and count in VmHWM: peak memory is measured in a child process
 /// with the threshold fixed at its 128 KiB default, so the peak is the identification's own (the
@@ -313,6 +384,9 @@ fn peak_rss_in_child(input: &Path) -> Result<Value, CliError> {
 pub fn run(args: &BenchArgs) -> Result<Value, CliError> {
     if let Some(path) = &args.memory_probe {
         return memory_probe(path);
+    }
+    if let Some(path) = &args.first_call_probe {
+        return first_call_probe(path, &args.probe_method);
     }
     if args.repeat == 0 {
         return Err(lar_core::LarError::invalid("repeat", "must be >= 1").into());

@@ -9,6 +9,7 @@ use clap::Args;
 use lar_core::LarError;
 use lar_core::cases::identify::{identify_session, parse_session_csv};
 use lar_core::identify::{IdentifyConfig, Method};
+use lar_core::sim::SessionConfig;
 use serde_json::{Value, json};
 
 /// Identification accuracy over simulated sessions with seeds `--first..=--last`.
@@ -55,6 +56,21 @@ pub struct SweepArgs {
 /// name the option and its limit.
 fn config(args: &SweepArgs) -> Result<IdentifyConfig, LarError> {
     let mut cfg = IdentifyConfig::default();
+    if matches!(Method::from(args.method), Method::Thesis) {
+        let pooled_only = [
+            ("window_ms", args.window_ms.is_some()),
+            ("trend", args.trend),
+            ("drift_corner_hz", args.drift_corner_hz.is_some()),
+            ("no_whitening", args.no_whitening),
+            ("fixed_delay_ms", args.fixed_delay_ms.is_some()),
+        ];
+        if let Some((name, _)) = pooled_only.iter().find(|(_, given)| *given) {
+            return Err(LarError::invalid(
+                *name,
+                "is a setting of the pooled estimator; drop it or use --method pooled",
+            ));
+        }
+    }
     if let Some(w) = args.window_ms {
         if w < 2 {
             return Err(LarError::invalid(
@@ -66,7 +82,15 @@ fn config(args: &SweepArgs) -> Result<IdentifyConfig, LarError> {
     }
     cfg.pooled.per_window_trend |= args.trend;
     if let Some(fc) = args.cutoff_hz {
-        lar_core::error::positive("cutoff_hz", fc)?;
+        let nyquist_hz = 0.5 * SessionConfig::new(args.seconds, args.first).sample_rate_hz;
+        if !(fc.is_finite() && fc > 0.0 && fc < nyquist_hz) {
+            return Err(LarError::invalid(
+                "cutoff_hz",
+                format!(
+                    "must be in (0, {nyquist_hz}) Hz (the simulated sessions' Nyquist), got {fc}"
+                ),
+            ));
+        }
         cfg.preprocess.cutoff_hz = fc;
     }
     if let Some(corner) = args.drift_corner_hz {
