@@ -6,6 +6,7 @@
 //! process too; the speed-ups compare warm calls (one untimed call first on each side).
 
 use crate::CliError;
+use crate::identify::MethodArg;
 use clap::Args;
 use lar_core::cases::identify::{Session, identify_session, parse_session_csv};
 use lar_core::identify::{IdentifyConfig, Method};
@@ -42,8 +43,8 @@ pub struct BenchArgs {
     /// fresh process (after parsing), and exit.
     #[arg(long, hide = true)]
     pub first_call_probe: Option<String>,
-    #[arg(long, hide = true, default_value = "thesis")]
-    pub probe_method: String,
+    #[arg(long, hide = true, value_enum, default_value = "thesis")]
+    pub probe_method: MethodArg,
 }
 
 fn vm_hwm_kib() -> Option<u64> {
@@ -284,51 +285,53 @@ fn simulate_in_child(seconds: f64, out: &Path) -> Result<(), CliError> {
     }
 }
 
-/// One identification of `input` with `method` in a fresh child process (`--first-call-probe`):
-/// the cold first call, with rayon's pool, the FFT plans and every buffer set up in it, as the
-/// peer's first call is in its fresh Python process.
-fn first_call_in_child(input: &Path, method: Method) -> Result<f64, CliError> {
+/// `lar bench ARGS… INPUT` in a child process (with `env` set), its stdout as JSON; `what`
+/// names the probe in errors.
+fn probe_in_child(
+    what: &str,
+    args: &[&str],
+    input: &Path,
+    env: &[(&str, &str)],
+) -> Result<Value, CliError> {
     let exe = std::env::current_exe()
         .map_err(|e| CliError::Other(format!("cannot find the lar executable: {e}")))?;
     let out = Command::new(exe)
-        .args([
-            "bench",
-            "--probe-method",
-            method.name(),
-            "--first-call-probe",
-        ])
+        .arg("bench")
+        .args(args)
         .arg(input)
+        .envs(env.iter().copied())
         .output()
-        .map_err(|e| CliError::Other(format!("cannot run the first-call probe: {e}")))?;
+        .map_err(|e| CliError::Other(format!("cannot run the {what}: {e}")))?;
     if !out.status.success() {
         return Err(CliError::Other(format!(
-            "the first-call probe failed ({}): {}",
+            "the {what} failed ({}): {}",
             out.status,
             String::from_utf8_lossy(&out.stderr).trim()
         )));
     }
-    let v: Value = serde_json::from_slice(&out.stdout).map_err(|source| CliError::Json {
-        path: "first-call probe stdout".into(),
+    serde_json::from_slice(&out.stdout).map_err(|source| CliError::Json {
+        path: format!("{what} stdout"),
         source,
-    })?;
+    })
+}
+
+/// One identification of `input` with `method` in a fresh child process (`--first-call-probe`):
+/// the cold first call, with rayon's pool, the FFT plans and every buffer set up in it, as the
+/// peer's first call is in its fresh Python process.
+fn first_call_in_child(input: &Path, method: Method) -> Result<f64, CliError> {
+    let v = probe_in_child(
+        "first-call probe",
+        &["--probe-method", method.name(), "--first-call-probe"],
+        input,
+        &[],
+    )?;
     v.get("first_s")
         .and_then(Value::as_f64)
         .ok_or_else(|| CliError::Other("the first-call probe printed no `first_s`".into()))
 }
 
 /// Child mode (`--first-call-probe CSV`): the time of one identification in this process.
-fn first_call_probe(path: &str, method: &str) -> Result<Value, CliError> {
-    let method = match method {
-        "thesis" => Method::Thesis,
-        "pooled" => Method::Pooled,
-        other => {
-            return Err(lar_core::LarError::invalid(
-                "probe_method",
-                format!("must be `thesis` or `pooled`, got `{other}`"),
-            )
-            .into());
-        }
-    };
+fn first_call_probe(path: &str, method: Method) -> Result<Value, CliError> {
     let session = parse_session_csv(&crate::read_input(path)?)?;
     let start = Instant::now();
     identify_session(&session, method, &IdentifyConfig::default())?;
@@ -360,25 +363,12 @@ fn memory_probe(path: &str) -> Result<Value, CliError> {
 
 /// [`memory_probe`] of `input` in a child process with [`TUNABLES`].
 fn peak_rss_in_child(input: &Path) -> Result<Value, CliError> {
-    let exe = std::env::current_exe()
-        .map_err(|e| CliError::Other(format!("cannot find the lar executable: {e}")))?;
-    let out = Command::new(exe)
-        .args(["bench", "--memory-probe"])
-        .arg(input)
-        .env("GLIBC_TUNABLES", TUNABLES)
-        .output()
-        .map_err(|e| CliError::Other(format!("cannot run the memory probe: {e}")))?;
-    if !out.status.success() {
-        return Err(CliError::Other(format!(
-            "the memory probe failed ({}): {}",
-            out.status,
-            String::from_utf8_lossy(&out.stderr).trim()
-        )));
-    }
-    serde_json::from_slice(&out.stdout).map_err(|source| CliError::Json {
-        path: "memory probe stdout".into(),
-        source,
-    })
+    probe_in_child(
+        "memory probe",
+        &["--memory-probe"],
+        input,
+        &[("GLIBC_TUNABLES", TUNABLES)],
+    )
 }
 
 pub fn run(args: &BenchArgs) -> Result<Value, CliError> {
@@ -386,7 +376,7 @@ pub fn run(args: &BenchArgs) -> Result<Value, CliError> {
         return memory_probe(path);
     }
     if let Some(path) = &args.first_call_probe {
-        return first_call_probe(path, &args.probe_method);
+        return first_call_probe(path, args.probe_method.into());
     }
     if args.repeat == 0 {
         return Err(lar_core::LarError::invalid("repeat", "must be >= 1").into());
