@@ -358,15 +358,83 @@ fn karnopp_substep2(
     }
 }
 
+/// The integrated state of a planar robot's two joints, and its sub-stepping: what the master
+/// and the slave share (their equations of motion differ).
+#[derive(Debug, Clone, PartialEq)]
+struct Joints2 {
+    substeps: usize,
+    theta_rad: [f64; 2],
+    theta_dot_rad_s: [f64; 2],
+    theta_ddot_rad_s2: [f64; 2],
+}
+
+impl Joints2 {
+    /// At rest at `theta_rad`; errors name `<robot>.theta_rad` and `<robot>.substeps`.
+    fn new(robot: &str, theta_rad: [f64; 2], substeps: usize) -> Result<Self> {
+        planar::validate_angles(&format!("{robot}.theta_rad"), theta_rad)?;
+        if substeps == 0 {
+            return Err(LarError::invalid(
+                format!("{robot}.substeps"),
+                "must be >= 1",
+            ));
+        }
+        Ok(Self::at_rest(theta_rad, substeps))
+    }
+
+    fn at_rest(theta_rad: [f64; 2], substeps: usize) -> Self {
+        Self {
+            substeps,
+            theta_rad,
+            theta_dot_rad_s: [0.0; 2],
+            theta_ddot_rad_s2: [0.0; 2],
+        }
+    }
+
+    fn set_state(&mut self, theta_rad: [f64; 2], theta_dot_rad_s: [f64; 2]) {
+        self.theta_rad = theta_rad;
+        self.theta_dot_rad_s = theta_dot_rad_s;
+        self.theta_ddot_rad_s2 = [0.0; 2];
+    }
+
+    fn state(&self) -> JointState2 {
+        JointState2 {
+            theta_rad: self.theta_rad,
+            theta_dot_rad_s: self.theta_dot_rad_s,
+            theta_ddot_rad_s2: self.theta_ddot_rad_s2,
+        }
+    }
+
+    /// Advance by `dt_s` in `substeps` calls of `substep(θ, θ̇, h)`, then record the mean
+    /// acceleration over the call. A sub-step that returns `None` stops the call there, the
+    /// acceleration left as it was (unreachable for validated parameters). A `dt_s` that is not
+    /// finite and positive does nothing.
+    fn advance(
+        &mut self,
+        dt_s: f64,
+        mut substep: impl FnMut(&mut [f64; 2], &mut [f64; 2], f64) -> Option<()>,
+    ) {
+        if !(dt_s.is_finite() && dt_s > 0.0) {
+            return;
+        }
+        let h = dt_s / self.substeps as f64;
+        let w_start = self.theta_dot_rad_s;
+        for _ in 0..self.substeps {
+            if substep(&mut self.theta_rad, &mut self.theta_dot_rad_s, h).is_none() {
+                return;
+            }
+        }
+        for j in 0..2 {
+            self.theta_ddot_rad_s2[j] = (self.theta_dot_rad_s[j] - w_start[j]) / dt_s;
+        }
+    }
+}
+
 /// The 2-DOF master (Quanser rehabilitation robot), (4.13)–(4.16), viscous friction only.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlanarMaster {
     pub dynamics: MasterDynamics,
     pub links_m: [f64; 2],
-    substeps: usize,
-    theta_rad: [f64; 2],
-    theta_dot_rad_s: [f64; 2],
-    theta_ddot_rad_s2: [f64; 2],
+    joints: Joints2,
 }
 
 impl PlanarMaster {
@@ -379,17 +447,10 @@ impl PlanarMaster {
     ) -> Result<Self> {
         dynamics.validate()?;
         planar::validate_links("master.links_m", links_m)?;
-        planar::validate_angles("master.theta_rad", theta_rad)?;
-        if substeps == 0 {
-            return Err(LarError::invalid("master.substeps", "must be >= 1"));
-        }
         Ok(Self {
             dynamics,
             links_m,
-            substeps,
-            theta_rad,
-            theta_dot_rad_s: [0.0; 2],
-            theta_ddot_rad_s2: [0.0; 2],
+            joints: Joints2::new("master", theta_rad, substeps)?,
         })
     }
 
@@ -398,35 +459,26 @@ impl PlanarMaster {
         Self {
             dynamics: MasterDynamics::THESIS,
             links_m: planar::THESIS_LINKS_M,
-            substeps: DEFAULT_SUBSTEPS,
-            theta_rad,
-            theta_dot_rad_s: [0.0; 2],
-            theta_ddot_rad_s2: [0.0; 2],
+            joints: Joints2::at_rest(theta_rad, DEFAULT_SUBSTEPS),
         }
     }
 
     pub fn set_state(&mut self, theta_rad: [f64; 2], theta_dot_rad_s: [f64; 2]) {
-        self.theta_rad = theta_rad;
-        self.theta_dot_rad_s = theta_dot_rad_s;
-        self.theta_ddot_rad_s2 = [0.0; 2];
+        self.joints.set_state(theta_rad, theta_dot_rad_s);
     }
 
     pub fn state(&self) -> JointState2 {
-        JointState2 {
-            theta_rad: self.theta_rad,
-            theta_dot_rad_s: self.theta_dot_rad_s,
-            theta_ddot_rad_s2: self.theta_ddot_rad_s2,
-        }
+        self.joints.state()
     }
 
     /// End-point position relative to home (4.5).
     pub fn position_m(&self) -> [f64; 2] {
-        planar::master_position_m(self.links_m, self.theta_rad).into()
+        planar::master_position_m(self.links_m, self.joints.theta_rad).into()
     }
 
     /// Jacobian (4.6) at the true state (`τ_th = J_mᵀ f_th`, (4.11)).
     pub fn jacobian(&self) -> Matrix2<f64> {
-        planar::master_jacobian(self.links_m, self.theta_rad)
+        planar::master_jacobian(self.links_m, self.joints.theta_rad)
     }
 
     /// Advance by `dt_s` under motor torques and external joint torques (N·m, held).
@@ -436,27 +488,16 @@ impl PlanarMaster {
         torque_cmd_n_m: [f64; 2],
         external_joint_torque_n_m: [f64; 2],
     ) {
-        if !(dt_s.is_finite() && dt_s > 0.0) {
-            return;
-        }
-        let h = dt_s / self.substeps as f64;
         let tau = Vector2::from(torque_cmd_n_m) + Vector2::from(external_joint_torque_n_m);
-        let w_start = self.theta_dot_rad_s;
-        for _ in 0..self.substeps {
-            let Ok(a) = self
-                .dynamics
-                .acceleration(self.theta_rad, self.theta_dot_rad_s, tau)
-            else {
-                return; // unreachable for validated parameters
-            };
+        let dynamics = &self.dynamics;
+        self.joints.advance(dt_s, |theta, w, h| {
+            let a = dynamics.acceleration(*theta, *w, tau).ok()?;
             for j in 0..2 {
-                self.theta_dot_rad_s[j] += a[j] * h;
-                self.theta_rad[j] += self.theta_dot_rad_s[j] * h;
+                w[j] += a[j] * h;
+                theta[j] += w[j] * h;
             }
-        }
-        for j in 0..2 {
-            self.theta_ddot_rad_s2[j] = (self.theta_dot_rad_s[j] - w_start[j]) / dt_s;
-        }
+            Some(())
+        });
     }
 }
 
@@ -467,10 +508,7 @@ pub struct PlanarSlave {
     pub dynamics: SlaveDynamics,
     pub friction: [StribeckFriction; 2],
     pub links_m: [f64; 2],
-    substeps: usize,
-    theta_rad: [f64; 2],
-    theta_dot_rad_s: [f64; 2],
-    theta_ddot_rad_s2: [f64; 2],
+    joints: Joints2,
 }
 
 impl PlanarSlave {
@@ -486,18 +524,11 @@ impl PlanarSlave {
         friction[0].validate("slave.friction[0]")?;
         friction[1].validate("slave.friction[1]")?;
         planar::validate_links("slave.links_m", links_m)?;
-        planar::validate_angles("slave.theta_rad", theta_rad)?;
-        if substeps == 0 {
-            return Err(LarError::invalid("slave.substeps", "must be >= 1"));
-        }
         Ok(Self {
             dynamics,
             friction,
             links_m,
-            substeps,
-            theta_rad,
-            theta_dot_rad_s: [0.0; 2],
-            theta_ddot_rad_s2: [0.0; 2],
+            joints: Joints2::new("slave", theta_rad, substeps)?,
         })
     }
 
@@ -511,35 +542,26 @@ impl PlanarSlave {
                 StribeckFriction::MOTOMAN_JOINT6,
             ],
             links_m: planar::THESIS_LINKS_M,
-            substeps: DEFAULT_SUBSTEPS,
-            theta_rad,
-            theta_dot_rad_s: [0.0; 2],
-            theta_ddot_rad_s2: [0.0; 2],
+            joints: Joints2::at_rest(theta_rad, DEFAULT_SUBSTEPS),
         }
     }
 
     pub fn set_state(&mut self, theta_rad: [f64; 2], theta_dot_rad_s: [f64; 2]) {
-        self.theta_rad = theta_rad;
-        self.theta_dot_rad_s = theta_dot_rad_s;
-        self.theta_ddot_rad_s2 = [0.0; 2];
+        self.joints.set_state(theta_rad, theta_dot_rad_s);
     }
 
     pub fn state(&self) -> JointState2 {
-        JointState2 {
-            theta_rad: self.theta_rad,
-            theta_dot_rad_s: self.theta_dot_rad_s,
-            theta_ddot_rad_s2: self.theta_ddot_rad_s2,
-        }
+        self.joints.state()
     }
 
     /// End-point position relative to the effective home (4.7).
     pub fn position_m(&self) -> [f64; 2] {
-        planar::slave_position_m(self.links_m, self.theta_rad).into()
+        planar::slave_position_m(self.links_m, self.joints.theta_rad).into()
     }
 
     /// Jacobian (4.8) at the true state (`τ_p = J_sᵀ f_p`, (4.12)).
     pub fn jacobian(&self) -> Matrix2<f64> {
-        planar::slave_jacobian(self.links_m, self.theta_rad)
+        planar::slave_jacobian(self.links_m, self.joints.theta_rad)
     }
 
     /// Advance by `dt_s` under motor torques and external joint torques (N·m, held).
@@ -549,30 +571,16 @@ impl PlanarSlave {
         torque_cmd_n_m: [f64; 2],
         external_joint_torque_n_m: [f64; 2],
     ) {
-        if !(dt_s.is_finite() && dt_s > 0.0) {
-            return;
-        }
-        let h = dt_s / self.substeps as f64;
         let tau = Vector2::from(torque_cmd_n_m) + Vector2::from(external_joint_torque_n_m);
-        let w_start = self.theta_dot_rad_s;
-        for _ in 0..self.substeps {
-            let m = self.dynamics.mass_matrix(self.theta_rad);
+        let (dynamics, friction) = (&self.dynamics, &self.friction);
+        self.joints.advance(dt_s, |theta, w, h| {
+            let m = dynamics.mass_matrix(*theta);
             let r = tau
-                - self.dynamics.coriolis(self.theta_rad, self.theta_dot_rad_s)
-                    * Vector2::from(self.theta_dot_rad_s)
-                - self.dynamics.friction(self.theta_rad, self.theta_dot_rad_s);
-            karnopp_substep2(
-                &m,
-                &r,
-                &self.friction,
-                &mut self.theta_rad,
-                &mut self.theta_dot_rad_s,
-                h,
-            );
-        }
-        for j in 0..2 {
-            self.theta_ddot_rad_s2[j] = (self.theta_dot_rad_s[j] - w_start[j]) / dt_s;
-        }
+                - dynamics.coriolis(*theta, *w) * Vector2::from(*w)
+                - dynamics.friction(*theta, *w);
+            karnopp_substep2(&m, &r, friction, theta, w, h);
+            Some(())
+        });
     }
 }
 
