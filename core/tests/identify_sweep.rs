@@ -7,6 +7,11 @@ use serde_json::Value;
 use std::process::Command;
 
 fn sweep(voluntary: &str, method: &str) -> Value {
+    sweep_20(voluntary, method, &[])
+}
+
+/// Seeds 1–20 with `extra` options.
+fn sweep_20(voluntary: &str, method: &str, extra: &[&str]) -> Value {
     let out = Command::new(env!("CARGO_BIN_EXE_lar"))
         .args([
             "sweep",
@@ -18,6 +23,7 @@ fn sweep(voluntary: &str, method: &str) -> Value {
             voluntary,
         ])
         .args(["--method", method])
+        .args(extra)
         .output()
         .expect("the lar binary runs");
     assert!(
@@ -72,6 +78,21 @@ fn pooled_is_within_its_floors_on_every_seed_without_voluntary_correction() {
 fn pooled_is_within_its_floors_on_every_seed_with_a_delayed_voluntary_correction() {
     let v = sweep("0.25", "pooled");
     assert_every_seed_within(&v, [0.095, 0.04, 0.02], "pooled, K/4 after 180 ms");
+}
+
+/// First principles: without the therapist's sway and with an ideal encoder, what is left (F/T
+/// noise and quantum, filtering) costs the pooled estimator well under its floors, with or
+/// without the correction; the run reports the noise it simulated.
+#[test]
+fn without_sway_and_encoder_quantum_the_arm_is_recovered_to_a_percent_or_two() {
+    let quiet = ["--sway-rms-n", "0", "--encoder-counts", "1e9"];
+    let v = sweep_20("0", "pooled", &quiet);
+    assert_eq!(v["noise"]["sway_rms_n"], 0.0, "{}", v["noise"]);
+    assert_eq!(v["noise"]["encoder_counts"], 1e9, "{}", v["noise"]);
+    assert_eq!(v["noise"]["force_noise_n"], 0.05, "{}", v["noise"]);
+    assert_every_seed_within(&v, [0.01, 0.005, 0.005], "no sway, ideal encoder");
+    let v = sweep_20("0.25", "pooled", &quiet);
+    assert_every_seed_within(&v, [0.02, 0.01, 0.01], "no sway, ideal encoder, K/4");
 }
 
 #[test]
@@ -173,6 +194,16 @@ fn sweep_rejects_bad_options_naming_the_option_and_its_limit() {
         (&["--cutoff-hz", "500"][..], "cutoff_hz", "Nyquist"),
         (&["--method", "thesis", "--trend"][..], "trend", "pooled"),
         (&["--drift-corner-hz=-1"][..], "drift_corner_hz", ">= 0"),
+        (&["--sway-rms-n=-0.1"][..], "sway_rms_n", ">= 0"),
+        (&["--sway-corner-hz", "0"][..], "sway_corner_hz", "> 0"),
+        (&["--encoder-counts", "0.5"][..], "encoder_counts", ">= 1"),
+        (&["--encoder-counts", "inf"][..], "encoder_counts", ">= 1"),
+        (&["--force-noise-n=-1"][..], "force_noise_n", ">= 0"),
+        (
+            &["--force-quantum-n", "NaN"][..],
+            "force_quantum_n",
+            "finite",
+        ),
     ] {
         let (ok, _, err) = sweep_with(args);
         assert!(!ok, "{args:?} accepted");

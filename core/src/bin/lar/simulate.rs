@@ -25,12 +25,78 @@ pub struct SimulateArgs {
     pub voluntary: f64,
     #[arg(long, default_value_t = 180.0)]
     pub delay_ms: f64,
+    #[command(flatten)]
+    pub noise: NoiseArgs,
     #[arg(long)]
     pub out: String,
 }
 
-/// Build the simulated session the arguments describe.
-pub fn simulate(args: &SimulateArgs) -> Result<SimulatedSession, CliError> {
+/// The simulated therapist's sway and the master's sensors, to see what the identification's
+/// error comes from (each option absent: the simulator's default, which the JSON reports).
+#[derive(Debug, Clone, Copy, Default, Args)]
+pub struct NoiseArgs {
+    /// Therapist's postural sway, N rms (default 0.1; 0 = none).
+    #[arg(long)]
+    pub sway_rms_n: Option<f64>,
+    /// Corner of the sway's spectrum, Hz (default 0.5).
+    #[arg(long)]
+    pub sway_corner_hz: Option<f64>,
+    /// Master encoder counts per revolution (default 16384, ≈ 0.1 mm at the handle).
+    #[arg(long)]
+    pub encoder_counts: Option<f64>,
+    /// Master F/T sensor noise, N rms (default 0.05; 0 = none).
+    #[arg(long)]
+    pub force_noise_n: Option<f64>,
+    /// Master F/T sensor quantum, N (default 1/40; 0 = none).
+    #[arg(long)]
+    pub force_quantum_n: Option<f64>,
+}
+
+impl NoiseArgs {
+    /// Apply the given options to the session and its axes; errors name the option and its
+    /// limit.
+    fn apply(&self, cfg: &mut SessionConfig, axes: &mut [&mut AxisConfig]) -> Result<(), LarError> {
+        use lar_core::error::{non_negative, positive};
+        if let Some(v) = self.encoder_counts {
+            if !(v.is_finite() && v >= 1.0) {
+                return Err(LarError::invalid(
+                    "encoder_counts",
+                    format!("must be a finite count >= 1, got {v}"),
+                ));
+            }
+            cfg.sensors.encoder_counts_per_rev = v;
+        }
+        if let Some(v) = self.force_noise_n {
+            cfg.sensors.force_noise_rms_n = non_negative("force_noise_n", v)?;
+        }
+        if let Some(v) = self.force_quantum_n {
+            cfg.sensors.force_resolution_n = non_negative("force_quantum_n", v)?;
+        }
+        for axis in axes {
+            if let Some(v) = self.sway_rms_n {
+                axis.sway.rms_n = non_negative("sway_rms_n", v)?;
+            }
+            if let Some(v) = self.sway_corner_hz {
+                axis.sway.corner_hz = positive("sway_corner_hz", v)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What [`NoiseArgs`] make of a session, as the JSON reports it.
+pub fn noise_json(cfg: &SessionConfig, axis: &AxisConfig) -> Value {
+    json!({
+        "sway_rms_n": axis.sway.rms_n,
+        "sway_corner_hz": axis.sway.corner_hz,
+        "encoder_counts": cfg.sensors.encoder_counts_per_rev,
+        "force_noise_n": cfg.sensors.force_noise_rms_n,
+        "force_quantum_n": cfg.sensors.force_resolution_n,
+    })
+}
+
+/// Build the simulated session the arguments describe, with its noise settings as JSON.
+pub fn simulate(args: &SimulateArgs) -> Result<(SimulatedSession, Value), CliError> {
     lar_core::error::non_negative("voluntary", args.voluntary)?;
     lar_core::error::non_negative("delay_ms", args.delay_ms)?;
     let corr = |arm: Msd| {
@@ -39,31 +105,39 @@ pub fn simulate(args: &SimulateArgs) -> Result<SimulatedSession, CliError> {
             delay_s: args.delay_ms / 1000.0,
         })
     };
-    let cfg = SessionConfig::new(args.seconds, args.seed);
-    let session = match args.dof {
+    let mut cfg = SessionConfig::new(args.seconds, args.seed);
+    let (session, noise) = match args.dof {
         1 => {
             let arm = Msd::table_3_1_average();
-            simulate_screwdriving(&cfg, &AxisConfig::screwdriving(arm, corr(arm)), (3.0, 15.0))?
+            let mut axis = AxisConfig::screwdriving(arm, corr(arm));
+            args.noise.apply(&mut cfg, &mut [&mut axis])?;
+            let noise = noise_json(&cfg, &axis);
+            (simulate_screwdriving(&cfg, &axis, (3.0, 15.0))?, noise)
         }
         2 => {
             let x = Msd::arm(3.379, 25.15, 980.552)?;
             let y = Msd::arm(0.518, 12.96, 112.617)?;
-            simulate_peg_in_hole(
-                &cfg,
-                &AxisConfig::peg_in_hole_x(x, corr(x)),
-                &AxisConfig::peg_in_hole_y(y, corr(y)),
-                (5.0, 15.0),
-            )?
+            let (mut x_axis, mut y_axis) = (
+                AxisConfig::peg_in_hole_x(x, corr(x)),
+                AxisConfig::peg_in_hole_y(y, corr(y)),
+            );
+            args.noise
+                .apply(&mut cfg, &mut [&mut x_axis, &mut y_axis])?;
+            let noise = noise_json(&cfg, &x_axis);
+            (
+                simulate_peg_in_hole(&cfg, &x_axis, &y_axis, (5.0, 15.0))?,
+                noise,
+            )
         }
         other => {
             return Err(LarError::invalid("dof", format!("must be 1 or 2, got {other}")).into());
         }
     };
-    Ok(session)
+    Ok((session, noise))
 }
 
 pub fn run(args: &SimulateArgs) -> Result<Value, CliError> {
-    let session = simulate(args)?;
+    let (session, noise) = simulate(args)?;
     std::fs::write(&args.out, session.to_csv())
         .map_err(|e| CliError::Other(format!("cannot write `{}`: {e}", args.out)))?;
     let axes: serde_json::Map<String, Value> = session
@@ -84,6 +158,7 @@ pub fn run(args: &SimulateArgs) -> Result<Value, CliError> {
         "samples": session.t_s.len(),
         "sample_rate_hz": session.sample_rate_hz,
         "seed": args.seed,
+        "noise": noise,
         "truth": axes,
     }))
 }

@@ -4,7 +4,7 @@
 
 use crate::CliError;
 use crate::identify::MethodArg;
-use crate::simulate::{SimulateArgs, simulate};
+use crate::simulate::{NoiseArgs, SimulateArgs, simulate};
 use clap::Args;
 use lar_core::LarError;
 use lar_core::cases::identify::{identify_session, parse_session_csv};
@@ -50,6 +50,8 @@ pub struct SweepArgs {
     /// Pooled estimator: take the correction's delay as known (ms) instead of searching it.
     #[arg(long)]
     pub fixed_delay_ms: Option<u32>,
+    #[command(flatten)]
+    pub noise: NoiseArgs,
 }
 
 /// The identification settings the sweep's options describe (defaults where not given); errors
@@ -143,15 +145,18 @@ pub fn run(args: &SweepArgs) -> Result<Value, CliError> {
     // axis name → [M, B, K] signed relative errors over the seeds.
     let mut errors: std::collections::BTreeMap<String, [Vec<f64>; 3]> = Default::default();
     let mut failures = Vec::new();
+    let mut noise = Value::Null;
     for seed in args.first..=args.last {
-        let sim = simulate(&SimulateArgs {
+        let (sim, seed_noise) = simulate(&SimulateArgs {
             seconds: args.seconds,
             seed,
             dof: args.dof,
             voluntary: args.voluntary,
             delay_ms: args.delay_ms,
+            noise: args.noise,
             out: String::new(),
         })?;
+        noise = seed_noise;
         let session = parse_session_csv(&sim.to_csv())?;
         match identify_session(&session, method, &cfg) {
             Ok(axes) => {
@@ -204,6 +209,7 @@ pub fn run(args: &SweepArgs) -> Result<Value, CliError> {
         "dof": args.dof,
         "voluntary": args.voluntary,
         "delay_ms": args.delay_ms,
+        "noise": noise,
         "preprocess": cfg.preprocess,
         "pooled": cfg.pooled,
         "summary": summary,
