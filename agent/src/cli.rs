@@ -94,6 +94,10 @@ pub struct PersonArgs {
     /// TIL: the therapist's reflex delay for `--voluntary`, ms.
     #[arg(long, default_value_t = 180.0)]
     pub delay_ms: f64,
+    /// TIL: the therapist's postural sway, N rms (default 0.1; 0 = none; as `lar simulate
+    /// --sway-rms-n`).
+    #[arg(long)]
+    pub sway_rms_n: Option<f64>,
 }
 
 /// The simulated therapist the arguments describe. Errors name `therapist`, `voluntary`,
@@ -134,10 +138,14 @@ fn person_options(a: &PersonArgs, n_dof: usize) -> Result<SimPerson, AgentError>
     };
     lar_core::error::non_negative("voluntary", a.voluntary)?;
     lar_core::error::non_negative("delay_ms", a.delay_ms)?;
+    if let Some(v) = a.sway_rms_n {
+        lar_core::error::non_negative("sway_rms_n", v)?;
+    }
     Ok(SimPerson {
         therapist,
         voluntary_share: a.voluntary,
         delay_s: a.delay_ms / 1000.0,
+        sway_rms_n: a.sway_rms_n,
     })
 }
 

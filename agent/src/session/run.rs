@@ -96,6 +96,8 @@ pub struct SimPerson {
     pub voluntary_share: f64,
     /// Reflex delay of the voluntary correction, s.
     pub delay_s: f64,
+    /// The therapist's postural sway, N rms (`None`: the simulator's default).
+    pub sway_rms_n: Option<f64>,
 }
 
 impl SimPerson {
@@ -104,6 +106,9 @@ impl SimPerson {
         let mut c = SimConfig::new(role, n_dof, seed, session_s);
         if let Some(t) = self.therapist {
             c.therapist = t;
+        }
+        if let Some(rms_n) = self.sway_rms_n {
+            c.sway.rms_n = rms_n;
         }
         c.voluntary = c.therapist.map(|arm| {
             (self.voluntary_share > 0.0).then_some(VoluntaryCorrection {
@@ -130,7 +135,8 @@ impl SimPerson {
                 )
             })
             .collect();
-        json!({"arm": arms, "voluntary": self.voluntary_share, "delay_ms": self.delay_s * 1e3})
+        json!({"arm": arms, "voluntary": self.voluntary_share, "delay_ms": self.delay_s * 1e3,
+            "sway_rms_n": c.sway.rms_n})
     }
 }
 
