@@ -9,8 +9,8 @@
 //! safe state). Pure encode/decode; the socket lives in `agent::drivers::udp`.
 
 use super::{
-    Problem, WireError, check_finite, check_unused_zero, get_finite_f64s, get_u16_le, get_u32_le,
-    get_u64_le, put, put_f64s,
+    Problem, WireError, at_least, check_finite, check_joint_arrays, check_magic_version,
+    check_unused_zero, exactly, get_finite_f64s, get_u16_le, get_u32_le, get_u64_le, put, put_f64s,
 };
 
 /// First four bytes of every bridge datagram.
@@ -120,27 +120,19 @@ impl BridgeState {
     /// Encode into `out`, which must hold at least [`STATE_LEN`] bytes; returns the length.
     /// Refuses values the decoder would reject, naming the field.
     pub fn encode(&self, out: &mut [u8]) -> Result<usize, WireError> {
-        if out.len() < STATE_LEN {
-            return Err(WireError::new(
-                "buffer",
-                Problem::Short {
-                    need: STATE_LEN,
-                    got: out.len(),
-                },
-            ));
-        }
+        at_least("buffer", STATE_LEN, out.len())?;
         let n = check_n_joints(self.n_joints)?;
         if self.flags & !state_flags::ALL != 0 {
             return Err(WireError::new("flags", Problem::NonZero));
         }
-        for (values, field) in [
-            (&self.q_rad, "q_rad"),
-            (&self.dq_rad_s, "dq_rad_s"),
-            (&self.tau_nm, "tau_nm"),
-        ] {
-            check_finite(values, field)?;
-            check_unused_zero(values, n, field)?;
-        }
+        check_joint_arrays(
+            &[
+                (&self.q_rad[..], "q_rad"),
+                (&self.dq_rad_s[..], "dq_rad_s"),
+                (&self.tau_nm[..], "tau_nm"),
+            ],
+            n,
+        )?;
         check_finite(&self.wrench, "wrench")?;
         write_header(
             out,
@@ -165,22 +157,13 @@ impl BridgeState {
 impl BridgeCommand {
     /// Encode into `out` (at least [`COMMAND_LEN`] bytes); returns the length.
     pub fn encode(&self, out: &mut [u8]) -> Result<usize, WireError> {
-        if out.len() < COMMAND_LEN {
-            return Err(WireError::new(
-                "buffer",
-                Problem::Short {
-                    need: COMMAND_LEN,
-                    got: out.len(),
-                },
-            ));
-        }
+        at_least("buffer", COMMAND_LEN, out.len())?;
         let n = check_n_joints(self.n_joints)?;
-        check_finite(&self.tau_nm, "tau_nm")?;
         let used = match self.mode {
             CommandMode::Torque => n,
             CommandMode::SafeState => 0,
         };
-        check_unused_zero(&self.tau_nm, used, "tau_nm")?;
+        check_joint_arrays(&[(&self.tau_nm[..], "tau_nm")], used)?;
         write_header(
             out,
             KIND_COMMAND,
@@ -202,24 +185,8 @@ impl BridgeCommand {
 /// length against the kind, total length, CRC-32, then every payload field.
 pub fn decode(buf: &[u8]) -> Result<BridgeMessage, WireError> {
     let min = HEADER_LEN + CRC_LEN;
-    if buf.len() < min {
-        return Err(WireError::new(
-            "datagram",
-            Problem::Short {
-                need: min,
-                got: buf.len(),
-            },
-        ));
-    }
-    if buf[0..4] != MAGIC {
-        return Err(WireError::new("magic", Problem::BadMagic));
-    }
-    if buf[4] != VERSION {
-        return Err(WireError::new(
-            "version",
-            Problem::UnsupportedVersion { got: buf[4] },
-        ));
-    }
+    at_least("datagram", min, buf.len())?;
+    check_magic_version(buf, &MAGIC, VERSION)?;
     let kind = buf[5];
     let expected_payload = match kind {
         KIND_STATE => STATE_PAYLOAD_LEN,
@@ -232,25 +199,9 @@ pub fn decode(buf: &[u8]) -> Result<BridgeMessage, WireError> {
         }
     };
     let payload_len = get_u16_le(buf, 6) as usize;
-    if payload_len != expected_payload {
-        return Err(WireError::new(
-            "payload_len",
-            Problem::WrongLength {
-                expected: expected_payload,
-                got: payload_len,
-            },
-        ));
-    }
+    exactly("payload_len", expected_payload, payload_len)?;
     let total = HEADER_LEN + payload_len + CRC_LEN;
-    if buf.len() != total {
-        return Err(WireError::new(
-            "datagram",
-            Problem::WrongLength {
-                expected: total,
-                got: buf.len(),
-            },
-        ));
-    }
+    exactly("datagram", total, buf.len())?;
     let body = HEADER_LEN + payload_len;
     if crc32fast::hash(&buf[..body]) != get_u32_le(buf, body) {
         return Err(WireError::new("crc32", Problem::BadChecksum));

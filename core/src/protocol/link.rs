@@ -10,7 +10,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{Problem, WireError, get_u16_le, get_u32_le, get_u64_le};
+use super::{
+    Problem, WireError, at_least, check_magic_version, exactly, get_u16_le, get_u32_le, get_u64_le,
+};
 use crate::safety::TripReason;
 
 /// Version of the control messages and of the telemetry frame; sent in `Hello`/`Welcome`
@@ -275,10 +277,6 @@ pub struct TelemetryFrame {
     pub columns: Vec<Vec<f64>>,
 }
 
-fn short(field: &'static str, need: usize, got: usize) -> WireError {
-    WireError::new(field, Problem::Short { need, got })
-}
-
 impl TelemetryFrame {
     pub fn n_samples(&self) -> usize {
         self.columns.first().map_or(0, Vec::len)
@@ -296,15 +294,7 @@ impl TelemetryFrame {
                 },
             ));
         }
-        if self.columns.len() != nc {
-            return Err(WireError::new(
-                "columns",
-                Problem::WrongLength {
-                    expected: nc,
-                    got: self.columns.len(),
-                },
-            ));
-        }
+        exactly("columns", nc, self.columns.len())?;
         let ns = self.n_samples();
         if ns == 0 || ns > MAX_SAMPLES {
             return Err(WireError::new(
@@ -392,18 +382,8 @@ impl TelemetryFrame {
     /// Decode exactly one frame; anything malformed is refused naming the field.
     pub fn decode(bytes: &[u8]) -> Result<Self, WireError> {
         let min = FRAME_HEADER_LEN + FRAME_CRC_LEN;
-        if bytes.len() < min {
-            return Err(short("frame", min, bytes.len()));
-        }
-        if &bytes[..4] != FRAME_MAGIC {
-            return Err(WireError::new("magic", Problem::BadMagic));
-        }
-        if bytes[4] != LINK_VERSION {
-            return Err(WireError::new(
-                "version",
-                Problem::UnsupportedVersion { got: bytes[4] },
-            ));
-        }
+        at_least("frame", min, bytes.len())?;
+        check_magic_version(bytes, FRAME_MAGIC, LINK_VERSION)?;
         let sample_type = match bytes[5] {
             1 => SampleType::F32,
             2 => SampleType::F64,
@@ -467,15 +447,7 @@ impl TelemetryFrame {
         }
         let w = sample_type.width();
         let expected = FRAME_HEADER_LEN + layout_len + nc * ns * w + FRAME_CRC_LEN;
-        if bytes.len() != expected {
-            return Err(WireError::new(
-                "frame",
-                Problem::WrongLength {
-                    expected,
-                    got: bytes.len(),
-                },
-            ));
-        }
+        exactly("frame", expected, bytes.len())?;
         let body_end = expected - FRAME_CRC_LEN;
         if crc32fast::hash(&bytes[..body_end]) != get_u32_le(bytes, body_end) {
             return Err(WireError::new("crc32", Problem::BadChecksum));

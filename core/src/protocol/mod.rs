@@ -174,6 +174,57 @@ pub(crate) fn put_f64s(buf: &mut [u8], off: usize, values: &[f64]) {
     }
 }
 
+/// At least `need` bytes where there are `got`; the error names `field`.
+pub(crate) fn at_least(field: &'static str, need: usize, got: usize) -> Result<(), WireError> {
+    if got < need {
+        return Err(WireError::new(field, Problem::Short { need, got }));
+    }
+    Ok(())
+}
+
+/// Exactly `expected` (bytes, items) where there are `got`; the error names `field`.
+pub(crate) fn exactly(field: &'static str, expected: usize, got: usize) -> Result<(), WireError> {
+    if got != expected {
+        return Err(WireError::new(
+            field,
+            Problem::WrongLength { expected, got },
+        ));
+    }
+    Ok(())
+}
+
+/// The 4-byte magic and the version byte that open each of our datagrams and frames (`buf`
+/// holds at least 5 bytes, checked by the caller).
+pub(crate) fn check_magic_version(
+    buf: &[u8],
+    magic: &[u8; 4],
+    version: u8,
+) -> Result<(), WireError> {
+    if buf[0..4] != magic[..] {
+        return Err(WireError::new("magic", Problem::BadMagic));
+    }
+    if buf[4] != version {
+        return Err(WireError::new(
+            "version",
+            Problem::UnsupportedVersion { got: buf[4] },
+        ));
+    }
+    Ok(())
+}
+
+/// Joint arrays before encoding: each finite, and zero past the first `used` joints, an error
+/// naming the first field that is not.
+pub(crate) fn check_joint_arrays(
+    arrays: &[(&[f64], &'static str)],
+    used: usize,
+) -> Result<(), WireError> {
+    for &(values, field) in arrays {
+        check_finite(values, field)?;
+        check_unused_zero(values, used, field)?;
+    }
+    Ok(())
+}
+
 /// Reject non-finite values before encoding, naming the field.
 pub(crate) fn check_finite(values: &[f64], field: &'static str) -> Result<(), WireError> {
     match values.iter().position(|v| !v.is_finite()) {

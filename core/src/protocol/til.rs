@@ -14,8 +14,8 @@ use hmac::{Hmac, Mac};
 use sha2::Sha256;
 
 use super::{
-    Problem, WireError, check_finite, check_unused_zero, get_finite_f64s, get_u16_le, get_u64_le,
-    put, put_f64s,
+    Problem, WireError, at_least, check_joint_arrays, check_magic_version, check_unused_zero,
+    exactly, get_finite_f64s, get_u16_le, get_u64_le, put, put_f64s,
 };
 use crate::LarError;
 
@@ -186,27 +186,19 @@ impl TilCodec {
     /// Encode and authenticate `pkt` as sent by the local role into `out` (at least
     /// [`PACKET_LEN`] bytes); returns the length.
     pub fn seal(&self, pkt: &TilPacket, out: &mut [u8]) -> Result<usize, WireError> {
-        if out.len() < PACKET_LEN {
-            return Err(WireError::new(
-                "buffer",
-                Problem::Short {
-                    need: PACKET_LEN,
-                    got: out.len(),
-                },
-            ));
-        }
+        at_least("buffer", PACKET_LEN, out.len())?;
         let n = check_n_dof(pkt.n_dof)?;
         if pkt.flags & !flags::ALL != 0 {
             return Err(WireError::new("flags", Problem::NonZero));
         }
-        for (values, field) in [
-            (&pkt.q_rad, "q_rad"),
-            (&pkt.dq_rad_s, "dq_rad_s"),
-            (&pkt.tau_nm, "tau_nm"),
-        ] {
-            check_finite(values, field)?;
-            check_unused_zero(values, n, field)?;
-        }
+        check_joint_arrays(
+            &[
+                (&pkt.q_rad[..], "q_rad"),
+                (&pkt.dq_rad_s[..], "dq_rad_s"),
+                (&pkt.tau_nm[..], "tau_nm"),
+            ],
+            n,
+        )?;
         put(out, 0, &MAGIC);
         out[4] = VERSION;
         out[5] = self.local as u8;
@@ -242,24 +234,8 @@ impl TilCodec {
                 },
             ));
         }
-        if buf.len() != PACKET_LEN {
-            return Err(WireError::new(
-                "datagram",
-                Problem::WrongLength {
-                    expected: PACKET_LEN,
-                    got: buf.len(),
-                },
-            ));
-        }
-        if buf[0..4] != MAGIC {
-            return Err(WireError::new("magic", Problem::BadMagic));
-        }
-        if buf[4] != VERSION {
-            return Err(WireError::new(
-                "version",
-                Problem::UnsupportedVersion { got: buf[4] },
-            ));
-        }
+        exactly("datagram", PACKET_LEN, buf.len())?;
+        check_magic_version(buf, &MAGIC, VERSION)?;
         if get_u64_le(buf, 8) != self.session_id {
             return Err(WireError::new("session_id", Problem::WrongSession));
         }
@@ -276,15 +252,7 @@ impl TilCodec {
             ));
         }
         let payload_len = get_u16_le(buf, 6) as usize;
-        if payload_len != PAYLOAD_LEN {
-            return Err(WireError::new(
-                "payload_len",
-                Problem::WrongLength {
-                    expected: PAYLOAD_LEN,
-                    got: payload_len,
-                },
-            ));
-        }
+        exactly("payload_len", PAYLOAD_LEN, payload_len)?;
         let p = HEADER_LEN;
         let n = check_n_dof(buf[p])?;
         let fl = buf[p + 1];
