@@ -193,20 +193,30 @@ pub(crate) fn exactly(field: &'static str, expected: usize, got: usize) -> Resul
     Ok(())
 }
 
-/// The 4-byte magic and the version byte that open each of our datagrams and frames (`buf`
-/// holds at least 5 bytes, checked by the caller).
+/// The 4-byte magic and the version byte that open each of our datagrams and frames. Callers
+/// check the whole message's minimum length first (naming their own field); a buffer shorter
+/// than these 5 bytes is refused here as well rather than indexed out of range.
 pub(crate) fn check_magic_version(
     buf: &[u8],
     magic: &[u8; 4],
     version: u8,
 ) -> Result<(), WireError> {
-    if buf[0..4] != magic[..] {
+    let Some((head, &[got_version, ..])) = buf.split_first_chunk::<4>() else {
+        return Err(WireError::new(
+            "header",
+            Problem::Short {
+                need: 5,
+                got: buf.len(),
+            },
+        ));
+    };
+    if head != magic {
         return Err(WireError::new("magic", Problem::BadMagic));
     }
-    if buf[4] != version {
+    if got_version != version {
         return Err(WireError::new(
             "version",
-            Problem::UnsupportedVersion { got: buf[4] },
+            Problem::UnsupportedVersion { got: got_version },
         ));
     }
     Ok(())
@@ -242,5 +252,28 @@ pub(crate) fn check_unused_zero(
     match values.iter().skip(used).position(|v| *v != 0.0) {
         Some(i) => Err(WireError::at(field, used + i, Problem::NonZero)),
         None => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn magic_and_version_are_checked_without_indexing_past_the_buffer() {
+        let magic = *b"TEST";
+        assert_eq!(check_magic_version(b"TEST\x02rest", &magic, 2), Ok(()));
+        let short = check_magic_version(b"TES", &magic, 2).unwrap_err();
+        assert_eq!(short.field, "header");
+        assert_eq!(short.problem, Problem::Short { need: 5, got: 3 });
+        let no_version = check_magic_version(b"TEST", &magic, 2).unwrap_err();
+        assert_eq!(no_version.problem, Problem::Short { need: 5, got: 4 });
+        let bad = check_magic_version(b"TEXT\x02", &magic, 2).unwrap_err();
+        assert_eq!(bad.field, "magic");
+        let version = check_magic_version(b"TEST\x03", &magic, 2).unwrap_err();
+        assert_eq!(
+            version,
+            WireError::new("version", Problem::UnsupportedVersion { got: 3 })
+        );
     }
 }
