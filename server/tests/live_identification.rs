@@ -157,6 +157,21 @@ async fn a_til_session_is_identified_live_and_ends_on_the_offline_identification
     )
     .expect("identifies");
     assert_eq!(num(&fy["k"]), direct.k);
+    // The onsets the live view marks: the latest of the offline identification's, in seconds
+    // of data.
+    assert_eq!(fy["onsets"], direct.onsets_s.len());
+    let recent: Vec<f64> = fy["recent_onsets_s"]
+        .as_array()
+        .expect("recent_onsets_s")
+        .iter()
+        .map(num)
+        .collect();
+    let keep = direct
+        .onsets_s
+        .len()
+        .min(server::clinic::estimates::RECENT_ONSETS);
+    assert!(keep > 0, "{fy}");
+    assert_eq!(recent, direct.onsets_s[direct.onsets_s.len() - keep..]);
     let job = {
         let url = s.url(&format!("/api/v1/sessions/{sid}/identification"));
         let mut body = Value::Null;

@@ -1,5 +1,5 @@
 import { describe, expect, it } from "vitest";
-import { mergeEstimate, paramSeries, verdict } from "../src/model/estimates";
+import { mergeEstimate, paramRange, paramSeries, verdict } from "../src/model/estimates";
 import type { LiveEstimate } from "../src/api/pending";
 import { parseLiveMessage } from "../src/api/live";
 
@@ -28,6 +28,23 @@ describe("live identification model", () => {
     expect(v).toEqual([null, 1.9, 1.92]);
     expect(lo[0]).toBeNull();
     expect(hi[2]).toBeCloseTo(1.92 * 1.1);
+  });
+
+  it("ranges the plot over the reliable estimates, not the wild first ones", () => {
+    const wild = est(5, -20);
+    const first = wild.axes[0]!;
+    wild.axes = [{ ...first, reliable: false, ci95: { m: [-80, 40], b: [0, 400], k: [-9000, 9000] } }];
+    expect(paramRange([wild], ["y"], "m")).toBeNull();
+    const l = [wild, est(10, 1.8), est(20, 2.0)];
+    const [lo, hi] = paramRange(l, ["y"], "m") ?? [NaN, NaN];
+    // 1.8·0.9 … 2.0·1.1, padded by a tenth of the span
+    const span = 2.2 - 1.62;
+    expect(lo).toBeCloseTo(1.62 - 0.1 * span, 12);
+    expect(hi).toBeCloseTo(2.2 + 0.1 * span, 12);
+    expect(paramRange(l, ["x"], "m")).toBeNull();
+    const [klo, khi] = paramRange(l, ["y"], "k") ?? [NaN, NaN];
+    expect(klo).toBeGreaterThan(1300);
+    expect(khi).toBeLessThan(1600);
   });
 
   it("says whether the session has enough data", () => {

@@ -58,6 +58,31 @@ describe("LiveStore", () => {
     expect(s.onsets).toEqual([0.5]);
   });
 
+  it("marks the live identification's onsets, the newest estimate replacing the tail", () => {
+    const store = new LiveStore(() => ["y"], 10);
+    const frame = (data_s: number, recent: number[], onsets: number) => ({
+      type: "identification" as const,
+      estimate: {
+        session_id: 2, samples: data_s * 1000, data_s, final: false, enough: false, half_width: 0.1, compute_ms: 1,
+        axes: [{ axis: "y", m: 2, b: 55, k: 1450, ci95: null, relative_half_width: null, usable_perturbations: onsets, onsets, reliable: true, waiting: null, recent_onsets_s: recent }],
+      },
+    });
+    store.apply(frame(10, [2.5, 5.1, 7.6], 3));
+    const s = store.stream(2);
+    expect(s.onsets).toEqual([2.5, 5.1, 7.6]);
+    expect(s.onsetCount).toBe(3);
+    // re-estimated on more data: the last onset moved by a millisecond, two more came
+    store.apply(frame(15, [5.1, 7.601, 10.2, 12.7], 5));
+    expect(s.onsets).toEqual([2.5, 5.1, 7.601, 10.2, 12.7]);
+    expect(s.onsetCount).toBe(5);
+    // an older server without recent_onsets_s: the count only
+    const old = frame(20, [], 6);
+    delete (old.estimate.axes[0] as { recent_onsets_s?: number[] }).recent_onsets_s;
+    store.apply(old);
+    expect(s.onsets).toHaveLength(5);
+    expect(s.onsetCount).toBe(6);
+  });
+
   it("keeps unacknowledged safety events as alerts and agent states from snapshots and updates", () => {
     const store = new LiveStore(() => ["y"]);
     const seen: string[] = [];

@@ -13,6 +13,10 @@ use utoipa::ToSchema;
 
 /// Default of [`EstimateSettings::half_width`]: ±10 % on each of M, B, K.
 pub const DEFAULT_HALF_WIDTH: f64 = 0.10;
+/// How many of the latest perturbation onsets an estimate carries ([`AxisEstimate::recent_onsets_s`]):
+/// enough for the live view's plotted window, few enough that a long session's kept history
+/// (`crate::jobs::live_identification`) stays small.
+pub const RECENT_ONSETS: usize = 16;
 /// Fewest perturbation windows behind an estimate that may say "enough data".
 pub const MIN_ENOUGH_PERTURBATIONS: usize = 8;
 /// Shortest time between two estimates of a session (at most 2 Hz).
@@ -70,6 +74,9 @@ pub struct AxisEstimate {
     pub usable_perturbations: usize,
     /// Perturbation onsets detected so far.
     pub onsets: usize,
+    /// The latest (at most [`RECENT_ONSETS`]) of those onsets, oldest first, in seconds of
+    /// data (sample index / the recording's rate): the live view marks them on its plots.
+    pub recent_onsets_s: Vec<f64>,
     /// The estimator's own reliability verdict (`AxisIdentification::reliable`).
     pub reliable: bool,
     pub waiting: Option<String>,
@@ -103,6 +110,8 @@ impl AxisEstimate {
             }),
             usable_perturbations: id.n_positive,
             onsets: id.n_total,
+            recent_onsets_s: id.onsets_s[id.onsets_s.len().saturating_sub(RECENT_ONSETS)..]
+                .to_vec(),
             reliable: id.reliable,
             waiting: None,
         }
@@ -118,6 +127,7 @@ impl AxisEstimate {
             relative_half_width: None,
             usable_perturbations: 0,
             onsets: 0,
+            recent_onsets_s: Vec::new(),
             reliable: false,
             waiting: Some(why),
         }

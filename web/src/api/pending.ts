@@ -60,6 +60,8 @@ export interface AxisEstimate {
   ci95: { m: [number | null, number | null]; b: [number | null, number | null]; k: [number | null, number | null] } | null;
   relative_half_width: { m: number | null; b: number | null; k: number | null } | null;
   usable_perturbations: number; onsets: number; reliable: boolean; waiting: string | null;
+  /** The latest (≤ 16) onsets, s of data, oldest first (absent from older servers). */
+  recent_onsets_s?: number[];
 }
 /** A running estimate of a TIL session's therapist impedance (live `identification` frame,
  *  GET /sessions/{id}/identification/live). `final`: on the whole recording after the stop. */

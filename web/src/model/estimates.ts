@@ -48,3 +48,24 @@ export function verdict(e: LiveEstimate | undefined): string {
     : `not enough data yet (intervals within ±${pct} % needed).`;
   return `${head} — ${axes.join("; ")} — ${tail}`;
 }
+
+/** The y range of `param`'s plot: estimates and intervals of the estimates the estimator calls
+ *  `reliable` on any of `axes` (the first ones, from two or three perturbations, can be off by
+ *  an order of magnitude and would flatten the converging curve), padded by a tenth of the
+ *  span; null (auto-range) until one is reliable. */
+export function paramRange(list: LiveEstimate[], axes: readonly string[], param: Param): [number, number] | null {
+  let lo = Infinity, hi = -Infinity;
+  for (const e of list) {
+    for (const a of e.axes) {
+      if (!a.reliable || !axes.includes(a.axis)) continue;
+      for (const x of [a[param], a.ci95?.[param][0] ?? null, a.ci95?.[param][1] ?? null]) {
+        if (x === null || !Number.isFinite(x)) continue;
+        lo = Math.min(lo, x);
+        hi = Math.max(hi, x);
+      }
+    }
+  }
+  if (!(lo <= hi)) return null;
+  const pad = Math.max(0.1 * (hi - lo), 0.02 * Math.max(Math.abs(lo), Math.abs(hi)), 1e-9);
+  return [lo - pad, hi + pad];
+}

@@ -64,6 +64,24 @@ export class SessionStream {
     this.onsets.push(t);
     if (this.onsets.length > this.maxOnsets) this.onsets.shift();
   }
+
+  /** Onsets detected so far (the live identification's count; ≥ the marked ones). */
+  onsetCount = 0;
+
+  /** The live identification's latest onsets (`recent_onsets_s` of every axis, s of data) and
+   *  its count. Each estimate is re-run on the whole recording, so it is authoritative from its
+   *  oldest onset on: marks from there are replaced, older ones kept. */
+  mergeOnsets(recent: readonly number[], total: number): void {
+    const fresh = [...recent].filter(Number.isFinite).sort((a, b) => a - b);
+    if (fresh.length) {
+      const from = fresh[0] as number;
+      let keep = this.onsets.length;
+      while (keep > 0 && (this.onsets[keep - 1] as number) >= from - 1e-9) keep--;
+      this.onsets.splice(keep, this.onsets.length - keep, ...fresh.filter((t, i) => i === 0 || t !== fresh[i - 1]));
+      if (this.onsets.length > this.maxOnsets) this.onsets.splice(0, this.onsets.length - this.maxOnsets);
+    }
+    this.onsetCount = Math.max(total, this.onsets.length);
+  }
 }
 
 export class LiveStore {
@@ -121,6 +139,11 @@ export class LiveStore {
         break;
       case "onset":
         this.stream(m.session_id).addOnset(m.t_s);
+        break;
+      case "identification":
+        this.stream(m.estimate.session_id).mergeOnsets(
+          m.estimate.axes.flatMap((a) => Array.isArray(a.recent_onsets_s) ? a.recent_onsets_s.filter((t) => typeof t === "number") : []),
+          Math.max(0, ...m.estimate.axes.map((a) => (typeof a.onsets === "number" ? a.onsets : 0))));
         break;
       case "snapshot":
         for (const a of m.agents) this.agents.set(a.agent_id, a);

@@ -22,6 +22,8 @@ export interface PlotSpec {
   legend?: boolean;
   /** Vertical markers (x values) drawn over the plot, e.g. perturbation onsets. */
   markers?: () => number[];
+  /** The y range to show, asked on every redraw (null: auto-range over the data). */
+  yRange?: () => [number, number] | null;
 }
 
 /** Linear auto-range that keeps a flat series (a held robot: position exactly 0) readable: a
@@ -38,7 +40,9 @@ const flatSafeRange: uPlot.Range.Function = (_u, min, max) => {
 export function makePlot(target: HTMLElement, spec: PlotSpec, data: uPlot.AlignedData): uPlot {
   const scales: uPlot.Scales = { x: { time: spec.time ?? false, distr: spec.xLog ? 3 : 1 } };
   const axes: uPlot.Axis[] = [{ label: spec.xLabel }, { label: spec.yLabel, scale: "y" }];
-  scales.y = spec.yAsinh ? { distr: 4, asinh: spec.yAsinh } : spec.yLog ? { distr: 3 } : { distr: 1, range: flatSafeRange };
+  const yRange = spec.yRange;
+  const linearY: uPlot.Range.Function = yRange ? (u, min, max) => yRange() ?? flatSafeRange(u, min, max, "y") : flatSafeRange;
+  scales.y = spec.yAsinh ? { distr: 4, asinh: spec.yAsinh } : spec.yLog ? { distr: 3 } : { distr: 1, range: linearY };
   for (const [name, s] of Object.entries(spec.scales ?? {})) {
     scales[name] = s.log ? { distr: 3 } : { distr: 1, range: flatSafeRange };
     axes.push({ scale: name, label: s.label, side: s.side ?? 1, grid: { show: false } });
@@ -84,7 +88,17 @@ export function makePlot(target: HTMLElement, spec: PlotSpec, data: uPlot.Aligne
       }],
     } : {},
   };
-  return new uPlot(opts, data, target);
+  const u = new uPlot(opts, data, target);
+  // Series drawn hidden are other channels of a shared buffer (see views/session.ts), not
+  // choices: they stay out of the legend, where they would carry this plot's unit.
+  // (The x series has a row of its own only in a live legend.)
+  const rows = u.root.querySelectorAll<HTMLElement>(".u-legend .u-series");
+  const first = rows.length - spec.series.length;
+  spec.series.forEach((s, i) => {
+    const row = rows[first + i];
+    if (s.show === false && row) row.style.display = "none";
+  });
+  return u;
 }
 
 /** A plot fed by a ring buffer and redrawn on animation frames when the buffer changed. */

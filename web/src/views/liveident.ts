@@ -1,12 +1,12 @@
 // The live identification panel of a TIL session's page: M, B, K per axis converging as the
-// perturbations come (estimate with its 95 % interval, against the seconds of data), and the
-// verdict line (usable perturbations, "enough data" once every interval is within the
-// server's ±half-width). Fed by the live `identification` frames, seeded from the REST history
+// perturbations come (estimate with its 95 % interval, against the seconds of data; the y range
+// follows the reliable estimates), and the verdict line (usable perturbations, "enough data"
+// once every interval is within the server's ±half-width). Fed by the live `identification` frames, seeded from the REST history
 // for a page opened mid-session.
 
 import type uPlot from "uplot";
 import type { LiveEstimate } from "../api/pending";
-import { mergeEstimate, PARAM_UNIT, PARAMS, paramSeries, verdict, type Param } from "../model/estimates";
+import { mergeEstimate, PARAM_UNIT, PARAMS, paramRange, paramSeries, verdict, type Param } from "../model/estimates";
 import { h } from "../ui/dom";
 import { COLORS, makePlot, type SeriesSpec } from "../ui/plot";
 
@@ -39,7 +39,7 @@ export function liveIdentificationPanel(): LiveIdentificationPanel {
         { label: `${a} 95 % low`, color: COLORS[i % COLORS.length], dash: [4, 4] },
         { label: `${a} 95 % high`, color: COLORS[i % COLORS.length], dash: [4, 4] },
       ]);
-      plots.set(p, makePlot(box, { width: W, height: H, title: `${NAMES[p]} (${PARAM_UNIT[p]})`, xLabel: "data (s)", yLabel: PARAM_UNIT[p], series }, data(p)));
+      plots.set(p, makePlot(box, { width: W, height: H, title: `${NAMES[p]} (${PARAM_UNIT[p]})`, xLabel: "data (s)", yLabel: PARAM_UNIT[p], series, yRange: () => paramRange(list, axes, p) }, data(p)));
     }
   };
   const data = (p: Param): uPlot.AlignedData => {

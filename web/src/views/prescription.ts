@@ -176,7 +176,8 @@ function candidateColumn(c: PreviewCandidate): HTMLElement {
   const col = h("div", { class: "preview-candidate", "data-prescription-id": c.prescription_id },
     h("h3", {}, `v${c.version} · ${c.status} `, h("span", { class: t ? "badge bad" : "badge ok" }, t ? `trips: ${t.reason}` : "no trip")));
   for (const a of r.trace.axes) {
-    const box = h("figure", { class: "plot-box", style: `width:${PW}px;height:${PH + 60}px` });
+    // Three legend entries take two lines at this width.
+    const box = h("figure", { class: "plot-box", style: `width:${PW}px;height:${PH + 84}px` });
     col.append(box);
     makePlot(box, {
       width: PW, height: PH, title: `Axis ${a.axis}: predicted motion and hand force`, xLabel: "t (s)", yLabel: "mm",

@@ -166,7 +166,7 @@ export const sessionView: View = (ctx, root, params) => {
     const ebox = h("figure", { class: "plot-box", style: `width:${W}px;height:${H + 60}px`, "aria-label": "absorbed energy with perturbation onsets" });
     plots.append(ebox);
     attachLive(makePlot(ebox, {
-      width: W, height: H, title: "Absorbed energy (onsets dashed)", xLabel: "t (s)", yLabel: "J",
+      width: W, height: H, title: til ? "Absorbed energy (onsets dashed)" : "Absorbed energy", xLabel: "t (s)", yLabel: "J",
       series: only((c) => c === e, "J"), markers: () => stream.onsets,
     }, stream.ring.view() as unknown as uPlot.AlignedData), stream.ring, WINDOW_S);
     return stream;
@@ -202,7 +202,8 @@ export const sessionView: View = (ctx, root, params) => {
       `${a}: ${fmtFixed(stream!.ring.last(channelIndex(axes, "position", a)) * 1000, 1)} mm, ` +
       `${fmtFixed(stream!.ring.last(channelIndex(axes, "velocity", a)) * 1000, 0)} mm/s, ` +
       `${fmtFixed(stream!.ring.last(channelIndex(axes, "force", a)), 2)} N`);
-    readout.textContent = `t ${fmtElapsed(stream.ring.lastTime())} · ${parts.join(" · ")} · E ${fmtFixed(stream.ring.last(channelIndex(axes, "energy")), 3)} J · onsets ${stream.onsets.length}`;
+    readout.textContent = `t ${fmtElapsed(stream.ring.lastTime())} · ${parts.join(" · ")} · E ${fmtFixed(stream.ring.last(channelIndex(axes, "energy")), 3)} J` +
+      (session?.kind === "TIL" ? ` · onsets ${stream.onsetCount}` : "");
   }, 250);
 
   void ctx.api.session(id).then((s) => {

@@ -296,6 +296,14 @@ async function run(page, context, base) {
   }), 30_000);
   if (liveIdent) pass("TIL view plots the live identification as it runs", `${liveIdent.n} estimates, ${liveIdent.plots} plots; "${liveIdent.text.slice(0, 140)}"`);
   else fail("TIL view plots the live identification as it runs", "no running estimates on the session page in 30 s");
+  // The onsets the live identification detected are counted (and dashed on the energy plot).
+  const onsetText = await until(async () => {
+    const text = await page.$eval(".readout-row", (e) => e.textContent ?? "");
+    const n = Number(/onsets (\d+)/.exec(text)?.[1] ?? 0);
+    return n >= 2 ? { n, text } : null;
+  }, 20_000);
+  if (onsetText) pass("TIL view counts the detected perturbation onsets", `readout "${onsetText.text.slice(0, 120)}"`);
+  else fail("TIL view counts the detected perturbation onsets", `readout "${await page.$eval(".readout-row", (e) => e.textContent ?? "")}"`);
 
   // ---------------------------------------------------------------- board with three live sessions: fps
   await gotoBoard(page, base);
