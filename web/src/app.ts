@@ -160,6 +160,8 @@ export function startApp(mount: HTMLElement, opts: AppOptions = {}): Ctx {
     detachAllLive();
     clear(main);
     if (!r) {
+      for (const a of nav.querySelectorAll("a")) a.setAttribute("aria-current", "false");
+      document.title = "Not found · Tandem";
       main.append(h("h1", {}, "Not found"), h("p", {}, h("a", { href: "#/board" }, "Back to the board")));
       return;
     }

@@ -20,6 +20,23 @@ describe("week calendar", () => {
     expect(p!.height).toBeCloseTo(0.15, 12);
   });
 
+  it("puts overlapping sessions side by side in lanes, a cluster sharing one count", () => {
+    const week = new Date(2026, 11, 14);
+    const at = (h0: number, m0: number, h1: number, m1: number) => ({ a: new Date(2026, 11, 17, h0, m0), b: new Date(2026, 11, 17, h1, m1) });
+    // three at once (time-sharing), one after them that overlaps only the last, one alone later
+    const items = [at(15, 10, 16, 10), at(15, 12, 16, 12), at(15, 17, 16, 2), at(16, 5, 17, 5), at(18, 0, 18, 30)];
+    const placed = placeInWeek(items, (x) => [x.a, x.b], week, 6, 22);
+    const of = (i: number) => placed.find((p) => p.item === items[i])!;
+    expect([0, 1, 2, 3].map((i) => of(i).lanes)).toEqual([3, 3, 3, 3]);
+    expect(new Set([0, 1, 2].map((i) => of(i).lane)).size).toBe(3);
+    // 16:05 starts after the 16:02 one ends: it reuses that lane, not a fourth
+    expect(of(3).lane).toBe(of(2).lane);
+    expect([of(4).lane, of(4).lanes]).toEqual([0, 1]);
+    // drawn at least 10 % of the column tall, 16:05 also meets 16:02's box: a fourth lane
+    const tall = placeInWeek(items, (x) => [x.a, x.b], week, 6, 22, 0.1);
+    expect(tall.find((p) => p.item === items[3])!.lanes).toBe(4);
+  });
+
   it("splits sessions across midnight and drops those outside the week or hours", () => {
     const week = new Date(2026, 11, 14);
     const over = { a: new Date(2026, 11, 14, 17), b: new Date(2026, 11, 15, 9) };

@@ -71,6 +71,12 @@ export function fmtTime(iso: string): string {
   return Number.isNaN(d.getTime()) ? "—" : `${pad2(d.getHours())}:${pad2(d.getMinutes())}`;
 }
 
+/** Local day of an RFC 3339 time, e.g. "Thu 24 Dec" (the browser's language for the names). */
+export function fmtDay(iso: string): string {
+  const d = new Date(iso);
+  return Number.isNaN(d.getTime()) ? "—" : d.toLocaleDateString(undefined, { weekday: "short", day: "numeric", month: "short" });
+}
+
 /** Elapsed seconds as "m:ss". */
 export function fmtElapsed(s: number): string {
   if (!Number.isFinite(s) || s < 0) return "—";

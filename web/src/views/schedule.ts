@@ -1,11 +1,13 @@
 import type { View } from "../app";
 import type { Agent, Patient, ScheduleEntry, SessionKind } from "../api";
-import { fmtTime, pad2 } from "../model/format";
+import { fmtDay, fmtTime, pad2 } from "../model/format";
 import { addDays, placeInWeek, startOfWeek } from "../model/week";
 import { clear, errorText, h, statusLine } from "../ui/dom";
 
 const FROM_H = 7;
 const TO_H = 20;
+/** Shortest slot drawn, a share of the column (a 20 min session stays readable). */
+const MIN_SLOT = 0.03;
 const DAYS = ["Mon", "Tue", "Wed", "Thu", "Fri", "Sat", "Sun"];
 
 export const scheduleView: View = (ctx, root) => {
@@ -50,20 +52,21 @@ export const scheduleView: View = (ctx, root) => {
       cal.append(col);
       return col.lastElementChild as HTMLElement;
     });
-    const placed = placeInWeek(entries, (e) => [new Date(e.scheduled_start), new Date(e.scheduled_end)], week, FROM_H, TO_H);
+    const placed = placeInWeek(entries, (e) => [new Date(e.scheduled_start), new Date(e.scheduled_end)], week, FROM_H, TO_H, MIN_SLOT);
     for (const p of placed) {
       const e = p.item;
       const link = h("a", {
         class: `slot kind-${e.kind.toLowerCase()} state-${e.state}`,
         href: e.state === "completed" && e.kind === "TIL" ? `#/sessions/${e.session_id}/report` : `#/sessions/${e.session_id}`,
-        style: `top:${(p.top * 100).toFixed(2)}%;height:${Math.max(p.height * 100, 3).toFixed(2)}%`,
+        style: `top:${(p.top * 100).toFixed(2)}%;height:${(Math.max(p.height, MIN_SLOT) * 100).toFixed(2)}%;` +
+          `left:calc(${((100 * p.lane) / p.lanes).toFixed(2)}% + 2px);width:calc(${(100 / p.lanes).toFixed(2)}% - 4px);right:auto`,
         title: `${e.patient_name} · ${e.kind} · ${e.state}`,
       }, `${fmtTime(e.scheduled_start)} ${e.patient_name} ${e.kind}`);
       cols[p.day]?.append(link);
     }
     for (const e of entries) {
       list.append(h("li", {}, h("a", { href: `#/sessions/${e.session_id}` },
-        `${new Date(e.scheduled_start).toLocaleString()} – ${fmtTime(e.scheduled_end)} · ${e.patient_name} · ${e.kind} ${e.task.replace(/_/g, " ")} · ${e.state}`)));
+        `${fmtDay(e.scheduled_start)} ${fmtTime(e.scheduled_start)}–${fmtTime(e.scheduled_end)} · ${e.patient_name} · ${e.kind} ${e.task.replace(/_/g, " ")} · ${e.state}`)));
     }
   };
   const load = async () => {
@@ -74,7 +77,7 @@ export const scheduleView: View = (ctx, root) => {
     clear(patient);
     for (const p of patients) patient.append(h("option", { value: p.id }, p.name));
     clear(task);
-    for (const t of ctx.tasks.values()) task.append(h("option", { value: t.code }, `${t.name} (${t.dof}-DOF)`));
+    for (const t of ctx.tasks.values()) task.append(h("option", { value: t.code }, /DOF/.test(t.name) ? t.name : `${t.name} (${t.dof}-DOF)`));
     clear(master);
     master.append(h("option", { value: "" }, "—"));
     for (const a of agents.filter((x) => x.role === "master")) master.append(h("option", { value: a.id }, a.name));
