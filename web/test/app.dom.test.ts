@@ -138,6 +138,25 @@ describe("dashboard shell", () => {
     expect(status.textContent).toMatch(/Agent 1 reports safe_stop/);
   });
 
+  it("colours an agent's state: a normal stop is not an error, a safe state nobody asked for is", async () => {
+    const noop = new Proxy({}, { get: (_t, k) => (k === "measureText" ? () => ({ width: 0 }) : k === "canvas" ? undefined : () => undefined) });
+    HTMLCanvasElement.prototype.getContext = (() => noop) as unknown as typeof HTMLCanvasElement.prototype.getContext;
+    const live = new ScriptedLive();
+    const s = server({});
+    sessionStorage.setItem("tandem.me", JSON.stringify(therapist));
+    location.hash = "#/sessions/1";
+    const mount = document.createElement("div");
+    document.body.append(mount);
+    startApp(mount, { api: new Api({ fetch: s.fetch }), live });
+    await until(() => document.querySelector("button.estop.big"));
+    await new Promise((r) => setTimeout(r, 50));
+    const line = (text: RegExp) => until(() => [...document.querySelectorAll<HTMLElement>("p.status")].find((p) => text.test(p.textContent ?? "")));
+    live.send(JSON.stringify({ type: "agent_state", agent_id: 1, state: "stopped", session_id: 1 }));
+    expect((await line(/Agent 1: online, stopped/)).className).toBe("status ok");
+    live.send(JSON.stringify({ type: "agent_state", agent_id: 1, state: "safe_stop", session_id: 1 }));
+    expect((await line(/Agent 1: online, safe_stop/)).className).toBe("status error");
+  });
+
   it("lists unacknowledged safety events; Alt+A focuses the ack button, which POSTs the ack and clears the alert", async () => {
     const s = server({ safety: true });
     sessionStorage.setItem("tandem.me", JSON.stringify(therapist));

@@ -188,8 +188,11 @@ export const sessionView: View = (ctx, root, params) => {
     }
     if (m.type === "safety" && m.event.session_id === id) status.show(`Safety: ${m.event.kind} — ${m.event.message}`);
     if (m.type === "agent" && session && (m.agent_id === session.home_agent_id || m.agent_id === session.master_agent_id) && m.state) {
-      status.show(`Agent ${m.agent_id}: ${m.online ? "online" : "offline"}, ${m.state}`, isSafeState(m.state) ? "ok" : "error");
-      if (isSafeState(m.state) && (estopAgents.includes(m.agent_id) || estopStatus.dataset.state === "sending")) {
+      // Red when something is wrong: the agent offline, or in its safe state without an e-stop
+      // from here (a trip); idle, ready, running and stopped are the normal course.
+      const asked = estopAgents.includes(m.agent_id) || estopStatus.dataset.state === "sending";
+      status.show(`Agent ${m.agent_id}: ${m.online ? "online" : "offline"}, ${m.state}`, !m.online || (isSafeState(m.state) && !asked) ? "error" : "ok");
+      if (isSafeState(m.state) && asked) {
         reportedSinceEstop.add(m.agent_id);
         showSafe(m.agent_id, m.state);
       }
