@@ -36,4 +36,13 @@ describe("makePlot", () => {
     await settled();
     expect([u.scales.y?.min, u.scales.y?.max]).toEqual([1.5, 2.5]);
   });
+
+  it("shows a week around a time series' single point", async () => {
+    const box = document.createElement("div");
+    document.body.append(box);
+    const t = Date.UTC(2026, 11, 24) / 1000;
+    const u = makePlot(box, { width: 300, height: 150, time: true, series: [{ label: "rms", unit: "mm", points: true }] }, [[t], [0.1]]);
+    await settled();
+    expect([u.scales.x?.min, u.scales.x?.max]).toEqual([t - 3.5 * 86_400, t + 3.5 * 86_400]);
+  });
 });

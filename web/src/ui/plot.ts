@@ -37,8 +37,19 @@ const flatSafeRange: uPlot.Range.Function = (_u, min, max) => {
   return uPlot.rangeNum(min, max, 0.1, true);
 };
 
+/** A time axis (seconds) over a single instant: a week around it. (uPlot widens one instant
+ *  to 86 400 / 1e-3 s, about three years, before asking the range, hence the look at the data.) */
+const timeRange: uPlot.Range.Function = (u, min, max) => {
+  const xs = u.data[0];
+  const first = xs?.[0], last = xs?.[xs.length - 1];
+  const halfWeekS = 3.5 * 86_400;
+  if (first != null && first === last && Number.isFinite(first)) return [first - halfWeekS, first + halfWeekS];
+  if (min == null || max == null || !Number.isFinite(min) || !Number.isFinite(max)) return [0, 1];
+  return [min, max];
+};
+
 export function makePlot(target: HTMLElement, spec: PlotSpec, data: uPlot.AlignedData): uPlot {
-  const scales: uPlot.Scales = { x: { time: spec.time ?? false, distr: spec.xLog ? 3 : 1 } };
+  const scales: uPlot.Scales = { x: spec.time ? { time: true, distr: 1, range: timeRange } : { time: false, distr: spec.xLog ? 3 : 1 } };
   const axes: uPlot.Axis[] = [{ label: spec.xLabel }, { label: spec.yLabel, scale: "y" }];
   const yRange = spec.yRange;
   const linearY: uPlot.Range.Function = yRange ? (u, min, max) => yRange() ?? flatSafeRange(u, min, max, "y") : flatSafeRange;
