@@ -45,4 +45,23 @@ describe("makePlot", () => {
     await settled();
     expect([u.scales.x?.min, u.scales.x?.max]).toEqual([t - 3.5 * 86_400, t + 3.5 * 86_400]);
   });
+
+  it("shows metres as mm ticks when asked, the data staying in SI", async () => {
+    const box = document.createElement("div");
+    document.body.append(box);
+    const u = makePlot(box, { width: 300, height: 150, yLabel: "mm", yTickScale: 1e3, series: [{ label: "y", unit: "mm" }] }, [[0, 1, 2], [0, 0.001, 0.002]]);
+    await settled();
+    const values = u.axes[1]?.values as (u: unknown, splits: number[]) => string[];
+    expect(values(u, [0, 0.0005, 0.002])).toEqual(["0", "0.5", "2"]);
+    expect(u.data[1]).toEqual([0, 0.001, 0.002]);
+  });
+
+  it("gives a flat series a band of at least ±1e-3 around it", async () => {
+    const box = document.createElement("div");
+    document.body.append(box);
+    const u = makePlot(box, { width: 300, height: 150, series: [{ label: "y", unit: "mm" }] }, [[0, 1, 2], [1e-6, 1e-6, 1e-6]]);
+    await settled();
+    expect(u.scales.y?.min).toBeCloseTo(1e-6 - 1e-3, 12);
+    expect(u.scales.y?.max).toBeCloseTo(1e-6 + 1e-3, 12);
+  });
 });

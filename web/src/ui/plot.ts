@@ -15,7 +15,7 @@ export interface PlotSpec {
   xLabel?: string; xLog?: boolean; time?: boolean;
   series: SeriesSpec[];
   /** Extra axis for a second scale (e.g. position on the right). */
-  scales?: Record<string, { label: string; side?: 1 | 3; log?: boolean }>;
+  scales?: Record<string, { label: string; side?: 1 | 3; log?: boolean; tickScale?: number }>;
   yLabel?: string; yLog?: boolean;
   /** asinh y scale (linear near 0, logarithmic beyond ±yAsinh): for signed values over decades. */
   yAsinh?: number;
@@ -24,14 +24,17 @@ export interface PlotSpec {
   markers?: () => number[];
   /** The y range to show, asked on every redraw (null: auto-range over the data). */
   yRange?: () => [number, number] | null;
+  /** Shown y tick values are the data's times this (e.g. 1000: metres drawn as mm). */
+  yTickScale?: number;
 }
 
 /** Linear auto-range that keeps a flat series (a held robot: position exactly 0) readable: a
- * small band around the value instead of uPlot's default 0–100. */
+ * band of ±10 % around the value, at least ±1e-3 (1 mm of a position), instead of uPlot's
+ * default 0–100 or a band of micrometres. */
 const flatSafeRange: uPlot.Range.Function = (_u, min, max) => {
   if (min == null || max == null || !Number.isFinite(min) || !Number.isFinite(max)) return [-1, 1];
   if (min === max) {
-    const pad = Math.abs(min) * 0.1 || 1e-3;
+    const pad = Math.max(Math.abs(min) * 0.1, 1e-3);
     return [min - pad, max + pad];
   }
   return uPlot.rangeNum(min, max, 0.1, true);
@@ -50,13 +53,15 @@ const timeRange: uPlot.Range.Function = (u, min, max) => {
 
 export function makePlot(target: HTMLElement, spec: PlotSpec, data: uPlot.AlignedData): uPlot {
   const scales: uPlot.Scales = { x: spec.time ? { time: true, distr: 1, range: timeRange } : { time: false, distr: spec.xLog ? 3 : 1 } };
-  const axes: uPlot.Axis[] = [{ label: spec.xLabel }, { label: spec.yLabel, scale: "y" }];
+  const scaledTicks = (k: number | undefined): Pick<uPlot.Axis, "values"> =>
+    k ? { values: (_u, splits) => splits.map((v) => String(+(v * k).toPrecision(6))) } : {};
+  const axes: uPlot.Axis[] = [{ label: spec.xLabel }, { label: spec.yLabel, scale: "y", ...scaledTicks(spec.yTickScale) }];
   const yRange = spec.yRange;
   const linearY: uPlot.Range.Function = yRange ? (u, min, max) => yRange() ?? flatSafeRange(u, min, max, "y") : flatSafeRange;
   scales.y = spec.yAsinh ? { distr: 4, asinh: spec.yAsinh } : spec.yLog ? { distr: 3 } : { distr: 1, range: linearY };
   for (const [name, s] of Object.entries(spec.scales ?? {})) {
     scales[name] = s.log ? { distr: 3 } : { distr: 1, range: flatSafeRange };
-    axes.push({ scale: name, label: s.label, side: s.side ?? 1, grid: { show: false } });
+    axes.push({ scale: name, label: s.label, side: s.side ?? 1, grid: { show: false }, ...scaledTicks(s.tickScale) });
   }
   const markers = spec.markers;
   const opts: uPlot.Options = {

@@ -92,7 +92,7 @@ function tile(ctx: Ctx, e: ScheduleEntry, rx: Prescription | null, updaters: (()
     const plot = makePlot(plotBox, {
       width: TILE_PLOT_W, height: TILE_PLOT_H, legend: false,
       series: stream.ring.channels > 0 ? allSeries(sAxes, fi, pi) : [],
-      scales: { pos: { label: "m", side: 1 } }, yLabel: "N",
+      scales: { pos: { label: "mm", side: 1, tickScale: 1e3 } }, yLabel: "N",
     }, stream.ring.view() as unknown as uPlot.AlignedData);
     plots.push(attachLive(plot, stream.ring, 10));
   } else {
@@ -145,7 +145,7 @@ function allSeries(axes: readonly string[], fi: number, pi: number) {
     const kind = ["", "v", "F"][c % 3];
     return {
       label: c === e ? "E" : c > e ? `slave ${c}` : `${kind}${a}`,
-      unit: c === fi ? "N" : c === pi ? "m" : undefined,
+      unit: c === fi ? "N" : c === pi ? "mm" : undefined,
       scale: c === pi ? "pos" : c === fi ? "y" : "hidden",
       color: c === fi ? "#d14b1f" : "#1f6fd1",
       show: c === fi || c === pi,

@@ -154,14 +154,15 @@ export const sessionView: View = (ctx, root, params) => {
         color: slaveAxis !== undefined ? SLAVE_COLORS[axes.indexOf(slaveAxis) % SLAVE_COLORS.length] : COLORS[Math.floor(c / 3) % COLORS.length],
       };
     });
-    const kinds: [string, "position" | "velocity" | "force", string][] = [["Position", "position", "m"], ["Velocity", "velocity", "m/s"], [til ? "Force (therapist hand, patient side)" : "Hand force", "force", "N"]];
-    for (const [title, kind, unit] of kinds) {
+    // Positions and velocities are kept in SI (m, m/s) and shown in mm, mm/s: a push is a few mm.
+    const kinds: [string, "position" | "velocity" | "force", string, number][] = [["Position", "position", "mm", 1e3], ["Velocity", "velocity", "mm/s", 1e3], [til ? "Force (therapist hand, patient side)" : "Hand force", "force", "N", 1]];
+    for (const [title, kind, unit, tickScale] of kinds) {
       const box = h("figure", { class: "plot-box", style: `width:${W}px;height:${H + 60}px`, "aria-label": `${title} per axis` });
       plots.append(box);
       const idx = new Set(axes.map((a) => channelIndex(axes, kind, a)));
       const slaveKind = kind === "position" ? "slave_position" : kind === "force" ? "slave_force" : null;
       if (til && slaveKind) for (const a of axes) idx.add(channelIndex(axes, slaveKind, a));
-      attachLive(makePlot(box, { width: W, height: H, title, xLabel: "t (s)", yLabel: unit, series: only((c) => idx.has(c), unit) }, stream.ring.view() as unknown as uPlot.AlignedData), stream.ring, WINDOW_S);
+      attachLive(makePlot(box, { width: W, height: H, title, xLabel: "t (s)", yLabel: unit, yTickScale: tickScale, series: only((c) => idx.has(c), unit) }, stream.ring.view() as unknown as uPlot.AlignedData), stream.ring, WINDOW_S);
     }
     const ebox = h("figure", { class: "plot-box", style: `width:${W}px;height:${H + 60}px`, "aria-label": "absorbed energy with perturbation onsets" });
     plots.append(ebox);
