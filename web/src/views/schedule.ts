@@ -42,7 +42,7 @@ export const scheduleView: View = (ctx, root) => {
   let patients: Patient[] = [];
 
   const render = (entries: ScheduleEntry[]) => {
-    title.textContent = `Week of ${week.toLocaleDateString()}`;
+    title.textContent = `Week of ${week.toLocaleDateString(undefined, { weekday: "short", day: "numeric", month: "short", year: "numeric" })}`;
     clear(cal);
     clear(list);
     const cols = DAYS.map((d, i) => {
@@ -60,7 +60,7 @@ export const scheduleView: View = (ctx, root) => {
         href: e.state === "completed" && e.kind === "TIL" ? `#/sessions/${e.session_id}/report` : `#/sessions/${e.session_id}`,
         style: `top:${(p.top * 100).toFixed(2)}%;height:${(Math.max(p.height, MIN_SLOT) * 100).toFixed(2)}%;` +
           `left:calc(${((100 * p.lane) / p.lanes).toFixed(2)}% + 2px);width:calc(${(100 / p.lanes).toFixed(2)}% - 4px);right:auto`,
-        title: `${e.patient_name} · ${e.kind} · ${e.state}`,
+        title: `${fmtTime(e.scheduled_start)}–${fmtTime(e.scheduled_end)} · ${e.patient_name} · ${e.kind} · ${e.state}`,
       }, `${fmtTime(e.scheduled_start)} ${e.patient_name} ${e.kind}`);
       cols[p.day]?.append(link);
     }
