@@ -399,6 +399,16 @@ pub struct TaskCycle<D: RobotDriver, const N: usize> {
     stats: CycleStats,
 }
 
+/// However the cycle ends (the session's end, an error, a panic unwinding the loop thread), the
+/// robot is left in its safe state: the last word to the driver is never a torque command.
+impl<D: RobotDriver, const N: usize> Drop for TaskCycle<D, N> {
+    fn drop(&mut self) {
+        // Idempotent and valid after other calls failed (the trait's contract); a failure here
+        // has nowhere left to be reported but the driver's own counters.
+        let _ = self.driver.safe_state(self.state.received_at);
+    }
+}
+
 /// Capacity of the event ring.
 pub const EVENT_CAPACITY: usize = 256;
 

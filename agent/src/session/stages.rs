@@ -103,11 +103,6 @@ where
     /// e-stop levels; joint velocity by differences at the nominal period.
     pub(super) fn read(&mut self, tick: &Tick) -> Reading<N> {
         let now = tick.wake;
-        let estop_local = self.estop.load(Ordering::Relaxed)
-            || self
-                .remote_estop
-                .as_ref()
-                .is_some_and(|l| l.load(Ordering::Relaxed));
         let mut driver_fault = false;
         if let Err(fault) = self.driver.read(now, &mut self.state) {
             driver_fault = true;
@@ -125,6 +120,14 @@ where
             }
         }
         let s = self.state;
+        // The patient's button, the server's e-stop and the robot's own hardware e-stop (as the
+        // driver last reported it): each trips, and a reset is refused while one is pressed.
+        let estop_local = self.estop.load(Ordering::Relaxed)
+            || self
+                .remote_estop
+                .as_ref()
+                .is_some_and(|l| l.load(Ordering::Relaxed))
+            || s.estop;
         let q: [f64; N] = first(&s.q_rad);
         // The task's axes of the wrench: Y for screwdriving, X and Y for peg-in-hole.
         let force: [f64; N] = std::array::from_fn(|i| s.wrench[2 - N + i]);
@@ -466,6 +469,179 @@ mod tests {
         may_drive: true,
         estop_remote: false,
     };
+
+    /// The simulated robot with its hardware e-stop (the driver's `estop` flag, as a UDP
+    /// controller reports it) pressed for the reads in `pressed`.
+    #[derive(Debug)]
+    struct HardwareEStop {
+        inner: SimDriver,
+        reads: u64,
+        pressed: std::ops::Range<u64>,
+    }
+
+    impl RobotDriver for HardwareEStop {
+        fn name(&self) -> &'static str {
+            "sim+hardware-estop"
+        }
+        fn n_joints(&self) -> usize {
+            self.inner.n_joints()
+        }
+        fn read(
+            &mut self,
+            now: Duration,
+            state: &mut crate::drivers::RobotState,
+        ) -> Result<crate::drivers::ReadStatus, DriverFault> {
+            let r = self.inner.read(now, state);
+            state.estop = self.pressed.contains(&self.reads);
+            self.reads += 1;
+            r
+        }
+        fn write(
+            &mut self,
+            now: Duration,
+            command: &crate::drivers::TorqueCommand,
+        ) -> Result<(), DriverFault> {
+            self.inner.write(now, command)
+        }
+        fn safe_state(&mut self, now: Duration) -> Result<(), DriverFault> {
+            self.inner.safe_state(now)
+        }
+        fn max_stall_exposure(&self) -> Option<Duration> {
+            self.inner.max_stall_exposure()
+        }
+    }
+
+    #[test]
+    fn the_robots_hardware_estop_trips_and_holds_off_a_reset_until_released() {
+        use crate::rt::Cycle;
+        let driver = HardwareEStop {
+            inner: SimDriver::new(SimConfig::new(SimRole::Home, 1, 1, 10.0)).expect("sim"),
+            reads: 0,
+            pressed: 500..1500,
+        };
+        let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
+        cfg.prescription =
+            Some(Prescription::from_axes(&[[3.89, 160.14, 3467.36]]).expect("thesis Z_d"));
+        let (mut c, h, rings) =
+            TaskCycle::<HardwareEStop, 1>::new(cfg, driver, None, 16).expect("cycle");
+        for k in 0..500 {
+            c.step(&tick(k));
+        }
+        assert!(!c.is_tripped(), "{:?}", c.trip_event());
+        c.step(&tick(500));
+        let e = c
+            .trip_event()
+            .expect("the pressed hardware e-stop trips in its cycle");
+        assert_eq!(e.reason, TripReason::EStopLocal);
+        // Pressed: a reset is refused and the robot stays held.
+        h.reset();
+        for k in 501..1000 {
+            c.step(&tick(k));
+        }
+        assert!(c.is_tripped());
+        let mut refused = false;
+        crate::session::drain_events(&rings.events, |e| {
+            refused |= matches!(
+                e,
+                AgentEvent::ResetRefused {
+                    reason: TripReason::EStopLocal,
+                    ..
+                }
+            );
+        });
+        assert!(
+            refused,
+            "the reset is refused while the hardware e-stop is pressed"
+        );
+        // Released: the operator's reset is accepted.
+        for k in 1000..1600 {
+            c.step(&tick(k));
+        }
+        assert!(c.is_tripped(), "released but not reset: still latched");
+        h.reset();
+        c.step(&tick(1600));
+        assert!(!c.is_tripped(), "{:?}", c.trip_event());
+    }
+
+    /// The simulated robot, counting what was last asked of it: 1 a torque, 2 the safe state.
+    #[derive(Debug)]
+    struct LastCall {
+        inner: SimDriver,
+        last: std::sync::Arc<std::sync::atomic::AtomicU8>,
+    }
+
+    impl RobotDriver for LastCall {
+        fn name(&self) -> &'static str {
+            "sim+last-call"
+        }
+        fn n_joints(&self) -> usize {
+            self.inner.n_joints()
+        }
+        fn read(
+            &mut self,
+            now: Duration,
+            state: &mut crate::drivers::RobotState,
+        ) -> Result<crate::drivers::ReadStatus, DriverFault> {
+            self.inner.read(now, state)
+        }
+        fn write(
+            &mut self,
+            now: Duration,
+            command: &crate::drivers::TorqueCommand,
+        ) -> Result<(), DriverFault> {
+            self.last.store(1, Ordering::SeqCst);
+            self.inner.write(now, command)
+        }
+        fn safe_state(&mut self, now: Duration) -> Result<(), DriverFault> {
+            self.last.store(2, Ordering::SeqCst);
+            self.inner.safe_state(now)
+        }
+    }
+
+    #[test]
+    fn a_cycle_ending_while_driving_or_by_a_panic_leaves_the_robot_in_its_safe_state() {
+        use crate::rt::Cycle;
+        let make = |last: &std::sync::Arc<std::sync::atomic::AtomicU8>| {
+            let driver = LastCall {
+                inner: SimDriver::new(SimConfig::new(SimRole::Home, 1, 1, 10.0)).expect("sim"),
+                last: last.clone(),
+            };
+            let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
+            cfg.prescription =
+                Some(Prescription::from_axes(&[[3.89, 160.14, 3467.36]]).expect("thesis Z_d"));
+            TaskCycle::<LastCall, 1>::new(cfg, driver, None, 16).expect("cycle")
+        };
+        let last = std::sync::Arc::new(std::sync::atomic::AtomicU8::new(0));
+        let (mut c, _h, _rings) = make(&last);
+        for k in 0..300 {
+            c.step(&tick(k));
+        }
+        assert!(!c.is_tripped());
+        assert_eq!(
+            last.load(Ordering::SeqCst),
+            1,
+            "driving: the last call is a torque"
+        );
+        drop(c);
+        assert_eq!(
+            last.load(Ordering::SeqCst),
+            2,
+            "ended: the last call is the safe state"
+        );
+        // A panic on the loop thread unwinds through the cycle: the same.
+        let last = std::sync::Arc::new(std::sync::atomic::AtomicU8::new(0));
+        let (c, _h, _rings) = make(&last);
+        let joined = std::thread::spawn(move || {
+            let mut c = c;
+            for k in 0..300 {
+                c.step(&tick(k));
+            }
+            panic!("a bug in the loop");
+        })
+        .join();
+        assert!(joined.is_err());
+        assert_eq!(last.load(Ordering::SeqCst), 2);
+    }
 
     #[test]
     fn read_sees_the_estop_level_and_the_robot_at_rest() {

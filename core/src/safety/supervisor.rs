@@ -12,7 +12,7 @@
 //! | fault | bound |
 //! |---|---|
 //! | local / remote e-stop | 0 (same cycle) |
-//! | NaN/±∞ in a sensor value, the torque or the time; time going backwards | 0 |
+//! | NaN/±∞ in a sensor value, the torque, the time or the speed/acceleration estimates; time going backwards | 0 |
 //! | joint range, workspace | 0 |
 //! | hand force > 20 N | `force_persistence_cycles − 1` = 2 |
 //! | stale encoder/force sample (> 5 ms) | 5 (+1 for the strict `>`) |
@@ -210,7 +210,8 @@ impl<const N: usize> SafetySupervisor<N> {
     }
 
     /// Clear the latch. Refused (returns the pressed e-stop's reason) while the last snapshot
-    /// had an e-stop pressed. Counters restart; a fault that persists trips again next cycle.
+    /// had an e-stop pressed. Counters and the speed/acceleration estimates restart; a fault that
+    /// persists trips again next cycle.
     pub fn reset(&mut self) -> std::result::Result<(), TripReason> {
         if self.estop_pressed.0 {
             return Err(TripReason::EStopLocal);
@@ -221,6 +222,14 @@ impl<const N: usize> SafetySupervisor<N> {
         self.latched = None;
         self.force_over = 0;
         self.watchdog.reset();
+        // The speed and acceleration estimates start afresh from the next samples: whatever
+        // the filters hold from before the trip (a wild encoder value, a long gap) must not
+        // carry into supervised driving.
+        self.prev_theta = None;
+        self.samples = 0;
+        self.pending_s = 0.0;
+        self.velocity_rad_s = [0.0; N];
+        self.accel_rad_s2 = [0.0; N];
         Ok(())
     }
 
@@ -240,8 +249,15 @@ impl<const N: usize> SafetySupervisor<N> {
             self.pending_s = elapsed;
             return;
         }
+        let capped = steps > f64::from(MAX_ESTIMATOR_STEPS);
         let steps = steps.min(f64::from(MAX_ESTIMATOR_STEPS));
-        self.pending_s = (elapsed - steps * ts).max(0.0);
+        // Beyond the cap the rest of the gap is dropped, not carried: carried, it would divide
+        // the next intervals' angle changes by seconds and blind the speed estimate.
+        self.pending_s = if capped {
+            0.0
+        } else {
+            (elapsed - steps * ts).max(0.0)
+        };
         let n = steps as u32;
         for i in 0..N {
             let raw = (theta[i] - prev[i]) / elapsed;
@@ -296,6 +312,15 @@ impl<const N: usize> SafetySupervisor<N> {
                 s.cart_position_m[i],
                 torque[i],
             ] {
+                if !v.is_finite() {
+                    return Some((TripReason::NonFinite, Some(i), v, f64::NAN));
+                }
+            }
+        }
+        // A finite but huge angle step (1e306 rad) overflows the estimates to ±∞ or NaN, which
+        // no limit comparison would catch.
+        for i in 0..N {
+            for v in [self.velocity_rad_s[i], self.accel_rad_s2[i]] {
                 if !v.is_finite() {
                     return Some((TripReason::NonFinite, Some(i), v, f64::NAN));
                 }
@@ -503,6 +528,74 @@ mod tests {
         s.reset().expect("released");
         let c = s.step(&at_rest(50), [1.0], DT);
         assert!(!c.tripped && !c.brake && c.torque_n_m == [1.0]);
+    }
+
+    #[test]
+    fn a_huge_finite_angle_trips_and_a_reset_restores_speed_supervision() {
+        let mut s = sup();
+        for k in 0..100 {
+            assert!(!s.step(&at_rest(k), [1.0], DT).tripped);
+        }
+        let mut wild = at_rest(100);
+        wild.theta_rad = [1e306];
+        let c = s.step(&wild, [1.0], DT);
+        assert!(c.tripped, "{:?}", s.trip_event());
+        // The estimates overflowed; back at rest the supervisor stays tripped and says so.
+        for k in 101..200 {
+            assert!(s.step(&at_rest(k), [1.0], DT).tripped);
+        }
+        s.reset().expect("no e-stop pressed");
+        for k in 200..300 {
+            let c = s.step(&at_rest(k), [1.0], DT);
+            assert!(!c.tripped, "at rest after the reset: {:?}", s.trip_event());
+        }
+        assert!(s.velocity_rad_s()[0].is_finite() && s.accel_rad_s2()[0].is_finite());
+        // A ramp at twice the speed limit inside the joint range is caught again.
+        let limit = SafetyLimits::<1>::motoman_1dof().joints[0].velocity_rad_s;
+        let mut tripped = None;
+        for k in 300..600 {
+            let mut p = at_rest(k);
+            p.theta_rad = [2.0 * limit * (k - 300) as f64 * DT];
+            if s.step(&p, [1.0], DT).tripped {
+                tripped = s.trip_event();
+                break;
+            }
+        }
+        let e = tripped.expect("the over-speed ramp trips");
+        assert!(
+            matches!(e.reason, TripReason::VelocityLimit | TripReason::AccelLimit),
+            "{e:?}"
+        );
+    }
+
+    #[test]
+    fn a_gap_beyond_the_estimator_cap_is_not_carried_into_later_intervals() {
+        let mut s = sup();
+        for k in 0..100 {
+            s.step(&at_rest(k), [1.0], DT);
+        }
+        // A 60 s gap (the watchdogs trip; the estimator advances its 1 s cap), then motion at
+        // 0.1 rad/s: the speed estimate follows within a few filter time constants, not after
+        // the 59 s beyond the cap have been divided into the next 59 intervals.
+        let t0 = 100.0 * DT + 60.0;
+        let snap = |t: f64, th: f64| SensorSnapshot {
+            now_s: t,
+            encoder_time_s: t,
+            force_time_s: t,
+            peer_last_heard_s: Some(t),
+            theta_rad: [th],
+            ..at_rest(0)
+        };
+        s.step(&snap(t0, 0.0), [1.0], 60.0);
+        for k in 1..=50 {
+            let t = t0 + k as f64 * DT;
+            s.step(&snap(t, 0.1 * k as f64 * DT), [1.0], DT);
+        }
+        let v = s.velocity_rad_s()[0];
+        assert!(
+            (v - 0.1).abs() < 0.02,
+            "speed estimate {v} rad/s after 50 ms at 0.1 rad/s"
+        );
     }
 
     #[test]
