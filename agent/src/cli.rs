@@ -54,6 +54,9 @@ pub enum TaskArg {
 }
 
 #[derive(Debug, Args)]
+// `--impedance -3.89,…` or `--seconds -5` reach our own checks (which name the limit), not
+// clap's "unexpected argument".
+#[command(allow_negative_numbers = true)]
 pub struct SimulateArgs {
     #[arg(long, value_enum)]
     pub task: TaskArg,
@@ -63,7 +66,7 @@ pub struct SimulateArgs {
     #[arg(long, conflicts_with = "impedance")]
     pub impedance_file: Option<PathBuf>,
     /// TOOL: M,B,K (1-DOF) or Mx,Bx,Kx,My,By,Ky (diagonal 2-DOF).
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub impedance: Option<String>,
     #[arg(long, value_enum, default_value = "tde")]
     pub estimation: EstimationArg,
@@ -85,7 +88,7 @@ pub struct SimulateArgs {
 pub struct PersonArgs {
     /// TIL: the simulated therapist's arm, `M,B,K` (1-DOF) or `Mx,Bx,Kx,My,By,Ky` (2-DOF), kg,
     /// N·s/m, N/m. Default: Table 3.1's average arm (1.92, 55.54, 1454.52) on every axis.
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub therapist: Option<String>,
     /// TIL: voluntary corrective stiffness as a fraction of the arm's K (0 = none), acting on
     /// the position error delayed by `--delay-ms` (as `lar simulate --voluntary`).
@@ -153,7 +156,7 @@ fn person_options(a: &PersonArgs, n_dof: usize) -> Result<SimPerson, AgentError>
 #[derive(Debug, Args)]
 pub struct LawArgs {
     /// TOOL: nominal inertia M̄_s, `M` (1-DOF) or `M1,M2` (2-DOF), kg·m².
-    #[arg(long)]
+    #[arg(long, allow_hyphen_values = true)]
     pub nominal_inertia: Option<String>,
     /// TOOL, 2-DOF: run (4.43) exactly as printed (tracking error decaying with the impedance's
     /// own poles) instead of its model-following form.
@@ -196,6 +199,9 @@ pub enum EstimationArg {
 }
 
 #[derive(Debug, Args)]
+// `--impedance -3.89,…` or `--seconds -5` reach our own checks (which name the limit), not
+// clap's "unexpected argument".
+#[command(allow_negative_numbers = true)]
 pub struct RunArgs {
     #[arg(long, value_enum, default_value = "sim")]
     pub driver: DriverArg,
@@ -217,7 +223,7 @@ pub struct RunArgs {
     #[arg(long, env = "TANDEM_TIL_KEY")]
     pub key_hex: Option<String>,
     /// TOOL: M,B,K (1-DOF) or Mx,Bx,Kx,My,By,Ky (diagonal 2-DOF).
-    #[arg(long, conflicts_with = "prescription")]
+    #[arg(long, conflicts_with = "prescription", allow_hyphen_values = true)]
     pub impedance: Option<String>,
     /// TOOL: a prescription JSON (the output of `lar desired-impedance`).
     #[arg(long)]

@@ -78,3 +78,101 @@ fn a_negative_sway_is_refused_naming_the_option() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("sway_rms_n") && err.contains(">= 0"), "{err}");
 }
+
+#[test]
+fn a_til_run_refuses_seconds_it_cannot_buffer_before_allocating() {
+    for (args, expect) in [
+        (
+            vec![
+                "simulate",
+                "--task",
+                "screwdriving",
+                "--phase",
+                "til",
+                "--seconds",
+                "1e9",
+            ],
+            "(0, 3600]",
+        ),
+        (
+            vec![
+                "simulate",
+                "--task",
+                "screwdriving",
+                "--phase",
+                "til",
+                "--seconds",
+                "NaN",
+            ],
+            "got NaN",
+        ),
+        (
+            vec![
+                "run",
+                "--role",
+                "pair",
+                "--mode",
+                "til",
+                "--clock",
+                "sim",
+                "--no-realtime",
+                "--seconds",
+                "7200",
+            ],
+            "simulated clock",
+        ),
+    ] {
+        let out = Command::new(AGENT)
+            .args(&args)
+            .output()
+            .expect("the agent binary runs");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(
+            err.contains("seconds") && err.contains(expect),
+            "{args:?}: {err}"
+        );
+    }
+}
+
+#[test]
+fn a_negative_number_after_a_space_reaches_the_check_that_names_the_limit() {
+    for (args, expect) in [
+        (
+            vec![
+                "simulate",
+                "--task",
+                "screwdriving",
+                "--phase",
+                "tool",
+                "--impedance",
+                "-3.89,160.14,3467.36",
+            ],
+            "impedance.mass_kg",
+        ),
+        (
+            vec![
+                "simulate",
+                "--task",
+                "screwdriving",
+                "--phase",
+                "til",
+                "--therapist",
+                "-1.92,55.54,1454.52",
+            ],
+            "arm.m_kg",
+        ),
+    ] {
+        let out = Command::new(AGENT)
+            .args(&args)
+            .args(["--seconds", "1"])
+            .output()
+            .expect("the agent binary runs");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} accepted");
+        assert!(
+            err.contains(expect) && !err.contains("unexpected argument"),
+            "{args:?}: {err}"
+        );
+    }
+}

@@ -199,6 +199,12 @@ fn sweep_rejects_bad_options_naming_the_option_and_its_limit() {
         (&["--encoder-counts", "0.5"][..], "encoder_counts", ">= 1"),
         (&["--encoder-counts", "inf"][..], "encoder_counts", ">= 1"),
         (&["--force-noise-n=-1"][..], "force_noise_n", ">= 0"),
+        // A negative number after a space reaches our check, not clap's "unexpected argument".
+        (&["--force-noise-n", "-1"][..], "force_noise_n", ">= 0"),
+        // A duration that is not finite is refused before any push is drawn (it ran away).
+        (&["--seconds", "NaN"][..], "duration_s", "finite"),
+        (&["--seconds", "inf"][..], "duration_s", "finite"),
+        (&["--seconds", "-5"][..], "duration_s", "> 0"),
         (
             &["--force-quantum-n", "NaN"][..],
             "force_quantum_n",

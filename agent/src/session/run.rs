@@ -174,9 +174,37 @@ fn build_link(o: &RunOptions) -> Result<Option<TilEndpoint>, AgentError> {
     .map(Some)
 }
 
+/// Longest run on the simulated clock: its samples are buffered whole (the loop outruns any
+/// writer), about 150 bytes each, so an hour is about 0.5 GB.
+pub const MAX_SIM_CLOCK_SECONDS: f64 = 3600.0;
+
+/// `--seconds` in (0, 86400], and at most [`MAX_SIM_CLOCK_SECONDS`] on the simulated clock,
+/// for every role (a TIL pair included), before anything is allocated.
+fn check_seconds(o: &RunOptions) -> Result<(), AgentError> {
+    let Some(s) = o.seconds else {
+        return Ok(());
+    };
+    let max = match o.clock {
+        ClockKind::Sim => MAX_SIM_CLOCK_SECONDS,
+        ClockKind::Real => 24.0 * 3600.0,
+    };
+    if !(s.is_finite() && s > 0.0 && s <= max) {
+        let why = match o.clock {
+            ClockKind::Sim => " on the simulated clock (its samples are buffered whole)",
+            ClockKind::Real => "",
+        };
+        return Err(AgentError::config(
+            "seconds",
+            format!("must be in (0, {max}]{why}, got {s}"),
+        ));
+    }
+    Ok(())
+}
+
 /// Run `agent run` to completion; `out` receives the JSON lines. Returns whether the run
 /// ended without a trip.
 pub fn run(o: &RunOptions, out: &mut dyn Write) -> Result<bool, AgentError> {
+    check_seconds(o)?;
     if o.pair {
         return run_pair(o, out);
     }
@@ -190,14 +218,6 @@ pub fn run(o: &RunOptions, out: &mut dyn Write) -> Result<bool, AgentError> {
         return Err(AgentError::config(
             "dof",
             format!("must be 1 or 2, got {}", o.n_dof),
-        ));
-    }
-    if let Some(s) = o.seconds
-        && !(s.is_finite() && s > 0.0 && s <= 24.0 * 3600.0)
-    {
-        return Err(AgentError::config(
-            "seconds",
-            format!("must be in (0, 86400], got {s}"),
         ));
     }
     match o.driver {

@@ -363,6 +363,7 @@ pub fn simulate_screwdriving(
     axis: &AxisConfig,
     amplitude_n: (f64, f64),
 ) -> Result<SimulatedSession> {
+    cfg.validate()?;
     check_amplitude(amplitude_n)?;
     let mut rng = component_rng(cfg.seed, 1);
     let schedule = PushSchedule::screwdriving(cfg.duration_s, 2.0, amplitude_n, &mut rng);
@@ -390,6 +391,7 @@ pub fn simulate_peg_in_hole(
     y_axis: &AxisConfig,
     x_amplitude_n: (f64, f64),
 ) -> Result<SimulatedSession> {
+    cfg.validate()?;
     check_amplitude(x_amplitude_n)?;
     let mut rng = component_rng(cfg.seed, 2);
     let (xs, ys) = PushSchedule::peg_in_hole(cfg.duration_s, 1.5, x_amplitude_n, &mut rng);

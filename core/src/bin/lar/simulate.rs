@@ -11,6 +11,9 @@ use serde_json::{Value, json};
 
 /// Simulate a session: 1-DOF screwdriving (Table 3.1 average arm) or 2-DOF peg-in-hole (4.60).
 #[derive(Debug, Args)]
+// `--impedance -3.89,…` or `--seconds -5` reach our own checks (which name the limit), not
+// clap's "unexpected argument".
+#[command(allow_negative_numbers = true)]
 pub struct SimulateArgs {
     #[arg(long, default_value_t = 60.0)]
     pub seconds: f64,

@@ -14,6 +14,9 @@ use serde_json::{Value, json};
 
 /// Identification accuracy over simulated sessions with seeds `--first..=--last`.
 #[derive(Debug, Args)]
+// `--impedance -3.89,…` or `--seconds -5` reach our own checks (which name the limit), not
+// clap's "unexpected argument".
+#[command(allow_negative_numbers = true)]
 pub struct SweepArgs {
     #[arg(long, default_value_t = 1)]
     pub first: u64,
