@@ -117,6 +117,60 @@ fn base_case() -> Value {
 }
 
 #[test]
+fn two_dof_matrices_that_are_not_physical_are_refused_naming_the_entry() {
+    let base = || -> Value {
+        let text = std::fs::read_to_string(examples().join("desired_impedance_2dof.json"))
+            .expect("example exists");
+        serde_json::from_str(&text).expect("example is JSON")
+    };
+    let cases: [(&dyn Fn(&mut Value), &str, &str); 6] = [
+        (
+            &|c| c["therapist"]["m"][0][0] = (-3.0).into(),
+            "therapist.m[0][0]",
+            "> 0",
+        ),
+        (
+            &|c| c["therapist"]["k"][1][1] = (-112.0).into(),
+            "therapist.k[1][1]",
+            ">= 0",
+        ),
+        (
+            &|c| c["therapist"]["b"][0][0] = (-25.0).into(),
+            "therapist.b[0][0]",
+            ">= 0",
+        ),
+        (
+            &|c| c["therapist"]["m"][0][1] = 5.0.into(),
+            "therapist.m[0][1]",
+            "symmetric",
+        ),
+        (
+            &|c| c["slave"]["mass_matrix"][0][0] = (-1.35).into(),
+            "slave.mass_matrix[0][0]",
+            "> 0",
+        ),
+        (
+            &|c| {
+                c["therapist"]["k"][0][1] = 2000.0.into();
+                c["therapist"]["k"][1][0] = 2000.0.into();
+            },
+            "therapist.k",
+            "positive semidefinite",
+        ),
+    ];
+    for (edit, field, rule) in cases {
+        let mut case = base();
+        edit(&mut case);
+        let (ok, _, err) = run_json(&case);
+        assert!(!ok, "case naming {field} must fail");
+        assert!(
+            err.contains(field) && err.contains(rule),
+            "`{field}` {rule}: {err}"
+        );
+    }
+}
+
+#[test]
 fn malformed_cases_name_the_field() {
     let mut missing = base_case();
     missing["therapist"]

@@ -533,7 +533,86 @@ pub fn one_dof(case: &OneDofCase) -> Result<OneDofDesired, LarError> {
     })
 }
 
+/// What a physical 2×2 inertia, damping or stiffness must be (finiteness is checked by
+/// `LinearImpedance::new`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Definite {
+    /// Symmetric positive definite (a mass matrix).
+    Positive,
+    /// Symmetric positive semidefinite (a damping or stiffness: dissipates or stores, never
+    /// supplies energy).
+    SemiPositive,
+}
+
+/// `m` (named `field`, e.g. `therapist.m`) symmetric and definite as `kind` says; the error names
+/// the entry where one does (`therapist.m[0][0]: must be > 0`), else the matrix.
+fn physical(field: &str, m: &Mat, kind: Definite) -> Result<(), LarError> {
+    for (i, row) in m.iter().enumerate() {
+        for (j, v) in row.iter().enumerate() {
+            finite(&format!("{field}[{i}][{j}]"), *v)?;
+        }
+    }
+    let scale = m.iter().flatten().fold(1.0_f64, |a, x| a.max(x.abs()));
+    if (m[0][1] - m[1][0]).abs() > 1e-9 * scale {
+        return Err(LarError::invalid(
+            format!("{field}[0][1]"),
+            format!(
+                "must equal {field}[1][0] (a symmetric matrix), got {} and {}",
+                m[0][1], m[1][0]
+            ),
+        ));
+    }
+    for i in 0..2 {
+        let d = m[i][i];
+        let ok = match kind {
+            Definite::Positive => d > 0.0,
+            Definite::SemiPositive => d >= 0.0,
+        };
+        if !ok {
+            let rule = if kind == Definite::Positive {
+                "> 0"
+            } else {
+                ">= 0"
+            };
+            return Err(LarError::invalid(
+                format!("{field}[{i}][{i}]"),
+                format!("must be {rule}, got {d}"),
+            ));
+        }
+    }
+    let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
+    let ok = match kind {
+        Definite::Positive => det > 0.0,
+        Definite::SemiPositive => det >= -1e-12 * scale * scale,
+    };
+    if !ok {
+        let (what, rule) = if kind == Definite::Positive {
+            ("positive definite", "<= 0")
+        } else {
+            ("positive semidefinite", "< 0")
+        };
+        return Err(LarError::invalid(
+            field,
+            format!(
+                "must be {what} (determinant {det} {rule} with {field}[0][1] = {})",
+                m[0][1]
+            ),
+        ));
+    }
+    Ok(())
+}
+
 fn robot(field: &str, r: &Robot2Dof) -> Result<([f64; 2], LinearImpedance), LarError> {
+    physical(
+        &format!("{field}.mass_matrix"),
+        &r.mass_matrix,
+        Definite::Positive,
+    )?;
+    physical(
+        &format!("{field}.damping"),
+        &r.damping,
+        Definite::SemiPositive,
+    )?;
     for i in 0..2 {
         positive(&format!("{field}.links[{i}]"), r.links[i])?;
         finite(
@@ -567,6 +646,10 @@ pub fn two_dof(case: &TwoDofCase) -> Result<TwoDofDesired, LarError> {
         ));
     }
     let opts = options(&case.reduction)?;
+    let t = &case.therapist;
+    physical("therapist.m", &t.m, Definite::Positive)?;
+    physical("therapist.b", &t.b, Definite::SemiPositive)?;
+    physical("therapist.k", &t.k, Definite::SemiPositive)?;
     let (theta_m, zm) = robot("master", &case.master)?;
     let (theta_s, zs) = robot("slave", &case.slave)?;
     let therapist = LinearImpedance::new(
