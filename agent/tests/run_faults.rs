@@ -163,6 +163,52 @@ fn estop_latches_until_reset_on_both_sides() {
 }
 
 #[test]
+fn both_sides_tripped_for_their_own_reasons_can_both_be_reset() {
+    let clock = SimClock::new();
+    let mut p = common::pair::pair(1, 10.0, 11, 16, |_| {}, |_| {});
+    run(&mut p.cycle, &clock, 1000);
+    assert!(!p.cycle.master.is_tripped() && !p.cycle.home.is_tripped());
+    // Both e-stops in the same period: each side trips for its own reason and flags SAFE_STATE.
+    p.master.0.press_estop();
+    p.home.0.press_estop();
+    run(&mut p.cycle, &clock, 1);
+    assert_eq!(
+        p.cycle.master.trip_event().map(|e| e.reason),
+        Some(TripReason::EStopLocal)
+    );
+    assert_eq!(
+        p.cycle.home.trip_event().map(|e| e.reason),
+        Some(TripReason::EStopLocal)
+    );
+    run(&mut p.cycle, &clock, 500);
+    // The master's first reset is refused (the home still flags SAFE_STATE) but clears its own
+    // cause; the home's reset is then accepted, and the master's second one.
+    p.master.0.reset();
+    run(&mut p.cycle, &clock, 10);
+    assert!(p.cycle.master.is_tripped());
+    p.home.0.reset();
+    run(&mut p.cycle, &clock, 10);
+    assert!(
+        !p.cycle.home.is_tripped(),
+        "{:?}",
+        collect_events(&p.home.1.events)
+    );
+    p.master.0.reset();
+    run(&mut p.cycle, &clock, 1000);
+    assert!(
+        !p.cycle.master.is_tripped() && !p.cycle.home.is_tripped(),
+        "{:?} {:?}",
+        p.cycle.master.trip_event(),
+        p.cycle.home.trip_event()
+    );
+    let ev = collect_events(&p.master.1.events);
+    assert!(
+        ev.iter().any(|e| matches!(e, AgentEvent::Driving { .. })),
+        "{ev:?}"
+    );
+}
+
+#[test]
 fn bad_prescriptions_are_rejected_before_use_naming_the_field() {
     let build = |p: Prescription, n: usize| {
         let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, n);

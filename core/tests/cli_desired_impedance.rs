@@ -123,7 +123,8 @@ fn two_dof_matrices_that_are_not_physical_are_refused_naming_the_entry() {
             .expect("example exists");
         serde_json::from_str(&text).expect("example is JSON")
     };
-    let cases: [(&dyn Fn(&mut Value), &str, &str); 6] = [
+    type Edit<'a> = &'a dyn Fn(&mut Value);
+    let cases: [(Edit<'_>, &str, &str); 6] = [
         (
             &|c| c["therapist"]["m"][0][0] = (-3.0).into(),
             "therapist.m[0][0]",

@@ -244,10 +244,10 @@ pub enum AgentEvent {
     SensorFault { cycle: u64, t_s: f64, status: u32 },
 }
 
-/// Commands into the loop (last value wins; e-stop is a separate level input).
+/// Commands into the loop (last value wins). The e-stop is a separate level input and the
+/// reset a separate request flag, so neither displaces a prescription nor is displaced by one.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum ControlCommand {
-    Reset,
     /// Already validated by [`AgentHandle::set_prescription`].
     Prescription(Prescription),
 }
@@ -256,6 +256,8 @@ pub enum ControlCommand {
 #[derive(Debug, Clone)]
 pub struct AgentHandle {
     estop: Arc<AtomicBool>,
+    /// Set by [`AgentHandle::reset`], taken by the loop's next period.
+    reset_request: Arc<AtomicBool>,
     commands: CommandTx<ControlCommand>,
     n_dof: usize,
     bounds: ImpedanceBounds,
@@ -274,7 +276,7 @@ impl AgentHandle {
     /// Release the local e-stop and ask the loop to leave the safe state.
     pub fn reset(&self) {
         self.estop.store(false, Ordering::SeqCst);
-        self.commands.publish(ControlCommand::Reset);
+        self.reset_request.store(true, Ordering::SeqCst);
     }
 
     /// Validate `p` again (bounds, Theorem 1, ζ) and hand it to the loop; a rejected one never
@@ -384,6 +386,7 @@ pub struct TaskCycle<D: RobotDriver, const N: usize> {
     /// The server's e-stop level ([`Self::attach_remote_estop`]), read like the local button.
     remote_estop: Option<Arc<AtomicBool>>,
     commands: CommandRx<ControlCommand>,
+    reset_request: Arc<AtomicBool>,
     reset_pending: bool,
     samples: TelemetryTx<Sample>,
     events: TelemetryTx<AgentEvent>,
@@ -417,6 +420,7 @@ pub const EVENT_CAPACITY: usize = 256;
 type Channels = (
     AgentHandle,
     CommandRx<ControlCommand>,
+    Arc<AtomicBool>,
     TelemetryTx<Sample>,
     TelemetryTx<AgentEvent>,
     AgentRings,
@@ -425,11 +429,13 @@ type Channels = (
 
 fn channels(config: &AgentConfig, sample_capacity: usize) -> Channels {
     let estop = Arc::new(AtomicBool::new(false));
+    let reset_request = Arc::new(AtomicBool::new(false));
     let (ctx, crx) = command_slot();
     let (stx, srx) = telemetry(sample_capacity);
     let (etx, erx) = telemetry(EVENT_CAPACITY);
     let handle = AgentHandle {
         estop: estop.clone(),
+        reset_request: reset_request.clone(),
         commands: ctx,
         n_dof: config.n_dof,
         bounds: config.bounds,
@@ -438,7 +444,7 @@ fn channels(config: &AgentConfig, sample_capacity: usize) -> Channels {
         samples: srx,
         events: erx,
     };
-    (handle, crx, stx, etx, rings, estop)
+    (handle, crx, reset_request, stx, etx, rings, estop)
 }
 
 impl<D: RobotDriver, const N: usize> TaskCycle<D, N>
@@ -457,7 +463,7 @@ where
     ) -> Result<(Self, AgentHandle, AgentRings), AgentError> {
         match Self::parts(&config, &driver, link.is_some()) {
             Ok((law, supervisor)) => {
-                let (handle, commands, samples, events, rings, estop) =
+                let (handle, commands, reset_request, samples, events, rings, estop) =
                     channels(&config, sample_capacity);
                 let zero = Dof::<N>::task_zero_rad(config.role);
                 let zero_m = match config.role {
@@ -476,6 +482,7 @@ where
                     estop,
                     remote_estop: None,
                     commands,
+                    reset_request,
                     reset_pending: false,
                     samples,
                     events,

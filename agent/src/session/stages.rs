@@ -84,8 +84,10 @@ where
     /// Stage 1: the newest command from the async side (reset, new prescription).
     pub(super) fn take_command(&mut self, tick: &Tick) {
         let (cycle, t_s) = (tick.index, tick.wake.as_secs_f64());
+        if self.reset_request.swap(false, Ordering::AcqRel) {
+            self.reset_pending = true;
+        }
         match self.commands.take() {
-            Some(ControlCommand::Reset) => self.reset_pending = true,
             Some(ControlCommand::Prescription(p)) => {
                 // Validated for this robot's axis count by `AgentHandle::set_prescription`.
                 if let (Law::Tool { sw, target }, Ok(z)) = (&mut self.law, p.impedance::<N>()) {
@@ -305,11 +307,22 @@ where
                     self.sensor_fault_reported = false;
                     self.emit(AgentEvent::Reset { cycle, t_s: now_s });
                 }
-                Err(reason) => self.emit(AgentEvent::ResetRefused {
-                    cycle,
-                    t_s: now_s,
-                    reason,
-                }),
+                Err(reason) => {
+                    // Refused only for the TIL peer's SAFE_STATE: this side's own cause is the
+                    // operator's to clear, and that reset has now been asked for. It stays
+                    // latched but stops flagging SAFE_STATE (HOLDING instead), so when both
+                    // sides tripped for reasons of their own (both e-stops at once, a link
+                    // lost both ways) neither waits on the other forever: the peer's reset is
+                    // accepted next, then this side's again.
+                    if reason == TripReason::EStopRemote {
+                        self.tripped_by_peer = true;
+                    }
+                    self.emit(AgentEvent::ResetRefused {
+                        cycle,
+                        t_s: now_s,
+                        reason,
+                    });
+                }
             }
         }
         v
@@ -641,6 +654,36 @@ mod tests {
         .join();
         assert!(joined.is_err());
         assert_eq!(last.load(Ordering::SeqCst), 2);
+    }
+
+    #[test]
+    fn a_reset_and_a_prescription_in_the_same_period_both_take_effect() {
+        use crate::rt::Cycle;
+        let (mut c, h, rings) = tool_cycle();
+        for k in 0..200 {
+            c.step(&tick(k));
+        }
+        crate::session::drain_events(&rings.events, |_| {});
+        let light = Prescription::from_axes(&[[2.0, 90.0, 1500.0]]).expect("valid");
+        for (k, reset_first) in [(200, false), (201, true)] {
+            if reset_first {
+                h.reset();
+                h.set_prescription(light).expect("valid");
+            } else {
+                h.set_prescription(light).expect("valid");
+                h.reset();
+            }
+            c.step(&tick(k));
+            let (mut applied, mut reset) = (false, false);
+            crate::session::drain_events(&rings.events, |e| {
+                applied |= matches!(e, AgentEvent::PrescriptionApplied { .. });
+                reset |= matches!(e, AgentEvent::Reset { .. });
+            });
+            assert!(
+                applied && reset,
+                "reset first {reset_first}: applied {applied}, reset {reset}"
+            );
+        }
     }
 
     #[test]
