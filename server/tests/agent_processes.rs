@@ -379,6 +379,52 @@ async fn a_server_estop_latches_the_replay_and_a_reset_releases_it() {
     home.event("summary", WAIT);
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_patients_estop_is_not_cleared_by_the_servers_reset_nor_by_a_new_session() {
+    let _serial = SERIAL.lock().await;
+    let c = clinic().await;
+    let s = Server::start(&c.db_url, None, LiveSettings::default());
+    let t = therapist(&c, &s, "local-estop@clinic.test").await;
+    let spool = c.spool_dir.join("home");
+    let (mut home, _, sid) = tool_replay(&s, &t, &spool).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    // The patient presses the e-stop at the robot.
+    home.command("estop");
+    let trip = home.wait("trip", WAIT, |v| v["event"] == "trip");
+    assert_eq!(trip["trip"]["reason"], "e_stop_local", "{trip}");
+    // The therapist's reset does not release the patient's button.
+    let (st, body) = call(
+        &t.client,
+        Method::POST,
+        &s.url(&format!("/api/v1/sessions/{sid}/reset-estop")),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK, "{body}");
+    let refused = home.wait("reset_refused", WAIT, |v| v["event"] == "reset_refused");
+    assert!(
+        refused["reason"]
+            .as_str()
+            .is_some_and(|r| r.contains("patient's e-stop")),
+        "{refused}"
+    );
+    stop_session(&t.client, &s, sid).await;
+    let end = home.event("session_end", WAIT);
+    assert_eq!(end["tripped"], true, "still held at the end: {end}");
+    // Nor does a new session start while it is pressed.
+    let sid2 = session(&t, &s, "TOOL", None).await;
+    start(&t, &s, sid2).await;
+    let no = home.session_event("refused", sid2, WAIT);
+    assert!(
+        no["reason"]
+            .as_str()
+            .is_some_and(|r| r.contains("patient's e-stop")),
+        "{no}"
+    );
+    home.command("stop");
+    home.event("summary", WAIT);
+}
+
 /// CPU time the process has run, from `/proc/PID/schedstat` (ns on a CPU, all threads).
 fn cpu_time(pid: u32) -> Duration {
     let text = std::fs::read_to_string(format!("/proc/{pid}/schedstat")).expect("schedstat");

@@ -216,6 +216,9 @@ struct Ctx<'a, const N: usize> {
     assigned: Option<Assignment>,
     running: Option<Running>,
     estop_latched: bool,
+    /// The patient's own e-stop (stdin `estop`), latched until the patient's `reset`: idle or
+    /// not, across sessions, and not cleared by the server's reset.
+    local_estop_latched: bool,
     clean: bool,
 }
 
@@ -278,6 +281,7 @@ async fn serve<const N: usize>(
         assigned: None,
         running: None,
         estop_latched: false,
+        local_estop_latched: false,
         clean: true,
     };
     cx.emit(
@@ -515,6 +519,14 @@ impl<const N: usize> Ctx<'_, N> {
             Control::ResetEStop { session_id } => {
                 self.estop_latched = false;
                 self.emit(json!({"event": "reset_e_stop", "session_id": session_id}));
+                if self.local_estop_latched {
+                    // The server clears its own e-stop only; the patient's button is theirs.
+                    let why = "the patient's e-stop is still pressed; reset it at the robot";
+                    self.emit(json!({"event": "reset_refused", "session_id": session_id,
+                        "reason": why}));
+                    self.state(session_id, AgentState::SafeStop, Some(why.to_owned()));
+                    return;
+                }
                 match &self.running {
                     Some(r) => r.handle.reset(),
                     None => self.state(session_id, AgentState::Idle, None),
@@ -530,6 +542,7 @@ impl<const N: usize> Ctx<'_, N> {
     }
 
     fn local_estop(&mut self, pressed: bool) {
+        self.local_estop_latched = pressed;
         self.emit(
             json!({"event": if pressed { "local_e_stop" } else { "local_reset" },
             "session_id": self.running.as_ref().map(|r| r.session_id)}),
@@ -540,6 +553,11 @@ impl<const N: usize> Ctx<'_, N> {
             } else {
                 r.handle.reset();
             }
+        } else if pressed {
+            let why = "the patient's e-stop is pressed";
+            self.state(None, AgentState::SafeStop, Some(why.to_owned()));
+        } else if !self.estop_latched() {
+            self.state(None, AgentState::Idle, None);
         }
     }
 
@@ -597,6 +615,13 @@ impl<const N: usize> Ctx<'_, N> {
         }
         if self.estop_latched() {
             self.refuse(session_id, "e-stop latched; reset first".into());
+            return;
+        }
+        if self.local_estop_latched {
+            self.refuse(
+                session_id,
+                "the patient's e-stop is pressed; reset it at the robot first".into(),
+            );
             return;
         }
         match self.start_loop(&a) {
