@@ -37,10 +37,15 @@ fn malformed(field: Option<String>, message: impl Into<String>) -> CaseError {
     }
 }
 
+/// Slowest sampling a session CSV may have: the default low-pass (5 Hz) needs its Nyquist
+/// well above it, and a `t` column in milliseconds reads as 1 Hz.
+pub const MIN_SAMPLE_RATE_HZ: f64 = 20.0;
+
 /// Parse a session CSV (`t,y,fy` or `t,x,y,fx,fy`, columns in any order). Rejects missing or
 /// unknown columns, non-numeric or non-finite values, non-increasing or non-uniform `t`
-/// (relative deviation of a step from the mean step above 1 %), naming the row (1-based data
-/// row; the header is line 1, so data row r is line r + 1) and the column.
+/// (relative deviation of a step from the mean step above 1 %) or a sample rate below
+/// [`MIN_SAMPLE_RATE_HZ`], naming the row (1-based data row; the header is line 1, so data row
+/// r is line r + 1) and the column.
 pub fn parse_session_csv(text: &str) -> Result<Session, CaseError> {
     let mut reader = csv::ReaderBuilder::new()
         .trim(csv::Trim::All)
@@ -148,6 +153,17 @@ pub fn parse_session_csv(text: &str) -> Result<Session, CaseError> {
             "t",
             format!(
                 "time step {dt} s out of range (sample rate {} Hz)",
+                1.0 / dt
+            ),
+        ));
+    }
+    if 1.0 / dt < MIN_SAMPLE_RATE_HZ {
+        return Err(invalid(
+            "t",
+            format!(
+                "sample rate {} Hz (mean step {dt} s) is below {MIN_SAMPLE_RATE_HZ} Hz, too slow \
+                 to identify an arm (the thesis's sessions are 1000 Hz): is `t` in seconds, \
+                 not milliseconds?",
                 1.0 / dt
             ),
         ));
@@ -293,7 +309,7 @@ mod tests {
         let s = parse_session_csv("t,y,fy\n0,0,1\n0.001,0.1,2\n0.002,0.2,3\n").expect("ok");
         assert!((s.sample_rate_hz - 1000.0).abs() < 1e-6);
         assert_eq!(s.axes[0].force_n, vec![1.0, 2.0, 3.0]);
-        let s = parse_session_csv("t,x,y,fx,fy\n0,1,2,3,4\n0.5,5,6,7,8\n").expect("ok");
+        let s = parse_session_csv("t,x,y,fx,fy\n0,1,2,3,4\n0.001,5,6,7,8\n").expect("ok");
         assert_eq!(s.axes[0].name, "x");
         assert_eq!(s.axes[1].position_m, vec![2.0, 6.0]);
         assert_eq!(s.axes[1].force_n, vec![4.0, 8.0]);
@@ -328,5 +344,9 @@ mod tests {
             let e = parse_session_csv(csv).expect_err(csv);
             assert_eq!(field_of(e), field, "{csv}");
         }
+        // `t` in milliseconds: said so, not left to the filter's cutoff check.
+        let e = parse_session_csv("t,y,fy\n0,0,1\n1,0,2\n2,0,3\n").expect_err("1 Hz");
+        let text = e.to_string();
+        assert!(text.contains("`t`") && text.contains("milliseconds"), "{text}");
     }
 }
