@@ -25,53 +25,93 @@ fn summary(lines: &[String]) -> Value {
     v
 }
 
+/// `agent run` on one end of a real-clock TIL link over loopback, with `key`.
+fn spawn_til(role: &str, bind: u16, peer: u16, key: &str) -> std::process::Child {
+    Command::new(AGENT)
+        .args([
+            "run", "--driver", "sim", "--role", role, "--mode", "til", "--dof", "1",
+        ])
+        .args(["--bind", &format!("127.0.0.1:{bind}")])
+        .args(["--peer", &format!("127.0.0.1:{peer}")])
+        .args([
+            "--session-id",
+            "7",
+            "--key-hex",
+            key,
+            "--clock",
+            "real",
+            "--no-realtime",
+        ])
+        .args(["--seconds", "30"])
+        // This shared 2-core VM preempts processes for several ms (see the bench figures):
+        // the test checks the link, not the host's timing, so the timing guards are wide.
+        .args([
+            "--peer-timeout-ms",
+            "1000",
+            "--max-consecutive-misses",
+            "500",
+        ])
+        .args(["--max-misses-per-s", "900"])
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("spawn agent")
+}
+
+/// A thread collecting `child`'s stdout lines.
+fn reader(child: &mut std::process::Child) -> std::thread::JoinHandle<Vec<String>> {
+    let out = child.stdout.take().expect("stdout");
+    std::thread::spawn(move || {
+        BufReader::new(out)
+            .lines()
+            .map_while(Result::ok)
+            .collect::<Vec<String>>()
+    })
+}
+
+#[test]
+fn mismatched_til_keys_are_reported_not_silently_dropped() {
+    let (pm, ph) = (free_port(), free_port());
+    let other = "ff".repeat(32);
+    let mut master = spawn_til("master", pm, ph, KEY);
+    let mut home = spawn_til("home", ph, pm, &other);
+    let (rm, rh) = (reader(&mut master), reader(&mut home));
+    std::thread::sleep(Duration::from_millis(1500));
+    for c in [&mut master, &mut home] {
+        let stdin = c.stdin.as_mut().expect("stdin");
+        stdin.write_all(b"stop\n").expect("write stop");
+        stdin.flush().expect("flush");
+    }
+    let (sm, sh) = (master.wait().expect("master"), home.wait().expect("home"));
+    assert!(sm.code().is_some() && sh.code().is_some());
+    for (name, lines) in [
+        ("master", rm.join().expect("lines")),
+        ("home", rh.join().expect("lines")),
+    ] {
+        let warned = lines
+            .iter()
+            .filter(|l| l.contains("\"event\":\"peer_auth_failed\""))
+            .count();
+        assert_eq!(warned, 1, "{name}: reported once: {}", lines.join("\n"));
+        let s = summary(&lines);
+        assert!(
+            s["teleop"]["stats"]["bad_mac"].as_u64() > Some(0),
+            "{name}: {s}"
+        );
+        assert!(
+            !lines.iter().any(|l| l.contains("\"event\":\"driving\"")),
+            "{name} never drives on an unauthenticated link"
+        );
+    }
+}
+
 #[test]
 fn two_agent_processes_run_til_over_loopback() {
     let (pm, ph) = (free_port(), free_port());
-    let spawn = |role: &str, bind: u16, peer: u16| {
-        Command::new(AGENT)
-            .args([
-                "run", "--driver", "sim", "--role", role, "--mode", "til", "--dof", "1",
-            ])
-            .args(["--bind", &format!("127.0.0.1:{bind}")])
-            .args(["--peer", &format!("127.0.0.1:{peer}")])
-            .args([
-                "--session-id",
-                "7",
-                "--key-hex",
-                KEY,
-                "--clock",
-                "real",
-                "--no-realtime",
-            ])
-            .args(["--seconds", "30"])
-            // This shared 2-core VM preempts processes for several ms (see the bench figures):
-            // the test checks the link, not the host's timing, so the timing guards are wide.
-            .args([
-                "--peer-timeout-ms",
-                "1000",
-                "--max-consecutive-misses",
-                "500",
-            ])
-            .args(["--max-misses-per-s", "900"])
-            .env("RUST_LOG", "warn")
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("spawn agent")
-    };
-    let mut master = spawn("master", pm, ph);
-    let mut home = spawn("home", ph, pm);
-    let reader = |child: &mut std::process::Child| {
-        let out = child.stdout.take().expect("stdout");
-        std::thread::spawn(move || {
-            BufReader::new(out)
-                .lines()
-                .map_while(Result::ok)
-                .collect::<Vec<String>>()
-        })
-    };
+    let mut master = spawn_til("master", pm, ph, KEY);
+    let mut home = spawn_til("home", ph, pm, KEY);
     let (rm, rh) = (reader(&mut master), reader(&mut home));
     std::thread::sleep(Duration::from_secs(2));
     for c in [&mut master, &mut home] {

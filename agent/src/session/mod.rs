@@ -242,6 +242,14 @@ pub enum AgentEvent {
     /// the next accepted reset; the supervisor trips (`sensor_stale`, the sensor's data is not
     /// usable) in the same cycle. Reported once per latch.
     SensorFault { cycle: u64, t_s: f64, status: u32 },
+    /// Datagrams from the TIL peer failed authentication (reported once a run): the two ends'
+    /// session keys differ (`--key-hex`), or someone else is sending. They are dropped, so the
+    /// peer looks silent and the silent-peer watchdog holds the robot.
+    PeerAuthFailed {
+        cycle: u64,
+        t_s: f64,
+        datagrams: u64,
+    },
 }
 
 /// Commands into the loop (last value wins). The e-stop is a separate level input and the
@@ -396,6 +404,8 @@ pub struct TaskCycle<D: RobotDriver, const N: usize> {
     tripped_by_peer: bool,
     /// A latched sensor status fault has been reported (until the next accepted reset).
     sensor_fault_reported: bool,
+    /// [`AgentEvent::PeerAuthFailed`] has been reported.
+    auth_failure_reported: bool,
     applied: [f64; N],
     /// The task-zero end point of this side's robot (m).
     zero_m: SVector<f64, N>,
@@ -490,6 +500,7 @@ where
                     last_heard_s: None,
                     tripped_by_peer: false,
                     sensor_fault_reported: false,
+                    auth_failure_reported: false,
                     applied: [0.0; N],
                     zero_m,
                     stats: CycleStats::default(),

@@ -815,6 +815,14 @@ impl<const N: usize> Ctx<'_, N> {
             AgentEvent::Reset { .. } => self.state(Some(sid), AgentState::Running, None),
             AgentEvent::Driving { .. } | AgentEvent::PrescriptionApplied { .. } => {}
             AgentEvent::ResetRefused { .. } | AgentEvent::SensorFault { .. } => {}
+            AgentEvent::PeerAuthFailed { datagrams, .. } => {
+                tracing::warn!(
+                    session_id = sid,
+                    datagrams,
+                    "TIL datagrams from the peer fail authentication: do both ends hold this \
+                     session's key?"
+                );
+            }
         }
     }
 

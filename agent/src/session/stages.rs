@@ -163,6 +163,15 @@ where
             return out;
         };
         let view = link.poll(tick.wake);
+        let bad_mac = link.stats().bad_mac;
+        if bad_mac > 0 && !self.auth_failure_reported {
+            self.auth_failure_reported = true;
+            self.emit(AgentEvent::PeerAuthFailed {
+                cycle: tick.index,
+                t_s: now_s,
+                datagrams: bad_mac,
+            });
+        }
         if view.fresh {
             self.last_heard_s = Some(now_s);
             self.stats.peer_packets += 1;

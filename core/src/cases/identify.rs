@@ -347,6 +347,9 @@ mod tests {
         // `t` in milliseconds: said so, not left to the filter's cutoff check.
         let e = parse_session_csv("t,y,fy\n0,0,1\n1,0,2\n2,0,3\n").expect_err("1 Hz");
         let text = e.to_string();
-        assert!(text.contains("`t`") && text.contains("milliseconds"), "{text}");
+        assert!(
+            text.contains("`t`") && text.contains("milliseconds"),
+            "{text}"
+        );
     }
 }
