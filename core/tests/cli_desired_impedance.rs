@@ -190,17 +190,24 @@ fn malformed_cases_name_the_field() {
     bad_hz["report_hz"] = serde_json::json!([1.0, -2.0]);
     let mut unknown = base_case();
     unknown["therapist"]["mass"] = serde_json::json!(1.0);
+    let mut zero_kf = base_case();
+    zero_kf["controller"]["kf"] = serde_json::json!(0.0);
+    let mut bad_inertia = base_case();
+    bad_inertia["slave"]["inertia"] = serde_json::json!(-0.072);
     let mut bad_method = base_case();
     bad_method["reduction"]["method"] = serde_json::json!("least-squares");
     for (case, field) in [
         (missing, "therapist.m"),
         (wrong_type, "controller.kv"),
-        (negative_link, "slave_link_m"),
+        (negative_link, "slave.link"),
         (no_passive, "reduction.k_max"),
         (bad_dof, "dof"),
         (bad_hz, "report_hz[1]"),
         (unknown, "therapist.mass"),
         (bad_method, "reduction.method"),
+        // Named as the case names them, not as the teleoperator model does.
+        (zero_kf, "`controller.kf`"),
+        (bad_inertia, "`slave.inertia`"),
     ] {
         let (ok, _, err) = run_json(&case);
         assert!(!ok, "case naming {field} must fail");

@@ -166,7 +166,7 @@ async fn malformed_and_invalid_input_is_named() {
         ("unknown method", format!("{identify}?method=magic"), "text/csv", example("session_1dof.csv"), StatusCode::UNPROCESSABLE_ENTITY, Some("method")),
         ("JSON syntax", desired.clone(), "application/json", "{\"dof\": 1, ".into(), StatusCode::BAD_REQUEST, None),
         ("missing field", desired.clone(), "application/json", missing_m.to_string(), StatusCode::UNPROCESSABLE_ENTITY, Some("therapist.m")),
-        ("negative link", desired.clone(), "application/json", negative_link.to_string(), StatusCode::UNPROCESSABLE_ENTITY, Some("teleoperator.slave_link_m")),
+        ("negative link", desired.clone(), "application/json", negative_link.to_string(), StatusCode::UNPROCESSABLE_ENTITY, Some("slave.link")),
         ("absurd therapist mass", desired.clone(), "application/json", absurd_mass, StatusCode::UNPROCESSABLE_ENTITY, Some("reduction")),
         ("bad dof", desired.clone(), "application/json", r#"{"dof": 3}"#.into(), StatusCode::UNPROCESSABLE_ENTITY, Some("dof")),
         ("JSON syntax", stability.clone(), "application/json", "{\"network\": ".into(), StatusCode::BAD_REQUEST, None),

@@ -471,6 +471,22 @@ fn report_freqs(report_hz: &[f64]) -> Result<(), LarError> {
 }
 
 /// Evaluate a 1-DOF case: Z_d (3.23), its reduction, responses at `report_hz`.
+/// The case's name (`controller.kf`) of a 1-DOF teleoperator field (`teleoperator.kf`).
+fn case_field_1dof(field: &str) -> Option<&'static str> {
+    let name = field.strip_prefix("teleoperator.")?;
+    Some(match name {
+        "master_inertia_kg_m2" => "master.inertia",
+        "master_link_m" => "master.link",
+        "slave_inertia_kg_m2" => "slave.inertia",
+        "slave_damping_nms_rad" => "slave.damping",
+        "slave_link_m" => "slave.link",
+        "kf" => "controller.kf",
+        "kv" => "controller.kv",
+        "kp" => "controller.kp",
+        _ => return None,
+    })
+}
+
 pub fn one_dof(case: &OneDofCase) -> Result<OneDofDesired, LarError> {
     report_freqs(&case.report_hz)?;
     let opts = options(&case.reduction)?;
@@ -484,7 +500,14 @@ pub fn one_dof(case: &OneDofCase) -> Result<OneDofDesired, LarError> {
         kv: case.controller.kv,
         kp: case.controller.kp,
     };
-    let zd = desired_impedance_1dof(case.therapist, &tele)?;
+    // The teleoperator's checks name its own fields; the case's user wrote these.
+    let zd = desired_impedance_1dof(case.therapist, &tele).map_err(|e| match e {
+        LarError::Invalid { field, reason } => LarError::Invalid {
+            field: case_field_1dof(&field).map_or(field, str::to_owned),
+            reason,
+        },
+        e => e,
+    })?;
     let desired = match (case.reduction.method, &case.coefficients) {
         (ReductionMethod::CoefficientsL1, Some(c)) => {
             for (name, v) in [("num", &c.num), ("den", &c.den)] {
