@@ -1131,7 +1131,8 @@ fn csv_session() -> impl Strategy<Value = CsvSession> {
         select(vec![vec!["y"], vec!["x", "y"]]),
         2usize..24,
         -1e3f64..1e3,
-        prop_oneof![select(vec![1e-3, 1e-4, 0.01]), 1e-4f64..1.0],
+        // Steps of 0.1 to 50 ms: at least `MIN_SAMPLE_RATE_HZ` (20 Hz).
+        prop_oneof![select(vec![1e-3, 1e-4, 0.01]), 1e-4f64..0.05],
     )
         .prop_flat_map(|(axes, n, t0, dt)| {
             let data = vec((vec(finite_f64(), n), vec(finite_f64(), n)), axes.len());

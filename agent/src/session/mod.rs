@@ -406,6 +406,10 @@ pub struct TaskCycle<D: RobotDriver, const N: usize> {
     sensor_fault_reported: bool,
     /// [`AgentEvent::PeerAuthFailed`] has been reported.
     auth_failure_reported: bool,
+    /// The last period wrote a torque command (not the safe state).
+    torque_commanded: bool,
+    /// Consecutive periods the controller reported its own safe state while commanded torque.
+    controller_safe_periods: u32,
     applied: [f64; N],
     /// The task-zero end point of this side's robot (m).
     zero_m: SVector<f64, N>,
@@ -501,6 +505,8 @@ where
                     tripped_by_peer: false,
                     sensor_fault_reported: false,
                     auth_failure_reported: false,
+                    torque_commanded: false,
+                    controller_safe_periods: 0,
                     applied: [0.0; N],
                     zero_m,
                     stats: CycleStats::default(),

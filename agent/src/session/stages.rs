@@ -21,6 +21,11 @@ use crate::drivers::{DriverFault, RobotDriver, RobotState, TorqueCommand};
 use crate::rt::{Cycle, Tick};
 use crate::teleop_link::{LinkState, SafeReason};
 
+/// Periods the controller may report its own safe state while commanded torque before the
+/// agent trips ([`TripReason::ControllerSafeState`]): 20 ms at 1 kHz, several round trips
+/// through a controller PC.
+pub const CONTROLLER_SAFE_TRIP_PERIODS: u32 = 20;
+
 /// Stage 2: what the robot and the e-stop inputs said this period.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Reading<const N: usize> {
@@ -207,6 +212,18 @@ where
             let e = self.supervisor.trip(TripReason::SensorStale, now_s);
             self.record_trip(cycle, e);
         }
+        // The controller holding its own safe state while we command torque: its watchdog or
+        // stop took over. A few periods are its round trip after the safe state we commanded;
+        // beyond that our torque is not being applied.
+        if self.torque_commanded && r.state.controller_safe {
+            self.controller_safe_periods += 1;
+            if self.controller_safe_periods >= CONTROLLER_SAFE_TRIP_PERIODS {
+                let e = self.supervisor.trip(TripReason::ControllerSafeState, now_s);
+                self.record_trip(cycle, e);
+            }
+        } else {
+            self.controller_safe_periods = 0;
+        }
         let wants_drive = p.may_drive && !self.supervisor.is_tripped();
         if wants_drive && !self.driving {
             self.driving = true;
@@ -346,6 +363,7 @@ where
         if v.tripped {
             self.driving = false;
         }
+        self.torque_commanded = !hold;
         if hold {
             self.applied = [0.0; N];
             let _ = self.driver.safe_state(now);
@@ -531,6 +549,74 @@ mod tests {
         fn max_stall_exposure(&self) -> Option<Duration> {
             self.inner.max_stall_exposure()
         }
+    }
+
+    /// The simulated robot whose controller takes over (reports its own safe state) from read
+    /// `from` on, whatever it is commanded.
+    #[derive(Debug)]
+    struct ControllerTakesOver {
+        inner: SimDriver,
+        reads: u64,
+        from: u64,
+    }
+
+    impl RobotDriver for ControllerTakesOver {
+        fn name(&self) -> &'static str {
+            "sim+controller-stop"
+        }
+        fn n_joints(&self) -> usize {
+            self.inner.n_joints()
+        }
+        fn read(
+            &mut self,
+            now: Duration,
+            state: &mut crate::drivers::RobotState,
+        ) -> Result<crate::drivers::ReadStatus, DriverFault> {
+            let r = self.inner.read(now, state);
+            state.controller_safe |= self.reads >= self.from;
+            self.reads += 1;
+            r
+        }
+        fn write(
+            &mut self,
+            now: Duration,
+            command: &crate::drivers::TorqueCommand,
+        ) -> Result<(), DriverFault> {
+            self.inner.write(now, command)
+        }
+        fn safe_state(&mut self, now: Duration) -> Result<(), DriverFault> {
+            self.inner.safe_state(now)
+        }
+    }
+
+    #[test]
+    fn a_controller_holding_its_own_safe_state_under_torque_trips_the_agent() {
+        use crate::rt::Cycle;
+        let driver = ControllerTakesOver {
+            inner: SimDriver::new(SimConfig::new(SimRole::Home, 1, 1, 10.0)).expect("sim"),
+            reads: 0,
+            from: 500,
+        };
+        let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
+        cfg.prescription =
+            Some(Prescription::from_axes(&[[3.89, 160.14, 3467.36]]).expect("thesis Z_d"));
+        let (mut c, _h, _rings) =
+            TaskCycle::<ControllerTakesOver, 1>::new(cfg, driver, None, 16).expect("cycle");
+        let mut tripped_at = None;
+        for k in 0..1000 {
+            c.step(&tick(k));
+            if tripped_at.is_none() && c.is_tripped() {
+                tripped_at = Some(k);
+            }
+        }
+        let k = tripped_at.expect("trips");
+        let e = c.trip_event().expect("latched");
+        assert_eq!(e.reason, TripReason::ControllerSafeState);
+        assert_eq!(
+            k,
+            500 + u64::from(CONTROLLER_SAFE_TRIP_PERIODS) - 1,
+            "bound in periods"
+        );
     }
 
     #[test]

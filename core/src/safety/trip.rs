@@ -35,11 +35,15 @@ pub enum TripReason {
     EStopRemote,
     /// A prescription or controller configuration failed validation.
     InvalidParameters,
+    /// The robot controller reports holding its own safe state while the agent commands torque
+    /// (its own watchdog or stop took over; the torque is not applied, and a TDE law would
+    /// wind up against a joint that does not move).
+    ControllerSafeState,
 }
 
 impl TripReason {
     /// Every reason, in the supervisor's check order.
-    pub const ALL: [Self; 14] = [
+    pub const ALL: [Self; 15] = [
         Self::EStopLocal,
         Self::EStopRemote,
         Self::NonFinite,
@@ -54,6 +58,7 @@ impl TripReason {
         Self::VelocityLimit,
         Self::AccelLimit,
         Self::InvalidParameters,
+        Self::ControllerSafeState,
     ];
 
     /// The stable code (same as the serde name).
@@ -73,6 +78,7 @@ impl TripReason {
             Self::EStopLocal => "e_stop_local",
             Self::EStopRemote => "e_stop_remote",
             Self::InvalidParameters => "invalid_parameters",
+            Self::ControllerSafeState => "controller_safe_state",
         }
     }
 }
@@ -88,7 +94,7 @@ impl TripReason {
             Self::Workspace => "m",
             Self::JointRange => "rad",
             Self::PeerSilent | Self::SensorStale => "s",
-            Self::DeadlineMissed | Self::DeadlineMissRate => "periods",
+            Self::DeadlineMissed | Self::DeadlineMissRate | Self::ControllerSafeState => "periods",
             Self::NonFinite
             | Self::ClockFault
             | Self::EStopLocal
