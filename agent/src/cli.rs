@@ -382,6 +382,16 @@ fn simulate_options(a: &SimulateArgs) -> Result<RunOptions, AgentError> {
             "the TOOL phase needs --impedance-file or --impedance",
         ));
     }
+    if !tool && prescription.is_some() {
+        return Err(AgentError::config(
+            if a.impedance.is_some() {
+                "impedance"
+            } else {
+                "impedance_file"
+            },
+            "applies to the TOOL phase (--phase tool); in TIL the therapist's arm is --therapist",
+        ));
+    }
     Ok(RunOptions {
         driver: DriverKind::Sim,
         role: if tool { Role::Home } else { Role::Master },

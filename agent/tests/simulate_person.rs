@@ -176,3 +176,26 @@ fn a_negative_number_after_a_space_reaches_the_check_that_names_the_limit() {
         );
     }
 }
+
+#[test]
+fn an_impedance_given_to_the_til_phase_is_refused_not_ignored() {
+    let out = Command::new(AGENT)
+        .args([
+            "simulate",
+            "--task",
+            "screwdriving",
+            "--phase",
+            "til",
+            "--seconds",
+            "1",
+        ])
+        .args(["--impedance", "3.89,160.14,3467.36"])
+        .output()
+        .expect("the agent binary runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("impedance") && err.contains("--phase tool"),
+        "{err}"
+    );
+}

@@ -202,9 +202,15 @@ fn sweep_rejects_bad_options_naming_the_option_and_its_limit() {
         // A negative number after a space reaches our check, not clap's "unexpected argument".
         (&["--force-noise-n", "-1"][..], "force_noise_n", ">= 0"),
         // A duration that is not finite is refused before any push is drawn (it ran away).
-        (&["--seconds", "NaN"][..], "duration_s", "finite"),
-        (&["--seconds", "inf"][..], "duration_s", "finite"),
-        (&["--seconds", "-5"][..], "duration_s", "> 0"),
+        (&["--seconds", "NaN"][..], "`seconds`", "finite"),
+        (&["--seconds", "inf"][..], "`seconds`", "finite"),
+        (&["--seconds", "-5"][..], "`seconds`", "> 0"),
+        // Every seed failing (too short for two perturbations) is an error, not an empty summary.
+        (
+            &["--seconds", "1"][..],
+            "no seed of 1..=2 could be identified",
+            "seed 1",
+        ),
         (
             &["--force-quantum-n", "NaN"][..],
             "force_quantum_n",

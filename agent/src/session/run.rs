@@ -546,7 +546,15 @@ fn spawn_stdin(stop: Arc<AtomicBool>, handles: Vec<super::AgentHandle>) {
                     "reset" => handles.iter().for_each(super::AgentHandle::reset),
                     "stop" => stop.store(true, Ordering::SeqCst),
                     "" => {}
-                    other => tracing::warn!(command = other, "unknown stdin command"),
+                    "practice start" | "practice stop" => tracing::warn!(
+                        command = line.trim(),
+                        "practice needs a server (agent run --server …): it decides within the \
+                         plan's dose"
+                    ),
+                    other => tracing::warn!(
+                        command = other,
+                        "unknown stdin command (estop, reset, stop)"
+                    ),
                 }
             }
         });

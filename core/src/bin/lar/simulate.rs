@@ -109,13 +109,23 @@ pub fn simulate(args: &SimulateArgs) -> Result<(SimulatedSession, Value), CliErr
         })
     };
     let mut cfg = SessionConfig::new(args.seconds, args.seed);
+    // The session's `duration_s` is this command's `--seconds`.
+    let named = |e: LarError| match e {
+        LarError::Invalid { field, reason } if field == "duration_s" => {
+            LarError::invalid("seconds", reason)
+        }
+        e => e,
+    };
     let (session, noise) = match args.dof {
         1 => {
             let arm = Msd::table_3_1_average();
             let mut axis = AxisConfig::screwdriving(arm, corr(arm));
             args.noise.apply(&mut cfg, &mut [&mut axis])?;
             let noise = noise_json(&cfg, &axis);
-            (simulate_screwdriving(&cfg, &axis, (3.0, 15.0))?, noise)
+            (
+                simulate_screwdriving(&cfg, &axis, (3.0, 15.0)).map_err(named)?,
+                noise,
+            )
         }
         2 => {
             let x = Msd::arm(3.379, 25.15, 980.552)?;
@@ -128,7 +138,7 @@ pub fn simulate(args: &SimulateArgs) -> Result<(SimulatedSession, Value), CliErr
                 .apply(&mut cfg, &mut [&mut x_axis, &mut y_axis])?;
             let noise = noise_json(&cfg, &x_axis);
             (
-                simulate_peg_in_hole(&cfg, &x_axis, &y_axis, (5.0, 15.0))?,
+                simulate_peg_in_hole(&cfg, &x_axis, &y_axis, (5.0, 15.0)).map_err(named)?,
                 noise,
             )
         }

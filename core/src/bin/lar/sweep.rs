@@ -187,6 +187,20 @@ pub fn run(args: &SweepArgs) -> Result<Value, CliError> {
             Err(e) => failures.push(json!({"seed": seed, "error": e.to_string()})),
         }
     }
+    if per_seed.is_empty() {
+        // Nothing to summarise: say why rather than print an empty summary and succeed.
+        let first = failures.first().map_or(String::new(), |f| {
+            format!("; seed {}: {}", f["seed"], f["error"])
+        });
+        return Err(LarError::invalid(
+            "first",
+            format!(
+                "no seed of {}..={} could be identified{first}",
+                args.first, args.last
+            ),
+        )
+        .into());
+    }
     let summary: serde_json::Map<String, Value> = errors
         .into_iter()
         .map(|(name, mut e)| {
