@@ -510,18 +510,20 @@ mod tests {
         estop_remote: false,
     };
 
-    /// The simulated robot with its hardware e-stop (the driver's `estop` flag, as a UDP
-    /// controller reports it) pressed for the reads in `pressed`.
+    /// The simulated robot with a test's `edit(read index, state)` after each read (a hardware
+    /// e-stop, a controller taking over) and what was last asked of it in `last` (1 a torque,
+    /// 2 the safe state).
     #[derive(Debug)]
-    struct HardwareEStop {
+    struct Scripted {
         inner: SimDriver,
         reads: u64,
-        pressed: std::ops::Range<u64>,
+        edit: fn(u64, &mut crate::drivers::RobotState),
+        last: std::sync::Arc<std::sync::atomic::AtomicU8>,
     }
 
-    impl RobotDriver for HardwareEStop {
+    impl RobotDriver for Scripted {
         fn name(&self) -> &'static str {
-            "sim+hardware-estop"
+            "sim+scripted"
         }
         fn n_joints(&self) -> usize {
             self.inner.n_joints()
@@ -532,7 +534,7 @@ mod tests {
             state: &mut crate::drivers::RobotState,
         ) -> Result<crate::drivers::ReadStatus, DriverFault> {
             let r = self.inner.read(now, state);
-            state.estop = self.pressed.contains(&self.reads);
+            (self.edit)(self.reads, state);
             self.reads += 1;
             r
         }
@@ -541,67 +543,38 @@ mod tests {
             now: Duration,
             command: &crate::drivers::TorqueCommand,
         ) -> Result<(), DriverFault> {
+            self.last.store(1, Ordering::SeqCst);
             self.inner.write(now, command)
         }
         fn safe_state(&mut self, now: Duration) -> Result<(), DriverFault> {
+            self.last.store(2, Ordering::SeqCst);
             self.inner.safe_state(now)
-        }
-        fn max_stall_exposure(&self) -> Option<Duration> {
-            self.inner.max_stall_exposure()
         }
     }
 
-    /// The simulated robot whose controller takes over (reports its own safe state) from read
-    /// `from` on, whatever it is commanded.
-    #[derive(Debug)]
-    struct ControllerTakesOver {
-        inner: SimDriver,
-        reads: u64,
-        from: u64,
-    }
+    type ScriptedCycle = (TaskCycle<Scripted, 1>, AgentHandle, AgentRings);
 
-    impl RobotDriver for ControllerTakesOver {
-        fn name(&self) -> &'static str {
-            "sim+controller-stop"
-        }
-        fn n_joints(&self) -> usize {
-            self.inner.n_joints()
-        }
-        fn read(
-            &mut self,
-            now: Duration,
-            state: &mut crate::drivers::RobotState,
-        ) -> Result<crate::drivers::ReadStatus, DriverFault> {
-            let r = self.inner.read(now, state);
-            state.controller_safe |= self.reads >= self.from;
-            self.reads += 1;
-            r
-        }
-        fn write(
-            &mut self,
-            now: Duration,
-            command: &crate::drivers::TorqueCommand,
-        ) -> Result<(), DriverFault> {
-            self.inner.write(now, command)
-        }
-        fn safe_state(&mut self, now: Duration) -> Result<(), DriverFault> {
-            self.inner.safe_state(now)
-        }
+    /// The thesis's 1-DOF TOOL replay on a [`Scripted`] robot, and its `last` record.
+    fn scripted_cycle(
+        edit: fn(u64, &mut crate::drivers::RobotState),
+    ) -> (ScriptedCycle, std::sync::Arc<std::sync::atomic::AtomicU8>) {
+        let last = std::sync::Arc::new(std::sync::atomic::AtomicU8::new(0));
+        let driver = Scripted {
+            inner: SimDriver::new(SimConfig::new(SimRole::Home, 1, 1, 10.0)).expect("sim"),
+            reads: 0,
+            edit,
+            last: last.clone(),
+        };
+        let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
+        cfg.prescription =
+            Some(Prescription::from_axes(&[[3.89, 160.14, 3467.36]]).expect("thesis Z_d"));
+        (TaskCycle::new(cfg, driver, None, 16).expect("cycle"), last)
     }
 
     #[test]
     fn a_controller_holding_its_own_safe_state_under_torque_trips_the_agent() {
         use crate::rt::Cycle;
-        let driver = ControllerTakesOver {
-            inner: SimDriver::new(SimConfig::new(SimRole::Home, 1, 1, 10.0)).expect("sim"),
-            reads: 0,
-            from: 500,
-        };
-        let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
-        cfg.prescription =
-            Some(Prescription::from_axes(&[[3.89, 160.14, 3467.36]]).expect("thesis Z_d"));
-        let (mut c, _h, _rings) =
-            TaskCycle::<ControllerTakesOver, 1>::new(cfg, driver, None, 16).expect("cycle");
+        let ((mut c, _h, _rings), _) = scripted_cycle(|k, s| s.controller_safe |= k >= 500);
         let mut tripped_at = None;
         for k in 0..1000 {
             c.step(&tick(k));
@@ -622,16 +595,7 @@ mod tests {
     #[test]
     fn the_robots_hardware_estop_trips_and_holds_off_a_reset_until_released() {
         use crate::rt::Cycle;
-        let driver = HardwareEStop {
-            inner: SimDriver::new(SimConfig::new(SimRole::Home, 1, 1, 10.0)).expect("sim"),
-            reads: 0,
-            pressed: 500..1500,
-        };
-        let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
-        cfg.prescription =
-            Some(Prescription::from_axes(&[[3.89, 160.14, 3467.36]]).expect("thesis Z_d"));
-        let (mut c, h, rings) =
-            TaskCycle::<HardwareEStop, 1>::new(cfg, driver, None, 16).expect("cycle");
+        let ((mut c, h, rings), _) = scripted_cycle(|k, s| s.estop = (500..1500).contains(&k));
         for k in 0..500 {
             c.step(&tick(k));
         }
@@ -671,56 +635,10 @@ mod tests {
         assert!(!c.is_tripped(), "{:?}", c.trip_event());
     }
 
-    /// The simulated robot, counting what was last asked of it: 1 a torque, 2 the safe state.
-    #[derive(Debug)]
-    struct LastCall {
-        inner: SimDriver,
-        last: std::sync::Arc<std::sync::atomic::AtomicU8>,
-    }
-
-    impl RobotDriver for LastCall {
-        fn name(&self) -> &'static str {
-            "sim+last-call"
-        }
-        fn n_joints(&self) -> usize {
-            self.inner.n_joints()
-        }
-        fn read(
-            &mut self,
-            now: Duration,
-            state: &mut crate::drivers::RobotState,
-        ) -> Result<crate::drivers::ReadStatus, DriverFault> {
-            self.inner.read(now, state)
-        }
-        fn write(
-            &mut self,
-            now: Duration,
-            command: &crate::drivers::TorqueCommand,
-        ) -> Result<(), DriverFault> {
-            self.last.store(1, Ordering::SeqCst);
-            self.inner.write(now, command)
-        }
-        fn safe_state(&mut self, now: Duration) -> Result<(), DriverFault> {
-            self.last.store(2, Ordering::SeqCst);
-            self.inner.safe_state(now)
-        }
-    }
-
     #[test]
     fn a_cycle_ending_while_driving_or_by_a_panic_leaves_the_robot_in_its_safe_state() {
         use crate::rt::Cycle;
-        let make = |last: &std::sync::Arc<std::sync::atomic::AtomicU8>| {
-            let driver = LastCall {
-                inner: SimDriver::new(SimConfig::new(SimRole::Home, 1, 1, 10.0)).expect("sim"),
-                last: last.clone(),
-            };
-            let mut cfg = AgentConfig::new(Role::Home, Mode::Tool, 1);
-            cfg.prescription =
-                Some(Prescription::from_axes(&[[3.89, 160.14, 3467.36]]).expect("thesis Z_d"));
-            TaskCycle::<LastCall, 1>::new(cfg, driver, None, 16).expect("cycle")
-        };
-        let last = std::sync::Arc::new(std::sync::atomic::AtomicU8::new(0));
-        let (mut c, _h, _rings) = make(&last);
+        let ((mut c, _h, _rings), last) = scripted_cycle(|_, _| {});
         for k in 0..300 {
             c.step(&tick(k));
         }
@@ -737,8 +655,7 @@ mod tests {
             "ended: the last call is the safe state"
         );
         // A panic on the loop thread unwinds through the cycle: the same.
-        let last = std::sync::Arc::new(std::sync::atomic::AtomicU8::new(0));
-        let (c, _h, _rings) = make(&last);
+        let ((c, _h, _rings), last) = scripted_cycle(|_, _| {});
         let joined = std::thread::spawn(move || {
             let mut c = c;
             for k in 0..300 {
